@@ -1,0 +1,4 @@
+# Benchmarks: library code shared by `pmp bench ...` and the standalone Google Benchmark programs.
+add_library(pmp_bench_lib STATIC formats/format_bench.cpp)
+target_include_directories(pmp_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(pmp_bench_lib PUBLIC pmp::formats PRIVATE zstd::libzstd_shared PkgConfig::LZ4 pmp_warnings)

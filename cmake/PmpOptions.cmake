@@ -1,0 +1,52 @@
+# Build options shared by every target. All options are prefixed PMP_.
+option(PMP_WITH_TORCH "Build the LibTorch parts (train/, evaluate/)" ON)
+option(PMP_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(PMP_BUILD_BENCHMARKS "Build the benchmarks" ON)
+option(PMP_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(PMP_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+option(PMP_WERROR "Treat warnings as errors" OFF)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
+endif()
+
+find_program(PMP_CCACHE ccache)
+if(PMP_CCACHE)
+  set(CMAKE_C_COMPILER_LAUNCHER ${PMP_CCACHE})
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${PMP_CCACHE})
+endif()
+
+# Warnings for pmp's own targets (not for third-party headers, which are SYSTEM includes).
+add_library(pmp_warnings INTERFACE)
+target_compile_options(pmp_warnings INTERFACE -Wall -Wextra -Wpedantic -Wno-missing-field-initializers)
+if(PMP_WERROR)
+  target_compile_options(pmp_warnings INTERFACE -Werror)
+endif()
+
+if(PMP_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+# pmp_add_library(NAME <folder> SOURCES ... PUBLIC_DEPS ... PRIVATE_DEPS ...)
+# Creates pmp_<folder> with alias pmp::<folder>, public headers under <folder>/include.
+function(pmp_add_library folder)
+  cmake_parse_arguments(ARG "" "" "SOURCES;PUBLIC_DEPS;PRIVATE_DEPS" ${ARGN})
+  set(target pmp_${folder})
+  if(NOT ARG_SOURCES)  # a folder whose code has not landed yet: headers and deps only
+    add_library(${target} INTERFACE)
+    add_library(pmp::${folder} ALIAS ${target})
+    target_include_directories(${target} INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)
+    target_link_libraries(${target} INTERFACE ${ARG_PUBLIC_DEPS})
+    return()
+  endif()
+  add_library(${target} STATIC ${ARG_SOURCES})
+  add_library(pmp::${folder} ALIAS ${target})
+  target_include_directories(${target} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_link_libraries(${target} PUBLIC ${ARG_PUBLIC_DEPS} PRIVATE ${ARG_PRIVATE_DEPS} pmp_warnings)
+endfunction()

@@ -1,0 +1,15 @@
+pmp_add_library(formats
+  SOURCES
+    src/build_info.cpp
+    src/types.cpp
+    src/codec.cpp
+    src/stats.cpp
+    src/manifest.cpp
+    src/reader.cpp
+    src/writer.cpp
+    src/repair.cpp
+    src/npy.cpp
+    src/render.cpp
+  PUBLIC_DEPS nlohmann_json::nlohmann_json
+  PRIVATE_DEPS zstd::libzstd_shared PkgConfig::LZ4 ${OpenCV_LIBS} Threads::Threads)
+target_include_directories(pmp_formats SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -1,0 +1,207 @@
+// Reading and writing pmp datasets (formats/SPEC.md). A dataset is a directory:
+//   versions/v<N>.pmpm   manifests, one per committed version (the highest N is current)
+//   data/*.pmpd          immutable data files holding compressed stream blocks
+//   LOCK                 held by the one writer at a time
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <memory>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "pmp/formats/stats.hpp"
+#include "pmp/formats/status.hpp"
+#include "pmp/formats/types.hpp"
+
+namespace pmp::formats {
+
+/// Everything a committed version of a dataset says about itself.
+struct Manifest {
+  int format_version = kFormatVersion;
+  int64_t version = 0;       ///< 1 for the first commit, +1 per commit
+  std::string created_utc;   ///< ISO 8601 time of the commit
+  std::string writer;        ///< program that committed it, e.g. "pmp ingest teleop"
+  nlohmann::json attrs = nlohmann::json::object();  ///< dataset-level metadata
+  std::vector<std::string> files;                   ///< data file names, relative to data/
+  std::map<std::string, StreamSpec> streams;
+  std::vector<EpisodeInfo> episodes;
+  std::map<std::string, StreamStats> stats;  ///< per stream, over all episodes holding it
+
+  /// Episode by key, or nullptr.
+  const EpisodeInfo* find_episode(std::string_view key) const;
+};
+
+/// Serialises a manifest: a one-line header with format version, byte count and CRC32C,
+/// then the JSON body.
+std::string serialize_manifest(const Manifest& manifest);
+/// Parses and validates a serialised manifest. `origin` (a file name) prefixes error messages.
+Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin);
+
+/// A typed, densely packed array read from a stream: shape = {steps, per-step shape...}.
+struct Array {
+  DType dtype = DType::kUInt8;
+  std::vector<int64_t> shape;
+  std::vector<uint8_t> bytes;
+
+  int64_t elements() const;
+  template <class T>
+  std::span<const T> as() const {
+    return {reinterpret_cast<const T*>(bytes.data()), bytes.size() / sizeof(T)};
+  }
+  template <class T>
+  std::span<T> as_mutable() {
+    return {reinterpret_cast<T*>(bytes.data()), bytes.size() / sizeof(T)};
+  }
+};
+
+/// The committed version numbers present in a dataset directory, ascending.
+std::vector<int64_t> list_versions(const std::filesystem::path& dataset);
+
+struct OpenOptions {
+  int64_t version = -1;            ///< -1: the latest committed version
+  size_t cache_bytes = 64u << 20;  ///< decoded-block cache; 0 disables it
+};
+
+/// One stored chunk: the blocks of the streams that share a step range of one episode.
+struct ChunkView {
+  int64_t episode = 0;
+  int64_t begin = 0, end = 0;  ///< steps
+  std::vector<std::pair<std::string, const BlockRef*>> blocks;  ///< (stream, block)
+};
+
+/// Read-only view of one committed version. Thread-safe: any number of threads may read at
+/// once. Data files are immutable, so a Dataset keeps reading its version while writers
+/// commit newer ones.
+class Dataset {
+ public:
+  static Result<std::shared_ptr<Dataset>> open(const std::filesystem::path& path,
+                                               OpenOptions options = {});
+  ~Dataset();
+  Dataset(const Dataset&) = delete;
+  Dataset& operator=(const Dataset&) = delete;
+
+  const std::filesystem::path& path() const;
+  const Manifest& manifest() const;
+  int64_t version() const { return manifest().version; }
+  const std::vector<EpisodeInfo>& episodes() const { return manifest().episodes; }
+  int64_t total_steps() const;
+  /// Declaration of a stream, or nullptr.
+  const StreamSpec* stream(std::string_view name) const;
+  /// Camera names: union over episodes' intrinsics and "<kind>/<camera>" stream names.
+  std::vector<std::string> cameras() const;
+
+  /// Reads steps [begin, end) of `stream` of episode `episode` into `out`, which must hold
+  /// exactly (end - begin) * step_bytes bytes. Touches only the blocks that hold the range.
+  Status read(int64_t episode, std::string_view stream, int64_t begin, int64_t end, void* out,
+              size_t out_bytes) const;
+  /// Same, into a new Array of shape {end - begin, per-step shape...}.
+  Result<Array> read_array(int64_t episode, std::string_view stream, int64_t begin,
+                           int64_t end) const;
+  /// The whole stream of an episode.
+  Result<Array> read_array(int64_t episode, std::string_view stream) const;
+
+  /// Stored chunks ordered by (data file, offset): the order to stream the dataset in.
+  std::vector<ChunkView> chunks_in_storage_order() const;
+
+  /// Reads, checksums and decodes every block of this version. Each problem found is passed to
+  /// `problem` (message naming episode, stream, chunk and file); returns the number found.
+  int64_t verify(const std::function<void(const std::string&)>& problem) const;
+
+ private:
+  struct Impl;
+  explicit Dataset(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+struct WriterOptions {
+  uint64_t chunk_bytes = 8u << 20;       ///< target raw bytes per chunk (all streams)
+  uint64_t data_file_bytes = 1ull << 30; ///< a new data file starts past this size
+  int commit_every_episodes = 1;         ///< auto-commit after this many finished episodes
+  int keep_versions = 16;                ///< older manifests are pruned beyond this many
+  std::string writer = "pmp";            ///< recorded in each manifest
+};
+
+class DatasetWriter;
+
+/// Writes the streams of one episode (new, or new streams of an existing one). Data is
+/// appended per stream in step order; any number of steps per call. Chunks are flushed once
+/// every stream has reached the chunk's end, so memory stays bounded by about one chunk when
+/// streams are appended in step lockstep.
+class EpisodeWriter {
+ public:
+  ~EpisodeWriter();  ///< without finish(), the episode is abandoned (its blocks are orphans)
+
+  /// Appends whole steps: `bytes` must be a multiple of the stream's step bytes.
+  Status append(std::string_view stream, const void* data, size_t bytes);
+  template <class T>
+  Status append(std::string_view stream, std::span<const T> values) {
+    return append(stream, values.data(), values.size_bytes());
+  }
+  /// Language segments and metadata may be set until finish() (new episodes only).
+  void set_language(std::vector<LanguageSegment> segments);
+  void set_metadata(nlohmann::json metadata);
+  void set_camera(const std::string& name, const Intrinsics& intrinsics);
+  /// Flushes what is buffered and hands the episode to the writer for the next commit. Fails
+  /// if streams have different step counts or language segments leave [0, num_steps).
+  Status finish();
+
+ private:
+  friend class DatasetWriter;
+  struct Impl;
+  explicit EpisodeWriter(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+/// The one writer of a dataset directory (holds LOCK). Creates the dataset if absent. Commits
+/// are atomic: data files are fsynced, then the manifest is written to a temporary name,
+/// fsynced and renamed, then the directory is fsynced.
+class DatasetWriter {
+ public:
+  static Result<std::unique_ptr<DatasetWriter>> open(const std::filesystem::path& path,
+                                                     WriterOptions options = {});
+  ~DatasetWriter();  ///< commits pending episodes; errors are lost, so call close() instead
+
+  /// The manifest as it will be committed next (committed state plus finished episodes).
+  const Manifest& manifest() const;
+  /// True if an episode with this key is committed or finished (a resumed job skips it).
+  bool has_episode(std::string_view key) const;
+
+  /// Declares a stream, or checks an existing declaration matches in dtype and shape.
+  Status declare_stream(const StreamSpec& spec);
+  /// Starts a new episode holding the given (declared) streams.
+  Result<std::unique_ptr<EpisodeWriter>> begin_episode(const std::string& key,
+                                                       const std::vector<std::string>& streams);
+  /// Adds new (declared) streams to an existing episode; their step count must match it.
+  Result<std::unique_ptr<EpisodeWriter>> extend_episode(int64_t episode,
+                                                        const std::vector<std::string>& streams);
+  void set_attrs(nlohmann::json attrs);
+
+  /// Commits everything finished since the last commit as a new version. No-op if nothing
+  /// changed.
+  Status commit();
+  /// Commits and releases the lock.
+  Status close();
+
+ private:
+  friend class EpisodeWriter;
+  struct Impl;
+  explicit DatasetWriter(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Removes what an interrupted writer left (temporary manifests, data files no manifest
+/// references) and moves an unreadable newest manifest aside so the previous version opens.
+/// Each action taken is passed to `action`. Takes the writer lock.
+Status repair_dataset(const std::filesystem::path& path,
+                      const std::function<void(const std::string&)>& action);
+
+/// Files in the dataset directory that no committed manifest references (left by an
+/// interrupted writer). Readers ignore them.
+std::vector<std::filesystem::path> uncommitted_files(const std::filesystem::path& path);
+
+}  // namespace pmp::formats

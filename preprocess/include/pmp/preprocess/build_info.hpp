@@ -1,0 +1,9 @@
+// Versions of the libraries pmp_preprocess links, for `pmp info`.
+#pragma once
+
+#include "pmp/formats/build_info.hpp"
+
+namespace pmp::preprocess {
+/// (library, version) pairs as reported by the linked libraries at run time.
+DependencyVersions dependency_versions();
+}  // namespace pmp::preprocess

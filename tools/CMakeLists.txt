@@ -1,0 +1,15 @@
+# The single `pmp` command: thin subcommands over the libraries.
+add_executable(pmp
+  pmp/main.cpp
+  pmp/cli.cpp
+  pmp/command_info.cpp
+  pmp/command_format.cpp
+  pmp/command_bench.cpp
+  pmp/command_demo.cpp)
+target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
+                      pmp_bench_lib CLI11::CLI11 pmp_warnings)
+if(PMP_WITH_TORCH)
+  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate)
+  target_compile_definitions(pmp PRIVATE PMP_WITH_TORCH=1)
+endif()

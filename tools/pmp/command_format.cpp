@@ -1,0 +1,4 @@
+#include "cli.hpp"
+namespace pmp::cli {
+void register_format_commands(CLI::App&) {}
+}  // namespace pmp::cli

@@ -1,0 +1,43 @@
+// pmp: the command-line entry point. Subcommands are registered by the command_*.cpp files.
+#include <cstdio>
+#include <exception>
+
+#include "cli.hpp"
+
+namespace pmp::cli {
+int run_chosen(CLI::App& app);
+}
+
+int main(int argc, char** argv) {
+  using namespace pmp::cli;
+  CLI::App app{
+      "pmp: multi-modal imitation learning on point maps.\n"
+      "Converts robot demonstrations into chunked, verified datasets and works with them."};
+  app.require_subcommand(0, 1);
+  app.set_version_flag("--version", "pmp 0.1.0");
+  register_info(app);
+  register_format_commands(app);
+  register_bench(app);
+  register_demo(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return kExitUsage;
+  }
+  try {
+    return run_chosen(app);
+  } catch (const UserError& e) {
+    std::fprintf(stderr, "pmp: error: %s\n", e.what());
+    return kExitBadInput;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pmp: internal error: %s\n", e.what());
+    return kExitBadInput;
+  }
+}
