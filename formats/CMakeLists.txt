@@ -8,7 +8,9 @@ pmp_add_library(formats
     src/reader.cpp
     src/writer.cpp
     src/repair.cpp
+    src/file_io.cpp
     src/npy.cpp
+    src/synthetic.cpp
     src/render.cpp
   PUBLIC_DEPS nlohmann_json::nlohmann_json
   PRIVATE_DEPS zstd::libzstd_shared PkgConfig::LZ4 ${OpenCV_LIBS} Threads::Threads)

@@ -1,1 +1,257 @@
-// placeholder
+// Manifest serialisation: a header line "PMPM <format_version> <body bytes> <crc32c hex>\n"
+// followed by the JSON body (formats/SPEC.md, "Manifest").
+#include <cinttypes>
+#include <cstdio>
+#include <set>
+
+#include "json_fields.hpp"
+#include "pmp/formats/codec.hpp"
+#include "pmp/formats/dataset.hpp"
+
+namespace pmp::formats {
+
+using nlohmann::json;
+using detail::FieldError;
+using detail::get;
+using detail::get_array;
+using detail::get_object;
+
+const EpisodeInfo* Manifest::find_episode(std::string_view key) const {
+  for (const auto& e : episodes)
+    if (e.key == key) return &e;
+  return nullptr;
+}
+
+namespace {
+
+json stream_to_json(const StreamSpec& s) {
+  return {{"dtype", dtype_name(s.dtype)}, {"shape", s.shape},
+          {"codec", codec_name(s.codec)}, {"level", s.level},
+          {"filter", filter_name(s.filter)}, {"attrs", s.attrs}};
+}
+
+StreamSpec stream_from_json(const std::string& name, const json& j, const std::string& path) {
+  StreamSpec s;
+  s.name = name;
+  const auto dtype = dtype_from_name(get<std::string>(j, "dtype", path));
+  if (!dtype) throw FieldError(path + ".dtype: unknown dtype");
+  s.dtype = *dtype;
+  for (const auto& d : get_array(j, "shape", path))
+    s.shape.push_back(detail::get_as<int64_t>(d, path + ".shape[]"));
+  const auto codec = codec_from_name(get<std::string>(j, "codec", path));
+  if (!codec) throw FieldError(path + ".codec: unknown codec");
+  s.codec = *codec;
+  s.level = get<int>(j, "level", path);
+  const auto filter = filter_from_name(get<std::string>(j, "filter", path));
+  if (!filter) throw FieldError(path + ".filter: unknown filter");
+  s.filter = *filter;
+  s.attrs = get_object(j, "attrs", path);
+  if (auto why = validate_stream_spec(s); !why.empty()) throw FieldError(path + ": " + why);
+  return s;
+}
+
+json intrinsics_to_json(const Intrinsics& c) {
+  return {{"fx", c.fx}, {"fy", c.fy}, {"cx", c.cx}, {"cy", c.cy},
+          {"width", c.width}, {"height", c.height},
+          {"distortion_model", c.distortion_model}, {"distortion", c.distortion},
+          {"convention", c.convention}};
+}
+
+Intrinsics intrinsics_from_json(const json& j, const std::string& path) {
+  Intrinsics c;
+  c.fx = get<double>(j, "fx", path);
+  c.fy = get<double>(j, "fy", path);
+  c.cx = get<double>(j, "cx", path);
+  c.cy = get<double>(j, "cy", path);
+  c.width = get<int>(j, "width", path);
+  c.height = get<int>(j, "height", path);
+  c.distortion_model = get<std::string>(j, "distortion_model", path);
+  for (const auto& d : get_array(j, "distortion", path))
+    c.distortion.push_back(detail::get_as<double>(d, path + ".distortion[]"));
+  c.convention = get<std::string>(j, "convention", path);
+  if (c.width <= 0 || c.height <= 0) throw FieldError(path + ": width and height must be > 0");
+  return c;
+}
+
+json episode_to_json(const EpisodeInfo& e) {
+  json cameras = json::object();
+  for (const auto& [name, c] : e.cameras) cameras[name] = intrinsics_to_json(c);
+  json language = json::array();
+  for (const auto& l : e.language) {
+    json seg = {{"start", l.start}, {"end", l.end}, {"text", l.text}, {"task", l.task}};
+    if (!l.embedding.empty()) seg["embedding"] = l.embedding;
+    language.push_back(std::move(seg));
+  }
+  json blocks = json::object();
+  for (const auto& [stream, refs] : e.blocks) {
+    json list = json::array();
+    for (const auto& b : refs)
+      list.push_back({b.file, b.offset, b.size, b.raw_size, b.begin, b.end, b.crc32c});
+    blocks[stream] = std::move(list);
+  }
+  return {{"key", e.key},         {"num_steps", e.num_steps}, {"metadata", e.metadata},
+          {"cameras", cameras},   {"language", language},     {"blocks", blocks}};
+}
+
+EpisodeInfo episode_from_json(const json& j, int64_t index, const Manifest& m,
+                              const std::string& path) {
+  EpisodeInfo e;
+  e.index = index;
+  e.key = get<std::string>(j, "key", path);
+  e.num_steps = get<int64_t>(j, "num_steps", path);
+  if (e.num_steps < 0) throw FieldError(path + ".num_steps: negative");
+  e.metadata = get_object(j, "metadata", path);
+  for (const auto& [name, c] : get_object(j, "cameras", path).items())
+    e.cameras[name] = intrinsics_from_json(c, path + ".cameras." + name);
+  int64_t li = 0;
+  for (const auto& l : get_array(j, "language", path)) {
+    const std::string lp = path + ".language[" + std::to_string(li++) + "]";
+    LanguageSegment seg;
+    seg.start = get<int64_t>(l, "start", lp);
+    seg.end = get<int64_t>(l, "end", lp);
+    seg.text = get<std::string>(l, "text", lp);
+    seg.task = get<std::string>(l, "task", lp);
+    if (l.contains("embedding"))
+      for (const auto& v : get_array(l, "embedding", lp))
+        seg.embedding.push_back(detail::get_as<float>(v, lp + ".embedding[]"));
+    if (seg.start < 0 || seg.end < seg.start || seg.end > e.num_steps)
+      throw FieldError(lp + ": range [" + std::to_string(seg.start) + ", " +
+                       std::to_string(seg.end) + ") outside the episode's " +
+                       std::to_string(e.num_steps) + " steps");
+    e.language.push_back(std::move(seg));
+  }
+  for (const auto& [stream, list] : get_object(j, "blocks", path).items()) {
+    const std::string bp = path + ".blocks." + stream;
+    auto spec_it = m.streams.find(stream);
+    if (spec_it == m.streams.end()) throw FieldError(bp + ": stream is not declared");
+    if (!list.is_array()) throw FieldError(bp + ": expected an array");
+    std::vector<BlockRef> refs;
+    int64_t next = 0;
+    for (const auto& b : list) {
+      if (!b.is_array() || b.size() != 7) throw FieldError(bp + ": a block is 7 integers");
+      BlockRef r;
+      r.file = detail::get_as<uint32_t>(b[0], bp + "[].file");
+      r.offset = detail::get_as<uint64_t>(b[1], bp + "[].offset");
+      r.size = detail::get_as<uint64_t>(b[2], bp + "[].size");
+      r.raw_size = detail::get_as<uint64_t>(b[3], bp + "[].raw_size");
+      r.begin = detail::get_as<int64_t>(b[4], bp + "[].begin");
+      r.end = detail::get_as<int64_t>(b[5], bp + "[].end");
+      r.crc32c = detail::get_as<uint32_t>(b[6], bp + "[].crc32c");
+      const std::string where = bp + " steps [" + std::to_string(r.begin) + ", " +
+                                std::to_string(r.end) + ")";
+      if (r.file >= m.files.size()) throw FieldError(where + ": file index out of range");
+      if (r.begin != next || r.end <= r.begin)
+        throw FieldError(where + ": blocks must cover the steps in order without gaps");
+      const uint64_t expected = uint64_t(r.end - r.begin) * uint64_t(spec_it->second.step_bytes());
+      if (r.raw_size != expected)
+        throw FieldError(where + ": raw size " + std::to_string(r.raw_size) + " != " +
+                         std::to_string(expected) + " for the declared shape");
+      if (r.offset > (uint64_t(1) << 50) || r.size > (uint64_t(1) << 40))
+        throw FieldError(where + ": offset or size out of range");
+      next = r.end;
+      refs.push_back(r);
+    }
+    if (next != e.num_steps)
+      throw FieldError(bp + ": blocks cover " + std::to_string(next) + " of " +
+                       std::to_string(e.num_steps) + " steps");
+    e.blocks[stream] = std::move(refs);
+  }
+  return e;
+}
+
+}  // namespace
+
+std::string serialize_manifest(const Manifest& m) {
+  json streams = json::object();
+  for (const auto& [name, s] : m.streams) streams[name] = stream_to_json(s);
+  json episodes = json::array();
+  for (const auto& e : m.episodes) episodes.push_back(episode_to_json(e));
+  json stats = json::object();
+  for (const auto& [name, s] : m.stats) stats[name] = s.to_json();
+  json body = {{"format", "pmp-dataset"}, {"format_version", m.format_version},
+               {"version", m.version},    {"created_utc", m.created_utc},
+               {"writer", m.writer},      {"attrs", m.attrs},
+               {"files", m.files},        {"streams", streams},
+               {"episodes", episodes},    {"stats", stats}};
+  std::string text = body.dump();
+  text += '\n';
+  char header[96];
+  std::snprintf(header, sizeof header, "PMPM %d %zu %08" PRIx32 "\n", m.format_version,
+                text.size(), crc32c(text.data(), text.size()));
+  return header + text;
+}
+
+Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin) {
+  const std::string where = "manifest " + std::string(origin);
+  auto corrupt = [&](const std::string& why) {
+    return make_error(StatusCode::kCorrupt, where + ": " + why);
+  };
+  const size_t eol = bytes.find('\n');
+  if (bytes.substr(0, 5) != "PMPM " || eol == std::string_view::npos || eol > 80)
+    return corrupt("not a pmp manifest (bad header line)");
+  const std::string header(bytes.substr(0, eol));
+  int format_version = 0;
+  size_t body_bytes = 0;
+  unsigned crc = 0;
+  char extra = 0;
+  if (std::sscanf(header.c_str(), "PMPM %d %zu %8x%c", &format_version, &body_bytes, &crc,
+                  &extra) != 3)
+    return corrupt("bad header line '" + header + "'");
+  if (format_version > kFormatVersion)
+    return make_error(StatusCode::kUnsupported,
+                      where + ": written by a newer pmp (format version " +
+                          std::to_string(format_version) + "; this pmp reads up to " +
+                          std::to_string(kFormatVersion) + ")");
+  if (format_version < 1) return corrupt("format version " + std::to_string(format_version));
+  const std::string_view body = bytes.substr(eol + 1);
+  if (body.size() != body_bytes)
+    return corrupt("body is " + std::to_string(body.size()) + " bytes, header says " +
+                   std::to_string(body_bytes) + " (truncated or appended to)");
+  if (crc32c(body.data(), body.size()) != crc) return corrupt("checksum mismatch");
+
+  Manifest m;
+  try {
+    const json j = json::parse(body);
+    const std::string p = "manifest";
+    if (get<std::string>(j, "format", p) != "pmp-dataset")
+      throw FieldError("manifest.format: not 'pmp-dataset'");
+    m.format_version = get<int>(j, "format_version", p);
+    if (m.format_version != format_version)
+      throw FieldError("manifest.format_version: differs from the header");
+    m.version = get<int64_t>(j, "version", p);
+    m.created_utc = get<std::string>(j, "created_utc", p);
+    m.writer = get<std::string>(j, "writer", p);
+    m.attrs = get_object(j, "attrs", p);
+    for (const auto& f : get_array(j, "files", p)) {
+      auto name = detail::get_as<std::string>(f, p + ".files[]");
+      if (name.empty() || name.find('/') != std::string::npos || name[0] == '.')
+        throw FieldError(p + ".files[]: bad data file name '" + name + "'");
+      m.files.push_back(std::move(name));
+    }
+    for (const auto& [name, s] : get_object(j, "streams", p).items())
+      m.streams[name] = stream_from_json(name, s, p + ".streams." + name);
+    int64_t index = 0;
+    std::set<std::string> keys;
+    for (const auto& e : get_array(j, "episodes", p)) {
+      auto episode = episode_from_json(e, index, m, p + ".episodes[" + std::to_string(index) + "]");
+      if (!keys.insert(episode.key).second)
+        throw FieldError(p + ".episodes: duplicate key '" + episode.key + "'");
+      m.episodes.push_back(std::move(episode));
+      ++index;
+    }
+    for (const auto& [name, s] : get_object(j, "stats", p).items()) {
+      auto it = m.streams.find(name);
+      if (it == m.streams.end()) throw FieldError(p + ".stats." + name + ": stream not declared");
+      auto stats = StreamStats::from_json(s);
+      if (!stats.channels.empty() &&
+          int64_t(stats.channels.size()) != stats_channel_count(it->second))
+        throw FieldError(p + ".stats." + name + ": wrong number of channels");
+      m.stats[name] = std::move(stats);
+    }
+  } catch (const std::exception& e) {  // FieldError, json errors, stats validation
+    return corrupt(e.what());
+  }
+  return m;
+}
+
+}  // namespace pmp::formats

@@ -1,1 +1,419 @@
-// placeholder
+// DatasetWriter and EpisodeWriter: the write side. Blocks go to append-only data files; a
+// commit makes them visible by writing a new manifest version atomically.
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstring>
+#include <ctime>
+#include <set>
+
+#include "file_io.hpp"
+#include "layout.hpp"
+#include "pmp/formats/codec.hpp"
+#include "pmp/formats/dataset.hpp"
+
+namespace pmp::formats {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string utc_now() {
+  const auto now = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
+  std::tm tm{};
+  gmtime_r(&now, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+bool same_layout(const StreamSpec& a, const StreamSpec& b) {
+  return a.dtype == b.dtype && a.shape == b.shape;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+struct DatasetWriter::Impl {
+  fs::path path;
+  WriterOptions options;
+  detail::Fd lock;
+  Manifest manifest;         // committed state plus finished episodes
+  int64_t committed_version = 0;
+  bool dirty = false;
+  int finished_since_commit = 0;
+  std::set<std::string> keys;
+  bool episode_open = false;
+
+  // The data file blocks are appended to; files of this session not yet fsynced.
+  detail::Fd data_fd;
+  uint32_t data_index = 0;
+  uint64_t data_size = 0;
+  std::string session = detail::random_hex(8);
+  int data_seq = 0;
+  std::vector<detail::Fd> unsynced;
+
+  std::string where() const { return "dataset " + path.string(); }
+
+  Status open_data_file() {
+    if (data_fd) unsynced.push_back(std::move(data_fd));
+    char name[64];
+    std::snprintf(name, sizeof name, "v%08lld-%s-%04d.pmpd",
+                  static_cast<long long>(committed_version + 1), session.c_str(), data_seq++);
+    const fs::path p = path / layout::kDataDir / name;
+    data_fd = detail::Fd(::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+    if (!data_fd) return detail::errno_error("cannot create data file", p);
+    char header[layout::kDataHeaderBytes] = {};
+    std::memcpy(header, layout::kDataMagic, sizeof layout::kDataMagic);
+    header[8] = static_cast<char>(kFormatVersion);
+    PMP_RETURN_IF_ERROR(detail::write_all(data_fd.get(), header, sizeof header, p));
+    data_size = sizeof header;
+    data_index = static_cast<uint32_t>(manifest.files.size());
+    manifest.files.emplace_back(name);
+    dirty = true;
+    return Status::ok();
+  }
+
+  /// Appends stored bytes to the current data file; fills file, offset, size, crc of `ref`.
+  Status write_block(std::span<const uint8_t> bytes, BlockRef& ref) {
+    if (!data_fd || data_size + bytes.size() > options.data_file_bytes) {
+      PMP_RETURN_IF_ERROR(open_data_file());
+    }
+    const fs::path p = path / layout::kDataDir / manifest.files[data_index];
+    PMP_RETURN_IF_ERROR(detail::write_all(data_fd.get(), bytes.data(), bytes.size(), p));
+    ref.file = data_index;
+    ref.offset = data_size;
+    ref.size = bytes.size();
+    ref.crc32c = crc32c(bytes.data(), bytes.size());
+    data_size += bytes.size();
+    return Status::ok();
+  }
+
+  Status commit() {
+    if (!dirty) return Status::ok();
+    // 1. Data first: every byte a manifest will reference is on disk before the manifest.
+    if (data_fd && ::fsync(data_fd.get()) != 0)
+      return detail::errno_error("cannot fsync data file in", path);
+    for (auto& fd : unsynced)
+      if (::fsync(fd.get()) != 0) return detail::errno_error("cannot fsync data file in", path);
+    unsynced.clear();
+    PMP_RETURN_IF_ERROR(detail::fsync_path(path / layout::kDataDir));
+    // 2. The manifest, atomically (temporary name, fsync, rename, fsync of the directory).
+    Manifest next = manifest;
+    next.version = committed_version + 1;
+    next.created_utc = utc_now();
+    next.writer = options.writer;
+    PMP_RETURN_IF_ERROR(detail::write_file_atomic(layout::manifest_path(path, next.version),
+                                                  serialize_manifest(next)));
+    manifest.version = next.version;
+    manifest.created_utc = next.created_utc;
+    manifest.writer = next.writer;
+    committed_version = next.version;
+    dirty = false;
+    finished_since_commit = 0;
+    prune_versions();
+    return Status::ok();
+  }
+
+  /// Keeps the newest `keep_versions` manifests. Data is never deleted here, so readers that
+  /// hold an older version in memory keep reading it.
+  void prune_versions() {
+    if (options.keep_versions <= 0) return;
+    auto versions = list_versions(path);
+    const auto keep = static_cast<size_t>(options.keep_versions);
+    for (size_t i = 0; i + keep < versions.size(); ++i) {
+      std::error_code ec;
+      fs::remove(layout::manifest_path(path, versions[i]), ec);
+    }
+  }
+};
+
+// ---------------------------------------------------------------------------------------------
+struct EpisodeWriter::Impl {
+  DatasetWriter::Impl* writer = nullptr;
+  bool extend = false;  // adding streams to an existing episode
+  bool finished = false;
+  EpisodeInfo info;     // for extend: a copy of the existing episode
+  int64_t chunk_steps = 1;
+  int64_t flushed = 0;  // steps written out as chunks
+
+  struct Column {
+    const StreamSpec* spec;
+    std::vector<uint8_t> buffer;  // raw steps [flushed, flushed + buffered)
+    int64_t appended = 0;         // steps appended so far
+    StatsAccumulator stats;
+    std::vector<BlockRef> blocks;
+  };
+  std::vector<Column> columns;
+  std::map<std::string, size_t, std::less<>> column_index;
+
+  std::string where(std::string_view stream = {}) const {
+    std::string s = writer->where() + ": episode '" + info.key + "'";
+    if (!stream.empty()) s += ", stream '" + std::string(stream) + "'";
+    return s;
+  }
+
+  Status flush(int64_t steps) {
+    for (auto& c : columns) {
+      const auto bytes = static_cast<size_t>(steps * c.spec->step_bytes());
+      auto encoded = encode_block(*c.spec, {c.buffer.data(), bytes}, steps);
+      if (!encoded.is_ok())
+        return make_error(encoded.status().code,
+                          where(c.spec->name) + ": " + encoded.status().message);
+      BlockRef ref;
+      ref.begin = flushed;
+      ref.end = flushed + steps;
+      ref.raw_size = bytes;
+      PMP_RETURN_IF_ERROR(writer->write_block(*encoded, ref));
+      c.blocks.push_back(ref);
+      c.buffer.erase(c.buffer.begin(), c.buffer.begin() + static_cast<std::ptrdiff_t>(bytes));
+    }
+    flushed += steps;
+    return Status::ok();
+  }
+
+  Status flush_full_chunks() {
+    int64_t ready = INT64_MAX;
+    for (const auto& c : columns) ready = std::min(ready, c.appended);
+    while (ready - flushed >= chunk_steps) PMP_RETURN_IF_ERROR(flush(chunk_steps));
+    return Status::ok();
+  }
+};
+
+EpisodeWriter::EpisodeWriter(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+EpisodeWriter::~EpisodeWriter() {
+  if (impl_ && !impl_->finished) impl_->writer->episode_open = false;
+}
+
+Status EpisodeWriter::append(std::string_view stream, const void* data, size_t bytes) {
+  Impl& w = *impl_;
+  if (w.finished) return make_error(StatusCode::kInvalidArgument, w.where() + ": already finished");
+  auto it = w.column_index.find(stream);
+  if (it == w.column_index.end())
+    return make_error(StatusCode::kInvalidArgument,
+                      w.where(stream) + ": not one of the streams this episode was begun with");
+  auto& c = w.columns[it->second];
+  const auto step_bytes = static_cast<size_t>(c.spec->step_bytes());
+  if (bytes % step_bytes != 0)
+    return make_error(StatusCode::kInvalidArgument,
+                      w.where(stream) + ": " + std::to_string(bytes) +
+                          " bytes is not a whole number of " + std::to_string(step_bytes) +
+                          "-byte steps (" + std::string(dtype_name(c.spec->dtype)) + " shape [" +
+                          [&] {
+                            std::string s;
+                            for (size_t i = 0; i < c.spec->shape.size(); ++i)
+                              s += (i ? "," : "") + std::to_string(c.spec->shape[i]);
+                            return s;
+                          }() + "])");
+  const auto steps = static_cast<int64_t>(bytes / step_bytes);
+  if (w.extend && c.appended + steps > w.info.num_steps)
+    return make_error(StatusCode::kInvalidArgument,
+                      w.where(stream) + ": more steps than the episode's " +
+                          std::to_string(w.info.num_steps));
+  const auto* p = static_cast<const uint8_t*>(data);
+  c.buffer.insert(c.buffer.end(), p, p + bytes);
+  c.stats.add(data, steps);
+  c.appended += steps;
+  return w.flush_full_chunks();
+}
+
+void EpisodeWriter::set_language(std::vector<LanguageSegment> segments) {
+  impl_->info.language = std::move(segments);
+}
+void EpisodeWriter::set_metadata(nlohmann::json metadata) {
+  impl_->info.metadata = std::move(metadata);
+}
+void EpisodeWriter::set_camera(const std::string& name, const Intrinsics& intrinsics) {
+  impl_->info.cameras[name] = intrinsics;
+}
+
+Status EpisodeWriter::finish() {
+  Impl& w = *impl_;
+  if (w.finished) return make_error(StatusCode::kInvalidArgument, w.where() + ": already finished");
+  const int64_t steps = w.columns.empty() ? w.info.num_steps : w.columns.front().appended;
+  for (const auto& c : w.columns) {
+    const int64_t expected = w.extend ? w.info.num_steps : steps;
+    if (c.appended != expected)
+      return make_error(StatusCode::kInvalidArgument,
+                        w.where(c.spec->name) + ": has " + std::to_string(c.appended) +
+                            " steps, the episode has " + std::to_string(expected));
+  }
+  if (!w.info.metadata.is_object())
+    return make_error(StatusCode::kInvalidArgument, w.where() + ": metadata must be a JSON object");
+  for (const auto& l : w.info.language)
+    if (l.start < 0 || l.end < l.start || l.end > steps)
+      return make_error(StatusCode::kInvalidArgument,
+                        w.where() + ": language segment '" + l.text + "' [" +
+                            std::to_string(l.start) + ", " + std::to_string(l.end) +
+                            ") outside the episode's " + std::to_string(steps) + " steps");
+  for (const auto& [name, c] : w.info.cameras)
+    if (c.width <= 0 || c.height <= 0)
+      return make_error(StatusCode::kInvalidArgument,
+                        w.where() + ": camera '" + name + "' has no size");
+  if (steps > w.flushed) PMP_RETURN_IF_ERROR(w.flush(steps - w.flushed));
+
+  DatasetWriter::Impl& d = *w.writer;
+  EpisodeInfo* target = nullptr;
+  if (w.extend) {
+    target = &d.manifest.episodes[static_cast<size_t>(w.info.index)];
+    target->cameras.insert(w.info.cameras.begin(), w.info.cameras.end());
+  } else {
+    w.info.index = static_cast<int64_t>(d.manifest.episodes.size());
+    w.info.num_steps = steps;
+    d.manifest.episodes.push_back(w.info);
+    d.keys.insert(w.info.key);
+    target = &d.manifest.episodes.back();
+  }
+  for (auto& c : w.columns) {
+    target->blocks[c.spec->name] = std::move(c.blocks);
+    d.manifest.stats[c.spec->name].merge(c.stats.finish());
+  }
+  w.finished = true;
+  d.episode_open = false;
+  d.dirty = true;
+  if (++d.finished_since_commit >= std::max(1, d.options.commit_every_episodes))
+    return d.commit();
+  return Status::ok();
+}
+
+// ---------------------------------------------------------------------------------------------
+DatasetWriter::DatasetWriter(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+DatasetWriter::~DatasetWriter() {
+  if (impl_) (void)impl_->commit();
+}
+
+Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
+                                                           WriterOptions options) {
+  auto impl = std::make_unique<Impl>();
+  impl->path = path;
+  impl->options = options;
+  std::error_code ec;
+  fs::create_directories(path / layout::kVersionsDir, ec);
+  fs::create_directories(path / layout::kDataDir, ec);
+  if (ec)
+    return make_error(StatusCode::kIoError,
+                      "dataset " + path.string() + ": cannot create: " + ec.message());
+  const fs::path lock_path = path / layout::kLockFile;
+  impl->lock = detail::Fd(::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644));
+  if (!impl->lock) return detail::errno_error("cannot open lock file", lock_path);
+  if (::flock(impl->lock.get(), LOCK_EX | LOCK_NB) != 0)
+    return make_error(StatusCode::kBusy,
+                      "dataset " + path.string() + ": another writer holds " + lock_path.string());
+  const auto versions = list_versions(path);
+  if (!versions.empty()) {
+    auto dataset = Dataset::open(path, {.version = versions.back(), .cache_bytes = 0});
+    if (!dataset.is_ok()) return dataset.status();
+    impl->manifest = (*dataset)->manifest();
+    impl->committed_version = impl->manifest.version;
+    for (const auto& e : impl->manifest.episodes) impl->keys.insert(e.key);
+  }
+  (void)detail::fsync_path(path);
+  return std::unique_ptr<DatasetWriter>(new DatasetWriter(std::move(impl)));
+}
+
+const Manifest& DatasetWriter::manifest() const { return impl_->manifest; }
+
+bool DatasetWriter::has_episode(std::string_view key) const {
+  return impl_->keys.count(std::string(key)) > 0;
+}
+
+Status DatasetWriter::declare_stream(const StreamSpec& spec) {
+  if (auto why = validate_stream_spec(spec); !why.empty())
+    return make_error(StatusCode::kInvalidArgument, impl_->where() + ": " + why);
+  auto& streams = impl_->manifest.streams;
+  auto it = streams.find(spec.name);
+  if (it == streams.end()) {
+    streams[spec.name] = spec;
+    impl_->dirty = true;
+    return Status::ok();
+  }
+  if (!same_layout(it->second, spec))
+    return make_error(StatusCode::kInvalidArgument,
+                      impl_->where() + ": stream '" + spec.name + "' exists as " +
+                          std::string(dtype_name(it->second.dtype)) + " with another shape");
+  return Status::ok();
+}
+
+namespace {
+Result<std::unique_ptr<EpisodeWriter::Impl>> make_columns(DatasetWriter::Impl& d,
+                                                          const std::vector<std::string>& streams,
+                                                          std::unique_ptr<EpisodeWriter::Impl> w) {
+  int64_t step_bytes = 0;
+  for (const auto& name : streams) {
+    auto it = d.manifest.streams.find(name);
+    if (it == d.manifest.streams.end())
+      return make_error(StatusCode::kInvalidArgument,
+                        d.where() + ": stream '" + name + "' is not declared");
+    if (w->column_index.count(name))
+      return make_error(StatusCode::kInvalidArgument, d.where() + ": stream '" + name + "' twice");
+    w->column_index.emplace(name, w->columns.size());
+    w->columns.push_back({&it->second, {}, 0, StatsAccumulator(it->second), {}});
+    step_bytes += it->second.step_bytes();
+  }
+  w->chunk_steps = std::max<int64_t>(1, int64_t(d.options.chunk_bytes) / std::max<int64_t>(1, step_bytes));
+  return w;
+}
+}  // namespace
+
+Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::begin_episode(
+    const std::string& key, const std::vector<std::string>& streams) {
+  Impl& d = *impl_;
+  if (d.episode_open)
+    return make_error(StatusCode::kInvalidArgument, d.where() + ": another episode is open");
+  if (key.empty()) return make_error(StatusCode::kInvalidArgument, d.where() + ": empty episode key");
+  if (d.keys.count(key))
+    return make_error(StatusCode::kAlreadyExists, d.where() + ": episode '" + key + "' exists");
+  auto w = std::make_unique<EpisodeWriter::Impl>();
+  w->writer = &d;
+  w->info.key = key;
+  auto made = make_columns(d, streams, std::move(w));
+  if (!made.is_ok()) return made.status();
+  d.episode_open = true;
+  return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
+}
+
+Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::extend_episode(
+    int64_t episode, const std::vector<std::string>& streams) {
+  Impl& d = *impl_;
+  if (d.episode_open)
+    return make_error(StatusCode::kInvalidArgument, d.where() + ": another episode is open");
+  if (episode < 0 || episode >= int64_t(d.manifest.episodes.size()))
+    return make_error(StatusCode::kNotFound,
+                      d.where() + ": episode " + std::to_string(episode) + " does not exist");
+  const EpisodeInfo& e = d.manifest.episodes[static_cast<size_t>(episode)];
+  for (const auto& name : streams)
+    if (e.has_stream(name))
+      return make_error(StatusCode::kAlreadyExists,
+                        d.where() + ": episode '" + e.key + "' already has stream '" + name + "'");
+  auto w = std::make_unique<EpisodeWriter::Impl>();
+  w->writer = &d;
+  w->extend = true;
+  w->info.index = e.index;
+  w->info.key = e.key;
+  w->info.num_steps = e.num_steps;
+  auto made = make_columns(d, streams, std::move(w));
+  if (!made.is_ok()) return made.status();
+  d.episode_open = true;
+  return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
+}
+
+void DatasetWriter::set_attrs(nlohmann::json attrs) {
+  impl_->manifest.attrs = std::move(attrs);
+  impl_->dirty = true;
+}
+
+Status DatasetWriter::commit() { return impl_->commit(); }
+
+Status DatasetWriter::close() {
+  Status s = impl_->commit();
+  impl_->data_fd = {};
+  impl_->lock = {};  // closing releases the flock
+  return s;
+}
+
+}  // namespace pmp::formats

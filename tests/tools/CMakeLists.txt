@@ -1,1 +1,3 @@
-# CLI tests
+# Tests that run the pmp command itself (PMP_BINARY is set by pmp_add_test).
+pmp_add_test(tools_cli_test cli_test.cpp LIBS pmp::formats)
+add_dependencies(tools_cli_test pmp)

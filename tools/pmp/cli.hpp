@@ -43,5 +43,6 @@ void register_info(CLI::App& app);
 void register_format_commands(CLI::App& app);  // inspect, verify, export, render
 void register_bench(CLI::App& app);
 void register_demo(CLI::App& app);
+void register_generate(CLI::App& app);
 
 }  // namespace pmp::cli

@@ -19,6 +19,7 @@ int main(int argc, char** argv) {
   register_format_commands(app);
   register_bench(app);
   register_demo(app);
+  register_generate(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {

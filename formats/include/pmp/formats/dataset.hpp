@@ -150,9 +150,10 @@ class EpisodeWriter {
   /// if streams have different step counts or language segments leave [0, num_steps).
   Status finish();
 
+  struct Impl;  ///< opaque; defined in writer.cpp
+
  private:
   friend class DatasetWriter;
-  struct Impl;
   explicit EpisodeWriter(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
@@ -187,9 +188,10 @@ class DatasetWriter {
   /// Commits and releases the lock.
   Status close();
 
+  struct Impl;  ///< opaque; defined in writer.cpp
+
  private:
   friend class EpisodeWriter;
-  struct Impl;
   explicit DatasetWriter(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
