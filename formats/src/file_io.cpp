@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <random>
 
@@ -96,8 +97,15 @@ Status write_file_atomic(const std::filesystem::path& path, const std::string& b
 }
 
 std::string random_hex(int n) {
-  static thread_local std::mt19937_64 rng{std::random_device{}() ^
-                                          (uint64_t(::getpid()) << 32)};
+  // Reseeded when the pid changes: a forked child must not repeat its parent's names.
+  static thread_local pid_t seeded_for = -1;
+  static thread_local std::mt19937_64 rng;
+  if (seeded_for != ::getpid()) {
+    seeded_for = ::getpid();
+    std::random_device rd;
+    rng.seed((uint64_t(rd()) << 32) ^ rd() ^ (uint64_t(seeded_for) << 16) ^
+             uint64_t(std::chrono::steady_clock::now().time_since_epoch().count()));
+  }
   static const char* digits = "0123456789abcdef";
   std::string s(static_cast<size_t>(n), '0');
   for (auto& c : s) c = digits[rng() & 15];

@@ -203,6 +203,11 @@ Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin)
                           std::to_string(format_version) + "; this pmp reads up to " +
                           std::to_string(kFormatVersion) + ")");
   if (format_version < 1) return corrupt("format version " + std::to_string(format_version));
+  {  // The header must be exactly what the writer prints (sscanf alone accepts 'A' for 'a').
+    char canonical[96];
+    std::snprintf(canonical, sizeof canonical, "PMPM %d %zu %08x", format_version, body_bytes, crc);
+    if (header != canonical) return corrupt("bad header line '" + header + "'");
+  }
   const std::string_view body = bytes.substr(eol + 1);
   if (body.size() != body_bytes)
     return corrupt("body is " + std::to_string(body.size()) + " bytes, header says " +

@@ -96,7 +96,9 @@ struct Dataset::Impl {
       char header[layout::kDataHeaderBytes] = {};
       if (f.size < layout::kDataHeaderBytes ||
           !detail::pread_exact(f.fd.get(), header, sizeof header, 0, p.string()).is_ok() ||
-          std::memcmp(header, layout::kDataMagic, sizeof layout::kDataMagic) != 0) {
+          std::memcmp(header, layout::kDataMagic, sizeof layout::kDataMagic) != 0 ||
+          header[8] < 1 || header[8] > kFormatVersion ||
+          std::any_of(header + 9, header + sizeof header, [](char c) { return c != 0; })) {
         f.status = make_error(StatusCode::kCorrupt,
                               "data file data/" + manifest.files[index] + " has no pmp header");
       }

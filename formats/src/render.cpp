@@ -1,1 +1,321 @@
-// placeholder
+// One PNG per step showing every camera: a column per camera, a row per image kind.
+#include "pmp/formats/render.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "file_io.hpp"
+#include "pmp/formats/codec.hpp"
+
+namespace pmp::formats {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr int kMinTileHeight = 192;  // small sensors are scaled up to stay readable
+constexpr int kDefaultTile = 192;    // size of a placeholder when a camera's size is unknown
+constexpr int kBar = 22;             // label bar above and caption bar below each tile
+constexpr int kPad = 6;
+constexpr int kTitle = 28;
+const cv::Scalar kBackground(32, 32, 32);
+const cv::Scalar kMissing(96, 96, 96);
+const cv::Scalar kText(235, 235, 235);
+
+/// Image kinds drawn, one row each, in this order.
+constexpr const char* kKinds[] = {"rgb", "depth", "pointmap"};
+
+/// A rendered cell: the picture plus the lines above and below it.
+struct Tile {
+  cv::Mat image;  // CV_8UC3, BGR, already scaled up
+  std::string label, caption;
+};
+
+/// Draws `text` left-aligned in `box`, shrinking and then shortening it until it fits.
+void put_text_fit(cv::Mat& canvas, std::string text, const cv::Rect& box,
+                  const cv::Scalar& color = kText) {
+  const int font = cv::FONT_HERSHEY_SIMPLEX;
+  double scale = 0.45;
+  int baseline = 0;
+  cv::Size size = cv::getTextSize(text, font, scale, 1, &baseline);
+  while (size.width > box.width - 6 && scale > 0.32) {
+    scale -= 0.03;
+    size = cv::getTextSize(text, font, scale, 1, &baseline);
+  }
+  while (size.width > box.width - 6 && text.size() > 3) {
+    text = text.substr(0, text.size() - 3) + "..";
+    size = cv::getTextSize(text, font, scale, 1, &baseline);
+  }
+  const cv::Point origin(box.x + 3, box.y + (box.height + size.height) / 2);
+  cv::putText(canvas, text, origin, font, scale, color, 1, cv::LINE_AA);
+}
+
+/// Nearest-neighbour upscale by an integer factor so that the height reaches kMinTileHeight.
+cv::Mat scale_up(const cv::Mat& image) {
+  if (image.rows <= 0 || image.rows >= kMinTileHeight) return image;
+  const int s = (kMinTileHeight + image.rows - 1) / image.rows;
+  cv::Mat out;
+  cv::resize(image, out, cv::Size(image.cols * s, image.rows * s), 0, 0, cv::INTER_NEAREST);
+  return out;
+}
+
+cv::Size scaled_size(int width, int height) {
+  if (height <= 0 || width <= 0) return {kDefaultTile, kDefaultTile};
+  const int s = height >= kMinTileHeight ? 1 : (kMinTileHeight + height - 1) / height;
+  return {width * s, height * s};
+}
+
+/// A grey placeholder tile, sized like the camera's other tiles.
+Tile missing_tile(cv::Size size, const std::string& label, const std::string& why) {
+  Tile t;
+  t.image = cv::Mat(size, CV_8UC3, kMissing);
+  put_text_fit(t.image, why, cv::Rect(0, size.height / 2 - kBar / 2, size.width, kBar));
+  t.label = label;
+  return t;
+}
+
+std::string format_range(const char* fmt, double lo, double hi) {
+  char buf[96];
+  std::snprintf(buf, sizeof buf, fmt, lo, hi);
+  return buf;
+}
+
+/// Step data as floats: float32 as is, float16 through half_to_float, uint16 times `scale`.
+std::vector<float> to_floats(const Array& a, double scale = 1.0) {
+  std::vector<float> out(static_cast<size_t>(a.elements()));
+  switch (a.dtype) {
+    case DType::kFloat32: {
+      auto v = a.as<float>();
+      std::copy(v.begin(), v.end(), out.begin());
+      break;
+    }
+    case DType::kFloat16: {
+      auto v = a.as<uint16_t>();
+      for (size_t i = 0; i < out.size(); ++i) out[i] = half_to_float(v[i]);
+      break;
+    }
+    case DType::kUInt16: {
+      auto v = a.as<uint16_t>();
+      for (size_t i = 0; i < out.size(); ++i) out[i] = static_cast<float>(v[i] * scale);
+      break;
+    }
+    default:
+      break;  // validate_stream_spec rules out other types for depth and point maps
+  }
+  return out;
+}
+
+Tile rgb_tile(const Array& a, const std::string& label) {
+  const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
+  // A read-only view: cvtColor only reads it.
+  cv::Mat rgb(h, w, CV_8UC3, const_cast<uint8_t*>(a.bytes.data()));
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  Tile t;
+  t.image = scale_up(bgr);
+  t.label = label;
+  t.caption = std::to_string(w) + "x" + std::to_string(h);
+  return t;
+}
+
+Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label) {
+  const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
+  double scale = 1.0;
+  if (spec.dtype == DType::kUInt16 && spec.attrs.contains("depth_scale") &&
+      spec.attrs["depth_scale"].is_number())
+    scale = spec.attrs["depth_scale"].get<double>();
+  const std::vector<float> metres = to_floats(a, scale);
+  // Zero, negative and non-finite depths mean "no measurement".
+  float lo = std::numeric_limits<float>::max(), hi = std::numeric_limits<float>::lowest();
+  for (float d : metres) {
+    if (!std::isfinite(d) || d <= 0) continue;
+    lo = std::min(lo, d);
+    hi = std::max(hi, d);
+  }
+  if (lo > hi) return missing_tile(scaled_size(w, h), label, "no valid depth");
+  const float span = hi > lo ? hi - lo : 1.0f;
+  cv::Mat gray(h, w, CV_8UC1), mask(h, w, CV_8UC1);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const float d = metres[size_t(y) * size_t(w) + size_t(x)];
+      const bool valid = std::isfinite(d) && d > 0;
+      mask.at<uint8_t>(y, x) = valid ? 255 : 0;
+      gray.at<uint8_t>(y, x) =
+          valid ? static_cast<uint8_t>(std::lround((d - lo) / span * 255.0f)) : 0;
+    }
+  }
+  cv::Mat colour;
+  cv::applyColorMap(gray, colour, cv::COLORMAP_TURBO);
+  colour.setTo(cv::Scalar(0, 0, 0), mask == 0);
+  Tile t;
+  t.image = scale_up(colour);
+  t.label = label;
+  t.caption = format_range("%.3f - %.3f m", lo, hi);
+  return t;
+}
+
+Tile pointmap_tile(const Array& a, const Array* valid_map, const std::string& label) {
+  const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
+  const std::vector<float> xyz = to_floats(a);
+  const size_t pixels = size_t(h) * size_t(w);
+  const bool use_valid_map = valid_map && size_t(valid_map->elements()) == pixels;
+  std::vector<uint8_t> valid(pixels);
+  size_t count = 0;
+  float lo[3], hi[3];
+  for (int c = 0; c < 3; ++c) {
+    lo[c] = std::numeric_limits<float>::max();
+    hi[c] = std::numeric_limits<float>::lowest();
+  }
+  for (size_t i = 0; i < pixels; ++i) {
+    const float* p = &xyz[i * 3];
+    const bool finite = std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]);
+    const bool ok = finite && (use_valid_map ? valid_map->bytes[i] != 0
+                                             : (p[0] != 0 || p[1] != 0 || p[2] != 0));
+    valid[i] = ok;
+    if (!ok) continue;
+    ++count;
+    for (int c = 0; c < 3; ++c) {
+      lo[c] = std::min(lo[c], p[c]);
+      hi[c] = std::max(hi[c], p[c]);
+    }
+  }
+  if (count == 0) return missing_tile(scaled_size(w, h), label, "no valid points");
+  cv::Mat bgr(h, w, CV_8UC3, cv::Scalar(0, 0, 0));
+  for (size_t i = 0; i < pixels; ++i) {
+    if (!valid[i]) continue;
+    auto& px = bgr.at<cv::Vec3b>(static_cast<int>(i / size_t(w)), static_cast<int>(i % size_t(w)));
+    for (int c = 0; c < 3; ++c) {
+      const float span = hi[c] > lo[c] ? hi[c] - lo[c] : 1.0f;
+      // x, y, z become R, G, B; OpenCV stores B first.
+      px[2 - c] = static_cast<uint8_t>(std::lround((xyz[i * 3 + c] - lo[c]) / span * 255.0f));
+    }
+  }
+  Tile t;
+  t.image = scale_up(bgr);
+  t.label = label;
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "xyz as rgb, %zu valid", count);
+  t.caption = buf;
+  return t;
+}
+
+/// The unscaled size of a camera's images, from whichever image stream or intrinsics has it.
+cv::Size camera_size(const Dataset& dataset, const EpisodeInfo& e, const std::string& camera) {
+  for (const char* kind : kKinds) {
+    const StreamSpec* spec = dataset.stream(std::string(kind) + "/" + camera);
+    if (spec && spec->shape.size() >= 2)
+      return {static_cast<int>(spec->shape[1]), static_cast<int>(spec->shape[0])};
+  }
+  if (auto it = e.cameras.find(camera); it != e.cameras.end())
+    return {it->second.width, it->second.height};
+  return {0, 0};
+}
+
+Result<Tile> make_tile(const Dataset& dataset, const EpisodeInfo& e, int64_t frame,
+                       const std::string& kind, const std::string& camera) {
+  const std::string name = kind + "/" + camera;
+  const std::string label = camera + ": " + kind;
+  const cv::Size size = camera_size(dataset, e, camera);
+  if (!e.has_stream(name)) return missing_tile(scaled_size(size.width, size.height), label,
+                                               "no " + kind);
+  auto a = dataset.read_array(e.index, name, frame, frame + 1);
+  if (!a.is_ok()) return a.status();
+  const StreamSpec& spec = *dataset.stream(name);
+  if (kind == "rgb") return rgb_tile(*a, label);
+  if (kind == "depth") return depth_tile(*a, spec, label);
+  const std::string valid_name = "pointmap_valid/" + camera;
+  if (e.has_stream(valid_name)) {
+    auto valid = dataset.read_array(e.index, valid_name, frame, frame + 1);
+    if (!valid.is_ok()) return valid.status();
+    return pointmap_tile(*a, &*valid, label);
+  }
+  return pointmap_tile(*a, nullptr, label);
+}
+
+}  // namespace
+
+Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
+                       const fs::path& out) {
+  const std::string where = "dataset " + dataset.path().string();
+  const auto& episodes = dataset.episodes();
+  if (episode < 0 || episode >= int64_t(episodes.size()))
+    return make_error(StatusCode::kNotFound, where + ": episode " + std::to_string(episode) +
+                                                 " does not exist (" +
+                                                 std::to_string(episodes.size()) + " episodes)");
+  const EpisodeInfo& e = episodes[static_cast<size_t>(episode)];
+  if (frame < 0 || frame >= e.num_steps)
+    return make_error(StatusCode::kInvalidArgument,
+                      where + ": episode " + std::to_string(episode) + " ('" + e.key +
+                          "'): frame " + std::to_string(frame) + " outside [0, " +
+                          std::to_string(e.num_steps) + ")");
+  const std::vector<std::string> cameras = dataset.cameras();
+  if (cameras.empty())
+    return make_error(StatusCode::kNotFound, where + ": no cameras to render");
+
+  // Rows for the kinds some camera has; at least the RGB row, so every camera shows up.
+  std::vector<std::string> kinds;
+  for (const char* kind : kKinds)
+    for (const auto& camera : cameras)
+      if (dataset.stream(std::string(kind) + "/" + camera)) {
+        kinds.emplace_back(kind);
+        break;
+      }
+  if (kinds.empty()) kinds.emplace_back("rgb");
+
+  try {
+    std::vector<std::vector<Tile>> grid(kinds.size());
+    std::vector<int> col_width(cameras.size(), 0), row_height(kinds.size(), 0);
+    for (size_t r = 0; r < kinds.size(); ++r) {
+      for (size_t c = 0; c < cameras.size(); ++c) {
+        auto tile = make_tile(dataset, e, frame, kinds[r], cameras[c]);
+        if (!tile.is_ok()) return tile.status();
+        col_width[c] = std::max(col_width[c], tile->image.cols);
+        row_height[r] = std::max(row_height[r], tile->image.rows);
+        grid[r].push_back(std::move(tile).value());
+      }
+    }
+    int width = kPad, height = kTitle + kPad;
+    for (int w : col_width) width += w + kPad;
+    for (int h : row_height) height += kBar + h + kBar + kPad;
+    width = std::max(width, 320);  // room for the title
+
+    cv::Mat canvas(height, width, CV_8UC3, kBackground);
+    put_text_fit(canvas,
+                 dataset.path().filename().string() + "  episode " + std::to_string(episode) +
+                     " '" + e.key + "'  step " + std::to_string(frame) + " / " +
+                     std::to_string(e.num_steps),
+                 cv::Rect(kPad, 0, width - 2 * kPad, kTitle));
+    int y = kTitle + kPad;
+    for (size_t r = 0; r < kinds.size(); ++r) {
+      int x = kPad;
+      for (size_t c = 0; c < cameras.size(); ++c) {
+        const Tile& t = grid[r][c];
+        put_text_fit(canvas, t.label, cv::Rect(x, y, col_width[c], kBar));
+        t.image.copyTo(canvas(cv::Rect(x, y + kBar, t.image.cols, t.image.rows)));
+        put_text_fit(canvas, t.caption,
+                     cv::Rect(x, y + kBar + row_height[r], col_width[c], kBar));
+        x += col_width[c] + kPad;
+      }
+      y += kBar + row_height[r] + kBar + kPad;
+    }
+
+    std::vector<uint8_t> png;
+    if (!cv::imencode(".png", canvas, png))
+      return make_error(StatusCode::kIoError, where + ": cannot encode PNG for " + out.string());
+    return detail::write_file_atomic(fs::absolute(out), std::string(png.begin(), png.end()));
+  } catch (const cv::Exception& ex) {
+    return make_error(StatusCode::kInvalidArgument,
+                      where + ": episode " + std::to_string(episode) + " frame " +
+                          std::to_string(frame) + ": cannot render: " + ex.what());
+  }
+}
+
+}  // namespace pmp::formats

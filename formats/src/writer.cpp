@@ -61,11 +61,17 @@ struct DatasetWriter::Impl {
   Status open_data_file() {
     if (data_fd) unsynced.push_back(std::move(data_fd));
     char name[64];
-    std::snprintf(name, sizeof name, "v%08lld-%s-%04d.pmpd",
-                  static_cast<long long>(committed_version + 1), session.c_str(), data_seq++);
-    const fs::path p = path / layout::kDataDir / name;
-    data_fd = detail::Fd(::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+    fs::path p;
+    for (int attempt = 0; !data_fd && attempt < 8; ++attempt) {
+      if (attempt > 0) session = detail::random_hex(8);  // a name taken by a crashed writer
+      std::snprintf(name, sizeof name, "v%08lld-%s-%04d.pmpd",
+                    static_cast<long long>(committed_version + 1), session.c_str(), data_seq);
+      p = path / layout::kDataDir / name;
+      data_fd = detail::Fd(::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+      if (!data_fd && errno != EEXIST) break;
+    }
     if (!data_fd) return detail::errno_error("cannot create data file", p);
+    ++data_seq;
     char header[layout::kDataHeaderBytes] = {};
     std::memcpy(header, layout::kDataMagic, sizeof layout::kDataMagic);
     header[8] = static_cast<char>(kFormatVersion);

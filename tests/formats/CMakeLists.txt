@@ -1,3 +1,5 @@
 pmp_add_test(formats_codec_test codec_test.cpp LIBS pmp::formats)
 pmp_add_test(formats_stats_test stats_test.cpp LIBS pmp::formats)
 pmp_add_test(formats_dataset_test dataset_test.cpp LIBS pmp::formats)
+pmp_add_test(formats_synthetic_test synthetic_test.cpp LIBS pmp::formats)
+pmp_add_test(formats_npy_test npy_test.cpp LIBS pmp::formats)

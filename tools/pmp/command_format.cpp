@@ -1,4 +1,664 @@
+// `pmp inspect`, `pmp verify`, `pmp export`, `pmp render`: looking into datasets.
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cinttypes>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
 #include "cli.hpp"
+#include "pmp/formats/dataset.hpp"
+#include "pmp/formats/npy.hpp"
+#include "pmp/formats/render.hpp"
+
 namespace pmp::cli {
-void register_format_commands(CLI::App&) {}
+
+namespace {
+
+namespace fs = std::filesystem;
+using formats::Dataset;
+using formats::EpisodeInfo;
+using formats::StreamSpec;
+using Json = nlohmann::ordered_json;  // keeps fields in the order they are documented
+
+std::shared_ptr<Dataset> open_dataset(const std::string& path, int64_t version = -1) {
+  return check(Dataset::open(path, {.version = version}));
+}
+
+/// An episode given as an index ("3") or, failing that, as a key.
+const EpisodeInfo& resolve_episode(const Dataset& ds, const std::string& text) {
+  const auto& episodes = ds.episodes();
+  const bool is_index = !text.empty() && text.size() < 19 &&
+                        std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
+  if (is_index) {
+    const int64_t i = std::stoll(text);
+    if (i < int64_t(episodes.size())) return episodes[static_cast<size_t>(i)];
+  }
+  if (const EpisodeInfo* e = ds.manifest().find_episode(text)) return *e;
+  throw UserError("dataset " + ds.path().string() + ": no episode " +
+                  (is_index ? text : "'" + text + "'") + " (" + std::to_string(episodes.size()) +
+                  " episodes, indices 0.." + std::to_string(int64_t(episodes.size()) - 1) +
+                  " or keys)");
+}
+
+std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
+  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" +
+         e.key + "')";
+}
+
+std::string shape_string(const std::vector<int64_t>& shape) {
+  std::string s = "[";
+  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "," : "") + std::to_string(shape[i]);
+  return s + "]";
+}
+
+std::string human_bytes(uint64_t bytes) {
+  const char* units[] = {"B", "KiB", "MiB", "GiB", "TiB"};
+  double v = double(bytes);
+  int u = 0;
+  while (v >= 1024 && u < 4) {
+    v /= 1024;
+    ++u;
+  }
+  char buf[32];
+  if (u == 0)
+    std::snprintf(buf, sizeof buf, "%" PRIu64 " B", bytes);
+  else
+    std::snprintf(buf, sizeof buf, "%.1f %s", v, units[u]);
+  return buf;
+}
+
+/// Compact number for tables: 4 significant digits.
+std::string num(double v) {
+  if (std::isnan(v)) return "nan";
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.4g", v);
+  return buf;
+}
+
+/// A JSON number, or null for NaN/inf (which JSON cannot hold).
+Json json_number(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
+
+/// Left-aligned columns sized to their widest cell.
+class Table {
+ public:
+  explicit Table(std::vector<std::string> header) { rows_.push_back(std::move(header)); }
+  void add(std::vector<std::string> row) { rows_.push_back(std::move(row)); }
+  void print(const char* indent = "  ") const {
+    std::vector<size_t> width;
+    for (const auto& r : rows_)
+      for (size_t i = 0; i < r.size(); ++i) {
+        if (width.size() <= i) width.push_back(0);
+        width[i] = std::max(width[i], r[i].size());
+      }
+    for (const auto& r : rows_) {
+      std::string line = indent;
+      for (size_t i = 0; i < r.size(); ++i) {
+        line += r[i];
+        if (i + 1 < r.size()) line += std::string(width[i] - r[i].size() + 2, ' ');
+      }
+      std::printf("%s\n", line.c_str());
+    }
+  }
+
+ private:
+  std::vector<std::vector<std::string>> rows_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// inspect
+
+uint64_t tree_bytes(const fs::path& dir) {
+  uint64_t total = 0;
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::end(it);
+       it.increment(ec)) {
+    if (it->is_regular_file(ec)) total += it->file_size(ec);
+  }
+  return total;
+}
+
+Json intrinsics_json(const formats::Intrinsics& c) {
+  return {{"fx", c.fx},
+          {"fy", c.fy},
+          {"cx", c.cx},
+          {"cy", c.cy},
+          {"width", c.width},
+          {"height", c.height},
+          {"distortion_model", c.distortion_model},
+          {"distortion", c.distortion},
+          {"convention", c.convention}};
+}
+
+/// Everything `inspect` shows, as one JSON object; the text form is printed from it.
+Json describe(const Dataset& ds) {
+  const auto& m = ds.manifest();
+  Json out;
+  out["dataset"] = ds.path().string();
+  out["version"] = m.version;
+  out["format_version"] = m.format_version;
+  out["created_utc"] = m.created_utc;
+  out["writer"] = m.writer;
+  out["versions"] = formats::list_versions(ds.path());
+  Json uncommitted = Json::array();
+  for (const auto& f : formats::uncommitted_files(ds.path()))
+    uncommitted.push_back(f.lexically_relative(ds.path()).string());
+  out["uncommitted_files"] = uncommitted;
+  out["episodes"] = m.episodes.size();
+  out["total_steps"] = ds.total_steps();
+  out["on_disk_bytes"] = tree_bytes(ds.path());
+  out["attrs"] = m.attrs;
+
+  // Streams, with storage summed over every block of every episode.
+  Json streams = Json::array();
+  for (const auto& [name, spec] : m.streams) {
+    uint64_t stored = 0, raw = 0, blocks = 0, episodes = 0;
+    for (const auto& e : m.episodes) {
+      auto it = e.blocks.find(name);
+      if (it == e.blocks.end()) continue;
+      ++episodes;
+      for (const auto& b : it->second) {
+        stored += b.size;
+        raw += b.raw_size;
+        ++blocks;
+      }
+    }
+    streams.push_back({{"name", name},
+                       {"dtype", formats::dtype_name(spec.dtype)},
+                       {"shape", spec.shape},
+                       {"codec", formats::codec_name(spec.codec)},
+                       {"level", spec.level},
+                       {"filter", formats::filter_name(spec.filter)},
+                       {"attrs", spec.attrs},
+                       {"episodes", episodes},
+                       {"blocks", blocks},
+                       {"stored_bytes", stored},
+                       {"raw_bytes", raw},
+                       {"ratio", stored ? json_number(double(raw) / double(stored)) : Json()}});
+  }
+  out["streams"] = streams;
+
+  // Cameras: intrinsics usually agree across episodes, so each distinct set is listed once.
+  Json cameras = Json::array();
+  for (const auto& name : ds.cameras()) {
+    std::vector<std::pair<formats::Intrinsics, int64_t>> variants;
+    for (const auto& e : m.episodes) {
+      auto it = e.cameras.find(name);
+      if (it == e.cameras.end()) continue;
+      auto v = std::find_if(variants.begin(), variants.end(),
+                            [&](const auto& p) { return p.first == it->second; });
+      if (v == variants.end())
+        variants.emplace_back(it->second, 1);
+      else
+        ++v->second;
+    }
+    Json cam;
+    cam["name"] = name;
+    Json camera_streams = Json::array();
+    for (const auto& [stream, _] : m.streams) {
+      const auto slash = stream.find('/');
+      if (slash != std::string::npos && stream.substr(slash + 1) == name)
+        camera_streams.push_back(stream);
+    }
+    cam["streams"] = camera_streams;
+    int64_t with = 0;
+    Json list = Json::array();
+    for (const auto& [intr, count] : variants) {
+      with += count;
+      list.push_back({{"episodes", count}, {"intrinsics", intrinsics_json(intr)}});
+    }
+    cam["episodes_with_intrinsics"] = with;
+    cam["intrinsics_differ"] = variants.size() > 1;
+    cam["intrinsics"] = list;
+    cameras.push_back(cam);
+  }
+  out["cameras"] = cameras;
+
+  // Language: totals here, every segment under its episode.
+  int64_t segments = 0;
+  std::map<std::string, int64_t> tasks;
+  for (const auto& e : m.episodes) {
+    segments += int64_t(e.language.size());
+    for (const auto& l : e.language) ++tasks[l.task];
+  }
+  out["language"] = {{"segments", segments}, {"tasks", tasks}};
+
+  Json episodes = Json::array();
+  for (const auto& e : m.episodes) {
+    Json language = Json::array();
+    for (const auto& l : e.language)
+      language.push_back({{"start", l.start},
+                          {"end", l.end},
+                          {"text", l.text},
+                          {"task", l.task},
+                          {"embedding_dims", l.embedding.size()}});
+    Json cams = Json::array();
+    for (const auto& [name, _] : e.cameras) cams.push_back(name);
+    Json names = Json::array();
+    for (const auto& [name, _] : e.blocks) names.push_back(name);
+    episodes.push_back({{"index", e.index},
+                        {"key", e.key},
+                        {"num_steps", e.num_steps},
+                        {"metadata", e.metadata},
+                        {"cameras", cams},
+                        {"streams", names},
+                        {"language", language}});
+  }
+  out["episode_list"] = episodes;
+
+  Json stats = Json::object();
+  for (const auto& [name, s] : m.stats) {
+    Json channels = Json::array();
+    for (size_t c = 0; c < s.channels.size(); ++c) {
+      const auto& ch = s.channels[c];
+      channels.push_back({{"channel", c},
+                          {"count", ch.count},
+                          {"nonfinite", ch.nonfinite},
+                          {"mean", json_number(ch.mean)},
+                          {"std", json_number(ch.std())},
+                          {"min", json_number(ch.min)},
+                          {"max", json_number(ch.max)},
+                          {"p01", json_number(ch.sketch.quantile(0.01))},
+                          {"p50", json_number(ch.sketch.quantile(0.50))},
+                          {"p99", json_number(ch.sketch.quantile(0.99))}});
+    }
+    stats[name] = channels;
+  }
+  out["statistics"] = stats;
+  return out;
+}
+
+/// "robot=sim, success=true, source=[3]": scalars as values, containers by size.
+std::string metadata_summary(const Json& metadata, size_t max_chars = 72) {
+  std::string s;
+  for (const auto& [key, value] : metadata.items()) {
+    std::string v;
+    if (value.is_string())
+      v = value.get<std::string>();
+    else if (value.is_object())
+      v = "{" + std::to_string(value.size()) + " keys}";
+    else if (value.is_array())
+      v = "[" + std::to_string(value.size()) + "]";
+    else
+      v = value.dump();
+    s += (s.empty() ? "" : ", ") + key + "=" + v;
+    if (s.size() > max_chars) return s.substr(0, max_chars - 3) + "...";
+  }
+  return s.empty() ? "-" : s;
+}
+
+std::string str(const Json& j) { return j.is_string() ? j.get<std::string>() : j.dump(); }
+std::string num_or_dash(const Json& j) { return j.is_number() ? num(j.get<double>()) : "-"; }
+
+void print_inspect(const Json& info, int64_t max_episodes) {
+  std::string versions;
+  for (const auto& v : info["versions"]) versions += (versions.empty() ? "" : ", ") + v.dump();
+  std::printf("dataset   %s\n", str(info["dataset"]).c_str());
+  std::printf("version   %s (format %s; versions present: %s)\n", info["version"].dump().c_str(),
+              info["format_version"].dump().c_str(), versions.c_str());
+  std::printf("created   %s by %s\n", str(info["created_utc"]).c_str(),
+              str(info["writer"]).c_str());
+  std::printf("episodes  %s, %s steps\n", info["episodes"].dump().c_str(),
+              info["total_steps"].dump().c_str());
+  const auto disk = info["on_disk_bytes"].get<uint64_t>();
+  std::printf("on disk   %s (%" PRIu64 " bytes)\n", human_bytes(disk).c_str(), disk);
+  if (!info["attrs"].empty()) std::printf("attrs     %s\n", info["attrs"].dump().c_str());
+  const auto& uncommitted = info["uncommitted_files"];
+  if (!uncommitted.empty()) {
+    std::string list;
+    for (const auto& f : uncommitted) list += (list.empty() ? "" : ", ") + str(f);
+    std::printf("warning: %zu uncommitted file(s) not in any version (left by an interrupted or "
+                "running writer; `pmp verify --repair` removes them): %s\n",
+                uncommitted.size(), list.c_str());
+  }
+
+  std::printf("\nstreams\n");
+  Table streams({"name", "dtype", "shape", "codec", "stored", "raw", "ratio", "episodes"});
+  for (const auto& s : info["streams"]) {
+    std::string codec = str(s["codec"]);
+    if (codec == "zstd" || codec == "jpeg") codec += " " + s["level"].dump();
+    if (str(s["filter"]) != "none") codec += " +" + str(s["filter"]);
+    std::vector<int64_t> shape = s["shape"].get<std::vector<int64_t>>();
+    streams.add({str(s["name"]), str(s["dtype"]), shape_string(shape), codec,
+                 human_bytes(s["stored_bytes"].get<uint64_t>()),
+                 human_bytes(s["raw_bytes"].get<uint64_t>()),
+                 s["ratio"].is_number() ? num(s["ratio"].get<double>()) + "x" : "-",
+                 s["episodes"].dump()});
+  }
+  streams.print();
+
+  if (!info["cameras"].empty()) {
+    std::printf("\ncameras\n");
+    Table cameras({"name", "fx", "fy", "cx", "cy", "size", "distortion", "episodes"});
+    for (const auto& c : info["cameras"]) {
+      const auto& list = c["intrinsics"];
+      if (list.empty()) {
+        cameras.add({str(c["name"]), "-", "-", "-", "-", "-", "-", "no intrinsics"});
+        continue;
+      }
+      bool first = true;
+      for (const auto& v : list) {
+        const auto& k = v["intrinsics"];
+        std::string note = v["episodes"].dump();
+        if (first && c["intrinsics_differ"].get<bool>())
+          note += " (intrinsics differ: " + std::to_string(list.size()) + " variants)";
+        cameras.add({first ? str(c["name"]) : "", num(k["fx"].get<double>()),
+                     num(k["fy"].get<double>()), num(k["cx"].get<double>()),
+                     num(k["cy"].get<double>()),
+                     k["width"].dump() + "x" + k["height"].dump(), str(k["distortion_model"]),
+                     note});
+        first = false;
+      }
+    }
+    cameras.print();
+  }
+
+  const auto& language = info["language"];
+  std::printf("\nlanguage  %s segments, %zu tasks\n", language["segments"].dump().c_str(),
+              language["tasks"].size());
+  for (const auto& [task, count] : language["tasks"].items())
+    std::printf("  %-32s %s\n", task.empty() ? "(no task)" : task.c_str(), count.dump().c_str());
+
+  std::printf("\nepisodes\n");
+  Table episodes({"#", "key", "steps", "language", "metadata"});
+  const auto& list = info["episode_list"];
+  int64_t shown = 0;
+  for (const auto& e : list) {
+    if (max_episodes > 0 && shown == max_episodes) break;
+    ++shown;
+    episodes.add({e["index"].dump(), str(e["key"]), e["num_steps"].dump(),
+                  std::to_string(e["language"].size()), metadata_summary(e["metadata"])});
+  }
+  episodes.print();
+  if (shown < int64_t(list.size()))
+    std::printf("  ... %" PRId64 " more (--max-episodes 0 lists all)\n",
+                int64_t(list.size()) - shown);
+
+  if (!info["statistics"].empty()) {
+    std::printf("\nstatistics\n");
+    Table stats({"stream", "ch", "count", "mean", "std", "min", "max", "p01", "p50", "p99"});
+    for (const auto& [name, channels] : info["statistics"].items()) {
+      for (const auto& c : channels) {
+        std::string count = c["count"].dump();
+        if (c["nonfinite"].get<uint64_t>() > 0) count += " (+" + c["nonfinite"].dump() + " nan/inf)";
+        const bool empty = c["count"].get<uint64_t>() == 0;
+        auto value = [&](const char* field) { return empty ? "-" : num_or_dash(c[field]); };
+        stats.add({c["channel"].get<int>() == 0 ? name : "", c["channel"].dump(), count,
+                   value("mean"), value("std"), value("min"), value("max"), value("p01"),
+                   value("p50"), value("p99")});
+      }
+    }
+    stats.print();
+  }
+}
+
+void register_inspect(CLI::App& app) {
+  struct Options {
+    std::string dataset;
+    bool json = false;
+    int64_t version = -1;
+    int64_t max_episodes = 50;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand(
+      "inspect",
+      "Show what a dataset holds: versions, streams with their codecs and compression, cameras "
+      "and intrinsics, language annotations, episodes and per-channel statistics");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_flag("--json", opt->json, "Print one JSON object instead of text (all episodes)");
+  sub->add_option("--version", opt->version, "Committed version to show (default: the latest)")
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--max-episodes", opt->max_episodes,
+                  "Episodes listed in the text output; 0 lists all")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  set_body(sub, [opt] {
+    const auto ds = open_dataset(opt->dataset, opt->version);
+    const Json info = describe(*ds);
+    if (opt->json)
+      std::printf("%s\n", info.dump(2).c_str());
+    else
+      print_inspect(info, opt->max_episodes);
+    return kExitOk;
+  });
+}
+
+// ---------------------------------------------------------------------------------------------
+// verify
+
+/// A one-line progress bar on stderr, redrawn at most 10 times a second.
+class ProgressBar {
+ public:
+  ProgressBar(const char* what, size_t total)
+      : what_(what), total_(total), enabled_(isatty(STDERR_FILENO) != 0 && total > 0) {}
+  ~ProgressBar() { clear(); }
+  void update(size_t done) {
+    if (!enabled_) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (done < total_ && now - last_ < std::chrono::milliseconds(100)) return;
+    last_ = now;
+    constexpr int kWidth = 30;
+    const int filled = static_cast<int>(kWidth * done / total_);
+    std::fprintf(stderr, "\r%s [%s%s] %zu/%zu", what_, std::string(size_t(filled), '#').c_str(),
+                 std::string(size_t(kWidth - filled), ' ').c_str(), done, total_);
+    std::fflush(stderr);
+    drawn_ = true;
+  }
+  /// Removes the bar so that a line can be printed in its place.
+  void clear() {
+    if (!drawn_) return;
+    std::fprintf(stderr, "\r\033[K");
+    std::fflush(stderr);
+    drawn_ = false;
+    last_ = {};
+  }
+
+ private:
+  const char* what_;
+  size_t total_;
+  bool enabled_;
+  bool drawn_ = false;
+  std::chrono::steady_clock::time_point last_{};
+};
+
+void register_verify(CLI::App& app) {
+  struct Options {
+    std::string dataset;
+    bool repair = false;
+    bool json = false;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand(
+      "verify",
+      "Read, checksum and decode every block of the latest version of a dataset and list every "
+      "problem (exit 1 if any). --repair sets unreadable newest manifests aside and removes "
+      "files an interrupted writer left");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_flag("--repair", opt->repair,
+                "Repair what an interrupted writer left before verifying (takes the writer lock)");
+  sub->add_flag("--json", opt->json, "Print one JSON report object instead of text");
+  set_body(sub, [opt] {
+    const fs::path path = opt->dataset;
+    std::vector<std::string> problems, warnings, actions;
+    ProgressBar* bar = nullptr;
+    // Text mode prints as it goes, so that a long run shows its findings early.
+    auto note = [&](std::vector<std::string>& list, const char* prefix, const std::string& msg) {
+      list.push_back(msg);
+      if (opt->json) return;
+      if (bar) bar->clear();
+      std::printf("%s: %s\n", prefix, msg.c_str());
+      std::fflush(stdout);
+    };
+    auto repair = [&] {
+      formats::Status s = formats::repair_dataset(
+          path, [&](const std::string& action) { note(actions, "repair", action); });
+      if (!s.is_ok()) note(problems, "problem", "repair failed: " + s.message);
+      return s.is_ok();
+    };
+
+    bool repaired = false;
+    auto opened = Dataset::open(path, {.cache_bytes = 0});
+    if (!opened.is_ok()) {
+      note(problems, "problem", opened.status().message);
+      if (opt->repair && opened.status().code != formats::StatusCode::kNotFound) {
+        repaired = true;
+        if (repair()) {
+          opened = Dataset::open(path, {.cache_bytes = 0});
+          if (!opened.is_ok()) note(problems, "problem", "after repair: " + opened.status().message);
+        }
+      }
+    } else if (opt->repair) {
+      repaired = true;
+      repair();
+    }
+    for (const auto& f : formats::uncommitted_files(path))
+      note(warnings, "warning",
+           "uncommitted file " + f.string() +
+               " (no version references it: left by an interrupted or running writer; "
+               "`pmp verify --repair` removes it)");
+
+    int64_t episodes = 0, blocks = 0;
+    uint64_t bytes = 0;
+    if (opened.is_ok()) {
+      const Dataset& ds = **opened;
+      episodes = int64_t(ds.episodes().size());
+      const auto chunks = ds.chunks_in_storage_order();
+      ProgressBar progress("verifying chunks", chunks.size());
+      bar = &progress;
+      // Block by block through Dataset::read (checksum, then decode, as Dataset::verify does)
+      // so that the bar can advance per chunk.
+      std::vector<uint8_t> buffer;
+      for (size_t i = 0; i < chunks.size(); ++i) {
+        for (const auto& [stream, b] : chunks[i].blocks) {
+          buffer.resize(b->raw_size);
+          formats::Status s =
+              ds.read(chunks[i].episode, stream, b->begin, b->end, buffer.data(), buffer.size());
+          if (!s.is_ok()) note(problems, "problem", s.message);
+          ++blocks;
+          bytes += b->size;
+        }
+        progress.update(i + 1);
+      }
+      bar = nullptr;
+    }
+
+    const std::string summary =
+        std::to_string(problems.size()) + (problems.size() == 1 ? " problem" : " problems") +
+        " in " + path.string();
+    if (opt->json) {
+      Json report;
+      report["dataset"] = path.string();
+      report["version"] = opened.is_ok() ? Json((*opened)->version()) : Json();
+      report["ok"] = problems.empty();
+      report["episodes"] = episodes;
+      report["blocks"] = blocks;
+      report["bytes"] = bytes;
+      report["problems"] = problems;
+      report["warnings"] = warnings;
+      if (repaired) report["repairs"] = actions;
+      std::printf("%s\n", report.dump(2).c_str());
+    } else if (problems.empty()) {
+      const std::string extra =
+          warnings.empty() ? "" : " (" + std::to_string(warnings.size()) + " warnings)";
+      std::printf("ok: %" PRId64 " episodes, %" PRId64 " blocks, %" PRIu64 " bytes verified%s\n",
+                  episodes, blocks, bytes, extra.c_str());
+    }
+    if (!problems.empty()) throw UserError(summary);
+    return kExitOk;
+  });
+}
+
+// ---------------------------------------------------------------------------------------------
+// export, render
+
+void register_export(CLI::App& app) {
+  struct Options {
+    std::string dataset, episode, stream, out;
+    int64_t frame = -1;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand(
+      "export",
+      "Write one stream of one episode as a NumPy .npy file: all steps [T, ...], or one step "
+      "[...] with --frame");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_option("--episode,-e", opt->episode, "Episode index or key")->required();
+  sub->add_option("--stream,-s", opt->stream, "Stream name, e.g. rgb/static or actions")
+      ->required();
+  auto* frame = sub->add_option("--frame,-t", opt->frame, "Only this step (0-based)")
+                    ->check(CLI::NonNegativeNumber);
+  sub->add_option("--out,-o", opt->out, "Output .npy file (written atomically)")->required();
+  set_body(sub, [opt, frame] {
+    const auto ds = open_dataset(opt->dataset);
+    const EpisodeInfo& e = resolve_episode(*ds, opt->episode);
+    if (!e.has_stream(opt->stream)) {
+      std::string names;
+      for (const auto& [name, _] : e.blocks) names += (names.empty() ? "" : ", ") + name;
+      throw UserError(episode_name(*ds, e) + " has no stream '" + opt->stream + "' (it has: " +
+                      (names.empty() ? "none" : names) + ")");
+    }
+    formats::Array array;
+    std::string what = episode_name(*ds, e) + ", stream '" + opt->stream + "'";
+    if (frame->count() > 0) {
+      if (opt->frame >= e.num_steps)
+        throw UserError(what + ": frame " + std::to_string(opt->frame) + " outside [0, " +
+                        std::to_string(e.num_steps) + ")");
+      array = check(ds->read_array(e.index, opt->stream, opt->frame, opt->frame + 1));
+      array.shape.erase(array.shape.begin());  // one step: the per-step shape
+      what += ", frame " + std::to_string(opt->frame);
+    } else {
+      array = check(ds->read_array(e.index, opt->stream));
+    }
+    check(formats::write_npy(opt->out, array));
+    std::printf("wrote %s: %s %s (%s)\n", opt->out.c_str(),
+                std::string(formats::dtype_name(array.dtype)).c_str(),
+                shape_string(array.shape).c_str(), what.c_str());
+    return kExitOk;
+  });
+}
+
+void register_render(CLI::App& app) {
+  struct Options {
+    std::string dataset, episode, out;
+    int64_t frame = 0;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand(
+      "render",
+      "Draw one step of an episode as a PNG: a column per camera, rows RGB, depth (colour map "
+      "with its range in metres) and point map (XYZ as RGB)");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_option("--episode,-e", opt->episode, "Episode index or key")->required();
+  sub->add_option("--frame,-t", opt->frame, "Step to draw (0-based)")
+      ->required()
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--out,-o", opt->out, "Output .png file (written atomically)")->required();
+  set_body(sub, [opt] {
+    const auto ds = open_dataset(opt->dataset);
+    const EpisodeInfo& e = resolve_episode(*ds, opt->episode);
+    check(formats::render_step_png(*ds, e.index, opt->frame, opt->out));
+    std::printf("wrote %s (%s, frame %" PRId64 ")\n", opt->out.c_str(),
+                episode_name(*ds, e).c_str(), opt->frame);
+    return kExitOk;
+  });
+}
+
+}  // namespace
+
+void register_format_commands(CLI::App& app) {
+  register_inspect(app);
+  register_verify(app);
+  register_export(app);
+  register_render(app);
+}
+
 }  // namespace pmp::cli

@@ -31,7 +31,9 @@ class QuantileSketch {
   bool operator==(const QuantileSketch&) const = default;
 
  private:
-  std::map<int32_t, uint64_t> positive_, negative_;
+  friend class StatsAccumulator;  // folds its staged bucket counts in directly
+
+  std::map<int32_t, uint64_t> positive_, negative_;  ///< bucket index of |x| -> count
   uint64_t zeros_ = 0;
   uint64_t count_ = 0;
 };
@@ -64,7 +66,28 @@ struct StreamStats {
 /// Number of statistics channels for a stream declaration (see StreamStats).
 int64_t stats_channel_count(const StreamSpec& spec);
 
+namespace detail {
+/// Sketch bucket counts over a contiguous index range, plus the rare indices outside it.
+/// StatsAccumulator stages counts here because a map insert per value would dominate add().
+struct DenseBuckets {
+  int32_t first = 0;             ///< bucket index of counts[0]
+  std::vector<uint64_t> counts;  ///< at most a few thousand entries
+  std::map<int32_t, uint64_t> sparse;
+};
+struct StagedSketch {
+  uint64_t zeros = 0;
+  DenseBuckets positive, negative;
+};
+}  // namespace detail
+
 /// Accumulates statistics of raw step data of one stream.
+///
+/// count, nonfinite, mean, m2, min and max are exact over every element (integers up to 16
+/// bits are summed exactly, other types two-pass in double per block). The quantile sketch is
+/// fed a deterministic subsample: a step with more than 4096 elements per channel contributes
+/// every k-th element of each channel, k = ceil(elements per channel / 4096), starting at an
+/// offset that rotates with the number of steps seen so that the same pixels are not always
+/// picked; smaller steps contribute all their elements.
 class StatsAccumulator {
  public:
   explicit StatsAccumulator(const StreamSpec& spec);
@@ -75,8 +98,9 @@ class StatsAccumulator {
  private:
   StreamSpec spec_;
   int64_t channels_;
-  std::vector<ChannelStats> stats_;
-  uint64_t sample_counter_ = 0;
+  std::vector<ChannelStats> stats_;      ///< sketches stay empty; see staged_
+  std::vector<detail::StagedSketch> staged_;  ///< per channel, folded into sketches by finish()
+  uint64_t sample_counter_ = 0;          ///< steps seen; rotates the subsample offset
 };
 
 }  // namespace pmp::formats
