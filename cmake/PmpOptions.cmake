@@ -28,6 +28,10 @@ if(PMP_WERROR)
   target_compile_options(pmp_warnings INTERFACE -Werror)
 endif()
 
+if(PMP_FUZZ)  # instrument everything for coverage; the fuzz binary adds the libFuzzer driver
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 if(PMP_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)

@@ -10,3 +10,4 @@ endfunction()
 
 add_subdirectory(formats)
 add_subdirectory(tools)
+add_subdirectory(fuzz)

@@ -188,6 +188,37 @@ void merge_moments(ChannelStats& s, uint64_t n, double mean, double m2, double l
   s.count = total;
 }
 
+// The accumulator keeps each running mean as a double-double s.mean + residual, and measures
+// every block relative to s.mean: a stream of tiny blocks (one action per call) then merges
+// without losing the digits below the last bit of a large mean (1e6 +- 1e-3).
+// `rel` is the block mean minus s.mean; for the first block s.mean holds the shift used.
+void add_block(ChannelStats& s, double& residual, uint64_t n, double rel, double m2, double lo,
+               double hi) {
+  if (n == 0) return;
+  if (s.count == 0) {
+    s.count = n;
+    residual = rel;
+    s.m2 = m2;
+    s.min = lo;
+    s.max = hi;
+  } else {
+    const uint64_t total = s.count + n;
+    const double na = static_cast<double>(s.count), nb = static_cast<double>(n);
+    const double nt = static_cast<double>(total);
+    const double delta = rel - residual;
+    residual += delta * (nb / nt);
+    s.m2 += m2 + delta * delta * (na * (nb / nt));
+    s.min = std::min(s.min, lo);
+    s.max = std::max(s.max, hi);
+    s.count = total;
+  }
+  // Renormalise with Knuth's TwoSum, which is exact: the residual stays below half an ulp.
+  const double sum = s.mean + residual;
+  const double b = sum - s.mean;
+  residual = (s.mean - (sum - b)) + (residual - b);
+  s.mean = sum;
+}
+
 // ---- Element sources --------------------------------------------------------------------------
 
 enum class Kind { kSmallInt, kHalf, kOther };
@@ -221,7 +252,7 @@ constexpr size_t kMaxLanes = 64;
 // final (mean, m2) of each chunk.
 template <class Src, size_t kW>
 void exact_small_int(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                     ChannelStats* out) {
+                     ChannelStats* out, double* residual) {
   using T = typename Src::Raw;
   using Sum = std::conditional_t<sizeof(T) == 1, uint32_t, int64_t>;
   using Sq = std::conditional_t<sizeof(T) == 1, uint32_t, uint64_t>;
@@ -265,32 +296,47 @@ void exact_small_int(const std::byte* p, size_t n, size_t lanes, size_t channels
       }
       const double nd = static_cast<double>(per_channel);
       const Int128 num = Int128(per_channel) * Int128(q) - Int128(s) * Int128(s);
-      merge_moments(out[ch], per_channel, static_cast<double>(s) / nd,
-                    static_cast<double>(num) / nd, mn, mx);
+      const double mean = static_cast<double>(s) / nd;
+      if (out[ch].count == 0) out[ch].mean = mean;
+      add_block(out[ch], residual[ch], per_channel, mean - out[ch].mean,
+                static_cast<double>(num) / nd, mn, mx);
     }
   }
 }
 
 // Moments of other types in double, two passes per cache-sized chunk (mean, then squared
-// deviations from it), so values like 1e6 +- 1e-3 keep their variance.
+// deviations from it), both relative to the running mean, so values like 1e6 +- 1e-3 keep
+// their variance.
 template <class Src, size_t kW>
 void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                  ChannelStats* out) {
+                  ChannelStats* out, double* residual) {
   using T = typename Src::Raw;
   const size_t w = kW ? kW : lanes;
   const size_t chunk = w * std::max<size_t>(1, 4096 / w);
   for (size_t begin = 0; begin < n; begin += chunk) {
     const size_t len = std::min(chunk, n - begin);
     const std::byte* c = p + begin * sizeof(T);
-    std::array<double, kMaxLanes> cnt{}, sum{}, m2{}, mean{}, lo, hi;
+    std::array<double, kMaxLanes> cnt{}, sum{}, m2{}, mean{}, shift{}, lo, hi;
     lo.fill(kInf);
     hi.fill(-kInf);
+    for (size_t ch = 0; ch < channels; ++ch) {
+      if (out[ch].count == 0) {  // first values of the channel: shift by the first finite one
+        for (size_t i = ch; i < len; i += channels) {
+          const double v = Src::value(load_raw<Src>(c, i));
+          if (std::abs(v) <= DBL_MAX) {
+            out[ch].mean = v;
+            break;
+          }
+        }
+      }
+      for (size_t j = ch; j < w; j += channels) shift[j] = out[ch].mean;
+    }
     const size_t full = len - len % w;
     auto pass1 = [&](size_t i, size_t j) {
       const double v = Src::value(load_raw<Src>(c, i + j));
       const bool finite = std::abs(v) <= DBL_MAX;  // false for NaN and +-inf
       cnt[j] += finite ? 1.0 : 0.0;
-      sum[j] += finite ? v : 0.0;
+      sum[j] += finite ? v - shift[j] : 0.0;
       const double vlo = finite ? v : kInf, vhi = finite ? v : -kInf;
       lo[j] = vlo < lo[j] ? vlo : lo[j];
       hi[j] = vhi > hi[j] ? vhi : hi[j];
@@ -314,7 +360,7 @@ void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels,
 
     auto pass2 = [&](size_t i, size_t j) {
       const double v = Src::value(load_raw<Src>(c, i + j));
-      const double d = std::abs(v) <= DBL_MAX ? v - mean[j] : 0.0;
+      const double d = std::abs(v) <= DBL_MAX ? (v - shift[j]) - mean[j] : 0.0;
       m2[j] += d * d;
     };
     for (size_t i = 0; i < full; i += w) {
@@ -332,34 +378,35 @@ void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels,
       }
       const auto finite = static_cast<uint64_t>(ch_cnt[ch]);
       out[ch].nonfinite += per_channel - finite;
-      merge_moments(out[ch], finite, ch_mean[ch], s2, mn, mx);
+      add_block(out[ch], residual[ch], finite, ch_mean[ch], s2, mn, mx);
     }
   }
 }
 
 template <class Src, size_t kW>
 void exact_moments(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                   ChannelStats* out) {
+                   ChannelStats* out, double* residual) {
   if constexpr (Src::kKind == Kind::kSmallInt) {
-    exact_small_int<Src, kW>(p, n, lanes, channels, out);
+    exact_small_int<Src, kW>(p, n, lanes, channels, out, residual);
   } else {
-    exact_double<Src, kW>(p, n, lanes, channels, out);
+    exact_double<Src, kW>(p, n, lanes, channels, out, residual);
   }
 }
 
 template <class Src>
-void exact_dispatch(const std::byte* p, size_t n, size_t channels, ChannelStats* out) {
+void exact_dispatch(const std::byte* p, size_t n, size_t channels, ChannelStats* out,
+                    double* residual) {
   switch (channels) {
     case 1:
-      return exact_moments<Src, 16>(p, n, 16, channels, out);
+      return exact_moments<Src, 16>(p, n, 16, channels, out, residual);
     case 2:
-      return exact_moments<Src, 16>(p, n, 16, channels, out);
+      return exact_moments<Src, 16>(p, n, 16, channels, out, residual);
     case 3:
-      return exact_moments<Src, 48>(p, n, 48, channels, out);
+      return exact_moments<Src, 48>(p, n, 48, channels, out, residual);
     case 4:
-      return exact_moments<Src, 16>(p, n, 16, channels, out);
+      return exact_moments<Src, 16>(p, n, 16, channels, out, residual);
     default:  // small vectors (actions, ...): little data, one lane per channel is enough
-      return exact_moments<Src, 0>(p, n, channels, channels, out);
+      return exact_moments<Src, 0>(p, n, channels, channels, out, residual);
   }
 }
 
@@ -450,9 +497,10 @@ void sample_steps(const std::byte* p, int64_t steps, int64_t elems, int64_t chan
 
 template <class Src>
 void accumulate(const std::byte* p, int64_t steps, int64_t elems, int64_t channels,
-                ChannelStats* stats, detail::StagedSketch* staged, uint64_t& step_counter) {
+                ChannelStats* stats, double* residual, detail::StagedSketch* staged,
+                uint64_t& step_counter) {
   exact_dispatch<Src>(p, static_cast<size_t>(steps * elems), static_cast<size_t>(channels),
-                      stats);
+                      stats, residual);
   sample_steps<Src>(p, steps, elems, channels, step_counter, staged);
 }
 
@@ -623,6 +671,7 @@ int64_t stats_channel_count(const StreamSpec& spec) {
 StatsAccumulator::StatsAccumulator(const StreamSpec& spec)
     : spec_(spec), channels_(stats_channel_count(spec)) {
   stats_.resize(static_cast<size_t>(channels_));
+  mean_residual_.resize(static_cast<size_t>(channels_), 0.0);
   staged_.resize(static_cast<size_t>(channels_));
 }
 
@@ -633,7 +682,8 @@ void StatsAccumulator::add(const void* data, int64_t steps) {
   if (data == nullptr) throw std::invalid_argument("StatsAccumulator::add: null data");
   const auto* p = static_cast<const std::byte*>(data);
   auto run = [&]<class Src>(Src) {
-    accumulate<Src>(p, steps, elems, channels_, stats_.data(), staged_.data(), sample_counter_);
+    accumulate<Src>(p, steps, elems, channels_, stats_.data(), mean_residual_.data(),
+                    staged_.data(), sample_counter_);
   };
   switch (spec_.dtype) {
     case DType::kUInt8:
@@ -673,6 +723,9 @@ StreamStats StatsAccumulator::finish() const {
     return total;
   };
   for (size_t c = 0; c < staged_.size(); ++c) {
+    ChannelStats& ch = out.channels[c];
+    if (ch.count == 0) ch.mean = 0;  // may hold a shift for a channel of only NaN so far
+    ch.mean += mean_residual_[c];
     QuantileSketch& sk = out.channels[c].sketch;
     sk.zeros_ += staged_[c].zeros;
     sk.count_ += staged_[c].zeros + fold(staged_[c].positive, sk.positive_) +

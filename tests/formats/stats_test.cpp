@@ -428,8 +428,8 @@ TEST(StreamStats, MalformedJsonIsRejected) {
       channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": -1.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
       channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 2.0, "max": 1.0, "sketch": )" + sketch),
       channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": null, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0})"),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": {"n": 2}})"),
+      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0)"),
+      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": {"n": 2})"),
       channel(R"("count": 0, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
   };
   for (const std::string& text : bad) {

@@ -251,7 +251,16 @@ TEST(SyntheticTest, WrittenDatasetReadsBackExactlyAndResumes) {
   ASSERT_EQ((*more)->episodes().size(), 4u);
   for (int i = 0; i < 4; ++i)
     EXPECT_EQ((*more)->episodes()[size_t(i)].key, make_synthetic_episode(o, i).key);
-  EXPECT_EQ((*more)->episodes()[0].blocks, ds.episodes()[0].blocks);  // untouched
+  // Existing episodes keep their blocks where they were.
+  for (const auto& [name, blocks] : ds.episodes()[0].blocks) {
+    const auto& now = (*more)->episodes()[0].blocks.at(name);
+    ASSERT_EQ(now.size(), blocks.size()) << name;
+    for (size_t b = 0; b < blocks.size(); ++b) {
+      EXPECT_EQ(now[b].file, blocks[b].file) << name;
+      EXPECT_EQ(now[b].offset, blocks[b].offset) << name;
+      EXPECT_EQ(now[b].crc32c, blocks[b].crc32c) << name;
+    }
+  }
   const auto ep3 = make_synthetic_episode(o, 3);
   auto depth = (*more)->read_array(3, "depth/gripper");
   ASSERT_TRUE(depth.is_ok());

@@ -1,4 +1,97 @@
+// `pmp demo`: pmp's main job on built-in data. For now a format round trip: generate
+// synthetic RGB-D demonstrations, write them as a dataset, verify every checksum, read every
+// stream back and compare with the generator, export an array and render a picture.
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+
 #include "cli.hpp"
+#include "pmp/formats/npy.hpp"
+#include "pmp/formats/render.hpp"
+#include "pmp/formats/synthetic.hpp"
+
 namespace pmp::cli {
-void register_demo(CLI::App&) {}
+
+namespace fs = std::filesystem;
+
+void register_demo(CLI::App& app) {
+  auto* sub = app.add_subcommand(
+      "demo", "Run pmp's main job on built-in data: generate synthetic RGB-D demonstrations, "
+              "store them as a dataset, verify and read them back, export and render");
+  struct Args {
+    std::string out = "pmp-demo";
+    int episodes = 6;
+    int steps = 40;
+    uint64_t seed = 0;
+  };
+  auto args = std::make_shared<Args>();
+  sub->add_option("--out", args->out, "Output directory (dataset, .npy, .png)")
+      ->capture_default_str();
+  sub->add_option("--episodes", args->episodes, "Synthetic episodes")->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--steps", args->steps, "Steps per episode")->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--seed", args->seed, "Generator seed")->capture_default_str();
+  set_body(sub, [args] {
+    using namespace formats;
+    const auto t0 = std::chrono::steady_clock::now();
+    const fs::path out = args->out;
+    const fs::path dataset_path = out / "dataset";
+    SyntheticOptions options;
+    options.episodes = args->episodes;
+    options.steps = args->steps;
+    options.seed = args->seed;
+
+    std::printf("[1/5] writing %d synthetic episodes to %s\n", options.episodes,
+                dataset_path.c_str());
+    WriterOptions writer_options;
+    writer_options.writer = "pmp demo";
+    check(write_synthetic_dataset(dataset_path, options, writer_options,
+                                  [](int done, int total) {
+                                    std::fprintf(stderr, "\r  episode %d/%d", done, total);
+                                    if (done == total) std::fprintf(stderr, "\n");
+                                  }));
+
+    auto dataset = check(Dataset::open(dataset_path));
+    std::printf("[2/5] verifying every block checksum of version %lld\n",
+                static_cast<long long>(dataset->version()));
+    const int64_t problems =
+        dataset->verify([](const std::string& p) { std::fprintf(stderr, "  %s\n", p.c_str()); });
+    if (problems > 0) throw UserError(std::to_string(problems) + " problems in " + dataset_path.string());
+
+    std::printf("[3/5] reading every stream back and comparing with the generator\n");
+    uint64_t raw_bytes = 0, stored_bytes = 0;
+    for (const auto& e : dataset->episodes()) {
+      const auto expected = make_synthetic_episode(options, static_cast<int>(e.index));
+      if (expected.key != e.key) throw UserError("episode " + std::to_string(e.index) + " is '" + e.key + "', expected '" + expected.key + "'");
+      for (const auto& [name, array] : expected.streams) {
+        const auto got = check(dataset->read_array(e.index, name));
+        if (got.bytes != array.bytes || got.shape != array.shape)
+          throw UserError("dataset " + dataset_path.string() + ": episode " +
+                          std::to_string(e.index) + ", stream '" + name +
+                          "' differs from what was written");
+        raw_bytes += got.bytes.size();
+      }
+      for (const auto& [_, blocks] : e.blocks)
+        for (const auto& b : blocks) stored_bytes += b.size;
+    }
+
+    std::printf("[4/5] exporting episode 0 depth/static to %s\n", (out / "depth_static.npy").c_str());
+    check(write_npy(out / "depth_static.npy", check(dataset->read_array(0, "depth/static"))));
+    std::printf("[5/5] rendering episode 0, step 0 to %s\n", (out / "episode0_step0.png").c_str());
+    check(render_step_png(*dataset, 0, 0, out / "episode0_step0.png"));
+
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::printf("ok: %zu episodes, %lld steps, %zu streams; %.1f MiB raw stored in %.1f MiB "
+                "(ratio %.2f); all bytes read back identical; %.1f s\n",
+                dataset->episodes().size(), static_cast<long long>(dataset->total_steps()),
+                dataset->manifest().streams.size(), double(raw_bytes) / (1 << 20),
+                double(stored_bytes) / (1 << 20),
+                stored_bytes ? double(raw_bytes) / double(stored_bytes) : 0.0, seconds);
+    std::printf("next: pmp inspect %s\n", dataset_path.c_str());
+    return kExitOk;
+  });
+}
+
 }  // namespace pmp::cli

@@ -98,9 +98,10 @@ class StatsAccumulator {
  private:
   StreamSpec spec_;
   int64_t channels_;
-  std::vector<ChannelStats> stats_;      ///< sketches stay empty; see staged_
+  std::vector<ChannelStats> stats_;           ///< sketches stay empty; see staged_
+  std::vector<double> mean_residual_;         ///< true mean = stats_[c].mean + this (double-double)
   std::vector<detail::StagedSketch> staged_;  ///< per channel, folded into sketches by finish()
-  uint64_t sample_counter_ = 0;          ///< steps seen; rotates the subsample offset
+  uint64_t sample_counter_ = 0;               ///< steps seen; rotates the subsample offset
 };
 
 }  // namespace pmp::formats

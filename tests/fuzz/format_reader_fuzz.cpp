@@ -1,0 +1,71 @@
+// Fuzz target for the dataset reader: manifests, manifest bodies and block decoding.
+// Built as a libFuzzer binary with -DPMP_FUZZ=ON (clang), and replayed by the
+// format_reader_fuzz_replay test in every build.
+//
+// Input: byte 0 selects the mode, the rest is the payload.
+//   0: a whole manifest file (header line + body)
+//   1: a manifest body; a correct header is prepended so parsing reaches the JSON checks
+//   2: a stream block: payload bytes 0-3 pick dtype, codec, filter and shape; the rest is the
+//      stored block handed to decode_block
+#include <cstddef>
+#include <cstdint>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "pmp/formats/codec.hpp"
+#include "pmp/formats/dataset.hpp"
+
+namespace {
+
+using namespace pmp::formats;
+
+void fuzz_block(const uint8_t* data, size_t size) {
+  if (size < 4) return;
+  static constexpr DType kDTypes[] = {DType::kUInt8,   DType::kUInt16,  DType::kInt16,
+                                      DType::kInt32,   DType::kInt64,   DType::kFloat16,
+                                      DType::kFloat32, DType::kFloat64};
+  static constexpr Codec kCodecs[] = {Codec::kNone, Codec::kZstd, Codec::kLz4, Codec::kPng,
+                                      Codec::kJpeg};
+  StreamSpec spec;
+  spec.name = "fuzz";
+  spec.dtype = kDTypes[data[0] % 8];
+  spec.codec = kCodecs[data[1] % 5];
+  spec.filter = static_cast<Filter>(data[2] % 4);
+  const int h = 1 + (data[3] & 7), w = 1 + ((data[3] >> 3) & 7);
+  if (spec.codec == Codec::kPng || spec.codec == Codec::kJpeg) {
+    spec.filter = Filter::kNone;
+    spec.dtype = (spec.codec == Codec::kPng && (data[0] & 1)) ? DType::kUInt16 : DType::kUInt8;
+    spec.shape = {h, w};
+    if (spec.dtype == DType::kUInt8 && (data[3] & 64)) spec.shape.push_back(3);
+  } else {
+    spec.shape = {h, w};
+  }
+  const int64_t steps = 1 + (data[2] >> 4);
+  std::vector<uint8_t> out(static_cast<size_t>(steps * spec.step_bytes()));
+  (void)decode_block(spec, {data + 4, size - 4}, steps, out);
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  if (size < 1) return 0;
+  const uint8_t mode = data[0] % 3;
+  const std::string_view payload(reinterpret_cast<const char*>(data + 1), size - 1);
+  if (mode == 0) {
+    (void)parse_manifest(payload, "fuzz");
+  } else if (mode == 1) {
+    char header[96];
+    std::snprintf(header, sizeof header, "PMPM 1 %zu %08x\n", payload.size(),
+                  crc32c(payload.data(), payload.size()));
+    auto m = parse_manifest(std::string(header) + std::string(payload), "fuzz");
+    // A manifest that parses must serialise and parse back to the same thing.
+    if (m.is_ok()) {
+      auto again = parse_manifest(serialize_manifest(*m), "fuzz-again");
+      if (!again.is_ok()) __builtin_trap();
+    }
+  } else {
+    fuzz_block(data + 1, size - 1);
+  }
+  return 0;
+}
