@@ -23,3 +23,16 @@ add_subdirectory(tools)
 if(PMP_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
+
+# `cmake --build build --target format` rewrites sources with clang-format; `format-check` fails
+# on any difference.
+find_program(PMP_CLANG_FORMAT clang-format)
+if(PMP_CLANG_FORMAT)
+  file(GLOB_RECURSE PMP_ALL_SOURCES CONFIGURE_DEPENDS
+       ${PROJECT_SOURCE_DIR}/formats/*.[ch]pp ${PROJECT_SOURCE_DIR}/ingest/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/train/*.[ch]pp ${PROJECT_SOURCE_DIR}/tools/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/tests/*.[ch]pp ${PROJECT_SOURCE_DIR}/benchmarks/*.[ch]pp)
+  add_custom_target(format COMMAND ${PMP_CLANG_FORMAT} -i ${PMP_ALL_SOURCES})
+  add_custom_target(format-check COMMAND ${PMP_CLANG_FORMAT} --dry-run --Werror ${PMP_ALL_SOURCES})
+endif()

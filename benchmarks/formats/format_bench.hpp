@@ -9,11 +9,10 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/status.hpp"
@@ -28,8 +27,7 @@ enum class DataKind {
   kPointmap,  ///< float32 [H,W,3], metres, world frame
 };
 std::string_view data_kind_name(DataKind kind);
-inline constexpr DataKind kAllDataKinds[] = {DataKind::kRgb, DataKind::kDepth,
-                                             DataKind::kPointmap};
+inline constexpr DataKind kAllDataKinds[] = {DataKind::kRgb, DataKind::kDepth, DataKind::kPointmap};
 
 /// One codec configuration under test.
 struct CodecCase {
@@ -58,13 +56,17 @@ struct BenchData {
 
 /// One BenchData per entry of `kinds`, each of at least `bytes_per_kind` raw bytes (whole
 /// episodes). The synthetic scenes are rendered once and shared between kinds.
+///
+/// With `sensor_noise`, depth (and the point maps derived from it) is what a depth camera would
+/// report: noise of sigma = 1.5 mm * z^2 (z in m), rounded to whole millimetres. Clean ray-cast
+/// depth repeats exactly from frame to frame wherever nothing moves, which makes it compress
+/// 50-100x and would flatter every codec; real sensor depth does not.
 std::vector<BenchData> make_bench_data(const std::vector<DataKind>& kinds, uint64_t bytes_per_kind,
-                                       int width, int height, int steps_per_episode,
-                                       uint64_t seed);
+                                       int width, int height, int steps_per_episode, uint64_t seed,
+                                       bool sensor_noise = true);
 
 /// The one stream a case writes: "<kind>/bench" with the case's codec.
-formats::StreamSpec bench_stream_spec(DataKind kind, const CodecCase& codec, int width,
-                                      int height);
+formats::StreamSpec bench_stream_spec(DataKind kind, const CodecCase& codec, int width, int height);
 
 // --- Building blocks, shared with the Google Benchmark program ---------------------------------
 
@@ -105,6 +107,7 @@ struct FormatBenchOptions {
   int width = 96, height = 96;
   int steps_per_episode = 100;
   uint64_t seed = 1;
+  bool sensor_noise = true;        ///< depth and point maps as a depth camera reports them
   double target_ratio = 0.5;       ///< required pmp-read / zstd-decompress speed for depth
   std::filesystem::path work_dir;  ///< datasets go here; empty: a fresh temp directory
   std::function<void(const std::string&)> progress;  ///< one line per stage, if set
@@ -115,13 +118,15 @@ struct CaseResult {
   CodecCase codec;
   int64_t episodes = 0, steps = 0;
   uint64_t raw_bytes = 0, stored_bytes = 0;
-  double ratio = 0;            ///< raw / stored
-  double write_seconds = 0;    ///< DatasetWriter::open .. close, fsyncs included
-  double write_MBps = 0;       ///< raw bytes / write_seconds
-  double read_seconds = 0;     ///< timed passes only (one untimed warm-up pass before)
+  double ratio = 0;              ///< raw / stored
+  double write_seconds = 0;      ///< DatasetWriter::open .. close, fsyncs included
+  double write_MBps = 0;         ///< raw bytes / write_seconds
+  double write_cpu_seconds = 0;  ///< CPU time of the same
+  double write_cpu_MBps = 0;  ///< raw bytes / write_cpu_seconds: encoding cost without disk waits
+  double read_seconds = 0;    ///< timed passes only (one untimed warm-up pass before)
   int read_passes = 0;
-  double read_MBps = 0;        ///< raw bytes read / read_seconds
-  bool exact = true;           ///< read-back equals the input (always checked; jpeg is lossy)
+  double read_MBps = 0;  ///< raw bytes read / read_seconds
+  bool exact = true;     ///< read-back equals the input (always checked; jpeg is lossy)
 };
 
 /// zstd's own decompressor on the stored bytes of a zstd depth case.

@@ -8,18 +8,16 @@
 #include <zstd.h>
 
 #include <algorithm>
-#include <array>
 #include <bit>
 #include <cstring>
-#include <exception>
 #include <limits>
 #include <memory>
 #include <new>
-#include <string>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
+#include <vector>
 
 #if defined(__x86_64__) || defined(__i386__)
 #include <emmintrin.h>
@@ -86,9 +84,8 @@ uint32_t crc32c_software(const void* data, size_t size, uint32_t crc) {
     uint64_t w;
     std::memcpy(&w, p, 8);
     w ^= c;
-    c = t[7][w & 0xFF] ^ t[6][(w >> 8) & 0xFF] ^ t[5][(w >> 16) & 0xFF] ^
-        t[4][(w >> 24) & 0xFF] ^ t[3][(w >> 32) & 0xFF] ^ t[2][(w >> 40) & 0xFF] ^
-        t[1][(w >> 48) & 0xFF] ^ t[0][w >> 56];
+    c = t[7][w & 0xFF] ^ t[6][(w >> 8) & 0xFF] ^ t[5][(w >> 16) & 0xFF] ^ t[4][(w >> 24) & 0xFF] ^
+        t[3][(w >> 32) & 0xFF] ^ t[2][(w >> 40) & 0xFF] ^ t[1][(w >> 48) & 0xFF] ^ t[0][w >> 56];
   }
   for (; size > 0; ++p, --size) c = (c >> 8) ^ t[0][(c ^ *p) & 0xFF];
   return ~c;
@@ -96,7 +93,7 @@ uint32_t crc32c_software(const void* data, size_t size, uint32_t crc) {
 
 #if defined(PMP_CODEC_X86) && defined(__x86_64__)
 __attribute__((target("sse4.2"))) uint32_t crc32c_sse42(const void* data, size_t size,
-                                                         uint32_t crc) {
+                                                        uint32_t crc) {
   const auto* p = static_cast<const uint8_t*>(data);
   uint64_t c = static_cast<uint32_t>(~crc);
   for (; size >= 32; p += 32, size -= 32) {
@@ -178,23 +175,20 @@ void store(uint8_t* p, typename UIntOf<kSize>::type v) {
 // Layout of every shuffle: plane k (n bytes, at k * n) holds byte k of each of the n whole
 // elements; the bytes after the last whole element follow unchanged.
 
-template <size_t kEs>
-void shuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
-  for (size_t i = 0; i < n; ++i) {
-    for (size_t k = 0; k < kEs; ++k) out[k * n + i] = in[i * kEs + k];
-  }
-}
-
-// Delta then shuffle in one pass, so the encoder needs no temporary.
-template <size_t kEs>
-void delta_shuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
+// Scalar shuffle (with the delta folded in, so the encoder needs no temporary) of elements
+// [i, n); `prev` is element i - 1 of the input, 0 for the first. Tail of the SIMD loop.
+template <size_t kEs, bool kDelta>
+void shuffle_scalar(const uint8_t* in, size_t n, size_t i, uint8_t* out,
+                    typename UIntOf<kEs>::type prev) {
   using U = typename UIntOf<kEs>::type;
-  U prev = 0;
-  for (size_t i = 0; i < n; ++i) {
-    const U cur = load<kEs>(in + i * kEs);
-    const U d = static_cast<U>(cur - prev);
-    prev = cur;
-    for (size_t k = 0; k < kEs; ++k) out[k * n + i] = static_cast<uint8_t>(d >> (8 * k));
+  for (; i < n; ++i) {
+    U v = load<kEs>(in + i * kEs);
+    if constexpr (kDelta) {
+      const U cur = v;
+      v = static_cast<U>(cur - prev);
+      prev = cur;
+    }
+    for (size_t k = 0; k < kEs; ++k) out[k * n + i] = static_cast<uint8_t>(v >> (8 * k));
   }
 }
 
@@ -306,6 +300,83 @@ inline __m128i prefix_sum(__m128i x, __m128i& carry) {
   return x;
 }
 
+// The inverse of gather16: splits 16 whole elements (kEs registers, in order) into kEs
+// registers, register k holding byte k of each element.
+template <size_t kEs>
+inline void scatter16(const __m128i* v, __m128i* planes) {
+  if constexpr (kEs == 2) {
+    const __m128i low = _mm_set1_epi16(0xFF);
+    planes[0] = _mm_packus_epi16(_mm_and_si128(v[0], low), _mm_and_si128(v[1], low));
+    planes[1] = _mm_packus_epi16(_mm_srli_epi16(v[0], 8), _mm_srli_epi16(v[1], 8));
+  } else if constexpr (kEs == 4) {
+    // Three rounds of byte interleaving sort the 64 bytes by byte index, then element.
+    const __m128i t0 = _mm_unpacklo_epi8(v[0], v[1]), t1 = _mm_unpackhi_epi8(v[0], v[1]);
+    const __m128i t2 = _mm_unpacklo_epi8(v[2], v[3]), t3 = _mm_unpackhi_epi8(v[2], v[3]);
+    const __m128i u0 = _mm_unpacklo_epi8(t0, t1), u1 = _mm_unpackhi_epi8(t0, t1);
+    const __m128i u2 = _mm_unpacklo_epi8(t2, t3), u3 = _mm_unpackhi_epi8(t2, t3);
+    const __m128i w0 = _mm_unpacklo_epi8(u0, u1), w1 = _mm_unpackhi_epi8(u0, u1);
+    const __m128i w2 = _mm_unpacklo_epi8(u2, u3), w3 = _mm_unpackhi_epi8(u2, u3);
+    planes[0] = _mm_unpacklo_epi64(w0, w2);
+    planes[1] = _mm_unpackhi_epi64(w0, w2);
+    planes[2] = _mm_unpacklo_epi64(w1, w3);
+    planes[3] = _mm_unpackhi_epi64(w1, w3);
+  } else {
+    static_assert(kEs == 8);
+    // As 4-byte halves first: plane' k then alternates byte k and byte k + 4 of each element,
+    // which a 2-byte split separates.
+    __m128i a[4], b[4];
+    scatter16<4>(v, a);      // elements 0..7
+    scatter16<4>(v + 4, b);  // elements 8..15
+    for (int k = 0; k < 4; ++k) {
+      const __m128i pair[2] = {a[k], b[k]};
+      __m128i split[2];
+      scatter16<2>(pair, split);
+      planes[k] = split[0];
+      planes[k + 4] = split[1];
+    }
+  }
+}
+
+// Element-wise difference of x and the elements one position earlier (`prev` holds the
+// register before x); the shift across the two registers stays within SSE2.
+template <size_t kEs>
+inline __m128i delta16(__m128i x, __m128i prev) {
+  const __m128i earlier = _mm_or_si128(_mm_slli_si128(x, kEs), _mm_srli_si128(prev, 16 - kEs));
+  if constexpr (kEs == 2) {
+    return _mm_sub_epi16(x, earlier);
+  } else if constexpr (kEs == 4) {
+    return _mm_sub_epi32(x, earlier);
+  } else {
+    static_assert(kEs == 8);
+    return _mm_sub_epi64(x, earlier);
+  }
+}
+
+template <size_t kEs, bool kDelta>
+void shuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
+  using U = typename UIntOf<kEs>::type;
+  __m128i prev = _mm_setzero_si128();
+  size_t i = 0;
+  for (; i + 16 <= n; i += 16) {
+    __m128i v[kEs];
+    for (size_t j = 0; j < kEs; ++j) {
+      v[j] = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + i * kEs + 16 * j));
+      if constexpr (kDelta) {
+        const __m128i cur = v[j];
+        v[j] = delta16<kEs>(cur, prev);
+        prev = cur;
+      }
+    }
+    __m128i planes[kEs];
+    scatter16<kEs>(v, planes);
+    for (size_t k = 0; k < kEs; ++k) {
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(out + k * n + i), planes[k]);
+    }
+  }
+  const U last = i > 0 ? load<kEs>(in + (i - 1) * kEs) : U{0};
+  shuffle_scalar<kEs, kDelta>(in, n, i, out, last);
+}
+
 template <size_t kEs, bool kDelta>
 void unshuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
   using U = typename UIntOf<kEs>::type;
@@ -346,6 +417,11 @@ void undo_delta_fixed(const uint8_t* in, size_t n, uint8_t* out) {
   }
 }
 #else
+template <size_t kEs, bool kDelta>
+void shuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
+  shuffle_scalar<kEs, kDelta>(in, n, 0, out, 0);
+}
+
 template <size_t kEs, bool kDelta>
 void unshuffle_fixed(const uint8_t* in, size_t n, uint8_t* out) {
   unshuffle_scalar<kEs, kDelta>(in, n, 0, out, 0);
@@ -404,31 +480,47 @@ void undo_delta_generic(const uint8_t* in, size_t es, size_t n, uint8_t* out) {
 
 void apply_delta(size_t es, const uint8_t* in, size_t n, uint8_t* out) {
   switch (es) {
-    case 1: return apply_delta_fixed<1>(in, n, out);
-    case 2: return apply_delta_fixed<2>(in, n, out);
-    case 4: return apply_delta_fixed<4>(in, n, out);
-    case 8: return apply_delta_fixed<8>(in, n, out);
-    default: return apply_delta_generic(in, es, n, out);
+    case 1:
+      return apply_delta_fixed<1>(in, n, out);
+    case 2:
+      return apply_delta_fixed<2>(in, n, out);
+    case 4:
+      return apply_delta_fixed<4>(in, n, out);
+    case 8:
+      return apply_delta_fixed<8>(in, n, out);
+    default:
+      return apply_delta_generic(in, es, n, out);
   }
 }
 
 void undo_delta(size_t es, const uint8_t* in, size_t n, uint8_t* out) {
   switch (es) {
-    case 1: return undo_delta_fixed<1>(in, n, out);
-    case 2: return undo_delta_fixed<2>(in, n, out);
-    case 4: return undo_delta_fixed<4>(in, n, out);
-    case 8: return undo_delta_fixed<8>(in, n, out);
-    default: return undo_delta_generic(in, es, n, out);
+    case 1:
+      return undo_delta_fixed<1>(in, n, out);
+    case 2:
+      return undo_delta_fixed<2>(in, n, out);
+    case 4:
+      return undo_delta_fixed<4>(in, n, out);
+    case 8:
+      return undo_delta_fixed<8>(in, n, out);
+    default:
+      return undo_delta_generic(in, es, n, out);
   }
 }
 
 void shuffle(size_t es, const uint8_t* in, size_t n, uint8_t* out) {
   switch (es) {
-    case 1: std::memcpy(out, in, n); return;
-    case 2: return shuffle_fixed<2>(in, n, out);
-    case 4: return shuffle_fixed<4>(in, n, out);
-    case 8: return shuffle_fixed<8>(in, n, out);
-    default: return shuffle_generic(in, es, n, out);
+    case 1:
+      std::memcpy(out, in, n);
+      return;
+    case 2:
+      return shuffle_fixed<2, false>(in, n, out);
+    case 4:
+      return shuffle_fixed<4, false>(in, n, out);
+    case 8:
+      return shuffle_fixed<8, false>(in, n, out);
+    default:
+      return shuffle_generic(in, es, n, out);
   }
 }
 
@@ -438,9 +530,12 @@ void unshuffle(size_t es, bool delta, const uint8_t* in, size_t n, uint8_t* out)
       if (delta) return undo_delta_fixed<1>(in, n, out);
       std::memcpy(out, in, n);
       return;
-    case 2: return delta ? unshuffle_fixed<2, true>(in, n, out) : unshuffle_fixed<2, false>(in, n, out);
-    case 4: return delta ? unshuffle_fixed<4, true>(in, n, out) : unshuffle_fixed<4, false>(in, n, out);
-    case 8: return delta ? unshuffle_fixed<8, true>(in, n, out) : unshuffle_fixed<8, false>(in, n, out);
+    case 2:
+      return delta ? unshuffle_fixed<2, true>(in, n, out) : unshuffle_fixed<2, false>(in, n, out);
+    case 4:
+      return delta ? unshuffle_fixed<4, true>(in, n, out) : unshuffle_fixed<4, false>(in, n, out);
+    case 8:
+      return delta ? unshuffle_fixed<8, true>(in, n, out) : unshuffle_fixed<8, false>(in, n, out);
     default:
       unshuffle_generic(in, es, n, out);
       if (delta) undo_delta_generic(out, es, n, out);
@@ -485,11 +580,11 @@ void run_filter(Direction dir, Filter filter, size_t elem_size, std::span<const 
     } else if (!is_delta) {
       shuffle(es, src, n, dst);
     } else if (es == 2) {
-      delta_shuffle_fixed<2>(src, n, dst);
+      shuffle_fixed<2, true>(src, n, dst);
     } else if (es == 4) {
-      delta_shuffle_fixed<4>(src, n, dst);
+      shuffle_fixed<4, true>(src, n, dst);
     } else if (es == 8) {
-      delta_shuffle_fixed<8>(src, n, dst);
+      shuffle_fixed<8, true>(src, n, dst);
     } else {
       std::vector<uint8_t> tmp(body);
       apply_delta(es, src, n, tmp.data());
@@ -526,25 +621,34 @@ namespace {
 // Local so this file does not depend on types.cpp; invalid enum values give 0.
 size_t elem_size_of(DType dtype) {
   switch (dtype) {
-    case DType::kUInt8: return 1;
+    case DType::kUInt8:
+      return 1;
     case DType::kUInt16:
     case DType::kInt16:
-    case DType::kFloat16: return 2;
+    case DType::kFloat16:
+      return 2;
     case DType::kInt32:
-    case DType::kFloat32: return 4;
+    case DType::kFloat32:
+      return 4;
     case DType::kInt64:
-    case DType::kFloat64: return 8;
+    case DType::kFloat64:
+      return 8;
   }
   return 0;
 }
 
 const char* codec_label(Codec codec) {
   switch (codec) {
-    case Codec::kNone: return "none";
-    case Codec::kZstd: return "zstd";
-    case Codec::kLz4: return "lz4";
-    case Codec::kPng: return "png";
-    case Codec::kJpeg: return "jpeg";
+    case Codec::kNone:
+      return "none";
+    case Codec::kZstd:
+      return "zstd";
+    case Codec::kLz4:
+      return "lz4";
+    case Codec::kPng:
+      return "png";
+    case Codec::kJpeg:
+      return "jpeg";
   }
   return "unknown";
 }
@@ -717,16 +821,15 @@ Status zstd_decompress(std::span<const uint8_t> src, std::span<uint8_t> dst) {
     return corrupt("zstd frame does not declare its size, expected " + str(dst.size()));
   }
   if (declared != dst.size()) {
-    return corrupt("zstd frame declares " + str(declared) + " bytes, expected " +
-                   str(dst.size()));
+    return corrupt("zstd frame declares " + str(declared) + " bytes, expected " + str(dst.size()));
   }
   const size_t frame = ZSTD_findFrameCompressedSize(src.data(), src.size());
   if (ZSTD_isError(frame)) return corrupt("zstd frame is damaged: " + zstd_error(frame));
   if (frame != src.size()) {
     return corrupt("zstd block has " + str(src.size() - frame) + " bytes after its frame");
   }
-  const size_t n = ZSTD_decompressDCtx(zstd_dctx(), nonnull(dst.data()), dst.size(),
-                                       src.data(), src.size());
+  const size_t n =
+      ZSTD_decompressDCtx(zstd_dctx(), nonnull(dst.data()), dst.size(), src.data(), src.size());
   if (ZSTD_isError(n)) return corrupt("zstd frame does not decode: " + zstd_error(n));
   if (n != dst.size()) {
     return corrupt("zstd frame decodes to " + str(n) + " bytes, expected " + str(dst.size()));
@@ -737,9 +840,9 @@ Status zstd_decompress(std::span<const uint8_t> src, std::span<uint8_t> dst) {
 Result<std::vector<uint8_t>> lz4_compress(std::span<const uint8_t> src) {
   const int size = static_cast<int>(src.size());  // bounded by make_layout
   std::vector<uint8_t> dst(static_cast<size_t>(LZ4_compressBound(size)));
-  const int n = LZ4_compress_default(reinterpret_cast<const char*>(nonnull(src.data())),
-                                     reinterpret_cast<char*>(dst.data()), size,
-                                     static_cast<int>(dst.size()));
+  const int n =
+      LZ4_compress_default(reinterpret_cast<const char*>(nonnull(src.data())),
+                           reinterpret_cast<char*>(dst.data()), size, static_cast<int>(dst.size()));
   if (n <= 0) return invalid("lz4 compression failed");
   dst.resize(static_cast<size_t>(n));
   return dst;
@@ -801,8 +904,8 @@ Status peek_jpeg_size(const uint8_t* p, size_t n, uint32_t& width, uint32_t& hei
     if (pos + 2 > n) break;
     const size_t length = get_be16(p + pos);
     if (length < 2 || pos + length > n) return corrupt("jpeg segment runs past the image");
-    const bool sof = marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 &&
-                     marker != 0xCC;
+    const bool sof =
+        marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
     if (sof) {
       if (length < 8) return corrupt("jpeg frame header is too short");
       height = get_be16(p + pos + 3);
@@ -826,8 +929,9 @@ Result<std::vector<uint8_t>> encode_images(const StreamSpec& spec, const Layout&
   try {
     for (int64_t step = 0; step < steps; ++step) {
       // OpenCV does not write through this header; it only lacks a const constructor.
-      const cv::Mat rgb(l.height, l.width, cv_type(l),
-                        const_cast<uint8_t*>(raw.data() + static_cast<size_t>(step) * l.step_bytes));
+      const cv::Mat rgb(
+          l.height, l.width, cv_type(l),
+          const_cast<uint8_t*>(raw.data() + static_cast<size_t>(step) * l.step_bytes));
       // pmp stores RGB, OpenCV writes BGR: swap so the embedded files are ordinary images.
       const cv::Mat* img = &rgb;
       if (l.channels == 3 || l.channels == 4) {
@@ -890,8 +994,8 @@ Status decode_images(const StreamSpec& spec, const Layout& l, std::span<const ui
           img.depth() != l.cv_depth) {
         return corrupt(where + "decoded image is " + str(img.cols) + "x" + str(img.rows) + "x" +
                        str(img.channels()) + (img.depth() == CV_16U ? " uint16" : "") +
-                       ", expected " + str(l.width) + "x" + str(l.height) + "x" +
-                       str(l.channels) + (l.cv_depth == CV_16U ? " uint16" : ""));
+                       ", expected " + str(l.width) + "x" + str(l.height) + "x" + str(l.channels) +
+                       (l.cv_depth == CV_16U ? " uint16" : ""));
       }
       // A header over the caller's buffer: OpenCV writes in place since size and type match.
       cv::Mat dst(l.height, l.width, cv_type(l), dst_ptr);
@@ -921,8 +1025,8 @@ Result<std::vector<uint8_t>> encode_block(const StreamSpec& spec, std::span<cons
   Layout l;
   PMP_RETURN_IF_ERROR(make_layout(spec, steps, l));
   if (raw.size() != l.total) {
-    return invalid("raw data has " + str(raw.size()) + " bytes, expected " + str(l.total) +
-                   " (" + std::to_string(steps) + " steps of " + str(l.step_bytes) + " bytes)");
+    return invalid("raw data has " + str(raw.size()) + " bytes, expected " + str(l.total) + " (" +
+                   std::to_string(steps) + " steps of " + str(l.step_bytes) + " bytes)");
   }
   if (spec.codec == Codec::kPng || spec.codec == Codec::kJpeg) {
     return encode_images(spec, l, raw, steps);
@@ -938,9 +1042,12 @@ Result<std::vector<uint8_t>> encode_block(const StreamSpec& spec, std::span<cons
     case Codec::kNone:
       if (filtered.empty()) filtered.assign(raw.begin(), raw.end());
       return filtered;
-    case Codec::kZstd: return zstd_compress(src, spec.level);
-    case Codec::kLz4: return lz4_compress(src);
-    default: break;  // rejected by make_layout
+    case Codec::kZstd:
+      return zstd_compress(src, spec.level);
+    case Codec::kLz4:
+      return lz4_compress(src);
+    default:
+      break;  // rejected by make_layout
   }
   return invalid("unknown codec");
 }
@@ -968,8 +1075,8 @@ Status decode_block(const StreamSpec& spec, std::span<const uint8_t> stored, int
   const bool filtered = spec.filter != Filter::kNone;
   std::span<uint8_t> dst = out;
   if (filtered) dst = std::span<uint8_t>(tls_scratch.get(l.total), l.total);
-  Status status = spec.codec == Codec::kZstd ? zstd_decompress(stored, dst)
-                                             : lz4_decompress(stored, dst);
+  Status status =
+      spec.codec == Codec::kZstd ? zstd_decompress(stored, dst) : lz4_decompress(stored, dst);
   if (status.is_ok() && filtered) undo_filter(spec.filter, l.elem_size, dst, out);
   if (filtered) tls_scratch.trim();
   return status;

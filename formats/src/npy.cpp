@@ -26,20 +26,28 @@ static_assert(std::endian::native == std::endian::little, "pmp assumes a little-
 namespace {
 
 constexpr char kMagic[6] = {'\x93', 'N', 'U', 'M', 'P', 'Y'};
-constexpr size_t kAlignment = 64;           // data starts at a multiple of this
+constexpr size_t kAlignment = 64;            // data starts at a multiple of this
 constexpr size_t kMaxHeaderBytes = 1 << 20;  // far above any real header; bounds a bad file
 
 /// The NumPy type string of a dtype: byte order, kind, size.
 std::string_view npy_descr(DType dtype) {
   switch (dtype) {
-    case DType::kUInt8: return "|u1";
-    case DType::kUInt16: return "<u2";
-    case DType::kInt16: return "<i2";
-    case DType::kInt32: return "<i4";
-    case DType::kInt64: return "<i8";
-    case DType::kFloat16: return "<f2";
-    case DType::kFloat32: return "<f4";
-    case DType::kFloat64: return "<f8";
+    case DType::kUInt8:
+      return "|u1";
+    case DType::kUInt16:
+      return "<u2";
+    case DType::kInt16:
+      return "<i2";
+    case DType::kInt32:
+      return "<i4";
+    case DType::kInt64:
+      return "<i8";
+    case DType::kFloat16:
+      return "<f2";
+    case DType::kFloat32:
+      return "<f4";
+    case DType::kFloat64:
+      return "<f8";
   }
   return "?";
 }
@@ -192,12 +200,10 @@ Status write_npy(const fs::path& path, const Array& array) {
   if (uint64_t(elements) * dtype_size(array.dtype) != array.bytes.size())
     return make_error(StatusCode::kInvalidArgument,
                       where + ": " + std::to_string(array.bytes.size()) + " bytes do not hold " +
-                          std::string(dtype_name(array.dtype)) + " " +
-                          shape_literal(array.shape));
+                          std::string(dtype_name(array.dtype)) + " " + shape_literal(array.shape));
 
   std::string header = "{'descr': '" + std::string(npy_descr(array.dtype)) +
-                       "', 'fortran_order': False, 'shape': " + shape_literal(array.shape) +
-                       ", }";
+                       "', 'fortran_order': False, 'shape': " + shape_literal(array.shape) + ", }";
   // Preamble (magic, version, length) + header + '\n' ends on the alignment boundary.
   const size_t preamble = sizeof kMagic + 2 + 2;
   const size_t total = (preamble + header.size() + 1 + kAlignment - 1) / kAlignment * kAlignment;
@@ -260,29 +266,29 @@ Result<Array> read_npy(const fs::path& path) {
   } else if (major == 2 || major == 3) {  // same layout with a 4-byte header length
     if (file_size < 12) return corrupt("too short for an npy header");
     PMP_RETURN_IF_ERROR(detail::pread_exact(fd.get(), pre, 12, 0, where));
-    header_bytes = pre[8] | (uint64_t(pre[9]) << 8) | (uint64_t(pre[10]) << 16) |
-                   (uint64_t(pre[11]) << 24);
+    header_bytes =
+        pre[8] | (uint64_t(pre[9]) << 8) | (uint64_t(pre[10]) << 16) | (uint64_t(pre[11]) << 24);
     header_offset = 12;
   } else {
-    return make_error(StatusCode::kUnsupported,
-                      where + ": npy format version " + std::to_string(major) + "." +
-                          std::to_string(pre[7]) + " is not supported");
+    return make_error(StatusCode::kUnsupported, where + ": npy format version " +
+                                                    std::to_string(major) + "." +
+                                                    std::to_string(pre[7]) + " is not supported");
   }
   if (header_bytes > kMaxHeaderBytes || header_offset + header_bytes > file_size)
     return corrupt("header of " + std::to_string(header_bytes) + " bytes does not fit the " +
                    std::to_string(file_size) + "-byte file");
   std::string text(header_bytes, '\0');
-  PMP_RETURN_IF_ERROR(detail::pread_exact(fd.get(), text.data(), header_bytes, header_offset,
-                                          where));
+  PMP_RETURN_IF_ERROR(
+      detail::pread_exact(fd.get(), text.data(), header_bytes, header_offset, where));
   if (text.empty() || text.back() != '\n') return corrupt("header does not end with a newline");
 
   Header h;
   if (auto why = HeaderParser(text).parse(h); !why.empty()) return corrupt(why);
   const auto dtype = dtype_of_descr(h.descr);
   if (!dtype)
-    return make_error(StatusCode::kUnsupported,
-                      where + ": dtype '" + h.descr +
-                          "' is not one pmp reads (|u1 <u2 <i2 <i4 <i8 <f2 <f4 <f8)");
+    return make_error(
+        StatusCode::kUnsupported,
+        where + ": dtype '" + h.descr + "' is not one pmp reads (|u1 <u2 <i2 <i4 <i8 <f2 <f4 <f8)");
   // Fortran order changes the element order only when two or more axes are longer than 1.
   int long_axes = 0;
   for (int64_t d : h.shape) long_axes += d > 1;
@@ -302,8 +308,7 @@ Result<Array> read_npy(const fs::path& path) {
                    std::to_string(data_bytes) + " data bytes, the file holds " +
                    std::to_string(file_size - data_offset));
   if (file_size - data_offset > data_bytes)
-    return corrupt(std::to_string(file_size - data_offset - data_bytes) +
-                   " bytes after the data");
+    return corrupt(std::to_string(file_size - data_offset - data_bytes) + " bytes after the data");
 
   Array a;
   a.dtype = *dtype;

@@ -5,12 +5,11 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
-#include <string>
-#include <vector>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
+#include <vector>
 
 #include "file_io.hpp"
 #include "pmp/formats/codec.hpp"
@@ -40,8 +39,7 @@ struct Tile {
 };
 
 /// Draws `text` left-aligned in `box`, shrinking and then shortening it until it fits.
-void put_text_fit(cv::Mat& canvas, std::string text, const cv::Rect& box,
-                  const cv::Scalar& color = kText) {
+void put_text_fit(cv::Mat& canvas, std::string text, const cv::Rect& box, bool centred = false) {
   const int font = cv::FONT_HERSHEY_SIMPLEX;
   double scale = 0.45;
   int baseline = 0;
@@ -54,8 +52,9 @@ void put_text_fit(cv::Mat& canvas, std::string text, const cv::Rect& box,
     text = text.substr(0, text.size() - 3) + "..";
     size = cv::getTextSize(text, font, scale, 1, &baseline);
   }
-  const cv::Point origin(box.x + 3, box.y + (box.height + size.height) / 2);
-  cv::putText(canvas, text, origin, font, scale, color, 1, cv::LINE_AA);
+  const int x = centred ? box.x + std::max(0, (box.width - size.width) / 2) : box.x + 3;
+  cv::putText(canvas, text, cv::Point(x, box.y + (box.height + size.height) / 2), font, scale,
+              kText, 1, cv::LINE_AA);
 }
 
 /// Nearest-neighbour upscale by an integer factor so that the height reaches kMinTileHeight.
@@ -77,7 +76,7 @@ cv::Size scaled_size(int width, int height) {
 Tile missing_tile(cv::Size size, const std::string& label, const std::string& why) {
   Tile t;
   t.image = cv::Mat(size, CV_8UC3, kMissing);
-  put_text_fit(t.image, why, cv::Rect(0, size.height / 2 - kBar / 2, size.width, kBar));
+  put_text_fit(t.image, why, cv::Rect(0, size.height / 2 - kBar / 2, size.width, kBar), true);
   t.label = label;
   return t;
 }
@@ -158,7 +157,7 @@ Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label
   Tile t;
   t.image = scale_up(colour);
   t.label = label;
-  t.caption = format_range("%.3f - %.3f m", lo, hi);
+  t.caption = format_range("min %.3f m, max %.3f m", lo, hi);
   return t;
 }
 
@@ -224,8 +223,8 @@ Result<Tile> make_tile(const Dataset& dataset, const EpisodeInfo& e, int64_t fra
   const std::string name = kind + "/" + camera;
   const std::string label = camera + ": " + kind;
   const cv::Size size = camera_size(dataset, e, camera);
-  if (!e.has_stream(name)) return missing_tile(scaled_size(size.width, size.height), label,
-                                               "no " + kind);
+  if (!e.has_stream(name))
+    return missing_tile(scaled_size(size.width, size.height), label, "no " + kind);
   auto a = dataset.read_array(e.index, name, frame, frame + 1);
   if (!a.is_ok()) return a.status();
   const StreamSpec& spec = *dataset.stream(name);
@@ -252,13 +251,12 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
                                                  std::to_string(episodes.size()) + " episodes)");
   const EpisodeInfo& e = episodes[static_cast<size_t>(episode)];
   if (frame < 0 || frame >= e.num_steps)
-    return make_error(StatusCode::kInvalidArgument,
-                      where + ": episode " + std::to_string(episode) + " ('" + e.key +
-                          "'): frame " + std::to_string(frame) + " outside [0, " +
-                          std::to_string(e.num_steps) + ")");
+    return make_error(StatusCode::kInvalidArgument, where + ": episode " + std::to_string(episode) +
+                                                        " ('" + e.key + "'): frame " +
+                                                        std::to_string(frame) + " outside [0, " +
+                                                        std::to_string(e.num_steps) + ")");
   const std::vector<std::string> cameras = dataset.cameras();
-  if (cameras.empty())
-    return make_error(StatusCode::kNotFound, where + ": no cameras to render");
+  if (cameras.empty()) return make_error(StatusCode::kNotFound, where + ": no cameras to render");
 
   // Rows for the kinds some camera has; at least the RGB row, so every camera shows up.
   std::vector<std::string> kinds;
@@ -300,8 +298,7 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
         const Tile& t = grid[r][c];
         put_text_fit(canvas, t.label, cv::Rect(x, y, col_width[c], kBar));
         t.image.copyTo(canvas(cv::Rect(x, y + kBar, t.image.cols, t.image.rows)));
-        put_text_fit(canvas, t.caption,
-                     cv::Rect(x, y + kBar + row_height[r], col_width[c], kBar));
+        put_text_fit(canvas, t.caption, cv::Rect(x, y + kBar + row_height[r], col_width[c], kBar));
         x += col_width[c] + kPad;
       }
       y += kBar + row_height[r] + kBar + kPad;
@@ -312,9 +309,9 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
       return make_error(StatusCode::kIoError, where + ": cannot encode PNG for " + out.string());
     return detail::write_file_atomic(fs::absolute(out), std::string(png.begin(), png.end()));
   } catch (const cv::Exception& ex) {
-    return make_error(StatusCode::kInvalidArgument,
-                      where + ": episode " + std::to_string(episode) + " frame " +
-                          std::to_string(frame) + ": cannot render: " + ex.what());
+    return make_error(StatusCode::kInvalidArgument, where + ": episode " + std::to_string(episode) +
+                                                        " frame " + std::to_string(frame) +
+                                                        ": cannot render: " + ex.what());
   }
 }
 

@@ -86,7 +86,9 @@ const int32_t* half_codes() {
 
 uint64_t json_u64(const json& j, const char* what) {
   if (j.is_number_unsigned()) return j.get<uint64_t>();
-  if (j.is_number_integer() && j.get<int64_t>() >= 0) return static_cast<uint64_t>(j.get<int64_t>());
+  if (j.is_number_integer() && j.get<int64_t>() >= 0) {
+    return static_cast<uint64_t>(j.get<int64_t>());
+  }
   bad_json(std::string(what) + ": expected a non-negative integer, got " + j.dump());
 }
 
@@ -251,8 +253,8 @@ constexpr size_t kMaxLanes = 64;
 // Exact moments of uint8/uint16/int16 data with integer sums: no rounding at all until the
 // final (mean, m2) of each chunk.
 template <class Src, size_t kW>
-void exact_small_int(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                     ChannelStats* out, double* residual) {
+void exact_small_int(const std::byte* p, size_t n, size_t lanes, size_t channels, ChannelStats* out,
+                     double* residual) {
   using T = typename Src::Raw;
   using Sum = std::conditional_t<sizeof(T) == 1, uint32_t, int64_t>;
   using Sq = std::conditional_t<sizeof(T) == 1, uint32_t, uint64_t>;
@@ -308,8 +310,8 @@ void exact_small_int(const std::byte* p, size_t n, size_t lanes, size_t channels
 // deviations from it), both relative to the running mean, so values like 1e6 +- 1e-3 keep
 // their variance.
 template <class Src, size_t kW>
-void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                  ChannelStats* out, double* residual) {
+void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels, ChannelStats* out,
+                  double* residual) {
   using T = typename Src::Raw;
   const size_t w = kW ? kW : lanes;
   const size_t chunk = w * std::max<size_t>(1, 4096 / w);
@@ -384,8 +386,8 @@ void exact_double(const std::byte* p, size_t n, size_t lanes, size_t channels,
 }
 
 template <class Src, size_t kW>
-void exact_moments(const std::byte* p, size_t n, size_t lanes, size_t channels,
-                   ChannelStats* out, double* residual) {
+void exact_moments(const std::byte* p, size_t n, size_t lanes, size_t channels, ChannelStats* out,
+                   double* residual) {
   if constexpr (Src::kKind == Kind::kSmallInt) {
     exact_small_int<Src, kW>(p, n, lanes, channels, out, residual);
   } else {
@@ -499,8 +501,8 @@ template <class Src>
 void accumulate(const std::byte* p, int64_t steps, int64_t elems, int64_t channels,
                 ChannelStats* stats, double* residual, detail::StagedSketch* staged,
                 uint64_t& step_counter) {
-  exact_dispatch<Src>(p, static_cast<size_t>(steps * elems), static_cast<size_t>(channels),
-                      stats, residual);
+  exact_dispatch<Src>(p, static_cast<size_t>(steps * elems), static_cast<size_t>(channels), stats,
+                      residual);
   sample_steps<Src>(p, steps, elems, channels, step_counter, staged);
 }
 
@@ -620,8 +622,10 @@ void StreamStats::merge(const StreamStats& other) {
 json StreamStats::to_json() const {
   json list = json::array();
   for (const ChannelStats& c : channels) {
-    json j = {{"count", c.count}, {"nonfinite", c.nonfinite}, {"mean", c.mean}, {"m2", c.m2},
-              {"min", c.min},     {"max", c.max},             {"std", c.std()}};
+    json j = {{"count", c.count}, {"nonfinite", c.nonfinite},
+              {"mean", c.mean},   {"m2", c.m2},
+              {"min", c.min},     {"max", c.max},
+              {"std", c.std()}};
     if (c.sketch.count() > 0) {  // informational, derived from the sketch
       j["q"] = {{"p01", c.sketch.quantile(0.01)},
                 {"p50", c.sketch.quantile(0.5)},

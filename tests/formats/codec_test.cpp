@@ -28,21 +28,24 @@ namespace {
 
 using Bytes = std::vector<uint8_t>;
 
-constexpr DType kAllDTypes[] = {DType::kUInt8,   DType::kUInt16,  DType::kInt16,
-                                DType::kInt32,   DType::kInt64,   DType::kFloat16,
-                                DType::kFloat32, DType::kFloat64};
+constexpr DType kAllDTypes[] = {DType::kUInt8, DType::kUInt16,  DType::kInt16,   DType::kInt32,
+                                DType::kInt64, DType::kFloat16, DType::kFloat32, DType::kFloat64};
 constexpr Filter kAllFilters[] = {Filter::kNone, Filter::kShuffle, Filter::kDelta,
                                   Filter::kDeltaShuffle};
 
 size_t size_of(DType dtype) {
   switch (dtype) {
-    case DType::kUInt8: return 1;
+    case DType::kUInt8:
+      return 1;
     case DType::kUInt16:
     case DType::kInt16:
-    case DType::kFloat16: return 2;
+    case DType::kFloat16:
+      return 2;
     case DType::kInt32:
-    case DType::kFloat32: return 4;
-    default: return 8;
+    case DType::kFloat32:
+      return 4;
+    default:
+      return 8;
   }
 }
 
@@ -174,16 +177,20 @@ Bytes reference_shuffle(const Bytes& in, size_t es) {
 
 Bytes reference_filter(Filter f, const Bytes& in, size_t es) {
   switch (f) {
-    case Filter::kNone: return in;
-    case Filter::kShuffle: return reference_shuffle(in, es);
-    case Filter::kDelta: return reference_delta(in, es);
-    case Filter::kDeltaShuffle: return reference_shuffle(reference_delta(in, es), es);
+    case Filter::kNone:
+      return in;
+    case Filter::kShuffle:
+      return reference_shuffle(in, es);
+    case Filter::kDelta:
+      return reference_delta(in, es);
+    case Filter::kDeltaShuffle:
+      return reference_shuffle(reference_delta(in, es), es);
   }
   return {};
 }
 
-constexpr size_t kOddSizes[] = {0, 1, 2, 3, 7, 15, 16, 17, 31, 33, 63, 64, 65, 127, 129, 255,
-                                257, 1000, 4099, 16 * 8 * 3 + 5};
+constexpr size_t kOddSizes[] = {0,  1,  2,  3,   7,   15,  16,  17,   31,   33,
+                                63, 64, 65, 127, 129, 255, 257, 1000, 4099, 16 * 8 * 3 + 5};
 
 TEST(FilterTest, ApplyMatchesTheDocumentedLayoutForEveryElementSize) {
   std::mt19937_64 rng(3);
@@ -267,8 +274,8 @@ TEST(CodecTest, RoundTripsEveryDtypeCodecFilterShapeAndStepCount) {
             Bytes out(raw.size());
             const Status s = decode_block(spec, *stored, steps, out);
             ASSERT_TRUE(s.is_ok()) << s.message;
-            ASSERT_EQ(out, raw) << "dtype " << int(dtype) << " codec " << int(codec)
-                                << " filter " << int(filter) << " steps " << steps;
+            ASSERT_EQ(out, raw) << "dtype " << int(dtype) << " codec " << int(codec) << " filter "
+                                << int(filter) << " steps " << steps;
           }
         }
       }
@@ -462,19 +469,17 @@ TEST(CodecTest, EncodeRejectsInconsistentArguments) {
   EXPECT_EQ(encode_block(spec, raw, -1).status().code, StatusCode::kInvalidArgument);
   EXPECT_EQ(encode_block(make_spec(DType::kFloat32, {-3}, Codec::kZstd), raw, 2).status().code,
             StatusCode::kInvalidArgument);
-  EXPECT_EQ(encode_block(make_spec(DType::kUInt8, {1 << 30, 1 << 30, 1 << 30}, Codec::kZstd),
-                         raw, 2)
-                .status()
-                .code,
-            StatusCode::kInvalidArgument);
-  EXPECT_EQ(encode_block(make_spec(DType::kUInt8, {24}, static_cast<Codec>(42)), raw, 1)
-                .status()
-                .code,
-            StatusCode::kInvalidArgument);
-  EXPECT_EQ(encode_block(make_spec(static_cast<DType>(42), {24}, Codec::kZstd), raw, 1)
-                .status()
-                .code,
-            StatusCode::kInvalidArgument);
+  EXPECT_EQ(
+      encode_block(make_spec(DType::kUInt8, {1 << 30, 1 << 30, 1 << 30}, Codec::kZstd), raw, 2)
+          .status()
+          .code,
+      StatusCode::kInvalidArgument);
+  EXPECT_EQ(
+      encode_block(make_spec(DType::kUInt8, {24}, static_cast<Codec>(42)), raw, 1).status().code,
+      StatusCode::kInvalidArgument);
+  EXPECT_EQ(
+      encode_block(make_spec(static_cast<DType>(42), {24}, Codec::kZstd), raw, 1).status().code,
+      StatusCode::kInvalidArgument);
   EXPECT_EQ(
       encode_block(make_spec(DType::kUInt8, {24}, Codec::kZstd, static_cast<Filter>(9)), raw, 1)
           .status()
@@ -646,9 +651,9 @@ TEST(HalfTest, ConvertsKnownValues) {
   EXPECT_EQ(float_to_half(INFINITY), 0x7C00);
   EXPECT_TRUE(is_half_nan(float_to_half(NAN)));
   EXPECT_TRUE(is_half_nan(float_to_half(std::bit_cast<float>(0x7F800001u))));  // low payload
-  EXPECT_EQ(float_to_half(1.0f + std::ldexp(1.0f, -11)), 0x3C00);      // tie to even (down)
-  EXPECT_EQ(float_to_half(1.0f + 3 * std::ldexp(1.0f, -11)), 0x3C02);  // tie to even (up)
-  EXPECT_EQ(float_to_half(std::ldexp(1.0f, -25)), 0x0000);             // tie to even (zero)
+  EXPECT_EQ(float_to_half(1.0f + std::ldexp(1.0f, -11)), 0x3C00);              // tie to even (down)
+  EXPECT_EQ(float_to_half(1.0f + 3 * std::ldexp(1.0f, -11)), 0x3C02);          // tie to even (up)
+  EXPECT_EQ(float_to_half(std::ldexp(1.0f, -25)), 0x0000);                     // tie to even (zero)
   EXPECT_EQ(float_to_half(std::ldexp(1.5f, -25)), 0x0001);
   EXPECT_EQ(float_to_half(std::ldexp(3.0f, -25)), 0x0002);  // 1.5 units: tie up to even
   EXPECT_EQ(float_to_half(std::ldexp(1.0f, -14) - std::ldexp(1.0f, -25)), 0x0400);
@@ -685,9 +690,15 @@ TEST(HalfTest, MatchesTheF16cInstructions) {
   for (int t = 0; t < 300000; ++t) {
     float f;
     switch (t % 3) {
-      case 0: f = std::bit_cast<float>(static_cast<uint32_t>(rng())); break;  // any pattern
-      case 1: f = near_range(rng); break;
-      default: f = tiny(rng); break;  // subnormal halves
+      case 0:
+        f = std::bit_cast<float>(static_cast<uint32_t>(rng()));
+        break;  // any pattern
+      case 1:
+        f = near_range(rng);
+        break;
+      default:
+        f = tiny(rng);
+        break;  // subnormal halves
     }
     ASSERT_EQ(float_to_half(f), f16c_float_to_half(f)) << std::bit_cast<uint32_t>(f);
   }

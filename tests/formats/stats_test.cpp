@@ -33,7 +33,9 @@ StreamSpec make_spec(DType dtype, std::vector<int64_t> shape) {
 // Reference binary16 decoding, written independently of the library's.
 double half_value(uint16_t h) {
   const int e = (h >> 10) & 31, m = h & 1023;
-  double v = e == 0 ? std::ldexp(m, -24) : e == 31 ? (m ? kNaN : kInf) : std::ldexp(1024 + m, e - 25);
+  double v = e == 0    ? std::ldexp(m, -24)
+             : e == 31 ? (m ? kNaN : kInf)
+                       : std::ldexp(1024 + m, e - 25);
   return (h & 0x8000) ? -v : v;
 }
 
@@ -121,7 +123,8 @@ Data random_data(DType dtype, size_t n, std::mt19937_64& rng) {
         break;
       }
       case DType::kInt64: {
-        const auto v = static_cast<int64_t>(zero ? 0 : static_cast<int64_t>(rng() >> 12) - (1LL << 51));
+        const auto v =
+            static_cast<int64_t>(zero ? 0 : static_cast<int64_t>(rng() >> 12) - (1LL << 51));
         append(d, v, static_cast<double>(v));
         break;
       }
@@ -194,11 +197,11 @@ void expect_quantiles_accurate(const std::vector<double>& values, const std::str
 // ---- stats_channel_count ---------------------------------------------------------------------
 
 TEST(StatsChannelCount, FollowsTheLayoutRules) {
-  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {})), 1);        // scalar per step
-  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {7})), 7);       // actions
+  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {})), 1);   // scalar per step
+  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {7})), 7);  // actions
   EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {64})), 64);
-  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {65})), 1);      // long vector
-  EXPECT_EQ(stats_channel_count(make_spec(DType::kUInt8, {96, 96, 3})), 3); // image
+  EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {65})), 1);       // long vector
+  EXPECT_EQ(stats_channel_count(make_spec(DType::kUInt8, {96, 96, 3})), 3);  // image
   EXPECT_EQ(stats_channel_count(make_spec(DType::kUInt8, {96, 96, 4})), 4);
   EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {128, 128})), 1);  // depth
   EXPECT_EQ(stats_channel_count(make_spec(DType::kFloat32, {2, 3})), 3);
@@ -233,7 +236,9 @@ TEST(QuantileSketch, QuantilesWithNegativesAndZerosAreWithinRelativeAccuracy) {
   std::vector<double> v;
   for (int i = 0; i < 20000; ++i) {
     const int kind = i % 10;
-    v.push_back(kind < 2 ? 0.0 : kind == 2 ? 1e-12 * normal(rng) : std::exp(4 * normal(rng)) * (kind < 6 ? -1 : 1));
+    v.push_back(kind < 2    ? 0.0
+                : kind == 2 ? 1e-12 * normal(rng)
+                            : std::exp(4 * normal(rng)) * (kind < 6 ? -1 : 1));
   }
   expect_quantiles_accurate(v, "mixed");
 }
@@ -323,8 +328,8 @@ TEST(QuantileSketch, MalformedJsonIsRejected) {
     EXPECT_THROW(QuantileSketch::from_json(json::parse(text)), std::invalid_argument) << text;
   }
   // Well-formed, for contrast: gap fillers and both signs.
-  const QuantileSketch ok =
-      QuantileSketch::from_json(json::parse(R"({"n": 6, "z": 1, "p": [[3, 1, 0, 2]], "m": [[-4, 2]]})"));
+  const QuantileSketch ok = QuantileSketch::from_json(
+      json::parse(R"({"n": 6, "z": 1, "p": [[3, 1, 0, 2]], "m": [[-4, 2]]})"));
   EXPECT_EQ(ok.count(), 6u);
 }
 
@@ -349,8 +354,8 @@ TEST(ChannelStats, MergingWithEmptyIsIdentity) {
     EXPECT_EQ(m->sketch, s.sketch);
   }
   EXPECT_DOUBLE_EQ(s.mean, 1.6875);
-  EXPECT_DOUBLE_EQ(s.variance(), (0.1875 * 0.1875 + 3.6875 * 3.6875 + 5.5625 * 5.5625 +
-                                  1.6875 * 1.6875) / 4);
+  EXPECT_DOUBLE_EQ(s.variance(),
+                   (0.1875 * 0.1875 + 3.6875 * 3.6875 + 5.5625 * 5.5625 + 1.6875 * 1.6875) / 4);
 }
 
 TEST(StreamStats, MergeTakesTheNonEmptySideAndRejectsDifferentChannelCounts) {
@@ -373,8 +378,14 @@ TEST(StreamStats, MergeTakesTheNonEmptySideAndRejectsDifferentChannelCounts) {
 
 TEST(StreamStats, DoublesRoundTripExactlyThroughNlohmannJson) {
   std::mt19937_64 rng(6);
-  std::vector<double> values = {0.1, 1.0 / 3, -0.0, 5e-324, 2.2250738585072014e-308,
-                                1.7976931348623157e308, 1e6 + 1e-3, 123456789.123456789};
+  std::vector<double> values = {0.1,
+                                1.0 / 3,
+                                -0.0,
+                                5e-324,
+                                2.2250738585072014e-308,
+                                1.7976931348623157e308,
+                                1e6 + 1e-3,
+                                123456789.123456789};
   while (values.size() < 20000) {
     const double d = std::bit_cast<double>(rng());
     if (std::isfinite(d)) values.push_back(d);
@@ -411,30 +422,42 @@ TEST(StreamStats, JsonRoundTripIsExact) {
 }
 
 TEST(StreamStats, MalformedJsonIsRejected) {
-  const std::string sketch = R"({"n": 1, "p": [[0, 1]]})";
-  auto channel = [&](const std::string& fields) { return R"({"channels": [{)" + fields + "}]}"; };
-  const std::string good_fields =
-      R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" +
-      sketch;
-  ASSERT_NO_THROW(StreamStats::from_json(json::parse(channel(good_fields))));
-  const std::string bad[] = {
-      "[]",
-      "{}",
-      R"({"channels": {}})",
-      R"({"channels": [1]})",
-      channel(R"("nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": -1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": "1", "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": -1.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 2.0, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": null, "max": 1.0, "sketch": )" + sketch),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0)"),
-      channel(R"("count": 1, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": {"n": 2})"),
-      channel(R"("count": 0, "nonfinite": 0, "mean": 1.0, "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": )" + sketch),
+  const json good = json::parse(R"({"channels": [{"count": 1, "nonfinite": 0, "mean": 1.0,
+      "m2": 0.0, "min": 1.0, "max": 1.0, "sketch": {"n": 1, "p": [[0, 1]]}}]})");
+  ASSERT_NO_THROW(StreamStats::from_json(good));
+  // The good document with one field of its channel replaced (or removed, for null).
+  auto with = [&](const char* key, const json& value) {
+    json j = good;
+    if (value.is_null()) {
+      j["channels"][0].erase(key);
+    } else {
+      j["channels"][0][key] = value;
+    }
+    return j;
   };
-  for (const std::string& text : bad) {
-    EXPECT_THROW(StreamStats::from_json(json::parse(text)), std::invalid_argument) << text;
+  const json bad[] = {
+      json::array(),
+      json::object(),
+      json::parse(R"({"channels": {}})"),
+      json::parse(R"({"channels": [1]})"),
+      with("count", nullptr),
+      with("count", -1),
+      with("count", 1.5),
+      with("nonfinite", "0"),
+      with("mean", "1"),
+      with("m2", -1.0),
+      with("min", 2.0),  // above max
+      with("max", json::array()),
+      with("sketch", nullptr),
+      with("sketch", json::parse(R"({"n": 2})")),
+      with("count", 0),  // fewer values than the sketch holds
+  };
+  for (const json& j : bad) {
+    EXPECT_THROW(StreamStats::from_json(j), std::invalid_argument) << j.dump();
   }
+  json null_min = good;  // min is a data value: never null
+  null_min["channels"][0]["min"] = nullptr;
+  EXPECT_THROW(StreamStats::from_json(null_min), std::invalid_argument);
 }
 
 // ---- StatsAccumulator -------------------------------------------------------------------------
@@ -478,8 +501,8 @@ TEST(StatsAccumulator, MergeOfRandomSplitsEqualsDirectComputation) {
     ASSERT_EQ(merged.channels.size(), channels);
     for (size_t c = 0; c < channels; ++c) {
       const Reference ref = reference(channel_values(d.values, channels, c));
-      const std::string what = std::string("dtype ") + std::to_string(int(dtype)) + " channel " +
-                               std::to_string(c);
+      const std::string what =
+          std::string("dtype ") + std::to_string(int(dtype)) + " channel " + std::to_string(c);
       expect_matches(whole.channels[c], ref, what + " direct");
       expect_matches(merged.channels[c], ref, what + " merged");
       // Steps this small are not subsampled, so the sketches agree exactly.
@@ -567,8 +590,8 @@ TEST(StatsAccumulator, ReadsEveryDtypeWithItsValues) {
   // float16 bit patterns: 0, 1, -2, 0.5, 65504 (max), 2^-24 (smallest subnormal), -2^-14
   // (smallest normal), 0.333251953125.
   const std::vector<uint16_t> h = {0x0000, 0x3C00, 0xC000, 0x3800, 0x7BFF, 0x0001, 0x8400, 0x3555};
-  const std::vector<double> hv = {0, 1, -2, 0.5, 65504, std::ldexp(1.0, -24), -std::ldexp(1.0, -14),
-                                  0.333251953125};
+  const std::vector<double> hv = {
+      0, 1, -2, 0.5, 65504, std::ldexp(1.0, -24), -std::ldexp(1.0, -14), 0.333251953125};
   for (size_t i = 0; i < h.size(); ++i) ASSERT_EQ(half_value(h[i]), hv[i]);
   expect_values(scalar_stats<uint16_t>(DType::kFloat16, h), hv, "float16");
 }
@@ -600,7 +623,8 @@ TEST(StatsAccumulator, AssignsElementsToChannelsByLayout) {
   }
   {  // [96, 96, 3]: one channel per colour
     std::vector<uint8_t> img(96 * 96 * 3);
-    for (size_t i = 0; i < img.size(); ++i) img[i] = static_cast<uint8_t>(50 * (i % 3) + (i / 3) % 2);
+    for (size_t i = 0; i < img.size(); ++i)
+      img[i] = static_cast<uint8_t>(50 * (i % 3) + (i / 3) % 2);
     StatsAccumulator acc(make_spec(DType::kUInt8, {96, 96, 3}));
     acc.add(img.data(), 1);
     acc.add(img.data(), 1);
@@ -634,7 +658,7 @@ TEST(StatsAccumulator, SubsamplingOfBigStepsKeepsExactMeanMinMax) {
   const size_t elems = 200 * 200;  // 40000 per channel: every 10th value goes to the sketch
   std::vector<float> v(3 * elems);
   for (float& x : v) x = static_cast<float>(uniform(rng));
-  v[1] = -5.0f;            // outliers at positions the sketch does not sample
+  v[1] = -5.0f;  // outliers at positions the sketch does not sample
   v[elems + 5] = 7.0f;
   v[2 * elems + 3] = NAN;
   StatsAccumulator acc(make_spec(DType::kFloat32, {200, 200}));

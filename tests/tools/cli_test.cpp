@@ -1,5 +1,6 @@
 // Runs the pmp binary (PMP_BINARY) on a small dataset written here and checks what it prints,
 // writes and exits with.
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -8,14 +9,12 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <set>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/npy.hpp"
@@ -27,7 +26,7 @@ namespace fs = std::filesystem;
 using formats::DType;
 using nlohmann::json;
 
-struct Run {
+struct Outcome {
   int rc = -1;
   std::string out, err;
 };
@@ -76,7 +75,8 @@ class CliTest : public ::testing::Test {
 
   void write_dataset() {
     formats::WriterOptions options;
-    options.chunk_bytes = 1000;  // two steps per chunk: several blocks per stream
+    options.chunk_bytes = 1000;           // two steps per chunk: several blocks per stream
+    options.commit_every_episodes = 100;  // one version holding both episodes
     options.writer = "cli_test";
     auto writer = formats::DatasetWriter::open(dataset_, options);
     ASSERT_TRUE(writer.is_ok()) << writer.status().message;
@@ -87,8 +87,7 @@ class CliTest : public ::testing::Test {
                               .shape = {8, 8},
                               .filter = formats::Filter::kShuffle};
     formats::StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {4}};
-    for (const auto& spec : {rgb, depth, actions})
-      ASSERT_TRUE(w.declare_stream(spec).is_ok());
+    for (const auto& spec : {rgb, depth, actions}) ASSERT_TRUE(w.declare_stream(spec).is_ok());
     w.set_attrs({{"source", "cli_test"}});
     const std::vector<std::pair<std::string, int>> episodes = {{"ep-a", 6}, {"ep-b", 5}};
     for (size_t e = 0; e < episodes.size(); ++e) {
@@ -105,7 +104,12 @@ class CliTest : public ::testing::Test {
         ASSERT_TRUE((*ep)->append("depth/cam", std::span<const float>(d)).is_ok());
         ASSERT_TRUE((*ep)->append("actions", std::span<const float>(a)).is_ok());
       }
-      (*ep)->set_camera("cam", {.fx = 10, .fy = 10, .cx = 4, .cy = 4, .width = 8, .height = 8});
+      // ep-b's calibration differs; "wrist" has intrinsics but no streams (ep-a only).
+      (*ep)->set_camera(
+          "cam",
+          {.fx = 10, .fy = 10, .cx = 4.0 + 0.5 * double(e), .cy = 4, .width = 8, .height = 8});
+      if (e == 0)
+        (*ep)->set_camera("wrist", {.fx = 5, .fy = 5, .cx = 3, .cy = 2, .width = 6, .height = 4});
       (*ep)->set_language({{.start = 0, .end = steps, .text = "pick up the cube", .task = "pick"},
                            {.start = 0,
                             .end = 2,
@@ -121,12 +125,12 @@ class CliTest : public ::testing::Test {
   }
 
   /// Runs pmp with `args` (already shell-quoted where needed).
-  Run pmp(const std::string& args) const {
+  Outcome pmp(const std::string& args) const {
     const fs::path out = dir_ / "stdout", err = dir_ / "stderr";
     const std::string command = quote(binary_) + " " + args + " >" + quote(out.string()) + " 2>" +
                                 quote(err.string()) + " </dev/null";
     const int status = std::system(command.c_str());
-    Run r;
+    Outcome r;
     r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
     r.out = read_all(out);
     r.err = read_all(err);
@@ -141,7 +145,7 @@ class CliTest : public ::testing::Test {
 // --- help and usage ---------------------------------------------------------------------------
 
 TEST_F(CliTest, HelpListsSubcommands) {
-  const Run r = pmp("--help");
+  const Outcome r = pmp("--help");
   EXPECT_EQ(r.rc, 0) << r.err;
   for (const char* sub : kSubcommands) EXPECT_NE(r.out.find(sub), std::string::npos) << sub;
 }
@@ -160,7 +164,7 @@ TEST_F(CliTest, EverySubcommandHasHelp) {
     }
   }
   for (const auto& sub : subs) {
-    const Run r = pmp(sub + " --help");
+    const Outcome r = pmp(sub + " --help");
     EXPECT_EQ(r.rc, 0) << sub << ": " << r.err;
     EXPECT_NE(r.out.find(sub), std::string::npos) << sub << ": " << r.out;
     EXPECT_GT(r.out.size(), 60u) << sub;
@@ -170,7 +174,7 @@ TEST_F(CliTest, EverySubcommandHasHelp) {
 TEST_F(CliTest, UsageErrorsExit2) {
   EXPECT_EQ(pmp("--no-such-flag").rc, 2);
   EXPECT_EQ(pmp("inspect " + ds() + " --no-such-flag").rc, 2);
-  EXPECT_EQ(pmp("inspect").rc, 2);  // DATASET is required
+  EXPECT_EQ(pmp("inspect").rc, 2);                                      // DATASET is required
   EXPECT_EQ(pmp("export " + ds() + " --episode 0 --out x.npy").rc, 2);  // no --stream
   EXPECT_EQ(pmp("render " + ds() + " --episode 0 --frame abc --out x.png").rc, 2);
 }
@@ -179,7 +183,7 @@ TEST_F(CliTest, UsageErrorsExit2) {
 
 TEST_F(CliTest, InspectMissingDatasetIsOneLineNamingIt) {
   const std::string missing = (dir_ / "no-such-dataset").string();
-  const Run r = pmp("inspect " + quote(missing));
+  const Outcome r = pmp("inspect " + quote(missing));
   EXPECT_EQ(r.rc, 1);
   const auto err = lines(r.err);
   ASSERT_EQ(err.size(), 1u) << r.err;
@@ -189,17 +193,17 @@ TEST_F(CliTest, InspectMissingDatasetIsOneLineNamingIt) {
 }
 
 TEST_F(CliTest, InspectText) {
-  const Run r = pmp("inspect " + ds());
+  const Outcome r = pmp("inspect " + ds());
   ASSERT_EQ(r.rc, 0) << r.err;
-  for (const char* want : {"episodes  2, 11 steps", "rgb/cam", "depth/cam", "actions",
-                           "uint8", "[8,8,3]", "ep-a", "ep-b", "robot=sim", "pick", "statistics",
-                           "cameras", "cli_test"})
+  for (const char* want : {"episodes  2, 11 steps", "rgb/cam", "depth/cam", "actions", "uint8",
+                           "[8,8,3]", "ep-a", "ep-b", "robot=sim", "pick", "statistics", "cameras",
+                           "intrinsics differ", "wrist", "cli_test"})
     EXPECT_NE(r.out.find(want), std::string::npos) << want << "\n" << r.out;
   EXPECT_EQ(r.out.find("warning"), std::string::npos) << r.out;
 }
 
 TEST_F(CliTest, InspectJson) {
-  const Run r = pmp("inspect --json " + ds());
+  const Outcome r = pmp("inspect --json " + ds());
   ASSERT_EQ(r.rc, 0) << r.err;
   const json j = json::parse(r.out);  // throws, failing the test, if it is not one object
   EXPECT_EQ(j["dataset"], dataset_.string());
@@ -225,11 +229,21 @@ TEST_F(CliTest, InspectJson) {
   EXPECT_EQ(rgb["shape"], json::array({8, 8, 3}));
   EXPECT_EQ(rgb["raw_bytes"], 11 * 192);
 
-  ASSERT_EQ(j["cameras"].size(), 1u);
-  EXPECT_EQ(j["cameras"][0]["name"], "cam");
-  EXPECT_FALSE(j["cameras"][0]["intrinsics_differ"].get<bool>());
-  EXPECT_EQ(j["cameras"][0]["intrinsics"][0]["episodes"], 2);
-  EXPECT_EQ(j["cameras"][0]["intrinsics"][0]["intrinsics"]["fx"], 10.0);
+  ASSERT_EQ(j["cameras"].size(), 2u);
+  const auto& cam = j["cameras"][0];
+  EXPECT_EQ(cam["name"], "cam");
+  EXPECT_EQ(cam["streams"], json::array({"depth/cam", "rgb/cam"}));
+  EXPECT_TRUE(cam["intrinsics_differ"].get<bool>());
+  EXPECT_EQ(cam["episodes_with_intrinsics"], 2);
+  ASSERT_EQ(cam["intrinsics"].size(), 2u);
+  EXPECT_EQ(cam["intrinsics"][0]["episodes"], 1);
+  EXPECT_EQ(cam["intrinsics"][0]["intrinsics"]["fx"], 10.0);
+  EXPECT_EQ(cam["intrinsics"][1]["intrinsics"]["cx"], 4.5);
+  const auto& wrist = j["cameras"][1];
+  EXPECT_EQ(wrist["name"], "wrist");
+  EXPECT_FALSE(wrist["intrinsics_differ"].get<bool>());
+  EXPECT_EQ(wrist["episodes_with_intrinsics"], 1);
+  EXPECT_TRUE(wrist["streams"].empty());
 
   EXPECT_EQ(j["language"]["segments"], 4);
   EXPECT_EQ(j["language"]["tasks"], json({{"pick", 2}, {"reach", 2}}));
@@ -263,7 +277,7 @@ TEST_F(CliTest, InspectOlderVersion) {
   const json latest = json::parse(pmp("inspect --json " + ds()).out);
   EXPECT_EQ(latest["version"], 2);
   EXPECT_EQ(latest["episodes"], 3);
-  const Run r = pmp("inspect --json --version 1 " + ds());
+  const Outcome r = pmp("inspect --json --version 1 " + ds());
   ASSERT_EQ(r.rc, 0) << r.err;
   const json old = json::parse(r.out);
   EXPECT_EQ(old["version"], 1);
@@ -282,8 +296,8 @@ TEST_F(CliTest, ExportMatchesReadArray) {
   for (const char* stream : {"rgb/cam", "depth/cam", "actions"}) {
     for (const char* episode : {"1", "ep-b"}) {  // by index and by key
       SCOPED_TRACE(std::string(stream) + " episode " + episode);
-      Run r = pmp("export " + ds() + " --episode " + episode + " --stream " + stream + " --out " +
-                  quote(out.string()));
+      Outcome r = pmp("export " + ds() + " --episode " + episode + " --stream " + stream +
+                      " --out " + quote(out.string()));
       ASSERT_EQ(r.rc, 0) << r.err;
       auto expected = d.read_array(1, stream);
       ASSERT_TRUE(expected.is_ok());
@@ -309,10 +323,11 @@ TEST_F(CliTest, ExportMatchesReadArray) {
 
 TEST_F(CliTest, ExportErrorsNameDatasetEpisodeAndStream) {
   const std::string out = quote((dir_ / "x.npy").string());
-  Run r = pmp("export " + ds() + " --episode ep-a --stream pointmap/cam --out " + out);
+  Outcome r = pmp("export " + ds() + " --episode ep-a --stream pointmap/cam --out " + out);
   EXPECT_EQ(r.rc, 1);
   EXPECT_EQ(lines(r.err).size(), 1u) << r.err;
-  for (const std::string want : {dataset_.string(), std::string("ep-a"), std::string("pointmap/cam")})
+  for (const std::string& want :
+       {dataset_.string(), std::string("ep-a"), std::string("pointmap/cam")})
     EXPECT_NE(r.err.find(want), std::string::npos) << want << ": " << r.err;
 
   r = pmp("export " + ds() + " --episode nope --stream actions --out " + out);
@@ -331,19 +346,20 @@ TEST_F(CliTest, ExportErrorsNameDatasetEpisodeAndStream) {
 
 TEST_F(CliTest, RenderWritesPng) {
   const fs::path out = dir_ / "frame.png";
-  const Run r = pmp("render " + ds() + " --episode ep-a --frame 2 --out " + quote(out.string()));
+  const Outcome r =
+      pmp("render " + ds() + " --episode ep-a --frame 2 --out " + quote(out.string()));
   ASSERT_EQ(r.rc, 0) << r.err;
   const std::string png = read_all(out);
   ASSERT_GT(png.size(), 1000u);
   EXPECT_EQ(png.substr(0, 8), "\x89PNG\r\n\x1a\n");
-  // IHDR: big-endian width and height at bytes 16 and 20. Two rows (rgb, depth) of 8x8 images
-  // scaled to at least 192 pixels high.
+  // IHDR: big-endian width and height at bytes 16 and 20. Two columns (cam, and wrist drawn as
+  // "no rgb"/"no depth" tiles) by two rows (rgb, depth), images scaled to at least 192 high.
   auto be32 = [&](size_t at) {
     return uint32_t(uint8_t(png[at])) << 24 | uint32_t(uint8_t(png[at + 1])) << 16 |
            uint32_t(uint8_t(png[at + 2])) << 8 | uint32_t(uint8_t(png[at + 3]));
   };
   EXPECT_EQ(png.substr(12, 4), "IHDR");
-  EXPECT_GE(be32(16), 192u);
+  EXPECT_GE(be32(16), 2 * 192u);
   EXPECT_GE(be32(20), 2 * 192u);
 
   EXPECT_EQ(pmp("render " + ds() + " --episode 0 --frame 6 --out " + quote(out.string())).rc, 1);
@@ -353,7 +369,7 @@ TEST_F(CliTest, RenderWritesPng) {
 // --- verify -----------------------------------------------------------------------------------
 
 TEST_F(CliTest, VerifyCleanDataset) {
-  const Run r = pmp("verify " + ds());
+  const Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 0) << r.out << r.err;
   EXPECT_EQ(r.out.rfind("ok: 2 episodes, 18 blocks, ", 0), 0u) << r.out;
   const json j = json::parse(pmp("verify --json " + ds()).out);
@@ -379,17 +395,16 @@ TEST_F(CliTest, VerifyFindsAFlippedByte) {
     f.write(&c, 1);
     ASSERT_TRUE(f.good());
   }
-  const Run r = pmp("verify " + ds());
+  const Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 1);
   const auto problems = lines(r.out);
   ASSERT_EQ(problems.size(), 1u) << r.out;
-  for (const std::string want :
-       {std::string("episode 1"), std::string("ep-b"), std::string("'depth/cam'"), file,
-        std::string("checksum")})
+  for (const std::string& want : {std::string("episode 1"), std::string("ep-b"),
+                                  std::string("'depth/cam'"), file, std::string("checksum")})
     EXPECT_NE(problems[0].find(want), std::string::npos) << want << ": " << problems[0];
   EXPECT_NE(r.err.find("1 problem in " + dataset_.string()), std::string::npos) << r.err;
 
-  const Run rj = pmp("verify --json " + ds());
+  const Outcome rj = pmp("verify --json " + ds());
   EXPECT_EQ(rj.rc, 1);
   const json j = json::parse(rj.out);
   EXPECT_FALSE(j["ok"].get<bool>());
@@ -402,7 +417,7 @@ TEST_F(CliTest, VerifyReportsAndRepairsLeftoverFiles) {
   std::ofstream(leftover) << "PMPDATA half-written";
   ASSERT_TRUE(fs::exists(leftover));
 
-  Run r = pmp("verify " + ds());
+  Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 0) << r.out << r.err;  // a warning, not a problem: readers ignore it
   EXPECT_NE(r.out.find("warning: uncommitted file " + leftover.string()), std::string::npos)
       << r.out;
@@ -432,7 +447,7 @@ TEST_F(CliTest, VerifyRepairSetsAsideAnUnreadableNewestManifest) {
   ASSERT_TRUE(fs::exists(v2));
   fs::resize_file(v2, fs::file_size(v2) / 2);  // a torn manifest
 
-  Run r = pmp("verify " + ds());
+  Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 1);
   EXPECT_NE(r.out.find("problem: "), std::string::npos) << r.out;
   EXPECT_EQ(pmp("inspect " + ds()).rc, 1);

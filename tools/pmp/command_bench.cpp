@@ -1,4 +1,79 @@
+// `pmp bench format`: codec and read/write throughput of the dataset format against memcpy
+// and zstd baselines (benchmarks/formats/format_bench.hpp).
+#include <cstdio>
+#include <fstream>
+#include <memory>
+#include <string>
+
 #include "cli.hpp"
+#include "formats/format_bench.hpp"
+
 namespace pmp::cli {
-void register_bench(CLI::App&) {}
+
+namespace {
+
+struct BenchFormatArgs {
+  double mib = 64;
+  bool json = false;
+  bool clean_depth = false;
+  std::string out;
+};
+
+}  // namespace
+
+void register_bench(CLI::App& app) {
+  auto* bench = app.add_subcommand("bench", "Measure pmp's performance on this machine");
+  bench->require_subcommand(0, 1);
+
+  auto* format = bench->add_subcommand(
+      "format", "Throughput and compression of each codec, against memcpy and zstd");
+  format->footer(
+      "Measures write/read throughput and compression ratio of every codec on synthetic RGB, depth "
+      "and "
+      "point-map frames (written to a temporary dataset, then removed), next to memcpy and plain "
+      "zstd decompression of the same stored bytes. "
+      "Checks that reading zstd depth runs at >= 0.5x zstd's own decompressor (exit 1 if not). "
+      "Throughputs are of raw bytes, MB = 10^6 bytes. Progress goes to stderr.");
+  auto args = std::make_shared<BenchFormatArgs>();
+  format->add_option("--mib", args->mib, "Raw MiB of frames per case (default 64)")
+      ->check(CLI::Range(0.01, 65536.0));
+  format->add_flag("--json", args->json, "Print JSON on stdout instead of the table");
+  format->add_option("--out", args->out, "Also write the JSON report to this file");
+  format->add_flag(
+      "--clean-depth", args->clean_depth,
+      "Use the noise-free ray-cast depth and point maps instead of adding depth-camera "
+      "noise (1.5 mm * z^2, whole millimetres); they compress far better than real "
+      "sensor data");
+
+  set_body(format, [args] {
+    bench::FormatBenchOptions options;
+    options.mib = args->mib;
+    options.sensor_noise = !args->clean_depth;
+    options.progress = [](const std::string& line) {
+      std::fprintf(stderr, "bench: %s\n", line.c_str());
+    };
+    const bench::FormatBenchReport report = check(bench::run_format_bench(options));
+    const auto json = report.to_json();
+    if (!args->out.empty()) {
+      std::ofstream file(args->out);
+      file << json.dump(2) << '\n';
+      if (!file) throw UserError("cannot write " + args->out);
+    }
+    if (args->json) {
+      std::printf("%s\n", json.dump(2).c_str());
+    } else {
+      std::fputs(report.table().c_str(), stdout);
+    }
+    std::fflush(stdout);
+    if (!report.passed()) {
+      char msg[160];
+      std::snprintf(msg, sizeof msg,
+                    "zstd depth reads ran at %.2fx of ZSTD_decompress (target >= %.1f)",
+                    report.worst_ratio(), options.target_ratio);
+      throw UserError(msg);
+    }
+    return kExitOk;
+  });
+}
+
 }  // namespace pmp::cli

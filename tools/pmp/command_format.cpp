@@ -9,11 +9,10 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "cli.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -37,22 +36,25 @@ std::shared_ptr<Dataset> open_dataset(const std::string& path, int64_t version =
 /// An episode given as an index ("3") or, failing that, as a key.
 const EpisodeInfo& resolve_episode(const Dataset& ds, const std::string& text) {
   const auto& episodes = ds.episodes();
-  const bool is_index = !text.empty() && text.size() < 19 &&
-                        std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
+  const bool is_index =
+      !text.empty() && text.size() < 19 &&
+      std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
   if (is_index) {
     const int64_t i = std::stoll(text);
     if (i < int64_t(episodes.size())) return episodes[static_cast<size_t>(i)];
   }
   if (const EpisodeInfo* e = ds.manifest().find_episode(text)) return *e;
+  const std::string known = episodes.empty()
+                                ? "it has no episodes"
+                                : std::to_string(episodes.size()) + " episodes: indices 0.." +
+                                      std::to_string(episodes.size() - 1) + " or their keys";
   throw UserError("dataset " + ds.path().string() + ": no episode " +
-                  (is_index ? text : "'" + text + "'") + " (" + std::to_string(episodes.size()) +
-                  " episodes, indices 0.." + std::to_string(int64_t(episodes.size()) - 1) +
-                  " or keys)");
+                  (is_index ? text : "'" + text + "'") + " (" + known + ")");
 }
 
 std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
-  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" +
-         e.key + "')";
+  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" + e.key +
+         "')";
 }
 
 std::string shape_string(const std::vector<int64_t>& shape) {
@@ -80,6 +82,7 @@ std::string human_bytes(uint64_t bytes) {
 /// Compact number for tables: 4 significant digits.
 std::string num(double v) {
   if (std::isnan(v)) return "nan";
+  if (v == 0) v = 0;  // no "-0"
   char buf[32];
   std::snprintf(buf, sizeof buf, "%.4g", v);
   return buf;
@@ -122,7 +125,11 @@ uint64_t tree_bytes(const fs::path& dir) {
   std::error_code ec;
   for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::end(it);
        it.increment(ec)) {
-    if (it->is_regular_file(ec)) total += it->file_size(ec);
+    std::error_code size_ec;  // a file removed meanwhile is skipped, not counted as -1
+    if (it->is_regular_file(size_ec)) {
+      const auto n = it->file_size(size_ec);
+      if (!size_ec) total += n;
+    }
   }
   return total;
 }
@@ -316,9 +323,10 @@ void print_inspect(const Json& info, int64_t max_episodes) {
   if (!uncommitted.empty()) {
     std::string list;
     for (const auto& f : uncommitted) list += (list.empty() ? "" : ", ") + str(f);
-    std::printf("warning: %zu uncommitted file(s) not in any version (left by an interrupted or "
-                "running writer; `pmp verify --repair` removes them): %s\n",
-                uncommitted.size(), list.c_str());
+    std::printf(
+        "warning: %zu uncommitted file(s) not in any version (left by an interrupted or "
+        "running writer; `pmp verify --repair` removes them): %s\n",
+        uncommitted.size(), list.c_str());
   }
 
   std::printf("\nstreams\n");
@@ -353,9 +361,8 @@ void print_inspect(const Json& info, int64_t max_episodes) {
           note += " (intrinsics differ: " + std::to_string(list.size()) + " variants)";
         cameras.add({first ? str(c["name"]) : "", num(k["fx"].get<double>()),
                      num(k["fy"].get<double>()), num(k["cx"].get<double>()),
-                     num(k["cy"].get<double>()),
-                     k["width"].dump() + "x" + k["height"].dump(), str(k["distortion_model"]),
-                     note});
+                     num(k["cy"].get<double>()), k["width"].dump() + "x" + k["height"].dump(),
+                     str(k["distortion_model"]), note});
         first = false;
       }
     }
@@ -389,7 +396,8 @@ void print_inspect(const Json& info, int64_t max_episodes) {
     for (const auto& [name, channels] : info["statistics"].items()) {
       for (const auto& c : channels) {
         std::string count = c["count"].dump();
-        if (c["nonfinite"].get<uint64_t>() > 0) count += " (+" + c["nonfinite"].dump() + " nan/inf)";
+        if (c["nonfinite"].get<uint64_t>() > 0)
+          count += " (+" + c["nonfinite"].dump() + " nan/inf)";
         const bool empty = c["count"].get<uint64_t>() == 0;
         auto value = [&](const char* field) { return empty ? "-" : num_or_dash(c[field]); };
         stats.add({c["channel"].get<int>() == 0 ? name : "", c["channel"].dump(), count,
@@ -409,10 +417,11 @@ void register_inspect(CLI::App& app) {
     int64_t max_episodes = 50;
   };
   auto opt = std::make_shared<Options>();
-  auto* sub = app.add_subcommand(
-      "inspect",
-      "Show what a dataset holds: versions, streams with their codecs and compression, cameras "
-      "and intrinsics, language annotations, episodes and per-channel statistics");
+  auto* sub = app.add_subcommand("inspect", "Show what a dataset holds");
+  sub->footer(
+      "Prints the dataset's versions, streams (dtype, shape, codec, stored and raw bytes), "
+      "cameras and intrinsics, language annotations, episodes and per-channel statistics "
+      "(count, mean, std, min, max, p01/p50/p99), and warns about uncommitted files.");
   sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
   sub->add_flag("--json", opt->json, "Print one JSON object instead of text (all episodes)");
   sub->add_option("--version", opt->version, "Committed version to show (default: the latest)")
@@ -477,11 +486,12 @@ void register_verify(CLI::App& app) {
     bool json = false;
   };
   auto opt = std::make_shared<Options>();
-  auto* sub = app.add_subcommand(
-      "verify",
-      "Read, checksum and decode every block of the latest version of a dataset and list every "
-      "problem (exit 1 if any). --repair sets unreadable newest manifests aside and removes "
-      "files an interrupted writer left");
+  auto* sub = app.add_subcommand("verify", "Check every block of a dataset; optionally repair");
+  sub->footer(
+      "Opens the latest version, reads, checksums and decodes every block and lists every "
+      "problem; exits 1 if there is any. Files no version references are warnings. --repair "
+      "first sets unreadable newest manifests aside and removes files an interrupted writer "
+      "left, listing each action.");
   sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
   sub->add_flag("--repair", opt->repair,
                 "Repair what an interrupted writer left before verifying (takes the writer lock)");
@@ -513,7 +523,8 @@ void register_verify(CLI::App& app) {
         repaired = true;
         if (repair()) {
           opened = Dataset::open(path, {.cache_bytes = 0});
-          if (!opened.is_ok()) note(problems, "problem", "after repair: " + opened.status().message);
+          if (!opened.is_ok())
+            note(problems, "problem", "after repair: " + opened.status().message);
         }
       }
     } else if (opt->repair) {
@@ -551,9 +562,9 @@ void register_verify(CLI::App& app) {
       bar = nullptr;
     }
 
-    const std::string summary =
-        std::to_string(problems.size()) + (problems.size() == 1 ? " problem" : " problems") +
-        " in " + path.string();
+    const std::string summary = std::to_string(problems.size()) +
+                                (problems.size() == 1 ? " problem" : " problems") + " in " +
+                                path.string();
     if (opt->json) {
       Json report;
       report["dataset"] = path.string();
@@ -586,10 +597,10 @@ void register_export(CLI::App& app) {
     int64_t frame = -1;
   };
   auto opt = std::make_shared<Options>();
-  auto* sub = app.add_subcommand(
-      "export",
-      "Write one stream of one episode as a NumPy .npy file: all steps [T, ...], or one step "
-      "[...] with --frame");
+  auto* sub = app.add_subcommand("export", "Write one stream of one episode as a .npy file");
+  sub->footer(
+      "Writes all steps of the stream, shaped [T, ...], or with --frame one step shaped like "
+      "the stream's per-step shape. NumPy reads the file with numpy.load.");
   sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
   sub->add_option("--episode,-e", opt->episode, "Episode index or key")->required();
   sub->add_option("--stream,-s", opt->stream, "Stream name, e.g. rgb/static or actions")
@@ -603,8 +614,8 @@ void register_export(CLI::App& app) {
     if (!e.has_stream(opt->stream)) {
       std::string names;
       for (const auto& [name, _] : e.blocks) names += (names.empty() ? "" : ", ") + name;
-      throw UserError(episode_name(*ds, e) + " has no stream '" + opt->stream + "' (it has: " +
-                      (names.empty() ? "none" : names) + ")");
+      throw UserError(episode_name(*ds, e) + " has no stream '" + opt->stream +
+                      "' (it has: " + (names.empty() ? "none" : names) + ")");
     }
     formats::Array array;
     std::string what = episode_name(*ds, e) + ", stream '" + opt->stream + "'";
@@ -632,10 +643,11 @@ void register_render(CLI::App& app) {
     int64_t frame = 0;
   };
   auto opt = std::make_shared<Options>();
-  auto* sub = app.add_subcommand(
-      "render",
-      "Draw one step of an episode as a PNG: a column per camera, rows RGB, depth (colour map "
-      "with its range in metres) and point map (XYZ as RGB)");
+  auto* sub = app.add_subcommand("render", "Draw one step of an episode as a PNG");
+  sub->footer(
+      "One column per camera; rows RGB, depth (colour map over the valid range, printed in "
+      "metres) and point map (X, Y, Z scaled over the valid points, shown as R, G, B). Small "
+      "images are enlarged; streams a camera lacks are grey tiles.");
   sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
   sub->add_option("--episode,-e", opt->episode, "Episode index or key")->required();
   sub->add_option("--frame,-t", opt->frame, "Step to draw (0-based)")
