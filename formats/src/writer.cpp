@@ -148,7 +148,8 @@ struct EpisodeWriter::Impl {
 
   struct Column {
     const StreamSpec* spec;
-    std::vector<uint8_t> buffer;  // raw steps [flushed, flushed + buffered)
+    std::vector<uint8_t> buffer;  // raw steps from `consumed` on are [flushed, appended)
+    size_t consumed = 0;          // bytes at the front already flushed (compacted lazily)
     int64_t appended = 0;         // steps appended so far
     StatsAccumulator stats;
     std::vector<BlockRef> blocks;
@@ -165,7 +166,7 @@ struct EpisodeWriter::Impl {
   Status flush(int64_t steps) {
     for (auto& c : columns) {
       const auto bytes = static_cast<size_t>(steps * c.spec->step_bytes());
-      auto encoded = encode_block(*c.spec, {c.buffer.data(), bytes}, steps);
+      auto encoded = encode_block(*c.spec, {c.buffer.data() + c.consumed, bytes}, steps);
       if (!encoded.is_ok())
         return make_error(encoded.status().code,
                           where(c.spec->name) + ": " + encoded.status().message);
@@ -175,7 +176,11 @@ struct EpisodeWriter::Impl {
       ref.raw_size = bytes;
       PMP_RETURN_IF_ERROR(writer->write_block(*encoded, ref));
       c.blocks.push_back(ref);
-      c.buffer.erase(c.buffer.begin(), c.buffer.begin() + static_cast<std::ptrdiff_t>(bytes));
+      c.consumed += bytes;
+      if (c.consumed * 2 >= c.buffer.size()) {  // compact rarely: moves less than it keeps
+        c.buffer.erase(c.buffer.begin(), c.buffer.begin() + static_cast<std::ptrdiff_t>(c.consumed));
+        c.consumed = 0;
+      }
     }
     flushed += steps;
     return Status::ok();
@@ -358,7 +363,7 @@ Result<std::unique_ptr<EpisodeWriter::Impl>> make_columns(DatasetWriter::Impl& d
     if (w->column_index.count(name))
       return make_error(StatusCode::kInvalidArgument, d.where() + ": stream '" + name + "' twice");
     w->column_index.emplace(name, w->columns.size());
-    w->columns.push_back({&it->second, {}, 0, StatsAccumulator(it->second), {}});
+    w->columns.push_back({&it->second, {}, 0, 0, StatsAccumulator(it->second), {}});
     step_bytes += it->second.step_bytes();
   }
   w->chunk_steps = std::max<int64_t>(1, int64_t(d.options.chunk_bytes) / std::max<int64_t>(1, step_bytes));

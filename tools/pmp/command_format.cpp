@@ -267,6 +267,10 @@ Json describe(const Dataset& ds) {
     Json channels = Json::array();
     for (size_t c = 0; c < s.channels.size(); ++c) {
       const auto& ch = s.channels[c];
+      // Sketch quantiles are bucket midpoints, which can fall just outside the exact range.
+      auto quantile = [&](double q) {
+        return ch.count ? std::clamp(ch.sketch.quantile(q), ch.min, ch.max) : 0.0;
+      };
       channels.push_back({{"channel", c},
                           {"count", ch.count},
                           {"nonfinite", ch.nonfinite},
@@ -274,9 +278,9 @@ Json describe(const Dataset& ds) {
                           {"std", json_number(ch.std())},
                           {"min", json_number(ch.min)},
                           {"max", json_number(ch.max)},
-                          {"p01", json_number(ch.sketch.quantile(0.01))},
-                          {"p50", json_number(ch.sketch.quantile(0.50))},
-                          {"p99", json_number(ch.sketch.quantile(0.99))}});
+                          {"p01", json_number(quantile(0.01))},
+                          {"p50", json_number(quantile(0.50))},
+                          {"p99", json_number(quantile(0.99))}});
     }
     stats[name] = channels;
   }
