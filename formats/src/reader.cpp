@@ -331,10 +331,13 @@ std::vector<ChunkView> Dataset::chunks_in_storage_order() const {
   return out;
 }
 
-int64_t Dataset::verify(const std::function<void(const std::string&)>& problem) const {
+int64_t Dataset::verify(const std::function<void(const std::string&)>& problem,
+                        const std::function<void(size_t, size_t)>& progress) const {
   int64_t problems = 0;
   std::vector<uint8_t> buffer;
-  for (const auto& chunk : chunks_in_storage_order()) {
+  const auto chunks = chunks_in_storage_order();
+  for (size_t i = 0; i < chunks.size(); ++i) {
+    const ChunkView& chunk = chunks[i];
     for (const auto& [stream, b] : chunk.blocks) {
       buffer.resize(b->raw_size);
       Status s = impl_->decode(chunk.episode, stream, impl_->manifest.streams.at(stream), *b,
@@ -344,6 +347,7 @@ int64_t Dataset::verify(const std::function<void(const std::string&)>& problem) 
         problem(s.message);
       }
     }
+    if (progress) progress(i + 1, chunks.size());
   }
   return problems;
 }

@@ -2,6 +2,8 @@
 
 #include <unistd.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <map>
 
 namespace pmp::cli {
@@ -20,6 +22,39 @@ void check(const formats::Status& status) {
 void set_body(CLI::App* sub, CommandBody body) { bodies()[sub] = std::move(body); }
 
 bool stdout_is_terminal() { return isatty(STDOUT_FILENO) != 0; }
+
+ProgressBar::ProgressBar(std::string what, size_t total)
+    : what_(std::move(what)), total_(total), terminal_(isatty(STDERR_FILENO) != 0) {}
+
+ProgressBar::~ProgressBar() { clear(); }
+
+void ProgressBar::update(size_t done) {
+  if (total_ == 0) return;
+  if (!terminal_) {
+    const size_t percent = done * 100 / total_;
+    if (percent >= last_line_percent_ + 10 || done == total_) {
+      std::fprintf(stderr, "%s: %zu/%zu\n", what_.c_str(), done, total_);
+      last_line_percent_ = percent;
+    }
+    return;
+  }
+  const auto now = std::chrono::steady_clock::now();
+  if (done < total_ && now - last_draw_ < std::chrono::milliseconds(100)) return;
+  last_draw_ = now;
+  constexpr size_t kWidth = 30;
+  const size_t filled = std::min(kWidth, kWidth * done / total_);
+  std::fprintf(stderr, "\r%s [%s%s] %zu/%zu", what_.c_str(), std::string(filled, '#').c_str(),
+               std::string(kWidth - filled, '-').c_str(), done, total_);
+  std::fflush(stderr);
+  drawn_ = true;
+}
+
+void ProgressBar::clear() {
+  if (!drawn_) return;
+  std::fputc('\n', stderr);
+  std::fflush(stderr);
+  drawn_ = false;
+}
 
 /// Runs the body of the deepest chosen subcommand. Used by main().
 int run_chosen(CLI::App& app) {

@@ -1,6 +1,7 @@
 // Shared plumbing of the pmp subcommands: registration, exit codes, errors, output.
 #pragma once
 
+#include <chrono>
 #include <functional>
 #include <stdexcept>
 #include <string>
@@ -35,8 +36,29 @@ using CommandBody = std::function<int()>;
 /// Registers `app`'s subcommand body; main() runs the one the user chose.
 void set_body(CLI::App* sub, CommandBody body);
 
-/// True when stdout is a terminal (progress bars are drawn only then).
+/// True when stdout is a terminal.
 bool stdout_is_terminal();
+
+/// Progress of a long job on stderr: a bar redrawn at most 10 times a second on a terminal,
+/// else a plain "what: done/total" line every 10 %. Destroying it ends the bar's line.
+class ProgressBar {
+ public:
+  ProgressBar(std::string what, size_t total);
+  ~ProgressBar();
+  ProgressBar(const ProgressBar&) = delete;
+  ProgressBar& operator=(const ProgressBar&) = delete;
+  void update(size_t done);
+  /// Ends the bar's line so that a message can be printed below it.
+  void clear();
+
+ private:
+  std::string what_;
+  size_t total_;
+  bool terminal_;
+  bool drawn_ = false;
+  size_t last_line_percent_ = 0;
+  std::chrono::steady_clock::time_point last_draw_{};
+};
 
 // Each command file registers its subcommands here.
 void register_info(CLI::App& app);

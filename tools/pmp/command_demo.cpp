@@ -46,17 +46,19 @@ void register_demo(CLI::App& app) {
                 dataset_path.c_str());
     WriterOptions writer_options;
     writer_options.writer = "pmp demo";
-    check(write_synthetic_dataset(dataset_path, options, writer_options,
-                                  [](int done, int total) {
-                                    std::fprintf(stderr, "\r  episode %d/%d", done, total);
-                                    if (done == total) std::fprintf(stderr, "\n");
-                                  }));
+    std::fflush(stdout);
+    {
+      ProgressBar progress("  episodes", size_t(options.episodes));
+      check(write_synthetic_dataset(dataset_path, options, writer_options,
+                                    [&](int done, int) { progress.update(size_t(done)); }));
+    }
 
     auto dataset = check(Dataset::open(dataset_path));
     std::printf("[2/5] verifying every block checksum of version %lld\n",
                 static_cast<long long>(dataset->version()));
     const int64_t problems =
         dataset->verify([](const std::string& p) { std::fprintf(stderr, "  %s\n", p.c_str()); });
+    std::fflush(stdout);
     if (problems > 0) throw UserError(std::to_string(problems) + " problems in " + dataset_path.string());
 
     std::printf("[3/5] reading every stream back and comparing with the generator\n");

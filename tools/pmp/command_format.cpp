@@ -448,41 +448,6 @@ void register_inspect(CLI::App& app) {
 // ---------------------------------------------------------------------------------------------
 // verify
 
-/// A one-line progress bar on stderr, redrawn at most 10 times a second.
-class ProgressBar {
- public:
-  ProgressBar(const char* what, size_t total)
-      : what_(what), total_(total), enabled_(isatty(STDERR_FILENO) != 0 && total > 0) {}
-  ~ProgressBar() { clear(); }
-  void update(size_t done) {
-    if (!enabled_) return;
-    const auto now = std::chrono::steady_clock::now();
-    if (done < total_ && now - last_ < std::chrono::milliseconds(100)) return;
-    last_ = now;
-    constexpr int kWidth = 30;
-    const int filled = static_cast<int>(kWidth * done / total_);
-    std::fprintf(stderr, "\r%s [%s%s] %zu/%zu", what_, std::string(size_t(filled), '#').c_str(),
-                 std::string(size_t(kWidth - filled), ' ').c_str(), done, total_);
-    std::fflush(stderr);
-    drawn_ = true;
-  }
-  /// Removes the bar so that a line can be printed in its place.
-  void clear() {
-    if (!drawn_) return;
-    std::fprintf(stderr, "\r\033[K");
-    std::fflush(stderr);
-    drawn_ = false;
-    last_ = {};
-  }
-
- private:
-  const char* what_;
-  size_t total_;
-  bool enabled_;
-  bool drawn_ = false;
-  std::chrono::steady_clock::time_point last_{};
-};
-
 void register_verify(CLI::App& app) {
   struct Options {
     std::string dataset;
@@ -547,22 +512,15 @@ void register_verify(CLI::App& app) {
       const Dataset& ds = **opened;
       episodes = int64_t(ds.episodes().size());
       const auto chunks = ds.chunks_in_storage_order();
-      ProgressBar progress("verifying chunks", chunks.size());
-      bar = &progress;
-      // Block by block through Dataset::read (checksum, then decode, as Dataset::verify does)
-      // so that the bar can advance per chunk.
-      std::vector<uint8_t> buffer;
-      for (size_t i = 0; i < chunks.size(); ++i) {
-        for (const auto& [stream, b] : chunks[i].blocks) {
-          buffer.resize(b->raw_size);
-          formats::Status s =
-              ds.read(chunks[i].episode, stream, b->begin, b->end, buffer.data(), buffer.size());
-          if (!s.is_ok()) note(problems, "problem", s.message);
+      for (const auto& c : chunks)
+        for (const auto& [_, b] : c.blocks) {
           ++blocks;
           bytes += b->size;
         }
-        progress.update(i + 1);
-      }
+      ProgressBar progress("verifying chunks", chunks.size());
+      bar = &progress;
+      ds.verify([&](const std::string& message) { note(problems, "problem", message); },
+                [&](size_t done, size_t) { progress.update(done); });
       bar = nullptr;
     }
 

@@ -63,32 +63,6 @@ size_t existing_episodes(const fs::path& path) {
   return ds.is_ok() ? (*ds)->episodes().size() : 0;
 }
 
-/// Draws "[#####-----] 3/10 episodes" on a terminal, or prints "episode 3/10" lines.
-class Progress {
- public:
-  Progress() : terminal_(::isatty(STDERR_FILENO) != 0) {}
-  void update(int done, int total) {
-    if (!terminal_) {
-      std::fprintf(stderr, "episode %d/%d\n", done, total);
-      return;
-    }
-    constexpr int kWidth = 30;
-    const int filled = total > 0 ? done * kWidth / total : kWidth;
-    std::string bar(static_cast<size_t>(filled), '#');
-    bar.append(static_cast<size_t>(kWidth - filled), '-');
-    std::fprintf(stderr, "\r[%s] %d/%d episodes", bar.c_str(), done, total);
-    if (done == total) std::fputc('\n', stderr);
-    std::fflush(stderr);
-  }
-  /// Ends a bar left unfinished by an error, so the error message starts on its own line.
-  void abandon() {
-    if (terminal_) std::fputc('\n', stderr);
-  }
-
- private:
-  bool terminal_;
-};
-
 }  // namespace
 
 void register_generate(CLI::App& app) {
@@ -146,16 +120,10 @@ void register_generate(CLI::App& app) {
 
     formats::WriterOptions writer_options;
     writer_options.writer = "pmp generate synthetic";
-    Progress progress;
-    bool drew = false;
-    const formats::Status status =
-        formats::write_synthetic_dataset(out, options, writer_options, [&](int done, int total) {
-          drew = true;
-          progress.update(done, total);
-        });
-    if (!status.is_ok()) {
-      if (drew) progress.abandon();
-      check(status);
+    {
+      ProgressBar progress("episodes", size_t(options.episodes));
+      check(formats::write_synthetic_dataset(
+          out, options, writer_options, [&](int done, int) { progress.update(size_t(done)); }));
     }
     auto ds = check(formats::Dataset::open(out));
     const size_t now = ds->episodes().size();

@@ -108,9 +108,11 @@ class Dataset {
   /// Stored chunks ordered by (data file, offset): the order to stream the dataset in.
   std::vector<ChunkView> chunks_in_storage_order() const;
 
-  /// Reads, checksums and decodes every block of this version. Each problem found is passed to
-  /// `problem` (message naming episode, stream, chunk and file); returns the number found.
-  int64_t verify(const std::function<void(const std::string&)>& problem) const;
+  /// Reads, checksums and decodes every block of this version, chunk by chunk in storage
+  /// order. Each problem found is passed to `problem` (message naming episode, stream, chunk and
+  /// file); `progress(chunks_done, chunks_total)` after each chunk. Returns the problem count.
+  int64_t verify(const std::function<void(const std::string&)>& problem,
+                 const std::function<void(size_t, size_t)>& progress = {}) const;
 
  private:
   struct Impl;
