@@ -618,41 +618,6 @@ void undo_filter(Filter filter, size_t elem_size, std::span<const uint8_t> in,
 
 namespace {
 
-// Local so this file does not depend on types.cpp; invalid enum values give 0.
-size_t elem_size_of(DType dtype) {
-  switch (dtype) {
-    case DType::kUInt8:
-      return 1;
-    case DType::kUInt16:
-    case DType::kInt16:
-    case DType::kFloat16:
-      return 2;
-    case DType::kInt32:
-    case DType::kFloat32:
-      return 4;
-    case DType::kInt64:
-    case DType::kFloat64:
-      return 8;
-  }
-  return 0;
-}
-
-const char* codec_label(Codec codec) {
-  switch (codec) {
-    case Codec::kNone:
-      return "none";
-    case Codec::kZstd:
-      return "zstd";
-    case Codec::kLz4:
-      return "lz4";
-    case Codec::kPng:
-      return "png";
-    case Codec::kJpeg:
-      return "jpeg";
-  }
-  return "unknown";
-}
-
 Status invalid(std::string message) {
   return make_error(StatusCode::kInvalidArgument, std::move(message));
 }
@@ -670,7 +635,7 @@ struct Layout {
 };
 
 Status check_image_spec(const StreamSpec& spec, Layout& layout) {
-  const char* name = codec_label(spec.codec);
+  const std::string name(codec_name(spec.codec));
   if (spec.filter != Filter::kNone) return invalid(std::string(name) + " blocks take no filter");
   const auto& s = spec.shape;
   const bool png = spec.codec == Codec::kPng;
@@ -702,7 +667,7 @@ Status check_image_spec(const StreamSpec& spec, Layout& layout) {
 }
 
 Status make_layout(const StreamSpec& spec, int64_t steps, Layout& layout) {
-  layout.elem_size = elem_size_of(spec.dtype);
+  layout.elem_size = dtype_size(spec.dtype);
   if (layout.elem_size == 0) {
     return invalid("unknown dtype " + str(static_cast<unsigned>(spec.dtype)));
   }
@@ -940,18 +905,18 @@ Result<std::vector<uint8_t>> encode_images(const StreamSpec& spec, const Layout&
       }
       encoded.clear();
       if (!cv::imencode(ext, *img, encoded, params)) {
-        return invalid(std::string(codec_label(spec.codec)) + " step " + std::to_string(step) +
+        return invalid(std::string(codec_name(spec.codec)) + " step " + std::to_string(step) +
                        ": encoding failed");
       }
       if (encoded.size() > std::numeric_limits<uint32_t>::max()) {
-        return invalid(std::string(codec_label(spec.codec)) + " step " + std::to_string(step) +
+        return invalid(std::string(codec_name(spec.codec)) + " step " + std::to_string(step) +
                        ": encoded image exceeds 4 GiB");
       }
       put_u32(out, static_cast<uint32_t>(encoded.size()));
       out.insert(out.end(), encoded.begin(), encoded.end());
     }
   } catch (const cv::Exception& e) {
-    return invalid(std::string(codec_label(spec.codec)) + " encoding failed: " + e.err);
+    return invalid(std::string(codec_name(spec.codec)) + " encoding failed: " + e.err);
   }
   return out;
 }
@@ -959,7 +924,7 @@ Result<std::vector<uint8_t>> encode_images(const StreamSpec& spec, const Layout&
 Status decode_images(const StreamSpec& spec, const Layout& l, std::span<const uint8_t> stored,
                      int64_t steps, std::span<uint8_t> out) {
   const bool png = spec.codec == Codec::kPng;
-  const std::string name = codec_label(spec.codec);
+  const std::string name(codec_name(spec.codec));
   size_t pos = 0;
   cv::Mat img;
   for (int64_t step = 0; step < steps; ++step) {

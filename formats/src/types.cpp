@@ -43,9 +43,10 @@ constexpr std::array<std::pair<Filter, std::string_view>, 4> kFilters{{
 }};
 
 const DTypeInfo& info(DType dtype) {
+  static constexpr DTypeInfo kUnknown{DType::kUInt8, "?", 0, false};  // a corrupt enum value
   for (const auto& i : kDTypes)
     if (i.dtype == dtype) return i;
-  return kDTypes[0];  // unreachable for valid enum values
+  return kUnknown;
 }
 
 template <class Table, class Enum>

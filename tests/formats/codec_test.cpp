@@ -33,22 +33,6 @@ constexpr DType kAllDTypes[] = {DType::kUInt8, DType::kUInt16,  DType::kInt16,  
 constexpr Filter kAllFilters[] = {Filter::kNone, Filter::kShuffle, Filter::kDelta,
                                   Filter::kDeltaShuffle};
 
-size_t size_of(DType dtype) {
-  switch (dtype) {
-    case DType::kUInt8:
-      return 1;
-    case DType::kUInt16:
-    case DType::kInt16:
-    case DType::kFloat16:
-      return 2;
-    case DType::kInt32:
-    case DType::kFloat32:
-      return 4;
-    default:
-      return 8;
-  }
-}
-
 StreamSpec make_spec(DType dtype, std::vector<int64_t> shape, Codec codec,
                      Filter filter = Filter::kNone, int level = 3) {
   StreamSpec spec;
@@ -62,7 +46,7 @@ StreamSpec make_spec(DType dtype, std::vector<int64_t> shape, Codec codec,
 }
 
 size_t step_size(const StreamSpec& spec) {
-  size_t n = size_of(spec.dtype);
+  size_t n = dtype_size(spec.dtype);
   for (int64_t d : spec.shape) n *= static_cast<size_t>(d);
   return n;
 }

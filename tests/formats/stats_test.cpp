@@ -158,22 +158,6 @@ std::vector<double> channel_values(const std::vector<double>& values, size_t cha
   return out;
 }
 
-size_t dtype_bytes(DType dtype) {
-  switch (dtype) {
-    case DType::kUInt8:
-      return 1;
-    case DType::kUInt16:
-    case DType::kInt16:
-    case DType::kFloat16:
-      return 2;
-    case DType::kInt32:
-    case DType::kFloat32:
-      return 4;
-    default:
-      return 8;
-  }
-}
-
 // Sorted-order value at the rank QuantileSketch::quantile uses.
 double exact_quantile(std::vector<double> sorted, double q) {
   std::sort(sorted.begin(), sorted.end());
@@ -477,7 +461,7 @@ TEST(StatsAccumulator, MergeOfRandomSplitsEqualsDirectComputation) {
     for (int64_t d : shape) elems *= d;
     const int64_t steps = 97;
     const Data d = random_data(dtype, static_cast<size_t>(steps * elems), rng);
-    const size_t step_bytes = static_cast<size_t>(elems) * dtype_bytes(dtype);
+    const size_t step_bytes = static_cast<size_t>(elems) * dtype_size(dtype);
 
     StatsAccumulator direct(spec);
     direct.add(d.raw.data(), steps);

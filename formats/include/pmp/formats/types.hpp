@@ -28,7 +28,7 @@ enum class DType : uint8_t {
   kFloat64,
 };
 
-/// Bytes per element (1, 2, 4 or 8).
+/// Bytes per element (1, 2, 4 or 8; 0 for a value outside the enum).
 size_t dtype_size(DType dtype);
 /// Name as written in the manifest and in NumPy terms: "uint8", "float32", ...
 std::string_view dtype_name(DType dtype);
