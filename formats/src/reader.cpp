@@ -258,6 +258,7 @@ Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, in
                       who + ", stream '" + std::string(stream) + "': buffer of " +
                           std::to_string(out_bytes) + " bytes for " + std::to_string(end - begin) +
                           " steps of " + std::to_string(step_bytes) + " bytes");
+  if (begin == end) return Status::ok();  // `out` may be null for an empty range
   const auto& blocks = blocks_it->second;
   // First block whose end is past `begin`.
   auto it = std::upper_bound(blocks.begin(), blocks.end(), begin,
