@@ -9,5 +9,6 @@ function(pmp_add_test name)
 endfunction()
 
 add_subdirectory(formats)
+add_subdirectory(preprocess)
 add_subdirectory(tools)
 add_subdirectory(fuzz)

@@ -6,7 +6,13 @@ add_executable(pmp
   pmp/command_format.cpp
   pmp/command_bench.cpp
   pmp/command_demo.cpp
-  pmp/command_generate.cpp)
+  pmp/command_generate.cpp
+  pmp/command_preprocess.cpp
+  pmp/command_preprocess_fill.cpp
+  pmp/command_preprocess_clouds.cpp
+  pmp/command_bench_pointmap.cpp
+  pmp/command_bench_fill.cpp
+  pmp/command_bench_sampling.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
                       pmp_bench_lib CLI11::CLI11 pmp_warnings)

@@ -66,5 +66,13 @@ void register_format_commands(CLI::App& app);  // inspect, verify, export, rende
 void register_bench(CLI::App& app);
 void register_demo(CLI::App& app);
 void register_generate(CLI::App& app);
+void register_preprocess(CLI::App& app);  // calls the two hooks below
+void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
+void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches
+void register_export_ply(CLI::App& app);                    // export-ply
+// Sub-benchmarks of `pmp bench`, registered by register_bench.
+void register_bench_pointmap(CLI::App* bench);
+void register_bench_fill_depth(CLI::App* bench);
+void register_bench_sampling(CLI::App* bench);
 
 }  // namespace pmp::cli

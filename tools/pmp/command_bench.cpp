@@ -24,6 +24,9 @@ struct BenchFormatArgs {
 void register_bench(CLI::App& app) {
   auto* bench = app.add_subcommand("bench", "Measure pmp's performance on this machine");
   bench->require_subcommand(0, 1);
+  register_bench_pointmap(bench);
+  register_bench_fill_depth(bench);
+  register_bench_sampling(bench);
 
   auto* format = bench->add_subcommand(
       "format", "Throughput and compression of each codec, against memcpy and zstd");

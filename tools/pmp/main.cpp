@@ -20,6 +20,8 @@ int main(int argc, char** argv) {
   register_bench(app);
   register_demo(app);
   register_generate(app);
+  register_preprocess(app);
+  register_export_ply(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {

@@ -1,0 +1,110 @@
+#include "pmp/preprocess/pipeline.hpp"
+
+namespace pmp::preprocess {
+
+using formats::Status;
+using formats::StatusCode;
+
+namespace {
+
+bool has_all(const formats::EpisodeInfo& e, const std::vector<formats::StreamSpec>& outputs) {
+  for (const auto& s : outputs)
+    if (!e.has_stream(s.name)) return false;
+  return true;
+}
+
+/// Writes one episode's outputs through an EpisodeWriter, checking shapes against the specs.
+Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo& e,
+                     const std::vector<formats::StreamSpec>& outputs, EpisodeOutputs& out) {
+  std::vector<std::string> names;
+  for (const auto& s : outputs) {
+    auto it = out.streams.find(s.name);
+    if (it == out.streams.end())
+      return formats::make_error(StatusCode::kInvalidArgument,
+                                 "episode " + std::to_string(e.index) + " ('" + e.key +
+                                     "'): no output for stream '" + s.name + "'");
+    const auto& a = it->second;
+    std::vector<int64_t> expected{e.num_steps};
+    expected.insert(expected.end(), s.shape.begin(), s.shape.end());
+    if (a.dtype != s.dtype || a.shape != expected)
+      return formats::make_error(StatusCode::kInvalidArgument,
+                                 "episode " + std::to_string(e.index) + " ('" + e.key +
+                                     "'): output '" + s.name + "' has the wrong dtype or shape");
+    names.push_back(s.name);
+  }
+  auto ep = writer.extend_episode(e.index, names);
+  if (!ep.is_ok()) return ep.status();
+  for (const auto& [name, camera] : out.cameras) (*ep)->set_camera(name, camera);
+  for (const auto& s : outputs) {
+    const auto& a = out.streams.at(s.name);
+    PMP_RETURN_IF_ERROR((*ep)->append(s.name, a.bytes.data(), a.bytes.size()));
+  }
+  return (*ep)->finish();
+}
+
+}  // namespace
+
+formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
+                                     const std::vector<formats::StreamSpec>& outputs,
+                                     const EpisodeFunction& compute,
+                                     const PipelineOptions& options) {
+  auto dataset = formats::Dataset::open(dataset_path);
+  if (!dataset.is_ok()) return dataset.status();
+  const auto& episodes = (*dataset)->episodes();
+  std::vector<const formats::EpisodeInfo*> todo;
+  for (const auto& e : episodes)
+    if (!has_all(e, outputs)) todo.push_back(&e);
+  for (const auto* e : todo)
+    for (const auto& s : outputs)
+      if (e->has_stream(s.name))
+        return formats::make_error(StatusCode::kAlreadyExists,
+                                   "dataset " + dataset_path.string() + ": episode " +
+                                       std::to_string(e->index) + " ('" + e->key +
+                                       "') already has '" + s.name + "' but not every output");
+  if (todo.empty()) return int64_t{0};
+
+  auto fail = [&](const Status& s) {
+    return formats::make_error(s.code, "dataset " + dataset_path.string() + ": " + s.message);
+  };
+  std::vector<EpisodeOutputs> computed;
+  if (options.validate_all_first) {
+    for (size_t i = 0; i < todo.size(); ++i) {
+      auto out = compute(**dataset, *todo[i]);
+      if (!out.is_ok()) return fail(out.status());
+      computed.push_back(std::move(out).value());
+    }
+  }
+
+  formats::WriterOptions writer_options;
+  writer_options.writer = options.writer;
+  auto writer = formats::DatasetWriter::open(dataset_path, writer_options);
+  if (!writer.is_ok()) return writer.status();
+  if ((*writer)->manifest().version != (*dataset)->version())
+    return formats::make_error(StatusCode::kBusy, "dataset " + dataset_path.string() +
+                                                      ": changed while preprocessing; run again");
+  for (const auto& s : outputs) {
+    Status st = (*writer)->declare_stream(s);
+    if (!st.is_ok()) return st;
+  }
+  for (size_t i = 0; i < todo.size(); ++i) {
+    EpisodeOutputs out;
+    if (options.validate_all_first) {
+      out = std::move(computed[i]);
+    } else {
+      auto r = compute(**dataset, *todo[i]);
+      if (!r.is_ok()) {
+        (void)(*writer)->close();  // what was finished so far stays committed: a re-run resumes
+        return fail(r.status());
+      }
+      out = std::move(r).value();
+    }
+    Status st = write_outputs(**writer, *todo[i], outputs, out);
+    if (!st.is_ok()) return fail(st);
+    if (options.progress) options.progress(i + 1, todo.size());
+  }
+  Status st = (*writer)->close();
+  if (!st.is_ok()) return st;
+  return static_cast<int64_t>(todo.size());
+}
+
+}  // namespace pmp::preprocess
