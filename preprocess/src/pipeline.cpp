@@ -1,5 +1,10 @@
 #include "pmp/preprocess/pipeline.hpp"
 
+#include <algorithm>
+#include <climits>
+#include <string>
+#include <vector>
+
 namespace pmp::preprocess {
 
 using formats::Status;
@@ -13,10 +18,17 @@ bool has_all(const formats::EpisodeInfo& e, const std::vector<formats::StreamSpe
   return true;
 }
 
-/// Writes one episode's outputs through an EpisodeWriter, checking shapes against the specs.
-Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo& e,
-                     const std::vector<formats::StreamSpec>& outputs, EpisodeOutputs& out) {
-  std::vector<std::string> names;
+/// Checks that `out` holds every output with its declared dtype and shape, and nothing else.
+Status check_outputs(const formats::EpisodeInfo& e,
+                     const std::vector<formats::StreamSpec>& outputs, const EpisodeOutputs& out) {
+  for (const auto& [name, _] : out.streams) {
+    const bool declared = std::any_of(outputs.begin(), outputs.end(),
+                                      [&](const formats::StreamSpec& s) { return s.name == name; });
+    if (!declared)
+      return formats::make_error(StatusCode::kInvalidArgument,
+                                 "episode " + std::to_string(e.index) + " ('" + e.key +
+                                     "'): output '" + name + "' is not a declared output");
+  }
   for (const auto& s : outputs) {
     auto it = out.streams.find(s.name);
     if (it == out.streams.end())
@@ -30,8 +42,15 @@ Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo&
       return formats::make_error(StatusCode::kInvalidArgument,
                                  "episode " + std::to_string(e.index) + " ('" + e.key +
                                      "'): output '" + s.name + "' has the wrong dtype or shape");
-    names.push_back(s.name);
   }
+  return Status::ok();
+}
+
+/// Writes one episode's (checked) outputs through an EpisodeWriter.
+Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo& e,
+                     const std::vector<formats::StreamSpec>& outputs, EpisodeOutputs& out) {
+  std::vector<std::string> names;
+  for (const auto& s : outputs) names.push_back(s.name);
   auto ep = writer.extend_episode(e.index, names);
   if (!ep.is_ok()) return ep.status();
   for (const auto& [name, camera] : out.cameras) (*ep)->set_camera(name, camera);
@@ -64,6 +83,7 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
   if (todo.empty()) return int64_t{0};
 
   auto fail = [&](const Status& s) {
+    if (s.message.rfind("dataset ", 0) == 0) return s;  // already names it (reader, writer)
     return formats::make_error(s.code, "dataset " + dataset_path.string() + ": " + s.message);
   };
   std::vector<EpisodeOutputs> computed;
@@ -71,21 +91,25 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
     for (size_t i = 0; i < todo.size(); ++i) {
       auto out = compute(**dataset, *todo[i]);
       if (!out.is_ok()) return fail(out.status());
+      Status st = check_outputs(*todo[i], outputs, *out);
+      if (!st.is_ok()) return fail(st);
       computed.push_back(std::move(out).value());
     }
   }
 
   formats::WriterOptions writer_options;
   writer_options.writer = options.writer;
+  // All or nothing: one commit at the end. Otherwise one per episode, so a re-run resumes.
+  if (options.validate_all_first) writer_options.commit_every_episodes = INT_MAX;
   auto writer = formats::DatasetWriter::open(dataset_path, writer_options);
   if (!writer.is_ok()) return writer.status();
   if ((*writer)->manifest().version != (*dataset)->version())
     return formats::make_error(StatusCode::kBusy, "dataset " + dataset_path.string() +
                                                       ": changed while preprocessing; run again");
-  for (const auto& s : outputs) {
-    Status st = (*writer)->declare_stream(s);
-    if (!st.is_ok()) return st;
-  }
+  // Streams are declared just before the first episode is written: a declaration alone marks
+  // the writer dirty, and the writer commits on close, so declaring up front would commit a
+  // new (empty) version even when the first episode's input is bad.
+  bool declared = false;
   for (size_t i = 0; i < todo.size(); ++i) {
     EpisodeOutputs out;
     if (options.validate_all_first) {
@@ -98,8 +122,19 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
       }
       out = std::move(r).value();
     }
-    Status st = write_outputs(**writer, *todo[i], outputs, out);
-    if (!st.is_ok()) return fail(st);
+    Status st = check_outputs(*todo[i], outputs, out);
+    if (st.is_ok() && !declared) {
+      for (const auto& s : outputs) {
+        st = (*writer)->declare_stream(s);
+        if (!st.is_ok()) break;
+      }
+      declared = st.is_ok();
+    }
+    if (st.is_ok()) st = write_outputs(**writer, *todo[i], outputs, out);
+    if (!st.is_ok()) {
+      (void)(*writer)->close();
+      return fail(st);
+    }
     if (options.progress) options.progress(i + 1, todo.size());
   }
   Status st = (*writer)->close();

@@ -19,6 +19,15 @@ void check(const formats::Status& status) {
   if (!status.is_ok()) throw UserError(status.message);
 }
 
+std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own,
+                               const char* op) {
+  if (!own.empty()) return own;
+  if (const CLI::Option* o = preprocess->get_option_no_throw("dataset"); o && o->count() > 0)
+    return o->as<std::string>();
+  throw UsageError(std::string("preprocess ") + op + ": the DATASET directory is required " +
+                   "(pmp preprocess DATASET " + op + " ...); see --help");
+}
+
 void set_body(CLI::App* sub, CommandBody body) { bodies()[sub] = std::move(body); }
 
 bool stdout_is_terminal() { return isatty(STDOUT_FILENO) != 0; }

@@ -22,6 +22,17 @@ struct UserError : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+/// A usage mistake found after parsing (a missing argument): printed as one line, exit 2.
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// The DATASET of a `pmp preprocess` operation `op`: its own positional `own` if given, else
+/// the one given before the operation (`pmp preprocess DATASET <op>`). Throws UsageError if
+/// neither was given.
+std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own,
+                               const char* op);
+
 /// Throws UserError with the status message if `status` failed.
 void check(const formats::Status& status);
 template <class T>

@@ -36,6 +36,9 @@ int main(int argc, char** argv) {
   }
   try {
     return run_chosen(app);
+  } catch (const UsageError& e) {
+    std::fprintf(stderr, "pmp: %s\n", e.what());
+    return kExitUsage;
   } catch (const UserError& e) {
     std::fprintf(stderr, "pmp: error: %s\n", e.what());
     return kExitBadInput;
