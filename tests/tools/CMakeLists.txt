@@ -1,3 +1,5 @@
 # Tests that run the pmp command itself (PMP_BINARY is set by pmp_add_test).
 pmp_add_test(tools_cli_test cli_test.cpp LIBS pmp::formats)
 add_dependencies(tools_cli_test pmp)
+pmp_add_test(tools_preprocess_cli_test preprocess_cli_test.cpp LIBS pmp::formats)
+add_dependencies(tools_preprocess_cli_test pmp)

@@ -18,6 +18,7 @@
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/npy.hpp"
+#include "pmp_runner.hpp"
 
 namespace pmp {
 namespace {
@@ -26,23 +27,9 @@ namespace fs = std::filesystem;
 using formats::DType;
 using nlohmann::json;
 
-struct Outcome {
-  int rc = -1;
-  std::string out, err;
-};
-
-std::string read_all(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
-std::string quote(const std::string& s) {
-  std::string q = "'";
-  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
-  return q + "'";
-}
+using pmp::testing::Outcome;
+using pmp::testing::quote;
+using pmp::testing::read_all;
 
 std::vector<std::string> lines(const std::string& s) {
   std::vector<std::string> out;
@@ -125,17 +112,7 @@ class CliTest : public ::testing::Test {
   }
 
   /// Runs pmp with `args` (already shell-quoted where needed).
-  Outcome pmp(const std::string& args) const {
-    const fs::path out = dir_ / "stdout", err = dir_ / "stderr";
-    const std::string command = quote(binary_) + " " + args + " >" + quote(out.string()) + " 2>" +
-                                quote(err.string()) + " </dev/null";
-    const int status = std::system(command.c_str());
-    Outcome r;
-    r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = read_all(out);
-    r.err = read_all(err);
-    return r;
-  }
+  Outcome pmp(const std::string& args) const { return testing::run_pmp(binary_, dir_, args); }
   std::string ds() const { return quote(dataset_.string()); }
 
   std::string binary_;

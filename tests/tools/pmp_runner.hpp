@@ -1,0 +1,48 @@
+// Runs the pmp binary from a test and captures its exit code, stdout and stderr.
+#pragma once
+
+#include <sys/wait.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+
+namespace pmp::testing {
+
+struct Outcome {
+  int rc = -1;
+  std::string out, err;
+};
+
+inline std::string read_all(const std::filesystem::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+/// Single-quotes `s` for /bin/sh.
+inline std::string quote(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
+
+/// Runs `binary args` (args already shell-quoted where needed) with stdin closed; stdout and
+/// stderr go through files in `scratch`.
+inline Outcome run_pmp(const std::string& binary, const std::filesystem::path& scratch,
+                       const std::string& args) {
+  const auto out = scratch / "stdout", err = scratch / "stderr";
+  const std::string command = quote(binary) + " " + args + " >" + quote(out.string()) + " 2>" +
+                              quote(err.string()) + " </dev/null";
+  const int status = std::system(command.c_str());
+  Outcome r;
+  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_all(out);
+  r.err = read_all(err);
+  return r;
+}
+
+}  // namespace pmp::testing
