@@ -1,4 +1,5 @@
 #include "preprocess/fill_depth_bench.hpp"
+#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -19,12 +20,7 @@ struct Frame {
   std::vector<uint8_t> rgb, mask;
 };
 
-double median(std::vector<double> v) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  const size_t m = v.size() / 2;
-  return v.size() % 2 ? v[m] : 0.5 * (v[m - 1] + v[m]);
-}
+using bench::median;
 
 /// Frames of the synthetic scene at one size, with dropout punched into the ground truth.
 std::vector<Frame> make_frames(int height, int width, const FillDepthBenchOptions& options) {

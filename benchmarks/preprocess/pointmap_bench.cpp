@@ -1,4 +1,5 @@
 #include "preprocess/pointmap_bench.hpp"
+#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -15,10 +16,7 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-double median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  return v.empty() ? 0.0 : v[v.size() / 2];
-}
+using bench::median;
 
 /// A tilted plane seen from ~1 m with a sphere-like bump and ~10 % holes (zeros and NaNs), as
 /// a depth camera reports it.

@@ -1,5 +1,6 @@
 // `pmp bench sampling`: pmp vs PCL farthest point sampling and KNN (sampling_bench.hpp).
 #include "preprocess/sampling_bench.hpp"
+#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -16,18 +17,7 @@ namespace {
 
 using preprocess::Backend;
 
-template <class F>
-double median_ms(int runs, F&& f) {
-  std::vector<double> ms;
-  for (int r = 0; r < std::max(1, runs); ++r) {
-    const auto t0 = std::chrono::steady_clock::now();
-    f();
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-                     .count());
-  }
-  std::sort(ms.begin(), ms.end());
-  return ms[ms.size() / 2];
-}
+using bench::median_ms;
 
 }  // namespace
 
