@@ -236,26 +236,28 @@ std::vector<std::string> Dataset::cameras() const {
 Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, int64_t end,
                      void* out, size_t out_bytes) const {
   const Manifest& m = impl_->manifest;
-  const std::string who = "dataset " + impl_->path.string() + ": episode " +
-                          std::to_string(episode);
+  // Built only on failure: read() is on the training hot path.
+  auto who = [&] {
+    return "dataset " + impl_->path.string() + ": episode " + std::to_string(episode);
+  };
   if (episode < 0 || episode >= int64_t(m.episodes.size()))
-    return make_error(StatusCode::kNotFound, who + " does not exist (" +
+    return make_error(StatusCode::kNotFound, who() + " does not exist (" +
                                                  std::to_string(m.episodes.size()) + " episodes)");
   const EpisodeInfo& e = m.episodes[static_cast<size_t>(episode)];
-  auto blocks_it = e.blocks.find(std::string(stream));
+  auto blocks_it = e.blocks.find(stream);
   if (blocks_it == e.blocks.end())
     return make_error(StatusCode::kNotFound,
-                      who + " ('" + e.key + "') has no stream '" + std::string(stream) + "'");
+                      who() + " ('" + e.key + "') has no stream '" + std::string(stream) + "'");
   const StreamSpec& spec = m.streams.at(blocks_it->first);
   if (begin < 0 || end < begin || end > e.num_steps)
     return make_error(StatusCode::kInvalidArgument,
-                      who + " ('" + e.key + "'), stream '" + std::string(stream) + "': steps [" +
+                      who() + " ('" + e.key + "'), stream '" + std::string(stream) + "': steps [" +
                           std::to_string(begin) + ", " + std::to_string(end) +
                           ") outside [0, " + std::to_string(e.num_steps) + ")");
   const auto step_bytes = static_cast<uint64_t>(spec.step_bytes());
   if (out_bytes != uint64_t(end - begin) * step_bytes)
     return make_error(StatusCode::kInvalidArgument,
-                      who + ", stream '" + std::string(stream) + "': buffer of " +
+                      who() + ", stream '" + std::string(stream) + "': buffer of " +
                           std::to_string(out_bytes) + " bytes for " + std::to_string(end - begin) +
                           " steps of " + std::to_string(step_bytes) + " bytes");
   if (begin == end) return Status::ok();  // `out` may be null for an empty range

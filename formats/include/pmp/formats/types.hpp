@@ -119,9 +119,10 @@ struct EpisodeInfo {
   nlohmann::json metadata = nlohmann::json::object();  ///< source, robot, success, ...
   std::map<std::string, Intrinsics> cameras;
   std::vector<LanguageSegment> language;
-  std::map<std::string, std::vector<BlockRef>> blocks;  ///< stream name -> blocks in step order
+  /// stream name -> blocks in step order (transparent compare: lookups by string_view)
+  std::map<std::string, std::vector<BlockRef>, std::less<>> blocks;
 
-  bool has_stream(std::string_view name) const { return blocks.count(std::string(name)) > 0; }
+  bool has_stream(std::string_view name) const { return blocks.find(name) != blocks.end(); }
 };
 
 }  // namespace pmp::formats
