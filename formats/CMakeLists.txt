@@ -7,6 +7,7 @@ pmp_add_library(formats
     src/manifest.cpp
     src/reader.cpp
     src/writer.cpp
+    src/merge.cpp
     src/repair.cpp
     src/file_io.cpp
     src/npy.cpp

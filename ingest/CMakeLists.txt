@@ -1,5 +1,10 @@
 # Converters from source layouts (teleop logs, ALOHA HDF5, CALVIN, robomimic) — issue 3.
 pmp_add_library(ingest
-  SOURCES src/build_info.cpp
+  SOURCES
+    src/build_info.cpp
+    src/driver.cpp
+    src/pose.cpp
+    src/cameras.cpp
   PUBLIC_DEPS pmp::formats
-  PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen)
+  PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS})
+target_include_directories(pmp_ingest SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

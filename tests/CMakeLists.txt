@@ -10,5 +10,6 @@ endfunction()
 
 add_subdirectory(formats)
 add_subdirectory(preprocess)
+add_subdirectory(ingest)
 add_subdirectory(tools)
 add_subdirectory(fuzz)

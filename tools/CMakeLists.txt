@@ -7,6 +7,7 @@ add_executable(pmp
   pmp/command_bench.cpp
   pmp/command_demo.cpp
   pmp/command_generate.cpp
+  pmp/command_ingest.cpp
   pmp/command_preprocess.cpp
   pmp/command_preprocess_fill.cpp
   pmp/command_preprocess_clouds.cpp

@@ -7,6 +7,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cstring>
+#include <ctime>
 #include <random>
 
 namespace pmp::formats::detail {
@@ -110,6 +111,15 @@ std::string random_hex(int n) {
   std::string s(static_cast<size_t>(n), '0');
   for (auto& c : s) c = digits[rng() & 15];
   return s;
+}
+
+std::string utc_now() {
+  const auto now = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
+  std::tm tm{};
+  gmtime_r(&now, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
 }
 
 }  // namespace pmp::formats::detail

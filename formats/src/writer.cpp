@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstring>
 #include <ctime>
+#include <mutex>
 #include <set>
 
 #include "file_io.hpp"
@@ -20,15 +21,6 @@ namespace pmp::formats {
 namespace fs = std::filesystem;
 
 namespace {
-
-std::string utc_now() {
-  const auto now = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
-  std::tm tm{};
-  gmtime_r(&now, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
 
 bool same_layout(const StreamSpec& a, const StreamSpec& b) {
   return a.dtype == b.dtype && a.shape == b.shape;
@@ -46,7 +38,12 @@ struct DatasetWriter::Impl {
   bool dirty = false;
   int finished_since_commit = 0;
   std::set<std::string> keys;
-  bool episode_open = false;
+  // Episodes being written now (any number, from any threads): new keys and extended indices.
+  std::set<std::string> open_keys;
+  std::set<int64_t> open_extends;
+  // Guards everything above and below: episode writers encode blocks in parallel and take the
+  // lock only to append a block to the data file and to publish a finished episode.
+  std::mutex mutex;
 
   // The data file blocks are appended to; files of this session not yet fsynced.
   detail::Fd data_fd;
@@ -85,6 +82,8 @@ struct DatasetWriter::Impl {
 
   /// Appends stored bytes to the current data file; fills file, offset, size, crc of `ref`.
   Status write_block(std::span<const uint8_t> bytes, BlockRef& ref) {
+    const uint32_t crc = crc32c(bytes.data(), bytes.size());  // outside the lock
+    std::lock_guard guard(mutex);
     if (!data_fd || data_size + bytes.size() > options.data_file_bytes) {
       PMP_RETURN_IF_ERROR(open_data_file());
     }
@@ -93,12 +92,13 @@ struct DatasetWriter::Impl {
     ref.file = data_index;
     ref.offset = data_size;
     ref.size = bytes.size();
-    ref.crc32c = crc32c(bytes.data(), bytes.size());
+    ref.crc32c = crc;
     data_size += bytes.size();
     return Status::ok();
   }
 
-  Status commit() {
+  /// Call with `mutex` held.
+  Status commit_locked() {
     if (!dirty) return Status::ok();
     // 1. Data first: every byte a manifest will reference is on disk before the manifest.
     if (data_fd && ::fsync(data_fd.get()) != 0)
@@ -110,7 +110,7 @@ struct DatasetWriter::Impl {
     // 2. The manifest, atomically (temporary name, fsync, rename, fsync of the directory).
     Manifest next = manifest;
     next.version = committed_version + 1;
-    next.created_utc = utc_now();
+    next.created_utc = detail::utc_now();
     next.writer = options.writer;
     PMP_RETURN_IF_ERROR(detail::write_file_atomic(layout::manifest_path(path, next.version),
                                                   serialize_manifest(next)));
@@ -197,7 +197,13 @@ struct EpisodeWriter::Impl {
 EpisodeWriter::EpisodeWriter(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 
 EpisodeWriter::~EpisodeWriter() {
-  if (impl_ && !impl_->finished) impl_->writer->episode_open = false;
+  if (!impl_ || impl_->finished) return;
+  DatasetWriter::Impl& d = *impl_->writer;
+  std::lock_guard guard(d.mutex);
+  if (impl_->extend)
+    d.open_extends.erase(impl_->info.index);
+  else
+    d.open_keys.erase(impl_->info.key);
 }
 
 Status EpisodeWriter::append(std::string_view stream, const void* data, size_t bytes) {
@@ -268,6 +274,7 @@ Status EpisodeWriter::finish() {
   if (steps > w.flushed) PMP_RETURN_IF_ERROR(w.flush(steps - w.flushed));
 
   DatasetWriter::Impl& d = *w.writer;
+  std::lock_guard guard(d.mutex);
   EpisodeInfo* target = nullptr;
   if (w.extend) {
     target = &d.manifest.episodes[static_cast<size_t>(w.info.index)];
@@ -284,10 +291,13 @@ Status EpisodeWriter::finish() {
     d.manifest.stats[c.spec->name].merge(c.stats.finish());
   }
   w.finished = true;
-  d.episode_open = false;
+  if (w.extend)
+    d.open_extends.erase(w.info.index);
+  else
+    d.open_keys.erase(w.info.key);
   d.dirty = true;
   if (++d.finished_since_commit >= std::max(1, d.options.commit_every_episodes))
-    return d.commit();
+    return d.commit_locked();
   return Status::ok();
 }
 
@@ -295,7 +305,9 @@ Status EpisodeWriter::finish() {
 DatasetWriter::DatasetWriter(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 
 DatasetWriter::~DatasetWriter() {
-  if (impl_) (void)impl_->commit();
+  if (!impl_) return;
+  std::lock_guard guard(impl_->mutex);
+  (void)impl_->commit_locked();
 }
 
 Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
@@ -330,12 +342,14 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
 const Manifest& DatasetWriter::manifest() const { return impl_->manifest; }
 
 bool DatasetWriter::has_episode(std::string_view key) const {
+  std::lock_guard guard(impl_->mutex);
   return impl_->keys.count(std::string(key)) > 0;
 }
 
 Status DatasetWriter::declare_stream(const StreamSpec& spec) {
   if (auto why = validate_stream_spec(spec); !why.empty())
     return make_error(StatusCode::kInvalidArgument, impl_->where() + ": " + why);
+  std::lock_guard guard(impl_->mutex);
   auto& streams = impl_->manifest.streams;
   auto it = streams.find(spec.name);
   if (it == streams.end()) {
@@ -374,25 +388,29 @@ Result<std::unique_ptr<EpisodeWriter::Impl>> make_columns(DatasetWriter::Impl& d
 Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::begin_episode(
     const std::string& key, const std::vector<std::string>& streams) {
   Impl& d = *impl_;
-  if (d.episode_open)
-    return make_error(StatusCode::kInvalidArgument, d.where() + ": another episode is open");
   if (key.empty()) return make_error(StatusCode::kInvalidArgument, d.where() + ": empty episode key");
+  std::lock_guard guard(d.mutex);
   if (d.keys.count(key))
     return make_error(StatusCode::kAlreadyExists, d.where() + ": episode '" + key + "' exists");
+  if (d.open_keys.count(key))
+    return make_error(StatusCode::kAlreadyExists,
+                      d.where() + ": episode '" + key + "' is being written already");
   auto w = std::make_unique<EpisodeWriter::Impl>();
   w->writer = &d;
   w->info.key = key;
   auto made = make_columns(d, streams, std::move(w));
   if (!made.is_ok()) return made.status();
-  d.episode_open = true;
+  d.open_keys.insert(key);
   return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
 }
 
 Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::extend_episode(
     int64_t episode, const std::vector<std::string>& streams) {
   Impl& d = *impl_;
-  if (d.episode_open)
-    return make_error(StatusCode::kInvalidArgument, d.where() + ": another episode is open");
+  std::lock_guard guard(d.mutex);
+  if (d.open_extends.count(episode))
+    return make_error(StatusCode::kInvalidArgument,
+                      d.where() + ": episode " + std::to_string(episode) + " is being extended");
   if (episode < 0 || episode >= int64_t(d.manifest.episodes.size()))
     return make_error(StatusCode::kNotFound,
                       d.where() + ": episode " + std::to_string(episode) + " does not exist");
@@ -409,19 +427,24 @@ Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::extend_episode(
   w->info.num_steps = e.num_steps;
   auto made = make_columns(d, streams, std::move(w));
   if (!made.is_ok()) return made.status();
-  d.episode_open = true;
+  d.open_extends.insert(episode);
   return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
 }
 
 void DatasetWriter::set_attrs(nlohmann::json attrs) {
+  std::lock_guard guard(impl_->mutex);
   impl_->manifest.attrs = std::move(attrs);
   impl_->dirty = true;
 }
 
-Status DatasetWriter::commit() { return impl_->commit(); }
+Status DatasetWriter::commit() {
+  std::lock_guard guard(impl_->mutex);
+  return impl_->commit_locked();
+}
 
 Status DatasetWriter::close() {
-  Status s = impl_->commit();
+  std::lock_guard guard(impl_->mutex);
+  Status s = impl_->commit_locked();
   impl_->data_fd = {};
   impl_->lock = {};  // closing releases the flock
   return s;

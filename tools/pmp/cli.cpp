@@ -37,12 +37,29 @@ ProgressBar::ProgressBar(std::string what, size_t total)
 
 ProgressBar::~ProgressBar() { clear(); }
 
+double ProgressBar::elapsed_seconds() const {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+}
+
+std::string ProgressBar::suffix(size_t done) const {
+  std::string s;
+  if (!detail_.empty()) s += ", " + detail_;
+  const double elapsed = elapsed_seconds();
+  if (done > 0 && done < total_ && elapsed > 1.0) {
+    const auto left = static_cast<long long>(elapsed * double(total_ - done) / double(done));
+    char buf[48];
+    std::snprintf(buf, sizeof buf, ", ETA %lld:%02lld", left / 60, left % 60);
+    s += buf;
+  }
+  return s;
+}
+
 void ProgressBar::update(size_t done) {
   if (total_ == 0) return;
   if (!terminal_) {
     const size_t percent = done * 100 / total_;
     if (percent >= last_line_percent_ + 10 || done == total_) {
-      std::fprintf(stderr, "%s: %zu/%zu\n", what_.c_str(), done, total_);
+      std::fprintf(stderr, "%s: %zu/%zu%s\n", what_.c_str(), done, total_, suffix(done).c_str());
       last_line_percent_ = percent;
     }
     return;
@@ -52,8 +69,9 @@ void ProgressBar::update(size_t done) {
   last_draw_ = now;
   constexpr size_t kWidth = 30;
   const size_t filled = std::min(kWidth, kWidth * done / total_);
-  std::fprintf(stderr, "\r%s [%s%s] %zu/%zu", what_.c_str(), std::string(filled, '#').c_str(),
-               std::string(kWidth - filled, '-').c_str(), done, total_);
+  std::fprintf(stderr, "\r%s [%s%s] %zu/%zu%s\033[K", what_.c_str(),
+               std::string(filled, '#').c_str(), std::string(kWidth - filled, '-').c_str(), done,
+               total_, suffix(done).c_str());
   std::fflush(stderr);
   drawn_ = true;
 }

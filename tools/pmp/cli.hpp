@@ -51,7 +51,9 @@ void set_body(CLI::App* sub, CommandBody body);
 bool stdout_is_terminal();
 
 /// Progress of a long job on stderr: a bar redrawn at most 10 times a second on a terminal,
-/// else a plain "what: done/total" line every 10 %. Destroying it ends the bar's line.
+/// else a plain "what: done/total" line every 10 %, both with the time left (ETA) estimated
+/// from the rate so far and an optional detail (e.g. "1200 frames/s"). Destroying it ends the
+/// bar's line.
 class ProgressBar {
  public:
   ProgressBar(std::string what, size_t total);
@@ -59,6 +61,10 @@ class ProgressBar {
   ProgressBar(const ProgressBar&) = delete;
   ProgressBar& operator=(const ProgressBar&) = delete;
   void update(size_t done);
+  /// Text shown after the counts from the next update on.
+  void set_detail(std::string detail) { detail_ = std::move(detail); }
+  /// Seconds since the bar was created.
+  double elapsed_seconds() const;
   /// Ends the bar's line so that a message can be printed below it.
   void clear();
 
@@ -68,7 +74,11 @@ class ProgressBar {
   bool terminal_;
   bool drawn_ = false;
   size_t last_line_percent_ = 0;
+  std::string detail_;
+  std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
   std::chrono::steady_clock::time_point last_draw_{};
+
+  std::string suffix(size_t done) const;
 };
 
 // Each command file registers its subcommands here.
@@ -77,6 +87,7 @@ void register_format_commands(CLI::App& app);  // inspect, verify, export, rende
 void register_bench(CLI::App& app);
 void register_demo(CLI::App& app);
 void register_generate(CLI::App& app);
+void register_ingest(CLI::App& app);  // ingest <source> ..., merge
 void register_preprocess(CLI::App& app);  // calls the two hooks below
 void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
 void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches

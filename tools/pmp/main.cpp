@@ -20,6 +20,7 @@ int main(int argc, char** argv) {
   register_bench(app);
   register_demo(app);
   register_generate(app);
+  register_ingest(app);
   register_preprocess(app);
   register_export_ply(app);
   try {

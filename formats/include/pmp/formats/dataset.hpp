@@ -133,7 +133,10 @@ class DatasetWriter;
 /// Writes the streams of one episode (new, or new streams of an existing one). Data is
 /// appended per stream in step order; any number of steps per call. Chunks are flushed once
 /// every stream has reached the chunk's end, so memory stays bounded by about one chunk when
-/// streams are appended in step lockstep.
+/// streams are appended in step lockstep. Any number of episode writers may be open at once,
+/// each used by one thread at a time: blocks are compressed in the calling thread and only
+/// appended to the data file under the dataset writer's lock, so converters can run in
+/// parallel. Episode indices are assigned in the order finish() is called.
 class EpisodeWriter {
  public:
   ~EpisodeWriter();  ///< without finish(), the episode is abandoned (its blocks are orphans)
@@ -170,13 +173,15 @@ class DatasetWriter {
   ~DatasetWriter();  ///< commits pending episodes; errors are lost, so call close() instead
 
   /// The manifest as it will be committed next (committed state plus finished episodes).
+  /// Not synchronised: call it only while no episode writer of this dataset is in use.
   const Manifest& manifest() const;
   /// True if an episode with this key is committed or finished (a resumed job skips it).
   bool has_episode(std::string_view key) const;
 
   /// Declares a stream, or checks an existing declaration matches in dtype and shape.
   Status declare_stream(const StreamSpec& spec);
-  /// Starts a new episode holding the given (declared) streams.
+  /// Starts a new episode holding the given (declared) streams. Fails if the key is committed,
+  /// finished or open in another episode writer.
   Result<std::unique_ptr<EpisodeWriter>> begin_episode(const std::string& key,
                                                        const std::vector<std::string>& streams);
   /// Adds new (declared) streams to an existing episode; their step count must match it.
@@ -203,6 +208,28 @@ class DatasetWriter {
 /// Each action taken is passed to `action`. Takes the writer lock.
 Status repair_dataset(const std::filesystem::path& path,
                       const std::function<void(const std::string&)>& action);
+
+struct MergeReport {
+  int64_t episodes = 0;
+  int64_t files_linked = 0;  ///< data files hard-linked (no bytes copied)
+  int64_t files_copied = 0;  ///< data files copied (inputs on another file system)
+  uint64_t bytes = 0;        ///< size of all data files of the merged dataset
+  /// Things the user should know, e.g. stored normalisers dropped (recompute with
+  /// `pmp preprocess DATASET stats`).
+  std::vector<std::string> notes;
+};
+
+/// Joins datasets (e.g. the shards of one `pmp ingest --shard i/N` job) into a new dataset at
+/// `out`, without decoding or re-encoding any block: the inputs' data files are hard-linked
+/// into out/data (copied where a link is impossible) and block references renumbered. Episodes
+/// keep the order of the inputs and of their episodes within each input; stream statistics are
+/// merged exactly. Stream declarations must agree in dtype, shape, codec and filter, and
+/// episode keys must be unique across inputs. `out` must not exist or be an empty directory.
+/// On failure the directory holds no committed version. `progress(files done, files total)`.
+Result<MergeReport> merge_datasets(const std::filesystem::path& out,
+                                   const std::vector<std::filesystem::path>& inputs,
+                                   const std::string& writer = "pmp merge",
+                                   const std::function<void(size_t, size_t)>& progress = {});
 
 /// Files in the dataset directory that no committed manifest references (left by an
 /// interrupted writer). Readers ignore them.

@@ -1,0 +1,51 @@
+// Normalisation of float keys (actions, state, point maps) with a dataset's stored
+// statistics, and its inverse for the policy at inference. A Normalization serialises to
+// JSON so a checkpoint can carry it and a policy can un-normalise without the dataset.
+#pragma once
+
+#include <map>
+#include <span>
+#include <string>
+#include <string_view>
+
+#include <nlohmann/json.hpp>
+
+#include "pmp/datasets/config.hpp"
+#include "pmp/formats/dataset.hpp"
+#include "pmp/preprocess/normalizers.hpp"
+
+namespace pmp::datasets {
+
+class Normalization {
+ public:
+  Normalization() = default;
+  /// The normalisers of the keys in `modes` (kNone entries skipped) from the dataset's
+  /// attrs.normalizers. Errors name the dataset and key (no stored statistics for it).
+  static formats::Result<Normalization> from_dataset(const formats::Dataset& dataset,
+                                                     const std::map<std::string, NormMode>& modes);
+  /// {key: {"mode": "min_max"|"mean_std", "normalizer": <preprocess normaliser JSON>}}.
+  nlohmann::json to_json() const;
+  static formats::Result<Normalization> from_json(const nlohmann::json& json);
+
+  bool empty() const { return entries_.empty(); }
+  bool has(std::string_view key) const { return entries_.find(key) != entries_.end(); }
+  /// D, the values per row of `key` (e.g. 8 for actions [8], 3 for a point map); 0 if absent.
+  size_t dims(std::string_view key) const;
+  NormMode mode(std::string_view key) const;
+
+  /// In place on rows of D values ([N, D] row-major; data.size() a multiple of D): min-max
+  /// maps [min, max] to [-1, 1], mean-std gives zero mean and unit std. No-op for keys
+  /// without a normaliser.
+  void apply(std::string_view key, std::span<float> data) const;
+  /// The inverse of apply (e.g. the policy's predicted actions [H, A] back to dataset units).
+  void invert(std::string_view key, std::span<float> data) const;
+
+ private:
+  struct Entry {
+    preprocess::StreamNormalizer normalizer;
+    NormMode mode = NormMode::kNone;
+  };
+  std::map<std::string, Entry, std::less<>> entries_;
+};
+
+}  // namespace pmp::datasets

@@ -1,0 +1,41 @@
+// Flags and the run loop every `pmp ingest <source>` subcommand shares (ingest/driver.hpp).
+// A source's command file adds its own flags, builds its ingest::Source and calls
+// run_ingest_command.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include <CLI/CLI.hpp>
+
+#include "pmp/ingest/driver.hpp"
+
+namespace pmp::cli {
+
+struct IngestCommonArgs {
+  int threads = 0;
+  std::string shard = "0/1";
+  bool skip_bad = false;
+  int64_t max_episodes = -1;
+  double chunk_mib = 8;
+  std::string report;  ///< write the JSON summary to this file too
+  bool json = false;   ///< print the JSON summary on stdout instead of text
+};
+
+/// Adds --threads, --shard, --skip-bad, --max-episodes, --chunk-mib, --report, --json.
+void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args);
+
+/// Runs the ingest with a progress bar (episodes, frames/s, ETA), stops cleanly on Ctrl-C
+/// (committed episodes stay; a rerun resumes), prints the summary and returns the exit code:
+/// 0 when every episode of the shard is in the dataset or was skipped by --skip-bad, 1 on an
+/// error (the message names file, episode and field) or when interrupted.
+int run_ingest_command(ingest::Source& source, const std::string& out,
+                       const IngestCommonArgs& args);
+
+// Each source's command file registers its subcommand under `pmp ingest`.
+void register_ingest_calvin(CLI::App* ingest);
+void register_ingest_robomimic(CLI::App* ingest);
+void register_ingest_aloha(CLI::App* ingest);
+void register_ingest_teleop(CLI::App* ingest);
+
+}  // namespace pmp::cli
