@@ -197,6 +197,59 @@ TEST(DatasetTest, ConcurrentReadersGetTheSameBytes) {
   EXPECT_EQ(mismatches.load(), 0);
 }
 
+TEST(DatasetTest, EpisodeWritersInParallelThreadsWriteWholeEpisodes) {
+  const StreamSpec image = spec("rgb/cam", DType::kUInt8, {16, 16, 3});
+  const StreamSpec state = spec("state", DType::kFloat32, {4});
+  TempDir dir;
+  WriterOptions options;
+  options.chunk_bytes = 4096;  // many chunks per episode, so blocks of threads interleave
+  options.commit_every_episodes = 3;
+  auto w = DatasetWriter::open(dir / "ds", options);
+  ASSERT_TRUE(w.is_ok());
+  ASSERT_TRUE((*w)->declare_stream(image).is_ok() && (*w)->declare_stream(state).is_ok());
+  // The same key cannot be open twice.
+  {
+    auto a = (*w)->begin_episode("same", {"state"});
+    ASSERT_TRUE(a.is_ok());
+    auto b = (*w)->begin_episode("same", {"state"});
+    ASSERT_FALSE(b.is_ok());
+    EXPECT_NE(b.status().message.find("being written"), std::string::npos);
+  }  // abandoned: the key is free again
+  std::vector<std::thread> threads;
+  std::atomic<int> failures{0};
+  for (int t = 0; t < 4; ++t)
+    threads.emplace_back([&, t] {
+      for (int e = 0; e < 3; ++e) {
+        const int id = 10 * t + e, steps = 40 + id;
+        auto ep = (*w)->begin_episode("ep" + std::to_string(id), {"rgb/cam", "state"});
+        if (!ep.is_ok()) { ++failures; continue; }
+        const auto rgb = content(image, uint64_t(id), steps);
+        const auto st = content(state, uint64_t(id) + 1000, steps);
+        for (int s = 0; s < steps; ++s)  // step by step, interleaving with other threads
+          if (!(*ep)->append("rgb/cam", rgb.data() + s * 768, 768).is_ok() ||
+              !(*ep)->append("state", st.data() + s * 16, 16).is_ok())
+            ++failures;
+        if (!(*ep)->finish().is_ok()) ++failures;
+      }
+    });
+  for (auto& th : threads) th.join();
+  ASSERT_EQ(failures.load(), 0);
+  ASSERT_TRUE((*w)->close().is_ok());
+  auto d = Dataset::open(dir / "ds");
+  ASSERT_TRUE(d.is_ok());
+  ASSERT_EQ((*d)->episodes().size(), 12u);
+  for (const auto& e : (*d)->episodes()) {
+    const int id = std::stoi(e.key.substr(2));
+    ASSERT_EQ(e.num_steps, 40 + id);
+    auto rgb = (*d)->read_array(e.index, "rgb/cam");
+    auto st = (*d)->read_array(e.index, "state");
+    ASSERT_TRUE(rgb.is_ok() && st.is_ok());
+    EXPECT_EQ(rgb->bytes, content(image, uint64_t(id), e.num_steps)) << e.key;
+    EXPECT_EQ(st->bytes, content(state, uint64_t(id) + 1000, e.num_steps)) << e.key;
+  }
+  EXPECT_EQ((*d)->verify([](const std::string& p) { ADD_FAILURE() << p; }), 0);
+}
+
 TEST(DatasetTest, AppendingMakesANewVersionWhileOldReadersKeepReadingTheirs) {
   std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {3})};
   TempDir dir;
