@@ -162,8 +162,9 @@ int64_t unproject_row(const Kernel& k, const Depth* __restrict depth, float scal
 
 #if defined(__x86_64__) && defined(__GNUC__)
 /// The first multiple-of-8 pixels of a row with AVX2, for CPUs that have it (checked at run
-/// time, so the build stays baseline x86-64). Same arithmetic as the SSE2 and scalar loops
-/// (no FMA), so every path gives the same bits. Returns the pixels done through `done`.
+/// time, so the build stays baseline x86-64). Same formula as the SSE2 and scalar loops; the
+/// compiler may fuse multiply-adds here, so results agree to float rounding (about 1e-7
+/// relative), not bit for bit. Returns the pixels done through `done`.
 template <bool kBox, class Depth>
 __attribute__((target("avx2"))) int64_t unproject_row_avx2(const Kernel& k,
                                                            const Depth* __restrict depth,
@@ -240,66 +241,85 @@ constexpr Interleave16 make_interleave16() {
 }
 constexpr Interleave16 kInterleave16 = make_interleave16();
 
-/// 16 pixels at a time with AVX-512F; same arithmetic as the other paths.
+/// A whole frame, 16 pixels at a time with AVX-512F (+BW/VL for the mask bytes); same
+/// arithmetic as the other paths. One call per frame, not per row: at 128 pixels a row, the
+/// per-row set-up (broadcasts, index tables, calls) cost a third of the time. Row tails that
+/// are not a multiple of 16 pixels go to the scalar loop.
 template <bool kBox, class Depth>
-__attribute__((target("avx512f"))) int64_t unproject_row_avx512(
-    const Kernel& k, const Depth* __restrict depth, float scale, float yf, float* __restrict out,
-    uint8_t* __restrict valid, int& done) {
+__attribute__((target("avx512f,avx512bw,avx512vl"))) int64_t unproject_frame_avx512(
+    const Kernel& k, const Depth* __restrict depth, float scale, const Intrinsics& intr,
+    float* __restrict out, uint8_t* __restrict valid) {
   const float* m = k.m;
-  const __m512 vbx = _mm512_set1_ps(m[1] * yf + m[2]), vby = _mm512_set1_ps(m[5] * yf + m[6]),
-               vbz = _mm512_set1_ps(m[9] * yf + m[10]);
   const __m512 vtx = _mm512_set1_ps(m[3]), vty = _mm512_set1_ps(m[7]), vtz = _mm512_set1_ps(m[11]);
   const __m512 vmin = _mm512_set1_ps(k.zmin), vmax = _mm512_set1_ps(k.zmax);
   const __m512 vscale = _mm512_set1_ps(scale);
-  __m512i ixy[3], iz[3];
-  for (int c = 0; c < 3; ++c) {
-    ixy[c] = _mm512_loadu_si512(kInterleave16.xy[c]);
-    iz[c] = _mm512_loadu_si512(kInterleave16.z[c]);
-  }
+  // Named registers, not arrays: GCC keeps arrays of vectors on the stack and the box test
+  // then costs as much as everything else.
+  const __m512 lo_x = _mm512_set1_ps(k.box.min[0]), hi_x = _mm512_set1_ps(k.box.max[0]);
+  const __m512 lo_y = _mm512_set1_ps(k.box.min[1]), hi_y = _mm512_set1_ps(k.box.max[1]);
+  const __m512 lo_z = _mm512_set1_ps(k.box.min[2]), hi_z = _mm512_set1_ps(k.box.max[2]);
+  const __m512i ixy0 = _mm512_loadu_si512(kInterleave16.xy[0]),
+                ixy1 = _mm512_loadu_si512(kInterleave16.xy[1]),
+                ixy2 = _mm512_loadu_si512(kInterleave16.xy[2]);
+  const __m512i iz0 = _mm512_loadu_si512(kInterleave16.z[0]),
+                iz1 = _mm512_loadu_si512(kInterleave16.z[1]),
+                iz2 = _mm512_loadu_si512(kInterleave16.z[2]);
+  const __m128i one = _mm_set1_epi8(1);
+  const float* __restrict ax = k.ax.data();
+  const float* __restrict ay = k.ay.data();
+  const float* __restrict az = k.az.data();
+  const size_t w = size_t(k.w);
   int64_t count = 0;
-  int u = 0;
-  for (; u + 16 <= k.w; u += 16) {
-    __m512 z;
-    if constexpr (std::is_same_v<Depth, float>) {
-      z = _mm512_loadu_ps(depth + u);
-    } else {
-      const __m256i raw = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(depth + u));
-      // The maskz forms: the plain ones trip a GCC 12 -Wmaybe-uninitialized false positive.
-      const __m512i wide = _mm512_maskz_cvtepu16_epi32(0xFFFF, raw);
-      z = _mm512_mul_ps(_mm512_maskz_cvtepi32_ps(0xFFFF, wide), vscale);
+  for (int v = 0; v < k.h; ++v) {
+    const float yf = static_cast<float>((v - intr.cy) / intr.fy);
+    const __m512 vbx = _mm512_set1_ps(m[1] * yf + m[2]), vby = _mm512_set1_ps(m[5] * yf + m[6]),
+                 vbz = _mm512_set1_ps(m[9] * yf + m[10]);
+    const Depth* row = depth + size_t(v) * w;
+    float* row_out = out + 3 * size_t(v) * w;
+    uint8_t* row_valid = valid + size_t(v) * w;
+    int u = 0;
+    for (; u + 16 <= k.w; u += 16) {
+      __m512 z;
+      if constexpr (std::is_same_v<Depth, float>) {
+        z = _mm512_loadu_ps(row + u);
+      } else {
+        const __m256i raw = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + u));
+        // The maskz forms: the plain ones trip a GCC 12 -Wmaybe-uninitialized false positive.
+        const __m512i wide = _mm512_maskz_cvtepu16_epi32(0xFFFF, raw);
+        z = _mm512_mul_ps(_mm512_maskz_cvtepi32_ps(0xFFFF, wide), vscale);
+      }
+      const __m512 x = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ax + u), vbx)), vtx);
+      const __m512 y = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ay + u), vby)), vty);
+      const __m512 zz = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(az + u), vbz)), vtz);
+      __mmask16 ok =
+          _mm512_cmp_ps_mask(z, vmin, _CMP_GE_OQ) & _mm512_cmp_ps_mask(z, vmax, _CMP_LE_OQ);
+      if constexpr (kBox) {
+        ok = _mm512_mask_cmp_ps_mask(ok, x, lo_x, _CMP_GE_OQ);
+        ok = _mm512_mask_cmp_ps_mask(ok, x, hi_x, _CMP_LE_OQ);
+        ok = _mm512_mask_cmp_ps_mask(ok, y, lo_y, _CMP_GE_OQ);
+        ok = _mm512_mask_cmp_ps_mask(ok, y, hi_y, _CMP_LE_OQ);
+        ok = _mm512_mask_cmp_ps_mask(ok, zz, lo_z, _CMP_GE_OQ);
+        ok = _mm512_mask_cmp_ps_mask(ok, zz, hi_z, _CMP_LE_OQ);
+      }
+      const __m512 mx = _mm512_maskz_mov_ps(ok, x), my = _mm512_maskz_mov_ps(ok, y),
+                   mz = _mm512_maskz_mov_ps(ok, zz);
+      _mm512_storeu_ps(row_out + 3 * u,
+                       _mm512_permutex2var_ps(_mm512_permutex2var_ps(mx, ixy0, my), iz0, mz));
+      _mm512_storeu_ps(row_out + 3 * u + 16,
+                       _mm512_permutex2var_ps(_mm512_permutex2var_ps(mx, ixy1, my), iz1, mz));
+      _mm512_storeu_ps(row_out + 3 * u + 32,
+                       _mm512_permutex2var_ps(_mm512_permutex2var_ps(mx, ixy2, my), iz2, mz));
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(row_valid + u), _mm_maskz_mov_epi8(ok, one));
+      count += __builtin_popcount(static_cast<unsigned>(ok));
     }
-    const __m512 x =
-        _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(k.ax.data() + u), vbx)), vtx);
-    const __m512 y =
-        _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(k.ay.data() + u), vby)), vty);
-    const __m512 zz =
-        _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(k.az.data() + u), vbz)), vtz);
-    __mmask16 ok =
-        _mm512_cmp_ps_mask(z, vmin, _CMP_GE_OQ) & _mm512_cmp_ps_mask(z, vmax, _CMP_LE_OQ);
-    if constexpr (kBox) {
-      const __m512 p[3] = {x, y, zz};
-      for (size_t i = 0; i < 3; ++i)
-        ok &= _mm512_cmp_ps_mask(p[i], _mm512_set1_ps(k.box.min[i]), _CMP_GE_OQ) &
-              _mm512_cmp_ps_mask(p[i], _mm512_set1_ps(k.box.max[i]), _CMP_LE_OQ);
-    }
-    const __m512 mx = _mm512_maskz_mov_ps(ok, x), my = _mm512_maskz_mov_ps(ok, y),
-                 mz = _mm512_maskz_mov_ps(ok, zz);
-    for (int c = 0; c < 3; ++c) {
-      const __m512 xy = _mm512_permutex2var_ps(mx, ixy[c], my);
-      _mm512_storeu_ps(out + 3 * u + 16 * c, _mm512_permutex2var_ps(xy, iz[c], mz));
-    }
-    const unsigned bits = ok;
-    uint32_t bytes[4];
-    for (int q = 0; q < 4; ++q) bytes[q] = kMaskBytes[(bits >> (4 * q)) & 15];
-    std::memcpy(valid + u, bytes, 16);
-    count += __builtin_popcount(bits);
+    if (u < k.w) count += unproject_row<kBox>(k, row, scale, yf, row_out, row_valid, u);
   }
-  done = u;
   return count;
 }
 
 bool cpu_has_avx512() {
-  static const bool has = __builtin_cpu_supports("avx512f");
+  static const bool has = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+                          __builtin_cpu_supports("avx512vl");
   return has && g_simd_limit.load(std::memory_order_relaxed) >= 2;
 }
 
@@ -315,9 +335,7 @@ int64_t unproject_row_any(const Kernel& k, const Depth* depth, float scale, floa
   int done = 0;
   int64_t count = 0;
 #if defined(__x86_64__) && defined(__GNUC__)
-  if (cpu_has_avx512())
-    count = unproject_row_avx512<kBox>(k, depth, scale, yf, out, valid, done);
-  else if (cpu_has_avx2())
+  if (cpu_has_avx2())
     count = unproject_row_avx2<kBox>(k, depth, scale, yf, out, valid, done);
 #endif
   return count + unproject_row<kBox>(k, depth, scale, yf, out, valid, done);
@@ -329,6 +347,11 @@ int64_t unproject_impl(const Depth* depth, const Intrinsics& intr, const Mat4& p
   const Kernel k = make_kernel(intr, pose, o);
   const float scale = std::is_same_v<Depth, float> ? 1.0f : o.depth_scale;
   const size_t w = size_t(k.w);
+#if defined(__x86_64__) && defined(__GNUC__)
+  if (dtype == PointDType::kFloat32 && cpu_has_avx512())
+    return k.has_box ? unproject_frame_avx512<true>(k, depth, scale, intr, static_cast<float*>(points), valid)
+                     : unproject_frame_avx512<false>(k, depth, scale, intr, static_cast<float*>(points), valid);
+#endif
   std::vector<float> row_buffer(dtype == PointDType::kFloat16 ? 3 * w : 0);
   int64_t count = 0;
   for (int v = 0; v < k.h; ++v) {

@@ -66,8 +66,9 @@ int64_t unproject_depth(const uint16_t* depth, const formats::Intrinsics& intrin
                         uint8_t* valid, PointDType dtype = PointDType::kFloat32);
 
 /// For tests and benchmarks: the widest SIMD path unproject_depth may use, 0 (SSE2 and
-/// scalar), 1 (AVX2) or 2 (AVX-512F, the default). Paths the CPU lacks are never used; all
-/// paths give the same bits.
+/// scalar), 1 (AVX2) or 2 (AVX-512F/BW/VL, the default). Paths the CPU lacks are never used;
+/// all paths compute the same formula and agree to float rounding (the AVX paths may fuse
+/// multiply-adds).
 void set_unproject_simd_limit(int level);
 
 /// Nearest-neighbour resizing of `frames` images of [src_h, src_w] pixels of `pixel_bytes`
