@@ -5,6 +5,17 @@ pmp_add_library(ingest
     src/driver.cpp
     src/pose.cpp
     src/cameras.cpp
+    src/zip_reader.cpp
+    src/npy_memory.cpp
+    src/pickle_reader.cpp
+    src/calvin.cpp
+    src/hdf5_io.cpp
+    src/hdf5_sources.cpp
+    src/robomimic.cpp
+    src/aloha.cpp
+    src/align.cpp
+    src/teleop.cpp
+    src/teleop_log.cpp
   PUBLIC_DEPS pmp::formats
   PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS})
 target_include_directories(pmp_ingest SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

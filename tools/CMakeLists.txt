@@ -8,16 +8,22 @@ add_executable(pmp
   pmp/command_demo.cpp
   pmp/command_generate.cpp
   pmp/command_ingest.cpp
+  pmp/command_ingest_calvin.cpp
+  pmp/command_ingest_robomimic.cpp
+  pmp/command_ingest_aloha.cpp
+  pmp/command_ingest_teleop.cpp
   pmp/command_preprocess.cpp
   pmp/command_preprocess_fill.cpp
   pmp/command_preprocess_clouds.cpp
   pmp/command_bench_pointmap.cpp
   pmp/command_bench_fill.cpp
-  pmp/command_bench_sampling.cpp)
+  pmp/command_bench_sampling.cpp
+  pmp/command_bench_loader.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
                       pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)
-  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate)
+  target_sources(pmp PRIVATE pmp/command_policy.cpp)
+  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate pmp_train_bench_lib)
   target_compile_definitions(pmp PRIVATE PMP_WITH_TORCH=1)
 endif()

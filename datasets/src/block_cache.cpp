@@ -3,9 +3,9 @@
 
 namespace pmp::datasets::detail {
 
-formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset,
-                                                  int64_t episode, int stream_id,
-                                                  const std::string& stream, size_t block_index,
+formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, int64_t episode,
+                                                  int stream_id, const std::string& stream,
+                                                  size_t block_index,
                                                   const formats::BlockRef& block) {
   const Key key{episode, stream_id, block_index};
   std::promise<formats::Result<Data>> promise;

@@ -186,8 +186,8 @@ void read_field(const std::string& key, const json& v, LoaderConfig& c) {
   } else if (key == "min_depth") {
     c.min_depth = float(read_number(v, key, 0));
   } else if (key == "max_depth") {  // null: no far limit (JSON has no infinity)
-    c.max_depth = v.is_null() ? std::numeric_limits<float>::infinity()
-                              : float(read_number(v, key, 0));
+    c.max_depth =
+        v.is_null() ? std::numeric_limits<float>::infinity() : float(read_number(v, key, 0));
   } else if (key == "augment") {
     read_augment(v, c.augment);
   } else {
@@ -208,8 +208,8 @@ int AugmentConfig::pad_for(const std::string& camera) const {
 }
 
 bool AugmentConfig::enabled() const {
-  const bool shift = std::any_of(shift_pad.begin(), shift_pad.end(),
-                                 [](const auto& kv) { return kv.second > 0; });
+  const bool shift =
+      std::any_of(shift_pad.begin(), shift_pad.end(), [](const auto& kv) { return kv.second > 0; });
   return shift || brightness > 0 || contrast > 0 || saturation > 0 || point_noise_std > 0;
 }
 

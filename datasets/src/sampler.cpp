@@ -121,8 +121,7 @@ SampleRef SampleIndex::at(int64_t flat) const {
   return {units_[u].episode, units_[u].begin + (flat - prefix_[u])};
 }
 
-formats::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds,
-                                                const IndexOptions& o) {
+formats::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, const IndexOptions& o) {
   struct Keyed {
     std::tuple<uint32_t, uint64_t, int64_t> order;  // (file, offset, begin) of the unit's block
     SampleUnit unit;
@@ -261,9 +260,9 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds
   for (const auto& key : c.episode_keys) {
     const formats::EpisodeInfo* e = ds.manifest().find_episode(key);
     if (!e)
-      return make_error(StatusCode::kNotFound,
-                        who + "loader config 'episodes' names episode key '" + key +
-                            "', which the dataset does not hold");
+      return make_error(StatusCode::kNotFound, who +
+                                                   "loader config 'episodes' names episode key '" +
+                                                   key + "', which the dataset does not hold");
     chosen.insert(e->index);
   }
   std::vector<int64_t> out;
@@ -299,8 +298,9 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds
   }
   if (out.empty())
     return make_error(StatusCode::kInvalidArgument,
-                      who + "the loader config selects no episode (episodes, metadata_filter, "
-                            "split)");
+                      who +
+                          "the loader config selects no episode (episodes, metadata_filter, "
+                          "split)");
   return out;
 }
 

@@ -92,9 +92,13 @@ void register_preprocess(CLI::App& app);  // calls the two hooks below
 void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
 void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches
 void register_export_ply(CLI::App& app);                    // export-ply
+#if PMP_WITH_TORCH
+void register_policy(CLI::App& app);  // policy presets|config; bench policy
+#endif
 // Sub-benchmarks of `pmp bench`, registered by register_bench.
 void register_bench_pointmap(CLI::App* bench);
 void register_bench_fill_depth(CLI::App* bench);
 void register_bench_sampling(CLI::App* bench);
+void register_bench_loader(CLI::App* bench);
 
 }  // namespace pmp::cli

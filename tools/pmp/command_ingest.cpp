@@ -145,6 +145,10 @@ void register_ingest(CLI::App& app) {
       "ingest", "Convert raw demonstrations (teleop logs, ALOHA, CALVIN, robomimic) to a dataset");
   ingest->require_subcommand(0, 1);
   // register_ingest_<source> calls go here, one per source.
+  register_ingest_calvin(ingest);
+  register_ingest_teleop(ingest);
+  register_ingest_robomimic(ingest);
+  register_ingest_aloha(ingest);
   register_merge(app);
 }
 

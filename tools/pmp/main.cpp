@@ -23,6 +23,9 @@ int main(int argc, char** argv) {
   register_ingest(app);
   register_preprocess(app);
   register_export_ply(app);
+#if PMP_WITH_TORCH
+  register_policy(app);  // policy presets|config, bench policy (needs bench registered)
+#endif
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {

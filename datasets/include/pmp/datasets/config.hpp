@@ -6,10 +6,9 @@
 #include <cstdint>
 #include <limits>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/formats/status.hpp"
 
@@ -72,26 +71,26 @@ struct LoaderConfig {
   /// Observation streams, read at offsets {-(history - 1), ..., 0}.
   std::vector<std::string> observations = {"rgb/static", "pointmap/static", "rgb/gripper",
                                            "pointmap/gripper", "state"};
-  int history = 1;                  ///< observation steps per sample, >= 1
-  std::string action = "actions";   ///< action stream; empty: none
-  int action_chunk = 10;            ///< future actions per sample, offsets {0, ..., H - 1}
+  int history = 1;                 ///< observation steps per sample, >= 1
+  std::string action = "actions";  ///< action stream; empty: none
+  int action_chunk = 10;           ///< future actions per sample, offsets {0, ..., H - 1}
   /// Per-key step offsets replacing the defaults above (a key listed here only is added).
   std::map<std::string, std::vector<int64_t>> offsets;
   /// Normalisation per key (float keys only); keys not listed are returned as stored.
   std::map<std::string, NormMode> normalize;
 
-  int batch_size = 128;             ///< samples per batch (the last batch may be smaller)
-  bool drop_last = false;           ///< drop the last, partial batch of each epoch
-  int workers = 2;                  ///< worker threads assembling batches, >= 1
-  int prefetch_batches = 4;         ///< batches assembled ahead of the consumer, >= 1
+  int batch_size = 128;               ///< samples per batch (the last batch may be smaller)
+  bool drop_last = false;             ///< drop the last, partial batch of each epoch
+  int workers = 2;                    ///< worker threads assembling batches, >= 1
+  int prefetch_batches = 4;           ///< batches assembled ahead of the consumer, >= 1
   int64_t cache_bytes = 256ll << 20;  ///< bound on decoded chunk data held by the cache, bytes
 
   ShuffleMode shuffle = ShuffleMode::kChunkBuffer;
-  int shuffle_chunks = 4;           ///< chunks per shuffle window (kChunkBuffer)
-  uint64_t seed = 0;                ///< order and augmentation seed
-  int64_t epochs = 0;               ///< next() ends after this many epochs; 0: never ends
+  int shuffle_chunks = 4;  ///< chunks per shuffle window (kChunkBuffer)
+  uint64_t seed = 0;       ///< order and augmentation seed
+  int64_t epochs = 0;      ///< next() ends after this many epochs; 0: never ends
 
-  int world_size = 1, rank = 0;     ///< data-parallel shard: rank in [0, world_size)
+  int world_size = 1, rank = 0;  ///< data-parallel shard: rank in [0, world_size)
 
   /// Episode subset: indices and/or keys; both empty: every episode.
   std::vector<int64_t> episode_indices;

@@ -50,7 +50,7 @@ struct KeyLayout {
   formats::DType dtype = formats::DType::kUInt8;  ///< as delivered (see Batch)
   std::vector<int64_t> offsets;                   ///< steps relative to the sample step
   std::vector<int64_t> step_shape;                ///< per step, e.g. {H, W, 3}
-  bool on_the_fly = false;  ///< a point map (or its mask) computed from depth
+  bool on_the_fly = false;                        ///< a point map (or its mask) computed from depth
 };
 
 /// Counters since the loader started (all threads together).

@@ -8,11 +8,10 @@
 
 #include <cstdint>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <span>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/datasets/config.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -47,11 +46,11 @@ struct SampleRef {
 };
 
 struct IndexOptions {
-  std::vector<int64_t> episodes;  ///< episode indices to read, ascending
-  std::string unit_stream;        ///< its blocks cut episodes into units
-  bool language_only = false;     ///< only steps inside a language segment
-  bool pad_windows = true;        ///< false: only steps with t + min_offset >= 0 and
-                                  ///< t + max_offset < num_steps
+  std::vector<int64_t> episodes;           ///< episode indices to read, ascending
+  std::string unit_stream;                 ///< its blocks cut episodes into units
+  bool language_only = false;              ///< only steps inside a language segment
+  bool pad_windows = true;                 ///< false: only steps with t + min_offset >= 0 and
+                                           ///< t + max_offset < num_steps
   int64_t min_offset = 0, max_offset = 0;  ///< over every key's offsets
 };
 
@@ -101,8 +100,8 @@ class EpochOrder {
   int shuffle_chunks_;
   uint64_t key_;
   int64_t epoch_;
-  std::vector<uint32_t> unit_order_;     ///< kChunkBuffer: units in visiting order
-  std::vector<int64_t> window_start_;    ///< kChunkBuffer: first position of each window
+  std::vector<uint32_t> unit_order_;   ///< kChunkBuffer: units in visiting order
+  std::vector<int64_t> window_start_;  ///< kChunkBuffer: first position of each window
 };
 
 /// Global positions [begin, end) of rank `rank` of `world`: contiguous slices with
@@ -123,7 +122,6 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& da
 
 /// The language segment covering `step` of `episode`: the one with the latest start among
 /// those that cover it (the most recent instruction), or nullptr.
-const formats::LanguageSegment* covering_segment(const formats::EpisodeInfo& episode,
-                                                 int64_t step);
+const formats::LanguageSegment* covering_segment(const formats::EpisodeInfo& episode, int64_t step);
 
 }  // namespace pmp::datasets

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Ingest throughput of `pmp ingest robomimic`: writes a robomimic/RoboCasa-sized file with h5py
+# (tests/ingest/fixtures/make_robomimic.py: 2 cameras, 128x128 RGB gzip-compressed as robomimic
+# ships them, plus z-buffer depth), then ingests it with --threads 1 and 2 and reports frames/s
+# (steps) from the summary's frames_written and seconds.
+#
+#   benchmarks/ingest/bench_robomimic.sh [PMP_BINARY] [WORK_DIR]
+# Environment: DEMOS (20), STEPS (150 per demo), SIZE (128), DEPTH (zbuffer; meters or none),
+# THREADS ("1 2"), EXTRA (more ingest flags, e.g. "--flip yes").
+set -euo pipefail
+here="$(cd "$(dirname "$0")/../.." && pwd)"
+pmp="${1:-$here/build/tools/pmp}"
+work="${2:-$(mktemp -d)}"
+demos="${DEMOS:-20}" steps="${STEPS:-150}" size="${SIZE:-128}" depth="${DEPTH:-zbuffer}"
+threads="${THREADS:-1 2}"
+file="$work/robomimic_${demos}x${steps}_${size}_${depth}.hdf5"
+if [[ ! -f "$file" ]]; then
+  echo "writing $demos demos x $steps steps (2 cameras ${size}x${size} RGB gzip + $depth depth) to $file"
+  /usr/bin/python3 "$here/tests/ingest/fixtures/make_robomimic.py" "$file" --demos "$demos" \
+    --steps "$steps" --height "$size" --width "$size" --depth "$depth" --gzip
+fi
+echo "input: $(du -sh "$file" | cut -f1)"
+for t in $threads; do
+  out="$work/robomimic_ds_t$t"
+  rm -rf "$out"
+  json="$("$pmp" ingest robomimic "$file" "$out" --threads "$t" --json ${EXTRA:-})"
+  /usr/bin/python3 -c '
+import json, sys
+s = json.loads(sys.argv[1])
+f, sec = s["frames_written"], s["seconds"]
+print("robomimic ingest, threads %s: %d frames in %.2f s = %.1f frames/s" % (sys.argv[2], f, sec, f / sec))
+' "$json" "$t"
+  echo "  dataset: $(du -sh "$out" | cut -f1)"
+done

@@ -1,0 +1,288 @@
+// Policies (train/src/policy.cpp, encoders.cpp, policy_config.cpp): configuration, every
+// variant's shapes and gradients, overfitting, language sources and weight loading.
+#include <cstdlib>
+#include <fstream>
+#include <set>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "pmp/train/policy.hpp"
+#include "test_support.hpp"
+
+namespace pmp::train {
+namespace {
+
+// A policy small enough to run a few hundred training steps in seconds on 2 cores.
+PolicyConfig micro(Variant v, BackboneKind backbone = BackboneKind::kXBlock,
+                   ImageEncoder encoder = ImageEncoder::kResNet18) {
+  PolicyConfig c;
+  c.name = "micro-" + to_string(v);
+  c.variant = v;
+  c.cameras = {{"static", 32, 32}, {"gripper", 24, 24}};
+  c.encoder = {encoder, 8, true, Norm::kGroup};
+  c.points = {1, 2};
+  c.fusion_layers = 1;
+  c.backbone = {backbone, 2, 2, 32};
+  c.language = {LanguageSource::kVocabulary, 16, {"open the drawer", "push the button"}, ""};
+  c.action_dim = 3;
+  c.horizon = 4;
+  c.state_dim = 5;
+  return c;
+}
+
+const Variant kAllVariants[] = {
+    Variant::kRgb,    Variant::kDepth,   Variant::kPmpXyz,       Variant::kPmp6ch,
+    Variant::kPmpAdd, Variant::kPmpCat,  Variant::kPmpAttn,      Variant::kPointNetXyz,
+    Variant::kPointNetColor, Variant::kPointPatch};
+
+Batch example_batch(Policy& policy, int64_t batch) {
+  Batch b;
+  b.observation = policy->example_observation(batch, 64, 8, 8);
+  b.actions = torch::rand({batch, policy->config().horizon, policy->config().action_dim}) * 2 - 1;
+  return b;
+}
+
+bool python_torch_available() {
+  return std::system("/usr/bin/python3 -c 'import torch' > /dev/null 2>&1") == 0;
+}
+
+TEST(PolicyConfigTest, JsonRoundTripsEveryPreset) {
+  for (const auto& p : preset_list()) {
+    const auto c = preset(p.name);
+    const auto j = policy_config_to_json(c);
+    EXPECT_EQ(policy_config_to_json(policy_config_from_json(j)), j) << p.name;
+  }
+}
+
+TEST(PolicyConfigTest, ErrorsNameTheKey) {
+  const auto message = [](const nlohmann::json& j) {
+    try {
+      (void)policy_config_from_json(j);
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  };
+  EXPECT_NE(message({{"backbone", {{"heads", 0}}}}).find("backbone.heads"), std::string::npos);
+  EXPECT_NE(message({{"backbone", {{"width", 64}, {"heads", 5}}}}).find("backbone.heads"),
+            std::string::npos);
+  EXPECT_NE(message({{"variant", "pmp-xyzz"}}).find("pmp-xyz"), std::string::npos);
+  EXPECT_NE(message({{"encoder", {{"knd", "resnet18"}}}}).find("encoder.knd"), std::string::npos);
+  EXPECT_NE(message({{"cameras", {{{"name", "a"}, {"height", "x"}}}}}).find("cameras[0].height"),
+            std::string::npos);
+  EXPECT_NE(message({{"language", {{"source", "vocabulary"}}}}).find("language.vocabulary"),
+            std::string::npos);
+  EXPECT_EQ(message({{"variant", "pmp-attn"}, {"backbone", {{"blocks", 2}}}}), "");
+  EXPECT_THROW(preset("nope"), std::invalid_argument);
+}
+
+TEST(PolicyConfigTest, PaperPresetsHaveThePapersParameterCounts) {
+  // MODEL.md §5: 147.5M (CALVIN), 111.9M (RoboCasa xyz), 94.9M (real, ResNet-34s).
+  const auto within = [](const std::string& name, double expect_m) {
+    const double m = double(count_parameters(preset(name)).total) / 1e6;
+    EXPECT_NEAR(m, expect_m, 0.02 * expect_m) << name << ": " << m << "M";
+  };
+  within("calvin", 147.5);
+  within("robocasa", 111.9);
+  within("real", 94.9);
+}
+
+TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
+  std::vector<PolicyConfig> configs;
+  for (auto v : kAllVariants) configs.push_back(micro(v));
+  configs.push_back(micro(Variant::kPmpCat, BackboneKind::kTransformer));
+  configs.push_back(micro(Variant::kPmpCat, BackboneKind::kXBlock, ImageEncoder::kConvNeXtV2Atto));
+  configs.push_back(micro(Variant::kPmpXyz, BackboneKind::kXBlock, ImageEncoder::kResNet50));
+  configs.back().language = {LanguageSource::kStored, 12, {}, ""};
+  configs.back().state_dim = 0;
+  torch::manual_seed(0);
+  for (const auto& c : configs) {
+    SCOPED_TRACE(c.name + " " + to_string(c.backbone.kind) + " " + to_string(c.encoder.kind));
+    Policy policy(c);
+    auto batch = example_batch(policy, 3);
+    const auto tokens = policy->encode(batch.observation);
+    EXPECT_EQ(tokens.sizes(), (std::vector<int64_t>{3, policy->cond_tokens(), 32}));
+    const auto loss = policy->loss(batch);
+    ASSERT_EQ(loss.dim(), 0);
+    EXPECT_TRUE(std::isfinite(loss.item<double>()));
+    loss.backward();
+    for (const auto& p : policy->named_parameters()) {
+      ASSERT_TRUE(p.value().grad().defined()) << p.key() << " gets no gradient";
+      EXPECT_GT(p.value().grad().abs().sum().item<double>(), 0.0) << p.key() << " gradient is 0";
+    }
+    policy->eval();
+    const int64_t before = policy->network_evaluations();
+    const auto chunk = policy->predict(batch.observation, Normalizer{});
+    EXPECT_EQ(chunk.sizes(), (std::vector<int64_t>{3, 4, 3}));
+    EXPECT_EQ(policy->network_evaluations() - before, c.edm.sampling_steps);
+  }
+}
+
+TEST(PolicyTest, PredictIsBatchableAndDenormalises) {
+  torch::manual_seed(1);
+  Policy policy(micro(Variant::kPmpCat));
+  policy->eval();
+  const auto obs = policy->example_observation(2);
+  // Encoding a batch equals encoding its samples one at a time (GroupNorm, eval mode).
+  Observation first = obs;
+  for (auto* m : {&first.rgb, &first.pointmap})
+    for (auto& [k, t] : *m) t = t.slice(0, 0, 1);
+  first.state = obs.state.slice(0, 0, 1);
+  first.lang_id = obs.lang_id.slice(0, 0, 1);
+  torch::NoGradGuard g;
+  EXPECT_LT((policy->encode(obs)[0] - policy->encode(first)[0]).abs().max().item<double>(), 1e-5);
+  const auto norm = Normalizer::min_max(torch::tensor({-1.0f, 0.0f, 10.0f}),
+                                        torch::tensor({1.0f, 2.0f, 30.0f}));
+  torch::manual_seed(9);
+  const auto raw = policy->sample(obs, 6);
+  EXPECT_EQ(policy->network_evaluations(), 6);
+  torch::manual_seed(9);
+  const auto chunk = policy->predict(obs, norm, 6);
+  EXPECT_LT((chunk - norm.denormalize(raw)).abs().max().item<double>(), 1e-5);
+  EXPECT_LT((norm.normalize(chunk) - raw).abs().max().item<double>(), 1e-4);
+}
+
+TEST(PolicyTest, MissingObservationsAreReportedByName) {
+  Policy policy(micro(Variant::kPmpXyz));
+  auto obs = policy->example_observation(1);
+  obs.pointmap.erase("gripper");
+  try {
+    policy->encode(obs);
+    FAIL() << "expected an error";
+  } catch (const c10::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("pointmap/gripper"), std::string::npos);
+  }
+}
+
+// A few hundred Adam steps on one fixed batch drive the EDM loss down by an order of
+// magnitude (measured on fixed σ and noise draws before and after).
+void expect_overfits(PolicyConfig c) {
+  SCOPED_TRACE(c.name);
+  torch::manual_seed(42);
+  c.horizon = 4;
+  Policy policy(c);
+  auto batch = example_batch(policy, 4);
+  const auto eval_loss = [&] {
+    torch::NoGradGuard g;
+    auto gen = at::detail::createCPUGenerator(77);
+    double sum = 0;
+    for (int r = 0; r < 16; ++r) sum += policy->loss(batch, gen).item<double>();
+    return sum / 16;
+  };
+  const double initial = eval_loss();
+  torch::optim::Adam opt(policy->parameters(), torch::optim::AdamOptions(2e-3));
+  for (int step = 0; step < 300; ++step) {
+    opt.zero_grad();
+    policy->loss(batch).backward();
+    opt.step();
+  }
+  const double final_loss = eval_loss();
+  EXPECT_LT(final_loss, initial / 10) << "initial " << initial << " final " << final_loss;
+}
+
+TEST(PolicyOverfitTest, PmpCat) { expect_overfits(micro(Variant::kPmpCat)); }
+TEST(PolicyOverfitTest, PmpXyz) { expect_overfits(micro(Variant::kPmpXyz)); }
+TEST(PolicyOverfitTest, RgbWithTransformerBackbone) {
+  expect_overfits(micro(Variant::kRgb, BackboneKind::kTransformer));
+}
+TEST(PolicyOverfitTest, PointNetXyz) { expect_overfits(micro(Variant::kPointNetXyz)); }
+
+TEST(LanguageTest, VocabularyInstructionsAndIdsAgree) {
+  Policy policy(micro(Variant::kRgb));
+  Observation by_text, by_id;
+  by_text.instructions = {"push the button", "open the drawer"};
+  by_id.lang_id = torch::tensor({1, 0}, torch::kInt64);
+  EXPECT_TRUE(policy->language_feature(by_text).equal(policy->language_feature(by_id)));
+  by_text.instructions = {"dance"};
+  EXPECT_THROW(policy->language_feature(by_text), c10::Error);
+}
+
+TEST(LanguageTest, LoadsATorchScriptTextEncoder) {
+  if (!python_torch_available()) GTEST_SKIP() << "/usr/bin/python3 has no torch";
+  testing::TempDir dir;
+  const auto module = (dir / "text.pt").string(), expect = (dir / "expect.txt").string();
+  {
+    std::ofstream py(dir / "make.py");
+    py << "import torch\nfrom typing import List\n"
+          "class Enc(torch.nn.Module):\n"
+          "    def __init__(self):\n"
+          "        super().__init__()\n"
+          "        self.table = torch.nn.Parameter(torch.randn(128, 8))\n"
+          "    def forward(self, texts: List[str]) -> torch.Tensor:\n"
+          "        rows = []\n"
+          "        for t in texts:\n"
+          "            ids = [ord(c) % 128 for c in t]\n"
+          "            rows.append(self.table[torch.tensor(ids)].mean(0))\n"
+          "        return torch.stack(rows)\n"
+          "torch.manual_seed(0)\n"
+          "m = torch.jit.script(Enc())\n"
+          "m.save('" << module << "')\n"
+          "e = m(['open the drawer'])[0]\n"
+          "open('" << expect << "', 'w').write(' '.join(repr(float(v)) for v in e))\n";
+  }
+  ASSERT_EQ(std::system(("/usr/bin/python3 " + (dir / "make.py").string()).c_str()), 0);
+  auto c = micro(Variant::kRgb);
+  c.language = {LanguageSource::kTorchScript, 8, {}, module};
+  Policy policy(c);
+  Observation obs;
+  obs.instructions = {"open the drawer", "push the button", "open the drawer"};
+  const auto f = policy->language_feature(obs);
+  ASSERT_EQ(f.sizes(), (std::vector<int64_t>{3, 8}));
+  std::ifstream in(expect);
+  for (int i = 0; i < 8; ++i) {
+    double v = 0;
+    in >> v;
+    EXPECT_NEAR(f[0][i].item<double>(), v, 1e-6);
+  }
+  EXPECT_TRUE(f[0].equal(f[2]));
+  EXPECT_FALSE(f[0].equal(f[1]));
+  // The encoder is frozen: it contributes no trainable parameters and the policy trains.
+  auto batch = example_batch(policy, 2);
+  batch.observation.instructions = {"open the drawer", "push the button"};
+  policy->loss(batch).backward();
+}
+
+TEST(WeightLoadingTest, LoadsAStateDictSavedByPyTorch) {
+  if (!python_torch_available()) GTEST_SKIP() << "/usr/bin/python3 has no torch";
+  testing::TempDir dir;
+  FilmResNet resnet(ImageEncoder::kResNet18, 3, 8, 0, Norm::kBatch);
+  // The Python side fills every tensor named by the module with (index + 1) / 1000 and adds a
+  // classifier entry, as a torchvision state dict has.
+  nlohmann::json names = nlohmann::json::array();
+  std::vector<std::pair<std::string, torch::Tensor>> entries;
+  for (auto& p : resnet.named_parameters()) entries.emplace_back(p.key(), p.value());
+  for (auto& b : resnet.named_buffers()) entries.emplace_back(b.key(), b.value());
+  for (auto& [k, t] : entries) names.push_back({{"name", "backbone." + k}, {"shape", t.sizes().vec()}});
+  std::ofstream(dir / "names.json") << names.dump();
+  {
+    std::ofstream py(dir / "make.py");
+    py << "import json, torch\n"
+          "names = json.load(open('" << (dir / "names.json").string() << "'))\n"
+          "sd = {}\n"
+          "for i, e in enumerate(names):\n"
+          "    dtype = torch.int64 if e['name'].endswith('num_batches_tracked') else torch.float32\n"
+          "    sd[e['name']] = torch.full(e['shape'], (i + 1) / 1000.0).to(dtype)\n"
+          "sd['backbone.fc.weight'] = torch.zeros(10, 64)\n"
+          "torch.save(sd, '" << (dir / "sd.pt").string() << "')\n";
+  }
+  ASSERT_EQ(std::system(("/usr/bin/python3 " + (dir / "make.py").string()).c_str()), 0);
+  const auto report = load_state_dict_file(resnet, (dir / "sd.pt").string(), "backbone.", "");
+  EXPECT_EQ(report.loaded.size(), entries.size());
+  EXPECT_TRUE(report.missing.empty());
+  ASSERT_EQ(report.unexpected.size(), 1u);
+  EXPECT_EQ(report.unexpected[0], "fc.weight");
+  for (size_t i = 0; i < entries.size(); ++i) {
+    if (entries[i].second.scalar_type() != torch::kFloat32) continue;
+    EXPECT_NEAR(entries[i].second.flatten()[0].item<double>(), double(i + 1) / 1000.0, 1e-7)
+        << entries[i].first;
+  }
+  // A shape mismatch names the key.
+  FilmResNet wider(ImageEncoder::kResNet18, 3, 16, 0, Norm::kBatch);
+  EXPECT_THROW(load_state_dict_file(wider, (dir / "sd.pt").string(), "backbone.", ""),
+               std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace pmp::train

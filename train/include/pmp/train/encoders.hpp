@@ -1,0 +1,100 @@
+// Observation encoders (MODEL.md §2): FiLM-ResNet-18/34/50 and ConvNeXt-V2 for images and
+// point maps, the DP3 PointNet and the PointPatch encoder for point clouds. Each gives one
+// global feature per input; the policy projects it to the backbone width.
+//
+// Module names of the ResNets follow torchvision (conv1, bn1, layer1.0.conv1, ...,
+// layerN.M.downsample.0/1) so that a torchvision state dict loads with load_state_dict_file.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include <torch/torch.h>
+
+#include "pmp/train/backbone.hpp"
+#include "pmp/train/policy_config.hpp"
+
+namespace pmp::train {
+
+/// An image-like encoder: x {B, C, H, W} float, cond {B, L} (language feature; undefined = no
+/// FiLM) -> {B, out_dim()}.
+class VisionEncoder : public torch::nn::Module {
+ public:
+  virtual torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) = 0;
+  virtual int64_t out_dim() const = 0;
+};
+
+/// FiLM after a stage: x ← (1 + γ(c))·x + β(c), γ and β one zero-initialised Linear(L, 2C), so
+/// an encoder starts as its unconditioned self.
+class FilmImpl : public torch::nn::Module {
+ public:
+  FilmImpl(int64_t cond_dim, int64_t channels);
+  /// x {B, C, H, W} (or {B, H, W, C} with channels_last), cond {B, L}.
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond);
+  torch::nn::Linear proj{nullptr};
+};
+TORCH_MODULE(Film);
+
+/// ResNet-18/34 (basic blocks) or ResNet-50 (bottlenecks, torchvision v1.5 strides) without
+/// the classifier; global average pool -> 8·w (18/34) or 32·w (50) features, w = base width.
+class FilmResNet : public VisionEncoder {
+ public:
+  /// cond_dim 0 = no FiLM.
+  FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
+             Norm norm);
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
+  int64_t out_dim() const override { return out_dim_; }
+
+ private:
+  torch::nn::Sequential stem_{nullptr};
+  std::vector<torch::nn::Sequential> stages_;
+  std::vector<Film> films_;
+  int64_t out_dim_ = 0;
+};
+
+/// ConvNeXt-V2: stem (4×4 conv stride 4 + LayerNorm), 4 stages of blocks
+/// (depthwise 7×7 → LayerNorm → Linear 4C → GELU → GRN → Linear C, residual) with LayerNorm +
+/// 2×2 stride-2 downsampling between stages; global pool + LayerNorm -> 8·w features.
+class ConvNeXtV2 : public VisionEncoder {
+ public:
+  ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim);
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
+  int64_t out_dim() const override { return out_dim_; }
+
+ private:
+  std::vector<torch::nn::Sequential> downsample_, stages_;
+  std::vector<Film> films_;
+  torch::nn::LayerNorm head_norm_{nullptr};
+  int64_t out_dim_ = 0;
+};
+
+/// The encoder `kind` (ResNet or ConvNeXt-V2); base_width 0 = the architecture's default.
+std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& config,
+                                                   int64_t in_channels, int64_t cond_dim);
+
+/// DP3's encoder: per point 3(or 6)→64→128→256 Linear + LayerNorm + ReLU, max-pool over points,
+/// Linear(256, d) + LayerNorm. points {B, N, C} -> {B, d}.
+class PointNetEncoderImpl : public torch::nn::Module {
+ public:
+  PointNetEncoderImpl(int64_t in_channels, int64_t out_dim);
+  torch::Tensor forward(const torch::Tensor& points);
+  torch::nn::Sequential mlp{nullptr}, head{nullptr};
+};
+TORCH_MODULE(PointNetEncoder);
+
+/// PointPatch: patches {B, P, K, C} of K neighbours around P centres (xyz first); neighbours
+/// are taken relative to their centre {B, P, 3} (the patch mean when undefined), a shared
+/// MLP + max-pool gives one token per patch, plus an MLP embedding of the centre; a class token
+/// and `layers` Transformer blocks over the patch tokens; the class token {B, d} comes out.
+class PointPatchEncoderImpl : public torch::nn::Module {
+ public:
+  PointPatchEncoderImpl(int64_t in_channels, int64_t width, int64_t layers, int64_t heads);
+  torch::Tensor forward(const torch::Tensor& patches, const torch::Tensor& centers);
+  torch::nn::Sequential point_mlp{nullptr}, center_mlp{nullptr};
+  torch::Tensor cls;
+  torch::nn::ModuleList blocks;
+  torch::nn::LayerNorm norm{nullptr};
+};
+TORCH_MODULE(PointPatchEncoder);
+
+}  // namespace pmp::train

@@ -1,0 +1,162 @@
+// The policy: observation encoders + fusion variant + language + EDM score network behind one
+// interface. Training calls loss(batch); inference calls predict(observation, normalizer),
+// which runs the encoders once and the score network `sampling_steps` times (DDIM).
+//
+//   Policy policy(preset("tiny-pmp"));
+//   auto loss = policy->loss(batch);           // batch.actions already normalised
+//   policy->eval();
+//   auto chunk = policy->predict(obs, norm);   // {B, H, A} in dataset units
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "pmp/train/backbone.hpp"
+#include "pmp/train/edm.hpp"
+#include "pmp/train/encoders.hpp"
+#include "pmp/train/policy_config.hpp"
+
+namespace torch::jit {
+struct Module;
+}
+
+namespace pmp::train {
+
+/// One batch of observations, keyed like the streaming reader's streams (rgb/<cam> ->
+/// rgb[cam]). Image-like tensors may carry the reader's history axis of length 1
+/// ({B, 1, H, W, C}); it is dropped. Only what the variant uses needs to be present.
+struct Observation {
+  std::map<std::string, torch::Tensor> rgb;       ///< {B, H, W, 3} uint8, or float in [0, 1]
+  std::map<std::string, torch::Tensor> pointmap;  ///< {B, H, W, 3} float, metres (world frame)
+  std::map<std::string, torch::Tensor> depth;     ///< {B, H, W} or {B, H, W, 1} float, metres
+  torch::Tensor point_cloud;    ///< {B, N, 3} xyz metres, or {B, N, 6} xyz + rgb in [0, 1]
+  torch::Tensor patches;        ///< {B, P, K, >=3}: K neighbours of P centres, xyz first
+  torch::Tensor patch_centers;  ///< {B, P, 3} or undefined (patch means are used)
+  torch::Tensor state;          ///< {B, state_dim} float (already normalised)
+  torch::Tensor lang_emb;       ///< kStored: {B, language.dim} float
+  torch::Tensor lang_id;        ///< kVocabulary: {B} int64 indices into the vocabulary
+  torch::Tensor lang_tokens;    ///< kTorchScript: {B, T} int64 token ids, if the module takes ids
+  std::vector<std::string> instructions;  ///< kVocabulary / kTorchScript: B instruction strings
+};
+
+/// A training batch: observations and the target chunk.
+struct Batch {
+  Observation observation;
+  torch::Tensor actions;         ///< {B, H, A} float, normalised
+  torch::Tensor actions_is_pad;  ///< {B, H} bool (true = padding past the episode end) or undefined
+};
+
+/// Per-dimension affine normalisation of actions (or state): min-max maps [min, max] to
+/// [-1, 1], mean-std gives zero mean and unit deviation. Identity when default-constructed.
+struct Normalizer {
+  enum class Mode { kIdentity, kMinMax, kMeanStd };
+  Mode mode = Mode::kIdentity;
+  torch::Tensor a, b;  ///< {D}: min and max, or mean and std
+
+  static Normalizer min_max(torch::Tensor min, torch::Tensor max);
+  static Normalizer mean_std(torch::Tensor mean, torch::Tensor std);
+  /// x {..., D} -> normalised {..., D}.
+  torch::Tensor normalize(const torch::Tensor& x) const;
+  /// The inverse of normalize.
+  torch::Tensor denormalize(const torch::Tensor& x) const;
+};
+
+/// One view and modality: a 2-D encoder and its Linear projection to the backbone width.
+class ViewEncoderImpl : public torch::nn::Module {
+ public:
+  ViewEncoderImpl(const ImageEncoderConfig& config, int64_t in_channels, int64_t cond_dim,
+                  int64_t width);
+  /// x {B, C, H, W}, cond {B, L} or undefined -> token {B, d}.
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond);
+  std::shared_ptr<VisionEncoder> encoder;
+  torch::nn::Linear proj{nullptr};
+};
+TORCH_MODULE(ViewEncoder);
+
+/// The policy network. Conditioning tokens, in order: [language, per camera the variant's
+/// tokens (Cat: RGB then XYZ), point-cloud token, state]; the score network prepends the σ token
+/// and appends the H action tokens.
+class PolicyImpl : public torch::nn::Module {
+ public:
+  /// Validates and builds the configuration (throws std::invalid_argument on a bad one; loads
+  /// the TorchScript text encoder, which throws c10::Error if the file is not a module).
+  explicit PolicyImpl(PolicyConfig config);
+
+  const PolicyConfig& config() const { return config_; }
+  /// Number of conditioning tokens T.
+  int64_t cond_tokens() const { return score_->cond_tokens(); }
+
+  /// The language feature {B, language.dim}, or undefined without language.
+  torch::Tensor language_feature(const Observation& obs);
+  /// Observation -> conditioning tokens {B, T, d}. Run once per prediction.
+  torch::Tensor encode(const Observation& obs);
+  /// The preconditioned denoiser D(x; σ) = c_skip x + c_out F(c_in x, c_noise, cond):
+  /// x {B, H, A}, sigma {B}, cond {B or 1, T, d} -> {B, H, A}. Counts one network evaluation.
+  torch::Tensor denoise(const torch::Tensor& x, const torch::Tensor& sigma,
+                        const torch::Tensor& cond);
+  /// The EDM training loss (scalar) on a batch with normalised actions; σ from the truncated
+  /// log-logistic, padded steps excluded.
+  torch::Tensor loss(const Batch& batch, c10::optional<at::Generator> generator = c10::nullopt);
+  /// DDIM sampling of a normalised chunk {B, H, A}: encoders once, then `steps` (0 = the
+  /// config's sampling_steps) score-network passes. No gradients.
+  torch::Tensor sample(const Observation& obs, int steps = 0,
+                       c10::optional<at::Generator> generator = c10::nullopt);
+  /// sample(), then the caller's normaliser inverted: {B, H, A} in dataset units.
+  torch::Tensor predict(const Observation& obs, const Normalizer& actions, int steps = 0);
+
+  /// Score-network passes since construction (each denoise() call adds one).
+  int64_t network_evaluations() const { return evaluations_; }
+  /// Trainable parameters by component.
+  ParameterCounts parameter_counts() const;
+  /// Random inputs of the shapes this policy reads (images at the configured sizes, a cloud
+  /// of `points` points, `patches` patches of `patch_size` points), for tests and benchmarks.
+  Observation example_observation(int64_t batch, int64_t points = 1024, int64_t patches = 256,
+                                  int64_t patch_size = 32) const;
+
+  ScoreNetwork score_network() const { return score_; }
+
+ private:
+  torch::Tensor view_tokens(const Observation& obs, const CameraConfig& cam, size_t index,
+                            const torch::Tensor& cond, std::vector<torch::Tensor>& tokens);
+
+  PolicyConfig config_;
+  std::vector<ViewEncoder> rgb_, xyz_, depth_, rgbxyz_;  // per camera, as the variant needs
+  torch::nn::ModuleList fusion_{nullptr};                // PMP-Attn
+  torch::Tensor fusion_cls_, fusion_modality_;           // PMP-Attn {1,1,d}, {1,2,d}
+  PointNetEncoder pointnet_{nullptr};
+  PointPatchEncoder pointpatch_{nullptr};
+  torch::nn::Linear state_proj_{nullptr}, lang_proj_{nullptr};
+  torch::nn::Embedding lang_vocab_{nullptr};
+  std::map<std::string, int64_t> vocab_index_;
+  std::shared_ptr<torch::jit::Module> text_encoder_;
+  std::map<std::string, torch::Tensor> text_cache_;  // instruction -> {dim}, TorchScript only
+  ScoreNetwork score_{nullptr};
+  int64_t evaluations_ = 0;
+};
+TORCH_MODULE(Policy);
+
+/// What load_state_dict_file copied.
+struct LoadReport {
+  std::vector<std::string> loaded;      ///< parameter/buffer names filled
+  std::vector<std::string> missing;     ///< module names without an entry in the file
+  std::vector<std::string> unexpected;  ///< file entries without a module name
+};
+
+/// Copies a state dict saved from PyTorch with `torch.save(model.state_dict(), path)` (the
+/// default zip format) into `module`'s parameters and buffers of the same names, after
+/// stripping `strip_prefix` from the file's keys and prepending `add_prefix`. Shapes must match
+/// (std::invalid_argument naming the key otherwise). Recipe for a torchvision ResNet-50 into
+/// the first RGB encoder of a policy:
+///   python: torch.save(torchvision.models.resnet50(weights=...).state_dict(), "r50.pt")
+///   C++:    load_state_dict_file(*policy, "r50.pt", "", "enc_rgb_0.encoder.")
+/// (the classifier's fc.* keys are reported as unexpected).
+LoadReport load_state_dict_file(torch::nn::Module& module, const std::string& path,
+                                const std::string& strip_prefix = "",
+                                const std::string& add_prefix = "");
+
+}  // namespace pmp::train

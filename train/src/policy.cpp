@@ -1,0 +1,440 @@
+// The policy (policy.hpp): encoders per variant, language, score network, EDM loss and DDIM.
+#include "pmp/train/policy.hpp"
+
+#include <fstream>
+#include <iterator>
+#include <stdexcept>
+
+#include <torch/script.h>
+
+namespace pmp::train {
+namespace {
+
+namespace nn = torch::nn;
+
+// Drops the reader's history axis of length 1: {B, 1, ...} -> {B, ...}.
+torch::Tensor drop_history(const torch::Tensor& t, int64_t plain_dims) {
+  if (t.dim() == plain_dims + 1 && t.size(1) == 1) return t.squeeze(1);
+  return t;
+}
+
+const torch::Tensor& need(const std::map<std::string, torch::Tensor>& m, const std::string& cam,
+                          const char* kind) {
+  const auto it = m.find(cam);
+  TORCH_CHECK(it != m.end() && it->second.defined(), "Expected observation ", kind, "/", cam,
+              " for this policy variant");
+  return it->second;
+}
+
+// {B, H, W, C} uint8 or float -> {B, C, H, W} float.
+torch::Tensor channels_first(const torch::Tensor& t, const char* what) {
+  TORCH_CHECK(t.dim() == 4, "Expected ", what, " {B, H, W, C}, got ", t.sizes());
+  return t.permute({0, 3, 1, 2}).to(torch::kFloat32);
+}
+
+// RGB in [0, 1] standardised with the ImageNet statistics (what pretrained encoders expect).
+torch::Tensor rgb_input(const torch::Tensor& raw) {
+  auto t = drop_history(raw, 4);
+  const bool bytes = t.scalar_type() == torch::kUInt8;
+  auto x = channels_first(t, "rgb");
+  if (bytes) x = x / 255.0;
+  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({1, 3, 1, 1});
+  const auto std = torch::tensor({0.229f, 0.224f, 0.225f}).view({1, 3, 1, 1});
+  return (x - mean.to(x.device())) / std.to(x.device());
+}
+
+torch::Tensor xyz_input(const torch::Tensor& raw) {
+  return channels_first(drop_history(raw, 4), "pointmap");
+}
+
+torch::Tensor depth_input(const torch::Tensor& raw) {
+  auto t = drop_history(raw, raw.dim() == 5 || (raw.dim() == 4 && raw.size(-1) != 1) ? 3 : 4);
+  if (t.dim() == 3) t = t.unsqueeze(-1);
+  return channels_first(t, "depth");
+}
+
+bool is_point_variant(Variant v) {
+  return v == Variant::kPointNetXyz || v == Variant::kPointNetColor || v == Variant::kPointPatch;
+}
+
+std::string module_safe(std::string s) {
+  for (char& c : s)
+    if (c == '.') c = '_';
+  return s;
+}
+
+}  // namespace
+
+// ------------------------------------------------------------------------------ Normalizer
+
+Normalizer Normalizer::min_max(torch::Tensor min, torch::Tensor max) {
+  return {Mode::kMinMax, std::move(min), std::move(max)};
+}
+
+Normalizer Normalizer::mean_std(torch::Tensor mean, torch::Tensor std) {
+  return {Mode::kMeanStd, std::move(mean), std::move(std)};
+}
+
+torch::Tensor Normalizer::normalize(const torch::Tensor& x) const {
+  switch (mode) {
+    case Mode::kMinMax:
+      return 2.0 * (x - a.to(x.device())) / (b - a).clamp_min(1e-8).to(x.device()) - 1.0;
+    case Mode::kMeanStd:
+      return (x - a.to(x.device())) / b.clamp_min(1e-8).to(x.device());
+    default:
+      return x;
+  }
+}
+
+torch::Tensor Normalizer::denormalize(const torch::Tensor& x) const {
+  switch (mode) {
+    case Mode::kMinMax:
+      return (x + 1.0) * 0.5 * (b - a).clamp_min(1e-8).to(x.device()) + a.to(x.device());
+    case Mode::kMeanStd:
+      return x * b.clamp_min(1e-8).to(x.device()) + a.to(x.device());
+    default:
+      return x;
+  }
+}
+
+// ---------------------------------------------------------------------------- ViewEncoder
+
+ViewEncoderImpl::ViewEncoderImpl(const ImageEncoderConfig& config, int64_t in_channels,
+                                 int64_t cond_dim, int64_t width) {
+  encoder = register_module("encoder", make_vision_encoder(config, in_channels, cond_dim));
+  proj = register_module("proj", nn::Linear(encoder->out_dim(), width));
+}
+
+torch::Tensor ViewEncoderImpl::forward(const torch::Tensor& x, const torch::Tensor& cond) {
+  return proj(encoder->forward(x, cond));
+}
+
+// --------------------------------------------------------------------------------- Policy
+
+PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
+  validate(config_);
+  const int64_t d = config_.backbone.width;
+  const auto& lang = config_.language;
+  const bool has_lang = lang.source != LanguageSource::kNone;
+  const int64_t film_dim = has_lang && config_.encoder.film ? lang.dim : 0;
+  int64_t tokens = 0;
+
+  if (has_lang) {
+    lang_proj_ = register_module("lang_proj", nn::Linear(lang.dim, d));
+    ++tokens;
+  }
+  if (lang.source == LanguageSource::kVocabulary) {
+    lang_vocab_ = register_module("lang_vocab", nn::Embedding(int64_t(lang.vocabulary.size()), lang.dim));
+    for (size_t i = 0; i < lang.vocabulary.size(); ++i) vocab_index_[lang.vocabulary[i]] = int64_t(i);
+  } else if (lang.source == LanguageSource::kTorchScript) {
+    text_encoder_ = std::make_shared<torch::jit::Module>(torch::jit::load(lang.torchscript_path));
+    text_encoder_->eval();
+  }
+
+  const auto v = config_.variant;
+  for (size_t c = 0; c < config_.cameras.size() && !is_point_variant(v); ++c) {
+    const std::string cam = std::to_string(c);
+    const auto add = [&](std::vector<ViewEncoder>& list, const char* kind, int64_t channels) {
+      list.push_back(register_module(std::string("enc_") + kind + "_" + cam,
+                                     ViewEncoder(config_.encoder, channels, film_dim, d)));
+    };
+    const bool rgb = v == Variant::kRgb || v == Variant::kPmpAdd || v == Variant::kPmpCat ||
+                     v == Variant::kPmpAttn;
+    const bool xyz = v == Variant::kPmpXyz || v == Variant::kPmpAdd || v == Variant::kPmpCat ||
+                     v == Variant::kPmpAttn;
+    if (rgb) add(rgb_, "rgb", 3);
+    if (xyz) add(xyz_, "xyz", 3);
+    if (v == Variant::kDepth) add(depth_, "depth", 1);
+    if (v == Variant::kPmp6ch) add(rgbxyz_, "rgbxyz", 6);
+    tokens += v == Variant::kPmpCat ? 2 : 1;
+  }
+  if (v == Variant::kPmpAttn) {
+    fusion_ = register_module("fusion", nn::ModuleList());
+    for (int l = 0; l < config_.fusion_layers; ++l)
+      fusion_->push_back(TransformerBlock(d, config_.backbone.heads, /*causal=*/false));
+    fusion_cls_ = register_parameter("fusion_cls", torch::randn({1, 1, d}) * 0.02);
+    fusion_modality_ = register_parameter("fusion_modality", torch::randn({1, 2, d}) * 0.02);
+  }
+  if (v == Variant::kPointNetXyz || v == Variant::kPointNetColor) {
+    pointnet_ = register_module("pointnet", PointNetEncoder(v == Variant::kPointNetXyz ? 3 : 6, d));
+    ++tokens;
+  }
+  if (v == Variant::kPointPatch) {
+    pointpatch_ = register_module("pointpatch", PointPatchEncoder(3, d, config_.points.patch_layers,
+                                                                  config_.points.patch_heads));
+    ++tokens;
+  }
+  if (config_.state_dim > 0) {
+    state_proj_ = register_module("state_proj", nn::Linear(config_.state_dim, d));
+    ++tokens;
+  }
+  score_ = register_module(
+      "score", ScoreNetwork(config_.backbone, config_.action_dim, config_.horizon, tokens));
+}
+
+torch::Tensor PolicyImpl::language_feature(const Observation& obs) {
+  const auto& lang = config_.language;
+  switch (lang.source) {
+    case LanguageSource::kStored: {
+      TORCH_CHECK(obs.lang_emb.defined(), "Expected observation lang_emb {B, ", lang.dim, "}");
+      auto e = drop_history(obs.lang_emb, 2).to(torch::kFloat32);
+      TORCH_CHECK(e.dim() == 2 && e.size(1) == lang.dim, "Expected lang_emb {B, ", lang.dim,
+                  "}, got ", obs.lang_emb.sizes());
+      return e;
+    }
+    case LanguageSource::kVocabulary: {
+      torch::Tensor ids = obs.lang_id;
+      if (!ids.defined()) {
+        TORCH_CHECK(!obs.instructions.empty(), "Expected observation lang_id or instructions");
+        std::vector<int64_t> v;
+        for (const auto& s : obs.instructions) {
+          const auto it = vocab_index_.find(s);
+          TORCH_CHECK(it != vocab_index_.end(), "Instruction \"", s,
+                      "\" is not in the policy's vocabulary");
+          v.push_back(it->second);
+        }
+        ids = torch::tensor(v, torch::kInt64);
+      }
+      return lang_vocab_(ids.view({-1}).to(torch::kInt64).to(lang_proj_->weight.device()));
+    }
+    case LanguageSource::kTorchScript: {
+      torch::NoGradGuard no_grad;  // the text encoder is frozen
+      torch::Tensor e;
+      if (!obs.instructions.empty()) {
+        std::vector<torch::Tensor> rows;
+        for (const auto& s : obs.instructions) {
+          auto it = text_cache_.find(s);
+          if (it == text_cache_.end()) {
+            c10::List<std::string> one;
+            one.push_back(s);
+            const auto out = text_encoder_->forward({one}).toTensor();
+            TORCH_CHECK(out.dim() == 2 && out.size(0) == 1 && out.size(1) == lang.dim,
+                        "Expected the text encoder to return {1, ", lang.dim, "}, got ",
+                        out.sizes());
+            it = text_cache_.emplace(s, out[0].to(torch::kFloat32)).first;
+          }
+          rows.push_back(it->second);
+        }
+        e = torch::stack(rows);
+      } else {
+        TORCH_CHECK(obs.lang_tokens.defined(), "Expected observation instructions or lang_tokens");
+        e = text_encoder_->forward({obs.lang_tokens}).toTensor().to(torch::kFloat32);
+      }
+      TORCH_CHECK(e.dim() == 2 && e.size(1) == lang.dim, "Expected the text encoder to return {B, ",
+                  lang.dim, "}, got ", e.sizes());
+      return e.to(lang_proj_->weight.device());
+    }
+    default:
+      return {};
+  }
+}
+
+torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig& cam,
+                                      size_t index, const torch::Tensor& cond,
+                                      std::vector<torch::Tensor>& tokens) {
+  const auto film = config_.encoder.film ? cond : torch::Tensor();
+  switch (config_.variant) {
+    case Variant::kRgb:
+      tokens.push_back(rgb_[index](rgb_input(need(obs.rgb, cam.name, "rgb")), film));
+      break;
+    case Variant::kDepth:
+      tokens.push_back(depth_[index](depth_input(need(obs.depth, cam.name, "depth")), film));
+      break;
+    case Variant::kPmpXyz:
+      tokens.push_back(xyz_[index](xyz_input(need(obs.pointmap, cam.name, "pointmap")), film));
+      break;
+    case Variant::kPmp6ch: {
+      const auto x = torch::cat({xyz_input(need(obs.pointmap, cam.name, "pointmap")),
+                                 rgb_input(need(obs.rgb, cam.name, "rgb"))},
+                                1);
+      tokens.push_back(rgbxyz_[index](x, film));
+      break;
+    }
+    default: {
+      const auto r = rgb_[index](rgb_input(need(obs.rgb, cam.name, "rgb")), film);
+      const auto p = xyz_[index](xyz_input(need(obs.pointmap, cam.name, "pointmap")), film);
+      if (config_.variant == Variant::kPmpAdd) {
+        tokens.push_back(r + p);
+      } else if (config_.variant == Variant::kPmpCat) {
+        tokens.push_back(r);
+        tokens.push_back(p);
+      } else {  // PMP-Attn: [class, RGB, XYZ] through the fusion transformer, class token out
+        auto h = torch::cat({fusion_cls_.expand({r.size(0), 1, -1}),
+                             torch::stack({r, p}, 1) + fusion_modality_},
+                            1);
+        for (const auto& b : *fusion_) h = b->as<TransformerBlockImpl>()->forward(h);
+        tokens.push_back(h.select(1, 0));
+      }
+    }
+  }
+  return tokens.back();
+}
+
+torch::Tensor PolicyImpl::encode(const Observation& obs) {
+  std::vector<torch::Tensor> tokens;
+  const auto lang = language_feature(obs);
+  if (lang.defined()) tokens.push_back(lang_proj_(lang));
+  if (!is_point_variant(config_.variant)) {
+    for (size_t c = 0; c < config_.cameras.size(); ++c)
+      view_tokens(obs, config_.cameras[c], c, lang, tokens);
+  } else if (pointnet_) {
+    TORCH_CHECK(obs.point_cloud.defined(), "Expected observation point_cloud {B, N, 3 or 6}");
+    auto pc = drop_history(obs.point_cloud, 3).to(torch::kFloat32);
+    const int64_t channels = config_.variant == Variant::kPointNetXyz ? 3 : 6;
+    TORCH_CHECK(pc.dim() == 3 && pc.size(-1) >= channels, "Expected point_cloud {B, N, ",
+                channels, "}, got ", pc.sizes());
+    tokens.push_back(pointnet_(pc.slice(-1, 0, channels)));
+  } else {
+    TORCH_CHECK(obs.patches.defined(), "Expected observation patches {B, P, K, 3}");
+    const auto patches = drop_history(obs.patches, 4).to(torch::kFloat32).slice(-1, 0, 3);
+    const auto centers = obs.patch_centers.defined()
+                             ? drop_history(obs.patch_centers, 3).to(torch::kFloat32)
+                             : torch::Tensor();
+    tokens.push_back(pointpatch_(patches, centers));
+  }
+  if (state_proj_) {
+    TORCH_CHECK(obs.state.defined(), "Expected observation state {B, ", config_.state_dim, "}");
+    tokens.push_back(state_proj_(drop_history(obs.state, 2).to(torch::kFloat32)));
+  }
+  return torch::stack(tokens, 1);
+}
+
+torch::Tensor PolicyImpl::denoise(const torch::Tensor& x, const torch::Tensor& sigma,
+                                  const torch::Tensor& cond) {
+  ++evaluations_;
+  const auto c = edm_scalings(sigma.view({-1, 1, 1}), config_.edm.sigma_data);
+  return c.c_skip * x + c.c_out * score_(c.c_in * x, c.c_noise.view({-1}), cond);
+}
+
+torch::Tensor PolicyImpl::loss(const Batch& batch, c10::optional<at::Generator> generator) {
+  const auto& a = batch.actions;
+  TORCH_CHECK(a.dim() == 3 && a.size(1) == config_.horizon && a.size(2) == config_.action_dim,
+              "Expected actions {B, ", config_.horizon, ", ", config_.action_dim, "}, got ",
+              a.sizes());
+  const auto cond = encode(batch.observation);
+  const auto sigma = sample_training_sigma(a.size(0), config_.edm, generator).to(a.device());
+  const auto noise = torch::randn(a.sizes(), generator, a.options());
+  const auto network = [&](const torch::Tensor& x_in, const torch::Tensor& c_noise) {
+    ++evaluations_;
+    return score_(x_in, c_noise, cond);
+  };
+  return edm_loss(network, a, sigma, noise, batch.actions_is_pad, config_.edm.sigma_data);
+}
+
+torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,
+                                 c10::optional<at::Generator> generator) {
+  torch::NoGradGuard no_grad;
+  const auto cond = encode(obs);  // once; reused by every denoising step
+  const auto sigmas =
+      exponential_schedule(steps > 0 ? steps : config_.edm.sampling_steps, config_.edm);
+  const auto x = torch::randn({cond.size(0), config_.horizon, config_.action_dim}, generator,
+                              cond.options()) *
+                 sigmas[0].item<double>();
+  return ddim_sample([&](const torch::Tensor& xi,
+                         const torch::Tensor& sigma) { return denoise(xi, sigma, cond); },
+                     x, sigmas);
+}
+
+torch::Tensor PolicyImpl::predict(const Observation& obs, const Normalizer& actions, int steps) {
+  torch::NoGradGuard no_grad;
+  return actions.denormalize(sample(obs, steps));
+}
+
+ParameterCounts PolicyImpl::parameter_counts() const {
+  ParameterCounts c;
+  for (const auto& p : named_parameters()) {
+    if (!p.value().requires_grad()) continue;
+    const int64_t n = p.value().numel();
+    const auto& k = p.key();
+    if (k.rfind("score.", 0) == 0)
+      c.backbone += n;
+    else if (k.rfind("lang_", 0) == 0)
+      c.language += n;
+    else
+      c.encoders += n;
+    c.total += n;
+  }
+  return c;
+}
+
+Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64_t patches,
+                                            int64_t patch_size) const {
+  Observation o;
+  const auto v = config_.variant;
+  for (const auto& cam : config_.cameras) {
+    if (is_point_variant(v)) break;
+    if (v != Variant::kPmpXyz && v != Variant::kDepth)
+      o.rgb[cam.name] = torch::randint(0, 256, {batch, cam.height, cam.width, 3}, torch::kUInt8);
+    if (v != Variant::kRgb && v != Variant::kDepth)
+      o.pointmap[cam.name] = torch::randn({batch, cam.height, cam.width, 3});
+    if (v == Variant::kDepth) o.depth[cam.name] = torch::rand({batch, cam.height, cam.width}) * 2;
+  }
+  if (v == Variant::kPointNetXyz || v == Variant::kPointNetColor)
+    o.point_cloud = torch::cat({torch::randn({batch, points, 3}), torch::rand({batch, points, 3})}, -1);
+  if (v == Variant::kPointPatch) o.patches = torch::randn({batch, patches, patch_size, 3});
+  if (config_.state_dim > 0) o.state = torch::randn({batch, config_.state_dim});
+  switch (config_.language.source) {
+    case LanguageSource::kStored:
+      o.lang_emb = torch::randn({batch, config_.language.dim});
+      break;
+    case LanguageSource::kVocabulary:
+      o.lang_id = torch::randint(0, int64_t(config_.language.vocabulary.size()), {batch}, torch::kInt64);
+      break;
+    case LanguageSource::kTorchScript:
+      o.instructions.assign(size_t(batch), "pick up the red block");
+      break;
+    default:
+      break;
+  }
+  return o;
+}
+
+ParameterCounts count_parameters(const PolicyConfig& config) {
+  PolicyConfig c = config;
+  // The count does not depend on the text encoder, which is frozen and not part of the policy.
+  if (c.language.source == LanguageSource::kTorchScript) c.language.source = LanguageSource::kStored;
+  return Policy(c)->parameter_counts();
+}
+
+// ------------------------------------------------------------------------ weight loading
+
+LoadReport load_state_dict_file(torch::nn::Module& module, const std::string& path,
+                                const std::string& strip_prefix, const std::string& add_prefix) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::invalid_argument("cannot open state dict " + path);
+  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const auto value = torch::pickle_load(bytes);
+  if (!value.isGenericDict())
+    throw std::invalid_argument(path + ": expected a dict of tensors (torch.save(state_dict()))");
+  std::map<std::string, torch::Tensor> file;
+  for (const auto& e : value.toGenericDict()) {
+    if (!e.key().isString() || !e.value().isTensor()) continue;
+    std::string k = e.key().toStringRef();
+    if (k.rfind(strip_prefix, 0) != 0) continue;
+    file[add_prefix + k.substr(strip_prefix.size())] = e.value().toTensor();
+  }
+  LoadReport report;
+  torch::NoGradGuard no_grad;
+  std::map<std::string, bool> used;
+  const auto copy = [&](const std::string& name, torch::Tensor& target) {
+    const auto it = file.find(name);
+    if (it == file.end()) {
+      if (name.rfind(add_prefix, 0) == 0) report.missing.push_back(name);
+      return;
+    }
+    if (it->second.sizes() != target.sizes())
+      throw std::invalid_argument(path + ": " + name + " has shape " +
+                                  c10::str(it->second.sizes()) + ", the module expects " +
+                                  c10::str(target.sizes()));
+    target.copy_(it->second);
+    report.loaded.push_back(name);
+    used[name] = true;
+  };
+  for (auto& p : module.named_parameters()) copy(p.key(), p.value());
+  for (auto& b : module.named_buffers()) copy(b.key(), b.value());
+  for (const auto& [k, t] : file)
+    if (!used.count(k)) report.unexpected.push_back(k);
+  return report;
+}
+
+}  // namespace pmp::train

@@ -1,0 +1,340 @@
+#include "pmp/train/policy_config.hpp"
+
+#include <algorithm>
+#include <stdexcept>
+#include <utility>
+
+#include <nlohmann/json.hpp>
+
+namespace pmp::train {
+namespace {
+
+using nlohmann::json;
+
+[[noreturn]] void fail(const std::string& key, const std::string& what) {
+  throw std::invalid_argument("policy config: " + key + ": " + what);
+}
+
+template <class E>
+struct Names {
+  std::vector<std::pair<E, const char*>> table;
+  std::string name(E e) const {
+    for (const auto& [v, n] : table)
+      if (v == e) return n;
+    return "?";
+  }
+  std::string all() const {
+    std::string s;
+    for (const auto& [v, n] : table) s += (s.empty() ? "" : ", ") + std::string(n);
+    return s;
+  }
+  E parse(const std::string& key, const json& j) const {
+    if (!j.is_string()) fail(key, "expected a string, one of " + all());
+    const auto s = j.get<std::string>();
+    for (const auto& [v, n] : table)
+      if (s == n) return v;
+    fail(key, "unknown value \"" + s + "\", expected one of " + all());
+  }
+};
+
+const Names<Variant> kVariants{{{Variant::kRgb, "rgb"},
+                                {Variant::kDepth, "depth"},
+                                {Variant::kPmpXyz, "pmp-xyz"},
+                                {Variant::kPmp6ch, "pmp-6ch"},
+                                {Variant::kPmpAdd, "pmp-add"},
+                                {Variant::kPmpCat, "pmp"},
+                                {Variant::kPmpAttn, "pmp-attn"},
+                                {Variant::kPointNetXyz, "pointnet-xyz"},
+                                {Variant::kPointNetColor, "pointnet-color"},
+                                {Variant::kPointPatch, "pointpatch"}}};
+const Names<ImageEncoder> kEncoders{{{ImageEncoder::kResNet18, "resnet18"},
+                                     {ImageEncoder::kResNet34, "resnet34"},
+                                     {ImageEncoder::kResNet50, "resnet50"},
+                                     {ImageEncoder::kConvNeXtV2Atto, "convnextv2-atto"},
+                                     {ImageEncoder::kConvNeXtV2Femto, "convnextv2-femto"},
+                                     {ImageEncoder::kConvNeXtV2Pico, "convnextv2-pico"},
+                                     {ImageEncoder::kConvNeXtV2Nano, "convnextv2-nano"},
+                                     {ImageEncoder::kConvNeXtV2Tiny, "convnextv2-tiny"}}};
+const Names<Norm> kNorms{{{Norm::kBatch, "batch"}, {Norm::kGroup, "group"}}};
+const Names<BackboneKind> kBackbones{
+    {{BackboneKind::kXBlock, "xblock"}, {BackboneKind::kTransformer, "transformer"}}};
+const Names<LanguageSource> kLanguages{{{LanguageSource::kNone, "none"},
+                                        {LanguageSource::kStored, "stored"},
+                                        {LanguageSource::kVocabulary, "vocabulary"},
+                                        {LanguageSource::kTorchScript, "torchscript"}}};
+
+// Reads the keys of one JSON object, rejecting unknown ones so that typos are caught.
+class ObjectReader {
+ public:
+  ObjectReader(const json& j, std::string path) : j_(j), path_(std::move(path)) {
+    if (!j_.is_object()) fail(path_.empty() ? "(root)" : path_, "expected an object");
+  }
+  std::string key(const char* k) const { return path_.empty() ? k : path_ + "." + k; }
+  const json* find(const char* k) {
+    seen_.push_back(k);
+    const auto it = j_.find(k);
+    return it == j_.end() ? nullptr : &*it;
+  }
+  void integer(const char* k, int& out, int min_value) {
+    if (const json* v = find(k)) {
+      if (!v->is_number_integer() || v->get<int64_t>() < min_value || v->get<int64_t>() > 1 << 30)
+        fail(key(k), "expected an integer >= " + std::to_string(min_value));
+      out = v->get<int>();
+    }
+  }
+  void number(const char* k, double& out, bool positive) {
+    if (const json* v = find(k)) {
+      if (!v->is_number() || (positive && v->get<double>() <= 0))
+        fail(key(k), positive ? "expected a number > 0" : "expected a number");
+      out = v->get<double>();
+    }
+  }
+  void boolean(const char* k, bool& out) {
+    if (const json* v = find(k)) {
+      if (!v->is_boolean()) fail(key(k), "expected true or false");
+      out = v->get<bool>();
+    }
+  }
+  void string(const char* k, std::string& out) {
+    if (const json* v = find(k)) {
+      if (!v->is_string()) fail(key(k), "expected a string");
+      out = v->get<std::string>();
+    }
+  }
+  template <class E>
+  void enumeration(const char* k, E& out, const Names<E>& names) {
+    if (const json* v = find(k)) out = names.parse(key(k), *v);
+  }
+  void finish() const {
+    for (const auto& [k, v] : j_.items())
+      if (std::find(seen_.begin(), seen_.end(), k) == seen_.end()) fail(key(k.c_str()), "unknown key");
+  }
+
+ private:
+  const json& j_;
+  std::string path_;
+  std::vector<std::string> seen_;
+};
+
+bool uses_images(Variant v) {
+  return v != Variant::kPointNetXyz && v != Variant::kPointNetColor && v != Variant::kPointPatch;
+}
+
+}  // namespace
+
+std::string to_string(Variant v) { return kVariants.name(v); }
+std::string to_string(ImageEncoder e) { return kEncoders.name(e); }
+std::string to_string(BackboneKind b) { return kBackbones.name(b); }
+std::string to_string(LanguageSource s) { return kLanguages.name(s); }
+Variant variant_from_string(const std::string& s) { return kVariants.parse("variant", s); }
+
+PolicyConfig policy_config_from_json(const json& j) {
+  PolicyConfig c;
+  ObjectReader r(j, "");
+  r.string("name", c.name);
+  r.enumeration("variant", c.variant, kVariants);
+  if (const json* cams = r.find("cameras")) {
+    if (!cams->is_array()) fail("cameras", "expected an array of {name, height, width}");
+    c.cameras.clear();
+    for (size_t i = 0; i < cams->size(); ++i) {
+      CameraConfig cam;
+      ObjectReader cr((*cams)[i], "cameras[" + std::to_string(i) + "]");
+      cr.string("name", cam.name);
+      if (cam.name.empty()) fail(cr.key("name"), "expected a non-empty camera name");
+      cr.integer("height", cam.height, 1);
+      cr.integer("width", cam.width, 1);
+      cr.finish();
+      c.cameras.push_back(cam);
+    }
+  }
+  if (const json* e = r.find("encoder")) {
+    ObjectReader er(*e, "encoder");
+    er.enumeration("kind", c.encoder.kind, kEncoders);
+    er.integer("base_width", c.encoder.base_width, 0);
+    er.boolean("film", c.encoder.film);
+    er.enumeration("norm", c.encoder.norm, kNorms);
+    er.finish();
+  }
+  if (const json* p = r.find("points")) {
+    ObjectReader pr(*p, "points");
+    pr.integer("patch_layers", c.points.patch_layers, 1);
+    pr.integer("patch_heads", c.points.patch_heads, 1);
+    pr.finish();
+  }
+  r.integer("fusion_layers", c.fusion_layers, 1);
+  if (const json* b = r.find("backbone")) {
+    ObjectReader br(*b, "backbone");
+    br.enumeration("kind", c.backbone.kind, kBackbones);
+    br.integer("blocks", c.backbone.blocks, 1);
+    br.integer("heads", c.backbone.heads, 1);
+    br.integer("width", c.backbone.width, 2);
+    br.finish();
+  }
+  if (const json* l = r.find("language")) {
+    ObjectReader lr(*l, "language");
+    lr.enumeration("source", c.language.source, kLanguages);
+    lr.integer("dim", c.language.dim, 1);
+    if (const json* v = lr.find("vocabulary")) {
+      if (!v->is_array()) fail("language.vocabulary", "expected an array of strings");
+      c.language.vocabulary.clear();
+      for (size_t i = 0; i < v->size(); ++i) {
+        if (!(*v)[i].is_string())
+          fail("language.vocabulary[" + std::to_string(i) + "]", "expected a string");
+        c.language.vocabulary.push_back((*v)[i].get<std::string>());
+      }
+    }
+    lr.string("torchscript_path", c.language.torchscript_path);
+    lr.finish();
+  }
+  if (const json* e = r.find("edm")) {
+    ObjectReader er(*e, "edm");
+    er.number("sigma_data", c.edm.sigma_data, true);
+    er.number("sigma_min", c.edm.sigma_min, true);
+    er.number("sigma_max", c.edm.sigma_max, true);
+    er.number("sigma_loc", c.edm.sigma_loc, false);
+    er.number("sigma_scale", c.edm.sigma_scale, true);
+    er.integer("sampling_steps", c.edm.sampling_steps, 1);
+    er.finish();
+  }
+  r.integer("action_dim", c.action_dim, 1);
+  r.integer("horizon", c.horizon, 1);
+  r.integer("state_dim", c.state_dim, 0);
+  r.finish();
+  validate(c);
+  return c;
+}
+
+json policy_config_to_json(const PolicyConfig& c) {
+  json cams = json::array();
+  for (const auto& cam : c.cameras)
+    cams.push_back({{"name", cam.name}, {"height", cam.height}, {"width", cam.width}});
+  return {
+      {"name", c.name},
+      {"variant", to_string(c.variant)},
+      {"cameras", cams},
+      {"encoder",
+       {{"kind", to_string(c.encoder.kind)},
+        {"base_width", c.encoder.base_width},
+        {"film", c.encoder.film},
+        {"norm", kNorms.name(c.encoder.norm)}}},
+      {"points", {{"patch_layers", c.points.patch_layers}, {"patch_heads", c.points.patch_heads}}},
+      {"fusion_layers", c.fusion_layers},
+      {"backbone",
+       {{"kind", to_string(c.backbone.kind)},
+        {"blocks", c.backbone.blocks},
+        {"heads", c.backbone.heads},
+        {"width", c.backbone.width}}},
+      {"language",
+       {{"source", to_string(c.language.source)},
+        {"dim", c.language.dim},
+        {"vocabulary", c.language.vocabulary},
+        {"torchscript_path", c.language.torchscript_path}}},
+      {"edm",
+       {{"sigma_data", c.edm.sigma_data},
+        {"sigma_min", c.edm.sigma_min},
+        {"sigma_max", c.edm.sigma_max},
+        {"sigma_loc", c.edm.sigma_loc},
+        {"sigma_scale", c.edm.sigma_scale},
+        {"sampling_steps", c.edm.sampling_steps}}},
+      {"action_dim", c.action_dim},
+      {"horizon", c.horizon},
+      {"state_dim", c.state_dim},
+  };
+}
+
+void validate(const PolicyConfig& c) {
+  const int d = c.backbone.width;
+  if (d % 2 != 0) fail("backbone.width", "must be even (q and k have width d/2)");
+  if ((d / 2) % c.backbone.heads != 0)
+    fail("backbone.heads", std::to_string(c.backbone.heads) + " heads do not divide d/2 = " +
+                               std::to_string(d / 2));
+  if (uses_images(c.variant) && c.cameras.empty())
+    fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
+  if (c.variant == Variant::kPointPatch && d % c.points.patch_heads != 0)
+    fail("points.patch_heads", "must divide backbone.width");
+  if (c.language.source == LanguageSource::kVocabulary && c.language.vocabulary.empty())
+    fail("language.vocabulary", "the vocabulary source needs at least one instruction");
+  if (c.language.source == LanguageSource::kTorchScript && c.language.torchscript_path.empty())
+    fail("language.torchscript_path", "the torchscript source needs a module file");
+  if (c.edm.sigma_min >= c.edm.sigma_max) fail("edm.sigma_min", "must be below edm.sigma_max");
+}
+
+std::vector<PresetInfo> preset_list() {
+  return {
+      {"calvin",
+       "CALVIN ABC->D: PMP (Cat), 2 views (static 224, gripper 112) x RGB/XYZ = 4 FiLM-ResNet-50, "
+       "10 X-Blocks, d 512, stored 512-d CLIP language",
+       "147M"},
+      {"robocasa",
+       "RoboCasa: PMP-xyz, 3 cameras 128x128, one ConvNeXt-V2-tiny per view (no FiLM), 8 X-Blocks, "
+       "d 512, stored 512-d language",
+       "111M"},
+      {"robocasa-pmp",
+       "RoboCasa with PMP (Cat): 3 cameras x RGB/XYZ = 6 ConvNeXt-V2-tiny, 8 X-Blocks, d 512",
+       ""},
+      {"real",
+       "real robot: PMP (Cat), 2 cameras 180x320 x RGB/XYZ = 4 FiLM-ResNet-34 (4 ResNet-50s "
+       "cannot fit 96M), 6 X-Blocks, d 256",
+       "96M"},
+      {"tiny-pmp",
+       "CPU: PMP (Cat), 2 cameras 64x64 x RGB/XYZ = 4 FiLM-ResNet-18 at base width 16, 4 X-Blocks, "
+       "d 128, vocabulary language",
+       ""},
+      {"tiny-rgb", "CPU: as tiny-pmp with RGB only (2 encoders)", ""},
+      {"tiny-xyz", "CPU: as tiny-pmp with point maps only (PMP-xyz, 2 encoders)", ""},
+      {"tiny-depth", "CPU: as tiny-pmp with depth only (2 encoders)", ""},
+      {"tiny-pointnet", "CPU: DP3 PointNet-xyz on the fused FPS cloud, 4 X-Blocks, d 128", ""},
+  };
+}
+
+PolicyConfig preset(const std::string& name) {
+  PolicyConfig c;
+  c.name = name;
+  if (name == "calvin") {
+    c.variant = Variant::kPmpCat;
+    c.cameras = {{"static", 224, 224}, {"gripper", 112, 112}};
+    c.encoder = {ImageEncoder::kResNet50, 0, true, Norm::kBatch};
+    c.backbone = {BackboneKind::kXBlock, 10, 8, 512};
+    c.language = {LanguageSource::kStored, 512, {}, ""};
+    c.action_dim = 7;
+  } else if (name == "robocasa" || name == "robocasa-pmp") {
+    c.variant = name == "robocasa" ? Variant::kPmpXyz : Variant::kPmpCat;
+    c.cameras = {{"robot0_agentview_left", 128, 128},
+                 {"robot0_agentview_right", 128, 128},
+                 {"robot0_eye_in_hand", 128, 128}};
+    c.encoder = {ImageEncoder::kConvNeXtV2Tiny, 0, false, Norm::kBatch};
+    c.backbone = {BackboneKind::kXBlock, 8, 8, 512};
+    c.language = {LanguageSource::kStored, 512, {}, ""};
+    c.action_dim = 12;
+  } else if (name == "real") {
+    c.variant = Variant::kPmpCat;
+    c.cameras = {{"front", 180, 320}, {"wrist", 180, 320}};
+    c.encoder = {ImageEncoder::kResNet34, 0, true, Norm::kBatch};
+    c.backbone = {BackboneKind::kXBlock, 6, 8, 256};
+    c.language = {LanguageSource::kStored, 512, {}, ""};
+    c.action_dim = 7;
+  } else if (name == "tiny-pmp" || name == "tiny-rgb" || name == "tiny-xyz" ||
+             name == "tiny-depth" || name == "tiny-pointnet") {
+    c.variant = name == "tiny-pmp"     ? Variant::kPmpCat
+                : name == "tiny-rgb"   ? Variant::kRgb
+                : name == "tiny-xyz"   ? Variant::kPmpXyz
+                : name == "tiny-depth" ? Variant::kDepth
+                                       : Variant::kPointNetXyz;
+    c.cameras = {{"static", 64, 64}, {"gripper", 64, 64}};
+    c.encoder = {ImageEncoder::kResNet18, 16, true, Norm::kGroup};
+    c.backbone = {BackboneKind::kXBlock, 4, 4, 128};
+    // The built-in tasks' templated instructions; a task suite passes its own vocabulary.
+    c.language = {LanguageSource::kVocabulary, 64, {"pick up the block", "open the drawer",
+                                                    "push the button", "stack the blocks"},
+                  ""};
+    c.action_dim = 7;
+  } else {
+    std::string names;
+    for (const auto& p : preset_list()) names += (names.empty() ? "" : ", ") + p.name;
+    throw std::invalid_argument("unknown policy preset \"" + name + "\" (presets: " + names + ")");
+  }
+  validate(c);
+  return c;
+}
+
+}  // namespace pmp::train
