@@ -4,10 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <set>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <set>
 
 #include "hdf5_io.hpp"
 #include "hdf5_sources.hpp"
@@ -30,7 +29,9 @@ const std::string kImages = "/observations/images";
 
 /// The joint streams besides actions and state, as (pmp name, HDF5 path).
 const std::vector<std::pair<std::string, std::string>> kExtraJoints = {
-    {"qvel", "/observations/qvel"}, {"effort", "/observations/effort"}, {"base_action", "/base_action"}};
+    {"qvel", "/observations/qvel"},
+    {"effort", "/observations/effort"},
+    {"base_action", "/base_action"}};
 
 struct Camera {
   std::string name;
@@ -84,7 +85,8 @@ class AlohaSource final : public Source {
                                          {{"frame", "camera_to_world"}, {"unit", "m"}}));
     }
     specs.push_back(make_stream_spec("actions", DType::kFloat32, {action_dim_}));
-    specs.push_back(make_stream_spec("state", DType::kFloat32, {state_dim_}, {{"source", "observations/qpos"}}));
+    specs.push_back(make_stream_spec("state", DType::kFloat32, {state_dim_},
+                                     {{"source", "observations/qpos"}}));
     for (const auto& [name, dim] : extra_)
       specs.push_back(make_stream_spec(name, DType::kFloat32, {dim}));
     specs.push_back(make_stream_spec("timestamp", DType::kInt64, {}, {{"unit", "ns"}}));
@@ -94,9 +96,12 @@ class AlohaSource final : public Source {
   nlohmann::json attrs() const override {
     std::vector<std::string> cams;
     for (const auto& c : cams_) cams.push_back(c.name);
-    return {{"folder", opt_.dir.filename().string()}, {"rate_hz", opt_.rate_hz},
-            {"compressed", compressed_},              {"jpeg_channels", opt_.jpeg_channels},
-            {"cameras", cams},                        {"camera_order", opt_.camera_order}};
+    return {{"folder", opt_.dir.filename().string()},
+            {"rate_hz", opt_.rate_hz},
+            {"compressed", compressed_},
+            {"jpeg_channels", opt_.jpeg_channels},
+            {"cameras", cams},
+            {"camera_order", opt_.camera_order}};
   }
 
   Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
@@ -125,8 +130,7 @@ Status AlohaSource::decode(const h5::File& file, const Camera& c, int64_t t, con
   } catch (const cv::Exception& e) {
     return make_error(StatusCode::kCorrupt, where + ": not a decodable JPEG (" + e.what() + ")");
   }
-  if (image.empty())
-    return make_error(StatusCode::kCorrupt, where + ": not a decodable JPEG");
+  if (image.empty()) return make_error(StatusCode::kCorrupt, where + ": not a decodable JPEG");
   if (image.rows != c.height || image.cols != c.width)
     return make_error(StatusCode::kCorrupt, where + ": decodes to " + std::to_string(image.cols) +
                                                 "x" + std::to_string(image.rows) + ", expected " +
@@ -148,7 +152,8 @@ Status AlohaSource::learn_layout() {
   compressed_ = *compressed;
   auto names = file->members(kImages);
   if (!names.is_ok()) return names.status();
-  if (names->empty()) return make_error(StatusCode::kCorrupt, file->where(kImages) + ": no cameras");
+  if (names->empty())
+    return make_error(StatusCode::kCorrupt, file->where(kImages) + ": no cameras");
   std::vector<std::string> order = opt_.camera_order.empty() ? *names : opt_.camera_order;
   {
     std::vector<std::string> a = order, b = *names;
@@ -157,9 +162,8 @@ Status AlohaSource::learn_layout() {
     if (a != b) {
       std::string list;
       for (const auto& n : *names) list += (list.empty() ? "" : ", ") + n;
-      return make_error(StatusCode::kInvalidArgument,
-                        "camera order must name each camera of " + file->where(kImages) +
-                            " once: " + list);
+      return make_error(StatusCode::kInvalidArgument, "camera order must name each camera of " +
+                                                          file->where(kImages) + " once: " + list);
     }
   }
   std::set<std::string> known(names->begin(), names->end());
@@ -172,8 +176,9 @@ Status AlohaSource::learn_layout() {
       c.params = it->second;
       if (c.params->hand_eye)
         return make_error(StatusCode::kInvalidArgument,
-                          "camera '" + n + "': hand_eye needs end-effector poses, which ALOHA "
-                                           "files do not hold; give camera_to_world or nothing");
+                          "camera '" + n +
+                              "': hand_eye needs end-effector poses, which ALOHA "
+                              "files do not hold; give camera_to_world or nothing");
     }
     auto d = file->dataset(kImages + "/" + n);
     if (!d.is_ok()) return d.status();
@@ -195,7 +200,8 @@ Status AlohaSource::learn_layout() {
       c.width = d->info().shape[2];
     }
     if (d->info().element_bytes != 1)
-      return make_error(StatusCode::kCorrupt, d->where() + ": expected uint8, found " + d->info().dtype_name());
+      return make_error(StatusCode::kCorrupt,
+                        d->where() + ": expected uint8, found " + d->info().dtype_name());
     cams_.push_back(std::move(c));
   }
   auto action = file->dataset("/action");
@@ -216,15 +222,17 @@ Status AlohaSource::learn_layout() {
   return Status::ok();
 }
 
-Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats::EpisodeWriter& out) {
+Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
+                                           formats::EpisodeWriter& out) {
   auto file = h5::File::open(episode.origin);
   if (!file.is_ok()) return file.status();
   auto compressed = is_compressed(*file);
   if (!compressed.is_ok()) return compressed.status();
   if (*compressed != compressed_)
-    return make_error(StatusCode::kCorrupt,
-                      file->where("/") + ": attribute compress is " + (*compressed ? "true" : "false") +
-                          " but the first episode's is " + (compressed_ ? "true" : "false"));
+    return make_error(StatusCode::kCorrupt, file->where("/") + ": attribute compress is " +
+                                                (*compressed ? "true" : "false") +
+                                                " but the first episode's is " +
+                                                (compressed_ ? "true" : "false"));
   auto action_d = file->dataset("/action");
   if (!action_d.is_ok()) return action_d.status();
   const int64_t steps = action_d->rows();
@@ -251,13 +259,15 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
     auto d = file->dataset(kImages + "/" + c.name);
     if (!d.is_ok()) return d.status();
     if (compressed_) {
-      PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {steps, -1}, "padded JPEG bytes, one row per action"));
+      PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {steps, -1},
+                                    "padded JPEG bytes, one row per action"));
     } else {
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {steps, c.height, c.width, 3},
                                     "uint8 RGB images, one per action"));
     }
     if (d->info().element_bytes != 1)
-      return make_error(StatusCode::kCorrupt, d->where() + ": expected uint8, found " + d->info().dtype_name());
+      return make_error(StatusCode::kCorrupt,
+                        d->where() + ": expected uint8, found " + d->info().dtype_name());
     step_bytes += c.height * c.width * 3 + (compressed_ ? d->info().shape[1] : 0);
     images.push_back(std::move(*d));
   }
@@ -266,9 +276,9 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
     if (file->exists("/compress_len")) {
       auto d = file->dataset("/compress_len");
       if (!d.is_ok()) return d.status();
-      PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt},
-                                    {static_cast<int64_t>(cams_.size()), steps},
-                                    "JPEG lengths per camera and step"));
+      PMP_RETURN_IF_ERROR(d->expect(
+          {h5::Kind::kFloat, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt},
+          {static_cast<int64_t>(cams_.size()), steps}, "JPEG lengths per camera and step"));
       auto v = d->read_all<double>();
       if (!v.is_ok()) return v.status();
       for (size_t i = 0; i < cams_.size(); ++i) {
@@ -294,16 +304,19 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
 
   for (const auto& c : cams_) {
     if (!c.params) continue;
-    auto k = intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
+    auto k =
+        intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
     if (!k.is_ok()) return make_error(k.status().code, episode.origin + ": " + k.status().message);
     if (*k) out.set_camera(c.name, **k);
   }
-  nlohmann::json meta = {{"source", "aloha"}, {"file", episode.origin}, {"compressed", compressed_}};
+  nlohmann::json meta = {
+      {"source", "aloha"}, {"file", episode.origin}, {"compressed", compressed_}};
   auto sim = file->number_attr("/", "sim");
   if (sim.is_ok() && *sim) meta["sim"] = **sim != 0;
   out.set_metadata(std::move(meta));
 
-  const int64_t batch = std::clamp<int64_t>(static_cast<int64_t>(kBatchBytes) / step_bytes, 1, steps);
+  const int64_t batch =
+      std::clamp<int64_t>(static_cast<int64_t>(kBatchBytes) / step_bytes, 1, steps);
   const auto timestamps = fixed_rate_timestamps(steps, opt_.rate_hz);
   std::vector<uint8_t> rgb, jpeg;
   for (int64_t t0 = 0; t0 < steps; t0 += batch) {
@@ -315,19 +328,22 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
       if (compressed_) {
         const auto row = static_cast<size_t>(images[i].info().shape[1]);
         jpeg.resize(static_cast<size_t>(n) * row);
-        PMP_RETURN_IF_ERROR(images[i].read_rows(t0, t1, H5T_NATIVE_UINT8, jpeg.data(), jpeg.size()));
+        PMP_RETURN_IF_ERROR(
+            images[i].read_rows(t0, t1, H5T_NATIVE_UINT8, jpeg.data(), jpeg.size()));
         for (int64_t t = t0; t < t1; ++t) {
           const uint8_t* bytes = jpeg.data() + static_cast<size_t>(t - t0) * row;
           const auto size = static_cast<size_t>(lengths[i][static_cast<size_t>(t)]);
           // A JPEG ends with the EOI marker; a length that does not land on one means the
           // compress_len rows are in another camera order (or the file is damaged).
-          if (file->exists("/compress_len") && (size < 2 || bytes[size - 2] != 0xFF || bytes[size - 1] != 0xD9))
+          if (file->exists("/compress_len") &&
+              (size < 2 || bytes[size - 2] != 0xFF || bytes[size - 1] != 0xD9))
             return make_error(StatusCode::kCorrupt,
                               file->where("/compress_len") + ": camera '" + c.name + "' frame " +
                                   std::to_string(t) + ": length " + std::to_string(size) +
                                   " does not end at a JPEG end marker (camera order wrong? see "
                                   "--camera-order)");
-          PMP_RETURN_IF_ERROR(decode(*file, c, t, bytes, size, rgb.data() + static_cast<size_t>(t - t0) * frame));
+          PMP_RETURN_IF_ERROR(
+              decode(*file, c, t, bytes, size, rgb.data() + static_cast<size_t>(t - t0) * frame));
         }
       } else {
         PMP_RETURN_IF_ERROR(images[i].read_rows(t0, t1, H5T_NATIVE_UINT8, rgb.data(), rgb.size()));
@@ -336,7 +352,8 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
       if (c.params && c.params->camera_to_world) {
         const auto pose = pose_floats(*c.params->camera_to_world);
         for (int64_t t = 0; t < n; ++t)
-          PMP_RETURN_IF_ERROR(out.append("extrinsics/" + c.name, pose.data(), pose.size() * sizeof(float)));
+          PMP_RETURN_IF_ERROR(
+              out.append("extrinsics/" + c.name, pose.data(), pose.size() * sizeof(float)));
       }
     }
     PMP_RETURN_IF_ERROR(out.append("actions", actions->data() + t0 * action_dim_,
@@ -348,7 +365,8 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
       PMP_RETURN_IF_ERROR(out.append(extra_[j].first, extra[j].data() + t0 * dim,
                                      static_cast<size_t>(n * dim) * sizeof(float)));
     }
-    PMP_RETURN_IF_ERROR(out.append("timestamp", timestamps.data() + t0, static_cast<size_t>(n) * sizeof(int64_t)));
+    PMP_RETURN_IF_ERROR(
+        out.append("timestamp", timestamps.data() + t0, static_cast<size_t>(n) * sizeof(int64_t)));
   }
   EpisodeReport report;
   report.frames = steps;
@@ -360,10 +378,12 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode, formats
 
 Result<std::unique_ptr<Source>> make_aloha_source(const AlohaOptions& options) {
   if (!(options.rate_hz > 0 && std::isfinite(options.rate_hz)))
-    return make_error(StatusCode::kInvalidArgument, "aloha: the rate must be a positive number of Hz");
-  if (options.jpeg_channels != "rgb" && options.jpeg_channels != "bgr")
     return make_error(StatusCode::kInvalidArgument,
-                      "aloha: JPEG channel order must be rgb or bgr, not '" + options.jpeg_channels + "'");
+                      "aloha: the rate must be a positive number of Hz");
+  if (options.jpeg_channels != "rgb" && options.jpeg_channels != "bgr")
+    return make_error(
+        StatusCode::kInvalidArgument,
+        "aloha: JPEG channel order must be rgb or bgr, not '" + options.jpeg_channels + "'");
   return std::unique_ptr<Source>(new AlohaSource(options));
 }
 

@@ -198,24 +198,27 @@ Status Dataset::read_rows(int64_t begin, int64_t end, hid_t memory_type, void* o
   }
   const size_t element_size = H5Tget_size(memory_type);
   if (out_bytes != static_cast<size_t>(elements) * element_size)
-    return make_error(StatusCode::kInvalidArgument,
-                      where_ + ": read buffer of " + std::to_string(out_bytes) +
-                          " bytes for " + std::to_string(elements) + " elements");
+    return make_error(StatusCode::kInvalidArgument, where_ + ": read buffer of " +
+                                                        std::to_string(out_bytes) + " bytes for " +
+                                                        std::to_string(elements) + " elements");
   if (elements == 0) return Status::ok();
   Id file_space(H5Dget_space(id_.get()));
   if (!file_space.valid()) return fail(StatusCode::kCorrupt, where_, "cannot read the dataspace");
-  if (!info_.shape.empty()) {
-    std::vector<hsize_t> start(info_.shape.size(), 0), count(info_.shape.begin(), info_.shape.end());
+  // The memory space has the selection's shape: libhdf5 then copies whole chunk rows instead
+  // of iterating element by element (a 1-D memory space is several times slower).
+  std::vector<hsize_t> count(info_.shape.begin(), info_.shape.end());
+  if (!count.empty()) {
+    std::vector<hsize_t> start(count.size(), 0);
     start[0] = static_cast<hsize_t>(begin);
     count[0] = static_cast<hsize_t>(end - begin);
-    if (H5Sselect_hyperslab(file_space.get(), H5S_SELECT_SET, start.data(), nullptr,
-                            count.data(), nullptr) < 0)
+    if (H5Sselect_hyperslab(file_space.get(), H5S_SELECT_SET, start.data(), nullptr, count.data(),
+                            nullptr) < 0)
       return fail(StatusCode::kCorrupt, where_, "cannot select rows");
   }
-  const hsize_t n = static_cast<hsize_t>(elements);
-  Id memory_space(H5Screate_simple(1, &n, nullptr));
-  if (H5Dread(id_.get(), memory_type, memory_space.get(), file_space.get(), H5P_DEFAULT, out) <
-      0)
+  Id memory_space(count.empty() ? H5Screate(H5S_SCALAR)
+                                : H5Screate_simple(static_cast<int>(count.size()), count.data(),
+                                                   nullptr));
+  if (H5Dread(id_.get(), memory_type, memory_space.get(), file_space.get(), H5P_DEFAULT, out) < 0)
     return fail(StatusCode::kCorrupt, where_,
                 "cannot read rows [" + std::to_string(begin) + ", " + std::to_string(end) +
                     ") (truncated or damaged file?)");
@@ -322,8 +325,7 @@ bool File::is_group(const std::string& path) const {
 
 Result<std::vector<std::string>> File::members(const std::string& group) const {
   quiet();
-  if (!is_group(group))
-    return make_error(StatusCode::kCorrupt, where(group) + ": no such group");
+  if (!is_group(group)) return make_error(StatusCode::kCorrupt, where(group) + ": no such group");
   Id g(H5Gopen2(id_.get(), group.c_str(), H5P_DEFAULT));
   H5G_info_t info;
   if (!g.valid() || H5Gget_info(g.get(), &info) < 0)

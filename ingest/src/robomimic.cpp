@@ -29,10 +29,11 @@ const std::vector<std::string> kDefaultStateKeys = {"robot0_eef_pos", "robot0_ee
                                                     "robot0_gripper_qpos"};
 constexpr double kMujocoZnear = 0.01, kMujocoZfar = 50.0;  ///< MuJoCo's <map> defaults
 constexpr double kRobosuiteRateHz = 20.0;                  ///< robosuite's control_freq default
-constexpr size_t kBatchBytes = 32u << 20;  ///< image bytes read per batch of steps
+constexpr size_t kBatchBytes = 32u << 20;                  ///< image bytes read per batch of steps
 
 bool ends_with(const std::string& s, const std::string& suffix) {
-  return s.size() > suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+  return s.size() > suffix.size() &&
+         s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 /// The value of attribute `attr` of the first <tag ...> element in `xml` (after `from`).
@@ -118,7 +119,8 @@ class RobomimicSource final : public Source {
 
   Result<std::vector<SourceEpisode>> list_episodes() override {
     if (!file_.is_group("/data"))
-      return make_error(StatusCode::kCorrupt, file_.where("/data") + ": missing (not a robomimic file?)");
+      return make_error(StatusCode::kCorrupt,
+                        file_.where("/data") + ": missing (not a robomimic file?)");
     auto env_args = file_.json_attr("/data", "env_args");
     if (!env_args.is_ok()) return env_args.status();
     if (*env_args) env_args_ = **env_args;
@@ -138,9 +140,9 @@ class RobomimicSource final : public Source {
           if (keys.is_ok())
             for (const auto& k : *keys) known += (known.empty() ? "" : ", ") + k;
         }
-        return make_error(StatusCode::kInvalidArgument,
-                          file_.where(mask) + ": no such filter key (the file has: " +
-                              (known.empty() ? "none" : known) + ")");
+        return make_error(StatusCode::kInvalidArgument, file_.where(mask) +
+                                                            ": no such filter key (the file has: " +
+                                                            (known.empty() ? "none" : known) + ")");
       }
       auto d = file_.dataset(mask);
       if (!d.is_ok()) return d.status();
@@ -168,13 +170,15 @@ class RobomimicSource final : public Source {
 
   Result<std::vector<StreamSpec>> streams() override {
     if (demos_.empty())
-      return make_error(StatusCode::kInvalidArgument,
-                        file_.origin() + ": no demos to convert" +
-                            (opt_.filter_key.empty() ? "" : " in filter '" + opt_.filter_key + "'"));
+      return make_error(
+          StatusCode::kInvalidArgument,
+          file_.origin() + ": no demos to convert" +
+              (opt_.filter_key.empty() ? "" : " in filter '" + opt_.filter_key + "'"));
     PMP_RETURN_IF_ERROR(learn_layout("/data/" + demos_.front()));
     std::vector<StreamSpec> specs;
     for (const auto& c : cams_) {
-      if (c.rgb) specs.push_back(make_stream_spec("rgb/" + c.name, DType::kUInt8, {c.height, c.width, 3}));
+      if (c.rgb)
+        specs.push_back(make_stream_spec("rgb/" + c.name, DType::kUInt8, {c.height, c.width, 3}));
       if (c.depth)
         specs.push_back(make_stream_spec(
             "depth/" + c.name, DType::kFloat32, {c.height, c.width},
@@ -186,9 +190,9 @@ class RobomimicSource final : public Source {
                                          {{"frame", "camera_to_world"}, {"unit", "m"}}));
     }
     specs.push_back(make_stream_spec("actions", DType::kFloat32, {action_dim_}));
-    specs.push_back(make_stream_spec("state", DType::kFloat32, {state_dim_},
-                                     {{"keys", state_from_states_ ? std::vector<std::string>{"states"}
-                                                                  : state_keys_}}));
+    specs.push_back(make_stream_spec(
+        "state", DType::kFloat32, {state_dim_},
+        {{"keys", state_from_states_ ? std::vector<std::string>{"states"} : state_keys_}}));
     for (const auto& p : plain_) specs.push_back(make_stream_spec(p.name, p.dtype, p.per_step));
     if (has_rewards_) specs.push_back(make_stream_spec("rewards", DType::kFloat32, {}));
     if (has_dones_) specs.push_back(make_stream_spec("dones", DType::kUInt8, {}));
@@ -199,7 +203,9 @@ class RobomimicSource final : public Source {
   nlohmann::json attrs() const override {
     nlohmann::json cams = nlohmann::json::object();
     for (const auto& c : cams_)
-      cams[c.name] = {{"rgb", c.rgb}, {"depth", c.depth}, {"extrinsics", c.extrinsics},
+      cams[c.name] = {{"rgb", c.rgb},
+                      {"depth", c.depth},
+                      {"extrinsics", c.extrinsics},
                       {"intrinsics", c.params && (c.params->fovy_deg || c.params->fx_fy_cx_cy)}};
     nlohmann::json a = {
         {"file", opt_.file.filename().string()},
@@ -222,8 +228,7 @@ class RobomimicSource final : public Source {
     return a;
   }
 
-  Result<EpisodeReport> convert(const SourceEpisode& episode,
-                                formats::EpisodeWriter& out) override;
+  Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
 
  private:
   Status learn_layout(const std::string& demo);
@@ -254,7 +259,8 @@ class RobomimicSource final : public Source {
 /// dataset is not at least 1-D.
 Result<std::vector<int64_t>> per_step_shape(const h5::Dataset& d) {
   if (d.info().shape.empty())
-    return make_error(StatusCode::kCorrupt, d.where() + ": expected one row per step, found a scalar");
+    return make_error(StatusCode::kCorrupt,
+                      d.where() + ": expected one row per step, found a scalar");
   return std::vector<int64_t>(d.info().shape.begin() + 1, d.info().shape.end());
 }
 
@@ -282,8 +288,8 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
     if (rgb) {
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {-1, -1, -1, 3}, "RGB images"));
       if (d->info().element_bytes != 1)
-        return make_error(StatusCode::kCorrupt, d->where() + ": expected uint8 images, found " +
-                                                    d->info().dtype_name());
+        return make_error(StatusCode::kCorrupt,
+                          d->where() + ": expected uint8 images, found " + d->info().dtype_name());
       c.rgb = true;
     } else {
       if (shape.size() == 4) {
@@ -332,9 +338,10 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
       state_from_states_ = true;
     } else {
       return make_error(StatusCode::kCorrupt,
-                        file_.where(demo) + ": neither the obs keys robot0_eef_pos, "
-                                            "robot0_eef_quat, robot0_gripper_qpos nor states exist "
-                                            "to make the state from; pass --state-keys");
+                        file_.where(demo) +
+                            ": neither the obs keys robot0_eef_pos, "
+                            "robot0_eef_quat, robot0_gripper_qpos nor states exist "
+                            "to make the state from; pass --state-keys");
     }
   }
   if (state_from_states_) {
@@ -441,7 +448,8 @@ Result<std::vector<float>> RobomimicSource::read_extrinsics(
   if (p.extrinsics_key && file_.exists(demo + "/" + *p.extrinsics_key)) {
     auto d = file_.dataset(demo + "/" + *p.extrinsics_key);
     if (!d.is_ok()) return d.status();
-    PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, {steps, 4, 4}, "camera poses of '" + cam.name + "'"));
+    PMP_RETURN_IF_ERROR(
+        d->expect({h5::Kind::kFloat}, {steps, 4, 4}, "camera poses of '" + cam.name + "'"));
     auto poses = d->read_all<double>();
     if (!poses.is_ok()) return poses.status();
     for (int64_t t = 0; t < steps; ++t) {
@@ -456,7 +464,8 @@ Result<std::vector<float>> RobomimicSource::read_extrinsics(
     for (int64_t t = 0; t < steps; ++t) {
       const float* q = eef_quat.data() + t * 4;  // robosuite quaternions are (x, y, z, w)
       const float* x = eef_pos.data() + t * 3;
-      const Pose eef = make_pose(rotation_from_quaternion(q[3], q[0], q[1], q[2]), {x[0], x[1], x[2]});
+      const Pose eef =
+          make_pose(rotation_from_quaternion(q[3], q[0], q[1], q[2]), {x[0], x[1], x[2]});
       pose_to_float(multiply(eef, *p.hand_eye), std::span<float, 16>(out.data() + t * 16, 16));
     }
     return out;
@@ -466,9 +475,9 @@ Result<std::vector<float>> RobomimicSource::read_extrinsics(
     for (int64_t t = 0; t < steps; ++t) std::copy(pose.begin(), pose.end(), out.begin() + t * 16);
     return out;
   }
-  return make_error(StatusCode::kCorrupt, file_.where(demo + "/" + *p.extrinsics_key) +
-                                              ": missing (camera '" + cam.name +
-                                              "' has extrinsics_key and no static camera_to_world)");
+  return make_error(StatusCode::kCorrupt,
+                    file_.where(demo + "/" + *p.extrinsics_key) + ": missing (camera '" + cam.name +
+                        "' has extrinsics_key and no static camera_to_world)");
 }
 
 Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
@@ -503,10 +512,9 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
       auto d = file_.dataset(obs + "/" + state_keys_[i]);
       if (!d.is_ok()) return d.status();
       const bool flat = d->info().shape.size() == 1 && k == 1;
-      PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat},
-                                    flat ? std::vector<int64_t>{steps}
-                                         : std::vector<int64_t>{steps, k},
-                                    "a state key (" + std::to_string(k) + " values per step)"));
+      PMP_RETURN_IF_ERROR(d->expect(
+          {h5::Kind::kFloat}, flat ? std::vector<int64_t>{steps} : std::vector<int64_t>{steps, k},
+          "a state key (" + std::to_string(k) + " values per step)"));
       auto v = d->read_all<float>();
       if (!v.is_ok()) return v.status();
       for (int64_t t = 0; t < steps; ++t)
@@ -528,7 +536,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
                         d->where() + ": expected " + std::string(formats::dtype_name(p.dtype)) +
                             " (as in the first demo), found " + d->info().dtype_name());
     PMP_RETURN_IF_ERROR(d->expect({d->info().kind}, shape, "one row per step"));
-    plain[i].resize(static_cast<size_t>(steps * d->info().row_elements()) * formats::dtype_size(p.dtype));
+    plain[i].resize(static_cast<size_t>(steps * d->info().row_elements()) *
+                    formats::dtype_size(p.dtype));
     PMP_RETURN_IF_ERROR(d->read_rows(0, steps, p.memory_type, plain[i].data(), plain[i].size()));
   }
   std::vector<float> rewards;
@@ -541,9 +550,9 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   if (has_dones_) {
     auto d = file_.dataset(demo + "/dones");
     if (!d.is_ok()) return d.status();
-    PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kBool, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt,
-                                   h5::Kind::kFloat},
-                                  {steps}, "done flags"));
+    PMP_RETURN_IF_ERROR(
+        d->expect({h5::Kind::kBool, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt, h5::Kind::kFloat},
+                  {steps}, "done flags"));
     if (d->info().kind == h5::Kind::kBool) {
       auto v = d->read_all<uint8_t>();
       if (!v.is_ok()) return v.status();
@@ -559,7 +568,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   if (needs_eef_pose_) {
     auto p = read_float_rows(file_, obs + "/robot0_eef_pos", steps, {3}, "end-effector positions");
     if (!p.is_ok()) return p.status();
-    auto q = read_float_rows(file_, obs + "/robot0_eef_quat", steps, {4}, "end-effector quaternions");
+    auto q =
+        read_float_rows(file_, obs + "/robot0_eef_quat", steps, {4}, "end-effector quaternions");
     if (!q.is_ok()) return q.status();
     eef_pos = std::move(*p);
     eef_quat = std::move(*q);
@@ -603,8 +613,10 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
       open[i].extrinsics = std::move(*e);
     }
     if (c.params) {
-      auto k = intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
-      if (!k.is_ok()) return make_error(k.status().code, file_.origin() + ": " + k.status().message);
+      auto k =
+          intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
+      if (!k.is_ok())
+        return make_error(k.status().code, file_.origin() + ": " + k.status().message);
       if (*k) out.set_camera(c.name, **k);
     }
   }
@@ -616,10 +628,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   }
 
   // Metadata and language.
-  nlohmann::json meta = {{"source", "robomimic"},
-                         {"file", file_.origin()},
-                         {"demo", episode.key},
-                         {"flip", flip_}};
+  nlohmann::json meta = {
+      {"source", "robomimic"}, {"file", file_.origin()}, {"demo", episode.key}, {"flip", flip_}};
   if (!dones.empty()) meta["success"] = dones.back() != 0;
   if (!rewards.empty()) meta["final_reward"] = rewards.back();
   if (planes) meta["depth_planes_m"] = {{"near", planes->first}, {"far", planes->second}};
@@ -628,7 +638,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   if (*ep_meta) {
     auto parsed = nlohmann::json::parse(**ep_meta, nullptr, false);
     if (parsed.is_discarded())
-      return make_error(StatusCode::kCorrupt, file_.where(demo) + " attribute 'ep_meta': not valid JSON");
+      return make_error(StatusCode::kCorrupt,
+                        file_.where(demo) + " attribute 'ep_meta': not valid JSON");
     meta["ep_meta"] = parsed;
     if (parsed.is_object() && parsed.contains("lang") && parsed["lang"].is_string() &&
         !parsed["lang"].get<std::string>().empty()) {
@@ -644,7 +655,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   out.set_metadata(std::move(meta));
 
   // Write in batches of steps so that memory stays bounded for large images.
-  const int64_t batch = std::clamp<int64_t>(static_cast<int64_t>(kBatchBytes) / step_image_bytes, 1, steps);
+  const int64_t batch =
+      std::clamp<int64_t>(static_cast<int64_t>(kBatchBytes) / step_image_bytes, 1, steps);
   const auto timestamps = fixed_rate_timestamps(steps, rate_hz_);
   std::vector<uint8_t> rgb;
   std::vector<float> depth;
@@ -656,7 +668,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
       const auto pixels = static_cast<size_t>(c.height * c.width);
       if (open[i].rgb) {
         rgb.resize(static_cast<size_t>(n) * pixels * 3);
-        PMP_RETURN_IF_ERROR(open[i].rgb->read_rows(t0, t1, H5T_NATIVE_UINT8, rgb.data(), rgb.size()));
+        PMP_RETURN_IF_ERROR(
+            open[i].rgb->read_rows(t0, t1, H5T_NATIVE_UINT8, rgb.data(), rgb.size()));
         if (flip_) flip_rows(rgb.data(), n, c.height, static_cast<size_t>(c.width) * 3);
         PMP_RETURN_IF_ERROR(out.append("rgb/" + c.name, rgb.data(), rgb.size()));
       }
@@ -675,7 +688,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
                       " holds " + std::to_string(d) +
                       ", outside a normalised z-buffer's [0, 1]; if the depth is in metres "
                       "already, pass --depth-units meters");
-            depth[j] = static_cast<float>(mujoco_zbuffer_to_metres(d, planes->first, planes->second));
+            depth[j] =
+                static_cast<float>(mujoco_zbuffer_to_metres(d, planes->first, planes->second));
           }
         } else {
           PMP_RETURN_IF_ERROR(open[i].depth->read_rows(t0, t1, H5T_NATIVE_FLOAT, depth.data(),
@@ -684,7 +698,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
         if (flip_)
           flip_rows(reinterpret_cast<uint8_t*>(depth.data()), n, c.height,
                     static_cast<size_t>(c.width) * sizeof(float));
-        PMP_RETURN_IF_ERROR(out.append("depth/" + c.name, depth.data(), depth.size() * sizeof(float)));
+        PMP_RETURN_IF_ERROR(
+            out.append("depth/" + c.name, depth.data(), depth.size() * sizeof(float)));
       }
       if (c.extrinsics)
         PMP_RETURN_IF_ERROR(out.append("extrinsics/" + c.name, open[i].extrinsics.data() + t0 * 16,
@@ -696,13 +711,17 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
                                    static_cast<size_t>(n * state_dim_) * sizeof(float)));
     for (size_t i = 0; i < plain_.size(); ++i) {
       const size_t row = plain[i].size() / static_cast<size_t>(steps);
-      PMP_RETURN_IF_ERROR(out.append(plain_[i].name, plain[i].data() + static_cast<size_t>(t0) * row,
+      PMP_RETURN_IF_ERROR(out.append(plain_[i].name,
+                                     plain[i].data() + static_cast<size_t>(t0) * row,
                                      static_cast<size_t>(n) * row));
     }
     if (has_rewards_)
-      PMP_RETURN_IF_ERROR(out.append("rewards", rewards.data() + t0, static_cast<size_t>(n) * sizeof(float)));
-    if (has_dones_) PMP_RETURN_IF_ERROR(out.append("dones", dones.data() + t0, static_cast<size_t>(n)));
-    PMP_RETURN_IF_ERROR(out.append("timestamp", timestamps.data() + t0, static_cast<size_t>(n) * sizeof(int64_t)));
+      PMP_RETURN_IF_ERROR(
+          out.append("rewards", rewards.data() + t0, static_cast<size_t>(n) * sizeof(float)));
+    if (has_dones_)
+      PMP_RETURN_IF_ERROR(out.append("dones", dones.data() + t0, static_cast<size_t>(n)));
+    PMP_RETURN_IF_ERROR(
+        out.append("timestamp", timestamps.data() + t0, static_cast<size_t>(n) * sizeof(int64_t)));
   }
   EpisodeReport report;
   report.frames = steps;
@@ -713,7 +732,8 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
 
 Result<std::unique_ptr<Source>> make_robomimic_source(const RobomimicOptions& options) {
   if (options.rate_hz && !(*options.rate_hz > 0 && std::isfinite(*options.rate_hz)))
-    return make_error(StatusCode::kInvalidArgument, "robomimic: the rate must be a positive number of Hz");
+    return make_error(StatusCode::kInvalidArgument,
+                      "robomimic: the rate must be a positive number of Hz");
   if (options.extrinsics_convention != "opengl" && options.extrinsics_convention != "opencv")
     return make_error(StatusCode::kInvalidArgument,
                       "robomimic: extrinsics convention must be opengl or opencv, not '" +

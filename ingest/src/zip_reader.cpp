@@ -225,6 +225,11 @@ Status ZipArchive::extract(const ZipMember& m, std::vector<uint8_t>& out, uint64
                    std::to_string(data) + ") runs past the end of the file (truncated?)");
   if (m.method == 0 && m.compressed_size != m.size)
     return corrupt("stored member with different compressed and uncompressed sizes");
+  // Deflate expands at most ~1032:1, so a larger claimed size is a corrupt directory; checking
+  // before allocating keeps a flipped size byte from costing gigabytes.
+  if (m.method == 8 && m.size / 1032 > m.compressed_size + 1)
+    return corrupt("claims " + std::to_string(m.size) + " bytes from " +
+                   std::to_string(m.compressed_size) + " compressed, more than deflate can expand");
 
   out.resize(static_cast<size_t>(m.size));
   if (m.method == 0) {

@@ -2,9 +2,9 @@
 // JPEG variant by aloha_compress (OpenCV imencode, as ALOHA's recorder), ingested and compared.
 #include "pmp/ingest/aloha.hpp"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 #include <opencv2/imgcodecs.hpp>
 
 #include "hdf5_fixture_support.hpp"
@@ -83,7 +83,8 @@ TEST_F(AlohaTest, RawEpisodesConvertBitExactlyInNumericOrder) {
     ASSERT_EQ(info.num_steps, steps);
     const auto ep = static_cast<int64_t>(e);
     for (const auto& cam : kCams)
-      EXPECT_TRUE(same_bytes(read_stream(*ds, ep, "rgb/" + cam), expected(keys[e], "rgb_" + cam).bytes))
+      EXPECT_TRUE(
+          same_bytes(read_stream(*ds, ep, "rgb/" + cam), expected(keys[e], "rgb_" + cam).bytes))
           << keys[e] << " " << cam;
     EXPECT_TRUE(same_bytes(read_stream(*ds, ep, "actions"), expected(keys[e], "actions").bytes));
     EXPECT_TRUE(same_bytes(read_stream(*ds, ep, "state"), expected(keys[e], "qpos").bytes));
@@ -134,7 +135,8 @@ TEST_F(AlohaTest, JpegEpisodesDecodeExactlyAsOpenCvAndCloseToTheOriginal) {
         EXPECT_EQ(std::memcmp(decoded.data, got.bytes.data() + t * frame, frame), 0)
             << key << " " << cam << " frame " << t;
         for (size_t j = 0; j < frame; ++j) {
-          const int d = std::abs(int(got.bytes[t * frame + j]) - int(original.bytes[t * frame + j]));
+          const int d =
+              std::abs(int(got.bytes[t * frame + j]) - int(original.bytes[t * frame + j]));
           sum += d;
           worst = std::max(worst, d);
         }
@@ -164,7 +166,8 @@ void expect_skipped(const pmp::testing::Outcome& skip,
   EXPECT_EQ(summary["episodes_written"], written);
   ASSERT_EQ(summary["skipped"].size(), cases.size());
   for (size_t i = 0; i < cases.size(); ++i) {
-    const std::string key = "episode_" + std::to_string(i + 1), reason = summary["skipped"][i]["reason"];
+    const std::string key = "episode_" + std::to_string(i + 1),
+                      reason = summary["skipped"][i]["reason"];
     EXPECT_EQ(summary["skipped"][i]["key"], key);
     EXPECT_NE(reason.find(key + ".hdf5"), std::string::npos) << reason;
     EXPECT_NE(reason.find(cases[i].second), std::string::npos) << cases[i].first << ": " << reason;

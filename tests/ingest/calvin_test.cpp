@@ -213,7 +213,9 @@ TEST(ZipReader, ReadsZip64Records) {
   for (size_t n = 0; n < z.size(); ++n) {
     std::vector<uint8_t> prefix(z.begin(), z.begin() + n);
     auto p = ZipArchive::parse(prefix, "z64");
-    if (p.is_ok() && !p->members().empty()) EXPECT_FALSE(p->extract(p->members()[0], out).is_ok());
+    if (p.is_ok() && !p->members().empty()) {
+      EXPECT_FALSE(p->extract(p->members()[0], out).is_ok()) << n;
+    }
   }
 }
 
@@ -223,11 +225,11 @@ std::vector<uint8_t> npy_bytes(const std::string& header, const std::vector<uint
   std::string h = header;
   while ((10 + h.size() + 1) % 64) h.push_back(' ');
   h.push_back('\n');
-  std::vector<uint8_t> b = {
-      0x93, 'N', 'U', 'M', 'P', 'Y', 1, 0, uint8_t(h.size() & 0xff), uint8_t(h.size() >> 8)};
-  b.insert(b.end(), h.begin(), h.end());
-  b.insert(b.end(), data.begin(), data.end());
-  return b;
+  std::string all = "\x93NUMPY";
+  all += {'\x01', '\x00', char(h.size() & 0xff), char(h.size() >> 8)};
+  all += h;
+  all.append(data.begin(), data.end());
+  return {all.begin(), all.end()};
 }
 
 TEST(NpyMemory, FortranOrderBigEndianAndConversions) {

@@ -2,14 +2,14 @@
 // their expected .npy arrays, comparing ingested streams and whole datasets.
 #pragma once
 
+#include <gtest/gtest.h>
+
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <map>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/npy.hpp"
@@ -19,9 +19,9 @@ namespace pmp::testing {
 
 /// Runs tests/ingest/fixtures/<script> with /usr/bin/python3 (which has NumPy and h5py).
 inline void run_fixture(const std::string& script, const std::string& args) {
-  const std::string command = "/usr/bin/python3 " +
-                              quote(std::string(PMP_SOURCE_DIR) + "/tests/ingest/fixtures/" + script) +
-                              " " + args;
+  const std::string command =
+      "/usr/bin/python3 " +
+      quote(std::string(PMP_SOURCE_DIR) + "/tests/ingest/fixtures/" + script) + " " + args;
   ASSERT_EQ(std::system(command.c_str()), 0) << command;
 }
 

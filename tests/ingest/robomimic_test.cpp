@@ -2,10 +2,10 @@
 // ingested and compared with the arrays the script saved.
 #include "pmp/ingest/robomimic.hpp"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
-
-#include <gtest/gtest.h>
 
 #include "hdf5_fixture_support.hpp"
 #include "test_support.hpp"
@@ -52,10 +52,9 @@ Run ingest(const RobomimicOptions& options, const std::filesystem::path& out,
 }
 
 CameraFile left_camera_file() {
-  auto cams = parse_camera_file(
-      nlohmann::json::parse(R"({"cameras": {"robot0_agentview_left": {
+  auto cams = parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_agentview_left": {
         "fovy_deg": 60, "camera_to_world": [[1,0,0,0.5],[0,1,0,-0.25],[0,0,1,1.5],[0,0,0,1]]}}})"),
-      "test cameras");
+                                "test cameras");
   EXPECT_TRUE(cams.is_ok()) << cams.status().message;
   return *cams;
 }
@@ -67,15 +66,16 @@ std::vector<uint8_t> flipped(const formats::Array& a, size_t row_bytes) {
   for (size_t f = 0; f < a.bytes.size() / frame; ++f)
     for (int64_t r = 0; r < kH; ++r)
       std::memcpy(out.data() + f * frame + static_cast<size_t>(r) * row_bytes,
-                  a.bytes.data() + f * frame + static_cast<size_t>(kH - 1 - r) * row_bytes, row_bytes);
+                  a.bytes.data() + f * frame + static_cast<size_t>(kH - 1 - r) * row_bytes,
+                  row_bytes);
   return out;
 }
 
 class RobomimicTest : public ::testing::Test {
  protected:
   void make(const std::string& args) {
-    run_fixture("make_robomimic.py", quote(file_.string()) + " --expected " +
-                                         quote(expected_.string()) + " " + args);
+    run_fixture("make_robomimic.py",
+                quote(file_.string()) + " --expected " + quote(expected_.string()) + " " + args);
   }
   formats::Array expected(const std::string& demo, const std::string& what) {
     return load_npy(expected_ / (demo + "_" + what + ".npy"));
@@ -228,10 +228,10 @@ TEST_F(RobomimicTest, StateKeysChooseTheStateAndPerStepPosesAreRead) {
   auto options = this->options();
   options.state_keys = {"robot0_joint_pos"};
   options.extrinsics_convention = "opencv";
-  auto cams = parse_camera_file(
-      nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {"fovy_deg": 75,
+  auto cams =
+      parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {"fovy_deg": 75,
         "extrinsics_key": "cam_poses"}}})"),
-      "test");
+                        "test");
   ASSERT_TRUE(cams.is_ok());
   options.cameras = *cams;
   auto run = ingest(options, out_);
@@ -257,10 +257,9 @@ TEST_F(RobomimicTest, StateKeysChooseTheStateAndPerStepPosesAreRead) {
 TEST_F(RobomimicTest, HandEyeCameraFollowsTheEndEffector) {
   make("--demos 1 --depth none");
   auto options = this->options();
-  auto cams = parse_camera_file(
-      nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {
+  auto cams = parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {
         "hand_eye": [[1,0,0,0],[0,1,0,0],[0,0,1,0.1],[0,0,0,1]]}}})"),
-      "test");
+                                "test");
   ASSERT_TRUE(cams.is_ok());
   options.cameras = *cams;
   auto run = ingest(options, out_);
@@ -269,12 +268,12 @@ TEST_F(RobomimicTest, HandEyeCameraFollowsTheEndEffector) {
   const auto quat = pmp::testing::values<double>(expected("demo_0", "eef_quat"));  // x y z w
   const auto got = pmp::testing::values<float>(read_stream(*run.dataset, 0, "extrinsics/" + kHand));
   for (size_t t = 0; t < got.size() / 16; ++t) {
-    const auto r = rotation_from_quaternion(quat[4 * t + 3], quat[4 * t], quat[4 * t + 1],
-                                            quat[4 * t + 2]);
+    const auto r =
+        rotation_from_quaternion(quat[4 * t + 3], quat[4 * t], quat[4 * t + 1], quat[4 * t + 2]);
     // Camera 0.1 m along the end effector's z axis.
     for (int a = 0; a < 3; ++a)
-      EXPECT_NEAR(got[16 * t + 4 * size_t(a) + 3], pos[3 * t + size_t(a)] + 0.1 * r[3 * size_t(a) + 2],
-                  1e-5);
+      EXPECT_NEAR(got[16 * t + 4 * size_t(a) + 3],
+                  pos[3 * t + size_t(a)] + 0.1 * r[3 * size_t(a) + 2], 1e-5);
   }
 }
 
@@ -290,8 +289,8 @@ TEST_F(RobomimicTest, ZBufferWithoutExtentNamesTheFlag) {
   auto fixed = ingest(options, tmp_ / "fixed");
   ASSERT_TRUE(fixed.summary.is_ok()) << fixed.summary.status().message;
   const auto d = pmp::testing::values<float>(read_stream(*fixed.dataset, 0, "depth/" + kLeft));
-  EXPECT_NEAR(d[0], 0.02, 1e-9);           // flag znear * flag extent
-  EXPECT_NEAR(d[1], kZfar * 2.0, 1e-4);    // model_file zfar * flag extent
+  EXPECT_NEAR(d[0], 0.02, 1e-9);         // flag znear * flag extent
+  EXPECT_NEAR(d[1], kZfar * 2.0, 1e-4);  // model_file zfar * flag extent
 }
 
 TEST_F(RobomimicTest, CameraFileWithAnUnknownCameraIsAnError) {
@@ -365,9 +364,9 @@ TEST_F(RobomimicTest, TruncatedFileIsAnErrorNamingIt) {
     EXPECT_NE(run.summary.status().message.find("cut.hdf5"), std::string::npos)
         << run.summary.status().message;
   }
-  auto r = pmp::testing::run_pmp(pmp::testing::pmp_binary(), tmp_.path(),
-                                 "ingest robomimic " + quote(cut.string()) + " " +
-                                     quote((tmp_ / "cli_out").string()));
+  auto r = pmp::testing::run_pmp(
+      pmp::testing::pmp_binary(), tmp_.path(),
+      "ingest robomimic " + quote(cut.string()) + " " + quote((tmp_ / "cli_out").string()));
   EXPECT_EQ(r.rc, 1) << r.out << r.err;
   EXPECT_NE(r.err.find("cut.hdf5"), std::string::npos) << r.err;
 }

@@ -81,8 +81,9 @@ void register_ingest_robomimic(CLI::App* ingest) {
       options.state_keys = split_list(a->state_keys);
       if (options.state_keys.empty()) throw UsageError("--state-keys: no keys given");
     }
-    options.depth_units = a->depth_units == "meters" ? ingest::RobomimicOptions::DepthUnits::kMeters
-                                                     : ingest::RobomimicOptions::DepthUnits::kZBuffer;
+    options.depth_units = a->depth_units == "meters"
+                              ? ingest::RobomimicOptions::DepthUnits::kMeters
+                              : ingest::RobomimicOptions::DepthUnits::kZBuffer;
     if (a->znear > 0) options.znear = a->znear;
     if (a->zfar > 0) options.zfar = a->zfar;
     if (a->extent > 0) options.extent = a->extent;
