@@ -6,6 +6,9 @@
 #include <cstring>
 #include <random>
 #include <set>
+#include <thread>
+
+#include <sys/resource.h>
 
 #include "pmp/datasets/loader.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -23,6 +26,14 @@ const std::vector<std::string> kObservations = {"rgb/static", "pointmap/static",
 
 double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+/// User + system CPU seconds of the whole process (every thread).
+double process_cpu_seconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  auto s = [](const timeval& t) { return double(t.tv_sec) + 1e-6 * double(t.tv_usec); };
+  return s(u.ru_utime) + s(u.ru_stime);
 }
 
 /// A temporary directory removed on destruction (unless the caller named one).
@@ -125,12 +136,14 @@ formats::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenc
     (void)l.next();  // warm-up: the workers start and fill the prefetch queue
     const datasets::LoaderStats before = l.stats();
     const auto t0 = Clock::now();
+    const double cpu0 = process_cpu_seconds();
     for (int i = 0; i < o.batches; ++i) {
       auto b = l.next();
       bc.samples += b->size;
       for (const auto& [key, t] : b->tensors) bc.batch_bytes += double(t.bytes);
     }
     bc.seconds = seconds_since(t0);
+    bc.cpu_seconds = process_cpu_seconds() - cpu0;
     const datasets::LoaderStats after = l.stats();
     bc.decoded_bytes = double(after.decoded_bytes - before.decoded_bytes);
     const double lookups =
@@ -206,6 +219,7 @@ nlohmann::json LoaderBenchReport::to_json() const {
                   {"vs_baseline",
                    baseline_samples_per_s > 0 ? c.samples_per_s() / baseline_samples_per_s : 0},
                   {"decoded_mb", c.decoded_bytes / 1e6},
+                  {"cpu_ms_per_sample", c.cpu_ms_per_sample()},
                   {"cache_hit_rate", c.cache_hit_rate}});
   return {{"batch", batch},
           {"episodes", episodes},
@@ -219,6 +233,7 @@ nlohmann::json LoaderBenchReport::to_json() const {
             {"samples_per_s", baseline_samples_per_s},
             {"training_steps_per_s", baseline_samples_per_s / batch}}},
           {"target_samples_per_s", target_samples_per_s},
+          {"cores", cores},
           {"passed", passed()},
           {"cases", cs}};
 }
@@ -237,30 +252,31 @@ std::string LoaderBenchReport::table() const {
                 episodes, static_cast<long long>(samples_per_epoch), dataset_raw_bytes / 1e6,
                 dataset_stored_bytes / 1e6, cache_bytes / 1e6);
   out += line;
-  std::snprintf(line, sizeof line, "  %-28s %10s %9s %13s %11s %10s\n", "case", "samples/s", "MB/s",
-                "train steps/s", "vs baseline", "cache hits");
+  std::snprintf(line, sizeof line, "  %-33s %10s %8s %13s %11s %10s %11s\n", "case",
+                "samples/s", "MB/s", "train steps/s", "vs baseline", "cache hits", "CPU ms/smp");
   out += line;
-  std::snprintf(line, sizeof line, "  %-28s %10.0f %9s %13.2f %10.2fx %10s\n",
+  std::snprintf(line, sizeof line, "  %-33s %10.0f %8s %13.2f %10.2fx %10s %11s\n",
                 "baseline: per-sample reads", baseline_samples_per_s, "-",
-                baseline_samples_per_s / batch, 1.0, "-");
+                baseline_samples_per_s / batch, 1.0, "-", "-");
   out += line;
   for (const auto& c : cases) {
     char name[64];
     std::snprintf(name, sizeof name, "%s, %d worker%s",
                   c.pointmaps == "stored" ? "stored point maps" : "on-the-fly point maps",
                   c.workers, c.workers == 1 ? "" : "s");
-    std::snprintf(line, sizeof line, "  %-28s %10.0f %9.0f %13.2f %10.2fx %9.0f%%\n", name,
-                  c.samples_per_s(), c.mb_per_s(), c.samples_per_s() / batch,
+    std::snprintf(line, sizeof line, "  %-33s %10.0f %8.0f %13.2f %10.2fx %9.0f%% %11.3f\n",
+                  name, c.samples_per_s(), c.mb_per_s(), c.samples_per_s() / batch,
                   baseline_samples_per_s > 0 ? c.samples_per_s() / baseline_samples_per_s : 0,
-                  100 * c.cache_hit_rate);
+                  100 * c.cache_hit_rate, c.cpu_ms_per_sample());
     out += line;
   }
   if (const auto* b = best()) {
     std::snprintf(line, sizeof line,
-                  "target: >= %.0f samples/s; best %.0f samples/s (%s, %d workers) feeds %.1f "
-                  "training steps/s at batch %d: %s\n",
+                  "target: >= %.0f samples/s; best %.0f samples/s (%s point maps, %d worker%s, "
+                  "%d cores) feeds %.1f training steps/s at batch %d: %s\n",
                   target_samples_per_s, b->samples_per_s(), b->pointmaps.c_str(), b->workers,
-                  b->samples_per_s() / batch, batch, passed() ? "ok" : "SLOW");
+                  b->workers == 1 ? "" : "s", cores, b->samples_per_s() / batch, batch,
+                  passed() ? "ok" : "SLOW");
     out += line;
   }
   return out;
@@ -274,6 +290,7 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
   r.batch = o.batch;
   r.target_samples_per_s = o.target_samples_per_s;
   r.cache_bytes = double(o.cache_bytes);
+  r.cores = int(std::thread::hardware_concurrency());
   {
     auto ds = formats::Dataset::open(path);
     if (!ds.is_ok()) return ds.status();
@@ -295,7 +312,7 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
     for (int workers : o.workers) {
       if (o.progress)
         o.progress(std::string(on_the_fly ? "on-the-fly" : "stored") + " point maps, " +
-                   std::to_string(workers) + " workers");
+                   std::to_string(workers) + (workers == 1 ? " worker" : " workers"));
       auto c = run_case(path, o, workers, on_the_fly);
       if (!c.is_ok()) return c.status();
       r.cases.push_back(*c);

@@ -43,8 +43,12 @@ struct LoaderBenchCase {
   double batch_bytes = 0;    ///< tensor bytes delivered
   double decoded_bytes = 0;  ///< raw bytes of blocks decoded
   double cache_hit_rate = 0;
+  double cpu_seconds = 0;  ///< process CPU time (all threads) during the timed batches
   double samples_per_s() const { return seconds > 0 ? double(samples) / seconds : 0; }
   double mb_per_s() const { return seconds > 0 ? batch_bytes / seconds / 1e6 : 0; }
+  /// CPU milliseconds per sample: on a shared, noisy machine the figure that does not depend
+  /// on what else runs.
+  double cpu_ms_per_sample() const { return samples > 0 ? 1e3 * cpu_seconds / double(samples) : 0; }
 };
 
 struct LoaderBenchReport {
@@ -55,6 +59,7 @@ struct LoaderBenchReport {
   double cache_bytes = 0;
   double baseline_samples_per_s = 0;
   double target_samples_per_s = 0;
+  int cores = 0;  ///< std::thread::hardware_concurrency()
   std::vector<LoaderBenchCase> cases;
 
   const LoaderBenchCase* best() const;

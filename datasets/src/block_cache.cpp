@@ -1,7 +1,77 @@
 // BlockCache: decode-once LRU of decoded blocks.
 #include "block_cache.hpp"
 
+#include <algorithm>
+#include <tuple>
+
 namespace pmp::datasets::detail {
+
+namespace {
+constexpr size_t kPoolBuffers = 16;
+constexpr size_t kPoolMinBytes = 64 << 10;  // smaller buffers come from malloc's free lists
+}
+
+struct BlockCache::Pool {
+  std::mutex mutex;
+  std::vector<std::pair<size_t, uint8_t*>> free;  ///< (capacity, buffer)
+  size_t free_bytes = 0, max_bytes = 0;
+  ~Pool() {
+    for (auto& [n, p] : free) delete[] p;
+  }
+};
+
+BlockCache::BlockCache(size_t capacity_bytes)
+    : capacity_(capacity_bytes), pool_(std::make_shared<Pool>()) {
+  pool_->max_bytes = capacity_bytes / 4;
+}
+
+BlockCache::~BlockCache() = default;
+
+BlockCache::Data BlockCache::allocate(size_t bytes) {
+  uint8_t* buffer = nullptr;
+  size_t capacity = bytes;
+  {
+    std::lock_guard lock(pool_->mutex);
+    auto& free = pool_->free;
+    // The smallest free buffer that fits without wasting more than half of it.
+    size_t best = free.size();
+    for (size_t i = 0; i < free.size(); ++i)
+      if (free[i].first >= bytes && free[i].first <= 2 * bytes + 4096 &&
+          (best == free.size() || free[i].first < free[best].first))
+        best = i;
+    if (best < free.size()) {
+      std::tie(capacity, buffer) = free[best];
+      free[best] = free.back();
+      free.pop_back();
+      pool_->free_bytes -= capacity;
+    }
+  }
+  if (!buffer) buffer = new uint8_t[std::max<size_t>(bytes, 1)];  // uninitialised: decoded into
+  std::weak_ptr<Pool> weak = pool_;
+  return Data(buffer, [weak, capacity](const uint8_t* p) {
+    auto* q = const_cast<uint8_t*>(p);
+    auto pool = weak.lock();
+    if (!pool || capacity < kPoolMinBytes || capacity > pool->max_bytes) {
+      delete[] q;
+      return;
+    }
+    std::vector<uint8_t*> drop;  // freed outside the lock
+    {
+      std::lock_guard lock(pool->mutex);
+      auto& free = pool->free;
+      // Oldest out first, so the pool follows the sizes currently decoded.
+      while (!free.empty() &&
+             (free.size() >= kPoolBuffers || pool->free_bytes + capacity > pool->max_bytes)) {
+        pool->free_bytes -= free.front().first;
+        drop.push_back(free.front().second);
+        free.erase(free.begin());
+      }
+      free.emplace_back(capacity, q);
+      pool->free_bytes += capacity;
+    }
+    for (uint8_t* d : drop) delete[] d;
+  });
+}
 
 formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, int64_t episode,
                                                   int stream_id, const std::string& stream,
@@ -26,11 +96,11 @@ formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& datase
 
   // This caller decodes. A whole-block read decodes straight into our buffer (the Dataset's
   // own block cache is bypassed), so each block is decoded once while it stays cached here.
-  auto buffer = std::make_shared<std::vector<uint8_t>>(block.raw_size);
-  const formats::Status s =
-      dataset.read(episode, stream, block.begin, block.end, buffer->data(), buffer->size());
+  Data buffer = allocate(block.raw_size);
+  const formats::Status s = dataset.read(episode, stream, block.begin, block.end,
+                                         const_cast<uint8_t*>(buffer.get()), block.raw_size);
   formats::Result<Data> result =
-      s.is_ok() ? formats::Result<Data>(Data(std::move(buffer))) : formats::Result<Data>(s);
+      s.is_ok() ? formats::Result<Data>(std::move(buffer)) : formats::Result<Data>(s);
   promise.set_value(result);
   std::lock_guard lock(mutex_);
   if (s.is_ok()) decoded_bytes_ += int64_t(block.raw_size);

@@ -19,11 +19,15 @@ namespace pmp::datasets::detail {
 
 class BlockCache {
  public:
-  using Data = std::shared_ptr<const std::vector<uint8_t>>;
+  /// The decoded bytes of a block; shared, so an evicted block stays valid while in use.
+  using Data = std::shared_ptr<const uint8_t>;
 
   /// capacity_bytes: decoded bytes kept after use (blocks still in use by a caller stay alive
   /// through their shared_ptr even when evicted).
-  explicit BlockCache(size_t capacity_bytes) : capacity_(capacity_bytes) {}
+  explicit BlockCache(size_t capacity_bytes);
+  ~BlockCache();
+  BlockCache(const BlockCache&) = delete;
+  BlockCache& operator=(const BlockCache&) = delete;
 
   /// Decoded steps [block.begin, block.end) of `stream` (id `stream_id`, any small integer
   /// unique per stream name) of `episode`. Errors come from Dataset::read and name the
@@ -55,7 +59,14 @@ class BlockCache {
     size_t bytes = 0;  ///< 0 while decoding
   };
 
+  /// Recycles the buffers of evicted blocks: a fresh multi-MiB allocation is a fresh mmap,
+  /// and zero-filling and faulting it in cost more than decoding into it. Holds at most 16
+  /// buffers of 64 KiB or more, capacity / 4 bytes together, the most recently freed.
+  struct Pool;
+  Data allocate(size_t bytes);
+
   size_t capacity_;
+  std::shared_ptr<Pool> pool_;
   mutable std::mutex mutex_;
   std::list<Entry> lru_;  ///< most recently used first
   std::unordered_map<Key, std::list<Entry>::iterator, KeyHash> index_;

@@ -454,7 +454,7 @@ Result<const uint8_t*> Loader::Impl::step_data(const EpisodeInfo& e, const std::
   auto data = cache->get(*ds, e.index, id, stream, size_t(it - blocks.begin()), *it);
   if (!data.is_ok()) return data.status();
   hold = std::move(data).value();
-  return hold->data() + size_t(step - it->begin) * step_bytes;
+  return hold.get() + size_t(step - it->begin) * step_bytes;
 }
 
 Status Loader::Impl::produce(const Plan& p, const EpisodeInfo& e, int64_t step, uint8_t* dst,

@@ -560,7 +560,7 @@ TEST(TeleopIngestTest, CameraFileOverridesCameraJson) {
   write_text(
       tmp / "cameras.json",
       R"({"cameras": {"cam_left": {"camera_to_world": [[1,0,0,0.5],[0,1,0,0],[0,0,1,2],[0,0,0,1]],
-                                          "K": [[31,0,16],[0,30,12],[0,0,1]]}}})");
+                                          "K": [[31,0,16],[0,30,12],[0,0,1]], "width": 32, "height": 24}}})");
   TeleopOptions o = options_for(tmp / "logs");
   o.cameras_file = tmp / "cameras.json";
   auto summary = ingest(o, tmp / "ds");

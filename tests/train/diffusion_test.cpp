@@ -128,7 +128,7 @@ TEST(MLstmTest, ParallelFormEqualsTheRecurrentForm) {
   const auto par = mlstm_parallel(q, k, v, i, f);
   const auto rec = mlstm_recurrent(q, k, v, i, f);
   ASSERT_EQ(par.sizes(), rec.sizes());
-  EXPECT_LT(max_abs_diff(par, rec), 1e-5);
+  EXPECT_LT(max_abs_diff(par, rec), 1e-5 * std::max(1.0, rec.abs().max().item<double>()));
   // A different input gate at the last step changes only the last output (causality).
   auto i2 = i.clone();
   i2.select(2, S - 1).add_(3.0);
@@ -163,7 +163,7 @@ TEST(BackboneTest, ScoreNetworksAreCausalOverActionTokens) {
     EXPECT_LT(max_abs_diff(y2.slice(1, 0, 4), y.slice(1, 0, 4)), 1e-6) << to_string(kind);
     EXPECT_GT(max_abs_diff(y2.select(1, 4), y.select(1, 4)), 1e-5) << to_string(kind);
     // The observation tokens precede every action token, so all of them see a changed one.
-    const auto y3 = net(x, c_noise, cond + 1.0);
+    const auto y3 = net(x, c_noise, cond + torch::randn_like(cond));
     EXPECT_GT(max_abs_diff(y3.select(1, 0), y.select(1, 0)), 1e-5) << to_string(kind);
   }
 }

@@ -94,6 +94,7 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
   for (auto v : kAllVariants) configs.push_back(micro(v));
   configs.push_back(micro(Variant::kPmpCat, BackboneKind::kTransformer));
   configs.push_back(micro(Variant::kPmpCat, BackboneKind::kXBlock, ImageEncoder::kConvNeXtV2Atto));
+  configs.back().cameras = {{"static", 32, 32}, {"gripper", 32, 40}};
   configs.push_back(micro(Variant::kPmpXyz, BackboneKind::kXBlock, ImageEncoder::kResNet50));
   configs.back().language = {LanguageSource::kStored, 12, {}, ""};
   configs.back().state_dim = 0;

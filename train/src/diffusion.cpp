@@ -75,10 +75,13 @@ torch::Tensor edm_loss(
 torch::Tensor mlstm_parallel(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
                              const torch::Tensor& i, const torch::Tensor& f, double eps) {
   const int64_t S = q.size(2);
-  const auto logf_cum = torch::cumsum(torch::log_sigmoid(f), -1);  // {B, NH, S}
-  // F_ts = Σ_{j=s+1..t} logσ(f̃_j) = cum_t − cum_s for s ≤ t.
+  // F_ts = Σ_{j=s+1..t} logσ(f̃_j): a cumulative sum down t of logσ(f̃_t)·[t > s]. Summing only
+  // the terms of each entry (not cum_t − cum_s) keeps float32 precision with strong forget gates.
+  const auto below = torch::ones({S, S}, q.options().dtype(torch::kBool)).tril(-1);
+  const auto terms = torch::log_sigmoid(f).unsqueeze(-1).expand({-1, -1, S, S}).masked_fill(
+      below.logical_not(), 0.0);
   const auto causal = torch::ones({S, S}, q.options().dtype(torch::kBool)).tril();
-  const auto log_d = (logf_cum.unsqueeze(-1) - logf_cum.unsqueeze(-2) + i.unsqueeze(-2))
+  const auto log_d = (torch::cumsum(terms, -2) + i.unsqueeze(-2))
                          .masked_fill(causal.logical_not(), -std::numeric_limits<float>::infinity());
   const auto m = std::get<0>(log_d.max(-1, /*keepdim=*/true));  // {B, NH, S, 1}
   const auto c = torch::matmul(q, k.transpose(-2, -1)) * (1.0 / std::sqrt(double(q.size(-1)))) *

@@ -57,12 +57,6 @@ bool is_point_variant(Variant v) {
   return v == Variant::kPointNetXyz || v == Variant::kPointNetColor || v == Variant::kPointPatch;
 }
 
-std::string module_safe(std::string s) {
-  for (char& c : s)
-    if (c == '.') c = '_';
-  return s;
-}
-
 }  // namespace
 
 // ------------------------------------------------------------------------------ Normalizer

@@ -250,6 +250,12 @@ void validate(const PolicyConfig& c) {
                                std::to_string(d / 2));
   if (uses_images(c.variant) && c.cameras.empty())
     fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
+  const bool convnext = c.encoder.kind != ImageEncoder::kResNet18 &&
+                        c.encoder.kind != ImageEncoder::kResNet34 &&
+                        c.encoder.kind != ImageEncoder::kResNet50;
+  for (size_t i = 0; i < c.cameras.size() && convnext && uses_images(c.variant); ++i)
+    if (c.cameras[i].height < 32 || c.cameras[i].width < 32)  // stride 4·2·2·2
+      fail("cameras[" + std::to_string(i) + "]", "ConvNeXt-V2 needs images of at least 32x32");
   if (c.variant == Variant::kPointPatch && d % c.points.patch_heads != 0)
     fail("points.patch_heads", "must divide backbone.width");
   if (c.language.source == LanguageSource::kVocabulary && c.language.vocabulary.empty())
