@@ -1,5 +1,7 @@
 #include "datasets/loader_bench.hpp"
 
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -7,8 +9,6 @@
 #include <random>
 #include <set>
 #include <thread>
-
-#include <sys/resource.h>
 
 #include "pmp/datasets/loader.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -74,6 +74,14 @@ Status write_calvin_like(const fs::path& path, const LoaderBenchOptions& o) {
   for (const auto* opts : {&st, &gr})
     for (auto& s : formats::synthetic_stream_specs(*opts))
       if (names.insert(s.name).second) specs.push_back(std::move(s));
+  const auto codec = formats::codec_from_name(o.rgb_codec);
+  if (!codec || (*codec != formats::Codec::kPng && *codec != formats::Codec::kLz4 &&
+                 *codec != formats::Codec::kZstd))
+    return formats::make_error(
+        formats::StatusCode::kInvalidArgument,
+        "bench loader: rgb codec must be png, lz4 or zstd, not '" + o.rgb_codec + "'");
+  for (auto& s : specs)
+    if (s.name.rfind("rgb/", 0) == 0) s.codec = *codec;
 
   formats::WriterOptions wo;
   wo.commit_every_episodes = 1 << 20;  // one commit at close
@@ -222,6 +230,7 @@ nlohmann::json LoaderBenchReport::to_json() const {
                   {"cpu_ms_per_sample", c.cpu_ms_per_sample()},
                   {"cache_hit_rate", c.cache_hit_rate}});
   return {{"batch", batch},
+          {"rgb_codec", rgb_codec},
           {"episodes", episodes},
           {"samples_per_epoch", samples_per_epoch},
           {"dataset_raw_mb", dataset_raw_bytes / 1e6},
@@ -242,9 +251,9 @@ std::string LoaderBenchReport::table() const {
   std::string out;
   char line[256];
   std::snprintf(line, sizeof line,
-                "loader: batches of %d CALVIN-shaped samples (RGB + point maps of 2 cameras, "
-                "state, action chunk), %.2f MB per sample\n",
-                batch, sample_bytes / 1e6);
+                "loader: batches of %d CALVIN-shaped samples (RGB (%s) + point maps of 2 "
+                "cameras, state, action chunk), %.2f MB per sample\n",
+                batch, rgb_codec.c_str(), sample_bytes / 1e6);
   out += line;
   std::snprintf(line, sizeof line,
                 "dataset: %d episodes, %lld samples/epoch, %.0f MB raw, %.0f MB stored; loader "
@@ -252,8 +261,8 @@ std::string LoaderBenchReport::table() const {
                 episodes, static_cast<long long>(samples_per_epoch), dataset_raw_bytes / 1e6,
                 dataset_stored_bytes / 1e6, cache_bytes / 1e6);
   out += line;
-  std::snprintf(line, sizeof line, "  %-33s %10s %8s %13s %11s %10s %11s\n", "case",
-                "samples/s", "MB/s", "train steps/s", "vs baseline", "cache hits", "CPU ms/smp");
+  std::snprintf(line, sizeof line, "  %-33s %10s %8s %13s %11s %10s %11s\n", "case", "samples/s",
+                "MB/s", "train steps/s", "vs baseline", "cache hits", "CPU ms/smp");
   out += line;
   std::snprintf(line, sizeof line, "  %-33s %10.0f %8s %13.2f %10.2fx %10s %11s\n",
                 "baseline: per-sample reads", baseline_samples_per_s, "-",
@@ -264,8 +273,8 @@ std::string LoaderBenchReport::table() const {
     std::snprintf(name, sizeof name, "%s, %d worker%s",
                   c.pointmaps == "stored" ? "stored point maps" : "on-the-fly point maps",
                   c.workers, c.workers == 1 ? "" : "s");
-    std::snprintf(line, sizeof line, "  %-33s %10.0f %8.0f %13.2f %10.2fx %9.0f%% %11.3f\n",
-                  name, c.samples_per_s(), c.mb_per_s(), c.samples_per_s() / batch,
+    std::snprintf(line, sizeof line, "  %-33s %10.0f %8.0f %13.2f %10.2fx %9.0f%% %11.3f\n", name,
+                  c.samples_per_s(), c.mb_per_s(), c.samples_per_s() / batch,
                   baseline_samples_per_s > 0 ? c.samples_per_s() / baseline_samples_per_s : 0,
                   100 * c.cache_hit_rate, c.cpu_ms_per_sample());
     out += line;
@@ -284,10 +293,11 @@ std::string LoaderBenchReport::table() const {
 
 formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o) {
   WorkDir dir(o.dir);
-  const fs::path path = dir.path / "calvin-like";
+  const fs::path path = dir.path / ("calvin-like-" + o.rgb_codec);
   if (!fs::exists(path / "versions")) PMP_RETURN_IF_ERROR(write_calvin_like(path, o));
   LoaderBenchReport r;
   r.batch = o.batch;
+  r.rgb_codec = o.rgb_codec;
   r.target_samples_per_s = o.target_samples_per_s;
   r.cache_bytes = double(o.cache_bytes);
   r.cores = int(std::thread::hardware_concurrency());

@@ -28,6 +28,7 @@ struct LoaderBenchOptions {
   int episode_steps = 48;                    ///< steps per episode (episode i: + i % 3)
   int static_size = 200, gripper_size = 84;  ///< square images, pixels
   int action_chunk = 10;
+  std::string rgb_codec = "png";  ///< codec of rgb/<cam>: "png" (what ingest writes), "lz4", "zstd"
   int64_t cache_bytes = 128ll << 20;  ///< the loader's decoded-chunk cache
   int baseline_samples = 256;         ///< samples timed for the baseline
   double target_samples_per_s = 2000;
@@ -53,6 +54,7 @@ struct LoaderBenchCase {
 
 struct LoaderBenchReport {
   int batch = 0;
+  std::string rgb_codec;
   int episodes = 0;
   int64_t samples_per_epoch = 0;
   double dataset_raw_bytes = 0, dataset_stored_bytes = 0, sample_bytes = 0;

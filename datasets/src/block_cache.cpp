@@ -9,7 +9,7 @@ namespace pmp::datasets::detail {
 namespace {
 constexpr size_t kPoolBuffers = 16;
 constexpr size_t kPoolMinBytes = 64 << 10;  // smaller buffers come from malloc's free lists
-}
+}  // namespace
 
 struct BlockCache::Pool {
   std::mutex mutex;

@@ -37,7 +37,7 @@ TEST_F(BenchLoaderCliTest, ReportsEveryCaseAsJson) {
   const auto j = nlohmann::json::parse(r.out);
   ASSERT_EQ(j["cases"].size(), 4u);  // stored and on the fly, 1 and 2 workers
   for (const auto& c : j["cases"]) {
-    EXPECT_EQ(c["samples"], 16);
+    EXPECT_EQ(c["samples"], 8 + 5);  // 21 per epoch: warm-up 8, then 8 and the last 5
     EXPECT_GT(c["samples_per_s"].get<double>(), 0);
     EXPECT_GT(c["mb_per_s"].get<double>(), 0);
     EXPECT_GT(c["vs_baseline"].get<double>(), 0);

@@ -13,9 +13,10 @@
 namespace pmp::train {
 namespace {
 
-// LibTorch starts with one intra-op thread; the test machines have two cores.
+// One intra-op thread: the models here are tiny, and on a shared 2-core machine every parallel
+// region of a second thread waits for a descheduled core (measured 1 s per training step).
 [[maybe_unused]] const bool kThreadsSet = [] {
-  at::set_num_threads(2);
+  at::set_num_threads(1);
   return true;
 }();
 

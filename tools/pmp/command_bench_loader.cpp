@@ -21,6 +21,7 @@ struct BenchLoaderArgs {
   int static_size = 200, gripper_size = 84;
   double cache_mib = 128;
   int baseline_samples = 256;
+  std::string rgb_codec = "png";
   std::string dir;
 };
 
@@ -72,6 +73,9 @@ void register_bench_loader(CLI::App* bench) {
   sub->add_option("--baseline-samples", args->baseline_samples,
                   "Samples timed for the baseline (default 256)")
       ->check(CLI::Range(1, 10000000));
+  sub->add_option("--rgb-codec", args->rgb_codec,
+                  "Codec of the RGB streams: png (default, what ingest writes), lz4 or zstd")
+      ->check(CLI::IsMember({"png", "lz4", "zstd"}));
   sub->add_option("--dir", args->dir,
                   "Keep the generated dataset here (reused by later runs) instead of a "
                   "temporary directory");
@@ -99,6 +103,7 @@ void register_bench_loader(CLI::App* bench) {
     o.gripper_size = args->gripper_size;
     o.cache_bytes = int64_t(args->cache_mib * (1 << 20));
     o.baseline_samples = args->baseline_samples;
+    o.rgb_codec = args->rgb_codec;
     o.dir = args->dir;
     o.progress = [](const std::string& line) { std::fprintf(stderr, "bench: %s\n", line.c_str()); };
     const auto report = check(bench::run_loader_bench(o));
