@@ -1,12 +1,12 @@
 #include "train/policy_bench.hpp"
 
+#include <ATen/Parallel.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <thread>
-
-#include <ATen/Parallel.h>
 
 #include "bench_util.hpp"
 #include "pmp/train/policy.hpp"
@@ -56,14 +56,11 @@ double PolicyBenchReport::train_samples_per_s() const {
 }
 
 nlohmann::ordered_json PolicyBenchReport::to_json() const {
-  nlohmann::ordered_json j = {{"preset", options.preset},
-                              {"parameters", parameters},
-                              {"threads", threads},
-                              {"batch", options.batch},
-                              {"ddim_steps", steps},
-                              {"predict", predict.to_json()},
-                              {"encode", encode.to_json()},
-                              {"backbone_pass", backbone_pass.to_json()}};
+  nlohmann::ordered_json j = {
+      {"preset", options.preset},   {"parameters", parameters},
+      {"threads", threads},         {"batch", options.batch},
+      {"ddim_steps", steps},        {"predict", predict.to_json()},
+      {"encode", encode.to_json()}, {"backbone_pass", backbone_pass.to_json()}};
   if (options.train_batch > 0) {
     j["train_batch"] = options.train_batch;
     j["train_step"] = train_step.to_json();

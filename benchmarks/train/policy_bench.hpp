@@ -6,10 +6,9 @@
 
 #include <cstdint>
 #include <functional>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 namespace pmp::bench {
 
@@ -34,13 +33,13 @@ struct TimingStats {
 
 struct PolicyBenchReport {
   PolicyBenchOptions options;
-  int threads = 0;                 ///< intra-op threads used
-  int64_t parameters = 0;          ///< trainable parameters
-  int steps = 0;                   ///< DDIM steps per prediction
-  TimingStats predict;             ///< one prediction: encoders + steps x backbone
-  TimingStats encode;              ///< encoders + language (once per prediction)
-  TimingStats backbone_pass;       ///< one score-network evaluation
-  TimingStats train_step;          ///< loss forward + backward at train_batch
+  int threads = 0;            ///< intra-op threads used
+  int64_t parameters = 0;     ///< trainable parameters
+  int steps = 0;              ///< DDIM steps per prediction
+  TimingStats predict;        ///< one prediction: encoders + steps x backbone
+  TimingStats encode;         ///< encoders + language (once per prediction)
+  TimingStats backbone_pass;  ///< one score-network evaluation
+  TimingStats train_step;     ///< loss forward + backward at train_batch
   double train_samples_per_s() const;
   nlohmann::ordered_json to_json() const;
   std::string table() const;

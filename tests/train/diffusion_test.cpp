@@ -1,11 +1,11 @@
 // EDM, the mLSTM cell and the score network (train/src/diffusion.cpp), including golden values
 // from tests/train/golden/make_golden.py (an independent float64 PyTorch reference).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "pmp/train/backbone.hpp"
 #include "pmp/train/edm.hpp"
@@ -49,7 +49,8 @@ TEST(EdmTest, TrainingSigmaQuantilesMatchTheTruncatedLogLogistic) {
   EXPECT_GE(s.min().item<double>(), edm.sigma_min);
   EXPECT_LE(s.max().item<double>(), edm.sigma_max);
   const auto sorted = std::get<0>(s.sort());
-  const double lo = training_sigma_cdf(edm.sigma_min, edm), hi = training_sigma_cdf(edm.sigma_max, edm);
+  const double lo = training_sigma_cdf(edm.sigma_min, edm),
+               hi = training_sigma_cdf(edm.sigma_max, edm);
   for (double p : {0.01, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99}) {
     const double u = lo + p * (hi - lo);
     const double analytic = std::exp(edm.sigma_loc + edm.sigma_scale * std::log(u / (1 - u)));
@@ -89,8 +90,8 @@ TEST(EdmTest, DdimFollowsTheFirstOrderUpdate) {
   // D(x) = x / 2: x_{i+1} = (r + (1 − r)/2) x_i with r = σ_{i+1}/σ_i.
   const auto sigmas = torch::tensor({4.0f, 2.0f, 1.0f});
   const auto x0 = torch::ones({1, 2, 2});
-  const auto out = ddim_sample([](const torch::Tensor& x, const torch::Tensor&) { return x / 2; },
-                               x0, sigmas);
+  const auto out =
+      ddim_sample([](const torch::Tensor& x, const torch::Tensor&) { return x / 2; }, x0, sigmas);
   EXPECT_NEAR(out[0][0][0].item<double>(), 0.75 * 0.75, 1e-6);
 }
 
@@ -155,7 +156,8 @@ TEST(BackboneTest, ScoreNetworksAreCausalOverActionTokens) {
   torch::manual_seed(5);
   for (auto kind : {BackboneKind::kXBlock, BackboneKind::kTransformer}) {
     ScoreNetwork net(BackboneConfig{kind, 2, 4, 32}, 3, 5, 2);
-    const auto x = torch::randn({2, 5, 3}), c_noise = torch::randn({2}), cond = torch::randn({2, 2, 32});
+    const auto x = torch::randn({2, 5, 3}), c_noise = torch::randn({2}),
+               cond = torch::randn({2, 2, 32});
     const auto y = net(x, c_noise, cond);
     ASSERT_EQ(y.sizes(), (std::vector<int64_t>{2, 5, 3}));
     auto x2 = x.clone();
@@ -187,7 +189,8 @@ class Golden {
     const auto& e = index_.at(name);
     const auto shape = e.at("shape").get<std::vector<int64_t>>();
     const auto offset = e.at("offset").get<size_t>();
-    return torch::from_blob(const_cast<float*>(data_.data() + offset), shape, torch::kFloat32).clone();
+    return torch::from_blob(const_cast<float*>(data_.data() + offset), shape, torch::kFloat32)
+        .clone();
   }
   // Copies every golden tensor named prefix + <parameter name> into the module; all must exist.
   void load(torch::nn::Module& m, const std::string& prefix) const {

@@ -1,14 +1,15 @@
 // Policies (train/src/policy.cpp, encoders.cpp, policy_config.cpp): configuration, every
 // variant's shapes and gradients, overfitting, language sources and weight loading.
+#include "pmp/train/policy.hpp"
+
+#include <gtest/gtest.h>
+
 #include <cstdlib>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <string>
 
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
-
-#include "pmp/train/policy.hpp"
 #include "test_support.hpp"
 
 namespace pmp::train {
@@ -32,10 +33,10 @@ PolicyConfig micro(Variant v, BackboneKind backbone = BackboneKind::kXBlock,
   return c;
 }
 
-const Variant kAllVariants[] = {
-    Variant::kRgb,    Variant::kDepth,   Variant::kPmpXyz,       Variant::kPmp6ch,
-    Variant::kPmpAdd, Variant::kPmpCat,  Variant::kPmpAttn,      Variant::kPointNetXyz,
-    Variant::kPointNetColor, Variant::kPointPatch};
+const Variant kAllVariants[] = {Variant::kRgb,       Variant::kDepth,       Variant::kPmpXyz,
+                                Variant::kPmp6ch,    Variant::kPmpAdd,      Variant::kPmpCat,
+                                Variant::kPmpAttn,   Variant::kPointNetXyz, Variant::kPointNetColor,
+                                Variant::kPointPatch};
 
 Batch example_batch(Policy& policy, int64_t batch) {
   Batch b;
@@ -134,8 +135,8 @@ TEST(PolicyTest, PredictIsBatchableAndDenormalises) {
   first.lang_id = obs.lang_id.slice(0, 0, 1);
   torch::NoGradGuard g;
   EXPECT_LT((policy->encode(obs)[0] - policy->encode(first)[0]).abs().max().item<double>(), 1e-5);
-  const auto norm = Normalizer::min_max(torch::tensor({-1.0f, 0.0f, 10.0f}),
-                                        torch::tensor({1.0f, 2.0f, 30.0f}));
+  const auto norm =
+      Normalizer::min_max(torch::tensor({-1.0f, 0.0f, 10.0f}), torch::tensor({1.0f, 2.0f, 30.0f}));
   torch::manual_seed(9);
   const auto raw = policy->sample(obs, 6);
   EXPECT_EQ(policy->network_evaluations(), 6);
@@ -230,9 +231,12 @@ TEST(LanguageTest, LoadsATorchScriptTextEncoder) {
           "        return torch.stack(rows)\n"
           "torch.manual_seed(0)\n"
           "m = torch.jit.script(Enc())\n"
-          "m.save('" << module << "')\n"
+          "m.save('"
+       << module
+       << "')\n"
           "e = m(['open the drawer'])[0]\n"
-          "open('" << expect << "', 'w').write(' '.join(repr(float(v)) for v in e))\n";
+          "open('"
+       << expect << "', 'w').write(' '.join(repr(float(v)) for v in e))\n";
   }
   ASSERT_EQ(std::system(("/usr/bin/python3 " + (dir / "make.py").string()).c_str()), 0);
   auto c = micro(Variant::kRgb);
@@ -266,18 +270,23 @@ TEST(WeightLoadingTest, LoadsAStateDictSavedByPyTorch) {
   std::vector<std::pair<std::string, torch::Tensor>> entries;
   for (auto& p : resnet.named_parameters()) entries.emplace_back(p.key(), p.value());
   for (auto& b : resnet.named_buffers()) entries.emplace_back(b.key(), b.value());
-  for (auto& [k, t] : entries) names.push_back({{"name", "backbone." + k}, {"shape", t.sizes().vec()}});
+  for (auto& [k, t] : entries)
+    names.push_back({{"name", "backbone." + k}, {"shape", t.sizes().vec()}});
   std::ofstream(dir / "names.json") << names.dump();
   {
     std::ofstream py(dir / "make.py");
     py << "import json, torch\n"
-          "names = json.load(open('" << (dir / "names.json").string() << "'))\n"
+          "names = json.load(open('"
+       << (dir / "names.json").string()
+       << "'))\n"
           "sd = {}\n"
           "for i, e in enumerate(names):\n"
-          "    dtype = torch.int64 if e['name'].endswith('num_batches_tracked') else torch.float32\n"
+          "    dtype = torch.int64 if e['name'].endswith('num_batches_tracked') else "
+          "torch.float32\n"
           "    sd[e['name']] = torch.full(e['shape'], (i + 1) / 1000.0).to(dtype)\n"
           "sd['backbone.fc.weight'] = torch.zeros(10, 64)\n"
-          "torch.save(sd, '" << (dir / "sd.pt").string() << "')\n";
+          "torch.save(sd, '"
+       << (dir / "sd.pt").string() << "')\n";
   }
   ASSERT_EQ(std::system(("/usr/bin/python3 " + (dir / "make.py").string()).c_str()), 0);
   const auto report = load_state_dict_file(resnet, (dir / "sd.pt").string(), "backbone.", "");

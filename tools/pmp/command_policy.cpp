@@ -2,10 +2,9 @@
 // counts, and the policy latency / training-step benchmark (benchmarks/train/policy_bench.hpp).
 #include <cstdio>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
-
-#include <nlohmann/json.hpp>
 
 #include "cli.hpp"
 #include "pmp/train/policy_config.hpp"
@@ -81,7 +80,8 @@ void register_bench_policy(CLI::App* bench) {
   auto json = std::make_shared<bool>(false);
   sub->add_option("--preset", o->preset, "Preset name (default tiny-pmp)");
   sub->add_option("--batch", o->batch, "Inference batch (default 1)")->check(CLI::Range(1, 4096));
-  sub->add_option("--runs", o->runs, "Timed predictions (default 20)")->check(CLI::Range(1, 100000));
+  sub->add_option("--runs", o->runs, "Timed predictions (default 20)")
+      ->check(CLI::Range(1, 100000));
   sub->add_option("--train-batch", o->train_batch, "Training-step batch; 0 skips (default 32)")
       ->check(CLI::Range(0, 4096));
   sub->add_option("--train-runs", o->train_runs, "Timed training steps (default 3)")
@@ -93,7 +93,9 @@ void register_bench_policy(CLI::App* bench) {
   sub->add_flag("--json", *json, "Print JSON on stdout instead of the table");
   set_body(sub, [o, json] {
     (void)preset_or_throw(o->preset);
-    o->progress = [](const std::string& line) { std::fprintf(stderr, "bench: %s\n", line.c_str()); };
+    o->progress = [](const std::string& line) {
+      std::fprintf(stderr, "bench: %s\n", line.c_str());
+    };
     const auto report = bench::run_policy_bench(*o);
     if (*json)
       std::printf("%s\n", report.to_json().dump(2).c_str());

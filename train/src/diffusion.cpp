@@ -33,9 +33,9 @@ torch::Tensor sample_training_sigma(int64_t n, const EdmConfig& edm,
 
 torch::Tensor exponential_schedule(int steps, const EdmConfig& edm) {
   TORCH_CHECK(steps >= 1, "Expected at least one sampling step, got ", steps);
-  const auto s = torch::linspace(std::log(edm.sigma_max), std::log(edm.sigma_min), steps,
-                                 torch::kFloat64)
-                     .exp();
+  const auto s =
+      torch::linspace(std::log(edm.sigma_max), std::log(edm.sigma_min), steps, torch::kFloat64)
+          .exp();
   return torch::cat({s, torch::zeros({1}, torch::kFloat64)}).to(torch::kFloat32);
 }
 
@@ -78,11 +78,14 @@ torch::Tensor mlstm_parallel(const torch::Tensor& q, const torch::Tensor& k, con
   // F_ts = Σ_{j=s+1..t} logσ(f̃_j): a cumulative sum down t of logσ(f̃_t)·[t > s]. Summing only
   // the terms of each entry (not cum_t − cum_s) keeps float32 precision with strong forget gates.
   const auto below = torch::ones({S, S}, q.options().dtype(torch::kBool)).tril(-1);
-  const auto terms = torch::log_sigmoid(f).unsqueeze(-1).expand({-1, -1, S, S}).masked_fill(
-      below.logical_not(), 0.0);
+  const auto terms = torch::log_sigmoid(f)
+                         .unsqueeze(-1)
+                         .expand({-1, -1, S, S})
+                         .masked_fill(below.logical_not(), 0.0);
   const auto causal = torch::ones({S, S}, q.options().dtype(torch::kBool)).tril();
-  const auto log_d = (torch::cumsum(terms, -2) + i.unsqueeze(-2))
-                         .masked_fill(causal.logical_not(), -std::numeric_limits<float>::infinity());
+  const auto log_d =
+      (torch::cumsum(terms, -2) + i.unsqueeze(-2))
+          .masked_fill(causal.logical_not(), -std::numeric_limits<float>::infinity());
   const auto m = std::get<0>(log_d.max(-1, /*keepdim=*/true));  // {B, NH, S, 1}
   const auto c = torch::matmul(q, k.transpose(-2, -1)) * (1.0 / std::sqrt(double(q.size(-1)))) *
                  torch::exp(log_d - m);
@@ -101,7 +104,8 @@ torch::Tensor mlstm_recurrent(const torch::Tensor& q, const torch::Tensor& k,
   const double scale = 1.0 / std::sqrt(double(dqk));
   for (int64_t t = 0; t < S; ++t) {
     const auto qt = q.select(2, t) * scale, kt = k.select(2, t), vt = v.select(2, t);
-    const auto it = i.select(2, t).unsqueeze(-1), logft = torch::log_sigmoid(f.select(2, t)).unsqueeze(-1);
+    const auto it = i.select(2, t).unsqueeze(-1),
+               logft = torch::log_sigmoid(f.select(2, t)).unsqueeze(-1);
     const auto m_new = torch::maximum(logft + m, it);
     const auto ig = torch::exp(it - m_new), fg = torch::exp(logft + m - m_new);
     c = fg.unsqueeze(-1) * c + ig.unsqueeze(-1) * kt.unsqueeze(-1) * vt.unsqueeze(-2);
@@ -201,10 +205,12 @@ torch::Tensor XBlockImpl::forward(const torch::Tensor& x, bool recurrent) {
 TransformerBlockImpl::TransformerBlockImpl(int64_t width, int64_t heads, bool causal)
     : heads_(heads), causal_(causal) {
   TORCH_CHECK(width % heads == 0, "Expected heads (", heads, ") to divide the width ", width);
-  norm_attn = register_module("norm_attn", torch::nn::LayerNorm(torch::nn::LayerNormOptions({width})));
+  norm_attn =
+      register_module("norm_attn", torch::nn::LayerNorm(torch::nn::LayerNormOptions({width})));
   qkv = register_module("qkv", linear(width, 3 * width, true));
   proj = register_module("proj", linear(width, width, true));
-  norm_mlp = register_module("norm_mlp", torch::nn::LayerNorm(torch::nn::LayerNormOptions({width})));
+  norm_mlp =
+      register_module("norm_mlp", torch::nn::LayerNorm(torch::nn::LayerNormOptions({width})));
   fc1 = register_module("fc1", linear(width, 4 * width, true));
   fc2 = register_module("fc2", linear(4 * width, width, true));
 }
@@ -239,8 +245,7 @@ ScoreNetworkImpl::ScoreNetworkImpl(const BackboneConfig& config, int64_t action_
   sigma_fc2 = register_module("sigma_fc2", linear(2 * d, d, true));
   action_in = register_module("action_in", linear(action_dim, d, true));
   action_out = register_module("action_out", linear(d, action_dim, true));
-  positions =
-      register_parameter("positions", torch::randn({1, cond_tokens + horizon, d}) * 0.02);
+  positions = register_parameter("positions", torch::randn({1, cond_tokens + horizon, d}) * 0.02);
   blocks = register_module("blocks", torch::nn::ModuleList());
   for (int b = 0; b < config.blocks; ++b) {
     if (config.kind == BackboneKind::kXBlock)
@@ -251,15 +256,16 @@ ScoreNetworkImpl::ScoreNetworkImpl(const BackboneConfig& config, int64_t action_
   if (config.kind == BackboneKind::kXBlock)
     final_rms = register_module("final_norm", RMSNorm(d));
   else
-    final_ln = register_module("final_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({d})));
+    final_ln =
+        register_module("final_norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({d})));
 }
 
 torch::Tensor ScoreNetworkImpl::forward(const torch::Tensor& x_in, const torch::Tensor& c_noise,
                                         const torch::Tensor& cond, bool recurrent) {
   TORCH_CHECK(x_in.dim() == 3 && x_in.size(1) == horizon_, "Expected x {B, ", horizon_,
               ", A}, got ", x_in.sizes());
-  TORCH_CHECK(cond.dim() == 3 && cond.size(1) == cond_tokens_, "Expected cond {B, ",
-              cond_tokens_, ", d}, got ", cond.sizes());
+  TORCH_CHECK(cond.dim() == 3 && cond.size(1) == cond_tokens_, "Expected cond {B, ", cond_tokens_,
+              ", d}, got ", cond.sizes());
   const int64_t B = x_in.size(0);
   const auto sigma_token =
       sigma_fc2(torch::mish(sigma_fc1(sinusoidal_embedding(c_noise, config_.width))))

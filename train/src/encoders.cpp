@@ -17,7 +17,8 @@ nn::Conv2d conv(int64_t in, int64_t out, int64_t kernel, int64_t stride, int64_t
 
 nn::AnyModule make_norm(Norm norm, int64_t channels) {
   if (norm == Norm::kGroup)
-    return nn::AnyModule(nn::GroupNorm(nn::GroupNormOptions(std::max<int64_t>(1, channels / 16), channels)));
+    return nn::AnyModule(
+        nn::GroupNorm(nn::GroupNormOptions(std::max<int64_t>(1, channels / 16), channels)));
   return nn::AnyModule(nn::BatchNorm2d(channels));
 }
 
@@ -149,12 +150,13 @@ torch::Tensor FilmImpl::forward(const torch::Tensor& x, const torch::Tensor& con
   return x * (1 + gb[0].view(shape)) + gb[1].view(shape);
 }
 
-FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width,
-                       int64_t cond_dim, Norm norm) {
+FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
+                       Norm norm) {
   const int64_t w = base_width > 0 ? base_width : 64;
   const bool bottleneck = kind == ImageEncoder::kResNet50;
-  const std::array<int, 4> depths = kind == ImageEncoder::kResNet18 ? std::array<int, 4>{2, 2, 2, 2}
-                                                                     : std::array<int, 4>{3, 4, 6, 3};
+  const std::array<int, 4> depths = kind == ImageEncoder::kResNet18
+                                        ? std::array<int, 4>{2, 2, 2, 2}
+                                        : std::array<int, 4>{3, 4, 6, 3};
   auto conv1 = register_module("conv1", conv(in_channels, w, 7, 2, 3));
   auto bn1 = make_norm(norm, w);
   register_module("bn1", bn1.ptr());
@@ -175,7 +177,8 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
       }
     }
     stages_.push_back(register_module("layer" + std::to_string(s + 1), stage));
-    if (cond_dim > 0) films_.push_back(register_module("film" + std::to_string(s + 1), Film(cond_dim, in)));
+    if (cond_dim > 0)
+      films_.push_back(register_module("film" + std::to_string(s + 1), Film(cond_dim, in)));
   }
   out_dim_ = in;
   for (auto& m : modules(/*include_self=*/false)) {
@@ -198,11 +201,21 @@ ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_widt
   int64_t w = 96;
   std::array<int, 4> depths{2, 2, 6, 2};
   switch (kind) {
-    case ImageEncoder::kConvNeXtV2Atto: w = 40; break;
-    case ImageEncoder::kConvNeXtV2Femto: w = 48; break;
-    case ImageEncoder::kConvNeXtV2Pico: w = 64; break;
-    case ImageEncoder::kConvNeXtV2Nano: w = 80, depths = {2, 2, 8, 2}; break;
-    default: w = 96, depths = {3, 3, 9, 3}; break;
+    case ImageEncoder::kConvNeXtV2Atto:
+      w = 40;
+      break;
+    case ImageEncoder::kConvNeXtV2Femto:
+      w = 48;
+      break;
+    case ImageEncoder::kConvNeXtV2Pico:
+      w = 64;
+      break;
+    case ImageEncoder::kConvNeXtV2Nano:
+      w = 80, depths = {2, 2, 8, 2};
+      break;
+    default:
+      w = 96, depths = {3, 3, 9, 3};
+      break;
   }
   if (base_width > 0) w = base_width;
   // Official module names (downsample_layers.i, stages.i.j, norm) so released weights load.
@@ -210,16 +223,17 @@ ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_widt
   auto stages = register_module("stages", nn::ModuleList());
   for (int s = 0; s < 4; ++s) {
     const int64_t c = w << s;
-    nn::Sequential d = s == 0 ? nn::Sequential(conv(in_channels, c, 4, 4, 0, 1, true),
-                                               ChannelsFirstLayerNorm(c))
-                              : nn::Sequential(ChannelsFirstLayerNorm(c / 2), conv(c / 2, c, 2, 2, 0, 1, true));
+    nn::Sequential d =
+        s == 0 ? nn::Sequential(conv(in_channels, c, 4, 4, 0, 1, true), ChannelsFirstLayerNorm(c))
+               : nn::Sequential(ChannelsFirstLayerNorm(c / 2), conv(c / 2, c, 2, 2, 0, 1, true));
     down->push_back(d);
     downsample_.push_back(d);
     nn::Sequential stage;
     for (int b = 0; b < depths[s]; ++b) stage->push_back(ConvNeXtBlock(c));
     stages->push_back(stage);
     stages_.push_back(stage);
-    if (cond_dim > 0) films_.push_back(register_module("film" + std::to_string(s + 1), Film(cond_dim, c)));
+    if (cond_dim > 0)
+      films_.push_back(register_module("film" + std::to_string(s + 1), Film(cond_dim, c)));
   }
   out_dim_ = w << 3;
   head_norm_ = register_module("norm", nn::LayerNorm(nn::LayerNormOptions({out_dim_}).eps(1e-6)));
@@ -260,9 +274,9 @@ std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& con
 
 PointNetEncoderImpl::PointNetEncoderImpl(int64_t in_channels, int64_t out_dim) {
   const auto ln = [](int64_t c) { return nn::LayerNorm(nn::LayerNormOptions({c})); };
-  mlp = register_module("mlp", nn::Sequential(nn::Linear(in_channels, 64), ln(64), nn::ReLU(),
-                                              nn::Linear(64, 128), ln(128), nn::ReLU(),
-                                              nn::Linear(128, 256), ln(256), nn::ReLU()));
+  mlp = register_module(
+      "mlp", nn::Sequential(nn::Linear(in_channels, 64), ln(64), nn::ReLU(), nn::Linear(64, 128),
+                            ln(128), nn::ReLU(), nn::Linear(128, 256), ln(256), nn::ReLU()));
   head = register_module("head", nn::Sequential(nn::Linear(256, out_dim), ln(out_dim)));
 }
 
@@ -273,11 +287,12 @@ torch::Tensor PointNetEncoderImpl::forward(const torch::Tensor& points) {
 
 PointPatchEncoderImpl::PointPatchEncoderImpl(int64_t in_channels, int64_t width, int64_t layers,
                                              int64_t heads) {
-  point_mlp = register_module(
-      "point_mlp", nn::Sequential(nn::Linear(in_channels, 128), nn::LayerNorm(nn::LayerNormOptions({128})),
-                                  nn::GELU(), nn::Linear(128, width)));
-  center_mlp = register_module("center_mlp",
-                               nn::Sequential(nn::Linear(3, 128), nn::GELU(), nn::Linear(128, width)));
+  point_mlp =
+      register_module("point_mlp", nn::Sequential(nn::Linear(in_channels, 128),
+                                                  nn::LayerNorm(nn::LayerNormOptions({128})),
+                                                  nn::GELU(), nn::Linear(128, width)));
+  center_mlp = register_module(
+      "center_mlp", nn::Sequential(nn::Linear(3, 128), nn::GELU(), nn::Linear(128, width)));
   cls = register_parameter("cls", torch::randn({1, 1, width}) * 0.02);
   blocks = register_module("blocks", nn::ModuleList());
   for (int64_t l = 0; l < layers; ++l) blocks->push_back(TransformerBlock(width, heads, false));

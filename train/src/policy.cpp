@@ -1,11 +1,11 @@
 // The policy (policy.hpp): encoders per variant, language, score network, EDM loss and DDIM.
 #include "pmp/train/policy.hpp"
 
+#include <torch/script.h>
+
 #include <fstream>
 #include <iterator>
 #include <stdexcept>
-
-#include <torch/script.h>
 
 namespace pmp::train {
 namespace {
@@ -118,8 +118,10 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
     ++tokens;
   }
   if (lang.source == LanguageSource::kVocabulary) {
-    lang_vocab_ = register_module("lang_vocab", nn::Embedding(int64_t(lang.vocabulary.size()), lang.dim));
-    for (size_t i = 0; i < lang.vocabulary.size(); ++i) vocab_index_[lang.vocabulary[i]] = int64_t(i);
+    lang_vocab_ =
+        register_module("lang_vocab", nn::Embedding(int64_t(lang.vocabulary.size()), lang.dim));
+    for (size_t i = 0; i < lang.vocabulary.size(); ++i)
+      vocab_index_[lang.vocabulary[i]] = int64_t(i);
   } else if (lang.source == LanguageSource::kTorchScript) {
     text_encoder_ = std::make_shared<torch::jit::Module>(torch::jit::load(lang.torchscript_path));
     text_encoder_->eval();
@@ -223,8 +225,8 @@ torch::Tensor PolicyImpl::language_feature(const Observation& obs) {
   }
 }
 
-torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig& cam,
-                                      size_t index, const torch::Tensor& cond,
+torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig& cam, size_t index,
+                                      const torch::Tensor& cond,
                                       std::vector<torch::Tensor>& tokens) {
   const auto film = config_.encoder.film ? cond : torch::Tensor();
   switch (config_.variant) {
@@ -253,9 +255,9 @@ torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig
         tokens.push_back(r);
         tokens.push_back(p);
       } else {  // PMP-Attn: [class, RGB, XYZ] through the fusion transformer, class token out
-        auto h = torch::cat({fusion_cls_.expand({r.size(0), 1, -1}),
-                             torch::stack({r, p}, 1) + fusion_modality_},
-                            1);
+        auto h = torch::cat(
+            {fusion_cls_.expand({r.size(0), 1, -1}), torch::stack({r, p}, 1) + fusion_modality_},
+            1);
         for (const auto& b : *fusion_) h = b->as<TransformerBlockImpl>()->forward(h);
         tokens.push_back(h.select(1, 0));
       }
@@ -275,8 +277,8 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
     TORCH_CHECK(obs.point_cloud.defined(), "Expected observation point_cloud {B, N, 3 or 6}");
     auto pc = drop_history(obs.point_cloud, 3).to(torch::kFloat32);
     const int64_t channels = config_.variant == Variant::kPointNetXyz ? 3 : 6;
-    TORCH_CHECK(pc.dim() == 3 && pc.size(-1) >= channels, "Expected point_cloud {B, N, ",
-                channels, "}, got ", pc.sizes());
+    TORCH_CHECK(pc.dim() == 3 && pc.size(-1) >= channels, "Expected point_cloud {B, N, ", channels,
+                "}, got ", pc.sizes());
     tokens.push_back(pointnet_(pc.slice(-1, 0, channels)));
   } else {
     TORCH_CHECK(obs.patches.defined(), "Expected observation patches {B, P, K, 3}");
@@ -321,12 +323,12 @@ torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,
   const auto cond = encode(obs);  // once; reused by every denoising step
   const auto sigmas =
       exponential_schedule(steps > 0 ? steps : config_.edm.sampling_steps, config_.edm);
-  const auto x = torch::randn({cond.size(0), config_.horizon, config_.action_dim}, generator,
-                              cond.options()) *
-                 sigmas[0].item<double>();
-  return ddim_sample([&](const torch::Tensor& xi,
-                         const torch::Tensor& sigma) { return denoise(xi, sigma, cond); },
-                     x, sigmas);
+  const auto x =
+      torch::randn({cond.size(0), config_.horizon, config_.action_dim}, generator, cond.options()) *
+      sigmas[0].item<double>();
+  return ddim_sample(
+      [&](const torch::Tensor& xi, const torch::Tensor& sigma) { return denoise(xi, sigma, cond); },
+      x, sigmas);
 }
 
 torch::Tensor PolicyImpl::predict(const Observation& obs, const Normalizer& actions, int steps) {
@@ -364,7 +366,8 @@ Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64
     if (v == Variant::kDepth) o.depth[cam.name] = torch::rand({batch, cam.height, cam.width}) * 2;
   }
   if (v == Variant::kPointNetXyz || v == Variant::kPointNetColor)
-    o.point_cloud = torch::cat({torch::randn({batch, points, 3}), torch::rand({batch, points, 3})}, -1);
+    o.point_cloud =
+        torch::cat({torch::randn({batch, points, 3}), torch::rand({batch, points, 3})}, -1);
   if (v == Variant::kPointPatch) o.patches = torch::randn({batch, patches, patch_size, 3});
   if (config_.state_dim > 0) o.state = torch::randn({batch, config_.state_dim});
   switch (config_.language.source) {
@@ -372,7 +375,8 @@ Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64
       o.lang_emb = torch::randn({batch, config_.language.dim});
       break;
     case LanguageSource::kVocabulary:
-      o.lang_id = torch::randint(0, int64_t(config_.language.vocabulary.size()), {batch}, torch::kInt64);
+      o.lang_id =
+          torch::randint(0, int64_t(config_.language.vocabulary.size()), {batch}, torch::kInt64);
       break;
     case LanguageSource::kTorchScript:
       o.instructions.assign(size_t(batch), "pick up the red block");
@@ -386,7 +390,8 @@ Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64
 ParameterCounts count_parameters(const PolicyConfig& config) {
   PolicyConfig c = config;
   // The count does not depend on the text encoder, which is frozen and not part of the policy.
-  if (c.language.source == LanguageSource::kTorchScript) c.language.source = LanguageSource::kStored;
+  if (c.language.source == LanguageSource::kTorchScript)
+    c.language.source = LanguageSource::kStored;
   return Policy(c)->parameter_counts();
 }
 
@@ -396,7 +401,8 @@ LoadReport load_state_dict_file(torch::nn::Module& module, const std::string& pa
                                 const std::string& strip_prefix, const std::string& add_prefix) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw std::invalid_argument("cannot open state dict " + path);
-  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)),
+                                std::istreambuf_iterator<char>());
   const auto value = torch::pickle_load(bytes);
   if (!value.isGenericDict())
     throw std::invalid_argument(path + ": expected a dict of tensors (torch.save(state_dict()))");

@@ -1,10 +1,9 @@
 #include "pmp/train/policy_config.hpp"
 
 #include <algorithm>
+#include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <utility>
-
-#include <nlohmann/json.hpp>
 
 namespace pmp::train {
 namespace {
@@ -107,7 +106,8 @@ class ObjectReader {
   }
   void finish() const {
     for (const auto& [k, v] : j_.items())
-      if (std::find(seen_.begin(), seen_.end(), k) == seen_.end()) fail(key(k.c_str()), "unknown key");
+      if (std::find(seen_.begin(), seen_.end(), k) == seen_.end())
+        fail(key(k.c_str()), "unknown key");
   }
 
  private:
@@ -246,8 +246,8 @@ void validate(const PolicyConfig& c) {
   const int d = c.backbone.width;
   if (d % 2 != 0) fail("backbone.width", "must be even (q and k have width d/2)");
   if ((d / 2) % c.backbone.heads != 0)
-    fail("backbone.heads", std::to_string(c.backbone.heads) + " heads do not divide d/2 = " +
-                               std::to_string(d / 2));
+    fail("backbone.heads",
+         std::to_string(c.backbone.heads) + " heads do not divide d/2 = " + std::to_string(d / 2));
   if (uses_images(c.variant) && c.cameras.empty())
     fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
   const bool convnext = c.encoder.kind != ImageEncoder::kResNet18 &&
@@ -276,8 +276,7 @@ std::vector<PresetInfo> preset_list() {
        "d 512, stored 512-d language",
        "111M"},
       {"robocasa-pmp",
-       "RoboCasa with PMP (Cat): 3 cameras x RGB/XYZ = 6 ConvNeXt-V2-tiny, 8 X-Blocks, d 512",
-       ""},
+       "RoboCasa with PMP (Cat): 3 cameras x RGB/XYZ = 6 ConvNeXt-V2-tiny, 8 X-Blocks, d 512", ""},
       {"real",
        "real robot: PMP (Cat), 2 cameras 180x320 x RGB/XYZ = 4 FiLM-ResNet-34 (4 ResNet-50s "
        "cannot fit 96M), 6 X-Blocks, d 256",
@@ -330,8 +329,9 @@ PolicyConfig preset(const std::string& name) {
     c.encoder = {ImageEncoder::kResNet18, 16, true, Norm::kGroup};
     c.backbone = {BackboneKind::kXBlock, 4, 4, 128};
     // The built-in tasks' templated instructions; a task suite passes its own vocabulary.
-    c.language = {LanguageSource::kVocabulary, 64, {"pick up the block", "open the drawer",
-                                                    "push the button", "stack the blocks"},
+    c.language = {LanguageSource::kVocabulary,
+                  64,
+                  {"pick up the block", "open the drawer", "push the button", "stack the blocks"},
                   ""};
     c.action_dim = 7;
   } else {

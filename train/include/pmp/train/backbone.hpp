@@ -6,9 +6,9 @@
 // Shapes: B batch, S sequence length, d width, NH heads.
 #pragma once
 
-#include <cstdint>
-
 #include <torch/torch.h>
+
+#include <cstdint>
 
 #include "pmp/train/policy_config.hpp"
 
@@ -113,11 +113,10 @@ class ScoreNetworkImpl : public torch::nn::Module {
                         const torch::Tensor& cond, bool recurrent = false);
   int64_t cond_tokens() const { return cond_tokens_; }
 
-  torch::nn::Linear sigma_fc1{nullptr}, sigma_fc2{nullptr}, action_in{nullptr},
-      action_out{nullptr};
+  torch::nn::Linear sigma_fc1{nullptr}, sigma_fc2{nullptr}, action_in{nullptr}, action_out{nullptr};
   torch::Tensor positions;  ///< {1, T + H, d}
   torch::nn::ModuleList blocks;
-  RMSNorm final_rms{nullptr};             ///< X-Block backbone
+  RMSNorm final_rms{nullptr};              ///< X-Block backbone
   torch::nn::LayerNorm final_ln{nullptr};  ///< Transformer backbone
 
  private:

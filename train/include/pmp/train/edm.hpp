@@ -3,10 +3,10 @@
 // first-order DDIM sampler.
 #pragma once
 
+#include <torch/torch.h>
+
 #include <cstdint>
 #include <functional>
-
-#include <torch/torch.h>
 
 #include "pmp/train/policy_config.hpp"
 

@@ -6,10 +6,10 @@
 // layerN.M.downsample.0/1) so that a torchvision state dict loads with load_state_dict_file.
 #pragma once
 
+#include <torch/torch.h>
+
 #include <cstdint>
 #include <string>
-
-#include <torch/torch.h>
 
 #include "pmp/train/backbone.hpp"
 #include "pmp/train/policy_config.hpp"

@@ -8,13 +8,13 @@
 //   auto chunk = policy->predict(obs, norm);   // {B, H, A} in dataset units
 #pragma once
 
+#include <torch/torch.h>
+
 #include <cstdint>
 #include <map>
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <torch/torch.h>
 
 #include "pmp/train/backbone.hpp"
 #include "pmp/train/edm.hpp"

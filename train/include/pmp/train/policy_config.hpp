@@ -13,10 +13,9 @@
 
 #include <cmath>
 #include <cstdint>
+#include <nlohmann/json_fwd.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json_fwd.hpp>
 
 namespace pmp::train {
 
@@ -92,9 +91,9 @@ struct PointEncoderConfig {
 /// The score network.
 struct BackboneConfig {
   BackboneKind kind = BackboneKind::kXBlock;
-  int blocks = 4;    ///< X-Blocks (or Transformer blocks)
-  int heads = 4;     ///< mLSTM / attention heads; must divide width / 2
-  int width = 128;   ///< token width d
+  int blocks = 4;   ///< X-Blocks (or Transformer blocks)
+  int heads = 4;    ///< mLSTM / attention heads; must divide width / 2
+  int width = 128;  ///< token width d
 };
 
 /// The language conditioning.
@@ -152,8 +151,8 @@ Variant variant_from_string(const std::string& s);  ///< throws std::invalid_arg
 /// A preset with what it reproduces.
 struct PresetInfo {
   std::string name;
-  std::string description;    ///< the configuration in words
-  std::string paper_params;   ///< the paper's count for the setting ("147M"), or "" if none
+  std::string description;   ///< the configuration in words
+  std::string paper_params;  ///< the paper's count for the setting ("147M"), or "" if none
 };
 
 /// Every preset, paper settings first, then the small CPU presets.
