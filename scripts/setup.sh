@@ -12,7 +12,7 @@ PACKAGES=(
   libhdf5-dev zlib1g-dev libzstd-dev liblz4-dev
   nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
   libgtest-dev libgmock-dev libbenchmark-dev
-  python3 python3-numpy python3-h5py
+  python3 python3-numpy python3-h5py python3-torch
 )
 
 missing=()
