@@ -31,6 +31,7 @@ if(PMP_CLANG_FORMAT)
   file(GLOB_RECURSE PMP_ALL_SOURCES CONFIGURE_DEPENDS
        ${PROJECT_SOURCE_DIR}/formats/*.[ch]pp ${PROJECT_SOURCE_DIR}/ingest/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/datasets/*.[ch]pp ${PROJECT_SOURCE_DIR}/evaluate/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/train/*.[ch]pp ${PROJECT_SOURCE_DIR}/tools/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/tests/*.[ch]pp ${PROJECT_SOURCE_DIR}/benchmarks/*.[ch]pp)
   add_custom_target(format COMMAND ${PMP_CLANG_FORMAT} -i ${PMP_ALL_SOURCES})
