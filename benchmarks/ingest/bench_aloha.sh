@@ -10,6 +10,8 @@
 # VARIANTS ("raw jpeg"), COMPRESS (the fixture binary; default next to PMP_BINARY's build).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/../.." && pwd)"
+# shellcheck source=common.sh
+source "$here/benchmarks/ingest/common.sh"
 pmp="${1:-$here/build/tools/pmp}"
 work="${2:-$(mktemp -d)}"
 episodes="${EPISODES:-4}" steps="${STEPS:-200}" height="${HEIGHT:-480}" width="${WIDTH:-640}"
@@ -31,15 +33,7 @@ for v in $variants; do
   [[ "$v" == jpeg ]] && in="$jpeg"
   echo "input ($v): $(du -sh "$in" | cut -f1)"
   for t in $threads; do
-    out="$work/aloha_ds_${v}_t$t"
-    rm -rf "$out"
-    json="$("$pmp" ingest aloha "$in" "$out" --threads "$t" --json ${EXTRA:-})"
-    /usr/bin/python3 -c '
-import json, sys
-s = json.loads(sys.argv[1])
-f, sec = s["frames_written"], s["seconds"]
-print("aloha ingest (%s), threads %s: %d frames in %.2f s = %.1f frames/s" % (sys.argv[3], sys.argv[2], f, sec, f / sec))
-' "$json" "$t" "$v"
-    echo "  dataset: $(du -sh "$out" | cut -f1)"
+    ingest_rate "aloha ingest ($v), threads $t" 0 "$work/aloha_ds_${v}_t$t" \
+      "$pmp" ingest aloha "$in" "$work/aloha_ds_${v}_t$t" --threads "$t" ${EXTRA:-}
   done
 done

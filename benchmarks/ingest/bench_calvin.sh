@@ -9,6 +9,8 @@
 # mixed), THREADS ("1 2"), EXTRA (more ingest flags, e.g. "--annotated-only").
 set -euo pipefail
 here="$(cd "$(dirname "$0")/../.." && pwd)"
+# shellcheck source=common.sh
+source "$here/benchmarks/ingest/common.sh"
 pmp="${1:-$here/build/tools/pmp}"
 work="${2:-$(mktemp -d)}"
 episodes="${EPISODES:-20}" frames="${FRAMES:-100}" mode="${MODE:-deflated}" threads="${THREADS:-1 2}"
@@ -20,14 +22,6 @@ if [[ ! -d "$split" ]]; then
 fi
 echo "input: $(du -sh "$split" | cut -f1) in $(ls "$split" | grep -c '^episode_') frame files"
 for t in $threads; do
-  out="$work/calvin_ds_t$t"
-  rm -rf "$out"
-  json="$("$pmp" ingest calvin "$split" "$out" --threads "$t" --json ${EXTRA:-})"
-  /usr/bin/python3 -c '
-import json, sys
-s = json.loads(sys.argv[1])
-f, sec = s["frames_written"], s["seconds"]
-print("calvin ingest, threads %s: %d frames in %.2f s = %.1f frames/s" % (sys.argv[2], f, sec, f / sec))
-' "$json" "$t"
-  echo "  dataset: $(du -sh "$out" | cut -f1)"
+  ingest_rate "calvin ingest, threads $t" 0 "$work/calvin_ds_t$t" \
+    "$pmp" ingest calvin "$split" "$work/calvin_ds_t$t" --threads "$t" ${EXTRA:-}
 done

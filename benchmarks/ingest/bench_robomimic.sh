@@ -9,6 +9,8 @@
 # THREADS ("1 2"), EXTRA (more ingest flags, e.g. "--flip yes").
 set -euo pipefail
 here="$(cd "$(dirname "$0")/../.." && pwd)"
+# shellcheck source=common.sh
+source "$here/benchmarks/ingest/common.sh"
 pmp="${1:-$here/build/tools/pmp}"
 work="${2:-$(mktemp -d)}"
 demos="${DEMOS:-20}" steps="${STEPS:-150}" size="${SIZE:-128}" depth="${DEPTH:-zbuffer}"
@@ -21,14 +23,6 @@ if [[ ! -f "$file" ]]; then
 fi
 echo "input: $(du -sh "$file" | cut -f1)"
 for t in $threads; do
-  out="$work/robomimic_ds_t$t"
-  rm -rf "$out"
-  json="$("$pmp" ingest robomimic "$file" "$out" --threads "$t" --json ${EXTRA:-})"
-  /usr/bin/python3 -c '
-import json, sys
-s = json.loads(sys.argv[1])
-f, sec = s["frames_written"], s["seconds"]
-print("robomimic ingest, threads %s: %d frames in %.2f s = %.1f frames/s" % (sys.argv[2], f, sec, f / sec))
-' "$json" "$t"
-  echo "  dataset: $(du -sh "$out" | cut -f1)"
+  ingest_rate "robomimic ingest, threads $t" 0 "$work/robomimic_ds_t$t" \
+    "$pmp" ingest robomimic "$file" "$work/robomimic_ds_t$t" --threads "$t" ${EXTRA:-}
 done

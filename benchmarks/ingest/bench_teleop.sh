@@ -9,6 +9,8 @@
 # HEIGHT (480), THREADS ("1 2"), EXTRA (more ingest flags, e.g. "--rgb-codec zstd").
 set -euo pipefail
 here="$(cd "$(dirname "$0")/../.." && pwd)"
+# shellcheck source=common.sh
+source "$here/benchmarks/ingest/common.sh"
 pmp="${1:-$here/build/tools/pmp}"
 work="${2:-$(mktemp -d)}"
 episodes="${EPISODES:-4}" seconds="${SECONDS_PER_EPISODE:-10}" cameras="${CAMERAS:-3}"
@@ -20,14 +22,6 @@ if [[ ! -d "$logs" ]]; then
     --seconds "$seconds" --cameras "$cameras" --width "$width" --height "$height" --fps 30
 fi
 for t in $threads; do
-  out="$work/teleop_ds_t$t"
-  rm -rf "$out"
-  json="$("$pmp" ingest teleop "$logs" "$out" --rate 30 --threads "$t" --json ${EXTRA:-})"
-  /usr/bin/python3 -c '
-import json, sys
-s = json.loads(sys.argv[1])
-f, sec = s["frames_written"], s["seconds"]
-print("teleop ingest, threads %s: %d steps x %s cameras in %.2f s = %.1f steps/s (%.1f camera frames/s)"
-      % (sys.argv[2], f, sys.argv[3], sec, f / sec, f * int(sys.argv[3]) / sec))
-' "$json" "$t" "$cameras"
+  ingest_rate "teleop ingest, threads $t (steps)" "$cameras" "$work/teleop_ds_t$t" \
+    "$pmp" ingest teleop "$logs" "$work/teleop_ds_t$t" --rate 30 --threads "$t" ${EXTRA:-}
 done

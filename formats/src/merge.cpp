@@ -3,8 +3,6 @@
 #include <fcntl.h>
 #include <sys/file.h>
 
-#include <chrono>
-#include <ctime>
 #include <set>
 
 #include "file_io.hpp"
