@@ -141,7 +141,11 @@ formats::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenc
   bc.pointmaps = on_the_fly ? "on_the_fly" : "stored";
   bc.workers = workers;
   try {
-    (void)l.next();  // warm-up: the workers start and fill the prefetch queue
+    // Warm-up until every batch buffer the loader recycles (the prefetch queue, one per
+    // worker, the one held here) has been allocated once: training runs for hours, so the
+    // steady state is what matters, not the first few page-faulting batches.
+    const auto& cfg = l.config();
+    for (int i = 0; i < cfg.prefetch_batches + cfg.workers + 2; ++i) (void)l.next();
     const datasets::LoaderStats before = l.stats();
     const auto t0 = Clock::now();
     const double cpu0 = process_cpu_seconds();

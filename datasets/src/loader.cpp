@@ -13,6 +13,8 @@
 #include <new>
 #include <thread>
 
+#include <sys/mman.h>
+
 #include "block_cache.hpp"
 #include "pmp/datasets/augment.hpp"
 #include "pmp/formats/codec.hpp"
@@ -74,13 +76,33 @@ struct Plan {
   size_t offset = 0, pad_offset = 0;  ///< of its tensor and its pad mask in a batch's storage
 };
 
+/// Batch buffers of at least this size are 2 MiB aligned and asked to use transparent huge
+/// pages: a 90 MB batch then faults in with ~45 faults instead of ~22000 (measured: the
+/// first batches of a run spent a quarter of their time in page faults).
+constexpr size_t kHugePage = size_t{2} << 20;
+
+void* allocate_arena(size_t bytes) {
+  if (bytes < 2 * kHugePage) return ::operator new(bytes, std::align_val_t(kAlign));
+  const size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  void* p = ::operator new(rounded, std::align_val_t(kHugePage));
+  (void)::madvise(p, rounded, MADV_HUGEPAGE);  // advisory: fine if THP is off
+  return p;
+}
+
+void free_arena(void* p, size_t bytes) {
+  if (bytes < 2 * kHugePage)
+    ::operator delete(p, std::align_val_t(kAlign));
+  else
+    ::operator delete(p, std::align_val_t(kHugePage));
+}
+
 /// Recycles batch buffers: a fresh multi-MiB allocation per batch would page-fault its way
 /// in on every batch, a recycled one is already mapped.
 class ArenaPool : public std::enable_shared_from_this<ArenaPool> {
  public:
   ArenaPool(size_t bytes, size_t keep) : bytes_(std::max<size_t>(bytes, kAlign)), keep_(keep) {}
   ~ArenaPool() {
-    for (void* p : free_) ::operator delete(p, std::align_val_t(kAlign));
+    for (void* p : free_) free_arena(p, bytes_);
   }
   std::shared_ptr<void> acquire() {
     void* p = nullptr;
@@ -91,9 +113,9 @@ class ArenaPool : public std::enable_shared_from_this<ArenaPool> {
         free_.pop_back();
       }
     }
-    if (!p) p = ::operator new(bytes_, std::align_val_t(kAlign));
+    if (!p) p = allocate_arena(bytes_);
     std::weak_ptr<ArenaPool> weak = weak_from_this();
-    return std::shared_ptr<void>(p, [weak](void* q) {
+    return std::shared_ptr<void>(p, [weak, bytes = bytes_](void* q) {
       if (auto pool = weak.lock()) {
         std::lock_guard lock(pool->mutex_);
         if (pool->free_.size() < pool->keep_) {
@@ -101,7 +123,7 @@ class ArenaPool : public std::enable_shared_from_this<ArenaPool> {
           return;
         }
       }
-      ::operator delete(q, std::align_val_t(kAlign));
+      free_arena(q, bytes);
     });
   }
 

@@ -54,7 +54,7 @@ void register_bench_loader(CLI::App* bench) {
   sub->add_option("--batch", args->batch, "Samples per batch (default 128)")
       ->check(CLI::Range(1, 65536));
   sub->add_option("--workers", args->workers, "Worker thread counts to run, e.g. 1,2 (default)");
-  sub->add_option("--steps", args->steps, "Timed batches per case, after one warm-up (default 12)")
+  sub->add_option("--steps", args->steps, "Timed batches per case, after a warm-up that allocates every recycled batch buffer (default 12)")
       ->check(CLI::Range(1, 100000));
   sub->add_flag("--stored", args->stored_only, "Only the case with stored point maps");
   sub->add_flag("--on-the-fly", args->on_the_fly_only,
