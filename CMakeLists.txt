@@ -8,6 +8,7 @@ include(PmpDependencies)  # every find_package the project needs
 enable_testing()
 
 # Libraries, in dependency order (each depends only on those above it).
+add_subdirectory(plot)     # charts and picture grids (no pmp dependencies)
 add_subdirectory(formats)
 add_subdirectory(ingest)
 add_subdirectory(preprocess)
@@ -15,8 +16,8 @@ add_subdirectory(datasets)
 add_subdirectory(sim)
 if(PMP_WITH_TORCH)
   add_subdirectory(train)
-  add_subdirectory(evaluate)
 endif()
+add_subdirectory(evaluate)  # without LibTorch: scoring and reports only
 add_subdirectory(benchmarks)  # pmp_bench_lib is used by `pmp bench`
 add_subdirectory(tools)
 
@@ -30,6 +31,7 @@ find_program(PMP_CLANG_FORMAT clang-format)
 if(PMP_CLANG_FORMAT)
   file(GLOB_RECURSE PMP_ALL_SOURCES CONFIGURE_DEPENDS
        ${PROJECT_SOURCE_DIR}/formats/*.[ch]pp ${PROJECT_SOURCE_DIR}/ingest/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/plot/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/datasets/*.[ch]pp ${PROJECT_SOURCE_DIR}/evaluate/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/train/*.[ch]pp ${PROJECT_SOURCE_DIR}/tools/*.[ch]pp

@@ -6,6 +6,8 @@ add_library(pmp_bench_lib STATIC
   preprocess/sampling_bench.cpp
   datasets/loader_bench.cpp)
 target_include_directories(pmp_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(pmp_bench_lib PRIVATE
+  PMP_CALVIN_BASELINE_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/datasets/calvin_npz_baseline.py")
 target_link_libraries(pmp_bench_lib PUBLIC pmp::formats pmp::preprocess pmp::datasets PRIVATE zstd::libzstd_shared PkgConfig::LZ4 pmp_warnings)
 
 if(PMP_BUILD_BENCHMARKS)
@@ -21,4 +23,9 @@ if(PMP_WITH_TORCH)
   target_include_directories(pmp_train_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(pmp_train_bench_lib PUBLIC nlohmann_json::nlohmann_json PRIVATE pmp::train pmp_warnings)
   target_precompile_headers(pmp_train_bench_lib PRIVATE <torch/torch.h>)
+  # `pmp bench serve`: the policy server's loopback overhead.
+  add_library(pmp_serve_bench_lib STATIC evaluate/serve_bench.cpp)
+  target_include_directories(pmp_serve_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(pmp_serve_bench_lib PUBLIC pmp_train_bench_lib PRIVATE pmp::evaluate pmp_warnings)
+  target_precompile_headers(pmp_serve_bench_lib PRIVATE <torch/torch.h>)
 endif()

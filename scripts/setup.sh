@@ -10,7 +10,7 @@ PACKAGES=(
   libtorch-dev libopenblas0-openmp libopenblas-dev
   libopencv-dev libpcl-dev libeigen3-dev libsuitesparse-dev libassimp-dev libmujoco-dev
   libhdf5-dev zlib1g-dev libzstd-dev liblz4-dev
-  nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
+  nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev libyaml-cpp-dev libgloo-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-h5py python3-torch
 )

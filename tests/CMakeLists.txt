@@ -8,6 +8,7 @@ function(pmp_add_test name)
                        PROPERTIES ENVIRONMENT "PMP_BINARY=$<TARGET_FILE:pmp>")
 endfunction()
 
+add_subdirectory(plot)
 add_subdirectory(formats)
 add_subdirectory(preprocess)
 add_subdirectory(datasets)
@@ -17,3 +18,4 @@ add_subdirectory(fuzz)
 if(PMP_WITH_TORCH)
   add_subdirectory(train)
 endif()
+add_subdirectory(evaluate)  # its LibTorch tests are guarded inside

@@ -18,12 +18,13 @@ add_executable(pmp
   pmp/command_bench_pointmap.cpp
   pmp/command_bench_fill.cpp
   pmp/command_bench_sampling.cpp
-  pmp/command_bench_loader.cpp)
+  pmp/command_bench_loader.cpp
+  pmp/command_eval.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
-                      pmp_bench_lib CLI11::CLI11 pmp_warnings)
+                      pmp::evaluate pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)
-  target_sources(pmp PRIVATE pmp/command_policy.cpp)
-  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate pmp_train_bench_lib)
+  target_sources(pmp PRIVATE pmp/command_policy.cpp pmp/command_train.cpp pmp/command_serve.cpp)
+  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate pmp_train_bench_lib pmp_serve_bench_lib)
   target_compile_definitions(pmp PRIVATE PMP_WITH_TORCH=1)
 endif()

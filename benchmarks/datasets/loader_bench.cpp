@@ -204,6 +204,32 @@ formats::Result<double> run_baseline(const fs::path& path, const LoaderBenchOpti
   return double(n) / seconds_since(t0);
 }
 
+/// Runs calvin_npz_baseline.py for one window size; its JSON, or an error saying why not.
+formats::Result<nlohmann::json> run_calvin_script(const fs::path& frames_dir,
+                                                  const LoaderBenchOptions& o, int window,
+                                                  int samples) {
+  const fs::path script = PMP_CALVIN_BASELINE_SCRIPT;
+  if (!fs::exists(script))
+    return formats::make_error(formats::StatusCode::kNotFound, script.string() + " not found");
+  const std::string cmd = "/usr/bin/python3 '" + script.string() + "' --dir '" +
+                          frames_dir.string() + "' --frames 200 --samples " +
+                          std::to_string(samples) + " --window " + std::to_string(window) +
+                          " --static-size " + std::to_string(o.static_size) +
+                          " --gripper-size " + std::to_string(o.gripper_size) + " 2>&1";
+  FILE* pipe = ::popen(cmd.c_str(), "r");
+  if (!pipe) return formats::make_error(formats::StatusCode::kIoError, "cannot run " + cmd);
+  std::string out;
+  char buf[4096];
+  while (size_t n = std::fread(buf, 1, sizeof buf, pipe)) out.append(buf, n);
+  const int rc = ::pclose(pipe);
+  const auto brace = out.rfind('{');
+  if (rc != 0 || brace == std::string::npos)
+    return formats::make_error(formats::StatusCode::kIoError,
+                               "calvin_npz_baseline.py failed (needs /usr/bin/python3 with "
+                               "NumPy): " + out.substr(0, 300));
+  return nlohmann::json::parse(out.substr(brace), nullptr, false);
+}
+
 }  // namespace
 
 const LoaderBenchCase* LoaderBenchReport::best() const {
@@ -245,6 +271,13 @@ nlohmann::json LoaderBenchReport::to_json() const {
            {{"what", "map-style: per-sample Dataset::read_array in random order, 1 thread"},
             {"samples_per_s", baseline_samples_per_s},
             {"training_steps_per_s", baseline_samples_per_s / batch}}},
+          {"calvin_npz",
+           {{"what", "CALVIN's loading: one .npz per frame, np.load per frame of the window "
+                     "(/usr/bin/python3, 1 process)"},
+            {"frame_only_samples_per_s", calvin_frame_samples_per_s},
+            {"window", calvin_window},
+            {"window_samples_per_s", calvin_window_samples_per_s},
+            {"note", calvin_note}}},
           {"target_samples_per_s", target_samples_per_s},
           {"cores", cores},
           {"passed", passed()},
@@ -272,6 +305,20 @@ std::string LoaderBenchReport::table() const {
                 "baseline: per-sample reads", baseline_samples_per_s, "-",
                 baseline_samples_per_s / batch, 1.0, "-", "-");
   out += line;
+  auto calvin_row = [&](const char* name, double rate) {
+    std::snprintf(line, sizeof line, "  %-33s %10.0f %8s %13.2f %10.2fx %10s %11s\n", name, rate,
+                  "-", rate / batch, baseline_samples_per_s > 0 ? rate / baseline_samples_per_s : 0,
+                  "-", "-");
+    out += line;
+  };
+  if (calvin_frame_samples_per_s > 0) {
+    calvin_row("CALVIN npz: observation frame", calvin_frame_samples_per_s);
+    char name[64];
+    std::snprintf(name, sizeof name, "CALVIN npz: window of %d frames", calvin_window);
+    calvin_row(name, calvin_window_samples_per_s);
+  } else if (!calvin_note.empty()) {
+    out += "  (CALVIN npz baseline not run: " + calvin_note + ")\n";
+  }
   for (const auto& c : cases) {
     char name[64];
     std::snprintf(name, sizeof name, "%s, %d worker%s",
@@ -321,6 +368,20 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
   auto baseline = run_baseline(path, o, r.sample_bytes);
   if (!baseline.is_ok()) return baseline.status();
   r.baseline_samples_per_s = *baseline;
+  if (o.calvin_baseline) {
+    if (o.progress) o.progress("CALVIN npz baseline (python3)");
+    const fs::path frames = dir.path / "calvin-npz-frames";
+    const int window = o.action_chunk;
+    auto frame = run_calvin_script(frames, o, 1, 300);
+    auto win = frame.is_ok() ? run_calvin_script(frames, o, window, 60) : frame;
+    if (win.is_ok() && frame->is_object() && win->is_object()) {
+      r.calvin_frame_samples_per_s = frame->value("samples_per_s", 0.0);
+      r.calvin_window_samples_per_s = win->value("samples_per_s", 0.0);
+      r.calvin_window = window;
+    } else {
+      r.calvin_note = win.is_ok() ? "unreadable output" : win.status().message;
+    }
+  }
   for (bool on_the_fly : {false, true}) {
     if (on_the_fly ? !o.on_the_fly : !o.stored) continue;
     for (int workers : o.workers) {

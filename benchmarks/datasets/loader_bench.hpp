@@ -3,7 +3,9 @@
 // action chunk 10) with 1 and 2 worker threads, with stored point maps and with point maps
 // computed on the fly from depth, next to a baseline measured in the same run: a map-style
 // loader that reads every sample on its own with Dataset::read_array in random order on one
-// thread (what a __getitem__-per-sample loader over chunked files does).
+// thread (what a __getitem__-per-sample loader over chunked files does), and CALVIN's own way
+// of loading (one .npz per frame, np.load per frame of a sample's window; run with Debian's
+// /usr/bin/python3 and NumPy by benchmarks/datasets/calvin_npz_baseline.py).
 //
 // MB = 10^6 bytes, of the batch tensors delivered.
 #pragma once
@@ -31,6 +33,9 @@ struct LoaderBenchOptions {
   std::string rgb_codec = "png";  ///< codec of rgb/<cam>: "png" (what ingest writes), "lz4", "zstd"
   int64_t cache_bytes = 128ll << 20;  ///< the loader's decoded-chunk cache
   int baseline_samples = 256;         ///< samples timed for the baseline
+  /// Run the CALVIN per-frame npz baseline (skipped with a note when the script or
+  /// /usr/bin/python3 with NumPy is missing).
+  bool calvin_baseline = true;
   double target_samples_per_s = 2000;
   std::filesystem::path dir;  ///< where the dataset goes; empty: a temporary directory
   std::function<void(const std::string&)> progress;
@@ -60,6 +65,12 @@ struct LoaderBenchReport {
   double dataset_raw_bytes = 0, dataset_stored_bytes = 0, sample_bytes = 0;
   double cache_bytes = 0;
   double baseline_samples_per_s = 0;
+  /// CALVIN-style npz loading: samples/s reading only the observation frame (window 1) and
+  /// reading the whole window of observation + action chunk (window = action_chunk), as
+  /// CALVIN's dataset does; 0 when not run (calvin_note says why).
+  double calvin_frame_samples_per_s = 0, calvin_window_samples_per_s = 0;
+  int calvin_window = 0;
+  std::string calvin_note;
   double target_samples_per_s = 0;
   int cores = 0;  ///< std::thread::hardware_concurrency()
   std::vector<LoaderBenchCase> cases;

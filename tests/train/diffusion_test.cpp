@@ -13,10 +13,11 @@
 namespace pmp::train {
 namespace {
 
-// One intra-op thread: the models here are tiny, and on a shared 2-core machine every parallel
-// region of a second thread waits for a descheduled core (measured 1 s per training step).
+// One thread, LibTorch's and OpenBLAS's: the models here are tiny, and on a shared 2-core
+// machine every parallel region of a second thread waits for a descheduled core (measured 1 s
+// per training step).
 [[maybe_unused]] const bool kThreadsSet = [] {
-  at::set_num_threads(1);
+  set_num_threads(1);
   return true;
 }();
 

@@ -4,6 +4,9 @@
 
 #include <gtest/gtest.h>
 
+#include <cctype>
+#include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -158,49 +161,100 @@ TEST(PolicyTest, MissingObservationsAreReportedByName) {
   }
 }
 
-// 500 Adam steps on one fixed batch: the policy then reproduces its training chunks (the DDIM
-// sample's error drops by an order of magnitude) and the EDM loss, measured on fixed σ and
-// noise draws, drops at least 5x. The loss cannot fall 10x here: its low-σ part (σ < 0.2 is
-// 14 % of the draws) is noise prediction, ~1 until the chunk is memorised to within σ.
+// Overfitting: every variant memorises a tiny fixed dataset (two observation/chunk pairs).
+// Each step trains on the pair repeated kRepeat times, so one step sees 2·kRepeat σ draws and
+// the noisy diffusion objective gets a usable gradient; the learning rate decays (cosine) so
+// the end settles. The EDM loss is measured on the same fixed σ and noise draws (64 per pair,
+// from a seeded generator) before and after, and must fall by an order of magnitude; the
+// DDIM sample must then reproduce the training chunks (its error falls 10x as well).
+double env_or(const char* name, double fallback) {
+  const char* v = std::getenv(name);
+  return v ? std::atof(v) : fallback;
+}
+
+Batch repeat_batch(const Batch& b, int64_t times) {
+  Batch r;
+  const auto rep = [&](const torch::Tensor& t) {
+    if (!t.defined()) return t;
+    std::vector<int64_t> reps(size_t(t.dim()), 1);
+    reps[0] = times;
+    return t.repeat(reps);
+  };
+  auto& o = r.observation;
+  const auto& i = b.observation;
+  for (const auto& [k, t] : i.rgb) o.rgb[k] = rep(t);
+  for (const auto& [k, t] : i.pointmap) o.pointmap[k] = rep(t);
+  for (const auto& [k, t] : i.depth) o.depth[k] = rep(t);
+  o.point_cloud = rep(i.point_cloud);
+  o.patches = rep(i.patches);
+  o.patch_centers = rep(i.patch_centers);
+  o.state = rep(i.state);
+  o.lang_emb = rep(i.lang_emb);
+  o.lang_id = rep(i.lang_id);
+  r.actions = rep(b.actions);
+  return r;
+}
+
 void expect_overfits(PolicyConfig c) {
-  SCOPED_TRACE(c.name);
+  SCOPED_TRACE(c.name + " " + to_string(c.backbone.kind));
   torch::manual_seed(42);
-  c.horizon = 4;
   Policy policy(c);
-  auto batch = example_batch(policy, 2);
+  const auto data = example_batch(policy, 2);
+  const int64_t repeat = int64_t(env_or("PMP_OVERFIT_REPEAT", 8));
+  const int steps = int(env_or("PMP_OVERFIT_STEPS", 300));
+  const double lr = env_or("PMP_OVERFIT_LR", 3e-3);
+  const auto train_batch = repeat_batch(data, repeat), eval_batch = repeat_batch(data, 64);
   const auto eval_loss = [&] {
     torch::NoGradGuard g;
     auto gen = at::detail::createCPUGenerator(77);
-    double sum = 0;
-    for (int r = 0; r < 16; ++r) sum += policy->loss(batch, gen).item<double>();
-    return sum / 16;
+    return policy->loss(eval_batch, gen).item<double>();
   };
   const auto sample_error = [&] {
     torch::manual_seed(5);
-    return (policy->sample(batch.observation) - batch.actions).pow(2).mean().item<double>();
+    return (policy->sample(data.observation) - data.actions).pow(2).mean().item<double>();
   };
   const double initial = eval_loss(), initial_error = sample_error();
-  torch::optim::Adam opt(policy->parameters(), torch::optim::AdamOptions(3e-3));
-  for (int step = 0; step < 500; ++step) {
-    if (step == 400)  // a lower rate at the end settles the noisy diffusion objective
-      for (auto& group : opt.param_groups())
-        static_cast<torch::optim::AdamOptions&>(group.options()).lr(3e-4);
+  torch::optim::Adam opt(policy->parameters(), torch::optim::AdamOptions(lr));
+  for (int step = 0; step < steps; ++step) {
+    const double rate = lr * (0.02 + 0.98 * 0.5 * (1 + std::cos(M_PI * step / steps)));
+    for (auto& group : opt.param_groups())
+      static_cast<torch::optim::AdamOptions&>(group.options()).lr(rate);
     opt.zero_grad();
-    policy->loss(batch).backward();
+    policy->loss(train_batch).backward();
     opt.step();
   }
   const double final_loss = eval_loss(), final_error = sample_error();
-  EXPECT_LT(final_loss, initial / 5) << "loss: initial " << initial << " final " << final_loss;
+  std::printf("overfit %-16s %-11s loss %.4f -> %.4f (%.1fx), sample error %.4f -> %.5f (%.0fx)\n",
+              c.name.c_str(), to_string(c.backbone.kind).c_str(), initial, final_loss,
+              initial / final_loss, initial_error, final_error, initial_error / final_error);
+  EXPECT_LT(final_loss, initial / 10) << "loss: initial " << initial << " final " << final_loss;
   EXPECT_LT(final_error, initial_error / 10)
       << "sample error: initial " << initial_error << " final " << final_error;
 }
 
-TEST(PolicyOverfitTest, PmpCat) { expect_overfits(micro(Variant::kPmpCat)); }
-TEST(PolicyOverfitTest, PmpXyz) { expect_overfits(micro(Variant::kPmpXyz)); }
-TEST(PolicyOverfitTest, RgbWithTransformerBackbone) {
-  expect_overfits(micro(Variant::kRgb, BackboneKind::kTransformer));
+class PolicyOverfitTest : public ::testing::TestWithParam<PolicyConfig> {};
+
+TEST_P(PolicyOverfitTest, LossFallsByAnOrderOfMagnitude) { expect_overfits(GetParam()); }
+
+std::vector<PolicyConfig> overfit_configs() {
+  std::vector<PolicyConfig> configs;
+  for (auto v : kAllVariants) configs.push_back(micro(v));
+  // The Transformer backbone ablation, and the ConvNeXt-V2 encoder.
+  configs.push_back(micro(Variant::kPmpCat, BackboneKind::kTransformer));
+  configs.push_back(micro(Variant::kPmpXyz, BackboneKind::kXBlock, ImageEncoder::kConvNeXtV2Atto));
+  configs.back().cameras = {{"static", 32, 32}};
+  configs.back().encoder.base_width = 8;
+  configs.back().name += "-convnext";
+  return configs;
 }
-TEST(PolicyOverfitTest, PointNetXyz) { expect_overfits(micro(Variant::kPointNetXyz)); }
+
+INSTANTIATE_TEST_SUITE_P(EveryVariant, PolicyOverfitTest, ::testing::ValuesIn(overfit_configs()),
+                         [](const ::testing::TestParamInfo<PolicyConfig>& info) {
+                           std::string n = info.param.name + "_" + to_string(info.param.backbone.kind);
+                           for (auto& ch : n)
+                             if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+                           return n;
+                         });
 
 TEST(LanguageTest, VocabularyInstructionsAndIdsAgree) {
   Policy policy(micro(Variant::kRgb));

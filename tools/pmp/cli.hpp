@@ -86,6 +86,7 @@ void register_info(CLI::App& app);
 void register_format_commands(CLI::App& app);  // inspect, verify, export, render
 void register_bench(CLI::App& app);
 void register_demo(CLI::App& app);
+void register_eval(CLI::App& app);  // eval, report
 void register_generate(CLI::App& app);
 void register_ingest(CLI::App& app);  // ingest <source> ..., merge
 void register_preprocess(CLI::App& app);  // calls the two hooks below
@@ -94,6 +95,8 @@ void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patch
 void register_export_ply(CLI::App& app);                    // export-ply
 #if PMP_WITH_TORCH
 void register_policy(CLI::App& app);  // policy presets|config; bench policy
+void register_train(CLI::App& app);   // train; bench train
+void register_serve(CLI::App& app);   // serve; bench serve
 #endif
 // Sub-benchmarks of `pmp bench`, registered by register_bench.
 void register_bench_pointmap(CLI::App* bench);

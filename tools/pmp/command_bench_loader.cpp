@@ -21,6 +21,7 @@ struct BenchLoaderArgs {
   int static_size = 200, gripper_size = 84;
   double cache_mib = 128;
   int baseline_samples = 256;
+  bool no_calvin = false;
   std::string rgb_codec = "png";
   std::string dir;
 };
@@ -73,6 +74,8 @@ void register_bench_loader(CLI::App* bench) {
   sub->add_option("--baseline-samples", args->baseline_samples,
                   "Samples timed for the baseline (default 256)")
       ->check(CLI::Range(1, 10000000));
+  sub->add_flag("--no-calvin", args->no_calvin,
+                "Skip the CALVIN per-frame npz baseline (python3 + NumPy)");
   sub->add_option("--rgb-codec", args->rgb_codec,
                   "Codec of the RGB streams: png (default, what ingest writes), lz4 or zstd")
       ->check(CLI::IsMember({"png", "lz4", "zstd"}));
@@ -85,7 +88,8 @@ void register_bench_loader(CLI::App* bench) {
       "cache, then times batches of the streaming reader (chunk-buffer shuffle, action chunk "
       "10) for each worker count, with stored point maps and with point maps computed on the "
       "fly from depth, next to a baseline measured in the same run: per-sample "
-      "Dataset::read_array in random order on one thread. Reports samples/s, MB/s of batch "
+      "Dataset::read_array in random order on one thread, and CALVIN's own loading (one .npz "
+      "per frame, np.load for each frame of a sample's window, in /usr/bin/python3). Reports samples/s, MB/s of batch "
       "tensors (MB = 10^6 bytes) and the training steps per second that would feed. Target: "
       ">= 2000 samples/s (reported, not enforced). Progress goes to stderr.");
   set_body(sub, [args] {
@@ -103,6 +107,7 @@ void register_bench_loader(CLI::App* bench) {
     o.gripper_size = args->gripper_size;
     o.cache_bytes = int64_t(args->cache_mib * (1 << 20));
     o.baseline_samples = args->baseline_samples;
+    o.calvin_baseline = !args->no_calvin;
     o.rgb_codec = args->rgb_codec;
     o.dir = args->dir;
     o.progress = [](const std::string& line) { std::fprintf(stderr, "bench: %s\n", line.c_str()); };

@@ -19,12 +19,15 @@ int main(int argc, char** argv) {
   register_format_commands(app);
   register_bench(app);
   register_demo(app);
+  register_eval(app);
   register_generate(app);
   register_ingest(app);
   register_preprocess(app);
   register_export_ply(app);
 #if PMP_WITH_TORCH
   register_policy(app);  // policy presets|config, bench policy (needs bench registered)
+  register_train(app);   // train, bench train (needs bench registered)
+  register_serve(app);   // serve, bench serve (needs bench registered)
 #endif
   try {
     app.parse(argc, argv);

@@ -1,13 +1,32 @@
 // The policy (policy.hpp): encoders per variant, language, score network, EDM loss and DDIM.
 #include "pmp/train/policy.hpp"
 
+#include <ATen/Parallel.h>
 #include <torch/script.h>
 
 #include <fstream>
 #include <iterator>
 #include <stdexcept>
 
+// OpenBLAS's thread control (the library LibTorch's BLAS calls resolve to; see set_num_threads).
+extern "C" void openblas_set_num_threads(int n);
+extern "C" int openblas_get_num_threads();
+
 namespace pmp::train {
+
+void set_num_threads(int n) {
+  TORCH_CHECK(n >= 1, "Expected at least one thread, got ", n);
+  at::set_num_threads(n);
+  openblas_set_num_threads(n);
+}
+
+int blas_num_threads() { return openblas_get_num_threads(); }
+
+void set_blas_num_threads(int n) {
+  TORCH_CHECK(n >= 1, "Expected at least one thread, got ", n);
+  openblas_set_num_threads(n);
+}
+
 namespace {
 
 namespace nn = torch::nn;
@@ -107,6 +126,8 @@ torch::Tensor ViewEncoderImpl::forward(const torch::Tensor& x, const torch::Tens
 
 PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   validate(config_);
+  // Callers that set only at::set_num_threads would leave OpenBLAS at one thread per core.
+  if (blas_num_threads() != at::get_num_threads()) set_blas_num_threads(at::get_num_threads());
   const int64_t d = config_.backbone.width;
   const auto& lang = config_.language;
   const bool has_lang = lang.source != LanguageSource::kNone;

@@ -1,0 +1,94 @@
+// Scoring closed-loop evaluations: success rates with Wilson score intervals, aggregation of
+// episode outcomes per task and per policy variant, and CALVIN-style chain scoring.
+// Torch-free.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace pmp::evaluate {
+
+/// The z value of a two-sided 95 % normal interval.
+inline constexpr double kZ95 = 1.959963984540054;
+
+/// A closed interval [lo, hi] of success probabilities (0..1).
+struct Interval {
+  double lo = 0, hi = 1;
+};
+
+/// The Wilson score interval for `successes` out of `trials` Bernoulli trials:
+///   centre = (p + z²/2n) / (1 + z²/n),  half = z / (1 + z²/n) * sqrt(p(1-p)/n + z²/4n²)
+/// with p = successes / trials. Unlike the normal approximation it stays inside [0, 1] and is
+/// not empty at 0 or n successes. `trials == 0` gives [0, 1] (nothing is known). Throws
+/// std::invalid_argument if successes < 0, trials < 0 or successes > trials.
+Interval wilson_interval(int64_t successes, int64_t trials, double z = kZ95);
+
+/// One closed-loop episode.
+struct EpisodeOutcome {
+  std::string task;
+  uint64_t seed = 0;
+  bool success = false;
+  int steps = 0;       ///< control steps taken (to success, or max_steps)
+  double seconds = 0;  ///< wall time of the episode
+};
+
+/// Success statistics of a set of episodes.
+struct SuccessStats {
+  int64_t episodes = 0;
+  int64_t successes = 0;
+  double rate = 0;                ///< successes / episodes (0 when there are none)
+  Interval ci;                    ///< 95 % Wilson interval
+  double mean_steps = 0;          ///< over all episodes
+  double mean_steps_success = 0;  ///< over successful episodes (0 if none)
+};
+
+/// Success statistics of one task.
+struct TaskStats {
+  std::string task;
+  SuccessStats stats;
+};
+
+/// Statistics per task, in the order tasks first appear in `episodes`.
+std::vector<TaskStats> summarize_by_task(const std::vector<EpisodeOutcome>& episodes);
+
+/// Statistics over all `episodes` pooled (the interval of the pooled count).
+SuccessStats summarize(const std::vector<EpisodeOutcome>& episodes);
+
+/// The average over tasks as the paper reports it: the mean of the per-task success rates
+/// (tasks weigh the same however many episodes each had). The interval is the Wilson interval
+/// of the pooled counts, which is the interval of that mean when tasks had equal episodes.
+SuccessStats average_over_tasks(const std::vector<TaskStats>& tasks);
+
+/// CALVIN-style chain scores: each chain is a sequence of up to `length` instructions given
+/// in a row; it stops at the first failure.
+struct ChainStats {
+  int length = 5;
+  int64_t chains = 0;
+  /// Fraction of chains that completed at least i + 1 instructions in a row, i = 0..length-1
+  /// (CALVIN's "tasks completed in a row" curve, non-increasing).
+  std::vector<double> success_at;
+  /// The mean number of instructions completed in a row (0..length): CALVIN's average length.
+  double average_length = 0;
+};
+
+/// Number of leading successes of one chain's outcomes (the chain ends at the first failure;
+/// entries after it are ignored).
+int completed_in_a_row(const std::vector<bool>& outcomes);
+
+/// Scores chains from each chain's per-instruction outcomes. Throws std::invalid_argument if
+/// length < 1 or a chain has more than `length` outcomes.
+ChainStats score_chains(const std::vector<std::vector<bool>>& chains, int length = 5);
+
+/// Order statistics of a sample (e.g. latencies in milliseconds).
+struct Distribution {
+  int64_t count = 0;
+  double min = 0, median = 0, mean = 0, p90 = 0, p99 = 0, max = 0;
+};
+
+/// min / median / mean / p90 / p99 / max of `values` (nearest-rank percentiles); all zero for
+/// an empty sample.
+Distribution distribution(std::vector<double> values);
+
+}  // namespace pmp::evaluate

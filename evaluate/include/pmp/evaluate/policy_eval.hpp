@@ -1,0 +1,52 @@
+// The LibTorch side of `pmp eval` behind a torch-free header: policy replicas for parallel
+// closed-loop rollouts, and offline metrics of a checkpoint on any dataset.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "pmp/evaluate/inference.hpp"
+
+namespace pmp::evaluate {
+
+/// Independent copies of one checkpoint's EMA policy, one per rollout thread.
+struct PolicyReplicas {
+  std::vector<std::unique_ptr<PolicyRunner>> runners;
+  nlohmann::json checkpoint;  ///< {"run_dir", "file", "step", "variant"}
+};
+
+/// Loads the newest checkpoint of `run_dir` (or the checkpoint file) `count` times. With
+/// count > 1, LibTorch's intra-op pool is set to one thread: each replica then runs in its
+/// own rollout thread and the cores are used by the rollouts, not by oversubscribed ops.
+/// Throws std::runtime_error naming the path (train::load_policy's errors).
+PolicyReplicas load_policy_replicas(const std::filesystem::path& run_dir, int count,
+                                    const RunnerOptions& options = {});
+
+struct OfflineOptions {
+  /// "val": the run's held-out episodes (needs val_fraction > 0 in the run), "all": every
+  /// episode, "auto": "val" if the run held episodes out and `dataset` is its training
+  /// dataset, else "all".
+  std::string split = "auto";
+  int64_t max_batches = 0;  ///< 0: the whole split
+  int batch_size = 0;       ///< 0: the training batch size
+  int sampling_steps = 0;   ///< DDIM steps of the sampled chunks; 0: the policy's own
+  uint64_t seed = 0;        ///< noise of the denoising loss and of the samples
+};
+
+/// Offline metrics of the checkpoint on `dataset` (read with the training reader's keys,
+/// chunking and normalisation, without augmentation):
+///   {"dataset", "split", "samples", "batches",
+///    "denoising_loss":  EDM loss with the EMA weights (normalised units),
+///    "action_mse":      MSE of sampled chunks vs the demonstrations (normalised units),
+///    "action_mse_dataset_units": the same after inverting the action normaliser,
+///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's}
+/// Throws std::runtime_error naming the dataset and key when it lacks what the policy reads.
+nlohmann::json evaluate_offline(const std::filesystem::path& run_dir,
+                                const std::filesystem::path& dataset,
+                                const OfflineOptions& options = {});
+
+}  // namespace pmp::evaluate

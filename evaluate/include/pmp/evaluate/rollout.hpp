@@ -1,0 +1,161 @@
+// Closed-loop rollouts on the built-in task suite (sim/): a controller (a trained policy
+// through any ActionSource, the scripted expert, or random actions) plans a chunk of actions
+// from the observation, the chunk runs open loop, then it re-plans; success, episode length,
+// latency; parallel over episodes; CALVIN-style chains; rollout pictures. Torch-free: the
+// policy side is the ActionSource interface (PolicyRunner, PolicyClient).
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "pmp/evaluate/observation.hpp"
+#include "pmp/evaluate/results.hpp"
+#include "pmp/sim/env.hpp"
+
+namespace pmp::evaluate {
+
+/// Actions to execute open loop, each {action_dim} in the env's action units, with the time
+/// the plan took (milliseconds; 0 where not measured).
+struct PlannedChunk {
+  std::vector<std::vector<float>> actions;
+  double act_ms = 0;    ///< wall time of the request
+  double model_ms = 0;  ///< the policy's own time (ActTiming::model_ms)
+};
+
+/// What drives a rollout. One controller serves one thread.
+class Controller {
+ public:
+  virtual ~Controller() = default;
+  /// A new episode starts (after Env::reset(seed)).
+  virtual void reset(uint64_t seed) = 0;
+  /// The next actions for `env`, whose current observation is `obs` (with images only if
+  /// needs_images()).
+  virtual PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) = 0;
+  /// Whether plan() reads camera images (false: rollouts skip rendering unless recording).
+  virtual bool needs_images() const = 0;
+  /// True when the controller has finished its episode (the expert's plan ran out).
+  virtual bool done() const { return false; }
+  /// Short name for results ("checkpoint", "expert", "random").
+  virtual std::string kind() const = 0;
+};
+
+/// A trained policy behind an ActionSource: each plan sends the observation (the cameras the
+/// policy reads, state, instruction) and executes the first `execute_steps` actions of the
+/// denormalised chunk {H, A} (0 or more than H: all H). DDIM noise seeds derive from the
+/// episode seed and the chunk's index, so rollouts are reproducible.
+class PolicyController : public Controller {
+ public:
+  PolicyController(ActionSource& source, int execute_steps);
+  void reset(uint64_t seed) override;
+  PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
+  bool needs_images() const override;
+  std::string kind() const override { return "checkpoint"; }
+
+ private:
+  ActionSource& source_;
+  int execute_steps_;
+  uint64_t seed_ = 0;
+  uint64_t chunk_ = 0;
+};
+
+/// The scripted expert (sim::Expert), one action per plan; done() when its plan has ended.
+/// Through the same rollout code as a policy, it checks that code against sim::run_expert.
+class ExpertController : public Controller {
+ public:
+  explicit ExpertController(double noise = 1.0) : noise_(noise) {}
+  void reset(uint64_t seed) override;
+  PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
+  bool needs_images() const override { return false; }
+  bool done() const override;
+  std::string kind() const override { return "expert"; }
+
+ private:
+  double noise_;
+  std::unique_ptr<sim::Expert> expert_;
+};
+
+/// Random actions: joint targets = current joints + uniform(±0.25 rad), a random gripper
+/// width (end-effector mode: uniform ±2 cm / ±0.1 rad). The floor a trained policy must beat.
+class RandomController : public Controller {
+ public:
+  void reset(uint64_t seed) override { rng_ = seed * 0x9E3779B97F4A7C15ull + 1; }
+  PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
+  bool needs_images() const override { return false; }
+  std::string kind() const override { return "random"; }
+
+ private:
+  uint64_t rng_ = 1;
+};
+
+/// The sim observation as the policy's raw observation: per camera rgb uint8 {H, W, 3},
+/// depth float32 {H, W} metres, intrinsics and camera_to_world (OpenCV axes); state float32
+/// {8}; the instruction. With `metadata`, only the cameras the policy reads. The views point
+/// into `obs`, which must outlive the result. Throws ObservationError naming a camera the
+/// policy needs that the simulator lacks.
+RawObservation to_raw_observation(const sim::Observation& obs,
+                                  const PolicyMetadata* metadata = nullptr);
+
+struct RolloutOptions {
+  int max_steps = 0;            ///< 0: the task's own max_steps
+  bool stop_on_success = true;  ///< end the episode as soon as the task succeeds
+  bool record = false;          ///< keep frames for rollout pictures
+  int record_columns = 8;       ///< frames in a picture strip
+};
+
+/// One finished rollout.
+struct Rollout {
+  EpisodeOutcome outcome;
+  std::vector<double> act_ms, model_ms;  ///< per plan
+  std::vector<sim::Observation> strip;   ///< recorded: full observations at evenly spaced steps
+  std::vector<std::vector<std::vector<uint8_t>>> rgb;  ///< recorded: [step][camera] RGB
+};
+
+/// Resets `env` with `seed` and runs `controller` until success (stop_on_success), the
+/// controller is done, or max_steps control steps.
+Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
+                    const RolloutOptions& options = {});
+
+/// Writes a recorded rollout's pictures under `dir`: per camera a PNG strip
+/// (<stem>_<camera>.png: rows RGB, depth, point map; columns the strip's steps) and an
+/// animated GIF of the RGB frames (<stem>_<camera>.gif). Returns the file names written.
+std::vector<std::string> write_rollout_media(const Rollout& rollout,
+                                             const std::filesystem::path& dir,
+                                             const std::string& stem);
+
+struct SuiteOptions {
+  std::vector<std::string> tasks;  ///< empty: every task of the suite
+  int episodes = 10;               ///< per task
+  /// Episode i of every task uses seed + i. The default keeps away from the seeds
+  /// `pmp sim demos` draws training demonstrations from (0, 1, ...).
+  uint64_t seed = 1000000;
+  int threads = 0;  ///< 0: one per core
+  sim::EnvOptions env;
+  RolloutOptions rollout;
+  int save_rollouts = 1;            ///< rollouts per task saved as pictures (the first episodes)
+  std::filesystem::path media_dir;  ///< where pictures go (empty: none are saved)
+  std::string media_prefix = "rollouts";  ///< media file names in results are relative to
+                                          ///< media_dir's parent: "<prefix>/<file>"
+  int chains = 0;  ///< chain mode: chains of chain_length instructions (0: none)
+  int chain_length = 5;
+  /// Called after each finished episode or chain (from worker threads, serialised).
+  std::function<void(size_t done, size_t total)> progress;
+};
+
+/// Runs every task's episodes (and chains) on `threads` workers, each with its own Env per
+/// task and its own controller from make_controller(worker). Fills episodes, tasks, average,
+/// chains, latency, rollouts and settings of the results (the caller sets variant and
+/// checkpoint). An exception in a worker stops the others and is rethrown here.
+///
+/// Chains: chain c draws chain_length tasks (uniformly, from seed + c) and gives them in a
+/// row, stopping at the first failure. The built-in tasks each build their own scene, so every
+/// instruction of a chain starts from a fresh reset of its task (seed derived from the chain);
+/// the score is CALVIN's (average number completed in a row) over such sequences.
+EvalResults evaluate_suite(
+    const SuiteOptions& options,
+    const std::function<std::unique_ptr<Controller>(int worker)>& make_controller);
+
+}  // namespace pmp::evaluate

@@ -1,0 +1,127 @@
+// Wilson intervals, per-task aggregation, chain scores, order statistics.
+#include "pmp/evaluate/metrics.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <stdexcept>
+
+namespace pmp::evaluate {
+
+Interval wilson_interval(int64_t successes, int64_t trials, double z) {
+  if (successes < 0 || trials < 0 || successes > trials)
+    throw std::invalid_argument("wilson_interval: " + std::to_string(successes) +
+                                " successes out of " + std::to_string(trials) + " trials");
+  if (trials == 0) return {0, 1};
+  const double n = double(trials), p = double(successes) / n, z2 = z * z;
+  const double denom = 1 + z2 / n;
+  const double centre = (p + z2 / (2 * n)) / denom;
+  const double half = z / denom * std::sqrt(p * (1 - p) / n + z2 / (4 * n * n));
+  // Exact at the ends (rounding would otherwise leave 1e-17 gaps).
+  return {successes == 0 ? 0.0 : std::max(0.0, centre - half),
+          successes == trials ? 1.0 : std::min(1.0, centre + half)};
+}
+
+namespace {
+
+SuccessStats stats_of(int64_t successes, int64_t episodes, double steps_all, double steps_success) {
+  SuccessStats s;
+  s.episodes = episodes;
+  s.successes = successes;
+  s.rate = episodes ? double(successes) / double(episodes) : 0.0;
+  s.ci = wilson_interval(successes, episodes);
+  s.mean_steps = episodes ? steps_all / double(episodes) : 0.0;
+  s.mean_steps_success = successes ? steps_success / double(successes) : 0.0;
+  return s;
+}
+
+}  // namespace
+
+SuccessStats summarize(const std::vector<EpisodeOutcome>& episodes) {
+  int64_t successes = 0;
+  double steps = 0, steps_success = 0;
+  for (const auto& e : episodes) {
+    successes += e.success;
+    steps += e.steps;
+    if (e.success) steps_success += e.steps;
+  }
+  return stats_of(successes, int64_t(episodes.size()), steps, steps_success);
+}
+
+std::vector<TaskStats> summarize_by_task(const std::vector<EpisodeOutcome>& episodes) {
+  std::vector<std::string> order;
+  std::map<std::string, std::vector<EpisodeOutcome>> by_task;
+  for (const auto& e : episodes) {
+    auto [it, added] = by_task.try_emplace(e.task);
+    if (added) order.push_back(e.task);
+    it->second.push_back(e);
+  }
+  std::vector<TaskStats> out;
+  for (const auto& task : order) out.push_back({task, summarize(by_task[task])});
+  return out;
+}
+
+SuccessStats average_over_tasks(const std::vector<TaskStats>& tasks) {
+  int64_t successes = 0, episodes = 0;
+  double rate = 0, steps = 0, steps_success = 0;
+  for (const auto& t : tasks) {
+    successes += t.stats.successes;
+    episodes += t.stats.episodes;
+    rate += t.stats.rate;
+    steps += t.stats.mean_steps * double(t.stats.episodes);
+    steps_success += t.stats.mean_steps_success * double(t.stats.successes);
+  }
+  SuccessStats s = stats_of(successes, episodes, steps, steps_success);
+  s.rate = tasks.empty() ? 0.0 : rate / double(tasks.size());
+  return s;
+}
+
+int completed_in_a_row(const std::vector<bool>& outcomes) {
+  int k = 0;
+  while (k < int(outcomes.size()) && outcomes[size_t(k)]) ++k;
+  return k;
+}
+
+ChainStats score_chains(const std::vector<std::vector<bool>>& chains, int length) {
+  if (length < 1)
+    throw std::invalid_argument("score_chains: length " + std::to_string(length) + " < 1");
+  ChainStats s;
+  s.length = length;
+  s.chains = int64_t(chains.size());
+  s.success_at.assign(size_t(length), 0.0);
+  for (size_t c = 0; c < chains.size(); ++c) {
+    if (int(chains[c].size()) > length)
+      throw std::invalid_argument("score_chains: chain " + std::to_string(c) + " has " +
+                                  std::to_string(chains[c].size()) + " outcomes, more than " +
+                                  std::to_string(length));
+    const int k = completed_in_a_row(chains[c]);
+    s.average_length += k;
+    for (int i = 0; i < k; ++i) s.success_at[size_t(i)] += 1;
+  }
+  if (!chains.empty()) {
+    s.average_length /= double(chains.size());
+    for (double& v : s.success_at) v /= double(chains.size());
+  }
+  return s;
+}
+
+Distribution distribution(std::vector<double> values) {
+  Distribution d;
+  if (values.empty()) return d;
+  std::sort(values.begin(), values.end());
+  const size_t n = values.size();
+  auto rank = [&](double q) {  // nearest rank: the smallest value with at least q of the mass
+    const size_t r = size_t(std::ceil(q * double(n)));
+    return values[std::clamp<size_t>(r, 1, n) - 1];
+  };
+  d.count = int64_t(n);
+  d.min = values.front();
+  d.max = values.back();
+  d.median = n % 2 ? values[n / 2] : (values[n / 2 - 1] + values[n / 2]) / 2;
+  d.mean = std::accumulate(values.begin(), values.end(), 0.0) / double(n);
+  d.p90 = rank(0.90);
+  d.p99 = rank(0.99);
+  return d;
+}
+
+}  // namespace pmp::evaluate

@@ -1,0 +1,376 @@
+// Closed-loop rollouts on the built-in suite: controllers, the episode loop, parallel suite
+// evaluation, chains and rollout pictures.
+#include "pmp/evaluate/rollout.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <exception>
+#include <map>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+
+#include "pmp/plot/plot.hpp"
+#include "pmp/preprocess/pointmap.hpp"
+
+namespace pmp::evaluate {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+uint64_t splitmix64(uint64_t& x) {
+  uint64_t z = (x += 0x9E3779B97F4A7C15ull);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+/// Uniform in [lo, hi).
+float uniform(uint64_t& state, double lo, double hi) {
+  return float(lo + (hi - lo) * double(splitmix64(state) >> 11) * 0x1.0p-53);
+}
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+// --- Controllers ---------------------------------------------------------------------------
+
+PolicyController::PolicyController(ActionSource& source, int execute_steps)
+    : source_(source), execute_steps_(execute_steps) {}
+
+void PolicyController::reset(uint64_t seed) {
+  seed_ = seed;
+  chunk_ = 0;
+}
+
+bool PolicyController::needs_images() const { return !source_.metadata().cameras.empty(); }
+
+PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation& obs) {
+  const RawObservation raw = to_raw_observation(obs, &source_.metadata());
+  uint64_t s = seed_ * 1000003ull + chunk_++;
+  const auto t0 = std::chrono::steady_clock::now();
+  const ActionChunk chunk = source_.act(raw, splitmix64(s));
+  PlannedChunk out;
+  out.act_ms = ms_since(t0);
+  out.model_ms = chunk.timing.model_ms;
+  if (chunk.action_dim != env.action_dim())
+    throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
+                             "-D actions, task '" + env.task().name + "' takes " +
+                             std::to_string(env.action_dim()) + "-D actions");
+  const int64_t n =
+      execute_steps_ > 0 ? std::min<int64_t>(execute_steps_, chunk.horizon) : chunk.horizon;
+  for (int64_t t = 0; t < n; ++t)
+    out.actions.emplace_back(chunk.at(t), chunk.at(t) + chunk.action_dim);
+  return out;
+}
+
+void ExpertController::reset(uint64_t seed) {
+  expert_ = std::make_unique<sim::Expert>(seed, noise_);
+}
+
+PlannedChunk ExpertController::plan(const sim::Env& env, const sim::Observation&) {
+  if (!expert_) throw std::logic_error("ExpertController::plan before reset");
+  PlannedChunk out;
+  out.actions.push_back(expert_->act(env));
+  return out;
+}
+
+bool ExpertController::done() const { return expert_ && expert_->done(); }
+
+PlannedChunk RandomController::plan(const sim::Env& env, const sim::Observation&) {
+  std::vector<float> a(size_t(env.action_dim()));
+  if (env.options().action_mode == sim::ActionMode::kJointPositions) {
+    const std::vector<float> state = env.state();
+    for (int j = 0; j < sim::kArmJoints; ++j)
+      a[size_t(j)] = state[size_t(j)] + uniform(rng_, -0.25, 0.25);
+    a[sim::kArmJoints] = uniform(rng_, 0, sim::kMaxGripperWidth);
+  } else {
+    for (int j = 0; j < 3; ++j) a[size_t(j)] = uniform(rng_, -0.02, 0.02);
+    for (int j = 3; j < 6; ++j) a[size_t(j)] = uniform(rng_, -0.1, 0.1);
+    a[6] = uniform(rng_, 0, sim::kMaxGripperWidth);
+  }
+  PlannedChunk out;
+  out.actions.push_back(std::move(a));
+  return out;
+}
+
+RawObservation to_raw_observation(const sim::Observation& obs, const PolicyMetadata* metadata) {
+  RawObservation raw;
+  auto add = [&](const sim::CameraView& cam) {
+    CameraObservation c;
+    c.rgb = ArrayView::of(cam.rgb.data(), {cam.height, cam.width, 3});
+    if (!cam.depth.empty()) c.depth = ArrayView::of(cam.depth.data(), {cam.height, cam.width});
+    formats::Intrinsics k;
+    k.fx = cam.K[0], k.fy = cam.K[1], k.cx = cam.K[2], k.cy = cam.K[3];
+    k.width = cam.width, k.height = cam.height;
+    c.intrinsics = k;
+    c.camera_to_world = cam.camera_to_world;
+    raw.cameras[cam.name] = c;
+  };
+  if (metadata) {
+    for (const auto& want : metadata->cameras) {
+      auto it = std::find_if(obs.cameras.begin(), obs.cameras.end(),
+                             [&](const sim::CameraView& c) { return c.name == want.name; });
+      if (it == obs.cameras.end()) {
+        std::string have;
+        for (const auto& c : obs.cameras) have += (have.empty() ? "" : ", ") + c.name;
+        throw ObservationError("camera '" + want.name + "': the policy reads it but task '" +
+                               obs.task + "' renders only [" + have + "]");
+      }
+      add(*it);
+    }
+  } else {
+    for (const auto& cam : obs.cameras) add(cam);
+  }
+  raw.state = ArrayView::of(obs.state.data(), {int64_t(obs.state.size())});
+  raw.instruction = obs.instruction;
+  return raw;
+}
+
+// --- The episode loop ----------------------------------------------------------------------
+
+Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
+                    const RolloutOptions& options) {
+  const auto t0 = std::chrono::steady_clock::now();
+  env.reset(seed);
+  controller.reset(seed);
+  const int max_steps = options.max_steps > 0 ? options.max_steps : env.max_steps();
+  const bool render = controller.needs_images() || options.record;
+  const int stride = std::max(1, max_steps / std::max(1, options.record_columns - 1));
+  Rollout r;
+  r.outcome.task = env.task().name;
+  r.outcome.seed = seed;
+  auto observe = [&] {
+    sim::Observation obs = render ? env.observe() : sim::Observation{};
+    if (!render) {
+      obs.state = env.state();
+      obs.instruction = env.instruction();
+      obs.task = env.task().name;
+      obs.step = env.steps_taken();
+    }
+    if (options.record) {
+      std::vector<std::vector<uint8_t>> frame;
+      for (const auto& cam : obs.cameras) frame.push_back(cam.rgb);
+      r.rgb.push_back(std::move(frame));
+      if (obs.step % stride == 0) r.strip.push_back(obs);
+    }
+    return obs;
+  };
+  bool success = false;
+  sim::Observation obs = observe();
+  while (env.steps_taken() < max_steps && !controller.done()) {
+    PlannedChunk chunk = controller.plan(env, obs);
+    if (chunk.actions.empty()) throw std::runtime_error("controller returned no actions");
+    if (chunk.act_ms > 0) r.act_ms.push_back(chunk.act_ms);
+    if (chunk.model_ms > 0) r.model_ms.push_back(chunk.model_ms);
+    for (const auto& action : chunk.actions) {  // open loop
+      env.step(action);
+      success = env.success();
+      if ((success && options.stop_on_success) || env.steps_taken() >= max_steps ||
+          controller.done())
+        break;
+    }
+    if (success && options.stop_on_success) break;
+    obs = observe();
+  }
+  success = env.success();
+  if (options.record && (r.strip.empty() || r.strip.back().step != env.steps_taken()))
+    r.strip.push_back(env.observe());  // the final state
+  r.outcome.success = success;
+  r.outcome.steps = env.steps_taken();
+  r.outcome.seconds = ms_since(t0) / 1000.0;
+  return r;
+}
+
+std::vector<std::string> write_rollout_media(const Rollout& rollout, const fs::path& dir,
+                                             const std::string& stem) {
+  std::vector<std::string> files;
+  if (rollout.strip.empty()) return files;
+  fs::create_directories(dir);
+  const auto& cameras = rollout.strip.front().cameras;
+  for (size_t c = 0; c < cameras.size(); ++c) {
+    plot::ImageGrid grid;
+    grid.title = rollout.outcome.task + " seed " + std::to_string(rollout.outcome.seed) + " (" +
+                 (rollout.outcome.success ? "success" : "failure") + ", " +
+                 std::to_string(rollout.outcome.steps) + " steps), camera " + cameras[c].name;
+    grid.row_labels = {"rgb", "depth", "point map"};
+    grid.rows.resize(3);
+    grid.tile_height = std::max(96, cameras[c].height);
+    for (const sim::Observation& obs : rollout.strip) {
+      if (c >= obs.cameras.size()) continue;
+      const sim::CameraView& cam = obs.cameras[c];
+      grid.column_labels.push_back("t=" + std::to_string(obs.step));
+      plot::Image rgb;
+      rgb.width = cam.width, rgb.height = cam.height, rgb.rgb = cam.rgb;
+      grid.rows[0].push_back(std::move(rgb));
+      grid.rows[1].push_back(plot::depth_image(cam.depth, cam.width, cam.height));
+      formats::Intrinsics k;
+      k.fx = cam.K[0], k.fy = cam.K[1], k.cx = cam.K[2], k.cy = cam.K[3];
+      k.width = cam.width, k.height = cam.height;
+      std::vector<float> xyz(size_t(cam.width) * size_t(cam.height) * 3);
+      std::vector<uint8_t> valid(size_t(cam.width) * size_t(cam.height));
+      preprocess::unproject_depth(cam.depth.data(), k, cam.camera_to_world, {}, xyz.data(),
+                                  valid.data());
+      grid.rows[2].push_back(plot::pointmap_image(xyz, cam.width, cam.height));
+    }
+    const std::string png = stem + "_" + cameras[c].name + ".png";
+    plot::write_image_grid(grid, dir / png);
+    files.push_back(png);
+    std::vector<plot::Image> frames;
+    for (const auto& step : rollout.rgb) {
+      if (c >= step.size()) continue;
+      plot::Image f;
+      f.width = cameras[c].width, f.height = cameras[c].height, f.rgb = step[c];
+      frames.push_back(std::move(f));
+    }
+    if (!frames.empty()) {
+      const std::string gif = stem + "_" + cameras[c].name + ".gif";
+      plot::write_gif(frames, dir / gif, 1.0 / sim::kControlHz);
+      files.push_back(gif);
+    }
+  }
+  return files;
+}
+
+// --- Parallel suite evaluation -------------------------------------------------------------
+
+EvalResults evaluate_suite(const SuiteOptions& options,
+                           const std::function<std::unique_ptr<Controller>(int)>& make_controller) {
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<std::string> tasks = options.tasks;
+  if (tasks.empty())
+    for (const auto& t : sim::tasks()) tasks.push_back(t.name);
+  std::map<std::string, TaskMeta> meta;
+  for (const auto& t : tasks) {
+    const sim::TaskInfo& info = sim::task_info(t);  // throws listing the known names
+    meta[t] = {sim::category_name(info.category), info.max_steps};
+  }
+  if (options.episodes < 0 || options.chains < 0 || options.chain_length < 1)
+    throw std::invalid_argument("evaluate_suite: episodes, chains must be >= 0, chain length >= 1");
+
+  // Jobs: every (task, episode), then every chain.
+  struct Job {
+    int task = -1;  // -1: a chain
+    int index = 0;
+  };
+  std::vector<Job> jobs;
+  for (int t = 0; t < int(tasks.size()); ++t)
+    for (int e = 0; e < options.episodes; ++e) jobs.push_back({t, e});
+  for (int c = 0; c < options.chains; ++c) jobs.push_back({-1, c});
+  const int threads = std::max(
+      1, std::min<int>(options.threads > 0 ? options.threads
+                                           : int(std::max(1u, std::thread::hardware_concurrency())),
+                       int(std::max<size_t>(jobs.size(), 1))));
+
+  EvalResults results;
+  std::vector<std::pair<size_t, EpisodeOutcome>> outcomes;  // (job index, outcome)
+  std::vector<std::pair<size_t, ChainRecord>> chains;
+  std::vector<std::pair<size_t, RolloutMedia>> media;
+  std::vector<double> act_ms, model_ms;
+  std::mutex mutex;
+  std::atomic<size_t> next{0};
+  std::atomic<bool> failed{false};
+  std::exception_ptr error;
+  size_t done = 0;
+  std::string kind;
+
+  auto worker = [&](int w) {
+    try {
+      std::unique_ptr<Controller> controller = make_controller(w);
+      {
+        std::lock_guard lock(mutex);
+        kind = controller->kind();
+      }
+      std::map<std::string, sim::Env> envs;  // one per task, built on first use
+      auto env_for = [&](const std::string& task) -> sim::Env& {
+        auto it = envs.find(task);
+        if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
+        return it->second;
+      };
+      for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
+        const Job job = jobs[j];
+        std::vector<double> job_act, job_model;
+        if (job.task >= 0) {
+          const std::string& task = tasks[size_t(job.task)];
+          RolloutOptions ro = options.rollout;
+          ro.record = !options.media_dir.empty() && job.index < options.save_rollouts;
+          const uint64_t seed = options.seed + uint64_t(job.index);
+          Rollout r = run_rollout(env_for(task), *controller, seed, ro);
+          std::vector<std::string> files;
+          if (ro.record)
+            for (const auto& f :
+                 write_rollout_media(r, options.media_dir, task + "_" + std::to_string(seed)))
+              files.push_back(options.media_prefix + "/" + f);
+          std::lock_guard lock(mutex);
+          outcomes.emplace_back(j, r.outcome);
+          act_ms.insert(act_ms.end(), r.act_ms.begin(), r.act_ms.end());
+          model_ms.insert(model_ms.end(), r.model_ms.begin(), r.model_ms.end());
+          if (!files.empty())
+            media.emplace_back(j, RolloutMedia{task, seed, r.outcome.success, files});
+        } else {
+          ChainRecord chain;
+          uint64_t rng = options.seed ^ (0xC4A1Dull << 20) ^ uint64_t(job.index);
+          chain.seed = options.seed + uint64_t(job.index);
+          for (int k = 0; k < options.chain_length; ++k)
+            chain.tasks.push_back(tasks[splitmix64(rng) % tasks.size()]);
+          std::vector<double> a, m;
+          for (int k = 0; k < options.chain_length; ++k) {
+            const uint64_t seed = chain.seed * 16 + uint64_t(k);
+            Rollout r =
+                run_rollout(env_for(chain.tasks[size_t(k)]), *controller, seed, options.rollout);
+            a.insert(a.end(), r.act_ms.begin(), r.act_ms.end());
+            m.insert(m.end(), r.model_ms.begin(), r.model_ms.end());
+            chain.outcomes.push_back(r.outcome.success);
+            if (!r.outcome.success) break;
+          }
+          std::lock_guard lock(mutex);
+          chains.emplace_back(j, std::move(chain));
+          act_ms.insert(act_ms.end(), a.begin(), a.end());
+          model_ms.insert(model_ms.end(), m.begin(), m.end());
+        }
+        std::lock_guard lock(mutex);
+        ++done;
+        if (options.progress) options.progress(done, jobs.size());
+      }
+    } catch (...) {
+      std::lock_guard lock(mutex);
+      if (!error) error = std::current_exception();
+      failed = true;
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int w = 1; w < threads; ++w) pool.emplace_back(worker, w);
+  worker(0);
+  for (auto& t : pool) t.join();
+  if (error) std::rethrow_exception(error);
+
+  // Job order, not completion order: results do not depend on the thread count.
+  std::sort(outcomes.begin(), outcomes.end(), [](auto& a, auto& b) { return a.first < b.first; });
+  std::sort(chains.begin(), chains.end(), [](auto& a, auto& b) { return a.first < b.first; });
+  std::sort(media.begin(), media.end(), [](auto& a, auto& b) { return a.first < b.first; });
+  for (auto& [j, o] : outcomes) results.episodes.push_back(std::move(o));
+  for (auto& [j, c] : chains) results.chains.push_back(std::move(c));
+  for (auto& [j, m] : media) results.rollouts.push_back(std::move(m));
+  results.policy = kind;
+  results.act_ms = distribution(act_ms);
+  results.model_ms = distribution(model_ms);
+  results.settings = {{"tasks", tasks},
+                      {"episodes", options.episodes},
+                      {"seed", options.seed},
+                      {"threads", threads},
+                      {"image_size", {options.env.width, options.env.height}},
+                      {"stop_on_success", options.rollout.stop_on_success},
+                      {"chains", options.chains},
+                      {"chain_length", options.chain_length}};
+  finalize(results, tasks, meta);
+  results.elapsed_s = ms_since(t0) / 1000.0;
+  return results;
+}
+
+}  // namespace pmp::evaluate

@@ -1,0 +1,964 @@
+// The task suite's scenes (MJCF built as text, compiled by MuJoCo from a virtual file),
+// episode randomisation, success checks and the Env API (env.hpp).
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <memory>
+#include <sstream>
+#include <stdexcept>
+
+#include "env_impl.hpp"
+#include "pmp/sim/mesh.hpp"
+#include "pmp/sim/mujoco_access.hpp"
+
+namespace pmp::sim {
+
+const std::array<Palette, 6> kPalette = {{{"red", {0.85f, 0.12f, 0.1f}},
+                                          {"green", {0.1f, 0.65f, 0.15f}},
+                                          {"blue", {0.12f, 0.25f, 0.85f}},
+                                          {"yellow", {0.95f, 0.82f, 0.1f}},
+                                          {"purple", {0.55f, 0.18f, 0.7f}},
+                                          {"orange", {1.0f, 0.5f, 0.05f}}}};
+
+const char* category_name(TaskCategory c) {
+  switch (c) {
+    case TaskCategory::kColour:
+      return "colour";
+    case TaskCategory::kGeometry:
+      return "geometry";
+    default:
+      return "articulated";
+  }
+}
+
+const std::vector<TaskInfo>& tasks() {
+  static const std::vector<TaskInfo> list = {
+      {"pick_color", TaskCategory::kColour,
+       "pick up the block of the named colour among 3-4 same-sized blocks of other colours",
+       "pick up the red block", 50},
+      {"pick_shape", TaskCategory::kGeometry,
+       "pick up the named shape (block, cylinder, hexagonal prism) among same-coloured objects "
+       "of other shapes and sizes (a ball, a triangular prism)",
+       "pick up the cylinder", 50},
+      {"stack_blocks", TaskCategory::kGeometry,
+       "put the small block on the large block (same colour; a distractor cylinder)",
+       "put the small block on the large block", 70},
+      {"place_on_pad", TaskCategory::kColour,
+       "put the block on the pad of the named colour among 2-3 pads", "put the block on the blue pad",
+       70},
+      {"open_drawer", TaskCategory::kArticulated, "pull the drawer open by its handle",
+       "open the drawer", 50},
+      {"close_drawer", TaskCategory::kArticulated, "push the open drawer shut by its handle",
+       "close the drawer", 50},
+      {"press_button", TaskCategory::kArticulated,
+       "press the button of the named colour of two (the other must stay unpressed)",
+       "press the green button", 45},
+  };
+  return list;
+}
+
+const TaskInfo& task_info(const std::string& name) {
+  std::string known;
+  for (const auto& t : tasks()) {
+    if (t.name == name) return t;
+    known += (known.empty() ? "" : ", ") + t.name;
+  }
+  throw std::invalid_argument("unknown task '" + name + "' (tasks: " + known + ")");
+}
+
+std::array<double, 4> down_quat(double yaw) {
+  // R = Rz(yaw) * Rx(pi): quaternion (cos(y/2), 0, 0, sin(y/2)) * (0, 1, 0, 0).
+  const double c = std::cos(0.5 * yaw), s = std::sin(0.5 * yaw);
+  return {0.0, c, s, 0.0};
+}
+
+namespace {
+
+// --- Geometry constants (m) ------------------------------------------------------------------
+constexpr double kBlockHalf = 0.02, kSmallHalf = 0.018, kLargeHalf = 0.035;
+constexpr double kCylR = 0.02, kCylHalf = 0.025, kBallR = 0.022;
+constexpr double kHexR = 0.024, kHexHalf = 0.022, kTriR = 0.03, kTriHalf = 0.02;
+constexpr double kPadR = 0.05;
+constexpr double kButtonTop = 0.044, kButtonPress = -0.008;  // cap top at rest; pressed below
+constexpr double kDrawerOpen = 0.10, kDrawerClosed = 0.02, kDrawerTravel = 0.16;
+constexpr double kTcpInHand = 0.1034;
+constexpr std::array<double, 7> kJointLo = {-2.8973, -1.7628, -2.8973, -3.0718,
+                                            -2.8973, -0.0175, -2.8973};
+constexpr std::array<double, 7> kJointHi = {2.8973, 1.7628, 2.8973, -0.0698,
+                                            2.8973, 3.7525, 2.8973};
+constexpr std::array<double, 3> kStaticFovy = {45.0, 45.0, 0};
+constexpr double kWristFovy = 70.0;
+
+std::string fmt(double x) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.6g", x);
+  return b;
+}
+std::string vec(std::initializer_list<double> v) {
+  std::string s;
+  for (double x : v) s += (s.empty() ? "" : " ") + fmt(x);
+  return s;
+}
+
+/// MuJoCo xyaxes of a camera at `pos` looking at `target` with world z up in the image.
+std::string look_at(const std::array<double, 3>& pos, const std::array<double, 3>& target,
+                    const std::array<double, 3>& up = {0, 0, 1}) {
+  Eigen::Vector3d f(target[0] - pos[0], target[1] - pos[1], target[2] - pos[2]);
+  f.normalize();
+  Eigen::Vector3d x = f.cross(Eigen::Vector3d(up[0], up[1], up[2])).normalized();
+  Eigen::Vector3d y = x.cross(f);
+  return vec({x[0], x[1], x[2], y[0], y[1], y[2]});
+}
+
+struct SceneSpec {
+  std::vector<SceneObject> objects;
+  int pads = 0, buttons = 0;
+  bool cabinet = false;
+};
+
+SceneSpec spec_for(const std::string& task) {
+  SceneSpec s;
+  auto obj = [&](std::string name, std::string word, Shape shape, double half, double grip,
+                 double period) {
+    s.objects.push_back({std::move(name), std::move(word), shape, half, grip, period});
+  };
+  if (task == "pick_color") {
+    for (int i = 0; i < 4; ++i)
+      obj("block_" + std::to_string(i), "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
+  } else if (task == "pick_shape") {
+    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
+    obj("cylinder", "cylinder", Shape::kCylinder, kCylHalf, kCylR, 0);
+    obj("hex_prism", "hexagonal prism", Shape::kHexPrism, kHexHalf, kHexR * std::sqrt(0.75),
+        M_PI / 3);
+    obj("ball", "ball", Shape::kSphere, kBallR, kBallR, 0);
+    obj("tri_prism", "triangular prism", Shape::kTriPrism, kTriHalf, kTriR, 2 * M_PI / 3);
+  } else if (task == "stack_blocks") {
+    obj("small", "small block", Shape::kBox, kSmallHalf, kSmallHalf, M_PI / 2);
+    obj("large", "large block", Shape::kBox, kLargeHalf, kLargeHalf, M_PI / 2);
+    obj("cylinder", "cylinder", Shape::kCylinder, kCylHalf, kCylR, 0);
+  } else if (task == "place_on_pad") {
+    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
+    s.pads = 3;
+  } else if (task == "open_drawer" || task == "close_drawer") {
+    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
+    s.cabinet = true;
+  } else if (task == "press_button") {
+    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
+    s.buttons = 2;
+  }
+  return s;
+}
+
+std::string object_geom(const SceneObject& o) {
+  const std::string common = " class=\"object\" name=\"" + o.name + "\"";
+  switch (o.shape) {
+    case Shape::kBox:
+      return "<geom type=\"box\" size=\"" + vec({o.half_height, o.half_height, o.half_height}) +
+             "\"" + common + "/>";
+    case Shape::kCylinder:
+      return "<geom type=\"cylinder\" size=\"" + vec({kCylR, kCylHalf}) + "\"" + common + "/>";
+    case Shape::kSphere:
+      return "<geom type=\"sphere\" size=\"" + fmt(kBallR) + "\"" + common + "/>";
+    case Shape::kHexPrism:
+      return "<geom type=\"mesh\" mesh=\"hex_prism\"" + common + "/>";
+    case Shape::kTriPrism:
+      return "<geom type=\"mesh\" mesh=\"tri_prism\"" + common + "/>";
+  }
+  return "";
+}
+
+std::string build_xml(const std::string& task, const SceneSpec& spec) {
+  std::ostringstream x;
+  x << "<mujoco model=\"pmp_sim_" << task << "\">\n"
+    << "  <compiler angle=\"radian\"/>\n"
+    << "  <option timestep=\"" << kPhysicsDt << "\" integrator=\"Euler\" cone=\"elliptic\" "
+    << "impratio=\"5\"/>\n"
+    << "  <statistic extent=\"2\" center=\"0.4 0 0.2\"/>\n"
+    << "  <visual><map znear=\"0.01\" zfar=\"50\"/></visual>\n"
+    << "  <default>\n"
+    << "    <joint limited=\"true\" damping=\"60\" armature=\"0.2\"/>\n"
+    << "    <geom friction=\"1 0.005 0.0001\" density=\"600\" contype=\"1\" conaffinity=\"3\"/>\n"
+    << "    <position ctrllimited=\"true\"/>\n"
+    << "    <default class=\"arm\"><geom contype=\"2\" conaffinity=\"1\" rgba=\"0.92 0.92 0.93 1\" "
+       "density=\"300\"/></default>\n"
+    << "    <default class=\"finger\"><geom contype=\"2\" conaffinity=\"1\" condim=\"4\" "
+       "friction=\"1.5 0.02 0.001\" rgba=\"0.25 0.25 0.28 1\" density=\"1000\"/>"
+       "<joint type=\"slide\" damping=\"8\" armature=\"0.02\" range=\"0 0.04\"/></default>\n"
+    << "    <default class=\"object\"><geom condim=\"4\" friction=\"1 0.02 0.001\" "
+       "density=\"500\"/></default>\n"
+    << "    <default class=\"visual\"><geom contype=\"0\" conaffinity=\"0\"/></default>\n"
+    << "  </default>\n  <asset>\n";
+  bool hex = false, tri = false;
+  for (const auto& o : spec.objects) {
+    hex |= o.shape == Shape::kHexPrism;
+    tri |= o.shape == Shape::kTriPrism;
+  }
+  // Mesh assets go through assimp from generated files of common formats.
+  if (hex)
+    x << "    <mesh name=\"hex_prism\" "
+      << mjcf_mesh_attributes(load_mesh_memory(hex_prism_obj(kHexR, kHexHalf), "obj")) << "/>\n";
+  if (tri)
+    x << "    <mesh name=\"tri_prism\" "
+      << mjcf_mesh_attributes(load_mesh_memory(triangular_prism_ply(kTriR, kTriHalf), "ply"))
+      << "/>\n";
+  x << "  </asset>\n  <worldbody>\n"
+    << "    <geom name=\"floor\" type=\"plane\" pos=\"0 0 -0.75\" size=\"0 0 1\" "
+       "rgba=\"0.42 0.44 0.47 1\"/>\n"
+    << "    <geom name=\"table\" type=\"box\" pos=\"0.45 0 -0.025\" size=\"0.55 0.6 0.025\" "
+       "rgba=\"0.72 0.6 0.45 1\"/>\n"
+    << "    <camera name=\"front\" pos=\"1.25 0 0.62\" fovy=\"" << kStaticFovy[0]
+    << "\" xyaxes=\"" << look_at({1.25, 0, 0.62}, {0.48, 0, 0.0}) << "\"/>\n"
+    << "    <camera name=\"side\" pos=\"0.55 -0.95 0.55\" fovy=\"" << kStaticFovy[1]
+    << "\" xyaxes=\"" << look_at({0.55, -0.95, 0.55}, {0.5, 0.0, 0.02}) << "\"/>\n";
+  // The arm: Panda link frames (joint origins and axes), primitive geometry.
+  x << R"(    <body name="link0">
+      <geom class="arm" type="cylinder" size="0.07 0.07" pos="0 0 0.07"/>
+      <body name="link1" pos="0 0 0.333">
+        <joint name="joint1" axis="0 0 1" range="-2.8973 2.8973"/>
+        <geom class="arm" type="capsule" fromto="0 0 -0.19 0 0 -0.03" size="0.06"/>
+        <body name="link2" quat="1 -1 0 0">
+          <joint name="joint2" axis="0 0 1" range="-1.7628 1.7628"/>
+          <geom class="arm" type="capsule" fromto="0 0 -0.06 0 0 0.06" size="0.06"/>
+          <geom class="arm" type="capsule" fromto="0 0 0 0 -0.2 0" size="0.06"/>
+          <body name="link3" pos="0 -0.316 0" quat="1 1 0 0">
+            <joint name="joint3" axis="0 0 1" range="-2.8973 2.8973"/>
+            <geom class="arm" type="capsule" fromto="0 0 -0.1 0 0 0" size="0.055"/>
+            <body name="link4" pos="0.0825 0 0" quat="1 1 0 0">
+              <joint name="joint4" axis="0 0 1" range="-3.0718 -0.0698"/>
+              <geom class="arm" type="capsule" fromto="0 0 -0.05 0 0 0.05" size="0.055"/>
+              <geom class="arm" type="capsule" fromto="0 0 0 -0.0825 0.1 0" size="0.05"/>
+              <body name="link5" pos="-0.0825 0.384 0" quat="1 -1 0 0">
+                <joint name="joint5" axis="0 0 1" range="-2.8973 2.8973" damping="25" armature="0.1"/>
+                <geom class="arm" type="capsule" fromto="0 0 -0.29 0 0 -0.05" size="0.05"/>
+                <body name="link6" quat="1 1 0 0">
+                  <joint name="joint6" axis="0 0 1" range="-0.0175 3.7525" damping="25" armature="0.1"/>
+                  <geom class="arm" type="capsule" fromto="0 0 -0.04 0 0 0.04" size="0.05"/>
+                  <geom class="arm" type="capsule" fromto="0 0 0 0.088 0 0" size="0.045"/>
+                  <body name="link7" pos="0.088 0 0" quat="1 1 0 0">
+                    <joint name="joint7" axis="0 0 1" range="-2.8973 2.8973" damping="25" armature="0.1"/>
+                    <geom class="arm" type="cylinder" fromto="0 0 -0.04 0 0 0.09" size="0.04"/>
+                    <body name="hand" pos="0 0 0.107" quat="0.9238795 0 0 -0.3826834">
+                      <geom class="arm" type="box" size="0.03 0.095 0.03" pos="0 0 0.03"/>
+                      <site name="tcp" pos="0 0 0.1034" size="0.005"/>
+)";
+  x << "                      <camera name=\"wrist\" pos=\"0.065 0 0.03\" fovy=\"" << kWristFovy
+    << "\" xyaxes=\"" << look_at({0.065, 0, 0.03}, {0, 0, 0.2}, {1, 0, 0}) << "\"/>\n";
+  x << R"(                      <body name="finger_left" pos="0 0 0.0584">
+                        <joint name="finger_left" class="finger" axis="0 1 0"/>
+                        <geom class="finger" type="box" size="0.01 0.006 0.025" pos="0 0.006 0.025"/>
+                      </body>
+                      <body name="finger_right" pos="0 0 0.0584">
+                        <joint name="finger_right" class="finger" axis="0 -1 0"/>
+                        <geom class="finger" type="box" size="0.01 0.006 0.025" pos="0 -0.006 0.025"/>
+                      </body>
+                    </body>
+                  </body>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+)";
+  for (const auto& o : spec.objects)
+    x << "    <body name=\"" << o.name << "\" pos=\"0 0 " << fmt(o.half_height) << "\">"
+      << "<freejoint name=\"" << o.name << "\"/>" << object_geom(o) << "</body>\n";
+  for (int i = 0; i < spec.pads; ++i)
+    x << "    <body name=\"pad_" << i << "\"><geom class=\"visual\" name=\"pad_" << i
+      << "\" type=\"cylinder\" size=\"" << vec({kPadR, 0.001}) << "\" pos=\"0 0 0.001\"/></body>\n";
+  for (int i = 0; i < spec.buttons; ++i)
+    x << "    <body name=\"button_" << i << "\">"
+      << "<geom type=\"box\" size=\"0.035 0.035 0.012\" pos=\"0 0 0.012\" rgba=\"0.3 0.3 0.32 1\"/>"
+      << "<body name=\"button_" << i << "_cap\" pos=\"0 0 0.024\">"
+      << "<joint name=\"button_" << i << "\" type=\"slide\" axis=\"0 0 1\" range=\"-0.015 0\" "
+      << "stiffness=\"150\" springref=\"0.005\" damping=\"1\" armature=\"0.3\"/>"
+      << "<geom name=\"button_" << i << "\" type=\"cylinder\" size=\"0.022 0.01\" "
+      << "pos=\"0 0 0.01\"/></body></body>\n";
+  if (spec.cabinet) {
+    // Opens towards -x (the robot); origin at the bottom centre. The handle is a post on top
+    // of the drawer's front panel, so that a top-down grasp holds it from both sides.
+    const char* wood = "rgba=\"0.55 0.38 0.25 1\"";
+    x << "    <body name=\"cabinet\">\n"
+      << "      <geom type=\"box\" size=\"0.09 0.11 0.005\" pos=\"0 0 0.005\" " << wood << "/>\n"
+      << "      <geom type=\"box\" size=\"0.09 0.11 0.005\" pos=\"0 0 0.095\" " << wood << "/>\n"
+      << "      <geom type=\"box\" size=\"0.09 0.005 0.045\" pos=\"0 0.105 0.05\" " << wood << "/>\n"
+      << "      <geom type=\"box\" size=\"0.09 0.005 0.045\" pos=\"0 -0.105 0.05\" " << wood
+      << "/>\n"
+      << "      <geom type=\"box\" size=\"0.005 0.11 0.05\" pos=\"0.085 0 0.05\" " << wood << "/>\n"
+      << "      <body name=\"drawer\">\n"
+      << "        <joint name=\"drawer\" type=\"slide\" axis=\"-1 0 0\" range=\"0 "
+      << kDrawerTravel << "\" damping=\"3\" armature=\"0\"/>\n"
+      << "        <geom type=\"box\" size=\"0.08 0.095 0.004\" pos=\"0 0 0.015\" "
+         "rgba=\"0.8 0.75 0.65 1\"/>\n"
+      << "        <geom type=\"box\" size=\"0.08 0.004 0.03\" pos=\"0 0.09 0.045\" "
+         "rgba=\"0.8 0.75 0.65 1\"/>\n"
+      << "        <geom type=\"box\" size=\"0.08 0.004 0.03\" pos=\"0 -0.09 0.045\" "
+         "rgba=\"0.8 0.75 0.65 1\"/>\n"
+      << "        <geom type=\"box\" size=\"0.004 0.095 0.03\" pos=\"0.076 0 0.045\" "
+         "rgba=\"0.8 0.75 0.65 1\"/>\n"
+      << "        <geom name=\"drawer_front\" type=\"box\" size=\"0.006 0.11 0.048\" "
+         "pos=\"-0.096 0 0.05\" rgba=\"0.85 0.85 0.8 1\"/>\n"
+      << "        <geom name=\"handle\" type=\"cylinder\" size=\"0.011 0.03\" "
+         "pos=\"-0.096 0 0.128\" rgba=\"0.2 0.2 0.22 1\"/>\n"
+      << "      </body>\n    </body>\n";
+  }
+  x << "  </worldbody>\n";
+  // A static body's geoms count as the world's, so MuJoCo's parent filter lets a drawer touch
+  // its cabinet and a button's cap its base; their joints alone guide them.
+  x << "  <contact>\n";
+  if (spec.cabinet) x << "    <exclude body1=\"cabinet\" body2=\"drawer\"/>\n";
+  for (int i = 0; i < spec.buttons; ++i)
+    x << "    <exclude body1=\"button_" << i << "\" body2=\"button_" << i << "_cap\"/>\n";
+  x << "  </contact>\n";
+  x << "  <actuator>\n";
+  const std::array<double, 7> kp = {1500, 1500, 1500, 1500, 600, 600, 600};
+  for (int j = 0; j < kArmJoints; ++j)
+    x << "    <position name=\"joint" << j + 1 << "\" joint=\"joint" << j + 1 << "\" kp=\""
+      << kp[j] << "\" ctrlrange=\"" << vec({kJointLo[j], kJointHi[j]}) << "\"/>\n";
+  x << "    <position name=\"finger_left\" joint=\"finger_left\" kp=\"300\" ctrlrange=\"0 0.04\" "
+       "forcelimited=\"true\" forcerange=\"-20 20\"/>\n"
+    << "    <position name=\"finger_right\" joint=\"finger_right\" kp=\"300\" ctrlrange=\"0 0.04\" "
+       "forcelimited=\"true\" forcerange=\"-20 20\"/>\n"
+    << "  </actuator>\n</mujoco>\n";
+  return x.str();
+}
+
+mjModel* compile(const std::string& xml, const std::string& task) {
+  mjVFS vfs;
+  mj_defaultVFS(&vfs);
+  const std::string file = "pmp_sim_" + task + ".xml";
+  if (mj_makeEmptyFileVFS(&vfs, file.c_str(), static_cast<int>(xml.size())) != 0)
+    throw std::runtime_error("sim: cannot make MuJoCo's virtual file for " + task);
+  const int i = mj_findFileVFS(&vfs, file.c_str());
+  std::memcpy(vfs.filedata[i], xml.data(), xml.size());
+  char error[1024] = "";
+  mjModel* m = mj_loadXML(file.c_str(), &vfs, error, sizeof error);
+  mj_deleteVFS(&vfs);
+  if (!m) throw std::runtime_error("sim: the " + task + " scene does not compile: " + error);
+  return m;
+}
+
+int id_of(const mjModel* m, mjtObj type, const std::string& name) {
+  const int id = mj_name2id(m, type, name.c_str());
+  if (id < 0) throw std::runtime_error("sim: the scene has no '" + name + "'");
+  return id;
+}
+
+double uniform(std::mt19937_64& rng, double a, double b) {
+  return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
+}
+int uniform_int(std::mt19937_64& rng, int n) { return static_cast<int>(rng() % uint64_t(n)); }
+
+/// Distinct palette colours, `n` of them, in random order.
+std::vector<int> distinct_colours(std::mt19937_64& rng, int n) {
+  std::vector<int> c(kPalette.size());
+  for (size_t i = 0; i < c.size(); ++i) c[i] = static_cast<int>(i);
+  for (size_t i = c.size() - 1; i > 0; --i) std::swap(c[i], c[uniform_int(rng, int(i) + 1)]);
+  c.resize(static_cast<size_t>(n));
+  return c;
+}
+
+void set_rgb(mjModel* m, int geom, int colour, float alpha = 1.0f) {
+  for (int k = 0; k < 3; ++k) m->geom_rgba[4 * geom + k] = kPalette[size_t(colour)].rgb[k];
+  m->geom_rgba[4 * geom + 3] = alpha;
+}
+
+/// Places `n` discs of radius `radius[i]` in the workspace without overlaps and outside the
+/// rectangle `keep_out` (x0, x1, y0, y1).
+std::vector<std::array<double, 2>> sample_places(std::mt19937_64& rng,
+                                                 const std::vector<double>& radius,
+                                                 const std::array<double, 4>& keep_out) {
+  for (int attempt = 0;; ++attempt) {
+    std::vector<std::array<double, 2>> p;
+    bool ok = true;
+    for (size_t i = 0; i < radius.size() && ok; ++i) {
+      ok = false;
+      for (int t = 0; t < 200 && !ok; ++t) {
+        const std::array<double, 2> q = {uniform(rng, 0.36, 0.62), uniform(rng, -0.22, 0.22)};
+        ok = !(q[0] > keep_out[0] - radius[i] && q[0] < keep_out[1] + radius[i] &&
+               q[1] > keep_out[2] - radius[i] && q[1] < keep_out[3] + radius[i]);
+        for (size_t j = 0; j < p.size() && ok; ++j)
+          ok = std::hypot(q[0] - p[j][0], q[1] - p[j][1]) > radius[i] + radius[j] + 0.03;
+        if (ok) p.push_back(q);
+      }
+    }
+    if (ok || attempt > 50) return p;
+  }
+}
+
+}  // namespace
+
+// --- Impl ------------------------------------------------------------------------------------
+
+Env::Impl::Impl(const std::string& task, EnvOptions options) : info(task_info(task)), opt(options) {
+  if (opt.width < 8 || opt.height < 8 || opt.width > 4096 || opt.height > 4096)
+    throw std::invalid_argument("sim: image size must be 8..4096 pixels a side, not " +
+                                std::to_string(opt.width) + "x" + std::to_string(opt.height));
+  SceneSpec spec = spec_for(task);
+  xml = build_xml(task, spec);
+  m = compile(xml, task);
+  d = mj_makeData(m);
+  scratch = mj_makeData(m);
+  renderer = new RayRenderer(m);
+  objects = spec.objects;
+  for (auto& o : objects) {
+    o.body = id_of(m, mjOBJ_BODY, o.name);
+    o.geom = id_of(m, mjOBJ_GEOM, o.name);
+    const int j = m->body_jntadr[o.body];
+    o.qpos = m->jnt_qposadr[j];
+    o.dof = m->jnt_dofadr[j];
+  }
+  for (int i = 0; i < spec.pads; ++i) {
+    Fixture f;
+    f.name = "pad_" + std::to_string(i);
+    f.body = id_of(m, mjOBJ_BODY, f.name);
+    f.geoms = {id_of(m, mjOBJ_GEOM, f.name)};
+    pads.push_back(f);
+  }
+  for (int i = 0; i < spec.buttons; ++i) {
+    Fixture f;
+    f.name = "button_" + std::to_string(i);
+    f.body = id_of(m, mjOBJ_BODY, f.name);
+    f.geoms = {id_of(m, mjOBJ_GEOM, f.name)};
+    f.joint_qpos = m->jnt_qposadr[id_of(m, mjOBJ_JOINT, f.name)];
+    buttons.push_back(f);
+  }
+  if (spec.cabinet) {
+    cabinet.name = "cabinet";
+    cabinet.body = id_of(m, mjOBJ_BODY, "cabinet");
+    cabinet.joint_qpos = m->jnt_qposadr[id_of(m, mjOBJ_JOINT, "drawer")];
+    cabinet.active = true;
+  }
+  tcp_site = id_of(m, mjOBJ_SITE, "tcp");
+  for (int i = 0; i < 3; ++i) cams[size_t(i)] = id_of(m, mjOBJ_CAMERA, kCameraNames[size_t(i)]);
+  for (int i = 0; i < 2; ++i) {
+    const int c = cams[size_t(i)];
+    for (int k = 0; k < 3; ++k) cam_default[size_t(i)][size_t(k)] = m->cam_pos[3 * c + k];
+    for (int k = 0; k < 4; ++k) cam_default[size_t(i)][size_t(3 + k)] = m->cam_quat[4 * c + k];
+  }
+  for (int j = 0; j < kArmJoints; ++j) {
+    const int id = id_of(m, mjOBJ_JOINT, "joint" + std::to_string(j + 1));
+    arm_qpos[size_t(j)] = m->jnt_qposadr[id];
+    arm_dof[size_t(j)] = m->jnt_dofadr[id];
+  }
+  for (int f = 0; f < 2; ++f) {
+    const int id = id_of(m, mjOBJ_JOINT, f == 0 ? "finger_left" : "finger_right");
+    finger_qpos[size_t(f)] = m->jnt_qposadr[id];
+    finger_dof[size_t(f)] = m->jnt_dofadr[id];
+    finger_body[size_t(f)] = m->jnt_bodyid[id];
+  }
+  // Home: the TCP 0.3 m above the table in front of the robot, pointing down.
+  home = {0, -0.3, 0, -2.2, 0, 1.9, M_PI / 4};
+  const double pos[3] = {0.42, 0, 0.28};
+  const auto q = down_quat(0);
+  solve_ik(pos, q.data(), home, 200);
+}
+
+Env::Impl::~Impl() {
+  delete renderer;
+  mj_deleteData(scratch);
+  mj_deleteData(d);
+  mj_deleteModel(m);
+}
+
+int Env::Impl::joint_qpos(const std::string& joint) const {
+  const int id = mj_name2id(m, mjOBJ_JOINT, joint.c_str());
+  if (id < 0 || (m->jnt_type[id] != mjJNT_HINGE && m->jnt_type[id] != mjJNT_SLIDE))
+    throw std::invalid_argument("sim: " + info.name + " has no hinge or slide joint '" + joint +
+                                "'");
+  return m->jnt_qposadr[id];
+}
+
+double Env::Impl::solve_ik(const double pos[3], const double quat[4],
+                           std::array<double, kArmJoints>& q, int iterations) const {
+  mjData* s = scratch;
+  std::memcpy(s->qpos, d->qpos, sizeof(mjtNum) * size_t(m->nq));
+  std::vector<mjtNum> jacp(3 * size_t(m->nv)), jacr(3 * size_t(m->nv));
+  Eigen::Matrix<double, 6, 7> J;
+  Eigen::Matrix<double, 6, 1> e;
+  double err = 1e9;
+  for (int it = 0; it < iterations; ++it) {
+    for (int j = 0; j < kArmJoints; ++j) s->qpos[arm_qpos[size_t(j)]] = q[size_t(j)];
+    mj_kinematics(m, s);
+    mj_comPos(m, s);
+    const mjtNum* p = s->site_xpos + 3 * tcp_site;
+    mjtNum cur[4], inv[4], dq[4], w[3];
+    mju_mat2Quat(cur, s->site_xmat + 9 * tcp_site);
+    mju_negQuat(inv, cur);
+    mju_mulQuat(dq, quat, inv);
+    if (dq[0] < 0)
+      for (auto& v : dq) v = -v;
+    mju_quat2Vel(w, dq, 1.0);
+    for (int k = 0; k < 3; ++k) {
+      e[k] = pos[k] - p[k];
+      e[3 + k] = w[k];
+    }
+    err = e.head<3>().norm();
+    if (err < 2e-5 && e.tail<3>().norm() < 2e-4) break;
+    mj_jacSite(m, s, jacp.data(), jacr.data(), tcp_site);
+    for (int j = 0; j < kArmJoints; ++j)
+      for (int k = 0; k < 3; ++k) {
+        J(k, j) = jacp[size_t(k * m->nv + arm_dof[size_t(j)])];
+        J(3 + k, j) = jacr[size_t(k * m->nv + arm_dof[size_t(j)])];
+      }
+    const Eigen::Matrix<double, 6, 6> A =
+        J * J.transpose() + 1e-4 * Eigen::Matrix<double, 6, 6>::Identity();
+    const Eigen::Matrix<double, 7, 6> Jp = J.transpose() * A.ldlt().solve(
+                                                           Eigen::Matrix<double, 6, 6>::Identity());
+    Eigen::Matrix<double, 7, 1> toward_home;
+    for (int j = 0; j < kArmJoints; ++j) toward_home[j] = 0.05 * (home[size_t(j)] - q[size_t(j)]);
+    Eigen::Matrix<double, 7, 1> step =
+        Jp * e + (Eigen::Matrix<double, 7, 7>::Identity() - Jp * J) * toward_home;
+    const double n = step.cwiseAbs().maxCoeff();
+    if (n > 0.3) step *= 0.3 / n;
+    for (int j = 0; j < kArmJoints; ++j)
+      q[size_t(j)] = std::clamp(q[size_t(j)] + step[j], kJointLo[size_t(j)] + 1e-3,
+                                kJointHi[size_t(j)] - 1e-3);
+  }
+  return err;
+}
+
+void Env::Impl::reset(uint64_t new_seed) {
+  seed = new_seed;
+  step = 0;
+  pressed = {};
+  std::mt19937_64 rng(new_seed * 0x9E3779B97F4A7C15ull + std::hash<std::string>{}(info.name));
+  mj_resetData(m, d);
+  // Cameras.
+  for (int i = 0; i < 2; ++i) {
+    const int c = cams[size_t(i)];
+    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] = cam_default[size_t(i)][size_t(k)];
+    for (int k = 0; k < 4; ++k) m->cam_quat[4 * c + k] = cam_default[size_t(i)][size_t(3 + k)];
+    if (!opt.randomize_cameras) continue;
+    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] += uniform(rng, -0.04, 0.04);
+    mjtNum axis[3] = {uniform(rng, -1, 1), uniform(rng, -1, 1), uniform(rng, -1, 1)};
+    mju_normalize3(axis);
+    mjtNum dq[4], out[4];
+    mju_axisAngle2Quat(dq, axis, uniform(rng, 0, 0.05));
+    mju_mulQuat(out, dq, m->cam_quat + 4 * c);
+    mju_normalize4(out);
+    std::memcpy(m->cam_quat + 4 * c, out, sizeof out);
+  }
+  // Arm near home, gripper open.
+  for (int j = 0; j < kArmJoints; ++j) {
+    const double q = home[size_t(j)] + uniform(rng, -0.04, 0.04);
+    d->qpos[arm_qpos[size_t(j)]] = q;
+    command[size_t(j)] = q;
+  }
+  for (int f = 0; f < 2; ++f) d->qpos[finger_qpos[size_t(f)]] = kMaxGripperWidth / 2;
+  command[kArmJoints] = kMaxGripperWidth;
+
+  // Which objects, fixtures and colours this episode has.
+  const std::string& t = info.name;
+  for (auto& o : objects) o.active = false;
+  for (auto& p : pads) p.active = false;
+  for (auto& b : buttons) b.active = false;
+  std::vector<double> radius;
+  std::vector<std::pair<int, int>> placed;  // (kind 0 object / 1 pad / 2 button, index)
+  auto use_object = [&](int i, int colour) {
+    objects[size_t(i)].active = true;
+    objects[size_t(i)].colour = colour;
+    radius.push_back(objects[size_t(i)].shape == Shape::kBox && objects[size_t(i)].half_height > 0.03
+                         ? 0.05
+                         : 0.035);
+    placed.push_back({0, i});
+  };
+  std::array<double, 4> keep_out = {10, 10, 10, 10};
+  goal = -1;
+  target = -1;
+  if (t == "pick_color") {
+    const int n = 3 + uniform_int(rng, 2);
+    const auto colours = distinct_colours(rng, n);
+    for (int i = 0; i < n; ++i) use_object(i, colours[size_t(i)]);
+    target = uniform_int(rng, n);
+    instruction = std::string("pick up the ") + kPalette[size_t(colours[size_t(target)])].name +
+                  " block";
+  } else if (t == "pick_shape") {
+    const int colour = distinct_colours(rng, 1)[0];
+    target = uniform_int(rng, 3);  // block, cylinder or hexagonal prism
+    std::vector<int> others;
+    for (int i = 0; i < 5; ++i)
+      if (i != target) others.push_back(i);
+    for (size_t i = others.size() - 1; i > 0; --i)
+      std::swap(others[i], others[size_t(uniform_int(rng, int(i) + 1))]);
+    others.resize(size_t(2 + uniform_int(rng, 2)));
+    use_object(target, colour);
+    for (int o : others) use_object(o, colour);
+    instruction = "pick up the " + objects[size_t(target)].word;
+  } else if (t == "stack_blocks") {
+    const int colour = distinct_colours(rng, 1)[0];
+    use_object(0, colour);
+    use_object(1, colour);
+    if (uniform(rng, 0, 1) < 0.7) use_object(2, colour);
+    target = 0;
+    goal = 1;
+    instruction = "put the small block on the large block";
+  } else if (t == "place_on_pad") {
+    const int n = 2 + uniform_int(rng, 2);
+    const auto colours = distinct_colours(rng, n + 1);
+    use_object(0, colours[size_t(n)]);
+    for (int i = 0; i < n; ++i) {
+      pads[size_t(i)].active = true;
+      pads[size_t(i)].colour = colours[size_t(i)];
+      radius.push_back(kPadR + 0.005);
+      placed.push_back({1, i});
+    }
+    target = 0;
+    goal = uniform_int(rng, n);
+    instruction = std::string("put the block on the ") +
+                  kPalette[size_t(pads[size_t(goal)].colour)].name + " pad";
+  } else if (t == "open_drawer" || t == "close_drawer") {
+    const double side = uniform(rng, 0, 1) < 0.5 ? -1.0 : 1.0;
+    const double cx = uniform(rng, 0.6, 0.66), cy = side * uniform(rng, 0.1, 0.18);
+    const double yaw = uniform(rng, -0.15, 0.15);
+    m->body_pos[3 * cabinet.body] = cx;
+    m->body_pos[3 * cabinet.body + 1] = cy;
+    m->body_pos[3 * cabinet.body + 2] = 0;
+    m->body_quat[4 * cabinet.body] = std::cos(yaw / 2);
+    m->body_quat[4 * cabinet.body + 1] = 0;
+    m->body_quat[4 * cabinet.body + 2] = 0;
+    m->body_quat[4 * cabinet.body + 3] = std::sin(yaw / 2);
+    d->qpos[cabinet.joint_qpos] =
+        t == "open_drawer" ? uniform(rng, 0.0, 0.01) : uniform(rng, 0.12, 0.15);
+    keep_out = {cx - 0.35, 1.0, cy - 0.15, cy + 0.15};
+    if (uniform(rng, 0, 1) < 0.6) use_object(0, distinct_colours(rng, 1)[0]);
+    instruction = t == "open_drawer" ? "open the drawer" : "close the drawer";
+  } else if (t == "press_button") {
+    const auto colours = distinct_colours(rng, 3);
+    for (int i = 0; i < 2; ++i) {
+      buttons[size_t(i)].active = true;
+      buttons[size_t(i)].colour = colours[size_t(i)];
+      radius.push_back(0.055);
+      placed.push_back({2, i});
+    }
+    if (uniform(rng, 0, 1) < 0.6) use_object(0, colours[2]);
+    target = uniform_int(rng, 2);
+    instruction = std::string("press the ") +
+                  kPalette[size_t(buttons[size_t(target)].colour)].name + " button";
+  }
+  // Poses.
+  const auto places = sample_places(rng, radius, keep_out);
+  for (size_t k = 0; k < placed.size() && k < places.size(); ++k) {
+    const auto [kind, i] = placed[k];
+    const double yaw = uniform(rng, -M_PI, M_PI);
+    if (kind == 0) {
+      SceneObject& o = objects[size_t(i)];
+      mjtNum* q = d->qpos + o.qpos;
+      q[0] = places[k][0];
+      q[1] = places[k][1];
+      q[2] = o.half_height + 0.001;
+      q[3] = std::cos(yaw / 2);
+      q[4] = q[5] = 0;
+      q[6] = std::sin(yaw / 2);
+    } else {
+      const Fixture& f = kind == 1 ? pads[size_t(i)] : buttons[size_t(i)];
+      m->body_pos[3 * f.body] = places[k][0];
+      m->body_pos[3 * f.body + 1] = places[k][1];
+      m->body_pos[3 * f.body + 2] = 0;
+    }
+  }
+  // Parked things: invisible, off the table on the floor.
+  int parked = 0;
+  for (auto& o : objects) {
+    m->geom_contype[o.geom] = o.active ? 1 : 0;
+    m->geom_conaffinity[o.geom] = o.active ? 3 : 0;
+    if (o.active) {
+      set_rgb(m, o.geom, o.colour);
+      continue;
+    }
+    // Parked: invisible, without collisions, held still off the table (step_joints).
+    set_rgb(m, o.geom, 0, 0.0f);
+    mjtNum* q = d->qpos + o.qpos;
+    q[0] = -2.0 - 0.3 * parked++;
+    q[1] = 2.0;
+    q[2] = -0.5;
+    q[3] = 1;
+    q[4] = q[5] = q[6] = 0;
+    std::copy_n(q, 7, o.parked.begin());
+  }
+  for (auto* list : {&pads, &buttons})
+    for (auto& f : *list) {
+      for (int g : f.geoms) set_rgb(m, g, f.active ? f.colour : 0, f.active ? 1.0f : 0.0f);
+      if (!f.active) {
+        m->body_pos[3 * f.body] = -2.0 - 0.3 * parked++;
+        m->body_pos[3 * f.body + 1] = -2.0;
+        m->body_pos[3 * f.body + 2] = -0.75;
+      }
+      if (list == &buttons)  // a parked button's base vanishes too
+        m->geom_rgba[4 * m->body_geomadr[f.body] + 3] = f.active ? 1.f : 0.f;
+    }
+  mj_forward(m, d);
+  for (int k = 0; k < 7; ++k) ee_target[size_t(k)] = site_pose(tcp_site)[size_t(k)];
+  update_latches();
+}
+
+void Env::Impl::step_joints(const std::array<double, kArmJoints + 1>& cmd,
+                            const std::function<void(int)>& substep) {
+  for (int j = 0; j < kArmJoints; ++j)
+    command[size_t(j)] = std::clamp(cmd[size_t(j)], kJointLo[size_t(j)], kJointHi[size_t(j)]);
+  command[kArmJoints] = std::clamp(cmd[kArmJoints], 0.0, kMaxGripperWidth);
+  for (int j = 0; j < kArmJoints; ++j) d->ctrl[j] = command[size_t(j)];
+  d->ctrl[kArmJoints] = d->ctrl[kArmJoints + 1] = command[kArmJoints] / 2;
+  for (int s = 0; s < kSubsteps; ++s) {
+    mj_step1(m, d);
+    // The arm's controller compensates gravity and Coriolis forces, as a Panda's does.
+    for (int j = 0; j < kArmJoints; ++j) d->qfrc_applied[arm_dof[size_t(j)]] = d->qfrc_bias[arm_dof[size_t(j)]];
+    for (int f = 0; f < 2; ++f)
+      d->qfrc_applied[finger_dof[size_t(f)]] = d->qfrc_bias[finger_dof[size_t(f)]];
+    mj_step2(m, d);
+    for (const auto& o : objects)
+      if (!o.active) {
+        std::copy(o.parked.begin(), o.parked.end(), d->qpos + o.qpos);
+        std::fill_n(d->qvel + o.dof, 6, 0.0);
+      }
+    update_latches();
+    if (substep) substep(s);
+  }
+  ++step;
+}
+
+void Env::Impl::update_latches() {
+  for (size_t i = 0; i < buttons.size() && i < pressed.size(); ++i)
+    if (buttons[i].active && d->qpos[buttons[i].joint_qpos] < kButtonPress) pressed[i] = true;
+}
+
+bool Env::Impl::finger_touches(int geom) const {
+  for (int c = 0; c < d->ncon; ++c) {
+    const mjContact& k = d->contact[c];
+    const int other = k.geom1 == geom ? k.geom2 : (k.geom2 == geom ? k.geom1 : -1);
+    if (other < 0) continue;
+    const int b = m->geom_bodyid[other];
+    if (b == finger_body[0] || b == finger_body[1]) return true;
+  }
+  return false;
+}
+
+bool Env::Impl::success() const {
+  const std::string& t = info.name;
+  auto z_of = [&](int i) { return d->qpos[objects[size_t(i)].qpos + 2]; };
+  if (t == "pick_color" || t == "pick_shape") {
+    const SceneObject& o = objects[size_t(target)];
+    if (z_of(target) < o.half_height + 0.05) return false;
+    for (size_t i = 0; i < objects.size(); ++i)
+      if (int(i) != target && objects[i].active && z_of(int(i)) > objects[i].half_height + 0.03)
+        return false;
+    return true;
+  }
+  if (t == "stack_blocks" || t == "place_on_pad") {
+    const SceneObject& o = objects[size_t(target)];
+    const mjtNum* p = d->qpos + o.qpos;
+    if (finger_touches(o.geom)) return false;
+    mjtNum lin[6];
+    mj_objectVelocity(m, d, mjOBJ_BODY, o.body, lin, 0);
+    if (std::hypot(lin[3], lin[4], lin[5]) > 0.05) return false;
+    if (t == "stack_blocks") {
+      const SceneObject& g = objects[size_t(goal)];
+      const mjtNum* q = d->qpos + g.qpos;
+      const double expect = q[2] + g.half_height + o.half_height;
+      return std::hypot(p[0] - q[0], p[1] - q[1]) < g.half_height - 0.005 &&
+             std::fabs(p[2] - expect) < 0.01;
+    }
+    const mjtNum* pad = d->xpos + 3 * pads[size_t(goal)].body;
+    return std::hypot(p[0] - pad[0], p[1] - pad[1]) < kPadR - 0.01 &&
+           p[2] < o.half_height + 0.01;
+  }
+  if (t == "open_drawer") return d->qpos[cabinet.joint_qpos] > kDrawerOpen;
+  if (t == "close_drawer") return d->qpos[cabinet.joint_qpos] < kDrawerClosed;
+  if (t == "press_button") return pressed[size_t(target)] && !pressed[size_t(1 - target)];
+  return false;
+}
+
+double Env::Impl::gripper_width() const {
+  return d->qpos[finger_qpos[0]] + d->qpos[finger_qpos[1]];
+}
+
+std::vector<float> Env::Impl::state() const {
+  std::vector<float> s(kStateDim);
+  for (int j = 0; j < kArmJoints; ++j) s[size_t(j)] = static_cast<float>(d->qpos[arm_qpos[size_t(j)]]);
+  s[kArmJoints] = static_cast<float>(gripper_width());
+  return s;
+}
+
+std::array<double, 7> Env::Impl::site_pose(int site) const {
+  std::array<double, 7> p{};
+  for (int k = 0; k < 3; ++k) p[size_t(k)] = d->site_xpos[3 * site + k];
+  mju_mat2Quat(p.data() + 3, d->site_xmat + 9 * site);
+  return p;
+}
+
+CameraView Env::Impl::view(int i, bool images) const {
+  CameraView v;
+  const int c = cams[size_t(i)];
+  v.name = kCameraNames[size_t(i)];
+  v.width = opt.width;
+  v.height = opt.height;
+  v.fovy_deg = m->cam_fovy[c];
+  v.K = pinhole_intrinsics(v.fovy_deg, v.width, v.height);
+  v.camera_to_world = camera_to_world_opencv(d, c);
+  v.wrist = i == 2;
+  if (images) {
+    v.rgb.resize(size_t(v.width) * size_t(v.height) * 3);
+    v.depth.resize(size_t(v.width) * size_t(v.height));
+    renderer->render(d, c, v.width, v.height, v.rgb.data(), v.depth.data());
+  }
+  return v;
+}
+
+std::array<double, 16> Env::Impl::hand_eye() const {
+  // inv(T_tcp) * T_cam: both are rigid in the hand body.
+  const auto cam = camera_to_world_opencv(d, cams[2]);
+  const mjtNum* R = d->site_xmat + 9 * tcp_site;
+  const mjtNum* p = d->site_xpos + 3 * tcp_site;
+  std::array<double, 16> out{};
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 4; ++c) {
+      double s = 0;
+      for (int k = 0; k < 3; ++k) s += R[3 * k + r] * (cam[size_t(4 * k + c)] - (c == 3 ? p[k] : 0));
+      out[size_t(4 * r + c)] = s;
+    }
+  }
+  out[15] = 1;
+  return out;
+}
+
+// --- Env -------------------------------------------------------------------------------------
+
+const mjModel* model_of(const Env& env) { return env.impl().m; }
+mjModel* model_of(Env& env) { return env.impl().m; }
+const mjData* data_of(const Env& env) { return env.impl().d; }
+mjData* data_of(Env& env) { return env.impl().d; }
+int camera_id(const Env& env, int index) { return env.impl().cams.at(size_t(index)); }
+
+Env::Env(const std::string& task, EnvOptions options)
+    : impl_(std::make_unique<Impl>(task, options)) {
+  impl_->reset(0);
+}
+Env::~Env() = default;
+Env::Env(Env&&) noexcept = default;
+Env& Env::operator=(Env&&) noexcept = default;
+
+void Env::reset(uint64_t seed) { impl_->reset(seed); }
+
+Observation Env::observe() const {
+  Observation o;
+  if (impl_->opt.render)
+    for (int i = 0; i < 3; ++i) o.cameras.push_back(impl_->view(i));
+  o.state = impl_->state();
+  o.instruction = impl_->instruction;
+  o.task = impl_->info.name;
+  o.step = impl_->step;
+  return o;
+}
+
+std::vector<float> Env::state() const { return impl_->state(); }
+
+void Env::step(std::span<const float> action) {
+  const size_t n = static_cast<size_t>(action_dim());
+  if (action.size() != n)
+    throw std::invalid_argument("sim: " + impl_->info.name + " takes " + std::to_string(n) +
+                                "-D actions, got " + std::to_string(action.size()));
+  for (size_t i = 0; i < n; ++i)
+    if (!std::isfinite(action[i]))
+      throw std::invalid_argument("sim: action value " + std::to_string(i) + " is not finite");
+  std::array<double, kArmJoints + 1> cmd{};
+  if (impl_->opt.action_mode == ActionMode::kJointPositions) {
+    for (size_t i = 0; i < n; ++i) cmd[i] = action[i];
+  } else {
+    auto& t = impl_->ee_target;
+    for (int k = 0; k < 3; ++k) t[size_t(k)] += action[size_t(k)];
+    const mjtNum w[3] = {action[3], action[4], action[5]};
+    mjtNum dq[4], out[4];
+    const double angle = mju_norm3(w);
+    if (angle > 1e-12) {
+      mjtNum axis[3] = {w[0] / angle, w[1] / angle, w[2] / angle};
+      mju_axisAngle2Quat(dq, axis, angle);
+      mju_mulQuat(out, dq, t.data() + 3);
+      mju_normalize4(out);
+      std::copy(out, out + 4, t.begin() + 3);
+    }
+    std::array<double, kArmJoints> q;
+    std::copy_n(impl_->command.begin(), kArmJoints, q.begin());
+    impl_->solve_ik(t.data(), t.data() + 3, q);
+    std::copy(q.begin(), q.end(), cmd.begin());
+    cmd[kArmJoints] = action[6];
+  }
+  impl_->step_joints(cmd);
+}
+
+bool Env::success() const { return impl_->success(); }
+int Env::max_steps() const { return impl_->info.max_steps; }
+int Env::steps_taken() const { return impl_->step; }
+int Env::action_dim() const {
+  return impl_->opt.action_mode == ActionMode::kJointPositions ? kArmJoints + 1 : 7;
+}
+const std::string& Env::instruction() const { return impl_->instruction; }
+const TaskInfo& Env::task() const { return impl_->info; }
+const EnvOptions& Env::options() const { return impl_->opt; }
+uint64_t Env::seed() const { return impl_->seed; }
+std::array<double, 7> Env::tcp_pose() const { return impl_->site_pose(impl_->tcp_site); }
+
+std::vector<std::string> Env::object_names() const {
+  std::vector<std::string> n;
+  for (const auto& o : impl_->objects) n.push_back(o.name);
+  return n;
+}
+
+namespace {
+const SceneObject& find_object(const Env::Impl& impl, const std::string& name) {
+  for (const auto& o : impl.objects)
+    if (o.name == name) return o;
+  throw std::invalid_argument("sim: " + impl.info.name + " has no object '" + name + "'");
+}
+}  // namespace
+
+std::array<double, 7> Env::object_pose(const std::string& name) const {
+  const SceneObject& o = find_object(*impl_, name);
+  std::array<double, 7> p{};
+  std::copy_n(impl_->d->qpos + o.qpos, 7, p.begin());
+  return p;
+}
+
+void Env::set_object_pose(const std::string& name, const std::array<double, 7>& pose) {
+  const SceneObject& o = find_object(*impl_, name);
+  std::copy(pose.begin(), pose.end(), impl_->d->qpos + o.qpos);
+  std::fill_n(impl_->d->qvel + o.dof, 6, 0.0);
+  forward();
+}
+
+void Env::set_joint(const std::string& joint, double value) {
+  impl_->d->qpos[impl_->joint_qpos(joint)] = value;
+  forward();
+}
+
+double Env::joint(const std::string& joint) const { return impl_->d->qpos[impl_->joint_qpos(joint)]; }
+
+std::string Env::target_object() const {
+  const auto& i = *impl_;
+  if (i.target < 0) return "";
+  return i.info.name == "press_button" ? i.buttons[size_t(i.target)].name
+                                       : i.objects[size_t(i.target)].name;
+}
+std::string Env::goal_object() const {
+  const auto& i = *impl_;
+  if (i.goal < 0) return "";
+  return i.info.name == "place_on_pad" ? i.pads[size_t(i.goal)].name
+                                       : i.objects[size_t(i.goal)].name;
+}
+
+void Env::forward() {
+  mj_forward(impl_->m, impl_->d);
+  impl_->update_latches();
+}
+
+void Env::settle(double seconds) {
+  const int steps = static_cast<int>(std::ceil(seconds * kControlHz));
+  for (int s = 0; s < steps; ++s) {
+    impl_->step_joints(impl_->command);
+    --impl_->step;
+  }
+}
+
+}  // namespace pmp::sim

@@ -1,0 +1,233 @@
+// Scripted experts (env.hpp): per task a list of TCP waypoints (position, yaw about the
+// vertical, gripper width, duration in control steps) computed from the true scene at the
+// first step, followed by interpolating between waypoints and solving IK each step.
+#include <algorithm>
+#include <cmath>
+
+#include "env_impl.hpp"
+
+namespace pmp::sim {
+
+namespace {
+
+struct Waypoint {
+  std::array<double, 3> p;
+  double yaw;
+  double grip;  ///< gripper width command during the segment, m
+  int steps;
+};
+
+double wrap(double a) { return std::remainder(a, 2 * M_PI); }
+
+/// The yaw of period `period` equivalent to `yaw` that is nearest to `reference`.
+double nearest_yaw(double yaw, double period, double reference) {
+  if (period <= 0) return reference;
+  const double k = std::round((reference - yaw) / period);
+  return yaw + k * period;
+}
+
+double body_yaw(const mjtNum* quat) { return 2 * std::atan2(quat[3], quat[0]); }
+
+}  // namespace
+
+struct Expert::Impl {
+  std::mt19937_64 rng;
+  double noise;
+  bool planned = false;
+  uint64_t planned_seed = 0;
+  int last_step = -1;
+  std::vector<Waypoint> plan;
+  size_t seg = 0;
+  int in_seg = 0;
+  std::array<double, 3> from_p{};
+  double from_yaw = 0;
+  std::array<double, kArmJoints> q{};
+  double speed = 1;
+
+  Impl(uint64_t seed, double n) : rng(seed ^ 0xE7E7E7E7ull), noise(n) {}
+
+  double gauss(double sigma) {
+    std::normal_distribution<double> g(0.0, sigma * noise);
+    return noise > 0 ? std::clamp(g(rng), -2.5 * sigma * noise, 2.5 * sigma * noise) : 0.0;
+  }
+  double uniform(double a, double b) {
+    return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
+  }
+
+  /// Steps to move `dist` metres at `per_step` metres per step (scaled by the speed noise).
+  int steps_for(double dist, double per_step, int at_least) const {
+    return std::max(at_least, static_cast<int>(std::ceil(dist / (per_step * speed))));
+  }
+
+  void add(std::array<double, 3> p, double yaw, double grip, double per_step, int at_least) {
+    const std::array<double, 3> prev = plan.empty() ? from_p : plan.back().p;
+    const double dist = std::hypot(p[0] - prev[0], p[1] - prev[1], p[2] - prev[2]);
+    plan.push_back({p, yaw, grip, steps_for(dist, per_step, at_least)});
+  }
+  void hold(double grip, int steps) {
+    Waypoint w = plan.back();
+    w.grip = grip;
+    w.steps = steps;
+    plan.push_back(w);
+  }
+
+  /// Above, down, close, up: the grasp of an object at `p` (centre height zg).
+  void pick(const std::array<double, 3>& p, double yaw, double zg) {
+    const double nx = gauss(0.003), ny = gauss(0.003);
+    add({p[0] + nx, p[1] + ny, 0.12 + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
+    add({p[0] + nx, p[1] + ny, zg}, yaw, kMaxGripperWidth, 0.03, 3);
+    hold(0.0, 3);
+    add({p[0] + nx, p[1] + ny, 0.2 + gauss(0.01)}, yaw, 0.0, 0.04, 3);
+  }
+
+  void make_plan(const Env::Impl& e) {
+    plan.clear();
+    seg = 0;
+    in_seg = 0;
+    speed = noise > 0 ? uniform(0.85, 1.2) : 1.0;
+    const auto tcp = e.site_pose(e.tcp_site);
+    from_p = {tcp[0], tcp[1], tcp[2]};
+    const mjtNum* R = e.d->site_xmat + 9 * e.tcp_site;
+    from_yaw = std::atan2(R[3], R[0]);
+    for (int j = 0; j < kArmJoints; ++j) q[size_t(j)] = e.command[size_t(j)];
+    const double ref_yaw = gauss(0.08);
+    const std::string& t = e.info.name;
+    auto obj_pos = [&](int i) {
+      const mjtNum* p = e.d->qpos + e.objects[size_t(i)].qpos;
+      return std::array<double, 3>{p[0], p[1], p[2]};
+    };
+    auto grasp_yaw = [&](int i) {
+      const SceneObject& o = e.objects[size_t(i)];
+      return nearest_yaw(body_yaw(e.d->qpos + o.qpos + 3), o.yaw_period, ref_yaw) + gauss(0.03);
+    };
+    auto grasp_z = [&](int i) { return std::max(e.objects[size_t(i)].half_height, 0.016); };
+    if (t == "pick_color" || t == "pick_shape") {
+      pick(obj_pos(e.target), grasp_yaw(e.target), grasp_z(e.target));
+      hold(0.0, 2);
+    } else if (t == "stack_blocks" || t == "place_on_pad") {
+      const SceneObject& o = e.objects[size_t(e.target)];
+      const double yaw = grasp_yaw(e.target);
+      pick(obj_pos(e.target), yaw, grasp_z(e.target));
+      std::array<double, 3> g;
+      double top;
+      if (t == "stack_blocks") {
+        g = obj_pos(e.goal);
+        top = g[2] + e.objects[size_t(e.goal)].half_height;
+      } else {
+        const mjtNum* p = e.d->xpos + 3 * e.pads[size_t(e.goal)].body;
+        g = {p[0], p[1], p[2]};
+        top = 0.002;
+      }
+      const double nx = gauss(0.002), ny = gauss(0.002);
+      const double zg = grasp_z(e.target) - o.half_height;  // TCP below the object's centre
+      add({g[0] + nx, g[1] + ny, top + o.half_height + zg + 0.08}, yaw, 0.0, 0.04, 3);
+      add({g[0] + nx, g[1] + ny, top + o.half_height + zg + 0.006}, yaw, 0.0, 0.025, 3);
+      hold(kMaxGripperWidth, 3);
+      add({g[0] + nx, g[1] + ny, top + 0.15}, yaw, kMaxGripperWidth, 0.04, 3);
+    } else if (t == "open_drawer" || t == "close_drawer") {
+      const int handle = mj_name2id(e.m, mjOBJ_GEOM, "handle");
+      const mjtNum* h = e.d->geom_xpos + 3 * handle;
+      const double alpha = body_yaw(e.m->body_quat + 4 * e.cabinet.body);
+      const double yaw = wrap(alpha - M_PI / 2) + gauss(0.03);
+      const double open = e.d->qpos[e.cabinet.joint_qpos];
+      // The drawer opens along the cabinet's -x axis.
+      const double dx = -std::cos(alpha), dy = -std::sin(alpha);
+      const double travel = t == "open_drawer" ? 0.14 - open + uniform(0, 0.01) * noise
+                                                : -(open + 0.02);
+      const double nx = gauss(0.002), ny = gauss(0.002);
+      add({h[0] + nx, h[1] + ny, 0.22 + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
+      add({h[0] + nx, h[1] + ny, 0.13}, yaw, kMaxGripperWidth, 0.03, 3);
+      hold(0.0, 3);
+      add({h[0] + nx + travel * dx, h[1] + ny + travel * dy, 0.13}, yaw, 0.0, 0.025, 4);
+      hold(0.0, 1);
+    } else if (t == "press_button") {
+      const mjtNum* b = e.d->xpos + 3 * e.buttons[size_t(e.target)].body;
+      const double nx = gauss(0.003), ny = gauss(0.003);
+      add({b[0] + nx, b[1] + ny, 0.14 + gauss(0.01)}, ref_yaw, 0.0, 0.04, 3);
+      add({b[0] + nx, b[1] + ny, 0.08}, ref_yaw, 0.0, 0.04, 2);
+      add({b[0] + nx, b[1] + ny, kButtonTopZ() - 0.013 + 0.005}, ref_yaw, 0.0, 0.02, 3);
+      hold(0.0, 1);
+      add({b[0] + nx, b[1] + ny, 0.15}, ref_yaw, 0.0, 0.04, 3);
+    }
+    planned = true;
+  }
+  static constexpr double kButtonTopZ() { return 0.044; }
+};
+
+Expert::Expert(uint64_t seed, double noise) : impl_(std::make_unique<Impl>(seed, noise)) {}
+Expert::~Expert() = default;
+Expert::Expert(Expert&&) noexcept = default;
+Expert& Expert::operator=(Expert&&) noexcept = default;
+
+void Expert::reset(uint64_t seed) {
+  const double noise = impl_->noise;
+  impl_ = std::make_unique<Impl>(seed, noise);
+}
+
+bool Expert::done() const { return impl_->planned && impl_->seg >= impl_->plan.size(); }
+
+std::vector<float> Expert::act(const Env& env) {
+  Impl& x = *impl_;
+  const Env::Impl& e = env.impl();
+  // Each act() is followed by a step, so a step count that did not grow means a reset.
+  if (!x.planned || e.seed != x.planned_seed || e.step <= x.last_step) {
+    x.make_plan(e);
+    x.planned_seed = e.seed;
+  }
+  x.last_step = e.step;
+  // The pose this step aims for.
+  std::array<double, 3> p;
+  double yaw, grip;
+  if (x.seg >= x.plan.size()) {
+    const Waypoint& w = x.plan.back();
+    p = w.p;
+    yaw = w.yaw;
+    grip = w.grip;
+  } else {
+    const Waypoint& w = x.plan[x.seg];
+    const double s = double(x.in_seg + 1) / w.steps;
+    const double a = s * s * (3 - 2 * s);  // smooth start and stop
+    for (int k = 0; k < 3; ++k) p[size_t(k)] = x.from_p[size_t(k)] + a * (w.p[size_t(k)] - x.from_p[size_t(k)]);
+    yaw = x.from_yaw + a * wrap(w.yaw - x.from_yaw);
+    grip = w.grip;
+    if (++x.in_seg >= w.steps) {
+      x.from_p = w.p;
+      x.from_yaw = x.from_yaw + wrap(w.yaw - x.from_yaw);
+      ++x.seg;
+      x.in_seg = 0;
+    }
+  }
+  const auto quat = down_quat(yaw);
+  e.solve_ik(p.data(), quat.data(), x.q);
+  std::vector<float> action;
+  if (env.options().action_mode == ActionMode::kJointPositions) {
+    for (double v : x.q) action.push_back(static_cast<float>(v));
+  } else {
+    const auto& t = e.ee_target;
+    for (int k = 0; k < 3; ++k) action.push_back(static_cast<float>(p[size_t(k)] - t[size_t(k)]));
+    mjtNum inv[4], dq[4], w[3];
+    mju_negQuat(inv, t.data() + 3);
+    mju_mulQuat(dq, quat.data(), inv);
+    if (dq[0] < 0)
+      for (auto& v : dq) v = -v;
+    mju_quat2Vel(w, dq, 1.0);
+    for (double v : w) action.push_back(static_cast<float>(v));
+  }
+  action.push_back(static_cast<float>(grip));
+  return action;
+}
+
+RolloutResult run_expert(Env& env, uint64_t seed, double noise) {
+  env.reset(seed);
+  Expert expert(seed, noise);
+  RolloutResult r;
+  while (env.steps_taken() < env.max_steps()) {
+    env.step(expert.act(env));
+    if (expert.done()) break;
+  }
+  r.success = env.success();
+  r.steps = env.steps_taken();
+  return r;
+}
+
+}  // namespace pmp::sim

@@ -1,0 +1,18 @@
+# Scoring, results, reports and closed-loop rollouts (issue 9): torch-free, so they also run
+# in the sanitizer build.
+pmp_add_test(evaluate_eval_test metrics_test.cpp report_test.cpp rollout_test.cpp
+             LIBS pmp::evaluate pmp::plot pmp::sim ${OpenCV_LIBS})
+target_include_directories(evaluate_eval_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+
+# The policy server's wire format (issue 10): torch-free, runs under ASan too.
+pmp_add_test(evaluate_serve_protocol_test serve_protocol_test.cpp LIBS pmp::evaluate)
+
+if(PMP_WITH_TORCH)
+  # Policy server (issue 10): in-process inference, server + C++ and Python clients, the CLI.
+  pmp_add_test(evaluate_serve_test inference_test.cpp server_test.cpp serve_cli_test.cpp
+               LIBS pmp::evaluate pmp::preprocess)
+  target_precompile_headers(evaluate_serve_test PRIVATE <torch/torch.h>)
+  # server_test.cpp drives the raw socket helpers and the Python client from the source tree.
+  target_include_directories(evaluate_serve_test PRIVATE ${PROJECT_SOURCE_DIR}/evaluate/src)
+  target_compile_definitions(evaluate_serve_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

@@ -1,0 +1,175 @@
+// Closed-loop rollouts on the built-in suite: the scripted expert through the evaluation's
+// rollout code reproduces sim::run_expert episode by episode, results do not depend on the
+// thread count, random actions do worse, chains and rollout pictures are written.
+#include "pmp/evaluate/rollout.hpp"
+
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <opencv2/imgcodecs.hpp>
+
+#include "test_support.hpp"
+
+namespace pmp::evaluate {
+namespace {
+
+namespace fs = std::filesystem;
+
+sim::EnvOptions state_only() {
+  sim::EnvOptions o;
+  o.render = false;
+  return o;
+}
+
+TEST(RolloutTest, ExpertThroughTheRolloutLoopMatchesRunExpert) {
+  // Without stopping at the first success the loop is run_expert's: same seeds, same outcome
+  // and the same number of steps, for every task.
+  for (const auto& task : sim::tasks()) {
+    sim::Env reference(task.name, state_only()), env(task.name, state_only());
+    ExpertController expert;
+    RolloutOptions ro;
+    ro.stop_on_success = false;
+    for (uint64_t seed : {1000000u, 1000001u}) {
+      const sim::RolloutResult want = sim::run_expert(reference, seed);
+      const Rollout got = run_rollout(env, expert, seed, ro);
+      EXPECT_EQ(got.outcome.success, want.success) << task.name << " seed " << seed;
+      EXPECT_EQ(got.outcome.steps, want.steps) << task.name << " seed " << seed;
+      EXPECT_EQ(got.outcome.task, task.name);
+    }
+  }
+}
+
+TEST(RolloutTest, SuiteEvaluationOfTheExpertGivesItsSuccessRateOnAnyThreadCount) {
+  SuiteOptions s;
+  s.tasks = {"pick_color", "open_drawer", "press_button"};
+  s.episodes = 4;
+  s.env = state_only();
+  s.rollout.stop_on_success = false;
+  auto expert = [](int) { return std::make_unique<ExpertController>(); };
+  s.threads = 1;
+  const EvalResults one = evaluate_suite(s, expert);
+  s.threads = 3;
+  const EvalResults three = evaluate_suite(s, expert);
+  ASSERT_EQ(one.episodes.size(), 12u);
+  ASSERT_EQ(one.tasks.size(), 3u);
+  EXPECT_EQ(one.policy, "expert");
+  EXPECT_EQ(three.settings["threads"], 3);
+  // The known rate: sim::run_expert on the same seeds.
+  int64_t expected = 0;
+  for (const auto& task : s.tasks) {
+    sim::Env env(task, state_only());
+    for (int i = 0; i < s.episodes; ++i)
+      expected += sim::run_expert(env, s.seed + uint64_t(i)).success;
+  }
+  EXPECT_EQ(one.average.successes, expected);
+  EXPECT_GE(double(expected) / 12.0, 0.75);  // the scripted expert solves the tasks
+  for (size_t i = 0; i < one.episodes.size(); ++i) {
+    EXPECT_EQ(one.episodes[i].task, three.episodes[i].task);
+    EXPECT_EQ(one.episodes[i].seed, three.episodes[i].seed);
+    EXPECT_EQ(one.episodes[i].success, three.episodes[i].success) << i;
+    EXPECT_EQ(one.episodes[i].steps, three.episodes[i].steps) << i;
+  }
+  EXPECT_EQ(one.tasks[1].task, "open_drawer");
+  EXPECT_EQ(one.tasks[1].category, "articulated");
+  EXPECT_EQ(one.tasks[1].stats.episodes, 4);
+}
+
+TEST(RolloutTest, RandomActionsDoWorseThanTheExpert) {
+  SuiteOptions s;
+  s.tasks = {"pick_color", "open_drawer"};
+  s.episodes = 4;
+  s.env = state_only();
+  s.threads = 2;
+  const EvalResults random =
+      evaluate_suite(s, [](int) { return std::make_unique<RandomController>(); });
+  const EvalResults expert =
+      evaluate_suite(s, [](int) { return std::make_unique<ExpertController>(); });
+  EXPECT_EQ(random.policy, "random");
+  EXPECT_LT(random.average.rate, expert.average.rate);
+  // Random episodes run to the step limit unless they succeed by chance.
+  for (const auto& e : random.episodes)
+    if (!e.success) {
+      EXPECT_EQ(e.steps, sim::task_info(e.task).max_steps);
+    }
+}
+
+TEST(RolloutTest, ChainsStopAtTheFirstFailureAndScoreLikeCalvin) {
+  SuiteOptions s;
+  s.tasks = {"pick_color", "press_button"};
+  s.episodes = 0;
+  s.chains = 3;
+  s.chain_length = 3;
+  s.env = state_only();
+  const EvalResults r = evaluate_suite(s, [](int) { return std::make_unique<ExpertController>(); });
+  ASSERT_EQ(r.chains.size(), 3u);
+  ASSERT_TRUE(r.chain.has_value());
+  double total = 0;
+  for (const auto& c : r.chains) {
+    EXPECT_EQ(c.tasks.size(), 3u);
+    ASSERT_FALSE(c.outcomes.empty());
+    // Outcomes stop right after the first failure.
+    for (size_t k = 0; k + 1 < c.outcomes.size(); ++k) EXPECT_TRUE(c.outcomes[k]);
+    total += completed_in_a_row(c.outcomes);
+  }
+  EXPECT_DOUBLE_EQ(r.chain->average_length, total / 3.0);
+  EXPECT_TRUE(r.episodes.empty());
+}
+
+TEST(RolloutTest, SavedRolloutsHavePictureStripsAndGifsPerCamera) {
+  testing::TempDir dir;
+  SuiteOptions s;
+  s.tasks = {"open_drawer"};
+  s.episodes = 2;
+  s.save_rollouts = 1;
+  s.env.width = 32;
+  s.env.height = 24;
+  s.rollout.max_steps = 6;
+  s.rollout.record_columns = 4;
+  s.media_dir = dir / "rollouts";
+  const EvalResults r = evaluate_suite(s, [](int) { return std::make_unique<ExpertController>(); });
+  ASSERT_EQ(r.rollouts.size(), 1u);  // only the first episode is saved
+  const RolloutMedia& m = r.rollouts[0];
+  EXPECT_EQ(m.seed, s.seed);
+  ASSERT_EQ(m.files.size(), 2 * sim::kCameraNames.size());
+  for (const auto& f : m.files) {
+    const fs::path path = dir / f;  // "rollouts/<file>", relative to the eval directory
+    ASSERT_TRUE(fs::exists(path)) << path;
+    if (path.extension() == ".png") {
+      const cv::Mat strip = cv::imread(path.string());
+      ASSERT_FALSE(strip.empty());
+      EXPECT_GT(strip.rows, 3 * 96);  // three rows (rgb, depth, point map) of 96-pixel tiles
+    } else {
+      std::ifstream in(path, std::ios::binary);
+      std::string head(6, '\0');
+      in.read(head.data(), 6);
+      EXPECT_EQ(head, "GIF89a");
+    }
+  }
+}
+
+TEST(RolloutTest, MissingCamerasAreNamed) {
+  sim::EnvOptions o;
+  o.width = 16;
+  o.height = 16;
+  sim::Env env("open_drawer", o);
+  env.reset(1);
+  const sim::Observation obs = env.observe();
+  const RawObservation all = to_raw_observation(obs);
+  EXPECT_EQ(all.cameras.size(), sim::kCameraNames.size());
+  EXPECT_EQ(all.cameras.at("front").rgb.shape, (std::vector<int64_t>{16, 16, 3}));
+  EXPECT_EQ(all.state.shape, (std::vector<int64_t>{sim::kStateDim}));
+  PolicyMetadata meta;
+  meta.cameras.push_back({"overhead", 16, 16, true, false, false});
+  try {
+    to_raw_observation(obs, &meta);
+    FAIL();
+  } catch (const ObservationError& e) {
+    EXPECT_NE(std::string(e.what()).find("camera 'overhead'"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(evaluate_suite({.tasks = {"no_such_task"}},
+                              [](int) { return std::make_unique<ExpertController>(); }),
+               std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace pmp::evaluate

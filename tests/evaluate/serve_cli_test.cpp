@@ -1,0 +1,132 @@
+// `pmp serve` and `pmp bench serve` (tools/pmp/command_serve.cpp) as a user runs them: the
+// binary (PMP_BINARY) serves a saved checkpoint; its chunks equal in-process inference of the
+// same checkpoint for the same seeds; SIGTERM stops it cleanly; bad checkpoints exit 1.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+
+#include <cstdlib>
+#include <fstream>
+#include <thread>
+
+#include "pmp/evaluate/client.hpp"
+#include "serve_fixtures.hpp"
+
+extern char** environ;
+
+namespace pmp::evaluate {
+namespace {
+
+using testing::ServeEnvironment;
+
+std::string pmp_binary() {
+  const char* b = std::getenv("PMP_BINARY");
+  return b ? b : "";
+}
+
+// Runs `cmd` through the shell; returns (exit code, stdout + stderr).
+std::pair<int, std::string> run(const std::string& cmd) {
+  std::string out;
+  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
+  const int status = ::pclose(p);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+class ServeCliTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
+    auto& env = ServeEnvironment::get();
+    const auto p = env.policy();
+    nlohmann::json meta = {{"step", 42},
+                           {"config", {{"policy", train::policy_config_to_json(p.policy->config())}}},
+                           {"loader", p.loader.to_json()},
+                           {"normalization", p.normalization.to_json()},
+                           {"dataset", p.dataset}};
+    train::CheckpointState state;
+    state.model = p.policy;
+    state.meta = meta;
+    checkpoint_ = train::save_run_checkpoint(dir_.path() / "run", 42, state, 1);
+  }
+
+  pmp::testing::TempDir dir_;
+  std::filesystem::path checkpoint_;
+};
+
+TEST_F(ServeCliTest, ServesACheckpointLikeInProcessInferenceAndStopsOnSigterm) {
+  const auto port_file = dir_ / "port";
+  const std::string bin = pmp_binary();
+  const std::string run_dir = (dir_.path() / "run").string();
+  const std::string pf = port_file.string();
+  std::vector<std::string> args = {bin,       "serve",  "--checkpoint", run_dir, "--port", "0",
+                                   "--port-file", pf, "--threads", "1", "--quiet"};
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  pid_t pid = 0;
+  ASSERT_EQ(::posix_spawn(&pid, bin.c_str(), nullptr, nullptr, argv.data(), environ), 0);
+  std::string port_text;
+  for (int i = 0; i < 600 && port_text.empty(); ++i) {  // up to 60 s (a loaded CI machine)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    std::ifstream in(port_file);
+    std::getline(in, port_text);
+  }
+  ASSERT_FALSE(port_text.empty()) << "pmp serve did not write " << pf;
+  const auto port = uint16_t(std::stoi(port_text));
+
+  {
+    PolicyClient client({"127.0.0.1", port, "", 30});
+    EXPECT_EQ(client.metadata().checkpoint.value("step", 0), 42);
+    EXPECT_EQ(client.metadata().horizon, 4);
+    // In-process inference of the same file, on one thread like the server.
+    PolicyRunner local(train::load_policy(checkpoint_));
+    for (const auto& [episode, step, seed] :
+         std::vector<std::tuple<int, int, uint64_t>>{{0, 1, 0}, {1, 3, 123}}) {
+      const auto frame = ServeEnvironment::get().frame(episode, step);
+      const auto served = client.act(frame.obs, seed);
+      EXPECT_TRUE(testing::same_actions(served, local.act(frame.obs, seed)));
+      EXPECT_EQ(served.checkpoint_step, 42);
+    }
+  }
+  ASSERT_EQ(::kill(pid, SIGTERM), 0);
+  int status = 0;
+  ASSERT_EQ(::waitpid(pid, &status, 0), pid);
+  ASSERT_TRUE(WIFEXITED(status));
+  EXPECT_EQ(WEXITSTATUS(status), 0);
+}
+
+TEST_F(ServeCliTest, BadCheckpointsAndFlagsFailClearly) {
+  const std::string bin = pmp_binary();
+  auto [rc, out] = run(bin + " serve --checkpoint " + (dir_ / "nope").string());
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("nope"), std::string::npos) << out;
+  const auto junk = dir_ / "junk.pt";
+  std::ofstream(junk) << "not a checkpoint";
+  std::tie(rc, out) = run(bin + " serve --checkpoint " + junk.string());
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("junk.pt"), std::string::npos) << out;
+  std::tie(rc, out) = run(bin + " serve");
+  EXPECT_EQ(rc, 2) << out;
+  std::tie(rc, out) = run(bin + " serve --help");
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_NE(out.find("SERVE_PROTOCOL.md"), std::string::npos);
+}
+
+TEST_F(ServeCliTest, BenchServeReportsOverheadAgainstInProcess) {
+  const auto [rc, out] = run(pmp_binary() + " bench serve --cameras 2 --size 32 --runs 3 --json");
+  ASSERT_EQ(rc, 0) << out;
+  const auto json = nlohmann::json::parse(out.substr(out.find('{')));
+  EXPECT_EQ(json["cameras"], 2);
+  EXPECT_EQ(json["round_trip"]["runs"], 3);
+  EXPECT_GT(json["model"]["median_ms"].get<double>(), 0);
+  EXPECT_GT(json["round_trip"]["median_ms"].get<double>(), json["model"]["min_ms"].get<double>());
+  EXPECT_GT(json["request_bytes"].get<int64_t>(), 2 * 32 * 32 * 5);  // RGB + uint16 depth
+  EXPECT_TRUE(json.contains("overhead_vs_in_process_ms"));
+}
+
+}  // namespace
+}  // namespace pmp::evaluate

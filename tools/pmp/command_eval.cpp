@@ -1,0 +1,302 @@
+// `pmp eval`: closed-loop rollouts of a checkpoint (or the scripted expert, or random actions)
+// on the built-in task suite, and offline metrics on a dataset. `pmp report`: Markdown + HTML
+// comparing runs and evaluations. See evaluate/README.md.
+#include <cstdio>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "cli.hpp"
+#include "pmp/evaluate/report.hpp"
+#include "pmp/evaluate/rollout.hpp"
+#if PMP_WITH_TORCH
+#include "pmp/evaluate/policy_eval.hpp"
+#endif
+
+namespace pmp::cli {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+void print_summary(const evaluate::EvalResults& r) {
+  std::printf("%-22s %-12s %9s %18s %10s\n", "task", "category", "success", "95% Wilson",
+              "mean steps");
+  auto row = [](const std::string& name, const std::string& cat, const evaluate::SuccessStats& s) {
+    std::printf("%-22s %-12s %5lld/%-3lld %6.1f%% – %5.1f%% %10.1f\n", name.c_str(), cat.c_str(),
+                (long long)s.successes, (long long)s.episodes, s.ci.lo * 100, s.ci.hi * 100,
+                s.mean_steps);
+  };
+  for (const auto& t : r.tasks) row(t.task, t.category, t.stats);
+  std::printf("%-22s %-12s %8.1f%%\n", "average (of tasks)", "", r.average.rate * 100);
+  if (r.chain) {
+    std::printf("chains: %lld, average length %.2f of %d; in a row:", (long long)r.chain->chains,
+                r.chain->average_length, r.chain->length);
+    for (double v : r.chain->success_at) std::printf(" %.0f%%", v * 100);
+    std::printf("\n");
+  }
+  if (r.act_ms.count)
+    std::printf("latency per chunk: median %.2f ms, p99 %.2f ms (%lld chunks)\n", r.act_ms.median,
+                r.act_ms.p99, (long long)r.act_ms.count);
+  std::printf("%.1f s\n", r.elapsed_s);
+}
+
+std::vector<std::string> split_list(const std::vector<std::string>& items) {
+  std::vector<std::string> out;
+  for (const auto& item : items) {
+    size_t start = 0;
+    while (start <= item.size()) {
+      const size_t end = item.find(',', start);
+      const std::string part = item.substr(start, end == std::string::npos ? end : end - start);
+      if (!part.empty()) out.push_back(part);
+      if (end == std::string::npos) break;
+      start = end + 1;
+    }
+  }
+  return out;
+}
+
+void register_eval_command(CLI::App& app) {
+  auto* sub = app.add_subcommand(
+      "eval", "Evaluate a policy closed-loop on the built-in tasks, or offline on a dataset");
+  struct Args {
+    std::string checkpoint, out, data, label, split = "auto";
+    bool expert = false, random = false, chain = false, json = false, keep_going = false;
+    std::vector<std::string> tasks;
+    int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
+    int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
+    int64_t max_batches = 0;
+    uint64_t seed = 1000000;
+    double noise = 1.0;
+  };
+  auto a = std::make_shared<Args>();
+  sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
+  sub->add_flag("--expert", a->expert, "Evaluate the scripted expert through the same rollouts");
+  sub->add_flag("--random", a->random, "Evaluate random actions (the floor to beat)");
+  sub->add_option("--tasks", a->tasks, "Tasks, comma-separated (default: every task)");
+  sub->add_option("--episodes", a->episodes, "Episodes per task")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100000));
+  sub->add_option("--seed", a->seed,
+                  "Seed of episode 0 (episode i uses seed + i; training demos use 0, 1, ...)")
+      ->capture_default_str();
+  sub->add_option("--threads", a->threads, "Parallel rollouts (0: one per core)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 1024));
+  sub->add_option("--out", a->out, "Output directory (default: RUN_DIR/eval, or eval-<kind>)");
+  sub->add_option("--label", a->label, "Variant name in results and reports");
+  sub->add_flag("--chain", a->chain, "Also run CALVIN-style chains of instructions in a row");
+  sub->add_option("--chains", a->chains, "Chains to run with --chain (default: --episodes)")
+      ->check(CLI::Range(0, 100000));
+  sub->add_option("--chain-length", a->chain_length, "Instructions per chain")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100));
+  sub->add_option("--execute", a->execute,
+                  "Actions of each predicted chunk executed open loop before re-planning "
+                  "(0: the whole chunk)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 10000));
+  sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
+      ->capture_default_str();
+  sub->add_option("--save-rollouts", a->save_rollouts,
+                  "Rollouts per task saved as PNG strips and GIFs per camera")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 1000));
+  sub->add_option("--max-steps", a->max_steps, "Control steps per episode (0: the task's)")
+      ->capture_default_str();
+  sub->add_option("--width", a->width, "Camera width for --expert/--random (a policy sets its own)")
+      ->capture_default_str();
+  sub->add_option("--height", a->height, "Camera height for --expert/--random")
+      ->capture_default_str();
+  sub->add_option("--noise", a->noise, "Expert noise scale (--expert)")->capture_default_str();
+  sub->add_option("--data", a->data,
+                  "Offline evaluation on this dataset instead of rollouts: denoising loss and "
+                  "action-chunk MSE on held-out episodes");
+  sub->add_option("--split", a->split, "Offline split: auto, val (held out) or all")
+      ->capture_default_str();
+  sub->add_option("--max-batches", a->max_batches, "Offline: batches to read (0: all)")
+      ->capture_default_str();
+  sub->add_flag("--json", a->json, "Print the results JSON on stdout instead of the table");
+  sub->footer(
+      "Closed loop: each task runs --episodes episodes; the policy predicts a chunk of H "
+      "actions from the current observation, --execute of them run open loop, then it "
+      "re-plans, until the task succeeds or its step limit. Success rates come with 95 % "
+      "Wilson intervals. Writes OUT/results.json (read by `pmp report`) and OUT/rollouts/.");
+  set_body(sub, [a] {
+    const int kinds = int(!a->checkpoint.empty()) + int(a->expert) + int(a->random);
+    if (kinds != 1) throw UsageError("eval: give exactly one of --checkpoint, --expert, --random");
+    const std::string kind = a->expert ? "expert" : a->random ? "random" : "checkpoint";
+    fs::path out = a->out;
+    if (out.empty())
+      out = kind == "checkpoint"
+                ? fs::path(a->checkpoint) / (a->data.empty() ? "eval" : "eval-offline")
+                : fs::path("eval-" + kind);
+    std::string label = a->label;
+    if (label.empty()) {
+      fs::path p = fs::absolute(a->checkpoint.empty() ? fs::path(kind) : fs::path(a->checkpoint))
+                       .lexically_normal();
+      if (p.filename().empty()) p = p.parent_path();
+      label = kind == "checkpoint" ? p.filename().string() : kind;
+    }
+    evaluate::EvalResults results;
+    try {
+      fs::create_directories(out);
+      if (!a->data.empty()) {  // offline
+#if PMP_WITH_TORCH
+        if (kind != "checkpoint") throw UsageError("eval --data needs --checkpoint");
+        evaluate::OfflineOptions o;
+        o.split = a->split;
+        o.max_batches = a->max_batches;
+        o.sampling_steps = a->sampling_steps;
+        o.seed = a->seed;
+        results.offline = evaluate::evaluate_offline(a->checkpoint, a->data, o);
+        results.checkpoint = evaluate::load_policy_replicas(a->checkpoint, 1).checkpoint;
+#else
+        throw UserError("eval --data: this pmp was built without LibTorch");
+#endif
+      } else {
+        evaluate::SuiteOptions s;
+        s.tasks = split_list(a->tasks);
+        s.episodes = a->episodes;
+        s.seed = a->seed;
+        s.threads =
+            a->threads > 0 ? a->threads : int(std::max(1u, std::thread::hardware_concurrency()));
+        s.env.width = a->width;
+        s.env.height = a->height;
+        s.rollout.max_steps = a->max_steps;
+        s.save_rollouts = a->save_rollouts;
+        s.media_dir = out / "rollouts";
+        s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
+        s.chain_length = a->chain_length;
+        std::function<std::unique_ptr<evaluate::Controller>(int)> make;
+#if PMP_WITH_TORCH
+        std::shared_ptr<evaluate::PolicyReplicas> replicas;
+#endif
+        if (kind == "expert") {
+          make = [a](int) { return std::make_unique<evaluate::ExpertController>(a->noise); };
+        } else if (kind == "random") {
+          make = [](int) { return std::make_unique<evaluate::RandomController>(); };
+        } else {
+#if PMP_WITH_TORCH
+          evaluate::RunnerOptions ro;
+          ro.sampling_steps = a->sampling_steps;
+          replicas = std::make_shared<evaluate::PolicyReplicas>(
+              evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
+          const auto& meta = replicas->runners[0]->metadata();
+          if (!meta.cameras.empty()) {
+            s.env.width = meta.cameras[0].width;
+            s.env.height = meta.cameras[0].height;
+            for (const auto& c : meta.cameras)
+              if (c.width != s.env.width || c.height != s.env.height)
+                throw UserError(a->checkpoint + ": cameras of different sizes (" + c.name +
+                                "); the built-in tasks render every camera at one size");
+          }
+          results.checkpoint = replicas->checkpoint;
+          make = [replicas, a](int w) {
+            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)],
+                                                                a->execute);
+          };
+#else
+          throw UserError("eval --checkpoint: this pmp was built without LibTorch");
+#endif
+        }
+        std::unique_ptr<ProgressBar> bar;
+        std::mutex bar_mutex;
+        s.progress = [&](size_t done, size_t all) {
+          std::lock_guard lock(bar_mutex);
+          if (!bar) bar = std::make_unique<ProgressBar>("eval " + label, all);
+          bar->update(done);
+        };
+        const evaluate::EvalResults suite = evaluate::evaluate_suite(s, make);
+        bar.reset();
+        const nlohmann::json checkpoint = results.checkpoint;
+        results = suite;
+        results.checkpoint = checkpoint;
+        results.settings["execute"] = a->execute;
+        results.settings["sampling_steps"] = a->sampling_steps;
+        if (kind == "expert") results.settings["noise"] = a->noise;
+      }
+      results.variant = label;
+      results.policy = kind;
+      evaluate::write_results(results, out / "results.json");
+    } catch (const std::invalid_argument& e) {
+      throw UserError(e.what());
+    } catch (const std::runtime_error& e) {
+      throw UserError(e.what());
+    }
+    if (a->json) {
+      std::printf("%s\n", evaluate::to_json(results).dump(2).c_str());
+    } else if (!results.offline.is_null()) {
+      std::printf("%s\n", results.offline.dump(2).c_str());
+    } else {
+      print_summary(results);
+    }
+    std::fprintf(stderr, "wrote %s\n", (out / "results.json").c_str());
+    return kExitOk;
+  });
+}
+
+void register_report_command(CLI::App& app) {
+  auto* sub = app.add_subcommand(
+      "report", "Write a Markdown + HTML report comparing training runs and evaluations");
+  struct Args {
+    std::vector<std::string> inputs, labels;
+    std::string out = "pmp-report", title = "pmp report";
+    bool json = false;
+  };
+  auto a = std::make_shared<Args>();
+  sub->add_option("inputs", a->inputs, "RUN_DIR (with eval/) or EVAL_DIR, one per variant")
+      ->required();
+  sub->add_option("--out", a->out, "Output directory")->capture_default_str();
+  sub->add_option("--labels", a->labels, "Variant names, comma-separated, one per input");
+  sub->add_option("--title", a->title, "Report title")->capture_default_str();
+  sub->add_flag("--json", a->json, "Print a JSON summary (files, rates per category)");
+  sub->footer(
+      "Reads RUN_DIR/metrics.jsonl (training and validation loss) and results.json of "
+      "`pmp eval` (RUN_DIR/eval/ or the given directory). Writes OUT/report.md, "
+      "OUT/report.html and the PNG plots they show.");
+  set_body(sub, [a] {
+    evaluate::ReportOptions o;
+    for (const auto& i : a->inputs) o.inputs.push_back(i);
+    o.labels = split_list(a->labels);
+    o.out = a->out;
+    o.title = a->title;
+    evaluate::ReportSummary s;
+    try {
+      s = evaluate::write_report(o);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(e.what());
+    } catch (const std::runtime_error& e) {
+      throw UserError(e.what());
+    }
+    for (const auto& w : s.warnings) std::fprintf(stderr, "pmp: warning: %s\n", w.c_str());
+    if (a->json) {
+      nlohmann::json j = {{"markdown", s.markdown.string()},
+                          {"html", s.html.string()},
+                          {"variants", s.variants},
+                          {"category_rates", s.category_rates},
+                          {"warnings", s.warnings}};
+      nlohmann::json images = nlohmann::json::array();
+      for (const auto& i : s.images) images.push_back(i.string());
+      j["images"] = images;
+      std::printf("%s\n", j.dump(2).c_str());
+    } else {
+      std::printf("wrote %s and %s (%zu plots)\n", s.markdown.c_str(), s.html.c_str(),
+                  s.images.size());
+    }
+    return kExitOk;
+  });
+}
+
+}  // namespace
+
+void register_eval(CLI::App& app) {
+  register_eval_command(app);
+  register_report_command(app);
+}
+
+}  // namespace pmp::cli

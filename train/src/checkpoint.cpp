@@ -1,0 +1,266 @@
+// Checkpoints (checkpoint.hpp): one torch archive per save, written atomically, and loading a
+// trained policy for inference.
+#include "pmp/train/checkpoint.hpp"
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include <algorithm>
+#include <fstream>
+#include <regex>
+#include <sstream>
+#include <stdexcept>
+
+#include "pmp/train/run_config.hpp"
+
+namespace pmp::train {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+constexpr const char* kFormat = "pmp-checkpoint";
+
+std::string read_text(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+void fnv(uint64_t& h, std::string_view s) {
+  for (const unsigned char c : s) {
+    h ^= c;
+    h *= 1099511628211ull;
+  }
+  h ^= 0xff;  // separator, so ("ab", "c") and ("a", "bc") differ
+  h *= 1099511628211ull;
+}
+
+// Step number of a checkpoint file name step_<N>.pt, or -1.
+int64_t step_of(const fs::path& p) {
+  static const std::regex re(R"(step_([0-9]+)\.pt)");
+  std::smatch m;
+  const std::string name = p.filename().string();
+  return std::regex_match(name, m, re) ? std::stoll(m[1]) : -1;
+}
+
+[[noreturn]] void bad_file(const fs::path& path, const std::string& what) {
+  throw std::runtime_error(path.string() + ": " + what);
+}
+
+torch::serialize::InputArchive open_archive(const fs::path& path) {
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) bad_file(path, "no such checkpoint file");
+  torch::serialize::InputArchive ar;
+  try {
+    ar.load_from(path.string());
+  } catch (const c10::Error& e) {
+    bad_file(path, "not a readable checkpoint (truncated or foreign file): " +
+                       std::string(e.what_without_backtrace()));
+  }
+  return ar;
+}
+
+json read_meta(torch::serialize::InputArchive& ar, const fs::path& path) {
+  c10::IValue v;
+  if (!ar.try_read("meta", v) || !v.isString()) bad_file(path, "not a pmp checkpoint (no meta record)");
+  json meta;
+  try {
+    meta = json::parse(v.toStringRef());
+  } catch (const json::exception& e) {
+    bad_file(path, std::string("corrupt meta record: ") + e.what());
+  }
+  if (meta.value("format", "") != kFormat) bad_file(path, "not a pmp checkpoint");
+  if (meta.value("format_version", 0) > kCheckpointFormatVersion)
+    bad_file(path, "written by a newer pmp (checkpoint format " +
+                       std::to_string(meta.value("format_version", 0)) + ")");
+  return meta;
+}
+
+void read_module(torch::serialize::InputArchive& ar, const char* key, torch::nn::Module& module,
+                 const fs::path& path) {
+  torch::serialize::InputArchive sub;
+  if (!ar.try_read(key, sub)) bad_file(path, std::string("no '") + key + "' record");
+  try {
+    module.load(sub);
+  } catch (const c10::Error& e) {
+    bad_file(path, std::string("'") + key + "' does not fit the policy configuration: " +
+                       e.what_without_backtrace());
+  }
+}
+
+}  // namespace
+
+void save_checkpoint(const fs::path& path, const CheckpointState& state) {
+  TORCH_CHECK(state.model, "save_checkpoint: no model");
+  json meta = state.meta;
+  meta["format"] = kFormat;
+  meta["format_version"] = kCheckpointFormatVersion;
+  torch::serialize::OutputArchive ar;
+  ar.write("meta", c10::IValue(meta.dump()));
+  torch::serialize::OutputArchive model;
+  state.model->save(model);
+  ar.write("model", model);
+  torch::serialize::OutputArchive ema;
+  (state.ema ? state.ema : state.model)->save(ema);
+  ar.write("ema", ema);
+  if (state.optimizer) {
+    torch::serialize::OutputArchive optim;
+    state.optimizer->save(optim);
+    ar.write("optimizer", optim);
+  }
+  ar.write("rng/cpu", at::detail::getDefaultCPUGenerator().get_state(), /*is_buffer=*/true);
+  std::string bytes;
+  ar.save_to([&](const void* data, size_t n) {
+    bytes.append(static_cast<const char*>(data), n);
+    return n;
+  });
+  write_file_atomic(path, bytes);
+}
+
+fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const CheckpointState& state,
+                             int keep) {
+  const fs::path dir = run_dir / "checkpoints";
+  fs::create_directories(dir);
+  const fs::path file = dir / ("step_" + std::to_string(step) + ".pt");
+  save_checkpoint(file, state);
+  write_file_atomic(dir / "latest", file.filename().string() + "\n");
+  std::vector<std::pair<int64_t, fs::path>> all;
+  for (const auto& e : fs::directory_iterator(dir))
+    if (const int64_t s = step_of(e.path()); s >= 0) all.emplace_back(s, e.path());
+  std::sort(all.begin(), all.end());
+  for (size_t i = 0; i + size_t(std::max(1, keep)) < all.size(); ++i)
+    if (all[i].second != file) fs::remove(all[i].second);
+  return file;
+}
+
+json load_checkpoint(const fs::path& path, const CheckpointState& state) {
+  auto ar = open_archive(path);
+  json meta = read_meta(ar, path);
+  if (state.model) read_module(ar, "model", *state.model.ptr(), path);
+  if (state.ema) read_module(ar, "ema", *state.ema.ptr(), path);
+  if (state.optimizer) {
+    torch::serialize::InputArchive sub;
+    if (!ar.try_read("optimizer", sub)) bad_file(path, "no optimizer record (a weights-only file)");
+    try {
+      state.optimizer->load(sub);
+    } catch (const c10::Error& e) {
+      bad_file(path, std::string("optimizer state does not fit: ") + e.what_without_backtrace());
+    }
+  }
+  torch::Tensor rng;
+  if (ar.try_read("rng/cpu", rng, /*is_buffer=*/true)) {
+    at::Generator cpu = at::detail::getDefaultCPUGenerator();  // shares the default's state
+    cpu.set_state(rng);
+  }
+  return meta;
+}
+
+json read_checkpoint_meta(const fs::path& path) {
+  auto ar = open_archive(path);
+  return read_meta(ar, path);
+}
+
+fs::path resolve_checkpoint(const fs::path& run_dir_or_file) {
+  std::error_code ec;
+  if (fs::is_regular_file(run_dir_or_file, ec)) return run_dir_or_file;
+  if (!fs::is_directory(run_dir_or_file, ec))
+    throw std::runtime_error(run_dir_or_file.string() + ": no such run directory or checkpoint");
+  const fs::path dir = run_dir_or_file / "checkpoints";
+  const fs::path latest = dir / "latest";
+  if (fs::is_regular_file(latest, ec)) {
+    std::string name = read_text(latest);
+    while (!name.empty() && (name.back() == '\n' || name.back() == '\r' || name.back() == ' '))
+      name.pop_back();
+    if (!name.empty() && name.find('/') == std::string::npos && fs::is_regular_file(dir / name, ec))
+      return dir / name;
+  }
+  // No usable pointer (e.g. written by hand): the highest-numbered step file.
+  int64_t best = -1;
+  fs::path best_path;
+  if (fs::is_directory(dir, ec))
+    for (const auto& e : fs::directory_iterator(dir))
+      if (const int64_t s = step_of(e.path()); s > best) best = s, best_path = e.path();
+  if (best < 0)
+    throw std::runtime_error(run_dir_or_file.string() + ": the run has no checkpoint yet (" +
+                             dir.string() + " holds no step_<N>.pt)");
+  return best_path;
+}
+
+LoadedPolicy load_policy(const fs::path& run_dir_or_file, torch::Device device) {
+  LoadedPolicy out;
+  out.file = resolve_checkpoint(run_dir_or_file);
+  auto ar = open_archive(out.file);
+  const json meta = read_meta(ar, out.file);
+  try {
+    out.run_config = meta.at("config");
+    out.dataset = meta.value("dataset", json::object());
+    out.step = meta.value("step", int64_t(0));
+    PolicyConfig config = policy_config_from_json(out.run_config.at("policy"));
+    auto loader = datasets::LoaderConfig::from_json(meta.at("loader"));
+    if (!loader.is_ok()) bad_file(out.file, loader.status().message);
+    out.loader = std::move(loader).value();
+    auto norm = datasets::Normalization::from_json(meta.value("normalization", json::object()));
+    if (!norm.is_ok()) bad_file(out.file, norm.status().message);
+    out.normalization = std::move(norm).value();
+    out.policy = Policy(std::move(config));
+  } catch (const json::exception& e) {
+    bad_file(out.file, std::string("incomplete meta record: ") + e.what());
+  } catch (const std::invalid_argument& e) {
+    bad_file(out.file, e.what());
+  }
+  read_module(ar, "ema", *out.policy, out.file);
+  out.policy->to(device);
+  out.policy->eval();
+  return out;
+}
+
+json dataset_identity(const formats::Dataset& ds) {
+  const auto& m = ds.manifest();
+  uint64_t h = 1469598103934665603ull;
+  for (const auto& [name, s] : m.streams) {
+    fnv(h, name);
+    fnv(h, formats::dtype_name(s.dtype));
+    for (const int64_t d : s.shape) fnv(h, std::to_string(d));
+  }
+  for (const auto& e : m.episodes) {
+    fnv(h, e.key);
+    fnv(h, std::to_string(e.num_steps));
+    for (const auto& [stream, blocks] : e.blocks) {
+      fnv(h, stream);
+      for (const auto& b : blocks) fnv(h, std::to_string(b.crc32c));
+    }
+  }
+  char hex[17];
+  std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(h));
+  const json& attrs = m.attrs;
+  const auto attr = [&](const char* k) -> json {
+    return attrs.is_object() && attrs.contains(k) ? attrs[k] : json(nullptr);
+  };
+  return {{"path", fs::absolute(ds.path()).lexically_normal().string()},
+          {"uuid", attr("uuid")},
+          {"version", m.version},
+          {"fingerprint", hex},
+          {"episodes", m.episodes.size()},
+          {"steps", ds.total_steps()},
+          {"source", attr("source")},
+          {"attrs_ingest", attr("ingest")}};
+}
+
+std::string dataset_mismatch(const json& saved, const json& current) {
+  const auto s = [](const json& j, const char* k) {
+    return j.contains(k) && !j[k].is_null() ? j[k].dump() : std::string();
+  };
+  if (!s(saved, "uuid").empty() && !s(current, "uuid").empty() &&
+      s(saved, "uuid") != s(current, "uuid"))
+    return "dataset uuid " + s(current, "uuid") + " is not the run's " + s(saved, "uuid");
+  if (s(saved, "fingerprint") != s(current, "fingerprint"))
+    return "dataset content differs from the one the run trained on (fingerprint " +
+           s(current, "fingerprint") + ", run: " + s(saved, "fingerprint") + ", version " +
+           s(current, "version") + " vs " + s(saved, "version") + ", " +
+           s(current, "episodes") + " vs " + s(saved, "episodes") + " episodes; run dataset " +
+           s(saved, "path") + ")";
+  return {};
+}
+
+}  // namespace pmp::train

@@ -1,0 +1,678 @@
+// The trainer (trainer.hpp) and the batch adapter (batch_adapter.hpp): one torch TU.
+#include "pmp/train/trainer.hpp"
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <limits>
+#include <sstream>
+#include <stdexcept>
+#include <thread>
+
+#include "pmp/datasets/loader.hpp"
+#include "pmp/plot/plot.hpp"
+#include "pmp/train/batch_adapter.hpp"
+#include "pmp/train/checkpoint.hpp"
+#include "pmp/train/distributed.hpp"
+#include "pmp/train/run_config.hpp"
+
+namespace pmp::train {
+
+// --------------------------------------------------------------------------- batch adapter
+
+torch::ScalarType torch_dtype(formats::DType dtype) {
+  switch (dtype) {
+    case formats::DType::kUInt8:
+      return torch::kUInt8;
+    case formats::DType::kInt16:
+      return torch::kInt16;
+    case formats::DType::kInt32:
+      return torch::kInt32;
+    case formats::DType::kInt64:
+      return torch::kInt64;
+    case formats::DType::kFloat16:
+      return torch::kFloat16;
+    case formats::DType::kFloat32:
+      return torch::kFloat32;
+    case formats::DType::kFloat64:
+      return torch::kFloat64;
+    default:
+      throw std::invalid_argument("uint16 tensors have no torch dtype (the reader converts depth)");
+  }
+}
+
+torch::Tensor wrap_tensor(const datasets::Tensor& t, std::shared_ptr<void> storage) {
+  if (t.elements() == 0) return torch::empty(t.shape, torch::TensorOptions(torch_dtype(t.dtype)));
+  auto* holder = new std::shared_ptr<void>(std::move(storage));
+  return torch::from_blob(
+      t.data, t.shape, [holder](void*) { delete holder; },
+      torch::TensorOptions().dtype(torch_dtype(t.dtype)));
+}
+
+Observation to_observation(const datasets::Batch& batch, torch::Device device) {
+  Observation o;
+  const auto put = [&](const datasets::Tensor& t) {
+    auto x = wrap_tensor(t, batch.storage);
+    return device.is_cpu() ? x : x.to(device, /*non_blocking=*/false);
+  };
+  for (const auto& [key, t] : batch.tensors) {
+    const auto slash = key.find('/');
+    const std::string kind = key.substr(0, slash);
+    const std::string cam = slash == std::string::npos ? "" : key.substr(slash + 1);
+    if (kind == "rgb" && !cam.empty())
+      o.rgb[cam] = put(t);
+    else if (kind == "pointmap" && !cam.empty())
+      o.pointmap[cam] = put(t);
+    else if (kind == "depth" && !cam.empty())
+      o.depth[cam] = put(t);
+    else if (key == "state")
+      o.state = put(t);
+    else if (key == "pointcloud")
+      o.point_cloud = put(t);
+    else if (key == "patches")
+      o.patches = put(t);
+    else if (key == "patch_centers")
+      o.patch_centers = put(t);
+    else if (key == "language_embedding")
+      o.lang_emb = put(t);
+  }
+  o.instructions = batch.text;
+  return o;
+}
+
+Batch to_train_batch(const datasets::Batch& batch, torch::Device device,
+                     const std::string& action_key) {
+  Batch b;
+  b.observation = to_observation(batch, device);
+  if (const auto it = batch.tensors.find(action_key); it != batch.tensors.end()) {
+    b.actions = wrap_tensor(it->second, batch.storage);
+    if (!device.is_cpu()) b.actions = b.actions.to(device);
+  }
+  if (const auto it = batch.tensors.find(action_key + "_is_pad"); it != batch.tensors.end())
+    b.actions_is_pad = wrap_tensor(it->second, batch.storage).to(device, torch::kBool);
+  return b;
+}
+
+// ------------------------------------------------------------------------------ metrics
+
+nlohmann::json StepMetrics::to_json() const {
+  nlohmann::json j = {{"step", step},          {"epoch", epoch},
+                      {"loss", loss},          {"lr", lr},
+                      {"grad_norm", grad_norm}, {"samples_per_s", samples_per_s},
+                      {"data_wait", data_wait}, {"step_s", step_s}};
+  if (validated) {
+    j["val_loss"] = val_loss;
+    j["val_action_mse"] = val_action_mse;
+  }
+  return j;
+}
+
+nlohmann::json TrainResult::to_json() const {
+  return {{"step", step},
+          {"interrupted", interrupted},
+          {"checkpoint", checkpoint.string()},
+          {"loss", loss},
+          {"samples_per_s", samples_per_s},
+          {"steps_per_s", steps_per_s},
+          {"data_wait", data_wait},
+          {"world_size", world_size}};
+}
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+uint64_t mix64(uint64_t x) {  // splitmix64 finaliser
+  x += 0x9e3779b97f4a7c15ull;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
+  return x ^ (x >> 31);
+}
+
+// σ {B} and ε {B, H, A} of a batch, each sample's from its own generator keyed by (seed,
+// epoch, sample index), so they are the same whatever the batching, ranks or resume point.
+std::pair<torch::Tensor, torch::Tensor> keyed_noise(const PolicyConfig& config, uint64_t seed,
+                                                    int64_t epoch,
+                                                    const std::vector<int64_t>& samples) {
+  std::vector<torch::Tensor> sigmas, noises;
+  for (const int64_t s : samples) {
+    auto gen = at::make_generator<at::CPUGeneratorImpl>(
+        mix64(seed ^ mix64(uint64_t(epoch) * 0x100000001b3ull ^ mix64(uint64_t(s)))));
+    sigmas.push_back(sample_training_sigma(1, config.edm, gen));
+    noises.push_back(torch::randn({config.horizon, config.action_dim}, gen));
+  }
+  return {torch::cat(sigmas), torch::stack(noises)};
+}
+
+// The EDM loss of a batch with given σ and noise (Policy::loss with keyed randomness).
+torch::Tensor batch_loss(Policy& policy, const Batch& batch, const torch::Tensor& sigma,
+                         const torch::Tensor& noise) {
+  const auto& a = batch.actions;
+  const auto& c = policy->config();
+  TORCH_CHECK(a.dim() == 3 && a.size(1) == c.horizon && a.size(2) == c.action_dim,
+              "Expected actions {B, ", c.horizon, ", ", c.action_dim, "}, got ", a.sizes());
+  const auto cond = policy->encode(batch.observation);
+  auto score = policy->score_network();
+  const auto network = [&](const torch::Tensor& x_in, const torch::Tensor& c_noise) {
+    return score->forward(x_in, c_noise, cond);
+  };
+  return edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()), batch.actions_is_pad,
+                  c.edm.sigma_data);
+}
+
+// Parameters without weight decay: biases, norm scales and shifts, tokens and positional
+// tables (every tensor whose elements all lie along its last axis) and embedding tables.
+bool decays(const std::string& name, const torch::Tensor& p,
+            const std::vector<std::string>& embedding_prefixes) {
+  if (p.numel() == p.size(-1)) return false;
+  if (name.size() >= 9 && name.compare(name.size() - 9, 9, "positions") == 0) return false;
+  for (const auto& e : embedding_prefixes)
+    if (name.rfind(e, 0) == 0) return false;
+  return true;
+}
+
+std::unique_ptr<torch::optim::AdamW> make_optimizer(Policy& model, const OptimConfig& o) {
+  std::vector<std::string> embeddings;
+  for (const auto& m : model->named_modules())
+    if (dynamic_cast<const torch::nn::EmbeddingImpl*>(m.value().get()))
+      embeddings.push_back(m.key() + ".");
+  std::vector<torch::Tensor> decay, no_decay;
+  for (const auto& p : model->named_parameters()) {
+    if (!p.value().requires_grad()) continue;
+    (decays(p.key(), p.value(), embeddings) ? decay : no_decay).push_back(p.value());
+  }
+  const auto options = [&](double wd) {
+    auto x = std::make_unique<torch::optim::AdamWOptions>(o.lr);
+    x->betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(wd);
+    return x;
+  };
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(decay, options(o.weight_decay));
+  groups.emplace_back(no_decay, options(0.0));
+  return std::make_unique<torch::optim::AdamW>(groups,
+                                               torch::optim::AdamWOptions(o.lr).betas(
+                                                   {o.beta1, o.beta2}));
+}
+
+// Copies every parameter and buffer of `from` into `to` (same configuration).
+void copy_weights(Policy& from, Policy& to) {
+  torch::NoGradGuard no_grad;
+  auto src = from->parameters(), dst = to->parameters();
+  for (size_t i = 0; i < src.size(); ++i) dst[i].copy_(src[i]);
+  auto bs = from->buffers(), bd = to->buffers();
+  for (size_t i = 0; i < bs.size(); ++i) bd[i].copy_(bs[i]);
+}
+
+// Rows of metrics.jsonl / metrics.csv, and the loss curve drawn from them.
+class MetricsLog {
+ public:
+  static constexpr const char* kColumns[] = {"step",          "epoch",     "loss",
+                                             "lr",            "grad_norm", "samples_per_s",
+                                             "data_wait",     "step_s",    "val_loss",
+                                             "val_action_mse"};
+
+  // Opens the files; on resume keeps the rows of steps <= `keep_through` (a killed run may
+  // have logged steps after its last checkpoint) and drops the rest.
+  MetricsLog(const fs::path& dir, bool resume, int64_t keep_through) : dir_(dir) {
+    std::vector<json> rows;
+    if (resume) {
+      std::ifstream in(dir / "metrics.jsonl");
+      std::string line;
+      while (std::getline(in, line)) {
+        try {
+          json r = json::parse(line);
+          if (r.value("step", int64_t(0)) <= keep_through) rows.push_back(std::move(r));
+        } catch (const json::exception&) {
+          break;  // a line cut by the kill
+        }
+      }
+    }
+    std::string jl, csv = header() + "\n";
+    for (const auto& r : rows) {
+      jl += r.dump() + "\n";
+      csv += csv_row(r) + "\n";
+      remember(r);
+    }
+    write_file_atomic(dir / "metrics.jsonl", jl);
+    write_file_atomic(dir / "metrics.csv", csv);
+    jsonl_ = std::fopen((dir / "metrics.jsonl").c_str(), "a");
+    csv_ = std::fopen((dir / "metrics.csv").c_str(), "a");
+    if (!jsonl_ || !csv_) throw std::runtime_error("cannot append to " + (dir / "metrics.*").string());
+  }
+  ~MetricsLog() {
+    if (jsonl_) std::fclose(jsonl_);
+    if (csv_) std::fclose(csv_);
+  }
+
+  void append(const StepMetrics& m) {
+    const json r = m.to_json();
+    std::fprintf(jsonl_, "%s\n", r.dump().c_str());
+    std::fprintf(csv_, "%s\n", csv_row(r).c_str());
+    std::fflush(jsonl_);
+    std::fflush(csv_);
+    remember(r);
+  }
+
+  // RUN_DIR/loss.png: training loss per step, its running mean, and the validation loss.
+  void plot(const std::string& title) const {
+    if (steps_.empty()) return;
+    plot::LineChart chart;
+    chart.title = title;
+    chart.x_label = "step";
+    chart.y_label = "denoising loss";
+    chart.log_y = true;
+    plot::Series raw{"train loss", steps_, loss_}, smooth{"train loss (mean of 20)", {}, {}};
+    double sum = 0;
+    for (size_t i = 0; i < loss_.size(); ++i) {
+      sum += loss_[i];
+      if (i >= 20) sum -= loss_[i - 20];
+      smooth.x.push_back(steps_[i]);
+      smooth.y.push_back(sum / double(std::min<size_t>(i + 1, 20)));
+    }
+    chart.series = {raw, smooth};
+    if (!val_steps_.empty()) chart.series.push_back({"validation loss (EMA)", val_steps_, val_});
+    for (const auto& s : chart.series)
+      for (const double y : s.y)
+        if (std::isfinite(y) && y <= 0) chart.log_y = false;
+    plot::write_line_chart(chart, dir_ / "loss.png");
+  }
+
+ private:
+  static std::string header() {
+    std::string h;
+    for (const char* c : kColumns) h += std::string(h.empty() ? "" : ",") + c;
+    return h;
+  }
+  static std::string csv_row(const json& r) {
+    std::string s;
+    bool first = true;
+    for (const char* c : kColumns) {
+      if (!first) s += ",";
+      first = false;
+      if (r.contains(c)) s += r[c].dump();
+    }
+    return s;
+  }
+  void remember(const json& r) {
+    const double step = r.value("step", 0.0);
+    steps_.push_back(step);
+    loss_.push_back(r.value("loss", std::numeric_limits<double>::quiet_NaN()));
+    if (r.contains("val_loss")) {
+      val_steps_.push_back(step);
+      val_.push_back(r["val_loss"].get<double>());
+    }
+  }
+
+  fs::path dir_;
+  FILE* jsonl_ = nullptr;
+  FILE* csv_ = nullptr;
+  std::vector<double> steps_, loss_, val_steps_, val_;
+};
+
+torch::Device pick_device(const std::string& name, const DistEnv& env) {
+  if (name == "cpu") return torch::kCPU;
+  if (name.rfind("cuda", 0) == 0) {
+    if (!torch::cuda::is_available())
+      throw std::invalid_argument("--device " + name +
+                                  ": this LibTorch has no CUDA or no GPU is visible");
+    if (name == "cuda") return torch::Device(torch::kCUDA, int8_t(env.local_rank));
+    try {
+      return torch::Device(name);
+    } catch (const c10::Error&) {
+    }
+  }
+  throw std::invalid_argument("--device " + name + ": expected cpu, cuda or cuda:<index>");
+}
+
+std::shared_ptr<formats::Dataset> open_dataset(const fs::path& path) {
+  formats::OpenOptions o;
+  o.cache_bytes = 0;  // the loader has its own cache
+  auto ds = formats::Dataset::open(path, o);
+  if (!ds.is_ok()) throw std::invalid_argument(ds.status().message);
+  return std::move(ds).value();
+}
+
+std::unique_ptr<datasets::Loader> open_loader(std::shared_ptr<formats::Dataset> ds,
+                                              const datasets::LoaderConfig& config,
+                                              std::optional<datasets::Position> start) {
+  auto l = datasets::Loader::create(std::move(ds), config, start);
+  if (!l.is_ok()) throw std::invalid_argument(l.status().message);
+  return std::move(l).value();
+}
+
+// The resolved configuration tree: the run configuration with the full reader configuration
+// as its "loader" section (minus the fields the trainer sets per rank and split).
+json resolved_tree(const RunConfig& config, const datasets::LoaderConfig& loader) {
+  json tree = config.to_json();
+  json l = loader.to_json();
+  for (const char* k : {"split", "world_size", "rank", "epochs"}) l.erase(k);
+  tree["loader"] = l;
+  return tree;
+}
+
+struct Resolved {
+  RunConfig config;
+  datasets::LoaderConfig loader;  // training split, this rank
+  json tree;
+};
+
+Resolved resolve(const json& tree, const formats::Dataset& ds, int world, int rank) {
+  Resolved r;
+  r.config = parse_run_config(tree);
+  fit_policy_to_dataset(r.config, ds);
+  r.loader = resolve_loader(r.config, ds, datasets::SplitPart::kTrain, world, rank);
+  r.tree = resolved_tree(r.config, resolve_loader(r.config, ds, datasets::SplitPart::kTrain));
+  return r;
+}
+
+struct Validation {
+  double loss = 0, action_mse = 0;
+};
+
+// Denoising loss (fixed per-sample noise) and MSE of sampled chunks against the
+// demonstrations over the held-out episodes, with the EMA weights.
+Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
+                    torch::Device device) {
+  auto lc = resolve_loader(config, *ds, datasets::SplitPart::kVal);
+  lc.shuffle = datasets::ShuffleMode::kNone;
+  lc.epochs = 1;
+  lc.augment = {};
+  lc.workers = 1;
+  lc.prefetch_batches = 2;
+  auto loader = open_loader(ds, lc, std::nullopt);
+  torch::NoGradGuard no_grad;
+  ema->eval();
+  double loss_sum = 0, mse_sum = 0, n = 0, elements = 0;
+  int64_t batches = 0;
+  const uint64_t seed = mix64(config.seed ^ 0x76616cull);  // "val"
+  while (auto b = loader->next()) {
+    if (config.val_batches > 0 && batches >= config.val_batches) break;
+    ++batches;
+    const Batch batch = to_train_batch(*b, device, lc.action);
+    const auto [sigma, noise] = keyed_noise(ema->config(), seed, 0, b->flat_samples);
+    loss_sum += batch_loss(ema, batch, sigma, noise).item<double>() * double(b->size);
+    n += double(b->size);
+    c10::optional<at::Generator> gen;
+    if (device.is_cpu())
+      gen = at::make_generator<at::CPUGeneratorImpl>(mix64(seed ^ uint64_t(b->first_sample)));
+    const auto chunk = ema->sample(batch.observation, config.val_sampling_steps, gen);
+    auto err = (chunk - batch.actions).pow(2).mean(-1);  // {B, H}
+    auto keep = batch.actions_is_pad.defined() ? (~batch.actions_is_pad).to(err.dtype())
+                                               : torch::ones_like(err);
+    mse_sum += (err * keep).sum().item<double>();
+    elements += keep.sum().item<double>();
+  }
+  Validation v;
+  v.loss = n > 0 ? loss_sum / n : std::numeric_limits<double>::quiet_NaN();
+  v.action_mse = elements > 0 ? mse_sum / elements : std::numeric_limits<double>::quiet_NaN();
+  return v;
+}
+
+const char* const kResumable[] = {"steps", "val_every", "val_batches", "checkpoint_every",
+                                  "keep_checkpoints"};
+
+}  // namespace
+
+json resolve_training_config(const fs::path& data, const json& config) {
+  auto ds = open_dataset(data);
+  auto r = resolve(config, *ds, 1, 0);
+  // The reader checks what only reading reveals (every key readable in every episode).
+  (void)open_loader(ds, r.loader, std::nullopt);
+  return r.tree;
+}
+
+TrainResult run_training(const TrainOptions& options) {
+  const DistEnv env = DistEnv::from_environment();
+  const torch::Device device = pick_device(options.device, env);
+  const bool leader = env.rank == 0;
+  const fs::path run = options.out;
+  const auto message = [&](const std::string& m) {
+    if (leader && options.on_message) options.on_message(m);
+  };
+
+  // ---- configuration, dataset, resume state (all checks before the first step)
+  json tree = options.config;
+  json meta;
+  fs::path resume_from;
+  fs::path data = options.data;
+  if (options.resume) {
+    resume_from = resolve_checkpoint(run);
+    meta = read_checkpoint_meta(resume_from);
+    json saved = meta.at("config");
+    if (!tree.is_object()) tree = json::object();
+    for (const auto& [k, v] : tree.items()) {
+      if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
+        throw std::invalid_argument("config: " + k + ": cannot change when resuming (only steps, "
+                                    "val_every, val_batches, checkpoint_every, keep_checkpoints)");
+      saved[k] = v;
+    }
+    tree = saved;
+    if (data.empty()) data = meta.at("dataset").at("path").get<std::string>();
+    const int saved_world = meta.value("world_size", 1);
+    if (saved_world != env.world_size)
+      throw std::invalid_argument("the run was trained with " + std::to_string(saved_world) +
+                                  " ranks; resume it with the same number (got " +
+                                  std::to_string(env.world_size) + ")");
+  } else if (leader) {
+    std::error_code ec;
+    if (fs::exists(run / "checkpoints", ec) && !fs::is_empty(run / "checkpoints", ec))
+      throw std::invalid_argument(run.string() +
+                                  " already holds a run: pass --resume to continue it, or "
+                                  "choose another --out");
+  }
+  auto ds = open_dataset(data);
+  const json identity = dataset_identity(*ds);
+  Resolved r = resolve(tree, *ds, env.world_size, env.rank);
+  const RunConfig& cfg = r.config;
+  auto loader_norm = datasets::Normalization::from_dataset(*ds, r.loader.normalize);
+  if (!loader_norm.is_ok()) throw std::invalid_argument(loader_norm.status().message);
+  if (options.resume) {
+    if (const auto why = dataset_mismatch(meta.at("dataset"), identity); !why.empty())
+      throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() + ": " +
+                                  why);
+    if (meta.value("normalization", json::object()) != loader_norm.value().to_json())
+      throw std::invalid_argument("cannot resume " + run.string() + ": the normalisers of " +
+                                  data.string() +
+                                  " changed since the run started (was `pmp preprocess stats` "
+                                  "rerun?)");
+  }
+  std::optional<datasets::Position> start;
+  if (options.resume) {
+    auto p = datasets::Position::from_json(meta.at("loader_position"));
+    if (!p.is_ok()) throw std::invalid_argument(resume_from.string() + ": " + p.status().message);
+    start = p.value();
+  }
+  auto loader = open_loader(ds, r.loader, start);
+  if (cfg.val_every > 0 && leader)  // fails early if the split or a stream is unusable
+    (void)open_loader(ds, resolve_loader(cfg, *ds, datasets::SplitPart::kVal), std::nullopt);
+
+  at::set_num_threads(cfg.threads > 0 ? cfg.threads
+                                      : std::max(1, int(std::thread::hardware_concurrency()) /
+                                                        env.world_size));
+  auto comm = Communicator::create(env, device.is_cuda(),
+                                   std::chrono::milliseconds(int64_t(cfg.dist_timeout_s * 1000)));
+
+  // ---- model, EMA, optimiser
+  torch::manual_seed(cfg.seed);
+  Policy model(cfg.policy);
+  model->to(device);
+  Policy ema{nullptr};
+  if (cfg.ema.enabled) {
+    ema = Policy(cfg.policy);
+    ema->to(device);
+    for (auto& p : ema->parameters()) p.set_requires_grad(false);
+  }
+  auto optimizer = make_optimizer(model, cfg.optim);
+  CheckpointState state{model, ema, optimizer.get(), {}};
+  int64_t step = 0, ema_updates = 0;
+  if (options.resume) {
+    load_checkpoint(resume_from, state);
+    step = meta.value("step", int64_t(0));
+    ema_updates = meta.value("ema_updates", int64_t(0));
+    message("resuming " + run.string() + " from " + resume_from.filename().string() + " (step " +
+            std::to_string(step) + ")");
+  } else {
+    auto params = model->parameters();
+    comm->broadcast(params, 0);  // identical start on every rank
+    if (ema) copy_weights(model, ema);
+  }
+  std::vector<torch::Tensor> params;
+  for (auto& p : model->parameters())
+    if (p.requires_grad()) params.push_back(p);
+
+  std::unique_ptr<MetricsLog> log;
+  if (leader) {
+    fs::create_directories(run);
+    write_file_atomic(run / "config.json", r.tree.dump(2) + "\n");
+    log = std::make_unique<MetricsLog>(run, options.resume, step);
+  }
+  const std::string title = cfg.policy.name.empty() ? to_string(cfg.policy.variant)
+                                                     : cfg.policy.name;
+  TrainResult result;
+  result.world_size = env.world_size;
+  result.step = step;
+
+  json rank0_loader = r.loader.to_json();  // what inference reads: no shard
+  rank0_loader["world_size"] = 1;
+  rank0_loader["rank"] = 0;
+  const auto save = [&](const StepMetrics* last) {
+    if (!leader) return;
+    json m = {{"step", step},
+              {"epoch", loader->position().epoch},
+              {"config", r.tree},
+              {"loader", rank0_loader},
+              {"dataset", identity},
+              {"normalization", loader_norm.value().to_json()},
+              {"loader_position", loader->position().to_json()},
+              {"ema_updates", ema_updates},
+              {"world_size", env.world_size},
+              {"device", device.str()}};
+    if (last) m["metrics"] = last->to_json();
+    state.meta = std::move(m);
+    result.checkpoint = save_run_checkpoint(run, step, state, cfg.keep_checkpoints);
+    try {
+      log->plot(title);
+    } catch (const std::exception& e) {
+      message(std::string("warning: loss.png not drawn: ") + e.what());
+    }
+    message("checkpoint " + result.checkpoint.string() + " (step " + std::to_string(step) + ")");
+  };
+
+  // ---- the loop
+  const auto run_start = Clock::now();
+  double wait_total = 0;
+  int64_t samples_total = 0, steps_this_session = 0;
+  StepMetrics m;
+  bool stop = false;
+  while (step < cfg.steps && !stop) {
+    const auto t0 = Clock::now();
+    std::optional<datasets::Batch> b;
+    try {
+      b = loader->next();
+    } catch (const datasets::LoaderError& e) {
+      throw std::runtime_error(std::string("reading the dataset: ") + e.what());
+    }
+    if (!b) throw std::runtime_error("the reader ended unexpectedly");
+    const double wait = seconds_since(t0);
+    const Batch batch = to_train_batch(*b, device, r.loader.action);
+    const auto [sigma, noise] = keyed_noise(cfg.policy, cfg.seed, b->epoch, b->flat_samples);
+    const double lr = learning_rate(cfg, step);
+    model->train();
+    optimizer->zero_grad();
+    auto loss = batch_loss(model, batch, sigma, noise);
+    loss.backward();
+    std::vector<torch::Tensor> grads;
+    for (auto& p : params)
+      if (p.grad().defined()) grads.push_back(p.grad());
+    comm->average_gradients(grads);
+    const bool stop_here = options.stop && options.stop->load();
+    std::vector<torch::Tensor> flags{torch::tensor(
+        {loss.detach().to(torch::kCPU, torch::kFloat64).item<double>(), double(stop_here),
+         double(b->size)},
+        torch::kFloat64)};
+    if (device.is_cuda()) flags[0] = flags[0].to(device);
+    comm->allreduce_sum(flags);
+    const auto f = flags[0].to(torch::kCPU);
+    const double global_loss = f[0].item<double>() / env.world_size;
+    stop = f[1].item<double>() > 0;
+    const int64_t global_samples = int64_t(f[2].item<double>());
+    const double max_norm =
+        cfg.optim.grad_clip > 0 ? cfg.optim.grad_clip : std::numeric_limits<double>::infinity();
+    const double grad_norm = torch::nn::utils::clip_grad_norm_(params, max_norm);
+    if (!std::isfinite(global_loss) || !std::isfinite(grad_norm)) {
+      std::string last = result.checkpoint.empty() && options.resume ? resume_from.string()
+                                                                     : result.checkpoint.string();
+      throw std::runtime_error(
+          "step " + std::to_string(step + 1) + " (epoch " + std::to_string(b->epoch) + "): the " +
+          (std::isfinite(global_loss) ? "gradient norm" : "loss") + " is " +
+          std::to_string(std::isfinite(global_loss) ? grad_norm : global_loss) +
+          "; training stopped without applying it (lower optim.lr, check the data). " +
+          (last.empty() ? "No checkpoint was written yet."
+                        : "The last good checkpoint is " + last + "."));
+    }
+    for (auto& g : optimizer->param_groups())
+      static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
+    optimizer->step();
+    if (ema) {
+      torch::NoGradGuard no_grad;
+      const double n = double(ema_updates);
+      const double d = cfg.ema.warmup ? std::min(cfg.ema.decay, (1 + n) / (10 + n)) : cfg.ema.decay;
+      auto src = model->parameters(), dst = ema->parameters();
+      for (size_t i = 0; i < src.size(); ++i) dst[i].mul_(d).add_(src[i], 1 - d);
+      auto bs = model->buffers(), bd = ema->buffers();
+      for (size_t i = 0; i < bs.size(); ++i) bd[i].copy_(bs[i]);
+      ++ema_updates;
+    }
+    ++step;
+    ++steps_this_session;
+    const double step_s = seconds_since(t0);
+    wait_total += wait;
+    samples_total += global_samples;
+
+    m = StepMetrics{};
+    m.step = step;
+    m.steps = cfg.steps;
+    m.epoch = b->epoch;
+    m.loss = global_loss;
+    m.lr = lr;
+    m.grad_norm = grad_norm;
+    m.step_s = step_s;
+    m.samples_per_s = double(global_samples) / std::max(step_s, 1e-9);
+    m.data_wait = wait / std::max(step_s, 1e-9);
+    if (leader && cfg.val_every > 0 && (step % cfg.val_every == 0 || step == cfg.steps)) {
+      const auto v = validate(ema ? ema : model, cfg, ds, device);
+      m.validated = true;
+      m.val_loss = v.loss;
+      m.val_action_mse = v.action_mse;
+    }
+    if (leader) {
+      log->append(m);
+      if (options.on_step) options.on_step(m);
+    }
+    if (step % cfg.checkpoint_every == 0 || step == cfg.steps || stop) save(&m);
+  }
+  if (leader && steps_this_session == 0 && result.checkpoint.empty()) {
+    result.checkpoint = options.resume ? resume_from : fs::path();
+  }
+  comm->barrier();  // no rank exits while rank 0 still writes
+  const double wall = seconds_since(run_start);
+  result.step = step;
+  result.interrupted = step < cfg.steps;
+  result.loss = m.loss;
+  result.samples_per_s = double(samples_total) / std::max(wall, 1e-9);
+  result.steps_per_s = double(steps_this_session) / std::max(wall, 1e-9);
+  result.data_wait = wait_total / std::max(wall, 1e-9);
+  return result;
+}
+
+}  // namespace pmp::train
