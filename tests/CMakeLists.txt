@@ -1,9 +1,26 @@
-# GoogleTest suite, mirroring the source folders. pmp_add_test(<name> <sources...> LIBS ...)
+# GoogleTest suite, mirroring the source folders.
+#   pmp_add_test(<name> <sources...> LIBS ... [OWN_PCH])
+# Test sources share one precompiled header (GoogleTest, gmock, nlohmann/json: ~6 s of parsing
+# per file, more under ASan) and one compiled main(). Tests that precompile their own header
+# (LibTorch ones) pass OWN_PCH.
+add_library(pmp_test_main OBJECT test_main.cpp)
+target_link_libraries(pmp_test_main PRIVATE GTest::gtest GTest::gmock nlohmann_json::nlohmann_json
+                      pmp_warnings)
+# The header is shared with executables, which compile with -fPIE: build it the same way.
+set_target_properties(pmp_test_main PROPERTIES POSITION_INDEPENDENT_CODE OFF)
+target_compile_options(pmp_test_main PRIVATE -fPIE)
+target_precompile_headers(pmp_test_main PRIVATE <gtest/gtest.h> <gmock/gmock.h>
+                          <nlohmann/json.hpp> <filesystem> <map> <string> <vector>)
+
 function(pmp_add_test name)
-  cmake_parse_arguments(ARG "" "" "LIBS" ${ARGN})
-  add_executable(${name} ${ARG_UNPARSED_ARGUMENTS} ${PROJECT_SOURCE_DIR}/tests/test_main.cpp)
-  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock pmp_warnings)
+  cmake_parse_arguments(ARG "OWN_PCH" "" "LIBS" ${ARGN})
+  add_executable(${name} ${ARG_UNPARSED_ARGUMENTS} $<TARGET_OBJECTS:pmp_test_main>)
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock
+                        nlohmann_json::nlohmann_json pmp_warnings)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+  if(NOT ARG_OWN_PCH)
+    target_precompile_headers(${name} REUSE_FROM pmp_test_main)
+  endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
                        PROPERTIES ENVIRONMENT "PMP_BINARY=$<TARGET_FILE:pmp>")
 endfunction()
@@ -13,6 +30,7 @@ add_subdirectory(formats)
 add_subdirectory(preprocess)
 add_subdirectory(datasets)
 add_subdirectory(ingest)
+add_subdirectory(sim)
 add_subdirectory(tools)
 add_subdirectory(fuzz)
 if(PMP_WITH_TORCH)

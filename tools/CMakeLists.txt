@@ -19,8 +19,14 @@ add_executable(pmp
   pmp/command_bench_fill.cpp
   pmp/command_bench_sampling.cpp
   pmp/command_bench_loader.cpp
-  pmp/command_eval.cpp)
+  pmp/command_eval.cpp
+  pmp/command_sim.cpp
+  pmp/command_bench_sim.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+# CLI11 and nlohmann/json cost ~8 s of compile per translation unit (more under ASan); every
+# command file includes them, so they are parsed once.
+target_precompile_headers(pmp PRIVATE <CLI/CLI.hpp> <nlohmann/json.hpp> <filesystem> <map>
+                          <string> <vector>)
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
                       pmp::evaluate pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)

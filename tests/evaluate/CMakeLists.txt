@@ -10,9 +10,11 @@ pmp_add_test(evaluate_serve_protocol_test serve_protocol_test.cpp LIBS pmp::eval
 if(PMP_WITH_TORCH)
   # Policy server (issue 10): in-process inference, server + C++ and Python clients, the CLI.
   pmp_add_test(evaluate_serve_test inference_test.cpp server_test.cpp serve_cli_test.cpp
-               LIBS pmp::evaluate pmp::preprocess)
+               LIBS pmp::evaluate pmp::preprocess OWN_PCH)
   target_precompile_headers(evaluate_serve_test PRIVATE <torch/torch.h>)
   # server_test.cpp drives the raw socket helpers and the Python client from the source tree.
   target_include_directories(evaluate_serve_test PRIVATE ${PROJECT_SOURCE_DIR}/evaluate/src)
   target_compile_definitions(evaluate_serve_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  # `pmp demo --quick` end to end (issue 9), through the pmp binary (PMP_BINARY).
+  pmp_add_test(evaluate_demo_test demo_test.cpp LIBS nlohmann_json::nlohmann_json)
 endif()

@@ -1,6 +1,7 @@
-pmp_add_test(train_policy_test diffusion_test.cpp policy_test.cpp LIBS pmp::train)
+pmp_add_test(train_policy_test diffusion_test.cpp policy_test.cpp LIBS pmp::train OWN_PCH)
 target_precompile_headers(train_policy_test PRIVATE <torch/torch.h>)
-target_compile_definitions(train_policy_test PRIVATE PMP_GOLDEN_DIR="${CMAKE_CURRENT_SOURCE_DIR}/golden")
-pmp_add_test(train_trainer_test trainer_test.cpp LIBS pmp::train)
+target_compile_definitions(train_policy_test PRIVATE PMP_GOLDEN_DIR="${CMAKE_CURRENT_SOURCE_DIR}/golden"
+  PMP_POLICY_REFERENCE_SCRIPT="${PROJECT_SOURCE_DIR}/benchmarks/train/policy_reference.py")
+pmp_add_test(train_trainer_test trainer_test.cpp LIBS pmp::train OWN_PCH)
 target_precompile_headers(train_trainer_test PRIVATE <torch/torch.h>)
 add_dependencies(train_trainer_test pmp)
