@@ -134,8 +134,9 @@ ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
   for (int c = 0; c < o.cameras; ++c)
     cfg.cameras.push_back({c < 3 ? names[size_t(c)] : "cam" + std::to_string(c), o.size, o.size});
   cfg.state_dim = 8;
-  if (o.progress) o.progress("building " + o.preset + " for " + std::to_string(o.cameras) +
-                             " cameras of " + std::to_string(o.size) + "x" + std::to_string(o.size));
+  if (o.progress)
+    o.progress("building " + o.preset + " for " + std::to_string(o.cameras) + " cameras of " +
+               std::to_string(o.size) + "x" + std::to_string(o.size));
   torch::manual_seed(0);
   train::LoadedPolicy policy;
   policy.policy = train::Policy(cfg);

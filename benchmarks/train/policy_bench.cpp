@@ -1,8 +1,8 @@
 #include "train/policy_bench.hpp"
 
 #include <ATen/Parallel.h>
-#include <torch/version.h>
 #include <time.h>
+#include <torch/version.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -32,7 +32,9 @@ double cpu_now_ms() {
 struct Stopwatch {
   Clock::time_point wall0 = Clock::now();
   double cpu0 = cpu_now_ms();
-  double wall_ms() const { return std::chrono::duration<double, std::milli>(Clock::now() - wall0).count(); }
+  double wall_ms() const {
+    return std::chrono::duration<double, std::milli>(Clock::now() - wall0).count();
+  }
   double cpu_ms() const { return cpu_now_ms() - cpu0; }
 };
 
@@ -62,21 +64,28 @@ constexpr int64_t kPaperSized = 50'000'000;
 // ------------------------------------------------------------------------ C++ measurements
 
 void time_inference(train::Policy& policy, const PolicyBenchOptions& o, int steps,
-                    ImplementationTiming& t) {
+                    ImplementationTiming& t, int blas_default,
+                    std::optional<TimingStats>* predict_blas_default) {
   const int runs = std::max(1, o.runs);
   policy->eval();
   const auto obs = policy->example_observation(o.batch);
   for (int w = 0; w < 2; ++w) policy->predict(obs, train::Normalizer{}, steps);
-  t.predict = (time_runs(runs, [&] { policy->predict(obs, {}, steps); }));
-  t.encode = (time_runs(runs, [&] {
-    c10::InferenceMode guard;
-    policy->encode(obs);
-  }));
-  // Each denoising step of a prediction, through the public pieces predict() is made of.
-  c10::InferenceMode guard;
+  t.predict = time_runs(runs, [&] { policy->predict(obs, {}, steps); });
+  if (blas_default > 0 && blas_default != train::blas_num_threads()) {
+    // The path before the fix: LibTorch at the requested threads, OpenBLAS at its own default.
+    const int aligned = train::blas_num_threads();
+    train::set_blas_num_threads(blas_default);
+    policy->predict(obs, {}, steps);
+    *predict_blas_default = time_runs(runs, [&] { policy->predict(obs, {}, steps); });
+    train::set_blas_num_threads(aligned);
+  }
+  // The parts of a prediction, through the public pieces predict() is made of (which runs
+  // under NoGradGuard too; the reference uses torch.inference_mode, PyTorch's fastest eager).
+  torch::NoGradGuard no_grad;
+  t.encode = time_runs(runs, [&] { policy->encode(obs); });
   const auto& cfg = policy->config();
   const auto sigmas = train::exponential_schedule(steps, cfg.edm);
-  std::vector<Runs> per_step(size_t(steps));
+  std::vector<Runs> per_step(static_cast<size_t>(steps));
   for (int r = 0; r < runs; ++r) {
     const auto cond = policy->encode(obs);
     size_t i = 0;
@@ -93,7 +102,7 @@ void time_inference(train::Policy& policy, const PolicyBenchOptions& o, int step
   const auto cond = policy->encode(obs);
   const auto x = torch::randn({o.batch, cfg.horizon, cfg.action_dim});
   const auto sigma = torch::full({o.batch}, 1.0f);
-  t.backbone_pass = (time_runs(runs, [&] { policy->denoise(x, sigma, cond); }));
+  t.backbone_pass = time_runs(runs, [&] { policy->denoise(x, sigma, cond); });
 }
 
 TrainTiming time_training(train::Policy& policy, int batch_size, int runs) {
@@ -119,7 +128,7 @@ TrainTiming time_training(train::Policy& policy, int batch_size, int runs) {
     // The score network alone: the same EDM loss with the observation tokens fixed.
     const Stopwatch t2;
     const auto sigma = train::sample_training_sigma(batch_size, cfg.edm);
-    const auto score = policy->score_network();
+    auto score = policy->score_network();
     train::edm_loss([&](const torch::Tensor& x_in,
                         const torch::Tensor& c_noise) { return score(x_in, c_noise, cond); },
                     batch.actions, sigma, torch::randn_like(batch.actions), {}, cfg.edm.sigma_data)
@@ -237,6 +246,8 @@ const TimingStats* find_train(const std::optional<ImplementationTiming>& ref, in
 
 }  // namespace
 
+std::string default_policy_reference_script() { return PMP_POLICY_REFERENCE_SCRIPT; }
+
 std::vector<std::string> policy_bench_suite() {
   return {"tiny-xyz", "tiny-pmp", "robocasa", "robocasa-pmp"};
 }
@@ -271,7 +282,7 @@ TimingStats TimingStats::from_json(const nlohmann::json& j) {
 }
 
 nlohmann::ordered_json TimingStats::to_json() const {
-  return {{"min_ms", min_ms},           {"median_ms", median_ms},         {"p99_ms", p99_ms},
+  return {{"min_ms", min_ms},         {"median_ms", median_ms},         {"p99_ms", p99_ms},
           {"cpu_min_ms", cpu_min_ms}, {"cpu_median_ms", cpu_median_ms}, {"runs", runs}};
 }
 
@@ -329,6 +340,13 @@ nlohmann::ordered_json PresetBench::to_json() const {
                               {"parameters", cpp.parameters},
                               {"skipped_train_batches", skipped_train_batches},
                               {"cpp", cpp.to_json()}};
+  if (predict_blas_default) {
+    j["predict_openblas_default_threads"] = {
+        {"openblas_threads", blas_default_threads},
+        {"predict", predict_blas_default->to_json()},
+        {"over_fixed_cpu_median", cpu_ratio(*predict_blas_default, cpp.predict)},
+        {"over_fixed_wall_min", wall_ratio(*predict_blas_default, cpp.predict)}};
+  }
   if (!reference) {
     j["pytorch"] = nullptr;
     j["pytorch_error"] = reference_error;
@@ -391,22 +409,29 @@ std::string PolicyBenchReport::table() const {
              ref ? &ref->predict : nullptr);
     s += row("  encoders + language (once)", p.cpp.encode, ref ? &ref->encode : nullptr);
     for (int i = 0; i < steps; ++i)
-      s += row("  denoising step " + std::to_string(i + 1), p.cpp.denoise_steps[size_t(i)],
-               ref && size_t(i) < ref->denoise_steps.size() ? &ref->denoise_steps[size_t(i)]
-                                                            : nullptr);
+      s += row(
+          "  denoising step " + std::to_string(i + 1), p.cpp.denoise_steps[size_t(i)],
+          ref && size_t(i) < ref->denoise_steps.size() ? &ref->denoise_steps[size_t(i)] : nullptr);
     s += row("  one backbone pass", p.cpp.backbone_pass, ref ? &ref->backbone_pass : nullptr);
+    if (p.predict_blas_default)
+      s += row("prediction, OpenBLAS at " + std::to_string(p.blas_default_threads) + " threads",
+               *p.predict_blas_default, nullptr) +
+           fmt("  (the path before set_num_threads: %.1fx the CPU time, %.1fx the wall min)\n",
+               cpu_ratio(*p.predict_blas_default, p.cpp.predict),
+               wall_ratio(*p.predict_blas_default, p.cpp.predict));
     for (const auto& t : p.cpp.train) {
       const auto* rs = find_train(p.reference, t.batch, &TrainTiming::step);
-      s += row("training step, batch " + std::to_string(t.batch) +
-                   fmt(" (%.0f/s)", t.samples_per_s()),
-               t.step, rs);
+      s += row(
+          "training step, batch " + std::to_string(t.batch) + fmt(" (%.0f/s)", t.samples_per_s()),
+          t.step, rs);
       s += row("  forward", t.forward, find_train(p.reference, t.batch, &TrainTiming::forward));
       s += row("  backward", t.backward, find_train(p.reference, t.batch, &TrainTiming::backward));
       s += row("  backbone forward + backward", t.backbone,
                find_train(p.reference, t.batch, &TrainTiming::backbone));
     }
     for (int b : p.skipped_train_batches)
-      s += "training step, batch " + std::to_string(b) + ": skipped (paper-sized; --full runs it)\n";
+      s +=
+          "training step, batch " + std::to_string(b) + ": skipped (paper-sized; --full runs it)\n";
     if (!ref && !p.reference_error.empty()) s += "PyTorch reference: " + p.reference_error + "\n";
   }
   s += "\nms per run: wall-clock min and median, and the median of the process's CPU time (all "
@@ -420,7 +445,8 @@ PolicyBenchReport run_policy_bench(const PolicyBenchOptions& o) {
   r.options = o;
   r.threads = o.threads > 0 ? o.threads : int(std::max(1u, std::thread::hardware_concurrency()));
   r.steps = o.steps;
-  at::set_num_threads(r.threads);
+  const int blas_default = train::blas_num_threads();  // OpenBLAS's own choice, before ours
+  train::set_num_threads(r.threads);
   const auto say = [&](const std::string& s) {
     if (o.progress) o.progress(s);
   };
@@ -441,7 +467,8 @@ PolicyBenchReport run_policy_bench(const PolicyBenchOptions& o) {
       batches.resize(1);
     }
     say(p.preset + ": C++ inference, " + std::to_string(o.runs) + " predictions");
-    time_inference(policy, o, steps, p.cpp);
+    p.blas_default_threads = blas_default;
+    time_inference(policy, o, steps, p.cpp, blas_default, &p.predict_blas_default);
     for (int b : batches) {
       say(p.preset + ": C++ training, batch " + std::to_string(b));
       p.cpp.train.push_back(time_training(policy, b, std::max(1, o.train_runs)));

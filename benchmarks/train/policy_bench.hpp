@@ -17,20 +17,23 @@
 
 namespace pmp::bench {
 
+/// benchmarks/train/policy_reference.py in the source tree this was built from.
+std::string default_policy_reference_script();
+
 /// The presets of the benchmark: PMP-xyz and PMP, the small preset and RoboCasa's.
 std::vector<std::string> policy_bench_suite();
 
 struct PolicyBenchOptions {
   std::vector<std::string> presets = {"tiny-pmp"};  ///< pmp::train preset names
   int batch = 1;                                    ///< inference batch
-  int runs = 20;                  ///< timed predictions (after 2 warm-up runs)
-  std::vector<int> train_batches = {32, 128};  ///< training-step batches; empty skips training
-  int train_runs = 3;             ///< timed training steps per batch (after 1 warm-up step)
+  int runs = 20;                                    ///< timed predictions (after 2 warm-up runs)
+  std::vector<int> train_batches = {32, 128};       ///< training-step batches; empty skips training
+  int train_runs = 3;  ///< timed training steps per batch (after 1 warm-up step)
   /// Paper-sized presets (over 50M parameters) run only their smallest training batch unless
   /// set: batch 128 of RoboCasa's PMP needs more memory and minutes per step on a 2-core CPU.
   bool full = false;
-  int steps = 0;                  ///< DDIM steps; 0 = the preset's (4)
-  int threads = 0;                ///< LibTorch intra-op threads; 0 = every hardware thread
+  int steps = 0;    ///< DDIM steps; 0 = the preset's (4)
+  int threads = 0;  ///< LibTorch intra-op threads; 0 = every hardware thread
   /// The PyTorch reference script; empty = none (C++ only).
   std::string reference_script;
   std::string python = "/usr/bin/python3";  ///< interpreter with torch for the reference
@@ -73,6 +76,11 @@ struct ImplementationTiming {
 
 struct PresetBench {
   std::string preset;
+  /// The prediction with OpenBLAS left at its own default thread count (one per core), as
+  /// before pmp::train::set_num_threads aligned it with LibTorch's; measured only when the two
+  /// counts differ.
+  std::optional<TimingStats> predict_blas_default;
+  int blas_default_threads = 0;
   std::vector<int> skipped_train_batches;  ///< batches left out (paper-sized preset, no --full)
   ImplementationTiming cpp;
   std::optional<ImplementationTiming> reference;  ///< PyTorch eager, when it ran

@@ -529,16 +529,28 @@ def clock():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--config", required=True, help="policy configuration JSON file")
+    ap.add_argument("--config", required=True, nargs="+",
+                    help="policy configuration JSON file (several with --count-only)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch", type=int, default=1)
     ap.add_argument("--steps", type=int, default=0, help="DDIM steps (0 = the config's)")
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--train-batches", default="32", help="comma-separated; empty skips")
     ap.add_argument("--train-runs", type=int, default=3)
-    ap.add_argument("--count-only", action="store_true", help="print the parameter count only")
+    ap.add_argument("--count-only", action="store_true",
+                    help='print {"parameters": [count per config]} only')
     a = ap.parse_args()
-    with open(a.config) as f:
+    if a.count_only:
+        counts = []
+        for path in a.config:
+            with open(path) as f:
+                model = Policy(json.load(f))
+            counts.append(sum(p.numel() for p in model.parameters() if p.requires_grad))
+        print(json.dumps({"parameters": counts}))
+        return
+    if len(a.config) != 1:
+        ap.error("--config: one file unless --count-only")
+    with open(a.config[0]) as f:
         cfg = json.load(f)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -546,9 +558,6 @@ def main():
     n_params = sum(p.numel() for p in model.parameters() if p.requires_grad)
     result = {"implementation": "pytorch-eager", "torch": torch.__version__,
               "threads": torch.get_num_threads(), "parameters": n_params}
-    if a.count_only:
-        print(json.dumps(result))
-        return
     steps = a.steps or cfg["edm"]["sampling_steps"]
     H, A = cfg["horizon"], cfg["action_dim"]
 

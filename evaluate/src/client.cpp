@@ -96,9 +96,8 @@ struct PolicyClient::Impl {
       throw ServerError(r.header.value("code", std::string("unknown")),
                         r.header.value("message", std::string()), r.header.value("fatal", false));
     if (r.kind != uint16_t(expected))
-      throw std::runtime_error("policy server answered " +
-                               std::string(wire::kind_name(r.kind)) + ", expected " +
-                               std::string(wire::kind_name(uint16_t(expected))));
+      throw std::runtime_error("policy server answered " + std::string(wire::kind_name(r.kind)) +
+                               ", expected " + std::string(wire::kind_name(uint16_t(expected))));
     return r;
   }
 
@@ -112,9 +111,9 @@ struct PolicyClient::Impl {
 PolicyClient::PolicyClient(ClientOptions options) : impl_(std::make_unique<Impl>()) {
   impl_->options = std::move(options);
   impl_->connect();
-  const Reply r = impl_->request(
-      wire::make_frame(wire::MessageKind::kMetadataRequest, impl_->base_header()),
-      wire::MessageKind::kMetadata);
+  const Reply r =
+      impl_->request(wire::make_frame(wire::MessageKind::kMetadataRequest, impl_->base_header()),
+                     wire::MessageKind::kMetadata);
   if (r.header.value("protocol", 0) != wire::kProtocolVersion)
     throw std::runtime_error("policy server speaks protocol " +
                              r.header.value("protocol", nlohmann::json()).dump() +
@@ -141,8 +140,7 @@ ActionChunk PolicyClient::act(const RawObservation& obs, std::optional<uint64_t>
   const Reply r = impl_->request(frame, wire::MessageKind::kActions);
   const auto arrays = wire::parse_arrays(r.header, r.payload.size());
   ActionChunk chunk = wire::decode_actions(r.header, arrays, r.payload);
-  chunk.timing.round_trip_ms =
-      std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  chunk.timing.round_trip_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
   return chunk;
 }
 

@@ -92,8 +92,7 @@ torch::Tensor pointmap_input(const train::LoadedPolicy& p, const PolicyMetadata:
            describe(c.depth.dtype, c.depth.shape));
     expect(c.depth, c.depth.dtype, {h, w}, where + ": depth");
     if (!c.intrinsics) fail(where + ": depth needs intrinsics K to compute the point map");
-    if (!c.camera_to_world)
-      fail(where + ": depth needs camera_to_world to compute the point map");
+    if (!c.camera_to_world) fail(where + ": depth needs camera_to_world to compute the point map");
     formats::Intrinsics k = *c.intrinsics;
     k.width = int(w);
     k.height = int(h);
@@ -152,8 +151,7 @@ PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions
   if (!p.policy) throw std::invalid_argument("describe_policy: the policy is not loaded");
   if (p.loader.history != 1)
     throw std::invalid_argument("the policy was trained with an observation history of " +
-                                std::to_string(p.loader.history) +
-                                "; serving supports history 1");
+                                std::to_string(p.loader.history) + "; serving supports history 1");
   const auto& cfg = p.policy->config();
   const auto v = cfg.variant;
   PolicyMetadata m;
@@ -205,8 +203,8 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
     if (it == obs.cameras.end()) {
       std::string have;
       for (const auto& [name, c] : obs.cameras) have += (have.empty() ? "" : ", ") + name;
-      fail("camera '" + cam.name + "' is missing (the request has: " +
-           (have.empty() ? "no cameras" : have) + ")");
+      fail("camera '" + cam.name +
+           "' is missing (the request has: " + (have.empty() ? "no cameras" : have) + ")");
     }
     const CameraObservation& c = it->second;
     // The frame's size: the configured one, or (unchecked) whatever the first image has.
@@ -238,8 +236,9 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
     (key == "pointcloud" ? o.point_cloud : key == "patches" ? o.patches : o.patch_centers) = t;
   }
   if (m.state_dim > 0) {
-    if (obs.state.empty()) fail("state: the policy reads a state of " +
-                                std::to_string(m.state_dim) + " values; none was sent");
+    if (obs.state.empty())
+      fail("state: the policy reads a state of " + std::to_string(m.state_dim) +
+           " values; none was sent");
     if (obs.state.shape != std::vector<int64_t>{m.state_dim})
       fail("state: expected float32 {" + std::to_string(m.state_dim) + "}, got " +
            describe(obs.state.dtype, obs.state.shape));
@@ -257,8 +256,7 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
   } else if (source != train::LanguageSource::kNone) {
     if (obs.instruction.empty()) fail("instruction: the policy needs the instruction text");
     if (source == train::LanguageSource::kVocabulary &&
-        std::find(m.vocabulary.begin(), m.vocabulary.end(), obs.instruction) ==
-            m.vocabulary.end())
+        std::find(m.vocabulary.begin(), m.vocabulary.end(), obs.instruction) == m.vocabulary.end())
       fail("instruction: \"" + obs.instruction + "\" is not in the policy's vocabulary of " +
            std::to_string(m.vocabulary.size()) + " instructions (see the metadata)");
     o.instructions = {obs.instruction};

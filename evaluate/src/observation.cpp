@@ -54,7 +54,8 @@ nlohmann::json PolicyMetadata::to_json() const {
     if (c.rgb) inputs.push_back("rgb");
     if (c.pointmap) inputs.push_back("pointmap");
     if (c.depth) inputs.push_back("depth");
-    cams.push_back({{"name", c.name}, {"height", c.height}, {"width", c.width}, {"inputs", inputs}});
+    cams.push_back(
+        {{"name", c.name}, {"height", c.height}, {"width", c.width}, {"inputs", inputs}});
   }
   return {{"cameras", cams},
           {"observation_keys", observation_keys},

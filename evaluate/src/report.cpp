@@ -139,7 +139,8 @@ std::string to_markdown(const std::string& title, const std::vector<Block>& bloc
           md << "\n";
           if (r == 0) {
             md << "|";
-            for (size_t c = 0; c < rows[0].size(); ++c) md << (c == 0 ? " :-- |" : " --: |");
+            for (size_t c = 0; c < rows[0].size(); ++c)  // text columns left, numbers right
+              md << (c == 0 || rows[0][c] == "Category" ? " :-- |" : " --: |");
             md << "\n";
           }
         }
@@ -494,14 +495,21 @@ ReportSummary write_report(const ReportOptions& options) {
     // What the categories show.
     if (evaluated.size() > 1 && !summary.category_rates.empty()) {
       Block list{Block::kList};
-      for (const auto& [cat, rates] : summary.category_rates) {
+      std::vector<std::string> order_of = categories;
+      order_of.push_back("all");
+      for (const auto& cat : order_of) {
+        if (!summary.category_rates.count(cat)) continue;
+        // Best first; ties keep the variants' order.
         std::vector<std::pair<double, std::string>> order;
-        for (const auto& [label, rate] : rates) order.emplace_back(rate, label);
-        std::sort(order.rbegin(), order.rend());
+        for (const auto* v : evaluated)
+          order.emplace_back(summary.category_rates[cat][v->label], v->label);
+        std::stable_sort(order.begin(), order.end(),
+                         [](const auto& x, const auto& y) { return x.first > y.first; });
         std::string item = (cat == "all" ? std::string("All tasks") : cat + " tasks") + ": ";
-        for (size_t i = 0; i < order.size(); ++i)
-          item += (i ? " > " : "") + order[i].second + " " + percent(order[i].first) + " %";
-        if (order.size() >= 2 && order[0].first == order[1].first) item += " (tie at the top)";
+        for (size_t i = 0; i < order.size(); ++i) {
+          if (i > 0) item += percent(order[i].first) == percent(order[i - 1].first) ? " = " : " > ";
+          item += order[i].second + " " + percent(order[i].first) + " %";
+        }
         list.items.push_back(item);
       }
       heading("How the variants compare");
@@ -521,10 +529,11 @@ ReportSummary write_report(const ReportOptions& options) {
       std::vector<std::string> row = {task};
       for (const auto* v : evaluated) {
         const TaskResult* r = find(*v, task);
-        row.push_back(
-            r ? fixed(r->stats.mean_steps, 1) +
-                    (r->stats.successes ? " (" + fixed(r->stats.mean_steps_success, 1) + ")" : "")
-              : "–");
+        row.push_back(r ? fixed(r->stats.mean_steps, 1) +
+                              (r->stats.mean_steps_success > 0
+                                   ? " (" + fixed(r->stats.mean_steps_success, 1) + ")"
+                                   : "")
+                        : "–");
       }
       len.add(row);
     }

@@ -188,8 +188,8 @@ OutFrame make_frame(MessageKind kind, nlohmann::json header,
     header["arrays"] = std::move(list);
   }
   f.header = header.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
-  f.prefix = encode_prefix({kProtocolVersion, uint16_t(kind), uint32_t(f.header.size()),
-                            f.payload_bytes});
+  f.prefix =
+      encode_prefix({kProtocolVersion, uint16_t(kind), uint32_t(f.header.size()), f.payload_bytes});
   return f;
 }
 
@@ -309,13 +309,13 @@ std::optional<uint64_t> request_seed(const nlohmann::json& header) {
 }
 
 OutFrame encode_actions(const ActionChunk& chunk, const nlohmann::json& id) {
-  return make_frame(MessageKind::kActions,
-                    {{"id", id},
-                     {"seed", chunk.seed},
-                     {"checkpoint_step", chunk.checkpoint_step},
-                     {"timing", chunk.timing.to_json()}},
-                    {{"actions", ArrayView::of(chunk.actions.data(),
-                                               {chunk.horizon, chunk.action_dim})}});
+  return make_frame(
+      MessageKind::kActions,
+      {{"id", id},
+       {"seed", chunk.seed},
+       {"checkpoint_step", chunk.checkpoint_step},
+       {"timing", chunk.timing.to_json()}},
+      {{"actions", ArrayView::of(chunk.actions.data(), {chunk.horizon, chunk.action_dim})}});
 }
 
 ActionChunk decode_actions(const nlohmann::json& header, const std::vector<ArraySpec>& arrays,

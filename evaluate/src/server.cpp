@@ -47,8 +47,7 @@ struct PolicyServer::Impl {
   std::mutex mutex;  // connections
   std::list<std::unique_ptr<Connection>> connections;
 
-  std::atomic<int64_t> open{0}, total{0}, busy{0}, requests{0}, actions{0}, errors{0},
-      buffered{0};
+  std::atomic<int64_t> open{0}, total{0}, busy{0}, requests{0}, actions{0}, errors{0}, buffered{0};
 
   Impl(ActionSource& p, ServerOptions o) : policy(p), options(std::move(o)) {}
 
@@ -66,8 +65,7 @@ struct PolicyServer::Impl {
   bool send(int fd, const wire::OutFrame& f) {
     return net::write_frame(fd, f, deadline(), wake[0]) == IoResult::kOk;
   }
-  bool send_error(int fd, const wire::ProtocolError& e, const nlohmann::json& id,
-                  uint64_t number) {
+  bool send_error(int fd, const wire::ProtocolError& e, const nlohmann::json& id, uint64_t number) {
     ++errors;
     log("connection " + std::to_string(number) + ": " + e.code + ": " + e.message);
     return send(fd, wire::make_error(e, id)) && !e.fatal;
@@ -109,8 +107,7 @@ void PolicyServer::stop() {
     const char one = 1;
     [[maybe_unused]] const auto n = ::write(s.wake[1], &one, 1);
   }
-  if (s.acceptor.joinable() && s.acceptor.get_id() != std::this_thread::get_id())
-    s.acceptor.join();
+  if (s.acceptor.joinable() && s.acceptor.get_id() != std::this_thread::get_id()) s.acceptor.join();
   {
     // Wake connections blocked in the kernel; their threads see `wake` and finish.
     std::lock_guard<std::mutex> c(s.mutex);
@@ -159,13 +156,14 @@ void PolicyServer::Impl::accept_loop() {
       ++errors;
       log("connection " + std::to_string(number) + ": busy (" +
           std::to_string(options.max_clients) + " clients connected)");
-      net::write_frame(fd.get(),
-                       wire::make_error({wire::code::kBusy,
-                                         "the server is serving " +
-                                             std::to_string(options.max_clients) +
-                                             " clients (its --max-clients); try again later",
-                                         true}),
-                       Clock::now() + std::chrono::milliseconds(200), wake[0]);
+      net::write_frame(
+          fd.get(),
+          wire::make_error({wire::code::kBusy,
+                            "the server is serving " + std::to_string(options.max_clients) +
+                                " clients (its --max-clients); try again later",
+                            true}),
+          Clock::now() + std::chrono::milliseconds(200), wake[0]);
+      net::linger_close(fd, 0.05, 1u << 16);
       continue;
     }
     ++open;
@@ -198,6 +196,7 @@ void PolicyServer::Impl::serve_connection(Connection& c, uint64_t number) {
     held = now;
   };
   std::string why = "closed by the client";
+  bool linger = false;  // a reply the client must still read before the close
   while (!stopping) {
     const IoResult idle = net::wait_readable(fd, options.idle_timeout_s, wake[0]);
     if (idle == IoResult::kTimeout) {
@@ -205,6 +204,8 @@ void PolicyServer::Impl::serve_connection(Connection& c, uint64_t number) {
       break;
     }
     if (idle != IoResult::kOk) break;
+    uint8_t first;
+    if (::recv(fd, &first, 1, MSG_PEEK | MSG_DONTWAIT) == 0) break;  // closed between requests
     const auto first_byte = Clock::now();
     const auto frame_deadline = deadline();
     std::array<uint8_t, wire::kPrefixBytes> prefix;
@@ -213,24 +214,26 @@ void PolicyServer::Impl::serve_connection(Connection& c, uint64_t number) {
       if (auto e = wire::decode_prefix(prefix, options.max_frame_bytes, in.prefix)) {
         send_error(fd, *e, nullptr, number);
         why = e->code;
+        linger = true;
         break;
       }
       r = net::read_body(fd, in, frame_deadline, wake[0]);
       account();
     }
     if (r == IoResult::kTimeout) {
-      send_error(fd,
-                 {wire::code::kTimeout,
-                  "the frame did not arrive within " + std::to_string(options.frame_timeout_s) +
-                      " s",
-                  true},
-                 nullptr, number);
+      send_error(
+          fd,
+          {wire::code::kTimeout,
+           "the frame did not arrive within " + std::to_string(options.frame_timeout_s) + " s",
+           true},
+          nullptr, number);
       why = "timeout";
+      linger = true;
       break;
     }
     if (r != IoResult::kOk) {
-      // Truncated frame (the client went away mid-request) or a socket error: drop it.
-      if (r != IoResult::kStopped && Clock::now() > first_byte) {
+      // A truncated frame (the client went away mid-request) or a socket error: drop it.
+      if (r != IoResult::kStopped) {
         ++errors;
         why = "the connection ended inside a frame";
       }
@@ -239,17 +242,23 @@ void PolicyServer::Impl::serve_connection(Connection& c, uint64_t number) {
     ++requests;
     if (!answer(fd, in, first_byte, Clock::now(), number)) {
       why = "closed after a fatal error";
+      linger = true;
       break;
     }
     // Keep a typical request's buffer; give back what one unusually large frame took.
     if (in.payload.capacity() > (16u << 20)) std::vector<uint8_t>().swap(in.payload);
     account();
   }
-  in = {};
-  account();
+  std::string().swap(in.header);
+  std::vector<uint8_t>().swap(in.payload);
+  buffered -= held;
   log("connection " + std::to_string(number) + ": " + why);
-  std::lock_guard<std::mutex> lock(mutex);  // stop() may be shutting this descriptor down
-  c.fd.reset();
+  net::Fd own;
+  {
+    std::lock_guard<std::mutex> lock(mutex);  // stop() may be shutting this descriptor down
+    own = std::move(c.fd);
+  }
+  if (linger && !stopping) net::linger_close(own, 0.2, 1u << 20);
 }
 
 bool PolicyServer::Impl::answer(int fd, const net::InFrame& in, Clock::time_point first_byte,
@@ -270,15 +279,14 @@ bool PolicyServer::Impl::answer(int fd, const net::InFrame& in, Clock::time_poin
   try {
     switch (MessageKind(in.prefix.kind)) {
       case MessageKind::kMetadataRequest:
-        return send(fd, wire::make_frame(
-                            MessageKind::kMetadata,
-                            {{"id", id},
-                             {"protocol", wire::kProtocolVersion},
-                             {"server",
-                              {{"max_frame_bytes", options.max_frame_bytes},
-                               {"max_clients", options.max_clients},
-                               {"token_required", !options.token.empty()}}},
-                             {"metadata", policy.metadata().to_json()}}));
+        return send(fd, wire::make_frame(MessageKind::kMetadata,
+                                         {{"id", id},
+                                          {"protocol", wire::kProtocolVersion},
+                                          {"server",
+                                           {{"max_frame_bytes", options.max_frame_bytes},
+                                            {"max_clients", options.max_clients},
+                                            {"token_required", !options.token.empty()}}},
+                                          {"metadata", policy.metadata().to_json()}}));
       case MessageKind::kPing:
         return send(fd, wire::make_frame(MessageKind::kPong, {{"id", id}}));
       case MessageKind::kActRequest: {

@@ -38,8 +38,8 @@ void resolve(const std::string& host, uint16_t port, bool passive, AddrInfo& out
   hints.ai_socktype = SOCK_STREAM;
   hints.ai_flags = passive ? AI_PASSIVE : 0;
   const std::string service = std::to_string(port);
-  const int rc = getaddrinfo(host.empty() ? nullptr : host.c_str(), service.c_str(), &hints,
-                             &out.list);
+  const int rc =
+      getaddrinfo(host.empty() ? nullptr : host.c_str(), service.c_str(), &hints, &out.list);
   if (rc != 0)
     throw std::runtime_error("cannot resolve " + address(host, port) + ": " + gai_strerror(rc));
 }
@@ -167,8 +167,8 @@ IoResult read_exact(int fd, std::span<uint8_t> out, Clock::time_point deadline, 
     }
     if (n == 0) return IoResult::kClosed;
     if (errno == EINTR) continue;
-    if (errno != EAGAIN && errno != EWOULDBLOCK) return errno == ECONNRESET ? IoResult::kClosed
-                                                                             : IoResult::kError;
+    if (errno != EAGAIN && errno != EWOULDBLOCK)
+      return errno == ECONNRESET ? IoResult::kClosed : IoResult::kError;
     const IoResult w = wait_for(fd, POLLIN, deadline, stop_fd);
     if (w != IoResult::kOk) return w;
   }
@@ -206,10 +206,24 @@ IoResult write_frame(int fd, const wire::OutFrame& f, Clock::time_point deadline
   return IoResult::kOk;
 }
 
+void linger_close(Fd& fd, double max_s, size_t max_bytes) {
+  if (!fd) return;
+  ::shutdown(fd.get(), SHUT_WR);
+  const auto deadline = Clock::now() + std::chrono::microseconds(int64_t(max_s * 1e6));
+  uint8_t scratch[16384];
+  size_t drained = 0;
+  while (drained < max_bytes && wait_for(fd.get(), POLLIN, deadline, -1) == IoResult::kOk) {
+    const ssize_t n = ::recv(fd.get(), scratch, sizeof scratch, MSG_DONTWAIT);
+    if (n == 0 || (n < 0 && errno != EINTR && errno != EAGAIN && errno != EWOULDBLOCK)) break;
+    if (n > 0) drained += size_t(n);
+  }
+  fd.reset();
+}
+
 IoResult read_body(int fd, InFrame& f, Clock::time_point deadline, int stop_fd) {
   f.header.resize(f.prefix.header_bytes);
-  IoResult r = read_exact(
-      fd, {reinterpret_cast<uint8_t*>(f.header.data()), f.header.size()}, deadline, stop_fd);
+  IoResult r = read_exact(fd, {reinterpret_cast<uint8_t*>(f.header.data()), f.header.size()},
+                          deadline, stop_fd);
   if (r != IoResult::kOk) return r;
   constexpr size_t kStep = 1u << 20;
   const auto n = size_t(f.prefix.payload_bytes);

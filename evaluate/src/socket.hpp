@@ -65,8 +65,12 @@ IoResult read_exact(int fd, std::span<uint8_t> out, Clock::time_point deadline, 
 /// passes (<= 0: forever).
 IoResult wait_readable(int fd, double timeout_s, int stop_fd);
 /// Writes prefix, header and payload pieces with writev before `deadline`.
-IoResult write_frame(int fd, const wire::OutFrame& frame, Clock::time_point deadline,
-                     int stop_fd);
+IoResult write_frame(int fd, const wire::OutFrame& frame, Clock::time_point deadline, int stop_fd);
+
+/// Closes after a reply the peer must still read: shuts down the sending side, then discards
+/// what the peer sends (at most `max_bytes`, for at most `max_s` seconds) until it closes.
+/// Closing with unread input would reset the connection, and the peer could lose the reply.
+void linger_close(Fd& fd, double max_s, size_t max_bytes);
 
 /// A received frame.
 struct InFrame {

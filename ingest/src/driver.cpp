@@ -106,6 +106,10 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
 
   auto specs = source.streams();
   if (!specs.is_ok()) return specs.status();
+  if (options.rgb_codec) {
+    for (auto& spec : *specs)
+      if (spec.name.rfind("rgb/", 0) == 0) spec.codec = *options.rgb_codec;
+  }
   formats::WriterOptions writer_options = options.writer;
   if (writer_options.writer == formats::WriterOptions{}.writer)
     writer_options.writer = "pmp ingest " + source.name();

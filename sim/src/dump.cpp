@@ -4,6 +4,7 @@
 
 #include <hdf5.h>
 #include <unistd.h>
+#include <zlib.h>
 
 #include <algorithm>
 #include <atomic>
@@ -11,6 +12,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
 #include <memory>
 #include <mutex>
@@ -33,16 +35,17 @@ namespace {
 constexpr double kDepthScale = 1e-4;  // m per unit of the 16-bit depth PNGs (max 6.5 m)
 constexpr int64_t kEpoch = 1'700'000'000'000'000'000;  // ns; any epoch would do
 constexpr int64_t kPeriodNs = static_cast<int64_t>(1e9 / kControlHz);
-constexpr int kFollowerEvery = 5;  // physics steps per follower / ee_pose sample (100 Hz)
+constexpr int kFollowerEvery = 5;  // physics steps per follower / ee_pose sample (50 Hz)
 const std::array<const char*, 7> kJointNames = {"joint1", "joint2", "joint3", "joint4",
                                                 "joint5", "joint6", "joint7"};
 
 /// One recorded episode in memory.
 struct Record {
   DemoEpisode info;
-  std::vector<std::vector<CameraView>> frames;  ///< per control step, per camera (obs before the action)
-  CameraView first[3];                          ///< teleop: the frame one period before step 0
-  std::vector<std::array<double, 8>> actions;   ///< joint targets + gripper width
+  std::vector<std::vector<CameraView>>
+      frames;           ///< per control step, per camera (obs before the action)
+  CameraView first[3];  ///< teleop: the frame one period before step 0
+  std::vector<std::array<double, 8>> actions;  ///< joint targets + gripper width
   std::vector<std::array<double, 8>> states;
   struct Sample {
     int64_t t;
@@ -126,9 +129,27 @@ void write_text_atomic(const fs::path& path, const std::string& text) {
   fs::rename(tmp, path);
 }
 
-void write_png(const fs::path& path, const cv::Mat& image) {
-  if (!cv::imwrite(path.string(), image, {cv::IMWRITE_PNG_COMPRESSION, 1}))
-    throw std::runtime_error(path.string() + ": cannot write the PNG");
+void write_png(const fs::path& path, const cv::Mat& image, const std::string& text = "") {
+  std::vector<uint8_t> png;
+  if (!cv::imencode(".png", image, png, {cv::IMWRITE_PNG_COMPRESSION, 1}))
+    throw std::runtime_error(path.string() + ": cannot encode the PNG");
+  if (!text.empty()) {
+    // A tEXt chunk after IHDR (8 signature + 25 IHDR bytes): frame metadata, as cameras embed
+    // it. It also keeps two frames of a still scene from being byte-identical files, which a
+    // reader would rightly take for a recorder repeating a frame.
+    std::vector<uint8_t> chunk(8 + text.size() + 4);
+    const uint32_t n = static_cast<uint32_t>(text.size());
+    for (int i = 0; i < 4; ++i) chunk[size_t(i)] = uint8_t(n >> (24 - 8 * i));
+    std::memcpy(chunk.data() + 4, "tEXt", 4);
+    std::memcpy(chunk.data() + 8, text.data(), text.size());
+    const uint32_t crc = static_cast<uint32_t>(
+        crc32(crc32(0L, nullptr, 0), chunk.data() + 4, static_cast<uInt>(4 + text.size())));
+    for (int i = 0; i < 4; ++i) chunk[8 + text.size() + size_t(i)] = uint8_t(crc >> (24 - 8 * i));
+    png.insert(png.begin() + 33, chunk.begin(), chunk.end());
+  }
+  std::ofstream f(path, std::ios::binary);
+  f.write(reinterpret_cast<const char*>(png.data()), std::streamsize(png.size()));
+  if (!f) throw std::runtime_error(path.string() + ": cannot write the PNG");
 }
 
 cv::Mat bgr_of(const CameraView& v) {
@@ -139,16 +160,19 @@ cv::Mat bgr_of(const CameraView& v) {
 
 cv::Mat depth16_of(const CameraView& v) {
   cv::Mat d(v.height, v.width, CV_16UC1);
-  for (int i = 0; i < v.height * v.width; ++i)
-    d.at<uint16_t>(i) = static_cast<uint16_t>(
-        std::min(65535.0, std::round(double(v.depth[size_t(i)]) / kDepthScale)));
+  for (int i = 0; i < v.height * v.width; ++i) {
+    // Beyond the 16-bit range (6.5535 m) there is no measurement, as with a depth sensor.
+    const double units = std::round(double(v.depth[size_t(i)]) / kDepthScale);
+    d.at<uint16_t>(i) = units > 65535 ? 0 : static_cast<uint16_t>(units);
+  }
   return d;
 }
 
 json matrix_json(const std::array<double, 16>& T) {
   json rows = json::array();
   for (int r = 0; r < 4; ++r)
-    rows.push_back({T[size_t(4 * r)], T[size_t(4 * r + 1)], T[size_t(4 * r + 2)], T[size_t(4 * r + 3)]});
+    rows.push_back(
+        {T[size_t(4 * r)], T[size_t(4 * r + 1)], T[size_t(4 * r + 2)], T[size_t(4 * r + 3)]});
   return rows;
 }
 
@@ -179,7 +203,8 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
   std::string joints;
   for (const char* j : kJointNames) joints += (joints.empty() ? "" : ",") + std::string(j);
   auto leader = csv("leader.csv", joints), follower = csv("follower.csv", joints);
-  auto leader_g = csv("leader_gripper.csv", "width"), follower_g = csv("follower_gripper.csv", "width");
+  auto leader_g = csv("leader_gripper.csv", "width"),
+       follower_g = csv("follower_gripper.csv", "width");
   auto ee = csv("ee_pose.csv", "x,y,z,qw,qx,qy,qz");
   const size_t n = r.actions.size();
   for (size_t k = 0; k <= n; ++k) {  // the last command is held until the last follower sample
@@ -230,32 +255,35 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
       // Frame 0 is captured one period before the first command (the arm is still at rest).
       const CameraView& v = k == 0 ? r.first[c] : r.frames[k - 1][size_t(c)];
       const int64_t capture = t0 + (int64_t(k) - 1) * kPeriodNs;
-      const int64_t jitter = static_cast<int64_t>(jitter_rng() % 400001) - 200000;  // +-0.2 ms
+      // Up to 0.4 ms late, never early: the last frame then still covers the last step.
+      const int64_t jitter = static_cast<int64_t>(jitter_rng() % 400001);
       const int64_t logged = capture + static_cast<int64_t>(lat_ms * 1e6) + jitter -
                              opt.camera_clock_offset_ns;  // on the camera machine's clock
       char stem[16];
       std::snprintf(stem, sizeof stem, "%06zu", k);
-      write_png(cdir / "color" / (std::string(stem) + ".png"), bgr_of(v));
-      write_png(cdir / "depth" / (std::string(stem) + ".png"), depth16_of(v));
+      const std::string text = std::string("capture_ns") + '\0' + std::to_string(capture);
+      write_png(cdir / "color" / (std::string(stem) + ".png"), bgr_of(v), text);
+      write_png(cdir / "depth" / (std::string(stem) + ".png"), depth16_of(v), text);
       index << logged << ",color/" << stem << ".png,depth/" << stem << ".png\n";
     }
     index.flush();
     if (!index) throw std::runtime_error((cdir / "frames.csv").string() + ": cannot write");
   }
-  json meta = {{"robot", "pmp_sim_panda"},
-               {"joint_names", kJointNames},
-               {"language", r.info.instruction},
-               {"task", r.info.task},
-               {"success", r.info.success},
-               {"machines",
-                {{"camera_pc", {{"clock_offset_ns", opt.camera_clock_offset_ns}, {"streams", streams}}}}},
-               {"sim",
-                {{"seed", r.info.seed},
-                 {"control_hz", kControlHz},
-                 {"steps", r.info.steps},
-                 {"camera_latency_ms", latency},
-                 {"depth_scale", kDepthScale},
-                 {"generator", "pmp sim demos"}}}};
+  json meta = {
+      {"robot", "pmp_sim_panda"},
+      {"joint_names", kJointNames},
+      {"language", r.info.instruction},
+      {"task", r.info.task},
+      {"success", r.info.success},
+      {"machines",
+       {{"camera_pc", {{"clock_offset_ns", opt.camera_clock_offset_ns}, {"streams", streams}}}}},
+      {"sim",
+       {{"seed", r.info.seed},
+        {"control_hz", kControlHz},
+        {"steps", r.info.steps},
+        {"camera_latency_ms", latency},
+        {"depth_scale", kDepthScale},
+        {"generator", "pmp sim demos"}}}};
   std::ofstream(tmp / "meta.json") << meta.dump(2) << '\n';
   for (const auto& entry : fs::recursive_directory_iterator(tmp))
     if (entry.is_regular_file() && entry.path().extension() != ".png") fsync_path(entry.path());
@@ -287,7 +315,8 @@ class H5Writer {
   void dataset(const std::string& name, hid_t type, const std::vector<hsize_t>& dims,
                const void* data) {
     const hid_t space = H5Screate_simple(int(dims.size()), dims.data(), nullptr);
-    const hid_t d = H5Dcreate2(file_, name.c_str(), type, space, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+    const hid_t d =
+        H5Dcreate2(file_, name.c_str(), type, space, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
     const bool ok = d >= 0 && H5Dwrite(d, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) >= 0;
     if (d >= 0) H5Dclose(d);
     H5Sclose(space);
@@ -386,11 +415,12 @@ void write_robomimic_demo(H5Writer& h5, const Record& r, const std::string& demo
   }
   h5.int_attr(g, "num_samples", int64_t(n));
   h5.string_attr(g, "model_file", r.model_xml);
-  h5.string_attr(g, "ep_meta", json({{"lang", r.info.instruction},
-                                     {"task", r.info.task},
-                                     {"seed", r.info.seed},
-                                     {"success", r.info.success}})
-                                   .dump());
+  h5.string_attr(g, "ep_meta",
+                 json({{"lang", r.info.instruction},
+                       {"task", r.info.task},
+                       {"seed", r.info.seed},
+                       {"success", r.info.success}})
+                     .dump());
 }
 
 std::string quoted(const fs::path& p) {
@@ -468,7 +498,8 @@ DemoReport generate_demos(const fs::path& out, const DemoOptions& opt) {
           if (rec->info.success || opt.keep_failures) break;
         }
         rec->info.name = job.name;
-        if (!robomimic) write_teleop(*rec, out / job.name, opt, kEpoch + int64_t(j) * 1'000'000'000'000);
+        if (!robomimic)
+          write_teleop(*rec, out / job.name, opt, kEpoch + int64_t(j) * 1'000'000'000'000);
         std::lock_guard<std::mutex> lock(mu);
         report.episodes[j] = rec->info;
         report.control_steps += rec->info.steps;

@@ -46,8 +46,8 @@ const std::vector<TaskInfo>& tasks() {
        "put the small block on the large block (same colour; a distractor cylinder)",
        "put the small block on the large block", 70},
       {"place_on_pad", TaskCategory::kColour,
-       "put the block on the pad of the named colour among 2-3 pads", "put the block on the blue pad",
-       70},
+       "put the block on the pad of the named colour among 2-3 pads",
+       "put the block on the blue pad", 70},
       {"open_drawer", TaskCategory::kArticulated, "pull the drawer open by its handle",
        "open the drawer", 50},
       {"close_drawer", TaskCategory::kArticulated, "push the open drawer shut by its handle",
@@ -88,7 +88,7 @@ constexpr std::array<double, 7> kJointLo = {-2.8973, -1.7628, -2.8973, -3.0718,
                                             -2.8973, -0.0175, -2.8973};
 constexpr std::array<double, 7> kJointHi = {2.8973, 1.7628, 2.8973, -0.0698,
                                             2.8973, 3.7525, 2.8973};
-constexpr std::array<double, 3> kStaticFovy = {45.0, 45.0, 0};
+constexpr std::array<double, 2> kStaticFovy = {40.0, 40.0};
 constexpr double kWristFovy = 70.0;
 
 std::string fmt(double x) {
@@ -208,10 +208,10 @@ std::string build_xml(const std::string& task, const SceneSpec& spec) {
        "rgba=\"0.42 0.44 0.47 1\"/>\n"
     << "    <geom name=\"table\" type=\"box\" pos=\"0.45 0 -0.025\" size=\"0.55 0.6 0.025\" "
        "rgba=\"0.72 0.6 0.45 1\"/>\n"
-    << "    <camera name=\"front\" pos=\"1.25 0 0.62\" fovy=\"" << kStaticFovy[0]
-    << "\" xyaxes=\"" << look_at({1.25, 0, 0.62}, {0.48, 0, 0.0}) << "\"/>\n"
-    << "    <camera name=\"side\" pos=\"0.55 -0.95 0.55\" fovy=\"" << kStaticFovy[1]
-    << "\" xyaxes=\"" << look_at({0.55, -0.95, 0.55}, {0.5, 0.0, 0.02}) << "\"/>\n";
+    << "    <camera name=\"front\" pos=\"1.1 0 0.65\" fovy=\"" << kStaticFovy[0] << "\" xyaxes=\""
+    << look_at({1.1, 0, 0.65}, {0.5, 0, 0.02}) << "\"/>\n"
+    << "    <camera name=\"side\" pos=\"0.5 -0.8 0.7\" fovy=\"" << kStaticFovy[1] << "\" xyaxes=\""
+    << look_at({0.5, -0.8, 0.7}, {0.5, 0.02, 0.02}) << "\"/>\n";
   // The arm: Panda link frames (joint origins and axes), primitive geometry.
   x << R"(    <body name="link0">
       <geom class="arm" type="cylinder" size="0.07 0.07" pos="0 0 0.07"/>
@@ -284,13 +284,14 @@ std::string build_xml(const std::string& task, const SceneSpec& spec) {
     x << "    <body name=\"cabinet\">\n"
       << "      <geom type=\"box\" size=\"0.09 0.11 0.005\" pos=\"0 0 0.005\" " << wood << "/>\n"
       << "      <geom type=\"box\" size=\"0.09 0.11 0.005\" pos=\"0 0 0.095\" " << wood << "/>\n"
-      << "      <geom type=\"box\" size=\"0.09 0.005 0.045\" pos=\"0 0.105 0.05\" " << wood << "/>\n"
+      << "      <geom type=\"box\" size=\"0.09 0.005 0.045\" pos=\"0 0.105 0.05\" " << wood
+      << "/>\n"
       << "      <geom type=\"box\" size=\"0.09 0.005 0.045\" pos=\"0 -0.105 0.05\" " << wood
       << "/>\n"
       << "      <geom type=\"box\" size=\"0.005 0.11 0.05\" pos=\"0.085 0 0.05\" " << wood << "/>\n"
       << "      <body name=\"drawer\">\n"
-      << "        <joint name=\"drawer\" type=\"slide\" axis=\"-1 0 0\" range=\"0 "
-      << kDrawerTravel << "\" damping=\"3\" armature=\"0\"/>\n"
+      << "        <joint name=\"drawer\" type=\"slide\" axis=\"-1 0 0\" range=\"0 " << kDrawerTravel
+      << "\" damping=\"3\" armature=\"0\"/>\n"
       << "        <geom type=\"box\" size=\"0.08 0.095 0.004\" pos=\"0 0 0.015\" "
          "rgba=\"0.8 0.75 0.65 1\"/>\n"
       << "        <geom type=\"box\" size=\"0.08 0.004 0.03\" pos=\"0 0.09 0.045\" "
@@ -316,8 +317,8 @@ std::string build_xml(const std::string& task, const SceneSpec& spec) {
   x << "  <actuator>\n";
   const std::array<double, 7> kp = {1500, 1500, 1500, 1500, 600, 600, 600};
   for (int j = 0; j < kArmJoints; ++j)
-    x << "    <position name=\"joint" << j + 1 << "\" joint=\"joint" << j + 1 << "\" kp=\""
-      << kp[j] << "\" ctrlrange=\"" << vec({kJointLo[j], kJointHi[j]}) << "\"/>\n";
+    x << "    <position name=\"joint" << j + 1 << "\" joint=\"joint" << j + 1 << "\" kp=\"" << kp[j]
+      << "\" ctrlrange=\"" << vec({kJointLo[j], kJointHi[j]}) << "\"/>\n";
   x << "    <position name=\"finger_left\" joint=\"finger_left\" kp=\"300\" ctrlrange=\"0 0.04\" "
        "forcelimited=\"true\" forcerange=\"-20 20\"/>\n"
     << "    <position name=\"finger_right\" joint=\"finger_right\" kp=\"300\" ctrlrange=\"0 0.04\" "
@@ -506,8 +507,8 @@ double Env::Impl::solve_ik(const double pos[3], const double quat[4],
       }
     const Eigen::Matrix<double, 6, 6> A =
         J * J.transpose() + 1e-4 * Eigen::Matrix<double, 6, 6>::Identity();
-    const Eigen::Matrix<double, 7, 6> Jp = J.transpose() * A.ldlt().solve(
-                                                           Eigen::Matrix<double, 6, 6>::Identity());
+    const Eigen::Matrix<double, 7, 6> Jp =
+        J.transpose() * A.ldlt().solve(Eigen::Matrix<double, 6, 6>::Identity());
     Eigen::Matrix<double, 7, 1> toward_home;
     for (int j = 0; j < kArmJoints; ++j) toward_home[j] = 0.05 * (home[size_t(j)] - q[size_t(j)]);
     Eigen::Matrix<double, 7, 1> step =
@@ -527,17 +528,19 @@ void Env::Impl::reset(uint64_t new_seed) {
   pressed = {};
   std::mt19937_64 rng(new_seed * 0x9E3779B97F4A7C15ull + std::hash<std::string>{}(info.name));
   mj_resetData(m, d);
-  // Cameras.
+  // Cameras, from their own stream so that the rest of an episode does not depend on
+  // randomize_cameras.
+  std::mt19937_64 cam_rng(new_seed * 0xD1B54A32D192ED03ull + 0xCA3E7A);
   for (int i = 0; i < 2; ++i) {
     const int c = cams[size_t(i)];
     for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] = cam_default[size_t(i)][size_t(k)];
     for (int k = 0; k < 4; ++k) m->cam_quat[4 * c + k] = cam_default[size_t(i)][size_t(3 + k)];
     if (!opt.randomize_cameras) continue;
-    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] += uniform(rng, -0.04, 0.04);
-    mjtNum axis[3] = {uniform(rng, -1, 1), uniform(rng, -1, 1), uniform(rng, -1, 1)};
+    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] += uniform(cam_rng, -0.04, 0.04);
+    mjtNum axis[3] = {uniform(cam_rng, -1, 1), uniform(cam_rng, -1, 1), uniform(cam_rng, -1, 1)};
     mju_normalize3(axis);
     mjtNum dq[4], out[4];
-    mju_axisAngle2Quat(dq, axis, uniform(rng, 0, 0.05));
+    mju_axisAngle2Quat(dq, axis, uniform(cam_rng, 0, 0.05));
     mju_mulQuat(out, dq, m->cam_quat + 4 * c);
     mju_normalize4(out);
     std::memcpy(m->cam_quat + 4 * c, out, sizeof out);
@@ -561,9 +564,9 @@ void Env::Impl::reset(uint64_t new_seed) {
   auto use_object = [&](int i, int colour) {
     objects[size_t(i)].active = true;
     objects[size_t(i)].colour = colour;
-    radius.push_back(objects[size_t(i)].shape == Shape::kBox && objects[size_t(i)].half_height > 0.03
-                         ? 0.05
-                         : 0.035);
+    radius.push_back(
+        objects[size_t(i)].shape == Shape::kBox && objects[size_t(i)].half_height > 0.03 ? 0.05
+                                                                                         : 0.035);
     placed.push_back({0, i});
   };
   std::array<double, 4> keep_out = {10, 10, 10, 10};
@@ -574,8 +577,8 @@ void Env::Impl::reset(uint64_t new_seed) {
     const auto colours = distinct_colours(rng, n);
     for (int i = 0; i < n; ++i) use_object(i, colours[size_t(i)]);
     target = uniform_int(rng, n);
-    instruction = std::string("pick up the ") + kPalette[size_t(colours[size_t(target)])].name +
-                  " block";
+    instruction =
+        std::string("pick up the ") + kPalette[size_t(colours[size_t(target)])].name + " block";
   } else if (t == "pick_shape") {
     const int colour = distinct_colours(rng, 1)[0];
     target = uniform_int(rng, 3);  // block, cylinder or hexagonal prism
@@ -705,7 +708,8 @@ void Env::Impl::step_joints(const std::array<double, kArmJoints + 1>& cmd,
   for (int s = 0; s < kSubsteps; ++s) {
     mj_step1(m, d);
     // The arm's controller compensates gravity and Coriolis forces, as a Panda's does.
-    for (int j = 0; j < kArmJoints; ++j) d->qfrc_applied[arm_dof[size_t(j)]] = d->qfrc_bias[arm_dof[size_t(j)]];
+    for (int j = 0; j < kArmJoints; ++j)
+      d->qfrc_applied[arm_dof[size_t(j)]] = d->qfrc_bias[arm_dof[size_t(j)]];
     for (int f = 0; f < 2; ++f)
       d->qfrc_applied[finger_dof[size_t(f)]] = d->qfrc_bias[finger_dof[size_t(f)]];
     mj_step2(m, d);
@@ -762,8 +766,7 @@ bool Env::Impl::success() const {
              std::fabs(p[2] - expect) < 0.01;
     }
     const mjtNum* pad = d->xpos + 3 * pads[size_t(goal)].body;
-    return std::hypot(p[0] - pad[0], p[1] - pad[1]) < kPadR - 0.01 &&
-           p[2] < o.half_height + 0.01;
+    return std::hypot(p[0] - pad[0], p[1] - pad[1]) < kPadR - 0.01 && p[2] < o.half_height + 0.01;
   }
   if (t == "open_drawer") return d->qpos[cabinet.joint_qpos] > kDrawerOpen;
   if (t == "close_drawer") return d->qpos[cabinet.joint_qpos] < kDrawerClosed;
@@ -777,7 +780,8 @@ double Env::Impl::gripper_width() const {
 
 std::vector<float> Env::Impl::state() const {
   std::vector<float> s(kStateDim);
-  for (int j = 0; j < kArmJoints; ++j) s[size_t(j)] = static_cast<float>(d->qpos[arm_qpos[size_t(j)]]);
+  for (int j = 0; j < kArmJoints; ++j)
+    s[size_t(j)] = static_cast<float>(d->qpos[arm_qpos[size_t(j)]]);
   s[kArmJoints] = static_cast<float>(gripper_width());
   return s;
 }
@@ -816,7 +820,8 @@ std::array<double, 16> Env::Impl::hand_eye() const {
   for (int r = 0; r < 3; ++r) {
     for (int c = 0; c < 4; ++c) {
       double s = 0;
-      for (int k = 0; k < 3; ++k) s += R[3 * k + r] * (cam[size_t(4 * k + c)] - (c == 3 ? p[k] : 0));
+      for (int k = 0; k < 3; ++k)
+        s += R[3 * k + r] * (cam[size_t(4 * k + c)] - (c == 3 ? p[k] : 0));
       out[size_t(4 * r + c)] = s;
     }
   }
@@ -933,7 +938,9 @@ void Env::set_joint(const std::string& joint, double value) {
   forward();
 }
 
-double Env::joint(const std::string& joint) const { return impl_->d->qpos[impl_->joint_qpos(joint)]; }
+double Env::joint(const std::string& joint) const {
+  return impl_->d->qpos[impl_->joint_qpos(joint)];
+}
 
 std::string Env::target_object() const {
   const auto& i = *impl_;

@@ -25,8 +25,8 @@ struct SceneObject {
   double grip_half;    ///< half the width the gripper closes on, m
   double yaw_period;   ///< rotational symmetry about z the grasp can use (0: any yaw)
   int body = -1, geom = -1, qpos = -1, dof = -1;
-  bool active = false;  ///< on the table this episode (else parked, invisible)
-  int colour = -1;      ///< palette index
+  bool active = false;             ///< on the table this episode (else parked, invisible)
+  int colour = -1;                 ///< palette index
   std::array<double, 7> parked{};  ///< qpos while inactive
 };
 
@@ -51,9 +51,9 @@ struct Env::Impl {
   EnvOptions opt;
   mjModel* m = nullptr;
   mjData* d = nullptr;
-  mjData* scratch = nullptr;  ///< inverse kinematics
+  mjData* scratch = nullptr;        ///< inverse kinematics
   RayRenderer* renderer = nullptr;  ///< owned
-  std::string xml;  ///< the MJCF the model was compiled from
+  std::string xml;                  ///< the MJCF the model was compiled from
 
   std::vector<SceneObject> objects;
   std::vector<Fixture> pads, buttons;

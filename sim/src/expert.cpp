@@ -132,8 +132,8 @@ struct Expert::Impl {
       const double open = e.d->qpos[e.cabinet.joint_qpos];
       // The drawer opens along the cabinet's -x axis.
       const double dx = -std::cos(alpha), dy = -std::sin(alpha);
-      const double travel = t == "open_drawer" ? 0.14 - open + uniform(0, 0.01) * noise
-                                                : -(open + 0.02);
+      const double travel =
+          t == "open_drawer" ? 0.14 - open + uniform(0, 0.01) * noise : -(open + 0.02);
       const double nx = gauss(0.002), ny = gauss(0.002);
       add({h[0] + nx, h[1] + ny, 0.22 + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
       add({h[0] + nx, h[1] + ny, 0.13}, yaw, kMaxGripperWidth, 0.03, 3);
@@ -187,7 +187,8 @@ std::vector<float> Expert::act(const Env& env) {
     const Waypoint& w = x.plan[x.seg];
     const double s = double(x.in_seg + 1) / w.steps;
     const double a = s * s * (3 - 2 * s);  // smooth start and stop
-    for (int k = 0; k < 3; ++k) p[size_t(k)] = x.from_p[size_t(k)] + a * (w.p[size_t(k)] - x.from_p[size_t(k)]);
+    for (int k = 0; k < 3; ++k)
+      p[size_t(k)] = x.from_p[size_t(k)] + a * (w.p[size_t(k)] - x.from_p[size_t(k)]);
     yaw = x.from_yaw + a * wrap(w.yaw - x.from_yaw);
     grip = w.grip;
     if (++x.in_seg >= w.steps) {

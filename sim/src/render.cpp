@@ -47,7 +47,8 @@ double ray_mesh(const mjModel* m, int mesh, Vec3 o, Vec3 v, Vec3& normal) {
     const float* a = vert + 3 * face[3 * f];
     const float* b = vert + 3 * face[3 * f + 1];
     const float* c = vert + 3 * face[3 * f + 2];
-    const Vec3 A{a[0], a[1], a[2]}, e1 = Vec3{b[0], b[1], b[2]} - A, e2 = Vec3{c[0], c[1], c[2]} - A;
+    const Vec3 A{a[0], a[1], a[2]}, e1 = Vec3{b[0], b[1], b[2]} - A,
+                                    e2 = Vec3{c[0], c[1], c[2]} - A;
     const Vec3 p = cross(v, e2);
     const double det = dot(e1, p);
     if (std::fabs(det) < 1e-14) continue;
@@ -77,8 +78,8 @@ Vec3 local_normal(int type, const mjtNum* size, Vec3 p) {
     case mjGEOM_CAPSULE:
       return normalized(p - Vec3{0, 0, std::clamp(p.z, -size[1], size[1])});
     case mjGEOM_ELLIPSOID:
-      return normalized({p.x / (size[0] * size[0]), p.y / (size[1] * size[1]),
-                         p.z / (size[2] * size[2])});
+      return normalized(
+          {p.x / (size[0] * size[0]), p.y / (size[1] * size[1]), p.z / (size[2] * size[2])});
     case mjGEOM_CYLINDER: {
       const double radial = std::sqrt(p.x * p.x + p.y * p.y);
       if (size[1] - std::fabs(p.z) < size[0] - radial) return {0, 0, p.z > 0 ? 1.0 : -1.0};
@@ -150,7 +151,8 @@ void RayRenderer::render(const mjData* d, int cam, int width, int height, uint8_
     if (m->geom_rgba[4 * g + 3] <= 0) continue;
     int u0 = 0, u1 = tiles_x - 1, v0 = 0, v1 = tiles_y - 1;
     if (m->geom_type[g] != mjGEOM_PLANE) {
-      const Vec3 c = Vec3{d->geom_xpos[3 * g], d->geom_xpos[3 * g + 1], d->geom_xpos[3 * g + 2]} - eye;
+      const Vec3 c =
+          Vec3{d->geom_xpos[3 * g], d->geom_xpos[3 * g + 1], d->geom_xpos[3 * g + 2]} - eye;
       const double x = dot(c, cx_axis), y = dot(c, cy_axis), z = dot(c, cz_axis);
       const double r = m->geom_rbound[g] * 1.01 + 1e-4;
       if (z + r <= kNear) continue;  // behind the camera
@@ -225,9 +227,11 @@ void RayRenderer::render(const mjData* d, int cam, int width, int height, uint8_
                                        to_local(R, p - Vec3{gp[0], gp[1], gp[2]})));
         }
         if (dot(n, dir) > 0) n = -1.0 * n;
-        double shade = 0.32 + 0.5 * std::max(0.0, dot(n, light)) + 0.22 * std::max(0.0, -dot(n, dir));
+        double shade =
+            0.32 + 0.5 * std::max(0.0, dot(n, light)) + 0.22 * std::max(0.0, -dot(n, dir));
         if (m->geom_type[hit] == mjGEOM_PLANE &&
-            (static_cast<int>(std::floor(p.x / 0.25)) + static_cast<int>(std::floor(p.y / 0.25))) % 2)
+            (static_cast<int>(std::floor(p.x / 0.25)) + static_cast<int>(std::floor(p.y / 0.25))) %
+                2)
           shade *= 0.85;  // a checker floor, so that the floor's slope is visible
         const float* c = m->geom_rgba + 4 * hit;
         for (int k = 0; k < 3; ++k) col[k] = std::min(1.0, c[k] * shade);

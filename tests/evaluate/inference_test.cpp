@@ -37,7 +37,7 @@ bool same_bytes(const torch::Tensor& t, const datasets::Tensor& ref) {
 
 TEST(InferenceTest, InputsAreBitIdenticalToTheTrainingReader) {
   auto& env = ServeEnvironment::get();
-  const auto policy = env.policy();
+  auto policy = env.policy();
   const auto meta = describe_policy(policy);
   for (const auto& [episode, step] : std::vector<std::pair<int64_t, int64_t>>{{0, 0}, {1, 3}}) {
     const auto batch = loader_sample(episode, step);
@@ -66,7 +66,7 @@ TEST(InferenceTest, ChunkIsTheSeededSampleDenormalisedWithTheActionStatistics) {
 
   // The same computation spelled out: prepared inputs, DDIM from a generator seeded with 5,
   // the reader's action normaliser inverted.
-  const auto policy = env.policy();
+  auto policy = env.policy();
   const auto obs = prepare_observation(policy, describe_policy(policy), frame.obs);
   auto x = policy.policy->sample(obs, 0, at::detail::createCPUGenerator(5)).contiguous();
   std::vector<float> expected(x.data_ptr<float>(), x.data_ptr<float>() + x.numel());
@@ -99,7 +99,7 @@ TEST(InferenceTest, SameSeedSameChunkOtherSeedOtherChunk) {
 
 TEST(InferenceTest, ReadyPointMapsAndUint16DepthGiveTheSameInputs) {
   auto& env = ServeEnvironment::get();
-  const auto policy = env.policy();
+  auto policy = env.policy();
   const auto meta = describe_policy(policy);
   auto frame = env.frame(0, 1);
   const auto from_depth = prepare_observation(policy, meta, frame.obs);

@@ -85,7 +85,8 @@ def main():
         capture_output=True, text=True, timeout=120)
     print(loop.stdout, loop.stderr)
     assert loop.returncode == 0, loop.returncode
-    assert loop.stdout.count("chunk ") == 3, loop.stdout
+    chunks = [l for l in loop.stdout.splitlines() if l.startswith("chunk ")]
+    assert len(chunks) == 3, loop.stdout  # 6 steps, 2 executed per chunk
     print("python client: ok")
 
 

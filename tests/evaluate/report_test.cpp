@@ -119,6 +119,7 @@ class ReportTest : public ::testing::Test {
   void SetUp() override {
     write_text(dir_ / "runs/pmp/metrics.jsonl", metrics_jsonl(1.0, false));
     write_text(dir_ / "runs/pmp/eval/results.json", results_json("pmp", 9, 8, true));
+    fs::create_directories(dir_ / "runs/pmp/eval/rollouts");
     plot::write_png(plot::Image(48, 32, {10, 200, 30}),
                     dir_ / "runs/pmp/eval/rollouts/pick_color_0_front.png");
     write_text(dir_ / "runs/rgb/metrics.jsonl", metrics_jsonl(2.0, true));

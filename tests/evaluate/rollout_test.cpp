@@ -29,7 +29,7 @@ TEST(RolloutTest, ExpertThroughTheRolloutLoopMatchesRunExpert) {
     ExpertController expert;
     RolloutOptions ro;
     ro.stop_on_success = false;
-    for (uint64_t seed : {1000000u, 1000001u}) {
+    for (uint64_t seed : {100000000u, 100000001u}) {
       const sim::RolloutResult want = sim::run_expert(reference, seed);
       const Rollout got = run_rollout(env, expert, seed, ro);
       EXPECT_EQ(got.outcome.success, want.success) << task.name << " seed " << seed;

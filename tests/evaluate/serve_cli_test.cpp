@@ -42,11 +42,12 @@ class ServeCliTest : public ::testing::Test {
     if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
     auto& env = ServeEnvironment::get();
     const auto p = env.policy();
-    nlohmann::json meta = {{"step", 42},
-                           {"config", {{"policy", train::policy_config_to_json(p.policy->config())}}},
-                           {"loader", p.loader.to_json()},
-                           {"normalization", p.normalization.to_json()},
-                           {"dataset", p.dataset}};
+    nlohmann::json meta = {
+        {"step", 42},
+        {"config", {{"policy", train::policy_config_to_json(p.policy->config())}}},
+        {"loader", p.loader.to_json()},
+        {"normalization", p.normalization.to_json()},
+        {"dataset", p.dataset}};
     train::CheckpointState state;
     state.model = p.policy;
     state.meta = meta;
@@ -62,8 +63,8 @@ TEST_F(ServeCliTest, ServesACheckpointLikeInProcessInferenceAndStopsOnSigterm) {
   const std::string bin = pmp_binary();
   const std::string run_dir = (dir_.path() / "run").string();
   const std::string pf = port_file.string();
-  std::vector<std::string> args = {bin,       "serve",  "--checkpoint", run_dir, "--port", "0",
-                                   "--port-file", pf, "--threads", "1", "--quiet"};
+  std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
+                                   "--port-file", pf,      "--threads",    "1",     "--quiet"};
   std::vector<char*> argv;
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);

@@ -52,8 +52,8 @@ inline train::PolicyConfig micro_config() {
   c.cameras = {{"static", kHeight, kWidth}, {"gripper", kHeight, kWidth}};
   c.encoder = {train::ImageEncoder::kResNet18, 8, true, train::Norm::kGroup};
   c.backbone = {train::BackboneKind::kXBlock, 1, 2, 32};
-  c.language = {train::LanguageSource::kVocabulary, 16, {"pick up the block", "push the button"},
-                ""};
+  c.language = {
+      train::LanguageSource::kVocabulary, 16, {"pick up the block", "push the button"}, ""};
   c.edm.sampling_steps = 2;
   c.action_dim = 8;
   c.horizon = 4;

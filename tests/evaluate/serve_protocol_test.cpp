@@ -54,9 +54,9 @@ TEST(ServeProtocolTest, PrefixRejectsBadMagicVersionReservedAndOversize) {
 TEST(ServeProtocolTest, ArraysArePaddedToEightBytesAndMustFillThePayload) {
   const uint8_t rgb[5 * 3] = {};
   const float state[3] = {1, 2, 3};
-  const auto f = make_frame(MessageKind::kActRequest, {{"id", 1}},
-                            {{"rgb/a", ArrayView::of(rgb, {5, 3})},
-                             {"state", ArrayView::of(state, {3})}});
+  const auto f =
+      make_frame(MessageKind::kActRequest, {{"id", 1}},
+                 {{"rgb/a", ArrayView::of(rgb, {5, 3})}, {"state", ArrayView::of(state, {3})}});
   EXPECT_EQ(f.payload_bytes, 16u + 16u);  // 15 -> 16, 12 -> 16
   const auto header = nlohmann::json::parse(f.header);
   const auto arrays = parse_arrays(header, f.payload_bytes);
@@ -89,7 +89,10 @@ TEST(ServeProtocolTest, ArraysArePaddedToEightBytesAndMustFillThePayload) {
         64, "larger than");
   fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [1,1,1,1,1,1,1,1,1]}]})", 8,
         "dimensions");
-  fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [9]}]})", 8, "runs past");
+  fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [9]}]})", 8, "larger than");
+  fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [8]},
+                       {"name": "y", "dtype": "uint8", "shape": [4]}]})",
+        8, "'y' (uint8 {4}, 4 bytes) runs past");
   // No arrays and no payload is valid (metadata, ping).
   EXPECT_TRUE(parse_arrays(nlohmann::json::object(), 0).empty());
 }

@@ -36,10 +36,14 @@ class ServerTest : public ::testing::Test {
 
   ClientOptions client_options() const { return {"127.0.0.1", server_->port(), "", 10}; }
 
-  // Waits (up to 5 s) until every connection thread of the server has finished.
-  void expect_no_connections() {
-    for (int i = 0; i < 500 && server_->stats().connections_open > 0; ++i)
+  // Waits (up to 5 s) until the server has accepted `accepted` connections in all and every
+  // connection thread has finished.
+  void expect_no_connections(int64_t accepted = 0) {
+    for (int i = 0; i < 500 && (server_->stats().connections_open > 0 ||
+                                server_->stats().connections_total < accepted);
+         ++i)
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    EXPECT_GE(server_->stats().connections_total, accepted);
     EXPECT_EQ(server_->stats().connections_open, 0);
     EXPECT_EQ(server_->stats().buffered_bytes, 0);
   }
@@ -159,14 +163,15 @@ TEST_F(ServerTest, BadFramesGetAnErrorAndACloseWhileOthersAreServed) {
   } cases[] = {
       {"bad magic", "GET / HTTP/1.1\r\nHost: x\r\n\r\n", wire::code::kBadFrame},
       {"version 2", prefix_bytes(2, 1, 2, 0) + "{}", wire::code::kUnsupportedVersion},
-      {"reserved bytes", [] {
+      {"reserved bytes",
+       [] {
          auto p = prefix_bytes(1, 1, 2, 0);
          p[13] = 1;
          return p + "{}";
-       }(), wire::code::kBadFrame},
+       }(),
+       wire::code::kBadFrame},
       {"oversized payload", prefix_bytes(1, 2, 2, 1ull << 40) + "{}", wire::code::kTooLarge},
-      {"oversized header", prefix_bytes(1, 2, wire::kMaxHeaderBytes + 1, 0),
-       wire::code::kTooLarge},
+      {"oversized header", prefix_bytes(1, 2, wire::kMaxHeaderBytes + 1, 0), wire::code::kTooLarge},
   };
   for (const auto& c : cases) {
     Raw raw(server_->port());
@@ -214,7 +219,8 @@ TEST_F(ServerTest, BadRequestsGetAnErrorAndTheConnectionStaysUsable) {
   const auto with_header = [&](nlohmann::json header) {
     const std::string s = header.dump();
     std::string out = prefix_bytes(1, 2, uint32_t(s.size()), good.payload_bytes) + s;
-    for (const auto& p : good.payload) out.append(reinterpret_cast<const char*>(p.data()), p.size());
+    for (const auto& p : good.payload)
+      out.append(reinterpret_cast<const char*>(p.data()), p.size());
     return out;
   };
   auto header = nlohmann::json::parse(good.header);
@@ -260,7 +266,8 @@ TEST_F(ServerTest, TruncatedRequestsAndDisconnectsLeaveNothingBehind) {
   const auto good = wire::encode_act_request(frame.obs, 4, "");
   std::string bytes(good.prefix.begin(), good.prefix.end());
   bytes += good.header;
-  for (const auto& p : good.payload) bytes.append(reinterpret_cast<const char*>(p.data()), p.size());
+  for (const auto& p : good.payload)
+    bytes.append(reinterpret_cast<const char*>(p.data()), p.size());
   const int64_t errors_before = server_->stats().errors;
   // Cut inside the prefix, the header and the payload, then hang up.
   for (const size_t cut : {size_t(10), wire::kPrefixBytes + 5, bytes.size() - 100}) {
@@ -268,12 +275,12 @@ TEST_F(ServerTest, TruncatedRequestsAndDisconnectsLeaveNothingBehind) {
     raw.send(bytes.data(), cut);
     raw.fd.reset();
   }
-  expect_no_connections();
+  expect_no_connections(3);
   EXPECT_EQ(server_->stats().errors, errors_before + 3);
   EXPECT_EQ(server_->stats().actions, 0);
   // A client that connects and leaves without a word is no error.
   { Raw idle(server_->port()); }
-  expect_no_connections();
+  expect_no_connections(4);
   EXPECT_EQ(server_->stats().errors, errors_before + 3);
   expect_still_serving();
 }
@@ -301,7 +308,7 @@ TEST_F(ServerTest, RandomBytesNeverStopTheServer) {
     raw.send(junk);
     raw.fd.reset();
   }
-  expect_no_connections();
+  expect_no_connections(30);
   expect_still_serving();
 }
 
@@ -356,7 +363,8 @@ TEST_F(ServerTest, StopClosesIdleConnectionsPromptly) {
 }
 
 TEST(ClientTest, ParsesHostAndPort) {
-  EXPECT_EQ(parse_host_port("10.0.0.2:7321"), std::make_pair(std::string("10.0.0.2"), uint16_t(7321)));
+  EXPECT_EQ(parse_host_port("10.0.0.2:7321"),
+            std::make_pair(std::string("10.0.0.2"), uint16_t(7321)));
   EXPECT_EQ(parse_host_port(":80"), std::make_pair(std::string("127.0.0.1"), uint16_t(80)));
   EXPECT_EQ(parse_host_port("[::1]:9000"), std::make_pair(std::string("::1"), uint16_t(9000)));
   EXPECT_THROW(parse_host_port("localhost"), std::invalid_argument);
@@ -378,7 +386,8 @@ TEST_F(ServerTest, PythonClientGetsTheSameChunks) {
     const auto frame = ServeEnvironment::get().frame(std::get<0>(steps[i]), std::get<1>(steps[i]));
     nlohmann::json s = {{"seed", std::get<2>(steps[i])}, {"instruction", frame.obs.instruction}};
     const auto dump = [&](const std::string& name, const ArrayView& v) {
-      const auto file = "obs" + std::to_string(i) + "_" + std::to_string(s["arrays"].size()) + ".bin";
+      const auto file =
+          "obs" + std::to_string(i) + "_" + std::to_string(s["arrays"].size()) + ".bin";
       std::ofstream(dir / file, std::ios::binary)
           .write(static_cast<const char*>(v.data), std::streamsize(v.bytes()));
       s["arrays"].push_back({{"name", name},
@@ -398,10 +407,10 @@ TEST_F(ServerTest, PythonClientGetsTheSameChunks) {
   }
   std::ofstream(dir / "spec.json") << spec.dump();
   const std::string src = PMP_SOURCE_DIR;
-  const std::string cmd = "/usr/bin/python3 " + src + "/tests/evaluate/python_client_check.py --port " +
-                          std::to_string(server_->port()) + " --dir " + dir.path().string() +
-                          " --client-dir " + src + "/evaluate/clients/python > " +
-                          (dir / "log.txt").string() + " 2>&1";
+  const std::string cmd =
+      "/usr/bin/python3 " + src + "/tests/evaluate/python_client_check.py --port " +
+      std::to_string(server_->port()) + " --dir " + dir.path().string() + " --client-dir " + src +
+      "/evaluate/clients/python > " + (dir / "log.txt").string() + " 2>&1";
   const int rc = std::system(cmd.c_str());
   std::ifstream log_file(dir / "log.txt");
   const std::string log((std::istreambuf_iterator<char>(log_file)), {});

@@ -264,6 +264,49 @@ TEST(IngestDriver, MergeRefusesDuplicatesConflictsAndNonEmptyOutput) {
   EXPECT_NE(nonempty.status().message.find("not empty"), std::string::npos);
 }
 
+/// One episode of an rgb/cam stream (PNG, as every source writes RGB) and actions.
+class RgbSource : public Source {
+ public:
+  std::string name() const override { return "rgb"; }
+  formats::Result<std::vector<SourceEpisode>> list_episodes() override {
+    return std::vector<SourceEpisode>{{"ep0", "input/ep0", 3}};
+  }
+  formats::Result<std::vector<StreamSpec>> streams() override {
+    StreamSpec rgb{.name = "rgb/cam", .dtype = DType::kUInt8, .shape = {4, 6, 3}};
+    rgb.codec = formats::Codec::kPng;
+    StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {1}};
+    return std::vector<StreamSpec>{rgb, actions};
+  }
+  formats::Result<EpisodeReport> convert(const SourceEpisode&,
+                                         formats::EpisodeWriter& out) override {
+    for (int t = 0; t < 3; ++t) {
+      uint8_t image[4 * 6 * 3];
+      for (size_t i = 0; i < sizeof image; ++i) image[i] = uint8_t(i * 7 + t);
+      const float a = float(t);
+      PMP_RETURN_IF_ERROR(out.append("rgb/cam", image, sizeof image));
+      PMP_RETURN_IF_ERROR(out.append("actions", &a, sizeof a));
+    }
+    return EpisodeReport{.frames = 3};
+  }
+};
+
+TEST(IngestDriver, RgbCodecOverrideChangesOnlyTheRgbStreams) {
+  testing::TempDir dir;
+  RgbSource source;
+  IngestOptions options;
+  options.rgb_codec = formats::Codec::kLz4;
+  auto summary = run_ingest(source, dir / "ds", options);
+  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  auto ds = Dataset::open(dir / "ds");
+  ASSERT_TRUE(ds.is_ok());
+  EXPECT_EQ((*ds)->stream("rgb/cam")->codec, formats::Codec::kLz4);
+  EXPECT_EQ((*ds)->stream("actions")->codec, StreamSpec{}.codec);
+  auto rgb = (*ds)->read_array(0, "rgb/cam");
+  ASSERT_TRUE(rgb.is_ok());
+  for (int t = 0; t < 3; ++t)
+    for (size_t i = 0; i < 72; ++i) ASSERT_EQ(rgb->bytes[size_t(t) * 72 + i], uint8_t(i * 7 + t));
+}
+
 TEST(IngestDriver, ParseShard) {
   EXPECT_EQ(*parse_shard("0/1"), std::pair(0, 1));
   EXPECT_EQ(*parse_shard("3/4"), std::pair(3, 4));

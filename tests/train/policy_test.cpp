@@ -118,11 +118,50 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
       EXPECT_GT(p.value().grad().abs().sum().item<double>(), 0.0) << p.key() << " gradient is 0";
     }
     policy->eval();
-    const int64_t before = policy->network_evaluations();
+    const int64_t before = policy->network_evaluations(), encoded = policy->encoder_evaluations();
     const auto chunk = policy->predict(batch.observation, Normalizer{});
     EXPECT_EQ(chunk.sizes(), (std::vector<int64_t>{3, 4, 3}));
     EXPECT_EQ(policy->network_evaluations() - before, c.edm.sampling_steps);
+    // The observation tokens are computed once and reused by every denoising step.
+    EXPECT_EQ(policy->encoder_evaluations() - encoded, 1);
   }
+}
+
+// The PyTorch reference that `pmp bench policy` times (benchmarks/train/policy_reference.py,
+// an independent implementation) builds the same architecture: equal parameter counts for
+// every variant, both backbones, both encoder families, with and without state and FiLM.
+TEST(PolicyTest, PyTorchReferenceHasTheSameParameterCounts) {
+  if (!python_torch_available()) GTEST_SKIP() << "/usr/bin/python3 has no torch";
+  testing::TempDir dir;
+  std::vector<PolicyConfig> configs;
+  for (auto v : kAllVariants) configs.push_back(micro(v));
+  configs.push_back(micro(Variant::kPmpCat, BackboneKind::kTransformer));
+  configs.push_back(micro(Variant::kPmpAttn, BackboneKind::kXBlock, ImageEncoder::kConvNeXtV2Atto));
+  configs.back().cameras = {{"static", 32, 32}};
+  configs.push_back(micro(Variant::kPmp6ch, BackboneKind::kXBlock, ImageEncoder::kResNet50));
+  configs.back().language = {LanguageSource::kStored, 12, {}, ""};
+  configs.back().encoder.norm = Norm::kBatch;
+  configs.back().state_dim = 0;
+  configs.push_back(micro(Variant::kPmpAdd, BackboneKind::kXBlock, ImageEncoder::kResNet34));
+  configs.back().encoder.film = false;
+  std::string args;
+  for (size_t i = 0; i < configs.size(); ++i) {
+    const auto path = (dir / ("c" + std::to_string(i) + ".json")).string();
+    std::ofstream(path) << policy_config_to_json(configs[i]).dump();
+    args += " " + path;
+  }
+  const auto out = (dir / "counts.json").string();
+  ASSERT_EQ(std::system(("/usr/bin/python3 " PMP_POLICY_REFERENCE_SCRIPT " --count-only --config" +
+                         args + " > " + out)
+                            .c_str()),
+            0);
+  std::ifstream in(out);
+  const auto counts = nlohmann::json::parse(in).at("parameters");
+  ASSERT_EQ(counts.size(), configs.size());
+  for (size_t i = 0; i < configs.size(); ++i)
+    EXPECT_EQ(counts[i].get<int64_t>(), count_parameters(configs[i]).total)
+        << configs[i].name << " " << to_string(configs[i].backbone.kind) << " "
+        << to_string(configs[i].encoder.kind);
 }
 
 TEST(PolicyTest, PredictIsBatchableAndDenormalises) {
@@ -149,6 +188,77 @@ TEST(PolicyTest, PredictIsBatchableAndDenormalises) {
   EXPECT_LT((norm.normalize(chunk) - raw).abs().max().item<double>(), 1e-4);
 }
 
+// The conditioning tokens are [language, per camera RGB then XYZ (Cat), state]: changing one
+// input changes only its token. FiLM starts as the identity, so a different instruction changes
+// only the language token of an untrained policy.
+TEST(PolicyTest, ConditioningTokensAreInTheDocumentedOrder) {
+  torch::manual_seed(2);
+  Policy policy(micro(Variant::kPmpCat));
+  policy->eval();
+  const auto obs = policy->example_observation(2);
+  torch::NoGradGuard g;
+  const auto base = policy->encode(obs);
+  ASSERT_EQ(base.size(1), 6);  // language, 2 cameras x (RGB, XYZ), state
+  const auto changed = [&](const Observation& o) {
+    const auto t = policy->encode(o);
+    std::vector<int64_t> tokens;
+    for (int64_t i = 0; i < t.size(1); ++i)
+      if ((t.select(1, i) - base.select(1, i)).abs().max().item<double>() > 1e-6)
+        tokens.push_back(i);
+    return tokens;
+  };
+  using V = std::vector<int64_t>;
+  auto o = obs;
+  o.lang_id = 1 - obs.lang_id;
+  EXPECT_EQ(changed(o), V{0});
+  o = obs;
+  o.rgb["static"] = 255 - obs.rgb.at("static");
+  EXPECT_EQ(changed(o), V{1});
+  o = obs;
+  o.pointmap["static"] = obs.pointmap.at("static") * 2 + 1;
+  EXPECT_EQ(changed(o), V{2});
+  o = obs;
+  o.rgb["gripper"] = 255 - obs.rgb.at("gripper");
+  EXPECT_EQ(changed(o), V{3});
+  o = obs;
+  o.pointmap["gripper"] = obs.pointmap.at("gripper") * 2 + 1;
+  EXPECT_EQ(changed(o), V{4});
+  o = obs;
+  o.state = obs.state + 1;
+  EXPECT_EQ(changed(o), V{5});
+  // The language and state tokens are their projections.
+  auto params = policy->named_parameters();
+  const auto lang = torch::linear(params["lang_vocab.weight"].index_select(0, obs.lang_id),
+                                  params["lang_proj.weight"], params["lang_proj.bias"]);
+  EXPECT_LT((lang - base.select(1, 0)).abs().max().item<double>(), 1e-6);
+  const auto state =
+      torch::linear(obs.state, params["state_proj.weight"], params["state_proj.bias"]);
+  EXPECT_LT((state - base.select(1, 5)).abs().max().item<double>(), 1e-6);
+  // Learned positions for the T conditioning and H action tokens; the σ token has none.
+  EXPECT_EQ(policy->score_network()->positions.sizes(),
+            (std::vector<int64_t>{1, 6 + policy->config().horizon, 32}));
+}
+
+TEST(PolicyTest, DepthAcceptsTheReadersLayouts) {
+  torch::manual_seed(4);
+  Policy policy(micro(Variant::kDepth));
+  policy->eval();
+  auto obs = policy->example_observation(2);  // depth {B, H, W}
+  torch::NoGradGuard g;
+  const auto base = policy->encode(obs);
+  for (int layout = 0; layout < 3; ++layout) {
+    auto o = obs;
+    for (auto& [cam, d] : o.depth)
+      d = layout == 0   ? d.unsqueeze(-1)                // {B, H, W, 1}
+          : layout == 1 ? d.unsqueeze(1)                 // {B, 1, H, W}: history 1
+                        : d.unsqueeze(1).unsqueeze(-1);  // {B, 1, H, W, 1}
+    EXPECT_LT((policy->encode(o) - base).abs().max().item<double>(), 1e-6) << layout;
+  }
+  auto o = obs;
+  o.depth["static"] = obs.depth.at("static").unsqueeze(1).repeat({1, 2, 1, 1}).unsqueeze(-1);
+  EXPECT_THROW(policy->encode(o), c10::Error);  // history 2
+}
+
 TEST(PolicyTest, MissingObservationsAreReportedByName) {
   Policy policy(micro(Variant::kPmpXyz));
   auto obs = policy->example_observation(1);
@@ -162,16 +272,12 @@ TEST(PolicyTest, MissingObservationsAreReportedByName) {
 }
 
 // Overfitting: every variant memorises a tiny fixed dataset (two observation/chunk pairs).
-// Each step trains on the pair repeated kRepeat times, so one step sees 2·kRepeat σ draws and
+// Each Adam step encodes the two observations once and scores each chunk under 32 σ and noise
+// draws (the EDM loss of the pair repeated 32 times, at the encoders' cost of two samples), so
 // the noisy diffusion objective gets a usable gradient; the learning rate decays (cosine) so
-// the end settles. The EDM loss is measured on the same fixed σ and noise draws (64 per pair,
-// from a seeded generator) before and after, and must fall by an order of magnitude; the
-// DDIM sample must then reproduce the training chunks (its error falls 10x as well).
-double env_or(const char* name, double fallback) {
-  const char* v = std::getenv(name);
-  return v ? std::atof(v) : fallback;
-}
-
+// the end settles. The EDM loss is measured with Policy::loss on the same fixed σ and noise
+// draws (64 per pair, from a seeded generator) before and after, and must fall by an order of
+// magnitude; the DDIM sample must then reproduce the training chunks (its error falls 10x).
 Batch repeat_batch(const Batch& b, int64_t times) {
   Batch r;
   const auto rep = [&](const torch::Tensor& t) {
@@ -200,10 +306,12 @@ void expect_overfits(PolicyConfig c) {
   torch::manual_seed(42);
   Policy policy(c);
   const auto data = example_batch(policy, 2);
-  const int64_t repeat = int64_t(env_or("PMP_OVERFIT_REPEAT", 8));
-  const int steps = int(env_or("PMP_OVERFIT_STEPS", 300));
-  const double lr = env_or("PMP_OVERFIT_LR", 3e-3);
-  const auto train_batch = repeat_batch(data, repeat), eval_batch = repeat_batch(data, 64);
+  const int64_t draws = 32;
+  const int steps = 250;
+  const double lr = 5e-3;
+  const auto eval_batch = repeat_batch(data, 64);
+  const auto actions = data.actions.repeat({draws, 1, 1});
+  auto score = policy->score_network();
   const auto eval_loss = [&] {
     torch::NoGradGuard g;
     auto gen = at::detail::createCPUGenerator(77);
@@ -220,7 +328,12 @@ void expect_overfits(PolicyConfig c) {
     for (auto& group : opt.param_groups())
       static_cast<torch::optim::AdamOptions&>(group.options()).lr(rate);
     opt.zero_grad();
-    policy->loss(train_batch).backward();
+    const auto cond = policy->encode(data.observation).repeat({draws, 1, 1});
+    edm_loss([&](const torch::Tensor& x_in,
+                 const torch::Tensor& c_noise) { return score(x_in, c_noise, cond); },
+             actions, sample_training_sigma(actions.size(0), c.edm), torch::randn_like(actions), {},
+             c.edm.sigma_data)
+        .backward();
     opt.step();
   }
   const double final_loss = eval_loss(), final_error = sample_error();
@@ -236,11 +349,13 @@ class PolicyOverfitTest : public ::testing::TestWithParam<PolicyConfig> {};
 
 TEST_P(PolicyOverfitTest, LossFallsByAnOrderOfMagnitude) { expect_overfits(GetParam()); }
 
+// One 24x24 camera keeps 250 steps of every variant within a few seconds.
 std::vector<PolicyConfig> overfit_configs() {
   std::vector<PolicyConfig> configs;
   for (auto v : kAllVariants) configs.push_back(micro(v));
   // The Transformer backbone ablation, and the ConvNeXt-V2 encoder.
   configs.push_back(micro(Variant::kPmpCat, BackboneKind::kTransformer));
+  for (auto& c : configs) c.cameras = {{"static", 24, 24}};
   configs.push_back(micro(Variant::kPmpXyz, BackboneKind::kXBlock, ImageEncoder::kConvNeXtV2Atto));
   configs.back().cameras = {{"static", 32, 32}};
   configs.back().encoder.base_width = 8;
@@ -250,7 +365,8 @@ std::vector<PolicyConfig> overfit_configs() {
 
 INSTANTIATE_TEST_SUITE_P(EveryVariant, PolicyOverfitTest, ::testing::ValuesIn(overfit_configs()),
                          [](const ::testing::TestParamInfo<PolicyConfig>& info) {
-                           std::string n = info.param.name + "_" + to_string(info.param.backbone.kind);
+                           std::string n =
+                               info.param.name + "_" + to_string(info.param.backbone.kind);
                            for (auto& ch : n)
                              if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
                            return n;

@@ -3,17 +3,16 @@
 // parallel on loopback. Runs the pmp binary (PMP_BINARY) on small synthetic datasets with a
 // tiny policy and one intra-op thread.
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
+#include <torch/torch.h>
 #include <unistd.h>
 
 #include <chrono>
 #include <cstdlib>
 #include <fstream>
 #include <thread>
-
-#include <gtest/gtest.h>
-#include <torch/torch.h>
 
 #include "pmp/datasets/loader.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -78,7 +77,11 @@ double max_abs_diff(const std::map<std::string, torch::Tensor>& a,
 std::vector<json> metrics(const fs::path& run) {
   std::vector<json> rows;
   std::ifstream in(run / "metrics.jsonl");
-  for (std::string line; std::getline(in, line);) rows.push_back(json::parse(line));
+  for (std::string line; std::getline(in, line);) {
+    const json row = json::parse(line, nullptr, /*allow_exceptions=*/false);
+    if (row.is_discarded()) break;  // a line being written
+    rows.push_back(row);
+  }
   return rows;
 }
 
@@ -304,9 +307,10 @@ TEST_F(TrainerTest, BadConfigurationsFailBeforeTrainingNamingTheKeyOrStream) {
 }
 
 TEST_F(TrainerTest, RunWritesMetricsPlotsAndCheckpointsThatLoadAsTheEmaPolicy) {
-  const Outcome r = pmp(train("run", " --set steps=6 --set checkpoint_every=2 --set "
-                                     "keep_checkpoints=2 --set val_every=3 --set "
-                                     "loader.val_fraction=0.25 --json"));
+  const Outcome r = pmp(train("run",
+                              " --set steps=6 --set checkpoint_every=2 --set "
+                              "keep_checkpoints=2 --set val_every=3 --set "
+                              "loader.val_fraction=0.25 --json"));
   ASSERT_EQ(r.rc, 0) << r.err;
   const json result = json::parse(r.out);
   EXPECT_EQ(result["step"], 6);
@@ -334,7 +338,7 @@ TEST_F(TrainerTest, RunWritesMetricsPlotsAndCheckpointsThatLoadAsTheEmaPolicy) {
   EXPECT_EQ(latest(run), "step_6.pt");
 
   // load_policy returns the EMA weights, not the training weights.
-  const LoadedPolicy lp = load_policy(run);
+  LoadedPolicy lp = load_policy(run);
   EXPECT_EQ(lp.step, 6);
   EXPECT_EQ(lp.file.filename(), "step_6.pt");
   EXPECT_FALSE(lp.policy->is_training());
@@ -345,7 +349,8 @@ TEST_F(TrainerTest, RunWritesMetricsPlotsAndCheckpointsThatLoadAsTheEmaPolicy) {
   double to_ema = 0, to_model = 0;
   for (const auto& p : lp.policy->named_parameters()) {
     to_ema = std::max(to_ema, (p.value() - t.at("ema." + p.key())).abs().max().item<double>());
-    to_model = std::max(to_model, (p.value() - t.at("model." + p.key())).abs().max().item<double>());
+    to_model =
+        std::max(to_model, (p.value() - t.at("model." + p.key())).abs().max().item<double>());
   }
   EXPECT_EQ(to_ema, 0);
   EXPECT_GT(to_model, 0);
@@ -414,7 +419,8 @@ TEST_F(TrainerTest, ResumeAfterSigkillEndsBitIdenticalToAnUninterruptedRun) {
 }
 
 TEST_F(TrainerTest, SigtermCheckpointsAndExitsCleanly) {
-  const pid_t pid = spawn(train("term", " --set steps=100000 --set checkpoint_every=100000"), "term");
+  const pid_t pid =
+      spawn(train("term", " --set steps=100000 --set checkpoint_every=100000"), "term");
   ASSERT_TRUE(poll([&] { return metrics(out("term")).size() >= 3; }, 60)) << text("term", ".err");
   kill(pid, SIGTERM);
   const int status = wait_for(pid, 60);
@@ -426,9 +432,10 @@ TEST_F(TrainerTest, SigtermCheckpointsAndExitsCleanly) {
 }
 
 TEST_F(TrainerTest, NonFiniteLossStopsAndKeepsTheLastGoodCheckpoint) {
-  const Outcome r = pmp(train("nan", " --set steps=20 --set checkpoint_every=1 --set "
-                                     "optim.lr=1e30 --set optim.grad_clip=0 --set "
-                                     "schedule.warmup_steps=0 --set schedule.kind=constant"));
+  const Outcome r = pmp(train("nan",
+                              " --set steps=20 --set checkpoint_every=1 --set "
+                              "optim.lr=1e30 --set optim.grad_clip=0 --set "
+                              "schedule.warmup_steps=0 --set schedule.kind=constant"));
   EXPECT_EQ(r.rc, 1);
   EXPECT_TRUE(r.err.find("loss is") != std::string::npos ||
               r.err.find("gradient norm is") != std::string::npos)

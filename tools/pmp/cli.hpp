@@ -93,6 +93,7 @@ void register_preprocess(CLI::App& app);  // calls the two hooks below
 void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
 void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches
 void register_export_ply(CLI::App& app);                    // export-ply
+void register_sim(CLI::App& app);  // sim tasks|render|demos
 #if PMP_WITH_TORCH
 void register_policy(CLI::App& app);  // policy presets|config; bench policy
 void register_train(CLI::App& app);   // train; bench train
@@ -103,5 +104,6 @@ void register_bench_pointmap(CLI::App* bench);
 void register_bench_fill_depth(CLI::App* bench);
 void register_bench_sampling(CLI::App* bench);
 void register_bench_loader(CLI::App* bench);
+void register_bench_sim(CLI::App* bench);
 
 }  // namespace pmp::cli

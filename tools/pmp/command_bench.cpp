@@ -28,6 +28,7 @@ void register_bench(CLI::App& app) {
   register_bench_fill_depth(bench);
   register_bench_sampling(bench);
   register_bench_loader(bench);
+  register_bench_sim(bench);
 
   auto* format = bench->add_subcommand(
       "format", "Throughput and compression of each codec, against memcpy and zstd");

@@ -1,6 +1,7 @@
 // `pmp bench sim`: cost of a control step of the task suite (physics + expert + three RGB-D
 // cameras) and demonstrations per minute, against rendering the same cameras with MuJoCo's
 // mj_ray per pixel (no culling) as the baseline, measured in the same run.
+#include <time.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -28,6 +29,14 @@ using nlohmann::json;
 
 double since_ms(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+/// CPU time of the calling thread, ms: on a loaded machine closer to the idle cost than the
+/// wall clock.
+double thread_cpu_ms() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) * 1e3 + double(ts.tv_nsec) * 1e-6;
 }
 
 struct BenchSimArgs {
@@ -59,15 +68,19 @@ void register_bench_sim(CLI::App* bench) {
   sub->add_option("--demo-episodes", a->demo_episodes, "Recorded demos per task (0: skip)")
       ->check(CLI::Range(0, 1000))
       ->capture_default_str();
-  sub->add_option("--width", a->width, "Camera width")->check(CLI::Range(8, 1024))->capture_default_str();
-  sub->add_option("--height", a->height, "Camera height")->check(CLI::Range(8, 1024))->capture_default_str();
+  sub->add_option("--width", a->width, "Camera width")
+      ->check(CLI::Range(8, 1024))
+      ->capture_default_str();
+  sub->add_option("--height", a->height, "Camera height")
+      ->check(CLI::Range(8, 1024))
+      ->capture_default_str();
   sub->add_flag("--json", a->json, "Print JSON on stdout");
   set_body(sub, [a] {
     std::vector<std::string> names;
     for (const auto& t : sim::tasks())
       if (a->task == "all" || a->task == t.name) names.push_back(t.name);
     if (names.empty()) throw UsageError("--task: unknown task '" + a->task + "' (pmp sim tasks)");
-    double physics_ms = 0, render_ms = 0, baseline_ms = 0, sampled_ours_ms = 0;
+    double physics_ms = 0, render_ms = 0, baseline_ms = 0, sampled_ours_ms = 0, step_cpu_ms = 0;
     int64_t steps = 0, baseline_frames = 0, pixels = 0, far_pixels = 0;
     json per_task = json::object();
     ProgressBar bar("bench sim", names.size());
@@ -76,53 +89,56 @@ void register_bench_sim(CLI::App* bench) {
       o.width = a->width;
       o.height = a->height;
       sim::Env env(names[ti], o);
-      double p_ms = 0, r_ms = 0;
+      double p_ms = 0, r_ms = 0, cpu_ms = 0;
       int64_t n = 0;
       for (int ep = 0; ep < a->episodes; ++ep) {
         env.reset(uint64_t(ep));
-        sim::Expert expert(uint64_t(ep));
+        sim::Expert expert{uint64_t(ep)};
         while (env.steps_taken() < env.max_steps()) {
+          const double cpu0 = thread_cpu_ms();
           auto t = Clock::now();
           const auto obs = env.observe();
           r_ms += since_ms(t);
           t = Clock::now();
           env.step(expert.act(env));
           p_ms += since_ms(t);
+          cpu_ms += thread_cpu_ms() - cpu0;
           ++n;
           if (env.steps_taken() % 8 == 1) {  // the baseline on a sample of the steps
             t = Clock::now();
             const auto now = env.observe();
-            const double ours = since_ms(t);
+            sampled_ours_ms += since_ms(t);
             std::vector<float> depth(size_t(o.width) * size_t(o.height));
             t = Clock::now();
             for (int c = 0; c < 3; ++c) {
-              sim::render_depth_mj_ray(sim::model_of(env), sim::data_of(env), sim::camera_id(env, c),
-                                       o.width, o.height, depth.data());
+              sim::render_depth_mj_ray(sim::model_of(env), sim::data_of(env),
+                                       sim::camera_id(env, c), o.width, o.height, depth.data());
               for (size_t i = 0; i < depth.size(); ++i) {
                 ++pixels;
                 far_pixels += std::fabs(depth[i] - now.cameras[size_t(c)].depth[i]) > 1e-3f;
               }
             }
             baseline_ms += since_ms(t);
-            sampled_ours_ms += ours;
             ++baseline_frames;
           }
           if (expert.done()) break;
         }
       }
+      step_cpu_ms += cpu_ms;
       physics_ms += p_ms;
       render_ms += r_ms;
       steps += n;
-      per_task[names[ti]] = {{"steps", n}, {"physics_ms_per_step", p_ms / n}, {"render_ms_per_step", r_ms / n}};
+      per_task[names[ti]] = {
+          {"steps", n}, {"physics_ms_per_step", p_ms / n}, {"render_ms_per_step", r_ms / n}};
       bar.update(ti + 1);
     }
     const double ours_render = render_ms / double(steps);
     const double baseline_render = baseline_ms / double(baseline_frames);
-    (void)sampled_ours_ms;
     double demos_per_minute = 0;
     int64_t demo_count = 0;
     if (a->demo_episodes > 0) {
-      const fs::path dir = fs::temp_directory_path() / ("pmp_bench_sim_" + std::to_string(::getpid()));
+      const fs::path dir =
+          fs::temp_directory_path() / ("pmp_bench_sim_" + std::to_string(::getpid()));
       sim::DemoOptions d;
       d.tasks = names;
       d.episodes = a->demo_episodes;
@@ -145,6 +161,7 @@ void register_bench_sim(CLI::App* bench) {
                    {"physics_ms_per_step", physics_ms / double(steps)},
                    {"render_ms_per_step", ours_render},
                    {"ms_per_step", step_ms},
+                   {"cpu_ms_per_step", step_cpu_ms / double(steps)},
                    {"target_ms_per_step", a->target_ms},
                    {"meets_target", step_ms <= a->target_ms},
                    {"baseline_mj_ray_render_ms_per_step", baseline_render},
@@ -160,17 +177,21 @@ void register_bench_sim(CLI::App* bench) {
       for (const auto& [name, t] : per_task.items())
         std::printf("%-14s %10lld %12.2f %12.2f\n", name.c_str(), t["steps"].get<long long>(),
                     t["physics_ms_per_step"].get<double>(), t["render_ms_per_step"].get<double>());
-      std::printf("control step (physics + expert + 3 RGB-D cameras at %dx%d): %.2f ms "
-                  "(target <= %.0f ms: %s)\n",
-                  a->width, a->height, step_ms, a->target_ms, step_ms <= a->target_ms ? "met" : "missed");
-      std::printf("rendering 3 cameras: %.2f ms vs mj_ray per pixel %.2f ms: %.1fx faster; "
-                  "depth differs > 1 mm on %.4f%% of pixels\n",
-                  ours_render, baseline_render, speedup, 100 * mismatch);
+      std::printf(
+          "control step (physics + expert + 3 RGB-D cameras at %dx%d): %.2f ms wall, "
+          "%.2f ms CPU (target <= %.0f ms: %s)\n",
+          a->width, a->height, step_ms, step_cpu_ms / double(steps), a->target_ms,
+          step_ms <= a->target_ms ? "met" : "missed");
+      std::printf(
+          "rendering 3 cameras: %.2f ms vs mj_ray per pixel %.2f ms: %.1fx faster; "
+          "depth differs > 1 mm on %.4f%% of pixels\n",
+          ours_render, baseline_render, speedup, 100 * mismatch);
       if (demo_count)
         std::printf("demonstrations: %.1f per minute on one thread (%lld teleop dumps written)\n",
                     demos_per_minute, static_cast<long long>(demo_count));
     }
-    if (!passed) throw UserError("the ray-cast renderer is not faster than mj_ray or its depth differs");
+    if (!passed)
+      throw UserError("the ray-cast renderer is not faster than mj_ray or its depth differs");
     return kExitOk;
   });
 }

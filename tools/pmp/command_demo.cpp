@@ -1,19 +1,37 @@
-// `pmp demo`: pmp's main job on built-in data. For now the data path: generate synthetic RGB-D
-// demonstrations, write them as a dataset, compute point maps from depth and camera poses and a
-// DP3-style point cloud, verify every checksum, read everything back and compare with the
-// generator, export an array and render a picture.
+// `pmp demo`: pmp's main job on built-in data, nothing downloaded. The default runs the whole
+// pipeline as the commands a user would type (each stage is this binary run again, its output
+// logged): scripted-expert demonstrations of the built-in tasks (pmp sim demos) -> pmp ingest
+// teleop -> point maps and normalisers (pmp preprocess) -> train PMP (Cat), RGB-only and
+// PMP-xyz (small presets) -> closed-loop evaluation of all three (pmp eval) -> pmp report.
+// `--synthetic` runs the data path alone on synthetic RGB-D demonstrations: write a dataset,
+// compute point maps and a DP3-style point cloud, verify every checksum, read everything back
+// and compare with the generator, export an array and render a picture.
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
 
 #include "cli.hpp"
 #include "pmp/formats/npy.hpp"
 #include "pmp/formats/render.hpp"
 #include "pmp/formats/synthetic.hpp"
+#include "pmp/plot/plot.hpp"
 #include "pmp/preprocess/pointmap.hpp"
 #include "pmp/preprocess/sampling.hpp"
+#include "pmp/sim/env.hpp"
 
 namespace pmp::cli {
 
@@ -31,112 +49,391 @@ double max_abs_difference(const formats::Array& a, const formats::Array& b) {
     worst = std::max(worst, double(std::abs(x[i] - y[i])));
   return worst;
 }
+
+struct SyntheticArgs {
+  std::string out;
+  int episodes = 6;
+  int steps = 40;
+  uint64_t seed = 0;
+};
+
+/// The data path alone on synthetic RGB-D demonstrations (`pmp demo --synthetic`).
+int run_synthetic(const SyntheticArgs* args) {
+  using namespace formats;
+  const auto t0 = std::chrono::steady_clock::now();
+  const fs::path out = args->out;
+  const fs::path dataset_path = out / "dataset";
+  SyntheticOptions options;
+  options.episodes = args->episodes;
+  options.steps = args->steps;
+  options.seed = args->seed;
+  options.pointmaps = false;  // computed below by preprocess, as for real data
+
+  std::printf("[1/7] writing %d synthetic episodes to %s\n", options.episodes,
+              dataset_path.c_str());
+  WriterOptions writer_options;
+  writer_options.writer = "pmp demo";
+  std::fflush(stdout);
+  {
+    ProgressBar progress("  episodes", size_t(options.episodes));
+    check(write_synthetic_dataset(dataset_path, options, writer_options,
+                                  [&](int done, int) { progress.update(size_t(done)); }));
+  }
+
+  std::printf("[2/7] computing point maps from depth, intrinsics and camera poses\n");
+  std::fflush(stdout);
+  {
+    ProgressBar progress("  episodes", size_t(options.episodes));
+    preprocess::PointmapJobOptions pointmaps;
+    pointmaps.progress = [&](size_t done, size_t) { progress.update(done); };
+    check(preprocess::compute_pointmaps(dataset_path, pointmaps));
+  }
+  std::printf("[3/7] fusing cameras into 1024-point xyz+rgb clouds (farthest point sampling)\n");
+  std::fflush(stdout);
+  {
+    ProgressBar progress("  episodes", size_t(options.episodes));
+    preprocess::PointCloudOptions cloud;
+    cloud.source.color = true;
+    cloud.progress = [&](size_t done, size_t) { progress.update(done); };
+    check(preprocess::add_pointcloud_stream(dataset_path, cloud));
+  }
+
+  auto dataset = check(Dataset::open(dataset_path));
+  std::printf("[4/7] verifying every block checksum of version %lld\n",
+              static_cast<long long>(dataset->version()));
+  const int64_t problems =
+      dataset->verify([](const std::string& p) { std::fprintf(stderr, "  %s\n", p.c_str()); });
+  std::fflush(stdout);
+  if (problems > 0)
+    throw UserError(std::to_string(problems) + " problems in " + dataset_path.string());
+
+  std::printf("[5/7] reading every stream back and comparing with the generator\n");
+  SyntheticOptions with_pointmaps = options;
+  with_pointmaps.pointmaps = true;  // the generator's exact point maps, to check ours against
+  uint64_t raw_bytes = 0, stored_bytes = 0;
+  for (const auto& e : dataset->episodes()) {
+    const auto expected = make_synthetic_episode(with_pointmaps, static_cast<int>(e.index));
+    if (expected.key != e.key)
+      throw UserError("episode " + std::to_string(e.index) + " is '" + e.key + "', expected '" +
+                      expected.key + "'");
+    for (const auto& [name, array] : expected.streams) {
+      const auto got = check(dataset->read_array(e.index, name));
+      const bool computed = name.rfind("pointmap", 0) == 0;  // by preprocess, not stored
+      if (got.shape != array.shape || (!computed && got.bytes != array.bytes) ||
+          (computed && max_abs_difference(got, array) > 1e-4))
+        throw UserError("dataset " + dataset_path.string() + ": episode " +
+                        std::to_string(e.index) + ", stream '" + name +
+                        "' differs from the generator");
+    }
+    for (const auto& [_, blocks] : e.blocks)
+      for (const auto& b : blocks) {
+        stored_bytes += b.size;
+        raw_bytes += b.raw_size;
+      }
+  }
+
+  std::printf("[6/7] exporting episode 0 depth/static to %s\n", (out / "depth_static.npy").c_str());
+  check(write_npy(out / "depth_static.npy", check(dataset->read_array(0, "depth/static"))));
+  std::printf("[7/7] rendering episode 0, step 0 to %s\n", (out / "episode0_step0.png").c_str());
+  check(render_step_png(*dataset, 0, 0, out / "episode0_step0.png"));
+
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf(
+      "ok: %zu episodes, %lld steps, %zu streams; %.1f MiB raw stored in %.1f MiB "
+      "(ratio %.2f); stored streams read back identical, point maps within 1e-4 m; %.1f s\n",
+      dataset->episodes().size(), static_cast<long long>(dataset->total_steps()),
+      dataset->manifest().streams.size(), double(raw_bytes) / (1 << 20),
+      double(stored_bytes) / (1 << 20),
+      stored_bytes ? double(raw_bytes) / double(stored_bytes) : 0.0, seconds);
+  std::printf("next: pmp inspect %s\n", dataset_path.c_str());
+  return kExitOk;
+}
+
+// --- The full pipeline --------------------------------------------------------------------
+
+struct PipelineArgs {
+  std::string out = "pmp-demo";
+  bool quick = false;
+  std::vector<std::string> tasks;
+  int demos = 0, train_steps = 0, eval_episodes = 0, threads = 0;
+  std::string size;
+};
+
+/// One stage's run: this binary with `args`, stdout and stderr to OUT/logs/<name>.{out,err}.
+struct Stage {
+  std::string name;
+  std::vector<std::string> args;
+  int exit_code = -1;
+  double seconds = 0;
+  fs::path log;
+};
+
+std::string shell_words(const std::vector<std::string>& args) {
+  std::string s = "pmp";
+  for (const auto& a : args) {
+    const bool plain = !a.empty() && a.find_first_of(" '\"$`\\*?()[]{};&|<>") == std::string::npos;
+    s += " " + (plain ? a : "'" + a + "'");
+  }
+  return s;
+}
+
+/// Runs this binary (not a shell) with `stage.args`; returns its exit code.
+int run_stage(Stage& stage, const fs::path& logs) {
+  const std::string exe = fs::read_symlink("/proc/self/exe").string();
+  stage.log = logs / (stage.name + ".log");
+  const fs::path out_file = logs / (stage.name + ".out");
+  std::printf("  $ %s\n", shell_words(stage.args).c_str());
+  std::fflush(stdout);
+  const auto t0 = std::chrono::steady_clock::now();
+  const pid_t pid = ::fork();
+  if (pid < 0) throw UserError(std::string("demo: cannot start a stage: ") + std::strerror(errno));
+  if (pid == 0) {
+    const int out = ::open(out_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    const int err = ::open(stage.log.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (out < 0 || err < 0 || ::dup2(out, 1) < 0 || ::dup2(err, 2) < 0) ::_exit(127);
+    std::vector<char*> argv;
+    argv.push_back(const_cast<char*>(exe.c_str()));
+    for (auto& a : stage.args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    ::execv(exe.c_str(), argv.data());
+    ::_exit(127);
+  }
+  int status = 0;
+  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  stage.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  stage.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  return stage.exit_code;
+}
+
+std::string read_all(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+/// The words of a command line with single-quoted parts (as sim::DemoReport prints it).
+std::vector<std::string> split_words(const std::string& line) {
+  std::vector<std::string> words;
+  std::string word;
+  bool quoted = false, any = false;
+  for (char c : line) {
+    if (c == '\'') {
+      quoted = !quoted;
+      any = true;
+    } else if (c == ' ' && !quoted) {
+      if (any) words.push_back(word);
+      word.clear();
+      any = false;
+    } else {
+      word += c;
+      any = true;
+    }
+  }
+  if (any) words.push_back(word);
+  return words;
+}
+
+int run_pipeline(const PipelineArgs& a) {
+#if !PMP_WITH_TORCH
+  (void)a;
+  throw UserError(
+      "demo: training needs LibTorch, which this pmp was built without; "
+      "`pmp demo --synthetic` runs the data path alone");
+#else
+  const auto t0 = std::chrono::steady_clock::now();
+  const fs::path out = fs::absolute(a.out);
+  const fs::path logs = out / "logs", demos = out / "demos", dataset = out / "dataset";
+  const fs::path runs = out / "runs", report = out / "report";
+  std::vector<std::string> tasks = a.tasks;
+  if (tasks.empty()) {
+    if (a.quick)
+      tasks = {"pick_color", "open_drawer"};
+    else
+      for (const auto& t : sim::tasks()) tasks.push_back(t.name);
+  }
+  for (const auto& t : tasks) {
+    try {
+      (void)sim::task_info(t);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("demo: ") + e.what());
+    }
+  }
+  const int demos_per_task = a.demos > 0 ? a.demos : a.quick ? 8 : 40;
+  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 60 : 1500;
+  const int episodes = a.eval_episodes > 0 ? a.eval_episodes : a.quick ? 3 : 20;
+  const int threads =
+      a.threads > 0 ? a.threads : int(std::max(1u, std::thread::hardware_concurrency()));
+  const std::string size = !a.size.empty() ? a.size : a.quick ? "48x48" : "64x64";
+  const double budget_s = a.quick ? 180 : 1200;
+  if (fs::exists(dataset) || fs::exists(runs))
+    throw UserError("demo: " + out.string() + " holds an earlier demo; give another --out");
+  fs::create_directories(logs);
+  std::string task_list;
+  for (const auto& t : tasks) task_list += (task_list.empty() ? "" : ",") + t;
+  std::printf(
+      "pmp demo%s: %zu tasks (%s), %d demonstrations each, %s cameras, %d training "
+      "steps per policy, %d evaluation episodes per task, %d threads -> %s\n",
+      a.quick ? " --quick" : "", tasks.size(), task_list.c_str(), demos_per_task, size.c_str(),
+      steps, episodes, threads, out.c_str());
+
+  struct Variant {
+    std::string dir, preset, label;
+  };
+  const std::vector<Variant> variants = {{"pmp", "tiny-pmp", "PMP (Cat)"},
+                                         {"rgb", "tiny-rgb", "RGB"},
+                                         {"pmp-xyz", "tiny-xyz", "PMP-xyz"}};
+  // The presets name their cameras "static" and "gripper"; the built-in scenes' are a static
+  // front camera and the wrist camera.
+  const std::string wh = size.substr(0, size.find('x')), ht = size.substr(size.find('x') + 1);
+  const std::string cameras = "[{name: front, width: " + wh + ", height: " + ht +
+                              "}, {name: wrist, width: " + wh + ", height: " + ht + "}]";
+  std::vector<Stage> stages;
+  auto add = [&](std::string name, std::vector<std::string> args) {
+    stages.push_back({std::move(name), std::move(args)});
+  };
+  for (const auto& t : tasks)
+    add("demos-" + t,
+        {"sim", "demos", "--task", t, "--episodes", std::to_string(demos_per_task), "--out",
+         demos.string(), "--size", size, "--threads", std::to_string(threads), "--json"});
+  const size_t ingest_stage = stages.size();
+  add("ingest", {});  // arguments from the demos' printed ingest command
+  add("pointmaps", {"preprocess", dataset.string(), "pointmaps"});
+  add("stats", {"preprocess", dataset.string(), "stats"});
+  for (const auto& v : variants)
+    add("train-" + v.dir, {"train", "--data", dataset.string(), "--out", (runs / v.dir).string(),
+                           "--set", "policy={preset: " + v.preset + ", cameras: " + cameras + "}",
+                           "--set", "steps=" + std::to_string(steps), "--set",
+                           "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
+                           "checkpoint_every=" + std::to_string(steps), "--set",
+                           "loader.batch_size=" + std::to_string(a.quick ? 16 : 64), "--json"});
+  for (const auto& v : variants)
+    add("eval-" + v.dir,
+        {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
+         std::to_string(episodes), "--threads", std::to_string(threads), "--label", v.label});
+  std::vector<std::string> report_args = {"report"};
+  std::string labels;
+  for (const auto& v : variants) {
+    report_args.push_back((runs / v.dir).string());
+    labels += (labels.empty() ? "" : ",") + v.label;
+  }
+  report_args.insert(report_args.end(),
+                     {"--out", report.string(), "--labels", labels, "--title",
+                      std::string("pmp demo") + (a.quick ? " --quick" : ""), "--json"});
+  add("report", report_args);
+
+  auto write_summary = [&](const std::string& status) {
+    nlohmann::json j = {
+        {"status", status},
+        {"quick", a.quick},
+        {"tasks", tasks},
+        {"report", (report / "report.md").string()},
+        {"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()}};
+    nlohmann::json list = nlohmann::json::array();
+    for (const auto& s : stages)
+      list.push_back({{"name", s.name},
+                      {"command", shell_words(s.args)},
+                      {"exit_code", s.exit_code},
+                      {"seconds", s.seconds},
+                      {"log", s.log.string()}});
+    j["stages"] = list;
+    plot::write_file_atomic(out / "demo.json", j.dump(2) + "\n");
+  };
+  for (size_t i = 0; i < stages.size(); ++i) {
+    Stage& s = stages[i];
+    if (i == ingest_stage) {  // the ingest command the demos printed, OUT = our dataset
+      const auto j =
+          nlohmann::json::parse(read_all(logs / (stages[0].name + ".out")), nullptr, false);
+      if (!j.is_object() || !j.contains("ingest_command"))
+        throw UserError("demo: " + (logs / (stages[0].name + ".out")).string() +
+                        ": no ingest_command in `pmp sim demos --json` output");
+      auto words = split_words(j["ingest_command"].get<std::string>());
+      if (!words.empty() && words[0] == "pmp") words.erase(words.begin());
+      for (auto& w : words)
+        if (w == "OUT") w = dataset.string();
+      s.args = words;
+    }
+    std::printf("[%zu/%zu] %s\n", i + 1, stages.size(), s.name.c_str());
+    if (run_stage(s, logs) != 0) {
+      write_summary("failed at " + s.name);
+      const std::string tail = read_all(s.log);
+      throw UserError(
+          "demo: stage '" + s.name + "' failed (exit " + std::to_string(s.exit_code) + "); log " +
+          s.log.string() +
+          (tail.empty() ? "" : ":\n" + tail.substr(tail.size() > 2000 ? tail.size() - 2000 : 0)));
+    }
+    std::printf("      %.1f s\n", s.seconds);
+  }
+  write_summary("ok");
+
+  // What the report found, per category.
+  const auto r = nlohmann::json::parse(read_all(logs / "report.out"), nullptr, false);
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (r.is_object() && r.contains("category_rates")) {
+    std::printf("\nsuccess rate (mean over tasks):\n");
+    for (const auto& [cat, rates] : r["category_rates"].items()) {
+      std::printf("  %-12s", cat.c_str());
+      for (const auto& v : variants)
+        if (rates.contains(v.label))
+          std::printf("  %s %5.1f %%", v.label.c_str(), rates[v.label].get<double>() * 100);
+      std::printf("\n");
+    }
+  }
+  std::printf("\ndone in %.1f s (budget %.0f s%s); report: %s\n", seconds, budget_s,
+              seconds > budget_s ? ", OVER" : "", (report / "report.html").c_str());
+  return kExitOk;
+#endif
+}
+
 }  // namespace
 
 void register_demo(CLI::App& app) {
   auto* sub = app.add_subcommand(
-      "demo", "Run pmp's main job on built-in data: synthetic RGB-D demonstrations -> dataset "
-              "-> point maps and point clouds -> verify, read back, export, render");
-  struct Args {
-    std::string out = "pmp-demo";
-    int episodes = 6;
-    int steps = 40;
-    uint64_t seed = 0;
-  };
-  auto args = std::make_shared<Args>();
-  sub->add_option("--out", args->out, "Output directory (dataset, .npy, .png)")
-      ->capture_default_str();
-  sub->add_option("--episodes", args->episodes, "Synthetic episodes")->capture_default_str()
+      "demo",
+      "Run pmp's main job on the built-in tasks: demonstrations -> dataset -> point maps "
+      "-> train PMP, RGB, PMP-xyz -> closed-loop evaluation -> report");
+  auto p = std::make_shared<PipelineArgs>();
+  auto s = std::make_shared<SyntheticArgs>();
+  auto synthetic = std::make_shared<bool>(false);
+  sub->add_option("--out", p->out, "Output directory")->capture_default_str();
+  sub->add_flag("--quick", p->quick,
+                "Small and fast (CI smoke test, ~3 min): 2 tasks, few demonstrations and steps");
+  sub->add_option("--tasks", p->tasks, "Tasks, comma-separated (default: all; --quick: 2)")
+      ->delimiter(',');
+  sub->add_option("--demos", p->demos, "Demonstrations per task (default 40; --quick 8)")
       ->check(CLI::Range(1, 100000));
-  sub->add_option("--steps", args->steps, "Steps per episode")->capture_default_str()
+  sub->add_option("--train-steps", p->train_steps,
+                  "Training steps per policy (default 1500; --quick 60)")
+      ->check(CLI::Range(1, 10000000));
+  sub->add_option("--eval-episodes", p->eval_episodes,
+                  "Closed-loop episodes per task and policy (default 20; --quick 3)")
       ->check(CLI::Range(1, 100000));
-  sub->add_option("--seed", args->seed, "Generator seed")->capture_default_str();
-  set_body(sub, [args] {
-    using namespace formats;
-    const auto t0 = std::chrono::steady_clock::now();
-    const fs::path out = args->out;
-    const fs::path dataset_path = out / "dataset";
-    SyntheticOptions options;
-    options.episodes = args->episodes;
-    options.steps = args->steps;
-    options.seed = args->seed;
-    options.pointmaps = false;  // computed below by preprocess, as for real data
-
-    std::printf("[1/7] writing %d synthetic episodes to %s\n", options.episodes,
-                dataset_path.c_str());
-    WriterOptions writer_options;
-    writer_options.writer = "pmp demo";
-    std::fflush(stdout);
-    {
-      ProgressBar progress("  episodes", size_t(options.episodes));
-      check(write_synthetic_dataset(dataset_path, options, writer_options,
-                                    [&](int done, int) { progress.update(size_t(done)); }));
+  sub->add_option("--size", p->size, "Camera size WIDTHxHEIGHT (default 64x64; --quick 48x48)");
+  sub->add_option("--threads", p->threads, "Parallel demos and rollouts (0: one per core)")
+      ->check(CLI::Range(0, 1024));
+  sub->add_flag("--synthetic", *synthetic,
+                "Run only the data path on synthetic RGB-D data: dataset -> point maps and point "
+                "clouds -> verify, read back, export, render");
+  sub->add_option("--episodes", s->episodes, "--synthetic: episodes")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--steps", s->steps, "--synthetic: steps per episode")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--seed", s->seed, "--synthetic: generator seed")->capture_default_str();
+  sub->footer(
+      "Every stage is the pmp command a user would run (printed as it starts); its output goes "
+      "to OUT/logs/<stage>.log, a summary of the stages to OUT/demo.json and the report to "
+      "OUT/report/report.{md,html}. Nothing is downloaded.");
+  set_body(sub, [p, s, synthetic] {
+    if (*synthetic) {
+      s->out = p->out;
+      return run_synthetic(s.get());
     }
-
-    std::printf("[2/7] computing point maps from depth, intrinsics and camera poses\n");
-    std::fflush(stdout);
-    {
-      ProgressBar progress("  episodes", size_t(options.episodes));
-      preprocess::PointmapJobOptions pointmaps;
-      pointmaps.progress = [&](size_t done, size_t) { progress.update(done); };
-      check(preprocess::compute_pointmaps(dataset_path, pointmaps));
-    }
-    std::printf("[3/7] fusing cameras into 1024-point xyz+rgb clouds (farthest point sampling)\n");
-    std::fflush(stdout);
-    {
-      ProgressBar progress("  episodes", size_t(options.episodes));
-      preprocess::PointCloudOptions cloud;
-      cloud.source.color = true;
-      cloud.progress = [&](size_t done, size_t) { progress.update(done); };
-      check(preprocess::add_pointcloud_stream(dataset_path, cloud));
-    }
-
-    auto dataset = check(Dataset::open(dataset_path));
-    std::printf("[4/7] verifying every block checksum of version %lld\n",
-                static_cast<long long>(dataset->version()));
-    const int64_t problems =
-        dataset->verify([](const std::string& p) { std::fprintf(stderr, "  %s\n", p.c_str()); });
-    std::fflush(stdout);
-    if (problems > 0) throw UserError(std::to_string(problems) + " problems in " + dataset_path.string());
-
-    std::printf("[5/7] reading every stream back and comparing with the generator\n");
-    SyntheticOptions with_pointmaps = options;
-    with_pointmaps.pointmaps = true;  // the generator's exact point maps, to check ours against
-    uint64_t raw_bytes = 0, stored_bytes = 0;
-    for (const auto& e : dataset->episodes()) {
-      const auto expected = make_synthetic_episode(with_pointmaps, static_cast<int>(e.index));
-      if (expected.key != e.key) throw UserError("episode " + std::to_string(e.index) + " is '" + e.key + "', expected '" + expected.key + "'");
-      for (const auto& [name, array] : expected.streams) {
-        const auto got = check(dataset->read_array(e.index, name));
-        const bool computed = name.rfind("pointmap", 0) == 0;  // by preprocess, not stored
-        if (got.shape != array.shape || (!computed && got.bytes != array.bytes) ||
-            (computed && max_abs_difference(got, array) > 1e-4))
-          throw UserError("dataset " + dataset_path.string() + ": episode " +
-                          std::to_string(e.index) + ", stream '" + name +
-                          "' differs from the generator");
-      }
-      for (const auto& [_, blocks] : e.blocks)
-        for (const auto& b : blocks) {
-          stored_bytes += b.size;
-          raw_bytes += b.raw_size;
-        }
-    }
-
-    std::printf("[6/7] exporting episode 0 depth/static to %s\n", (out / "depth_static.npy").c_str());
-    check(write_npy(out / "depth_static.npy", check(dataset->read_array(0, "depth/static"))));
-    std::printf("[7/7] rendering episode 0, step 0 to %s\n", (out / "episode0_step0.png").c_str());
-    check(render_step_png(*dataset, 0, 0, out / "episode0_step0.png"));
-
-    const double seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    std::printf("ok: %zu episodes, %lld steps, %zu streams; %.1f MiB raw stored in %.1f MiB "
-                "(ratio %.2f); stored streams read back identical, point maps within 1e-4 m; %.1f s\n",
-                dataset->episodes().size(), static_cast<long long>(dataset->total_steps()),
-                dataset->manifest().streams.size(), double(raw_bytes) / (1 << 20),
-                double(stored_bytes) / (1 << 20),
-                stored_bytes ? double(raw_bytes) / double(stored_bytes) : 0.0, seconds);
-    std::printf("next: pmp inspect %s\n", dataset_path.c_str());
-    return kExitOk;
+    return run_pipeline(*p);
   });
 }
 

@@ -24,15 +24,15 @@ namespace fs = std::filesystem;
 namespace {
 
 void print_summary(const evaluate::EvalResults& r) {
-  std::printf("%-22s %-12s %9s %18s %10s\n", "task", "category", "success", "95% Wilson",
-              "mean steps");
+  std::printf("%-22s %-12s %9s %7s %16s %10s\n", "task", "category", "episodes", "success",
+              "95% Wilson", "mean steps");
   auto row = [](const std::string& name, const std::string& cat, const evaluate::SuccessStats& s) {
-    std::printf("%-22s %-12s %5lld/%-3lld %6.1f%% – %5.1f%% %10.1f\n", name.c_str(), cat.c_str(),
-                (long long)s.successes, (long long)s.episodes, s.ci.lo * 100, s.ci.hi * 100,
-                s.mean_steps);
+    std::printf("%-22s %-12s %5lld/%-3lld %6.1f%%  [%5.1f, %5.1f]%% %10.1f\n", name.c_str(),
+                cat.c_str(), (long long)s.successes, (long long)s.episodes, s.rate * 100,
+                s.ci.lo * 100, s.ci.hi * 100, s.mean_steps);
   };
   for (const auto& t : r.tasks) row(t.task, t.category, t.stats);
-  std::printf("%-22s %-12s %8.1f%%\n", "average (of tasks)", "", r.average.rate * 100);
+  std::printf("%-22s %-12s %9s %6.1f%%\n", "average (of tasks)", "", "", r.average.rate * 100);
   if (r.chain) {
     std::printf("chains: %lld, average length %.2f of %d; in a row:", (long long)r.chain->chains,
                 r.chain->average_length, r.chain->length);
@@ -70,7 +70,7 @@ void register_eval_command(CLI::App& app) {
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
     int64_t max_batches = 0;
-    uint64_t seed = 1000000;
+    uint64_t seed = 100000000;
     double noise = 1.0;
   };
   auto a = std::make_shared<Args>();

@@ -94,6 +94,10 @@ void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args) {
                   "Convert at most this many episodes of the shard (-1: all)");
   sub->add_option("--chunk-mib", args.chunk_mib, "Target chunk size in MiB (all streams)")
       ->check(CLI::PositiveNumber);
+  sub->add_option("--rgb-codec", args.rgb_codec,
+                  "Codec of the rgb/<camera> streams: png (default), jpeg, or lz4 / zstd, which "
+                  "are larger but decode ~5x faster when training (see pmp bench loader)")
+      ->check(CLI::IsMember({"png", "zstd", "lz4", "jpeg"}));
   sub->add_option("--report", args.report, "Also write the JSON summary to this file");
   sub->add_flag("--json", args.json, "Print the summary as JSON");
 }
@@ -108,6 +112,7 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
   options.skip_bad = args.skip_bad;
   options.max_episodes = args.max_episodes;
   options.writer.chunk_bytes = static_cast<uint64_t>(args.chunk_mib * (1 << 20));
+  if (!args.rgb_codec.empty()) options.rgb_codec = *formats::codec_from_name(args.rgb_codec);
   options.cancel = &g_interrupted;
   std::unique_ptr<ProgressBar> bar;
   options.progress = [&](const ingest::IngestProgress& p) {

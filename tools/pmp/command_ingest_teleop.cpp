@@ -16,7 +16,6 @@ struct TeleopArgs {
   std::string log_dir, out;
   double rate = 30;
   std::string reference, frame_match = "nearest", latency, clock_offset, cameras;
-  std::string rgb_codec = "png";
   double tolerance_ms = 50;
   bool keep_violations = false;
   IngestCommonArgs common;
@@ -66,8 +65,6 @@ void register_ingest_teleop(CLI::App* ingest) {
                   "timestamps; overrides meta.json: camera_pc=-3.5ms");
   sub->add_option("--cameras", a->cameras,
                   "Camera file (ingest/CAMERAS.md) whose fields override each camera.json");
-  sub->add_option("--rgb-codec", a->rgb_codec, "Codec of the rgb streams")
-      ->check(CLI::IsMember({"png", "zstd", "lz4", "jpeg"}));
   add_ingest_common_options(sub, a->common);
   set_body(sub, [a] {
     ingest::TeleopOptions options;
@@ -80,7 +77,8 @@ void register_ingest_teleop(CLI::App* ingest) {
     options.latency_s = check(ingest::parse_named_seconds(a->latency, "--latency"));
     options.clock_offset_s = check(ingest::parse_named_seconds(a->clock_offset, "--clock-offset"));
     options.cameras_file = a->cameras;
-    options.rgb_codec = *formats::codec_from_name(a->rgb_codec);
+    if (!a->common.rgb_codec.empty())
+      options.rgb_codec = *formats::codec_from_name(a->common.rgb_codec);
     auto source = check(ingest::make_teleop_source(options));
     const int rc = run_ingest_command(*source, a->out, a->common);
     if (!a->common.json) print_alignment(*source);

@@ -72,27 +72,61 @@ void register_config(CLI::App* policy) {
 void register_bench_policy(CLI::App* bench) {
   auto* sub = bench->add_subcommand("policy", "Policy inference latency and training step time");
   sub->footer(
-      "Builds the preset with random weights and times, on random inputs of its image sizes: "
-      "one prediction (encoders once + the DDIM steps, default 4) with min/median/p99 over "
-      "--runs runs, the encoders alone, one backbone pass, and a training step (loss forward + "
-      "backward) at --train-batch. CPU, float32. Progress goes to stderr.");
+      "Builds each preset with random weights and times, on random inputs of its image sizes: "
+      "one prediction (encoders once + the DDIM steps, default 4) with a breakdown into the "
+      "encoders, each denoising step and one backbone pass, and training steps (loss forward + "
+      "backward, and the backbone's forward + backward alone) at each --train-batch. The same "
+      "model in PyTorch eager (benchmarks/train/policy_reference.py, an independent Python "
+      "implementation, run by --python) is measured in the same run with the same threads; its "
+      "parameter count must equal the C++ one (exit 1 otherwise) and the C++/PyTorch ratios "
+      "are printed. Each time is given as wall-clock min and median and as the median of the "
+      "process's CPU time, which a loaded machine inflates far less. The paper's GPU figures "
+      "(2.9 ms PMP-xyz, 3.9 ms PMP, RTX 5080) are printed for scale. --suite runs the issue's "
+      "set: PMP-xyz and PMP at the small preset and at RoboCasa's (the paper-sized presets run "
+      "only their smallest training batch unless --full; --quick makes the whole suite take a "
+      "few minutes on 2 cores). CPU, float32. Progress goes to stderr.");
   auto o = std::make_shared<bench::PolicyBenchOptions>();
   auto json = std::make_shared<bool>(false);
-  sub->add_option("--preset", o->preset, "Preset name (default tiny-pmp)");
+  auto suite = std::make_shared<bool>(false);
+  auto quick = std::make_shared<bool>(false);
+  auto reference = std::make_shared<std::string>(bench::default_policy_reference_script());
+  sub->add_option("--preset", o->presets, "Preset names, one or more (default tiny-pmp)")
+      ->delimiter(',');
+  sub->add_flag("--suite", *suite,
+                "Benchmark tiny-xyz, tiny-pmp, robocasa and robocasa-pmp (PMP-xyz and PMP)");
+  sub->add_flag("--quick", *quick, "5 predictions, 1 training step, training batch 32 only");
+  sub->add_flag("--full", o->full, "Paper-sized presets also run the larger training batches");
   sub->add_option("--batch", o->batch, "Inference batch (default 1)")->check(CLI::Range(1, 4096));
   sub->add_option("--runs", o->runs, "Timed predictions (default 20)")
       ->check(CLI::Range(1, 100000));
-  sub->add_option("--train-batch", o->train_batch, "Training-step batch; 0 skips (default 32)")
+  sub->add_option("--train-batch", o->train_batches,
+                  "Training-step batches, one or more (default 32 128); 0 skips training")
+      ->delimiter(',')
       ->check(CLI::Range(0, 4096));
-  sub->add_option("--train-runs", o->train_runs, "Timed training steps (default 3)")
+  sub->add_option("--train-runs", o->train_runs, "Timed training steps per batch (default 3)")
       ->check(CLI::Range(1, 1000));
   sub->add_option("--steps", o->steps, "DDIM steps (default: the preset's, 4)")
       ->check(CLI::Range(0, 1000));
-  sub->add_option("--threads", o->threads, "LibTorch threads (default: every hardware thread)")
+  sub->add_option("--threads", o->threads, "CPU threads (default: every hardware thread)")
       ->check(CLI::Range(0, 256));
+  sub->add_option("--reference", *reference,
+                  "PyTorch reference script, or \"off\" for C++ only (default: the source tree's "
+                  "benchmarks/train/policy_reference.py)");
+  sub->add_option("--python", o->python,
+                  "Interpreter with torch for the reference "
+                  "(default /usr/bin/python3)");
   sub->add_flag("--json", *json, "Print JSON on stdout instead of the table");
-  set_body(sub, [o, json] {
-    (void)preset_or_throw(o->preset);
+  set_body(sub, [sub, o, json, suite, quick, reference] {
+    if (*suite) o->presets = bench::policy_bench_suite();
+    if (o->presets.empty()) throw UsageError("--preset: expected at least one preset name");
+    for (const auto& p : o->presets) (void)preset_or_throw(p);
+    if (*quick) {
+      if (sub->count("--runs") == 0) o->runs = 5;
+      if (sub->count("--train-runs") == 0) o->train_runs = 1;
+      if (sub->count("--train-batch") == 0) o->train_batches = {32};
+    }
+    std::erase(o->train_batches, 0);
+    o->reference_script = *reference == "off" ? "" : *reference;
     o->progress = [](const std::string& line) {
       std::fprintf(stderr, "bench: %s\n", line.c_str());
     };
@@ -102,6 +136,8 @@ void register_bench_policy(CLI::App* bench) {
     else
       std::fputs(report.table().c_str(), stdout);
     std::fflush(stdout);
+    if (!report.parameters_equal())
+      throw UserError("the PyTorch reference's parameter count differs from the C++ policy's");
     return kExitOk;
   });
 }

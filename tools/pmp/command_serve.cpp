@@ -98,8 +98,9 @@ void register_serve_command(CLI::App& app) {
   sub->add_flag("--any-image-size", a->any_size,
                 "Accept images of any size (default: the size the policy was trained at)");
   sub->add_flag("--quiet", a->quiet, "Log only errors, not every connection");
-  sub->add_flag("--json", a->json,
-                "Print {\"host\", \"port\", \"metadata\"} as one JSON line on stdout when listening");
+  sub->add_flag(
+      "--json", a->json,
+      "Print {\"host\", \"port\", \"metadata\"} as one JSON line on stdout when listening");
   set_body(sub, [a] {
     // Signals are taken by sigwait below; block them before any thread (LibTorch's pool,
     // the server's) exists so that none of those threads is killed by them.
@@ -152,9 +153,9 @@ void register_serve_command(CLI::App& app) {
     const auto& m = runner->metadata();
     std::fprintf(stderr,
                  "pmp serve: %s (step %lld): %s policy, %s, chunk %lld x %lld, language %s\n",
-                 runner->policy().file.string().c_str(), static_cast<long long>(m.checkpoint.value(
-                                                             "step", int64_t(0))),
-                 m.variant.c_str(), camera_summary(m).c_str(), static_cast<long long>(m.horizon),
+                 runner->policy().file.string().c_str(),
+                 static_cast<long long>(m.checkpoint.value("step", int64_t(0))), m.variant.c_str(),
+                 camera_summary(m).c_str(), static_cast<long long>(m.horizon),
                  static_cast<long long>(m.action_dim), m.language.c_str());
     std::fprintf(stderr, "pmp serve: listening on %s:%u%s (protocol 1, Ctrl-C stops)\n",
                  a->server.host.c_str(), unsigned(server->port()),

@@ -34,7 +34,8 @@ void parse_size(const std::string& text, int& width, int& height) {
       ok = false;
     }
   }
-  if (!ok) throw UsageError("--size " + text + ": expected WIDTHxHEIGHT, e.g. 96x96 (8..4096 each)");
+  if (!ok)
+    throw UsageError("--size " + text + ": expected WIDTHxHEIGHT, e.g. 96x96 (8..4096 each)");
 }
 
 const sim::TaskInfo& known_task(const std::string& name) {
@@ -63,7 +64,8 @@ struct DemosArgs {
 }  // namespace
 
 void register_sim(CLI::App& app) {
-  auto* simc = app.add_subcommand("sim", "The built-in MuJoCo task suite (no GPU, nothing downloaded)");
+  auto* simc =
+      app.add_subcommand("sim", "The built-in MuJoCo task suite (no GPU, nothing downloaded)");
   simc->require_subcommand(1, 1);
   simc->footer(
       "A tabletop with a 7-joint Panda-like arm and a parallel gripper, language-conditioned "
@@ -101,7 +103,8 @@ void register_sim(CLI::App& app) {
   render->add_option("--task", r->task, "Task name (pmp sim tasks)")->required();
   render->add_option("--out", r->out, "PNG file to write")->required();
   render->add_option("--seed", r->seed, "Episode seed")->capture_default_str();
-  render->add_option("--size", r->size, "Image size of every camera, WIDTHxHEIGHT")->capture_default_str();
+  render->add_option("--size", r->size, "Image size of every camera, WIDTHxHEIGHT")
+      ->capture_default_str();
   render->add_option("--steps", r->steps, "Expert control steps to run first")
       ->check(CLI::Range(0, 10000))
       ->capture_default_str();
@@ -132,7 +135,7 @@ void register_sim(CLI::App& app) {
       "--dump teleop (default) writes the leader-follower log layout of ingest/TELEOP_LOG.md: "
       "per episode the expert's joint commands as leader.csv/leader_gripper.csv (10 Hz), the "
       "measured joints as follower.csv/follower_gripper.csv and the TCP pose as ee_pose.csv "
-      "(100 Hz), and per camera colour + 16-bit depth PNGs with their own timestamps (a camera "
+      "(50 Hz), and per camera colour + 16-bit depth PNGs with their own timestamps (a camera "
       "machine clock and a per-camera latency). --dump robomimic writes OUT/demos.hdf5 in "
       "robomimic's layout with depth as MuJoCo's normalised z-buffer, plus OUT/cameras.json. "
       "The command that ingests the dump is printed at the end. Episode i of a task uses seed "
@@ -143,9 +146,11 @@ void register_sim(CLI::App& app) {
   demos->add_option("--episodes", a->episodes, "Episodes per task")
       ->check(CLI::Range(1, 1000000))
       ->capture_default_str();
-  demos->add_option("--out", a->out, "Output folder (created; episodes must not exist yet)")->required();
+  demos->add_option("--out", a->out, "Output folder (created; episodes must not exist yet)")
+      ->required();
   demos->add_option("--seed", a->seed, "First episode seed")->capture_default_str();
-  demos->add_option("--size", a->size, "Image size of every camera, WIDTHxHEIGHT")->capture_default_str();
+  demos->add_option("--size", a->size, "Image size of every camera, WIDTHxHEIGHT")
+      ->capture_default_str();
   demos->add_option("--dump", a->dump, "teleop or robomimic")
       ->check(CLI::IsMember({"teleop", "robomimic"}))
       ->capture_default_str();
@@ -154,8 +159,10 @@ void register_sim(CLI::App& app) {
   demos->add_option("--noise", a->noise, "Expert noise scale (0: none)")
       ->check(CLI::Range(0.0, 5.0))
       ->capture_default_str();
-  demos->add_flag("--randomize-cameras", a->randomize_cameras, "Perturb the static cameras per episode");
-  demos->add_flag("--keep-failures", a->keep_failures, "Record failed expert episodes too (no retries)");
+  demos->add_flag("--randomize-cameras", a->randomize_cameras,
+                  "Perturb the static cameras per episode");
+  demos->add_flag("--keep-failures", a->keep_failures,
+                  "Record failed expert episodes too (no retries)");
   demos->add_flag("--json", a->json, "Print a JSON summary on stdout");
   set_body(demos, [a] {
     sim::DemoOptions o;
@@ -201,14 +208,15 @@ void register_sim(CLI::App& app) {
     }
     const double minutes = report.seconds / 60.0;
     if (a->json) {
-      json out = {{"output", report.output.string()},
-                  {"format", a->dump},
-                  {"episodes", episodes},
-                  {"successful", ok},
-                  {"control_steps", report.control_steps},
-                  {"seconds", report.seconds},
-                  {"episodes_per_minute", minutes > 0 ? double(report.episodes.size()) / minutes : 0},
-                  {"ingest_command", report.ingest_command}};
+      json out = {
+          {"output", report.output.string()},
+          {"format", a->dump},
+          {"episodes", episodes},
+          {"successful", ok},
+          {"control_steps", report.control_steps},
+          {"seconds", report.seconds},
+          {"episodes_per_minute", minutes > 0 ? double(report.episodes.size()) / minutes : 0},
+          {"ingest_command", report.ingest_command}};
       std::printf("%s\n", out.dump(2).c_str());
     } else {
       std::printf("%zu episodes (%zu successful, %lld control steps) in %.1f s -> %s\n",

@@ -127,7 +127,8 @@ int launch_local_ranks(int n) {
     }
   }
   g_children.clear();
-  if (rc != kExitOk) std::fprintf(stderr, "pmp: error: %s; the other ranks were stopped\n", failure.c_str());
+  if (rc != kExitOk)
+    std::fprintf(stderr, "pmp: error: %s; the other ranks were stopped\n", failure.c_str());
   return rc;
 }
 
@@ -154,8 +155,18 @@ int run_train(const TrainArgs& a) {
     throw UsageError("train: --data and --out are required (or --resume RUN_DIR)");
   if (!a.resume.empty() && !a.config.empty())
     throw UsageError("train: --resume uses the run's saved configuration; drop --config");
-  if (a.nproc > 1 && !std::getenv("RANK")) return launch_local_ranks(a.nproc);
   const json tree = config_tree(a);
+  if (a.nproc > 1 && !std::getenv("RANK")) {
+    // Check once here, so a bad configuration is reported once rather than by every rank.
+    if (a.resume.empty()) {
+      try {
+        (void)train::resolve_training_config(a.data, tree);
+      } catch (const std::invalid_argument& e) {
+        throw UserError(e.what());
+      }
+    }
+    return launch_local_ranks(a.nproc);
+  }
   if (a.dry_run) {
     try {
       std::printf("%s\n", train::resolve_training_config(a.data, tree).dump(2).c_str());
@@ -214,9 +225,10 @@ int run_train(const TrainArgs& a) {
   if (a.json) {
     std::printf("%s\n", r.to_json().dump(2).c_str());
   } else {
-    std::printf("%s at step %lld: %s (loss %.4f, %.1f samples/s, %.2f steps/s, data wait %.1f %%)\n",
-                r.interrupted ? "stopped" : "done", static_cast<long long>(r.step),
-                r.checkpoint.c_str(), r.loss, r.samples_per_s, r.steps_per_s, 100 * r.data_wait);
+    std::printf(
+        "%s at step %lld: %s (loss %.4f, %.1f samples/s, %.2f steps/s, data wait %.1f %%)\n",
+        r.interrupted ? "stopped" : "done", static_cast<long long>(r.step), r.checkpoint.c_str(),
+        r.loss, r.samples_per_s, r.steps_per_s, 100 * r.data_wait);
   }
   std::fflush(stdout);
   return kExitOk;
@@ -362,9 +374,10 @@ void register_bench_train(CLI::App* bench) {
                               .dump(2)
                               .c_str());
     } else {
-      std::printf("preset %s, batch %d per rank, %d steps (steady state: steps 2..%d), %u "
-                  "hardware threads\n",
-                  a->preset.c_str(), a->batch, a->steps, a->steps, std::thread::hardware_concurrency());
+      std::printf(
+          "preset %s, batch %d per rank, %d steps (steady state: steps 2..%d), %u "
+          "hardware threads\n",
+          a->preset.c_str(), a->batch, a->steps, a->steps, std::thread::hardware_concurrency());
       std::printf("%6s %12s %10s %10s %8s\n", "ranks", "samples/s", "steps/s", "data wait",
                   "ratio");
       for (const auto& row : rows)

@@ -24,6 +24,7 @@ int main(int argc, char** argv) {
   register_ingest(app);
   register_preprocess(app);
   register_export_ply(app);
+  register_sim(app);
 #if PMP_WITH_TORCH
   register_policy(app);  // policy presets|config, bench policy (needs bench registered)
   register_train(app);   // train, bench train (needs bench registered)

@@ -63,7 +63,8 @@ torch::serialize::InputArchive open_archive(const fs::path& path) {
 
 json read_meta(torch::serialize::InputArchive& ar, const fs::path& path) {
   c10::IValue v;
-  if (!ar.try_read("meta", v) || !v.isString()) bad_file(path, "not a pmp checkpoint (no meta record)");
+  if (!ar.try_read("meta", v) || !v.isString())
+    bad_file(path, "not a pmp checkpoint (no meta record)");
   json meta;
   try {
     meta = json::parse(v.toStringRef());
@@ -84,8 +85,8 @@ void read_module(torch::serialize::InputArchive& ar, const char* key, torch::nn:
   try {
     module.load(sub);
   } catch (const c10::Error& e) {
-    bad_file(path, std::string("'") + key + "' does not fit the policy configuration: " +
-                       e.what_without_backtrace());
+    bad_file(path, std::string("'") + key +
+                       "' does not fit the policy configuration: " + e.what_without_backtrace());
   }
 }
 
@@ -257,9 +258,8 @@ std::string dataset_mismatch(const json& saved, const json& current) {
   if (s(saved, "fingerprint") != s(current, "fingerprint"))
     return "dataset content differs from the one the run trained on (fingerprint " +
            s(current, "fingerprint") + ", run: " + s(saved, "fingerprint") + ", version " +
-           s(current, "version") + " vs " + s(saved, "version") + ", " +
-           s(current, "episodes") + " vs " + s(saved, "episodes") + " episodes; run dataset " +
-           s(saved, "path") + ")";
+           s(current, "version") + " vs " + s(saved, "version") + ", " + s(current, "episodes") +
+           " vs " + s(saved, "episodes") + " episodes; run dataset " + s(saved, "path") + ")";
   return {};
 }
 

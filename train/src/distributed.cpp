@@ -5,6 +5,7 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <torch/torch.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -12,7 +13,6 @@
 #include <stdexcept>
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
-#include <torch/torch.h>
 #if PMP_WITH_NCCL
 #include <torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp>
 #endif
@@ -35,10 +35,10 @@ int env_int(const char* name, int fallback, int min) {
 // `bucket_bytes`, then copies the results back.
 template <class Op>
 void bucketed(const std::vector<at::Tensor>& tensors, size_t bucket_bytes, Op op) {
+  torch::NoGradGuard no_grad;  // the tensors may be parameters (broadcast of the weights)
   std::map<std::pair<int, std::string>, std::vector<at::Tensor>> groups;
   for (const auto& t : tensors)
-    if (t.defined() && t.numel() > 0)
-      groups[{int(t.scalar_type()), t.device().str()}].push_back(t);
+    if (t.defined() && t.numel() > 0) groups[{int(t.scalar_type()), t.device().str()}].push_back(t);
   for (auto& [key, list] : groups) {
     size_t i = 0;
     while (i < list.size()) {
@@ -136,8 +136,8 @@ DistEnv DistEnv::from_environment() {
   if (const char* a = std::getenv("MASTER_ADDR"); a && *a) e.master_addr = a;
   e.master_port = env_int("MASTER_PORT", e.master_port, 1);
   if (e.master_port > 65535)
-    throw std::invalid_argument("environment variable MASTER_PORT=" +
-                                std::to_string(e.master_port) + ": not a TCP port");
+    throw std::invalid_argument(
+        "environment variable MASTER_PORT=" + std::to_string(e.master_port) + ": not a TCP port");
   return e;
 }
 
@@ -173,8 +173,9 @@ std::unique_ptr<Communicator> Communicator::create(const DistEnv& env, bool cuda
       return std::make_unique<ProcessGroupCommunicator>(store, pg, "nccl", env.rank,
                                                         env.world_size);
 #else
-      throw std::invalid_argument("this LibTorch has no NCCL: multi-process CUDA training is "
-                                  "unavailable (use --device cpu)");
+      throw std::invalid_argument(
+          "this LibTorch has no NCCL: multi-process CUDA training is "
+          "unavailable (use --device cpu)");
 #endif
     }
     auto o = c10d::ProcessGroupGloo::Options::create(timeout);
@@ -187,8 +188,7 @@ std::unique_ptr<Communicator> Communicator::create(const DistEnv& env, bool cuda
       o->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
     o->threads = 2;
     auto pg = c10::make_intrusive<c10d::ProcessGroupGloo>(store, env.rank, env.world_size, o);
-    return std::make_unique<ProcessGroupCommunicator>(store, pg, "gloo", env.rank,
-                                                      env.world_size);
+    return std::make_unique<ProcessGroupCommunicator>(store, pg, "gloo", env.rank, env.world_size);
   } catch (const std::invalid_argument&) {
     throw;
   } catch (const std::exception& e) {

@@ -66,8 +66,12 @@ torch::Tensor xyz_input(const torch::Tensor& raw) {
   return channels_first(drop_history(raw, 4), "pointmap");
 }
 
+// Depth {B, H, W} or {B, H, W, 1}, either with the reader's history axis ({B, 1, H, W},
+// {B, 1, H, W, 1}) -> {B, 1, H, W}.
 torch::Tensor depth_input(const torch::Tensor& raw) {
-  auto t = drop_history(raw, raw.dim() == 5 || (raw.dim() == 4 && raw.size(-1) != 1) ? 3 : 4);
+  auto t = raw.dim() == 5 || (raw.dim() == 4 && raw.size(-1) != 1) ? raw.squeeze(1) : raw;
+  TORCH_CHECK(t.dim() == 3 || (t.dim() == 4 && t.size(-1) == 1),
+              "Expected depth {B, H, W} or {B, H, W, 1}, got ", raw.sizes());
   if (t.dim() == 3) t = t.unsqueeze(-1);
   return channels_first(t, "depth");
 }
@@ -288,6 +292,7 @@ torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig
 }
 
 torch::Tensor PolicyImpl::encode(const Observation& obs) {
+  ++encodings_;
   std::vector<torch::Tensor> tokens;
   const auto lang = language_feature(obs);
   if (lang.defined()) tokens.push_back(lang_proj_(lang));

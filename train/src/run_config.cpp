@@ -47,7 +47,8 @@ class Fields {
               double max = std::numeric_limits<double>::infinity()) {
     const json* v = get(name);
     if (!v) return;
-    const bool ok = v->is_number() && (exclusive ? v->get<double>() > min : v->get<double>() >= min) &&
+    const bool ok = v->is_number() &&
+                    (exclusive ? v->get<double>() > min : v->get<double>() >= min) &&
                     v->get<double>() <= max;
     if (!ok) {
       std::ostringstream s;
@@ -290,8 +291,7 @@ RunConfig parse_run_config(const json& tree) {
     f.number("min_lr_ratio", c.schedule.min_lr_ratio, 0, false, 1);
     f.finish();
   }
-  if (c.schedule.warmup_steps < 0)
-    c.schedule.warmup_steps = std::min<int64_t>(1000, c.steps / 20);
+  if (c.schedule.warmup_steps < 0) c.schedule.warmup_steps = std::min<int64_t>(1000, c.steps / 20);
   if (const json* e = top.get("ema")) {
     Fields f(*e, "ema");
     f.boolean("enabled", c.ema.enabled);
@@ -421,8 +421,7 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
   try {
     validate(p);
   } catch (const std::invalid_argument& e) {
-    throw std::invalid_argument(std::string("config: policy (fitted to the dataset): ") +
-                                e.what());
+    throw std::invalid_argument(std::string("config: policy (fitted to the dataset): ") + e.what());
   }
 }
 
@@ -463,8 +462,8 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   }
   datasets::LoaderConfig c = std::move(parsed).value();
   if (c.action_chunk != config.policy.horizon)
-    fail("loader.action_chunk", "must equal policy.horizon (" +
-                                    std::to_string(config.policy.horizon) + ")");
+    fail("loader.action_chunk",
+         "must equal policy.horizon (" + std::to_string(config.policy.horizon) + ")");
   for (const auto& s : policy_observation_streams(config.policy))
     if (std::find(c.observations.begin(), c.observations.end(), s) == c.observations.end())
       fail("loader.observations", "lacks '" + s + "', which the policy reads");
@@ -475,9 +474,9 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
     if (mode == datasets::NormMode::kNone) continue;
     auto n = datasets::Normalization::from_dataset(ds, {{key, mode}});
     if (!n.is_ok())
-      throw std::invalid_argument(n.status().message + " (compute normalisers with `pmp preprocess " +
-                                  ds.path().string() + " stats`, or set loader.normalize." + key +
-                                  "=none)");
+      throw std::invalid_argument(
+          n.status().message + " (compute normalisers with `pmp preprocess " + ds.path().string() +
+          " stats`, or set loader.normalize." + key + "=none)");
   }
   return c;
 }

@@ -100,8 +100,8 @@ Batch to_train_batch(const datasets::Batch& batch, torch::Device device,
 // ------------------------------------------------------------------------------ metrics
 
 nlohmann::json StepMetrics::to_json() const {
-  nlohmann::json j = {{"step", step},          {"epoch", epoch},
-                      {"loss", loss},          {"lr", lr},
+  nlohmann::json j = {{"step", step},           {"epoch", epoch},
+                      {"loss", loss},           {"lr", lr},
                       {"grad_norm", grad_norm}, {"samples_per_s", samples_per_s},
                       {"data_wait", data_wait}, {"step_s", step_s}};
   if (validated) {
@@ -170,11 +170,13 @@ torch::Tensor batch_loss(Policy& policy, const Batch& batch, const torch::Tensor
                   c.edm.sigma_data);
 }
 
-// Parameters without weight decay: biases, norm scales and shifts, tokens and positional
-// tables (every tensor whose elements all lie along its last axis) and embedding tables.
+// Parameters without weight decay: biases, norm scales and shifts (every tensor whose elements
+// all lie along its last axis), learned tokens and positional tables ({1, n, d}) and the
+// tables of embedding modules.
 bool decays(const std::string& name, const torch::Tensor& p,
             const std::vector<std::string>& embedding_prefixes) {
   if (p.numel() == p.size(-1)) return false;
+  if (p.dim() >= 3 && p.size(0) == 1) return false;  // learned tokens {1, n, d}
   if (name.size() >= 9 && name.compare(name.size() - 9, 9, "positions") == 0) return false;
   for (const auto& e : embedding_prefixes)
     if (name.rfind(e, 0) == 0) return false;
@@ -199,9 +201,8 @@ std::unique_ptr<torch::optim::AdamW> make_optimizer(Policy& model, const OptimCo
   std::vector<torch::optim::OptimizerParamGroup> groups;
   groups.emplace_back(decay, options(o.weight_decay));
   groups.emplace_back(no_decay, options(0.0));
-  return std::make_unique<torch::optim::AdamW>(groups,
-                                               torch::optim::AdamWOptions(o.lr).betas(
-                                                   {o.beta1, o.beta2}));
+  return std::make_unique<torch::optim::AdamW>(
+      groups, torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}));
 }
 
 // Copies every parameter and buffer of `from` into `to` (same configuration).
@@ -216,10 +217,9 @@ void copy_weights(Policy& from, Policy& to) {
 // Rows of metrics.jsonl / metrics.csv, and the loss curve drawn from them.
 class MetricsLog {
  public:
-  static constexpr const char* kColumns[] = {"step",          "epoch",     "loss",
-                                             "lr",            "grad_norm", "samples_per_s",
-                                             "data_wait",     "step_s",    "val_loss",
-                                             "val_action_mse"};
+  static constexpr const char* kColumns[] = {"step",      "epoch",         "loss",      "lr",
+                                             "grad_norm", "samples_per_s", "data_wait", "step_s",
+                                             "val_loss",  "val_action_mse"};
 
   // Opens the files; on resume keeps the rows of steps <= `keep_through` (a killed run may
   // have logged steps after its last checkpoint) and drops the rest.
@@ -247,7 +247,8 @@ class MetricsLog {
     write_file_atomic(dir / "metrics.csv", csv);
     jsonl_ = std::fopen((dir / "metrics.jsonl").c_str(), "a");
     csv_ = std::fopen((dir / "metrics.csv").c_str(), "a");
-    if (!jsonl_ || !csv_) throw std::runtime_error("cannot append to " + (dir / "metrics.*").string());
+    if (!jsonl_ || !csv_)
+      throw std::runtime_error("cannot append to " + (dir / "metrics.*").string());
   }
   ~MetricsLog() {
     if (jsonl_) std::fclose(jsonl_);
@@ -452,7 +453,8 @@ TrainResult run_training(const TrainOptions& options) {
     if (!tree.is_object()) tree = json::object();
     for (const auto& [k, v] : tree.items()) {
       if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
-        throw std::invalid_argument("config: " + k + ": cannot change when resuming (only steps, "
+        throw std::invalid_argument("config: " + k +
+                                    ": cannot change when resuming (only steps, "
                                     "val_every, val_batches, checkpoint_every, keep_checkpoints)");
       saved[k] = v;
     }
@@ -496,9 +498,9 @@ TrainResult run_training(const TrainOptions& options) {
   if (cfg.val_every > 0 && leader)  // fails early if the split or a stream is unusable
     (void)open_loader(ds, resolve_loader(cfg, *ds, datasets::SplitPart::kVal), std::nullopt);
 
-  at::set_num_threads(cfg.threads > 0 ? cfg.threads
-                                      : std::max(1, int(std::thread::hardware_concurrency()) /
-                                                        env.world_size));
+  at::set_num_threads(cfg.threads > 0
+                          ? cfg.threads
+                          : std::max(1, int(std::thread::hardware_concurrency()) / env.world_size));
   auto comm = Communicator::create(env, device.is_cuda(),
                                    std::chrono::milliseconds(int64_t(cfg.dist_timeout_s * 1000)));
 
@@ -536,8 +538,8 @@ TrainResult run_training(const TrainOptions& options) {
     write_file_atomic(run / "config.json", r.tree.dump(2) + "\n");
     log = std::make_unique<MetricsLog>(run, options.resume, step);
   }
-  const std::string title = cfg.policy.name.empty() ? to_string(cfg.policy.variant)
-                                                     : cfg.policy.name;
+  const std::string title =
+      cfg.policy.name.empty() ? to_string(cfg.policy.variant) : cfg.policy.name;
   TrainResult result;
   result.world_size = env.world_size;
   result.step = step;
@@ -596,10 +598,10 @@ TrainResult run_training(const TrainOptions& options) {
       if (p.grad().defined()) grads.push_back(p.grad());
     comm->average_gradients(grads);
     const bool stop_here = options.stop && options.stop->load();
-    std::vector<torch::Tensor> flags{torch::tensor(
-        {loss.detach().to(torch::kCPU, torch::kFloat64).item<double>(), double(stop_here),
-         double(b->size)},
-        torch::kFloat64)};
+    std::vector<torch::Tensor> flags{
+        torch::tensor({loss.detach().to(torch::kCPU, torch::kFloat64).item<double>(),
+                       double(stop_here), double(b->size)},
+                      torch::kFloat64)};
     if (device.is_cuda()) flags[0] = flags[0].to(device);
     comm->allreduce_sum(flags);
     const auto f = flags[0].to(torch::kCPU);

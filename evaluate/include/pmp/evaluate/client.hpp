@@ -23,8 +23,8 @@ namespace pmp::evaluate {
 struct ClientOptions {
   std::string host = "127.0.0.1";
   uint16_t port = 0;
-  std::string token;       ///< sent with every request when non-empty
-  double timeout_s = 60;   ///< connect, and each request's round trip
+  std::string token;      ///< sent with every request when non-empty
+  double timeout_s = 60;  ///< connect, and each request's round trip
 };
 
 /// An error reply of the server: its code (wire::code) and message. `fatal`: the server

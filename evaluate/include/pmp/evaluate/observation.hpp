@@ -44,8 +44,8 @@ struct ArrayView {
 /// One camera's frame. Send rgb and either depth with intrinsics and camera_to_world (the
 /// policy side computes the point map exactly as training did), or a ready point map.
 struct CameraObservation {
-  ArrayView rgb;    ///< uint8 {H, W, 3}
-  ArrayView depth;  ///< {H, W}: float32 metres, or uint16 in units of depth_scale metres
+  ArrayView rgb;               ///< uint8 {H, W, 3}
+  ArrayView depth;             ///< {H, W}: float32 metres, or uint16 in units of depth_scale metres
   float depth_scale = 0.001f;  ///< metres per unit for uint16 depth (ignored for float32)
   /// float32 {H, W, 3} metres in the world frame, invalid pixels (0, 0, 0); replaces the
   /// unprojection of depth.
@@ -70,12 +70,12 @@ struct RawObservation {
 
 /// Where the time of one act() went, milliseconds. Fields a path does not measure stay 0.
 struct ActTiming {
-  double receive_ms = 0;  ///< server: first byte of the request to its last byte
-  double decode_ms = 0;   ///< server: frame header, JSON and array views
-  double prepare_ms = 0;  ///< point maps, normalisation, tensors
-  double queue_ms = 0;    ///< waiting for the model (another request was running)
-  double model_ms = 0;    ///< encoders + DDIM steps + un-normalisation: the model's own time
-  double server_ms = 0;   ///< server: request received to reply written
+  double receive_ms = 0;     ///< server: first byte of the request to its last byte
+  double decode_ms = 0;      ///< server: frame header, JSON and array views
+  double prepare_ms = 0;     ///< point maps, normalisation, tensors
+  double queue_ms = 0;       ///< waiting for the model (another request was running)
+  double model_ms = 0;       ///< encoders + DDIM steps + un-normalisation: the model's own time
+  double server_ms = 0;      ///< server: request received to reply written
   double round_trip_ms = 0;  ///< client: request sent to reply decoded
 
   nlohmann::json to_json() const;

@@ -131,7 +131,7 @@ struct SuiteOptions {
   int episodes = 10;               ///< per task
   /// Episode i of every task uses seed + i. The default keeps away from the seeds
   /// `pmp sim demos` draws training demonstrations from (0, 1, ...).
-  uint64_t seed = 1000000;
+  uint64_t seed = 100000000;
   int threads = 0;  ///< 0: one per core
   sim::EnvOptions env;
   RolloutOptions rollout;

@@ -49,8 +49,8 @@ std::string_view kind_name(uint16_t kind);
 namespace code {
 inline constexpr const char* kBadFrame = "bad_frame";  ///< magic, reserved bits (fatal)
 inline constexpr const char* kUnsupportedVersion = "unsupported_version";  ///< fatal
-inline constexpr const char* kTooLarge = "too_large";  ///< header or frame over the limit (fatal)
-inline constexpr const char* kBadHeader = "bad_header";    ///< header is not a JSON object
+inline constexpr const char* kTooLarge = "too_large";    ///< header or frame over the limit (fatal)
+inline constexpr const char* kBadHeader = "bad_header";  ///< header is not a JSON object
 inline constexpr const char* kBadRequest = "bad_request";  ///< arrays or observation invalid
 inline constexpr const char* kUnknownKind = "unknown_kind";
 inline constexpr const char* kUnauthorized = "unauthorized";  ///< wrong token (fatal)

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <optional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -68,6 +69,10 @@ struct IngestOptions {
   bool skip_bad = false;    ///< a failing episode is skipped and listed, not fatal
   int64_t max_episodes = -1;  ///< -1: all; else only the first n of the shard (for trials)
   formats::WriterOptions writer;
+  /// Codec of every rgb/<camera> stream, replacing the source's choice (PNG by default):
+  /// lz4 or zstd decode 5-6x faster for training (measured by `pmp bench loader`), PNG and
+  /// JPEG are smaller. Unset: the source's codec.
+  std::optional<formats::Codec> rgb_codec;
   std::function<void(const IngestProgress&)> progress;  ///< from any thread, serialised
   /// Set to true (e.g. by a SIGINT handler) to stop after the episodes in flight; committed
   /// episodes stay and a rerun resumes.

@@ -25,9 +25,9 @@ struct DemoOptions {
   uint64_t seed = 0;  ///< episode i of a task runs Env/Expert seed `seed + i` (+ 1000003 per retry)
   int width = 96, height = 96;
   bool randomize_cameras = false;
-  double noise = 1.0;         ///< expert noise scale
-  int threads = 1;            ///< episodes generated in parallel
-  int attempts = 5;           ///< tries per episode until the expert succeeds
+  double noise = 1.0;          ///< expert noise scale
+  int threads = 1;             ///< episodes generated in parallel
+  int attempts = 5;            ///< tries per episode until the expert succeeds
   bool keep_failures = false;  ///< record the first attempt whether or not it succeeds
   DumpFormat format = DumpFormat::kTeleop;
   /// Teleop: per camera, the delay between capture and the logged time (ms).

@@ -47,8 +47,8 @@ const TaskInfo& task_info(const std::string& name);
 inline const std::array<const char*, 3> kCameraNames = {"front", "side", "wrist"};
 inline constexpr int kArmJoints = 7;
 inline constexpr int kStateDim = 8;
-inline constexpr double kControlHz = 10.0;    ///< control steps per second
-inline constexpr double kPhysicsDt = 0.002;   ///< MuJoCo timestep, s
+inline constexpr double kControlHz = 10.0;        ///< control steps per second
+inline constexpr double kPhysicsDt = 0.004;       ///< MuJoCo timestep, s
 inline constexpr double kMaxGripperWidth = 0.08;  ///< m
 
 enum class ActionMode { kJointPositions, kEndEffectorDelta };
@@ -62,14 +62,15 @@ struct EnvOptions {
 
 /// One camera's view at the current step.
 struct CameraView {
-  std::string name;                   ///< "front", "side" or "wrist"
-  int width = 0, height = 0;          ///< pixels
-  std::vector<uint8_t> rgb;           ///< uint8 [H,W,3], row-major, top row first
-  std::vector<float> depth;           ///< float32 [H,W] z-depth along the optical axis, m; 0 = no hit
-  std::array<double, 4> K{};          ///< fx, fy, cx, cy (pixels; pixel centres at integers)
-  std::array<double, 16> camera_to_world{};  ///< 4x4 row-major, OpenCV axes (x right, y down, z fwd)
-  double fovy_deg = 0;                ///< vertical field of view
-  bool wrist = false;                 ///< moves with the hand
+  std::string name;           ///< "front", "side" or "wrist"
+  int width = 0, height = 0;  ///< pixels
+  std::vector<uint8_t> rgb;   ///< uint8 [H,W,3], row-major, top row first
+  std::vector<float> depth;   ///< float32 [H,W] z-depth along the optical axis, m; 0 = no hit
+  std::array<double, 4> K{};  ///< fx, fy, cx, cy (pixels; pixel centres at integers)
+  std::array<double, 16>
+      camera_to_world{};  ///< 4x4 row-major, OpenCV axes (x right, y down, z fwd)
+  double fovy_deg = 0;    ///< vertical field of view
+  bool wrist = false;     ///< moves with the hand
 };
 
 struct Observation {

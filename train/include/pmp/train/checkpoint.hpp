@@ -39,7 +39,7 @@ struct LoadedPolicy {
   nlohmann::json run_config;  ///< the resolved training configuration (config.json)
   /// The training dataset's identity: {"path", "uuid", "version", "attrs_ingest"...}.
   nlohmann::json dataset;
-  int64_t step = 0;  ///< optimiser steps taken when the checkpoint was written
+  int64_t step = 0;            ///< optimiser steps taken when the checkpoint was written
   std::filesystem::path file;  ///< the checkpoint file that was read
 };
 

@@ -111,6 +111,8 @@ class PolicyImpl : public torch::nn::Module {
 
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
+  /// encode() calls since construction (sample() and predict() add exactly one).
+  int64_t encoder_evaluations() const { return encodings_; }
   /// Trainable parameters by component.
   ParameterCounts parameter_counts() const;
   /// Random inputs of the shapes this policy reads (images at the configured sizes, a cloud
@@ -137,6 +139,7 @@ class PolicyImpl : public torch::nn::Module {
   std::map<std::string, torch::Tensor> text_cache_;  // instruction -> {dim}, TorchScript only
   ScoreNetwork score_{nullptr};
   int64_t evaluations_ = 0;
+  int64_t encodings_ = 0;
 };
 TORCH_MODULE(Policy);
 

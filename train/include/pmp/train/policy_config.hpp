@@ -173,8 +173,8 @@ ParameterCounts count_parameters(const PolicyConfig& config);
 /// Sets the CPU threads the model code uses, n >= 1: LibTorch's intra-op pool and OpenBLAS's
 /// own pool. Debian's LibTorch sends its matrix products (convolutions on the im2col path,
 /// linears) to OpenBLAS's pthread build, whose pool at::set_num_threads does not reach; left at
-/// one spinning thread per core beside LibTorch's, it made a batch-1 tiny-pmp prediction ~4x
-/// slower on an idle 2-core machine and ~60x slower on a loaded one. Call this instead of
+/// one spinning thread per core beside LibTorch's, it cost a batch-1 tiny-pmp prediction 3.4x
+/// the CPU time and 5x the wall time on a loaded 2-core machine. Call this instead of
 /// at::set_num_threads. (PolicyImpl's constructor also aligns OpenBLAS with LibTorch's count.)
 void set_num_threads(int n);
 /// OpenBLAS's thread count, and setting it alone (for benchmarks that reproduce the default).

@@ -124,8 +124,7 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& dataset);
 /// (train or val) and shard. Checked against the dataset: a missing stream or normaliser
 /// throws std::invalid_argument naming it.
 datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Dataset& dataset,
-                                      datasets::SplitPart split, int world_size = 1,
-                                      int rank = 0);
+                                      datasets::SplitPart split, int world_size = 1, int rank = 0);
 
 /// Learning rate of optimiser step `step` (0-based) of a run of `config.steps` steps.
 double learning_rate(const RunConfig& config, int64_t step);

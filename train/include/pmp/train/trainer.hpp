@@ -25,17 +25,17 @@ namespace pmp::train {
 
 /// One optimiser step as logged (global over the ranks).
 struct StepMetrics {
-  int64_t step = 0;       ///< steps done (1-based after the first)
-  int64_t steps = 0;      ///< the run's total
-  int64_t epoch = 0;      ///< epoch of the step's batch
-  double loss = 0;        ///< mean denoising loss of the step's batch (all ranks)
-  double lr = 0;          ///< learning rate used by the step
-  double grad_norm = 0;   ///< global L2 norm of the averaged gradients before clipping
-  double samples_per_s = 0;  ///< all ranks' samples / wall time of the step
-  double data_wait = 0;   ///< fraction of the step's wall time spent waiting for the batch
-  double step_s = 0;      ///< wall time of the step, seconds
-  bool validated = false;  ///< val_loss / val_action_mse were computed after this step
-  double val_loss = 0;     ///< EMA weights, held-out episodes, fixed noise
+  int64_t step = 0;           ///< steps done (1-based after the first)
+  int64_t steps = 0;          ///< the run's total
+  int64_t epoch = 0;          ///< epoch of the step's batch
+  double loss = 0;            ///< mean denoising loss of the step's batch (all ranks)
+  double lr = 0;              ///< learning rate used by the step
+  double grad_norm = 0;       ///< global L2 norm of the averaged gradients before clipping
+  double samples_per_s = 0;   ///< all ranks' samples / wall time of the step
+  double data_wait = 0;       ///< fraction of the step's wall time spent waiting for the batch
+  double step_s = 0;          ///< wall time of the step, seconds
+  bool validated = false;     ///< val_loss / val_action_mse were computed after this step
+  double val_loss = 0;        ///< EMA weights, held-out episodes, fixed noise
   double val_action_mse = 0;  ///< MSE of sampled chunks vs the demonstrations (normalised)
 
   nlohmann::json to_json() const;
@@ -57,13 +57,13 @@ struct TrainOptions {
 };
 
 struct TrainResult {
-  int64_t step = 0;           ///< steps done
-  bool interrupted = false;   ///< stopped by options.stop before config.steps
+  int64_t step = 0;                  ///< steps done
+  bool interrupted = false;          ///< stopped by options.stop before config.steps
   std::filesystem::path checkpoint;  ///< the last checkpoint written
-  double loss = 0;            ///< last step's loss
-  double samples_per_s = 0;   ///< over the whole run (this session)
+  double loss = 0;                   ///< last step's loss
+  double samples_per_s = 0;          ///< over the whole run (this session)
   double steps_per_s = 0;
-  double data_wait = 0;       ///< fraction of wall time spent waiting for data
+  double data_wait = 0;  ///< fraction of wall time spent waiting for data
   int world_size = 1;
   nlohmann::json to_json() const;
 };

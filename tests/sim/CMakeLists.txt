@@ -1,0 +1,5 @@
+# The MuJoCo task suite: renderer and meshes, environments and experts, dumps through ingest.
+pmp_add_test(sim_render_test render_test.cpp LIBS pmp::sim)
+pmp_add_test(sim_env_test env_test.cpp LIBS pmp::sim)
+pmp_add_test(sim_dump_test dump_test.cpp LIBS pmp::sim pmp::formats)
+add_dependencies(sim_dump_test pmp)
