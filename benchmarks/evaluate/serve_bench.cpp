@@ -82,6 +82,8 @@ nlohmann::ordered_json ServeBenchReport::to_json() const {
   j["model"] = model.to_json();
   j["overhead"] = overhead.to_json();
   j["ping"] = ping.to_json();
+  j["prepare"] = prepare.to_json();
+  j["transport"] = transport.to_json();
   j["overhead_vs_in_process_ms"] = overhead_vs_in_process_ms();
   j["target_overhead_ms"] = 1.0;
   j["meets_target"] = overhead.median_ms < 1.0;
@@ -109,6 +111,8 @@ std::string ServeBenchReport::table() const {
   row("served round trip", round_trip);
   row("  model's own time (server)", model);
   row("  overhead = round trip - model", overhead);
+  row("    of which point maps etc. (server)", prepare);
+  row("    of which transport (rtt - server)", transport);
   row("ping (empty request)", ping);
   std::snprintf(line, sizeof line,
                 "overhead vs in-process call: %+.3f ms median (%.3fx the in-process time); "
@@ -165,7 +169,7 @@ ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
     client.act(scene.obs, uint64_t(w));
     client.ping();
   }
-  std::vector<double> local, rtt, model, overhead, ping;
+  std::vector<double> local, rtt, model, overhead, ping, prepare, transport;
   for (int i = 0; i < o.runs; ++i) {
     const auto t0 = Clock::now();
     runner.act(scene.obs, uint64_t(i));
@@ -174,6 +178,8 @@ ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
     rtt.push_back(chunk.timing.round_trip_ms);
     model.push_back(chunk.timing.model_ms);
     overhead.push_back(chunk.timing.round_trip_ms - chunk.timing.model_ms);
+    prepare.push_back(chunk.timing.prepare_ms);
+    transport.push_back(chunk.timing.round_trip_ms - chunk.timing.server_ms);
     ping.push_back(client.ping());
     if (o.progress && (i + 1) % std::max(1, o.runs / 5) == 0)
       o.progress(std::to_string(i + 1) + "/" + std::to_string(o.runs) + " requests");
@@ -184,6 +190,8 @@ ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
   r.model = TimingStats::of(model);
   r.overhead = TimingStats::of(overhead);
   r.ping = TimingStats::of(ping);
+  r.prepare = TimingStats::of(prepare);
+  r.transport = TimingStats::of(transport);
   return r;
 }
 

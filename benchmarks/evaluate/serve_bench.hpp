@@ -29,6 +29,8 @@ struct ServeBenchReport {
   TimingStats model;          ///< the served requests' model_ms (the model's own time)
   TimingStats overhead;       ///< per request: round trip - model_ms
   TimingStats ping;           ///< an empty request's round trip (transport alone)
+  TimingStats prepare;        ///< served requests' prepare_ms (point maps, normalisation)
+  TimingStats transport;      ///< per request: round trip - server_ms (socket, wake-ups)
   /// Median round trip - median in-process call: what serving adds to calling in-process.
   double overhead_vs_in_process_ms() const;
   nlohmann::ordered_json to_json() const;

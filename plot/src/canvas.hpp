@@ -57,5 +57,4 @@ std::string format_tick(double value, double step);
 Image to_image(const cv::Mat& canvas);
 cv::Mat to_mat(const Image& image);
 
-
 }  // namespace pmp::plot::detail

@@ -32,6 +32,8 @@ int run(const std::string& args, const fs::path& log) {
 
 TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
+  // Minutes of training on a loaded 2-core machine: CI turns it on (PMP_DEMO_TEST=1).
+  if (!std::getenv("PMP_DEMO_TEST")) GTEST_SKIP() << "set PMP_DEMO_TEST=1 to run pmp demo --quick";
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   const int rc = run("demo --quick --tasks open_drawer --threads 2 --out '" + out.string() + "'",
@@ -45,9 +47,9 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
     EXPECT_EQ(s["exit_code"], 0) << s["name"];
     names.push_back(s["name"]);
   }
-  for (const char* stage : {"demos-open_drawer", "ingest", "pointmaps", "stats", "train-pmp",
-                            "train-rgb", "train-pmp-xyz", "eval-pmp", "eval-rgb", "eval-pmp-xyz",
-                            "report"})
+  for (const char* stage :
+       {"demos-open_drawer", "ingest", "pointmaps", "stats", "train-pmp", "train-rgb",
+        "train-pmp-xyz", "eval-pmp", "eval-rgb", "eval-pmp-xyz", "report"})
     EXPECT_NE(std::find(names.begin(), names.end(), stage), names.end()) << stage;
   const std::string md = read_text(out / "report/report.md");
   EXPECT_NE(md.find("| Task | Category | PMP (Cat) | RGB | PMP-xyz |"), std::string::npos) << md;

@@ -2,9 +2,10 @@
 // say, clear errors for data a chart cannot show, and GIFs that a GIF decoder reads back.
 #include "pmp/plot/plot.hpp"
 
+#include <gmock/gmock.h>
+
 #include <cmath>
 #include <fstream>
-#include <gmock/gmock.h>
 #include <opencv2/imgcodecs.hpp>
 
 #include "test_support.hpp"
