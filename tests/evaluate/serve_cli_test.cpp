@@ -11,6 +11,7 @@
 #include <thread>
 
 #include "pmp/evaluate/client.hpp"
+#include "pmp/evaluate/results.hpp"
 #include "serve_fixtures.hpp"
 
 extern char** environ;
@@ -127,6 +128,104 @@ TEST_F(ServeCliTest, BenchServeReportsOverheadAgainstInProcess) {
   EXPECT_GT(json["round_trip"]["median_ms"].get<double>(), json["model"]["min_ms"].get<double>());
   EXPECT_GT(json["request_bytes"].get<int64_t>(), 2 * 32 * 32 * 5);  // RGB + uint16 depth
   EXPECT_TRUE(json.contains("overhead_vs_in_process_ms"));
+}
+
+}  // namespace
+}  // namespace pmp::evaluate
+
+namespace pmp::evaluate {
+namespace {
+
+std::string read_bytes(const std::filesystem::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+// `pmp eval --server` runs the same closed-loop rollouts as `pmp eval --checkpoint`: for the
+// same seeds the served chunks are bit-identical, so the episodes (steps, success) and the
+// saved rollout pictures (which show where the arm went) are identical too.
+TEST(EvalThroughServerTest, GivesTheSameRolloutsAsInProcessEvaluation) {
+  if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
+  pmp::testing::TempDir dir;
+  // An untrained policy for the built-in cameras: its actions are arbitrary but deterministic.
+  train::PolicyConfig config;
+  config.name = "micro-sim";
+  config.variant = train::Variant::kPmpCat;
+  config.cameras = {{"front", 16, 16}, {"wrist", 16, 16}};
+  config.encoder = {train::ImageEncoder::kResNet18, 8, true, train::Norm::kGroup};
+  config.backbone = {train::BackboneKind::kXBlock, 1, 2, 32};
+  config.edm.sampling_steps = 2;
+  config.action_dim = 8;
+  config.horizon = 4;
+  config.state_dim = 8;
+  torch::manual_seed(3);
+  train::Policy policy(config);
+  datasets::LoaderConfig loader;
+  loader.observations = {"rgb/front", "pointmap/front", "rgb/wrist", "pointmap/wrist", "state"};
+  loader.action_chunk = 4;
+  loader.pointmaps = datasets::PointmapSource::kOnTheFly;
+  loader.max_depth = 3.0f;
+  train::CheckpointState state;
+  state.model = policy;
+  state.meta = {{"step", 1},
+                {"config", {{"policy", train::policy_config_to_json(config)}}},
+                {"loader", loader.to_json()},
+                {"normalization", datasets::Normalization().to_json()},
+                {"dataset", nlohmann::json::object()}};
+  train::save_run_checkpoint(dir.path() / "run", 1, state, 1);
+
+  const std::string bin = pmp_binary();
+  const std::string common =
+      " --tasks press_button --episodes 2 --max-steps 8 --threads 1 --save-rollouts 1 --json";
+  const auto local = run(bin + " eval --checkpoint " + (dir / "run").string() + " --out " +
+                         (dir / "local").string() + common);
+  ASSERT_EQ(local.first, 0) << local.second;
+
+  const std::string pf = (dir / "port").string();
+  const std::string run_dir = (dir / "run").string();
+  std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
+                                   "--port-file", pf,      "--threads",    "1",     "--quiet"};
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  pid_t pid = 0;
+  ASSERT_EQ(::posix_spawn(&pid, bin.c_str(), nullptr, nullptr, argv.data(), environ), 0);
+  std::string port_text;
+  for (int i = 0; i < 600 && port_text.empty(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    std::ifstream in(pf);
+    std::getline(in, port_text);
+  }
+  std::pair<int, std::string> served{-1, "pmp serve did not start"};
+  if (!port_text.empty())
+    served = run(bin + " eval --server 127.0.0.1:" + port_text + " --out " +
+                 (dir / "served").string() + common);
+  ::kill(pid, SIGTERM);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  ASSERT_EQ(served.first, 0) << served.second;
+
+  const auto a = read_results(dir / "local" / "results.json");
+  const auto b = read_results(dir / "served" / "results.json");
+  ASSERT_EQ(a.episodes.size(), 2u);
+  ASSERT_EQ(b.episodes.size(), a.episodes.size());
+  for (size_t i = 0; i < a.episodes.size(); ++i) {
+    EXPECT_EQ(b.episodes[i].seed, a.episodes[i].seed);
+    EXPECT_EQ(b.episodes[i].steps, a.episodes[i].steps);
+    EXPECT_EQ(b.episodes[i].success, a.episodes[i].success);
+  }
+  ASSERT_FALSE(a.rollouts.empty());
+  ASSERT_EQ(b.rollouts.size(), a.rollouts.size());
+  int compared = 0;
+  for (size_t r = 0; r < a.rollouts.size(); ++r)
+    for (const auto& f : a.rollouts[r].files) {
+      if (f.size() < 4 || f.substr(f.size() - 4) != ".png") continue;
+      const auto pa = read_bytes(dir / "local" / f), pb = read_bytes(dir / "served" / f);
+      ASSERT_FALSE(pa.empty()) << f;
+      EXPECT_EQ(pa, pb) << f << " differs between in-process and served evaluation";
+      ++compared;
+    }
+  EXPECT_GT(compared, 0);
 }
 
 }  // namespace

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/report.hpp"
 #include "pmp/evaluate/rollout.hpp"
 #if PMP_WITH_TORCH
@@ -64,7 +65,7 @@ void register_eval_command(CLI::App& app) {
   auto* sub = app.add_subcommand(
       "eval", "Evaluate a policy closed-loop on the built-in tasks, or offline on a dataset");
   struct Args {
-    std::string checkpoint, out, data, label, split = "auto";
+    std::string checkpoint, out, data, label, split = "auto", server, token;
     bool expert = false, random = false, chain = false, json = false, keep_going = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
@@ -77,6 +78,10 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
   sub->add_flag("--expert", a->expert, "Evaluate the scripted expert through the same rollouts");
   sub->add_flag("--random", a->random, "Evaluate random actions (the floor to beat)");
+  sub->add_option("--server", a->server,
+                  "HOST:PORT of a `pmp serve`: run the policy through the server instead of "
+                  "in-process (same seeds give the same chunks, so the same results)");
+  sub->add_option("--token", a->token, "Shared token of the server (--server)");
   sub->add_option("--tasks", a->tasks, "Tasks, comma-separated (default: every task)");
   sub->add_option("--episodes", a->episodes, "Episodes per task")
       ->capture_default_str()
@@ -127,9 +132,14 @@ void register_eval_command(CLI::App& app) {
       "re-plans, until the task succeeds or its step limit. Success rates come with 95 % "
       "Wilson intervals. Writes OUT/results.json (read by `pmp report`) and OUT/rollouts/.");
   set_body(sub, [a] {
-    const int kinds = int(!a->checkpoint.empty()) + int(a->expert) + int(a->random);
-    if (kinds != 1) throw UsageError("eval: give exactly one of --checkpoint, --expert, --random");
-    const std::string kind = a->expert ? "expert" : a->random ? "random" : "checkpoint";
+    const int kinds = int(!a->checkpoint.empty()) + int(a->expert) + int(a->random) +
+                      int(!a->server.empty());
+    if (kinds != 1)
+      throw UsageError("eval: give exactly one of --checkpoint, --server, --expert, --random");
+    const std::string kind = a->expert   ? "expert"
+                             : a->random ? "random"
+                             : !a->server.empty() ? "server"
+                                                  : "checkpoint";
     fs::path out = a->out;
     if (out.empty())
       out = kind == "checkpoint"
@@ -180,6 +190,23 @@ void register_eval_command(CLI::App& app) {
           make = [a](int) { return std::make_unique<evaluate::ExpertController>(a->noise); };
         } else if (kind == "random") {
           make = [](int) { return std::make_unique<evaluate::RandomController>(); };
+        } else if (kind == "server") {
+          // One connection per rollout thread; the server serialises nothing across them.
+          auto [host, port] = evaluate::parse_host_port(a->server);
+          auto clients = std::make_shared<std::vector<std::unique_ptr<evaluate::PolicyClient>>>();
+          for (int w = 0; w < s.threads; ++w)
+            clients->push_back(std::make_unique<evaluate::PolicyClient>(
+                evaluate::ClientOptions{.host = host, .port = port, .token = a->token}));
+          const auto& meta = (*clients)[0]->metadata();
+          if (!meta.cameras.empty()) {
+            s.env.width = meta.cameras[0].width;
+            s.env.height = meta.cameras[0].height;
+          }
+          results.checkpoint = {{"server", a->server}};
+          make = [clients, a](int w) {
+            return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)],
+                                                                a->execute);
+          };
         } else {
 #if PMP_WITH_TORCH
           evaluate::RunnerOptions ro;

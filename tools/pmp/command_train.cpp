@@ -151,7 +151,7 @@ std::string fmt(const char* f, double v) {
 }
 
 int run_train(const TrainArgs& a) {
-  if (a.resume.empty() && (a.data.empty() || a.out.empty()))
+  if (a.resume.empty() && (a.data.empty() || (a.out.empty() && !a.dry_run)))
     throw UsageError("train: --data and --out are required (or --resume RUN_DIR)");
   if (!a.resume.empty() && !a.config.empty())
     throw UsageError("train: --resume uses the run's saved configuration; drop --config");
