@@ -37,6 +37,26 @@ std::pair<int, std::string> run(const std::string& cmd) {
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
 }
 
+// Starts `pmp serve` on a free port for `run_dir`; returns its pid and the port it wrote to
+// `port_file` ("" if it did not start within 60 s, e.g. on a loaded CI machine).
+std::pair<pid_t, std::string> spawn_serve(const std::string& run_dir, const std::string& pf) {
+  const std::string bin = pmp_binary();
+  std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
+                                   "--port-file", pf,      "--threads",    "1",     "--quiet"};
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  pid_t pid = 0;
+  if (::posix_spawn(&pid, bin.c_str(), nullptr, nullptr, argv.data(), environ) != 0) return {0, ""};
+  std::string port_text;
+  for (int i = 0; i < 600 && port_text.empty(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    std::ifstream in(pf);
+    std::getline(in, port_text);
+  }
+  return {pid, port_text};
+}
+
 class ServeCliTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -60,23 +80,9 @@ class ServeCliTest : public ::testing::Test {
 };
 
 TEST_F(ServeCliTest, ServesACheckpointLikeInProcessInferenceAndStopsOnSigterm) {
-  const auto port_file = dir_ / "port";
-  const std::string bin = pmp_binary();
-  const std::string run_dir = (dir_.path() / "run").string();
-  const std::string pf = port_file.string();
-  std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
-                                   "--port-file", pf,      "--threads",    "1",     "--quiet"};
-  std::vector<char*> argv;
-  for (auto& a : args) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  pid_t pid = 0;
-  ASSERT_EQ(::posix_spawn(&pid, bin.c_str(), nullptr, nullptr, argv.data(), environ), 0);
-  std::string port_text;
-  for (int i = 0; i < 600 && port_text.empty(); ++i) {  // up to 60 s (a loaded CI machine)
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    std::ifstream in(port_file);
-    std::getline(in, port_text);
-  }
+  const std::string pf = (dir_ / "port").string();
+  const auto [pid, port_text] = spawn_serve((dir_.path() / "run").string(), pf);
+  ASSERT_GT(pid, 0);
   ASSERT_FALSE(port_text.empty()) << "pmp serve did not write " << pf;
   const auto port = uint16_t(std::stoi(port_text));
 
@@ -181,21 +187,8 @@ TEST(EvalThroughServerTest, GivesTheSameRolloutsAsInProcessEvaluation) {
                          (dir / "local").string() + common);
   ASSERT_EQ(local.first, 0) << local.second;
 
-  const std::string pf = (dir / "port").string();
-  const std::string run_dir = (dir / "run").string();
-  std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
-                                   "--port-file", pf,      "--threads",    "1",     "--quiet"};
-  std::vector<char*> argv;
-  for (auto& a : args) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  pid_t pid = 0;
-  ASSERT_EQ(::posix_spawn(&pid, bin.c_str(), nullptr, nullptr, argv.data(), environ), 0);
-  std::string port_text;
-  for (int i = 0; i < 600 && port_text.empty(); ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    std::ifstream in(pf);
-    std::getline(in, port_text);
-  }
+  const auto [pid, port_text] = spawn_serve((dir / "run").string(), (dir / "port").string());
+  ASSERT_GT(pid, 0);
   std::pair<int, std::string> served{-1, "pmp serve did not start"};
   if (!port_text.empty())
     served = run(bin + " eval --server 127.0.0.1:" + port_text + " --out " +

@@ -169,6 +169,7 @@ struct Stage {
   fs::path log;
 };
 
+#if PMP_WITH_TORCH  // the pipeline helpers; without LibTorch only --synthetic runs
 std::string shell_words(const std::vector<std::string>& args) {
   std::string s = "pmp";
   for (const auto& a : args) {
@@ -235,6 +236,8 @@ std::vector<std::string> split_words(const std::string& line) {
   if (any) words.push_back(word);
   return words;
 }
+
+#endif
 
 int run_pipeline(const PipelineArgs& a) {
 #if !PMP_WITH_TORCH
