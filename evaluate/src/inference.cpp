@@ -255,11 +255,16 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
     o.lang_emb = t;
   } else if (source != train::LanguageSource::kNone) {
     if (obs.instruction.empty()) fail("instruction: the policy needs the instruction text");
-    if (source == train::LanguageSource::kVocabulary &&
-        std::find(m.vocabulary.begin(), m.vocabulary.end(), obs.instruction) == m.vocabulary.end())
-      fail("instruction: \"" + obs.instruction + "\" is not in the policy's vocabulary of " +
-           std::to_string(m.vocabulary.size()) + " instructions (see the metadata)");
     o.instructions = {obs.instruction};
+    auto known = [&](const std::string& s) {
+      return std::find(m.vocabulary.begin(), m.vocabulary.end(), s) != m.vocabulary.end();
+    };
+    if (source == train::LanguageSource::kVocabulary && !known(obs.instruction)) {
+      if (!options.unknown_instruction_as_none || !known(""))
+        fail("instruction: \"" + obs.instruction + "\" is not in the policy's vocabulary of " +
+             std::to_string(m.vocabulary.size()) + " instructions (see the metadata)");
+      o.instructions = {""};
+    }
   }
   return o;
 }

@@ -211,6 +211,7 @@ void register_eval_command(CLI::App& app) {
 #if PMP_WITH_TORCH
           evaluate::RunnerOptions ro;
           ro.sampling_steps = a->sampling_steps;
+          ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
           replicas = std::make_shared<evaluate::PolicyReplicas>(
               evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
           const auto& meta = replicas->runners[0]->metadata();

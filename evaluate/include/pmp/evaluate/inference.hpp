@@ -31,6 +31,12 @@ struct RunnerOptions {
   /// Images must have the height and width the policy configuration names (what training
   /// read); false accepts any size (the encoders pool globally).
   bool check_image_size = true;
+  /// A vocabulary-language policy knows only the instructions of its training data. With
+  /// this set, an instruction outside the vocabulary is given as "" (the "no instruction"
+  /// entry the trainer adds) instead of failing; closed-loop evaluation sets it, since a task
+  /// can draw an instruction (e.g. a colour) its few demonstrations never showed. The
+  /// server keeps the default: a client's unknown instruction is an error.
+  bool unknown_instruction_as_none = false;
 };
 
 /// What `policy` expects: cameras and their inputs, sizes, state, language, chunk shape,
