@@ -390,20 +390,14 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
   auto& lang = p.language;
   if (lang.source == LanguageSource::kVocabulary && fit) {
     std::set<std::string> texts;
-    bool uncovered = false;
-    for (const auto& e : ds.episodes()) {
-      std::vector<bool> covered(size_t(e.num_steps), false);
-      for (const auto& seg : e.language) {
-        texts.insert(seg.text);
-        for (int64_t t = std::max<int64_t>(0, seg.start); t < std::min(seg.end, e.num_steps); ++t)
-          covered[size_t(t)] = true;
-      }
-      uncovered = uncovered || std::find(covered.begin(), covered.end(), false) != covered.end();
-    }
+    for (const auto& e : ds.episodes())
+      for (const auto& seg : e.language) texts.insert(seg.text);
     if (texts.empty())
       fail("policy.language", "the vocabulary source needs instructions, and dataset " +
                                   ds.path().string() + " has no language segments");
-    if (uncovered) texts.insert("");  // steps without an instruction get their own entry
+    // "" is the entry of steps without an instruction and, at evaluation, of instructions the
+    // training data never showed (evaluate::RunnerOptions::unknown_instruction_as_none).
+    texts.insert("");
     lang.vocabulary.assign(texts.begin(), texts.end());
   }
   if (lang.source == LanguageSource::kStored) {
