@@ -5,4 +5,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 build/tools/pmp --help
-build/tools/pmp demo --out "${1:-out/demo}"
+build/tools/pmp demo --quick --out "${1:-out/demo}"
