@@ -5,7 +5,7 @@ pmp_add_library(train
           # trainer (issue 7)
           src/run_config.cpp src/checkpoint.cpp src/trainer.cpp src/distributed.cpp
   PUBLIC_DEPS pmp::datasets ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json
-  PRIVATE_DEPS PkgConfig::OPENBLAS yaml-cpp pmp::plot)
+  PRIVATE_DEPS ${CMAKE_DL_LIBS} yaml-cpp pmp::plot)
 target_include_directories(pmp_train SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 # LibTorch headers cost ~20 s per translation unit; the library keeps few, large ones.
 target_precompile_headers(pmp_train PRIVATE <torch/torch.h>)

@@ -2,29 +2,61 @@
 #include "pmp/train/policy.hpp"
 
 #include <ATen/Parallel.h>
+#include <dlfcn.h>
+#include <malloc.h>
 #include <torch/script.h>
 
 #include <fstream>
 #include <iterator>
 #include <stdexcept>
 
-// OpenBLAS's thread control (the library LibTorch's BLAS calls resolve to; see set_num_threads).
-extern "C" void openblas_set_num_threads(int n);
-extern "C" int openblas_get_num_threads();
-
 namespace pmp::train {
+
+namespace {
+
+// OpenBLAS's thread control, looked up in whatever BLAS LibTorch loaded through libblas.so.3.
+// pmp does not link OpenBLAS itself: linking `-lopenblas` pulls in the pthread build beside
+// the OpenMP build that the alternatives system gives LibTorch, and the symbol interposition
+// then sends every sgemm to the pthread build, which is ~1.3x slower for training and keeps
+// its own spinning pool. Null when the BLAS is not OpenBLAS (e.g. the reference BLAS).
+using BlasSetThreads = void (*)(int);
+using BlasGetThreads = int (*)();
+BlasSetThreads blas_set_threads_fn() {
+  static auto fn = reinterpret_cast<BlasSetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"));
+  return fn;
+}
+BlasGetThreads blas_get_threads_fn() {
+  static auto fn = reinterpret_cast<BlasGetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  return fn;
+}
+
+}  // namespace
+
+void tune_allocator_for_training() {
+  static const bool done = [] {
+    // The largest mmap threshold glibc accepts on 64-bit is 32 MiB; bigger blocks stay mmapped.
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);
+    mallopt(M_TRIM_THRESHOLD, 1 << 30);
+    mallopt(M_TOP_PAD, 64 << 20);
+    return true;
+  }();
+  (void)done;
+}
 
 void set_num_threads(int n) {
   TORCH_CHECK(n >= 1, "Expected at least one thread, got ", n);
   at::set_num_threads(n);
-  openblas_set_num_threads(n);
+  set_blas_num_threads(n);
 }
 
-int blas_num_threads() { return openblas_get_num_threads(); }
+int blas_num_threads() {
+  auto fn = blas_get_threads_fn();
+  return fn != nullptr ? fn() : at::get_num_threads();
+}
 
 void set_blas_num_threads(int n) {
   TORCH_CHECK(n >= 1, "Expected at least one thread, got ", n);
-  openblas_set_num_threads(n);
+  if (auto fn = blas_set_threads_fn()) fn(n);
 }
 
 namespace {
@@ -130,6 +162,7 @@ torch::Tensor ViewEncoderImpl::forward(const torch::Tensor& x, const torch::Tens
 
 PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   validate(config_);
+  tune_allocator_for_training();
   // Callers that set only at::set_num_threads would leave OpenBLAS at one thread per core.
   if (blas_num_threads() != at::get_num_threads()) set_blas_num_threads(at::get_num_threads());
   const int64_t d = config_.backbone.width;

@@ -181,4 +181,12 @@ void set_num_threads(int n);
 int blas_num_threads();
 void set_blas_num_threads(int n);
 
+/// Keeps freed memory in the process instead of handing it back to the kernel after every
+/// training step (glibc malloc: mmap threshold 32 MiB, trim threshold 1 GiB, top pad 64 MiB).
+/// With glibc's defaults each step's activations and gradients (tens to hundreds of MB) were
+/// unmapped or trimmed when freed and faulted in again on the next step: 14 % of a tiny-pmp
+/// training step was page faults, and the step took 1.6x as long (330 vs 200 ms, batch 32,
+/// one thread). Process-wide and idempotent; PolicyImpl's constructor calls it.
+void tune_allocator_for_training();
+
 }  // namespace pmp::train
