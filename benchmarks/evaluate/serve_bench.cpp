@@ -127,7 +127,7 @@ std::string ServeBenchReport::table() const {
 ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
   ServeBenchReport r;
   r.options = o;
-  at::set_num_threads(o.threads);
+  train::set_num_threads(o.threads);
   train::PolicyConfig cfg = train::preset(o.preset);
   if (cfg.variant == train::Variant::kPointNetXyz ||
       cfg.variant == train::Variant::kPointNetColor || cfg.variant == train::Variant::kPointPatch)

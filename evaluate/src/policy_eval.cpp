@@ -34,7 +34,7 @@ PolicyReplicas load_policy_replicas(const fs::path& run_dir, int count,
     throw std::invalid_argument("load_policy_replicas: count " + std::to_string(count));
   // Rollout threads each run their own replica; one intra-op thread each keeps them from
   // fighting over the cores.
-  if (count > 1) at::set_num_threads(1);
+  if (count > 1) train::set_num_threads(1);
   PolicyReplicas r;
   for (int i = 0; i < count; ++i) {
     train::LoadedPolicy p = train::load_policy(run_dir);

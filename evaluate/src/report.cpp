@@ -1,4 +1,5 @@
 // `pmp report`: Markdown + HTML comparing policy variants, with plots drawn by pmp::plot.
+#include "pmp/formats/atomic_file.hpp"
 #include "pmp/evaluate/report.hpp"
 
 #include <algorithm>
@@ -687,7 +688,7 @@ ReportSummary write_report(const ReportOptions& options) {
         std::ifstream in(src, std::ios::binary);
         std::stringstream bytes;
         bytes << in.rdbuf();
-        plot::write_file_atomic(options.out / rel, bytes.str());
+        formats::write_file_atomic_or_throw(options.out / rel, bytes.str());
         if (!frames_heading) {
           heading("Example rollouts");
           paragraph(
@@ -730,8 +731,8 @@ ReportSummary write_report(const ReportOptions& options) {
 
   summary.markdown = options.out / "report.md";
   summary.html = options.out / "report.html";
-  plot::write_file_atomic(summary.markdown, to_markdown(options.title, blocks));
-  plot::write_file_atomic(summary.html, to_html(options.title, blocks));
+  formats::write_file_atomic_or_throw(summary.markdown, to_markdown(options.title, blocks));
+  formats::write_file_atomic_or_throw(summary.html, to_html(options.title, blocks));
   return summary;
 }
 

@@ -1,4 +1,5 @@
 // results.json: writing, reading and checking pmp eval results.
+#include "pmp/formats/atomic_file.hpp"
 #include "pmp/evaluate/results.hpp"
 
 #include <fstream>
@@ -239,7 +240,7 @@ EvalResults results_from_json(const json& j, const std::string& where) {
 }
 
 void write_results(const EvalResults& results, const fs::path& file) {
-  plot::write_file_atomic(file, to_json(results).dump(2) + "\n");
+  formats::write_file_atomic_or_throw(file, to_json(results).dump(2) + "\n");
 }
 
 EvalResults read_results(const fs::path& file) {

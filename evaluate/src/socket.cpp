@@ -81,9 +81,16 @@ void set_nodelay(int fd) {
   ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
 }
 
-Fd connect_tcp(const std::string& host, uint16_t port, double timeout_s) {
+namespace {
+
+// Resolves host:port and tries each address in turn: a socket, then `use` (connect, or bind
+// and listen), which returns an empty string on success or why it failed. Throws
+// "cannot <verb> <host:port>: <the last address's reason>" when none worked.
+template <class Use>
+Fd first_usable_address(const std::string& host, uint16_t port, bool passive,
+                        const std::string& verb, Use use) {
   AddrInfo ai;
-  resolve(host, port, false, ai);
+  resolve(host, port, passive, ai);
   std::string last = "no address";
   for (addrinfo* a = ai.list; a; a = a->ai_next) {
     Fd fd(::socket(a->ai_family, a->ai_socktype | SOCK_CLOEXEC, a->ai_protocol));
@@ -91,6 +98,16 @@ Fd connect_tcp(const std::string& host, uint16_t port, double timeout_s) {
       last = std::strerror(errno);
       continue;
     }
+    last = use(fd, a);
+    if (last.empty()) return fd;
+  }
+  throw std::runtime_error("cannot " + verb + " " + address(host, port) + ": " + last);
+}
+
+}  // namespace
+
+Fd connect_tcp(const std::string& host, uint16_t port, double timeout_s) {
+  return first_usable_address(host, port, false, "connect to", [&](Fd& fd, addrinfo* a) {
     // Non-blocking connect bounded by the timeout, then back to blocking.
     const int flags = ::fcntl(fd.get(), F_GETFL);
     ::fcntl(fd.get(), F_SETFL, flags | O_NONBLOCK);
@@ -98,46 +115,28 @@ Fd connect_tcp(const std::string& host, uint16_t port, double timeout_s) {
     if (rc != 0 && errno == EINPROGRESS) {
       const auto deadline =
           Clock::now() + std::chrono::microseconds(int64_t(std::max(0.001, timeout_s) * 1e6));
-      if (wait_for(fd.get(), POLLOUT, deadline, -1) != IoResult::kOk) {
-        last = "timed out";
-        continue;
-      }
+      if (wait_for(fd.get(), POLLOUT, deadline, -1) != IoResult::kOk) return std::string("timed out");
       int err = 0;
       socklen_t len = sizeof err;
       ::getsockopt(fd.get(), SOL_SOCKET, SO_ERROR, &err, &len);
       rc = err == 0 ? 0 : -1;
       errno = err;
     }
-    if (rc != 0) {
-      last = std::strerror(errno);
-      continue;
-    }
+    if (rc != 0) return std::string(std::strerror(errno));
     ::fcntl(fd.get(), F_SETFL, flags);
     set_nodelay(fd.get());
-    return fd;
-  }
-  throw std::runtime_error("cannot connect to " + address(host, port) + ": " + last);
+    return std::string();
+  });
 }
 
 Fd listen_tcp(const std::string& host, uint16_t port, int backlog) {
-  AddrInfo ai;
-  resolve(host, port, true, ai);
-  std::string last = "no address";
-  for (addrinfo* a = ai.list; a; a = a->ai_next) {
-    Fd fd(::socket(a->ai_family, a->ai_socktype | SOCK_CLOEXEC, a->ai_protocol));
-    if (!fd) {
-      last = std::strerror(errno);
-      continue;
-    }
+  return first_usable_address(host, port, true, "listen on", [&](Fd& fd, addrinfo* a) {
     const int one = 1;
     ::setsockopt(fd.get(), SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-    if (::bind(fd.get(), a->ai_addr, a->ai_addrlen) != 0 || ::listen(fd.get(), backlog) != 0) {
-      last = std::strerror(errno);
-      continue;
-    }
-    return fd;
-  }
-  throw std::runtime_error("cannot listen on " + address(host, port) + ": " + last);
+    if (::bind(fd.get(), a->ai_addr, a->ai_addrlen) != 0 || ::listen(fd.get(), backlog) != 0)
+      return std::string(std::strerror(errno));
+    return std::string();
+  });
 }
 
 uint16_t local_port(int fd) {

@@ -1,5 +1,7 @@
 #include "file_io.hpp"
 
+#include "pmp/formats/atomic_file.hpp"
+
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -9,6 +11,7 @@
 #include <cstring>
 #include <ctime>
 #include <random>
+#include <stdexcept>
 
 namespace pmp::formats::detail {
 
@@ -80,23 +83,6 @@ Status fsync_path(const std::filesystem::path& path) {
   return Status::ok();
 }
 
-Status write_file_atomic(const std::filesystem::path& path, const std::string& bytes) {
-  const auto dir = path.parent_path();
-  const auto tmp = dir / ("." + path.filename().string() + ".tmp-" + random_hex(8));
-  {
-    Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
-    if (!fd) return errno_error("cannot create", tmp);
-    PMP_RETURN_IF_ERROR(write_all(fd.get(), bytes.data(), bytes.size(), tmp));
-    if (::fsync(fd.get()) != 0) return errno_error("cannot fsync", tmp);
-  }
-  if (::rename(tmp.c_str(), path.c_str()) != 0) {
-    Status s = errno_error("cannot rename to " + path.string() + " from", tmp);
-    ::unlink(tmp.c_str());
-    return s;
-  }
-  return fsync_path(dir);
-}
-
 std::string random_hex(int n) {
   // Reseeded when the pid changes: a forked child must not repeat its parent's names.
   static thread_local pid_t seeded_for = -1;
@@ -123,3 +109,29 @@ std::string utc_now() {
 }
 
 }  // namespace pmp::formats::detail
+
+namespace pmp::formats {
+
+Status write_file_atomic(const std::filesystem::path& path, std::string_view bytes) {
+  const auto dir = path.has_parent_path() ? path.parent_path() : std::filesystem::path(".");
+  const auto tmp = dir / ("." + path.filename().string() + ".tmp-" + detail::random_hex(8));
+  {
+    detail::Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+    if (!fd) return detail::errno_error("cannot create", tmp);
+    PMP_RETURN_IF_ERROR(detail::write_all(fd.get(), bytes.data(), bytes.size(), tmp));
+    if (::fsync(fd.get()) != 0) return detail::errno_error("cannot fsync", tmp);
+  }
+  if (::rename(tmp.c_str(), path.c_str()) != 0) {
+    Status s = detail::errno_error("cannot rename to " + path.string() + " from", tmp);
+    ::unlink(tmp.c_str());
+    return s;
+  }
+  return detail::fsync_path(dir);
+}
+
+void write_file_atomic_or_throw(const std::filesystem::path& path, std::string_view bytes) {
+  const Status s = write_file_atomic(path, bytes);
+  if (!s.is_ok()) throw std::runtime_error(s.message);
+}
+
+}  // namespace pmp::formats

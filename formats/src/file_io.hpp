@@ -40,9 +40,6 @@ Status pread_exact(int fd, void* out, uint64_t size, uint64_t offset, const std:
 Status write_all(int fd, const void* data, uint64_t size, const std::filesystem::path& path);
 /// fsync of a file or directory.
 Status fsync_path(const std::filesystem::path& path);
-/// Writes `bytes` to `path` atomically: temporary file in the same directory, fsync, rename,
-/// fsync of the directory.
-Status write_file_atomic(const std::filesystem::path& path, const std::string& bytes);
 /// The current time as ISO 8601 UTC, e.g. "2026-12-13T08:31:19Z".
 std::string utc_now();
 /// A random lowercase hex string of n characters.

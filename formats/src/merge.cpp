@@ -6,6 +6,7 @@
 #include <set>
 
 #include "file_io.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "layout.hpp"
 #include "pmp/formats/dataset.hpp"
 
@@ -121,7 +122,7 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
 
   PMP_RETURN_IF_ERROR(detail::fsync_path(out / layout::kDataDir));
   PMP_RETURN_IF_ERROR(
-      detail::write_file_atomic(layout::manifest_path(out, 1), serialize_manifest(merged)));
+      write_file_atomic(layout::manifest_path(out, 1), serialize_manifest(merged)));
   PMP_RETURN_IF_ERROR(detail::fsync_path(out));
   return report;
 }

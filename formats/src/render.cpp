@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "file_io.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "pmp/formats/codec.hpp"
 
 namespace pmp::formats {
@@ -307,7 +308,7 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
     std::vector<uint8_t> png;
     if (!cv::imencode(".png", canvas, png))
       return make_error(StatusCode::kIoError, where + ": cannot encode PNG for " + out.string());
-    return detail::write_file_atomic(fs::absolute(out), std::string(png.begin(), png.end()));
+    return write_file_atomic(fs::absolute(out), std::string(png.begin(), png.end()));
   } catch (const cv::Exception& ex) {
     return make_error(StatusCode::kInvalidArgument, where + ": episode " + std::to_string(episode) +
                                                         " frame " + std::to_string(frame) +

@@ -10,6 +10,7 @@
 #include <set>
 
 #include "file_io.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "layout.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -110,7 +111,7 @@ struct DatasetWriter::Impl {
     next.version = committed_version + 1;
     next.created_utc = detail::utc_now();
     next.writer = options.writer;
-    PMP_RETURN_IF_ERROR(detail::write_file_atomic(layout::manifest_path(path, next.version),
+    PMP_RETURN_IF_ERROR(write_file_atomic(layout::manifest_path(path, next.version),
                                                   serialize_manifest(next)));
     manifest.version = next.version;
     manifest.created_utc = next.created_utc;

@@ -1,5 +1,6 @@
 // Text, ticks, legend, conversions and atomic file output shared by every picture.
 #include "canvas.hpp"
+#include "pmp/formats/atomic_file.hpp"
 
 #include <fcntl.h>
 #include <unistd.h>
@@ -165,48 +166,6 @@ cv::Mat to_mat(const Image& image) {
 
 }  // namespace detail
 
-void write_file_atomic(const fs::path& path, std::string_view bytes) {
-  auto fail = [&](const std::string& what) {
-    throw std::runtime_error("cannot write " + path.string() + ": " + what);
-  };
-  const fs::path dir = path.has_parent_path() ? path.parent_path() : fs::path(".");
-  std::error_code ec;
-  if (!fs::is_directory(dir, ec)) fail("directory " + dir.string() + " does not exist");
-  std::string tmp_name = ".";
-  tmp_name += path.filename().string();
-  tmp_name += ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(std::random_device{}());
-  const fs::path tmp = dir / tmp_name;
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) fail(std::strerror(errno));
-  size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const std::string why = std::strerror(errno);
-      ::close(fd);
-      fs::remove(tmp, ec);
-      fail(why);
-    }
-    done += size_t(n);
-  }
-  if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    const std::string why = std::strerror(errno);
-    fs::remove(tmp, ec);
-    fail(why);
-  }
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    fail(ec.message());
-  }
-  // Make the rename itself durable.
-  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    ::fsync(dfd);
-    ::close(dfd);
-  }
-}
 
 void write_png(const Image& image, const fs::path& png) {
   cv::Mat bgr;
@@ -214,7 +173,7 @@ void write_png(const Image& image, const fs::path& png) {
   std::vector<uint8_t> bytes;
   if (!cv::imencode(".png", bgr, bytes))
     throw std::runtime_error("cannot write " + png.string() + ": PNG encoding failed");
-  write_file_atomic(png,
+  formats::write_file_atomic_or_throw(png,
                     std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
 }
 

@@ -32,8 +32,7 @@ int run(const std::string& args, const fs::path& log) {
 
 TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
-  // Minutes of training on a loaded 2-core machine: CI turns it on (PMP_DEMO_TEST=1).
-  if (!std::getenv("PMP_DEMO_TEST")) GTEST_SKIP() << "set PMP_DEMO_TEST=1 to run pmp demo --quick";
+  // About 30 s on an idle 2-core machine (--quick on one task: 200 steps per policy).
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   const int rc = run("demo --quick --tasks open_drawer --threads 2 --out '" + out.string() + "'",

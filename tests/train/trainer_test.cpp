@@ -94,7 +94,7 @@ std::string latest(const fs::path& run) {
 class TrainerTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    at::set_num_threads(1);
+    pmp::train::set_num_threads(1);
     dir_ = new pmp::testing::TempDir();
     make_dataset(*dir_ / "ds", 4, 12);
   }

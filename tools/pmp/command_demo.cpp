@@ -7,6 +7,7 @@
 // compute point maps and a DP3-style point cloud, verify every checksum, read everything back
 // and compare with the generator, export an array and render a picture.
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -25,6 +26,7 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "pmp/formats/npy.hpp"
 #include "pmp/formats/render.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -161,12 +163,17 @@ struct PipelineArgs {
 };
 
 /// One stage's run: this binary with `args`, stdout and stderr to OUT/logs/<name>.{out,err}.
+/// Stages of one `group` run at once, one sequence per `lane`; groups run one after another.
+/// (Training is the only group with several lanes: one process per core trains faster than
+/// one process on every core, because a tiny policy's kernels scale poorly to two threads.)
 struct Stage {
   std::string name;
   std::vector<std::string> args;
+  int group = 0, lane = 0;
   int exit_code = -1;
   double seconds = 0;
   fs::path log;
+  std::chrono::steady_clock::time_point started{};
 };
 
 #if PMP_WITH_TORCH  // the pipeline helpers; without LibTorch only --synthetic runs
@@ -179,14 +186,14 @@ std::string shell_words(const std::vector<std::string>& args) {
   return s;
 }
 
-/// Runs this binary (not a shell) with `stage.args`; returns its exit code.
-int run_stage(Stage& stage, const fs::path& logs) {
+/// Starts this binary (not a shell) with `stage.args`; returns the child's pid.
+pid_t start_stage(Stage& stage, const fs::path& logs) {
   const std::string exe = fs::read_symlink("/proc/self/exe").string();
   stage.log = logs / (stage.name + ".log");
   const fs::path out_file = logs / (stage.name + ".out");
   std::printf("  $ %s\n", shell_words(stage.args).c_str());
   std::fflush(stdout);
-  const auto t0 = std::chrono::steady_clock::now();
+  stage.started = std::chrono::steady_clock::now();
   const pid_t pid = ::fork();
   if (pid < 0) throw UserError(std::string("demo: cannot start a stage: ") + std::strerror(errno));
   if (pid == 0) {
@@ -200,12 +207,25 @@ int run_stage(Stage& stage, const fs::path& logs) {
     ::execv(exe.c_str(), argv.data());
     ::_exit(127);
   }
+  return pid;
+}
+
+/// Waits for any started stage; fills in its exit code and time. Returns its index in `stages`.
+size_t wait_stage(std::vector<Stage>& stages, std::vector<std::pair<pid_t, size_t>>& running) {
   int status = 0;
-  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  pid_t pid;
+  while ((pid = ::waitpid(-1, &status, 0)) < 0 && errno == EINTR) {
   }
-  stage.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  stage.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-  return stage.exit_code;
+  for (auto it = running.begin(); it != running.end(); ++it) {
+    if (it->first != pid) continue;
+    Stage& s = stages[it->second];
+    s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - s.started).count();
+    s.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    const size_t index = it->second;
+    running.erase(it);
+    return index;
+  }
+  throw UserError("demo: waitpid returned an unknown child " + std::to_string(pid));
 }
 
 std::string read_all(const fs::path& path) {
@@ -265,11 +285,12 @@ int run_pipeline(const PipelineArgs& a) {
     }
   }
   const int demos_per_task = a.demos > 0 ? a.demos : a.quick ? 8 : 40;
-  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 60 : 1500;
+  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 200 : 1500;
+  const int batch = a.quick ? 32 : 64;
   const int episodes = a.eval_episodes > 0 ? a.eval_episodes : a.quick ? 3 : 20;
   const int threads =
       a.threads > 0 ? a.threads : int(std::max(1u, std::thread::hardware_concurrency()));
-  const std::string size = !a.size.empty() ? a.size : a.quick ? "48x48" : "64x64";
+  const std::string size = !a.size.empty() ? a.size : "48x48";
   const double budget_s = a.quick ? 180 : 1200;
   if (fs::exists(dataset) || fs::exists(runs))
     throw UserError("demo: " + out.string() + " holds an earlier demo; give another --out");
@@ -284,38 +305,65 @@ int run_pipeline(const PipelineArgs& a) {
 
   struct Variant {
     std::string dir, preset, label;
+    int encoders;  // image encoders per camera: the training cost, for placing it on a lane
   };
-  const std::vector<Variant> variants = {{"pmp", "tiny-pmp", "PMP (Cat)"},
-                                         {"rgb", "tiny-rgb", "RGB"},
-                                         {"pmp-xyz", "tiny-xyz", "PMP-xyz"}};
+  const std::vector<Variant> variants = {{"pmp", "tiny-pmp", "PMP (Cat)", 2},
+                                         {"rgb", "tiny-rgb", "RGB", 1},
+                                         {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1}};
   // The presets name their cameras "static" and "gripper"; the built-in scenes' are a static
-  // front camera and the wrist camera.
+  // front camera and the wrist camera. Every variant also reads the robot's joint state.
   const std::string wh = size.substr(0, size.find('x')), ht = size.substr(size.find('x') + 1);
   const std::string cameras = "[{name: front, width: " + wh + ", height: " + ht +
                               "}, {name: wrist, width: " + wh + ", height: " + ht + "}]";
+  // Training lanes: longest first onto the least-loaded lane, one lane per core.
+  const int lanes = std::max(1, std::min<int>(threads, int(variants.size())));
+  std::vector<int> lane_of(variants.size()), lane_load(size_t(lanes), 0);
+  for (size_t i = 0; i < variants.size(); ++i) {  // variants are listed costliest first
+    const auto least = std::min_element(lane_load.begin(), lane_load.end());
+    lane_of[i] = int(least - lane_load.begin());
+    *least += variants[i].encoders;
+  }
+  const int train_threads = std::max(1, threads / lanes);
   std::vector<Stage> stages;
-  auto add = [&](std::string name, std::vector<std::string> args) {
-    stages.push_back({std::move(name), std::move(args)});
+  int group = 0;
+  auto add = [&](std::string name, std::vector<std::string> args, int lane = 0) {
+    Stage st;
+    st.name = std::move(name);
+    st.args = std::move(args);
+    st.group = group;
+    st.lane = lane;
+    stages.push_back(std::move(st));
   };
   for (const auto& t : tasks)
     add("demos-" + t,
         {"sim", "demos", "--task", t, "--episodes", std::to_string(demos_per_task), "--out",
          demos.string(), "--size", size, "--threads", std::to_string(threads), "--json"});
+  ++group;
   const size_t ingest_stage = stages.size();
   add("ingest", {});  // arguments from the demos' printed ingest command
   add("pointmaps", {"preprocess", dataset.string(), "pointmaps"});
   add("stats", {"preprocess", dataset.string(), "stats"});
-  for (const auto& v : variants)
-    add("train-" + v.dir, {"train", "--data", dataset.string(), "--out", (runs / v.dir).string(),
-                           "--set", "policy={preset: " + v.preset + ", cameras: " + cameras + "}",
-                           "--set", "steps=" + std::to_string(steps), "--set",
-                           "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
-                           "checkpoint_every=" + std::to_string(steps), "--set",
-                           "loader.batch_size=" + std::to_string(a.quick ? 16 : 64), "--json"});
+  ++group;
+  for (size_t i = 0; i < variants.size(); ++i) {
+    const auto& v = variants[i];
+    add("train-" + v.dir,
+        {"train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set",
+         "policy={preset: " + v.preset + ", cameras: " + cameras + ", state_dim: 8}", "--set",
+         "steps=" + std::to_string(steps), "--set",
+         "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
+         "checkpoint_every=" + std::to_string(steps), "--set",
+         "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
+         "threads=" + std::to_string(train_threads), "--json"},
+        lane_of[i]);
+  }
+  ++group;
   for (const auto& v : variants)
     add("eval-" + v.dir,
         {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
-         std::to_string(episodes), "--threads", std::to_string(threads), "--label", v.label});
+         std::to_string(episodes), "--threads", std::to_string(threads), "--label", v.label,
+         // Half of each 10-step chunk open loop, then re-plan: measured best of 2, 5 and 10
+         // for the small presets (RGB 8.6, 18.6 and 11.4 % over the seven tasks).
+         "--execute", "5"});
   std::vector<std::string> report_args = {"report"};
   std::string labels;
   for (const auto& v : variants) {
@@ -342,32 +390,67 @@ int run_pipeline(const PipelineArgs& a) {
                       {"seconds", s.seconds},
                       {"log", s.log.string()}});
     j["stages"] = list;
-    plot::write_file_atomic(out / "demo.json", j.dump(2) + "\n");
+    formats::write_file_atomic_or_throw(out / "demo.json", j.dump(2) + "\n");
   };
-  for (size_t i = 0; i < stages.size(); ++i) {
-    Stage& s = stages[i];
-    if (i == ingest_stage) {  // the ingest command the demos printed, OUT = our dataset
-      const auto j =
-          nlohmann::json::parse(read_all(logs / (stages[0].name + ".out")), nullptr, false);
-      if (!j.is_object() || !j.contains("ingest_command"))
-        throw UserError("demo: " + (logs / (stages[0].name + ".out")).string() +
-                        ": no ingest_command in `pmp sim demos --json` output");
-      auto words = split_words(j["ingest_command"].get<std::string>());
-      if (!words.empty() && words[0] == "pmp") words.erase(words.begin());
-      for (auto& w : words)
-        if (w == "OUT") w = dataset.string();
-      s.args = words;
+  // The ingest command the demos printed, OUT = our dataset.
+  auto fill_ingest = [&](Stage& s) {
+    const fs::path printed = logs / (stages[0].name + ".out");
+    const auto j = nlohmann::json::parse(read_all(printed), nullptr, false);
+    if (!j.is_object() || !j.contains("ingest_command"))
+      throw UserError("demo: " + printed.string() +
+                      ": no ingest_command in `pmp sim demos --json` output");
+    auto words = split_words(j["ingest_command"].get<std::string>());
+    if (!words.empty() && words[0] == "pmp") words.erase(words.begin());
+    for (auto& w : words)
+      if (w == "OUT") w = dataset.string();
+    // lz4 RGB: PNG decoding would cost the training processes ~0.7 ms per sample.
+    words.insert(words.end(), {"--rgb-codec", "lz4"});
+    s.args = words;
+  };
+  std::vector<std::pair<pid_t, size_t>> running;
+  auto fail = [&](const Stage& s) {
+    for (const auto& [pid, index] : running) ::kill(pid, SIGTERM);
+    while (!running.empty()) (void)wait_stage(stages, running);
+    write_summary("failed at " + s.name);
+    const std::string tail = read_all(s.log);
+    throw UserError(
+        "demo: stage '" + s.name + "' failed (exit " + std::to_string(s.exit_code) + "); log " +
+        s.log.string() +
+        (tail.empty() ? "" : ":\n" + tail.substr(tail.size() > 2000 ? tail.size() - 2000 : 0)));
+  };
+  size_t next = 0;
+  while (next < stages.size()) {
+    // One group: each lane's first stage starts now, the next when its lane frees.
+    size_t end = next;
+    while (end < stages.size() && stages[end].group == stages[next].group) ++end;
+    std::vector<size_t> pending;
+    for (size_t i = next; i < end; ++i) pending.push_back(i);
+    std::vector<int> group_lanes;
+    for (size_t i : pending)
+      if (std::find(group_lanes.begin(), group_lanes.end(), stages[i].lane) == group_lanes.end())
+        group_lanes.push_back(stages[i].lane);
+    auto start_lane = [&](int lane) {
+      for (auto it = pending.begin(); it != pending.end(); ++it) {
+        if (stages[*it].lane != lane) continue;
+        Stage& s = stages[*it];
+        if (*it == ingest_stage) fill_ingest(s);
+        const std::string where =
+            group_lanes.size() > 1 ? " (lane " + std::to_string(lane + 1) + ")" : "";
+        std::printf("[%zu/%zu] %s%s\n", *it + 1, stages.size(), s.name.c_str(), where.c_str());
+        running.emplace_back(start_stage(s, logs), *it);
+        pending.erase(it);
+        return;
+      }
+    };
+    for (int lane : group_lanes) start_lane(lane);
+    while (!running.empty()) {
+      const Stage& s = stages[wait_stage(stages, running)];
+      if (s.exit_code != 0) fail(s);
+      std::printf("      %s: %.1f s\n", s.name.c_str(), s.seconds);
+      std::fflush(stdout);
+      start_lane(s.lane);
     }
-    std::printf("[%zu/%zu] %s\n", i + 1, stages.size(), s.name.c_str());
-    if (run_stage(s, logs) != 0) {
-      write_summary("failed at " + s.name);
-      const std::string tail = read_all(s.log);
-      throw UserError(
-          "demo: stage '" + s.name + "' failed (exit " + std::to_string(s.exit_code) + "); log " +
-          s.log.string() +
-          (tail.empty() ? "" : ":\n" + tail.substr(tail.size() > 2000 ? tail.size() - 2000 : 0)));
-    }
-    std::printf("      %.1f s\n", s.seconds);
+    next = end;
   }
   write_summary("ok");
 
@@ -409,12 +492,12 @@ void register_demo(CLI::App& app) {
   sub->add_option("--demos", p->demos, "Demonstrations per task (default 40; --quick 8)")
       ->check(CLI::Range(1, 100000));
   sub->add_option("--train-steps", p->train_steps,
-                  "Training steps per policy (default 1500; --quick 60)")
+                  "Training steps per policy (default 1500; --quick 200)")
       ->check(CLI::Range(1, 10000000));
   sub->add_option("--eval-episodes", p->eval_episodes,
                   "Closed-loop episodes per task and policy (default 20; --quick 3)")
       ->check(CLI::Range(1, 100000));
-  sub->add_option("--size", p->size, "Camera size WIDTHxHEIGHT (default 64x64; --quick 48x48)");
+  sub->add_option("--size", p->size, "Camera size WIDTHxHEIGHT (default 48x48)");
   sub->add_option("--threads", p->threads, "Parallel demos and rollouts (0: one per core)")
       ->check(CLI::Range(0, 1024));
   sub->add_flag("--synthetic", *synthetic,

@@ -1,6 +1,7 @@
 // Checkpoints (checkpoint.hpp): one torch archive per save, written atomically, and loading a
 // trained policy for inference.
 #include "pmp/train/checkpoint.hpp"
+#include "pmp/formats/atomic_file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -116,7 +117,7 @@ void save_checkpoint(const fs::path& path, const CheckpointState& state) {
     bytes.append(static_cast<const char*>(data), n);
     return n;
   });
-  write_file_atomic(path, bytes);
+  formats::write_file_atomic_or_throw(path, bytes);
 }
 
 fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const CheckpointState& state,
@@ -125,7 +126,7 @@ fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const Checkp
   fs::create_directories(dir);
   const fs::path file = dir / ("step_" + std::to_string(step) + ".pt");
   save_checkpoint(file, state);
-  write_file_atomic(dir / "latest", file.filename().string() + "\n");
+  formats::write_file_atomic_or_throw(dir / "latest", file.filename().string() + "\n");
   std::vector<std::pair<int64_t, fs::path>> all;
   for (const auto& e : fs::directory_iterator(dir))
     if (const int64_t s = step_of(e.path()); s >= 0) all.emplace_back(s, e.path());

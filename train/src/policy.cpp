@@ -363,17 +363,25 @@ torch::Tensor PolicyImpl::denoise(const torch::Tensor& x, const torch::Tensor& s
 
 torch::Tensor PolicyImpl::loss(const Batch& batch, c10::optional<at::Generator> generator) {
   const auto& a = batch.actions;
+  TORCH_CHECK(a.dim() == 3, "Expected actions {B, H, A}, got ", a.sizes());
+  const auto sigma = sample_training_sigma(a.size(0), config_.edm, generator);
+  const auto noise = torch::randn(a.sizes(), generator, a.options());
+  return loss(batch, sigma, noise);
+}
+
+torch::Tensor PolicyImpl::loss(const Batch& batch, const torch::Tensor& sigma,
+                               const torch::Tensor& noise) {
+  const auto& a = batch.actions;
   TORCH_CHECK(a.dim() == 3 && a.size(1) == config_.horizon && a.size(2) == config_.action_dim,
               "Expected actions {B, ", config_.horizon, ", ", config_.action_dim, "}, got ",
               a.sizes());
   const auto cond = encode(batch.observation);
-  const auto sigma = sample_training_sigma(a.size(0), config_.edm, generator).to(a.device());
-  const auto noise = torch::randn(a.sizes(), generator, a.options());
   const auto network = [&](const torch::Tensor& x_in, const torch::Tensor& c_noise) {
     ++evaluations_;
     return score_(x_in, c_noise, cond);
   };
-  return edm_loss(network, a, sigma, noise, batch.actions_is_pad, config_.edm.sigma_data);
+  return edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()), batch.actions_is_pad,
+                  config_.edm.sigma_data);
 }
 
 torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,

@@ -486,39 +486,4 @@ double learning_rate(const RunConfig& config, int64_t step) {
   return floor + (lr - floor) * 0.5 * (1.0 + std::cos(M_PI * progress));
 }
 
-// ------------------------------------------------------------------------------ files
-
-void write_file_atomic(const fs::path& path, const std::string& bytes) {
-  const fs::path dir = path.has_parent_path() ? path.parent_path() : fs::path(".");
-  const fs::path tmp = dir / ("." + path.filename().string() + ".tmp" + std::to_string(getpid()));
-  const auto error = [&](const std::string& what) {
-    const std::string m = what + " " + tmp.string() + ": " + std::strerror(errno);
-    ::unlink(tmp.c_str());
-    throw std::runtime_error(m);
-  };
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) error("cannot create");
-  size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      ::close(fd);
-      error("cannot write");
-    }
-    done += size_t(n);
-  }
-  if (::fsync(fd) != 0) {
-    ::close(fd);
-    error("cannot fsync");
-  }
-  ::close(fd);
-  if (::rename(tmp.c_str(), path.c_str()) != 0) error("cannot rename to " + path.string() + ":");
-  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    (void)::fsync(dfd);
-    ::close(dfd);
-  }
-}
-
 }  // namespace pmp::train

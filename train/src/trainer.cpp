@@ -1,5 +1,6 @@
 // The trainer (trainer.hpp) and the batch adapter (batch_adapter.hpp): one torch TU.
 #include "pmp/train/trainer.hpp"
+#include "pmp/formats/atomic_file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -154,22 +155,6 @@ std::pair<torch::Tensor, torch::Tensor> keyed_noise(const PolicyConfig& config, 
   return {torch::cat(sigmas), torch::stack(noises)};
 }
 
-// The EDM loss of a batch with given σ and noise (Policy::loss with keyed randomness).
-torch::Tensor batch_loss(Policy& policy, const Batch& batch, const torch::Tensor& sigma,
-                         const torch::Tensor& noise) {
-  const auto& a = batch.actions;
-  const auto& c = policy->config();
-  TORCH_CHECK(a.dim() == 3 && a.size(1) == c.horizon && a.size(2) == c.action_dim,
-              "Expected actions {B, ", c.horizon, ", ", c.action_dim, "}, got ", a.sizes());
-  const auto cond = policy->encode(batch.observation);
-  auto score = policy->score_network();
-  const auto network = [&](const torch::Tensor& x_in, const torch::Tensor& c_noise) {
-    return score->forward(x_in, c_noise, cond);
-  };
-  return edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()), batch.actions_is_pad,
-                  c.edm.sigma_data);
-}
-
 // Parameters without weight decay: biases, norm scales and shifts (every tensor whose elements
 // all lie along its last axis), learned tokens and positional tables ({1, n, d}) and the
 // tables of embedding modules.
@@ -243,8 +228,8 @@ class MetricsLog {
       csv += csv_row(r) + "\n";
       remember(r);
     }
-    write_file_atomic(dir / "metrics.jsonl", jl);
-    write_file_atomic(dir / "metrics.csv", csv);
+    formats::write_file_atomic_or_throw(dir / "metrics.jsonl", jl);
+    formats::write_file_atomic_or_throw(dir / "metrics.csv", csv);
     jsonl_ = std::fopen((dir / "metrics.jsonl").c_str(), "a");
     csv_ = std::fopen((dir / "metrics.csv").c_str(), "a");
     if (!jsonl_ || !csv_)
@@ -401,7 +386,7 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
     ++batches;
     const Batch batch = to_train_batch(*b, device, lc.action);
     const auto [sigma, noise] = keyed_noise(ema->config(), seed, 0, b->flat_samples);
-    loss_sum += batch_loss(ema, batch, sigma, noise).item<double>() * double(b->size);
+    loss_sum += ema->loss(batch, sigma, noise).item<double>() * double(b->size);
     n += double(b->size);
     c10::optional<at::Generator> gen;
     if (device.is_cpu())
@@ -498,7 +483,7 @@ TrainResult run_training(const TrainOptions& options) {
   if (cfg.val_every > 0 && leader)  // fails early if the split or a stream is unusable
     (void)open_loader(ds, resolve_loader(cfg, *ds, datasets::SplitPart::kVal), std::nullopt);
 
-  at::set_num_threads(cfg.threads > 0
+  set_num_threads(cfg.threads > 0
                           ? cfg.threads
                           : std::max(1, int(std::thread::hardware_concurrency()) / env.world_size));
   auto comm = Communicator::create(env, device.is_cuda(),
@@ -535,7 +520,7 @@ TrainResult run_training(const TrainOptions& options) {
   std::unique_ptr<MetricsLog> log;
   if (leader) {
     fs::create_directories(run);
-    write_file_atomic(run / "config.json", r.tree.dump(2) + "\n");
+    formats::write_file_atomic_or_throw(run / "config.json", r.tree.dump(2) + "\n");
     log = std::make_unique<MetricsLog>(run, options.resume, step);
   }
   const std::string title =
@@ -591,7 +576,7 @@ TrainResult run_training(const TrainOptions& options) {
     const double lr = learning_rate(cfg, step);
     model->train();
     optimizer->zero_grad();
-    auto loss = batch_loss(model, batch, sigma, noise);
+    auto loss = model->loss(batch, sigma, noise);
     loss.backward();
     std::vector<torch::Tensor> grads;
     for (auto& p : params)

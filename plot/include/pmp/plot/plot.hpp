@@ -104,11 +104,6 @@ Image render_image_grid(const ImageGrid& grid);
 /// render_image_grid + atomic PNG write.
 void write_image_grid(const ImageGrid& grid, const std::filesystem::path& png);
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename,
-/// fsync of the directory. Throws std::runtime_error naming the path (and removes the
-/// temporary file) on failure. Reports use it for their Markdown, HTML and JSON too.
-void write_file_atomic(const std::filesystem::path& path, std::string_view bytes);
-
 /// Writes any Image as PNG, atomically.
 void write_png(const Image& image, const std::filesystem::path& png);
 

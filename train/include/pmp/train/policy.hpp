@@ -102,6 +102,9 @@ class PolicyImpl : public torch::nn::Module {
   /// The EDM training loss (scalar) on a batch with normalised actions; σ from the truncated
   /// log-logistic, padded steps excluded.
   torch::Tensor loss(const Batch& batch, c10::optional<at::Generator> generator = c10::nullopt);
+  /// The same loss with the caller's σ {B} and noise {B, H, A} (the trainer draws them per
+  /// sample from keyed generators, so a run does not depend on its batching).
+  torch::Tensor loss(const Batch& batch, const torch::Tensor& sigma, const torch::Tensor& noise);
   /// DDIM sampling of a normalised chunk {B, H, A}: encoders once, then `steps` (0 = the
   /// config's sampling_steps) score-network passes. No gradients.
   torch::Tensor sample(const Observation& obs, int steps = 0,

@@ -129,8 +129,4 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
 /// Learning rate of optimiser step `step` (0-based) of a run of `config.steps` steps.
 double learning_rate(const RunConfig& config, int64_t step);
 
-/// Writes `bytes` to `path` atomically (temporary file in the same directory, fsync, rename,
-/// fsync of the directory). Throws std::runtime_error naming the path.
-void write_file_atomic(const std::filesystem::path& path, const std::string& bytes);
-
 }  // namespace pmp::train
