@@ -131,7 +131,7 @@ Status write_file_atomic(const std::filesystem::path& path, std::string_view byt
 
 void write_file_atomic_or_throw(const std::filesystem::path& path, std::string_view bytes) {
   const Status s = write_file_atomic(path, bytes);
-  if (!s.is_ok()) throw std::runtime_error(s.message);
+  if (!s.is_ok()) throw std::runtime_error("cannot write " + path.string() + ": " + s.message);
 }
 
 }  // namespace pmp::formats

@@ -16,7 +16,7 @@ namespace pmp::formats {
 Status write_file_atomic(const std::filesystem::path& path, std::string_view bytes);
 
 /// write_file_atomic for callers that report errors as exceptions (trainer, plots, reports):
-/// throws std::runtime_error with the error's message.
+/// throws std::runtime_error "cannot write <path>: <why>".
 void write_file_atomic_or_throw(const std::filesystem::path& path, std::string_view bytes);
 
 }  // namespace pmp::formats
