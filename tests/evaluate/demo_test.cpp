@@ -32,7 +32,7 @@ int run(const std::string& args, const fs::path& log) {
 
 TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
-  // About 30 s on an idle 2-core machine (--quick on one task: 200 steps per policy).
+  // About 30 s on an idle 2-core machine (--quick on one task: 120 steps per policy).
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   const int rc = run("demo --quick --tasks open_drawer --threads 2 --out '" + out.string() + "'",

@@ -285,7 +285,7 @@ int run_pipeline(const PipelineArgs& a) {
     }
   }
   const int demos_per_task = a.demos > 0 ? a.demos : a.quick ? 8 : 40;
-  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 200 : 1500;
+  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 120 : 1500;
   const int batch = a.quick ? 32 : 64;
   const int episodes = a.eval_episodes > 0 ? a.eval_episodes : a.quick ? 3 : 20;
   const int threads =
@@ -486,13 +486,13 @@ void register_demo(CLI::App& app) {
   auto synthetic = std::make_shared<bool>(false);
   sub->add_option("--out", p->out, "Output directory")->capture_default_str();
   sub->add_flag("--quick", p->quick,
-                "Small and fast (CI smoke test, ~3 min): 2 tasks, few demonstrations and steps");
+                "Small and fast (the CI smoke test; budget 3 min): 2 tasks, 8 demonstrations, 120 steps");
   sub->add_option("--tasks", p->tasks, "Tasks, comma-separated (default: all; --quick: 2)")
       ->delimiter(',');
   sub->add_option("--demos", p->demos, "Demonstrations per task (default 40; --quick 8)")
       ->check(CLI::Range(1, 100000));
   sub->add_option("--train-steps", p->train_steps,
-                  "Training steps per policy (default 1500; --quick 200)")
+                  "Training steps per policy (default 1500; --quick 120)")
       ->check(CLI::Range(1, 10000000));
   sub->add_option("--eval-episodes", p->eval_episodes,
                   "Closed-loop episodes per task and policy (default 20; --quick 3)")
