@@ -91,7 +91,9 @@ class ChannelsFirstLayerNormImpl : public nn::Module {
   }
   torch::Tensor forward(const torch::Tensor& x) {
     const auto h = torch::layer_norm(x.permute({0, 2, 3, 1}), {x.size(1)}, weight, bias, 1e-6);
-    return h.permute({0, 3, 1, 2});
+    // Back to contiguous NCHW: the permuted view is channels-last in memory, and every conv
+    // after it would then run channels-last, whose depthwise backward is slower on the CPU.
+    return h.permute({0, 3, 1, 2}).contiguous();
   }
   torch::Tensor weight, bias;
 };
@@ -106,7 +108,8 @@ class GrnImpl : public nn::Module {
     beta = register_parameter("beta", torch::zeros({1, 1, 1, channels}));
   }
   torch::Tensor forward(const torch::Tensor& x) {
-    const auto g = torch::sqrt(x.pow(2).sum({1, 2}, /*keepdim=*/true));
+    // One fused norm: sqrt(sum(x^2)) as three ops keeps two more activations for backward.
+    const auto g = torch::linalg_vector_norm(x, 2, {1, 2}, /*keepdim=*/true);
     const auto n = g / (g.mean(-1, /*keepdim=*/true) + 1e-6);
     return gamma * (x * n) + beta + x;
   }
