@@ -498,7 +498,7 @@ void register_demo(CLI::App& app) {
                   "Closed-loop episodes per task and policy (default 20; --quick 3)")
       ->check(CLI::Range(1, 100000));
   sub->add_option("--size", p->size, "Camera size WIDTHxHEIGHT (default 48x48)");
-  sub->add_option("--threads", p->threads, "Parallel demos and rollouts (0: one per core)")
+  sub->add_option("--threads", p->threads, "Parallel demos, rollouts and training lanes (0: one per core)")
       ->check(CLI::Range(0, 1024));
   sub->add_flag("--synthetic", *synthetic,
                 "Run only the data path on synthetic RGB-D data: dataset -> point maps and point "
@@ -513,7 +513,8 @@ void register_demo(CLI::App& app) {
   sub->footer(
       "Every stage is the pmp command a user would run (printed as it starts); its output goes "
       "to OUT/logs/<stage>.log, a summary of the stages to OUT/demo.json and the report to "
-      "OUT/report/report.{md,html}. Nothing is downloaded.");
+      "OUT/report/report.{md,html}. Policies train on one lane per core (--threads), one "
+      "LibTorch thread each. Nothing is downloaded.");
   set_body(sub, [p, s, synthetic] {
     if (*synthetic) {
       s->out = p->out;
