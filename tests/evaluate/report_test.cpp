@@ -20,13 +20,6 @@ void write_text(const fs::path& path, const std::string& text) {
   std::ofstream(path, std::ios::binary) << text;
 }
 
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
 /// metrics.jsonl as the trainer writes it: a row per step, validation every 5 steps.
 std::string metrics_jsonl(double scale, bool truncated_tail) {
   std::string out;
@@ -134,8 +127,8 @@ TEST_F(ReportTest, BuildsMarkdownHtmlAndPlotsFromRecordedMetrics) {
   options.out = dir_ / "report";
   const ReportSummary s = write_report(options);
   EXPECT_EQ(s.variants, (std::vector<std::string>{"pmp", "rgb"}));
-  const std::string md = read_text(s.markdown);
-  const std::string html = read_text(s.html);
+  const std::string md = testing::read_all(s.markdown);
+  const std::string html = testing::read_all(s.html);
   ASSERT_FALSE(md.empty());
   EXPECT_NE(html.find("<table>"), std::string::npos);
 

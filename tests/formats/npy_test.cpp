@@ -14,6 +14,7 @@
 #include <string>
 
 #include "pmp/formats/codec.hpp"
+#include "test_support.hpp"
 
 namespace pmp::formats {
 namespace {
@@ -46,12 +47,7 @@ Array make_array(DType dtype, std::vector<int64_t> shape) {
   return a;
 }
 
-std::string read_all(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
+using pmp::testing::read_all;
 
 void write_all(const fs::path& p, const std::string& bytes) {
   std::ofstream out(p, std::ios::binary | std::ios::trunc);

@@ -9,19 +9,14 @@
 #include <sstream>
 #include <string>
 
+#include "test_support.hpp"
+
 namespace pmp::testing {
 
 struct Outcome {
   int rc = -1;
   std::string out, err;
 };
-
-inline std::string read_all(const std::filesystem::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
 
 /// Single-quotes `s` for /bin/sh.
 inline std::string quote(const std::string& s) {
