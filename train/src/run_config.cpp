@@ -2,12 +2,9 @@
 // derived from the policy and the dataset. Torch-free.
 #include "pmp/train/run_config.hpp"
 
-#include <fcntl.h>
-#include <unistd.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <cmath>
 #include <cstring>
 #include <fstream>
