@@ -175,6 +175,8 @@ void read_field(const std::string& key, const json& v, LoaderConfig& c) {
     c.split_seed = read_integer<uint64_t>(v, key, 0);
   } else if (key == "split") {
     c.split = kSplitNames.parse(v, key);
+  } else if (key == "relative_actions") {
+    c.relative_actions = read_integer<int>(v, key, 0);
   } else if (key == "language_only") {
     c.language_only = read_bool(v, key);
   } else if (key == "language") {
@@ -266,6 +268,11 @@ Status LoaderConfig::validate() const {
     if (std::none_of(all.begin(), all.end(), [&](const KeyConfig& k) { return k.stream == key; }))
       return bad("normalize." + key, "names a key that is not read");
   }
+  if (relative_actions > 0) {
+    if (action.empty()) return bad("relative_actions", "needs an action key");
+    if (std::find(observations.begin(), observations.end(), "state") == observations.end())
+      return bad("relative_actions", "needs \"state\" among the observations");
+  }
   for (const auto& [cam, pad] : augment.shift_pad)
     if (pad < 0) return bad("augment.shift_pad." + cam, "must be >= 0");
   if (augment.brightness < 0 || augment.contrast < 0 || augment.saturation < 0 ||
@@ -307,6 +314,7 @@ json LoaderConfig::to_json() const {
           {"val_fraction", val_fraction},
           {"split_seed", split_seed},
           {"split", kSplitNames.name(split)},
+          {"relative_actions", relative_actions},
           {"language_only", language_only},
           {"language", language},
           {"pad_windows", pad_windows},

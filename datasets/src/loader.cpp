@@ -147,6 +147,7 @@ struct Scratch {
   std::vector<uint8_t> image;
   std::vector<float> points;
   std::vector<uint8_t> valid;
+  std::vector<float> state;  ///< the raw state row relative actions are taken against
 };
 
 bool is_image_kind(const std::string& kind) { return kind != "extrinsics" && !kind.empty(); }
@@ -179,6 +180,8 @@ struct Loader::Impl {
   ShardRange shard;
   int64_t total = 0;
   Normalization norm;
+  /// relative_actions: the plans of the action and of the state key (indices into plans).
+  size_t action_plan = 0, state_plan = 0;
   int64_t embedding_dims = 0;
   size_t embedding_offset = 0, language_pad_offset = 0, arena_bytes = 0;
   std::unique_ptr<detail::BlockCache> cache;
@@ -213,6 +216,10 @@ struct Loader::Impl {
 
   Status build_plans(const std::vector<int64_t>& episodes);
   Status build_normalization();
+  Status build_relative_actions();
+  /// actions: `steps` rows of the action key (raw units); subtracts the state at `step`.
+  Status make_actions_relative(const EpisodeInfo& e, int64_t step, uint8_t* actions,
+                               size_t steps, Scratch& scratch);
   void build_layout();
   Status check_position(const Position& p);
 
@@ -345,7 +352,7 @@ Status Loader::Impl::build_normalization() {
                               std::string(formats::dtype_name(p.layout.dtype)) +
                               "; only float keys are normalised");
   }
-  auto loaded = Normalization::from_dataset(*ds, cfg.normalize);
+  auto loaded = Normalization::for_reader(*ds, cfg);
   if (!loaded.is_ok()) return loaded.status();
   norm = std::move(loaded).value();
   for (Plan& p : plans) {
@@ -360,6 +367,52 @@ Status Loader::Impl::build_normalization() {
                             std::to_string(last));
     p.normalized = true;
   }
+  return Status::ok();
+}
+
+Status Loader::Impl::build_relative_actions() {
+  const auto n = int64_t(cfg.relative_actions);
+  if (n == 0) return Status::ok();
+  auto bad = [&](const std::string& why) {
+    return make_error(StatusCode::kInvalidArgument,
+                      who() + ": loader config 'relative_actions' = " + std::to_string(n) + ": " +
+                          why);
+  };
+  bool found_action = false, found_state = false;
+  for (size_t i = 0; i < plans.size(); ++i) {
+    const KeyLayout& l = plans[i].layout;
+    const bool vector = l.dtype == DType::kFloat32 && l.step_shape.size() == 1;
+    if (l.key == cfg.action && !found_action) {
+      if (!vector || l.step_shape[0] < n)
+        return bad("action '" + cfg.action + "' must be a float vector of at least " +
+                   std::to_string(n) + " values, is " + shape_str(l.step_shape));
+      action_plan = i;
+      found_action = true;
+    } else if (l.key == "state" && !found_state) {
+      if (!vector || l.step_shape[0] < n)
+        return bad("'state' must be a float vector of at least " + std::to_string(n) +
+                   " values, is " + shape_str(l.step_shape));
+      if (std::find(l.offsets.begin(), l.offsets.end(), 0) == l.offsets.end())
+        return bad("'state' is not read at the sample's step (offset 0)");
+      state_plan = i;
+      found_state = true;
+    }
+  }
+  if (!found_action || !found_state) return bad("needs both the action and 'state' keys");
+  return Status::ok();
+}
+
+Status Loader::Impl::make_actions_relative(const EpisodeInfo& e, int64_t step, uint8_t* actions,
+                                           size_t steps, Scratch& scratch) {
+  const Plan& s = plans[state_plan];
+  scratch.state.resize(s.out_step_bytes / sizeof(float));
+  // Read again rather than taken from the state key: that one is normalised by now.
+  PMP_RETURN_IF_ERROR(
+      produce(s, e, step, reinterpret_cast<uint8_t*>(scratch.state.data()), scratch));
+  const auto a_dims = size_t(plans[action_plan].layout.step_shape[0]);
+  auto* a = reinterpret_cast<float*>(actions);
+  for (size_t j = 0; j < steps; ++j)
+    for (size_t d = 0; d < size_t(cfg.relative_actions); ++d) a[j * a_dims + d] -= scratch.state[d];
   return Status::ok();
 }
 
@@ -599,6 +652,8 @@ Status Loader::Impl::assemble_sample(Batch& b, size_t i, Scratch& scratch) {
       PMP_RETURN_IF_ERROR(produce(p, e, step, base + j * p.out_step_bytes, scratch));
     }
     if (p.image) augment(p, base, steps, seed, scratch);
+    if (cfg.relative_actions > 0 && &p == &plans[action_plan])
+      PMP_RETURN_IF_ERROR(make_actions_relative(e, ref.step, base, steps, scratch));
     if (p.normalized)
       norm.apply(p.layout.key, {reinterpret_cast<float*>(base), steps * p.out_step_bytes / 4});
   }
@@ -703,6 +758,7 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
   if (!episodes.is_ok()) return episodes.status();
   PMP_RETURN_IF_ERROR(m.build_plans(*episodes));
   PMP_RETURN_IF_ERROR(m.build_normalization());
+  PMP_RETURN_IF_ERROR(m.build_relative_actions());
 
   // Units follow the chunks of the largest stream read: its decoding dominates.
   IndexOptions io;

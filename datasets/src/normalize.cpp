@@ -1,6 +1,8 @@
 // Normalization: stored statistics -> affine maps per key.
 #include "pmp/datasets/normalize.hpp"
 
+#include <algorithm>
+
 namespace pmp::datasets {
 
 namespace {
@@ -40,6 +42,52 @@ formats::Result<Normalization> Normalization::from_dataset(
                                                    "holds no statistics for it");
     out.entries_[key] = {it->second, mode};
   }
+  return out;
+}
+
+formats::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
+                                                         const LoaderConfig& config) {
+  auto loaded = from_dataset(ds, config.normalize);
+  if (!loaded.is_ok() || config.relative_actions == 0 || !loaded->has(config.action))
+    return loaded;
+  Normalization out = std::move(loaded).value();
+  const auto n = size_t(config.relative_actions);
+  const std::string who = "dataset " + ds.path().string() + ": loader config 'relative_actions' = " +
+                          std::to_string(n) + ": ";
+  const auto* action = ds.stream(config.action);
+  const auto* state = ds.stream("state");
+  if (!action || !state || action->shape.size() != 1 || state->shape.size() != 1 ||
+      size_t(action->shape[0]) < n || size_t(state->shape[0]) < n)
+    return make_error(StatusCode::kInvalidArgument,
+                      who + "needs vector streams '" + config.action + "' and 'state' of at least " +
+                          std::to_string(n) + " values each");
+  std::vector<int64_t> offsets;
+  for (const KeyConfig& k : config.keys())
+    if (k.stream == config.action) offsets = k.offsets;
+  const auto a_dims = size_t(action->shape[0]), s_dims = size_t(state->shape[0]);
+  std::vector<float> rows;
+  for (const formats::EpisodeInfo& e : ds.episodes()) {
+    if (!e.has_stream(config.action) || !e.has_stream("state") || e.num_steps == 0) continue;
+    auto a = preprocess::read_floats(ds, e.index, config.action);
+    if (!a.is_ok()) return a.status();
+    auto s = preprocess::read_floats(ds, e.index, "state");
+    if (!s.is_ok()) return s.status();
+    if (a->size() != a_dims * size_t(e.num_steps) || s->size() != s_dims * size_t(e.num_steps))
+      return make_error(StatusCode::kInvalidArgument,
+                        who + "episode " + std::to_string(e.index) + " ('" + e.key +
+                            "') holds fewer action or state values than its steps");
+    // The sample at step t, action offset k: a[t + k] - s[t], clamped as the reader pads.
+    for (int64_t t = 0; t < e.num_steps; ++t)
+      for (int64_t k : offsets) {
+        const auto at = size_t(std::clamp<int64_t>(t + k, 0, e.num_steps - 1));
+        for (size_t d = 0; d < a_dims; ++d)
+          rows.push_back((*a)[at * a_dims + d] - (d < n ? (*s)[size_t(t) * s_dims + d] : 0.0f));
+      }
+  }
+  if (rows.empty())
+    return make_error(StatusCode::kInvalidArgument,
+                      who + "no episode holds both '" + config.action + "' and 'state'");
+  out.set(config.action, preprocess::normalizer_of_rows(rows, a_dims), out.mode(config.action));
   return out;
 }
 

@@ -145,6 +145,21 @@ torch::Tensor depth_input(const train::LoadedPolicy& p, const PolicyMetadata::Ca
   return t;
 }
 
+// A policy trained on actions relative to the state (loader config relative_actions = N)
+// predicts a[t + k] - s[t] in its first N dimensions: add the observed state back.
+void add_state_back(const train::LoadedPolicy& p, const RawObservation& obs, ActionChunk& chunk) {
+  const auto n = size_t(p.loader.relative_actions);
+  if (n == 0) return;
+  if (obs.state.empty() || size_t(obs.state.elements()) < n || size_t(chunk.action_dim) < n)
+    throw ObservationError("state: the policy predicts its first " + std::to_string(n) +
+                           " action values relative to the state, which needs at least " +
+                           std::to_string(n) + " values");
+  std::vector<float> state(size_t(obs.state.elements()));
+  copy_floats(obs.state, state.data(), "state");
+  for (int64_t t = 0; t < chunk.horizon; ++t)
+    for (size_t d = 0; d < n; ++d) chunk.actions[size_t(t * chunk.action_dim) + d] += state[d];
+}
+
 }  // namespace
 
 PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions& options) {
@@ -334,6 +349,7 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
   chunk.actions.assign(x.data_ptr<float>(), x.data_ptr<float>() + x.numel());
   if (s.policy.normalization.has(s.metadata.action_key))
     s.policy.normalization.invert(s.metadata.action_key, chunk.actions);
+  add_state_back(s.policy, obs, chunk);
   const auto t3 = Clock::now();
   chunk.timing.prepare_ms = ms_since(t0, t1);
   chunk.timing.queue_ms = ms_since(t1, t2);

@@ -133,7 +133,9 @@ json to_json(const EvalResults& r) {
                         {"seed", e.seed},
                         {"success", e.success},
                         {"steps", e.steps},
-                        {"seconds", e.seconds}});
+                        {"seconds", e.seconds},
+                        {"target_distance_m",
+                         e.target_distance_m >= 0 ? json(e.target_distance_m) : json(nullptr)}});
   json chain = nullptr;
   if (r.chain) {
     json sequences = json::array();
@@ -201,6 +203,8 @@ EvalResults results_from_json(const json& j, const std::string& where) {
     e.success = field<bool>(episodes[i], "success", at);
     e.steps = field<int>(episodes[i], "steps", at);
     e.seconds = field_or<double>(episodes[i], "seconds", 0, at);
+    if (const json d = episodes[i].value("target_distance_m", json()); d.is_number())
+      e.target_distance_m = d.get<double>();
     r.episodes.push_back(std::move(e));
   }
   const json latency = field_or<json>(j, "latency_ms", json::object(), where);

@@ -163,6 +163,19 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     return obs;
   };
   bool success = false;
+  // A movable object only: press_button's target is a button, the drawer tasks name none.
+  std::string target = env.target_object();
+  const auto movable = env.object_names();
+  if (std::find(movable.begin(), movable.end(), target) == movable.end()) target.clear();
+  auto track_target = [&] {
+    if (target.empty()) return;
+    const auto tcp = env.tcp_pose();
+    const auto obj = env.object_pose(target);
+    const double d = std::hypot(tcp[0] - obj[0], tcp[1] - obj[1], tcp[2] - obj[2]);
+    if (r.outcome.target_distance_m < 0 || d < r.outcome.target_distance_m)
+      r.outcome.target_distance_m = d;
+  };
+  track_target();
   sim::Observation obs = observe();
   while (env.steps_taken() < max_steps && !controller.done()) {
     PlannedChunk chunk = controller.plan(env, obs);
@@ -171,6 +184,7 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     if (chunk.model_ms > 0) r.model_ms.push_back(chunk.model_ms);
     for (const auto& action : chunk.actions) {  // open loop
       env.step(action);
+      track_target();
       success = env.success();
       if ((success && options.stop_on_success) || env.steps_taken() >= max_steps ||
           controller.done())

@@ -17,6 +17,31 @@ using formats::Result;
 using formats::Status;
 using formats::StatusCode;
 
+Result<std::vector<float>> read_floats(const formats::Dataset& ds, int64_t e,
+                                       const std::string& name) {
+  auto a = ds.read_array(e, name);
+  if (!a.is_ok()) return a.status();
+  if (a->dtype == DType::kFloat32) {
+    auto s = a->as<float>();
+    return std::vector<float>(s.begin(), s.end());
+  }
+  if (a->dtype == DType::kFloat64) {
+    auto s = a->as<double>();
+    return std::vector<float>(s.begin(), s.end());
+  }
+  if (a->dtype == DType::kFloat16) {
+    auto s = a->as<uint16_t>();
+    std::vector<float> out(s.size());
+    for (size_t i = 0; i < s.size(); ++i) out[i] = formats::half_to_float(s[i]);
+    return out;
+  }
+  return formats::make_error(StatusCode::kInvalidArgument,
+                             "dataset " + ds.path().string() + ": episode " + std::to_string(e) +
+                                 ": stream '" + name + "' is " +
+                                 std::string(formats::dtype_name(a->dtype)) +
+                                 ", not float16/32/64");
+}
+
 std::vector<std::string> default_stat_streams(const formats::Dataset& dataset) {
   std::vector<std::string> out;
   for (const char* name : {"actions", "state"})
@@ -62,21 +87,6 @@ Result<Layout> layout_of(const formats::Dataset& ds, const std::string& name) {
   return l;
 }
 
-/// Reads an episode's stream as float32 values.
-Result<std::vector<float>> read_floats(const formats::Dataset& ds, int64_t e,
-                                       const std::string& name) {
-  auto a = ds.read_array(e, name);
-  if (!a.is_ok()) return a.status();
-  if (a->dtype == DType::kFloat32) {
-    auto s = a->as<float>();
-    return std::vector<float>(s.begin(), s.end());
-  }
-  auto s = a->as<uint16_t>();
-  std::vector<float> out(s.size());
-  for (size_t i = 0; i < s.size(); ++i) out[i] = formats::half_to_float(s[i]);
-  return out;
-}
-
 /// Calls f(row values) for every used row of every episode: every step of a vector stream, every
 /// valid pixel of a point map. `sample(row)` says whether the row also feeds the sketch.
 template <class F>
@@ -109,50 +119,57 @@ Status for_each_row(const formats::Dataset& ds, const std::string& name, const L
 
 }  // namespace
 
-Result<Normalizers> compute_normalizers(const formats::Dataset& ds,
-                                        const std::vector<std::string>& streams) {
-  Normalizers out;
-  for (const auto& name : streams) {
-    auto layout = layout_of(ds, name);
-    if (!layout.is_ok()) return layout.status();
-    const size_t d = size_t(layout->dims);
-    std::vector<uint64_t> count(d, 0);
-    std::vector<double> sum(d, 0), lo(d, std::numeric_limits<double>::infinity()),
-        hi(d, -std::numeric_limits<double>::infinity());
-    std::vector<formats::QuantileSketch> sketch(d);
-    // Pass 1: count, sum, min, max, sketch. Non-finite values are skipped per dimension.
-    PMP_RETURN_IF_ERROR(for_each_row(ds, name, *layout, [&](const float* row, bool sample) {
-      for (size_t c = 0; c < d; ++c) {
-        const double x = row[c];
-        if (!std::isfinite(x)) continue;
-        ++count[c];
-        sum[c] += x;
-        lo[c] = std::min(lo[c], x);
-        hi[c] = std::max(hi[c], x);
-        if (sample) sketch[c].add(x);
-      }
-    }));
-    std::vector<double> mean(d, 0), m2(d, 0);
-    for (size_t c = 0; c < d; ++c) mean[c] = count[c] ? sum[c] / double(count[c]) : 0.0;
-    // Pass 2: squared deviations from the exact mean (no cancellation as in sum of squares).
-    PMP_RETURN_IF_ERROR(for_each_row(ds, name, *layout, [&](const float* row, bool) {
-      for (size_t c = 0; c < d; ++c) {
-        const double x = row[c];
-        if (std::isfinite(x)) m2[c] += (x - mean[c]) * (x - mean[c]);
-      }
-    }));
+namespace {
+
+/// Two-pass per-dimension statistics: pass 1 (first) gives count, mean, min, max and the
+/// quantile sketch, pass 2 (second, over the same rows) the variance from the exact mean, so
+/// there is no cancellation as in a sum of squares. Non-finite values are skipped per dimension.
+class RowStats {
+ public:
+  explicit RowStats(size_t dims)
+      : count_(dims, 0),
+        sum_(dims, 0),
+        lo_(dims, std::numeric_limits<double>::infinity()),
+        hi_(dims, -std::numeric_limits<double>::infinity()),
+        mean_(dims, 0),
+        m2_(dims, 0),
+        sketch_(dims) {}
+
+  void first(const float* row, bool sample) {
+    for (size_t c = 0; c < count_.size(); ++c) {
+      const double x = row[c];
+      if (!std::isfinite(x)) continue;
+      ++count_[c];
+      sum_[c] += x;
+      lo_[c] = std::min(lo_[c], x);
+      hi_[c] = std::max(hi_[c], x);
+      if (sample) sketch_[c].add(x);
+    }
+  }
+  /// Between the passes.
+  void end_first() {
+    for (size_t c = 0; c < count_.size(); ++c)
+      mean_[c] = count_[c] ? sum_[c] / double(count_[c]) : 0.0;
+  }
+  void second(const float* row) {
+    for (size_t c = 0; c < count_.size(); ++c) {
+      const double x = row[c];
+      if (std::isfinite(x)) m2_[c] += (x - mean_[c]) * (x - mean_[c]);
+    }
+  }
+  StreamNormalizer normalizer() {
     StreamNormalizer n;
-    for (size_t c = 0; c < d; ++c) {
+    for (size_t c = 0; c < count_.size(); ++c) {
       DimStats s;
-      s.count = count[c];
+      s.count = count_[c];
       if (s.count) {
-        s.mean = mean[c];
-        s.std = std::sqrt(m2[c] / double(s.count));
-        s.min = lo[c];
-        s.max = hi[c];
+        s.mean = mean_[c];
+        s.std = std::sqrt(m2_[c] / double(s.count));
+        s.min = lo_[c];
+        s.max = hi_[c];
         // Bucket midpoints can fall just outside the exact range.
-        s.q01 = std::clamp(sketch[c].quantile(0.01), s.min, s.max);
-        s.q99 = std::clamp(sketch[c].quantile(0.99), s.min, s.max);
+        s.q01 = std::clamp(sketch_[c].quantile(0.01), s.min, s.max);
+        s.q99 = std::clamp(sketch_[c].quantile(0.99), s.min, s.max);
       }
       n.dims.push_back(s);
       const double range = s.max - s.min;
@@ -161,9 +178,41 @@ Result<Normalizers> compute_normalizers(const formats::Dataset& ds,
       n.mean.push_back(s.mean);
       n.std.push_back(s.std > 0 ? s.std : 1.0);
     }
-    out.streams[name] = std::move(n);
+    return n;
+  }
+
+ private:
+  std::vector<uint64_t> count_;
+  std::vector<double> sum_, lo_, hi_, mean_, m2_;
+  std::vector<formats::QuantileSketch> sketch_;
+};
+
+}  // namespace
+
+Result<Normalizers> compute_normalizers(const formats::Dataset& ds,
+                                        const std::vector<std::string>& streams) {
+  Normalizers out;
+  for (const auto& name : streams) {
+    auto layout = layout_of(ds, name);
+    if (!layout.is_ok()) return layout.status();
+    RowStats stats(size_t(layout->dims));
+    PMP_RETURN_IF_ERROR(for_each_row(
+        ds, name, *layout, [&](const float* row, bool sample) { stats.first(row, sample); }));
+    stats.end_first();
+    PMP_RETURN_IF_ERROR(
+        for_each_row(ds, name, *layout, [&](const float* row, bool) { stats.second(row); }));
+    out.streams[name] = stats.normalizer();
   }
   return out;
+}
+
+StreamNormalizer normalizer_of_rows(std::span<const float> rows, size_t dims) {
+  RowStats stats(dims);
+  const size_t n = dims ? rows.size() / dims : 0;
+  for (size_t r = 0; r < n; ++r) stats.first(rows.data() + r * dims, true);
+  stats.end_first();
+  for (size_t r = 0; r < n; ++r) stats.second(rows.data() + r * dims);
+  return stats.normalizer();
 }
 
 nlohmann::json to_json(const Normalizers& normalizers) {

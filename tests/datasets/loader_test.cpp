@@ -475,4 +475,80 @@ TEST_F(RgbdLoaderTest, JitterAndNoiseAreSeededPerSampleNotPerWorker) {
 }
 
 }  // namespace
+TEST_F(RgbdLoaderTest, RelativeActionsAreActionMinusTheCurrentStateWithTheirOwnStatistics) {
+  const fs::path ds = dir_ / "ds";
+  testing::write_small_synthetic(ds, /*pointmaps=*/false);
+  {
+    auto d = formats::Dataset::open(ds);
+    auto n = preprocess::compute_normalizers(**d, {"actions", "state"});
+    ASSERT_TRUE(n.is_ok()) << n.status().message;
+    ASSERT_TRUE(preprocess::store_normalizers(ds, *n).is_ok());
+  }
+  auto dataset = formats::Dataset::open(ds);
+  ASSERT_TRUE(dataset.is_ok());
+  LoaderConfig c;
+  c.observations = {"state"};
+  c.action_chunk = 4;
+  c.batch_size = 5;
+  c.workers = 2;
+  c.epochs = 1;
+  c.shuffle = ShuffleMode::kNone;
+  c.normalize = {{"actions", NormMode::kMinMax}, {"state", NormMode::kMeanStd}};
+  c.relative_actions = 2;
+  auto loader = Loader::open(ds, c);
+  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  const Normalization& norm = (*loader)->normalization();
+  // What the trainer stores in checkpoints is what the reader applies.
+  auto for_reader = Normalization::for_reader(**dataset, c);
+  ASSERT_TRUE(for_reader.is_ok()) << for_reader.status().message;
+  EXPECT_EQ(for_reader->to_json(), norm.to_json());
+  const size_t a_dims = norm.dims("actions");
+  ASSERT_GE(a_dims, 3u);
+  float lo = 1e9f, hi = -1e9f;
+  int64_t checked = 0;
+  for (const Batch& b : drain(**loader)) {
+    const Tensor& t = b.at("actions");
+    std::vector<float> values(t.as<float>().begin(), t.as<float>().end());
+    for (float v : values) lo = std::min(lo, v), hi = std::max(hi, v);
+    norm.invert("actions", values);
+    for (int64_t i = 0; i < b.size; ++i) {
+      const auto [e, s] = b.samples[size_t(i)];
+      const auto actions = (*dataset)->read_array(e, "actions").value();
+      const auto state = (*dataset)->read_array(e, "state").value();
+      const auto a = actions.as<float>();
+      const auto st = state.as<float>();
+      const int64_t n = (*dataset)->episodes()[size_t(e)].num_steps;
+      const size_t s_dims = st.size() / size_t(n);
+      for (int64_t j = 0; j < 4; ++j) {
+        const auto at = size_t(std::min<int64_t>(s + j, n - 1));
+        for (size_t d = 0; d < a_dims; ++d) {
+          const float want = a[at * a_dims + d] - (d < 2 ? st[size_t(s) * s_dims + d] : 0.0f);
+          EXPECT_NEAR(values[size_t((i * 4 + j) * int64_t(a_dims)) + d], want, 1e-4)
+              << "episode " << e << " step " << s << " offset " << j << " dim " << d;
+        }
+      }
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 10);
+  // Min-max over exactly the values the reader yields: the range is [-1, 1].
+  EXPECT_NEAR(lo, -1.0f, 1e-5);
+  EXPECT_NEAR(hi, 1.0f, 1e-5);
+
+  LoaderConfig no_state = c;
+  no_state.observations = {};
+  no_state.normalize.erase("state");
+  auto bad = Loader::open(ds, no_state);
+  ASSERT_FALSE(bad.is_ok());
+  EXPECT_NE(bad.status().message.find("'relative_actions' needs \"state\" among the observations"),
+            std::string::npos)
+      << bad.status().message;
+  LoaderConfig too_many = c;
+  too_many.relative_actions = 1000;
+  bad = Loader::open(ds, too_many);
+  ASSERT_FALSE(bad.is_ok());
+  EXPECT_NE(bad.status().message.find("relative_actions"), std::string::npos)
+      << bad.status().message;
+}
+
 }  // namespace pmp::datasets

@@ -79,6 +79,29 @@ TEST(InferenceTest, ChunkIsTheSeededSampleDenormalisedWithTheActionStatistics) {
   EXPECT_NE(chunk.actions, normalised);
 }
 
+TEST(InferenceTest, RelativeActionsGetTheObservedStateAddedBack) {
+  auto& env = ServeEnvironment::get();
+  const auto frame = env.frame(1, 2);
+  PolicyRunner absolute(env.policy());
+  auto relative_policy = env.policy();
+  relative_policy.loader.relative_actions = 3;  // as if trained with loader.relative_actions=3
+  PolicyRunner relative(std::move(relative_policy));
+  const auto a = absolute.act(frame.obs, 11);
+  const auto r = relative.act(frame.obs, 11);
+  ASSERT_EQ(a.actions.size(), r.actions.size());
+  ASSERT_EQ(frame.obs.state.dtype, formats::DType::kFloat32);
+  const auto* state = static_cast<const float*>(frame.obs.state.data);
+  for (int64_t t = 0; t < a.horizon; ++t)
+    for (int64_t d = 0; d < a.action_dim; ++d) {
+      const size_t i = size_t(t * a.action_dim + d);
+      EXPECT_FLOAT_EQ(r.actions[i], a.actions[i] + (d < 3 ? state[d] : 0.0f)) << t << "/" << d;
+    }
+  // Without a state there is nothing to add back to: a named error, not a wrong chunk.
+  auto no_state = frame.obs;
+  no_state.state = {};
+  EXPECT_THROW(relative.act(no_state, 11), ObservationError);
+}
+
 TEST(InferenceTest, SameSeedSameChunkOtherSeedOtherChunk) {
   auto& env = ServeEnvironment::get();
   PolicyRunner runner(env.policy());

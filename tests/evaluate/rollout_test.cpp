@@ -35,6 +35,15 @@ TEST(RolloutTest, ExpertThroughTheRolloutLoopMatchesRunExpert) {
       EXPECT_EQ(got.outcome.success, want.success) << task.name << " seed " << seed;
       EXPECT_EQ(got.outcome.steps, want.steps) << task.name << " seed " << seed;
       EXPECT_EQ(got.outcome.task, task.name);
+      // The expert's TCP reaches the named object (its grasp point is the object's centre);
+      // the drawer tasks name none.
+      if (task.name == "pick_color" || task.name == "pick_shape" || task.name == "place_on_pad" ||
+          task.name == "stack_blocks") {
+        EXPECT_GE(got.outcome.target_distance_m, 0) << task.name;
+        EXPECT_LT(got.outcome.target_distance_m, 0.02) << task.name << " seed " << seed;
+      } else {
+        EXPECT_LT(got.outcome.target_distance_m, 0) << task.name;
+      }
     }
   }
 }

@@ -130,6 +130,60 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
 // The PyTorch reference that `pmp bench policy` times (benchmarks/train/policy_reference.py,
 // an independent implementation) builds the same architecture: equal parameter counts for
 // every variant, both backbones, both encoder families, with and without state and FiLM.
+TEST(EncoderTest, SpatialSoftmaxGivesTheExpectedCoordinatesOfEachMap) {
+  SpatialSoftmax ss(2, 2);
+  {
+    torch::NoGradGuard g;
+    // Keypoint 0 follows input channel 0, keypoint 1 channel 1, sharply (x 50).
+    ss->to_maps->weight.zero_();
+    ss->to_maps->bias.zero_();
+    ss->to_maps->weight[0][0][0][0] = 50;
+    ss->to_maps->weight[1][1][0][0] = 50;
+  }
+  auto x = torch::zeros({1, 2, 5, 9});
+  x[0][0][0][8] = 1;  // top right: (x, y) = (1, -1)
+  x[0][1][2][4] = 1;  // centre: (0, 0)
+  const auto out = ss(x);
+  ASSERT_EQ(out.sizes(), (std::vector<int64_t>{1, 4}));
+  EXPECT_NEAR(out[0][0].item<float>(), 1.0f, 1e-4);
+  EXPECT_NEAR(out[0][1].item<float>(), -1.0f, 1e-4);
+  EXPECT_NEAR(out[0][2].item<float>(), 0.0f, 1e-4);
+  EXPECT_NEAR(out[0][3].item<float>(), 0.0f, 1e-4);
+  // A flat map has its expectation at the centre.
+  EXPECT_LT(ss(torch::zeros({1, 2, 5, 9})).abs().max().item<float>(), 1e-5);
+}
+
+TEST(EncoderTest, KeypointsAndTheStemPoolChangeTheResNetsOutput) {
+  ImageEncoderConfig e{ImageEncoder::kResNet18, 8, false, Norm::kGroup};
+  const auto x = torch::rand({2, 3, 32, 32});
+  auto pooled = make_vision_encoder(e, 3, 0);
+  EXPECT_EQ(pooled->forward(x, {}).sizes(), (std::vector<int64_t>{2, 64}));
+  e.keypoints = 16;
+  auto keypoints = make_vision_encoder(e, 3, 0);
+  const auto k = keypoints->forward(x, {});
+  EXPECT_EQ(keypoints->out_dim(), 32);
+  EXPECT_EQ(k.sizes(), (std::vector<int64_t>{2, 32}));
+  EXPECT_LE(k.abs().max().item<float>(), 1.0f);
+  // Without the max-pool the last map has twice the resolution: same parameters, 4x the work.
+  e.keypoints = 0;
+  e.stem_pool = false;
+  auto unpooled = make_vision_encoder(e, 3, 0);
+  EXPECT_EQ(unpooled->forward(x, {}).sizes(), (std::vector<int64_t>{2, 64}));
+  int64_t a = 0, b = 0;
+  for (const auto& p : pooled->parameters()) a += p.numel();
+  for (const auto& p : unpooled->parameters()) b += p.numel();
+  EXPECT_EQ(a, b);
+  // Both options survive the JSON round trip and are checked.
+  PolicyConfig c = micro(Variant::kRgb);
+  c.encoder.keypoints = 12;
+  c.encoder.stem_pool = false;
+  const PolicyConfig back = policy_config_from_json(policy_config_to_json(c));
+  EXPECT_EQ(back.encoder.keypoints, 12);
+  EXPECT_FALSE(back.encoder.stem_pool);
+  c.encoder.kind = ImageEncoder::kConvNeXtV2Atto;
+  EXPECT_THROW(validate(c), std::invalid_argument);
+}
+
 TEST(PolicyTest, PyTorchReferenceHasTheSameParameterCounts) {
   if (!python_torch_available()) GTEST_SKIP() << "/usr/bin/python3 has no torch";
   testing::TempDir dir;

@@ -153,8 +153,23 @@ torch::Tensor FilmImpl::forward(const torch::Tensor& x, const torch::Tensor& con
   return x * (1 + gb[0].view(shape)) + gb[1].view(shape);
 }
 
+SpatialSoftmaxImpl::SpatialSoftmaxImpl(int64_t channels, int64_t keypoints) {
+  to_maps = register_module("to_maps", conv(channels, keypoints, 1, 1, 0, 1, true));
+}
+
+torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x) {
+  const int64_t h = x.size(2), w = x.size(3);
+  const auto maps = to_maps(x).flatten(2).softmax(-1);  // {B, K, H·W}
+  const auto opts = x.options();
+  const auto ys = h > 1 ? torch::linspace(-1, 1, h, opts) : torch::zeros({1}, opts);
+  const auto xs = w > 1 ? torch::linspace(-1, 1, w, opts) : torch::zeros({1}, opts);
+  const auto grid = torch::stack(torch::meshgrid({ys, xs}, "ij"), -1).view({h * w, 2});  // (y, x)
+  const auto yx = torch::matmul(maps, grid);                                               // {B, K, 2}
+  return yx.flip(-1).flatten(1);  // (x, y) per keypoint
+}
+
 FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-                       Norm norm) {
+                       Norm norm, int64_t keypoints, bool stem_pool) {
   const int64_t w = base_width > 0 ? base_width : 64;
   const bool bottleneck = kind == ImageEncoder::kResNet50;
   const std::array<int, 4> depths = kind == ImageEncoder::kResNet18
@@ -163,8 +178,8 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
   auto conv1 = register_module("conv1", conv(in_channels, w, 7, 2, 3));
   auto bn1 = make_norm(norm, w);
   register_module("bn1", bn1.ptr());
-  stem_ = nn::Sequential(conv1, bn1, nn::Functional(torch::relu),
-                         nn::MaxPool2d(nn::MaxPool2dOptions(3).stride(2).padding(1)));
+  stem_ = nn::Sequential(conv1, bn1, nn::Functional(torch::relu));
+  if (stem_pool) stem_->push_back(nn::MaxPool2d(nn::MaxPool2dOptions(3).stride(2).padding(1)));
   int64_t in = w;
   for (int s = 0; s < 4; ++s) {
     const int64_t planes = w << s;
@@ -188,6 +203,10 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
     if (auto* c = m->as<nn::Conv2dImpl>())
       nn::init::kaiming_normal_(c->weight, 0.0, torch::kFanOut, torch::kReLU);
   }
+  if (keypoints > 0) {  // after the init loop: the keypoint conv keeps PyTorch's default init
+    keypoints_ = register_module("keypoints", SpatialSoftmax(in, keypoints));
+    out_dim_ = 2 * keypoints;
+  }
 }
 
 torch::Tensor FilmResNet::forward(const torch::Tensor& x, const torch::Tensor& cond) {
@@ -196,11 +215,11 @@ torch::Tensor FilmResNet::forward(const torch::Tensor& x, const torch::Tensor& c
     h = stages_[s]->forward(h);
     if (!films_.empty() && cond.defined()) h = films_[s](h, cond);
   }
-  return h.mean({2, 3});
+  return keypoints_ ? keypoints_(h) : h.mean({2, 3});
 }
 
 ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width,
-                       int64_t cond_dim) {
+                       int64_t cond_dim, int64_t keypoints) {
   int64_t w = 96;
   std::array<int, 4> depths{2, 2, 6, 2};
   switch (kind) {
@@ -251,6 +270,11 @@ ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_widt
     }
   }
   for (auto& f : films_) f->proj->weight.zero_();  // FiLM starts as the identity
+  if (keypoints > 0) {
+    keypoints_ = register_module("keypoints", SpatialSoftmax(out_dim_, keypoints));
+    out_dim_ = 2 * keypoints;
+    head_norm_ = replace_module("norm", nn::LayerNorm(nn::LayerNormOptions({out_dim_}).eps(1e-6)));
+  }
 }
 
 torch::Tensor ConvNeXtV2::forward(const torch::Tensor& x, const torch::Tensor& cond) {
@@ -259,7 +283,7 @@ torch::Tensor ConvNeXtV2::forward(const torch::Tensor& x, const torch::Tensor& c
     h = stages_[s]->forward(downsample_[s]->forward(h));
     if (!films_.empty() && cond.defined()) h = films_[s](h, cond);
   }
-  return head_norm_(h.mean({2, 3}));
+  return head_norm_(keypoints_ ? keypoints_(h) : h.mean({2, 3}));
 }
 
 std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& config,
@@ -269,9 +293,10 @@ std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& con
     case ImageEncoder::kResNet34:
     case ImageEncoder::kResNet50:
       return std::make_shared<FilmResNet>(config.kind, in_channels, config.base_width, cond_dim,
-                                          config.norm);
+                                          config.norm, config.keypoints, config.stem_pool);
     default:
-      return std::make_shared<ConvNeXtV2>(config.kind, in_channels, config.base_width, cond_dim);
+      return std::make_shared<ConvNeXtV2>(config.kind, in_channels, config.base_width, cond_dim,
+                                          config.keypoints);
   }
 }
 

@@ -153,6 +153,8 @@ PolicyConfig policy_config_from_json(const json& j) {
     er.integer("base_width", c.encoder.base_width, 0);
     er.boolean("film", c.encoder.film);
     er.enumeration("norm", c.encoder.norm, kNorms);
+    er.integer("keypoints", c.encoder.keypoints, 0);
+    er.boolean("stem_pool", c.encoder.stem_pool);
     er.finish();
   }
   if (const json* p = r.find("points")) {
@@ -216,7 +218,9 @@ json policy_config_to_json(const PolicyConfig& c) {
        {{"kind", to_string(c.encoder.kind)},
         {"base_width", c.encoder.base_width},
         {"film", c.encoder.film},
-        {"norm", kNorms.name(c.encoder.norm)}}},
+        {"norm", kNorms.name(c.encoder.norm)},
+        {"keypoints", c.encoder.keypoints},
+        {"stem_pool", c.encoder.stem_pool}}},
       {"points", {{"patch_layers", c.points.patch_layers}, {"patch_heads", c.points.patch_heads}}},
       {"fusion_layers", c.fusion_layers},
       {"backbone",
@@ -256,6 +260,8 @@ void validate(const PolicyConfig& c) {
   for (size_t i = 0; i < c.cameras.size() && convnext && uses_images(c.variant); ++i)
     if (c.cameras[i].height < 32 || c.cameras[i].width < 32)  // stride 4·2·2·2
       fail("cameras[" + std::to_string(i) + "]", "ConvNeXt-V2 needs images of at least 32x32");
+  if (convnext && !c.encoder.stem_pool)
+    fail("encoder.stem_pool", "only ResNets have a stem max-pool to turn off");
   if (c.variant == Variant::kPointPatch && d % c.points.patch_heads != 0)
     fail("points.patch_heads", "must divide backbone.width");
   if (c.language.source == LanguageSource::kVocabulary && c.language.vocabulary.empty())

@@ -461,7 +461,7 @@ TrainResult run_training(const TrainOptions& options) {
   const json identity = dataset_identity(*ds);
   Resolved r = resolve(tree, *ds, env.world_size, env.rank);
   const RunConfig& cfg = r.config;
-  auto loader_norm = datasets::Normalization::from_dataset(*ds, r.loader.normalize);
+  auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
   if (!loader_norm.is_ok()) throw std::invalid_argument(loader_norm.status().message);
   if (options.resume) {
     if (const auto why = dataset_mismatch(meta.at("dataset"), identity); !why.empty())

@@ -74,6 +74,13 @@ struct LoaderConfig {
   int history = 1;                 ///< observation steps per sample, >= 1
   std::string action = "actions";  ///< action stream; empty: none
   int action_chunk = 10;           ///< future actions per sample, offsets {0, ..., H - 1}
+  /// The first N action dimensions are returned relative to the first N dimensions of the
+  /// "state" key at the sample's step (offset 0): a[t + k] - s[t], e.g. 7 for joint targets
+  /// relative to the measured joints, the gripper (dimension 7) left absolute. A policy adds
+  /// the state back at inference. Normalisation of the action then uses the statistics of
+  /// these relative values over every episode of the dataset (computed when the reader
+  /// starts), not the stored ones. 0: absolute actions.
+  int relative_actions = 0;
   /// Per-key step offsets replacing the defaults above (a key listed here only is added).
   std::map<std::string, std::vector<int64_t>> offsets;
   /// Normalisation per key (float keys only); keys not listed are returned as stored.

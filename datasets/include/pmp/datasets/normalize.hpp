@@ -22,6 +22,12 @@ class Normalization {
   /// attrs.normalizers. Errors name the dataset and key (no stored statistics for it).
   static formats::Result<Normalization> from_dataset(const formats::Dataset& dataset,
                                                      const std::map<std::string, NormMode>& modes);
+  /// The normalisers a reader with `config` applies: from_dataset(config.normalize), with the
+  /// action's replaced by the statistics of the relative actions when
+  /// config.relative_actions > 0 (over every episode holding the action and "state" streams,
+  /// so a training and a validation reader agree). The trainer stores this in checkpoints.
+  static formats::Result<Normalization> for_reader(const formats::Dataset& dataset,
+                                                   const LoaderConfig& config);
   /// {key: {"mode": "min_max"|"mean_std", "normalizer": <preprocess normaliser JSON>}}.
   nlohmann::json to_json() const;
   static formats::Result<Normalization> from_json(const nlohmann::json& json);
@@ -31,6 +37,11 @@ class Normalization {
   /// D, the values per row of `key` (e.g. 8 for actions [8], 3 for a point map); 0 if absent.
   size_t dims(std::string_view key) const;
   NormMode mode(std::string_view key) const;
+
+  /// Sets (or replaces) the normaliser of `key`.
+  void set(const std::string& key, preprocess::StreamNormalizer normalizer, NormMode mode) {
+    entries_[key] = {std::move(normalizer), mode};
+  }
 
   /// In place on rows of D values ([N, D] row-major; data.size() a multiple of D): min-max
   /// maps [min, max] to [-1, 1], mean-std gives zero mean and unit std. No-op for keys

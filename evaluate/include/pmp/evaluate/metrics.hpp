@@ -32,6 +32,11 @@ struct EpisodeOutcome {
   bool success = false;
   int steps = 0;       ///< control steps taken (to success, or max_steps)
   double seconds = 0;  ///< wall time of the episode
+  /// Closest approach of the gripper's TCP to the centre of the object the instruction names,
+  /// over the episode, metres; negative when the task names no movable object (the drawer
+  /// tasks, press_button).
+  /// Tells a policy that went for the wrong object from one that hovered above the right one.
+  double target_distance_m = -1;
 };
 
 /// Success statistics of a set of episodes.

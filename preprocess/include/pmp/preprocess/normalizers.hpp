@@ -40,6 +40,10 @@ struct Normalizers {
   std::map<std::string, StreamNormalizer> streams;
 };
 
+/// Episode `episode`'s stream `name` (float16, float32 or float64) as float32 values.
+formats::Result<std::vector<float>> read_floats(const formats::Dataset& dataset, int64_t episode,
+                                                const std::string& name);
+
 /// The streams `pmp preprocess stats` uses by default: actions and state if present, and every
 /// pointmap/<cam> that has a pointmap_valid/<cam>.
 std::vector<std::string> default_stat_streams(const formats::Dataset& dataset);
@@ -50,6 +54,10 @@ std::vector<std::string> default_stat_streams(const formats::Dataset& dataset);
 /// streams and at most 4096 valid pixels per step of a point map (a deterministic stride).
 formats::Result<Normalizers> compute_normalizers(const formats::Dataset& dataset,
                                                  const std::vector<std::string>& streams);
+
+/// The same statistics and normalisers for values held in memory: `rows` is [N, dims]
+/// row-major (e.g. action deltas the reader derives from two streams).
+StreamNormalizer normalizer_of_rows(std::span<const float> rows, size_t dims);
 
 nlohmann::json to_json(const Normalizers& normalizers);
 formats::Result<Normalizers> normalizers_from_json(const nlohmann::json& json);

@@ -35,13 +35,26 @@ class FilmImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Film);
 
+/// Spatial softmax: x {B, C, H, W} -> 1x1 conv to K maps -> softmax over the H·W positions ->
+/// the expected (x, y) of each map, pixel centres spanning [-1, 1] -> {B, 2K} as
+/// (x_1, y_1, ..., x_K, y_K).
+class SpatialSoftmaxImpl : public torch::nn::Module {
+ public:
+  SpatialSoftmaxImpl(int64_t channels, int64_t keypoints);
+  torch::Tensor forward(const torch::Tensor& x);
+  torch::nn::Conv2d to_maps{nullptr};
+};
+TORCH_MODULE(SpatialSoftmax);
+
 /// ResNet-18/34 (basic blocks) or ResNet-50 (bottlenecks, torchvision v1.5 strides) without
-/// the classifier; global average pool -> 8·w (18/34) or 32·w (50) features, w = base width.
+/// the classifier; global average pool -> 8·w (18/34) or 32·w (50) features, w = base width,
+/// or a spatial softmax of K keypoints -> 2K features.
 class FilmResNet : public VisionEncoder {
  public:
-  /// cond_dim 0 = no FiLM.
+  /// cond_dim 0 = no FiLM; keypoints 0 = average pooling; stem_pool false drops the stem's
+  /// max-pool.
   FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-             Norm norm);
+             Norm norm, int64_t keypoints = 0, bool stem_pool = true);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
   int64_t out_dim() const override { return out_dim_; }
 
@@ -49,6 +62,7 @@ class FilmResNet : public VisionEncoder {
   torch::nn::Sequential stem_{nullptr};
   std::vector<torch::nn::Sequential> stages_;
   std::vector<Film> films_;
+  SpatialSoftmax keypoints_{nullptr};
   int64_t out_dim_ = 0;
 };
 
@@ -57,7 +71,9 @@ class FilmResNet : public VisionEncoder {
 /// 2×2 stride-2 downsampling between stages; global pool + LayerNorm -> 8·w features.
 class ConvNeXtV2 : public VisionEncoder {
  public:
-  ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim);
+  /// keypoints > 0: a spatial softmax (then LayerNorm over its 2K features) instead of pooling.
+  ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
+             int64_t keypoints = 0);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
   int64_t out_dim() const override { return out_dim_; }
 
@@ -65,6 +81,7 @@ class ConvNeXtV2 : public VisionEncoder {
   std::vector<torch::nn::Sequential> downsample_, stages_;
   std::vector<Film> films_;
   torch::nn::LayerNorm head_norm_{nullptr};
+  SpatialSoftmax keypoints_{nullptr};
   int64_t out_dim_ = 0;
 };
 

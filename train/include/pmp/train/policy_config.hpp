@@ -80,6 +80,14 @@ struct ImageEncoderConfig {
   /// language.
   bool film = true;
   Norm norm = Norm::kBatch;  ///< ResNets only
+  /// 0: global average pooling of the last feature map (the paper's encoders). K > 0: a
+  /// spatial softmax instead (robomimic, Diffusion Policy): a 1x1 conv to K maps, a softmax
+  /// over positions, the expected (x, y) in [-1, 1] of each, 2K features. It keeps where things
+  /// are, which pooling loses on small images.
+  int keypoints = 0;
+  /// ResNets only: the stem's 3x3 stride-2 max-pool. false keeps twice the resolution in every
+  /// stage (4x the convolution cost), for small images.
+  bool stem_pool = true;
 };
 
 /// The point-cloud baselines' encoders.
