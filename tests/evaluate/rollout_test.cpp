@@ -102,6 +102,26 @@ TEST(RolloutTest, RandomActionsDoWorseThanTheExpert) {
     }
 }
 
+TEST(RolloutTest, JointErrorMakesTheExpertFailMoreOften) {
+  SuiteOptions s;
+  s.tasks = {"pick_color", "stack_blocks"};
+  s.episodes = 6;
+  s.env = state_only();
+  s.threads = 2;
+  auto with_error = [&](double rad) {
+    return evaluate_suite(s, [rad](int) { return std::make_unique<ExpertController>(1.0, rad); });
+  };
+  const EvalResults clean = with_error(0), small = with_error(0.005), large = with_error(0.08);
+  EXPECT_EQ(clean.average.successes, 12);
+  // 5 mrad is within the tasks' tolerance (~1 mm at the gripper); 80 mrad (~4 cm) is not.
+  EXPECT_GE(small.average.successes, 10);
+  EXPECT_LE(large.average.successes, 4);
+  // Seeded by the episode: the same error gives the same outcomes.
+  const EvalResults again = with_error(0.08);
+  for (size_t i = 0; i < large.episodes.size(); ++i)
+    EXPECT_EQ(large.episodes[i].success, again.episodes[i].success) << i;
+}
+
 TEST(RolloutTest, ChainsStopAtTheFirstFailureAndScoreLikeCalvin) {
   SuiteOptions s;
   s.tasks = {"pick_color", "press_button"};

@@ -87,6 +87,7 @@ void register_eval_command(CLI::App& app) {
     int64_t max_batches = 0;
     uint64_t seed = 100000000;
     double noise = 1.0;
+    double joint_error = 0;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
@@ -132,6 +133,10 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--height", a->height, "Camera height for --expert/--random")
       ->capture_default_str();
   sub->add_option("--noise", a->noise, "Expert noise scale (--expert)")->capture_default_str();
+  sub->add_option("--joint-error", a->joint_error,
+                  "--expert: add a Gaussian offset of this std (rad) to each joint target, "
+                  "redrawn every 5 steps: how much joint-space error a task tolerates")
+      ->check(CLI::NonNegativeNumber);
   sub->add_option("--data", a->data,
                   "Offline evaluation on this dataset instead of rollouts: denoising loss and "
                   "action-chunk MSE on held-out episodes");
@@ -201,7 +206,9 @@ void register_eval_command(CLI::App& app) {
         std::shared_ptr<evaluate::PolicyReplicas> replicas;
 #endif
         if (kind == "expert") {
-          make = [a](int) { return std::make_unique<evaluate::ExpertController>(a->noise); };
+          make = [a](int) {
+            return std::make_unique<evaluate::ExpertController>(a->noise, a->joint_error);
+          };
         } else if (kind == "random") {
           make = [](int) { return std::make_unique<evaluate::RandomController>(); };
         } else if (kind == "server") {
@@ -260,7 +267,10 @@ void register_eval_command(CLI::App& app) {
         results.checkpoint = checkpoint;
         results.settings["execute"] = a->execute;
         results.settings["sampling_steps"] = a->sampling_steps;
-        if (kind == "expert") results.settings["noise"] = a->noise;
+        if (kind == "expert") {
+          results.settings["noise"] = a->noise;
+          results.settings["joint_error_rad"] = a->joint_error;
+        }
       }
       results.variant = label;
       results.policy = kind;

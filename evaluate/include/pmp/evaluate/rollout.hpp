@@ -66,7 +66,13 @@ class PolicyController : public Controller {
 /// Through the same rollout code as a policy, it checks that code against sim::run_expert.
 class ExpertController : public Controller {
  public:
-  explicit ExpertController(double noise = 1.0) : noise_(noise) {}
+  /// noise: scale of the expert's own plan noise (sim::Expert). joint_error_rad > 0 adds a
+  /// Gaussian offset of that standard deviation to every joint target, redrawn every
+  /// kJointErrorHold steps: the error of a policy's executed chunk, so that the expert shows
+  /// how much joint-space imprecision a task tolerates. Seeded by the episode seed.
+  explicit ExpertController(double noise = 1.0, double joint_error_rad = 0)
+      : noise_(noise), joint_error_(joint_error_rad) {}
+  static constexpr int kJointErrorHold = 5;
   void reset(uint64_t seed) override;
   PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
   bool needs_images() const override { return false; }
@@ -74,8 +80,11 @@ class ExpertController : public Controller {
   std::string kind() const override { return "expert"; }
 
  private:
-  double noise_;
+  double noise_, joint_error_;
   std::unique_ptr<sim::Expert> expert_;
+  uint64_t rng_ = 0;
+  int steps_ = 0;
+  std::vector<float> offset_;
 };
 
 /// Random actions: joint targets = current joints + uniform(±0.25 rad), a random gripper
