@@ -83,12 +83,18 @@ TEST(RolloutTest, SuiteEvaluationOfTheExpertGivesItsSuccessRateOnAnyThreadCount)
   EXPECT_EQ(one.tasks[1].stats.episodes, 4);
 }
 
-TEST(RolloutTest, RandomActionsDoWorseThanTheExpert) {
+// State-only episodes of `tasks` on 2 threads.
+SuiteOptions state_only_suite(std::vector<std::string> tasks, int episodes) {
   SuiteOptions s;
-  s.tasks = {"pick_color", "open_drawer"};
-  s.episodes = 4;
+  s.tasks = std::move(tasks);
+  s.episodes = episodes;
   s.env = state_only();
   s.threads = 2;
+  return s;
+}
+
+TEST(RolloutTest, RandomActionsDoWorseThanTheExpert) {
+  const SuiteOptions s = state_only_suite({"pick_color", "open_drawer"}, 4);
   const EvalResults random =
       evaluate_suite(s, [](int) { return std::make_unique<RandomController>(); });
   const EvalResults expert =
@@ -103,11 +109,7 @@ TEST(RolloutTest, RandomActionsDoWorseThanTheExpert) {
 }
 
 TEST(RolloutTest, JointErrorMakesTheExpertFailMoreOften) {
-  SuiteOptions s;
-  s.tasks = {"pick_color", "stack_blocks"};
-  s.episodes = 6;
-  s.env = state_only();
-  s.threads = 2;
+  const SuiteOptions s = state_only_suite({"pick_color", "stack_blocks"}, 6);
   auto with_error = [&](double rad) {
     return evaluate_suite(s, [rad](int) { return std::make_unique<ExpertController>(1.0, rad); });
   };
