@@ -124,4 +124,12 @@ Distribution distribution(std::vector<double> values) {
   return d;
 }
 
+double median_target_distance(const std::vector<EpisodeOutcome>& episodes,
+                              const std::string& task) {
+  std::vector<double> d;
+  for (const auto& e : episodes)
+    if (e.task == task && e.target_distance_m >= 0) d.push_back(e.target_distance_m);
+  return d.empty() ? -1.0 : distribution(std::move(d)).median;
+}
+
 }  // namespace pmp::evaluate

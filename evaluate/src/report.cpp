@@ -541,6 +541,28 @@ ReportSummary write_report(const ReportOptions& options) {
     heading("Episode length");
     paragraph("Mean control steps per episode (in brackets: over successful episodes only).");
     table(std::move(len));
+
+    // Closest approach to the named object (tasks that name a movable one).
+    Table near;
+    near.add(lh);
+    for (const auto& task : tasks) {
+      std::vector<std::string> row = {task};
+      bool any = false;
+      for (const auto* v : evaluated) {
+        const double d = median_target_distance(v->results->episodes, task);
+        any = any || d >= 0;
+        row.push_back(d >= 0 ? fixed(d * 100, 1) : "–");
+      }
+      if (any) near.add(row);
+    }
+    if (near.rows.size() > 1) {
+      heading("Closest approach to the target");
+      paragraph(
+          "Median over episodes of the closest the gripper came to the object the instruction "
+          "names, cm (the scripted expert: ~0.2). Far values mean the policy went for the "
+          "wrong object or place; a few cm, that it reached the right one imprecisely.");
+      table(std::move(near));
+    }
   }
 
   // --- Chains ------------------------------------------------------------------------------

@@ -42,11 +42,13 @@ std::string results_json(const std::string& variant, int colour_ok, int geometry
                          bool with_rollout) {
   nlohmann::json episodes = nlohmann::json::array();
   for (int i = 0; i < 10; ++i) {
+    // Closest approaches of 1..10 cm (pmp) or 2..20 cm (others): medians 5.5 and 11.0.
     episodes.push_back({{"task", "pick_color"},
                         {"seed", i},
                         {"success", i < colour_ok},
                         {"steps", 50},
-                        {"seconds", 1.0}});
+                        {"seconds", 1.0},
+                        {"target_distance_m", (variant == "pmp" ? 0.01 : 0.02) * (i + 1)}});
     episodes.push_back({{"task", "pick_shape"},
                         {"seed", i},
                         {"success", i < geometry_ok},
@@ -157,6 +159,11 @@ TEST_F(ReportTest, BuildsMarkdownHtmlAndPlotsFromRecordedMetrics) {
   EXPECT_NE(md.find("| rgb | 40 | 6.00 | 9.50 |"), std::string::npos) << md;
   EXPECT_NE(md.find("denoising_loss"), std::string::npos);
   EXPECT_NE(md.find("| pmp | 20 |"), std::string::npos);  // 20 steps trained
+  // Closest approach: only pick_color names a target in these results.
+  const size_t closest = md.find("## Closest approach to the target");
+  ASSERT_NE(closest, std::string::npos) << md;
+  EXPECT_NE(md.find("| pick_color | 5.5 | 11.0 |", closest), std::string::npos) << md;
+  EXPECT_EQ(md.find("| pick_shape | – | – |", closest), std::string::npos) << md;
 
   // The plots exist, decode and are referenced from both documents.
   for (const char* png : {"success.png", "loss.png", "val_loss.png", "val_action_mse.png",

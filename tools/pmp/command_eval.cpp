@@ -25,16 +25,12 @@ namespace fs = std::filesystem;
 
 namespace {
 
-/// Median closest approach of the TCP to the target object over a task's episodes, cm
-/// ("-" when the task names no object).
-std::string median_target_distance(const evaluate::EvalResults& r, const std::string& task) {
-  std::vector<double> d;
-  for (const auto& e : r.episodes)
-    if (e.task == task && e.target_distance_m >= 0) d.push_back(e.target_distance_m * 100);
-  if (d.empty()) return "-";
-  std::nth_element(d.begin(), d.begin() + long(d.size() / 2), d.end());
+/// A task's median closest approach to its target, cm ("-" when it names none).
+std::string closest_cm(const evaluate::EvalResults& r, const std::string& task) {
+  const double d = evaluate::median_target_distance(r.episodes, task);
+  if (d < 0) return "-";
   char b[32];
-  std::snprintf(b, sizeof b, "%.1f", d[d.size() / 2]);
+  std::snprintf(b, sizeof b, "%.1f", d * 100);
   return b;
 }
 
@@ -44,7 +40,7 @@ void print_summary(const evaluate::EvalResults& r) {
   auto row = [&](const std::string& name, const std::string& cat, const evaluate::SuccessStats& s) {
     std::printf("%-22s %-12s %5lld/%-3lld %6.1f%%  [%5.1f, %5.1f]%% %10.1f %12s\n", name.c_str(),
                 cat.c_str(), (long long)s.successes, (long long)s.episodes, s.rate * 100,
-                s.ci.lo * 100, s.ci.hi * 100, s.mean_steps, median_target_distance(r, name).c_str());
+                s.ci.lo * 100, s.ci.hi * 100, s.mean_steps, closest_cm(r, name).c_str());
   };
   for (const auto& t : r.tasks) row(t.task, t.category, t.stats);
   std::printf("%-22s %-12s %9s %6.1f%%\n", "average (of tasks)", "", "", r.average.rate * 100);

@@ -96,4 +96,9 @@ struct Distribution {
 /// an empty sample.
 Distribution distribution(std::vector<double> values);
 
+/// The median target_distance_m of `task`'s episodes, metres; negative when
+/// none of them names a movable target.
+double median_target_distance(const std::vector<EpisodeOutcome>& episodes,
+                              const std::string& task);
+
 }  // namespace pmp::evaluate
