@@ -72,7 +72,7 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
 
 void ExpertController::reset(uint64_t seed) {
   expert_ = std::make_unique<sim::Expert>(seed, noise_);
-  rng_ = seed * 0xD1B54A32D192ED03ull + 7;
+  rng_.seed(seed ^ 0x1E770Bull);
   steps_ = 0;
 }
 
@@ -82,11 +82,9 @@ PlannedChunk ExpertController::plan(const sim::Env& env, const sim::Observation&
   out.actions.push_back(expert_->act(env));
   if (joint_error_ > 0 && env.options().action_mode == sim::ActionMode::kJointPositions) {
     if (steps_++ % kJointErrorHold == 0) {
-      offset_.assign(sim::kArmJoints, 0.0f);
-      for (auto& o : offset_) {  // Box-Muller on the controller's own stream
-        const double u1 = std::max<double>(uniform(rng_, 0, 1), 1e-12), u2 = uniform(rng_, 0, 1);
-        o = float(joint_error_ * std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2));
-      }
+      std::normal_distribution<double> error(0.0, joint_error_);
+      offset_.resize(sim::kArmJoints);
+      for (auto& o : offset_) o = float(error(rng_));
     }
     for (int j = 0; j < sim::kArmJoints; ++j) out.actions[0][size_t(j)] += offset_[size_t(j)];
   }

@@ -151,6 +151,12 @@ TEST(EncoderTest, SpatialSoftmaxGivesTheExpectedCoordinatesOfEachMap) {
   EXPECT_NEAR(out[0][3].item<float>(), 0.0f, 1e-4);
   // A flat map has its expectation at the centre.
   EXPECT_LT(ss(torch::zeros({1, 2, 5, 9})).abs().max().item<float>(), 1e-5);
+  // Another map size after the first (same H·W, transposed): its own coordinates.
+  auto t = torch::zeros({1, 2, 9, 5});
+  t[0][0][8][0] = 1;  // bottom left: (-1, 1)
+  const auto out_t = ss(t);
+  EXPECT_NEAR(out_t[0][0].item<float>(), -1.0f, 1e-4);
+  EXPECT_NEAR(out_t[0][1].item<float>(), 1.0f, 1e-4);
 }
 
 TEST(EncoderTest, KeypointsAndTheStemPoolChangeTheResNetsOutput) {
@@ -173,6 +179,12 @@ TEST(EncoderTest, KeypointsAndTheStemPoolChangeTheResNetsOutput) {
   for (const auto& p : pooled->parameters()) a += p.numel();
   for (const auto& p : unpooled->parameters()) b += p.numel();
   EXPECT_EQ(a, b);
+  // ConvNeXt-V2 with keypoints: 2K features after its head LayerNorm.
+  ImageEncoderConfig cx{ImageEncoder::kConvNeXtV2Atto, 8, false, Norm::kBatch};
+  cx.keypoints = 6;
+  auto convnext = make_vision_encoder(cx, 3, 0);
+  EXPECT_EQ(convnext->out_dim(), 12);
+  EXPECT_EQ(convnext->forward(x, {}).sizes(), (std::vector<int64_t>{2, 12}));
   // Both options survive the JSON round trip and are checked.
   PolicyConfig c = micro(Variant::kRgb);
   c.encoder.keypoints = 12;

@@ -160,12 +160,16 @@ SpatialSoftmaxImpl::SpatialSoftmaxImpl(int64_t channels, int64_t keypoints) {
 torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x) {
   const int64_t h = x.size(2), w = x.size(3);
   const auto maps = to_maps(x).flatten(2).softmax(-1);  // {B, K, H·W}
-  const auto opts = x.options();
-  const auto ys = h > 1 ? torch::linspace(-1, 1, h, opts) : torch::zeros({1}, opts);
-  const auto xs = w > 1 ? torch::linspace(-1, 1, w, opts) : torch::zeros({1}, opts);
-  const auto grid = torch::stack(torch::meshgrid({ys, xs}, "ij"), -1).view({h * w, 2});  // (y, x)
-  const auto yx = torch::matmul(maps, grid);                                               // {B, K, 2}
-  return yx.flip(-1).flatten(1);  // (x, y) per keypoint
+  if (!grid_.defined() || grid_h_ != h || grid_w_ != w || grid_.dtype() != x.dtype() ||
+      grid_.device() != x.device()) {
+    grid_h_ = h, grid_w_ = w;
+    const auto opts = x.options();
+    const auto ys = h > 1 ? torch::linspace(-1, 1, h, opts) : torch::zeros({1}, opts);
+    const auto xs = w > 1 ? torch::linspace(-1, 1, w, opts) : torch::zeros({1}, opts);
+    grid_ = torch::stack(torch::meshgrid({ys, xs}, "ij"), -1).view({h * w, 2});
+  }
+  const auto yx = torch::matmul(maps, grid_);  // {B, K, 2}
+  return yx.flip(-1).flatten(1);                // (x, y) per keypoint
 }
 
 FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -82,7 +83,7 @@ class ExpertController : public Controller {
  private:
   double noise_, joint_error_;
   std::unique_ptr<sim::Expert> expert_;
-  uint64_t rng_ = 0;
+  std::mt19937_64 rng_;
   int steps_ = 0;
   std::vector<float> offset_;
 };

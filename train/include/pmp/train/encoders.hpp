@@ -43,6 +43,12 @@ class SpatialSoftmaxImpl : public torch::nn::Module {
   SpatialSoftmaxImpl(int64_t channels, int64_t keypoints);
   torch::Tensor forward(const torch::Tensor& x);
   torch::nn::Conv2d to_maps{nullptr};
+
+ private:
+  /// {H·W, 2} (y, x) pixel-centre coordinates, rebuilt only when the size, dtype or device of
+  /// the feature map changes (not a buffer: it is not state to save).
+  torch::Tensor grid_;
+  int64_t grid_h_ = 0, grid_w_ = 0;
 };
 TORCH_MODULE(SpatialSoftmax);
 
