@@ -116,6 +116,21 @@ void read_augment(const json& j, AugmentConfig& a) {
   }
 }
 
+WorkspaceBox read_workspace(const json& j, const std::string& field) {
+  WorkspaceBox box;
+  for (const auto& [key, v] : object_field(j, field).items()) {
+    if (key != "min" && key != "max") fail(field + "." + key, "is not a known field (min, max)");
+    if (!v.is_array() || v.size() != 3)
+      fail(field + "." + key, "must be [x, y, z] in metres, got " + v.dump());
+    for (size_t i = 0; i < 3; ++i) {
+      if (!v[i].is_number()) fail(field + "." + key, "must hold numbers, got " + v.dump());
+      (key == "min" ? box.min : box.max)[i] = v[i].get<double>();
+    }
+  }
+  if (!j.contains("min") || !j.contains("max")) fail(field, "needs both min and max");
+  return box;
+}
+
 void read_field(const std::string& key, const json& v, LoaderConfig& c) {
   if (key == "observations") {
     if (!v.is_array()) fail(key, "must be an array of stream names, got " + v.dump());
@@ -190,6 +205,8 @@ void read_field(const std::string& key, const json& v, LoaderConfig& c) {
   } else if (key == "max_depth") {  // null: no far limit (JSON has no infinity)
     c.max_depth =
         v.is_null() ? std::numeric_limits<float>::infinity() : float(read_number(v, key, 0));
+  } else if (key == "workspace") {  // null: point maps as stored (or `normalize`d)
+    c.workspace = v.is_null() ? std::nullopt : std::optional(read_workspace(v, key));
   } else if (key == "augment") {
     read_augment(v, c.augment);
   } else {
@@ -279,6 +296,15 @@ Status LoaderConfig::validate() const {
       augment.brightness > 1 || augment.contrast > 1 || augment.saturation > 1)
     return bad("augment", "brightness, contrast and saturation must be in [0, 1]");
   if (!(augment.point_noise_std >= 0)) return bad("augment.point_noise_std", "must be >= 0");
+  if (workspace) {
+    for (size_t i = 0; i < 3; ++i)
+      if (!std::isfinite(workspace->min[i]) || !std::isfinite(workspace->max[i]) ||
+          !(workspace->max[i] > workspace->min[i]))
+        return bad("workspace", "needs finite min < max on every axis");
+    for (const auto& [key, mode] : normalize)
+      if (mode != NormMode::kNone && key.rfind("pointmap/", 0) == 0)
+        return bad("normalize." + key, "is set, but 'workspace' normalises the point maps");
+  }
   return Status::ok();
 }
 
@@ -321,6 +347,8 @@ json LoaderConfig::to_json() const {
           {"pointmaps", kPointmapNames.name(pointmaps)},
           {"min_depth", min_depth},
           {"max_depth", std::isfinite(max_depth) ? json(max_depth) : json(nullptr)},
+          {"workspace", workspace ? json{{"min", workspace->min}, {"max", workspace->max}}
+                                  : json(nullptr)},
           {"augment",
            {{"shift_pad", shift},
             {"brightness", augment.brightness},

@@ -357,6 +357,11 @@ Status Loader::Impl::build_normalization() {
   norm = std::move(loaded).value();
   for (Plan& p : plans) {
     if (!norm.has(p.layout.key)) continue;
+    if (p.layout.dtype != DType::kFloat32)  // e.g. a float16 point map under `workspace`
+      return make_error(StatusCode::kInvalidArgument,
+                        who() + ": loader key '" + p.layout.key + "' is " +
+                            std::string(formats::dtype_name(p.layout.dtype)) +
+                            "; only float32 keys are normalised");
     const size_t d = norm.dims(p.layout.key);
     const auto& shape = p.layout.step_shape;
     const int64_t last = shape.empty() ? 1 : shape.back();

@@ -15,6 +15,26 @@ preprocess::NormKind kind_of(NormMode m) {
   return m == NormMode::kMeanStd ? preprocess::NormKind::kMeanStd : preprocess::NormKind::kMinMax;
 }
 
+/// The min-max normaliser of rows [x, y, z] that maps `box` to [-1, 1] per axis.
+preprocess::StreamNormalizer box_normalizer(const WorkspaceBox& box) {
+  preprocess::StreamNormalizer n;
+  for (size_t i = 0; i < 3; ++i) {
+    preprocess::DimStats d;
+    d.min = box.min[i];
+    d.max = box.max[i];
+    n.dims.push_back(d);
+    n.scale.push_back(2.0 / (box.max[i] - box.min[i]));
+    n.offset.push_back(-1.0 - box.min[i] * n.scale.back());
+    n.mean.push_back(0.5 * (box.min[i] + box.max[i]));
+    n.std.push_back(1.0);
+  }
+  return n;
+}
+
+const char* mode_name(NormMode m) {
+  return m == NormMode::kMeanStd ? "mean_std" : m == NormMode::kBox ? "box" : "min_max";
+}
+
 }  // namespace
 
 formats::Result<Normalization> Normalization::from_dataset(
@@ -48,6 +68,10 @@ formats::Result<Normalization> Normalization::from_dataset(
 formats::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
                                                          const LoaderConfig& config) {
   auto loaded = from_dataset(ds, config.normalize);
+  if (loaded.is_ok() && config.workspace)
+    for (const KeyConfig& k : config.keys())
+      if (k.stream.rfind("pointmap/", 0) == 0)
+        loaded->set(k.stream, box_normalizer(*config.workspace), NormMode::kBox);
   if (!loaded.is_ok() || config.relative_actions == 0 || !loaded->has(config.action))
     return loaded;
   Normalization out = std::move(loaded).value();
@@ -96,7 +120,7 @@ json Normalization::to_json() const {
   for (const auto& [key, e] : entries_) {
     preprocess::Normalizers one;
     one.streams[key] = e.normalizer;
-    j[key] = {{"mode", e.mode == NormMode::kMeanStd ? "mean_std" : "min_max"},
+    j[key] = {{"mode", mode_name(e.mode)},
               {"normalizer", preprocess::to_json(one)[key]}};
   }
   return j;
@@ -115,7 +139,8 @@ formats::Result<Normalization> Normalization::from_json(const json& j) {
     NormMode m = NormMode::kNone;
     if (mode == "min_max") m = NormMode::kMinMax;
     if (mode == "mean_std") m = NormMode::kMeanStd;
-    if (m == NormMode::kNone) return bad("'" + key + "' mode must be min_max or mean_std");
+    if (mode == "box") m = NormMode::kBox;
+    if (m == NormMode::kNone) return bad("'" + key + "' mode must be min_max, mean_std or box");
     auto n = preprocess::normalizers_from_json(json{{key, v["normalizer"]}});
     if (!n.is_ok()) return bad("'" + key + "': " + n.status().message);
     out.entries_[key] = {n->streams.at(key), m};
@@ -135,8 +160,10 @@ NormMode Normalization::mode(std::string_view key) const {
 
 void Normalization::apply(std::string_view key, std::span<float> data) const {
   auto it = entries_.find(key);
-  if (it != entries_.end())
-    preprocess::apply_normalizer(it->second.normalizer, kind_of(it->second.mode), data);
+  if (it == entries_.end()) return;
+  preprocess::apply_normalizer(it->second.normalizer, kind_of(it->second.mode), data);
+  if (it->second.mode == NormMode::kBox)
+    for (float& v : data) v = std::clamp(v, -1.0f, 1.0f);
 }
 
 void Normalization::invert(std::string_view key, std::span<float> data) const {

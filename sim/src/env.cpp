@@ -68,6 +68,13 @@ const TaskInfo& task_info(const std::string& name) {
   throw std::invalid_argument("unknown task '" + name + "' (tasks: " + known + ")");
 }
 
+Workspace task_workspace() {
+  // Objects are placed at x 0.36..0.62, |y| <= 0.22 (sample_places) and the cabinet at
+  // x 0.6..0.66, |y| <= 0.18 plus its size; lifts go to z 0.2, hovers to 0.22. The margins keep
+  // the objects off the faces, where the box clamps.
+  return {{0.15, -0.45, -0.05}, {0.95, 0.45, 0.35}};
+}
+
 std::array<double, 4> down_quat(double yaw) {
   // R = Rz(yaw) * Rx(pi): quaternion (cos(y/2), 0, 0, sin(y/2)) * (0, 1, 0, 0).
   const double c = std::cos(0.5 * yaw), s = std::sin(0.5 * yaw);

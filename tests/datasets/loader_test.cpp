@@ -451,6 +451,83 @@ TEST_F(RgbdLoaderTest, ShiftMovesRgbAndPointMapOfAViewTogether) {
   EXPECT_GT(moved, 0);
 }
 
+TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
+  const fs::path ds = dir_ / "ds";
+  testing::write_small_synthetic(ds, /*pointmaps=*/true);
+  LoaderConfig c = rgbd_config();
+  auto plain_loader = Loader::open(ds, c);
+  ASSERT_TRUE(plain_loader.is_ok()) << plain_loader.status().message;
+  const auto plain = drain(**plain_loader);
+  // A box through the middle of the scene's points, so some land inside and some clamp.
+  double lo[3] = {1e9, 1e9, 1e9}, hi[3] = {-1e9, -1e9, -1e9};
+  for (const float* p = plain[0].at("pointmap/static").as<float>().data(),
+                   *end = p + plain[0].at("pointmap/static").as<float>().size();
+       p < end; p += 3)
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], double(p[a]));
+      hi[a] = std::max(hi[a], double(p[a]));
+    }
+  WorkspaceBox box;
+  for (int a = 0; a < 3; ++a) {
+    box.min[size_t(a)] = lo[a] + 0.25 * (hi[a] - lo[a]);
+    box.max[size_t(a)] = hi[a] - 0.25 * (hi[a] - lo[a]);
+  }
+  c.workspace = box;
+  auto loader = Loader::open(ds, c);
+  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  const auto boxed = drain(**loader);
+  ASSERT_EQ(boxed.size(), plain.size());
+  int inside = 0, clamped = 0;
+  for (size_t bi = 0; bi < boxed.size(); ++bi)
+    for (const char* key : {"pointmap/static", "pointmap/gripper"}) {
+      const auto got = boxed[bi].at(key).as<float>();
+      const auto raw = plain[bi].at(key).as<float>();
+      ASSERT_EQ(got.size(), raw.size());
+      for (size_t i = 0; i < got.size(); ++i) {
+        const size_t a = i % 3;
+        const double t = 2 * (raw[i] - box.min[a]) / (box.max[a] - box.min[a]) - 1;
+        EXPECT_NEAR(got[i], std::clamp(t, -1.0, 1.0), 1e-5) << key << " value " << i;
+        (std::abs(t) < 1 ? inside : clamped)++;
+      }
+    }
+  EXPECT_GT(inside, 0);
+  EXPECT_GT(clamped, 0);
+  // Other keys are as stored, and the checkpoint's copy of the normaliser does the same.
+  EXPECT_EQ(std::memcmp(boxed[0].at("state").data, plain[0].at("state").data,
+                        boxed[0].at("state").bytes),
+            0);
+  const auto copy = Normalization::from_json((*loader)->normalization().to_json());
+  ASSERT_TRUE(copy.is_ok()) << copy.status().message;
+  EXPECT_EQ(copy->mode("pointmap/gripper"), NormMode::kBox);
+  std::vector<float> far = {1e3f, -1e3f, float(0.5 * (box.min[2] + box.max[2]))};
+  copy->apply("pointmap/gripper", far);
+  EXPECT_EQ(far[0], 1.0f);
+  EXPECT_EQ(far[1], -1.0f);
+  EXPECT_NEAR(far[2], 0.0f, 1e-5);
+
+  // The configuration: read from JSON, written back, and its errors name the field.
+  auto parsed = LoaderConfig::from_json(
+      nlohmann::json::parse(R"({"workspace": {"min": [0, -1, -0.5], "max": [1, 1, 0.5]}})"));
+  ASSERT_TRUE(parsed.is_ok()) << parsed.status().message;
+  EXPECT_EQ(parsed->workspace->max[1], 1.0);
+  EXPECT_EQ(parsed->to_json()["workspace"]["min"][2], -0.5);
+  EXPECT_TRUE(LoaderConfig::from_json(nlohmann::json::parse(R"({"workspace": null})"))
+                  ->to_json()["workspace"].is_null());
+  for (const char* text : {R"({"workspace": {"min": [0, 0, 0], "max": [1, 0, 1]}})",
+                           R"({"workspace": {"min": [0, 0], "max": [1, 1, 1]}})",
+                           R"({"workspace": {"max": [1, 1, 1]}})",
+                           R"({"workspace": {"min": [0, 0, 0], "max": [1, 1, 1], "pad": 1}})"}) {
+    auto r = LoaderConfig::from_json(nlohmann::json::parse(text));
+    ASSERT_FALSE(r.is_ok()) << text;
+    EXPECT_NE(r.status().message.find("workspace"), std::string::npos) << r.status().message;
+  }
+  LoaderConfig both = c;
+  both.normalize["pointmap/static"] = NormMode::kMeanStd;
+  const auto status = both.validate();
+  ASSERT_FALSE(status.is_ok());
+  EXPECT_NE(status.message.find("normalize.pointmap/static"), std::string::npos);
+}
+
 TEST_F(RgbdLoaderTest, JitterAndNoiseAreSeededPerSampleNotPerWorker) {
   const fs::path ds = dir_ / "ds";
   testing::write_small_synthetic(ds, /*pointmaps=*/true);

@@ -41,6 +41,12 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   EXPECT_TRUE(fs::exists(out / "report/success.png"));
   EXPECT_TRUE(fs::exists(out / "report/loss.png"));
 
+  // The point-map policy reads its point maps through the tasks' workspace box, and its
+  // checkpoint carries that normaliser (pmp eval applies it).
+  const auto config = nlohmann::json::parse(testing::read_all(out / "runs/pmp/config.json"));
+  EXPECT_EQ(config["loader"]["workspace"]["min"].size(), 3u) << config["loader"].dump();
+  EXPECT_EQ(config["loader"]["workspace"]["max"].size(), 3u);
+
   // The same episodes with random actions.
   const auto pmp = nlohmann::json::parse(testing::read_all(out / "runs/pmp/eval/results.json"));
   const int episodes = pmp["settings"]["episodes"];

@@ -344,6 +344,11 @@ int run_pipeline(const PipelineArgs& a) {
   add("pointmaps", {"preprocess", dataset.string(), "pointmaps"});
   add("stats", {"preprocess", dataset.string(), "stats"});
   ++group;
+  // Point maps enter the encoders mapped from the tasks' workspace to [-1, 1] (the RGB variant
+  // reads none, so it is unaffected).
+  const sim::Workspace box = sim::task_workspace();
+  const std::string workspace = "loader.workspace={min: " + nlohmann::json(box.min).dump() +
+                                ", max: " + nlohmann::json(box.max).dump() + "}";
   for (size_t i = 0; i < variants.size(); ++i) {
     const auto& v = variants[i];
     add("train-" + v.dir,
@@ -353,7 +358,7 @@ int run_pipeline(const PipelineArgs& a) {
          "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
          "checkpoint_every=" + std::to_string(steps), "--set",
          "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
-         "threads=" + std::to_string(train_threads), "--json"},
+         workspace, "--set", "threads=" + std::to_string(train_threads), "--json"},
         lane_of[i]);
   }
   ++group;

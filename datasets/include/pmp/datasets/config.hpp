@@ -3,9 +3,11 @@
 // trainer's configuration file can carry it ("loader": {...}).
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <limits>
 #include <map>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -23,8 +25,15 @@ enum class ShuffleMode {
 };
 
 /// Affine normalisation of a float key with the dataset's stored statistics
-/// (attrs.normalizers, written by `pmp preprocess stats`).
-enum class NormMode { kNone, kMinMax, kMeanStd };
+/// (attrs.normalizers, written by `pmp preprocess stats`). kBox is the point maps' workspace
+/// normalisation (LoaderConfig::workspace): min-max to [-1, 1] with given bounds, then clamped;
+/// it is not a `normalize` value.
+enum class NormMode { kNone, kMinMax, kMeanStd, kBox };
+
+/// An axis-aligned box in the point maps' world frame, metres.
+struct WorkspaceBox {
+  std::array<double, 3> min{}, max{};
+};
 
 /// Where pointmap/<cam> and pointmap_valid/<cam> keys come from.
 enum class PointmapSource {
@@ -121,6 +130,10 @@ struct LoaderConfig {
   PointmapSource pointmaps = PointmapSource::kAuto;
   float min_depth = 0;  ///< metres; on-the-fly point maps mask z < min_depth
   float max_depth = std::numeric_limits<float>::infinity();  ///< metres; and z > max_depth
+  /// If set, every pointmap/<cam> key is mapped from this box to [-1, 1] per axis and clamped
+  /// there (points outside land on its faces): the table-top region the policy acts in gets the
+  /// network's input range instead of the far floor and walls. Replaces `normalize` for them.
+  std::optional<WorkspaceBox> workspace;
 
   AugmentConfig augment;
 

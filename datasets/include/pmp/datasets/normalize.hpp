@@ -25,10 +25,11 @@ class Normalization {
   /// The normalisers a reader with `config` applies: from_dataset(config.normalize), with the
   /// action's replaced by the statistics of the relative actions when
   /// config.relative_actions > 0 (over every episode holding the action and "state" streams,
-  /// so a training and a validation reader agree). The trainer stores this in checkpoints.
+  /// so a training and a validation reader agree), and with a kBox normaliser for every
+  /// pointmap/<cam> key when config.workspace is set. The trainer stores this in checkpoints.
   static formats::Result<Normalization> for_reader(const formats::Dataset& dataset,
                                                    const LoaderConfig& config);
-  /// {key: {"mode": "min_max"|"mean_std", "normalizer": <preprocess normaliser JSON>}}.
+  /// {key: {"mode": "min_max"|"mean_std"|"box", "normalizer": <preprocess normaliser JSON>}}.
   nlohmann::json to_json() const;
   static formats::Result<Normalization> from_json(const nlohmann::json& json);
 
@@ -44,10 +45,11 @@ class Normalization {
   }
 
   /// In place on rows of D values ([N, D] row-major; data.size() a multiple of D): min-max
-  /// maps [min, max] to [-1, 1], mean-std gives zero mean and unit std. No-op for keys
-  /// without a normaliser.
+  /// maps [min, max] to [-1, 1], mean-std gives zero mean and unit std, box is min-max
+  /// clamped to [-1, 1]. No-op for keys without a normaliser.
   void apply(std::string_view key, std::span<float> data) const;
-  /// The inverse of apply (e.g. the policy's predicted actions [H, A] back to dataset units).
+  /// The inverse of apply (e.g. the policy's predicted actions [H, A] back to dataset units;
+  /// for box, of the min-max part: clamped values come back on the box's faces).
   void invert(std::string_view key, std::span<float> data) const;
 
  private:

@@ -43,6 +43,14 @@ const std::vector<TaskInfo>& tasks();
 /// The task named `name`; throws std::invalid_argument listing the known names.
 const TaskInfo& task_info(const std::string& name);
 
+/// The region every task acts in, world frame (x forward from the robot base, z up from the
+/// table top), metres: the object area, the cabinet and buttons, and up to where the gripper
+/// lifts. A point-map policy's loader.workspace for these tasks.
+struct Workspace {
+  std::array<double, 3> min, max;
+};
+Workspace task_workspace();
+
 /// Camera names, in observation order: two static cameras and the wrist camera.
 inline const std::array<const char*, 3> kCameraNames = {"front", "side", "wrist"};
 inline constexpr int kArmJoints = 7;
