@@ -14,6 +14,16 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
 endif()
+# Debug information of optimised builds: "lines" (-g1: file:line in backtraces, perf and
+# sanitizer reports, about 15 % less compile time and objects a third the size) or "full" (-g,
+# for stepping through optimised code in a debugger).
+set(PMP_DEBUG_INFO lines CACHE STRING "RelWithDebInfo debug information: lines or full")
+set_property(CACHE PMP_DEBUG_INFO PROPERTY STRINGS lines full)
+if(PMP_DEBUG_INFO STREQUAL "lines")
+  add_compile_options($<$<CONFIG:RelWithDebInfo>:-g1>)  # after the build type's -g, so it wins
+elseif(NOT PMP_DEBUG_INFO STREQUAL "full")
+  message(FATAL_ERROR "PMP_DEBUG_INFO must be lines or full, not '${PMP_DEBUG_INFO}'")
+endif()
 
 find_program(PMP_CCACHE ccache)
 if(PMP_CCACHE)

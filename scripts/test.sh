@@ -15,8 +15,9 @@ echo "== tests =="
 ctest --test-dir build --output-on-failure -j"$JOBS" --timeout 600
 
 echo "== build (address + undefined sanitizers) =="
-cmake -S . -B build-asan -G Ninja -DCMAKE_BUILD_TYPE=Debug -DPMP_SANITIZE=ON \
-  -DPMP_WITH_TORCH=OFF -DPMP_BUILD_BENCHMARKS=OFF
+# Line tables only (-g1): sanitizer reports still name file and line, and the build is faster.
+cmake -S . -B build-asan -G Ninja -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG=-g1 \
+  -DCMAKE_C_FLAGS_DEBUG=-g1 -DPMP_SANITIZE=ON -DPMP_WITH_TORCH=OFF -DPMP_BUILD_BENCHMARKS=OFF
 cmake --build build-asan -j"$JOBS"
 echo "== tests under sanitizers =="
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \

@@ -370,6 +370,13 @@ class RgbdLoaderTest : public ::testing::Test {
     c.shuffle = ShuffleMode::kNone;
     return c;
   }
+  /// Every batch of a small synthetic RGB-D dataset (stored point maps) with rgbd_config().
+  std::vector<Batch> plain_rgbd_batches(const fs::path& ds) {
+    testing::write_small_synthetic(ds, /*pointmaps=*/true);
+    auto loader = Loader::open(ds, rgbd_config());
+    EXPECT_TRUE(loader.is_ok()) << loader.status().message;
+    return loader.is_ok() ? drain(**loader) : std::vector<Batch>{};
+  }
 };
 
 TEST_F(RgbdLoaderTest, OnTheFlyPointMapsEqualStoredOnes) {
@@ -408,11 +415,9 @@ TEST_F(RgbdLoaderTest, OnTheFlyPointMapsEqualStoredOnes) {
 
 TEST_F(RgbdLoaderTest, ShiftMovesRgbAndPointMapOfAViewTogether) {
   const fs::path ds = dir_ / "ds";
-  testing::write_small_synthetic(ds, /*pointmaps=*/true);
+  const auto plain = plain_rgbd_batches(ds);
+  ASSERT_FALSE(plain.empty());
   LoaderConfig c = rgbd_config();
-  auto plain_loader = Loader::open(ds, c);
-  ASSERT_TRUE(plain_loader.is_ok()) << plain_loader.status().message;
-  const auto plain = drain(**plain_loader);
   c.augment.shift_pad = {{"static", 3}, {"gripper", 2}};
   auto aug_loader = Loader::open(ds, c);
   ASSERT_TRUE(aug_loader.is_ok());
@@ -453,11 +458,9 @@ TEST_F(RgbdLoaderTest, ShiftMovesRgbAndPointMapOfAViewTogether) {
 
 TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
   const fs::path ds = dir_ / "ds";
-  testing::write_small_synthetic(ds, /*pointmaps=*/true);
+  const auto plain = plain_rgbd_batches(ds);
+  ASSERT_FALSE(plain.empty());
   LoaderConfig c = rgbd_config();
-  auto plain_loader = Loader::open(ds, c);
-  ASSERT_TRUE(plain_loader.is_ok()) << plain_loader.status().message;
-  const auto plain = drain(**plain_loader);
   // A box through the middle of the scene's points, so some land inside and some clamp.
   double lo[3] = {1e9, 1e9, 1e9}, hi[3] = {-1e9, -1e9, -1e9};
   for (const float* p = plain[0].at("pointmap/static").as<float>().data(),

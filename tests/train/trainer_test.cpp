@@ -172,6 +172,19 @@ TEST(RunConfigTest, YamlAndOverridesBuildTheSameTreeAsJson) {
   EXPECT_DOUBLE_EQ(y["optim"]["lr"].get<double>(), 3e-4);
   EXPECT_TRUE(y["name_like"].is_string());  // quoted scalars stay strings
   EXPECT_EQ(y["flag"], true);
+  // Plain scalars follow the YAML core schema: integers, floats, and strings otherwise.
+  const json n = yaml_to_json(
+      "a: -12\nb: +7\nc: .5\nd: 2.\ne: -1.5e-3\nf: 4E+2\ng: 1e\nh: .\ni: 1.2.3\nj: 0x10\n"
+      "k: -\nl: .inf\nm: 12345678901234567890123\n");
+  EXPECT_TRUE(n["a"].is_number_integer() && n["a"] == -12);
+  EXPECT_TRUE(n["b"].is_number_integer() && n["b"] == 7);
+  EXPECT_DOUBLE_EQ(n["c"].get<double>(), 0.5);
+  EXPECT_DOUBLE_EQ(n["d"].get<double>(), 2.0);
+  EXPECT_DOUBLE_EQ(n["e"].get<double>(), -1.5e-3);
+  EXPECT_DOUBLE_EQ(n["f"].get<double>(), 400.0);
+  for (const char* text : {"g", "h", "i", "j", "k"}) EXPECT_TRUE(n[text].is_string()) << text;
+  EXPECT_TRUE(std::isinf(n["l"].get<double>()));
+  EXPECT_TRUE(n["m"].is_number_float());  // too large for an integer
 
   json tree = {{"policy", "tiny-pmp"}};
   apply_override(tree, "policy.backbone.blocks=3");

@@ -6,8 +6,8 @@
 #include <ATen/CPUGeneratorImpl.h>
 
 #include <algorithm>
+#include <charconv>
 #include <fstream>
-#include <regex>
 #include <sstream>
 #include <stdexcept>
 
@@ -39,10 +39,19 @@ void fnv(uint64_t& h, std::string_view s) {
 
 // Step number of a checkpoint file name step_<N>.pt, or -1.
 int64_t step_of(const fs::path& p) {
-  static const std::regex re(R"(step_([0-9]+)\.pt)");
-  std::smatch m;
   const std::string name = p.filename().string();
-  return std::regex_match(name, m, re) ? std::stoll(m[1]) : -1;
+  const std::string_view prefix = "step_", suffix = ".pt";
+  if (name.size() <= prefix.size() + suffix.size() || !name.starts_with(prefix) ||
+      !name.ends_with(suffix))
+    return -1;
+  const std::string_view digits(name.data() + prefix.size(),
+                                name.size() - prefix.size() - suffix.size());
+  int64_t step = -1;
+  const auto [end, ec] = std::from_chars(digits.data(), digits.data() + digits.size(), step);
+  return ec == std::errc() && end == digits.data() + digits.size() && digits[0] != '-' &&
+                 digits[0] != '+'
+             ? step
+             : -1;
 }
 
 [[noreturn]] void bad_file(const fs::path& path, const std::string& what) {

@@ -9,10 +9,10 @@
 #include <cstring>
 #include <fstream>
 #include <limits>
-#include <regex>
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <string_view>
 
 #include "pmp/datasets/normalize.hpp"
 
@@ -84,6 +84,40 @@ class Fields {
   std::vector<std::string> known_;
 };
 
+size_t skip_digits(std::string_view s, size_t i) {
+  while (i < s.size() && s[i] >= '0' && s[i] <= '9') ++i;
+  return i;
+}
+size_t skip_sign(std::string_view s, size_t i) {
+  return i < s.size() && (s[i] == '-' || s[i] == '+') ? i + 1 : i;
+}
+/// YAML core-schema integer: [-+]?[0-9]+ (the whole scalar).
+bool is_yaml_integer(std::string_view s) {
+  const size_t start = skip_sign(s, 0), end = skip_digits(s, start);
+  return end > start && end == s.size();
+}
+/// YAML core-schema float: [-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)? (the whole scalar;
+/// .inf and .nan are handled apart). Written out instead of std::regex, which costs this file
+/// a third of its compile time.
+bool is_yaml_real(std::string_view s) {
+  const size_t start = skip_sign(s, 0);
+  size_t i = skip_digits(s, start);
+  const bool whole = i > start;
+  bool fraction = false;
+  if (i < s.size() && s[i] == '.') {
+    const size_t f = i + 1;
+    i = skip_digits(s, f);
+    fraction = i > f;
+  }
+  if (!whole && !fraction) return false;
+  if (i < s.size() && (s[i] == 'e' || s[i] == 'E')) {
+    const size_t e = skip_sign(s, i + 1);
+    i = skip_digits(s, e);
+    if (i == e) return false;
+  }
+  return i == s.size();
+}
+
 json yaml_node_to_json(const YAML::Node& node) {
   switch (node.Type()) {
     case YAML::NodeType::Null:
@@ -104,19 +138,17 @@ json yaml_node_to_json(const YAML::Node& node) {
   }
   const std::string s = node.Scalar();
   if (node.Tag() == "!") return s;  // quoted: always a string
-  static const std::regex integer(R"([-+]?[0-9]+)");
-  static const std::regex real(R"([-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?)");
   if (s == "~" || s == "null" || s == "Null" || s == "NULL") return nullptr;
   if (s == "true" || s == "True" || s == "TRUE") return true;
   if (s == "false" || s == "False" || s == "FALSE") return false;
-  if (std::regex_match(s, integer)) {
+  if (is_yaml_integer(s)) {
     try {
       return std::stoll(s);
     } catch (const std::out_of_range&) {
       return std::stod(s);
     }
   }
-  if (std::regex_match(s, real)) return std::stod(s);
+  if (is_yaml_real(s)) return std::stod(s);
   if (s == ".inf" || s == "+.inf") return std::numeric_limits<double>::infinity();
   if (s == "-.inf") return -std::numeric_limits<double>::infinity();
   return s;
