@@ -22,12 +22,12 @@ if(PMP_WITH_TORCH)
   add_library(pmp_train_bench_lib STATIC train/policy_bench.cpp)
   target_include_directories(pmp_train_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(pmp_train_bench_lib PUBLIC nlohmann_json::nlohmann_json PRIVATE pmp::train pmp_warnings)
-  target_precompile_headers(pmp_train_bench_lib PRIVATE <torch/torch.h>)
+  target_precompile_headers(pmp_train_bench_lib REUSE_FROM pmp_train)  # one torch PCH for all
   target_compile_definitions(pmp_train_bench_lib PRIVATE
     PMP_POLICY_REFERENCE_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/train/policy_reference.py")
   # `pmp bench serve`: the policy server's loopback overhead.
   add_library(pmp_serve_bench_lib STATIC evaluate/serve_bench.cpp)
   target_include_directories(pmp_serve_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(pmp_serve_bench_lib PUBLIC pmp_train_bench_lib PRIVATE pmp::evaluate pmp_warnings)
-  target_precompile_headers(pmp_serve_bench_lib PRIVATE <torch/torch.h>)
+  target_precompile_headers(pmp_serve_bench_lib REUSE_FROM pmp_train)
 endif()

@@ -60,6 +60,10 @@ function(pmp_add_library folder)
     return()
   endif()
   add_library(${target} STATIC ${ARG_SOURCES})
+  # Compiled in batches of 8 sources (a unity build): the headers every file of a library
+  # shares (JSON, HDF5, OpenCV, LibTorch) are parsed and instantiated once per batch. File-local
+  # names must therefore be unique within a library.
+  set_target_properties(${target} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
   add_library(pmp::${folder} ALIAS ${target})
   target_include_directories(${target} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
   target_link_libraries(${target} PUBLIC ${ARG_PUBLIC_DEPS} PRIVATE ${ARG_PRIVATE_DEPS} pmp_warnings)

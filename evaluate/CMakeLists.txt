@@ -14,6 +14,12 @@ if(PMP_WITH_TORCH)
             src/policy_eval.cpp  # `pmp eval`: policy replicas, offline metrics
     PUBLIC_DEPS pmp::train pmp::sim pmp::plot
     PRIVATE_DEPS pmp::preprocess)
+  # inference.cpp and policy_eval.cpp include LibTorch (through pmp/train): they reuse
+  # pmp_train's precompiled <torch/torch.h> (same flags: a static library, PIC), ~30 s less each.
+  # The torch-free sources skip it rather than load a header they do not use.
+  target_precompile_headers(pmp_evaluate REUSE_FROM pmp_train)
+  set_source_files_properties(${PMP_EVALUATE_CORE_SOURCES} ${PMP_EVALUATE_SERVE_SOURCES}
+                              PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
 else()
   pmp_add_library(evaluate
     SOURCES ${PMP_EVALUATE_CORE_SOURCES} ${PMP_EVALUATE_SERVE_SOURCES}

@@ -24,7 +24,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr size_t kBatchBytes = 48u << 20;  ///< decoded image bytes per batch of steps
+constexpr size_t kAlohaBatchBytes = 48u << 20;  ///< decoded image bytes per batch of steps
 const std::string kImages = "/observations/images";
 
 /// The joint streams besides actions and state, as (pmp name, HDF5 path).
@@ -33,7 +33,7 @@ const std::vector<std::pair<std::string, std::string>> kExtraJoints = {
     {"effort", "/observations/effort"},
     {"base_action", "/base_action"}};
 
-struct Camera {
+struct AlohaCamera {
   std::string name;
   int64_t height = 0, width = 0;
   std::optional<CameraParams> params;
@@ -109,19 +109,19 @@ class AlohaSource final : public Source {
  private:
   Status learn_layout();
   /// Decodes frame `t` of camera `c` (its bytes at `jpeg`, `size` long) into `rgb`.
-  Status decode(const h5::File& file, const Camera& c, int64_t t, const uint8_t* jpeg, size_t size,
-                uint8_t* rgb) const;
+  Status decode(const h5::File& file, const AlohaCamera& c, int64_t t, const uint8_t* jpeg,
+                size_t size, uint8_t* rgb) const;
 
   AlohaOptions opt_;
   std::string first_;
-  std::vector<Camera> cams_;
+  std::vector<AlohaCamera> cams_;
   bool compressed_ = false;
   int64_t action_dim_ = 0, state_dim_ = 0;
   std::vector<std::pair<std::string, int64_t>> extra_;  ///< qvel, effort, base_action present
 };
 
-Status AlohaSource::decode(const h5::File& file, const Camera& c, int64_t t, const uint8_t* jpeg,
-                           size_t size, uint8_t* rgb) const {
+Status AlohaSource::decode(const h5::File& file, const AlohaCamera& c, int64_t t,
+                           const uint8_t* jpeg, size_t size, uint8_t* rgb) const {
   const std::string where = file.where(kImages + "/" + c.name) + ": frame " + std::to_string(t);
   cv::Mat image;
   try {
@@ -169,7 +169,7 @@ Status AlohaSource::learn_layout() {
   std::set<std::string> known(names->begin(), names->end());
   PMP_RETURN_IF_ERROR(check_camera_names(opt_.cameras, known, first_));
   for (const auto& n : *names) {
-    Camera c;
+    AlohaCamera c;
     c.name = n;
     c.compress_row = static_cast<int>(std::find(order.begin(), order.end(), n) - order.begin());
     if (auto it = opt_.cameras.find(n); it != opt_.cameras.end()) {
@@ -316,13 +316,13 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
   out.set_metadata(std::move(meta));
 
   const int64_t batch =
-      std::clamp<int64_t>(static_cast<int64_t>(kBatchBytes) / step_bytes, 1, steps);
+      std::clamp<int64_t>(static_cast<int64_t>(kAlohaBatchBytes) / step_bytes, 1, steps);
   const auto timestamps = fixed_rate_timestamps(steps, opt_.rate_hz);
   std::vector<uint8_t> rgb, jpeg;
   for (int64_t t0 = 0; t0 < steps; t0 += batch) {
     const int64_t t1 = std::min(steps, t0 + batch), n = t1 - t0;
     for (size_t i = 0; i < cams_.size(); ++i) {
-      const Camera& c = cams_[i];
+      const AlohaCamera& c = cams_[i];
       const auto frame = static_cast<size_t>(c.height * c.width * 3);
       rgb.resize(static_cast<size_t>(n) * frame);
       if (compressed_) {

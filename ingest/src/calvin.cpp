@@ -253,12 +253,6 @@ struct KeyLayout {
   DType dtype = DType::kFloat32;  ///< stored
 };
 
-std::string shape_text(const std::vector<int64_t>& shape) {
-  std::string s = "(";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-  return s + (shape.size() == 1 ? ",)" : ")");
-}
-
 /// Reads frames, reusing its buffers across frames (one per key) so that an episode's memory
 /// stays at one frame plus the writer's chunk.
 class FrameReader {

@@ -118,12 +118,6 @@ class HeaderReader {
   size_t p_ = 0;
 };
 
-std::string shape_text(const std::vector<int64_t>& shape) {
-  std::string s = "(";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-  return s + (shape.size() == 1 ? ",)" : ")");
-}
-
 std::string kind_name(char kind, int itemsize) {
   switch (kind) {
     case 'b':
@@ -374,6 +368,12 @@ Status npy_convert(const NpyView& v, DType target, void* out, size_t out_bytes,
     std::memcpy(o, &s.i, tsize);  // little-endian: the low bytes
   }
   return Status::ok();
+}
+
+std::string shape_text(const std::vector<int64_t>& shape) {
+  std::string s = "(";
+  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
+  return s + (shape.size() == 1 ? ",)" : ")");
 }
 
 }  // namespace pmp::ingest

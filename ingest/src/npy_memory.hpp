@@ -52,4 +52,7 @@ formats::Status npy_convert(const NpyView& view, formats::DType target, void* ou
 /// The pmp dtype with the same kind and size as the view's elements, if any.
 std::optional<formats::DType> npy_native_dtype(const NpyView& view);
 
+/// A shape as numpy prints it: "(3, 4)", "(5,)".
+std::string shape_text(const std::vector<int64_t>& shape);
+
 }  // namespace pmp::ingest

@@ -176,7 +176,7 @@ json matrix_json(const std::array<double, 16>& T) {
   return rows;
 }
 
-std::string num(double x) {
+std::string number_9g(double x) {
   char b[40];
   std::snprintf(b, sizeof b, "%.9g", x);
   return b;
@@ -211,17 +211,17 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
     const auto& a = r.actions[std::min(k, n - 1)];
     const int64_t t = t0 + int64_t(k) * kPeriodNs;
     *leader << t;
-    for (int j = 0; j < 7; ++j) *leader << ',' << num(a[size_t(j)]);
+    for (int j = 0; j < 7; ++j) *leader << ',' << number_9g(a[size_t(j)]);
     *leader << '\n';
-    *leader_g << t << ',' << num(a[7]) << '\n';
+    *leader_g << t << ',' << number_9g(a[7]) << '\n';
   }
   for (const auto& s : r.follower) {
     *follower << t0 + s.t;
-    for (int j = 0; j < 7; ++j) *follower << ',' << num(s.q[size_t(j)]);
+    for (int j = 0; j < 7; ++j) *follower << ',' << number_9g(s.q[size_t(j)]);
     *follower << '\n';
-    *follower_g << t0 + s.t << ',' << num(s.q[7]) << '\n';
+    *follower_g << t0 + s.t << ',' << number_9g(s.q[7]) << '\n';
     *ee << t0 + s.t;
-    for (double v : s.pose) *ee << ',' << num(v);
+    for (double v : s.pose) *ee << ',' << number_9g(v);
     *ee << '\n';
   }
   for (auto* f : {leader.get(), follower.get(), leader_g.get(), follower_g.get(), ee.get()}) {
@@ -602,10 +602,10 @@ DemoReport generate_demos(const fs::path& out, const DemoOptions& opt) {
     std::string latency;
     for (const char* cam : kCameraNames) {
       const double ms = opt.latency_ms.count(cam) ? opt.latency_ms.at(cam) : 0.0;
-      latency += (latency.empty() ? "" : ",") + std::string(cam) + "=" + num(ms) + "ms";
+      latency += (latency.empty() ? "" : ",") + std::string(cam) + "=" + number_9g(ms) + "ms";
     }
-    report.ingest_command = "pmp ingest teleop " + quoted(out) + " OUT --rate " + num(kControlHz) +
-                            " --latency " + latency;
+    report.ingest_command = "pmp ingest teleop " + quoted(out) + " OUT --rate " +
+                            number_9g(kControlHz) + " --latency " + latency;
   }
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;

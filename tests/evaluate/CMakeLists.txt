@@ -11,7 +11,7 @@ if(PMP_WITH_TORCH)
   # Policy server (issue 10): in-process inference, server + C++ and Python clients, the CLI.
   pmp_add_test(evaluate_serve_test inference_test.cpp server_test.cpp serve_cli_test.cpp
                LIBS pmp::evaluate pmp::preprocess OWN_PCH)
-  target_precompile_headers(evaluate_serve_test PRIVATE <torch/torch.h>)
+  target_precompile_headers(evaluate_serve_test REUSE_FROM train_policy_test)
   # server_test.cpp drives the raw socket helpers and the Python client from the source tree.
   target_include_directories(evaluate_serve_test PRIVATE ${PROJECT_SOURCE_DIR}/evaluate/src)
   target_compile_definitions(evaluate_serve_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -175,7 +175,7 @@ TEST(RunConfigTest, YamlAndOverridesBuildTheSameTreeAsJson) {
   // Plain scalars follow the YAML core schema: integers, floats, and strings otherwise.
   const json n = yaml_to_json(
       "a: -12\nb: +7\nc: .5\nd: 2.\ne: -1.5e-3\nf: 4E+2\ng: 1e\nh: .\ni: 1.2.3\nj: 0x10\n"
-      "k: -\nl: .inf\nm: 12345678901234567890123\n");
+      "k: +\nl: .inf\nm: 12345678901234567890123\n");
   EXPECT_TRUE(n["a"].is_number_integer() && n["a"] == -12);
   EXPECT_TRUE(n["b"].is_number_integer() && n["b"] == 7);
   EXPECT_DOUBLE_EQ(n["c"].get<double>(), 0.5);

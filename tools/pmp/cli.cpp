@@ -3,8 +3,11 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <map>
+
+#include "pmp/formats/dataset.hpp"
 
 namespace pmp::cli {
 
@@ -19,8 +22,7 @@ void check(const formats::Status& status) {
   if (!status.is_ok()) throw UserError(status.message);
 }
 
-std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own,
-                               const char* op) {
+std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own, const char* op) {
   if (!own.empty()) return own;
   if (const CLI::Option* o = preprocess->get_option_no_throw("dataset"); o && o->count() > 0)
     return o->as<std::string>();
@@ -97,6 +99,47 @@ int run_chosen(CLI::App& app) {
     return current == &app ? kExitOk : kExitUsage;
   }
   return it->second();
+}
+
+const formats::EpisodeInfo& resolve_episode(const formats::Dataset& ds, const std::string& text) {
+  const auto& episodes = ds.episodes();
+  const bool is_index =
+      !text.empty() && text.size() < 19 &&
+      std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
+  if (is_index) {
+    const int64_t i = std::stoll(text);
+    if (i < int64_t(episodes.size())) return episodes[static_cast<size_t>(i)];
+  }
+  if (const formats::EpisodeInfo* e = ds.manifest().find_episode(text)) return *e;
+  const std::string known = episodes.empty()
+                                ? "it has no episodes"
+                                : std::to_string(episodes.size()) + " episodes: indices 0.." +
+                                      std::to_string(episodes.size() - 1) + " or their keys";
+  throw UserError("dataset " + ds.path().string() + ": no episode " +
+                  (is_index ? text : "'" + text + "'") + " (" + known + ")");
+}
+
+bool parse_size(const std::string& text, int& width, int& height, int min_side, int max_side) {
+  const auto x = text.find_first_of("xX");
+  if (x == std::string::npos || x == 0 || x + 1 == text.size()) return false;
+  try {
+    size_t used_w = 0, used_h = 0;
+    const std::string w = text.substr(0, x), h = text.substr(x + 1);
+    width = std::stoi(w, &used_w);
+    height = std::stoi(h, &used_h);
+    return used_w == w.size() && used_h == h.size() && width >= min_side && height >= min_side &&
+           width <= max_side && height <= max_side;
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+std::string number_text(double v, int significant) {
+  if (std::isnan(v)) return "nan";
+  if (v == 0) v = 0;  // no "-0"
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.*g", significant, v);
+  return buf;
 }
 
 }  // namespace pmp::cli

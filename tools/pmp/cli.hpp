@@ -1,14 +1,18 @@
 // Shared plumbing of the pmp subcommands: registration, exit codes, errors, output.
 #pragma once
 
+#include <CLI/CLI.hpp>
 #include <chrono>
 #include <functional>
 #include <stdexcept>
 #include <string>
 
-#include <CLI/CLI.hpp>
-
 #include "pmp/formats/status.hpp"
+
+namespace pmp::formats {
+class Dataset;
+struct EpisodeInfo;
+}  // namespace pmp::formats
 
 namespace pmp::cli {
 
@@ -30,8 +34,7 @@ struct UsageError : std::runtime_error {
 /// The DATASET of a `pmp preprocess` operation `op`: its own positional `own` if given, else
 /// the one given before the operation (`pmp preprocess DATASET <op>`). Throws UsageError if
 /// neither was given.
-std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own,
-                               const char* op);
+std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own, const char* op);
 
 /// Throws UserError with the status message if `status` failed.
 void check(const formats::Status& status);
@@ -40,6 +43,17 @@ T check(formats::Result<T> result) {
   if (!result.is_ok()) check(result.status());
   return std::move(result).value();
 }
+
+/// An episode of `dataset` given as an index ("3") or, failing that, as a key. Throws
+/// UserError naming the dataset and what it holds.
+const formats::EpisodeInfo& resolve_episode(const formats::Dataset& dataset,
+                                            const std::string& text);
+
+/// Parses "WIDTHxHEIGHT" (pixels, each in [min_side, max_side]); false if malformed.
+bool parse_size(const std::string& text, int& width, int& height, int min_side, int max_side);
+
+/// `v` with `significant` digits (printf %g), "nan" for NaN, never "-0".
+std::string number_text(double v, int significant);
 
 /// A subcommand's body, run after parsing; returns the exit code.
 using CommandBody = std::function<int()>;
@@ -88,12 +102,12 @@ void register_bench(CLI::App& app);
 void register_demo(CLI::App& app);
 void register_eval(CLI::App& app);  // eval, report
 void register_generate(CLI::App& app);
-void register_ingest(CLI::App& app);  // ingest <source> ..., merge
-void register_preprocess(CLI::App& app);  // calls the two hooks below
+void register_ingest(CLI::App& app);                        // ingest <source> ..., merge
+void register_preprocess(CLI::App& app);                    // calls the two hooks below
 void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
 void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches
 void register_export_ply(CLI::App& app);                    // export-ply
-void register_sim(CLI::App& app);  // sim tasks|render|demos
+void register_sim(CLI::App& app);                           // sim tasks|render|demos
 #if PMP_WITH_TORCH
 void register_policy(CLI::App& app);  // policy presets|config; bench policy
 void register_train(CLI::App& app);   // train; bench train

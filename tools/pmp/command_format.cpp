@@ -33,25 +33,6 @@ std::shared_ptr<Dataset> open_dataset(const std::string& path, int64_t version =
   return check(Dataset::open(path, {.version = version}));
 }
 
-/// An episode given as an index ("3") or, failing that, as a key.
-const EpisodeInfo& resolve_episode(const Dataset& ds, const std::string& text) {
-  const auto& episodes = ds.episodes();
-  const bool is_index =
-      !text.empty() && text.size() < 19 &&
-      std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
-  if (is_index) {
-    const int64_t i = std::stoll(text);
-    if (i < int64_t(episodes.size())) return episodes[static_cast<size_t>(i)];
-  }
-  if (const EpisodeInfo* e = ds.manifest().find_episode(text)) return *e;
-  const std::string known = episodes.empty()
-                                ? "it has no episodes"
-                                : std::to_string(episodes.size()) + " episodes: indices 0.." +
-                                      std::to_string(episodes.size() - 1) + " or their keys";
-  throw UserError("dataset " + ds.path().string() + ": no episode " +
-                  (is_index ? text : "'" + text + "'") + " (" + known + ")");
-}
-
 std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
   return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" + e.key +
          "')";
@@ -80,13 +61,7 @@ std::string human_bytes(uint64_t bytes) {
 }
 
 /// Compact number for tables: 4 significant digits.
-std::string num(double v) {
-  if (std::isnan(v)) return "nan";
-  if (v == 0) v = 0;  // no "-0"
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.4g", v);
-  return buf;
-}
+std::string num(double v) { return number_text(v, 4); }
 
 /// A JSON number, or null for NaN/inf (which JSON cannot hold).
 Json json_number(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }

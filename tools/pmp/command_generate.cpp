@@ -25,22 +25,6 @@ struct GenerateArgs {
   bool no_pointmaps = false;
 };
 
-/// Parses "WxH" (pixels); false if malformed.
-bool parse_size(const std::string& text, int& width, int& height) {
-  const auto x = text.find_first_of("xX");
-  if (x == std::string::npos || x == 0 || x + 1 == text.size()) return false;
-  try {
-    size_t used_w = 0, used_h = 0;
-    const std::string w = text.substr(0, x), h = text.substr(x + 1);
-    width = std::stoi(w, &used_w);
-    height = std::stoi(h, &used_h);
-    return used_w == w.size() && used_h == h.size() && width > 0 && height > 0 && width <= 8192 &&
-           height <= 8192;
-  } catch (const std::exception&) {
-    return false;
-  }
-}
-
 /// Bytes of every regular file under `path`.
 uint64_t bytes_on_disk(const fs::path& path) {
   uint64_t total = 0;
@@ -93,8 +77,9 @@ void register_generate(CLI::App& app) {
       ->check(CLI::Validator(
           [](std::string& s) {
             int w = 0, h = 0;
-            return parse_size(s, w, h) ? std::string()
-                                       : "expected WIDTHxHEIGHT, e.g. 96x96 (1..8192 each)";
+            return parse_size(s, w, h, 1, 8192)
+                       ? std::string()
+                       : "expected WIDTHxHEIGHT, e.g. 96x96 (1..8192 each)";
           },
           "WxH"));
   synthetic
@@ -112,7 +97,7 @@ void register_generate(CLI::App& app) {
 
   set_body(synthetic, [args] {
     formats::SyntheticOptions options = args->options;
-    if (!parse_size(args->size, options.width, options.height))
+    if (!parse_size(args->size, options.width, options.height, 1, 8192))
       throw UserError("--size " + args->size + ": expected WIDTHxHEIGHT");
     options.pointmaps = !args->no_pointmaps;
     const fs::path out = args->out;

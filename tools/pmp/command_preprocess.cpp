@@ -65,11 +65,7 @@ struct StatsArgs {
 };
 
 /// A missing DATASET is a usage error (exit 2), as CLI11 reports other missing arguments.
-std::string num(double v) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.5g", v == 0 ? 0.0 : v);
-  return buf;
-}
+std::string stat_text(double v) { return number_text(v, 5); }
 
 void register_pointmaps(CLI::App* pre_app) {
   auto* sub = pre_app->add_subcommand("pointmaps", "Point maps from depth, intrinsics and poses");
@@ -224,9 +220,9 @@ void register_stats(CLI::App* pre_app) {
       for (size_t c = 0; c < sn.dims.size(); ++c) {
         const auto& s = sn.dims[c];
         std::printf("%-24s %3zu %10llu %10s %10s %10s %10s %10s %10s\n", name.c_str(), c,
-                    static_cast<unsigned long long>(s.count), num(s.mean).c_str(),
-                    num(s.std).c_str(), num(s.min).c_str(), num(s.max).c_str(), num(s.q01).c_str(),
-                    num(s.q99).c_str());
+                    static_cast<unsigned long long>(s.count), stat_text(s.mean).c_str(),
+                    stat_text(s.std).c_str(), stat_text(s.min).c_str(), stat_text(s.max).c_str(),
+                    stat_text(s.q01).c_str(), stat_text(s.q99).c_str());
       }
     if (a->dry_run)
       std::printf("not stored (--dry-run)\n");

@@ -31,7 +31,6 @@ struct CloudArgs {
   int64_t k = 32;
 };
 
-
 std::optional<std::array<float, 6>> parse_box(const std::string& text) {
   if (text.empty()) return std::nullopt;
   std::array<float, 6> box{};
@@ -85,21 +84,6 @@ void report(const char* op, const std::string& path, int64_t episodes, const cha
   std::printf("%s: added %s to %lld episodes; version %lld\n", op, streams,
               static_cast<long long>(episodes),
               static_cast<long long>(check(formats::Dataset::open(path))->version()));
-}
-
-/// An episode given as an index ("3") or, failing that, as a key.
-const formats::EpisodeInfo& resolve_episode(const formats::Dataset& ds, const std::string& text) {
-  const auto& episodes = ds.episodes();
-  const bool is_index =
-      !text.empty() && text.size() < 19 &&
-      std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
-  if (is_index) {
-    const auto i = static_cast<size_t>(std::stoll(text));
-    if (i < episodes.size()) return episodes[i];
-  }
-  if (const formats::EpisodeInfo* e = ds.manifest().find_episode(text)) return *e;
-  throw UserError("dataset " + ds.path().string() + ": no episode '" + text + "' (" +
-                  std::to_string(episodes.size()) + " episodes: an index or a key)");
 }
 
 }  // namespace

@@ -19,22 +19,9 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-/// Parses "WxH" (pixels, 8..4096 each); throws UsageError naming the flag.
-void parse_size(const std::string& text, int& width, int& height) {
-  const auto x = text.find_first_of("xX");
-  bool ok = x != std::string::npos && x > 0 && x + 1 < text.size();
-  if (ok) {
-    try {
-      size_t uw = 0, uh = 0;
-      width = std::stoi(text.substr(0, x), &uw);
-      height = std::stoi(text.substr(x + 1), &uh);
-      ok = uw == x && uh == text.size() - x - 1 && width >= 8 && height >= 8 && width <= 4096 &&
-           height <= 4096;
-    } catch (const std::exception&) {
-      ok = false;
-    }
-  }
-  if (!ok)
+/// Parses --size "WxH" (pixels, 8..4096 each); throws UsageError naming the flag.
+void parse_sim_size(const std::string& text, int& width, int& height) {
+  if (!parse_size(text, width, height, 8, 4096))
     throw UsageError("--size " + text + ": expected WIDTHxHEIGHT, e.g. 96x96 (8..4096 each)");
 }
 
@@ -113,7 +100,7 @@ void register_sim(CLI::App& app) {
   render->add_flag("--randomize-cameras", r->randomize_cameras, "Perturb the static cameras");
   set_body(render, [r] {
     sim::EnvOptions o;
-    parse_size(r->size, o.width, o.height);
+    parse_sim_size(r->size, o.width, o.height);
     o.randomize_cameras = r->randomize_cameras;
     known_task(r->task);
     sim::Env env(r->task, o);
@@ -166,7 +153,7 @@ void register_sim(CLI::App& app) {
   demos->add_flag("--json", a->json, "Print a JSON summary on stdout");
   set_body(demos, [a] {
     sim::DemoOptions o;
-    parse_size(a->size, o.width, o.height);
+    parse_sim_size(a->size, o.width, o.height);
     if (a->task == "all") {
       for (const auto& t : sim::tasks()) o.tasks.push_back(t.name);
     } else {

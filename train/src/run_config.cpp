@@ -22,7 +22,7 @@ namespace {
 using nlohmann::json;
 namespace fs = std::filesystem;
 
-[[noreturn]] void fail(const std::string& key, const std::string& what) {
+[[noreturn]] void fail_config(const std::string& key, const std::string& what) {
   throw std::invalid_argument("config: " + key + ": " + what);
 }
 
@@ -30,7 +30,8 @@ namespace fs = std::filesystem;
 class Fields {
  public:
   Fields(const json& object, std::string prefix) : object_(object), prefix_(std::move(prefix)) {
-    if (!object_.is_object()) fail(prefix_.empty() ? "(top level)" : prefix_, "must be a map");
+    if (!object_.is_object())
+      fail_config(prefix_.empty() ? "(top level)" : prefix_, "must be a map");
   }
   std::string key(const std::string& name) const {
     return prefix_.empty() ? name : prefix_ + "." + name;
@@ -51,7 +52,7 @@ class Fields {
       std::ostringstream s;
       s << "must be a number " << (exclusive ? "> " : ">= ") << min;
       if (std::isfinite(max)) s << " and <= " << max;
-      fail(key(name), s.str() + ", got " + v->dump());
+      fail_config(key(name), s.str() + ", got " + v->dump());
     }
     out = v->get<double>();
   }
@@ -60,13 +61,13 @@ class Fields {
     const json* v = get(name);
     if (!v) return;
     if (!v->is_number_integer() || v->get<int64_t>() < min)
-      fail(key(name), "must be an integer >= " + std::to_string(min) + ", got " + v->dump());
+      fail_config(key(name), "must be an integer >= " + std::to_string(min) + ", got " + v->dump());
     out = static_cast<Int>(v->get<int64_t>());
   }
   void boolean(const std::string& name, bool& out) {
     const json* v = get(name);
     if (!v) return;
-    if (!v->is_boolean()) fail(key(name), "must be true or false, got " + v->dump());
+    if (!v->is_boolean()) fail_config(key(name), "must be true or false, got " + v->dump());
     out = v->get<bool>();
   }
   void finish() const {
@@ -74,7 +75,7 @@ class Fields {
       if (std::find(known_.begin(), known_.end(), k) != known_.end()) continue;
       std::string names;
       for (const auto& n : known_) names += (names.empty() ? "" : ", ") + n;
-      fail(key(k), "unknown key (known here: " + names + ")");
+      fail_config(key(k), "unknown key (known here: " + names + ")");
     }
   }
 
@@ -157,10 +158,11 @@ json yaml_node_to_json(const YAML::Node& node) {
 PolicyConfig parse_policy(const json& v) {
   try {
     if (v.is_string()) return preset(v.get<std::string>());
-    if (!v.is_object()) fail("policy", "must be a preset name or a policy map, got " + v.dump());
+    if (!v.is_object())
+      fail_config("policy", "must be a preset name or a policy map, got " + v.dump());
     json tree = v;
     if (tree.contains("preset")) {
-      if (!tree["preset"].is_string()) fail("policy.preset", "must be a preset name");
+      if (!tree["preset"].is_string()) fail_config("policy.preset", "must be a preset name");
       json base = policy_config_to_json(preset(tree["preset"].get<std::string>()));
       tree.erase("preset");
       base.merge_patch(tree);
@@ -292,7 +294,7 @@ RunConfig parse_run_config(const json& tree) {
   Fields top(tree, "");
   if (const json* p = top.get("policy")) c.policy = parse_policy(*p);
   if (const json* l = top.get("loader")) {
-    if (!l->is_object()) fail("loader", "must be a map of LoaderConfig fields");
+    if (!l->is_object()) fail_config("loader", "must be a map of LoaderConfig fields");
     c.loader_overrides = *l;
   }
   if (const json* o = top.get("optim")) {
@@ -314,7 +316,7 @@ RunConfig parse_run_config(const json& tree) {
       else if (*k == "constant")
         c.schedule.kind = ScheduleKind::kConstant;
       else
-        fail("schedule.kind", "must be \"cosine\" or \"constant\", got " + k->dump());
+        fail_config("schedule.kind", "must be \"cosine\" or \"constant\", got " + k->dump());
     }
     f.integer("warmup_steps", c.schedule.warmup_steps, -1);
     f.number("min_lr_ratio", c.schedule.min_lr_ratio, 0, false, 1);
@@ -371,8 +373,9 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
   const bool fit = config.fit_to_dataset;
   const auto size_mismatch = [&](const std::string& key, int64_t have, const std::string& stream,
                                  int64_t want) {
-    fail(key, "is " + std::to_string(have) + " but the dataset's '" + stream + "' stream has " +
-                  std::to_string(want) + " (set fit_to_dataset: true to adopt it)");
+    fail_config(key, "is " + std::to_string(have) + " but the dataset's '" + stream +
+                         "' stream has " + std::to_string(want) +
+                         " (set fit_to_dataset: true to adopt it)");
   };
   const std::string action = config.loader_overrides.value("action", std::string("actions"));
   const auto* a = need_stream(ds, action, "the action stream the policy predicts; loader.action");
@@ -422,8 +425,8 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
     for (const auto& e : ds.episodes())
       for (const auto& seg : e.language) texts.insert(seg.text);
     if (texts.empty())
-      fail("policy.language", "the vocabulary source needs instructions, and dataset " +
-                                  ds.path().string() + " has no language segments");
+      fail_config("policy.language", "the vocabulary source needs instructions, and dataset " +
+                                         ds.path().string() + " has no language segments");
     // "" is the entry of steps without an instruction and, at evaluation, of instructions the
     // training data never showed (evaluate::RunnerOptions::unknown_instruction_as_none).
     texts.insert("");
@@ -434,8 +437,8 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
     for (const auto& e : ds.episodes())
       for (const auto& seg : e.language) dims = std::max(dims, seg.embedding.size());
     if (dims == 0)
-      fail("policy.language", "the stored source needs language embeddings, and dataset " +
-                                  ds.path().string() + " stores none");
+      fail_config("policy.language", "the stored source needs language embeddings, and dataset " +
+                                         ds.path().string() + " stores none");
     if (int(dims) != lang.dim) {
       if (!fit) size_mismatch("policy.language.dim", lang.dim, "language embedding", int64_t(dims));
       lang.dim = int(dims);
@@ -464,7 +467,7 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   json tree = d.to_json();
   const json& o = config.loader_overrides;
   for (const char* k : {"split", "world_size", "rank", "epochs"})
-    if (o.contains(k)) fail(std::string("loader.") + k, "is set by the trainer");
+    if (o.contains(k)) fail_config(std::string("loader.") + k, "is set by the trainer");
   // A renamed action stream is normalised under its own name.
   if (o.contains("action") && o["action"].is_string() && !o.contains("normalize")) {
     tree["normalize"] = {{o["action"].get<std::string>(), "min_max"}};
@@ -485,14 +488,14 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   }
   datasets::LoaderConfig c = std::move(parsed).value();
   if (c.action_chunk != config.policy.horizon)
-    fail("loader.action_chunk",
-         "must equal policy.horizon (" + std::to_string(config.policy.horizon) + ")");
+    fail_config("loader.action_chunk",
+                "must equal policy.horizon (" + std::to_string(config.policy.horizon) + ")");
   for (const auto& s : policy_observation_streams(config.policy))
     if (std::find(c.observations.begin(), c.observations.end(), s) == c.observations.end())
-      fail("loader.observations", "lacks '" + s + "', which the policy reads");
-  if (c.history != 1) fail("loader.history", "the policies read one observation step");
+      fail_config("loader.observations", "lacks '" + s + "', which the policy reads");
+  if (c.history != 1) fail_config("loader.history", "the policies read one observation step");
   if (config.val_every > 0 && c.val_fraction <= 0)
-    fail("val_every", "validation needs held-out episodes: set loader.val_fraction > 0");
+    fail_config("val_every", "validation needs held-out episodes: set loader.val_fraction > 0");
   for (const auto& [key, mode] : c.normalize) {
     if (mode == datasets::NormMode::kNone) continue;
     auto n = datasets::Normalization::from_dataset(ds, {{key, mode}});
