@@ -302,7 +302,7 @@ Status LoaderConfig::validate() const {
           !(workspace->max[i] > workspace->min[i]))
         return bad("workspace", "needs finite min < max on every axis");
     for (const auto& [key, mode] : normalize)
-      if (mode != NormMode::kNone && key.rfind("pointmap/", 0) == 0)
+      if (mode != NormMode::kNone && is_pointmap_key(key))
         return bad("normalize." + key, "is set, but 'workspace' normalises the point maps");
   }
   return Status::ok();

@@ -343,25 +343,26 @@ Status Loader::Impl::build_plans(const std::vector<int64_t>& episodes) {
 }
 
 Status Loader::Impl::build_normalization() {
-  for (const auto& [key, mode] : cfg.normalize) {
-    if (mode == NormMode::kNone) continue;
-    for (const Plan& p : plans)
-      if (p.layout.key == key && p.layout.dtype != DType::kFloat32)
-        return make_error(StatusCode::kInvalidArgument,
-                          who() + ": loader config 'normalize." + key + "': key is " +
-                              std::string(formats::dtype_name(p.layout.dtype)) +
-                              "; only float keys are normalised");
+  // Only float32 keys can be normalised: those `normalize` names and, under `workspace`, the
+  // point maps (a float16 one, say). Checked before the statistics are read, so that the error
+  // names the setting.
+  for (const Plan& p : plans) {
+    const std::string& key = p.layout.key;
+    const auto it = cfg.normalize.find(key);
+    const bool by_stats = it != cfg.normalize.end() && it->second != NormMode::kNone;
+    const bool by_box = cfg.workspace && is_pointmap_key(key);
+    if ((by_stats || by_box) && p.layout.dtype != DType::kFloat32)
+      return make_error(StatusCode::kInvalidArgument,
+                        who() + ": loader config '" + (by_box ? "workspace" : "normalize." + key) +
+                            "': key '" + key + "' is " +
+                            std::string(formats::dtype_name(p.layout.dtype)) +
+                            "; only float keys are normalised");
   }
   auto loaded = Normalization::for_reader(*ds, cfg);
   if (!loaded.is_ok()) return loaded.status();
   norm = std::move(loaded).value();
   for (Plan& p : plans) {
     if (!norm.has(p.layout.key)) continue;
-    if (p.layout.dtype != DType::kFloat32)  // e.g. a float16 point map under `workspace`
-      return make_error(StatusCode::kInvalidArgument,
-                        who() + ": loader key '" + p.layout.key + "' is " +
-                            std::string(formats::dtype_name(p.layout.dtype)) +
-                            "; only float32 keys are normalised");
     const size_t d = norm.dims(p.layout.key);
     const auto& shape = p.layout.step_shape;
     const int64_t last = shape.empty() ? 1 : shape.back();

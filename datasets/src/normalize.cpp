@@ -70,7 +70,7 @@ formats::Result<Normalization> Normalization::for_reader(const formats::Dataset&
   auto loaded = from_dataset(ds, config.normalize);
   if (loaded.is_ok() && config.workspace)
     for (const KeyConfig& k : config.keys())
-      if (k.stream.rfind("pointmap/", 0) == 0)
+      if (is_pointmap_key(k.stream))
         loaded->set(k.stream, box_normalizer(*config.workspace), NormMode::kBox);
   if (!loaded.is_ok() || config.relative_actions == 0 || !loaded->has(config.action))
     return loaded;

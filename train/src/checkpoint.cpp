@@ -46,12 +46,11 @@ int64_t step_of(const fs::path& p) {
     return -1;
   const std::string_view digits(name.data() + prefix.size(),
                                 name.size() - prefix.size() - suffix.size());
+  if (!std::all_of(digits.begin(), digits.end(), [](char c) { return c >= '0' && c <= '9'; }))
+    return -1;
   int64_t step = -1;
-  const auto [end, ec] = std::from_chars(digits.data(), digits.data() + digits.size(), step);
-  return ec == std::errc() && end == digits.data() + digits.size() && digits[0] != '-' &&
-                 digits[0] != '+'
-             ? step
-             : -1;
+  const auto ec = std::from_chars(digits.data(), digits.data() + digits.size(), step).ec;
+  return ec == std::errc() ? step : -1;  // out of range: not a checkpoint of ours
 }
 
 [[noreturn]] void bad_file(const fs::path& path, const std::string& what) {

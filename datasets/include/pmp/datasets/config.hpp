@@ -10,6 +10,7 @@
 #include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "pmp/formats/status.hpp"
@@ -34,6 +35,10 @@ enum class NormMode { kNone, kMinMax, kMeanStd, kBox };
 struct WorkspaceBox {
   std::array<double, 3> min{}, max{};
 };
+
+/// True for the point-map keys "pointmap/<cam>" (not "pointmap_valid/<cam>"), the keys
+/// LoaderConfig::workspace normalises.
+inline bool is_pointmap_key(std::string_view key) { return key.starts_with("pointmap/"); }
 
 /// Where pointmap/<cam> and pointmap_valid/<cam> keys come from.
 enum class PointmapSource {
