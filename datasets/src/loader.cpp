@@ -353,9 +353,9 @@ Status Loader::Impl::build_normalization() {
     const bool by_box = cfg.workspace && is_pointmap_key(key);
     if ((by_stats || by_box) && p.layout.dtype != DType::kFloat32)
       return make_error(StatusCode::kInvalidArgument,
-                        who() + ": loader config '" + (by_box ? "workspace" : "normalize." + key) +
-                            "': key '" + key + "' is " +
-                            std::string(formats::dtype_name(p.layout.dtype)) +
+                        who() + ": loader config '" +
+                            (by_box ? "workspace' for '" + key : "normalize." + key) +
+                            "': key is " + std::string(formats::dtype_name(p.layout.dtype)) +
                             "; only float keys are normalised");
   }
   auto loaded = Normalization::for_reader(*ds, cfg);
