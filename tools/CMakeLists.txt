@@ -35,7 +35,8 @@ set_target_properties(pmp PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
                       pmp::evaluate pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)
-  target_sources(pmp PRIVATE pmp/command_policy.cpp pmp/command_train.cpp pmp/command_serve.cpp)
+  target_sources(pmp PRIVATE pmp/command_policy.cpp pmp/command_train.cpp pmp/command_serve.cpp
+                 pmp/command_explain.cpp)
   target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate pmp_train_bench_lib pmp_serve_bench_lib)
   target_compile_definitions(pmp PRIVATE PMP_WITH_TORCH=1)
 endif()

@@ -1,7 +1,7 @@
 # Policies and trainer (LibTorch) — issues 6 and 7.
 pmp_add_library(train
   SOURCES src/build_info.cpp src/policy_config.cpp src/diffusion.cpp src/encoders.cpp
-          src/policy.cpp
+          src/policy.cpp src/explain.cpp
           # trainer (issue 7)
           src/run_config.cpp src/checkpoint.cpp src/trainer.cpp src/distributed.cpp
   PUBLIC_DEPS pmp::datasets ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json

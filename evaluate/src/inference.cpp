@@ -26,11 +26,6 @@ double ms_since(Clock::time_point t0, Clock::time_point t1 = Clock::now()) {
 
 [[noreturn]] void fail(const std::string& message) { throw ObservationError(message); }
 
-bool is_point_variant(train::Variant v) {
-  return v == train::Variant::kPointNetXyz || v == train::Variant::kPointNetColor ||
-         v == train::Variant::kPointPatch;
-}
-
 // Checks `view` is `dtype` with `shape` (-1: any size in that dimension).
 void expect(const ArrayView& view, DType dtype, const std::vector<int64_t>& shape,
             const std::string& what) {
@@ -145,6 +140,10 @@ torch::Tensor depth_input(const train::LoadedPolicy& p, const PolicyMetadata::Ca
   return t;
 }
 
+int64_t cfg_object_state_dim(const train::LoadedPolicy& p) {
+  return p.policy->config().object_state_dim;
+}
+
 // A policy trained on actions relative to the state (loader config relative_actions = N)
 // predicts a[t + k] - s[t] in its first N dimensions: add the observed state back.
 void add_state_back(const train::LoadedPolicy& p, const RawObservation& obs, ActionChunk& chunk) {
@@ -170,7 +169,7 @@ PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions
   const auto& cfg = p.policy->config();
   const auto v = cfg.variant;
   PolicyMetadata m;
-  if (!is_point_variant(v)) {
+  if (train::uses_images(v)) {
     using train::Variant;
     for (const auto& c : cfg.cameras) {
       PolicyMetadata::Camera cam;
@@ -186,9 +185,10 @@ PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions
     }
   } else if (v == train::Variant::kPointPatch) {
     m.extra_keys = {"patches", "patch_centers"};
-  } else {
+  } else if (train::is_point_variant(v)) {
     m.extra_keys = {"pointcloud"};
   }
+  if (cfg.object_state_dim > 0) m.extra_keys.push_back("object_state");
   m.observation_keys = p.loader.observations;
   m.action_key = p.loader.action;
   m.action_dim = cfg.action_dim;
@@ -248,7 +248,13 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
       fail("the policy reads '" + key + "'; the request has no such array");
     }
     auto t = float_input(p, key, it->second);
-    (key == "pointcloud" ? o.point_cloud : key == "patches" ? o.patches : o.patch_centers) = t;
+    if (key == "object_state" && t.numel() != cfg_object_state_dim(p))
+      fail("object_state: expected float32 {" + std::to_string(cfg_object_state_dim(p)) +
+           "}, got " + describe(it->second.dtype, it->second.shape));
+    (key == "pointcloud"     ? o.point_cloud
+     : key == "patches"      ? o.patches
+     : key == "object_state" ? o.object_state
+                             : o.patch_centers) = t;
   }
   if (m.state_dim > 0) {
     if (obs.state.empty())

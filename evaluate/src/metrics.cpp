@@ -132,4 +132,90 @@ double median_target_distance(const std::vector<EpisodeOutcome>& episodes,
   return d.empty() ? -1.0 : distribution(std::move(d)).median;
 }
 
+ChunkErrors::ChunkErrors(int64_t horizon, int64_t action_dim)
+    : horizon_(horizon),
+      dims_(action_dim),
+      sq_(size_t(horizon)),
+      along_(size_t(horizon)),
+      across_(size_t(horizon)),
+      n_(size_t(horizon)),
+      per_dim_(size_t(action_dim)) {
+  if (horizon < 1 || action_dim < 1)
+    throw std::invalid_argument("ChunkErrors: horizon and action_dim must be >= 1");
+}
+
+void ChunkErrors::add(const float* pred, const float* truth, const bool* keep) {
+  const int64_t H = horizon_, A = dims_;
+  auto P = [&](int64_t k, int64_t d) { return double(pred[k * A + d]); };
+  auto T = [&](int64_t k, int64_t d) { return double(truth[k * A + d]); };
+  for (int64_t k = 0; k < H; ++k) {
+    if (!keep[k]) continue;
+    double sq = 0;
+    for (int64_t d = 0; d < A; ++d) {
+      const double e = P(k, d) - T(k, d);
+      sq += e * e;
+      per_dim_[size_t(d)] += e * e;
+    }
+    double across = sq;  // the distance to the path's first point at least
+    for (int64_t j = 0; j + 1 < H && keep[j + 1]; ++j) {
+      double seg = 0, dot = 0;
+      for (int64_t d = 0; d < A; ++d) {
+        const double s = T(j + 1, d) - T(j, d);
+        seg += s * s;
+        dot += (P(k, d) - T(j, d)) * s;
+      }
+      const double u = seg > 0 ? std::clamp(dot / seg, 0.0, 1.0) : 0.0;
+      double dist = 0;
+      for (int64_t d = 0; d < A; ++d) {
+        const double q = T(j, d) + u * (T(j + 1, d) - T(j, d)) - P(k, d);
+        dist += q * q;
+      }
+      across = std::min(across, dist);
+    }
+    sq_[size_t(k)] += sq;
+    across_[size_t(k)] += across;
+    along_[size_t(k)] += std::max(0.0, sq - across);
+    n_[size_t(k)] += 1;
+    count_ += 1;
+  }
+}
+
+namespace {
+double total(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return s;
+}
+}  // namespace
+
+double ChunkErrors::rms() const {
+  return count_ > 0 ? std::sqrt(total(sq_) / count_) : std::nan("");
+}
+double ChunkErrors::across_rms() const {
+  return count_ > 0 ? std::sqrt(total(across_) / count_) : std::nan("");
+}
+double ChunkErrors::along_rms() const {
+  return count_ > 0 ? std::sqrt(total(along_) / count_) : std::nan("");
+}
+
+nlohmann::json ChunkErrors::to_json() const {
+  auto per = [&](const std::vector<double>& v, const std::vector<double>* n) {
+    nlohmann::json out = nlohmann::json::array();
+    for (size_t k = 0; k < v.size(); ++k) {
+      const double c = n ? (*n)[k] : count_;
+      out.push_back(c > 0 ? nlohmann::json(std::sqrt(v[k] / c)) : nlohmann::json(nullptr));
+    }
+    return out;
+  };
+  auto value = [](double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr); };
+  return {{"actions", int64_t(count_)},
+          {"action_rms", value(rms())},
+          {"along_path_rms", value(along_rms())},
+          {"across_path_rms", value(across_rms())},
+          {"rms_per_index", per(sq_, &n_)},
+          {"along_path_rms_per_index", per(along_, &n_)},
+          {"across_path_rms_per_index", per(across_, &n_)},
+          {"rms_per_dimension", per(per_dim_, nullptr)}};
+}
+
 }  // namespace pmp::evaluate

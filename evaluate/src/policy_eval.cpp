@@ -3,11 +3,13 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
 
 #include "pmp/datasets/loader.hpp"
+#include "pmp/evaluate/metrics.hpp"
 #include "pmp/train/batch_adapter.hpp"
 #include "pmp/train/checkpoint.hpp"
 
@@ -44,6 +46,88 @@ PolicyReplicas load_policy_replicas(const fs::path& run_dir, int count,
   return r;
 }
 
+namespace {
+
+/// `obs` with one input permuted across the batch (the same permutation for every camera).
+train::Observation ablated(const train::Observation& obs, const std::string& input,
+                           const torch::Tensor& perm) {
+  train::Observation o = obs;
+  auto shuffle = [&](torch::Tensor& t) {
+    if (t.defined()) t = t.index_select(0, perm);
+  };
+  if (input == "rgb") {
+    for (auto& [cam, t] : o.rgb) shuffle(t);
+  } else if (input == "pointmap") {
+    for (auto& [cam, t] : o.pointmap) shuffle(t);
+    for (auto& [cam, t] : o.depth) shuffle(t);
+    shuffle(o.point_cloud);
+    shuffle(o.patches);
+    shuffle(o.patch_centers);
+  } else if (input == "state") {
+    shuffle(o.state);
+  } else if (input == "object_state") {
+    shuffle(o.object_state);
+  } else if (input == "language") {
+    shuffle(o.lang_emb);
+    shuffle(o.lang_id);
+    shuffle(o.lang_tokens);
+    if (!o.instructions.empty()) {
+      const auto idx = perm.contiguous();
+      std::vector<std::string> text(o.instructions.size());
+      for (size_t i = 0; i < text.size(); ++i)
+        text[i] = obs.instructions[size_t(idx[int64_t(i)].item<int64_t>())];
+      o.instructions = std::move(text);
+    }
+  }
+  return o;
+}
+
+/// Whether the policy reads `input` at all (an ablation of an unread input is an error).
+bool reads_input(const train::PolicyConfig& c, const std::string& input) {
+  using train::Variant;
+  const auto v = c.variant;
+  if (input == "rgb")
+    return v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
+           v == Variant::kPmpCat || v == Variant::kPmpAttn || v == Variant::kPointNetColor;
+  if (input == "pointmap")
+    return v != Variant::kRgb && v != Variant::kState;
+  if (input == "state") return c.state_dim > 0;
+  if (input == "object_state") return c.object_state_dim > 0;
+  if (input == "language") return c.language.source != train::LanguageSource::kNone;
+  return false;
+}
+
+/// Sums of the metrics over the samples of a split (one set per observation variant).
+struct ErrorSums {
+  double loss = 0, mse = 0, mse_units = 0, count = 0, samples = 0;
+  ChunkErrors chunks;
+
+  ErrorSums(int64_t horizon, int64_t dims) : chunks(horizon, dims) {}
+
+  /// pred, truth: {B, H, A} dataset units; keep {B, H} 1 for real steps.
+  void add_chunks(const torch::Tensor& pred, const torch::Tensor& truth,
+                  const torch::Tensor& keep) {
+    const int64_t B = pred.size(0), H = pred.size(1), A = pred.size(2);
+    const auto mask = keep.to(torch::kBool).contiguous();
+    for (int64_t b = 0; b < B; ++b)
+      chunks.add(pred.data_ptr<float>() + b * H * A, truth.data_ptr<float>() + b * H * A,
+                 mask.data_ptr<bool>() + b * H);
+    count += keep.sum().item<double>();
+  }
+
+  json to_json() const {
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    json out = chunks.to_json();
+    out["samples"] = int64_t(samples);
+    out["denoising_loss"] = samples > 0 ? loss / samples : nan;
+    out["action_mse"] = count > 0 ? mse / count : nan;
+    out["action_mse_dataset_units"] = count > 0 ? mse_units / count : nan;
+    return out;
+  }
+};
+
+}  // namespace
+
 json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
                       const OfflineOptions& options) {
   train::LoadedPolicy p = train::load_policy(run_dir);
@@ -59,13 +143,34 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
       throw std::runtime_error(run_dir.string() +
                                ": the run held no episodes out (val_fraction 0); use --split all");
     lc.split = datasets::SplitPart::kVal;
+  } else if (split == "train") {
+    if (!(lc.val_fraction > 0))
+      throw std::runtime_error(run_dir.string() +
+                               ": the run held no episodes out (val_fraction 0); use --split all");
+    lc.split = datasets::SplitPart::kTrain;
   } else if (split == "all") {
     lc.split = datasets::SplitPart::kAll;
   } else {
     throw std::invalid_argument("offline evaluation: split '" + split +
-                                "' is not one of auto, val, all");
+                                "' is not one of auto, val, train, all");
   }
-  lc.shuffle = datasets::ShuffleMode::kNone;
+  const auto& cfg = p.policy->config();
+  if (!options.ablate.empty()) {
+    static const std::vector<std::string> known = {"rgb", "pointmap", "state", "object_state",
+                                                   "language"};
+    if (std::find(known.begin(), known.end(), options.ablate) == known.end())
+      throw std::invalid_argument("--ablate " + options.ablate +
+                                  ": expected rgb, pointmap, state, object_state or language");
+    if (!reads_input(cfg, options.ablate))
+      throw std::invalid_argument("--ablate " + options.ablate + ": the " +
+                                  train::to_string(cfg.variant) + " policy of " +
+                                  run_dir.string() + " does not read it");
+  }
+  // A random order, so that a batch mixes episodes and a permutation across it really swaps
+  // one scene's input for another's (storage order would swap neighbouring steps).
+  lc.shuffle = options.ablate.empty() ? datasets::ShuffleMode::kNone
+                                      : datasets::ShuffleMode::kFullRandom;
+  lc.seed = options.seed;
   lc.epochs = 1;
   lc.augment = {};
   lc.workers = 1;
@@ -80,40 +185,59 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   torch::NoGradGuard no_grad;
   train::Policy& policy = p.policy;
   policy->eval();
-  double loss_sum = 0, mse_sum = 0, mse_units_sum = 0, samples = 0, elements = 0;
+  ErrorSums clean(cfg.horizon, cfg.action_dim), ablation(cfg.horizon, cfg.action_dim);
   int64_t batches = 0;
-  while (auto b = loader.value()->next()) {
-    if (options.max_batches > 0 && batches >= options.max_batches) break;
-    ++batches;
-    const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
-    auto gen = at::detail::createCPUGenerator(options.seed * 7919 + uint64_t(batches));
-    loss_sum += policy->loss(batch, gen).item<double>() * double(b->size);
-    samples += double(b->size);
-    const torch::Tensor chunk =
-        policy->sample(batch.observation, options.sampling_steps, gen).contiguous();
+  auto measure = [&](const train::Batch& batch, const train::Observation& obs, uint64_t seed,
+                     ErrorSums& into) {
+    const int64_t B = batch.actions.size(0);
+    train::Batch b = batch;
+    b.observation = obs;
+    // The same σ, noise and sampling noise for the clean and the ablated pass.
+    auto gen = at::detail::createCPUGenerator(seed);
+    into.loss += policy->loss(b, gen).item<double>() * double(B);
+    into.samples += double(B);
+    const torch::Tensor chunk = policy->sample(obs, options.sampling_steps, gen).contiguous();
     const torch::Tensor target = batch.actions.to(torch::kFloat32).contiguous();
     const torch::Tensor keep = batch.actions_is_pad.defined()
-                                   ? (~batch.actions_is_pad).to(torch::kFloat32)
+                                   ? (~batch.actions_is_pad).to(torch::kFloat32).contiguous()
                                    : torch::ones({chunk.size(0), chunk.size(1)});
-    mse_sum += ((chunk - target).pow(2).mean(-1) * keep).sum().item<double>();
-    elements += keep.sum().item<double>();
+    into.mse += ((chunk - target).pow(2).mean(-1) * keep).sum().item<double>();
     // Dataset units: predictions through the checkpoint's normaliser, targets through the
     // reader's (they differ when the dataset's statistics are not the training set's).
     torch::Tensor pred = chunk.clone(), truth = target.clone();
     p.normalization.invert(lc.action, {pred.data_ptr<float>(), size_t(pred.numel())});
     norm.invert(lc.action, {truth.data_ptr<float>(), size_t(truth.numel())});
-    mse_units_sum += ((pred - truth).pow(2).mean(-1) * keep).sum().item<double>();
+    into.mse_units += ((pred - truth).pow(2).mean(-1) * keep).sum().item<double>();
+    into.add_chunks(pred, truth, keep);
+  };
+  while (auto b = loader.value()->next()) {
+    if (options.max_batches > 0 && batches >= options.max_batches) break;
+    ++batches;
+    const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
+    const uint64_t seed = options.seed * 7919 + uint64_t(batches);
+    measure(batch, batch.observation, seed, clean);
+    if (!options.ablate.empty()) {
+      auto gen = at::detail::createCPUGenerator(seed ^ 0xAB1A7Eull);
+      const auto perm = torch::randperm(batch.actions.size(0), gen, torch::kLong);
+      measure(batch, ablated(batch.observation, options.ablate, perm), seed, ablation);
+    }
   }
-  const double nan = std::numeric_limits<double>::quiet_NaN();
-  return {{"dataset", fs::absolute(dataset).lexically_normal().string()},
-          {"split", split},
-          {"samples", int64_t(samples)},
-          {"batches", batches},
-          {"checkpoint_step", p.step},
-          {"denoising_loss", samples > 0 ? loss_sum / samples : nan},
-          {"action_mse", elements > 0 ? mse_sum / elements : nan},
-          {"action_mse_dataset_units", elements > 0 ? mse_units_sum / elements : nan},
-          {"normalization_matches", norm_matches}};
+  json out = clean.to_json();
+  out["dataset"] = fs::absolute(dataset).lexically_normal().string();
+  out["split"] = split;
+  out["batches"] = batches;
+  out["checkpoint_step"] = p.step;
+  out["normalization_matches"] = norm_matches;
+  if (!options.ablate.empty()) {
+    json a = ablation.to_json();
+    a["input"] = options.ablate;
+    const double l0 = out["denoising_loss"].get<double>(), l1 = a["denoising_loss"].get<double>();
+    const double r0 = clean.chunks.rms(), r1 = ablation.chunks.rms();
+    a["loss_ratio"] = l0 > 0 ? l1 / l0 : std::numeric_limits<double>::quiet_NaN();
+    a["rms_ratio"] = r0 > 0 ? r1 / r0 : std::numeric_limits<double>::quiet_NaN();
+    out["ablation"] = a;
+  }
+  return out;
 }
 
 }  // namespace pmp::evaluate

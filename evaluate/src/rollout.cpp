@@ -8,6 +8,9 @@
 #include <cmath>
 #include <exception>
 #include <map>
+#include <memory>
+#include <optional>
+#include <span>
 #include <mutex>
 #include <stdexcept>
 #include <thread>
@@ -100,6 +103,14 @@ PlannedChunk RandomController::plan(const sim::Env& env, const sim::Observation&
     for (int j = 0; j < sim::kArmJoints; ++j)
       a[size_t(j)] = state[size_t(j)] + uniform(rng_, -0.25, 0.25);
     a[sim::kArmJoints] = uniform(rng_, 0, sim::kMaxGripperWidth);
+  } else if (env.options().action_mode == sim::ActionMode::kEndEffectorPose) {
+    // A random TCP position near the current one, pointing down with a random yaw.
+    const auto tcp = env.tcp_pose();
+    for (int j = 0; j < 3; ++j) a[size_t(j)] = float(tcp[size_t(j)]) + uniform(rng_, -0.05, 0.05);
+    const float yaw = uniform(rng_, -3.14159, 3.14159);
+    const float r[6] = {std::cos(yaw), std::sin(yaw), 0, std::sin(yaw), -std::cos(yaw), 0};
+    std::copy(r, r + 6, a.begin() + 3);
+    a[9] = uniform(rng_, 0, sim::kMaxGripperWidth);
   } else {
     for (int j = 0; j < 3; ++j) a[size_t(j)] = uniform(rng_, -0.02, 0.02);
     for (int j = 3; j < 6; ++j) a[size_t(j)] = uniform(rng_, -0.1, 0.1);
@@ -139,6 +150,9 @@ RawObservation to_raw_observation(const sim::Observation& obs, const PolicyMetad
     for (const auto& cam : obs.cameras) add(cam);
   }
   raw.state = ArrayView::of(obs.state.data(), {int64_t(obs.state.size())});
+  if (!obs.object_state.empty())
+    raw.extra["object_state"] =
+        ArrayView::of(obs.object_state.data(), {int64_t(obs.object_state.size())});
   raw.instruction = obs.instruction;
   return raw;
 }
@@ -160,6 +174,7 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     sim::Observation obs = render ? env.observe() : sim::Observation{};
     if (!render) {
       obs.state = env.state();
+      obs.object_state = env.object_state();
       obs.instruction = env.instruction();
       obs.task = env.task().name;
       obs.step = env.steps_taken();
@@ -395,6 +410,164 @@ EvalResults evaluate_suite(const SuiteOptions& options,
   finalize(results, tasks, meta);
   results.elapsed_s = ms_since(t0) / 1000.0;
   return results;
+}
+
+// --- Teacher forcing -------------------------------------------------------------------------
+
+namespace {
+
+/// One teacher-forced episode's record.
+struct TeacherEpisode {
+  std::vector<ActionChunk> chunks;         ///< one per control step
+  std::vector<std::vector<float>> labels;  ///< the expert's action at each step
+  bool success = false;
+};
+
+TeacherEpisode run_teacher_episode(sim::Env& env, ActionSource& source, uint64_t seed,
+                                   const TeacherForcedOptions& options) {
+  env.reset(seed);
+  sim::Expert expert(seed, options.noise);
+  const PolicyMetadata& meta = source.metadata();
+  const bool images = !meta.cameras.empty();
+  TeacherEpisode ep;
+  uint64_t noise_seed = seed * 1000003ull;
+  while (env.steps_taken() < env.max_steps()) {
+    sim::Observation obs;
+    if (images) {
+      obs = env.observe();
+    } else {
+      obs.state = env.state();
+      obs.object_state = env.object_state();
+      obs.instruction = env.instruction();
+      obs.task = env.task().name;
+    }
+    const ActionChunk chunk = source.act(to_raw_observation(obs, &meta), splitmix64(noise_seed));
+    if (chunk.action_dim != env.action_dim())
+      throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
+                               "-D actions, task '" + env.task().name + "' takes " +
+                               std::to_string(env.action_dim()) + "-D actions");
+    std::vector<float> label = expert.act(env);
+    const bool policy_drives = options.driver == TeacherDriver::kPolicy;
+    env.step(policy_drives ? std::span<const float>(chunk.at(0), size_t(chunk.action_dim))
+                           : std::span<const float>(label));
+    ep.chunks.push_back(chunk);
+    ep.labels.push_back(std::move(label));
+    if (policy_drives ? env.success() : expert.done()) break;
+  }
+  ep.success = env.success();
+  return ep;
+}
+
+struct TeacherSums {
+  std::optional<ChunkErrors> chunks;
+  std::vector<double> step_sq, step_n;
+  int64_t episodes = 0, successes = 0;
+
+  void add(const TeacherEpisode& ep) {
+    if (ep.chunks.empty()) return;
+    const int64_t H = ep.chunks[0].horizon, A = ep.chunks[0].action_dim;
+    if (!chunks) chunks.emplace(H, A);
+    ++episodes;
+    successes += ep.success;
+    const int64_t n = int64_t(ep.labels.size());
+    std::vector<float> truth(size_t(H * A));
+    std::unique_ptr<bool[]> keep(new bool[size_t(H)]);
+    for (int64_t t = 0; t < n; ++t) {
+      for (int64_t k = 0; k < H; ++k) {
+        const int64_t at = std::min(t + k, n - 1);  // past the end: padded, as the reader pads
+        std::copy(ep.labels[size_t(at)].begin(), ep.labels[size_t(at)].end(),
+                  truth.begin() + k * A);
+        keep[size_t(k)] = t + k < n;
+      }
+      chunks->add(ep.chunks[size_t(t)].actions.data(), truth.data(), keep.get());
+      if (step_sq.size() <= size_t(t)) {
+        step_sq.resize(size_t(t) + 1, 0);
+        step_n.resize(size_t(t) + 1, 0);
+      }
+      double sq = 0;
+      for (int64_t d = 0; d < A; ++d) {
+        const double e = double(ep.chunks[size_t(t)].at(0)[d]) - double(ep.labels[size_t(t)][size_t(d)]);
+        sq += e * e;
+      }
+      step_sq[size_t(t)] += sq;
+      step_n[size_t(t)] += 1;
+    }
+  }
+
+  nlohmann::json to_json(bool with_success) const {
+    nlohmann::json j = chunks ? chunks->to_json() : nlohmann::json::object();
+    nlohmann::json steps = nlohmann::json::array();
+    for (size_t t = 0; t < step_sq.size(); ++t) steps.push_back(std::sqrt(step_sq[t] / step_n[t]));
+    j["rms_per_step"] = steps;
+    j["episodes"] = episodes;
+    if (with_success) j["success_rate"] = episodes > 0 ? double(successes) / double(episodes) : 0.0;
+    return j;
+  }
+};
+
+}  // namespace
+
+nlohmann::json teacher_forced_suite(const TeacherForcedOptions& options,
+                                    const std::function<ActionSource&(int)>& source) {
+  std::vector<std::string> tasks = options.tasks;
+  if (tasks.empty())
+    for (const auto& t : sim::tasks()) tasks.push_back(t.name);
+  for (const auto& t : tasks) (void)sim::task_info(t);  // throws listing the known names
+  if (options.episodes < 1)
+    throw std::invalid_argument("teacher forcing: episodes must be >= 1");
+  std::vector<std::pair<int, int>> jobs;
+  for (int t = 0; t < int(tasks.size()); ++t)
+    for (int e = 0; e < options.episodes; ++e) jobs.emplace_back(t, e);
+  const int threads = std::max(
+      1, std::min<int>(options.threads > 0 ? options.threads
+                                           : int(std::max(1u, std::thread::hardware_concurrency())),
+                       int(jobs.size())));
+  std::vector<std::optional<TeacherEpisode>> records(jobs.size());
+  std::mutex mutex;
+  std::atomic<size_t> next{0};
+  std::atomic<bool> failed{false};
+  std::exception_ptr error;
+  size_t done = 0;
+  auto worker = [&](int w) {
+    try {
+      ActionSource& src = source(w);
+      std::map<std::string, sim::Env> envs;
+      for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
+        const std::string& task = tasks[size_t(jobs[j].first)];
+        auto it = envs.find(task);
+        if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
+        TeacherEpisode ep = run_teacher_episode(
+            it->second, src, options.seed + uint64_t(jobs[j].second), options);
+        std::lock_guard lock(mutex);
+        records[j] = std::move(ep);
+        ++done;
+        if (options.progress) options.progress(done, jobs.size());
+      }
+    } catch (...) {
+      std::lock_guard lock(mutex);
+      if (!error) error = std::current_exception();
+      failed = true;
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int w = 0; w < threads; ++w) pool.emplace_back(worker, w);
+  for (auto& t : pool) t.join();
+  if (error) std::rethrow_exception(error);
+
+  // Summed in job order, so the figures do not depend on the thread count.
+  const bool policy = options.driver == TeacherDriver::kPolicy;
+  TeacherSums all;
+  std::map<std::string, TeacherSums> per_task;
+  for (size_t j = 0; j < jobs.size(); ++j) {
+    all.add(*records[j]);
+    per_task[tasks[size_t(jobs[j].first)]].add(*records[j]);
+  }
+  nlohmann::json out = {{"driver", policy ? "policy" : "expert"},
+                        {"episodes", options.episodes},
+                        {"seed", options.seed},
+                        {"all", all.to_json(policy)}};
+  for (const auto& t : tasks) out["tasks"][t] = per_task[t].to_json(policy);
+  return out;
 }
 
 }  // namespace pmp::evaluate

@@ -90,7 +90,38 @@ struct Layout {
   };
   std::vector<Camera> cameras;
   bool needs_ee_pose = false;
+  /// Other per-step signals, streams/<name>.csv -> float32 stream <name>.
+  struct Extra {
+    std::string name;
+    std::vector<std::string> columns;
+  };
+  std::vector<Extra> extras;
 };
+
+/// The extra signal logs of an episode folder: the names of streams/<name>.csv, sorted.
+Result<std::vector<std::string>> list_extra_logs(const fs::path& dir) {
+  std::vector<std::string> names;
+  const fs::path folder = dir / "streams";
+  std::error_code ec;
+  if (!fs::is_directory(folder, ec)) return names;
+  for (const auto& entry : fs::directory_iterator(folder, ec))
+    if (entry.is_regular_file() && entry.path().extension() == ".csv" &&
+        entry.path().filename().string()[0] != '.')
+      names.push_back(entry.path().stem().string());
+  if (ec) return make_error(StatusCode::kIoError, folder.string() + ": " + ec.message());
+  std::sort(names.begin(), names.end());
+  for (const auto& n : names) {
+    const bool plain = !n.empty() && std::all_of(n.begin(), n.end(), [](char c) {
+      return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_';
+    });
+    if (!plain || n == "actions" || n == "state" || n == "timestamp")
+      return make_error(StatusCode::kInvalidArgument,
+                        (folder / (n + ".csv")).string() +
+                            ": the stream name must be lower-case letters, digits and '_', and "
+                            "not actions, state or timestamp");
+  }
+  return names;
+}
 
 /// A camera's images as written: RGB uint8 [H,W,3] and depth float32 metres [H,W].
 struct CameraImages {
@@ -249,6 +280,13 @@ class TeleopSourceImpl final : public TeleopSource {
       if (!log.is_ok()) return log.status();
       *columns = log->columns;
     }
+    auto extras = list_extra_logs(dir);
+    if (!extras.is_ok()) return extras.status();
+    for (const auto& name : *extras) {
+      auto log = teleop::read_csv_log(dir / "streams" / (name + ".csv"), {});
+      if (!log.is_ok()) return log.status();
+      layout_.extras.push_back({name, log->columns});
+    }
     auto names = teleop::list_cameras(dir);
     if (!names.is_ok()) return names.status();
     for (const auto& name : *names) {
@@ -267,12 +305,13 @@ class TeleopSourceImpl final : public TeleopSource {
                                                           (dir / "cameras").string());
     std::set<std::string> known = {kLeader, kFollower, kLeaderGripper, kFollowerGripper, kEePose};
     for (const auto& c : layout_.cameras) known.insert(c.name);
+    for (const auto& x : layout_.extras) known.insert(x.name);
     for (const auto& [stream, latency] : options_.latency_s)
       if (!known.count(stream))
         return make_error(StatusCode::kInvalidArgument,
                           "--latency: '" + stream + "' is not a stream of " + dir.string() +
                               " (cameras, leader, follower, leader_gripper, follower_gripper, "
-                              "ee_pose)");
+                              "ee_pose, streams/*.csv)");
     known_streams_ = known;
 
     const nlohmann::json none = nlohmann::json::object();
@@ -296,6 +335,11 @@ class TeleopSourceImpl final : public TeleopSource {
         static_cast<int64_t>(layout_.joint_names.size() + layout_.gripper_columns_follower.size());
     specs.push_back({.name = "actions", .dtype = DType::kFloat32, .shape = {actions}});
     specs.push_back({.name = "state", .dtype = DType::kFloat32, .shape = {state}});
+    for (const auto& x : layout_.extras)
+      specs.push_back({.name = x.name,
+                       .dtype = DType::kFloat32,
+                       .shape = {static_cast<int64_t>(x.columns.size())},
+                       .attrs = {{"columns", x.columns}, {"source", "streams/" + x.name + ".csv"}}});
     specs.push_back({.name = "timestamp",
                      .dtype = DType::kInt64,
                      .shape = {},
@@ -410,18 +454,34 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     logs.push_back({kLeaderGripper, &layout_.gripper_columns_leader, {}});
   if (!layout_.gripper_columns_follower.empty())
     logs.push_back({kFollowerGripper, &layout_.gripper_columns_follower, {}});
+  const size_t first_extra = logs.size();
+  {
+    auto extras = list_extra_logs(dir);
+    if (!extras.is_ok()) return extras.status();
+    std::vector<std::string> want;
+    for (const auto& x : layout_.extras) want.push_back(x.name);
+    if (*extras != want)
+      return make_error(StatusCode::kInvalidArgument,
+                        (dir / "streams").string() + ": the logs differ from the first episode's (" +
+                            first_.origin + ")");
+    for (const auto& x : layout_.extras) logs.push_back({nullptr, &x.columns, {}});
+  }
   int64_t start = INT64_MIN, end = INT64_MAX;
   std::string start_by, end_by;
   auto window = [&](const std::vector<int64_t>& t, const std::string& what) {
     if (t.front() > start) start = t.front(), start_by = what;
     if (t.back() < end) end = t.back(), end_by = what;
   };
-  for (auto& log : logs) {
-    const fs::path file = dir / (std::string(log.stream) + ".csv");
+  for (size_t l = 0; l < logs.size(); ++l) {
+    Log& log = logs[l];
+    const std::string stream =
+        l < first_extra ? std::string(log.stream) : layout_.extras[l - first_extra].name;
+    const fs::path file =
+        l < first_extra ? dir / (stream + ".csv") : dir / "streams" / (stream + ".csv");
     auto read = teleop::read_csv_log(file, *log.columns);
     if (!read.is_ok()) return read.status();
     log.signal = std::move(read->signal);
-    shifted(log.signal.t_ns, log.stream);
+    shifted(log.signal.t_ns, stream);
     window(log.signal.t_ns, file.string());
   }
   align::PoseTrack ee;
@@ -558,7 +618,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
 
   // Streams, step by step (bounded memory: the writer flushes chunk by chunk).
   std::vector<double> buffer;
-  std::vector<float> actions, state;
+  std::vector<float> actions, state, extra;
   auto sample = [&](const align::Signal& s, int64_t t, std::vector<float>& into) {
     buffer.resize(s.channels);
     align::interpolate(s, t, buffer);
@@ -601,11 +661,17 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     state.clear();
     sample(logs[0].signal, t, actions);
     sample(logs[1].signal, t, state);
-    for (size_t l = 2; l < logs.size(); ++l)
+    for (size_t l = 2; l < first_extra; ++l)
       sample(logs[l].signal, t,
              logs[l].stream == std::string_view(kLeaderGripper) ? actions : state);
     PMP_RETURN_IF_ERROR(out.append("actions", actions.data(), actions.size() * sizeof(float)));
     PMP_RETURN_IF_ERROR(out.append("state", state.data(), state.size() * sizeof(float)));
+    for (size_t l = first_extra; l < logs.size(); ++l) {
+      extra.clear();
+      sample(logs[l].signal, t, extra);
+      PMP_RETURN_IF_ERROR(out.append(layout_.extras[l - first_extra].name, extra.data(),
+                                     extra.size() * sizeof(float)));
+    }
     PMP_RETURN_IF_ERROR(out.append("timestamp", &t, sizeof t));
   }
 

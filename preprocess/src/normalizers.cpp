@@ -46,6 +46,11 @@ std::vector<std::string> default_stat_streams(const formats::Dataset& dataset) {
   std::vector<std::string> out;
   for (const char* name : {"actions", "state"})
     if (dataset.stream(name)) out.emplace_back(name);
+  // Every other float vector stream (privileged object state, pose commands, force/torque).
+  for (const auto& [name, spec] : dataset.manifest().streams)
+    if (name != "actions" && name != "state" && spec.shape.size() == 1 && spec.shape[0] <= 64 &&
+        (spec.dtype == formats::DType::kFloat32 || spec.dtype == formats::DType::kFloat16))
+      out.push_back(name);
   for (const auto& [name, spec] : dataset.manifest().streams)
     if (name.rfind("pointmap/", 0) == 0 &&
         dataset.stream("pointmap_valid/" + name.substr(std::string("pointmap/").size())))

@@ -46,11 +46,13 @@ struct Record {
       frames;           ///< per control step, per camera (obs before the action)
   CameraView first[3];  ///< teleop: the frame one period before step 0
   std::vector<std::array<double, 8>> actions;  ///< joint targets + gripper width
+  std::vector<std::vector<float>> pose_commands;  ///< the expert's TCP pose commands [10]
   std::vector<std::array<double, 8>> states;
   struct Sample {
     int64_t t;
     std::array<double, 8> q;     ///< joints + gripper width
     std::array<double, 7> pose;  ///< TCP x y z qw qx qy qz
+    std::vector<float> object;   ///< privileged object state [kObjectStateDim]
   };
   std::vector<Sample> follower;          ///< 100 Hz, t relative to the first command
   std::vector<std::vector<double>> sim;  ///< robomimic: qpos | qvel per step
@@ -66,6 +68,7 @@ Record::Sample sample_of(const Env::Impl& e, int64_t t) {
   for (int j = 0; j < kArmJoints; ++j) s.q[size_t(j)] = e.d->qpos[e.arm_qpos[size_t(j)]];
   s.q[7] = e.gripper_width();
   s.pose = e.site_pose(e.tcp_site);
+  s.object = e.object_state();
   return s;
 }
 
@@ -75,6 +78,10 @@ Record record_episode(Env& env, uint64_t seed, const DemoOptions& opt, bool robo
   env.reset(seed);
   Env::Impl& e = env.impl();
   Expert expert(seed, opt.noise);
+  // DART: the executed command is the expert's plus joint noise; the recorded action stays
+  // the expert's clean command, which from the perturbed state labels the way back.
+  std::mt19937_64 dart_rng(seed ^ 0xDA27DA27ull);
+  std::normal_distribution<double> dart_noise(0.0, 1.0);
   r.info.task = e.info.name;
   r.info.instruction = e.instruction;
   r.info.seed = seed;
@@ -99,16 +106,21 @@ Record record_episode(Env& env, uint64_t seed, const DemoOptions& opt, bool robo
       r.fingers.push_back({e.d->qpos[e.finger_qpos[0]], e.d->qpos[e.finger_qpos[1]]});
     }
     const auto a = expert.act(env);
+    r.pose_commands.push_back(expert.pose_command());
     std::array<double, 8> cmd{};
     for (int k = 0; k < 8; ++k) cmd[size_t(k)] = a[size_t(k)];
     const int64_t t_step = int64_t(e.step) * kPeriodNs;
-    e.step_joints(cmd, [&](int s) {
+    std::array<double, 8> executed = cmd;
+    if (opt.dart_sigma > 0)
+      for (int k = 0; k < kArmJoints; ++k) executed[size_t(k)] += opt.dart_sigma * dart_noise(dart_rng);
+    e.step_joints(executed, [&](int s) {
       if ((s + 1) % kFollowerEvery == 0)
         r.follower.push_back(
             sample_of(e, t_step + int64_t(s + 1) * kPeriodNs / Env::Impl::kSubsteps));
     });
-    // What the controller was given (clamped to the limits), as a leader arm would report.
-    r.actions.push_back(e.command);
+    // What the controller was given (clamped to the limits), as a leader arm would report;
+    // with DART the clean command the expert asked for, clamped the same way.
+    r.actions.push_back(opt.dart_sigma > 0 ? Env::Impl::clamped(cmd) : e.command);
     if (expert.done()) break;
   }
   r.info.steps = e.step;
@@ -206,6 +218,15 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
   auto leader_g = csv("leader_gripper.csv", "width"),
        follower_g = csv("follower_gripper.csv", "width");
   auto ee = csv("ee_pose.csv", "x,y,z,qw,qx,qy,qz");
+  fs::create_directories(tmp / "streams");
+  std::string object_columns;
+  for (const char* c : kObjectStateNames)
+    object_columns += (object_columns.empty() ? "" : ",") + std::string(c);
+  auto object = csv("streams/object_state.csv", object_columns);
+  std::string pose_columns;
+  for (const char* c : kPoseCommandNames)
+    pose_columns += (pose_columns.empty() ? "" : ",") + std::string(c);
+  auto pose = csv((std::string("streams/") + kPoseCommandStream + ".csv").c_str(), pose_columns);
   const size_t n = r.actions.size();
   for (size_t k = 0; k <= n; ++k) {  // the last command is held until the last follower sample
     const auto& a = r.actions[std::min(k, n - 1)];
@@ -214,6 +235,10 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
     for (int j = 0; j < 7; ++j) *leader << ',' << number_9g(a[size_t(j)]);
     *leader << '\n';
     *leader_g << t << ',' << number_9g(a[7]) << '\n';
+    // The expert's TCP target as a Cartesian leader (VR, space mouse) would send it.
+    *pose << t;
+    for (float v : r.pose_commands[std::min(k, n - 1)]) *pose << ',' << number_9g(v);
+    *pose << '\n';
   }
   for (const auto& s : r.follower) {
     *follower << t0 + s.t;
@@ -223,8 +248,12 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
     *ee << t0 + s.t;
     for (double v : s.pose) *ee << ',' << number_9g(v);
     *ee << '\n';
+    *object << t0 + s.t;
+    for (float v : s.object) *object << ',' << number_9g(v);
+    *object << '\n';
   }
-  for (auto* f : {leader.get(), follower.get(), leader_g.get(), follower_g.get(), ee.get()}) {
+  for (auto* f : {leader.get(), follower.get(), leader_g.get(), follower_g.get(), ee.get(),
+                  object.get(), pose.get()}) {
     f->flush();
     if (!*f) throw std::runtime_error(tmp.string() + ": cannot write the joint logs");
   }

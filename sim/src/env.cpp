@@ -705,11 +705,17 @@ void Env::Impl::reset(uint64_t new_seed) {
   update_latches();
 }
 
+std::array<double, kArmJoints + 1> Env::Impl::clamped(const std::array<double, kArmJoints + 1>& cmd) {
+  std::array<double, kArmJoints + 1> out{};
+  for (int j = 0; j < kArmJoints; ++j)
+    out[size_t(j)] = std::clamp(cmd[size_t(j)], kJointLo[size_t(j)], kJointHi[size_t(j)]);
+  out[kArmJoints] = std::clamp(cmd[kArmJoints], 0.0, kMaxGripperWidth);
+  return out;
+}
+
 void Env::Impl::step_joints(const std::array<double, kArmJoints + 1>& cmd,
                             const std::function<void(int)>& substep) {
-  for (int j = 0; j < kArmJoints; ++j)
-    command[size_t(j)] = std::clamp(cmd[size_t(j)], kJointLo[size_t(j)], kJointHi[size_t(j)]);
-  command[kArmJoints] = std::clamp(cmd[kArmJoints], 0.0, kMaxGripperWidth);
+  command = clamped(cmd);
   for (int j = 0; j < kArmJoints; ++j) d->ctrl[j] = command[size_t(j)];
   d->ctrl[kArmJoints] = d->ctrl[kArmJoints + 1] = command[kArmJoints] / 2;
   for (int s = 0; s < kSubsteps; ++s) {
@@ -793,6 +799,31 @@ std::vector<float> Env::Impl::state() const {
   return s;
 }
 
+std::vector<float> Env::Impl::object_state() const {
+  std::vector<float> s(kObjectStateDim, 0.0f);
+  auto put = [&](size_t at, const mjtNum* p, int n) {
+    for (int k = 0; k < n; ++k) s[at + size_t(k)] = static_cast<float>(p[k]);
+  };
+  const std::string& t = info.name;
+  if (t == "open_drawer" || t == "close_drawer") {
+    put(0, d->geom_xpos + 3 * mj_name2id(m, mjOBJ_GEOM, "handle"), 3);
+    s[3] = static_cast<float>(
+        std::remainder(body_yaw(m->body_quat + 4 * cabinet.body) - M_PI / 2, 2 * M_PI));
+    s[7] = static_cast<float>(d->qpos[cabinet.joint_qpos]);
+  } else if (t == "press_button") {
+    const Fixture& b = buttons[size_t(target)];
+    put(0, d->xpos + 3 * b.body, 3);
+    s[7] = static_cast<float>(d->qpos[b.joint_qpos]);
+  } else if (target >= 0) {
+    const SceneObject& o = objects[size_t(target)];
+    put(0, d->qpos + o.qpos, 3);
+    s[3] = static_cast<float>(nearest_yaw(body_yaw(d->qpos + o.qpos + 3), o.yaw_period, 0.0));
+    if (t == "stack_blocks") put(4, d->qpos + objects[size_t(goal)].qpos, 3);
+    if (t == "place_on_pad") put(4, d->xpos + 3 * pads[size_t(goal)].body, 3);
+  }
+  return s;
+}
+
 std::array<double, 7> Env::Impl::site_pose(int site) const {
   std::array<double, 7> p{};
   for (int k = 0; k < 3; ++k) p[size_t(k)] = d->site_xpos[3 * site + k];
@@ -859,6 +890,7 @@ Observation Env::observe() const {
   if (impl_->opt.render)
     for (int i = 0; i < 3; ++i) o.cameras.push_back(impl_->view(i));
   o.state = impl_->state();
+  o.object_state = impl_->object_state();
   o.instruction = impl_->instruction;
   o.task = impl_->info.name;
   o.step = impl_->step;
@@ -866,6 +898,7 @@ Observation Env::observe() const {
 }
 
 std::vector<float> Env::state() const { return impl_->state(); }
+std::vector<float> Env::object_state() const { return impl_->object_state(); }
 
 void Env::step(std::span<const float> action) {
   const size_t n = static_cast<size_t>(action_dim());
@@ -878,6 +911,29 @@ void Env::step(std::span<const float> action) {
   std::array<double, kArmJoints + 1> cmd{};
   if (impl_->opt.action_mode == ActionMode::kJointPositions) {
     for (size_t i = 0; i < n; ++i) cmd[i] = action[i];
+  } else if (impl_->opt.action_mode == ActionMode::kEndEffectorPose) {
+    // Gram-Schmidt on the two columns, the third their cross product.
+    double a[3] = {action[3], action[4], action[5]}, b[3] = {action[6], action[7], action[8]};
+    const double na = std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    if (na < 1e-9) throw std::invalid_argument("sim: pose action: the rotation's first column is 0");
+    for (double& v : a) v /= na;
+    const double d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    for (int k = 0; k < 3; ++k) b[k] -= d * a[k];
+    const double nb = std::sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
+    if (nb < 1e-9)
+      throw std::invalid_argument("sim: pose action: the rotation's columns are parallel");
+    for (double& v : b) v /= nb;
+    const double c[3] = {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                         a[0] * b[1] - a[1] * b[0]};
+    const mjtNum R[9] = {a[0], b[0], c[0], a[1], b[1], c[1], a[2], b[2], c[2]};
+    auto& t = impl_->ee_target;
+    for (int k = 0; k < 3; ++k) t[size_t(k)] = action[size_t(k)];
+    mju_mat2Quat(t.data() + 3, R);
+    std::array<double, kArmJoints> q;
+    std::copy_n(impl_->command.begin(), kArmJoints, q.begin());
+    impl_->solve_ik(t.data(), t.data() + 3, q);
+    std::copy(q.begin(), q.end(), cmd.begin());
+    cmd[kArmJoints] = action[9];
   } else {
     auto& t = impl_->ee_target;
     for (int k = 0; k < 3; ++k) t[size_t(k)] += action[size_t(k)];
@@ -904,7 +960,15 @@ bool Env::success() const { return impl_->success(); }
 int Env::max_steps() const { return impl_->info.max_steps; }
 int Env::steps_taken() const { return impl_->step; }
 int Env::action_dim() const {
-  return impl_->opt.action_mode == ActionMode::kJointPositions ? kArmJoints + 1 : 7;
+  switch (impl_->opt.action_mode) {
+    case ActionMode::kJointPositions:
+      return kArmJoints + 1;
+    case ActionMode::kEndEffectorDelta:
+      return 7;
+    case ActionMode::kEndEffectorPose:
+      return kPoseActionDim;
+  }
+  return 0;
 }
 const std::string& Env::instruction() const { return impl_->instruction; }
 const TaskInfo& Env::task() const { return impl_->info; }

@@ -4,6 +4,7 @@
 #include <mujoco/mujoco.h>
 
 #include <array>
+#include <cmath>
 #include <functional>
 #include <random>
 #include <string>
@@ -83,10 +84,13 @@ struct Env::Impl {
   /// physics step with its index (0..substeps-1).
   void step_joints(const std::array<double, kArmJoints + 1>& cmd,
                    const std::function<void(int)>& substep = {});
+  /// A command clamped as step_joints applies it: joint limits, gripper width in [0, 0.08].
+  static std::array<double, kArmJoints + 1> clamped(const std::array<double, kArmJoints + 1>& cmd);
   static constexpr int kSubsteps = static_cast<int>(1.0 / (kControlHz * kPhysicsDt) + 0.5);
   bool success() const;
   void update_latches();
   std::vector<float> state() const;
+  std::vector<float> object_state() const;
   double gripper_width() const;
   std::array<double, 7> site_pose(int site) const;
   /// Damped least squares IK of the TCP to (pos, quat wxyz) from `q` (updated in place).
@@ -100,6 +104,16 @@ struct Env::Impl {
   bool finger_touches(int geom) const;
   int joint_qpos(const std::string& joint) const;
 };
+
+/// Yaw (rad) about z of a body quaternion (w, x, y, z) that only turns about z.
+inline double body_yaw(const mjtNum* quat) { return 2 * std::atan2(quat[3], quat[0]); }
+/// The yaw of period `period` equivalent to `yaw` that is nearest to `reference` (period 0:
+/// `reference`, any yaw will do).
+inline double nearest_yaw(double yaw, double period, double reference) {
+  if (period <= 0) return reference;
+  const double k = std::round((reference - yaw) / period);
+  return yaw + k * period;
+}
 
 /// Quaternion (w, x, y, z) of a TCP pointing down (z towards -z of the world) with yaw `yaw`.
 std::array<double, 4> down_quat(double yaw);

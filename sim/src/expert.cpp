@@ -19,15 +19,6 @@ struct Waypoint {
 
 double wrap(double a) { return std::remainder(a, 2 * M_PI); }
 
-/// The yaw of period `period` equivalent to `yaw` that is nearest to `reference`.
-double nearest_yaw(double yaw, double period, double reference) {
-  if (period <= 0) return reference;
-  const double k = std::round((reference - yaw) / period);
-  return yaw + k * period;
-}
-
-double body_yaw(const mjtNum* quat) { return 2 * std::atan2(quat[3], quat[0]); }
-
 }  // namespace
 
 struct Expert::Impl {
@@ -43,6 +34,7 @@ struct Expert::Impl {
   double from_yaw = 0;
   std::array<double, kArmJoints> q{};
   double speed = 1;
+  std::vector<float> pose;  ///< the last act()'s TCP pose command (kEndEffectorPose layout)
 
   Impl(uint64_t seed, double n) : rng(seed ^ 0xE7E7E7E7ull), noise(n) {}
 
@@ -165,6 +157,7 @@ void Expert::reset(uint64_t seed) {
 }
 
 bool Expert::done() const { return impl_->planned && impl_->seg >= impl_->plan.size(); }
+std::vector<float> Expert::pose_command() const { return impl_->pose; }
 
 std::vector<float> Expert::act(const Env& env) {
   Impl& x = *impl_;
@@ -200,7 +193,15 @@ std::vector<float> Expert::act(const Env& env) {
   }
   const auto quat = down_quat(yaw);
   e.solve_ik(p.data(), quat.data(), x.q);
+  mjtNum R[9];
+  mju_quat2Mat(R, quat.data());
+  x.pose = {float(p[0]), float(p[1]), float(p[2]), float(R[0]), float(R[3]), float(R[6]),
+            float(R[1]), float(R[4]), float(R[7]), float(grip)};
   std::vector<float> action;
+  if (env.options().action_mode == ActionMode::kEndEffectorPose) {
+    action = x.pose;
+    return action;
+  }
   if (env.options().action_mode == ActionMode::kJointPositions) {
     for (double v : x.q) action.push_back(static_cast<float>(v));
   } else {

@@ -150,5 +150,31 @@ TEST(MetricsTest, ResultsRoundTripThroughJsonAndBadFieldsAreNamed) {
   EXPECT_THROW(results_from_json({{"format", "something else"}}, "r.json"), std::invalid_argument);
 }
 
+TEST(ChunkErrorsTest, SplitsErrorIntoAlongAndAcrossThePath) {
+  // A straight demonstrated path in 2-D: (0,0), (1,0), (2,0); the third step is padding.
+  const std::vector<float> truth = {0, 0, 1, 0, 2, 0, 2, 0};
+  const bool keep[] = {true, true, true, false};
+  // Predictions late on the path (timing) and one off it by 0.5.
+  const std::vector<float> pred = {0.5f, 0, 1.5f, 0, 2, 0.5f, 9, 9};
+  ChunkErrors e(4, 2);
+  e.add(pred.data(), truth.data(), keep);
+  EXPECT_EQ(e.count(), 3);
+  // Squared errors 0.25, 0.25, 0.25: rms 0.5. The first two lie on the path (across 0), the
+  // third is 0.5 from the path's end point (across 0.5, along 0).
+  EXPECT_NEAR(e.rms(), 0.5, 1e-9);
+  EXPECT_NEAR(e.across_rms(), std::sqrt(0.25 / 3), 1e-9);
+  EXPECT_NEAR(e.along_rms(), std::sqrt(0.5 / 3), 1e-9);
+  const auto j = e.to_json();
+  ASSERT_EQ(j["rms_per_index"].size(), 4u);
+  EXPECT_NEAR(j["rms_per_index"][0].get<double>(), 0.5, 1e-9);
+  EXPECT_NEAR(j["across_path_rms_per_index"][0].get<double>(), 0.0, 1e-9);
+  EXPECT_NEAR(j["across_path_rms_per_index"][2].get<double>(), 0.5, 1e-9);
+  EXPECT_TRUE(j["rms_per_index"][3].is_null());  // only padding at k = 3
+  // Per dimension: x errors 0.5, 0.5, 0 -> sqrt(0.5/3); y errors 0, 0, 0.5 -> sqrt(0.25/3).
+  EXPECT_NEAR(j["rms_per_dimension"][0].get<double>(), std::sqrt(0.5 / 3), 1e-9);
+  EXPECT_NEAR(j["rms_per_dimension"][1].get<double>(), std::sqrt(0.25 / 3), 1e-9);
+  EXPECT_THROW(ChunkErrors(0, 2), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace pmp::evaluate

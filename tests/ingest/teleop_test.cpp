@@ -414,6 +414,68 @@ TEST(TeleopIngestTest, InterpolatesJointsBetweenSamples) {
   }
 }
 
+TEST(TeleopIngestTest, ExtraStreamLogsBecomeInterpolatedStreams) {
+  testing::TempDir tmp;
+  for (int e = 0; e < 2; ++e) {
+    EpisodeSpec spec = two_camera_episode(e);
+    spec.cameras[0].t_ns = frame_times(12, 53, 50, 0);
+    spec.cameras[1].t_ns = frame_times(12, 53, 50, 0);
+    const fs::path ep = write_episode(tmp / "logs" / ("ep" + std::to_string(e)), spec);
+    std::string csv = "t_ns,fx,fy\n";
+    for (int i = 0; i < spec.samples; ++i)
+      csv += std::to_string(kT0 + i * 10 * kMs) + "," + std::to_string(i) + "," +
+             std::to_string(100 * e - i) + "\n";
+    write_text(ep / "streams" / "wrench.csv", csv);
+  }
+  auto summary = ingest(options_for(tmp / "logs"), tmp / "ds");
+  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.is_ok());
+  const auto* spec = (*ds)->stream("wrench");
+  ASSERT_NE(spec, nullptr);
+  EXPECT_EQ(spec->shape, (std::vector<int64_t>{2}));
+  EXPECT_EQ(spec->attrs["columns"], (nlohmann::json{"fx", "fy"}));
+  for (int e = 0; e < 2; ++e) {
+    const auto w = read_stream<float>(**ds, e, "wrench");
+    ASSERT_EQ(int64_t(w.size()), 2 * (*ds)->episodes()[size_t(e)].num_steps);
+    for (size_t s = 0; 2 * s < w.size(); ++s) {
+      const double i = 5.3 + 5.0 * double(s);  // 53 ms + 50 ms steps, samples every 10 ms
+      EXPECT_NEAR(w[2 * s], i, 1e-4) << "episode " << e << " step " << s;
+      EXPECT_NEAR(w[2 * s + 1], 100 * e - i, 1e-4);
+    }
+  }
+}
+
+TEST(TeleopBadInputTest, ExtraStreamLogsMustMatchTheFirstEpisode) {
+  testing::TempDir tmp;
+  for (int e = 0; e < 2; ++e) {
+    const fs::path ep = write_episode(tmp / "logs" / ("ep" + std::to_string(e)), two_camera_episode(e));
+    std::string csv = e == 0 ? "t_ns,fx,fy\n" : "t_ns,fx\n";
+    for (int i = 0; i < 80; ++i)
+      csv += std::to_string(kT0 + i * 10 * kMs) + (e == 0 ? ",1,2\n" : ",1\n");
+    write_text(ep / "streams" / "wrench.csv", csv);
+  }
+  IngestOptions io;
+  io.threads = 1;
+  auto source = make_teleop_source(options_for(tmp / "logs"));
+  ASSERT_TRUE(source.is_ok());
+  auto summary = run_ingest(**source, tmp / "ds", io);
+  ASSERT_FALSE(summary.is_ok());
+  EXPECT_NE(summary.status().message.find("wrench.csv"), std::string::npos)
+      << summary.status().message;
+  // A reserved or malformed name is refused with the file.
+  testing::TempDir bad;
+  const fs::path ep = write_episode(bad / "logs" / "ep", two_camera_episode());
+  write_text(ep / "streams" / "state.csv", "t_ns,a\n1,0\n");
+  auto refused = make_teleop_source(options_for(bad / "logs"));
+  std::string message = refused.is_ok() ? "" : refused.status().message;
+  if (refused.is_ok()) {
+    auto r = run_ingest(**refused, bad / "ds", io);
+    message = r.is_ok() ? "" : r.status().message;
+  }
+  EXPECT_NE(message.find("streams/state.csv"), std::string::npos) << message;
+}
+
 TEST(TeleopIngestTest, ReportsDroppedAndDuplicatedFramesAndUsesNeighbours) {
   testing::TempDir tmp;
   EpisodeSpec spec = two_camera_episode();

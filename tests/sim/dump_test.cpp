@@ -60,7 +60,7 @@ class SimDump : public ::testing::Test {
 };
 
 struct Rollout {
-  std::vector<std::vector<float>> actions, states;
+  std::vector<std::vector<float>> actions, states, objects, poses;
   std::vector<Observation> obs;
 };
 
@@ -76,7 +76,9 @@ Rollout replay(const std::string& task, uint64_t seed, int steps) {
   for (int k = 0; k < steps; ++k) {
     r.obs.push_back(env.observe());
     r.states.push_back(env.state());
+    r.objects.push_back(env.object_state());
     r.actions.push_back(expert.act(env));
+    r.poses.push_back(expert.pose_command());
     env.step(r.actions.back());
   }
   return r;
@@ -102,6 +104,28 @@ void expect_episode_matches(const formats::Dataset& ds, int64_t e, const std::st
       ASSERT_NEAR(state->as<float>()[size_t(k * 8 + j)], r.states[size_t(k)][size_t(j)], 1e-6)
           << "episode " << e << " step " << k << " state " << j;
     }
+  // The expert's TCP pose commands, from streams/ee_command.csv.
+  if (ds.stream(kPoseCommandStream)) {
+    auto poses = ds.read_array(e, kPoseCommandStream);
+    ASSERT_TRUE(poses.is_ok()) << poses.status().message;
+    ASSERT_EQ(poses->shape, (std::vector<int64_t>{n, kPoseActionDim}));
+    for (int64_t k = 0; k < n; ++k)
+      for (int j = 0; j < kPoseActionDim; ++j)
+        ASSERT_NEAR(poses->as<float>()[size_t(k * kPoseActionDim + j)],
+                    r.poses[size_t(k)][size_t(j)], 1e-6)
+            << "episode " << e << " step " << k << " ee_command " << j;
+  }
+  // The privileged object state, from streams/object_state.csv.
+  if (ds.stream("object_state")) {
+    auto objects = ds.read_array(e, "object_state");
+    ASSERT_TRUE(objects.is_ok()) << objects.status().message;
+    ASSERT_EQ(objects->shape, (std::vector<int64_t>{n, kObjectStateDim}));
+    for (int64_t k = 0; k < n; ++k)
+      for (int j = 0; j < kObjectStateDim; ++j)
+        ASSERT_NEAR(objects->as<float>()[size_t(k * kObjectStateDim + j)],
+                    r.objects[size_t(k)][size_t(j)], 1e-6)
+            << "episode " << e << " step " << k << " object_state " << j;
+  }
   ASSERT_FALSE(info.language.empty());
   EXPECT_EQ(info.language.front().text, r.obs.front().instruction);
   for (int c = 0; c < 3; ++c) {
@@ -226,6 +250,9 @@ TEST_F(SimDump, TeleopDumpIngestsAndMatchesTheEnv) {
   auto ds = formats::Dataset::open(out);
   ASSERT_TRUE(ds.is_ok()) << ds.status().message;
   ASSERT_EQ((*ds)->episodes().size(), 4u);
+  ASSERT_NE((*ds)->stream("object_state"), nullptr);
+  ASSERT_NE((*ds)->stream(kPoseCommandStream), nullptr);
+  EXPECT_EQ((*ds)->stream("object_state")->attrs["columns"][0], "target_x");
   // Episodes in folder order: open_drawer_0000, open_drawer_0001, pick_color_0000, ...
   EXPECT_EQ((*ds)->episodes()[2].key, "pick_color_0000");
   for (int64_t e = 0; e < 4; ++e) {
@@ -239,6 +266,40 @@ TEST_F(SimDump, TeleopDumpIngestsAndMatchesTheEnv) {
     EXPECT_GT(within, 0.99) << "episode " << e;
     EXPECT_LT(median, 5e-4) << "episode " << e;
   }
+}
+
+TEST_F(SimDump, DartDumpRecordsTheCleanExpertFromPerturbedStates) {
+  auto o = options({"open_drawer"}, 1);
+  o.keep_failures = true;  // the same seed in both dumps, whether or not the noise costs it
+  const auto report = generate_demos(dir_ / "clean", o);
+  o.dart_sigma = 0.05;
+  generate_demos(dir_ / "dart", o);
+  const std::string flags = report.ingest_command.substr(report.ingest_command.find(" OUT ") + 5);
+  const fs::path out_clean = dir_ / "ds_clean", out_dart = dir_ / "ds_dart";
+  for (const auto& [raw, out] : {std::pair{dir_ / "clean", out_clean}, {dir_ / "dart", out_dart}}) {
+    const auto rc = run_pmp(binary_, dir_,
+                            "ingest teleop " + quote(raw.string()) + " " + quote(out.string()) +
+                                " " + flags + " --json");
+    ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
+  }
+  auto clean = formats::Dataset::open(out_clean);
+  auto dart = formats::Dataset::open(out_dart);
+  ASSERT_TRUE(clean.is_ok() && dart.is_ok());
+  auto ca = (*clean)->read_array(0, "actions"), da = (*dart)->read_array(0, "actions");
+  auto cs = (*clean)->read_array(0, "state"), dst = (*dart)->read_array(0, "state");
+  ASSERT_TRUE(ca.is_ok() && da.is_ok() && cs.is_ok() && dst.is_ok());
+  // The expert's plan is open loop in time, so its clean labels are the same commands whatever
+  // the executed noise did; the states it visited are not.
+  const size_t n = std::min(ca->as<float>().size(), da->as<float>().size());
+  ASSERT_GT(n, 80u);
+  double action_diff = 0, state_diff = 0;
+  for (size_t i = 0; i < n; ++i) {
+    action_diff = std::max(action_diff, double(std::fabs(ca->as<float>()[i] - da->as<float>()[i])));
+    state_diff = std::max(state_diff, double(std::fabs(cs->as<float>()[i] - dst->as<float>()[i])));
+  }
+  EXPECT_LT(action_diff, 1e-6);
+  EXPECT_GT(state_diff, 0.01);
+  EXPECT_EQ((*dart)->episodes()[0].num_steps, (*clean)->episodes()[0].num_steps);
 }
 
 TEST_F(SimDump, DumpIsDeterministicWhateverTheThreads) {

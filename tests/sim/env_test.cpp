@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <set>
 #include <string>
@@ -279,6 +280,57 @@ TEST(SimExpert, WorksInEndEffectorDeltaMode) {
     for (int s = 0; s < 4; ++s) ok += run_expert(env, uint64_t(50 + s)).success;
     EXPECT_GE(ok, 3) << task;
   }
+}
+
+TEST(SimExpert, PoseCommandsDriveTheArmAsItsJointCommandsDo) {
+  // The expert's TCP pose commands, executed in the pose mode, reach what its joint commands
+  // reach in the joint mode: the same episode step for step, to a fraction of a millimetre.
+  EnvOptions pose = no_render();
+  pose.action_mode = ActionMode::kEndEffectorPose;
+  for (const char* task : {"pick_shape", "stack_blocks", "open_drawer", "press_button"}) {
+    Env a(task, no_render()), b(task, pose);
+    EXPECT_EQ(b.action_dim(), kPoseActionDim);
+    a.reset(61);
+    b.reset(61);
+    Expert ea(61), eb(61);
+    double worst = 0;
+    while (a.steps_taken() < a.max_steps() && !ea.done()) {
+      const auto joints = ea.act(a);
+      const auto command = ea.pose_command();
+      ASSERT_EQ(command.size(), size_t(kPoseActionDim));
+      const auto p = eb.act(b);
+      EXPECT_EQ(p, command);  // the expert acts in the pose layout in the pose mode
+      a.step(joints);
+      b.step(p);
+      const auto ta = a.tcp_pose(), tb = b.tcp_pose();
+      worst = std::max(worst, std::hypot(ta[0] - tb[0], ta[1] - tb[1], ta[2] - tb[2]));
+    }
+    EXPECT_LT(worst, 5e-4) << task;
+    EXPECT_EQ(a.success(), b.success()) << task;
+    EXPECT_TRUE(b.success()) << task;
+  }
+  Env env("pick_color", pose);
+  std::vector<float> zero(kPoseActionDim, 0.0f);
+  EXPECT_THROW(env.step(zero), std::invalid_argument);  // no rotation
+}
+
+TEST(SimEnv, ObjectStateNamesTheTargetAndItsGoal) {
+  Env env("stack_blocks", no_render());
+  env.reset(4);
+  const auto s = env.object_state();
+  ASSERT_EQ(s.size(), size_t(kObjectStateDim));
+  const auto target = env.object_pose(env.target_object());
+  const auto goal = env.object_pose(env.goal_object());
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(s[size_t(k)], target[size_t(k)], 1e-6);
+    EXPECT_NEAR(s[size_t(4 + k)], goal[size_t(k)], 1e-6);
+  }
+  EXPECT_LE(std::fabs(s[3]), M_PI / 4 + 1e-6);  // a block's yaw reduced by its 90 degrees
+  EXPECT_EQ(env.observe().object_state, s);
+  Env drawer("close_drawer", no_render());
+  drawer.reset(4);
+  EXPECT_NEAR(drawer.object_state()[7], drawer.joint("drawer"), 1e-6);  // the opening, m
+  EXPECT_GT(drawer.object_state()[7], 0.1);
 }
 
 TEST(SimExpert, WithoutNoiseTheSameSeedGivesTheSameActions) {

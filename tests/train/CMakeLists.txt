@@ -1,4 +1,4 @@
-pmp_add_test(train_policy_test diffusion_test.cpp policy_test.cpp LIBS pmp::train OWN_PCH)
+pmp_add_test(train_policy_test diffusion_test.cpp policy_test.cpp explain_test.cpp LIBS pmp::train OWN_PCH)
 # The LibTorch tests' one precompiled header (LibTorch's ABI define rules out the shared
 # GoogleTest one): train_trainer_test and evaluate_serve_test reuse it.
 target_precompile_headers(train_policy_test PRIVATE <torch/torch.h> <gtest/gtest.h>

@@ -41,6 +41,14 @@ const Variant kAllVariants[] = {Variant::kRgb,       Variant::kDepth,       Vari
                                 Variant::kPmpAttn,   Variant::kPointNetXyz, Variant::kPointNetColor,
                                 Variant::kPointPatch};
 
+// The privileged-state variant: no images, state and object-state tokens.
+PolicyConfig micro_state() {
+  PolicyConfig c = micro(Variant::kState);
+  c.cameras.clear();
+  c.object_state_dim = 4;
+  return c;
+}
+
 Batch example_batch(Policy& policy, int64_t batch) {
   Batch b;
   b.observation = policy->example_observation(batch, 64, 8, 8);
@@ -58,6 +66,25 @@ TEST(PolicyConfigTest, JsonRoundTripsEveryPreset) {
     const auto j = policy_config_to_json(c);
     EXPECT_EQ(policy_config_to_json(policy_config_from_json(j)), j) << p.name;
   }
+}
+
+TEST(PolicyConfigTest, StateVariantReadsObjectStateAndNoImages) {
+  const PolicyConfig c = preset("tiny-state");
+  EXPECT_EQ(c.variant, Variant::kState);
+  EXPECT_TRUE(c.cameras.empty());
+  EXPECT_EQ(c.object_state_dim, 8);
+  EXPECT_FALSE(uses_images(c.variant));
+  EXPECT_EQ(policy_config_from_json(policy_config_to_json(c)).object_state_dim, 8);
+  nlohmann::json bad = policy_config_to_json(c);
+  bad["state_dim"] = 0;
+  bad["object_state_dim"] = 0;
+  EXPECT_THROW(policy_config_from_json(bad), std::invalid_argument);
+  Policy policy(c);
+  EXPECT_EQ(policy->cond_tokens(), 3);  // language, state, object state
+  auto obs = policy->example_observation(2, 0, 0, 0);
+  EXPECT_TRUE(obs.rgb.empty() && obs.pointmap.empty());
+  obs.object_state = torch::Tensor();
+  EXPECT_THROW(policy->encode(obs), c10::Error);
 }
 
 TEST(PolicyConfigTest, ErrorsNameTheKey) {
@@ -102,6 +129,7 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
   configs.push_back(micro(Variant::kPmpXyz, BackboneKind::kXBlock, ImageEncoder::kResNet50));
   configs.back().language = {LanguageSource::kStored, 12, {}, ""};
   configs.back().state_dim = 0;
+  configs.push_back(micro_state());
   torch::manual_seed(0);
   for (const auto& c : configs) {
     SCOPED_TRACE(c.name + " " + to_string(c.backbone.kind) + " " + to_string(c.encoder.kind));
@@ -426,6 +454,7 @@ std::vector<PolicyConfig> overfit_configs() {
   configs.back().cameras = {{"static", 32, 32}};
   configs.back().encoder.base_width = 8;
   configs.back().name += "-convnext";
+  configs.push_back(micro_state());
   return configs;
 }
 

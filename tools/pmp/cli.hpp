@@ -112,6 +112,7 @@ void register_sim(CLI::App& app);                           // sim tasks|render|
 void register_policy(CLI::App& app);  // policy presets|config; bench policy
 void register_train(CLI::App& app);   // train; bench train
 void register_serve(CLI::App& app);   // serve; bench serve
+void register_explain(CLI::App& app);  // explain
 #endif
 // Sub-benchmarks of `pmp bench`, registered by register_bench.
 void register_bench_pointmap(CLI::App* bench);

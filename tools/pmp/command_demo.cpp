@@ -159,7 +159,12 @@ struct PipelineArgs {
   bool quick = false;
   std::vector<std::string> tasks;
   int demos = 0, train_steps = 0, eval_episodes = 0, threads = 0;
+  int train_scene_episodes = -1;  ///< -1: the default (a quarter of eval_episodes)
   std::string size;
+  std::vector<std::string> lanes;  ///< variant names; empty: all four
+  std::vector<std::string> sets;   ///< --set overrides for every training run
+  double dart = 0;                 ///< pmp sim demos --dart
+  int execute = 5;
 };
 
 /// One stage's run: this binary with `args`, stdout and stderr to OUT/logs/<name>.{out,err}.
@@ -307,9 +312,23 @@ int run_pipeline(const PipelineArgs& a) {
     std::string dir, preset, label;
     int encoders;  // image encoders per camera: the training cost, for placing it on a lane
   };
-  const std::vector<Variant> variants = {{"pmp", "tiny-pmp", "PMP (Cat)", 2},
-                                         {"rgb", "tiny-rgb", "RGB", 1},
-                                         {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1}};
+  // The privileged-state lane sees the true object poses instead of images: what the policy,
+  // the action space and the data reach without perception (an upper bound for the others).
+  const std::vector<Variant> all_variants = {{"pmp", "tiny-pmp", "PMP (Cat)", 2},
+                                             {"rgb", "tiny-rgb", "RGB", 1},
+                                             {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1},
+                                             {"state", "tiny-state", "State (privileged)", 0}};
+  std::vector<Variant> variants;
+  for (const auto& v : all_variants)
+    if (a.lanes.empty() || std::find(a.lanes.begin(), a.lanes.end(), v.dir) != a.lanes.end())
+      variants.push_back(v);
+  for (const auto& l : a.lanes)
+    if (std::none_of(all_variants.begin(), all_variants.end(),
+                     [&](const Variant& v) { return v.dir == l; }))
+      throw UsageError("demo: --lanes: unknown lane '" + l + "' (pmp, rgb, pmp-xyz, state)");
+  if (variants.empty()) throw UsageError("demo: --lanes names no lane");
+  const int train_scene_episodes =
+      a.train_scene_episodes >= 0 ? a.train_scene_episodes : std::max(1, episodes / 4);
   // The presets name their cameras "static" and "gripper"; the built-in scenes' are a static
   // front camera and the wrist camera. Every variant also reads the robot's joint state.
   const std::string wh = size.substr(0, size.find('x')), ht = size.substr(size.find('x') + 1);
@@ -337,7 +356,8 @@ int run_pipeline(const PipelineArgs& a) {
   for (const auto& t : tasks)
     add("demos-" + t,
         {"sim", "demos", "--task", t, "--episodes", std::to_string(demos_per_task), "--out",
-         demos.string(), "--size", size, "--threads", std::to_string(threads), "--json"});
+         demos.string(), "--size", size, "--threads", std::to_string(threads), "--dart",
+         number_text(a.dart, 6), "--json"});
   ++group;
   const size_t ingest_stage = stages.size();
   add("ingest", {});  // arguments from the demos' printed ingest command
@@ -351,30 +371,49 @@ int run_pipeline(const PipelineArgs& a) {
                                 ", max: " + nlohmann::json(box.max).dump() + "}";
   for (size_t i = 0; i < variants.size(); ++i) {
     const auto& v = variants[i];
-    add("train-" + v.dir,
-        {"train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set",
-         "policy={preset: " + v.preset + ", cameras: " + cameras + ", state_dim: 8}", "--set",
-         "steps=" + std::to_string(steps), "--set",
-         "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
-         "checkpoint_every=" + std::to_string(steps), "--set",
-         "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
-         workspace, "--set", "threads=" + std::to_string(train_threads), "--json"},
-        lane_of[i]);
+    const std::string policy =
+        v.encoders == 0 ? "policy={preset: " + v.preset + "}"
+                        : "policy={preset: " + v.preset + ", cameras: " + cameras + ", state_dim: 8}";
+    std::vector<std::string> train = {
+        "train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set", policy,
+        "--set", "steps=" + std::to_string(steps), "--set",
+        "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
+        "checkpoint_every=" + std::to_string(steps), "--set",
+        "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
+        workspace, "--set", "threads=" + std::to_string(train_threads)};
+    for (const auto& set : a.sets) train.insert(train.end(), {"--set", set});
+    train.push_back("--json");
+    add("train-" + v.dir, train, lane_of[i]);
   }
   ++group;
-  for (const auto& v : variants)
+  for (const auto& v : variants) {
     add("eval-" + v.dir,
         {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
          std::to_string(episodes), "--threads", std::to_string(threads), "--label", v.label,
          // Half of each 10-step chunk open loop, then re-plan: measured best of 2, 5 and 10
          // for the small presets (RGB 8.6, 18.6 and 11.4 % over the seven tasks).
-         "--execute", "5"});
+         "--execute", std::to_string(a.execute)});
+    // The scenes the demonstrations were recorded in (seeds 0, 1, ...): fitting vs
+    // generalising.
+    if (train_scene_episodes > 0)
+      add("eval-train-scenes-" + v.dir,
+          {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
+           std::to_string(train_scene_episodes), "--seed", "0", "--threads",
+           std::to_string(threads), "--label", v.label + " [training scenes]", "--execute",
+           std::to_string(a.execute), "--save-rollouts", "0", "--out",
+           (runs / v.dir / "eval-train-scenes").string()});
+  }
   std::vector<std::string> report_args = {"report"};
   std::string labels;
   for (const auto& v : variants) {
     report_args.push_back((runs / v.dir).string());
     labels += (labels.empty() ? "" : ",") + v.label;
   }
+  if (train_scene_episodes > 0)
+    for (const auto& v : variants) {
+      report_args.push_back((runs / v.dir / "eval-train-scenes").string());
+      labels += "," + v.label + " [training scenes]";
+    }
   report_args.insert(report_args.end(),
                      {"--out", report.string(), "--labels", labels, "--title",
                       std::string("pmp demo") + (a.quick ? " --quick" : ""), "--json"});
@@ -464,12 +503,17 @@ int run_pipeline(const PipelineArgs& a) {
   const double seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (r.is_object() && r.contains("category_rates")) {
-    std::printf("\nsuccess rate (mean over tasks):\n");
+    std::printf("\nsuccess rate (mean over tasks; new scenes / training scenes):\n");
     for (const auto& [cat, rates] : r["category_rates"].items()) {
       std::printf("  %-12s", cat.c_str());
-      for (const auto& v : variants)
-        if (rates.contains(v.label))
-          std::printf("  %s %5.1f %%", v.label.c_str(), rates[v.label].get<double>() * 100);
+      for (const auto& v : variants) {
+        if (!rates.contains(v.label)) continue;
+        std::printf("  %s %5.1f", v.label.c_str(), rates[v.label].get<double>() * 100);
+        const std::string train_label = v.label + " [training scenes]";
+        if (rates.contains(train_label))
+          std::printf(" / %5.1f", rates[train_label].get<double>() * 100);
+        std::printf(" %%");
+      }
       std::printf("\n");
     }
   }
@@ -503,6 +547,22 @@ void register_demo(CLI::App& app) {
                   "Closed-loop episodes per task and policy (default 20; --quick 3)")
       ->check(CLI::Range(1, 100000));
   sub->add_option("--size", p->size, "Camera size WIDTHxHEIGHT (default 48x48)");
+  sub->add_option("--lanes", p->lanes,
+                  "Policies to train and evaluate, comma-separated: pmp, rgb, pmp-xyz, state "
+                  "(the privileged-state lane); default all")
+      ->delimiter(',');
+  sub->add_option("--train-scene-episodes", p->train_scene_episodes,
+                  "Episodes per task also evaluated on the demonstrations' own scenes (seeds 0, "
+                  "1, ...; default a quarter of --eval-episodes, 0: none)")
+      ->check(CLI::Range(0, 100000));
+  sub->add_option("--set", p->sets,
+                  "KEY=VALUE override for every training run (as `pmp train --set`), repeatable");
+  sub->add_option("--dart", p->dart,
+                  "DART noise (rad) of the demonstrations (pmp sim demos --dart; default 0)")
+      ->check(CLI::Range(0.0, 0.5));
+  sub->add_option("--execute", p->execute,
+                  "Actions of each chunk executed before re-planning in evaluation (default 5)")
+      ->check(CLI::Range(1, 1000));
   sub->add_option("--threads", p->threads, "Parallel demos, rollouts and training lanes (0: one per core)")
       ->check(CLI::Range(0, 1024));
   sub->add_flag("--synthetic", *synthetic,

@@ -2,6 +2,7 @@
 // on the built-in task suite, and offline metrics on a dataset. `pmp report`: Markdown + HTML
 // comparing runs and evaluations. See evaluate/README.md.
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <memory>
 #include <mutex>
@@ -12,6 +13,7 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/report.hpp"
 #include "pmp/evaluate/rollout.hpp"
@@ -56,6 +58,13 @@ void print_summary(const evaluate::EvalResults& r) {
   std::printf("%.1f s\n", r.elapsed_s);
 }
 
+/// The built-in tasks' action mode for a policy: TCP pose commands if it was trained on the
+/// simulator's pose-command stream, else joint targets.
+sim::ActionMode action_mode_for(const evaluate::PolicyMetadata& meta) {
+  return meta.action_key == sim::kPoseCommandStream ? sim::ActionMode::kEndEffectorPose
+                                                    : sim::ActionMode::kJointPositions;
+}
+
 std::vector<std::string> split_list(const std::vector<std::string>& items) {
   std::vector<std::string> out;
   for (const auto& item : items) {
@@ -75,8 +84,10 @@ void register_eval_command(CLI::App& app) {
   auto* sub = app.add_subcommand(
       "eval", "Evaluate a policy closed-loop on the built-in tasks, or offline on a dataset");
   struct Args {
-    std::string checkpoint, out, data, label, split = "auto", server, token;
+    std::string checkpoint, out, data, label, split = "auto", server, token, ablate;
+    std::string action_mode = "joints";
     bool expert = false, random = false, chain = false, json = false, keep_going = false;
+    bool teacher_forced = false, policy_drives = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
@@ -129,14 +140,30 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--height", a->height, "Camera height for --expert/--random")
       ->capture_default_str();
   sub->add_option("--noise", a->noise, "Expert noise scale (--expert)")->capture_default_str();
+  sub->add_option("--action-mode", a->action_mode,
+                  "--expert/--random: joints (joint targets) or pose (TCP pose commands solved "
+                  "by IK); a policy's mode follows its action stream")
+      ->check(CLI::IsMember({"joints", "pose"}))
+      ->capture_default_str();
   sub->add_option("--joint-error", a->joint_error,
                   "--expert: add a Gaussian offset of this std (rad) to each joint target, "
                   "redrawn every 5 steps: how much joint-space error a task tolerates")
       ->check(CLI::NonNegativeNumber);
+  sub->add_flag("--teacher-forced", a->teacher_forced,
+                "The expert drives each episode while the policy predicts a chunk from the live "
+                "observation at every step: per-index and along/across-path error against the "
+                "expert's actions (compare with --data on the demonstrations of the same seeds)");
+  sub->add_flag("--policy-drives", a->policy_drives,
+                "--teacher-forced: the policy drives (first action of each chunk) and the "
+                "expert's plan labels every step: how fast the error compounds");
   sub->add_option("--data", a->data,
                   "Offline evaluation on this dataset instead of rollouts: denoising loss and "
                   "action-chunk MSE on held-out episodes");
-  sub->add_option("--split", a->split, "Offline split: auto, val (held out) or all")
+  sub->add_option("--ablate", a->ablate,
+                  "Offline: permute one input across each batch (rgb, pointmap, state, "
+                  "object_state, language) and report how the loss and action error change")
+      ->check(CLI::IsMember({"rgb", "pointmap", "state", "object_state", "language"}));
+  sub->add_option("--split", a->split, "Offline split: auto, val (held out), train or all")
       ->capture_default_str();
   sub->add_option("--max-batches", a->max_batches, "Offline: batches to read (0: all)")
       ->capture_default_str();
@@ -151,6 +178,12 @@ void register_eval_command(CLI::App& app) {
                       int(!a->server.empty());
     if (kinds != 1)
       throw UsageError("eval: give exactly one of --checkpoint, --server, --expert, --random");
+    if (a->policy_drives && !a->teacher_forced)
+      throw UsageError("eval --policy-drives goes with --teacher-forced");
+    if (a->teacher_forced && (a->checkpoint.empty() || !a->data.empty()))
+      throw UsageError("eval --teacher-forced needs --checkpoint and no --data");
+    if (!a->ablate.empty() && a->data.empty())
+      throw UsageError("eval --ablate needs --data (it is an offline measurement)");
     const std::string kind = a->expert   ? "expert"
                              : a->random ? "random"
                              : !a->server.empty() ? "server"
@@ -158,7 +191,9 @@ void register_eval_command(CLI::App& app) {
     fs::path out = a->out;
     if (out.empty())
       out = kind == "checkpoint"
-                ? fs::path(a->checkpoint) / (a->data.empty() ? "eval" : "eval-offline")
+                ? fs::path(a->checkpoint) / (a->teacher_forced  ? "eval-teacher-forced"
+                                             : a->data.empty() ? "eval"
+                                                               : "eval-offline")
                 : fs::path("eval-" + kind);
     std::string label = a->label;
     if (label.empty()) {
@@ -170,6 +205,66 @@ void register_eval_command(CLI::App& app) {
     evaluate::EvalResults results;
     try {
       fs::create_directories(out);
+      if (a->teacher_forced) {
+#if PMP_WITH_TORCH
+        evaluate::TeacherForcedOptions t;
+        t.tasks = split_list(a->tasks);
+        t.episodes = a->episodes;
+        t.seed = a->seed;
+        t.threads =
+            a->threads > 0 ? a->threads : int(std::max(1u, std::thread::hardware_concurrency()));
+        t.noise = a->noise;
+        t.driver = a->policy_drives ? evaluate::TeacherDriver::kPolicy
+                                    : evaluate::TeacherDriver::kExpert;
+        evaluate::RunnerOptions ro;
+        ro.sampling_steps = a->sampling_steps;
+        ro.unknown_instruction_as_none = true;
+        auto replicas = std::make_shared<evaluate::PolicyReplicas>(
+            evaluate::load_policy_replicas(a->checkpoint, t.threads, ro));
+        const auto& meta = replicas->runners[0]->metadata();
+        if (!meta.cameras.empty()) {
+          t.env.width = meta.cameras[0].width;
+          t.env.height = meta.cameras[0].height;
+        }
+        t.env.action_mode = action_mode_for(meta);
+        std::unique_ptr<ProgressBar> bar;
+        std::mutex bar_mutex;
+        t.progress = [&](size_t done, size_t all) {
+          std::lock_guard lock(bar_mutex);
+          if (!bar) bar = std::make_unique<ProgressBar>("teacher-forced " + label, all);
+          bar->update(done);
+        };
+        nlohmann::json tf = evaluate::teacher_forced_suite(
+            t, [&](int w) -> evaluate::ActionSource& { return *replicas->runners[size_t(w)]; });
+        bar.reset();
+        tf["checkpoint"] = replicas->checkpoint;
+        tf["variant"] = label;
+        formats::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
+        if (a->json) {
+          std::printf("%s\n", tf.dump(2).c_str());
+        } else {
+          std::printf("%-16s %9s %11s %11s %11s %9s\n", "task", "rms", "along", "across",
+                      "rms[k=0]", tf["driver"] == "policy" ? "success" : "");
+          auto row = [&](const std::string& name, const nlohmann::json& j) {
+            const auto num = [](const nlohmann::json& v) {
+              return v.is_number() ? v.get<double>() : std::nan("");
+            };
+            std::printf("%-16s %9.4f %11.4f %11.4f %11.4f", name.c_str(), num(j["action_rms"]),
+                        num(j["along_path_rms"]), num(j["across_path_rms"]),
+                        num(j["rms_per_index"][0]));
+            if (j.contains("success_rate"))
+              std::printf(" %8.1f%%", j["success_rate"].get<double>() * 100);
+            std::printf("\n");
+          };
+          for (const auto& [task, j] : tf["tasks"].items()) row(task, j);
+          row("all", tf["all"]);
+        }
+        std::fprintf(stderr, "wrote %s\n", (out / "teacher_forced.json").c_str());
+        return kExitOk;
+#else
+        throw UserError("eval --teacher-forced: this pmp was built without LibTorch");
+#endif
+      }
       if (!a->data.empty()) {  // offline
 #if PMP_WITH_TORCH
         if (kind != "checkpoint") throw UsageError("eval --data needs --checkpoint");
@@ -178,6 +273,7 @@ void register_eval_command(CLI::App& app) {
         o.max_batches = a->max_batches;
         o.sampling_steps = a->sampling_steps;
         o.seed = a->seed;
+        o.ablate = a->ablate;
         results.offline = evaluate::evaluate_offline(a->checkpoint, a->data, o);
         results.checkpoint = evaluate::load_policy_replicas(a->checkpoint, 1).checkpoint;
 #else
@@ -192,6 +288,8 @@ void register_eval_command(CLI::App& app) {
             a->threads > 0 ? a->threads : int(std::max(1u, std::thread::hardware_concurrency()));
         s.env.width = a->width;
         s.env.height = a->height;
+        s.env.action_mode = a->action_mode == "pose" ? sim::ActionMode::kEndEffectorPose
+                                                     : sim::ActionMode::kJointPositions;
         s.rollout.max_steps = a->max_steps;
         s.save_rollouts = a->save_rollouts;
         s.media_dir = out / "rollouts";
@@ -219,6 +317,7 @@ void register_eval_command(CLI::App& app) {
             s.env.width = meta.cameras[0].width;
             s.env.height = meta.cameras[0].height;
           }
+          s.env.action_mode = action_mode_for(meta);
           results.checkpoint = {{"server", a->server}};
           make = [clients, a](int w) {
             return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)],
@@ -232,6 +331,7 @@ void register_eval_command(CLI::App& app) {
           replicas = std::make_shared<evaluate::PolicyReplicas>(
               evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
           const auto& meta = replicas->runners[0]->metadata();
+          s.env.action_mode = action_mode_for(meta);
           if (!meta.cameras.empty()) {
             s.env.width = meta.cameras[0].width;
             s.env.height = meta.cameras[0].height;

@@ -46,6 +46,7 @@ struct DemosArgs {
   uint64_t seed = 0;
   bool randomize_cameras = false, keep_failures = false, json = false;
   double noise = 1.0;
+  double dart = 0.0;
 };
 
 }  // namespace
@@ -146,6 +147,11 @@ void register_sim(CLI::App& app) {
   demos->add_option("--noise", a->noise, "Expert noise scale (0: none)")
       ->check(CLI::Range(0.0, 5.0))
       ->capture_default_str();
+  demos->add_option("--dart", a->dart,
+                    "DART: execute each joint target plus N(0, SIGMA^2) rad noise and record the "
+                    "expert's clean command (0: off)")
+      ->check(CLI::Range(0.0, 0.5))
+      ->capture_default_str();
   demos->add_flag("--randomize-cameras", a->randomize_cameras,
                   "Perturb the static cameras per episode");
   demos->add_flag("--keep-failures", a->keep_failures,
@@ -162,6 +168,7 @@ void register_sim(CLI::App& app) {
     o.episodes = a->episodes;
     o.seed = a->seed;
     o.noise = a->noise;
+    o.dart_sigma = a->dart;
     o.randomize_cameras = a->randomize_cameras;
     o.keep_failures = a->keep_failures;
     o.threads = a->threads > 0 ? a->threads

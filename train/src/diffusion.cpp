@@ -145,7 +145,8 @@ torch::Tensor RMSNormImpl::forward(const torch::Tensor& x) {
   return x * torch::rsqrt(x.pow(2).mean(-1, true) + eps_) * weight;
 }
 
-MLstmLayerImpl::MLstmLayerImpl(int64_t width, int64_t heads) : width_(width), heads_(heads) {
+MLstmLayerImpl::MLstmLayerImpl(int64_t width, int64_t heads, bool forget_bias_init)
+    : width_(width), heads_(heads) {
   TORCH_CHECK(width % 2 == 0 && (width / 2) % heads == 0, "Expected heads (", heads,
               ") to divide d/2 = ", width / 2);
   q = register_module("q", linear(width, width / 2, false));
@@ -156,6 +157,10 @@ MLstmLayerImpl::MLstmLayerImpl(int64_t width, int64_t heads) : width_(width), he
   fgate = register_module("fgate", linear(width, heads, true));
   out = register_module("out", linear(width, width, false));
   for (auto* l : {&q, &k, &v, &ogate, &igate, &fgate, &out}) init_normal(*l);
+  if (forget_bias_init) {
+    torch::NoGradGuard no_grad;
+    fgate->bias.copy_(torch::linspace(3.0, 6.0, heads));
+  }
   norm_weight = register_parameter("norm_weight", torch::ones({width}));
 }
 
@@ -190,9 +195,9 @@ torch::Tensor SwiGluImpl::forward(const torch::Tensor& x) {
   return down(torch::silu(gate(x)) * up(x));
 }
 
-XBlockImpl::XBlockImpl(int64_t width, int64_t heads) {
+XBlockImpl::XBlockImpl(int64_t width, int64_t heads, bool forget_bias_init) {
   norm_mlstm = register_module("norm_mlstm", RMSNorm(width));
-  mlstm = register_module("mlstm", MLstmLayer(width, heads));
+  mlstm = register_module("mlstm", MLstmLayer(width, heads, forget_bias_init));
   norm_ffn = register_module("norm_ffn", RMSNorm(width));
   ffn = register_module("ffn", SwiGlu(width));
 }
@@ -249,7 +254,7 @@ ScoreNetworkImpl::ScoreNetworkImpl(const BackboneConfig& config, int64_t action_
   blocks = register_module("blocks", torch::nn::ModuleList());
   for (int b = 0; b < config.blocks; ++b) {
     if (config.kind == BackboneKind::kXBlock)
-      blocks->push_back(XBlock(d, config.heads));
+      blocks->push_back(XBlock(d, config.heads, config.forget_bias_init));
     else
       blocks->push_back(TransformerBlock(d, config.heads, /*causal=*/true));
   }

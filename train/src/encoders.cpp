@@ -215,9 +215,11 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
 
 torch::Tensor FilmResNet::forward(const torch::Tensor& x, const torch::Tensor& cond) {
   auto h = stem_->forward(x);
+  stage_features.clear();
   for (size_t s = 0; s < stages_.size(); ++s) {
     h = stages_[s]->forward(h);
     if (!films_.empty() && cond.defined()) h = films_[s](h, cond);
+    keep(h);
   }
   return keypoints_ ? keypoints_(h) : h.mean({2, 3});
 }
@@ -283,9 +285,11 @@ ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_widt
 
 torch::Tensor ConvNeXtV2::forward(const torch::Tensor& x, const torch::Tensor& cond) {
   auto h = x;
+  stage_features.clear();
   for (size_t s = 0; s < stages_.size(); ++s) {
     h = stages_[s]->forward(downsample_[s]->forward(h));
     if (!films_.empty() && cond.defined()) h = films_[s](h, cond);
+    keep(h);
   }
   return head_norm_(keypoints_ ? keypoints_(h) : h.mean({2, 3}));
 }

@@ -108,10 +108,6 @@ torch::Tensor depth_input(const torch::Tensor& raw) {
   return channels_first(t, "depth");
 }
 
-bool is_point_variant(Variant v) {
-  return v == Variant::kPointNetXyz || v == Variant::kPointNetColor || v == Variant::kPointPatch;
-}
-
 }  // namespace
 
 // ------------------------------------------------------------------------------ Normalizer
@@ -186,7 +182,7 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   }
 
   const auto v = config_.variant;
-  for (size_t c = 0; c < config_.cameras.size() && !is_point_variant(v); ++c) {
+  for (size_t c = 0; c < config_.cameras.size() && uses_images(v); ++c) {
     const std::string cam = std::to_string(c);
     const auto add = [&](std::vector<ViewEncoder>& list, const char* kind, int64_t channels) {
       list.push_back(register_module(std::string("enc_") + kind + "_" + cam,
@@ -220,6 +216,11 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   }
   if (config_.state_dim > 0) {
     state_proj_ = register_module("state_proj", nn::Linear(config_.state_dim, d));
+    ++tokens;
+  }
+  if (config_.object_state_dim > 0) {
+    object_state_proj_ =
+        register_module("object_state_proj", nn::Linear(config_.object_state_dim, d));
     ++tokens;
   }
   score_ = register_module(
@@ -329,7 +330,7 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
   std::vector<torch::Tensor> tokens;
   const auto lang = language_feature(obs);
   if (lang.defined()) tokens.push_back(lang_proj_(lang));
-  if (!is_point_variant(config_.variant)) {
+  if (uses_images(config_.variant)) {
     for (size_t c = 0; c < config_.cameras.size(); ++c)
       view_tokens(obs, config_.cameras[c], c, lang, tokens);
   } else if (pointnet_) {
@@ -339,7 +340,7 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
     TORCH_CHECK(pc.dim() == 3 && pc.size(-1) >= channels, "Expected point_cloud {B, N, ", channels,
                 "}, got ", pc.sizes());
     tokens.push_back(pointnet_(pc.slice(-1, 0, channels)));
-  } else {
+  } else if (pointpatch_) {
     TORCH_CHECK(obs.patches.defined(), "Expected observation patches {B, P, K, 3}");
     const auto patches = drop_history(obs.patches, 4).to(torch::kFloat32).slice(-1, 0, 3);
     const auto centers = obs.patch_centers.defined()
@@ -350,6 +351,12 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
   if (state_proj_) {
     TORCH_CHECK(obs.state.defined(), "Expected observation state {B, ", config_.state_dim, "}");
     tokens.push_back(state_proj_(drop_history(obs.state, 2).to(torch::kFloat32)));
+  }
+  if (object_state_proj_) {
+    TORCH_CHECK(obs.object_state.defined(), "Expected observation object_state {B, ",
+                config_.object_state_dim, "}");
+    tokens.push_back(
+        object_state_proj_(drop_history(obs.object_state, 2).to(torch::kFloat32)));
   }
   return torch::stack(tokens, 1);
 }
@@ -403,6 +410,19 @@ torch::Tensor PolicyImpl::predict(const Observation& obs, const Normalizer& acti
   return actions.denormalize(sample(obs, steps));
 }
 
+std::vector<std::pair<std::string, std::shared_ptr<VisionEncoder>>> PolicyImpl::view_encoders()
+    const {
+  std::vector<std::pair<std::string, std::shared_ptr<VisionEncoder>>> out;
+  for (size_t c = 0; c < config_.cameras.size(); ++c) {
+    const std::string& cam = config_.cameras[c].name;
+    if (c < rgb_.size()) out.emplace_back("rgb/" + cam, rgb_[c]->encoder);
+    if (c < xyz_.size()) out.emplace_back("pointmap/" + cam, xyz_[c]->encoder);
+    if (c < depth_.size()) out.emplace_back("depth/" + cam, depth_[c]->encoder);
+    if (c < rgbxyz_.size()) out.emplace_back("rgbxyz/" + cam, rgbxyz_[c]->encoder);
+  }
+  return out;
+}
+
 ParameterCounts PolicyImpl::parameter_counts() const {
   ParameterCounts c;
   for (const auto& p : named_parameters()) {
@@ -425,7 +445,7 @@ Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64
   Observation o;
   const auto v = config_.variant;
   for (const auto& cam : config_.cameras) {
-    if (is_point_variant(v)) break;
+    if (!uses_images(v)) break;
     if (v != Variant::kPmpXyz && v != Variant::kDepth)
       o.rgb[cam.name] = torch::randint(0, 256, {batch, cam.height, cam.width, 3}, torch::kUInt8);
     if (v != Variant::kRgb && v != Variant::kDepth)
@@ -437,6 +457,8 @@ Observation PolicyImpl::example_observation(int64_t batch, int64_t points, int64
         torch::cat({torch::randn({batch, points, 3}), torch::rand({batch, points, 3})}, -1);
   if (v == Variant::kPointPatch) o.patches = torch::randn({batch, patches, patch_size, 3});
   if (config_.state_dim > 0) o.state = torch::randn({batch, config_.state_dim});
+  if (config_.object_state_dim > 0)
+    o.object_state = torch::randn({batch, config_.object_state_dim});
   switch (config_.language.source) {
     case LanguageSource::kStored:
       o.lang_emb = torch::randn({batch, config_.language.dim});

@@ -45,7 +45,8 @@ const Names<Variant> kVariants{{{Variant::kRgb, "rgb"},
                                 {Variant::kPmpAttn, "pmp-attn"},
                                 {Variant::kPointNetXyz, "pointnet-xyz"},
                                 {Variant::kPointNetColor, "pointnet-color"},
-                                {Variant::kPointPatch, "pointpatch"}}};
+                                {Variant::kPointPatch, "pointpatch"},
+                                {Variant::kState, "state"}}};
 const Names<ImageEncoder> kEncoders{{{ImageEncoder::kResNet18, "resnet18"},
                                      {ImageEncoder::kResNet34, "resnet34"},
                                      {ImageEncoder::kResNet50, "resnet50"},
@@ -116,11 +117,12 @@ class ObjectReader {
   std::vector<std::string> seen_;
 };
 
-bool uses_images(Variant v) {
-  return v != Variant::kPointNetXyz && v != Variant::kPointNetColor && v != Variant::kPointPatch;
-}
-
 }  // namespace
+
+bool is_point_variant(Variant v) {
+  return v == Variant::kPointNetXyz || v == Variant::kPointNetColor || v == Variant::kPointPatch;
+}
+bool uses_images(Variant v) { return !is_point_variant(v) && v != Variant::kState; }
 
 std::string to_string(Variant v) { return kVariants.name(v); }
 std::string to_string(ImageEncoder e) { return kEncoders.name(e); }
@@ -170,6 +172,7 @@ PolicyConfig policy_config_from_json(const json& j) {
     br.integer("blocks", c.backbone.blocks, 1);
     br.integer("heads", c.backbone.heads, 1);
     br.integer("width", c.backbone.width, 2);
+    br.boolean("forget_bias_init", c.backbone.forget_bias_init);
     br.finish();
   }
   if (const json* l = r.find("language")) {
@@ -201,6 +204,7 @@ PolicyConfig policy_config_from_json(const json& j) {
   r.integer("action_dim", c.action_dim, 1);
   r.integer("horizon", c.horizon, 1);
   r.integer("state_dim", c.state_dim, 0);
+  r.integer("object_state_dim", c.object_state_dim, 0);
   r.finish();
   validate(c);
   return c;
@@ -227,7 +231,8 @@ json policy_config_to_json(const PolicyConfig& c) {
        {{"kind", to_string(c.backbone.kind)},
         {"blocks", c.backbone.blocks},
         {"heads", c.backbone.heads},
-        {"width", c.backbone.width}}},
+        {"width", c.backbone.width},
+        {"forget_bias_init", c.backbone.forget_bias_init}}},
       {"language",
        {{"source", to_string(c.language.source)},
         {"dim", c.language.dim},
@@ -243,6 +248,7 @@ json policy_config_to_json(const PolicyConfig& c) {
       {"action_dim", c.action_dim},
       {"horizon", c.horizon},
       {"state_dim", c.state_dim},
+      {"object_state_dim", c.object_state_dim},
   };
 }
 
@@ -252,6 +258,8 @@ void validate(const PolicyConfig& c) {
   if ((d / 2) % c.backbone.heads != 0)
     fail("backbone.heads",
          std::to_string(c.backbone.heads) + " heads do not divide d/2 = " + std::to_string(d / 2));
+  if (c.variant == Variant::kState && c.state_dim == 0 && c.object_state_dim == 0)
+    fail("variant", "state needs state_dim > 0 or object_state_dim > 0");
   if (uses_images(c.variant) && c.cameras.empty())
     fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
   const bool convnext = c.encoder.kind != ImageEncoder::kResNet18 &&
@@ -295,6 +303,10 @@ std::vector<PresetInfo> preset_list() {
       {"tiny-xyz", "CPU: as tiny-pmp with point maps only (PMP-xyz, 2 encoders)", ""},
       {"tiny-depth", "CPU: as tiny-pmp with depth only (2 encoders)", ""},
       {"tiny-pointnet", "CPU: DP3 PointNet-xyz on the fused FPS cloud, 4 X-Blocks, d 128", ""},
+      {"tiny-state",
+       "CPU: privileged-state lane, no images: joint state + true object state (object_state) "
+       "tokens, 4 X-Blocks, d 128, vocabulary language",
+       ""},
   };
 }
 
@@ -324,6 +336,15 @@ PolicyConfig preset(const std::string& name) {
     c.backbone = {BackboneKind::kXBlock, 6, 8, 256};
     c.language = {LanguageSource::kStored, 512, {}, ""};
     c.action_dim = 7;
+  } else if (name == "tiny-state") {
+    // The privileged-state lane: the tiny presets' backbone and language on joint state and
+    // true object state instead of images (sizes adopted from the dataset).
+    c = preset("tiny-rgb");
+    c.name = name;
+    c.variant = Variant::kState;
+    c.cameras.clear();
+    c.state_dim = 8;
+    c.object_state_dim = 8;
   } else if (name == "tiny-pmp" || name == "tiny-rgb" || name == "tiny-xyz" ||
              name == "tiny-depth" || name == "tiny-pointnet") {
     c.variant = name == "tiny-pmp"     ? Variant::kPmpCat

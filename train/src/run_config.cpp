@@ -187,10 +187,6 @@ const formats::StreamSpec* need_stream(const formats::Dataset& ds, const std::st
   return s;
 }
 
-bool is_image_variant(Variant v) {
-  return v != Variant::kPointNetXyz && v != Variant::kPointNetColor && v != Variant::kPointPatch;
-}
-
 }  // namespace
 
 // ------------------------------------------------------------------------------ to_json
@@ -348,7 +344,7 @@ RunConfig parse_run_config(const json& tree) {
 std::vector<std::string> policy_observation_streams(const PolicyConfig& p) {
   std::vector<std::string> out;
   const auto v = p.variant;
-  if (is_image_variant(v)) {
+  if (uses_images(v)) {
     const bool rgb = v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
                      v == Variant::kPmpCat || v == Variant::kPmpAttn;
     const bool xyz = v == Variant::kPmpXyz || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
@@ -361,10 +357,11 @@ std::vector<std::string> policy_observation_streams(const PolicyConfig& p) {
   } else if (v == Variant::kPointPatch) {
     out.push_back("patches");
     out.push_back("patch_centers");
-  } else {
+  } else if (is_point_variant(v)) {
     out.push_back("pointcloud");
   }
   if (p.state_dim > 0) out.push_back("state");
+  if (p.object_state_dim > 0) out.push_back("object_state");
   return out;
 }
 
@@ -390,6 +387,16 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
       p.state_dim = int(s->step_elements());
     }
   }
+  if (p.object_state_dim > 0) {
+    const auto* s = need_stream(ds, "object_state",
+                                "policy.object_state_dim > 0 reads privileged object state");
+    if (s->step_elements() != p.object_state_dim) {
+      if (!fit)
+        size_mismatch("policy.object_state_dim", p.object_state_dim, "object_state",
+                      s->step_elements());
+      p.object_state_dim = int(s->step_elements());
+    }
+  }
   for (const auto& name : policy_observation_streams(p)) {
     if (ds.stream(name)) continue;
     const auto slash = name.find('/');
@@ -408,7 +415,7 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
     need_stream(ds, name, hint);
   }
   for (auto& cam : p.cameras) {
-    if (!is_image_variant(p.variant)) break;
+    if (!uses_images(p.variant)) break;
     for (const char* kind : {"rgb/", "pointmap/", "depth/"}) {
       const auto* s = ds.stream(kind + cam.name);
       if (!s || s->shape.size() < 2) continue;
@@ -459,6 +466,8 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   d.action_chunk = config.policy.horizon;
   d.normalize = {{"actions", datasets::NormMode::kMinMax}};
   if (config.policy.state_dim > 0) d.normalize["state"] = datasets::NormMode::kMeanStd;
+  if (config.policy.object_state_dim > 0)
+    d.normalize["object_state"] = datasets::NormMode::kMeanStd;
   d.language = config.policy.language.source != LanguageSource::kNone;
   d.seed = config.seed;
   d.split_seed = config.seed;
@@ -472,6 +481,7 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   if (o.contains("action") && o["action"].is_string() && !o.contains("normalize")) {
     tree["normalize"] = {{o["action"].get<std::string>(), "min_max"}};
     if (config.policy.state_dim > 0) tree["normalize"]["state"] = "mean_std";
+    if (config.policy.object_state_dim > 0) tree["normalize"]["object_state"] = "mean_std";
   }
   tree.merge_patch(o);
   tree["split"] = split == datasets::SplitPart::kVal     ? "val"

@@ -72,6 +72,8 @@ Observation to_observation(const datasets::Batch& batch, torch::Device device) {
       o.depth[cam] = put(t);
     else if (key == "state")
       o.state = put(t);
+    else if (key == "object_state")
+      o.object_state = put(t);
     else if (key == "pointcloud")
       o.point_cloud = put(t);
     else if (key == "patches")

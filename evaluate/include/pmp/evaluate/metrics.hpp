@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
@@ -100,5 +101,33 @@ Distribution distribution(std::vector<double> values);
 /// none of them names a movable target.
 double median_target_distance(const std::vector<EpisodeOutcome>& episodes,
                               const std::string& task);
+
+/// Action-chunk errors against demonstrated (or expert) actions, accumulated over samples, in
+/// the actions' own units (joints rad, gripper m). Besides the RMS per chunk index k it splits
+/// each error into the part across the demonstrated path (the distance from the predicted
+/// action to the polyline through the demonstrated chunk: off the path, harmful) and the rest,
+/// along it (early or late on the right path: timing, which a closed loop mostly forgives).
+class ChunkErrors {
+ public:
+  ChunkErrors(int64_t horizon, int64_t action_dim);
+  /// One chunk: `pred` and `truth` {H, A} row-major, `keep` {H} (false: a padded step past
+  /// the episode's end, skipped and not part of the path).
+  void add(const float* pred, const float* truth, const bool* keep);
+  int64_t horizon() const { return horizon_; }
+  int64_t count() const { return int64_t(count_); }
+  /// sqrt(mean over predicted actions of |pred - truth|^2).
+  double rms() const;
+  double across_rms() const;
+  double along_rms() const;
+  /// {"action_rms", "along_path_rms", "across_path_rms", "rms_per_index" [H],
+  ///  "along_path_rms_per_index" [H], "across_path_rms_per_index" [H],
+  ///  "rms_per_dimension" [A], "actions" (predicted actions counted)}.
+  nlohmann::json to_json() const;
+
+ private:
+  int64_t horizon_, dims_;
+  std::vector<double> sq_, along_, across_, n_, per_dim_;
+  double count_ = 0;
+};
 
 }  // namespace pmp::evaluate

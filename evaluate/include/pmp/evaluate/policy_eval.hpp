@@ -35,6 +35,11 @@ struct OfflineOptions {
   int batch_size = 0;       ///< 0: the training batch size
   int sampling_steps = 0;   ///< DDIM steps of the sampled chunks; 0: the policy's own
   uint64_t seed = 0;        ///< noise of the denoising loss and of the samples
+  /// Input ablation: "rgb", "pointmap" (also depth and point clouds), "state",
+  /// "object_state" or "language" is permuted across each (randomly ordered) batch, and the
+  /// metrics are reported for the clean and the permuted input with the same noise. A policy
+  /// that ignores an input shows ratios near 1. "": none.
+  std::string ablate;
 };
 
 /// Offline metrics of the checkpoint on `dataset` (read with the training reader's keys,
@@ -43,7 +48,12 @@ struct OfflineOptions {
 ///    "denoising_loss":  EDM loss with the EMA weights (normalised units),
 ///    "action_mse":      MSE of sampled chunks vs the demonstrations (normalised units),
 ///    "action_mse_dataset_units": the same after inverting the action normaliser,
-///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's}
+///    "action_rms", "rms_per_index" [H], "along_path_rms", "across_path_rms" (+_per_index),
+///    "rms_per_dimension" [A]: ChunkErrors (metrics.hpp) in dataset units,
+///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's,
+///    "ablation": the same metrics with options.ablate permuted, plus "loss_ratio" and
+///       "rms_ratio" (ablated / clean)}
+/// Splits: "train" reads the run's training episodes.
 /// Throws std::runtime_error naming the dataset and key when it lacks what the policy reads.
 nlohmann::json evaluate_offline(const std::filesystem::path& run_dir,
                                 const std::filesystem::path& dataset,

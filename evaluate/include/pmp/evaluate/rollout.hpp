@@ -168,4 +168,35 @@ EvalResults evaluate_suite(
     const SuiteOptions& options,
     const std::function<std::unique_ptr<Controller>(int worker)>& make_controller);
 
+/// Teacher forcing (`pmp eval --teacher-forced`): who moves the robot while the policy
+/// predicts a chunk from the live observation at every step.
+enum class TeacherDriver {
+  kExpert,  ///< the scripted expert drives; the policy's chunks are compared with the
+            ///< expert's next H actions: the closed-loop twin of offline evaluation on the
+            ///< demonstrations of the same seeds (a difference is train/eval skew)
+  kPolicy,  ///< the policy drives (the first action of each chunk), the expert's plan labels
+            ///< every step: how fast the policy leaves the demonstrations and its error grows
+};
+
+struct TeacherForcedOptions {
+  std::vector<std::string> tasks;  ///< empty: every task
+  int episodes = 10;               ///< per task
+  uint64_t seed = 0;               ///< episode i uses seed + i (0: the demonstrations' seeds)
+  int threads = 0;                 ///< 0: one per core
+  sim::EnvOptions env;
+  TeacherDriver driver = TeacherDriver::kExpert;
+  double noise = 1.0;  ///< the expert's plan noise (1: as `pmp sim demos` records)
+  std::function<void(size_t done, size_t total)> progress;
+};
+
+/// Runs every task's episodes on `threads` workers, each with its own action source
+/// (source(worker) must return a distinct source per worker). Returns JSON:
+///   {"driver": "expert"|"policy", "episodes", "seed",
+///    "all": ChunkErrors (metrics.hpp) of every predicted chunk against the expert's actions
+///           (dataset units) + "rms_per_step" [t]: RMS of the first predicted action against
+///           the expert's action at control step t (over episodes still running),
+///    "tasks": {task: the same + "success_rate" (policy driver)}}.
+nlohmann::json teacher_forced_suite(const TeacherForcedOptions& options,
+                                    const std::function<ActionSource&(int worker)>& source);
+
 }  // namespace pmp::evaluate

@@ -44,7 +44,8 @@ struct Normalizers {
 formats::Result<std::vector<float>> read_floats(const formats::Dataset& dataset, int64_t episode,
                                                 const std::string& name);
 
-/// The streams `pmp preprocess stats` uses by default: actions and state if present, and every
+/// The streams `pmp preprocess stats` uses by default: actions and state if present, every
+/// other float vector stream of at most 64 values (object_state, ee_command, ...), and every
 /// pointmap/<cam> that has a pointmap_valid/<cam>.
 std::vector<std::string> default_stat_streams(const formats::Dataset& dataset);
 

@@ -26,6 +26,10 @@ struct DemoOptions {
   int width = 96, height = 96;
   bool randomize_cameras = false;
   double noise = 1.0;          ///< expert noise scale
+  /// DART (Laskey et al. 2017): > 0 adds N(0, dart_sigma^2) rad to each executed joint
+  /// target, while the recorded action stays the expert's clean command, so the dataset holds
+  /// states off the expert's path labelled with the way back. 0: the clean expert executes.
+  double dart_sigma = 0.0;
   int threads = 1;             ///< episodes generated in parallel
   int attempts = 5;            ///< tries per episode until the expert succeeds
   bool keep_failures = false;  ///< record the first attempt whether or not it succeeds

@@ -14,6 +14,11 @@
 // gripper width.
 // Action, ActionMode::kEndEffectorDelta (7 floats): TCP translation dx, dy, dz (m, world
 // frame), rotation drx, dry, drz (rad, axis-angle in the world frame) + gripper width (m).
+// Action, ActionMode::kEndEffectorPose (10 floats): the TCP target x, y, z (m, world frame),
+// its orientation as the first two columns of the rotation matrix (r11, r21, r31, r12, r22,
+// r32: the continuous "6-D" representation; re-orthonormalised) + gripper width (m); solved by
+// inverse kinematics each step. `pmp sim demos` records the expert's in this layout as the
+// stream kPoseCommandStream, so a policy can be trained on it and evaluated in this mode.
 #pragma once
 
 #include <array>
@@ -55,11 +60,30 @@ Workspace task_workspace();
 inline const std::array<const char*, 3> kCameraNames = {"front", "side", "wrist"};
 inline constexpr int kArmJoints = 7;
 inline constexpr int kStateDim = 8;
+/// Privileged object state (Observation::object_state), task-relative so that it also
+/// resolves which object the instruction names:
+///   [0..2] the target's position (m): the named object, the drawer handle, the named button;
+///   [3]    the target's grasp yaw (rad) reduced by its symmetry period to (-period/2,
+///          period/2] (blocks: 90 degrees; the drawer: the handle's approach yaw; else 0);
+///   [4..6] where it must go (m): the large block (stack_blocks), the named pad
+///          (place_on_pad); zeros for the other tasks;
+///   [7]    the articulation (m): drawer opening, or the named button's cap travel (<= 0).
+/// It is what a perfect perception and grounding module would hand the policy: the
+/// privileged-state lane of `pmp demo` measures the policy without perception.
+inline constexpr int kObjectStateDim = 8;
+inline const std::array<const char*, kObjectStateDim> kObjectStateNames = {
+    "target_x", "target_y", "target_z", "target_yaw", "goal_x", "goal_y", "goal_z", "articulation"};
 inline constexpr double kControlHz = 10.0;        ///< control steps per second
 inline constexpr double kPhysicsDt = 0.004;       ///< MuJoCo timestep, s
 inline constexpr double kMaxGripperWidth = 0.08;  ///< m
 
-enum class ActionMode { kJointPositions, kEndEffectorDelta };
+enum class ActionMode { kJointPositions, kEndEffectorDelta, kEndEffectorPose };
+inline constexpr int kPoseActionDim = 10;
+/// The dataset stream of the expert's TCP pose commands (kEndEffectorPose layout). A policy
+/// trained with it as its action stream is evaluated in ActionMode::kEndEffectorPose.
+inline constexpr const char* kPoseCommandStream = "ee_command";
+inline const std::array<const char*, kPoseActionDim> kPoseCommandNames = {
+    "x", "y", "z", "r11", "r21", "r31", "r12", "r22", "r32", "width"};
 
 struct EnvOptions {
   int width = 96, height = 96;     ///< image size of every camera, pixels
@@ -84,6 +108,7 @@ struct CameraView {
 struct Observation {
   std::vector<CameraView> cameras;  ///< kCameraNames order; empty when EnvOptions::render is false
   std::vector<float> state;         ///< [8], see the top of this file
+  std::vector<float> object_state;  ///< [kObjectStateDim] privileged, see kObjectStateDim
   std::string instruction;          ///< e.g. "pick up the red block"
   std::string task;                 ///< task name
   int step = 0;                     ///< control steps taken since reset
@@ -107,6 +132,8 @@ class Env {
   Observation observe() const;
   /// The state vector [8] alone.
   std::vector<float> state() const;
+  /// The privileged object state [kObjectStateDim] (see kObjectStateDim).
+  std::vector<float> object_state() const;
   /// Applies one control step (1 / kControlHz s of physics). `action` has action_dim()
   /// values (see the top of this file); joint targets are clamped to the joint limits and the
   /// gripper width to [0, 0.08]. Throws std::invalid_argument on a wrong size or a non-finite
@@ -171,6 +198,9 @@ class Expert {
   std::vector<float> act(const Env& env);
   /// Whether the plan has run to its end (the rollout may stop).
   bool done() const;
+  /// The TCP pose command of the last act() in the kEndEffectorPose layout [10], whatever the
+  /// Env's action mode.
+  std::vector<float> pose_command() const;
 
  private:
   struct Impl;

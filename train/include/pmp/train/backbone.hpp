@@ -42,7 +42,10 @@ TORCH_MODULE(RMSNorm);
 /// y = W_out (o ⊙ MultiHeadLayerNorm(mLSTM(q, k, v, ĩ, f̃))). Only the gates have biases.
 class MLstmLayerImpl : public torch::nn::Module {
  public:
-  MLstmLayerImpl(int64_t width, int64_t heads);
+  /// forget_bias_init: the forget gates' biases are linspace(3, 6) over the heads, as the
+  /// original xLSTM initialises them (the memory keeps ~95-99.8 % per token), instead of 0
+  /// (X-IL's re-initialisation: it halves at every token).
+  MLstmLayerImpl(int64_t width, int64_t heads, bool forget_bias_init = false);
   /// x {B, S, d} -> {B, S, d}; `recurrent` runs the step-by-step form (for tests).
   torch::Tensor forward(const torch::Tensor& x, bool recurrent = false);
   torch::nn::Linear q{nullptr}, k{nullptr}, v{nullptr}, ogate{nullptr}, igate{nullptr},
@@ -70,7 +73,7 @@ int64_t xblock_ffn_size(int64_t width);
 /// x ← x + mLSTM(RMSNorm(x)); x ← x + SwiGLU(RMSNorm(x)).
 class XBlockImpl : public torch::nn::Module {
  public:
-  XBlockImpl(int64_t width, int64_t heads);
+  XBlockImpl(int64_t width, int64_t heads, bool forget_bias_init = false);
   /// x {B, S, d} -> {B, S, d}.
   torch::Tensor forward(const torch::Tensor& x, bool recurrent = false);
   RMSNorm norm_mlstm{nullptr}, norm_ffn{nullptr};

@@ -22,6 +22,19 @@ class VisionEncoder : public torch::nn::Module {
  public:
   virtual torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) = 0;
   virtual int64_t out_dim() const = 0;
+
+  /// Saliency (train/explain.hpp): when true, forward() keeps each stage's output
+  /// {B, C_s, h_s, w_s} in stage_features, with its gradient retained.
+  bool keep_features = false;
+  std::vector<torch::Tensor> stage_features;
+
+ protected:
+  /// Called with each stage's output during forward().
+  void keep(const torch::Tensor& h) {
+    if (!keep_features) return;
+    if (h.requires_grad()) h.retain_grad();
+    stage_features.push_back(h);
+  }
 };
 
 /// FiLM after a stage: x ← (1 + γ(c))·x + β(c), γ and β one zero-initialised Linear(L, 2C), so

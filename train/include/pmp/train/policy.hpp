@@ -38,6 +38,7 @@ struct Observation {
   torch::Tensor patches;        ///< {B, P, K, >=3}: K neighbours of P centres, xyz first
   torch::Tensor patch_centers;  ///< {B, P, 3} or undefined (patch means are used)
   torch::Tensor state;          ///< {B, state_dim} float (already normalised)
+  torch::Tensor object_state;   ///< {B, object_state_dim} float (already normalised)
   torch::Tensor lang_emb;       ///< kStored: {B, language.dim} float
   torch::Tensor lang_id;        ///< kVocabulary: {B} int64 indices into the vocabulary
   torch::Tensor lang_tokens;    ///< kTorchScript: {B, T} int64 token ids, if the module takes ids
@@ -124,6 +125,9 @@ class PolicyImpl : public torch::nn::Module {
                                   int64_t patch_size = 32) const;
 
   ScoreNetwork score_network() const { return score_; }
+  /// The per-view image encoders by input, "rgb/<cam>", "pointmap/<cam>", "depth/<cam>" or
+  /// "rgbxyz/<cam>" (PMP-6ch), in token order.
+  std::vector<std::pair<std::string, std::shared_ptr<VisionEncoder>>> view_encoders() const;
 
  private:
   torch::Tensor view_tokens(const Observation& obs, const CameraConfig& cam, size_t index,
@@ -135,7 +139,7 @@ class PolicyImpl : public torch::nn::Module {
   torch::Tensor fusion_cls_, fusion_modality_;           // PMP-Attn {1,1,d}, {1,2,d}
   PointNetEncoder pointnet_{nullptr};
   PointPatchEncoder pointpatch_{nullptr};
-  torch::nn::Linear state_proj_{nullptr}, lang_proj_{nullptr};
+  torch::nn::Linear state_proj_{nullptr}, object_state_proj_{nullptr}, lang_proj_{nullptr};
   torch::nn::Embedding lang_vocab_{nullptr};
   std::map<std::string, int64_t> vocab_index_;
   std::shared_ptr<torch::jit::Module> text_encoder_;

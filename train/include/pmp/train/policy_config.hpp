@@ -8,7 +8,7 @@
 //    "encoder": {"kind": "resnet18", "base_width": 16, "film": true, "norm": "group"},
 //    "backbone": {"kind": "xblock", "blocks": 4, "heads": 4, "width": 128},
 //    "language": {"source": "stored", "dim": 384}, "edm": {"sampling_steps": 4},
-//    "action_dim": 7, "horizon": 10, "state_dim": 0}
+//    "action_dim": 7, "horizon": 10, "state_dim": 0, "object_state_dim": 0}
 #pragma once
 
 #include <cmath>
@@ -31,7 +31,13 @@ enum class Variant {
   kPointNetXyz,    ///< DP3 PointNet on the fused FPS cloud, XYZ only (one token)
   kPointNetColor,  ///< DP3 PointNet on the fused FPS cloud, XYZ+RGB (one token)
   kPointPatch,     ///< shared MLP + max-pool per patch, transformer over patch tokens
+  kState,          ///< no images: state and object_state tokens only (the privileged lane)
 };
+
+/// Whether the variant encodes per-camera images (RGB, depth or point maps).
+bool uses_images(Variant v);
+/// Whether the variant reads a point cloud or point patches instead of images.
+bool is_point_variant(Variant v);
 
 /// 2-D image encoders. ConvNeXt-V2 sizes: atto 40 / femto 48 / pico 64 / nano 80 / tiny 96
 /// channels in the first stage, doubling per stage.
@@ -102,6 +108,9 @@ struct BackboneConfig {
   int blocks = 4;   ///< X-Blocks (or Transformer blocks)
   int heads = 4;    ///< mLSTM / attention heads; must divide width / 2
   int width = 128;  ///< token width d
+  /// X-Blocks: forget-gate biases linspace(3, 6) over the heads (the original xLSTM's init)
+  /// instead of 0, so the action tokens see the conditioning tokens at initialisation.
+  bool forget_bias_init = false;
 };
 
 /// The language conditioning.
@@ -138,6 +147,9 @@ struct PolicyConfig {
   int action_dim = 7;  ///< A
   int horizon = 10;    ///< H, the action chunk
   int state_dim = 0;   ///< proprioception size; 0 = no state token
+  /// Size of the "object_state" stream read as one more token (privileged object poses and
+  /// fixture states, e.g. pmp::sim::kObjectStateDim); 0 = none.
+  int object_state_dim = 0;
 };
 
 /// Parses a policy configuration; unknown keys and bad values throw std::invalid_argument
