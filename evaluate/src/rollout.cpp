@@ -40,6 +40,29 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
+/// Runs body(worker, failed) on `threads` workers (worker 0 on the calling thread). The first
+/// exception a worker throws sets `failed`, which bodies poll to stop early, and is rethrown
+/// here once every worker has returned.
+void run_workers(int threads, const std::function<void(int, const std::atomic<bool>&)>& body) {
+  std::mutex mutex;
+  std::atomic<bool> failed{false};
+  std::exception_ptr error;
+  auto worker = [&](int w) {
+    try {
+      body(w, failed);
+    } catch (...) {
+      std::lock_guard lock(mutex);
+      if (!error) error = std::current_exception();
+      failed = true;
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int w = 1; w < threads; ++w) pool.emplace_back(worker, w);
+  worker(0);
+  for (auto& t : pool) t.join();
+  if (error) std::rethrow_exception(error);
+}
+
 }  // namespace
 
 // --- Controllers ---------------------------------------------------------------------------
@@ -314,80 +337,67 @@ EvalResults evaluate_suite(const SuiteOptions& options,
   std::vector<double> act_ms, model_ms;
   std::mutex mutex;
   std::atomic<size_t> next{0};
-  std::atomic<bool> failed{false};
-  std::exception_ptr error;
   size_t done = 0;
   std::string kind;
 
-  auto worker = [&](int w) {
-    try {
-      std::unique_ptr<Controller> controller = make_controller(w);
-      {
+  run_workers(threads, [&](int w, const std::atomic<bool>& failed) {
+    std::unique_ptr<Controller> controller = make_controller(w);
+    {
+      std::lock_guard lock(mutex);
+      kind = controller->kind();
+    }
+    std::map<std::string, sim::Env> envs;  // one per task, built on first use
+    auto env_for = [&](const std::string& task) -> sim::Env& {
+      auto it = envs.find(task);
+      if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
+      return it->second;
+    };
+    for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
+      const Job job = jobs[j];
+      std::vector<double> job_act, job_model;
+      if (job.task >= 0) {
+        const std::string& task = tasks[size_t(job.task)];
+        RolloutOptions ro = options.rollout;
+        ro.record = !options.media_dir.empty() && job.index < options.save_rollouts;
+        const uint64_t seed = options.seed + uint64_t(job.index);
+        Rollout r = run_rollout(env_for(task), *controller, seed, ro);
+        std::vector<std::string> files;
+        if (ro.record)
+          for (const auto& f :
+               write_rollout_media(r, options.media_dir, task + "_" + std::to_string(seed)))
+            files.push_back(options.media_prefix + "/" + f);
         std::lock_guard lock(mutex);
-        kind = controller->kind();
-      }
-      std::map<std::string, sim::Env> envs;  // one per task, built on first use
-      auto env_for = [&](const std::string& task) -> sim::Env& {
-        auto it = envs.find(task);
-        if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
-        return it->second;
-      };
-      for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
-        const Job job = jobs[j];
-        std::vector<double> job_act, job_model;
-        if (job.task >= 0) {
-          const std::string& task = tasks[size_t(job.task)];
-          RolloutOptions ro = options.rollout;
-          ro.record = !options.media_dir.empty() && job.index < options.save_rollouts;
-          const uint64_t seed = options.seed + uint64_t(job.index);
-          Rollout r = run_rollout(env_for(task), *controller, seed, ro);
-          std::vector<std::string> files;
-          if (ro.record)
-            for (const auto& f :
-                 write_rollout_media(r, options.media_dir, task + "_" + std::to_string(seed)))
-              files.push_back(options.media_prefix + "/" + f);
-          std::lock_guard lock(mutex);
-          outcomes.emplace_back(j, r.outcome);
-          act_ms.insert(act_ms.end(), r.act_ms.begin(), r.act_ms.end());
-          model_ms.insert(model_ms.end(), r.model_ms.begin(), r.model_ms.end());
-          if (!files.empty())
-            media.emplace_back(j, RolloutMedia{task, seed, r.outcome.success, files});
-        } else {
-          ChainRecord chain;
-          uint64_t rng = options.seed ^ (0xC4A1Dull << 20) ^ uint64_t(job.index);
-          chain.seed = options.seed + uint64_t(job.index);
-          for (int k = 0; k < options.chain_length; ++k)
-            chain.tasks.push_back(tasks[splitmix64(rng) % tasks.size()]);
-          std::vector<double> a, m;
-          for (int k = 0; k < options.chain_length; ++k) {
-            const uint64_t seed = chain.seed * 16 + uint64_t(k);
-            Rollout r =
-                run_rollout(env_for(chain.tasks[size_t(k)]), *controller, seed, options.rollout);
-            a.insert(a.end(), r.act_ms.begin(), r.act_ms.end());
-            m.insert(m.end(), r.model_ms.begin(), r.model_ms.end());
-            chain.outcomes.push_back(r.outcome.success);
-            if (!r.outcome.success) break;
-          }
-          std::lock_guard lock(mutex);
-          chains.emplace_back(j, std::move(chain));
-          act_ms.insert(act_ms.end(), a.begin(), a.end());
-          model_ms.insert(model_ms.end(), m.begin(), m.end());
+        outcomes.emplace_back(j, r.outcome);
+        act_ms.insert(act_ms.end(), r.act_ms.begin(), r.act_ms.end());
+        model_ms.insert(model_ms.end(), r.model_ms.begin(), r.model_ms.end());
+        if (!files.empty())
+          media.emplace_back(j, RolloutMedia{task, seed, r.outcome.success, files});
+      } else {
+        ChainRecord chain;
+        uint64_t rng = options.seed ^ (0xC4A1Dull << 20) ^ uint64_t(job.index);
+        chain.seed = options.seed + uint64_t(job.index);
+        for (int k = 0; k < options.chain_length; ++k)
+          chain.tasks.push_back(tasks[splitmix64(rng) % tasks.size()]);
+        std::vector<double> a, m;
+        for (int k = 0; k < options.chain_length; ++k) {
+          const uint64_t seed = chain.seed * 16 + uint64_t(k);
+          Rollout r =
+              run_rollout(env_for(chain.tasks[size_t(k)]), *controller, seed, options.rollout);
+          a.insert(a.end(), r.act_ms.begin(), r.act_ms.end());
+          m.insert(m.end(), r.model_ms.begin(), r.model_ms.end());
+          chain.outcomes.push_back(r.outcome.success);
+          if (!r.outcome.success) break;
         }
         std::lock_guard lock(mutex);
-        ++done;
-        if (options.progress) options.progress(done, jobs.size());
+        chains.emplace_back(j, std::move(chain));
+        act_ms.insert(act_ms.end(), a.begin(), a.end());
+        model_ms.insert(model_ms.end(), m.begin(), m.end());
       }
-    } catch (...) {
       std::lock_guard lock(mutex);
-      if (!error) error = std::current_exception();
-      failed = true;
+      ++done;
+      if (options.progress) options.progress(done, jobs.size());
     }
-  };
-  std::vector<std::thread> pool;
-  for (int w = 1; w < threads; ++w) pool.emplace_back(worker, w);
-  worker(0);
-  for (auto& t : pool) t.join();
-  if (error) std::rethrow_exception(error);
+  });
 
   // Job order, not completion order: results do not depend on the thread count.
   std::sort(outcomes.begin(), outcomes.end(), [](auto& a, auto& b) { return a.first < b.first; });
@@ -525,34 +535,22 @@ nlohmann::json teacher_forced_suite(const TeacherForcedOptions& options,
   std::vector<std::optional<TeacherEpisode>> records(jobs.size());
   std::mutex mutex;
   std::atomic<size_t> next{0};
-  std::atomic<bool> failed{false};
-  std::exception_ptr error;
   size_t done = 0;
-  auto worker = [&](int w) {
-    try {
-      ActionSource& src = source(w);
-      std::map<std::string, sim::Env> envs;
-      for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
-        const std::string& task = tasks[size_t(jobs[j].first)];
-        auto it = envs.find(task);
-        if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
-        TeacherEpisode ep = run_teacher_episode(
-            it->second, src, options.seed + uint64_t(jobs[j].second), options);
-        std::lock_guard lock(mutex);
-        records[j] = std::move(ep);
-        ++done;
-        if (options.progress) options.progress(done, jobs.size());
-      }
-    } catch (...) {
+  run_workers(threads, [&](int w, const std::atomic<bool>& failed) {
+    ActionSource& src = source(w);
+    std::map<std::string, sim::Env> envs;
+    for (size_t j; !failed && (j = next.fetch_add(1)) < jobs.size();) {
+      const std::string& task = tasks[size_t(jobs[j].first)];
+      auto it = envs.find(task);
+      if (it == envs.end()) it = envs.emplace(task, sim::Env(task, options.env)).first;
+      TeacherEpisode ep =
+          run_teacher_episode(it->second, src, options.seed + uint64_t(jobs[j].second), options);
       std::lock_guard lock(mutex);
-      if (!error) error = std::current_exception();
-      failed = true;
+      records[j] = std::move(ep);
+      ++done;
+      if (options.progress) options.progress(done, jobs.size());
     }
-  };
-  std::vector<std::thread> pool;
-  for (int w = 0; w < threads; ++w) pool.emplace_back(worker, w);
-  for (auto& t : pool) t.join();
-  if (error) std::rethrow_exception(error);
+  });
 
   // Summed in job order, so the figures do not depend on the thread count.
   const bool policy = options.driver == TeacherDriver::kPolicy;

@@ -17,4 +17,7 @@ if(PMP_WITH_TORCH)
   target_compile_definitions(evaluate_serve_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # `pmp demo --quick` end to end (issue 9), through the pmp binary (PMP_BINARY).
   pmp_add_test(evaluate_demo_test demo_test.cpp LIBS nlohmann_json::nlohmann_json)
+  # The privileged-state lane learns one task (issue 18), through the pmp binary.
+  pmp_add_test(evaluate_privileged_lane_test privileged_lane_test.cpp
+               LIBS nlohmann_json::nlohmann_json)
 endif()

@@ -1,8 +1,9 @@
 // End to end through the pmp binary: `pmp demo --quick` on one task (scripted demos, ingest,
-// point maps, three tiny policies trained, evaluated closed-loop, report), then the trained
-// PMP policy against random actions on the same episodes.
+// point maps, four tiny policies trained, evaluated closed-loop on new and training scenes,
+// report), then the trained PMP policy against random actions on the same episodes.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <nlohmann/json.hpp>
 
@@ -33,10 +34,14 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   }
   for (const char* stage :
        {"demos-open_drawer", "ingest", "pointmaps", "stats", "train-pmp", "train-rgb",
-        "train-pmp-xyz", "eval-pmp", "eval-rgb", "eval-pmp-xyz", "report"})
+        "train-pmp-xyz", "train-state", "eval-pmp", "eval-rgb", "eval-pmp-xyz", "eval-state",
+        "eval-train-scenes-pmp", "eval-train-scenes-state", "report"})
     EXPECT_NE(std::find(names.begin(), names.end(), stage), names.end()) << stage;
   const std::string md = testing::read_all(out / "report/report.md");
-  EXPECT_NE(md.find("| Task | Category | PMP (Cat) | RGB | PMP-xyz |"), std::string::npos) << md;
+  EXPECT_NE(md.find("| Task | Category | PMP (Cat) | RGB | PMP-xyz | State (privileged) |"),
+            std::string::npos)
+      << md;
+  EXPECT_NE(md.find("PMP (Cat) [training scenes]"), std::string::npos) << md;
   EXPECT_NE(md.find("| open_drawer | articulated |"), std::string::npos);
   EXPECT_TRUE(fs::exists(out / "report/success.png"));
   EXPECT_TRUE(fs::exists(out / "report/loss.png"));
@@ -46,6 +51,60 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   const auto config = nlohmann::json::parse(testing::read_all(out / "runs/pmp/config.json"));
   EXPECT_EQ(config["loader"]["workspace"]["min"].size(), 3u) << config["loader"].dump();
   EXPECT_EQ(config["loader"]["workspace"]["max"].size(), 3u);
+
+  // Input ablation (issue 18): permuting an input a trained policy reads changes its loss;
+  // an input it does not read is refused.
+  const auto ablate = [&](const std::string& run, const std::string& input) {
+    return testing::run_pmp(exe, dir.path(),
+                            "eval --checkpoint " + testing::quote((out / "runs" / run).string()) +
+                                " --data " + testing::quote((out / "dataset").string()) +
+                                " --split all --max-batches 2 --ablate " + input + " --json");
+  };
+  for (const auto& [run, input] : {std::pair<std::string, std::string>{"rgb", "rgb"},
+                                   {"pmp-xyz", "pointmap"},
+                                   {"state", "object_state"}}) {
+    const auto r = ablate(run, input);
+    ASSERT_EQ(r.rc, 0) << r.out << r.err;
+    const auto j = nlohmann::json::parse(r.out)["offline"];
+    ASSERT_TRUE(j.contains("ablation")) << j.dump();
+    EXPECT_EQ(j["ablation"]["input"], input);
+    EXPECT_EQ(j["rms_per_index"].size(), j["ablation"]["rms_per_index"].size());
+    EXPECT_GT(std::abs(j["ablation"]["loss_ratio"].get<double>() - 1.0), 1e-6)
+        << run << " " << input << ": " << j.dump();
+  }
+  const auto refused = ablate("state", "rgb");
+  EXPECT_NE(refused.rc, 0);
+  EXPECT_NE(refused.err.find("does not read it"), std::string::npos) << refused.err;
+
+  // Teacher forcing on the demonstrations' own scenes: per chunk index and along/across the
+  // path; with the policy driving, also its success.
+  for (const bool policy_drives : {false, true}) {
+    const fs::path tf = dir / (policy_drives ? "tf-policy" : "tf-expert");
+    const auto r = testing::run_pmp(
+        exe, dir.path(),
+        "eval --checkpoint " + testing::quote((out / "runs/state").string()) +
+            " --teacher-forced --seed 0 --episodes 2 --tasks open_drawer --out " +
+            testing::quote(tf.string()) + (policy_drives ? " --policy-drives" : ""));
+    ASSERT_EQ(r.rc, 0) << r.out << r.err;
+    const auto j = nlohmann::json::parse(testing::read_all(tf / "teacher_forced.json"));
+    EXPECT_EQ(j["driver"], policy_drives ? "policy" : "expert");
+    EXPECT_EQ(j["all"]["rms_per_index"].size(), config["policy"]["horizon"].get<size_t>());
+    EXPECT_GT(j["all"]["actions"].get<int64_t>(), 20);
+    EXPECT_GT(j["all"]["action_rms"].get<double>(), 0.0);
+    EXPECT_EQ(j["tasks"]["open_drawer"].contains("success_rate"), policy_drives);
+  }
+  // Grad-CAM++ of the PMP policy: one map per camera and modality.
+  const auto explain = testing::run_pmp(
+      exe, dir.path(),
+      "explain --checkpoint " + testing::quote((out / "runs/pmp").string()) + " --data " +
+          testing::quote((out / "dataset").string()) + " --episode 0 --frame 3 --json --out " +
+          testing::quote((dir / "explain").string()));
+  ASSERT_EQ(explain.rc, 0) << explain.out << explain.err;
+  const auto ex = nlohmann::json::parse(explain.out);
+  ASSERT_EQ(ex["inputs"].size(), 4u) << ex.dump();
+  EXPECT_EQ(ex["inputs"][0]["input"], "rgb/front");
+  EXPECT_EQ(ex["inputs"][1]["input"], "pointmap/front");
+  EXPECT_TRUE(fs::exists(dir / "explain/explain.png"));
 
   // The same episodes with random actions.
   const auto pmp = nlohmann::json::parse(testing::read_all(out / "runs/pmp/eval/results.json"));

@@ -84,6 +84,20 @@ Rollout replay(const std::string& task, uint64_t seed, int steps) {
   return r;
 }
 
+/// Checks stream `name` of episode `e` (if the dataset has it) against per-step vectors.
+void expect_stream_equals(const formats::Dataset& ds, int64_t e, const std::string& name,
+                          const std::vector<std::vector<float>>& want) {
+  if (!ds.stream(name)) return;
+  auto got = ds.read_array(e, name);
+  ASSERT_TRUE(got.is_ok()) << got.status().message;
+  const int64_t n = int64_t(want.size()), d = int64_t(want.front().size());
+  ASSERT_EQ(got->shape, (std::vector<int64_t>{n, d})) << name;
+  for (int64_t k = 0; k < n; ++k)
+    for (int64_t j = 0; j < d; ++j)
+      ASSERT_NEAR(got->as<float>()[size_t(k * d + j)], want[size_t(k)][size_t(j)], 1e-6)
+          << "episode " << e << " step " << k << " " << name << " " << j;
+}
+
 /// Checks an ingested episode against the in-process rollout; `exact_depth_m`: depth tolerance.
 void expect_episode_matches(const formats::Dataset& ds, int64_t e, const std::string& task,
                             uint64_t seed, double depth_tol, bool rgb_exact) {
@@ -104,28 +118,9 @@ void expect_episode_matches(const formats::Dataset& ds, int64_t e, const std::st
       ASSERT_NEAR(state->as<float>()[size_t(k * 8 + j)], r.states[size_t(k)][size_t(j)], 1e-6)
           << "episode " << e << " step " << k << " state " << j;
     }
-  // The expert's TCP pose commands, from streams/ee_command.csv.
-  if (ds.stream(kPoseCommandStream)) {
-    auto poses = ds.read_array(e, kPoseCommandStream);
-    ASSERT_TRUE(poses.is_ok()) << poses.status().message;
-    ASSERT_EQ(poses->shape, (std::vector<int64_t>{n, kPoseActionDim}));
-    for (int64_t k = 0; k < n; ++k)
-      for (int j = 0; j < kPoseActionDim; ++j)
-        ASSERT_NEAR(poses->as<float>()[size_t(k * kPoseActionDim + j)],
-                    r.poses[size_t(k)][size_t(j)], 1e-6)
-            << "episode " << e << " step " << k << " ee_command " << j;
-  }
-  // The privileged object state, from streams/object_state.csv.
-  if (ds.stream("object_state")) {
-    auto objects = ds.read_array(e, "object_state");
-    ASSERT_TRUE(objects.is_ok()) << objects.status().message;
-    ASSERT_EQ(objects->shape, (std::vector<int64_t>{n, kObjectStateDim}));
-    for (int64_t k = 0; k < n; ++k)
-      for (int j = 0; j < kObjectStateDim; ++j)
-        ASSERT_NEAR(objects->as<float>()[size_t(k * kObjectStateDim + j)],
-                    r.objects[size_t(k)][size_t(j)], 1e-6)
-            << "episode " << e << " step " << k << " object_state " << j;
-  }
+  // The expert's TCP pose commands and the privileged object state, from streams/*.csv.
+  expect_stream_equals(ds, e, kPoseCommandStream, r.poses);
+  expect_stream_equals(ds, e, "object_state", r.objects);
   ASSERT_FALSE(info.language.empty());
   EXPECT_EQ(info.language.front().text, r.obs.front().instruction);
   for (int c = 0; c < 3; ++c) {

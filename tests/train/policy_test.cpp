@@ -389,6 +389,7 @@ Batch repeat_batch(const Batch& b, int64_t times) {
   o.patches = rep(i.patches);
   o.patch_centers = rep(i.patch_centers);
   o.state = rep(i.state);
+  o.object_state = rep(i.object_state);
   o.lang_emb = rep(i.lang_emb);
   o.lang_id = rep(i.lang_id);
   r.actions = rep(b.actions);

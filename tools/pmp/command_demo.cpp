@@ -157,6 +157,7 @@ int run_synthetic(const SyntheticArgs* args) {
 struct PipelineArgs {
   std::string out = "pmp-demo";
   bool quick = false;
+  bool long_run = false;  ///< --long: 4x the steps, learning curves at 1x, 2x, 4x
   std::vector<std::string> tasks;
   int demos = 0, train_steps = 0, eval_episodes = 0, threads = 0;
   int train_scene_episodes = -1;  ///< -1: the default (a quarter of eval_episodes)
@@ -264,6 +265,13 @@ std::vector<std::string> split_words(const std::string& line) {
 
 #endif
 
+/// Training settings per lane, measured in evaluate/LEARNING.md: lr 1e-3 instead of the
+/// paper's 1e-4 (for ~10^5 steps) took the privileged-state lane from 32 to 70 % at 1500
+/// steps, but the image lanes from 19.3 / 13.6 / 5.0 % (PMP, RGB, PMP-xyz) down to
+/// 6.4 / 8.6 / 3.6 %, so they keep the default.
+const std::vector<std::string> kDemoStateRecipe = {"optim.lr=1e-3"};
+const std::vector<std::string> kDemoImageRecipe = {};
+
 int run_pipeline(const PipelineArgs& a) {
 #if !PMP_WITH_TORCH
   (void)a;
@@ -290,13 +298,17 @@ int run_pipeline(const PipelineArgs& a) {
     }
   }
   const int demos_per_task = a.demos > 0 ? a.demos : a.quick ? 8 : 40;
-  const int steps = a.train_steps > 0 ? a.train_steps : a.quick ? 120 : 1500;
+  if (a.quick && a.long_run) throw UsageError("demo: --quick and --long exclude each other");
+  // --long trains 4x the steps and evaluates the checkpoints at 1x, 2x and 4x.
+  const int base_steps = a.train_steps > 0 ? a.train_steps : a.quick ? 120 : 1500;
+  const int curve_points = a.long_run ? 3 : 1;
+  const int steps = base_steps << (curve_points - 1);
   const int batch = a.quick ? 32 : 64;
   const int episodes = a.eval_episodes > 0 ? a.eval_episodes : a.quick ? 3 : 20;
   const int threads =
       a.threads > 0 ? a.threads : int(std::max(1u, std::thread::hardware_concurrency()));
   const std::string size = !a.size.empty() ? a.size : "48x48";
-  const double budget_s = a.quick ? 180 : 1200;
+  const double budget_s = a.quick ? 180 : a.long_run ? 7200 : 1200;
   if (fs::exists(dataset) || fs::exists(runs))
     throw UserError("demo: " + out.string() + " holds an earlier demo; give another --out");
   fs::create_directories(logs);
@@ -378,9 +390,12 @@ int run_pipeline(const PipelineArgs& a) {
         "train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set", policy,
         "--set", "steps=" + std::to_string(steps), "--set",
         "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
-        "checkpoint_every=" + std::to_string(steps), "--set",
+        "checkpoint_every=" + std::to_string(base_steps), "--set", "keep_checkpoints=4", "--set",
         "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
         workspace, "--set", "threads=" + std::to_string(train_threads)};
+    // The best measured recipe per lane (evaluate/LEARNING.md).
+    for (const auto& set : v.encoders > 0 ? kDemoImageRecipe : kDemoStateRecipe)
+      train.insert(train.end(), {"--set", set});
     for (const auto& set : a.sets) train.insert(train.end(), {"--set", set});
     train.push_back("--json");
     add("train-" + v.dir, train, lane_of[i]);
@@ -395,6 +410,16 @@ int run_pipeline(const PipelineArgs& a) {
          "--execute", std::to_string(a.execute)});
     // The scenes the demonstrations were recorded in (seeds 0, 1, ...): fitting vs
     // generalising.
+    // --long: the earlier checkpoints of the learning curve (1x and 2x the steps).
+    for (int c = 0; c + 1 < curve_points; ++c) {
+      const std::string at = std::to_string(base_steps << c);
+      add("eval-step" + at + "-" + v.dir,
+          {"eval", "--checkpoint",
+           (runs / v.dir / "checkpoints" / ("step_" + at + ".pt")).string(), "--tasks", task_list,
+           "--episodes", std::to_string(episodes), "--threads", std::to_string(threads),
+           "--label", v.label + " @" + at, "--execute", std::to_string(a.execute),
+           "--save-rollouts", "0", "--out", (runs / v.dir / ("eval-step" + at)).string()});
+    }
     if (train_scene_episodes > 0)
       add("eval-train-scenes-" + v.dir,
           {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
@@ -517,6 +542,40 @@ int run_pipeline(const PipelineArgs& a) {
       std::printf("\n");
     }
   }
+  if (curve_points > 1) {
+    // The learning curve: mean success over the tasks at 1x, 2x, 4x the steps, per lane.
+    plot::LineChart chart;
+    chart.title = "pmp demo --long: success against training steps";
+    chart.x_label = "training steps";
+    chart.y_label = "success rate (mean over tasks, %)";
+    nlohmann::json curve = nlohmann::json::object();
+    std::printf("\nlearning curve (success %%, new scenes):\n  %-20s", "steps");
+    for (int c = 0; c < curve_points; ++c) std::printf(" %8d", base_steps << c);
+    std::printf("\n");
+    for (const auto& v : variants) {
+      plot::Series series{v.label, {}, {}};
+      std::printf("  %-20s", v.label.c_str());
+      for (int c = 0; c < curve_points; ++c) {
+        const int at = base_steps << c;
+        const fs::path file = c + 1 == curve_points
+                                  ? runs / v.dir / "eval" / "results.json"
+                                  : runs / v.dir / ("eval-step" + std::to_string(at)) /
+                                        "results.json";
+        const auto j = nlohmann::json::parse(read_all(file), nullptr, false);
+        const double rate =
+            j.is_object() ? j["average"]["success_rate"].get<double>() * 100 : std::nan("");
+        series.x.push_back(at);
+        series.y.push_back(rate);
+        curve[v.label].push_back({{"steps", at}, {"success_rate", rate / 100}});
+        std::printf(" %8.1f", rate);
+      }
+      std::printf("\n");
+      chart.series.push_back(std::move(series));
+    }
+    plot::write_line_chart(chart, report / "learning_curve.png");
+    formats::write_file_atomic_or_throw(report / "learning_curve.json", curve.dump(2) + "\n");
+    std::printf("  plot: %s\n", (report / "learning_curve.png").c_str());
+  }
   std::printf("\ndone in %.1f s (budget %.0f s%s); report: %s\n", seconds, budget_s,
               seconds > budget_s ? ", OVER" : "", (report / "report.html").c_str());
   return kExitOk;
@@ -529,11 +588,15 @@ void register_demo(CLI::App& app) {
   auto* sub = app.add_subcommand(
       "demo",
       "Run pmp's main job on the built-in tasks: demonstrations -> dataset -> point maps "
-      "-> train PMP, RGB, PMP-xyz -> closed-loop evaluation -> report");
+      "-> train PMP, RGB, PMP-xyz and the privileged-state lane -> closed-loop evaluation on "
+      "new and training scenes -> report");
   auto p = std::make_shared<PipelineArgs>();
   auto s = std::make_shared<SyntheticArgs>();
   auto synthetic = std::make_shared<bool>(false);
   sub->add_option("--out", p->out, "Output directory")->capture_default_str();
+  sub->add_flag("--long", p->long_run,
+                "4x the training steps (budget 2 h), with learning curves: every lane evaluated "
+                "at 1x, 2x and 4x the steps (OUT/report/learning_curve.png)");
   sub->add_flag("--quick", p->quick,
                 "Small and fast (the CI smoke test; budget 3 min): 2 tasks, 8 demonstrations, 120 steps");
   sub->add_option("--tasks", p->tasks, "Tasks, comma-separated (default: all; --quick: 2)")

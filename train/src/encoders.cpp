@@ -157,7 +157,7 @@ SpatialSoftmaxImpl::SpatialSoftmaxImpl(int64_t channels, int64_t keypoints) {
   to_maps = register_module("to_maps", conv(channels, keypoints, 1, 1, 0, 1, true));
 }
 
-torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x) {
+torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x, const torch::Tensor& values) {
   const int64_t h = x.size(2), w = x.size(3);
   const auto maps = to_maps(x).flatten(2).softmax(-1);  // {B, K, H·W}
   if (!grid_.defined() || grid_h_ != h || grid_w_ != w || grid_.dtype() != x.dtype() ||
@@ -169,11 +169,18 @@ torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x) {
     grid_ = torch::stack(torch::meshgrid({ys, xs}, "ij"), -1).view({h * w, 2});
   }
   const auto yx = torch::matmul(maps, grid_);  // {B, K, 2}
-  return yx.flip(-1).flatten(1);                // (x, y) per keypoint
+  auto xy = yx.flip(-1).flatten(1);             // (x, y) per keypoint
+  if (!values.defined()) return xy;
+  const auto pooled = torch::nn::functional::adaptive_avg_pool2d(
+      values, torch::nn::functional::AdaptiveAvgPool2dFuncOptions({h, w}));  // {B, V, h, w}
+  const auto expected = torch::matmul(maps, pooled.flatten(2).transpose(1, 2));  // {B, K, V}
+  return torch::cat({xy, expected.flatten(1)}, 1);
 }
 
 FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-                       Norm norm, int64_t keypoints, bool stem_pool) {
+                       Norm norm, int64_t keypoints, bool stem_pool, int keypoint_stage,
+                       bool keypoint_values)
+    : keypoint_stage_(keypoint_stage > 0 ? keypoint_stage : 4), keypoint_values_(keypoint_values) {
   const int64_t w = base_width > 0 ? base_width : 64;
   const bool bottleneck = kind == ImageEncoder::kResNet50;
   const std::array<int, 4> depths = kind == ImageEncoder::kResNet18
@@ -184,8 +191,10 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
   register_module("bn1", bn1.ptr());
   stem_ = nn::Sequential(conv1, bn1, nn::Functional(torch::relu));
   if (stem_pool) stem_->push_back(nn::MaxPool2d(nn::MaxPool2dOptions(3).stride(2).padding(1)));
-  int64_t in = w;
-  for (int s = 0; s < 4; ++s) {
+  int64_t in = w, keypoint_channels = 0;
+  // Keypoints off an earlier stage: the later stages would be unused, so they are not built.
+  const int stages = keypoints > 0 ? keypoint_stage_ : 4;
+  for (int s = 0; s < stages; ++s) {
     const int64_t planes = w << s;
     nn::Sequential stage;
     for (int b = 0; b < depths[s]; ++b) {
@@ -199,6 +208,7 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
       }
     }
     stages_.push_back(register_module("layer" + std::to_string(s + 1), stage));
+    if (s + 1 == keypoint_stage_) keypoint_channels = in;
     if (cond_dim > 0)
       films_.push_back(register_module("film" + std::to_string(s + 1), Film(cond_dim, in)));
   }
@@ -208,8 +218,8 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
       nn::init::kaiming_normal_(c->weight, 0.0, torch::kFanOut, torch::kReLU);
   }
   if (keypoints > 0) {  // after the init loop: the keypoint conv keeps PyTorch's default init
-    keypoints_ = register_module("keypoints", SpatialSoftmax(in, keypoints));
-    out_dim_ = 2 * keypoints;
+    keypoints_ = register_module("keypoints", SpatialSoftmax(keypoint_channels, keypoints));
+    out_dim_ = (2 + (keypoint_values ? in_channels : 0)) * keypoints;
   }
 }
 
@@ -221,7 +231,7 @@ torch::Tensor FilmResNet::forward(const torch::Tensor& x, const torch::Tensor& c
     if (!films_.empty() && cond.defined()) h = films_[s](h, cond);
     keep(h);
   }
-  return keypoints_ ? keypoints_(h) : h.mean({2, 3});
+  return keypoints_ ? keypoints_(h, keypoint_values_ ? x : torch::Tensor()) : h.mean({2, 3});
 }
 
 ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width,
@@ -301,7 +311,8 @@ std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& con
     case ImageEncoder::kResNet34:
     case ImageEncoder::kResNet50:
       return std::make_shared<FilmResNet>(config.kind, in_channels, config.base_width, cond_dim,
-                                          config.norm, config.keypoints, config.stem_pool);
+                                          config.norm, config.keypoints, config.stem_pool,
+                                          config.keypoint_stage, config.keypoint_xyz);
     default:
       return std::make_shared<ConvNeXtV2>(config.kind, in_channels, config.base_width, cond_dim,
                                           config.keypoints);

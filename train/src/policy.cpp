@@ -185,8 +185,11 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   for (size_t c = 0; c < config_.cameras.size() && uses_images(v); ++c) {
     const std::string cam = std::to_string(c);
     const auto add = [&](std::vector<ViewEncoder>& list, const char* kind, int64_t channels) {
+      ImageEncoderConfig enc = config_.encoder;
+      // Expected input values are world positions only for point maps.
+      enc.keypoint_xyz = enc.keypoint_xyz && std::string(kind) == "xyz";
       list.push_back(register_module(std::string("enc_") + kind + "_" + cam,
-                                     ViewEncoder(config_.encoder, channels, film_dim, d)));
+                                     ViewEncoder(enc, channels, film_dim, d)));
     };
     const bool rgb = v == Variant::kRgb || v == Variant::kPmpAdd || v == Variant::kPmpCat ||
                      v == Variant::kPmpAttn;

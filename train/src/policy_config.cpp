@@ -157,6 +157,8 @@ PolicyConfig policy_config_from_json(const json& j) {
     er.enumeration("norm", c.encoder.norm, kNorms);
     er.integer("keypoints", c.encoder.keypoints, 0);
     er.boolean("stem_pool", c.encoder.stem_pool);
+    er.integer("keypoint_stage", c.encoder.keypoint_stage, 0);
+    er.boolean("keypoint_xyz", c.encoder.keypoint_xyz);
     er.finish();
   }
   if (const json* p = r.find("points")) {
@@ -224,7 +226,9 @@ json policy_config_to_json(const PolicyConfig& c) {
         {"film", c.encoder.film},
         {"norm", kNorms.name(c.encoder.norm)},
         {"keypoints", c.encoder.keypoints},
-        {"stem_pool", c.encoder.stem_pool}}},
+        {"stem_pool", c.encoder.stem_pool},
+        {"keypoint_stage", c.encoder.keypoint_stage},
+        {"keypoint_xyz", c.encoder.keypoint_xyz}}},
       {"points", {{"patch_layers", c.points.patch_layers}, {"patch_heads", c.points.patch_heads}}},
       {"fusion_layers", c.fusion_layers},
       {"backbone",
@@ -270,6 +274,12 @@ void validate(const PolicyConfig& c) {
       fail("cameras[" + std::to_string(i) + "]", "ConvNeXt-V2 needs images of at least 32x32");
   if (convnext && !c.encoder.stem_pool)
     fail("encoder.stem_pool", "only ResNets have a stem max-pool to turn off");
+  if (c.encoder.keypoint_stage > 4) fail("encoder.keypoint_stage", "must be 0 (last) or 1..4");
+  if ((c.encoder.keypoint_stage != 0 || c.encoder.keypoint_xyz) && c.encoder.keypoints <= 0)
+    fail(c.encoder.keypoint_xyz ? "encoder.keypoint_xyz" : "encoder.keypoint_stage",
+         "needs encoder.keypoints > 0");
+  if (convnext && (c.encoder.keypoint_stage != 0 || c.encoder.keypoint_xyz))
+    fail("encoder.keypoint_stage", "keypoint_stage and keypoint_xyz are for ResNets only");
   if (c.variant == Variant::kPointPatch && d % c.points.patch_heads != 0)
     fail("points.patch_heads", "must divide backbone.width");
   if (c.language.source == LanguageSource::kVocabulary && c.language.vocabulary.empty())

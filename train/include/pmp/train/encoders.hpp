@@ -54,7 +54,10 @@ TORCH_MODULE(Film);
 class SpatialSoftmaxImpl : public torch::nn::Module {
  public:
   SpatialSoftmaxImpl(int64_t channels, int64_t keypoints);
-  torch::Tensor forward(const torch::Tensor& x);
+  /// values {B, V, H', W'} (optional): also the expectation of `values`, average-pooled to the
+  /// feature map's size, under each map -> {B, 2K + V·K} as (x, y per keypoint, then V values
+  /// per keypoint).
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& values = {});
   torch::nn::Conv2d to_maps{nullptr};
 
  private:
@@ -71,9 +74,11 @@ TORCH_MODULE(SpatialSoftmax);
 class FilmResNet : public VisionEncoder {
  public:
   /// cond_dim 0 = no FiLM; keypoints 0 = average pooling; stem_pool false drops the stem's
-  /// max-pool.
+  /// max-pool; keypoint_stage 1..4 reads the keypoints off that stage (0: the last);
+  /// keypoint_values adds the expected input value per keypoint (ImageEncoderConfig).
   FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-             Norm norm, int64_t keypoints = 0, bool stem_pool = true);
+             Norm norm, int64_t keypoints = 0, bool stem_pool = true, int keypoint_stage = 0,
+             bool keypoint_values = false);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
   int64_t out_dim() const override { return out_dim_; }
 
@@ -82,6 +87,8 @@ class FilmResNet : public VisionEncoder {
   std::vector<torch::nn::Sequential> stages_;
   std::vector<Film> films_;
   SpatialSoftmax keypoints_{nullptr};
+  int keypoint_stage_ = 4;  ///< 1-based
+  bool keypoint_values_ = false;
   int64_t out_dim_ = 0;
 };
 

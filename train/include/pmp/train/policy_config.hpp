@@ -94,6 +94,15 @@ struct ImageEncoderConfig {
   /// ResNets only: the stem's 3x3 stride-2 max-pool. false keeps twice the resolution in every
   /// stage (4x the convolution cost), for small images.
   bool stem_pool = true;
+  /// ResNets with keypoints: the stage (1..4) whose feature map the spatial softmax reads; 0 =
+  /// the last. An earlier stage keeps more resolution (48x48 input: stage 1 is 12x12, stage 4
+  /// 2x2).
+  int keypoint_stage = 0;
+  /// ResNets with keypoints, point-map encoders only: each keypoint also gives the expected
+  /// input value under its softmax, i.e. the (workspace-normalised) world XYZ of what it
+  /// attends to: 5K features instead of 2K. It reads positions off the point map in the frame
+  /// the actions are in.
+  bool keypoint_xyz = false;
 };
 
 /// The point-cloud baselines' encoders.
