@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <thread>
 
 #include "pmp/formats/dataset.hpp"
 
@@ -140,6 +141,10 @@ std::string number_text(double v, int significant) {
   char buf[40];
   std::snprintf(buf, sizeof buf, "%.*g", significant, v);
   return buf;
+}
+
+int threads_or_cores(int requested) {
+  return requested > 0 ? requested : int(std::max(1u, std::thread::hardware_concurrency()));
 }
 
 }  // namespace pmp::cli

@@ -52,6 +52,9 @@ const formats::EpisodeInfo& resolve_episode(const formats::Dataset& dataset,
 /// Parses "WIDTHxHEIGHT" (pixels, each in [min_side, max_side]); false if malformed.
 bool parse_size(const std::string& text, int& width, int& height, int min_side, int max_side);
 
+/// `requested` threads if > 0, else one per core (at least 1).
+int threads_or_cores(int requested);
+
 /// `v` with `significant` digits (printf %g), "nan" for NaN, never "-0".
 std::string number_text(double v, int significant);
 

@@ -305,8 +305,7 @@ int run_pipeline(const PipelineArgs& a) {
   const int steps = base_steps << (curve_points - 1);
   const int batch = a.quick ? 32 : 64;
   const int episodes = a.eval_episodes > 0 ? a.eval_episodes : a.quick ? 3 : 20;
-  const int threads =
-      a.threads > 0 ? a.threads : int(std::max(1u, std::thread::hardware_concurrency()));
+  const int threads = threads_or_cores(a.threads);
   const std::string size = !a.size.empty() ? a.size : "48x48";
   const double budget_s = a.quick ? 180 : a.long_run ? 7200 : 1200;
   if (fs::exists(dataset) || fs::exists(runs))

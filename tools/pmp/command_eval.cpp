@@ -211,8 +211,7 @@ void register_eval_command(CLI::App& app) {
         t.tasks = split_list(a->tasks);
         t.episodes = a->episodes;
         t.seed = a->seed;
-        t.threads =
-            a->threads > 0 ? a->threads : int(std::max(1u, std::thread::hardware_concurrency()));
+        t.threads = threads_or_cores(a->threads);
         t.noise = a->noise;
         t.driver = a->policy_drives ? evaluate::TeacherDriver::kPolicy
                                     : evaluate::TeacherDriver::kExpert;
@@ -284,8 +283,7 @@ void register_eval_command(CLI::App& app) {
         s.tasks = split_list(a->tasks);
         s.episodes = a->episodes;
         s.seed = a->seed;
-        s.threads =
-            a->threads > 0 ? a->threads : int(std::max(1u, std::thread::hardware_concurrency()));
+        s.threads = threads_or_cores(a->threads);
         s.env.width = a->width;
         s.env.height = a->height;
         s.env.action_mode = a->action_mode == "pose" ? sim::ActionMode::kEndEffectorPose

@@ -114,8 +114,7 @@ void register_serve_command(CLI::App& app) {
       if (const char* t = std::getenv("PMP_SERVE_TOKEN")) a->server.token = t;
     a->server.max_frame_bytes = uint64_t(a->max_frame_mb * 1024 * 1024);
     a->runner.check_image_size = !a->any_size;
-    train::set_num_threads(a->threads > 0 ? a->threads
-                                       : int(std::max(1u, std::thread::hardware_concurrency())));
+    train::set_num_threads(threads_or_cores(a->threads));
     torch::Device device(torch::kCPU);
     try {
       device = torch::Device(a->device);

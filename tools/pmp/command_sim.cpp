@@ -171,8 +171,7 @@ void register_sim(CLI::App& app) {
     o.dart_sigma = a->dart;
     o.randomize_cameras = a->randomize_cameras;
     o.keep_failures = a->keep_failures;
-    o.threads = a->threads > 0 ? a->threads
-                               : std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+    o.threads = threads_or_cores(a->threads);
     o.format = a->dump == "robomimic" ? sim::DumpFormat::kRobomimic : sim::DumpFormat::kTeleop;
     ProgressBar bar("sim demos", o.tasks.size() * size_t(o.episodes));
     o.progress = [&bar](size_t done, size_t, const std::string& name) {
