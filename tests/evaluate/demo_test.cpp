@@ -120,5 +120,31 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
       << "PMP " << pmp["tasks"].dump() << "\nrandom " << random["tasks"].dump();
 }
 
+TEST(DemoTest, LongDemoDrawsTheLearningCurveOfEachLane) {
+  if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
+  const std::string exe = std::getenv("PMP_BINARY");
+  testing::TempDir dir;
+  const fs::path out = dir / "demo";
+  // --long at a toy size: 4x 15 steps of the state lane, evaluated at 15, 30 and 60 steps.
+  const auto demo = testing::run_pmp(
+      exe, dir.path(),
+      "demo --long --tasks open_drawer --lanes state --demos 4 --train-steps 15 "
+      "--eval-episodes 1 --train-scene-episodes 0 --size 16x16 --threads 2 --out " +
+          testing::quote(out.string()));
+  ASSERT_EQ(demo.rc, 0) << demo.out << demo.err;
+  EXPECT_NE(demo.out.find("learning curve"), std::string::npos) << demo.out;
+  const auto curve =
+      nlohmann::json::parse(testing::read_all(out / "report/learning_curve.json"));
+  ASSERT_TRUE(curve.contains("State (privileged)")) << curve.dump();
+  const auto& points = curve["State (privileged)"];
+  ASSERT_EQ(points.size(), 3u);
+  EXPECT_EQ(points[0]["steps"], 15);
+  EXPECT_EQ(points[1]["steps"], 30);
+  EXPECT_EQ(points[2]["steps"], 60);
+  for (const auto& p : points) EXPECT_TRUE(p["success_rate"].is_number()) << p.dump();
+  EXPECT_TRUE(fs::exists(out / "report/learning_curve.png"));
+  EXPECT_TRUE(fs::exists(out / "runs/state/eval-step30/results.json"));
+}
+
 }  // namespace
 }  // namespace pmp
