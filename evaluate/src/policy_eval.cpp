@@ -12,6 +12,7 @@
 #include "pmp/evaluate/metrics.hpp"
 #include "pmp/train/batch_adapter.hpp"
 #include "pmp/train/checkpoint.hpp"
+#include "pmp/train/run_config.hpp"
 
 namespace pmp::evaluate {
 
@@ -82,24 +83,23 @@ train::Observation ablated(const train::Observation& obs, const std::string& inp
   return o;
 }
 
-/// Whether the policy reads `input` at all (an ablation of an unread input is an error).
+/// Whether the policy reads `input` at all (an ablation of an unread input is an error), from
+/// the streams its reader was given (train::policy_observation_streams).
 bool reads_input(const train::PolicyConfig& c, const std::string& input) {
-  using train::Variant;
-  const auto v = c.variant;
-  if (input == "rgb")
-    return v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
-           v == Variant::kPmpCat || v == Variant::kPmpAttn || v == Variant::kPointNetColor;
-  if (input == "pointmap")
-    return v != Variant::kRgb && v != Variant::kState;
-  if (input == "state") return c.state_dim > 0;
-  if (input == "object_state") return c.object_state_dim > 0;
   if (input == "language") return c.language.source != train::LanguageSource::kNone;
+  for (const std::string& s : train::policy_observation_streams(c)) {
+    const bool points = s.rfind("pointmap/", 0) == 0 || s.rfind("depth/", 0) == 0 ||
+                        s == "pointcloud" || s == "patches";
+    if ((input == "rgb" && s.rfind("rgb/", 0) == 0) || (input == "pointmap" && points) ||
+        input == s)
+      return true;
+  }
   return false;
 }
 
 /// Sums of the metrics over the samples of a split (one set per observation variant).
 struct ErrorSums {
-  double loss = 0, mse = 0, mse_units = 0, count = 0, samples = 0;
+  double loss = 0, mse = 0, mse_units = 0, samples = 0;
   ChunkErrors chunks;
 
   ErrorSums(int64_t horizon, int64_t dims) : chunks(horizon, dims) {}
@@ -112,11 +112,11 @@ struct ErrorSums {
     for (int64_t b = 0; b < B; ++b)
       chunks.add(pred.data_ptr<float>() + b * H * A, truth.data_ptr<float>() + b * H * A,
                  mask.data_ptr<bool>() + b * H);
-    count += keep.sum().item<double>();
   }
 
   json to_json() const {
     const double nan = std::numeric_limits<double>::quiet_NaN();
+    const double count = double(chunks.count());
     json out = chunks.to_json();
     out["samples"] = int64_t(samples);
     out["denoising_loss"] = samples > 0 ? loss / samples : nan;
@@ -127,6 +127,16 @@ struct ErrorSums {
 };
 
 }  // namespace
+
+datasets::LoaderConfig offline_reader(datasets::LoaderConfig trained) {
+  trained.shuffle = datasets::ShuffleMode::kNone;
+  trained.epochs = 1;
+  trained.augment = {};
+  trained.workers = 1;
+  trained.world_size = 1;
+  trained.rank = 0;
+  return trained;
+}
 
 json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
                       const OfflineOptions& options) {
@@ -168,14 +178,9 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   }
   // A random order, so that a batch mixes episodes and a permutation across it really swaps
   // one scene's input for another's (storage order would swap neighbouring steps).
-  lc.shuffle = options.ablate.empty() ? datasets::ShuffleMode::kNone
-                                      : datasets::ShuffleMode::kFullRandom;
+  lc = offline_reader(lc);
+  if (!options.ablate.empty()) lc.shuffle = datasets::ShuffleMode::kFullRandom;
   lc.seed = options.seed;
-  lc.epochs = 1;
-  lc.augment = {};
-  lc.workers = 1;
-  lc.world_size = 1;
-  lc.rank = 0;
   if (options.batch_size > 0) lc.batch_size = options.batch_size;
   auto loader = datasets::Loader::open(dataset, lc);
   if (!loader.is_ok()) throw std::runtime_error(dataset.string() + ": " + loader.status().message);

@@ -9,6 +9,7 @@
 
 #include "cli.hpp"
 #include "pmp/datasets/loader.hpp"
+#include "pmp/evaluate/policy_eval.hpp"
 #include "pmp/formats/atomic_file.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/plot/plot.hpp"
@@ -123,18 +124,12 @@ void register_explain(CLI::App& app) {
         throw UserError("explain: --frame " + std::to_string(a->frame) + " is outside episode " +
                         std::to_string(e.index) + " ('" + e.key + "', " +
                         std::to_string(e.num_steps) + " steps)");
-      datasets::LoaderConfig lc = p.loader;
+      datasets::LoaderConfig lc = evaluate::offline_reader(p.loader);
       lc.episode_indices = {e.index};
       lc.episode_keys.clear();
       lc.metadata_filter = nlohmann::json::object();
       lc.split = datasets::SplitPart::kAll;
       lc.val_fraction = 0;
-      lc.shuffle = datasets::ShuffleMode::kNone;
-      lc.epochs = 1;
-      lc.augment = {};
-      lc.workers = 1;
-      lc.world_size = 1;
-      lc.rank = 0;
       lc.batch_size = int(e.num_steps);
       lc.drop_last = false;
       auto loader = check(datasets::Loader::open(a->data, lc));

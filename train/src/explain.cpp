@@ -68,26 +68,11 @@ std::vector<SaliencyMap> explain_policy(Policy& policy, const Observation& obs, 
     const auto& A = stages[size_t(chosen)];
     const auto g = A.grad().defined() ? A.grad() : torch::zeros_like(A);
     const auto raw = grad_cam_plus_plus(A.detach(), g.detach());  // {1, h, w}
-    // The input's size: the image the encoder saw.
-    const auto slash = name.find('/');
-    const std::string cam = name.substr(slash + 1);
+    // The input's size: the camera's, as the policy was fitted to the dataset.
+    const std::string cam = name.substr(name.find('/') + 1);
     int64_t H = 0, W = 0;
     for (const auto& c : policy->config().cameras)
       if (c.name == cam) H = c.height, W = c.width;
-    const auto find = [&](const std::map<std::string, torch::Tensor>& m) {
-      const auto it = m.find(cam);
-      return it == m.end() ? torch::Tensor() : it->second;
-    };
-    torch::Tensor input = name.rfind("rgb/", 0) == 0 ? find(obs.rgb)
-                          : name.rfind("depth/", 0) == 0 ? find(obs.depth)
-                                                          : find(obs.pointmap);
-    if (!input.defined()) input = find(obs.rgb);
-    if (input.defined() && input.dim() >= 3) {
-      // {B, (1,) H, W(, C)}: the image axes are the two after the batch (and history) axes.
-      const int64_t off = input.dim() == 5 || (input.dim() == 4 && input.size(-1) > 4) ? 2 : 1;
-      H = input.size(off);
-      W = input.size(off + 1);
-    }
     auto up = torch::nn::functional::interpolate(
                   raw.unsqueeze(1), torch::nn::functional::InterpolateFuncOptions()
                                         .size(std::vector<int64_t>{H, W})

@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "pmp/datasets/config.hpp"
 #include "pmp/evaluate/inference.hpp"
 
 namespace pmp::evaluate {
@@ -25,6 +26,10 @@ struct PolicyReplicas {
 /// Throws std::runtime_error naming the path (train::load_policy's errors).
 PolicyReplicas load_policy_replicas(const std::filesystem::path& run_dir, int count,
                                     const RunnerOptions& options = {});
+
+/// A checkpoint's reader configuration for measuring, not training: storage order, one epoch,
+/// no augmentation, one worker, one rank (split and batch size as trained).
+datasets::LoaderConfig offline_reader(datasets::LoaderConfig trained);
 
 struct OfflineOptions {
   /// "val": the run's held-out episodes (needs val_fraction > 0 in the run), "all": every
