@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
@@ -85,6 +86,76 @@ TEST(PolicyConfigTest, StateVariantReadsObjectStateAndNoImages) {
   EXPECT_TRUE(obs.rgb.empty() && obs.pointmap.empty());
   obs.object_state = torch::Tensor();
   EXPECT_THROW(policy->encode(obs), c10::Error);
+}
+
+// The object-state probe: its MSE is added to the loss with its weight; it reads the language
+// and camera tokens only; attached it trains the encoders, detached it leaves their gradients
+// exactly as without it.
+TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
+  PolicyConfig c = micro(Variant::kPmpCat);
+  c.probe = {0.5, false, 4};
+  {
+    const auto j = policy_config_to_json(c);
+    EXPECT_EQ(policy_config_to_json(policy_config_from_json(j)), j);
+    auto bad = j;
+    bad["probe"]["weight"] = -1;
+    EXPECT_THROW(policy_config_from_json(bad), std::invalid_argument);
+  }
+  // Encoder gradients of the loss, with or without the probe's target in the batch.
+  const auto encoder_grads = [](Policy& policy, Batch batch, bool with_target) {
+    if (!with_target) batch.observation.object_state = torch::Tensor();
+    policy->zero_grad();
+    const auto sigma = torch::full({batch.actions.size(0)}, 0.7);
+    const auto noise = torch::ones_like(batch.actions) * 0.3;
+    const auto loss = policy->loss(batch, sigma, noise);
+    loss.backward();
+    std::map<std::string, torch::Tensor> g;
+    for (const auto& p : policy->named_parameters())
+      if (p.key().rfind("enc_", 0) == 0 && p.value().grad().defined())
+        g[p.key()] = p.value().grad().clone();
+    return std::make_pair(loss.item<double>(), g);
+  };
+  const auto max_diff = [](const std::map<std::string, torch::Tensor>& a,
+                           const std::map<std::string, torch::Tensor>& b) {
+    double d = 0;
+    for (const auto& [k, t] : a) d = std::max(d, (t - b.at(k)).abs().max().item<double>());
+    return d;
+  };
+  for (const bool detach : {false, true}) {
+    SCOPED_TRACE(detach ? "detached" : "attached");
+    c.probe.detach = detach;
+    torch::manual_seed(3);
+    Policy policy(c);
+    Batch batch = example_batch(policy, 3);
+    batch.observation.object_state = torch::randn({3, 4});
+    const auto [plain, g_plain] = encoder_grads(policy, batch, false);
+    EXPECT_TRUE(std::isnan(policy->last_probe_mse()));
+    const auto [total, g_total] = encoder_grads(policy, batch, true);
+    const double mse = policy->last_probe_mse();
+    ASSERT_TRUE(std::isfinite(mse));
+    EXPECT_NEAR(total, plain + 0.5 * mse, 1e-5 * (1 + total));
+    ASSERT_FALSE(g_plain.empty());
+    if (detach)
+      EXPECT_EQ(max_diff(g_plain, g_total), 0.0);
+    else
+      EXPECT_GT(max_diff(g_plain, g_total), 1e-7);
+    for (const auto& p : policy->named_parameters())
+      if (p.key().rfind("probe.", 0) == 0) {
+        ASSERT_TRUE(p.value().grad().defined()) << p.key();
+        EXPECT_GT(p.value().grad().abs().sum().item<double>(), 0.0) << p.key();
+      }
+    // The prediction: {B, dim}, and blind to the joint state.
+    policy->eval();
+    const auto a = policy->probe(batch.observation);
+    EXPECT_EQ(a.sizes(), (std::vector<int64_t>{3, 4}));
+    batch.observation.state = batch.observation.state + 5;
+    EXPECT_EQ((policy->probe(batch.observation) - a).abs().max().item<double>(), 0.0);
+  }
+  // No head without a weight; a head needs its size.
+  c.probe = {};
+  EXPECT_FALSE(Policy(c)->probe(Policy(c)->example_observation(1)).defined());
+  c.probe.weight = 1;
+  EXPECT_THROW(Policy{c}, std::invalid_argument);
 }
 
 TEST(PolicyConfigTest, ErrorsNameTheKey) {

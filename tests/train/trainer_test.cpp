@@ -291,6 +291,11 @@ TEST_F(TrainerTest, BadConfigurationsFailBeforeTrainingNamingTheKeyOrStream) {
   r = pmp(train("a", " --set val_every=5 --set loader.val_fraction=0"));
   EXPECT_EQ(r.rc, 1);
   EXPECT_NE(r.err.find("val_fraction"), std::string::npos) << r.err;
+  // The object-state probe names the stream this dataset lacks.
+  r = pmp(train("a", " --set policy.probe.weight=1"));
+  EXPECT_EQ(r.rc, 1);
+  EXPECT_NE(r.err.find("object_state"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("probe"), std::string::npos) << r.err;
   r = pmp("train --data " + ds());
   EXPECT_EQ(r.rc, 2) << r.err;
   EXPECT_FALSE(fs::exists(out("a") / "checkpoints"));

@@ -217,6 +217,7 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
                                                                   config_.points.patch_heads));
     ++tokens;
   }
+  perception_tokens_ = tokens;
   if (config_.state_dim > 0) {
     state_proj_ = register_module("state_proj", nn::Linear(config_.state_dim, d));
     ++tokens;
@@ -228,6 +229,27 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   }
   score_ = register_module(
       "score", ScoreNetwork(config_.backbone, config_.action_dim, config_.horizon, tokens));
+  if (config_.probe.weight > 0) {
+    if (config_.probe.dim <= 0)
+      throw std::invalid_argument("policy config: probe.dim: the probe needs the object-state size");
+    if (perception_tokens_ == 0)
+      throw std::invalid_argument(
+          "policy config: probe: the policy has no language or perception tokens to probe");
+    probe_ = register_module(
+        "probe", nn::Sequential(nn::Linear(perception_tokens_ * d, 256), nn::GELU(),
+                                nn::Linear(256, config_.probe.dim)));
+  }
+}
+
+torch::Tensor PolicyImpl::probe_head(const torch::Tensor& cond) {
+  auto x = cond.slice(1, 0, perception_tokens_).flatten(1);
+  return probe_->forward(config_.probe.detach ? x.detach() : x);
+}
+
+torch::Tensor PolicyImpl::probe(const Observation& obs) {
+  if (!probe_) return {};
+  torch::NoGradGuard no_grad;
+  return probe_head(encode(obs));
 }
 
 torch::Tensor PolicyImpl::language_feature(const Observation& obs) {
@@ -390,8 +412,18 @@ torch::Tensor PolicyImpl::loss(const Batch& batch, const torch::Tensor& sigma,
     ++evaluations_;
     return score_(x_in, c_noise, cond);
   };
-  return edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()), batch.actions_is_pad,
-                  config_.edm.sigma_data);
+  auto loss = edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()),
+                       batch.actions_is_pad, config_.edm.sigma_data);
+  const auto& target = batch.observation.object_state;
+  if (probe_ && target.defined()) {
+    const auto t = drop_history(target, 2).to(torch::kFloat32);
+    TORCH_CHECK(t.dim() == 2 && t.size(1) == config_.probe.dim, "Expected the probe's target {B, ",
+                config_.probe.dim, "}, got ", target.sizes());
+    const auto mse = (probe_head(cond) - t).pow(2).mean();
+    last_probe_mse_ = mse.item<double>();
+    loss = loss + config_.probe.weight * mse;
+  }
+  return loss;
 }
 
 torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,

@@ -1,6 +1,7 @@
 #include "pmp/train/policy_config.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <utility>
@@ -207,6 +208,13 @@ PolicyConfig policy_config_from_json(const json& j) {
   r.integer("horizon", c.horizon, 1);
   r.integer("state_dim", c.state_dim, 0);
   r.integer("object_state_dim", c.object_state_dim, 0);
+  if (const json* pr = r.find("probe")) {
+    ObjectReader prr(*pr, "probe");
+    prr.number("weight", c.probe.weight, false);
+    prr.boolean("detach", c.probe.detach);
+    prr.integer("dim", c.probe.dim, 0);
+    prr.finish();
+  }
   r.finish();
   validate(c);
   return c;
@@ -253,6 +261,7 @@ json policy_config_to_json(const PolicyConfig& c) {
       {"horizon", c.horizon},
       {"state_dim", c.state_dim},
       {"object_state_dim", c.object_state_dim},
+      {"probe", {{"weight", c.probe.weight}, {"detach", c.probe.detach}, {"dim", c.probe.dim}}},
   };
 }
 
@@ -264,6 +273,8 @@ void validate(const PolicyConfig& c) {
          std::to_string(c.backbone.heads) + " heads do not divide d/2 = " + std::to_string(d / 2));
   if (c.variant == Variant::kState && c.state_dim == 0 && c.object_state_dim == 0)
     fail("variant", "state needs state_dim > 0 or object_state_dim > 0");
+  if (!(c.probe.weight >= 0) || !std::isfinite(c.probe.weight))
+    fail("probe.weight", "must be a finite number >= 0");
   if (uses_images(c.variant) && c.cameras.empty())
     fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
   const bool convnext = c.encoder.kind != ImageEncoder::kResNet18 &&

@@ -397,6 +397,14 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
       p.object_state_dim = int(s->step_elements());
     }
   }
+  if (p.probe.weight > 0) {
+    const auto* s = need_stream(ds, "object_state",
+                                "policy.probe regresses the privileged object state");
+    if (p.probe.dim > 0 && s->step_elements() != p.probe.dim) {
+      if (!fit) size_mismatch("policy.probe.dim", p.probe.dim, "object_state", s->step_elements());
+    }
+    p.probe.dim = int(s->step_elements());
+  }
   for (const auto& name : policy_observation_streams(p)) {
     if (ds.stream(name)) continue;
     const auto slash = name.find('/');
@@ -462,12 +470,15 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
                                       datasets::SplitPart split, int world_size, int rank) {
   datasets::LoaderConfig d;
   d.observations = policy_observation_streams(config.policy);
+  // The probe's target is read in training and validation only, never at inference.
+  const bool reads_object_state = config.policy.object_state_dim > 0 || config.policy.probe.weight > 0;
+  if (config.policy.object_state_dim == 0 && config.policy.probe.weight > 0)
+    d.observations.push_back("object_state");
   d.history = 1;
   d.action_chunk = config.policy.horizon;
   d.normalize = {{"actions", datasets::NormMode::kMinMax}};
   if (config.policy.state_dim > 0) d.normalize["state"] = datasets::NormMode::kMeanStd;
-  if (config.policy.object_state_dim > 0)
-    d.normalize["object_state"] = datasets::NormMode::kMeanStd;
+  if (reads_object_state) d.normalize["object_state"] = datasets::NormMode::kMeanStd;
   d.language = config.policy.language.source != LanguageSource::kNone;
   d.seed = config.seed;
   d.split_seed = config.seed;
@@ -481,7 +492,7 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   if (o.contains("action") && o["action"].is_string() && !o.contains("normalize")) {
     tree["normalize"] = {{o["action"].get<std::string>(), "min_max"}};
     if (config.policy.state_dim > 0) tree["normalize"]["state"] = "mean_std";
-    if (config.policy.object_state_dim > 0) tree["normalize"]["object_state"] = "mean_std";
+    if (reads_object_state) tree["normalize"]["object_state"] = "mean_std";
   }
   tree.merge_patch(o);
   tree["split"] = split == datasets::SplitPart::kVal     ? "val"

@@ -107,9 +107,14 @@ nlohmann::json StepMetrics::to_json() const {
                       {"loss", loss},           {"lr", lr},
                       {"grad_norm", grad_norm}, {"samples_per_s", samples_per_s},
                       {"data_wait", data_wait}, {"step_s", step_s}};
+  if (std::isfinite(probe_mse)) j["probe_mse"] = probe_mse;
   if (validated) {
     j["val_loss"] = val_loss;
     j["val_action_mse"] = val_action_mse;
+    if (!val_probe_rms.empty()) {
+      j["val_probe_mse"] = val_probe_mse;
+      j["val_probe_rms"] = val_probe_rms;
+    }
   }
   return j;
 }
@@ -206,7 +211,7 @@ class MetricsLog {
  public:
   static constexpr const char* kColumns[] = {"step",      "epoch",         "loss",      "lr",
                                              "grad_norm", "samples_per_s", "data_wait", "step_s",
-                                             "val_loss",  "val_action_mse"};
+                                             "val_loss",  "val_action_mse", "probe_mse", "val_probe_mse"};
 
   // Opens the files; on resume keeps the rows of steps <= `keep_through` (a killed run may
   // have logged steps after its last checkpoint) and drops the rest.
@@ -365,12 +370,14 @@ Resolved resolve(const json& tree, const formats::Dataset& ds, int world, int ra
 
 struct Validation {
   double loss = 0, action_mse = 0;
+  double probe_mse = 0;
+  std::vector<double> probe_rms;  // per object-state value, dataset units
 };
 
 // Denoising loss (fixed per-sample noise) and MSE of sampled chunks against the
 // demonstrations over the held-out episodes, with the EMA weights.
 Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
-                    torch::Device device) {
+                    torch::Device device, const datasets::Normalization& norm) {
   auto lc = resolve_loader(config, *ds, datasets::SplitPart::kVal);
   lc.shuffle = datasets::ShuffleMode::kNone;
   lc.epochs = 1;
@@ -381,6 +388,8 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
   torch::NoGradGuard no_grad;
   ema->eval();
   double loss_sum = 0, mse_sum = 0, n = 0, elements = 0;
+  double probe_norm_sum = 0, probe_rows = 0;
+  std::vector<double> probe_sq;
   int64_t batches = 0;
   const uint64_t seed = mix64(config.seed ^ 0x76616cull);  // "val"
   while (auto b = loader->next()) {
@@ -388,7 +397,11 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
     ++batches;
     const Batch batch = to_train_batch(*b, device, lc.action);
     const auto [sigma, noise] = keyed_noise(ema->config(), seed, 0, b->flat_samples);
-    loss_sum += ema->loss(batch, sigma, noise).item<double>() * double(b->size);
+    double loss = ema->loss(batch, sigma, noise).item<double>();
+    // The denoising loss alone, comparable with runs without a probe.
+    if (ema->config().probe.weight > 0 && batch.observation.object_state.defined())
+      loss -= ema->config().probe.weight * ema->last_probe_mse();
+    loss_sum += loss * double(b->size);
     n += double(b->size);
     c10::optional<at::Generator> gen;
     if (device.is_cpu())
@@ -399,10 +412,27 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
                                                : torch::ones_like(err);
     mse_sum += (err * keep).sum().item<double>();
     elements += keep.sum().item<double>();
+    if (const auto& target = batch.observation.object_state; target.defined()) {
+      if (const auto pred = ema->probe(batch.observation); pred.defined()) {
+        auto t = target.reshape(pred.sizes()).to(torch::kCPU, torch::kFloat32).contiguous();
+        auto p = pred.to(torch::kCPU, torch::kFloat32).contiguous();
+        probe_norm_sum += (p - t).pow(2).sum().item<double>();
+        for (auto* x : {&p, &t})
+          norm.invert("object_state", {x->data_ptr<float>(), size_t(x->numel())});
+        const auto sq = (p - t).pow(2).sum(0);  // {D}
+        if (probe_sq.empty()) probe_sq.assign(size_t(sq.numel()), 0.0);
+        for (size_t i = 0; i < probe_sq.size(); ++i) probe_sq[i] += sq[int64_t(i)].item<double>();
+        probe_rows += double(p.size(0));
+      }
+    }
   }
   Validation v;
   v.loss = n > 0 ? loss_sum / n : std::numeric_limits<double>::quiet_NaN();
   v.action_mse = elements > 0 ? mse_sum / elements : std::numeric_limits<double>::quiet_NaN();
+  if (probe_rows > 0) {
+    v.probe_mse = probe_norm_sum / (probe_rows * double(probe_sq.size()));
+    for (const double sq : probe_sq) v.probe_rms.push_back(std::sqrt(sq / probe_rows));
+  }
   return v;
 }
 
@@ -633,16 +663,19 @@ TrainResult run_training(const TrainOptions& options) {
     m.steps = cfg.steps;
     m.epoch = b->epoch;
     m.loss = global_loss;
+    m.probe_mse = model->last_probe_mse();
     m.lr = lr;
     m.grad_norm = grad_norm;
     m.step_s = step_s;
     m.samples_per_s = double(global_samples) / std::max(step_s, 1e-9);
     m.data_wait = wait / std::max(step_s, 1e-9);
     if (leader && cfg.val_every > 0 && (step % cfg.val_every == 0 || step == cfg.steps)) {
-      const auto v = validate(ema ? ema : model, cfg, ds, device);
+      const auto v = validate(ema ? ema : model, cfg, ds, device, loader_norm.value());
       m.validated = true;
       m.val_loss = v.loss;
       m.val_action_mse = v.action_mse;
+      m.val_probe_mse = v.probe_mse;
+      m.val_probe_rms = v.probe_rms;
     }
     if (leader) {
       log->append(m);

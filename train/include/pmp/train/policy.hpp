@@ -11,6 +11,7 @@
 #include <torch/torch.h>
 
 #include <cstdint>
+#include <limits>
 #include <map>
 #include <memory>
 #include <string>
@@ -113,6 +114,13 @@ class PolicyImpl : public torch::nn::Module {
   /// sample(), then the caller's normaliser inverted: {B, H, A} in dataset units.
   torch::Tensor predict(const Observation& obs, const Normalizer& actions, int steps = 0);
 
+  /// The object-state probe's prediction (config().probe): {B, probe.dim} in normalised
+  /// units, from the perception tokens of encode(obs). Undefined without a probe. No gradients.
+  torch::Tensor probe(const Observation& obs);
+  /// The probe's mean squared error (normalised units) in the last loss() call that had an
+  /// object_state target; NaN before one. loss() adds probe.weight times it to the EDM loss.
+  double last_probe_mse() const { return last_probe_mse_; }
+
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
   /// encode() calls since construction (sample() and predict() add exactly one).
@@ -144,7 +152,13 @@ class PolicyImpl : public torch::nn::Module {
   std::map<std::string, int64_t> vocab_index_;
   std::shared_ptr<torch::jit::Module> text_encoder_;
   std::map<std::string, torch::Tensor> text_cache_;  // instruction -> {dim}, TorchScript only
+  // cond {B, T, d} -> {B, probe.dim}: the head reads the first perception_tokens_ tokens.
+  torch::Tensor probe_head(const torch::Tensor& cond);
+
   ScoreNetwork score_{nullptr};
+  torch::nn::Sequential probe_{nullptr};
+  int64_t perception_tokens_ = 0;  // language + camera / point tokens, before the state tokens
+  double last_probe_mse_ = std::numeric_limits<double>::quiet_NaN();
   int64_t evaluations_ = 0;
   int64_t encodings_ = 0;
 };

@@ -142,6 +142,20 @@ struct EdmConfig {
   int sampling_steps = 4;            ///< DDIM steps at inference
 };
 
+/// An auxiliary head that regresses the privileged object state (the dataset's "object_state"
+/// stream, mean-std normalised, e.g. pmp::sim::kObjectStateDim values) from the policy's
+/// perception tokens: language and cameras, never the state tokens (the arm's pose late in an
+/// episode gives the target away). A measuring instrument and a training signal: its held-out
+/// error says how precisely the encoders locate what the task needs.
+struct ObjectStateProbe {
+  /// Weight of its mean squared error (normalised units) in the training loss; 0 = no head.
+  double weight = 0;
+  /// true: the head reads detached tokens, so it measures the features without shaping them
+  /// (the policy trains exactly as without it); false: an auxiliary loss that teaches them.
+  bool detach = false;
+  int dim = 0;  ///< object-state size; 0 = taken from the dataset's stream
+};
+
 /// Everything needed to build a policy.
 struct PolicyConfig {
   std::string name;  ///< preset name or user label
@@ -159,6 +173,7 @@ struct PolicyConfig {
   /// Size of the "object_state" stream read as one more token (privileged object poses and
   /// fixture states, e.g. pmp::sim::kObjectStateDim); 0 = none.
   int object_state_dim = 0;
+  ObjectStateProbe probe;
 };
 
 /// Parses a policy configuration; unknown keys and bad values throw std::invalid_argument

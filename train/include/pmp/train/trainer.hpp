@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -28,15 +29,21 @@ struct StepMetrics {
   int64_t step = 0;           ///< steps done (1-based after the first)
   int64_t steps = 0;          ///< the run's total
   int64_t epoch = 0;          ///< epoch of the step's batch
-  double loss = 0;            ///< mean denoising loss of the step's batch (all ranks)
+  double loss = 0;            ///< mean denoising loss of the step's batch (all ranks), plus
+                              ///< policy.probe.weight x probe_mse with an object-state probe
+  double probe_mse = std::numeric_limits<double>::quiet_NaN();  ///< the probe's MSE on the step's batch (normalised; rank 0)
   double lr = 0;              ///< learning rate used by the step
   double grad_norm = 0;       ///< global L2 norm of the averaged gradients before clipping
   double samples_per_s = 0;   ///< all ranks' samples / wall time of the step
   double data_wait = 0;       ///< fraction of the step's wall time spent waiting for the batch
   double step_s = 0;          ///< wall time of the step, seconds
   bool validated = false;     ///< val_loss / val_action_mse were computed after this step
-  double val_loss = 0;        ///< EMA weights, held-out episodes, fixed noise
+  double val_loss = 0;        ///< denoising loss: EMA weights, held-out episodes, fixed noise
   double val_action_mse = 0;  ///< MSE of sampled chunks vs the demonstrations (normalised)
+  /// With a probe: its held-out MSE (normalised) and RMS error per object-state value in the
+  /// dataset's units (metres for positions).
+  double val_probe_mse = 0;
+  std::vector<double> val_probe_rms;
 
   nlohmann::json to_json() const;
 };
