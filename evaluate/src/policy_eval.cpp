@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <map>
 #include <stdexcept>
 
 #include "pmp/datasets/loader.hpp"
@@ -126,6 +127,51 @@ struct ErrorSums {
   }
 };
 
+/// Squared errors of the object-state probe (dataset units), over every sample and by task.
+struct ProbeSums {
+  struct Sums {
+    std::vector<double> squared;
+    std::vector<std::vector<float>> abs;  // [D][sample]: for the medians
+    double samples = 0;
+    json to_json() const {
+      json rms = json::array(), median = json::array();
+      for (const double s : squared) rms.push_back(samples > 0 ? std::sqrt(s / samples) : 0.0);
+      for (auto v : abs) {
+        std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(v.size() / 2), v.end());
+        median.push_back(v.empty() ? 0.0 : double(v[v.size() / 2]));
+      }
+      return {{"rms", rms}, {"median_abs", median}, {"samples", int64_t(samples)}};
+    }
+  };
+  Sums all;
+  std::map<std::string, Sums> by_task;
+
+  /// pred, truth: {B, D} dataset units; task: [B] names ("" = none).
+  void add(const torch::Tensor& pred, const torch::Tensor& truth,
+           const std::vector<std::string>& task) {
+    const auto sq = (pred - truth).pow(2).contiguous();
+    const int64_t B = sq.size(0), D = sq.size(1);
+    const float* v = sq.data_ptr<float>();
+    for (int64_t b = 0; b < B; ++b) {
+      const std::string name = size_t(b) < task.size() ? task[size_t(b)] : "";
+      for (Sums* s : {&all, &by_task[name.empty() ? "(none)" : name]}) {
+        if (s->squared.empty()) s->squared.assign(size_t(D), 0.0), s->abs.resize(size_t(D));
+        for (int64_t d = 0; d < D; ++d) {
+          s->squared[size_t(d)] += v[b * D + d];
+          s->abs[size_t(d)].push_back(std::sqrt(v[b * D + d]));
+        }
+        s->samples += 1;
+      }
+    }
+  }
+  json to_json() const {
+    json out = all.to_json();
+    out["per_task"] = json::object();
+    for (const auto& [name, s] : by_task) out["per_task"][name] = s.to_json();
+    return out;
+  }
+};
+
 }  // namespace
 
 datasets::LoaderConfig offline_reader(datasets::LoaderConfig trained) {
@@ -192,6 +238,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   policy->eval();
   ErrorSums clean(cfg.horizon, cfg.action_dim), ablation(cfg.horizon, cfg.action_dim);
   int64_t batches = 0;
+  ProbeSums probe;
   auto measure = [&](const train::Batch& batch, const train::Observation& obs, uint64_t seed,
                      ErrorSums& into) {
     const int64_t B = batch.actions.size(0);
@@ -199,7 +246,9 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
     b.observation = obs;
     // The same σ, noise and sampling noise for the clean and the ablated pass.
     auto gen = at::detail::createCPUGenerator(seed);
-    into.loss += policy->loss(b, gen).item<double>() * double(B);
+    const auto sigma = train::sample_training_sigma(B, cfg.edm, gen);
+    const auto noise = torch::randn(batch.actions.sizes(), gen, batch.actions.options());
+    into.loss += policy->loss_terms(b, sigma, noise).denoising.item<double>() * double(B);
     into.samples += double(B);
     const torch::Tensor chunk = policy->sample(obs, options.sampling_steps, gen).contiguous();
     const torch::Tensor target = batch.actions.to(torch::kFloat32).contiguous();
@@ -221,6 +270,15 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
     const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
     const uint64_t seed = options.seed * 7919 + uint64_t(batches);
     measure(batch, batch.observation, seed, clean);
+    if (const auto& target = batch.observation.object_state; target.defined()) {
+      if (auto pred = policy->probe(batch.observation); pred.defined()) {
+        pred = pred.to(torch::kFloat32).contiguous();
+        auto truth = target.reshape(pred.sizes()).to(torch::kFloat32).clone();
+        p.normalization.invert("object_state", {pred.data_ptr<float>(), size_t(pred.numel())});
+        norm.invert("object_state", {truth.data_ptr<float>(), size_t(truth.numel())});
+        probe.add(pred, truth, b->task);
+      }
+    }
     if (!options.ablate.empty()) {
       auto gen = at::detail::createCPUGenerator(seed ^ 0xAB1A7Eull);
       const auto perm = torch::randperm(batch.actions.size(0), gen, torch::kLong);
@@ -233,6 +291,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   out["batches"] = batches;
   out["checkpoint_step"] = p.step;
   out["normalization_matches"] = norm_matches;
+  if (probe.all.samples > 0) out["probe"] = probe.to_json();
   if (!options.ablate.empty()) {
     json a = ablation.to_json();
     a["input"] = options.ablate;

@@ -3,6 +3,7 @@
 #include "pmp/evaluate/rollout.hpp"
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -34,6 +35,13 @@ uint64_t splitmix64(uint64_t& x) {
 /// Uniform in [lo, hi).
 float uniform(uint64_t& state, double lo, double hi) {
   return float(lo + (hi - lo) * double(splitmix64(state) >> 11) * 0x1.0p-53);
+}
+
+/// Standard normal (Box-Muller on splitmix64: the same draws on every standard library).
+double normal(uint64_t& state) {
+  const double u1 = (double(splitmix64(state) >> 11) + 1.0) * 0x1.0p-53;  // (0, 1]
+  const double u2 = double(splitmix64(state) >> 11) * 0x1.0p-53;
+  return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
 }
 
 double ms_since(std::chrono::steady_clock::time_point t0) {
@@ -193,6 +201,13 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
   Rollout r;
   r.outcome.task = env.task().name;
   r.outcome.seed = seed;
+  // A perception module's error: one offset per episode and position value.
+  std::array<float, sim::kObjectStateDim> object_state_offset{};
+  if (options.object_state_error > 0) {
+    uint64_t rng = seed ^ 0x0B1EC7E44ull;
+    for (const int i : sim::kObjectStatePositionIndices)
+      object_state_offset[size_t(i)] = float(options.object_state_error * normal(rng));
+  }
   auto observe = [&] {
     sim::Observation obs = render ? env.observe() : sim::Observation{};
     if (!render) {
@@ -202,6 +217,8 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
       obs.task = env.task().name;
       obs.step = env.steps_taken();
     }
+    for (size_t i = 0; i < obs.object_state.size() && i < object_state_offset.size(); ++i)
+      obs.object_state[i] += object_state_offset[i];
     if (options.record) {
       std::vector<std::vector<uint8_t>> frame;
       for (const auto& cam : obs.cameras) frame.push_back(cam.rgb);

@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
@@ -122,6 +124,63 @@ TEST(RolloutTest, JointErrorMakesTheExpertFailMoreOften) {
   const EvalResults again = with_error(0.08);
   for (size_t i = 0; i < large.episodes.size(); ++i)
     EXPECT_EQ(large.episodes[i].success, again.episodes[i].success) << i;
+}
+
+// Records the object state each plan sees; the expert drives.
+class ObjectStateRecorder : public Controller {
+ public:
+  void reset(uint64_t seed) override {
+    expert_.reset(seed);
+    seen.clear();
+  }
+  PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override {
+    seen.push_back(obs.object_state);
+    truth.push_back(env.object_state());
+    return expert_.plan(env, obs);
+  }
+  bool needs_images() const override { return false; }
+  bool done() const override { return expert_.done(); }
+  std::string kind() const override { return "recorder"; }
+  std::vector<std::vector<float>> seen, truth;
+
+ private:
+  ExpertController expert_;
+};
+
+TEST(RolloutTest, ObjectStateErrorIsOneOffsetPerEpisodeOnThePositions) {
+  sim::Env env("place_on_pad", state_only());
+  const auto offsets = [&](double error, uint64_t seed) {
+    ObjectStateRecorder rec;
+    RolloutOptions ro;
+    ro.object_state_error = error;
+    ro.max_steps = 12;
+    run_rollout(env, rec, seed, ro);
+    std::vector<std::vector<float>> d;
+    for (size_t t = 0; t < rec.seen.size(); ++t) {
+      d.emplace_back(rec.seen[t].size());
+      for (size_t i = 0; i < d.back().size(); ++i) d.back()[i] = rec.seen[t][i] - rec.truth[t][i];
+    }
+    return d;
+  };
+  for (const auto& step : offsets(0, 5))
+    for (const float v : step) EXPECT_EQ(v, 0.0f);
+  const auto a = offsets(0.02, 5), b = offsets(0.02, 5), c = offsets(0.02, 6);
+  ASSERT_GE(a.size(), 2u);
+  ASSERT_EQ(a[0].size(), size_t(sim::kObjectStateDim));
+  double sum_sq = 0;
+  for (size_t t = 0; t < a.size(); ++t)
+    for (int i = 0; i < sim::kObjectStateDim; ++i) {
+      const bool position = std::find(sim::kObjectStatePositionIndices.begin(),
+                                      sim::kObjectStatePositionIndices.end(),
+                                      i) != sim::kObjectStatePositionIndices.end();
+      if (!position) EXPECT_EQ(a[t][size_t(i)], 0.0f) << "value " << i;
+      EXPECT_NEAR(a[t][size_t(i)], a[0][size_t(i)], 1e-6) << "constant within the episode";
+      EXPECT_EQ(a[t][size_t(i)], b[t][size_t(i)]) << "seeded by the episode";
+      if (position && t == 0) sum_sq += double(a[0][size_t(i)]) * a[0][size_t(i)];
+    }
+  EXPECT_GT(sum_sq, 0);
+  EXPECT_LT(std::sqrt(sum_sq / 6), 0.02 * 3);  // std 2 cm: six draws well within 3 sigma RMS
+  EXPECT_NE(a[0][0], c[0][0]) << "another episode, another offset";
 }
 
 TEST(RolloutTest, ChainsStopAtTheFirstFailureAndScoreLikeCalvin) {

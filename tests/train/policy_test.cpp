@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <map>
+#include <tuple>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
@@ -107,13 +108,16 @@ TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
     policy->zero_grad();
     const auto sigma = torch::full({batch.actions.size(0)}, 0.7);
     const auto noise = torch::ones_like(batch.actions) * 0.3;
-    const auto loss = policy->loss(batch, sigma, noise);
-    loss.backward();
+    const auto terms = policy->loss_terms(batch, sigma, noise);
+    EXPECT_EQ(terms.total.item<double>(), policy->loss(batch, sigma, noise).item<double>());
+    EXPECT_EQ(terms.probe.defined(), with_target);
+    terms.total.backward();
     std::map<std::string, torch::Tensor> g;
     for (const auto& p : policy->named_parameters())
       if (p.key().rfind("enc_", 0) == 0 && p.value().grad().defined())
         g[p.key()] = p.value().grad().clone();
-    return std::make_pair(loss.item<double>(), g);
+    const double mse = terms.probe.defined() ? terms.probe.item<double>() : 0.0;
+    return std::make_tuple(terms.total.item<double>(), terms.denoising.item<double>(), mse, g);
   };
   const auto max_diff = [](const std::map<std::string, torch::Tensor>& a,
                            const std::map<std::string, torch::Tensor>& b) {
@@ -128,11 +132,11 @@ TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
     Policy policy(c);
     Batch batch = example_batch(policy, 3);
     batch.observation.object_state = torch::randn({3, 4});
-    const auto [plain, g_plain] = encoder_grads(policy, batch, false);
-    EXPECT_TRUE(std::isnan(policy->last_probe_mse()));
-    const auto [total, g_total] = encoder_grads(policy, batch, true);
-    const double mse = policy->last_probe_mse();
-    ASSERT_TRUE(std::isfinite(mse));
+    const auto [plain, plain_denoising, no_mse, g_plain] = encoder_grads(policy, batch, false);
+    EXPECT_EQ(plain, plain_denoising);
+    const auto [total, denoising, mse, g_total] = encoder_grads(policy, batch, true);
+    ASSERT_TRUE(std::isfinite(mse) && mse > 0);
+    EXPECT_EQ(denoising, plain);
     EXPECT_NEAR(total, plain + 0.5 * mse, 1e-5 * (1 + total));
     ASSERT_FALSE(g_plain.empty());
     if (detach)

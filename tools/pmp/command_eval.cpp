@@ -95,6 +95,7 @@ void register_eval_command(CLI::App& app) {
     uint64_t seed = 100000000;
     double noise = 1.0;
     double joint_error = 0;
+    double object_state_error = 0;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
@@ -148,6 +149,11 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--joint-error", a->joint_error,
                   "--expert: add a Gaussian offset of this std (rad) to each joint target, "
                   "redrawn every 5 steps: how much joint-space error a task tolerates")
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--object-state-error", a->object_state_error,
+                  "Add a Gaussian offset of this std (m), one per episode, to the target and goal "
+                  "positions in the object state a policy reads: how much localisation error "
+                  "the privileged-state lane tolerates")
       ->check(CLI::NonNegativeNumber);
   sub->add_flag("--teacher-forced", a->teacher_forced,
                 "The expert drives each episode while the policy predicts a chunk from the live "
@@ -289,6 +295,7 @@ void register_eval_command(CLI::App& app) {
         s.env.action_mode = a->action_mode == "pose" ? sim::ActionMode::kEndEffectorPose
                                                      : sim::ActionMode::kJointPositions;
         s.rollout.max_steps = a->max_steps;
+        s.rollout.object_state_error = a->object_state_error;
         s.save_rollouts = a->save_rollouts;
         s.media_dir = out / "rollouts";
         s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
@@ -361,6 +368,8 @@ void register_eval_command(CLI::App& app) {
         results.checkpoint = checkpoint;
         results.settings["execute"] = a->execute;
         results.settings["sampling_steps"] = a->sampling_steps;
+        if (a->object_state_error > 0)
+          results.settings["object_state_error_m"] = a->object_state_error;
         if (kind == "expert") {
           results.settings["noise"] = a->noise;
           results.settings["joint_error_rad"] = a->joint_error;

@@ -403,6 +403,11 @@ torch::Tensor PolicyImpl::loss(const Batch& batch, c10::optional<at::Generator> 
 
 torch::Tensor PolicyImpl::loss(const Batch& batch, const torch::Tensor& sigma,
                                const torch::Tensor& noise) {
+  return loss_terms(batch, sigma, noise).total;
+}
+
+PolicyImpl::LossTerms PolicyImpl::loss_terms(const Batch& batch, const torch::Tensor& sigma,
+                                             const torch::Tensor& noise) {
   const auto& a = batch.actions;
   TORCH_CHECK(a.dim() == 3 && a.size(1) == config_.horizon && a.size(2) == config_.action_dim,
               "Expected actions {B, ", config_.horizon, ", ", config_.action_dim, "}, got ",
@@ -412,18 +417,19 @@ torch::Tensor PolicyImpl::loss(const Batch& batch, const torch::Tensor& sigma,
     ++evaluations_;
     return score_(x_in, c_noise, cond);
   };
-  auto loss = edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()),
-                       batch.actions_is_pad, config_.edm.sigma_data);
+  LossTerms terms;
+  terms.denoising = edm_loss(network, a, sigma.to(a.device()), noise.to(a.device()),
+                             batch.actions_is_pad, config_.edm.sigma_data);
+  terms.total = terms.denoising;
   const auto& target = batch.observation.object_state;
   if (probe_ && target.defined()) {
     const auto t = drop_history(target, 2).to(torch::kFloat32);
     TORCH_CHECK(t.dim() == 2 && t.size(1) == config_.probe.dim, "Expected the probe's target {B, ",
                 config_.probe.dim, "}, got ", target.sizes());
-    const auto mse = (probe_head(cond) - t).pow(2).mean();
-    last_probe_mse_ = mse.item<double>();
-    loss = loss + config_.probe.weight * mse;
+    terms.probe = (probe_head(cond) - t).pow(2).mean();
+    terms.total = terms.total + config_.probe.weight * terms.probe;
   }
-  return loss;
+  return terms;
 }
 
 torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,

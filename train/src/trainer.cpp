@@ -397,11 +397,8 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
     ++batches;
     const Batch batch = to_train_batch(*b, device, lc.action);
     const auto [sigma, noise] = keyed_noise(ema->config(), seed, 0, b->flat_samples);
-    double loss = ema->loss(batch, sigma, noise).item<double>();
     // The denoising loss alone, comparable with runs without a probe.
-    if (ema->config().probe.weight > 0 && batch.observation.object_state.defined())
-      loss -= ema->config().probe.weight * ema->last_probe_mse();
-    loss_sum += loss * double(b->size);
+    loss_sum += ema->loss_terms(batch, sigma, noise).denoising.item<double>() * double(b->size);
     n += double(b->size);
     c10::optional<at::Generator> gen;
     if (device.is_cpu())
@@ -608,7 +605,8 @@ TrainResult run_training(const TrainOptions& options) {
     const double lr = learning_rate(cfg, step);
     model->train();
     optimizer->zero_grad();
-    auto loss = model->loss(batch, sigma, noise);
+    const auto terms = model->loss_terms(batch, sigma, noise);
+    const auto& loss = terms.total;
     loss.backward();
     std::vector<torch::Tensor> grads;
     for (auto& p : params)
@@ -663,7 +661,7 @@ TrainResult run_training(const TrainOptions& options) {
     m.steps = cfg.steps;
     m.epoch = b->epoch;
     m.loss = global_loss;
-    m.probe_mse = model->last_probe_mse();
+    if (terms.probe.defined()) m.probe_mse = terms.probe.item<double>();
     m.lr = lr;
     m.grad_norm = grad_norm;
     m.step_s = step_s;

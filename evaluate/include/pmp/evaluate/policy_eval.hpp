@@ -56,6 +56,9 @@ struct OfflineOptions {
 ///    "action_rms", "rms_per_index" [H], "along_path_rms", "across_path_rms" (+_per_index),
 ///    "rms_per_dimension" [A]: ChunkErrors (metrics.hpp) in dataset units,
 ///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's,
+///    "probe" (a policy with an object-state probe, policy.probe): {"rms" [D] and
+///       "median_abs" [D] errors in the object_state stream's units, "samples", "per_task":
+///       {task: {"rms", "median_abs", "samples"}}},
 ///    "ablation": the same metrics with options.ablate permuted, plus "loss_ratio" and
 ///       "rms_ratio" (ablated / clean)}
 /// Splits: "train" reads the run's training episodes.

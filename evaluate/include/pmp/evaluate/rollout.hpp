@@ -114,6 +114,10 @@ struct RolloutOptions {
   bool stop_on_success = true;  ///< end the episode as soon as the task succeeds
   bool record = false;          ///< keep frames for rollout pictures
   int record_columns = 8;       ///< frames in a picture strip
+  /// Std of a Gaussian offset (metres), drawn once per episode from its seed, added to each
+  /// position value of the object state the controller sees (sim::kObjectStatePositionIndices):
+  /// the privileged lane with a perception module's localisation error. 0: exact.
+  double object_state_error = 0;
 };
 
 /// One finished rollout.

@@ -73,6 +73,8 @@ inline constexpr int kStateDim = 8;
 inline constexpr int kObjectStateDim = 8;
 inline const std::array<const char*, kObjectStateDim> kObjectStateNames = {
     "target_x", "target_y", "target_z", "target_yaw", "goal_x", "goal_y", "goal_z", "articulation"};
+/// The positions among them (metres): the target's and the goal's x, y, z.
+inline constexpr std::array<int, 6> kObjectStatePositionIndices = {0, 1, 2, 4, 5, 6};
 inline constexpr double kControlHz = 10.0;        ///< control steps per second
 inline constexpr double kPhysicsDt = 0.004;       ///< MuJoCo timestep, s
 inline constexpr double kMaxGripperWidth = 0.08;  ///< m

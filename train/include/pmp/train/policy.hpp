@@ -11,7 +11,6 @@
 #include <torch/torch.h>
 
 #include <cstdint>
-#include <limits>
 #include <map>
 #include <memory>
 #include <string>
@@ -107,6 +106,13 @@ class PolicyImpl : public torch::nn::Module {
   /// The same loss with the caller's σ {B} and noise {B, H, A} (the trainer draws them per
   /// sample from keyed generators, so a run does not depend on its batching).
   torch::Tensor loss(const Batch& batch, const torch::Tensor& sigma, const torch::Tensor& noise);
+  /// The loss's terms (scalars): total = denoising + probe.weight x probe, where probe is the
+  /// object-state probe's MSE (normalised units), undefined without a probe or without an
+  /// object_state target in the batch.
+  struct LossTerms {
+    torch::Tensor total, denoising, probe;
+  };
+  LossTerms loss_terms(const Batch& batch, const torch::Tensor& sigma, const torch::Tensor& noise);
   /// DDIM sampling of a normalised chunk {B, H, A}: encoders once, then `steps` (0 = the
   /// config's sampling_steps) score-network passes. No gradients.
   torch::Tensor sample(const Observation& obs, int steps = 0,
@@ -117,9 +123,6 @@ class PolicyImpl : public torch::nn::Module {
   /// The object-state probe's prediction (config().probe): {B, probe.dim} in normalised
   /// units, from the perception tokens of encode(obs). Undefined without a probe. No gradients.
   torch::Tensor probe(const Observation& obs);
-  /// The probe's mean squared error (normalised units) in the last loss() call that had an
-  /// object_state target; NaN before one. loss() adds probe.weight times it to the EDM loss.
-  double last_probe_mse() const { return last_probe_mse_; }
 
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
@@ -158,7 +161,6 @@ class PolicyImpl : public torch::nn::Module {
   ScoreNetwork score_{nullptr};
   torch::nn::Sequential probe_{nullptr};
   int64_t perception_tokens_ = 0;  // language + camera / point tokens, before the state tokens
-  double last_probe_mse_ = std::numeric_limits<double>::quiet_NaN();
   int64_t evaluations_ = 0;
   int64_t encodings_ = 0;
 };
