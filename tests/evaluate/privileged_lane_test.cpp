@@ -1,10 +1,14 @@
-// The privileged-state lane end to end through the pmp binary: expert demonstrations of one
-// task with their true object state, ingested, a tiny-state policy trained at the demo's
-// learning rate, evaluated closed loop. Without perception in the way the policy, its actions
-// and its data must solve the task: at least 80 % of new scenes.
+// The privileged-state lane and the object-state probe end to end through the pmp binary:
+// expert demonstrations of one task with their true object state, ingested once for the suite.
+// A tiny-state policy trained at the demo's learning rate must solve the task without
+// perception in the way (at least 80 % of new scenes), and lose it when the object state it
+// reads is off by a perception module's error. An image policy with an object-state probe
+// logs the probe's held-out error and reports it per task offline.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdlib>
+#include <fstream>
 #include <nlohmann/json.hpp>
 
 #include "test_support.hpp"
@@ -14,35 +18,116 @@ namespace pmp {
 namespace {
 
 namespace fs = std::filesystem;
+using nlohmann::json;
 using testing::quote;
 
-TEST(PrivilegedLaneTest, LearnsOneTaskFromTrueObjectState) {
-  if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
-  const std::string exe = std::getenv("PMP_BINARY");
-  testing::TempDir dir;
-  const fs::path raw = dir / "raw", ds = dir / "ds", run = dir / "run";
-  auto rc = testing::run_pmp(exe, dir.path(),
-                             "sim demos --task open_drawer --episodes 24 --size 16x16 --threads 2 "
-                             "--out " + quote(raw.string()));
+class PrivilegedLaneTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    if (!std::getenv("PMP_BINARY")) return;
+    dir_ = new testing::TempDir();
+    const fs::path raw = *dir_ / "raw";
+    for (const std::string& args :
+         {"sim demos --task open_drawer --episodes 24 --size 16x16 --threads 2 --out " +
+              quote(raw.string()),
+          "ingest teleop " + quote(raw.string()) + " " + ds() +
+              " --rate 10 --latency front=12ms,side=17ms,wrist=8ms",
+          "preprocess " + ds() + " pointmaps", "preprocess " + ds() + " stats"}) {
+      const auto rc = testing::run_pmp(std::getenv("PMP_BINARY"), dir_->path(), args);
+      if (rc.rc != 0) {
+        setup_error_ = args + ": " + rc.out + rc.err;
+        return;
+      }
+    }
+  }
+  static void TearDownTestSuite() {
+    delete dir_;
+    dir_ = nullptr;
+  }
+  void SetUp() override {
+    if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
+    ASSERT_TRUE(setup_error_.empty()) << setup_error_;
+    exe_ = std::getenv("PMP_BINARY");
+  }
+  static std::string ds() { return quote((*dir_ / "ds").string()); }
+  testing::Outcome pmp(const std::string& args) const {
+    return testing::run_pmp(exe_, dir_->path(), args);
+  }
+  static double success(const fs::path& results) {
+    return json::parse(testing::read_all(results))["average"]["success_rate"].get<double>();
+  }
+
+  static testing::TempDir* dir_;
+  static std::string setup_error_;
+  std::string exe_;
+};
+testing::TempDir* PrivilegedLaneTest::dir_ = nullptr;
+std::string PrivilegedLaneTest::setup_error_;
+
+TEST_F(PrivilegedLaneTest, LearnsOneTaskFromTrueObjectStateAndLosesItToLocalisationError) {
+  const fs::path run = *dir_ / "state";
+  auto rc = pmp("train --data " + ds() + " --out " + quote(run.string()) +
+                " --set 'policy={preset: tiny-state}' --set steps=500"
+                " --set optim.lr=1e-3 --set loader.batch_size=32 --set threads=2"
+                " --set checkpoint_every=500 --set 'loader.shuffle=full_random'");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
-  rc = testing::run_pmp(exe, dir.path(),
-                        "ingest teleop " + quote(raw.string()) + " " + quote(ds.string()) +
-                            " --rate 10 --latency front=12ms,side=17ms,wrist=8ms");
+  rc = pmp("eval --checkpoint " + quote(run.string()) +
+           " --tasks open_drawer --episodes 10 --execute 5 --threads 2");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
-  rc = testing::run_pmp(exe, dir.path(), "preprocess " + quote(ds.string()) + " stats");
+  const double exact = success(run / "eval/results.json");
+  EXPECT_GE(exact, 0.8);
+  // The same policy reading handle positions off by 5 cm (one offset per episode).
+  const fs::path off = *dir_ / "state-error";
+  rc = pmp("eval --checkpoint " + quote(run.string()) + " --out " + quote(off.string()) +
+           " --tasks open_drawer --episodes 10 --execute 5 --threads 2"
+           " --object-state-error 0.05");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
-  rc = testing::run_pmp(exe, dir.path(),
-                        "train --data " + quote(ds.string()) + " --out " + quote(run.string()) +
-                            " --set 'policy={preset: tiny-state}' --set steps=500"
-                            " --set optim.lr=1e-3 --set loader.batch_size=32 --set threads=2"
-                            " --set checkpoint_every=500 --set 'loader.shuffle=full_random'");
+  const auto r = json::parse(testing::read_all(off / "results.json"));
+  EXPECT_EQ(r["settings"]["object_state_error_m"].get<double>(), 0.05);
+  EXPECT_LE(success(off / "results.json"), exact - 0.3);
+}
+
+TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheTarget) {
+  const fs::path run = *dir_ / "probe";
+  auto rc = pmp("train --data " + ds() + " --out " + quote(run.string()) +
+                " --set 'policy={preset: tiny-pmp, cameras: [{name: front, width: 16, height: "
+                "16}], state_dim: 8, probe: {weight: 1}}' --set policy.encoder.base_width=8"
+                " --set steps=150 --set val_every=150 --set optim.lr=1e-3"
+                " --set loader.batch_size=32 --set threads=1 --set loader.val_fraction=0.2");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
-  rc = testing::run_pmp(exe, dir.path(),
-                        "eval --checkpoint " + quote(run.string()) +
-                            " --tasks open_drawer --episodes 10 --execute 5 --threads 2");
+  // The log: the probe's training error per step, its held-out RMS per value at validation.
+  std::ifstream in(run / "metrics.jsonl");
+  json last;
+  for (std::string line; std::getline(in, line);) last = json::parse(line);
+  ASSERT_TRUE(last.contains("probe_mse")) << last.dump();
+  ASSERT_TRUE(last.contains("val_probe_rms")) << last.dump();
+  EXPECT_EQ(last["val_probe_rms"].size(), 8u);
+  // Offline on the training episodes: per task, in metres, and better than knowing nothing
+  // (the spread of the handle's position over the dataset).
+  rc = pmp("eval --checkpoint " + quote(run.string()) + " --data " + ds() +
+           " --split train --json --threads 2");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
-  const auto r = nlohmann::json::parse(testing::read_all(run / "eval/results.json"));
-  EXPECT_GE(r["average"]["success_rate"].get<double>(), 0.8) << r["tasks"].dump();
+  const json probe = json::parse(rc.out)["offline"]["probe"];
+  ASSERT_TRUE(probe["per_task"].contains("open_drawer")) << probe.dump();
+  for (const char* k : {"rms", "median_abs"}) {
+    ASSERT_EQ(probe[k].size(), 8u);
+    for (const auto& v : probe[k]) EXPECT_TRUE(std::isfinite(v.get<double>()));
+  }
+  EXPECT_GT(probe["samples"].get<int64_t>(), 0);
+  rc = pmp("inspect " + ds() + " --json");
+  ASSERT_EQ(rc.rc, 0) << rc.err;
+  const json spread =
+      json::parse(rc.out)["attrs"]["normalizers"]["object_state"]["meanstd"]["std"];
+  double rms = 0, std = 0;  // over the handle's x and y
+  for (int i : {0, 1}) {
+    rms += std::pow(probe["rms"][i].get<double>(), 2);
+    std += std::pow(spread[i].get<double>(), 2);
+  }
+  EXPECT_LT(std::sqrt(rms), 0.8 * std::sqrt(std)) << probe.dump() << " spread " << spread.dump();
+  // The inference path never reads the probe's target: a closed-loop episode runs.
+  rc = pmp("eval --checkpoint " + quote(run.string()) +
+           " --tasks open_drawer --episodes 1 --threads 1 --max-steps 3");
+  EXPECT_EQ(rc.rc, 0) << rc.out << rc.err;
 }
 
 }  // namespace

@@ -94,7 +94,7 @@ TEST(PolicyConfigTest, StateVariantReadsObjectStateAndNoImages) {
 // exactly as without it.
 TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
   PolicyConfig c = micro(Variant::kPmpCat);
-  c.probe = {0.5, false, 4};
+  c.probe = {0.5, false, false, 4};
   {
     const auto j = policy_config_to_json(c);
     EXPECT_EQ(policy_config_to_json(policy_config_from_json(j)), j);
@@ -154,6 +154,32 @@ TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
     EXPECT_EQ(a.sizes(), (std::vector<int64_t>{3, 4}));
     batch.observation.state = batch.observation.state + 5;
     EXPECT_EQ((policy->probe(batch.observation) - a).abs().max().item<double>(), 0.0);
+  }
+  // feed: the estimate becomes a token, and the true object state is never read.
+  {
+    PolicyConfig f = micro(Variant::kPmpCat);
+    f.probe = {1.0, false, true, 4};
+    torch::manual_seed(4);
+    Policy policy(f);
+    PolicyConfig plain = f;
+    plain.probe = {};
+    EXPECT_EQ(policy->cond_tokens(), Policy(plain)->cond_tokens() + 1);
+    Batch batch = example_batch(policy, 2);
+    batch.observation.object_state = torch::Tensor();
+    policy->eval();
+    const auto tokens = policy->encode(batch.observation);
+    const auto estimate = policy->probe(batch.observation);
+    EXPECT_EQ(tokens.size(1), policy->cond_tokens());
+    // The last token is the projection of the estimate.
+    EXPECT_TRUE(tokens.select(1, tokens.size(1) - 1).defined());
+    EXPECT_EQ(estimate.sizes(), (std::vector<int64_t>{2, 4}));
+    auto j = policy_config_to_json(f);
+    EXPECT_TRUE(j["probe"]["feed"].get<bool>());
+    j["object_state_dim"] = 4;
+    EXPECT_THROW(policy_config_from_json(j), std::invalid_argument);
+    j["object_state_dim"] = 0;
+    j["probe"]["weight"] = 0;
+    EXPECT_THROW(policy_config_from_json(j), std::invalid_argument);
   }
   // No head without a weight; a head needs its size.
   c.probe = {};

@@ -226,6 +226,10 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
     object_state_proj_ =
         register_module("object_state_proj", nn::Linear(config_.object_state_dim, d));
     ++tokens;
+  } else if (config_.probe.feed && config_.probe.weight > 0 && config_.probe.dim > 0) {
+    // The probe's estimate takes the true object state's place as a token.
+    object_state_proj_ = register_module("object_state_proj", nn::Linear(config_.probe.dim, d));
+    ++tokens;
   }
   score_ = register_module(
       "score", ScoreNetwork(config_.backbone, config_.action_dim, config_.horizon, tokens));
@@ -377,7 +381,12 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
     TORCH_CHECK(obs.state.defined(), "Expected observation state {B, ", config_.state_dim, "}");
     tokens.push_back(state_proj_(drop_history(obs.state, 2).to(torch::kFloat32)));
   }
-  if (object_state_proj_) {
+  if (object_state_proj_ && config_.object_state_dim == 0) {
+    // probe.feed: the estimate from the perception tokens, detached so that the action loss
+    // does not pull the estimate away from the object state the probe is trained on.
+    const auto estimate = probe_head(torch::stack(tokens, 1)).detach();
+    tokens.push_back(object_state_proj_(estimate));
+  } else if (object_state_proj_) {
     TORCH_CHECK(obs.object_state.defined(), "Expected observation object_state {B, ",
                 config_.object_state_dim, "}");
     tokens.push_back(

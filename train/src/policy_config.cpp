@@ -212,6 +212,7 @@ PolicyConfig policy_config_from_json(const json& j) {
     ObjectReader prr(*pr, "probe");
     prr.number("weight", c.probe.weight, false);
     prr.boolean("detach", c.probe.detach);
+    prr.boolean("feed", c.probe.feed);
     prr.integer("dim", c.probe.dim, 0);
     prr.finish();
   }
@@ -261,7 +262,11 @@ json policy_config_to_json(const PolicyConfig& c) {
       {"horizon", c.horizon},
       {"state_dim", c.state_dim},
       {"object_state_dim", c.object_state_dim},
-      {"probe", {{"weight", c.probe.weight}, {"detach", c.probe.detach}, {"dim", c.probe.dim}}},
+      {"probe",
+       {{"weight", c.probe.weight},
+        {"detach", c.probe.detach},
+        {"feed", c.probe.feed},
+        {"dim", c.probe.dim}}},
   };
 }
 
@@ -275,6 +280,9 @@ void validate(const PolicyConfig& c) {
     fail("variant", "state needs state_dim > 0 or object_state_dim > 0");
   if (!(c.probe.weight >= 0) || !std::isfinite(c.probe.weight))
     fail("probe.weight", "must be a finite number >= 0");
+  if (c.probe.feed && !(c.probe.weight > 0)) fail("probe.feed", "needs probe.weight > 0");
+  if (c.probe.feed && c.object_state_dim > 0)
+    fail("probe.feed", "replaces the true object state: set object_state_dim to 0");
   if (uses_images(c.variant) && c.cameras.empty())
     fail("cameras", "variant " + to_string(c.variant) + " needs at least one camera");
   const bool convnext = c.encoder.kind != ImageEncoder::kResNet18 &&

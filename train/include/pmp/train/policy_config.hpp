@@ -153,6 +153,10 @@ struct ObjectStateProbe {
   /// true: the head reads detached tokens, so it measures the features without shaping them
   /// (the policy trains exactly as without it); false: an auxiliary loss that teaches them.
   bool detach = false;
+  /// true: the probe's (detached) estimate is fed to the backbone as the object-state token,
+  /// a learnt state estimator trained on the privileged labels; inference needs no object
+  /// state. Needs object_state_dim 0 (the true state is not an input).
+  bool feed = false;
   int dim = 0;  ///< object-state size; 0 = taken from the dataset's stream
 };
 
