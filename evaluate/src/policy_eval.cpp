@@ -225,6 +225,14 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   // A random order, so that a batch mixes episodes and a permutation across it really swaps
   // one scene's input for another's (storage order would swap neighbouring steps).
   lc = offline_reader(lc);
+  // The probe's target is read only where the dataset has it (a real robot's has none).
+  if (cfg.probe.weight > 0 && cfg.object_state_dim == 0) {
+    auto ds = formats::Dataset::open(dataset);
+    if (ds.is_ok() && !(*ds)->stream("object_state")) {
+      std::erase(lc.observations, std::string("object_state"));
+      lc.normalize.erase("object_state");
+    }
+  }
   if (!options.ablate.empty()) lc.shuffle = datasets::ShuffleMode::kFullRandom;
   lc.seed = options.seed;
   if (options.batch_size > 0) lc.batch_size = options.batch_size;

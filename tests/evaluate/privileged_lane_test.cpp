@@ -124,6 +124,23 @@ TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheT
     std += std::pow(spread[i].get<double>(), 2);
   }
   EXPECT_LT(std::sqrt(rms), 0.8 * std::sqrt(std)) << probe.dump() << " spread " << spread.dump();
+  // A dataset without the probe's target (a real robot's) still evaluates offline, without it.
+  const fs::path bare_raw = *dir_ / "raw-bare", bare = *dir_ / "ds-bare";
+  fs::copy(*dir_ / "raw", bare_raw, fs::copy_options::recursive);
+  for (const auto& e : fs::directory_iterator(bare_raw))
+    fs::remove(e.path() / "streams" / "object_state.csv");
+  for (const std::string& args :
+       {"ingest teleop " + quote(bare_raw.string()) + " " + quote(bare.string()) +
+            " --rate 10 --latency front=12ms,side=17ms,wrist=8ms",
+        "preprocess " + quote(bare.string()) + " pointmaps",
+        "preprocess " + quote(bare.string()) + " stats"}) {
+    rc = pmp(args);
+    ASSERT_EQ(rc.rc, 0) << args << ": " << rc.out << rc.err;
+  }
+  rc = pmp("eval --checkpoint " + quote(run.string()) + " --data " + quote(bare.string()) +
+           " --json --threads 2");
+  ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
+  EXPECT_FALSE(json::parse(rc.out)["offline"].contains("probe"));
   // The inference path never reads the probe's target: a closed-loop episode runs.
   rc = pmp("eval --checkpoint " + quote(run.string()) +
            " --tasks open_drawer --episodes 1 --threads 1 --max-steps 3");
