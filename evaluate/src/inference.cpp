@@ -344,6 +344,11 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
     }
     try {
       x = s.policy.policy->sample(o, s.options.sampling_steps, gen);
+      if (const auto est = s.policy.policy->probe(o); est.defined()) {
+        const auto e = est.to(torch::kCPU, torch::kFloat32).contiguous();
+        chunk.object_state_estimate.assign(e.data_ptr<float>(), e.data_ptr<float>() + e.numel());
+        s.policy.normalization.invert("object_state", chunk.object_state_estimate);
+      }
     } catch (const c10::Error& e) {
       // The policy's own input checks (TORCH_CHECK); prepare_observation catches the usual ones.
       throw ObservationError(e.what_without_backtrace());

@@ -144,17 +144,21 @@ struct ProbeSums {
     }
   };
   Sums all;
-  std::map<std::string, Sums> by_task;
+  std::map<std::string, Sums> by_task, first_step_by_task;
 
-  /// pred, truth: {B, D} dataset units; task: [B] names ("" = none).
+  /// pred, truth: {B, D} dataset units; task: [B] names ("" = none); first: [B] whether the
+  /// sample is an episode's first step (the initial scene, the arm not yet near anything).
   void add(const torch::Tensor& pred, const torch::Tensor& truth,
-           const std::vector<std::string>& task) {
+           const std::vector<std::string>& task, const std::vector<bool>& first) {
     const auto sq = (pred - truth).pow(2).contiguous();
     const int64_t B = sq.size(0), D = sq.size(1);
     const float* v = sq.data_ptr<float>();
     for (int64_t b = 0; b < B; ++b) {
       const std::string name = size_t(b) < task.size() ? task[size_t(b)] : "";
-      for (Sums* s : {&all, &by_task[name.empty() ? "(none)" : name]}) {
+      const std::string key = name.empty() ? "(none)" : name;
+      std::vector<Sums*> into = {&all, &by_task[key]};
+      if (first[size_t(b)]) into.push_back(&first_step_by_task[key]);
+      for (Sums* s : into) {
         if (s->squared.empty()) s->squared.assign(size_t(D), 0.0), s->abs.resize(size_t(D));
         for (int64_t d = 0; d < D; ++d) {
           s->squared[size_t(d)] += v[b * D + d];
@@ -168,6 +172,9 @@ struct ProbeSums {
     json out = all.to_json();
     out["per_task"] = json::object();
     for (const auto& [name, s] : by_task) out["per_task"][name] = s.to_json();
+    out["first_step_per_task"] = json::object();
+    for (const auto& [name, s] : first_step_by_task)
+      out["first_step_per_task"][name] = s.to_json();
     return out;
   }
 };
@@ -284,7 +291,9 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
         auto truth = target.reshape(pred.sizes()).to(torch::kFloat32).clone();
         p.normalization.invert("object_state", {pred.data_ptr<float>(), size_t(pred.numel())});
         norm.invert("object_state", {truth.data_ptr<float>(), size_t(truth.numel())});
-        probe.add(pred, truth, b->task);
+        std::vector<bool> first;
+        for (const auto& s : b->samples) first.push_back(s.step == 0);
+        probe.add(pred, truth, b->task, first);
       }
     }
     if (!options.ablate.empty()) {

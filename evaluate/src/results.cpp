@@ -128,7 +128,7 @@ json to_json(const EvalResults& r) {
     tasks.push_back(std::move(j));
   }
   json episodes = json::array();
-  for (const auto& e : r.episodes)
+  for (const auto& e : r.episodes) {
     episodes.push_back({{"task", e.task},
                         {"seed", e.seed},
                         {"success", e.success},
@@ -136,6 +136,11 @@ json to_json(const EvalResults& r) {
                         {"seconds", e.seconds},
                         {"target_distance_m",
                          e.target_distance_m >= 0 ? json(e.target_distance_m) : json(nullptr)}});
+    if (!e.probe_abs_error.empty()) {
+      episodes.back()["probe_abs_error"] = e.probe_abs_error;
+      episodes.back()["probe_abs_error_first"] = e.probe_abs_error_first;
+    }
+  }
   json chain = nullptr;
   if (r.chain) {
     json sequences = json::array();
@@ -205,6 +210,9 @@ EvalResults results_from_json(const json& j, const std::string& where) {
     e.seconds = field_or<double>(episodes[i], "seconds", 0, at);
     if (const json d = episodes[i].value("target_distance_m", json()); d.is_number())
       e.target_distance_m = d.get<double>();
+    e.probe_abs_error = field_or<std::vector<double>>(episodes[i], "probe_abs_error", {}, at);
+    e.probe_abs_error_first =
+        field_or<std::vector<double>>(episodes[i], "probe_abs_error_first", {}, at);
     r.episodes.push_back(std::move(e));
   }
   const json latency = field_or<json>(j, "latency_ms", json::object(), where);

@@ -93,6 +93,7 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
   PlannedChunk out;
   out.act_ms = ms_since(t0);
   out.model_ms = chunk.timing.model_ms;
+  out.object_state_estimate = chunk.object_state_estimate;
   if (chunk.action_dim != env.action_dim())
     throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
                              "-D actions, task '" + env.task().name + "' takes " +
@@ -241,10 +242,18 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
       r.outcome.target_distance_m = d;
   };
   track_target();
+  std::vector<std::vector<float>> probe_errors;  // [value][plan]: |estimate - truth|
   sim::Observation obs = observe();
   while (env.steps_taken() < max_steps && !controller.done()) {
     PlannedChunk chunk = controller.plan(env, obs);
     if (chunk.actions.empty()) throw std::runtime_error("controller returned no actions");
+    if (!chunk.object_state_estimate.empty()) {
+      const auto truth = env.object_state();
+      const size_t n = std::min(truth.size(), chunk.object_state_estimate.size());
+      probe_errors.resize(n);
+      for (size_t i = 0; i < n; ++i)
+        probe_errors[i].push_back(std::abs(chunk.object_state_estimate[i] - truth[i]));
+    }
     if (chunk.act_ms > 0) r.act_ms.push_back(chunk.act_ms);
     if (chunk.model_ms > 0) r.model_ms.push_back(chunk.model_ms);
     for (const auto& action : chunk.actions) {  // open loop
@@ -264,6 +273,12 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
   r.outcome.success = success;
   r.outcome.steps = env.steps_taken();
   r.outcome.seconds = ms_since(t0) / 1000.0;
+  for (auto& errors : probe_errors) {
+    r.outcome.probe_abs_error_first.push_back(double(errors.front()));
+    std::nth_element(errors.begin(), errors.begin() + std::ptrdiff_t(errors.size() / 2),
+                     errors.end());
+    r.outcome.probe_abs_error.push_back(double(errors[errors.size() / 2]));
+  }
   return r;
 }
 

@@ -118,6 +118,8 @@ TEST(MetricsTest, ResultsRoundTripThroughJsonAndBadFieldsAreNamed) {
   r.variant = "pmp";
   r.episodes = {{"pick", 1, true, 12, 0.5}, {"pick", 2, false, 80, 0.9}, {"open", 3, true, 40, 1}};
   r.chains = {{7, {"pick", "open"}, {true, false}}};
+  r.episodes[1].probe_abs_error = {0.02, 0.03};
+  r.episodes[1].probe_abs_error_first = {0.05, 0.07};
   r.act_ms = distribution({1, 2, 3});
   finalize(r, {"open", "pick"}, {{"pick", {"colour", 80}}, {"open", {"articulated", 120}}});
   ASSERT_EQ(r.tasks.size(), 2u);
@@ -128,6 +130,8 @@ TEST(MetricsTest, ResultsRoundTripThroughJsonAndBadFieldsAreNamed) {
   EXPECT_DOUBLE_EQ(r.chain->average_length, 1.0);
   const EvalResults back = results_from_json(to_json(r), "results.json");
   EXPECT_EQ(to_json(back), to_json(r));
+  EXPECT_EQ(back.episodes[1].probe_abs_error_first, (std::vector<double>{0.05, 0.07}));
+  EXPECT_FALSE(to_json(r)["episodes"][0].contains("probe_abs_error"));
 
   nlohmann::json j = to_json(r);
   j["tasks"][1]["successes"] = 5;  // more successes than episodes

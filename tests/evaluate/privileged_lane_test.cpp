@@ -109,6 +109,11 @@ TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheT
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   const json probe = json::parse(rc.out)["offline"]["probe"];
   ASSERT_TRUE(probe["per_task"].contains("open_drawer")) << probe.dump();
+  ASSERT_TRUE(probe["first_step_per_task"].contains("open_drawer")) << probe.dump();
+  // One first step per training episode.
+  EXPECT_LT(probe["first_step_per_task"]["open_drawer"]["samples"].get<int64_t>(),
+            probe["per_task"]["open_drawer"]["samples"].get<int64_t>());
+  EXPECT_GT(probe["first_step_per_task"]["open_drawer"]["samples"].get<int64_t>(), 10);
   for (const char* k : {"rms", "median_abs"}) {
     ASSERT_EQ(probe[k].size(), 8u);
     for (const auto& v : probe[k]) EXPECT_TRUE(std::isfinite(v.get<double>()));
@@ -141,10 +146,21 @@ TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheT
            " --json --threads 2");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   EXPECT_FALSE(json::parse(rc.out)["offline"].contains("probe"));
-  // The inference path never reads the probe's target: a closed-loop episode runs.
-  rc = pmp("eval --checkpoint " + quote(run.string()) +
-           " --tasks open_drawer --episodes 1 --threads 1 --max-steps 3");
-  EXPECT_EQ(rc.rc, 0) << rc.out << rc.err;
+  // The inference path never reads the probe's target: a closed-loop episode runs, and its
+  // result holds the probe's closed-loop error per value, in metres.
+  const fs::path closed = *dir_ / "probe-eval";
+  rc = pmp("eval --checkpoint " + quote(run.string()) + " --out " + quote(closed.string()) +
+           " --tasks open_drawer --episodes 2 --threads 1 --max-steps 6");
+  ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
+  const json episodes = json::parse(testing::read_all(closed / "results.json"))["episodes"];
+  ASSERT_EQ(episodes.size(), 2u);
+  for (const auto& e : episodes) {
+    ASSERT_EQ(e["probe_abs_error"].size(), 8u) << e.dump();
+    ASSERT_EQ(e["probe_abs_error_first"].size(), 8u) << e.dump();
+    for (const auto& v : e["probe_abs_error"]) EXPECT_GE(v.get<double>(), 0);
+    // The drawer handle within a metre: the estimate is in metres, not normalised units.
+    EXPECT_LT(e["probe_abs_error_first"][0].get<double>(), 1.0);
+  }
 }
 
 }  // namespace

@@ -38,6 +38,12 @@ struct EpisodeOutcome {
   /// tasks, press_button).
   /// Tells a policy that went for the wrong object from one that hovered above the right one.
   double target_distance_m = -1;
+  /// A policy with an object-state probe: the median over the episode's plans of the probe's
+  /// absolute error per object-state value (dataset units: metres, radians), in closed loop;
+  /// empty otherwise. Compare with the offline `probe.median_abs` of the same run.
+  std::vector<double> probe_abs_error;
+  /// The same at the episode's first plan only (the initial scene, before the policy moved).
+  std::vector<double> probe_abs_error_first;
 };
 
 /// Success statistics of a set of episodes.

@@ -90,6 +90,10 @@ struct ActionChunk {
   uint64_t seed = 0;           ///< the DDIM noise seed used (pass it again to reproduce)
   int64_t checkpoint_step = 0;
   ActTiming timing;
+  /// In-process policies with an object-state probe (train::ObjectStateProbe): its estimate
+  /// of the object state from this observation, {D} in the dataset's units; empty otherwise
+  /// (and never sent by `pmp serve`).
+  std::vector<float> object_state_estimate;
 
   /// Action `t` of the chunk, {A}.
   const float* at(int64_t t) const { return actions.data() + t * action_dim; }

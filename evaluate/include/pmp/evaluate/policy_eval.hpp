@@ -58,7 +58,8 @@ struct OfflineOptions {
 ///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's,
 ///    "probe" (a policy with an object-state probe, policy.probe): {"rms" [D] and
 ///       "median_abs" [D] errors in the object_state stream's units, "samples", "per_task":
-///       {task: {"rms", "median_abs", "samples"}}},
+///       {task: {"rms", "median_abs", "samples"}}, "first_step_per_task": the same over the
+///       episodes' first steps only (the initial scene)},
 ///    "ablation": the same metrics with options.ablate permuted, plus "loss_ratio" and
 ///       "rms_ratio" (ablated / clean)}
 /// Splits: "train" reads the run's training episodes.

@@ -25,6 +25,7 @@ struct PlannedChunk {
   std::vector<std::vector<float>> actions;
   double act_ms = 0;    ///< wall time of the request
   double model_ms = 0;  ///< the policy's own time (ActTiming::model_ms)
+  std::vector<float> object_state_estimate;  ///< ActionChunk::object_state_estimate
 };
 
 /// What drives a rollout. One controller serves one thread.
