@@ -343,8 +343,11 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
       gen.set_current_seed(chunk.seed);
     }
     try {
-      x = s.policy.policy->sample(o, s.options.sampling_steps, gen);
-      if (const auto est = s.policy.policy->probe(o); est.defined()) {
+      // Encoded once: the chunk and the probe's estimate read the same tokens.
+      torch::NoGradGuard no_grad;
+      const auto cond = s.policy.policy->encode(o);
+      x = s.policy.policy->sample_from_tokens(cond, s.options.sampling_steps, gen);
+      if (const auto est = s.policy.policy->probe_from_tokens(cond); est.defined()) {
         const auto e = est.to(torch::kCPU, torch::kFloat32).contiguous();
         chunk.object_state_estimate.assign(e.data_ptr<float>(), e.data_ptr<float>() + e.numel());
         s.policy.normalization.invert("object_state", chunk.object_state_estimate);

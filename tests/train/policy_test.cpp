@@ -173,6 +173,13 @@ TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
     // The last token is the projection of the estimate.
     EXPECT_TRUE(tokens.select(1, tokens.size(1) - 1).defined());
     EXPECT_EQ(estimate.sizes(), (std::vector<int64_t>{2, 4}));
+    // From tokens already encoded: the same estimate and the same chunk, one encoding.
+    EXPECT_TRUE(torch::equal(policy->probe_from_tokens(tokens), estimate));
+    const int64_t encoded = policy->encoder_evaluations();
+    const auto chunk = policy->sample_from_tokens(tokens, 0, at::detail::createCPUGenerator(9));
+    EXPECT_EQ(policy->encoder_evaluations(), encoded);
+    EXPECT_TRUE(
+        torch::equal(chunk, policy->sample(batch.observation, 0, at::detail::createCPUGenerator(9))));
     auto j = policy_config_to_json(f);
     EXPECT_TRUE(j["probe"]["feed"].get<bool>());
     j["object_state_dim"] = 4;

@@ -256,6 +256,12 @@ torch::Tensor PolicyImpl::probe(const Observation& obs) {
   return probe_head(encode(obs));
 }
 
+torch::Tensor PolicyImpl::probe_from_tokens(const torch::Tensor& cond) {
+  if (!probe_) return {};
+  torch::NoGradGuard no_grad;
+  return probe_head(cond);
+}
+
 torch::Tensor PolicyImpl::language_feature(const Observation& obs) {
   const auto& lang = config_.language;
   switch (lang.source) {
@@ -444,7 +450,12 @@ PolicyImpl::LossTerms PolicyImpl::loss_terms(const Batch& batch, const torch::Te
 torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,
                                  c10::optional<at::Generator> generator) {
   torch::NoGradGuard no_grad;
-  const auto cond = encode(obs);  // once; reused by every denoising step
+  return sample_from_tokens(encode(obs), steps, generator);  // encoded once for every step
+}
+
+torch::Tensor PolicyImpl::sample_from_tokens(const torch::Tensor& cond, int steps,
+                                             c10::optional<at::Generator> generator) {
+  torch::NoGradGuard no_grad;
   const auto sigmas =
       exponential_schedule(steps > 0 ? steps : config_.edm.sampling_steps, config_.edm);
   const auto x =

@@ -123,6 +123,12 @@ class PolicyImpl : public torch::nn::Module {
   /// The object-state probe's prediction (config().probe): {B, probe.dim} in normalised
   /// units, from the perception tokens of encode(obs). Undefined without a probe. No gradients.
   torch::Tensor probe(const Observation& obs);
+  /// The same from tokens encode() already computed (cond {B, T, d}), so that a caller who
+  /// samples too (sample_from_tokens) runs the encoders once.
+  torch::Tensor probe_from_tokens(const torch::Tensor& cond);
+  /// sample() from tokens encode() already computed: cond {B, T, d} -> {B, H, A} normalised.
+  torch::Tensor sample_from_tokens(const torch::Tensor& cond, int steps = 0,
+                                   c10::optional<at::Generator> generator = c10::nullopt);
 
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
