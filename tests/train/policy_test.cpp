@@ -238,6 +238,12 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
   configs.back().language = {LanguageSource::kStored, 12, {}, ""};
   configs.back().state_dim = 0;
   configs.push_back(micro_state());
+  configs.push_back(micro(Variant::kPmpCat));
+  configs.back().name += "+object-points";
+  configs.back().object_points = {3, 8, 2};
+  configs.push_back(micro(Variant::kPmpXyz));
+  configs.back().name += "+object-points";
+  configs.back().object_points = {2, 4, 3};
   torch::manual_seed(0);
   for (const auto& c : configs) {
     SCOPED_TRACE(c.name + " " + to_string(c.backbone.kind) + " " + to_string(c.encoder.kind));
@@ -330,6 +336,193 @@ TEST(EncoderTest, KeypointsAndTheStemPoolChangeTheResNetsOutput) {
   EXPECT_FALSE(back.encoder.stem_pool);
   c.encoder.kind = ImageEncoder::kConvNeXtV2Atto;
   EXPECT_THROW(validate(c), std::invalid_argument);
+}
+
+// A flat map attends to every point alike: the mean and the RMS spread of the points.
+TEST(EncoderTest, ObjectPointsOfAFlatMapAreTheMeanAndSpreadOfThePoints) {
+  ObjectPoints op(3, 4, 2, 2, 0);
+  {
+    torch::NoGradGuard g;
+    for (auto& p : op->named_parameters())
+      if (p.key().rfind("to_maps.", 0) == 0) p.value().zero_();
+  }
+  const auto xyz = torch::rand({2, 3, 5, 7}) * 2 - 1;
+  EXPECT_EQ(op->logits(xyz, {}).sizes(), (std::vector<int64_t>{2, 2, 35}));
+  const auto out = op(xyz, xyz, torch::Tensor());
+  ASSERT_EQ(out.sizes(), (std::vector<int64_t>{2, 2, 4}));  // (x, y, z, spread) per map
+  const auto points = xyz.flatten(2);                        // {B, 3, H·W}
+  const auto mean = points.mean(2);                          // {B, 3}
+  const auto spread = (points - mean.unsqueeze(2)).pow(2).sum(1).mean(1).sqrt();  // {B}
+  for (int k = 0; k < 2; ++k) {
+    EXPECT_LT((out.select(1, k).slice(1, 0, 3) - mean).abs().max().item<float>(), 1e-5);
+    EXPECT_LT((out.select(1, k).select(1, 3) - spread).abs().max().item<float>(), 1e-5);
+  }
+  // A sharp map returns its point exactly, and several views pool as one set of points.
+  auto logits = torch::full({1, 1, 6}, -100.0);
+  logits[0][0][4] = 100;
+  const auto pts = torch::rand({1, 6, 3});
+  const auto one = pool_points(logits, pts);
+  EXPECT_LT((one[0][0].slice(0, 0, 3) - pts[0][4]).abs().max().item<float>(), 1e-5);
+  EXPECT_LT(one[0][0][3].item<float>(), 1e-3);
+  EXPECT_THROW(pool_points(logits, torch::rand({1, 5, 3})), c10::Error);
+}
+
+// What object points are for: trained on the position of a marked 2x2 "object" among a
+// distractor of another colour, they place it to a small fraction of a pixel. Average
+// pooling cannot: its output does not depend on where the object is.
+TEST(EncoderTest, ObjectPointsLearnToPlaceAMarkedObjectBelowAPixel) {
+  torch::manual_seed(3);
+  const int64_t n = 16, batch = 32;
+  const auto lin = torch::linspace(-1, 1, n);
+  const auto grid = torch::stack(torch::meshgrid({lin, lin}, "ij"), 0);  // {2, n, n} (y, x)
+  const auto make = [&](torch::Tensor& features, torch::Tensor& xyz, torch::Tensor& target) {
+    features = torch::zeros({batch, 2, n, n});
+    xyz = torch::zeros({batch, 3, n, n});
+    target = torch::zeros({batch, 3});
+    const auto where = torch::randint(0, n - 1, {batch, 4}, torch::kInt64);
+    for (int64_t b = 0; b < batch; ++b) {
+      const int64_t r = where[b][0].item<int64_t>(), c = where[b][1].item<int64_t>();
+      const int64_t dr = where[b][2].item<int64_t>(), dc = where[b][3].item<int64_t>();
+      xyz[b][0] = grid[1];
+      xyz[b][1] = grid[0];
+      features[b][1].slice(0, dr, dr + 2).slice(1, dc, dc + 2) = 1;  // the distractor
+      features[b][0].slice(0, r, r + 2).slice(1, c, c + 2) = 1;      // the object
+      features[b][1].slice(0, r, r + 2).slice(1, c, c + 2) = 0;
+      xyz[b][2].slice(0, r, r + 2).slice(1, c, c + 2) = 0.5;  // it stands above the table
+      target[b] = xyz[b].slice(1, r, r + 2).slice(2, c, c + 2).mean({1, 2});
+    }
+    features = torch::cat({features, xyz}, 1);
+  };
+  ObjectPoints op(5, 8, 2, 1, 0);
+  torch::optim::Adam opt(op->parameters(), torch::optim::AdamOptions(1e-2));
+  torch::Tensor f, xyz, target;
+  for (int step = 0; step < 300; ++step) {
+    make(f, xyz, target);
+    const auto loss = (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 3) - target).pow(2).mean();
+    opt.zero_grad();
+    loss.backward();
+    opt.step();
+  }
+  torch::NoGradGuard g;
+  make(f, xyz, target);
+  const auto error = (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 2) - target.slice(1, 0, 2)).pow(2).mean().sqrt();
+  const double pixel = 2.0 / double(n - 1);
+  EXPECT_LT(error.item<double>(), 0.25 * pixel) << "RMS error " << error.item<double>() / pixel
+                                                << " px";
+  // Against knowing nothing: the spread of the object's position is about 0.55 (x and y).
+  EXPECT_GT(target.slice(1, 0, 2).std().item<double>(), 0.4);
+}
+
+TEST(PolicyConfigTest, ObjectPointsAreReadBackCheckedAndAddOneTokenPerCamera) {
+  PolicyConfig c = micro(Variant::kPmpCat);
+  c.object_points = {5, 12, 3};
+  const PolicyConfig back = policy_config_from_json(policy_config_to_json(c));
+  EXPECT_EQ(back.object_points.keypoints, 5);
+  EXPECT_EQ(back.object_points.width, 12);
+  EXPECT_EQ(back.object_points.layers, 3);
+  try {
+    PolicyConfig rgb = micro(Variant::kRgb);
+    rgb.object_points.keypoints = 2;
+    validate(rgb);
+    ADD_FAILURE() << "object points on an RGB policy were accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("object_points.keypoints"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(policy_config_from_json({{"object_points", {{"keypoint", 2}}}}),
+               std::invalid_argument);
+  // Tokens: language, per camera (RGB, XYZ), the object points of all cameras, state. The
+  // object points read every camera's RGB and point map, and nothing else.
+  torch::manual_seed(4);
+  Policy policy(c);
+  policy->eval();
+  const auto obs = policy->example_observation(2);
+  torch::NoGradGuard g;
+  const auto base = policy->encode(obs);
+  ASSERT_EQ(base.size(1), 7);
+  const auto changed = [&](const Observation& o) {
+    const auto t = policy->encode(o);
+    std::vector<int64_t> tokens;
+    for (int64_t i = 0; i < t.size(1); ++i)
+      if ((t.select(1, i) - base.select(1, i)).abs().max().item<double>() > 1e-6)
+        tokens.push_back(i);
+    return tokens;
+  };
+  using V = std::vector<int64_t>;
+  auto o = obs;
+  o.rgb["static"] = 255 - obs.rgb.at("static");
+  EXPECT_EQ(changed(o), (V{1, 5}));
+  o = obs;
+  o.pointmap["gripper"] = obs.pointmap.at("gripper") * 2 + 1;
+  EXPECT_EQ(changed(o), (V{4, 5}));
+  o = obs;
+  o.state = obs.state + 1;
+  EXPECT_EQ(changed(o), (V{6}));
+}
+
+// probe.points: the listed object-state values are the object points' positions through
+// the per-axis BatchNorm (the identity at initialisation, in eval mode) and nothing else; the
+// probe's loss teaches the maps only when attached.
+TEST(ProbeTest, PointsAreTheObjectPointsPositionsAndTeachTheMapsWhenAttached) {
+  for (const bool detach : {false, true}) {
+    SCOPED_TRACE(detach ? "detached" : "attached");
+    PolicyConfig c = micro(Variant::kPmpCat);
+    c.object_points = {2, 8, 2};
+    c.probe.weight = 1;
+    c.probe.dim = 6;
+    c.probe.detach = detach;
+    c.probe.points = {{3, -1, 5}};
+    torch::manual_seed(5);
+    Policy policy(c);
+    auto batch = example_batch(policy, 4);
+    batch.observation.object_state = torch::randn({4, 6});
+    {
+      policy->eval();
+      torch::NoGradGuard g;
+      const auto tokens = policy->encode(batch.observation);
+      const auto estimate = policy->probe_from_tokens(tokens);
+      ASSERT_EQ(estimate.sizes(), (std::vector<int64_t>{4, 6}));
+      EXPECT_TRUE(torch::allclose(policy->probe(batch.observation), estimate));
+      // Index 3 <- x, 5 <- z of the first object point, through the affine set here.
+      const auto position = policy->object_points(batch.observation, torch::Tensor());
+      ASSERT_EQ(position.sizes(), (std::vector<int64_t>{4, 2, 4}));
+      using Axes = std::vector<std::pair<int, int>>;
+      EXPECT_EQ(policy->probe_point_axes(), (Axes{{0, 3}, {2, 5}}));
+      policy->set_probe_point_affine({2.0, -1.0}, {0.5, 0.25});
+      const auto moved = policy->probe_from_tokens(policy->encode(batch.observation));
+      EXPECT_TRUE(torch::allclose(moved.select(1, 3), position.select(1, 0).select(1, 0) * 2 + 0.5,
+                                  1e-4, 1e-5));
+      EXPECT_TRUE(torch::allclose(moved.select(1, 5), 0.25 - position.select(1, 0).select(1, 2),
+                                  1e-4, 1e-5));
+      // The MLP keeps the values the points do not give.
+      EXPECT_TRUE(torch::equal(moved.select(1, 4), estimate.select(1, 4)));
+      EXPECT_THROW(policy->set_probe_point_affine({1.0}, {0.0}), c10::Error);
+    }
+    policy->train();
+    const auto sigma = torch::full({4}, 0.5);
+    const auto noise = torch::randn({4, c.horizon, c.action_dim});
+    const auto terms = policy->loss_terms(batch, sigma, noise);
+    ASSERT_TRUE(terms.probe.defined());
+    policy->zero_grad();
+    terms.probe.backward();
+    double maps = 0;
+    for (const auto& p : policy->named_parameters())
+      if (p.key().rfind("objects_", 0) == 0 && p.key().find("proj") == std::string::npos &&
+          p.value().grad().defined())
+        maps += p.value().grad().abs().sum().item<double>();
+    if (detach)
+      EXPECT_EQ(maps, 0.0);
+    else
+      EXPECT_GT(maps, 0.0);
+  }
+  PolicyConfig bad = micro(Variant::kPmpCat);
+  bad.probe.weight = 1;
+  bad.probe.points = {{0, 1, 2}};
+  EXPECT_THROW(validate(bad), std::invalid_argument);  // no object points
+  bad.object_points.keypoints = 1;
+  bad.probe.dim = 2;
+  EXPECT_THROW(validate(bad), std::invalid_argument);  // index 2 past 2 values
+  EXPECT_THROW(policy_config_from_json({{"probe", {{"weight", 1}, {"points", {{0, 1}}}}}}),
+               std::invalid_argument);
 }
 
 TEST(PolicyTest, PyTorchReferenceHasTheSameParameterCounts) {

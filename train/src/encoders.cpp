@@ -177,6 +177,55 @@ torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x, const torch::T
   return torch::cat({xy, expected.flatten(1)}, 1);
 }
 
+ObjectPointsImpl::ObjectPointsImpl(int64_t in_channels, int64_t width, int64_t layers,
+                                   int64_t keypoints, int64_t cond_dim) {
+  int64_t in = in_channels;
+  for (int64_t l = 0; l < layers; ++l) {
+    const int64_t dilation = l >= std::max<int64_t>(1, layers - 2) ? 2 : 1;
+    const std::string n = std::to_string(l + 1);
+    convs_.push_back(register_module(
+        "conv" + n, nn::Conv2d(nn::Conv2dOptions(in, width, 3).padding(dilation).dilation(dilation)
+                                   .bias(false))));
+    norms_.push_back(register_module(
+        "norm" + n, nn::GroupNorm(nn::GroupNormOptions(std::max<int64_t>(1, width / 8), width))));
+    if (cond_dim > 0) films_.push_back(register_module("film" + n, Film(cond_dim, width)));
+    in = width;
+  }
+  to_maps_ = register_module("to_maps", conv(in, keypoints, 1, 1, 0, 1, true));
+}
+
+torch::Tensor ObjectPointsImpl::logits(const torch::Tensor& features, const torch::Tensor& cond) {
+  TORCH_CHECK(features.dim() == 4, "Expected features {B, C, H, W}, got ", features.sizes());
+  auto h = features;
+  for (size_t l = 0; l < convs_.size(); ++l) {
+    h = norms_[l](convs_[l](h));
+    if (!films_.empty() && cond.defined()) h = films_[l](h, cond);
+    h = torch::relu(h);
+  }
+  return to_maps_(h).flatten(2);
+}
+
+torch::Tensor ObjectPointsImpl::forward(const torch::Tensor& features, const torch::Tensor& xyz,
+                                        const torch::Tensor& cond) {
+  TORCH_CHECK(xyz.dim() == 4 && xyz.size(1) == 3 && features.dim() == 4 &&
+                  xyz.size(2) == features.size(2) && xyz.size(3) == features.size(3),
+              "Expected features {B, C, H, W} and xyz {B, 3, H, W}, got ", features.sizes(), " and ",
+              xyz.sizes());
+  return pool_points(logits(features, cond), xyz.flatten(2).transpose(1, 2));
+}
+
+torch::Tensor pool_points(const torch::Tensor& logits, const torch::Tensor& points) {
+  TORCH_CHECK(logits.dim() == 3 && points.dim() == 3 && points.size(2) == 3 &&
+                  points.size(1) == logits.size(2) && points.size(0) == logits.size(0),
+              "Expected logits {B, K, N} and points {B, N, 3}, got ", logits.sizes(), " and ",
+              points.sizes());
+  const auto maps = logits.softmax(-1);                    // {B, K, N}
+  const auto mean = torch::matmul(maps, points);           // {B, K, 3}
+  const auto second = torch::matmul(maps, points.pow(2));  // {B, K, 3}
+  const auto spread = (second - mean.pow(2)).sum(-1, /*keepdim=*/true).clamp_min(1e-8).sqrt();
+  return torch::cat({mean, spread}, -1);
+}
+
 FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
                        Norm norm, int64_t keypoints, bool stem_pool, int keypoint_stage,
                        bool keypoint_values)

@@ -83,6 +83,21 @@ std::vector<SaliencyMap> explain_policy(Policy& policy, const Observation& obs, 
     if (peak > 0) up = up / up.max().clamp_min(1e-12);
     out.push_back({name, chosen, up.clamp(0, 1).contiguous(), peak});
   }
+  // Object points: each map's attention itself, per camera, scaled by the map's largest
+  // weight over all cameras (so a camera the map ignores stays dark); peak = the camera's
+  // share of the map.
+  const auto attention = policy->object_attention(obs);
+  const int64_t shown = std::min<int64_t>(4, policy->config().object_points.keypoints);
+  for (int64_t k = 0; k < shown && !attention.empty(); ++k) {
+    double top = 0;
+    for (const auto& a : attention) top = std::max(top, a[0][k].max().item<double>());
+    for (size_t c = 0; c < attention.size(); ++c) {
+      const auto map = attention[c][0][k];
+      out.push_back({"objects" + std::to_string(k) + "/" + policy->config().cameras[c].name, -1,
+                     (map / std::max(top, 1e-12)).clamp(0, 1).contiguous(),
+                     map.sum().item<double>()});
+    }
+  }
   return out;
 }
 

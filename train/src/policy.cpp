@@ -94,6 +94,12 @@ torch::Tensor rgb_input(const torch::Tensor& raw) {
   return (x - mean.to(x.device())) / std.to(x.device());
 }
 
+// Whether the variant's view encoders read RGB (and so may the object points).
+bool reads_rgb(Variant v) {
+  return v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
+         v == Variant::kPmpCat || v == Variant::kPmpAttn;
+}
+
 torch::Tensor xyz_input(const torch::Tensor& raw) {
   return channels_first(drop_history(raw, 4), "pointmap");
 }
@@ -200,6 +206,17 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
     if (v == Variant::kDepth) add(depth_, "depth", 1);
     if (v == Variant::kPmp6ch) add(rgbxyz_, "rgbxyz", 6);
     tokens += v == Variant::kPmpCat ? 2 : 1;
+    if (config_.object_points.keypoints > 0) {
+      const auto& op = config_.object_points;
+      const int64_t in = 3 + (reads_rgb(v) ? 3 : 0);
+      objects_.push_back(register_module(
+          "objects_" + cam, ObjectPoints(in, op.width, op.layers, op.keypoints, film_dim)));
+    }
+  }
+  if (!objects_.empty()) {  // one token: the maps attend over every camera's points at once
+    objects_proj_ =
+        register_module("objects_proj", nn::Linear(4 * config_.object_points.keypoints, d));
+    ++tokens;
   }
   if (v == Variant::kPmpAttn) {
     fusion_ = register_module("fusion", nn::ModuleList());
@@ -242,12 +259,68 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
     probe_ = register_module(
         "probe", nn::Sequential(nn::Linear(perception_tokens_ * d, 256), nn::GELU(),
                                 nn::Linear(256, config_.probe.dim)));
+    if (!config_.probe.points.empty()) {
+      if (objects_.empty())
+        throw std::invalid_argument("policy config: probe.points: needs object_points.keypoints > 0");
+      std::vector<int64_t> index, source;  // object-state index <- flattened {J, 3} coordinate
+      for (size_t j = 0; j < config_.probe.points.size(); ++j)
+        for (int a = 0; a < 3; ++a) {
+          const int i = config_.probe.points[j][size_t(a)];
+          if (i < 0) continue;  // that axis stays with the MLP
+          if (i >= config_.probe.dim)
+            throw std::invalid_argument("policy config: probe.points: index " + std::to_string(i) +
+                                        " is past the object state's " +
+                                        std::to_string(config_.probe.dim) + " values");
+          index.push_back(i);
+          source.push_back(int64_t(3 * j) + a);
+        }
+      probe_point_index_ = torch::tensor(index, torch::kInt64);
+      probe_point_source_ = torch::tensor(source, torch::kInt64);
+      // Buffers, so that checkpoints and the EMA copy carry what pmp train set.
+      probe_point_scale_ =
+          register_buffer("probe_point_scale", torch::ones({int64_t(index.size())}));
+      probe_point_offset_ =
+          register_buffer("probe_point_offset", torch::zeros({int64_t(index.size())}));
+    }
   }
 }
 
 torch::Tensor PolicyImpl::probe_head(const torch::Tensor& cond) {
   auto x = cond.slice(1, 0, perception_tokens_).flatten(1);
-  return probe_->forward(config_.probe.detach ? x.detach() : x);
+  auto out = probe_->forward(config_.probe.detach ? x.detach() : x);
+  if (config_.probe.points.empty()) return out;
+  // The positions come from the object points alone, through a fixed affine (the units of
+  // the point maps as they enter -> the normalised object state): nothing learnt between
+  // the attention and the target, so only finding the object fits it.
+  TORCH_CHECK(last_object_points_.defined() && last_object_points_.size(0) == cond.size(0),
+              "probe.points: the object points of this observation were not computed");
+  const int64_t j = int64_t(config_.probe.points.size());
+  auto kp = last_object_points_.slice(1, 0, j).slice(2, 0, 3).flatten(1);  // {B, 3J}
+  if (config_.probe.detach) kp = kp.detach();
+  const auto picked = kp.index_select(1, probe_point_source_.to(kp.device()));
+  return out.index_copy(1, probe_point_index_.to(out.device()),
+                        picked * probe_point_scale_ + probe_point_offset_);
+}
+
+std::vector<std::pair<int, int>> PolicyImpl::probe_point_axes() const {
+  std::vector<std::pair<int, int>> out;
+  for (const auto& t : config_.probe.points)
+    for (int a = 0; a < 3; ++a)
+      if (t[size_t(a)] >= 0) out.emplace_back(a, t[size_t(a)]);
+  return out;
+}
+
+void PolicyImpl::set_probe_point_affine(const std::vector<double>& scale,
+                                        const std::vector<double>& offset) {
+  TORCH_CHECK(probe_point_scale_.defined() && int64_t(scale.size()) == probe_point_scale_.numel() &&
+                  scale.size() == offset.size(),
+              "set_probe_point_affine: expected ", probe_point_scale_.defined() ? probe_point_scale_.numel() : 0,
+              " scales and offsets (probe.points)");
+  torch::NoGradGuard g;
+  for (size_t i = 0; i < scale.size(); ++i) {
+    probe_point_scale_[int64_t(i)] = scale[i];
+    probe_point_offset_[int64_t(i)] = offset[i];
+  }
 }
 
 torch::Tensor PolicyImpl::probe(const Observation& obs) {
@@ -360,6 +433,48 @@ torch::Tensor PolicyImpl::view_tokens(const Observation& obs, const CameraConfig
   return tokens.back();
 }
 
+std::vector<torch::Tensor> PolicyImpl::object_logits(const Observation& obs,
+                                                     const torch::Tensor& cond,
+                                                     std::vector<torch::Tensor>* points) {
+  const auto film = config_.encoder.film ? cond : torch::Tensor();
+  std::vector<torch::Tensor> logits;
+  for (size_t c = 0; c < objects_.size(); ++c) {
+    const auto& cam = config_.cameras[c];
+    const auto xyz = xyz_input(need(obs.pointmap, cam.name, "pointmap"));  // {B, 3, H, W}
+    const auto features = reads_rgb(config_.variant)
+                              ? torch::cat({xyz, rgb_input(need(obs.rgb, cam.name, "rgb"))}, 1)
+                              : xyz;
+    logits.push_back(objects_[c]->logits(features, film).view(
+        {xyz.size(0), -1, xyz.size(2), xyz.size(3)}));
+    if (points) points->push_back(xyz.flatten(2).transpose(1, 2));
+  }
+  return logits;
+}
+
+torch::Tensor PolicyImpl::object_points(const Observation& obs, const torch::Tensor& cond) {
+  std::vector<torch::Tensor> points;
+  auto logits = object_logits(obs, cond, &points);
+  for (auto& l : logits) l = l.flatten(2);
+  return pool_points(torch::cat(logits, 2), torch::cat(points, 1));
+}
+
+std::vector<torch::Tensor> PolicyImpl::object_attention(const Observation& obs) {
+  if (objects_.empty()) return {};
+  torch::NoGradGuard no_grad;
+  const auto logits = object_logits(obs, language_feature(obs), nullptr);
+  std::vector<torch::Tensor> flat;
+  for (const auto& l : logits) flat.push_back(l.flatten(2));
+  const auto maps = torch::cat(flat, 2).softmax(-1);  // one softmax over every camera
+  std::vector<torch::Tensor> out;
+  int64_t at = 0;
+  for (const auto& l : logits) {
+    const int64_t n = l.size(2) * l.size(3);
+    out.push_back(maps.slice(2, at, at + n).view(l.sizes()));
+    at += n;
+  }
+  return out;
+}
+
 torch::Tensor PolicyImpl::encode(const Observation& obs) {
   ++encodings_;
   std::vector<torch::Tensor> tokens;
@@ -368,6 +483,10 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
   if (uses_images(config_.variant)) {
     for (size_t c = 0; c < config_.cameras.size(); ++c)
       view_tokens(obs, config_.cameras[c], c, lang, tokens);
+    if (!objects_.empty()) {
+      last_object_points_ = object_points(obs, lang);
+      tokens.push_back(objects_proj_(last_object_points_.flatten(1)));
+    }
   } else if (pointnet_) {
     TORCH_CHECK(obs.point_cloud.defined(), "Expected observation point_cloud {B, N, 3 or 6}");
     auto pc = drop_history(obs.point_cloud, 3).to(torch::kFloat32);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <stdexcept>
 #include <utility>
 
@@ -120,6 +121,11 @@ class ObjectReader {
 
 }  // namespace
 
+bool reads_pointmaps(Variant v) {
+  return v == Variant::kPmpXyz || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
+         v == Variant::kPmpCat || v == Variant::kPmpAttn;
+}
+
 bool is_point_variant(Variant v) {
   return v == Variant::kPointNetXyz || v == Variant::kPointNetColor || v == Variant::kPointPatch;
 }
@@ -169,6 +175,13 @@ PolicyConfig policy_config_from_json(const json& j) {
     pr.finish();
   }
   r.integer("fusion_layers", c.fusion_layers, 1);
+  if (const json* o = r.find("object_points")) {
+    ObjectReader orr(*o, "object_points");
+    orr.integer("keypoints", c.object_points.keypoints, 0);
+    orr.integer("width", c.object_points.width, 1);
+    orr.integer("layers", c.object_points.layers, 1);
+    orr.finish();
+  }
   if (const json* b = r.find("backbone")) {
     ObjectReader br(*b, "backbone");
     br.enumeration("kind", c.backbone.kind, kBackbones);
@@ -214,6 +227,24 @@ PolicyConfig policy_config_from_json(const json& j) {
     prr.boolean("detach", c.probe.detach);
     prr.boolean("feed", c.probe.feed);
     prr.integer("dim", c.probe.dim, 0);
+    if (const json* pts = prr.find("points")) {
+      const std::string key = "probe.points";
+      if (!pts->is_array()) fail(key, "expected an array of [x, y, z] object-state indices");
+      c.probe.points.clear();
+      for (size_t i = 0; i < pts->size(); ++i) {
+        const json& t = (*pts)[i];
+        const std::string at = key + "[" + std::to_string(i) + "]";
+        if (!t.is_array() || t.size() != 3)
+          fail(at, "expected [x, y, z]: three object-state indices");
+        std::array<int, 3> triple{};
+        for (size_t k = 0; k < 3; ++k) {
+          if (!t[k].is_number_integer() || t[k].get<int64_t>() < -1)
+            fail(at, "expected integer indices >= 0, or -1 to leave that axis to the MLP");
+          triple[k] = t[k].get<int>();
+        }
+        c.probe.points.push_back(triple);
+      }
+    }
     prr.finish();
   }
   r.finish();
@@ -240,6 +271,10 @@ json policy_config_to_json(const PolicyConfig& c) {
         {"keypoint_xyz", c.encoder.keypoint_xyz}}},
       {"points", {{"patch_layers", c.points.patch_layers}, {"patch_heads", c.points.patch_heads}}},
       {"fusion_layers", c.fusion_layers},
+      {"object_points",
+       {{"keypoints", c.object_points.keypoints},
+        {"width", c.object_points.width},
+        {"layers", c.object_points.layers}}},
       {"backbone",
        {{"kind", to_string(c.backbone.kind)},
         {"blocks", c.backbone.blocks},
@@ -266,7 +301,8 @@ json policy_config_to_json(const PolicyConfig& c) {
        {{"weight", c.probe.weight},
         {"detach", c.probe.detach},
         {"feed", c.probe.feed},
-        {"dim", c.probe.dim}}},
+        {"dim", c.probe.dim},
+        {"points", c.probe.points}}},
   };
 }
 
@@ -299,6 +335,25 @@ void validate(const PolicyConfig& c) {
          "needs encoder.keypoints > 0");
   if (convnext && (c.encoder.keypoint_stage != 0 || c.encoder.keypoint_xyz))
     fail("encoder.keypoint_stage", "keypoint_stage and keypoint_xyz are for ResNets only");
+  if (!c.probe.points.empty()) {
+    if (!(c.probe.weight > 0)) fail("probe.points", "needs probe.weight > 0");
+    if (int(c.probe.points.size()) > c.object_points.keypoints)
+      fail("probe.points", std::to_string(c.probe.points.size()) +
+                               " positions need as many object points (object_points.keypoints)");
+    std::set<int> seen;
+    for (const auto& t : c.probe.points)
+      for (const int i : t) {
+        if (i < 0) continue;
+        if (c.probe.dim > 0 && i >= c.probe.dim)
+          fail("probe.points", "index " + std::to_string(i) + " is past the object state's " +
+                                   std::to_string(c.probe.dim) + " values");
+        if (!seen.insert(i).second)
+          fail("probe.points", "index " + std::to_string(i) + " is read twice");
+      }
+  }
+  if (c.object_points.keypoints > 0 && !reads_pointmaps(c.variant))
+    fail("object_points.keypoints",
+         "object points read point maps; variant " + to_string(c.variant) + " has none");
   if (c.variant == Variant::kPointPatch && d % c.points.patch_heads != 0)
     fail("points.patch_heads", "must divide backbone.width");
   if (c.language.source == LanguageSource::kVocabulary && c.language.vocabulary.empty())

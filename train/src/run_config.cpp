@@ -404,6 +404,7 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
       if (!fit) size_mismatch("policy.probe.dim", p.probe.dim, "object_state", s->step_elements());
     }
     p.probe.dim = int(s->step_elements());
+    validate(p);  // probe.points indices against the stream's size
   }
   for (const auto& name : policy_observation_streams(p)) {
     if (ds.stream(name)) continue;

@@ -5,6 +5,7 @@
 #include <ATen/CPUGeneratorImpl.h>
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -195,6 +196,33 @@ std::unique_ptr<torch::optim::AdamW> make_optimizer(Policy& model, const OptimCo
   groups.emplace_back(no_decay, options(0.0));
   return std::make_unique<torch::optim::AdamW>(
       groups, torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}));
+}
+
+// probe.points: the fixed affine from a point's coordinates as the loader hands the point
+// maps to the policy (workspace box or metres) to the normalised object state, per coordinate
+// the probe reads off the object points. Both normalisations are affine per axis, so two
+// points give it.
+void set_probe_point_affine(Policy& policy, const datasets::Normalization& norm,
+                            const PolicyConfig& p) {
+  const auto axes = policy->probe_point_axes();
+  if (axes.empty()) return;
+  const std::string pointmap = "pointmap/" + p.cameras.at(0).name;
+  std::vector<double> scale, offset;
+  for (const auto& [axis, index] : axes) {
+    std::array<double, 2> out{};
+    for (int v = 0; v < 2; ++v) {
+      std::array<float, 3> point{0, 0, 0};
+      point[size_t(axis)] = float(v);
+      norm.invert(pointmap, point);  // -> world metres
+      std::vector<float> state(size_t(p.probe.dim), 0.0f);
+      state[size_t(index)] = point[size_t(axis)];
+      norm.apply("object_state", state);
+      out[size_t(v)] = state[size_t(index)];
+    }
+    scale.push_back(out[1] - out[0]);
+    offset.push_back(out[0]);
+  }
+  policy->set_probe_point_affine(scale, offset);
 }
 
 // Copies every parameter and buffer of `from` into `to` (same configuration).
@@ -521,6 +549,7 @@ TrainResult run_training(const TrainOptions& options) {
   // ---- model, EMA, optimiser
   torch::manual_seed(cfg.seed);
   Policy model(cfg.policy);
+  set_probe_point_affine(model, loader_norm.value(), cfg.policy);
   model->to(device);
   Policy ema{nullptr};
   if (cfg.ema.enabled) {

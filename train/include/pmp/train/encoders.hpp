@@ -68,6 +68,39 @@ class SpatialSoftmaxImpl : public torch::nn::Module {
 };
 TORCH_MODULE(SpatialSoftmax);
 
+/// Object points (pmp's own; not in the paper): a full-resolution conv net over a view's
+/// inputs (RGB and/or point map, stacked), FiLM-conditioned on the language feature, gives K
+/// maps; a softmax over each map's pixels weights the view's points, and the weighted mean is
+/// the world position of what the map attends to. Strided stages and global pooling lose
+/// positions finer than their cells (a 48x48 front view puts 1.4 cm on a pixel and 3 px on a
+/// block); a mean of the attended points keeps them to a fraction of a pixel, and the conv
+/// maps are translation-equivariant, so what finds an object in one place finds it anywhere.
+class ObjectPointsImpl : public torch::nn::Module {
+ public:
+  /// layers 3x3 convolutions of `width` channels at stride 1 (the last two dilated by 2 for
+  /// context), GroupNorm + ReLU, FiLM after each when cond_dim > 0; a 1x1 conv to K maps.
+  ObjectPointsImpl(int64_t in_channels, int64_t width, int64_t layers, int64_t keypoints,
+                   int64_t cond_dim);
+  /// features {B, C, H, W}, cond {B, L} or undefined -> the maps' logits {B, K, H·W}.
+  torch::Tensor logits(const torch::Tensor& features, const torch::Tensor& cond);
+  /// One view on its own: pool_points(logits(features, cond), xyz as {B, H·W, 3}).
+  /// features {B, C, H, W}, xyz {B, 3, H, W} (the point map) -> {B, K, 4}.
+  torch::Tensor forward(const torch::Tensor& features, const torch::Tensor& xyz,
+                        const torch::Tensor& cond);
+
+ private:
+  std::vector<torch::nn::Conv2d> convs_;
+  std::vector<torch::nn::GroupNorm> norms_;
+  std::vector<Film> films_;
+  torch::nn::Conv2d to_maps_{nullptr};
+};
+TORCH_MODULE(ObjectPoints);
+
+/// logits {B, K, N} over N points {B, N, 3} (one view's pixels, or several views' together)
+/// -> {B, K, 4}: per map the expected point under softmax(logits) and its spread (the RMS
+/// distance of the attended points from that mean, same units: how sure the map is).
+torch::Tensor pool_points(const torch::Tensor& logits, const torch::Tensor& points);
+
 /// ResNet-18/34 (basic blocks) or ResNet-50 (bottlenecks, torchvision v1.5 strides) without
 /// the classifier; global average pool -> 8·w (18/34) or 32·w (50) features, w = base width,
 /// or a spatial softmax of K keypoints -> 2K features.

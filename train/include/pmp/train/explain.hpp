@@ -22,8 +22,10 @@ torch::Tensor grad_cam_plus_plus(const torch::Tensor& features, const torch::Ten
 
 /// One input's saliency.
 struct SaliencyMap {
-  std::string input;  ///< "rgb/<cam>", "pointmap/<cam>", "depth/<cam>" or "rgbxyz/<cam>"
-  int stage = 0;      ///< encoder stage whose feature map was used (0-based)
+  /// "rgb/<cam>", "pointmap/<cam>", "depth/<cam>", "rgbxyz/<cam>", or "objects<k>/<cam>":
+  /// object point k's attention on that camera (config.object_points; not Grad-CAM++)
+  std::string input;
+  int stage = 0;      ///< encoder stage whose feature map was used (0-based; -1: attention)
   torch::Tensor map;  ///< {H, W} float in [0, 1] at the input's size (bilinear upsampling)
   double peak = 0;    ///< the largest raw value before normalisation (0: no evidence)
 };
@@ -33,7 +35,8 @@ struct SaliencyMap {
 /// `seed`), then Y = -|D(a* + sigma_data eps; sigma_data) - a*|^2 with eps from the same seed,
 /// so the map shows the pixels whose features the prediction rests on. `stage` < 0 picks the
 /// deepest stage whose feature map is at least 4 x 4 (the last one of a small image is 2 x 2 or
-/// 1 x 1). Throws std::invalid_argument for a variant without image encoders.
+/// 1 x 1). With object points, the first (up to 4) maps' attention follows, per camera.
+/// Throws std::invalid_argument for a variant without image encoders.
 std::vector<SaliencyMap> explain_policy(Policy& policy, const Observation& obs, uint64_t seed,
                                         int stage = -1);
 

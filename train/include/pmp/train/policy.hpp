@@ -80,7 +80,8 @@ class ViewEncoderImpl : public torch::nn::Module {
 TORCH_MODULE(ViewEncoder);
 
 /// The policy network. Conditioning tokens, in order: [language, per camera the variant's
-/// tokens (Cat: RGB then XYZ), point-cloud token, state]; the score network prepends the σ token
+/// tokens (Cat: RGB then XYZ) and its object-points token (config.object_points), point-cloud
+/// token, state]; the score network prepends the σ token
 /// and appends the H action tokens.
 class PolicyImpl : public torch::nn::Module {
  public:
@@ -123,9 +124,25 @@ class PolicyImpl : public torch::nn::Module {
   /// The object-state probe's prediction (config().probe): {B, probe.dim} in normalised
   /// units, from the perception tokens of encode(obs). Undefined without a probe. No gradients.
   torch::Tensor probe(const Observation& obs);
-  /// The same from tokens encode() already computed (cond {B, T, d}), so that a caller who
+  /// The same from tokens encode() already computed (cond {B, T, d}; with probe.points, by the
+  /// last encode() call, whose object points it reads), so that a caller who
   /// samples too (sample_from_tokens) runs the encoders once.
   torch::Tensor probe_from_tokens(const torch::Tensor& cond);
+  /// config.object_points: every camera's maps over all cameras' points at once -> {B, K, 4}
+  /// (world position, workspace-normalised, and spread per map). cond: the language feature
+  /// {B, L} (undefined: none; the maps are FiLM-conditioned on it).
+  torch::Tensor object_points(const Observation& obs, const torch::Tensor& cond);
+  /// probe.points: per coordinate read off the object points, (axis 0..2 of the point, its
+  /// object-state index), in order; set_probe_point_affine takes one scale and offset each:
+  /// normalised object state = scale x (the point's coordinate as the point maps enter the
+  /// policy) + offset. pmp train sets them from the loader's normalisers (workspace box,
+  /// object_state mean and std); the default is scale 1, offset 0.
+  std::vector<std::pair<int, int>> probe_point_axes() const;
+  void set_probe_point_affine(const std::vector<double>& scale, const std::vector<double>& offset);
+  /// config.object_points: each camera's share of the maps, {B, K, H, W} per camera in
+  /// config().cameras order (one softmax over all cameras' pixels: the maps of all cameras
+  /// sum to 1 together). Empty without object points. No gradients.
+  std::vector<torch::Tensor> object_attention(const Observation& obs);
   /// sample() from tokens encode() already computed: cond {B, T, d} -> {B, H, A} normalised.
   torch::Tensor sample_from_tokens(const torch::Tensor& cond, int steps = 0,
                                    c10::optional<at::Generator> generator = c10::nullopt);
@@ -150,10 +167,23 @@ class PolicyImpl : public torch::nn::Module {
   torch::Tensor view_tokens(const Observation& obs, const CameraConfig& cam, size_t index,
                             const torch::Tensor& cond, std::vector<torch::Tensor>& tokens);
 
+  /// Per camera the object-point maps' logits {B, K, H, W}; `points` (if given) gets each
+  /// camera's points {B, H·W, 3}.
+  std::vector<torch::Tensor> object_logits(const Observation& obs, const torch::Tensor& cond,
+                                           std::vector<torch::Tensor>* points);
   PolicyConfig config_;
   std::vector<ViewEncoder> rgb_, xyz_, depth_, rgbxyz_;  // per camera, as the variant needs
   torch::nn::ModuleList fusion_{nullptr};                // PMP-Attn
   torch::Tensor fusion_cls_, fusion_modality_;           // PMP-Attn {1,1,d}, {1,2,d}
+  // object_points: per camera the maps' conv net; one token for all cameras.
+  std::vector<ObjectPoints> objects_;
+  torch::nn::Linear objects_proj_{nullptr};
+  // The object points {B, K, 4} of the last encode(): probe.points reads them, so
+  // probe_from_tokens(cond) needs the encode() that made cond to be the last one.
+  torch::Tensor last_object_points_;
+  // probe.points, per supervised coordinate: the object-state index, the flattened {J, 3}
+  // object-point coordinate it reads, and the fixed affine between them (buffers).
+  torch::Tensor probe_point_index_, probe_point_source_, probe_point_scale_, probe_point_offset_;
   PointNetEncoder pointnet_{nullptr};
   PointPatchEncoder pointpatch_{nullptr};
   torch::nn::Linear state_proj_{nullptr}, object_state_proj_{nullptr}, lang_proj_{nullptr};

@@ -11,6 +11,7 @@
 //    "action_dim": 7, "horizon": 10, "state_dim": 0, "object_state_dim": 0}
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <nlohmann/json_fwd.hpp>
@@ -36,6 +37,8 @@ enum class Variant {
 
 /// Whether the variant encodes per-camera images (RGB, depth or point maps).
 bool uses_images(Variant v);
+/// Whether the variant reads per-camera point maps (pointmap/<cam>).
+bool reads_pointmaps(Variant v);
 /// Whether the variant reads a point cloud or point patches instead of images.
 bool is_point_variant(Variant v);
 
@@ -158,6 +161,23 @@ struct ObjectStateProbe {
   /// state. Needs object_state_dim 0 (the true state is not an input).
   bool feed = false;
   int dim = 0;  ///< object-state size; 0 = taken from the dataset's stream
+  /// Object-state index triples (x, y, z) read off the object points instead of the MLP:
+  /// triple j is object point j's world position (policy.object_points; the first maps)
+  /// through the fixed affine from the point maps' units to the normalised object state, so
+  /// that only the attention can fit it; -1 leaves an axis to the MLP. E.g. {{0, 1, -1}}:
+  /// the sim's target x, y (its z is the object's centre, below the surface points seen).
+  std::vector<std::array<int, 3>> points;
+};
+
+/// Object points per camera (ObjectPoints in encoders.hpp): one more token per view, the
+/// world positions of K attention maps over the view's pixels, read off its point map. For the
+/// variants that read point maps; the maps see RGB too where the variant reads it (colour
+/// names the object, the point map places it).
+struct ObjectPointsConfig {
+  int keypoints = 0;  ///< K maps; 0 = no object points
+  int width = 32;     ///< channels of the full-resolution convolutions
+  int layers = 4;     ///< 3x3 convolutions at stride 1 (receptive field 2·layers + 3 px with
+                      ///< the last two dilated)
 };
 
 /// Everything needed to build a policy.
@@ -168,6 +188,7 @@ struct PolicyConfig {
   ImageEncoderConfig encoder;
   PointEncoderConfig points;
   int fusion_layers = 4;  ///< PMP-Attn: transformer blocks fusing a view's tokens
+  ObjectPointsConfig object_points;
   BackboneConfig backbone;
   LanguageConfig language;
   EdmConfig edm;
