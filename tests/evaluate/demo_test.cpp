@@ -38,10 +38,10 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
         "eval-train-scenes-pmp", "eval-train-scenes-state", "report"})
     EXPECT_NE(std::find(names.begin(), names.end(), stage), names.end()) << stage;
   const std::string md = testing::read_all(out / "report/report.md");
-  EXPECT_NE(md.find("| Task | Category | PMP (Cat) | RGB | PMP-xyz | State (privileged) |"),
+  EXPECT_NE(md.find("| Task | Category | PMP + object points | RGB | PMP-xyz | State (privileged) |"),
             std::string::npos)
       << md;
-  EXPECT_NE(md.find("PMP (Cat) [training scenes]"), std::string::npos) << md;
+  EXPECT_NE(md.find("PMP + object points [training scenes]"), std::string::npos) << md;
   EXPECT_NE(md.find("| open_drawer | articulated |"), std::string::npos);
   EXPECT_TRUE(fs::exists(out / "report/success.png"));
   EXPECT_TRUE(fs::exists(out / "report/loss.png"));
@@ -51,6 +51,10 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   const auto config = nlohmann::json::parse(testing::read_all(out / "runs/pmp/config.json"));
   EXPECT_EQ(config["loader"]["workspace"]["min"].size(), 3u) << config["loader"].dump();
   EXPECT_EQ(config["loader"]["workspace"]["max"].size(), 3u);
+  // Its lane's recipe: object points, the probe teaching the first map the target's x, y.
+  EXPECT_EQ(config["policy"]["object_points"]["keypoints"], 8) << config["policy"].dump();
+  EXPECT_EQ(config["policy"]["probe"]["points"], nlohmann::json::parse("[[0, 1, -1]]"));
+  EXPECT_EQ(config["policy"]["probe"]["feed"], true);
 
   // Input ablation (issue 18): permuting an input a trained policy reads changes its loss;
   // an input it does not read is refused.
@@ -93,7 +97,8 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
     EXPECT_GT(j["all"]["action_rms"].get<double>(), 0.0);
     EXPECT_EQ(j["tasks"]["open_drawer"].contains("success_rate"), policy_drives);
   }
-  // Grad-CAM++ of the PMP policy: one map per camera and modality.
+  // Grad-CAM++ of the PMP policy: one map per camera and modality, then the attention of its
+  // first four object points per camera.
   const auto explain = testing::run_pmp(
       exe, dir.path(),
       "explain --checkpoint " + testing::quote((out / "runs/pmp").string()) + " --data " +
@@ -101,9 +106,11 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
           testing::quote((dir / "explain").string()));
   ASSERT_EQ(explain.rc, 0) << explain.out << explain.err;
   const auto ex = nlohmann::json::parse(explain.out);
-  ASSERT_EQ(ex["inputs"].size(), 4u) << ex.dump();
+  ASSERT_EQ(ex["inputs"].size(), 4u + 4u * 2u) << ex.dump();
   EXPECT_EQ(ex["inputs"][0]["input"], "rgb/front");
   EXPECT_EQ(ex["inputs"][1]["input"], "pointmap/front");
+  EXPECT_EQ(ex["inputs"][4]["input"], "objects0/front");
+  EXPECT_EQ(ex["inputs"][5]["input"], "objects0/wrist");
   EXPECT_TRUE(fs::exists(dir / "explain/explain.png"));
 
   // The same episodes with random actions.

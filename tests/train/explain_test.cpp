@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 namespace pmp::train {
@@ -59,6 +60,26 @@ TEST(GradCamTest, ExplainsEveryViewEncoderOfAPolicyAtItsImageSize) {
   for (const auto& [name, enc] : policy->view_encoders()) {
     EXPECT_FALSE(enc->keep_features);
     EXPECT_TRUE(enc->stage_features.empty());
+  }
+  // With object points, their first maps' attention follows per camera: the shares of one
+  // map over the cameras add up to 1, and each picture peaks at 1 on the camera it favours.
+  PolicyConfig op = c;
+  op.cameras = {{"front", 32, 32}, {"wrist", 16, 24}};
+  op.object_points = {6, 4, 2};
+  Policy with_points(op);
+  const auto all = explain_policy(with_points, with_points->example_observation(1), 7);
+  ASSERT_EQ(all.size(), 4u + 4u * 2u);  // 2 cameras x (RGB, XYZ), then 4 maps x 2 cameras
+  for (int k = 0; k < 4; ++k) {
+    const auto& front = all[size_t(4 + 2 * k)];
+    const auto& wrist = all[size_t(5 + 2 * k)];
+    EXPECT_EQ(front.input, "objects" + std::to_string(k) + "/front");
+    EXPECT_EQ(wrist.input, "objects" + std::to_string(k) + "/wrist");
+    EXPECT_EQ(front.map.sizes(), (std::vector<int64_t>{32, 32}));
+    EXPECT_EQ(wrist.map.sizes(), (std::vector<int64_t>{16, 24}));
+    EXPECT_NEAR(front.peak + wrist.peak, 1.0, 1e-5);
+    EXPECT_NEAR(std::max(front.map.max().item<double>(), wrist.map.max().item<double>()), 1.0,
+                1e-5);
+    EXPECT_EQ(front.stage, -1);
   }
   PolicyConfig state = c;
   state.variant = Variant::kState;

@@ -58,6 +58,15 @@ Batch example_batch(Policy& policy, int64_t batch) {
   return b;
 }
 
+// The conditioning tokens of `o` that differ from `base` (encode() of another observation).
+std::vector<int64_t> changed_tokens(Policy& policy, const Observation& o, const torch::Tensor& base) {
+  const auto t = policy->encode(o);
+  std::vector<int64_t> tokens;
+  for (int64_t i = 0; i < t.size(1); ++i)
+    if ((t.select(1, i) - base.select(1, i)).abs().max().item<double>() > 1e-6) tokens.push_back(i);
+  return tokens;
+}
+
 bool python_torch_available() {
   return std::system("/usr/bin/python3 -c 'import torch' > /dev/null 2>&1") == 0;
 }
@@ -439,14 +448,7 @@ TEST(PolicyConfigTest, ObjectPointsAreReadBackCheckedAndAddOneTokenPerCamera) {
   torch::NoGradGuard g;
   const auto base = policy->encode(obs);
   ASSERT_EQ(base.size(1), 7);
-  const auto changed = [&](const Observation& o) {
-    const auto t = policy->encode(o);
-    std::vector<int64_t> tokens;
-    for (int64_t i = 0; i < t.size(1); ++i)
-      if ((t.select(1, i) - base.select(1, i)).abs().max().item<double>() > 1e-6)
-        tokens.push_back(i);
-    return tokens;
-  };
+  const auto changed = [&](const Observation& o) { return changed_tokens(policy, o, base); };
   using V = std::vector<int64_t>;
   auto o = obs;
   o.rgb["static"] = 255 - obs.rgb.at("static");
@@ -594,14 +596,7 @@ TEST(PolicyTest, ConditioningTokensAreInTheDocumentedOrder) {
   torch::NoGradGuard g;
   const auto base = policy->encode(obs);
   ASSERT_EQ(base.size(1), 6);  // language, 2 cameras x (RGB, XYZ), state
-  const auto changed = [&](const Observation& o) {
-    const auto t = policy->encode(o);
-    std::vector<int64_t> tokens;
-    for (int64_t i = 0; i < t.size(1); ++i)
-      if ((t.select(1, i) - base.select(1, i)).abs().max().item<double>() > 1e-6)
-        tokens.push_back(i);
-    return tokens;
-  };
+  const auto changed = [&](const Observation& o) { return changed_tokens(policy, o, base); };
   using V = std::vector<int64_t>;
   auto o = obs;
   o.lang_id = 1 - obs.lang_id;

@@ -267,10 +267,17 @@ std::vector<std::string> split_words(const std::string& line) {
 
 /// Training settings per lane, measured in evaluate/LEARNING.md: lr 1e-3 instead of the
 /// paper's 1e-4 (for ~10^5 steps) took the privileged-state lane from 32 to 70 % at 1500
-/// steps, but the image lanes from 19.3 / 13.6 / 5.0 % (PMP, RGB, PMP-xyz) down to
-/// 6.4 / 8.6 / 3.6 %, so they keep the default.
+/// steps, but the plain image lanes from 19.3 / 13.6 / 5.0 % (PMP, RGB, PMP-xyz) down to
+/// 6.4 / 8.6 / 3.6 %, so those keep the default. The PMP lane adds object points whose first
+/// map is taught by the probe to sit on the named object (the true target x, y: a training
+/// label only, inference reads none) and whose estimate is fed as the object-state token:
+/// 28.6 % against 19.3 % (section 6).
 const std::vector<std::string> kDemoStateRecipe = {"optim.lr=1e-3"};
 const std::vector<std::string> kDemoImageRecipe = {};
+const std::vector<std::string> kDemoPmpRecipe = {
+    "optim.lr=1e-3",
+    "policy.object_points={keypoints: 8, width: 16, layers: 3}",
+    "policy.probe={weight: 1, feed: true, points: [[0, 1, -1]]}"};
 
 int run_pipeline(const PipelineArgs& a) {
 #if !PMP_WITH_TORCH
@@ -322,13 +329,15 @@ int run_pipeline(const PipelineArgs& a) {
   struct Variant {
     std::string dir, preset, label;
     int encoders;  // image encoders per camera: the training cost, for placing it on a lane
+    const std::vector<std::string>* recipe;  // the lane's --set overrides
   };
   // The privileged-state lane sees the true object poses instead of images: what the policy,
   // the action space and the data reach without perception (an upper bound for the others).
-  const std::vector<Variant> all_variants = {{"pmp", "tiny-pmp", "PMP (Cat)", 2},
-                                             {"rgb", "tiny-rgb", "RGB", 1},
-                                             {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1},
-                                             {"state", "tiny-state", "State (privileged)", 0}};
+  const std::vector<Variant> all_variants = {
+      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe},
+      {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe},
+      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe},
+      {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe}};
   std::vector<Variant> variants;
   for (const auto& v : all_variants)
     if (a.lanes.empty() || std::find(a.lanes.begin(), a.lanes.end(), v.dir) != a.lanes.end())
@@ -393,7 +402,7 @@ int run_pipeline(const PipelineArgs& a) {
         "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
         workspace, "--set", "threads=" + std::to_string(train_threads)};
     // The best measured recipe per lane (evaluate/LEARNING.md).
-    for (const auto& set : v.encoders > 0 ? kDemoImageRecipe : kDemoStateRecipe)
+    for (const auto& set : *v.recipe)
       train.insert(train.end(), {"--set", set});
     for (const auto& set : a.sets) train.insert(train.end(), {"--set", set});
     train.push_back("--json");

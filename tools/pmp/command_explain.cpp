@@ -151,7 +151,7 @@ void register_explain(CLI::App& app) {
       plot::ImageGrid grid;
       grid.title = "Grad-CAM++ of " + train::to_string(p.policy->config().variant) + ", episode '" +
                    e.key + "' step " + std::to_string(a->frame);
-      grid.column_labels = {"input", "Grad-CAM++"};
+      grid.column_labels = {"input", "Grad-CAM++ or attention"};
       nlohmann::json inputs = nlohmann::json::array();
       for (const auto& m : maps) {
         const plot::Image base =
