@@ -53,6 +53,15 @@ class PrivilegedLaneTest : public ::testing::Test {
   testing::Outcome pmp(const std::string& args) const {
     return testing::run_pmp(exe_, dir_->path(), args);
   }
+  // pmp train of a tiny-pmp policy on the suite's dataset (16x16 front camera, joint state,
+  // one thread), with `policy_keys` added to its policy and `sets` to its command line.
+  testing::Outcome train_tiny_pmp(const fs::path& run, const std::string& policy_keys,
+                                  const std::string& sets) const {
+    return pmp("train --data " + ds() + " --out " + quote(run.string()) +
+               " --set 'policy={preset: tiny-pmp, cameras: [{name: front, width: 16, height: "
+               "16}], state_dim: 8, " +
+               policy_keys + "}' --set policy.encoder.base_width=8 --set threads=1" + sets);
+  }
   static double success(const fs::path& results) {
     return json::parse(testing::read_all(results))["average"]["success_rate"].get<double>();
   }
@@ -89,11 +98,9 @@ TEST_F(PrivilegedLaneTest, LearnsOneTaskFromTrueObjectStateAndLosesItToLocalisat
 
 TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheTarget) {
   const fs::path run = *dir_ / "probe";
-  auto rc = pmp("train --data " + ds() + " --out " + quote(run.string()) +
-                " --set 'policy={preset: tiny-pmp, cameras: [{name: front, width: 16, height: "
-                "16}], state_dim: 8, probe: {weight: 1}}' --set policy.encoder.base_width=8"
-                " --set steps=150 --set val_every=150 --set optim.lr=1e-3"
-                " --set loader.batch_size=32 --set threads=1 --set loader.val_fraction=0.2");
+  auto rc = train_tiny_pmp(run, "probe: {weight: 1}",
+                           " --set steps=150 --set val_every=150 --set optim.lr=1e-3"
+                           " --set loader.batch_size=32 --set loader.val_fraction=0.2");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   // The log: the probe's training error per step, its held-out RMS per value at validation.
   std::ifstream in(run / "metrics.jsonl");
@@ -161,6 +168,42 @@ TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheT
     // The drawer handle within a metre: the estimate is in metres, not normalised units.
     EXPECT_LT(e["probe_abs_error_first"][0].get<double>(), 1.0);
   }
+}
+
+// probe.points: pmp train derives the affine from the object points' coordinates (here
+// workspace-box units) to the normalised object state from the box and the dataset's
+// object_state statistics, and the run's configuration records it. A policy with it trains
+// and evaluates closed loop, its probe errors in metres.
+TEST_F(PrivilegedLaneTest, ObjectPointsReadTheTargetThroughTheBoxAndTheObjectStateStatistics) {
+  const fs::path run = *dir_ / "points";
+  auto rc = train_tiny_pmp(
+      run,
+      "object_points: {keypoints: 2, width: 4, layers: 2}, probe: {weight: 1, feed: true, "
+      "points: [[0, 1, -1]]}",
+      " --set 'loader.workspace={min: [0.15, -0.45, -0.05], max: [0.95, 0.45, 0.35]}'"
+      " --set steps=20 --set val_every=0 --set loader.batch_size=16");
+  ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
+  const json probe = json::parse(testing::read_all(run / "config.json"))["policy"]["probe"];
+  rc = pmp("inspect " + ds() + " --json");
+  ASSERT_EQ(rc.rc, 0) << rc.err;
+  const json stats = json::parse(rc.out)["attrs"]["normalizers"]["object_state"]["meanstd"];
+  ASSERT_EQ(probe["point_scale"].size(), 2u) << probe.dump();
+  ASSERT_EQ(probe["point_offset"].size(), 2u) << probe.dump();
+  const double lo[2] = {0.15, -0.45}, hi[2] = {0.95, 0.45};
+  for (int a = 0; a < 2; ++a) {
+    // Box coordinate u in [-1, 1] is world lo + (u + 1) (hi - lo) / 2.
+    const double mean = stats["mean"][a].get<double>(), std = stats["std"][a].get<double>();
+    EXPECT_NEAR(probe["point_scale"][a].get<double>(), (hi[a] - lo[a]) / 2 / std, 1e-3) << a;
+    EXPECT_NEAR(probe["point_offset"][a].get<double>(), ((lo[a] + hi[a]) / 2 - mean) / std, 1e-3)
+        << a;
+  }
+  const fs::path closed = *dir_ / "points-eval";
+  rc = pmp("eval --checkpoint " + quote(run.string()) + " --episodes 1 --threads 1 --out " +
+           quote(closed.string()));
+  ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
+  const json e = json::parse(testing::read_all(closed / "results.json"))["episodes"][0];
+  ASSERT_EQ(e["probe_abs_error_first"].size(), 8u) << e.dump();
+  EXPECT_LT(e["probe_abs_error_first"][0].get<double>(), 1.0);
 }
 
 }  // namespace

@@ -487,17 +487,28 @@ TEST(ProbeTest, PointsAreTheObjectPointsPositionsAndTeachTheMapsWhenAttached) {
       // Index 3 <- x, 5 <- z of the first object point, through the affine set here.
       const auto position = policy->object_points(batch.observation, torch::Tensor());
       ASSERT_EQ(position.sizes(), (std::vector<int64_t>{4, 2, 4}));
-      using Axes = std::vector<std::pair<int, int>>;
-      EXPECT_EQ(policy->probe_point_axes(), (Axes{{0, 3}, {2, 5}}));
-      policy->set_probe_point_affine({2.0, -1.0}, {0.5, 0.25});
-      const auto moved = policy->probe_from_tokens(policy->encode(batch.observation));
+      const auto coordinates = probe_point_coordinates(c.probe);
+      ASSERT_EQ(coordinates.size(), 2u);
+      EXPECT_EQ(coordinates[1].axis, 2);
+      EXPECT_EQ(coordinates[1].index, 5);
+      PolicyConfig moved_config = c;
+      moved_config.probe.point_scale = {2.0, -1.0};
+      moved_config.probe.point_offset = {0.5, 0.25};
+      Policy moved_policy(moved_config);
+      moved_policy->eval();
+      {
+        auto dst = moved_policy->named_parameters();
+        for (const auto& q : policy->named_parameters()) dst[q.key()].copy_(q.value());
+      }
+      const auto moved = moved_policy->probe_from_tokens(moved_policy->encode(batch.observation));
       EXPECT_TRUE(torch::allclose(moved.select(1, 3), position.select(1, 0).select(1, 0) * 2 + 0.5,
                                   1e-4, 1e-5));
       EXPECT_TRUE(torch::allclose(moved.select(1, 5), 0.25 - position.select(1, 0).select(1, 2),
                                   1e-4, 1e-5));
       // The MLP keeps the values the points do not give.
       EXPECT_TRUE(torch::equal(moved.select(1, 4), estimate.select(1, 4)));
-      EXPECT_THROW(policy->set_probe_point_affine({1.0}, {0.0}), c10::Error);
+      moved_config.probe.point_scale = {1.0};
+      EXPECT_THROW(validate(moved_config), std::invalid_argument);  // 1 value, 2 coordinates
     }
     policy->train();
     const auto sigma = torch::full({4}, 0.5);

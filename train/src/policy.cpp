@@ -263,24 +263,26 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
       if (objects_.empty())
         throw std::invalid_argument("policy config: probe.points: needs object_points.keypoints > 0");
       std::vector<int64_t> index, source;  // object-state index <- flattened {J, 3} coordinate
-      for (size_t j = 0; j < config_.probe.points.size(); ++j)
-        for (int a = 0; a < 3; ++a) {
-          const int i = config_.probe.points[j][size_t(a)];
-          if (i < 0) continue;  // that axis stays with the MLP
-          if (i >= config_.probe.dim)
-            throw std::invalid_argument("policy config: probe.points: index " + std::to_string(i) +
-                                        " is past the object state's " +
-                                        std::to_string(config_.probe.dim) + " values");
-          index.push_back(i);
-          source.push_back(int64_t(3 * j) + a);
-        }
+      for (const auto& c : probe_point_coordinates(config_.probe)) {
+        if (c.index >= config_.probe.dim)
+          throw std::invalid_argument("policy config: probe.points: index " +
+                                      std::to_string(c.index) + " is past the object state's " +
+                                      std::to_string(config_.probe.dim) + " values");
+        index.push_back(c.index);
+        source.push_back(int64_t(3 * c.point + c.axis));
+      }
+      const auto n = int64_t(index.size());
       probe_point_index_ = torch::tensor(index, torch::kInt64);
       probe_point_source_ = torch::tensor(source, torch::kInt64);
-      // Buffers, so that checkpoints and the EMA copy carry what pmp train set.
-      probe_point_scale_ =
-          register_buffer("probe_point_scale", torch::ones({int64_t(index.size())}));
-      probe_point_offset_ =
-          register_buffer("probe_point_offset", torch::zeros({int64_t(index.size())}));
+      const auto& scale = config_.probe.point_scale;
+      const auto& offset = config_.probe.point_offset;
+      // Buffers: they move with the module to its device.
+      probe_point_scale_ = register_buffer(
+          "probe_point_scale", scale.empty() ? torch::ones({n})
+                                             : torch::tensor(scale, torch::kFloat64).to(torch::kFloat32));
+      probe_point_offset_ = register_buffer(
+          "probe_point_offset", offset.empty() ? torch::zeros({n})
+                                               : torch::tensor(offset, torch::kFloat64).to(torch::kFloat32));
     }
   }
 }
@@ -302,26 +304,6 @@ torch::Tensor PolicyImpl::probe_head(const torch::Tensor& cond) {
                         picked * probe_point_scale_ + probe_point_offset_);
 }
 
-std::vector<std::pair<int, int>> PolicyImpl::probe_point_axes() const {
-  std::vector<std::pair<int, int>> out;
-  for (const auto& t : config_.probe.points)
-    for (int a = 0; a < 3; ++a)
-      if (t[size_t(a)] >= 0) out.emplace_back(a, t[size_t(a)]);
-  return out;
-}
-
-void PolicyImpl::set_probe_point_affine(const std::vector<double>& scale,
-                                        const std::vector<double>& offset) {
-  TORCH_CHECK(probe_point_scale_.defined() && int64_t(scale.size()) == probe_point_scale_.numel() &&
-                  scale.size() == offset.size(),
-              "set_probe_point_affine: expected ", probe_point_scale_.defined() ? probe_point_scale_.numel() : 0,
-              " scales and offsets (probe.points)");
-  torch::NoGradGuard g;
-  for (size_t i = 0; i < scale.size(); ++i) {
-    probe_point_scale_[int64_t(i)] = scale[i];
-    probe_point_offset_[int64_t(i)] = offset[i];
-  }
-}
 
 torch::Tensor PolicyImpl::probe(const Observation& obs) {
   if (!probe_) return {};

@@ -121,6 +121,14 @@ class ObjectReader {
 
 }  // namespace
 
+std::vector<ProbePointCoordinate> probe_point_coordinates(const ObjectStateProbe& probe) {
+  std::vector<ProbePointCoordinate> out;
+  for (size_t j = 0; j < probe.points.size(); ++j)
+    for (int a = 0; a < 3; ++a)
+      if (probe.points[j][size_t(a)] >= 0) out.push_back({int(j), a, probe.points[j][size_t(a)]});
+  return out;
+}
+
 bool reads_pointmaps(Variant v) {
   return v == Variant::kPmpXyz || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
          v == Variant::kPmpCat || v == Variant::kPmpAttn;
@@ -245,6 +253,18 @@ PolicyConfig policy_config_from_json(const json& j) {
         c.probe.points.push_back(triple);
       }
     }
+    for (const auto& [key, values] : {std::pair<const char*, std::vector<double>*>{"point_scale", &c.probe.point_scale},
+                                      {"point_offset", &c.probe.point_offset}}) {
+      const json* v = prr.find(key);
+      if (!v) continue;
+      if (!v->is_array()) fail(std::string("probe.") + key, "expected an array of numbers");
+      values->clear();
+      for (const auto& x : *v) {
+        if (!x.is_number() || !std::isfinite(x.get<double>()))
+          fail(std::string("probe.") + key, "expected finite numbers");
+        values->push_back(x.get<double>());
+      }
+    }
     prr.finish();
   }
   r.finish();
@@ -302,7 +322,9 @@ json policy_config_to_json(const PolicyConfig& c) {
         {"detach", c.probe.detach},
         {"feed", c.probe.feed},
         {"dim", c.probe.dim},
-        {"points", c.probe.points}}},
+        {"points", c.probe.points},
+        {"point_scale", c.probe.point_scale},
+        {"point_offset", c.probe.point_offset}}},
   };
 }
 
@@ -351,6 +373,12 @@ void validate(const PolicyConfig& c) {
           fail("probe.points", "index " + std::to_string(i) + " is read twice");
       }
   }
+  const size_t coordinates = probe_point_coordinates(c.probe).size();
+  for (const auto& [key, values] : {std::pair<const char*, const std::vector<double>*>{"probe.point_scale", &c.probe.point_scale},
+                                    {"probe.point_offset", &c.probe.point_offset}})
+    if (!values->empty() && values->size() != coordinates)
+      fail(key, std::to_string(values->size()) + " values for the " + std::to_string(coordinates) +
+                    " coordinates probe.points reads");
   if (c.object_points.keypoints > 0 && !reads_pointmaps(c.variant))
     fail("object_points.keypoints",
          "object points read point maps; variant " + to_string(c.variant) + " has none");

@@ -200,29 +200,31 @@ std::unique_ptr<torch::optim::AdamW> make_optimizer(Policy& model, const OptimCo
 
 // probe.points: the fixed affine from a point's coordinates as the loader hands the point
 // maps to the policy (workspace box or metres) to the normalised object state, per coordinate
-// the probe reads off the object points. Both normalisations are affine per axis, so two
-// points give it.
-void set_probe_point_affine(Policy& policy, const datasets::Normalization& norm,
-                            const PolicyConfig& p) {
-  const auto axes = policy->probe_point_axes();
-  if (axes.empty()) return;
+// the probe reads off the object points (probe.point_scale, point_offset). Both
+// normalisations are affine per axis, so two points give it.
+void set_probe_point_affine(PolicyConfig& p, const formats::Dataset& ds,
+                            const datasets::LoaderConfig& loader) {
+  const auto coordinates = probe_point_coordinates(p.probe);
+  if (coordinates.empty()) return;
+  const auto norm = datasets::Normalization::for_reader(ds, loader);
+  if (!norm.is_ok()) throw std::invalid_argument(norm.status().message);
   const std::string pointmap = "pointmap/" + p.cameras.at(0).name;
-  std::vector<double> scale, offset;
-  for (const auto& [axis, index] : axes) {
+  p.probe.point_scale.clear();
+  p.probe.point_offset.clear();
+  for (const auto& c : coordinates) {
     std::array<double, 2> out{};
     for (int v = 0; v < 2; ++v) {
       std::array<float, 3> point{0, 0, 0};
-      point[size_t(axis)] = float(v);
-      norm.invert(pointmap, point);  // -> world metres
+      point[size_t(c.axis)] = float(v);
+      norm->invert(pointmap, point);  // -> world metres
       std::vector<float> state(size_t(p.probe.dim), 0.0f);
-      state[size_t(index)] = point[size_t(axis)];
-      norm.apply("object_state", state);
-      out[size_t(v)] = state[size_t(index)];
+      state[size_t(c.index)] = point[size_t(c.axis)];
+      norm->apply("object_state", state);
+      out[size_t(v)] = state[size_t(c.index)];
     }
-    scale.push_back(out[1] - out[0]);
-    offset.push_back(out[0]);
+    p.probe.point_scale.push_back(out[1] - out[0]);
+    p.probe.point_offset.push_back(out[0]);
   }
-  policy->set_probe_point_affine(scale, offset);
 }
 
 // Copies every parameter and buffer of `from` into `to` (same configuration).
@@ -392,6 +394,7 @@ Resolved resolve(const json& tree, const formats::Dataset& ds, int world, int ra
   r.config = parse_run_config(tree);
   fit_policy_to_dataset(r.config, ds);
   r.loader = resolve_loader(r.config, ds, datasets::SplitPart::kTrain, world, rank);
+  set_probe_point_affine(r.config.policy, ds, r.loader);
   r.tree = resolved_tree(r.config, resolve_loader(r.config, ds, datasets::SplitPart::kTrain));
   return r;
 }
@@ -549,7 +552,6 @@ TrainResult run_training(const TrainOptions& options) {
   // ---- model, EMA, optimiser
   torch::manual_seed(cfg.seed);
   Policy model(cfg.policy);
-  set_probe_point_affine(model, loader_norm.value(), cfg.policy);
   model->to(device);
   Policy ema{nullptr};
   if (cfg.ema.enabled) {

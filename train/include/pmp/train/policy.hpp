@@ -132,13 +132,6 @@ class PolicyImpl : public torch::nn::Module {
   /// (world position, workspace-normalised, and spread per map). cond: the language feature
   /// {B, L} (undefined: none; the maps are FiLM-conditioned on it).
   torch::Tensor object_points(const Observation& obs, const torch::Tensor& cond);
-  /// probe.points: per coordinate read off the object points, (axis 0..2 of the point, its
-  /// object-state index), in order; set_probe_point_affine takes one scale and offset each:
-  /// normalised object state = scale x (the point's coordinate as the point maps enter the
-  /// policy) + offset. pmp train sets them from the loader's normalisers (workspace box,
-  /// object_state mean and std); the default is scale 1, offset 0.
-  std::vector<std::pair<int, int>> probe_point_axes() const;
-  void set_probe_point_affine(const std::vector<double>& scale, const std::vector<double>& offset);
   /// config.object_points: each camera's share of the maps, {B, K, H, W} per camera in
   /// config().cameras order (one softmax over all cameras' pixels: the maps of all cameras
   /// sum to 1 together). Empty without object points. No gradients.

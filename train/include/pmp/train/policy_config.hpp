@@ -167,7 +167,19 @@ struct ObjectStateProbe {
   /// that only the attention can fit it; -1 leaves an axis to the MLP. E.g. {{0, 1, -1}}:
   /// the sim's target x, y (its z is the object's centre, below the surface points seen).
   std::vector<std::array<int, 3>> points;
+  /// Per coordinate that `points` reads (triple by triple, x y z, skipping -1): normalised
+  /// object state = point_scale x (the point's coordinate as the point maps enter the policy)
+  /// + point_offset. pmp train sets both from the loader's normalisers (the workspace box and
+  /// the object_state mean and std); empty = 1 and 0.
+  std::vector<double> point_scale, point_offset;
 };
+
+/// probe.points flattened: per coordinate read off the object points, (object point j, axis
+/// 0..2, object-state index), in the order of point_scale and point_offset.
+struct ProbePointCoordinate {
+  int point = 0, axis = 0, index = 0;
+};
+std::vector<ProbePointCoordinate> probe_point_coordinates(const ObjectStateProbe& probe);
 
 /// Object points per camera (ObjectPoints in encoders.hpp): one more token per view, the
 /// world positions of K attention maps over the view's pixels, read off its point map. For the
