@@ -94,12 +94,6 @@ torch::Tensor rgb_input(const torch::Tensor& raw) {
   return (x - mean.to(x.device())) / std.to(x.device());
 }
 
-// Whether the variant's view encoders read RGB (and so may the object points).
-bool reads_rgb(Variant v) {
-  return v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
-         v == Variant::kPmpCat || v == Variant::kPmpAttn;
-}
-
 torch::Tensor xyz_input(const torch::Tensor& raw) {
   return channels_first(drop_history(raw, 4), "pointmap");
 }
@@ -260,14 +254,9 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
         "probe", nn::Sequential(nn::Linear(perception_tokens_ * d, 256), nn::GELU(),
                                 nn::Linear(256, config_.probe.dim)));
     if (!config_.probe.points.empty()) {
-      if (objects_.empty())
-        throw std::invalid_argument("policy config: probe.points: needs object_points.keypoints > 0");
+      // validate() checked the indices against probe.dim and the object points' count.
       std::vector<int64_t> index, source;  // object-state index <- flattened {J, 3} coordinate
       for (const auto& c : probe_point_coordinates(config_.probe)) {
-        if (c.index >= config_.probe.dim)
-          throw std::invalid_argument("policy config: probe.points: index " +
-                                      std::to_string(c.index) + " is past the object state's " +
-                                      std::to_string(config_.probe.dim) + " values");
         index.push_back(c.index);
         source.push_back(int64_t(3 * c.point + c.axis));
       }
@@ -303,7 +292,6 @@ torch::Tensor PolicyImpl::probe_head(const torch::Tensor& cond) {
   return out.index_copy(1, probe_point_index_.to(out.device()),
                         picked * probe_point_scale_ + probe_point_offset_);
 }
-
 
 torch::Tensor PolicyImpl::probe(const Observation& obs) {
   if (!probe_) return {};

@@ -129,6 +129,11 @@ std::vector<ProbePointCoordinate> probe_point_coordinates(const ObjectStateProbe
   return out;
 }
 
+bool reads_rgb(Variant v) {
+  return v == Variant::kRgb || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
+         v == Variant::kPmpCat || v == Variant::kPmpAttn;
+}
+
 bool reads_pointmaps(Variant v) {
   return v == Variant::kPmpXyz || v == Variant::kPmp6ch || v == Variant::kPmpAdd ||
          v == Variant::kPmpCat || v == Variant::kPmpAttn;

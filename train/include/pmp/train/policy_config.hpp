@@ -37,6 +37,8 @@ enum class Variant {
 
 /// Whether the variant encodes per-camera images (RGB, depth or point maps).
 bool uses_images(Variant v);
+/// Whether the variant reads per-camera RGB (rgb/<cam>; PMP-6ch inside its 6 channels).
+bool reads_rgb(Variant v);
 /// Whether the variant reads per-camera point maps (pointmap/<cam>).
 bool reads_pointmaps(Variant v);
 /// Whether the variant reads a point cloud or point patches instead of images.
