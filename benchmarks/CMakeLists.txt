@@ -1,6 +1,7 @@
 # Benchmarks: library code shared by `pmp bench ...` and the standalone Google Benchmark programs.
 add_library(pmp_bench_lib STATIC
   formats/format_bench.cpp
+  formats/scale_bench.cpp
   preprocess/pointmap_bench.cpp
   preprocess/fill_depth_bench.cpp
   preprocess/sampling_bench.cpp

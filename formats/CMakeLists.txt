@@ -5,6 +5,10 @@ pmp_add_library(formats
     src/codec.cpp
     src/stats.cpp
     src/manifest.cpp
+    src/episode_table.cpp
+    src/checkpoint.cpp
+    src/storage.cpp
+    src/upgrade.cpp
     src/reader.cpp
     src/writer.cpp
     src/merge.cpp

@@ -3,6 +3,7 @@
 #include "pmp/formats/atomic_file.hpp"
 
 #include <fcntl.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -31,6 +32,16 @@ Status errno_error(const std::string& what, const std::filesystem::path& path) {
   const int e = errno;
   return make_error(e == ENOENT ? StatusCode::kNotFound : StatusCode::kIoError,
                     what + " " + path.string() + ": " + std::strerror(e));
+}
+
+Result<Fd> lock_dataset(const std::filesystem::path& root, const std::string& doing) {
+  const std::filesystem::path lock_path = root / "LOCK";
+  Fd lock(::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644));
+  if (!lock) return errno_error("cannot open lock file", lock_path);
+  if (::flock(lock.get(), LOCK_EX | LOCK_NB) != 0)
+    return make_error(StatusCode::kBusy, "dataset " + root.string() +
+                                             ": a writer is running (it holds LOCK); not " + doing);
+  return lock;
 }
 
 Result<std::string> read_file(const std::filesystem::path& path) {

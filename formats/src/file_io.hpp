@@ -42,6 +42,9 @@ Status write_all(int fd, const void* data, uint64_t size, const std::filesystem:
 Status fsync_path(const std::filesystem::path& path);
 /// The current time as ISO 8601 UTC, e.g. "2026-12-13T08:31:19Z".
 std::string utc_now();
+/// Takes the dataset's writer lock (an exclusive flock on <root>/LOCK, created if absent);
+/// kBusy naming `doing` if another process holds it. The lock lasts as long as the Fd.
+Result<Fd> lock_dataset(const std::filesystem::path& root, const std::string& doing);
 /// A random lowercase hex string of n characters.
 std::string random_hex(int n);
 

@@ -1,10 +1,12 @@
-// Manifest serialisation: a header line "PMPM <format_version> <body bytes> <crc32c hex>\n"
-// followed by the JSON body (formats/SPEC.md, "Manifest").
+// JSON forms of the format's records, framing, and the v1 manifest: a header line
+// "PMPM <format_version> <body bytes> <crc32c hex>\n" followed by the JSON body
+// (formats/SPEC.md, "Format version 1").
 #include <cinttypes>
 #include <cstdio>
 #include <set>
 
 #include "json_fields.hpp"
+#include "manifest_json.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
 
@@ -17,12 +19,57 @@ using detail::get_array;
 using detail::get_object;
 
 const EpisodeInfo* Manifest::find_episode(std::string_view key) const {
-  for (const auto& e : episodes)
-    if (e.key == key) return &e;
-  return nullptr;
+  return episodes.find(key);
 }
 
-namespace {
+namespace detail {
+
+std::string frame(std::string_view magic, int format_version, std::string body) {
+  char header[96];
+  std::snprintf(header, sizeof header, "%.*s %d %zu %08" PRIx32 "\n", int(magic.size()),
+                magic.data(), format_version, body.size(), crc32c(body.data(), body.size()));
+  return header + body;
+}
+
+Result<std::string_view> unframe(std::string_view bytes, std::string_view magic,
+                                 int newest_version, const std::string& where,
+                                 int* format_version_out) {
+  auto corrupt = [&](const std::string& why) {
+    return make_error(StatusCode::kCorrupt, where + ": " + why);
+  };
+  const std::string prefix = std::string(magic) + " ";
+  const size_t eol = bytes.find('\n');
+  if (bytes.substr(0, prefix.size()) != prefix || eol == std::string_view::npos || eol > 80)
+    return corrupt("not a pmp " + std::string(magic == "PMPM" ? "manifest" : "log record") +
+                   " (bad header line)");
+  const std::string header(bytes.substr(0, eol));
+  int format_version = 0;
+  size_t body_bytes = 0;
+  unsigned crc = 0;
+  char extra = 0;
+  if (std::sscanf(header.c_str() + prefix.size(), "%d %zu %8x%c", &format_version, &body_bytes,
+                  &crc, &extra) != 3)
+    return corrupt("bad header line '" + header + "'");
+  if (format_version > newest_version)
+    return make_error(StatusCode::kUnsupported,
+                      where + ": written by a newer pmp (format version " +
+                          std::to_string(format_version) + "; this pmp reads up to " +
+                          std::to_string(kFormatVersion) + ")");
+  if (format_version < 1) return corrupt("format version " + std::to_string(format_version));
+  {  // The header must be exactly what the writer prints (sscanf alone accepts 'A' for 'a').
+    char canonical[96];
+    std::snprintf(canonical, sizeof canonical, "%s%d %zu %08x", prefix.c_str(), format_version,
+                  body_bytes, crc);
+    if (header != canonical) return corrupt("bad header line '" + header + "'");
+  }
+  const std::string_view body = bytes.substr(eol + 1);
+  if (body.size() != body_bytes)
+    return corrupt("body is " + std::to_string(body.size()) + " bytes, header says " +
+                   std::to_string(body_bytes) + " (truncated or appended to)");
+  if (crc32c(body.data(), body.size()) != crc) return corrupt("checksum mismatch");
+  if (format_version_out) *format_version_out = format_version;
+  return body;
+}
 
 json stream_to_json(const StreamSpec& s) {
   return {{"dtype", dtype_name(s.dtype)}, {"shape", s.shape},
@@ -73,7 +120,7 @@ Intrinsics intrinsics_from_json(const json& j, const std::string& path) {
   return c;
 }
 
-json episode_to_json(const EpisodeInfo& e) {
+json episode_aux_to_json(const EpisodeInfo& e) {
   json cameras = json::object();
   for (const auto& [name, c] : e.cameras) cameras[name] = intrinsics_to_json(c);
   json language = json::array();
@@ -82,24 +129,11 @@ json episode_to_json(const EpisodeInfo& e) {
     if (!l.embedding.empty()) seg["embedding"] = l.embedding;
     language.push_back(std::move(seg));
   }
-  json blocks = json::object();
-  for (const auto& [stream, refs] : e.blocks) {
-    json list = json::array();
-    for (const auto& b : refs)
-      list.push_back({b.file, b.offset, b.size, b.raw_size, b.begin, b.end, b.crc32c});
-    blocks[stream] = std::move(list);
-  }
-  return {{"key", e.key},         {"num_steps", e.num_steps}, {"metadata", e.metadata},
-          {"cameras", cameras},   {"language", language},     {"blocks", blocks}};
+  return {{"metadata", e.metadata}, {"cameras", std::move(cameras)},
+          {"language", std::move(language)}};
 }
 
-EpisodeInfo episode_from_json(const json& j, int64_t index, const Manifest& m,
-                              const std::string& path) {
-  EpisodeInfo e;
-  e.index = index;
-  e.key = get<std::string>(j, "key", path);
-  e.num_steps = get<int64_t>(j, "num_steps", path);
-  if (e.num_steps < 0) throw FieldError(path + ".num_steps: negative");
+void episode_aux_from_json(const json& j, EpisodeInfo& e, const std::string& path) {
   e.metadata = get_object(j, "metadata", path);
   for (const auto& [name, c] : get_object(j, "cameras", path).items())
     e.cameras[name] = intrinsics_from_json(c, path + ".cameras." + name);
@@ -120,103 +154,118 @@ EpisodeInfo episode_from_json(const json& j, int64_t index, const Manifest& m,
                        std::to_string(e.num_steps) + " steps");
     e.language.push_back(std::move(seg));
   }
+}
+
+json blocks_to_json(const std::vector<BlockRef>& refs) {
+  json list = json::array();
+  for (const auto& b : refs)
+    list.push_back({b.file, b.offset, b.size, b.raw_size, b.begin, b.end, b.crc32c});
+  return list;
+}
+
+std::vector<BlockRef> blocks_from_json(const json& list, const StreamSpec& spec,
+                                       size_t file_count, int64_t num_steps,
+                                       const std::string& bp) {
+  if (!list.is_array()) throw FieldError(bp + ": expected an array");
+  std::vector<BlockRef> refs;
+  refs.reserve(list.size());
+  int64_t next = 0;
+  for (const auto& b : list) {
+    if (!b.is_array() || b.size() != 7) throw FieldError(bp + ": a block is 7 integers");
+    BlockRef r;
+    r.file = detail::get_as<uint32_t>(b[0], bp + "[].file");
+    r.offset = detail::get_as<uint64_t>(b[1], bp + "[].offset");
+    r.size = detail::get_as<uint64_t>(b[2], bp + "[].size");
+    r.raw_size = detail::get_as<uint64_t>(b[3], bp + "[].raw_size");
+    r.begin = detail::get_as<int64_t>(b[4], bp + "[].begin");
+    r.end = detail::get_as<int64_t>(b[5], bp + "[].end");
+    r.crc32c = detail::get_as<uint32_t>(b[6], bp + "[].crc32c");
+    const std::string where = bp + " steps [" + std::to_string(r.begin) + ", " +
+                              std::to_string(r.end) + ")";
+    if (r.file >= file_count) throw FieldError(where + ": file index out of range");
+    if (r.begin != next || r.end <= r.begin)
+      throw FieldError(where + ": blocks must cover the steps in order without gaps");
+    const uint64_t expected = uint64_t(r.end - r.begin) * uint64_t(spec.step_bytes());
+    if (r.raw_size != expected)
+      throw FieldError(where + ": raw size " + std::to_string(r.raw_size) + " != " +
+                       std::to_string(expected) + " for the declared shape");
+    if (r.offset > (uint64_t(1) << 50) || r.size > (uint64_t(1) << 40))
+      throw FieldError(where + ": offset or size out of range");
+    next = r.end;
+    refs.push_back(r);
+  }
+  if (next != num_steps)
+    throw FieldError(bp + ": blocks cover " + std::to_string(next) + " of " +
+                     std::to_string(num_steps) + " steps");
+  return refs;
+}
+
+json episode_to_json(const EpisodeInfo& e) {
+  json j = episode_aux_to_json(e);
+  j["key"] = e.key;
+  j["num_steps"] = e.num_steps;
+  json blocks = json::object();
+  for (const auto& [stream, refs] : e.blocks) blocks[stream] = blocks_to_json(refs);
+  j["blocks"] = std::move(blocks);
+  return j;
+}
+
+EpisodeInfo episode_from_json(const json& j, int64_t index,
+                              const std::map<std::string, StreamSpec>& streams, size_t file_count,
+                              const std::string& path) {
+  EpisodeInfo e;
+  e.index = index;
+  e.key = get<std::string>(j, "key", path);
+  e.num_steps = get<int64_t>(j, "num_steps", path);
+  if (e.num_steps < 0) throw FieldError(path + ".num_steps: negative");
+  episode_aux_from_json(j, e, path);
   for (const auto& [stream, list] : get_object(j, "blocks", path).items()) {
     const std::string bp = path + ".blocks." + stream;
-    auto spec_it = m.streams.find(stream);
-    if (spec_it == m.streams.end()) throw FieldError(bp + ": stream is not declared");
-    if (!list.is_array()) throw FieldError(bp + ": expected an array");
-    std::vector<BlockRef> refs;
-    int64_t next = 0;
-    for (const auto& b : list) {
-      if (!b.is_array() || b.size() != 7) throw FieldError(bp + ": a block is 7 integers");
-      BlockRef r;
-      r.file = detail::get_as<uint32_t>(b[0], bp + "[].file");
-      r.offset = detail::get_as<uint64_t>(b[1], bp + "[].offset");
-      r.size = detail::get_as<uint64_t>(b[2], bp + "[].size");
-      r.raw_size = detail::get_as<uint64_t>(b[3], bp + "[].raw_size");
-      r.begin = detail::get_as<int64_t>(b[4], bp + "[].begin");
-      r.end = detail::get_as<int64_t>(b[5], bp + "[].end");
-      r.crc32c = detail::get_as<uint32_t>(b[6], bp + "[].crc32c");
-      const std::string where = bp + " steps [" + std::to_string(r.begin) + ", " +
-                                std::to_string(r.end) + ")";
-      if (r.file >= m.files.size()) throw FieldError(where + ": file index out of range");
-      if (r.begin != next || r.end <= r.begin)
-        throw FieldError(where + ": blocks must cover the steps in order without gaps");
-      const uint64_t expected = uint64_t(r.end - r.begin) * uint64_t(spec_it->second.step_bytes());
-      if (r.raw_size != expected)
-        throw FieldError(where + ": raw size " + std::to_string(r.raw_size) + " != " +
-                         std::to_string(expected) + " for the declared shape");
-      if (r.offset > (uint64_t(1) << 50) || r.size > (uint64_t(1) << 40))
-        throw FieldError(where + ": offset or size out of range");
-      next = r.end;
-      refs.push_back(r);
-    }
-    if (next != e.num_steps)
-      throw FieldError(bp + ": blocks cover " + std::to_string(next) + " of " +
-                       std::to_string(e.num_steps) + " steps");
-    e.blocks[stream] = std::move(refs);
+    auto spec_it = streams.find(stream);
+    if (spec_it == streams.end()) throw FieldError(bp + ": stream is not declared");
+    e.blocks[stream] = blocks_from_json(list, spec_it->second, file_count, e.num_steps, bp);
   }
   return e;
 }
 
-}  // namespace
+std::string checked_file_name(const json& f, const std::string& path) {
+  auto name = detail::get_as<std::string>(f, path);
+  if (name.empty() || name.find('/') != std::string::npos || name[0] == '.')
+    throw FieldError(path + ": bad data file name '" + name + "'");
+  return name;
+}
+
+}  // namespace detail
 
 std::string serialize_manifest(const Manifest& m) {
   json streams = json::object();
-  for (const auto& [name, s] : m.streams) streams[name] = stream_to_json(s);
+  for (const auto& [name, s] : m.streams) streams[name] = detail::stream_to_json(s);
   json episodes = json::array();
-  for (const auto& e : m.episodes) episodes.push_back(episode_to_json(e));
+  for (const auto& e : m.episodes) episodes.push_back(detail::episode_to_json(e));
   json stats = json::object();
   for (const auto& [name, s] : m.stats) stats[name] = s.to_json();
-  json body = {{"format", "pmp-dataset"}, {"format_version", m.format_version},
+  json body = {{"format", "pmp-dataset"}, {"format_version", 1},
                {"version", m.version},    {"created_utc", m.created_utc},
                {"writer", m.writer},      {"attrs", m.attrs},
                {"files", m.files},        {"streams", streams},
                {"episodes", episodes},    {"stats", stats}};
   std::string text = body.dump();
   text += '\n';
-  char header[96];
-  std::snprintf(header, sizeof header, "PMPM %d %zu %08" PRIx32 "\n", m.format_version,
-                text.size(), crc32c(text.data(), text.size()));
-  return header + text;
+  return detail::frame("PMPM", 1, std::move(text));
 }
 
 Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin) {
   const std::string where = "manifest " + std::string(origin);
-  auto corrupt = [&](const std::string& why) {
-    return make_error(StatusCode::kCorrupt, where + ": " + why);
-  };
-  const size_t eol = bytes.find('\n');
-  if (bytes.substr(0, 5) != "PMPM " || eol == std::string_view::npos || eol > 80)
-    return corrupt("not a pmp manifest (bad header line)");
-  const std::string header(bytes.substr(0, eol));
   int format_version = 0;
-  size_t body_bytes = 0;
-  unsigned crc = 0;
-  char extra = 0;
-  if (std::sscanf(header.c_str(), "PMPM %d %zu %8x%c", &format_version, &body_bytes, &crc,
-                  &extra) != 3)
-    return corrupt("bad header line '" + header + "'");
-  if (format_version > kFormatVersion)
-    return make_error(StatusCode::kUnsupported,
-                      where + ": written by a newer pmp (format version " +
-                          std::to_string(format_version) + "; this pmp reads up to " +
-                          std::to_string(kFormatVersion) + ")");
-  if (format_version < 1) return corrupt("format version " + std::to_string(format_version));
-  {  // The header must be exactly what the writer prints (sscanf alone accepts 'A' for 'a').
-    char canonical[96];
-    std::snprintf(canonical, sizeof canonical, "PMPM %d %zu %08x", format_version, body_bytes, crc);
-    if (header != canonical) return corrupt("bad header line '" + header + "'");
-  }
-  const std::string_view body = bytes.substr(eol + 1);
-  if (body.size() != body_bytes)
-    return corrupt("body is " + std::to_string(body.size()) + " bytes, header says " +
-                   std::to_string(body_bytes) + " (truncated or appended to)");
-  if (crc32c(body.data(), body.size()) != crc) return corrupt("checksum mismatch");
-
+  auto body = detail::unframe(bytes, "PMPM", kFormatVersion, where, &format_version);
+  if (!body.is_ok()) return body.status();
+  if (format_version != 1)  // later formats keep their index in log/ and checkpoints/
+    return make_error(StatusCode::kCorrupt,
+                      where + ": a versions/ manifest is format 1, this one says " +
+                          std::to_string(format_version));
   Manifest m;
   try {
-    const json j = json::parse(body);
+    const json j = json::parse(*body);
     const std::string p = "manifest";
     if (get<std::string>(j, "format", p) != "pmp-dataset")
       throw FieldError("manifest.format: not 'pmp-dataset'");
@@ -227,18 +276,15 @@ Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin)
     m.created_utc = get<std::string>(j, "created_utc", p);
     m.writer = get<std::string>(j, "writer", p);
     m.attrs = get_object(j, "attrs", p);
-    for (const auto& f : get_array(j, "files", p)) {
-      auto name = detail::get_as<std::string>(f, p + ".files[]");
-      if (name.empty() || name.find('/') != std::string::npos || name[0] == '.')
-        throw FieldError(p + ".files[]: bad data file name '" + name + "'");
-      m.files.push_back(std::move(name));
-    }
+    for (const auto& f : get_array(j, "files", p))
+      m.files.push_back(detail::checked_file_name(f, p + ".files[]"));
     for (const auto& [name, s] : get_object(j, "streams", p).items())
-      m.streams[name] = stream_from_json(name, s, p + ".streams." + name);
+      m.streams[name] = detail::stream_from_json(name, s, p + ".streams." + name);
     int64_t index = 0;
     std::set<std::string> keys;
     for (const auto& e : get_array(j, "episodes", p)) {
-      auto episode = episode_from_json(e, index, m, p + ".episodes[" + std::to_string(index) + "]");
+      auto episode = detail::episode_from_json(e, index, m.streams, m.files.size(),
+                                               p + ".episodes[" + std::to_string(index) + "]");
       if (!keys.insert(episode.key).second)
         throw FieldError(p + ".episodes: duplicate key '" + episode.key + "'");
       m.episodes.push_back(std::move(episode));
@@ -254,7 +300,7 @@ Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin)
       m.stats[name] = std::move(stats);
     }
   } catch (const std::exception& e) {  // FieldError, json errors, stats validation
-    return corrupt(e.what());
+    return make_error(StatusCode::kCorrupt, where + ": " + e.what());
   }
   return m;
 }

@@ -9,6 +9,7 @@
 #include "pmp/formats/atomic_file.hpp"
 #include "layout.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "checkpoint.hpp"
 
 namespace pmp::formats {
 
@@ -58,18 +59,16 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
     sources.push_back(std::move(dataset).value());
   }
 
-  fs::create_directories(out / layout::kVersionsDir, ec);
   fs::create_directories(out / layout::kDataDir, ec);
   if (ec) return merge_error(out, "cannot create: " + ec.message());
-  const fs::path lock_path = out / layout::kLockFile;
-  detail::Fd lock(::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644));
-  if (!lock || ::flock(lock.get(), LOCK_EX | LOCK_NB) != 0)
-    return detail::errno_error("cannot lock", lock_path);
+  auto lock = detail::lock_dataset(out, "merging into it");
+  if (!lock.is_ok()) return lock.status();
 
   MergeReport report;
   nlohmann::json merged_from = nlohmann::json::array();
   std::set<std::string> names;
   size_t files_done = 0;
+  std::vector<uint32_t> file_bases;  // per input: its first file's index in the merged list
   for (size_t k = 0; k < sources.size(); ++k) {
     const Manifest& m = sources[k]->manifest();
     // Link the input's data files, renaming on a clash (inputs written by one job share none).
@@ -94,12 +93,8 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
       merged.files.push_back(name);
       if (progress) progress(++files_done, files_total);
     }
-    for (EpisodeInfo e : m.episodes) {
-      e.index = static_cast<int64_t>(merged.episodes.size());
-      for (auto& [stream, blocks] : e.blocks)
-        for (auto& b : blocks) b.file += file_base;
-      merged.episodes.push_back(std::move(e));
-    }
+    file_bases.push_back(file_base);
+    report.episodes += int64_t(m.episodes.size());
     for (const auto& [stream, stats] : m.stats) merged.stats[stream].merge(stats);
     if (k == 0) merged.attrs = m.attrs;
     merged_from.push_back({{"path", fs::absolute(inputs[k]).string()},
@@ -118,11 +113,16 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
   merged.version = 1;
   merged.created_utc = detail::utc_now();
   merged.writer = writer;
-  report.episodes = static_cast<int64_t>(merged.episodes.size());
 
+  // One checkpoint holds the merged version: the inputs' checkpoint rows are copied with
+  // their file indices shifted, so no episode is decoded where an input was compacted.
   PMP_RETURN_IF_ERROR(detail::fsync_path(out / layout::kDataDir));
-  PMP_RETURN_IF_ERROR(
-      write_file_atomic(layout::manifest_path(out, 1), serialize_manifest(merged)));
+  detail::CheckpointBuilder builder(merged);
+  for (size_t k = 0; k < sources.size(); ++k)
+    builder.add_table(sources[k]->episodes(), file_bases[k]);
+  fs::create_directories(out / layout::kCheckpointsDir, ec);
+  if (ec) return merge_error(out, "cannot create: " + ec.message());
+  PMP_RETURN_IF_ERROR(write_file_atomic(layout::checkpoint_path(out, 1), builder.finish()));
   PMP_RETURN_IF_ERROR(detail::fsync_path(out));
   return report;
 }

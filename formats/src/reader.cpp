@@ -14,6 +14,7 @@
 #include "layout.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "storage.hpp"
 
 namespace pmp::formats {
 
@@ -23,18 +24,6 @@ int64_t Array::elements() const {
   int64_t n = 1;
   for (int64_t d : shape) n *= d;
   return n;
-}
-
-std::vector<int64_t> list_versions(const fs::path& dataset) {
-  std::vector<int64_t> versions;
-  std::error_code ec;
-  for (const auto& entry : fs::directory_iterator(dataset / layout::kVersionsDir, ec)) {
-    if (auto v = layout::parse_manifest_name(entry.path().filename().string())) {
-      if (entry.is_regular_file(ec)) versions.push_back(*v);
-    }
-  }
-  std::sort(versions.begin(), versions.end());
-  return versions;
 }
 
 struct Dataset::Impl {
@@ -97,7 +86,7 @@ struct Dataset::Impl {
       if (f.size < layout::kDataHeaderBytes ||
           !detail::pread_exact(f.fd.get(), header, sizeof header, 0, p.string()).is_ok() ||
           std::memcmp(header, layout::kDataMagic, sizeof layout::kDataMagic) != 0 ||
-          header[8] < 1 || header[8] > kFormatVersion ||
+          header[8] < 1 || header[8] > kDataFormatVersion ||
           std::any_of(header + 9, header + sizeof header, [](char c) { return c != 0; })) {
         f.status = make_error(StatusCode::kCorrupt,
                               "data file data/" + manifest.files[index] + " has no pmp header");
@@ -172,30 +161,8 @@ Result<std::shared_ptr<Dataset>> Dataset::open(const fs::path& path, OpenOptions
   std::error_code ec;
   if (!fs::is_directory(path, ec))
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no such directory");
-  int64_t version = options.version;
-  if (version < 0) {
-    const auto versions = list_versions(path);
-    if (versions.empty())
-      return make_error(StatusCode::kNotFound, "dataset " + path.string() +
-                                                   ": no committed version (no versions/v*.pmpm)");
-    version = versions.back();
-  }
-  const fs::path manifest_path = layout::manifest_path(path, version);
-  auto bytes = detail::read_file(manifest_path);
-  if (!bytes.is_ok()) {
-    return make_error(bytes.status().code, "dataset " + path.string() + ": version " +
-                                               std::to_string(version) + ": " +
-                                               bytes.status().message);
-  }
-  auto manifest = parse_manifest(*bytes, manifest_path.string());
-  if (!manifest.is_ok())
-    return make_error(manifest.status().code,
-                      "dataset " + path.string() + ": " + manifest.status().message);
-  if (manifest->version != version)
-    return make_error(StatusCode::kCorrupt, "dataset " + path.string() + ": " +
-                                                manifest_path.filename().string() +
-                                                " claims version " +
-                                                std::to_string(manifest->version));
+  auto manifest = detail::load_version(path, options.version);
+  if (!manifest.is_ok()) return manifest.status();
   auto impl = std::make_unique<Impl>();
   impl->path = path;
   impl->manifest = std::move(manifest).value();
@@ -210,7 +177,8 @@ const Manifest& Dataset::manifest() const { return impl_->manifest; }
 
 int64_t Dataset::total_steps() const {
   int64_t n = 0;
-  for (const auto& e : episodes()) n += e.num_steps;
+  const EpisodeTable& table = episodes();
+  for (size_t i = 0; i < table.size(); ++i) n += table.num_steps(i);
   return n;
 }
 

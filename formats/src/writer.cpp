@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cstring>
 #include <mutex>
 #include <set>
@@ -14,6 +15,9 @@
 #include "layout.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "checkpoint.hpp"
+#include "storage.hpp"
+#include "upgrade.hpp"
 
 namespace pmp::formats {
 
@@ -36,6 +40,11 @@ struct DatasetWriter::Impl {
   int64_t committed_version = 0;
   bool dirty = false;
   int finished_since_commit = 0;
+  std::chrono::steady_clock::time_point last_commit = std::chrono::steady_clock::now();
+  // Format 2: what the next log record holds, and how far the log runs past the checkpoint.
+  detail::CommitDelta delta;
+  int64_t commits_since_checkpoint = 0;
+  uint64_t tail_bytes = 0;
   std::set<std::string> keys;
   // Episodes being written now (any number, from any threads): new keys and extended indices.
   std::set<std::string> open_keys;
@@ -70,7 +79,7 @@ struct DatasetWriter::Impl {
     ++data_seq;
     char header[layout::kDataHeaderBytes] = {};
     std::memcpy(header, layout::kDataMagic, sizeof layout::kDataMagic);
-    header[8] = static_cast<char>(kFormatVersion);
+    header[8] = static_cast<char>(kDataFormatVersion);
     PMP_RETURN_IF_ERROR(detail::write_all(data_fd.get(), header, sizeof header, p));
     data_size = sizeof header;
     data_index = static_cast<uint32_t>(manifest.files.size());
@@ -99,32 +108,69 @@ struct DatasetWriter::Impl {
   /// Call with `mutex` held.
   Status commit_locked() {
     if (!dirty) return Status::ok();
-    // 1. Data first: every byte a manifest will reference is on disk before the manifest.
+    // 1. Data first: every byte a commit will reference is on disk before the commit.
     if (data_fd && ::fsync(data_fd.get()) != 0)
       return detail::errno_error("cannot fsync data file in", path);
     for (auto& fd : unsynced)
       if (::fsync(fd.get()) != 0) return detail::errno_error("cannot fsync data file in", path);
     unsynced.clear();
     PMP_RETURN_IF_ERROR(detail::fsync_path(path / layout::kDataDir));
-    // 2. The manifest, atomically (temporary name, fsync, rename, fsync of the directory).
-    Manifest next = manifest;
-    next.version = committed_version + 1;
-    next.created_utc = detail::utc_now();
-    next.writer = options.writer;
-    PMP_RETURN_IF_ERROR(write_file_atomic(layout::manifest_path(path, next.version),
-                                                  serialize_manifest(next)));
-    manifest.version = next.version;
-    manifest.created_utc = next.created_utc;
-    manifest.writer = next.writer;
-    committed_version = next.version;
+    // 2. The commit, atomically (temporary name, fsync, rename, fsync of the directory):
+    // format 2 writes only what changed; format 1 rewrites the whole manifest.
+    const int64_t version = committed_version + 1;
+    const std::string created = detail::utc_now();
+    const int64_t previous_version = manifest.version;
+    const std::string previous_created = manifest.created_utc, previous_writer = manifest.writer;
+    manifest.version = version;
+    manifest.created_utc = created;
+    manifest.writer = options.writer;
+    Status written;
+    if (options.format_version == 1) {
+      written = write_file_atomic(layout::manifest_path(path, version), serialize_manifest(manifest));
+    } else {
+      const std::string record = detail::serialize_log_record(manifest, delta);
+      written = write_file_atomic(layout::log_path(path, version), record);
+      tail_bytes += record.size();
+    }
+    if (!written.is_ok()) {  // nothing was published: the next commit retries the same version
+      manifest.version = previous_version;
+      manifest.created_utc = previous_created;
+      manifest.writer = previous_writer;
+      return written;
+    }
+    committed_version = version;
     dirty = false;
     finished_since_commit = 0;
-    prune_versions();
+    last_commit = std::chrono::steady_clock::now();
+    delta = {manifest.files.size(), manifest.episodes.size(), {}, {}, {}, false};
+    if (options.format_version == 1) {
+      prune_versions();
+      return Status::ok();
+    }
+    if (++commits_since_checkpoint >= std::max(1, options.checkpoint_every_commits) ||
+        tail_bytes >= options.checkpoint_every_bytes)
+      return checkpoint_locked();
     return Status::ok();
   }
 
-  /// Keeps the newest `keep_versions` manifests. Data is never deleted here, so readers that
-  /// hold an older version in memory keep reading it.
+  /// Folds the log into a checkpoint of the committed version, then maps it as the base of
+  /// the writer's own table (so the next checkpoint copies rows instead of re-encoding).
+  /// Call with `mutex` held and nothing uncommitted.
+  Status checkpoint_locked() {
+    PMP_RETURN_IF_ERROR(detail::write_checkpoint(path, manifest));
+    commits_since_checkpoint = 0;
+    tail_bytes = 0;
+    detail::prune_storage(path, options.keep_versions);
+    if (!open_keys.empty() || !open_extends.empty()) return Status::ok();  // they index the table
+    const fs::path file = layout::checkpoint_path(path, manifest.version);
+    auto index = detail::CheckpointIndex::open(file, where() + ": checkpoint " + file.filename().string());
+    if (!index.is_ok()) return index.status();
+    manifest.episodes = EpisodeTable(std::move(index).value());
+    return Status::ok();
+  }
+
+  /// Format 1: keeps the newest `keep_versions` manifests. Data is never deleted here, so
+  /// readers that hold an older version in memory keep reading it.
   void prune_versions() {
     if (options.keep_versions <= 0) return;
     auto versions = list_versions(path);
@@ -276,18 +322,21 @@ Status EpisodeWriter::finish() {
   std::lock_guard guard(d.mutex);
   EpisodeInfo* target = nullptr;
   if (w.extend) {
-    target = &d.manifest.episodes[static_cast<size_t>(w.info.index)];
+    target = &d.manifest.episodes.mutable_at(static_cast<size_t>(w.info.index));
     target->cameras.insert(w.info.cameras.begin(), w.info.cameras.end());
+    if (size_t(w.info.index) < d.delta.first_episode)  // else the record holds it whole
+      for (auto& c : w.columns) d.delta.extended[w.info.index].insert(c.spec->name);
   } else {
     w.info.index = static_cast<int64_t>(d.manifest.episodes.size());
     w.info.num_steps = steps;
     d.manifest.episodes.push_back(w.info);
     d.keys.insert(w.info.key);
-    target = &d.manifest.episodes.back();
+    target = &d.manifest.episodes.mutable_at(d.manifest.episodes.size() - 1);
   }
   for (auto& c : w.columns) {
     target->blocks[c.spec->name] = std::move(c.blocks);
     d.manifest.stats[c.spec->name].merge(c.stats.finish());
+    d.delta.stats.insert(c.spec->name);
   }
   w.finished = true;
   if (w.extend)
@@ -295,7 +344,10 @@ Status EpisodeWriter::finish() {
   else
     d.open_keys.erase(w.info.key);
   d.dirty = true;
-  if (++d.finished_since_commit >= std::max(1, d.options.commit_every_episodes))
+  const double since_commit =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - d.last_commit).count();
+  if (++d.finished_since_commit >= std::max(1, d.options.commit_every_episodes) ||
+      (d.options.commit_every_seconds > 0 && since_commit >= d.options.commit_every_seconds))
     return d.commit_locked();
   return Status::ok();
 }
@@ -315,8 +367,13 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   impl->path = path;
   impl->options = options;
   std::error_code ec;
-  fs::create_directories(path / layout::kVersionsDir, ec);
   fs::create_directories(path / layout::kDataDir, ec);
+  if (options.format_version == 1) {
+    fs::create_directories(path / layout::kVersionsDir, ec);
+  } else {
+    fs::create_directories(path / layout::kLogDir, ec);
+    if (!ec) fs::create_directories(path / layout::kCheckpointsDir, ec);
+  }
   if (ec)
     return make_error(StatusCode::kIoError,
                       "dataset " + path.string() + ": cannot create: " + ec.message());
@@ -326,14 +383,31 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   if (::flock(impl->lock.get(), LOCK_EX | LOCK_NB) != 0)
     return make_error(StatusCode::kBusy,
                       "dataset " + path.string() + ": another writer holds " + lock_path.string());
-  const auto versions = list_versions(path);
-  if (!versions.empty()) {
-    auto dataset = Dataset::open(path, {.version = versions.back(), .cache_bytes = 0});
+  if (options.format_version != 1 && options.format_version != kFormatVersion)
+    return make_error(StatusCode::kInvalidArgument,
+                      impl->where() + ": cannot write format version " +
+                          std::to_string(options.format_version));
+  detail::Listing listing = detail::list_storage(path);
+  if (listing.format() == 1 && options.format_version != 1) {
+    auto upgraded = detail::upgrade_locked(path);  // we hold LOCK
+    if (!upgraded.is_ok()) return upgraded.status();
+    listing = detail::list_storage(path);
+  } else if (listing.format() == 2 && options.format_version == 1) {
+    return make_error(StatusCode::kInvalidArgument,
+                      impl->where() + ": is format 2; it cannot be written as format 1");
+  }
+  if (listing.format() != 0) {
+    auto dataset = Dataset::open(path, {.version = -1, .cache_bytes = 0});
     if (!dataset.is_ok()) return dataset.status();
     impl->manifest = (*dataset)->manifest();
     impl->committed_version = impl->manifest.version;
-    for (const auto& e : impl->manifest.episodes) impl->keys.insert(e.key);
+    const EpisodeTable& table = impl->manifest.episodes;
+    for (size_t i = 0; i < table.size(); ++i) impl->keys.emplace(table.key(i));
+    const StorageInfo info = storage_info(path);
+    impl->commits_since_checkpoint = info.tail_records;
+    impl->tail_bytes = info.tail_bytes;
   }
+  impl->delta = {impl->manifest.files.size(), impl->manifest.episodes.size(), {}, {}, {}, false};
   (void)detail::fsync_path(path);
   return std::unique_ptr<DatasetWriter>(new DatasetWriter(std::move(impl)));
 }
@@ -353,6 +427,7 @@ Status DatasetWriter::declare_stream(const StreamSpec& spec) {
   auto it = streams.find(spec.name);
   if (it == streams.end()) {
     streams[spec.name] = spec;
+    impl_->delta.streams.insert(spec.name);
     impl_->dirty = true;
     return Status::ok();
   }
@@ -433,6 +508,7 @@ Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::extend_episode(
 void DatasetWriter::set_attrs(nlohmann::json attrs) {
   std::lock_guard guard(impl_->mutex);
   impl_->manifest.attrs = std::move(attrs);
+  impl_->delta.attrs = true;
   impl_->dirty = true;
 }
 

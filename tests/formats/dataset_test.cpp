@@ -14,6 +14,7 @@
 
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "dataset_fixtures.hpp"
 #include "test_support.hpp"
 
 namespace pmp::formats {
@@ -21,87 +22,7 @@ namespace {
 
 namespace fs = std::filesystem;
 using pmp::testing::TempDir;
-
-/// Deterministic, compressible content for steps [0, steps) of a stream.
-std::vector<uint8_t> content(const StreamSpec& spec, uint64_t seed, int64_t steps) {
-  const int64_t n = spec.step_elements() * steps;
-  std::vector<uint8_t> out(static_cast<size_t>(n * int64_t(dtype_size(spec.dtype))));
-  std::mt19937_64 rng(seed);
-  for (int64_t i = 0; i < n; ++i) {
-    const double smooth = std::sin(double(i) * 0.013 + double(seed % 97)) * 100.0 +
-                          double(rng() % 5);
-    auto put = [&](auto v) { std::memcpy(out.data() + i * int64_t(sizeof v), &v, sizeof v); };
-    switch (spec.dtype) {
-      case DType::kUInt8: put(uint8_t(int64_t(smooth + 128) & 0xff)); break;
-      case DType::kUInt16: put(uint16_t(int64_t(smooth * 50 + 30000) & 0xffff)); break;
-      case DType::kInt16: put(int16_t(smooth * 50)); break;
-      case DType::kInt32: put(int32_t(smooth * 1e5)); break;
-      case DType::kInt64: put(int64_t(smooth * 1e12) + int64_t(i) * 100000000); break;
-      case DType::kFloat16: put(float_to_half(float(smooth / 10))); break;
-      case DType::kFloat32: put(float(smooth / 3)); break;
-      case DType::kFloat64: put(smooth / 7); break;
-    }
-  }
-  return out;
-}
-
-StreamSpec spec(std::string name, DType dtype, std::vector<int64_t> shape,
-                Codec codec = Codec::kZstd, Filter filter = Filter::kNone) {
-  StreamSpec s;
-  s.name = std::move(name);
-  s.dtype = dtype;
-  s.shape = std::move(shape);
-  s.codec = codec;
-  s.filter = filter;
-  return s;
-}
-
-/// Writes episodes with the given step counts; stream content is content(spec, key seed).
-void write_episodes(const fs::path& path, const std::vector<StreamSpec>& specs,
-                    const std::vector<int64_t>& steps, WriterOptions options = {},
-                    int first_index = 0, int64_t append_steps_per_call = 3) {
-  auto writer = DatasetWriter::open(path, options);
-  ASSERT_TRUE(writer.is_ok()) << writer.status().message;
-  std::vector<std::string> names;
-  for (const auto& s : specs) {
-    ASSERT_TRUE((*writer)->declare_stream(s).is_ok());
-    names.push_back(s.name);
-  }
-  for (size_t e = 0; e < steps.size(); ++e) {
-    const int index = first_index + int(e);
-    auto ep = (*writer)->begin_episode("ep" + std::to_string(index), names);
-    ASSERT_TRUE(ep.is_ok()) << ep.status().message;
-    std::vector<std::vector<uint8_t>> data;
-    for (const auto& s : specs) data.push_back(content(s, uint64_t(index) * 1000 + s.name.size(), steps[e]));
-    // Append streams interleaved in small step groups, as a recorder would.
-    for (int64_t t = 0; t < steps[e]; t += append_steps_per_call) {
-      const int64_t n = std::min(append_steps_per_call, steps[e] - t);
-      for (size_t k = 0; k < specs.size(); ++k) {
-        const auto sb = size_t(specs[k].step_bytes());
-        ASSERT_TRUE((*ep)->append(specs[k].name, data[k].data() + size_t(t) * sb, size_t(n) * sb).is_ok());
-      }
-    }
-    (*ep)->set_metadata({{"index", index}, {"success", index % 2 == 0}});
-    (*ep)->set_language({{0, steps[e] / 2, "pick up the cube", "pick", {0.5f, -1.25f}},
-                         {steps[e] / 2, steps[e], "place it", "place", {}}});
-    (*ep)->set_camera("static", {100, 101, 48, 47.5, 96, 96, "plumb_bob", {0.1, -0.01, 0, 0, 0}, "opencv"});
-    Status s = (*ep)->finish();
-    ASSERT_TRUE(s.is_ok()) << s.message;
-  }
-  Status s = (*writer)->close();
-  ASSERT_TRUE(s.is_ok()) << s.message;
-}
-
-void expect_content(const Dataset& d, const std::vector<StreamSpec>& specs, int64_t episode,
-                    int index) {
-  const auto& info = d.episodes()[size_t(episode)];
-  for (const auto& s : specs) {
-    auto a = d.read_array(episode, s.name);
-    ASSERT_TRUE(a.is_ok()) << a.status().message;
-    EXPECT_EQ(a->bytes, content(s, uint64_t(index) * 1000 + s.name.size(), info.num_steps))
-        << "episode " << episode << " stream " << s.name;
-  }
-}
+using namespace pmp::formats::fixtures;
 
 TEST(DatasetTest, EveryDtypeCodecAndFilterRoundTripsAcrossManyChunks) {
   std::vector<StreamSpec> specs;
@@ -396,22 +317,35 @@ TEST(DatasetTest, ASecondWriterIsTurnedAwayWhileTheFirstHoldsTheLock) {
   EXPECT_TRUE(DatasetWriter::open(dir / "ds").is_ok());
 }
 
-TEST(DatasetTest, AManifestFromANewerFormatVersionIsRefused) {
+/// The newest committed index file: versions/v<N>.pmpm (format 1) or log/v<N>.pmpl.
+fs::path newest_index_file(const fs::path& ds, int format) {
+  const auto versions = list_versions(ds);
+  char name[32];
+  std::snprintf(name, sizeof name, format == 1 ? "versions/v%08lld.pmpm" : "log/v%08lld.pmpl",
+                static_cast<long long>(versions.back()));
+  return ds / name;
+}
+
+TEST(DatasetTest, AManifestOrLogRecordFromANewerFormatVersionIsRefused) {
   std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {2})};
-  TempDir dir;
-  write_episodes(dir / "ds", specs, {3});
-  const auto versions = list_versions(dir / "ds");
-  const fs::path manifest = dir / "ds" / "versions" / ("v" + std::string(8 - std::to_string(versions.back()).size(), '0') + std::to_string(versions.back()) + ".pmpm");
-  std::ifstream in(manifest, std::ios::binary);
-  std::string text((std::istreambuf_iterator<char>(in)), {});
-  in.close();
-  const std::string body = text.substr(text.find('\n') + 1);
-  char header[96];
-  std::snprintf(header, sizeof header, "PMPM 2 %zu %08x\n", body.size(), crc32c(body.data(), body.size()));
-  std::ofstream(manifest, std::ios::binary | std::ios::trunc) << header << body;
-  auto d = Dataset::open(dir / "ds");
-  EXPECT_EQ(d.status().code, StatusCode::kUnsupported);
-  EXPECT_NE(d.status().message.find("newer"), std::string::npos) << d.status().message;
+  for (int format : {1, 2}) {
+    TempDir dir;
+    WriterOptions options;
+    options.format_version = format;
+    write_episodes(dir / "ds", specs, {3}, options);
+    const fs::path file = newest_index_file(dir / "ds", format);
+    std::ifstream in(file, std::ios::binary);
+    std::string text((std::istreambuf_iterator<char>(in)), {});
+    in.close();
+    const std::string body = text.substr(text.find('\n') + 1);
+    char header[96];
+    std::snprintf(header, sizeof header, "%s %d %zu %08x\n", format == 1 ? "PMPM" : "PMPL",
+                  kFormatVersion + 1, body.size(), crc32c(body.data(), body.size()));
+    std::ofstream(file, std::ios::binary | std::ios::trunc) << header << body;
+    auto d = Dataset::open(dir / "ds");
+    EXPECT_EQ(d.status().code, StatusCode::kUnsupported) << format;
+    EXPECT_NE(d.status().message.find("newer"), std::string::npos) << d.status().message;
+  }
 }
 
 TEST(DatasetTest, AMissingDataFileIsNamedWithEpisodeStreamAndChunk) {
@@ -435,10 +369,6 @@ TEST(DatasetTest, AMissingDataFileIsNamedWithEpisodeStreamAndChunk) {
 // --- corruption --------------------------------------------------------------------------------
 
 /// Copies a dataset directory.
-void copy_tree(const fs::path& from, const fs::path& to) {
-  fs::remove_all(to);
-  fs::copy(from, to, fs::copy_options::recursive);
-}
 
 /// True if opening or fully reading (and verifying) the dataset reports a problem.
 bool detects_problem(const fs::path& path, const std::vector<StreamSpec>& specs) {
@@ -451,13 +381,6 @@ bool detects_problem(const fs::path& path, const std::vector<StreamSpec>& specs)
   return false;
 }
 
-std::vector<fs::path> files_of(const fs::path& dir) {
-  std::vector<fs::path> out;
-  for (const auto& f : fs::recursive_directory_iterator(dir))
-    if (f.is_regular_file() && f.path().filename() != "LOCK") out.push_back(f.path());
-  std::sort(out.begin(), out.end());
-  return out;
-}
 
 class CorruptionTest : public ::testing::Test {
  protected:
@@ -626,22 +549,27 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
   EXPECT_GE(seen_episode_counts.size(), 3u);  // kills landed at many points of the job
 }
 
-TEST(RepairTest, AnUnreadableNewestManifestIsSetAsideSoThePreviousVersionOpens) {
+TEST(RepairTest, AnUnreadableNewestManifestOrLogRecordIsSetAsideSoThePreviousVersionOpens) {
   std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {2})};
-  TempDir dir;
-  write_episodes(dir / "ds", specs, {3, 4});  // one commit per episode: versions 1..3
-  const auto versions = list_versions(dir / "ds");
-  ASSERT_GE(versions.size(), 2u);
-  const fs::path newest = dir / "ds" / "versions" / fs::path(std::string("v") + std::string(8 - std::to_string(versions.back()).size(), '0') + std::to_string(versions.back()) + ".pmpm");
-  fs::resize_file(newest, fs::file_size(newest) / 2);
-  EXPECT_EQ(Dataset::open(dir / "ds").status().code, StatusCode::kCorrupt);
-  std::vector<std::string> actions;
-  ASSERT_TRUE(repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).is_ok());
-  ASSERT_FALSE(actions.empty());
-  EXPECT_NE(actions.front().find("moved unreadable manifest"), std::string::npos);
-  auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
-  EXPECT_EQ((*d)->version(), versions[versions.size() - 2]);
+  for (int format : {1, 2}) {
+    TempDir dir;
+    WriterOptions options;
+    options.format_version = format;
+    write_episodes(dir / "ds", specs, {3, 4}, options);  // one commit per episode: versions 1..3
+    const auto versions = list_versions(dir / "ds");
+    ASSERT_GE(versions.size(), 2u);
+    const fs::path newest = newest_index_file(dir / "ds", format);
+    fs::resize_file(newest, fs::file_size(newest) / 2);
+    EXPECT_EQ(Dataset::open(dir / "ds").status().code, StatusCode::kCorrupt);
+    std::vector<std::string> actions;
+    ASSERT_TRUE(repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).is_ok());
+    ASSERT_FALSE(actions.empty());
+    EXPECT_NE(actions.front().find("moved unreadable"), std::string::npos) << actions.front();
+    EXPECT_NE(actions.front().find(newest.filename().string()), std::string::npos) << actions.front();
+    auto d = Dataset::open(dir / "ds");
+    ASSERT_TRUE(d.is_ok()) << d.status().message;
+    EXPECT_EQ((*d)->version(), versions[versions.size() - 2]);
+  }
 }
 
 }  // namespace

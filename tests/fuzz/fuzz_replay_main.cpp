@@ -32,7 +32,7 @@ std::vector<std::vector<uint8_t>> make_seeds() {
   e.language = {{0, 4, "do it", "task", {0.5f}}};
   e.blocks["actions"] = {{0, 16, 20, 48, 0, 4, 1234}};
   e.blocks["rgb/cam"] = {{0, 36, 50, 48, 0, 4, 99}};
-  m.episodes = {e};
+  m.episodes.push_back(e);
   const std::string text = serialize_manifest(m);
   seeds.push_back({0});
   seeds.back().insert(seeds.back().end(), text.begin(), text.end());

@@ -1,12 +1,16 @@
 // `pmp bench format`: codec and read/write throughput of the dataset format against memcpy
-// and zstd baselines (benchmarks/formats/format_bench.hpp).
+// and zstd baselines (benchmarks/formats/format_bench.hpp). `pmp bench scale`: commit and open
+// cost against dataset size (benchmarks/formats/scale_bench.hpp).
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "cli.hpp"
 #include "formats/format_bench.hpp"
+#include "formats/scale_bench.hpp"
 
 namespace pmp::cli {
 
@@ -19,6 +23,62 @@ struct BenchFormatArgs {
   std::string out;
 };
 
+void register_bench_scale(CLI::App* bench) {
+  struct Args {
+    std::vector<int64_t> sizes = {1000, 10000, 100000};
+    int64_t old_max = 10000;
+    int commits = 100;
+    std::string dir, out;
+    bool json = false;
+  };
+  auto args = std::make_shared<Args>();
+  auto* sub = bench->add_subcommand(
+      "scale", "Commit and open time against dataset size, next to the fsync floor");
+  sub->footer(
+      "Grows a dataset of tiny episodes (two steps of actions, state, 8x8 RGB and depth, with "
+      "metadata, language and intrinsics, so the index dominates) to each size, then times "
+      "single-episode commits, Dataset::open, open plus decoding one episode, and open plus "
+      "the loader's sample index over every episode. Format 2 (log + checkpoints) runs at "
+      "every size, format 1 (one manifest per commit) up to --old-max. The fsync floor is a "
+      "minimal commit measured in the same run. Scratch data goes to --dir or a temporary "
+      "directory (about 200 MB at 100k episodes). Progress goes to stderr.");
+  sub->add_option("--sizes", args->sizes, "Episode counts, ascending")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  sub->add_option("--old-max", args->old_max, "Largest size format 1 is measured at")
+      ->capture_default_str();
+  sub->add_option("--commits", args->commits, "Single-episode commits timed per size")
+      ->capture_default_str()
+      ->check(CLI::Range(2, 100000));
+  sub->add_option("--dir", args->dir, "Scratch directory (kept afterwards)");
+  sub->add_option("--out", args->out, "Also write the JSON report to this file");
+  sub->add_flag("--json", args->json, "Print JSON on stdout instead of the table");
+  set_body(sub, [args] {
+    if (!std::is_sorted(args->sizes.begin(), args->sizes.end()))
+      throw UserError("--sizes must be ascending");
+    bench::ScaleBenchOptions options;
+    options.sizes = args->sizes;
+    options.old_layout_max = args->old_max;
+    options.commits = args->commits;
+    options.dir = args->dir;
+    options.progress = [](const std::string& line) {
+      std::fprintf(stderr, "bench: %s\n", line.c_str());
+    };
+    const auto report = check(bench::run_scale_bench(options));
+    const auto json = report.to_json();
+    if (!args->out.empty()) {
+      std::ofstream file(args->out);
+      file << json.dump(2) << '\n';
+      if (!file) throw UserError("cannot write " + args->out);
+    }
+    if (args->json)
+      std::printf("%s\n", json.dump(2).c_str());
+    else
+      std::fputs(report.table().c_str(), stdout);
+    return kExitOk;
+  });
+}
+
 }  // namespace
 
 void register_bench(CLI::App& app) {
@@ -29,6 +89,7 @@ void register_bench(CLI::App& app) {
   register_bench_sampling(bench);
   register_bench_loader(bench);
   register_bench_sim(bench);
+  register_bench_scale(bench);
 
   auto* format = bench->add_subcommand(
       "format", "Throughput and compression of each codec, against memcpy and zstd");

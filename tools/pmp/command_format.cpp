@@ -1,4 +1,5 @@
 // `pmp inspect`, `pmp verify`, `pmp export`, `pmp render`: looking into datasets.
+// `pmp compact`, `pmp upgrade`: maintaining their index.
 #include <unistd.h>
 
 #include <algorithm>
@@ -121,8 +122,17 @@ Json intrinsics_json(const formats::Intrinsics& c) {
           {"convention", c.convention}};
 }
 
-/// Everything `inspect` shows, as one JSON object; the text form is printed from it.
-Json describe(const Dataset& ds) {
+Json storage_json(const fs::path& path) {
+  const formats::StorageInfo s = formats::storage_info(path);
+  return {{"format_version", s.format_version},   {"latest_version", s.latest_version},
+          {"checkpoint_version", s.checkpoint_version}, {"tail_records", s.tail_records},
+          {"tail_bytes", s.tail_bytes},           {"checkpoint_bytes", s.checkpoint_bytes},
+          {"index_bytes", s.index_bytes}};
+}
+
+/// Everything `inspect` shows, as one JSON object; the text form is printed from it. The
+/// episode list holds episodes [offset, offset + limit) (limit 0: to the end).
+Json describe(const Dataset& ds, int64_t offset, int64_t limit) {
   const auto& m = ds.manifest();
   Json out;
   out["dataset"] = ds.path().string();
@@ -138,6 +148,7 @@ Json describe(const Dataset& ds) {
   out["episodes"] = m.episodes.size();
   out["total_steps"] = ds.total_steps();
   out["on_disk_bytes"] = tree_bytes(ds.path());
+  out["storage"] = storage_json(ds.path());
   out["attrs"] = m.attrs;
 
   // Streams, with storage summed over every block of every episode.
@@ -215,7 +226,10 @@ Json describe(const Dataset& ds) {
   out["language"] = {{"segments", segments}, {"tasks", tasks}};
 
   Json episodes = Json::array();
-  for (const auto& e : m.episodes) {
+  const auto first = size_t(std::min<int64_t>(offset, int64_t(m.episodes.size())));
+  const size_t last = limit > 0 ? std::min(m.episodes.size(), first + size_t(limit)) : m.episodes.size();
+  for (size_t i = first; i < last; ++i) {
+    const EpisodeInfo& e = m.episodes[i];
     Json language = Json::array();
     for (const auto& l : e.language)
       language.push_back({{"start", l.start},
@@ -235,6 +249,7 @@ Json describe(const Dataset& ds) {
                         {"streams", names},
                         {"language", language}});
   }
+  out["episode_list_offset"] = first;
   out["episode_list"] = episodes;
 
   Json stats = Json::object();
@@ -285,7 +300,7 @@ std::string metadata_summary(const Json& metadata, size_t max_chars = 72) {
 std::string str(const Json& j) { return j.is_string() ? j.get<std::string>() : j.dump(); }
 std::string num_or_dash(const Json& j) { return j.is_number() ? num(j.get<double>()) : "-"; }
 
-void print_inspect(const Json& info, int64_t max_episodes) {
+void print_inspect(const Json& info) {
   std::string versions;
   for (const auto& v : info["versions"]) versions += (versions.empty() ? "" : ", ") + v.dump();
   std::printf("dataset   %s\n", str(info["dataset"]).c_str());
@@ -297,6 +312,17 @@ void print_inspect(const Json& info, int64_t max_episodes) {
               info["total_steps"].dump().c_str());
   const auto disk = info["on_disk_bytes"].get<uint64_t>();
   std::printf("on disk   %s (%" PRIu64 " bytes)\n", human_bytes(disk).c_str(), disk);
+  const auto& storage = info["storage"];
+  if (storage["format_version"] == 2)
+    std::printf("index     %s: checkpoint at version %s, %s log record(s) after it (%s); "
+                "`pmp compact` folds them\n",
+                human_bytes(storage["index_bytes"].get<uint64_t>()).c_str(),
+                storage["checkpoint_version"].dump().c_str(),
+                storage["tail_records"].dump().c_str(),
+                human_bytes(storage["tail_bytes"].get<uint64_t>()).c_str());
+  else
+    std::printf("index     %s of format-1 manifests (`pmp upgrade` converts them)\n",
+                human_bytes(storage["index_bytes"].get<uint64_t>()).c_str());
   if (!info["attrs"].empty()) std::printf("attrs     %s\n", info["attrs"].dump().c_str());
   const auto& uncommitted = info["uncommitted_files"];
   if (!uncommitted.empty()) {
@@ -357,17 +383,16 @@ void print_inspect(const Json& info, int64_t max_episodes) {
   std::printf("\nepisodes\n");
   Table episodes({"#", "key", "steps", "language", "metadata"});
   const auto& list = info["episode_list"];
-  int64_t shown = 0;
-  for (const auto& e : list) {
-    if (max_episodes > 0 && shown == max_episodes) break;
-    ++shown;
+  for (const auto& e : list)
     episodes.add({e["index"].dump(), str(e["key"]), e["num_steps"].dump(),
                   std::to_string(e["language"].size()), metadata_summary(e["metadata"])});
-  }
   episodes.print();
-  if (shown < int64_t(list.size()))
-    std::printf("  ... %" PRId64 " more (--max-episodes 0 lists all)\n",
-                int64_t(list.size()) - shown);
+  const auto first = info["episode_list_offset"].get<int64_t>();
+  const int64_t after = info["episodes"].get<int64_t>() - first - int64_t(list.size());
+  if (first > 0 || after > 0)
+    std::printf("  episodes %" PRId64 "..%" PRId64 " of %s shown; %" PRId64
+                " more after (--offset N pages, --max-episodes 0 lists all)\n",
+                first, first + int64_t(list.size()) - 1, info["episodes"].dump().c_str(), after);
 
   if (!info["statistics"].empty()) {
     std::printf("\nstatistics\n");
@@ -394,6 +419,7 @@ void register_inspect(CLI::App& app) {
     bool json = false;
     int64_t version = -1;
     int64_t max_episodes = 50;
+    int64_t offset = 0;
   };
   auto opt = std::make_shared<Options>();
   auto* sub = app.add_subcommand("inspect", "Show what a dataset holds");
@@ -405,17 +431,20 @@ void register_inspect(CLI::App& app) {
   sub->add_flag("--json", opt->json, "Print one JSON object instead of text (all episodes)");
   sub->add_option("--version", opt->version, "Committed version to show (default: the latest)")
       ->check(CLI::NonNegativeNumber);
-  sub->add_option("--max-episodes", opt->max_episodes,
-                  "Episodes listed in the text output; 0 lists all")
-      ->capture_default_str()
+  auto* max_episodes =
+      sub->add_option("--max-episodes", opt->max_episodes,
+                      "Episodes listed (text default 50, --json default all); 0 lists all")
+          ->check(CLI::NonNegativeNumber);
+  sub->add_option("--offset", opt->offset, "First episode listed (pages through large datasets)")
       ->check(CLI::NonNegativeNumber);
-  set_body(sub, [opt] {
+  set_body(sub, [opt, max_episodes] {
     const auto ds = open_dataset(opt->dataset, opt->version);
-    const Json info = describe(*ds);
+    const int64_t limit = opt->json && max_episodes->count() == 0 ? 0 : opt->max_episodes;
+    const Json info = describe(*ds, opt->offset, limit);
     if (opt->json)
       std::printf("%s\n", info.dump(2).c_str());
     else
-      print_inspect(info, opt->max_episodes);
+      print_inspect(info);
     return kExitOk;
   });
 }
@@ -432,7 +461,8 @@ void register_verify(CLI::App& app) {
   auto opt = std::make_shared<Options>();
   auto* sub = app.add_subcommand("verify", "Check every block of a dataset; optionally repair");
   sub->footer(
-      "Opens the latest version, reads, checksums and decodes every block and lists every "
+      "Opens the latest version, checks every index file (manifests, log records, "
+      "checkpoints), reads, checksums and decodes every block and lists every "
       "problem; exits 1 if there is any. Files no version references are warnings. --repair "
       "first sets unreadable newest manifests aside and removes files an interrupted writer "
       "left, listing each action.");
@@ -475,6 +505,9 @@ void register_verify(CLI::App& app) {
       repaired = true;
       repair();
     }
+    formats::verify_index(path, [&](const std::string& message) {
+      note(problems, "problem", message);
+    });
     for (const auto& f : formats::uncommitted_files(path))
       note(warnings, "warning",
            "uncommitted file " + f.string() +
@@ -601,11 +634,100 @@ void register_render(CLI::App& app) {
   });
 }
 
+// ---------------------------------------------------------------------------------------------
+// compact, upgrade
+
+void print_storage(const Json& storage) {
+  std::printf("index: format %s, version %s, checkpoint at %s, %s log record(s) after it, "
+              "%s on disk\n",
+              storage["format_version"].dump().c_str(), storage["latest_version"].dump().c_str(),
+              storage["checkpoint_version"].dump().c_str(), storage["tail_records"].dump().c_str(),
+              human_bytes(storage["index_bytes"].get<uint64_t>()).c_str());
+}
+
+void register_compact(CLI::App& app) {
+  struct Options {
+    std::string dataset;
+    bool json = false;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand("compact", "Fold a dataset's commit log into one checkpoint");
+  sub->footer(
+      "Writes a binary checkpoint of the latest version (when it has none) and removes the log "
+      "records and checkpoints older versions no longer need (the newest 16 versions stay "
+      "openable), so that opening maps one file and replays nothing. Writers checkpoint on "
+      "their own every 512 commits or 16 MiB of log; compact after a long job or before "
+      "sharing. Data files are not touched. Takes the writer lock; format-1 datasets are "
+      "upgraded first.");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_flag("--json", opt->json, "Print the index summary as JSON");
+  set_body(sub, [opt] {
+    const Json before = storage_json(opt->dataset);
+    const auto start = std::chrono::steady_clock::now();
+    check(formats::compact_dataset(opt->dataset));
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    const Json after = storage_json(opt->dataset);
+    if (opt->json) {
+      std::printf("%s\n", Json{{"dataset", opt->dataset}, {"before", before}, {"after", after},
+                              {"seconds", seconds}}.dump(2).c_str());
+    } else {
+      std::printf("compacted %s in %.2f s (%s log record(s) folded)\n", opt->dataset.c_str(),
+                  seconds, before["tail_records"].dump().c_str());
+      print_storage(after);
+    }
+    return kExitOk;
+  });
+}
+
+void register_upgrade(CLI::App& app) {
+  struct Options {
+    std::string dataset;
+    bool json = false;
+  };
+  auto opt = std::make_shared<Options>();
+  auto* sub = app.add_subcommand("upgrade", "Rewrite a format-1 dataset's index as format 2");
+  sub->footer(
+      "Format 1 keeps one JSON manifest of every episode per version; format 2 keeps a small "
+      "log record per commit and binary checkpoints (formats/SPEC.md). Upgrade writes a "
+      "checkpoint of the latest version, then removes the old manifests (older versions are "
+      "no longer openable). Data files are not touched, and a crash at any moment leaves a "
+      "dataset that opens at the same version. Format-2 datasets are left as they are. Any "
+      "pmp writer upgrades a format-1 dataset it opens.");
+  sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();
+  sub->add_flag("--json", opt->json, "Print the report as JSON");
+  set_body(sub, [opt] {
+    const auto report = check(formats::upgrade_dataset(opt->dataset));
+    const Json out = {{"dataset", opt->dataset},
+                      {"from_format", report.from_format},
+                      {"to_format", report.to_format},
+                      {"version", report.version},
+                      {"episodes", report.episodes},
+                      {"manifests_removed", report.manifests_removed},
+                      {"storage", storage_json(opt->dataset)}};
+    if (opt->json) {
+      std::printf("%s\n", out.dump(2).c_str());
+    } else if (report.from_format == report.to_format) {
+      std::printf("%s is format %d already; nothing to do\n", opt->dataset.c_str(),
+                  report.to_format);
+    } else {
+      std::printf("upgraded %s from format %d to %d at version %" PRId64 " (%" PRId64
+                  " episodes; %" PRId64 " manifest(s) removed, data untouched)\n",
+                  opt->dataset.c_str(), report.from_format, report.to_format, report.version,
+                  report.episodes, report.manifests_removed);
+      print_storage(out["storage"]);
+    }
+    return kExitOk;
+  });
+}
+
 }  // namespace
 
 void register_format_commands(CLI::App& app) {
   register_inspect(app);
   register_verify(app);
+  register_compact(app);
+  register_upgrade(app);
   register_export(app);
   register_render(app);
 }

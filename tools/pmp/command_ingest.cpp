@@ -1,8 +1,11 @@
 // `pmp ingest <source>` (the shared part; each source adds its subcommand from its own file)
 // and `pmp merge OUT IN...`.
 #include <atomic>
+#include <cmath>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
+#include <limits>
 #include <fstream>
 
 #include <nlohmann/json.hpp>
@@ -98,6 +101,11 @@ void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args) {
                   "Codec of the rgb/<camera> streams: png (default), jpeg, or lz4 / zstd, which "
                   "are larger but decode ~5x faster when training (see pmp bench loader)")
       ->check(CLI::IsMember({"png", "zstd", "lz4", "jpeg"}));
+  sub->add_option("--commit-every", args.commit_every,
+                  "Commit after N finished episodes (e.g. 100) or T seconds (e.g. 30s), "
+                  "whichever comes first with the default of 1 episode; fewer commits save "
+                  "fsyncs, and a killed job redoes at most the episodes since the last one")
+      ->capture_default_str();
   sub->add_option("--report", args.report, "Also write the JSON summary to this file");
   sub->add_flag("--json", args.json, "Print the summary as JSON");
 }
@@ -112,6 +120,22 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
   options.skip_bad = args.skip_bad;
   options.max_episodes = args.max_episodes;
   options.writer.chunk_bytes = static_cast<uint64_t>(args.chunk_mib * (1 << 20));
+  {  // --commit-every N | Ts
+    const std::string& every = args.commit_every;
+    char* end = nullptr;
+    const double value = std::strtod(every.c_str(), &end);
+    const std::string unit = end ? std::string(end) : "";
+    if (every.empty() || end == every.c_str() || !(value > 0) || (unit != "" && unit != "s") ||
+        (unit.empty() && value != std::floor(value)))
+      throw UserError("--commit-every '" + every +
+                      "': expected a whole number of episodes (100) or seconds (30s)");
+    if (unit == "s") {
+      options.writer.commit_every_episodes = std::numeric_limits<int>::max();
+      options.writer.commit_every_seconds = value;
+    } else {
+      options.writer.commit_every_episodes = int(std::min(value, 1e9));
+    }
+  }
   if (!args.rgb_codec.empty()) options.rgb_codec = *formats::codec_from_name(args.rgb_codec);
   options.cancel = &g_interrupted;
   std::unique_ptr<ProgressBar> bar;

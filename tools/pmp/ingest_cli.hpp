@@ -21,10 +21,11 @@ struct IngestCommonArgs {
   std::string report;  ///< write the JSON summary to this file too
   bool json = false;   ///< print the JSON summary on stdout instead of text
   std::string rgb_codec;  ///< "": the source's (PNG); png, zstd, lz4 or jpeg
+  std::string commit_every = "1";  ///< "N" episodes or "Ts" seconds between commits
 };
 
-/// Adds --threads, --shard, --skip-bad, --max-episodes, --chunk-mib, --rgb-codec, --report,
-/// --json.
+/// Adds --threads, --shard, --skip-bad, --max-episodes, --chunk-mib, --rgb-codec,
+/// --commit-every, --report, --json.
 void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args);
 
 /// Runs the ingest with a progress bar (episodes, frames/s, ETA), stops cleanly on Ctrl-C

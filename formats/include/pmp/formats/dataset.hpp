@@ -1,7 +1,10 @@
-// Reading and writing pmp datasets (formats/SPEC.md). A dataset is a directory:
-//   versions/v<N>.pmpm   manifests, one per committed version (the highest N is current)
-//   data/*.pmpd          immutable data files holding compressed stream blocks
-//   LOCK                 held by the one writer at a time
+// Reading and writing pmp datasets (formats/SPEC.md). A dataset (format 2) is a directory:
+//   log/v<N>.pmpl          one small record per commit: what version N added
+//   checkpoints/v<N>.pmpc  the whole state at version N, binary, memory-mapped on open
+//   data/*.pmpd            immutable data files holding compressed stream blocks
+//   LOCK                   held by the one writer at a time
+// Format 1 datasets (versions/v<N>.pmpm, one JSON manifest per version) are read as they are;
+// upgrade_dataset() turns them into format 2 without touching data.
 #pragma once
 
 #include <cstdint>
@@ -14,6 +17,7 @@
 #include <string_view>
 #include <vector>
 
+#include "pmp/formats/episode_table.hpp"
 #include "pmp/formats/stats.hpp"
 #include "pmp/formats/status.hpp"
 #include "pmp/formats/types.hpp"
@@ -29,17 +33,18 @@ struct Manifest {
   nlohmann::json attrs = nlohmann::json::object();  ///< dataset-level metadata
   std::vector<std::string> files;                   ///< data file names, relative to data/
   std::map<std::string, StreamSpec> streams;
-  std::vector<EpisodeInfo> episodes;
+  EpisodeTable episodes;  ///< in dataset order; decoded lazily from a checkpoint
   std::map<std::string, StreamStats> stats;  ///< per stream, over all episodes holding it
 
   /// Episode by key, or nullptr.
   const EpisodeInfo* find_episode(std::string_view key) const;
 };
 
-/// Serialises a manifest: a one-line header with format version, byte count and CRC32C,
-/// then the JSON body.
+/// Serialises a manifest in format 1: a one-line header with format version, byte count and
+/// CRC32C, then the JSON body of every episode.
 std::string serialize_manifest(const Manifest& manifest);
-/// Parses and validates a serialised manifest. `origin` (a file name) prefixes error messages.
+/// Parses and validates a serialised format-1 manifest. `origin` (a file name) prefixes error
+/// messages.
 Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin);
 
 /// A typed, densely packed array read from a stream: shape = {steps, per-step shape...}.
@@ -59,8 +64,24 @@ struct Array {
   }
 };
 
-/// The committed version numbers present in a dataset directory, ascending.
+/// The committed version numbers that can be opened, ascending.
 std::vector<int64_t> list_versions(const std::filesystem::path& dataset);
+
+/// How a dataset's versions are stored, for `pmp inspect` and `pmp bench scale`.
+struct StorageInfo {
+  int format_version = 0;          ///< 1 (versions/), 2 (log/ + checkpoints/), 0 if none
+  int64_t latest_version = 0;
+  int64_t checkpoint_version = 0;  ///< newest checkpoint (format 2); 0 if none
+  int64_t tail_records = 0;        ///< log records after it: what an open replays
+  uint64_t tail_bytes = 0;
+  uint64_t checkpoint_bytes = 0;
+  uint64_t index_bytes = 0;        ///< all manifests, log records and checkpoints on disk
+};
+StorageInfo storage_info(const std::filesystem::path& dataset);
+/// Checks every index file on disk (format 1 manifests, log records, checkpoints), including
+/// those an open does not read; each problem goes to `problem`. Returns the problem count.
+int64_t verify_index(const std::filesystem::path& dataset,
+                     const std::function<void(const std::string&)>& problem);
 
 struct OpenOptions {
   int64_t version = -1;            ///< -1: the latest committed version
@@ -88,7 +109,8 @@ class Dataset {
   const std::filesystem::path& path() const;
   const Manifest& manifest() const;
   int64_t version() const { return manifest().version; }
-  const std::vector<EpisodeInfo>& episodes() const { return manifest().episodes; }
+  /// Episodes, decoded on first access (key and step count are free).
+  const EpisodeTable& episodes() const { return manifest().episodes; }
   int64_t total_steps() const;
   /// Declaration of a stream, or nullptr.
   const StreamSpec* stream(std::string_view name) const;
@@ -124,8 +146,20 @@ struct WriterOptions {
   uint64_t chunk_bytes = 8u << 20;       ///< target raw bytes per chunk (all streams)
   uint64_t data_file_bytes = 1ull << 30; ///< a new data file starts past this size
   int commit_every_episodes = 1;         ///< auto-commit after this many finished episodes
-  int keep_versions = 16;                ///< older manifests are pruned beyond this many
-  std::string writer = "pmp";            ///< recorded in each manifest
+  /// Also auto-commit once this many seconds passed since the last commit (0: off).
+  double commit_every_seconds = 0;
+  /// At least this many newest versions stay openable; older manifests, log records and
+  /// checkpoints are pruned.
+  int keep_versions = 16;
+  /// Format 2: a checkpoint folds the log once this many commits or this many log bytes
+  /// accumulated since the last one, so an open replays a bounded tail.
+  int checkpoint_every_commits = 512;
+  uint64_t checkpoint_every_bytes = 16u << 20;
+  /// 2 (log + checkpoints), or 1 to write the old layout (one whole manifest per commit;
+  /// only for datasets that are format 1, benchmarks and compatibility fixtures). Opening a
+  /// format-1 dataset with 2 upgrades it first.
+  int format_version = kFormatVersion;
+  std::string writer = "pmp";            ///< recorded in each commit
 };
 
 class DatasetWriter;
@@ -174,6 +208,7 @@ class DatasetWriter {
 
   /// The manifest as it will be committed next (committed state plus finished episodes).
   /// Not synchronised: call it only while no episode writer of this dataset is in use.
+  /// References into its episodes are valid until the next commit.
   const Manifest& manifest() const;
   /// True if an episode with this key is committed or finished (a resumed job skips it).
   bool has_episode(std::string_view key) const;
@@ -230,6 +265,22 @@ Result<MergeReport> merge_datasets(const std::filesystem::path& out,
                                    const std::vector<std::filesystem::path>& inputs,
                                    const std::string& writer = "pmp merge",
                                    const std::function<void(size_t, size_t)>& progress = {});
+
+/// Writes a checkpoint of the latest version (if it has none) and prunes log records and
+/// checkpoints no longer needed, so the next open maps one file and replays nothing. Takes the
+/// writer lock. Format 1 datasets are upgraded first.
+Result<StorageInfo> compact_dataset(const std::filesystem::path& path);
+
+struct UpgradeReport {
+  int from_format = 0, to_format = 0;  ///< equal if there was nothing to do
+  int64_t version = 0;                 ///< the version now current
+  int64_t episodes = 0;
+  int64_t manifests_removed = 0;       ///< format-1 manifests replaced by the checkpoint
+};
+/// Rewrites a format-1 dataset's index into format 2 in place: a checkpoint of its latest
+/// version, then the old manifests are removed. Data files are not touched. Takes the writer
+/// lock; a crash at any moment leaves a dataset that opens at the same version.
+Result<UpgradeReport> upgrade_dataset(const std::filesystem::path& path);
 
 /// Files in the dataset directory that no committed manifest references (left by an
 /// interrupted writer). Readers ignore them.

@@ -14,7 +14,9 @@
 namespace pmp::formats {
 
 /// Format version this build writes and the newest it reads. Bumped on incompatible change.
-inline constexpr int kFormatVersion = 1;
+inline constexpr int kFormatVersion = 2;
+/// Version byte of data files (their layout is unchanged since format 1).
+inline constexpr int kDataFormatVersion = 1;
 
 /// Element type of a stream.
 enum class DType : uint8_t {
