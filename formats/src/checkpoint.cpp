@@ -157,6 +157,8 @@ std::string CheckpointBuilder::finish() {
 Status write_checkpoint(const fs::path& dataset, const Manifest& manifest) {
   CheckpointBuilder builder(manifest);
   builder.add_table(manifest.episodes);
+  std::error_code ec;
+  std::filesystem::create_directories(dataset / layout::kCheckpointsDir, ec);
   return write_file_atomic(layout::checkpoint_path(dataset, manifest.version), builder.finish());
 }
 

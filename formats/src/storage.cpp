@@ -157,11 +157,10 @@ std::string serialize_log_record(const Manifest& m, const CommitDelta& d) {
     extends.push_back({{"index", index}, {"cameras", std::move(cameras)}, {"blocks", std::move(blocks)}});
   }
   body["extends"] = std::move(extends);
-  // Whole statistics of each stream touched, not a delta: replay is then exact whatever the
-  // merge order was, and the size is bounded by the streams, not by the episodes.
+  // Statistics of what this commit added, merged into the committed ones on replay (mean/M2
+  // by Chan's formula, sketch buckets add), so the record does not grow with the dataset.
   json stats = json::object();
-  for (const auto& name : d.stats)
-    if (auto it = m.stats.find(name); it != m.stats.end()) stats[name] = it->second.to_json();
+  for (const auto& [name, delta] : d.stats) stats[name] = delta.to_json();
   body["stats"] = std::move(stats);
   std::string text = body.dump();
   text += '\n';
@@ -228,7 +227,7 @@ Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& 
       auto stats = StreamStats::from_json(s);
       if (!stats.channels.empty() && int64_t(stats.channels.size()) != stats_channel_count(it->second))
         throw FieldError(p + ".stats." + name + ": wrong number of channels");
-      m.stats[name] = std::move(stats);
+      m.stats[name].merge(stats);
     }
   } catch (const std::exception& e) {
     return make_error(StatusCode::kCorrupt, origin + ": " + e.what());

@@ -35,7 +35,9 @@ struct CommitDelta {
   size_t first_file = 0;     ///< files [first_file, size) are new
   size_t first_episode = 0;  ///< episodes [first_episode, size) are new
   std::set<std::string> streams;  ///< declared since the last commit
-  std::set<std::string> stats;    ///< streams whose statistics changed
+  /// Statistics of what was added since the last commit, per stream (merged into the
+  /// committed ones on replay).
+  std::map<std::string, StreamStats> stats;
   /// Committed episodes given new streams: index -> the streams added.
   std::map<int64_t, std::set<std::string>> extended;
   bool attrs = false;

@@ -43,6 +43,9 @@ struct DatasetWriter::Impl {
   std::chrono::steady_clock::time_point last_commit = std::chrono::steady_clock::now();
   // Format 2: what the next log record holds, and how far the log runs past the checkpoint.
   detail::CommitDelta delta;
+  // Statistics as of the last commit; the manifest's are these merged with delta.stats, the
+  // same sum a reader's replay computes.
+  std::map<std::string, StreamStats> committed_stats;
   int64_t commits_since_checkpoint = 0;
   uint64_t tail_bytes = 0;
   std::set<std::string> keys;
@@ -143,6 +146,7 @@ struct DatasetWriter::Impl {
     finished_since_commit = 0;
     last_commit = std::chrono::steady_clock::now();
     delta = {manifest.files.size(), manifest.episodes.size(), {}, {}, {}, false};
+    committed_stats = manifest.stats;
     if (options.format_version == 1) {
       prune_versions();
       return Status::ok();
@@ -334,9 +338,12 @@ Status EpisodeWriter::finish() {
     target = &d.manifest.episodes.mutable_at(d.manifest.episodes.size() - 1);
   }
   for (auto& c : w.columns) {
-    target->blocks[c.spec->name] = std::move(c.blocks);
-    d.manifest.stats[c.spec->name].merge(c.stats.finish());
-    d.delta.stats.insert(c.spec->name);
+    const std::string& name = c.spec->name;
+    target->blocks[name] = std::move(c.blocks);
+    d.delta.stats[name].merge(c.stats.finish());
+    StreamStats total = d.committed_stats[name];
+    total.merge(d.delta.stats[name]);
+    d.manifest.stats[name] = std::move(total);
   }
   w.finished = true;
   if (w.extend)
@@ -408,6 +415,7 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
     impl->tail_bytes = info.tail_bytes;
   }
   impl->delta = {impl->manifest.files.size(), impl->manifest.episodes.size(), {}, {}, {}, false};
+  impl->committed_stats = impl->manifest.stats;
   (void)detail::fsync_path(path);
   return std::unique_ptr<DatasetWriter>(new DatasetWriter(std::move(impl)));
 }

@@ -46,8 +46,16 @@ std::string observable(const Dataset& d) {
     }
     out.push_back(std::move(ep));
   }
+  // Statistics: counts, extremes and sketches exactly; mean and M2 to 10 digits, since merging
+  // per-commit sums in another grouping changes their last bits.
   nlohmann::json stats = nlohmann::json::object();
-  for (const auto& [name, s] : d.manifest().stats) stats[name] = s.to_json();
+  for (const auto& [name, s] : d.manifest().stats) {
+    for (const auto& c : s.channels) {
+      char moments[64];
+      std::snprintf(moments, sizeof moments, "%.10g %.10g", c.mean, c.m2);
+      stats[name].push_back({c.count, c.nonfinite, c.min, c.max, moments, c.sketch.to_json()});
+    }
+  }
   return nlohmann::json{{"episodes", out}, {"stats", stats}, {"attrs", d.manifest().attrs}}.dump();
 }
 
