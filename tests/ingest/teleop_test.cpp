@@ -895,6 +895,37 @@ TEST(TeleopCliTest, ResumesAndShardsMergeToTheFullRun) {
   }
 }
 
+TEST(TeleopCliTest, CommitEveryBatchesCommitsAndEndsWithTheSameEpisodes) {
+  testing::TempDir tmp;
+  for (int e = 0; e < 3; ++e)
+    write_episode(tmp / "logs" / ("ep_" + std::to_string(e)), two_camera_episode(e));
+  const std::string logs = testing::quote((tmp / "logs").string());
+  auto run = [&](const std::string& out, const std::string& every) {
+    return testing::run_pmp(pmp_binary(), tmp.path(),
+                            "ingest teleop " + logs + " " + testing::quote((tmp / out).string()) +
+                                " --rate 20 --threads 1 --commit-every " + every);
+  };
+  auto r = run("each", "1");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  r = run("batched", "10");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_EQ(formats::list_versions(tmp / "each").size(), 3u);
+  EXPECT_EQ(formats::list_versions(tmp / "batched").size(), 1u);  // one commit at the end
+  r = run("timed", "3600s");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_EQ(formats::list_versions(tmp / "timed").size(), 1u);
+  auto each = Dataset::open(tmp / "each");
+  auto batched = Dataset::open(tmp / "batched");
+  ASSERT_TRUE(each.is_ok() && batched.is_ok());
+  ASSERT_EQ((*batched)->episodes().size(), 3u);
+  for (size_t e = 0; e < 3; ++e) EXPECT_EQ((*each)->episodes()[e].key, (*batched)->episodes()[e].key);
+  for (const char* bad : {"0", "-2", "1.5", "10m", "s"}) {
+    r = run("bad", bad);
+    EXPECT_EQ(r.rc, 2) << bad << ": " << r.out << r.err;
+    EXPECT_NE((r.out + r.err).find("--commit-every"), std::string::npos) << bad;
+  }
+}
+
 TEST(TeleopCliTest, BadInputExitsOneWithTheMessage) {
   testing::TempDir tmp;
   write_episode(tmp / "logs" / "ep_0", two_camera_episode(0));

@@ -38,7 +38,7 @@ std::vector<std::string> lines(const std::string& s) {
   return out;
 }
 
-constexpr const char* kSubcommands[] = {"inspect", "verify", "export", "render"};
+constexpr const char* kSubcommands[] = {"inspect", "verify", "compact", "upgrade", "export", "render"};
 
 /// A two-episode dataset with one camera, written with DatasetWriter so the test depends on
 /// nothing but the format library.
@@ -420,9 +420,9 @@ TEST_F(CliTest, VerifyRepairSetsAsideAnUnreadableNewestManifest) {
     ASSERT_TRUE((*ep)->finish().is_ok());
     ASSERT_TRUE((*w)->close().is_ok());
   }
-  const fs::path v2 = dataset_ / "versions" / "v00000002.pmpm";
+  const fs::path v2 = dataset_ / "log" / "v00000002.pmpl";
   ASSERT_TRUE(fs::exists(v2));
-  fs::resize_file(v2, fs::file_size(v2) / 2);  // a torn manifest
+  fs::resize_file(v2, fs::file_size(v2) / 2);  // a torn log record
 
   Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 1);
@@ -431,11 +431,118 @@ TEST_F(CliTest, VerifyRepairSetsAsideAnUnreadableNewestManifest) {
 
   r = pmp("verify --repair " + ds());
   EXPECT_EQ(r.rc, 1) << r.out;  // the problem was found (and repaired)
-  EXPECT_NE(r.out.find("repair: moved unreadable manifest"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("repair: moved unreadable " + v2.string()), std::string::npos) << r.out;
   EXPECT_FALSE(fs::exists(v2));
   r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 0) << r.out;
   EXPECT_NE(r.out.find("ok: 2 episodes"), std::string::npos) << r.out;
+}
+
+TEST_F(CliTest, VerifyFindsADamagedCheckpoint) {
+  ASSERT_EQ(pmp("compact " + ds()).rc, 0);
+  const fs::path checkpoint = dataset_ / "checkpoints" / "v00000001.pmpc";
+  ASSERT_TRUE(fs::exists(checkpoint));
+  {
+    std::fstream f(checkpoint, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(std::streamoff(fs::file_size(checkpoint) - 3));  // in the heap: an episode's aux
+    f.put('#');
+  }
+  const Outcome r = pmp("verify " + ds());
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("checkpoint " + checkpoint.string() + ": heap checksum mismatch"),
+            std::string::npos) << r.out;
+}
+
+TEST_F(CliTest, InspectPagesThroughEpisodesAndShowsTheIndex) {
+  Outcome r = pmp("inspect --offset 1 --max-episodes 1 " + ds());
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_NE(r.out.find("ep-b"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("ep-a"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("episodes 1..1 of 2 shown"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("index     "), std::string::npos) << r.out;
+  r = pmp("inspect --json --offset 1 " + ds());
+  ASSERT_EQ(r.rc, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_EQ(j["episode_list_offset"], 1);
+  ASSERT_EQ(j["episode_list"].size(), 1u);
+  EXPECT_EQ(j["episode_list"][0]["key"], "ep-b");
+  EXPECT_EQ(j["storage"]["format_version"], 2);
+  EXPECT_EQ(j["storage"]["tail_records"], 1);
+}
+
+TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
+  const fs::path old = dir_ / "old";
+  {
+    formats::WriterOptions options;
+    options.format_version = 1;
+    auto w = formats::DatasetWriter::open(old, options);
+    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {4}}).is_ok());
+    for (int e = 0; e < 3; ++e) {
+      auto ep = (*w)->begin_episode("ep" + std::to_string(e), {"actions"});
+      ASSERT_TRUE(ep.is_ok());
+      const float a[8] = {1, 2, 3, 4, 5, 6, 7, float(e)};
+      ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
+      ASSERT_TRUE((*ep)->finish().is_ok());
+    }
+    ASSERT_TRUE((*w)->close().is_ok());
+  }
+  const std::string path = quote(old.string());
+  Outcome r = pmp("inspect " + path);
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_NE(r.out.find("format-1 manifests (`pmp upgrade` converts them)"), std::string::npos) << r.out;
+  const std::string before = pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "a.npy").string())).out;
+  r = pmp("upgrade --json " + path);
+  ASSERT_EQ(r.rc, 0) << r.err;
+  json j = json::parse(r.out);
+  EXPECT_EQ(j["from_format"], 1);
+  EXPECT_EQ(j["to_format"], 2);
+  EXPECT_EQ(j["episodes"], 3);
+  EXPECT_EQ(j["storage"]["tail_records"], 0);
+  EXPECT_FALSE(fs::exists(old / "versions" / "v00000003.pmpm"));
+  r = pmp("upgrade " + path);
+  EXPECT_EQ(r.rc, 0);
+  EXPECT_NE(r.out.find("format 2 already; nothing to do"), std::string::npos) << r.out;
+  EXPECT_EQ(pmp("verify " + path).rc, 0);
+  EXPECT_EQ(pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "b.npy").string())).rc, 0);
+  EXPECT_EQ(read_all(dir_ / "a.npy"), read_all(dir_ / "b.npy"));
+  // Two more commits, then compact folds them.
+  for (int e = 3; e < 5; ++e) {
+    auto w = formats::DatasetWriter::open(old);
+    ASSERT_TRUE(w.is_ok());
+    auto ep = (*w)->begin_episode("ep" + std::to_string(e), {"actions"});
+    ASSERT_TRUE(ep.is_ok());
+    const float a[4] = {1, 2, 3, float(e)};
+    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
+    ASSERT_TRUE((*ep)->finish().is_ok());
+    ASSERT_TRUE((*w)->close().is_ok());
+  }
+  r = pmp("compact --json " + path);
+  ASSERT_EQ(r.rc, 0) << r.err;
+  j = json::parse(r.out);
+  EXPECT_EQ(j["before"]["tail_records"], 2);
+  EXPECT_EQ(j["after"]["tail_records"], 0);
+  EXPECT_EQ(j["after"]["checkpoint_version"], 5);
+  r = pmp("inspect --json " + path);
+  ASSERT_EQ(r.rc, 0);
+  EXPECT_EQ(json::parse(r.out)["episodes"], 5);
+  EXPECT_EQ(pmp("compact " + quote((dir_ / "missing").string())).rc, 1);
+}
+
+TEST_F(CliTest, BenchScaleMeasuresBothFormatsNextToTheFsyncFloor) {
+  const Outcome r = pmp("bench scale --sizes 30 60 --old-max 30 --commits 3 --json");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_GT(j["fsync_floor_ms"].get<double>(), 0);
+  ASSERT_EQ(j["points"].size(), 3u);  // format 2 at 30 and 60, format 1 at 30
+  EXPECT_EQ(j["points"][0]["format"], 2);
+  EXPECT_EQ(j["points"][1]["episodes"], 60);
+  EXPECT_EQ(j["points"][2]["format"], 1);
+  for (const auto& p : j["points"]) {
+    EXPECT_GT(p["commit_ms"].get<double>(), 0);
+    EXPECT_GT(p["open_ms"].get<double>(), 0);
+    EXPECT_GT(p["index_bytes"].get<double>(), 0);
+  }
 }
 
 }  // namespace

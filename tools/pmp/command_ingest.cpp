@@ -127,7 +127,7 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
     const std::string unit = end ? std::string(end) : "";
     if (every.empty() || end == every.c_str() || !(value > 0) || (unit != "" && unit != "s") ||
         (unit.empty() && value != std::floor(value)))
-      throw UserError("--commit-every '" + every +
+      throw UsageError("--commit-every '" + every +
                       "': expected a whole number of episodes (100) or seconds (30s)");
     if (unit == "s") {
       options.writer.commit_every_episodes = std::numeric_limits<int>::max();
