@@ -190,6 +190,33 @@ formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
       have = n;
     }
   }
+  if (o.merge_shards > 0) {
+    say("merge: writing " + std::to_string(o.merge_shards) + " shards of " +
+        std::to_string(o.merge_shard_episodes) + " episodes");
+    std::vector<fs::path> shards;
+    for (int k = 0; k < o.merge_shards; ++k) {
+      shards.push_back(root / "shards" / ("shard" + std::to_string(k)));
+      formats::WriterOptions options;
+      options.commit_every_episodes = 1 << 30;
+      auto w = formats::DatasetWriter::open(shards.back(), options);
+      if (!w.is_ok()) return w.status();
+      for (const auto& s : tiny_specs()) PMP_RETURN_IF_ERROR((*w)->declare_stream(s));
+      // Distinct keys across shards: episode numbers continue from shard to shard.
+      PMP_RETURN_IF_ERROR(write_tiny(**w, k * o.merge_shard_episodes, (k + 1) * o.merge_shard_episodes));
+      PMP_RETURN_IF_ERROR((*w)->close());
+      auto compacted = formats::compact_dataset(shards.back());
+      if (!compacted.is_ok()) return compacted.status();
+    }
+    say("merge: merging");
+    const auto t0 = Clock::now();
+    auto merged = formats::merge_datasets(root / "merged", shards, "pmp bench scale");
+    if (!merged.is_ok()) return merged.status();
+    report.merge_ms = ms_since(t0);
+    report.merge_shards = o.merge_shards;
+    report.merge_episodes = merged->episodes;
+    report.merged_open_ms =
+        median_ms(o.opens, [&] { (void)formats::Dataset::open(root / "merged", {.cache_bytes = 0}); });
+  }
   if (temporary) fs::remove_all(root, ec);
   return report;
 }
@@ -208,7 +235,12 @@ nlohmann::json ScaleBenchReport::to_json() const {
                       {"sample_index_ms", p.sample_index_ms},
                       {"open_rss_mib", p.open_rss_mib},
                       {"index_bytes", p.index_bytes}});
-  return {{"fsync_floor_ms", fsync_floor_ms}, {"points", points}};
+  return {{"fsync_floor_ms", fsync_floor_ms},
+          {"points", points},
+          {"merge", {{"shards", merge_shards},
+                     {"episodes", merge_episodes},
+                     {"merge_ms", merge_ms},
+                     {"merged_open_ms", merged_open_ms}}}};
 }
 
 std::string ScaleBenchReport::table() const {
@@ -227,6 +259,12 @@ std::string ScaleBenchReport::table() const {
                   p.commit_mean_ms, fsync_floor_ms > 0 ? p.commit_ms / fsync_floor_ms : 0,
                   p.open_ms, p.first_episode_ms, p.sample_index_ms, p.open_rss_mib,
                   double(p.index_bytes) / 1e6);
+    out += line;
+  }
+  if (merge_shards > 0) {
+    std::snprintf(line, sizeof line,
+                  "\nmerge of %d shards (%lld episodes): %.0f ms; open of the result %.1f ms\n",
+                  merge_shards, static_cast<long long>(merge_episodes), merge_ms, merged_open_ms);
     out += line;
   }
   return out;

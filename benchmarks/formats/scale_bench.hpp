@@ -23,6 +23,8 @@ struct ScaleBenchOptions {
   int64_t old_layout_max = 10000;  ///< format 1 is measured up to this many episodes
   int commits = 100;               ///< single-episode commits timed at each size (format 1: /10)
   int opens = 5;                   ///< opens timed at each size (median)
+  int merge_shards = 100;          ///< shards merged by the merge measurement (0: skip it)
+  int64_t merge_shard_episodes = 1000;
   std::string dir;                 ///< scratch directory ("": a temporary one, removed after)
   std::function<void(const std::string&)> progress;
 };
@@ -43,6 +45,10 @@ struct ScalePoint {
 struct ScaleBenchReport {
   double fsync_floor_ms = 0;  ///< median minimal commit
   std::vector<ScalePoint> points;
+  /// merge_datasets of `merge_shards` compacted shards: wall time, and open of the result.
+  int merge_shards = 0;
+  int64_t merge_episodes = 0;
+  double merge_ms = 0, merged_open_ms = 0;
 
   nlohmann::json to_json() const;
   std::string table() const;

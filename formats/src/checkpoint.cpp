@@ -48,13 +48,7 @@ json header_to_json(const Manifest& m, const std::vector<std::string>& stream_or
 // --- Builder ----------------------------------------------------------------------------------
 
 CheckpointBuilder::CheckpointBuilder(const Manifest& header) {
-  header_.version = header.version;
-  header_.created_utc = header.created_utc;
-  header_.writer = header.writer;
-  header_.attrs = header.attrs;
-  header_.files = header.files;
-  header_.streams = header.streams;
-  header_.stats = header.stats;
+  copy_header(header, header_);
   for (const auto& [name, _] : header_.streams) {
     stream_index_.emplace(name, uint32_t(stream_order_.size()));
     stream_order_.push_back(name);
@@ -252,15 +246,8 @@ Result<std::shared_ptr<const CheckpointIndex>> CheckpointIndex::open(const fs::p
       m.files.push_back(checked_file_name(f, p + ".files[]"));
     for (const auto& [name, s] : get_object(j, "streams", p).items())
       m.streams[name] = stream_from_json(name, s, p + ".streams." + name);
-    for (const auto& [name, s] : get_object(j, "stats", p).items()) {
-      auto it = m.streams.find(name);
-      if (it == m.streams.end()) throw FieldError(p + ".stats." + name + ": stream not declared");
-      auto stats = StreamStats::from_json(s);
-      if (!stats.channels.empty() &&
-          int64_t(stats.channels.size()) != stats_channel_count(it->second))
-        throw FieldError(p + ".stats." + name + ": wrong number of channels");
-      m.stats[name] = std::move(stats);
-    }
+    for (const auto& [name, s] : get_object(j, "stats", p).items())
+      m.stats[name] = stats_from_json(name, s, m.streams, p + ".stats." + name);
     for (const auto& s : get_array(j, "stream_order", p)) {
       auto name = get_as<std::string>(s, p + ".stream_order[]");
       auto it = m.streams.find(name);

@@ -228,6 +228,27 @@ EpisodeInfo episode_from_json(const json& j, int64_t index,
   return e;
 }
 
+StreamStats stats_from_json(const std::string& name, const json& j,
+                            const std::map<std::string, StreamSpec>& streams,
+                            const std::string& path) {
+  auto it = streams.find(name);
+  if (it == streams.end()) throw FieldError(path + ": stream not declared");
+  auto stats = StreamStats::from_json(j);
+  if (!stats.channels.empty() && int64_t(stats.channels.size()) != stats_channel_count(it->second))
+    throw FieldError(path + ": wrong number of channels");
+  return stats;
+}
+
+void copy_header(const Manifest& from, Manifest& to) {
+  to.version = from.version;
+  to.created_utc = from.created_utc;
+  to.writer = from.writer;
+  to.attrs = from.attrs;
+  to.files = from.files;
+  to.streams = from.streams;
+  to.stats = from.stats;
+}
+
 std::string checked_file_name(const json& f, const std::string& path) {
   auto name = detail::get_as<std::string>(f, path);
   if (name.empty() || name.find('/') != std::string::npos || name[0] == '.')
@@ -290,15 +311,8 @@ Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin)
       m.episodes.push_back(std::move(episode));
       ++index;
     }
-    for (const auto& [name, s] : get_object(j, "stats", p).items()) {
-      auto it = m.streams.find(name);
-      if (it == m.streams.end()) throw FieldError(p + ".stats." + name + ": stream not declared");
-      auto stats = StreamStats::from_json(s);
-      if (!stats.channels.empty() &&
-          int64_t(stats.channels.size()) != stats_channel_count(it->second))
-        throw FieldError(p + ".stats." + name + ": wrong number of channels");
-      m.stats[name] = std::move(stats);
-    }
+    for (const auto& [name, s] : get_object(j, "stats", p).items())
+      m.stats[name] = detail::stats_from_json(name, s, m.streams, p + ".stats." + name);
   } catch (const std::exception& e) {  // FieldError, json errors, stats validation
     return make_error(StatusCode::kCorrupt, where + ": " + e.what());
   }

@@ -48,6 +48,14 @@ EpisodeInfo episode_from_json(const nlohmann::json& j, int64_t index,
                               const std::map<std::string, StreamSpec>& streams,
                               size_t file_count, const std::string& path);
 
+/// One stream's statistics, checked against its declaration in `streams`.
+StreamStats stats_from_json(const std::string& name, const nlohmann::json& j,
+                            const std::map<std::string, StreamSpec>& streams,
+                            const std::string& path);
+
+/// Copies everything but the episodes (version, time, writer, attrs, files, streams, stats).
+void copy_header(const Manifest& from, Manifest& to);
+
 /// Checks a data file name as listed in a manifest (no directories, not hidden).
 std::string checked_file_name(const nlohmann::json& j, const std::string& path);
 

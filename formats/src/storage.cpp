@@ -101,14 +101,7 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
   Manifest m;
   m.format_version = 2;
   if (base) {
-    const Manifest& h = base->header();
-    m.version = h.version;
-    m.created_utc = h.created_utc;
-    m.writer = h.writer;
-    m.attrs = h.attrs;
-    m.files = h.files;
-    m.streams = h.streams;
-    m.stats = h.stats;
+    copy_header(base->header(), m);
     m.episodes = EpisodeTable(base);
   }
   std::set<std::string> keys;
@@ -221,14 +214,8 @@ Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& 
                                             xp + ".blocks." + stream);
       }
     }
-    for (const auto& [name, s] : get_object(j, "stats", p).items()) {
-      auto it = m.streams.find(name);
-      if (it == m.streams.end()) throw FieldError(p + ".stats." + name + ": stream not declared");
-      auto stats = StreamStats::from_json(s);
-      if (!stats.channels.empty() && int64_t(stats.channels.size()) != stats_channel_count(it->second))
-        throw FieldError(p + ".stats." + name + ": wrong number of channels");
-      m.stats[name].merge(stats);
-    }
+    for (const auto& [name, s] : get_object(j, "stats", p).items())
+      m.stats[name].merge(stats_from_json(name, s, m.streams, p + ".stats." + name));
   } catch (const std::exception& e) {
     return make_error(StatusCode::kCorrupt, origin + ": " + e.what());
   }

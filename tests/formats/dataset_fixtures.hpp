@@ -2,7 +2,14 @@
 // metadata, language and cameras, and a check that an episode reads back that content.
 #pragma once
 
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <chrono>
+#include <functional>
+#include <thread>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -111,6 +118,22 @@ inline std::vector<fs::path> files_of(const fs::path& dir) {
     if (f.is_regular_file() && f.path().filename() != "LOCK") out.push_back(f.path());
   std::sort(out.begin(), out.end());
   return out;
+}
+
+/// Runs `job` in a forked child and SIGKILLs it after a random delay below `max_us`. True if the
+/// kill found the job still running.
+inline bool run_and_kill(const std::function<void()>& job, std::mt19937_64& rng, int64_t max_us) {
+  const pid_t pid = fork();
+  if (pid < 0) return false;
+  if (pid == 0) {
+    job();
+    _exit(0);
+  }
+  std::this_thread::sleep_for(std::chrono::microseconds(rng() % uint64_t(max_us + 1)));
+  ::kill(pid, SIGKILL);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  return WIFSIGNALED(status);
 }
 
 }  // namespace pmp::formats::fixtures

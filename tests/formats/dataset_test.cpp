@@ -507,17 +507,7 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
     const fs::path path = dir / ("ds" + std::to_string(trial));
     // Kill the job at random moments, several times, then let it finish.
     for (int kill = 0; kill < 4; ++kill) {
-      const pid_t pid = fork();
-      ASSERT_GE(pid, 0);
-      if (pid == 0) {
-        resumable_job(path, specs, kEpisodes);
-        _exit(0);
-      }
-      std::this_thread::sleep_for(std::chrono::microseconds(rng() % uint64_t(job_us + 1)));
-      ::kill(pid, SIGKILL);
-      int status = 0;
-      ::waitpid(pid, &status, 0);
-      if (WIFSIGNALED(status)) ++interrupted;
+      if (run_and_kill([&] { resumable_job(path, specs, kEpisodes); }, rng, job_us)) ++interrupted;
       // Whatever happened, the dataset opens at a committed version whose episodes are intact.
       if (list_versions(path).empty()) continue;
       auto d = Dataset::open(path, {.version = -1, .cache_bytes = 0});

@@ -470,17 +470,7 @@ TEST(CrashTest, KillsDuringCheckpointsAndCompactionLeaveTheLastCommitAndResumeId
   for (int trial = 0; trial < 12; ++trial) {
     const fs::path path = dir / ("ds" + std::to_string(trial));
     for (int kill = 0; kill < 4; ++kill) {
-      const pid_t pid = fork();
-      ASSERT_GE(pid, 0);
-      if (pid == 0) {
-        checkpointing_job(path, kEpisodes);
-        _exit(0);
-      }
-      std::this_thread::sleep_for(std::chrono::microseconds(rng() % uint64_t(job_us + 1)));
-      ::kill(pid, SIGKILL);
-      int status = 0;
-      ::waitpid(pid, &status, 0);
-      if (WIFSIGNALED(status)) ++interrupted;
+      if (run_and_kill([&] { checkpointing_job(path, kEpisodes); }, rng, job_us)) ++interrupted;
       if (list_versions(path).empty()) continue;
       auto d = Dataset::open(path, {.version = -1, .cache_bytes = 0});
       ASSERT_TRUE(d.is_ok()) << d.status().message;

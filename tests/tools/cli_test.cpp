@@ -530,7 +530,7 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
 }
 
 TEST_F(CliTest, BenchScaleMeasuresBothFormatsNextToTheFsyncFloor) {
-  const Outcome r = pmp("bench scale --sizes 30 60 --old-max 30 --commits 3 --json");
+  const Outcome r = pmp("bench scale --sizes 30 60 --old-max 30 --commits 3 --merge-shards 3 --merge-shard-episodes 4 --json");
   ASSERT_EQ(r.rc, 0) << r.err;
   const json j = json::parse(r.out);
   EXPECT_GT(j["fsync_floor_ms"].get<double>(), 0);
@@ -538,6 +538,8 @@ TEST_F(CliTest, BenchScaleMeasuresBothFormatsNextToTheFsyncFloor) {
   EXPECT_EQ(j["points"][0]["format"], 2);
   EXPECT_EQ(j["points"][1]["episodes"], 60);
   EXPECT_EQ(j["points"][2]["format"], 1);
+  EXPECT_EQ(j["merge"]["episodes"], 12);
+  EXPECT_GT(j["merge"]["merge_ms"].get<double>(), 0);
   for (const auto& p : j["points"]) {
     EXPECT_GT(p["commit_ms"].get<double>(), 0);
     EXPECT_GT(p["open_ms"].get<double>(), 0);

@@ -28,6 +28,8 @@ void register_bench_scale(CLI::App* bench) {
     std::vector<int64_t> sizes = {1000, 10000, 100000};
     int64_t old_max = 10000;
     int commits = 100;
+    int merge_shards = 100;
+    int64_t merge_shard_episodes = 1000;
     std::string dir, out;
     bool json = false;
   };
@@ -38,7 +40,8 @@ void register_bench_scale(CLI::App* bench) {
       "Grows a dataset of tiny episodes (two steps of actions, state, 8x8 RGB and depth, with "
       "metadata, language and intrinsics, so the index dominates) to each size, then times "
       "single-episode commits, Dataset::open, open plus decoding one episode, and open plus "
-      "the loader's sample index over every episode. Format 2 (log + checkpoints) runs at "
+      "the loader's sample index over every episode, and pmp merge of --merge-shards compacted "
+      "shards. Format 2 (log + checkpoints) runs at "
       "every size, format 1 (one manifest per commit) up to --old-max. The fsync floor is a "
       "minimal commit measured in the same run. Scratch data goes to --dir or a temporary "
       "directory (about 200 MB at 100k episodes). Progress goes to stderr.");
@@ -50,6 +53,13 @@ void register_bench_scale(CLI::App* bench) {
   sub->add_option("--commits", args->commits, "Single-episode commits timed per size")
       ->capture_default_str()
       ->check(CLI::Range(2, 100000));
+  sub->add_option("--merge-shards", args->merge_shards,
+                  "Shards joined by pmp merge's measurement (0 skips it)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--merge-shard-episodes", args->merge_shard_episodes, "Episodes per shard")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   sub->add_option("--dir", args->dir, "Scratch directory (kept afterwards)");
   sub->add_option("--out", args->out, "Also write the JSON report to this file");
   sub->add_flag("--json", args->json, "Print JSON on stdout instead of the table");
@@ -61,6 +71,8 @@ void register_bench_scale(CLI::App* bench) {
     options.old_layout_max = args->old_max;
     options.commits = args->commits;
     options.dir = args->dir;
+    options.merge_shards = args->merge_shards;
+    options.merge_shard_episodes = args->merge_shard_episodes;
     options.progress = [](const std::string& line) {
       std::fprintf(stderr, "bench: %s\n", line.c_str());
     };

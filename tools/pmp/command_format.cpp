@@ -301,8 +301,17 @@ std::string str(const Json& j) { return j.is_string() ? j.get<std::string>() : j
 std::string num_or_dash(const Json& j) { return j.is_number() ? num(j.get<double>()) : "-"; }
 
 void print_inspect(const Json& info) {
-  std::string versions;
-  for (const auto& v : info["versions"]) versions += (versions.empty() ? "" : ", ") + v.dump();
+  std::string versions;  // runs of consecutive versions as "a..b"
+  const auto& list_of_versions = info["versions"];
+  for (size_t i = 0; i < list_of_versions.size();) {
+    size_t j = i;
+    while (j + 1 < list_of_versions.size() &&
+           list_of_versions[j + 1].get<int64_t>() == list_of_versions[j].get<int64_t>() + 1)
+      ++j;
+    versions += (versions.empty() ? "" : ", ") + list_of_versions[i].dump();
+    if (j > i) versions += (j == i + 1 ? ", " : "..") + list_of_versions[j].dump();
+    i = j + 1;
+  }
   std::printf("dataset   %s\n", str(info["dataset"]).c_str());
   std::printf("version   %s (format %s; versions present: %s)\n", info["version"].dump().c_str(),
               info["format_version"].dump().c_str(), versions.c_str());
