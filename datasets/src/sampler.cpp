@@ -132,25 +132,32 @@ formats::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, cons
     if (index < 0 || index >= int64_t(episodes.size()))
       return make_error(StatusCode::kNotFound, "dataset " + ds.path().string() + ": episode " +
                                                    std::to_string(index) + " does not exist");
-    const formats::EpisodeInfo& e = episodes[size_t(index)];
-    auto it = e.blocks.find(o.unit_stream);
-    if (it == e.blocks.end())
+    // Without a language filter only the unit stream's blocks are needed: they are read from
+    // the index rows, so building the index decodes no episode.
+    std::vector<std::pair<int64_t, int64_t>> allowed;
+    std::vector<formats::BlockRef> unit_blocks;
+    if (o.language_only) {
+      const formats::EpisodeInfo& e = episodes[size_t(index)];
+      allowed = language_ranges(e);
+      if (auto it = e.blocks.find(o.unit_stream); it != e.blocks.end()) unit_blocks = it->second;
+    } else {
+      allowed.emplace_back(0, episodes.num_steps(size_t(index)));
+      episodes.for_each_block(size_t(index), [&](std::string_view stream, const formats::BlockRef& b) {
+        if (stream == o.unit_stream) unit_blocks.push_back(b);
+      });
+    }
+    if (unit_blocks.empty() && episodes.num_steps(size_t(index)) > 0)
       return make_error(StatusCode::kNotFound, "dataset " + ds.path().string() + ": episode " +
-                                                   std::to_string(index) + " ('" + e.key +
+                                                   std::to_string(index) + " ('" +
+                                                   std::string(episodes.key(size_t(index))) +
                                                    "') has no stream '" + o.unit_stream + "'");
-    const int64_t t = e.num_steps;
+    const int64_t t = episodes.num_steps(size_t(index));
     int64_t lo = 0, hi = t;
     if (!o.pad_windows) {
       lo = std::max<int64_t>(0, -o.min_offset);
       hi = std::min<int64_t>(t, t - o.max_offset);
     }
-    std::vector<std::pair<int64_t, int64_t>> allowed;
-    if (o.language_only) {
-      allowed = language_ranges(e);
-    } else {
-      allowed.emplace_back(0, t);
-    }
-    for (const auto& b : it->second) {
+    for (const auto& b : unit_blocks) {
       for (const auto& [a, z] : allowed) {
         const int64_t begin = std::max({b.begin, a, lo}), end = std::min({b.end, z, hi});
         if (begin < end) keyed.push_back({{b.file, b.offset, begin}, {index, begin, end}});
@@ -248,7 +255,7 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds
   const std::string who = "dataset " + ds.path().string() + ": ";
   std::set<int64_t> chosen;
   if (c.episode_indices.empty() && c.episode_keys.empty()) {
-    for (const auto& e : episodes) chosen.insert(e.index);
+    for (size_t i = 0; i < episodes.size(); ++i) chosen.insert(int64_t(i));
   }
   for (int64_t i : c.episode_indices) {
     if (i < 0 || i >= int64_t(episodes.size()))
@@ -267,6 +274,10 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds
   }
   std::vector<int64_t> out;
   for (int64_t i : chosen) {
+    if (c.metadata_filter.empty()) {  // nothing to look at: the episode stays undecoded
+      out.push_back(i);
+      continue;
+    }
     const json& meta = episodes[size_t(i)].metadata;
     bool keep = true;
     for (const auto& [field, want] : c.metadata_filter.items()) {

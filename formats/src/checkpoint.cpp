@@ -301,6 +301,9 @@ Result<std::shared_ptr<const CheckpointIndex>> CheckpointIndex::open(const fs::p
     if (k > 0 && !(index->key(index->key_index_[k - 1]) < index->key(i)))
       return corrupt("episode keys are not unique and sorted in the key index");
   }
+  // Checking touched every page; hand them back, so that resident memory grows only with what
+  // is read from here on (the pages stay in the page cache and fault back in on access).
+  ::madvise(const_cast<uint8_t*>(index->data_), index->size_, MADV_DONTNEED);
   return std::shared_ptr<const CheckpointIndex>(std::move(index));
 }
 
@@ -334,13 +337,14 @@ EpisodeInfo CheckpointIndex::decode(size_t i) const {
   } catch (const std::exception& x) {
     throw std::runtime_error(path + ": " + x.what());
   }
-  for (const BlockRow& b : blocks(i)) {
-    const StreamSpec& spec = *stream_specs_[b.stream];
-    auto& refs = e.blocks[stream_order_[b.stream]];
-    refs.push_back({b.file, b.offset, b.size, uint64_t(b.end - b.begin) * uint64_t(spec.step_bytes()),
-                    b.begin, b.end, b.crc32c});
-  }
+  for (const BlockRow& b : blocks(i)) e.blocks[stream_order_[b.stream]].push_back(block_ref(b));
   return e;
+}
+
+BlockRef CheckpointIndex::block_ref(const BlockRow& b) const {
+  const StreamSpec& spec = *stream_specs_[b.stream];
+  return {b.file, b.offset, b.size, uint64_t(b.end - b.begin) * uint64_t(spec.step_bytes()),
+          b.begin, b.end, b.crc32c};
 }
 
 }  // namespace pmp::formats::detail

@@ -87,6 +87,8 @@ class CheckpointIndex {
   std::optional<size_t> find(std::string_view key) const;
   std::string_view aux(size_t i) const;
   std::span<const BlockRow> blocks(size_t i) const;
+  /// A row as a BlockRef (its decoded size from the stream's declaration).
+  BlockRef block_ref(const BlockRow& row) const;
   /// Builds the EpisodeInfo of episode i. Throws std::runtime_error if its aux JSON does not
   /// parse (impossible for a file that passed open()'s checksums, short of a pmp bug).
   EpisodeInfo decode(size_t i) const;

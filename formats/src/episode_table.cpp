@@ -95,6 +95,19 @@ int64_t EpisodeTable::num_steps(size_t index) const {
   return base_->num_steps(index);
 }
 
+void EpisodeTable::for_each_block(
+    size_t index, const std::function<void(std::string_view, const BlockRef&)>& f) const {
+  const EpisodeInfo* decoded =
+      index >= base_count_ ? &tail_[index - base_count_] : slots_[index].load(std::memory_order_acquire);
+  if (decoded) {
+    for (const auto& [stream, blocks] : decoded->blocks)
+      for (const auto& b : blocks) f(stream, b);
+    return;
+  }
+  for (const detail::BlockRow& row : base_->blocks(index))
+    f(base_->stream_order()[row.stream], base_->block_ref(row));
+}
+
 const EpisodeInfo* EpisodeTable::find(std::string_view key) const {
   if (base_) {
     if (auto i = base_->find(key)) return &(*this)[*i];

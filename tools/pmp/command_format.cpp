@@ -131,8 +131,9 @@ Json storage_json(const fs::path& path) {
 }
 
 /// Everything `inspect` shows, as one JSON object; the text form is printed from it. The
-/// episode list holds episodes [offset, offset + limit) (limit 0: to the end).
-Json describe(const Dataset& ds, int64_t offset, int64_t limit) {
+/// episode list holds episodes [offset, offset + limit) (limit 0: to the end); cameras and
+/// language summarise at most `summary_episodes` of them (0: all).
+Json describe(const Dataset& ds, int64_t offset, int64_t limit, int64_t summary_episodes) {
   const auto& m = ds.manifest();
   Json out;
   out["dataset"] = ds.path().string();
@@ -151,20 +152,29 @@ Json describe(const Dataset& ds, int64_t offset, int64_t limit) {
   out["storage"] = storage_json(ds.path());
   out["attrs"] = m.attrs;
 
-  // Streams, with storage summed over every block of every episode.
+  // Streams, with storage summed over every block of every episode (read from the index rows,
+  // so no episode is decoded for it).
+  struct Storage {
+    uint64_t stored = 0, raw = 0, blocks = 0, episodes = 0;
+    int64_t last_episode = -1;
+  };
+  std::map<std::string, Storage, std::less<>> storage;
+  for (size_t i = 0; i < m.episodes.size(); ++i)
+    m.episodes.for_each_block(i, [&](std::string_view stream, const formats::BlockRef& b) {
+      auto it = storage.find(stream);
+      if (it == storage.end()) it = storage.emplace(std::string(stream), Storage{}).first;
+      Storage& st = it->second;
+      if (st.last_episode != int64_t(i)) {
+        ++st.episodes;
+        st.last_episode = int64_t(i);
+      }
+      st.stored += b.size;
+      st.raw += b.raw_size;
+      ++st.blocks;
+    });
   Json streams = Json::array();
   for (const auto& [name, spec] : m.streams) {
-    uint64_t stored = 0, raw = 0, blocks = 0, episodes = 0;
-    for (const auto& e : m.episodes) {
-      auto it = e.blocks.find(name);
-      if (it == e.blocks.end()) continue;
-      ++episodes;
-      for (const auto& b : it->second) {
-        stored += b.size;
-        raw += b.raw_size;
-        ++blocks;
-      }
-    }
+    const Storage st = storage.count(name) ? storage.find(name)->second : Storage{};
     streams.push_back({{"name", name},
                        {"dtype", formats::dtype_name(spec.dtype)},
                        {"shape", spec.shape},
@@ -172,19 +182,42 @@ Json describe(const Dataset& ds, int64_t offset, int64_t limit) {
                        {"level", spec.level},
                        {"filter", formats::filter_name(spec.filter)},
                        {"attrs", spec.attrs},
-                       {"episodes", episodes},
-                       {"blocks", blocks},
-                       {"stored_bytes", stored},
-                       {"raw_bytes", raw},
-                       {"ratio", stored ? json_number(double(raw) / double(stored)) : Json()}});
+                       {"episodes", st.episodes},
+                       {"blocks", st.blocks},
+                       {"stored_bytes", st.stored},
+                       {"raw_bytes", st.raw},
+                       {"ratio", st.stored ? json_number(double(st.raw) / double(st.stored)) : Json()}});
   }
   out["streams"] = streams;
 
+  // Cameras and language need each episode decoded: over a large dataset they summarise an
+  // even sample of `summary_episodes` (0: all), so that inspect answers at once.
+  std::vector<size_t> summarised;
+  const size_t n = m.episodes.size();
+  if (summary_episodes <= 0 || n <= size_t(summary_episodes)) {
+    for (size_t i = 0; i < n; ++i) summarised.push_back(i);
+  } else {
+    for (int64_t k = 0; k < summary_episodes; ++k)
+      summarised.push_back(size_t(double(k) * double(n) / double(summary_episodes)));
+  }
+  out["summary_episodes"] = summarised.size();
+  std::set<std::string> camera_names;
+  for (size_t i : summarised)
+    for (const auto& [name, _] : m.episodes[i].cameras) camera_names.insert(name);
+  for (const auto& [name, _] : m.streams) {
+    const auto slash = name.find('/');
+    if (slash == std::string::npos) continue;
+    const auto kind = name.substr(0, slash);
+    if (kind == "rgb" || kind == "depth" || kind == "pointmap" || kind == "extrinsics")
+      camera_names.insert(name.substr(slash + 1));
+  }
+
   // Cameras: intrinsics usually agree across episodes, so each distinct set is listed once.
   Json cameras = Json::array();
-  for (const auto& name : ds.cameras()) {
+  for (const auto& name : camera_names) {
     std::vector<std::pair<formats::Intrinsics, int64_t>> variants;
-    for (const auto& e : m.episodes) {
+    for (size_t i : summarised) {
+      const EpisodeInfo& e = m.episodes[i];
       auto it = e.cameras.find(name);
       if (it == e.cameras.end()) continue;
       auto v = std::find_if(variants.begin(), variants.end(),
@@ -219,7 +252,8 @@ Json describe(const Dataset& ds, int64_t offset, int64_t limit) {
   // Language: totals here, every segment under its episode.
   int64_t segments = 0;
   std::map<std::string, int64_t> tasks;
-  for (const auto& e : m.episodes) {
+  for (size_t i : summarised) {
+    const EpisodeInfo& e = m.episodes[i];
     segments += int64_t(e.language.size());
     for (const auto& l : e.language) ++tasks[l.task];
   }
@@ -384,8 +418,12 @@ void print_inspect(const Json& info) {
   }
 
   const auto& language = info["language"];
-  std::printf("\nlanguage  %s segments, %zu tasks\n", language["segments"].dump().c_str(),
-              language["tasks"].size());
+  std::string sample;
+  if (info["summary_episodes"] != info["episodes"])
+    sample = " (cameras and language over an even sample of " + info["summary_episodes"].dump() +
+             " episodes; --summary-episodes 0 for all)";
+  std::printf("\nlanguage  %s segments, %zu tasks%s\n", language["segments"].dump().c_str(),
+              language["tasks"].size(), sample.c_str());
   for (const auto& [task, count] : language["tasks"].items())
     std::printf("  %-32s %s\n", task.empty() ? "(no task)" : task.c_str(), count.dump().c_str());
 
@@ -429,6 +467,7 @@ void register_inspect(CLI::App& app) {
     int64_t version = -1;
     int64_t max_episodes = 50;
     int64_t offset = 0;
+    int64_t summary_episodes = 10000;
   };
   auto opt = std::make_shared<Options>();
   auto* sub = app.add_subcommand("inspect", "Show what a dataset holds");
@@ -446,10 +485,15 @@ void register_inspect(CLI::App& app) {
           ->check(CLI::NonNegativeNumber);
   sub->add_option("--offset", opt->offset, "First episode listed (pages through large datasets)")
       ->check(CLI::NonNegativeNumber);
+  sub->add_option("--summary-episodes", opt->summary_episodes,
+                  "Cameras and language summarise an even sample of this many episodes of a "
+                  "larger dataset (0: every episode)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   set_body(sub, [opt, max_episodes] {
     const auto ds = open_dataset(opt->dataset, opt->version);
     const int64_t limit = opt->json && max_episodes->count() == 0 ? 0 : opt->max_episodes;
-    const Json info = describe(*ds, opt->offset, limit);
+    const Json info = describe(*ds, opt->offset, limit, opt->summary_episodes);
     if (opt->json)
       std::printf("%s\n", info.dump(2).c_str());
     else
@@ -665,7 +709,7 @@ void register_compact(CLI::App& app) {
       "Writes a binary checkpoint of the latest version (when it has none) and removes the log "
       "records and checkpoints older versions no longer need (the newest 16 versions stay "
       "openable), so that opening maps one file and replays nothing. Writers checkpoint on "
-      "their own every 512 commits or 16 MiB of log; compact after a long job or before "
+      "their own every 512 commits or 4 MiB of log; compact after a long job or before "
       "sharing. Data files are not touched. Takes the writer lock; format-1 datasets are "
       "upgraded first.");
   sub->add_option("DATASET", opt->dataset, "Dataset directory")->required();

@@ -154,7 +154,7 @@ struct WriterOptions {
   /// Format 2: a checkpoint folds the log once this many commits or this many log bytes
   /// accumulated since the last one, so an open replays a bounded tail.
   int checkpoint_every_commits = 512;
-  uint64_t checkpoint_every_bytes = 16u << 20;
+  uint64_t checkpoint_every_bytes = 4u << 20;
   /// 2 (log + checkpoints), or 1 to write the old layout (one whole manifest per commit;
   /// only for datasets that are format 1, benchmarks and compatibility fixtures). Opening a
   /// format-1 dataset with 2 upgrades it first.

@@ -12,6 +12,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <iterator>
 #include <memory>
 #include <string_view>
@@ -50,6 +51,10 @@ class EpisodeTable {
   /// Key and step count without decoding the episode.
   std::string_view key(size_t index) const;
   int64_t num_steps(size_t index) const;
+  /// Calls f(stream, block) for every block of episode `index` (streams in name order, blocks
+  /// in step order) without decoding the episode: checkpoint rows are read as they are.
+  void for_each_block(size_t index,
+                      const std::function<void(std::string_view stream, const BlockRef& block)>& f) const;
   /// Episode by key (binary search in the checkpoint's key index, then the tail), or nullptr.
   const EpisodeInfo* find(std::string_view key) const;
 
