@@ -129,12 +129,14 @@ std::string CheckpointBuilder::finish() {
   h.version = header_.version;
   h.episode_count = episodes_.size();
   h.block_count = blocks_.size();
+  // An empty table's data() may be null, which memcpy and the CRC must not see.
+  auto bytes_of = [](const void* data, size_t size) {
+    return size ? std::string_view(static_cast<const char*>(data), size) : std::string_view("", 0);
+  };
   const std::string_view parts[kCheckpointSections] = {
-      meta,
-      {reinterpret_cast<const char*>(episodes_.data()), episodes_.size() * sizeof(EpisodeRow)},
-      {reinterpret_cast<const char*>(blocks_.data()), blocks_.size() * sizeof(BlockRow)},
-      {reinterpret_cast<const char*>(order.data()), order.size() * sizeof(uint64_t)},
-      heap_};
+      meta, bytes_of(episodes_.data(), episodes_.size() * sizeof(EpisodeRow)),
+      bytes_of(blocks_.data(), blocks_.size() * sizeof(BlockRow)),
+      bytes_of(order.data(), order.size() * sizeof(uint64_t)), bytes_of(heap_.data(), heap_.size())};
   std::string out(sizeof h, '\0');
   for (int s = 0; s < kCheckpointSections; ++s) {
     while (out.size() % 8) out.push_back('\0');  // rows stay 8-byte aligned in the mapping

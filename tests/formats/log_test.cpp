@@ -120,6 +120,30 @@ TEST(LogTest, CheckpointsBoundTheTailAndEveryKeptVersionOpensAsItWasCommitted) {
   EXPECT_EQ((*d)->manifest().find_episode("ep40"), nullptr);
 }
 
+TEST(LogTest, ACheckpointOfADatasetWithoutEpisodesOpensAndTakesAppends) {
+  TempDir dir;
+  {
+    auto w = DatasetWriter::open(dir / "ds");
+    ASSERT_TRUE(w.is_ok());
+    for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).is_ok());
+    (*w)->set_attrs({{"robot", "none yet"}});
+    ASSERT_TRUE((*w)->close().is_ok());
+  }
+  auto compacted = compact_dataset(dir / "ds");
+  ASSERT_TRUE(compacted.is_ok()) << compacted.status().message;
+  EXPECT_EQ(compacted->checkpoint_version, 1);
+  auto d = Dataset::open(dir / "ds");
+  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  EXPECT_TRUE((*d)->episodes().empty());
+  EXPECT_EQ((*d)->manifest().attrs["robot"], "none yet");
+  EXPECT_EQ((*d)->manifest().streams.size(), 2u);
+  write_episodes(dir / "ds", small_specs(), {4});
+  auto after = Dataset::open(dir / "ds");
+  ASSERT_TRUE(after.is_ok());
+  ASSERT_EQ((*after)->episodes().size(), 1u);
+  expect_content(**after, small_specs(), 0, 0);
+}
+
 TEST(LogTest, AReaderKeepsItsVersionWhileTheWriterCheckpointsAndPrunesItAway) {
   TempDir dir;
   WriterOptions options;

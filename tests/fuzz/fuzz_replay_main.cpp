@@ -8,8 +8,10 @@
 #include <string>
 #include <vector>
 
+#include "checkpoint.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "storage.hpp"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size);
 
@@ -38,6 +40,20 @@ std::vector<std::vector<uint8_t>> make_seeds() {
   seeds.back().insert(seeds.back().end(), text.begin(), text.end());
   seeds.push_back({1});
   seeds.back().insert(seeds.back().end(), text.begin() + long(text.find('\n')) + 1, text.end());
+  {  // Format 2: the same state as one log record (body only) and as a checkpoint.
+    Manifest next = m;
+    next.version = 1;
+    detail::CommitDelta delta;
+    delta.streams = {"actions", "rgb/cam"};
+    const std::string record = detail::serialize_log_record(next, delta);
+    seeds.push_back({3});
+    seeds.back().insert(seeds.back().end(), record.begin() + long(record.find('\n')) + 1, record.end());
+    detail::CheckpointBuilder builder(m);
+    builder.add_table(m.episodes);
+    const std::string checkpoint = builder.finish();
+    seeds.push_back({4});
+    seeds.back().insert(seeds.back().end(), checkpoint.begin(), checkpoint.end());
+  }
   // Valid encoded blocks for every codec.
   for (int codec = 0; codec < 5; ++codec) {
     StreamSpec s{"fuzz", DType::kUInt8, {3, 3}, static_cast<Codec>(codec)};
