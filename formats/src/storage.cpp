@@ -56,7 +56,11 @@ Listing list_storage(const fs::path& root) {
   return l;
 }
 
-Result<Manifest> load_version(const fs::path& root, int64_t version) {
+namespace {
+
+/// One attempt of load_version. Sets `vanished` when a file the listing named was gone when
+/// read: a writer pruned it meanwhile, after publishing what replaces it.
+Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool& vanished) {
   const Listing listing = list_storage(root);
   const std::string who = "dataset " + root.string();
   if (listing.format() == 0) return not_found(root, "no committed version (no log/, checkpoints/ or versions/)");
@@ -69,6 +73,7 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
   if (listing.format() == 1) {
     const fs::path path = layout::manifest_path(root, want);
     auto bytes = read_file(path);
+    if (!bytes.is_ok()) vanished = bytes.status().code == StatusCode::kNotFound;
     if (!bytes.is_ok())
       return make_error(bytes.status().code, who + ": version " + std::to_string(want) + ": " +
                                                  bytes.status().message);
@@ -92,6 +97,7 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
       base = std::move(index).value();
       break;
     }
+    if (!index.is_ok() && index.status().code == StatusCode::kNotFound) vanished = true;
     if (first_error.is_ok())
       first_error = index.is_ok() ? make_error(StatusCode::kCorrupt,
                                                who + ": " + path.filename().string() +
@@ -109,6 +115,7 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
     const fs::path path = layout::log_path(root, v);
     auto bytes = read_file(path);
     if (!bytes.is_ok()) {
+      if (bytes.status().code == StatusCode::kNotFound) vanished = true;
       if (!first_error.is_ok()) return first_error;
       return make_error(bytes.status().code == StatusCode::kNotFound ? StatusCode::kCorrupt
                                                                      : bytes.status().code,
@@ -119,6 +126,18 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
     if (!s.is_ok()) return first_error.is_ok() ? s : first_error;
   }
   return m;
+}
+
+}  // namespace
+
+Result<Manifest> load_version(const fs::path& root, int64_t version) {
+  // A writer prunes only after publishing what replaces the pruned files, so listing again
+  // finds them; a few attempts cover a writer that checkpoints in a tight loop.
+  for (int attempt = 0;; ++attempt) {
+    bool vanished = false;
+    auto m = load_listed_version(root, version, vanished);
+    if (m.is_ok() || !vanished || attempt == 8) return m;
+  }
 }
 
 // --- Log records ------------------------------------------------------------------------------

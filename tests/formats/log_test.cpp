@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <fstream>
 #include <map>
@@ -162,6 +163,36 @@ TEST(LogTest, AReaderKeepsItsVersionWhileTheWriterCheckpointsAndPrunesItAway) {
   auto now = Dataset::open(dir / "ds");
   ASSERT_TRUE(now.is_ok());
   EXPECT_EQ((*now)->episodes().size(), 28u);
+}
+
+TEST(LogTest, OpensRacingAWriterThatCheckpointsAndPrunesEveryCommitAlwaysSucceed) {
+  TempDir dir;
+  WriterOptions options;
+  options.checkpoint_every_commits = 1;  // a checkpoint and a prune after every commit
+  options.keep_versions = 1;
+  write_episodes(dir / "ds", small_specs(), {3}, options);
+  std::atomic<bool> done{false};
+  std::thread writer([&] {
+    std::vector<int64_t> steps(60, 3);
+    write_episodes(dir / "ds", small_specs(), steps, options, 1);
+    done = true;
+  });
+  int opens = 0;
+  size_t last_count = 0;
+  while (!done || opens < 5) {
+    auto d = Dataset::open(dir / "ds", {.version = -1, .cache_bytes = 0});
+    ASSERT_TRUE(d.is_ok()) << "open " << opens << ": " << d.status().message;
+    const size_t n = (*d)->episodes().size();
+    ASSERT_GE(n, last_count);  // versions only move forward
+    last_count = n;
+    expect_content(**d, small_specs(), int64_t(n) - 1, int(n) - 1);
+    ++opens;
+  }
+  writer.join();
+  auto final_state = Dataset::open(dir / "ds");
+  ASSERT_TRUE(final_state.is_ok());
+  EXPECT_EQ((*final_state)->episodes().size(), 61u);
+  std::printf("%d opens raced the writer\n", opens);
 }
 
 TEST(LogTest, DamagedLogRecordsAndCheckpointsAreReportedAndNeverReadAsWrongData) {
