@@ -120,6 +120,32 @@ inline std::vector<fs::path> files_of(const fs::path& dir) {
   return out;
 }
 
+/// The body of a job a crash test kills: writes episodes ep0..ep{n-1} of 20 + i steps, skipping
+/// committed ones; any failure exits the (forked) process with a code naming the step.
+inline void write_or_exit(const fs::path& path, const std::vector<StreamSpec>& specs, int episodes,
+                          const WriterOptions& options) {
+  auto w = DatasetWriter::open(path, options);
+  if (!w.is_ok()) _exit(3);
+  std::vector<std::string> names;
+  for (const auto& s : specs) {
+    if (!(*w)->declare_stream(s).is_ok()) _exit(4);
+    names.push_back(s.name);
+  }
+  for (int i = 0; i < episodes; ++i) {
+    const std::string key = "ep" + std::to_string(i);
+    if ((*w)->has_episode(key)) continue;
+    auto ep = (*w)->begin_episode(key, names);
+    if (!ep.is_ok()) _exit(5);
+    const int64_t steps = 20 + i;
+    for (const auto& s : specs) {
+      const auto bytes = content(s, uint64_t(i) * 1000 + s.name.size(), steps);
+      if (!(*ep)->append(s.name, bytes.data(), bytes.size()).is_ok()) _exit(6);
+    }
+    if (!(*ep)->finish().is_ok()) _exit(7);
+  }
+  if (!(*w)->close().is_ok()) _exit(8);
+}
+
 /// Runs `job` in a forked child and SIGKILLs it after a random delay below `max_us`. True if the
 /// kill found the job still running.
 inline bool run_and_kill(const std::function<void()>& job, std::mt19937_64& rng, int64_t max_us) {

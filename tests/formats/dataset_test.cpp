@@ -468,26 +468,7 @@ TEST_F(CorruptionTest, ABitFlipInABlockIsReportedWithItsEpisodeStreamAndFile) {
 void resumable_job(const fs::path& path, const std::vector<StreamSpec>& specs, int episodes) {
   WriterOptions options;
   options.chunk_bytes = 4096;
-  auto w = DatasetWriter::open(path, options);
-  if (!w.is_ok()) _exit(3);
-  std::vector<std::string> names;
-  for (const auto& s : specs) {
-    if (!(*w)->declare_stream(s).is_ok()) _exit(4);
-    names.push_back(s.name);
-  }
-  for (int i = 0; i < episodes; ++i) {
-    const std::string key = "ep" + std::to_string(i);
-    if ((*w)->has_episode(key)) continue;
-    auto ep = (*w)->begin_episode(key, names);
-    if (!ep.is_ok()) _exit(5);
-    const int64_t steps = 20 + i;
-    for (const auto& s : specs) {
-      const auto bytes = content(s, uint64_t(i) * 1000 + s.name.size(), steps);
-      if (!(*ep)->append(s.name, bytes.data(), bytes.size()).is_ok()) _exit(6);
-    }
-    if (!(*ep)->finish().is_ok()) _exit(7);
-  }
-  if (!(*w)->close().is_ok()) _exit(8);
+  write_or_exit(path, specs, episodes, options);
 }
 
 TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) {

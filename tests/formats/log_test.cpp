@@ -490,25 +490,7 @@ void checkpointing_job(const fs::path& path, int episodes) {
   options.chunk_bytes = 2048;
   options.checkpoint_every_commits = 2;
   options.keep_versions = 2;
-  auto w = DatasetWriter::open(path, options);
-  if (!w.is_ok()) _exit(3);
-  std::vector<std::string> names;
-  for (const auto& s : small_specs()) {
-    if (!(*w)->declare_stream(s).is_ok()) _exit(4);
-    names.push_back(s.name);
-  }
-  for (int i = 0; i < episodes; ++i) {
-    const std::string key = "ep" + std::to_string(i);
-    if ((*w)->has_episode(key)) continue;
-    auto ep = (*w)->begin_episode(key, names);
-    if (!ep.is_ok()) _exit(5);
-    for (const auto& s : small_specs()) {
-      const auto bytes = content(s, uint64_t(i) * 1000 + s.name.size(), 20 + i);
-      if (!(*ep)->append(s.name, bytes.data(), bytes.size()).is_ok()) _exit(6);
-    }
-    if (!(*ep)->finish().is_ok()) _exit(7);
-  }
-  if (!(*w)->close().is_ok()) _exit(8);
+  write_or_exit(path, small_specs(), episodes, options);
   if (!compact_dataset(path).is_ok()) _exit(9);
 }
 
