@@ -165,7 +165,8 @@ struct DatasetWriter::Impl {
     commits_since_checkpoint = 0;
     tail_bytes = 0;
     detail::prune_storage(path, options.keep_versions);
-    if (!open_keys.empty() || !open_extends.empty()) return Status::ok();  // they index the table
+    // Open episode writers hold copies and indices, never references into the table, so the
+    // table can be swapped under them.
     const fs::path file = layout::checkpoint_path(path, manifest.version);
     auto index = detail::CheckpointIndex::open(file, where() + ": checkpoint " + file.filename().string());
     if (!index.is_ok()) return index.status();

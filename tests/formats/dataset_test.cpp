@@ -125,6 +125,7 @@ TEST(DatasetTest, EpisodeWritersInParallelThreadsWriteWholeEpisodes) {
   WriterOptions options;
   options.chunk_bytes = 4096;  // many chunks per episode, so blocks of threads interleave
   options.commit_every_episodes = 3;
+  options.checkpoint_every_commits = 1;  // the writer swaps its table while others write
   auto w = DatasetWriter::open(dir / "ds", options);
   ASSERT_TRUE(w.is_ok());
   ASSERT_TRUE((*w)->declare_stream(image).is_ok() && (*w)->declare_stream(state).is_ok());
