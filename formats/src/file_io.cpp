@@ -1,5 +1,6 @@
 #include "file_io.hpp"
 
+#include "layout.hpp"
 #include "pmp/formats/atomic_file.hpp"
 
 #include <fcntl.h>
@@ -35,12 +36,12 @@ Status errno_error(const std::string& what, const std::filesystem::path& path) {
 }
 
 Result<Fd> lock_dataset(const std::filesystem::path& root, const std::string& doing) {
-  const std::filesystem::path lock_path = root / "LOCK";
+  const std::filesystem::path lock_path = root / layout::kLockFile;
   Fd lock(::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644));
   if (!lock) return errno_error("cannot open lock file", lock_path);
   if (::flock(lock.get(), LOCK_EX | LOCK_NB) != 0)
-    return make_error(StatusCode::kBusy, "dataset " + root.string() +
-                                             ": a writer is running (it holds LOCK); not " + doing);
+    return make_error(StatusCode::kBusy, "dataset " + root.string() + ": another writer holds " +
+                                             lock_path.string() + "; not " + doing);
   return lock;
 }
 

@@ -1,8 +1,5 @@
 // merge_datasets: joins datasets by linking their immutable data files and renumbering block
 // references in one new manifest. No block is decoded.
-#include <fcntl.h>
-#include <sys/file.h>
-
 #include <set>
 
 #include "file_io.hpp"

@@ -47,20 +47,26 @@ Result<UpgradeReport> upgrade_locked(const fs::path& path) {
 
 }  // namespace detail
 
-Result<UpgradeReport> upgrade_dataset(const fs::path& path) {
+namespace {
+
+/// The writer lock of an existing dataset directory.
+Result<detail::Fd> lock_existing(const fs::path& path, const std::string& doing) {
   std::error_code ec;
   if (!fs::is_directory(path, ec))
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no such directory");
-  auto lock = detail::lock_dataset(path, "upgrading");
+  return detail::lock_dataset(path, doing);
+}
+
+}  // namespace
+
+Result<UpgradeReport> upgrade_dataset(const fs::path& path) {
+  auto lock = lock_existing(path, "upgrading");
   if (!lock.is_ok()) return lock.status();
   return detail::upgrade_locked(path);
 }
 
 Result<StorageInfo> compact_dataset(const fs::path& path) {
-  std::error_code ec;
-  if (!fs::is_directory(path, ec))
-    return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no such directory");
-  auto lock = detail::lock_dataset(path, "compacting");
+  auto lock = lock_existing(path, "compacting");
   if (!lock.is_ok()) return lock.status();
   if (detail::list_storage(path).format() == 1) {
     auto upgraded = detail::upgrade_locked(path);

@@ -385,12 +385,9 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   if (ec)
     return make_error(StatusCode::kIoError,
                       "dataset " + path.string() + ": cannot create: " + ec.message());
-  const fs::path lock_path = path / layout::kLockFile;
-  impl->lock = detail::Fd(::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644));
-  if (!impl->lock) return detail::errno_error("cannot open lock file", lock_path);
-  if (::flock(impl->lock.get(), LOCK_EX | LOCK_NB) != 0)
-    return make_error(StatusCode::kBusy,
-                      "dataset " + path.string() + ": another writer holds " + lock_path.string());
+  auto lock = detail::lock_dataset(path, "opening a second writer");
+  if (!lock.is_ok()) return lock.status();
+  impl->lock = std::move(lock).value();
   if (options.format_version != 1 && options.format_version != kFormatVersion)
     return make_error(StatusCode::kInvalidArgument,
                       impl->where() + ": cannot write format version " +

@@ -3,12 +3,12 @@
 // cost against dataset size (benchmarks/formats/scale_bench.hpp).
 #include <algorithm>
 #include <cstdio>
-#include <fstream>
 #include <memory>
 #include <string>
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/formats/atomic_file.hpp"
 #include "formats/format_bench.hpp"
 #include "formats/scale_bench.hpp"
 
@@ -22,6 +22,18 @@ struct BenchFormatArgs {
   bool clean_depth = false;
   std::string out;
 };
+
+/// Prints a bench report (JSON with --json, else its table) and writes the JSON to `out` when
+/// given, atomically.
+void emit_report(const nlohmann::json& json, const std::string& table, bool as_json,
+                 const std::string& out) {
+  if (!out.empty()) formats::write_file_atomic_or_throw(out, json.dump(2) + "\n");
+  if (as_json)
+    std::printf("%s\n", json.dump(2).c_str());
+  else
+    std::fputs(table.c_str(), stdout);
+  std::fflush(stdout);
+}
 
 void register_bench_scale(CLI::App* bench) {
   struct Args {
@@ -77,16 +89,7 @@ void register_bench_scale(CLI::App* bench) {
       std::fprintf(stderr, "bench: %s\n", line.c_str());
     };
     const auto report = check(bench::run_scale_bench(options));
-    const auto json = report.to_json();
-    if (!args->out.empty()) {
-      std::ofstream file(args->out);
-      file << json.dump(2) << '\n';
-      if (!file) throw UserError("cannot write " + args->out);
-    }
-    if (args->json)
-      std::printf("%s\n", json.dump(2).c_str());
-    else
-      std::fputs(report.table().c_str(), stdout);
+    emit_report(report.to_json(), report.table(), args->json, args->out);
     return kExitOk;
   });
 }
@@ -131,18 +134,7 @@ void register_bench(CLI::App& app) {
       std::fprintf(stderr, "bench: %s\n", line.c_str());
     };
     const bench::FormatBenchReport report = check(bench::run_format_bench(options));
-    const auto json = report.to_json();
-    if (!args->out.empty()) {
-      std::ofstream file(args->out);
-      file << json.dump(2) << '\n';
-      if (!file) throw UserError("cannot write " + args->out);
-    }
-    if (args->json) {
-      std::printf("%s\n", json.dump(2).c_str());
-    } else {
-      std::fputs(report.table().c_str(), stdout);
-    }
-    std::fflush(stdout);
+    emit_report(report.to_json(), report.table(), args->json, args->out);
     if (!report.passed()) {
       char msg[160];
       std::snprintf(msg, sizeof msg,
