@@ -79,7 +79,6 @@ class CheckpointIndex {
   /// Version, time, writer, attrs, files, streams and stats (episodes empty).
   const Manifest& header() const { return header_; }
   size_t episode_count() const { return episodes_.size(); }
-  uint64_t file_bytes() const { return size_; }
   const std::vector<std::string>& stream_order() const { return stream_order_; }
 
   std::string_view key(size_t i) const;
