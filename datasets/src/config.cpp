@@ -163,7 +163,7 @@ void read_field(const std::string& key, const json& v, LoaderConfig& c) {
   } else if (key == "shuffle") {
     c.shuffle = kShuffleNames.parse(v, key);
   } else if (key == "shuffle_chunks") {
-    c.shuffle_chunks = read_integer<int>(v, key, 1);
+    c.shuffle_chunks = read_integer<int>(v, key, 0);
   } else if (key == "seed") {
     c.seed = read_integer<uint64_t>(v, key, 0);
   } else if (key == "epochs") {
@@ -259,7 +259,7 @@ Status LoaderConfig::validate() const {
   if (workers < 1) return bad("workers", "must be >= 1");
   if (prefetch_batches < 1) return bad("prefetch_batches", "must be >= 1");
   if (cache_bytes < 0) return bad("cache_bytes", "must be >= 0");
-  if (shuffle_chunks < 1) return bad("shuffle_chunks", "must be >= 1");
+  if (shuffle_chunks < 0) return bad("shuffle_chunks", "must be >= 0 (0: sized by the loader)");
   if (epochs < 0) return bad("epochs", "must be >= 0");
   if (world_size < 1) return bad("world_size", "must be >= 1");
   if (rank < 0 || rank >= world_size)

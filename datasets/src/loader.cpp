@@ -177,6 +177,7 @@ struct Loader::Impl {
   std::vector<KeyLayout> layout;
   std::vector<std::string> stream_names;  ///< by stream id
   std::shared_ptr<const SampleIndex> index;
+  int window_chunks = 1;  ///< kChunkBuffer window, chunks (cfg.shuffle_chunks or sized)
   ShardRange shard;
   int64_t total = 0;
   Normalization norm;
@@ -207,6 +208,21 @@ struct Loader::Impl {
       if (stream_names[i] == name) return int(i);
     stream_names.push_back(name);
     return int(stream_names.size() - 1);
+  }
+
+  /// shuffle_chunks 0: 2 x batch_size units, as far as half the cache holds them decoded
+  /// (the other half serves the window before, while prefetched batches straddle both), and
+  /// at least 4. A unit's decoded size is the mean over the selected episodes of every
+  /// read stream's bytes.
+  int sized_window(const std::vector<int64_t>& episodes) const {
+    double bytes = 0;
+    for (int64_t e : episodes)
+      for (const Plan& p : plans)
+        bytes += double(ds->episodes().num_steps(size_t(e))) * double(p.spec->step_bytes());
+    const double per_unit = bytes / double(std::max<size_t>(1, index->units().size()));
+    const double fits = per_unit > 0 ? 0.5 * double(cfg.cache_bytes) / per_unit : 1e9;
+    const double want = 2.0 * cfg.batch_size;
+    return int(std::max(4.0, std::min(want, std::floor(fits))));
   }
 
   std::string who() const { return "dataset " + ds->path().string(); }
@@ -473,8 +489,8 @@ bool Loader::Impl::next_job(Job& job) {
       continue;
     }
     if (!issue_order)
-      issue_order = std::make_shared<EpochOrder>(index, cfg.shuffle, cfg.shuffle_chunks, cfg.seed,
-                                                 issue_epoch);
+      issue_order =
+          std::make_shared<EpochOrder>(index, cfg.shuffle, window_chunks, cfg.seed, issue_epoch);
     job.ticket = issued++;
     job.order = issue_order;
     job.epoch = issue_epoch;
@@ -785,6 +801,7 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
   if (!index.is_ok()) return index.status();
   m.index = std::make_shared<const SampleIndex>(std::move(index).value());
   m.total = m.index->size();
+  m.window_chunks = m.cfg.shuffle_chunks > 0 ? m.cfg.shuffle_chunks : m.sized_window(*episodes);
   m.shard = shard_range(m.total, m.cfg.world_size, m.cfg.rank);
   const std::string rank =
       "rank " + std::to_string(m.cfg.rank) + " of " + std::to_string(m.cfg.world_size);
@@ -885,6 +902,7 @@ LoaderStats Loader::stats() const {
   s.decoded_bytes = impl_->cache->decoded_bytes();
   std::lock_guard lock(impl_->mutex);
   s.consumer_wait_s = impl_->wait_s;
+  s.shuffle_window_chunks = impl_->window_chunks;
   return s;
 }
 

@@ -186,22 +186,26 @@ EpochOrder::EpochOrder(std::shared_ptr<const SampleIndex> index, ShuffleMode mod
   unit_order_.resize(units);
   std::iota(unit_order_.begin(), unit_order_.end(), 0u);
   shuffle(unit_order_, detail::mix(key_, 1));
-  int64_t position = 0;
+  // ceil(units / k) windows of as equal a size as they divide into (at most k units each):
+  // a short last window would hand its batches fewer distinct chunks than the others.
   const auto k = size_t(shuffle_chunks_);
-  for (size_t first = 0; first < units; first += k) {
+  const size_t windows = (units + k - 1) / k;
+  int64_t position = 0;
+  for (size_t w = 0; w < windows; ++w) {
     window_start_.push_back(position);
-    for (size_t i = first; i < std::min(units, first + k); ++i) {
+    window_unit_.push_back(w * units / windows);
+    for (size_t i = w * units / windows; i < (w + 1) * units / windows; ++i) {
       const SampleUnit& u = index_->units()[unit_order_[i]];
       position += u.end - u.begin;
     }
   }
   window_start_.push_back(position);
+  window_unit_.push_back(units);
 }
 
 std::vector<int64_t> EpochOrder::window(size_t w) const {
   std::vector<int64_t> flat;
-  const auto k = size_t(shuffle_chunks_);
-  for (size_t i = w * k; i < std::min(unit_order_.size(), (w + 1) * k); ++i) {
+  for (size_t i = window_unit_[w]; i < window_unit_[w + 1]; ++i) {
     const size_t u = unit_order_[i];
     for (int64_t f = index_->unit_start(u); f < index_->unit_start(u + 1); ++f) flat.push_back(f);
   }

@@ -346,7 +346,26 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
       // Encoded once: the chunk and the probe's estimate read the same tokens.
       torch::NoGradGuard no_grad;
       const auto cond = s.policy.policy->encode(o);
-      x = s.policy.policy->sample_from_tokens(cond, s.options.sampling_steps, gen);
+      if (s.options.samples > 1) {
+        const auto wide = cond.repeat_interleave(s.options.samples, 0);  // {B N, T, d}
+        x = s.policy.policy->sample_from_tokens(wide, s.options.sampling_steps, gen);
+        x = x.view({cond.size(0), s.options.samples, x.size(1), x.size(2)});
+        if (s.options.sample_reduce == RunnerOptions::SampleReduce::kMean) {
+          x = x.mean(1);
+        } else {  // per observation, the sample with the least summed squared distance
+          const auto flat = x.flatten(2);                                     // {B, N, H A}
+          const auto dist = (flat.unsqueeze(2) - flat.unsqueeze(1)).pow(2).sum(3);  // {B, N, N}
+          const auto medoid = dist.sum(2).argmin(1);                          // {B}
+          const auto rows = torch::arange(x.size(0));
+          const int64_t k = std::clamp<int64_t>(s.options.medoid_neighbours, 1, x.size(1));
+          // The medoid is its own nearest (distance 0), so it is always among the k.
+          const auto near = std::get<1>(dist.index({rows, medoid}).topk(k, 1, false));  // {B, k}
+          x = x.gather(1, near.view({x.size(0), k, 1, 1}).expand({-1, -1, x.size(2), x.size(3)}))
+                  .mean(1);
+        }
+      } else {
+        x = s.policy.policy->sample_from_tokens(cond, s.options.sampling_steps, gen);
+      }
       if (const auto est = s.policy.policy->probe_from_tokens(cond); est.defined()) {
         const auto e = est.to(torch::kCPU, torch::kFloat32).contiguous();
         chunk.object_state_estimate.assign(e.data_ptr<float>(), e.data_ptr<float>() + e.numel());

@@ -75,12 +75,15 @@ void run_workers(int threads, const std::function<void(int, const std::atomic<bo
 
 // --- Controllers ---------------------------------------------------------------------------
 
-PolicyController::PolicyController(ActionSource& source, int execute_steps)
-    : source_(source), execute_steps_(execute_steps) {}
+PolicyController::PolicyController(ActionSource& source, int execute_steps,
+                                   ChunkExecution execution)
+    : source_(source), execute_steps_(execute_steps), execution_(execution) {}
 
 void PolicyController::reset(uint64_t seed) {
   seed_ = seed;
   chunk_ = 0;
+  step_ = 0;
+  predictions_.clear();
 }
 
 bool PolicyController::needs_images() const { return !source_.metadata().cameras.empty(); }
@@ -98,10 +101,42 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
     throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
                              "-D actions, task '" + env.task().name + "' takes " +
                              std::to_string(env.action_dim()) + "-D actions");
-  const int64_t n =
-      execute_steps_ > 0 ? std::min<int64_t>(execute_steps_, chunk.horizon) : chunk.horizon;
-  for (int64_t t = 0; t < n; ++t)
-    out.actions.emplace_back(chunk.at(t), chunk.at(t) + chunk.action_dim);
+  if (execution_.ensemble) {
+    // One action per control step: the weighted mean over the predictions covering it.
+    predictions_.push_back({step_, chunk.actions, chunk.horizon});
+    std::erase_if(predictions_, [&](const Prediction& p) { return p.start + p.horizon <= step_; });
+    if (execution_.ensemble_window > 0 && predictions_.size() > size_t(execution_.ensemble_window))
+      predictions_.erase(predictions_.begin(),
+                         predictions_.end() - execution_.ensemble_window);
+    std::vector<double> mean(size_t(chunk.action_dim), 0.0);
+    double total = 0;
+    const float* newest = chunk.at(0);
+    for (size_t i = 0; i < predictions_.size(); ++i) {
+      const Prediction& p = predictions_[i];
+      const float* a = p.actions.data() + (step_ - p.start) * chunk.action_dim;
+      double w = std::exp(-*execution_.ensemble * double(i));
+      if (execution_.ensemble_tolerance > 0) {
+        double d2 = 0;
+        for (int64_t d = 0; d < chunk.action_dim; ++d) d2 += double(a[d] - newest[d]) * (a[d] - newest[d]);
+        w *= std::exp(-d2 / (2 * execution_.ensemble_tolerance * execution_.ensemble_tolerance));
+      }
+      for (size_t d = 0; d < mean.size(); ++d) mean[d] += w * a[d];
+      total += w;
+    }
+    out.actions.emplace_back(mean.size());
+    for (size_t d = 0; d < mean.size(); ++d) out.actions[0][d] = float(mean[d] / total);
+    ++step_;
+  } else {
+    const int64_t n =
+        execute_steps_ > 0 ? std::min<int64_t>(execute_steps_, chunk.horizon) : chunk.horizon;
+    for (int64_t t = 0; t < n; ++t)
+      out.actions.emplace_back(chunk.at(t), chunk.at(t) + chunk.action_dim);
+  }
+  if (execution_.gripper_open > 0) {
+    const float middle = 0.5f * (execution_.gripper_open + execution_.gripper_closed);
+    for (auto& a : out.actions)
+      a.back() = a.back() < middle ? execution_.gripper_closed : execution_.gripper_open;
+  }
   return out;
 }
 

@@ -353,6 +353,54 @@ TEST_F(LoaderTest, ChunkBufferDecodesEachBlockAboutOnce) {
   EXPECT_EQ(s.decoded_bytes, 36 * 16);  // every obs block once, none twice
 }
 
+/// Mean and fewest distinct episodes per full batch over one epoch.
+std::pair<double, int64_t> distinct_episodes_per_batch(Loader& loader) {
+  double total = 0;
+  int64_t fewest = 1 << 30, batches = 0;
+  for (const Batch& b : drain(loader)) {
+    if (b.last_in_epoch) continue;  // the short last batch
+    std::set<int64_t> episodes;
+    for (const SampleRef& r : b.samples) episodes.insert(r.episode);
+    total += double(episodes.size());
+    fewest = std::min(fewest, int64_t(episodes.size()));
+    ++batches;
+  }
+  return {batches ? total / double(batches) : 0.0, fewest};
+}
+
+// Issue 18: with the old window of 4 chunks, a batch of 64 on one-chunk episodes (the demo's
+// 24-step demonstrations) held ~5 episodes; the sized window gives >= 32 within the cache.
+TEST(LoaderShuffle, SizedWindowDrawsABatchOfManyDistinctEpisodesWithinTheCache) {
+  TempDir dir;
+  const fs::path ds = dir / "ds";
+  testing::write_id_dataset(ds, std::vector<int64_t>(300, 24), /*steps_per_chunk=*/32);
+  LoaderConfig c = id_config(64, 2, 1, 4);
+  c.epochs = 1;
+  c.shuffle_chunks = 0;
+  auto sized = Loader::open(ds, c);
+  ASSERT_TRUE(sized.is_ok()) << sized.status().message;
+  EXPECT_EQ((*sized)->stats().shuffle_window_chunks, 128);  // 2 x batch: the cache holds them
+  const auto [mean, fewest] = distinct_episodes_per_batch(**sized);
+  EXPECT_GE(mean, 40.0);
+  EXPECT_GE(fewest, 32);
+  // Every block is still decoded about once per epoch (the window fits the cache).
+  const LoaderStats s = (*sized)->stats();
+  EXPECT_LE(s.decoded_bytes, int64_t(300 * 24 * (16 + 12 + 16) * 5 / 4)) << s.decoded_bytes;
+
+  // A fixed window of 4 chunks: what the issue measured.
+  c.shuffle_chunks = 4;
+  auto fixed = Loader::open(ds, c);
+  ASSERT_TRUE(fixed.is_ok());
+  EXPECT_LE(distinct_episodes_per_batch(**fixed).first, 8.0);
+
+  // A cache that holds 20 episodes' chunks caps the window at 10 (half the cache), not 128.
+  c.shuffle_chunks = 0;
+  c.cache_bytes = 20 * 24 * (16 + 12 + 16);
+  auto capped = Loader::open(ds, c);
+  ASSERT_TRUE(capped.is_ok());
+  EXPECT_EQ((*capped)->stats().shuffle_window_chunks, 10);
+}
+
 // --- RGB-D datasets ------------------------------------------------------------------------------
 
 class RgbdLoaderTest : public ::testing::Test {

@@ -120,6 +120,39 @@ TEST(InferenceTest, SameSeedSameChunkOtherSeedOtherChunk) {
   EXPECT_TRUE(testing::same_actions(u1, runner.act(frame.obs, 101)));
 }
 
+TEST(InferenceTest, SeveralSamplesReduceToTheirMeanOrTheirMedoid) {
+  auto& env = ServeEnvironment::get();
+  const auto frame = env.frame(1, 1);
+  using Reduce = RunnerOptions::SampleReduce;
+  PolicyRunner one(env.policy());
+  PolicyRunner mean(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMean});
+  PolicyRunner medoid(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMedoid});
+  PolicyRunner all_neighbours(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMedoid,
+                                             .medoid_neighbours = 8});
+  // The medoid's neighbourhood of every sample is the mean; the medoid alone is not.
+  const auto m = mean.act(frame.obs, 3);
+  EXPECT_EQ(m.horizon, one.act(frame.obs, 3).horizon);
+  const auto n = all_neighbours.act(frame.obs, 3);
+  ASSERT_EQ(m.actions.size(), n.actions.size());
+  for (size_t i = 0; i < m.actions.size(); ++i) EXPECT_NEAR(m.actions[i], n.actions[i], 1e-5);
+  EXPECT_FALSE(testing::same_actions(m, medoid.act(frame.obs, 3)));
+  // Averaging 8 samples shrinks the spread over seeds (about 1/sqrt(8) for independent noise).
+  auto spread = [&](PolicyRunner& r) {
+    std::vector<ActionChunk> chunks;
+    for (uint64_t seed = 0; seed < 12; ++seed) chunks.push_back(r.act(frame.obs, seed));
+    double var = 0;
+    for (size_t i = 0; i < chunks[0].actions.size(); ++i) {
+      double mu = 0, sq = 0;
+      for (const auto& c : chunks) mu += c.actions[i];
+      mu /= double(chunks.size());
+      for (const auto& c : chunks) sq += (c.actions[i] - mu) * (c.actions[i] - mu);
+      var += sq / double(chunks.size());
+    }
+    return var;
+  };
+  EXPECT_LT(spread(mean), 0.5 * spread(one));
+}
+
 TEST(InferenceTest, ReadyPointMapsAndUint16DepthGiveTheSameInputs) {
   auto& env = ServeEnvironment::get();
   auto policy = env.policy();

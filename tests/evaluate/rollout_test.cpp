@@ -237,6 +237,84 @@ TEST(RolloutTest, SavedRolloutsHavePictureStripsAndGifsPerCamera) {
   }
 }
 
+/// Chunks of H = 4 actions whose every value is 100 p + t for the p-th call and action t,
+/// except the last (gripper) dimension, which is `gripper`.
+class CountingSource : public ActionSource {
+ public:
+  explicit CountingSource(int64_t action_dim) {
+    meta_.action_dim = action_dim;
+    meta_.horizon = 4;
+  }
+  const PolicyMetadata& metadata() const override { return meta_; }
+  ActionChunk act(const RawObservation&, std::optional<uint64_t>) override {
+    ActionChunk c;
+    c.horizon = meta_.horizon;
+    c.action_dim = meta_.action_dim;
+    for (int64_t t = 0; t < c.horizon; ++t)
+      for (int64_t d = 0; d < c.action_dim; ++d)
+        c.actions.push_back(d + 1 == c.action_dim ? gripper : float(100 * calls + t));
+    ++calls;
+    return c;
+  }
+  int64_t calls = 0;
+  float gripper = 0.03f;
+
+ private:
+  PolicyMetadata meta_;
+};
+
+TEST(RolloutTest, TemporalEnsemblingAveragesEveryPredictionCoveringTheStep) {
+  sim::Env env("press_button", state_only());
+  env.reset(1);
+  const sim::Observation obs = env.observe();
+  // With plain means, step s averages the predictions of calls p = max(0, s - 3) .. s, each
+  // 100 p + (s - p); with exp(-m i) weights, the i-th oldest weighs exp(-m i).
+  for (const double m : {0.0, -0.3, 0.5}) {
+    CountingSource source(env.action_dim());
+    ChunkExecution ex;
+    ex.ensemble = m;
+    PolicyController controller(source, 5, ex);
+    controller.reset(7);
+    for (int s = 0; s < 7; ++s) {
+      const PlannedChunk plan = controller.plan(env, obs);
+      ASSERT_EQ(plan.actions.size(), 1u) << "one action per control step";
+      double num = 0, den = 0;
+      for (int p = std::max(0, s - 3), i = 0; p <= s; ++p, ++i) {
+        num += std::exp(-m * i) * (100.0 * p + (s - p));
+        den += std::exp(-m * i);
+      }
+      EXPECT_NEAR(plan.actions[0][0], num / den, 1e-3) << "m " << m << " step " << s;
+      EXPECT_NEAR(plan.actions[0].back(), 0.03f, 1e-6);  // no snapping asked for
+    }
+    EXPECT_EQ(source.calls, 7);
+    // A new episode forgets the old predictions.
+    controller.reset(8);
+    EXPECT_NEAR(controller.plan(env, obs).actions[0][0], 700.0, 1e-3);
+  }
+  // A window of 2: only the two newest predictions.
+  CountingSource source(env.action_dim());
+  ChunkExecution ex;
+  ex.ensemble = 0.0;
+  ex.ensemble_window = 2;
+  ex.gripper_open = 0.08f;
+  PolicyController windowed(source, 5, ex);
+  windowed.reset(1);
+  for (int s = 0; s < 5; ++s) {
+    const auto a = windowed.plan(env, obs).actions.at(0);
+    const double want = s == 0 ? 0.0 : 0.5 * ((100.0 * (s - 1) + 1) + 100.0 * s);
+    EXPECT_NEAR(a[0], want, 1e-3) << s;
+    EXPECT_EQ(a.back(), 0.0f) << "0.03 m snaps to closed";
+  }
+  // Without ensembling: the first `execute` actions of each chunk, the gripper snapped open.
+  source.gripper = 0.05f;
+  PolicyController open_loop(source, 3, {.gripper_open = 0.08f});
+  open_loop.reset(1);
+  const PlannedChunk plan = open_loop.plan(env, obs);
+  ASSERT_EQ(plan.actions.size(), 3u);
+  EXPECT_EQ(plan.actions[2][0], float(100 * (source.calls - 1) + 2));
+  EXPECT_EQ(plan.actions[2].back(), 0.08f);
+}
+
 TEST(RolloutTest, MissingCamerasAreNamed) {
   sim::EnvOptions o;
   o.width = 16;

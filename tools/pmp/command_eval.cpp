@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
@@ -85,17 +86,21 @@ void register_eval_command(CLI::App& app) {
       "eval", "Evaluate a policy closed-loop on the built-in tasks, or offline on a dataset");
   struct Args {
     std::string checkpoint, out, data, label, split = "auto", server, token, ablate;
-    std::string action_mode = "joints";
+    std::string action_mode = "joints", sample_reduce = "medoid";
     bool expert = false, random = false, chain = false, json = false, keep_going = false;
     bool teacher_forced = false, policy_drives = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
+    int samples = 1, ensemble_window = 0, medoid_neighbours = 1;
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
     int64_t max_batches = 0;
     uint64_t seed = 100000000;
     double noise = 1.0;
     double joint_error = 0;
     double object_state_error = 0;
+    std::optional<double> ensemble;
+    double ensemble_tolerance = 0;
+    bool binary_gripper = false;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
@@ -128,6 +133,38 @@ void register_eval_command(CLI::App& app) {
                   "(0: the whole chunk)")
       ->capture_default_str()
       ->check(CLI::Range(0, 10000));
+  sub->add_option("--ensemble", a->ensemble,
+                  "Temporal ensembling (ACT): re-plan at every control step and execute the "
+                  "weighted mean of every prediction covering the step, the i-th oldest weighted "
+                  "exp(-M * i) (0: plain mean; M < 0 favours the newest); replaces --execute "
+                  "(default off)")
+      ->check(CLI::Range(-100.0, 100.0));
+  sub->add_option("--ensemble-window", a->ensemble_window,
+                  "--ensemble over the newest K predictions only (0: all that cover the step)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 10000));
+  sub->add_option("--ensemble-tolerance", a->ensemble_tolerance,
+                  "--ensemble: fade older predictions that disagree with the newest, weight "
+                  "x exp(-d^2 / 2 TOL^2), d in action units (rad, m); 0: off")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 100.0));
+  sub->add_flag("--binary-gripper", a->binary_gripper,
+                "Snap the predicted gripper width to fully open or closed, whichever is nearer");
+  sub->add_option("--samples", a->samples,
+                  "Chunks sampled per plan from the same observation and averaged (less DDIM "
+                  "sampling variance)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 256));
+  sub->add_option("--sample-reduce", a->sample_reduce,
+                  "How --samples chunks become one: medoid (the sample closest to the others, "
+                  "a real trajectory) or mean")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"medoid", "mean"}));
+  sub->add_option("--medoid-neighbours", a->medoid_neighbours,
+                  "--sample-reduce medoid: average the medoid with its nearest samples, K in all "
+                  "(1: the medoid alone)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 256));
   sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
       ->capture_default_str();
   sub->add_option("--save-rollouts", a->save_rollouts,
@@ -300,6 +337,11 @@ void register_eval_command(CLI::App& app) {
         s.media_dir = out / "rollouts";
         s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
         s.chain_length = a->chain_length;
+        evaluate::ChunkExecution execution;
+        execution.ensemble = a->ensemble;
+        execution.ensemble_window = a->ensemble_window;
+        execution.ensemble_tolerance = a->ensemble_tolerance;
+        if (a->binary_gripper) execution.gripper_open = float(sim::kMaxGripperWidth);
         std::function<std::unique_ptr<evaluate::Controller>(int)> make;
 #if PMP_WITH_TORCH
         std::shared_ptr<evaluate::PolicyReplicas> replicas;
@@ -324,14 +366,19 @@ void register_eval_command(CLI::App& app) {
           }
           s.env.action_mode = action_mode_for(meta);
           results.checkpoint = {{"server", a->server}};
-          make = [clients, a](int w) {
-            return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)],
-                                                                a->execute);
+          make = [clients, a, execution](int w) {
+            return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)], a->execute,
+                                                                execution);
           };
         } else {
 #if PMP_WITH_TORCH
           evaluate::RunnerOptions ro;
           ro.sampling_steps = a->sampling_steps;
+          ro.samples = a->samples;
+          ro.sample_reduce = a->sample_reduce == "mean"
+                                 ? evaluate::RunnerOptions::SampleReduce::kMean
+                                 : evaluate::RunnerOptions::SampleReduce::kMedoid;
+          ro.medoid_neighbours = a->medoid_neighbours;
           ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
           replicas = std::make_shared<evaluate::PolicyReplicas>(
               evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
@@ -346,9 +393,9 @@ void register_eval_command(CLI::App& app) {
                                 "); the built-in tasks render every camera at one size");
           }
           results.checkpoint = replicas->checkpoint;
-          make = [replicas, a](int w) {
-            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)],
-                                                                a->execute);
+          make = [replicas, a, execution](int w) {
+            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)], a->execute,
+                                                                execution);
           };
 #else
           throw UserError("eval --checkpoint: this pmp was built without LibTorch");
@@ -367,6 +414,18 @@ void register_eval_command(CLI::App& app) {
         results = suite;
         results.checkpoint = checkpoint;
         results.settings["execute"] = a->execute;
+        if (a->ensemble) {
+          results.settings["ensemble"] = *a->ensemble;
+          results.settings["ensemble_window"] = a->ensemble_window;
+          results.settings["ensemble_tolerance"] = a->ensemble_tolerance;
+        }
+        if (a->samples > 1) {
+          results.settings["samples"] = a->samples;
+          results.settings["sample_reduce"] = a->sample_reduce;
+          if (a->sample_reduce == "medoid")
+            results.settings["medoid_neighbours"] = a->medoid_neighbours;
+        }
+        if (a->binary_gripper) results.settings["binary_gripper"] = true;
         results.settings["sampling_steps"] = a->sampling_steps;
         if (a->object_state_error > 0)
           results.settings["object_state_error_m"] = a->object_state_error;

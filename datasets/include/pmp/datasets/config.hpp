@@ -20,7 +20,7 @@ namespace pmp::datasets {
 /// How the samples of an epoch are ordered before sharding.
 enum class ShuffleMode {
   kNone,         ///< storage order: chunk by chunk, steps ascending
-  kChunkBuffer,  ///< chunks shuffled, then samples shuffled inside windows of shuffle_chunks
+  kChunkBuffer,  ///< chunks shuffled, then samples shuffled inside windows of at most shuffle_chunks
                  ///< consecutive chunks (I/O-friendly: a chunk is decoded about once per epoch)
   kFullRandom,   ///< a uniformly random permutation of all samples
 };
@@ -107,7 +107,10 @@ struct LoaderConfig {
   int64_t cache_bytes = 256ll << 20;  ///< bound on decoded chunk data held by the cache, bytes
 
   ShuffleMode shuffle = ShuffleMode::kChunkBuffer;
-  int shuffle_chunks = 4;  ///< chunks per shuffle window (kChunkBuffer)
+  /// Chunks per shuffle window (kChunkBuffer). 0: sized by the loader, as many as hold
+  /// 2 x batch_size chunks within half of cache_bytes (at least 4), so that a batch of 64
+  /// draws from ~50 distinct chunks (episodes, for episodes of one chunk) instead of ~5.
+  int shuffle_chunks = 4;
   uint64_t seed = 0;       ///< order and augmentation seed
   int64_t epochs = 0;      ///< next() ends after this many epochs; 0: never ends
 

@@ -60,6 +60,7 @@ struct LoaderStats {
   int64_t decoded_bytes = 0;                 ///< raw bytes of blocks decoded
   int64_t batch_bytes = 0;                   ///< bytes of delivered tensors
   double consumer_wait_s = 0;                ///< time next() spent waiting for a batch
+  int shuffle_window_chunks = 0;  ///< chunks per kChunkBuffer window (shuffle_chunks or sized)
 };
 
 class Loader {

@@ -101,7 +101,8 @@ class EpochOrder {
   uint64_t key_;
   int64_t epoch_;
   std::vector<uint32_t> unit_order_;   ///< kChunkBuffer: units in visiting order
-  std::vector<int64_t> window_start_;  ///< kChunkBuffer: first position of each window
+  std::vector<int64_t> window_start_;  ///< kChunkBuffer: first position of each window, + end
+  std::vector<size_t> window_unit_;    ///< kChunkBuffer: its first index into unit_order_, + end
 };
 
 /// Global positions [begin, end) of rank `rank` of `world`: contiguous slices with

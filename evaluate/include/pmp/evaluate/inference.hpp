@@ -28,6 +28,17 @@ namespace pmp::evaluate {
 struct RunnerOptions {
   uint64_t seed = 0;       ///< first seed of unseeded calls
   int sampling_steps = 0;  ///< DDIM steps; 0 = the policy's configured number
+  /// Chunks sampled per call from the same observation (one batched DDIM run, different
+  /// noise), reduced to one by `sample_reduce`: less sampling variance at the cost of a wider
+  /// batch. 1: one chunk.
+  int samples = 1;
+  /// kMean averages the chunks; kMedoid returns the one closest to all others (sum of squared
+  /// distances in normalised units), a real sample: where the policy is unsure *when* to do
+  /// something (press a button), the mean blurs the motion while the medoid commits to one.
+  enum class SampleReduce { kMean, kMedoid } sample_reduce = SampleReduce::kMedoid;
+  /// kMedoid: average the medoid with its nearest samples, this many in all (1: the medoid
+  /// alone; `samples`: the mean): less variance inside the medoid's mode, no blur across modes.
+  int medoid_neighbours = 1;
   /// Images must have the height and width the policy configuration names (what training
   /// read); false accepts any size (the encoders pool globally).
   bool check_image_size = true;

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <random>
 #include <string>
 #include <vector>
@@ -45,23 +46,52 @@ class Controller {
   virtual std::string kind() const = 0;
 };
 
+/// How a PolicyController turns predicted chunks into executed actions, beyond open loop.
+struct ChunkExecution {
+  /// Temporal ensembling (ACT, Zhao et al. 2023): when set, predicts a chunk at every control
+  /// step and executes, for step t, the weighted mean of every prediction still covering t,
+  /// the i-th oldest weighted exp(-ensemble * i) (0: a plain mean; < 0 favours the newest).
+  /// Replaces execute_steps.
+  std::optional<double> ensemble;
+  /// Ensembling over the newest `ensemble_window` predictions only (0: every prediction that
+  /// covers the step, up to the chunk length): less lag behind the newest plan.
+  int ensemble_window = 0;
+  /// > 0: each older prediction's weight is also multiplied by exp(-d^2 / (2 tol^2)), d its
+  /// distance (action units, all dimensions) from the newest prediction's action for the step:
+  /// predictions that disagree with the newest (it starts a motion they had not planned yet)
+  /// fade instead of blurring the motion. 0: off.
+  double ensemble_tolerance = 0;
+  /// Gripper as a binary command: the last action dimension (the width, metres) snapped to
+  /// `gripper_closed` or `gripper_open`, whichever is nearer. Off when gripper_open <= 0.
+  float gripper_open = 0, gripper_closed = 0;
+};
+
 /// A trained policy behind an ActionSource: each plan sends the observation (the cameras the
 /// policy reads, state, instruction) and executes the first `execute_steps` actions of the
 /// denormalised chunk {H, A} (0 or more than H: all H). DDIM noise seeds derive from the
 /// episode seed and the chunk's index, so rollouts are reproducible.
 class PolicyController : public Controller {
  public:
-  PolicyController(ActionSource& source, int execute_steps);
+  PolicyController(ActionSource& source, int execute_steps, ChunkExecution execution = {});
   void reset(uint64_t seed) override;
   PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
   bool needs_images() const override;
   std::string kind() const override { return "checkpoint"; }
 
  private:
+  /// A prediction kept for temporal ensembling: the control step of its first action.
+  struct Prediction {
+    int64_t start = 0;
+    std::vector<float> actions;  ///< {H, A}
+    int64_t horizon = 0;
+  };
   ActionSource& source_;
   int execute_steps_;
+  ChunkExecution execution_;
   uint64_t seed_ = 0;
   uint64_t chunk_ = 0;
+  int64_t step_ = 0;  ///< control steps planned this episode (ensembling)
+  std::vector<Prediction> predictions_;  ///< oldest first (ensembling)
 };
 
 /// The scripted expert (sim::Expert), one action per plan; done() when its plan has ended.
