@@ -209,6 +209,10 @@ void read_field(const std::string& key, const json& v, LoaderConfig& c) {
     c.workspace = v.is_null() ? std::nullopt : std::optional(read_workspace(v, key));
   } else if (key == "augment") {
     read_augment(v, c.augment);
+  } else if (key == "blank") {
+    if (!v.is_array()) fail(key, "must be an array of keys or key prefixes, got " + v.dump());
+    c.blank.clear();
+    for (const auto& s : v) c.blank.push_back(read_string(s, key));
   } else {
     fail(key, "is not a known field");
   }
@@ -344,6 +348,7 @@ json LoaderConfig::to_json() const {
           {"language_only", language_only},
           {"language", language},
           {"pad_windows", pad_windows},
+          {"blank", blank},
           {"pointmaps", kPointmapNames.name(pointmaps)},
           {"min_depth", min_depth},
           {"max_depth", std::isfinite(max_depth) ? json(max_depth) : json(nullptr)},

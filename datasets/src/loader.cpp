@@ -73,6 +73,7 @@ struct Plan {
   int height = 0, width = 0;
   size_t pixel_bytes = 0;
   bool normalized = false;
+  bool blank = false;  ///< LoaderConfig::blank: delivered as zeros
   size_t offset = 0, pad_offset = 0;  ///< of its tensor and its pad mask in a batch's storage
 };
 
@@ -678,6 +679,7 @@ Status Loader::Impl::assemble_sample(Batch& b, size_t i, Scratch& scratch) {
       PMP_RETURN_IF_ERROR(make_actions_relative(e, ref.step, base, steps, scratch));
     if (p.normalized)
       norm.apply(p.layout.key, {reinterpret_cast<float*>(base), steps * p.out_step_bytes / 4});
+    if (p.blank) std::memset(base, 0, steps * p.out_step_bytes);
   }
   if (cfg.language) {
     const formats::LanguageSegment* seg = covering_segment(e, ref.step);
@@ -779,6 +781,16 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
   auto episodes = select_episodes(*m.ds, m.cfg);
   if (!episodes.is_ok()) return episodes.status();
   PMP_RETURN_IF_ERROR(m.build_plans(*episodes));
+  for (const std::string& entry : m.cfg.blank) {
+    bool matched = false;
+    for (Plan& p : m.plans) {
+      const std::string& k = p.layout.key;
+      if (k == entry || (entry.ends_with('/') && k.starts_with(entry))) p.blank = matched = true;
+    }
+    if (!matched)
+      return make_error(StatusCode::kInvalidArgument,
+                        m.who() + ": loader.blank: '" + entry + "' matches no key the loader reads");
+  }
   PMP_RETURN_IF_ERROR(m.build_normalization());
   PMP_RETURN_IF_ERROR(m.build_relative_actions());
 

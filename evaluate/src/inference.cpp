@@ -348,7 +348,8 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
       const auto cond = s.policy.policy->encode(o);
       if (s.options.samples > 1) {
         const auto wide = cond.repeat_interleave(s.options.samples, 0);  // {B N, T, d}
-        x = s.policy.policy->sample_from_tokens(wide, s.options.sampling_steps, gen);
+        x = s.policy.policy->sample_from_tokens(wide, s.options.sampling_steps, gen,
+                                                s.options.temperature);
         x = x.view({cond.size(0), s.options.samples, x.size(1), x.size(2)});
         if (s.options.sample_reduce == RunnerOptions::SampleReduce::kMean) {
           x = x.mean(1);
@@ -364,7 +365,8 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
                   .mean(1);
         }
       } else {
-        x = s.policy.policy->sample_from_tokens(cond, s.options.sampling_steps, gen);
+        x = s.policy.policy->sample_from_tokens(cond, s.options.sampling_steps, gen,
+                                                s.options.temperature);
       }
       if (const auto est = s.policy.policy->probe_from_tokens(cond); est.defined()) {
         const auto e = est.to(torch::kCPU, torch::kFloat32).contiguous();

@@ -353,6 +353,31 @@ TEST_F(LoaderTest, ChunkBufferDecodesEachBlockAboutOnce) {
   EXPECT_EQ(s.decoded_bytes, 36 * 16);  // every obs block once, none twice
 }
 
+TEST_F(LoaderTest, BlankKeysArriveAsZerosAndAnUnknownOneIsNamed) {
+  LoaderConfig c = id_config(4, 1, 1, 2);
+  c.epochs = 1;
+  c.blank = {"obs"};
+  auto loader = open(c);
+  ASSERT_TRUE(loader);
+  int64_t nonzero_steps = 0;
+  for (const Batch& b : drain(*loader)) {
+    for (uint8_t v : b.at("obs").as<uint8_t>()) EXPECT_EQ(v, 0);
+    const auto id = b.at("id").as<int64_t>();  // untouched: {B, 1, 2} = (episode, step)
+    for (int64_t i = 0; i < b.size; ++i) nonzero_steps += id[size_t(2 * i + 1)] % 251 != 0;
+  }
+  EXPECT_GT(nonzero_steps, 20);  // the obs bytes would have been step % 251, mostly non-zero
+  c.blank = {"rgb/"};
+  auto bad = Loader::open(path(), c);
+  ASSERT_FALSE(bad.is_ok());
+  EXPECT_NE(bad.status().message.find("loader.blank: 'rgb/' matches no key"), std::string::npos)
+      << bad.status().message;
+  // Round trip through the configuration JSON.
+  c.blank = {"obs", "rgb/"};
+  const auto back = LoaderConfig::from_json(c.to_json());
+  ASSERT_TRUE(back.is_ok()) << back.status().message;
+  EXPECT_EQ(back->blank, c.blank);
+}
+
 /// Mean and fewest distinct episodes per full batch over one epoch.
 std::pair<double, int64_t> distinct_episodes_per_batch(Loader& loader) {
   double total = 0;

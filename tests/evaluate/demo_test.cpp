@@ -76,6 +76,23 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
     EXPECT_GT(std::abs(j["ablation"]["loss_ratio"].get<double>() - 1.0), 1e-6)
         << run << " " << input << ": " << j.dump();
   }
+  // A policy trained with its images zeroed (loader.blank) has nothing in them to use: the
+  // ablation reports exactly no change, where the same lane trained on images does.
+  const fs::path blank_run = out / "runs" / "rgb-blank";
+  const auto blank_train = testing::run_pmp(
+      exe, dir.path(),
+      "train --config " + testing::quote((out / "runs/rgb/config.json").string()) + " --data " +
+          testing::quote((out / "dataset").string()) + " --out " +
+          testing::quote(blank_run.string()) +
+          " --set 'loader.blank=[rgb/]' --set steps=30 --set val_every=30"
+          " --set checkpoint_every=30");
+  ASSERT_EQ(blank_train.rc, 0) << blank_train.out << blank_train.err;
+  const auto blank = ablate("rgb-blank", "rgb");
+  ASSERT_EQ(blank.rc, 0) << blank.out << blank.err;
+  const auto bj = nlohmann::json::parse(blank.out)["offline"]["ablation"];
+  EXPECT_NEAR(bj["loss_ratio"].get<double>(), 1.0, 1e-9) << bj.dump();
+  EXPECT_NEAR(bj["rms_ratio"].get<double>(), 1.0, 1e-9) << bj.dump();
+
   const auto refused = ablate("state", "rgb");
   EXPECT_NE(refused.rc, 0);
   EXPECT_NE(refused.err.find("does not read it"), std::string::npos) << refused.err;

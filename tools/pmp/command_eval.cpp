@@ -99,7 +99,7 @@ void register_eval_command(CLI::App& app) {
     double joint_error = 0;
     double object_state_error = 0;
     std::optional<double> ensemble;
-    double ensemble_tolerance = 0;
+    double ensemble_tolerance = 0, temperature = 1.0;
     bool binary_gripper = false;
   };
   auto a = std::make_shared<Args>();
@@ -165,6 +165,11 @@ void register_eval_command(CLI::App& app) {
                   "(1: the medoid alone)")
       ->capture_default_str()
       ->check(CLI::Range(1, 256));
+  sub->add_option("--temperature", a->temperature,
+                  "Initial-noise scale of the DDIM sampler (1: EDM's sigma_max; below 1 samples "
+                  "spread less)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 10.0));
   sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
       ->capture_default_str();
   sub->add_option("--save-rollouts", a->save_rollouts,
@@ -379,6 +384,7 @@ void register_eval_command(CLI::App& app) {
                                  ? evaluate::RunnerOptions::SampleReduce::kMean
                                  : evaluate::RunnerOptions::SampleReduce::kMedoid;
           ro.medoid_neighbours = a->medoid_neighbours;
+          ro.temperature = a->temperature;
           ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
           replicas = std::make_shared<evaluate::PolicyReplicas>(
               evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
@@ -419,6 +425,7 @@ void register_eval_command(CLI::App& app) {
           results.settings["ensemble_window"] = a->ensemble_window;
           results.settings["ensemble_tolerance"] = a->ensemble_tolerance;
         }
+        if (a->temperature != 1.0) results.settings["temperature"] = a->temperature;
         if (a->samples > 1) {
           results.settings["samples"] = a->samples;
           results.settings["sample_reduce"] = a->sample_reduce;

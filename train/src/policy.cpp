@@ -543,13 +543,14 @@ torch::Tensor PolicyImpl::sample(const Observation& obs, int steps,
 }
 
 torch::Tensor PolicyImpl::sample_from_tokens(const torch::Tensor& cond, int steps,
-                                             c10::optional<at::Generator> generator) {
+                                             c10::optional<at::Generator> generator,
+                                             double temperature) {
   torch::NoGradGuard no_grad;
   const auto sigmas =
       exponential_schedule(steps > 0 ? steps : config_.edm.sampling_steps, config_.edm);
   const auto x =
       torch::randn({cond.size(0), config_.horizon, config_.action_dim}, generator, cond.options()) *
-      sigmas[0].item<double>();
+      (sigmas[0].item<double>() * temperature);
   return ddim_sample(
       [&](const torch::Tensor& xi, const torch::Tensor& sigma) { return denoise(xi, sigma, cond); },
       x, sigmas);

@@ -145,6 +145,12 @@ struct LoaderConfig {
 
   AugmentConfig augment;
 
+  /// Keys delivered as zeros (after normalisation): an entry is a key ("rgb/front") or, ending
+  /// in '/', every key it begins ("rgb/"). A policy trained so has seen no information in
+  /// them: the control for `pmp eval --ablate`, and sensor-dropout baselines. Each entry must
+  /// match a key the loader reads.
+  std::vector<std::string> blank;
+
   /// The keys of a sample, in a fixed order: observations, then the action, then keys only
   /// named in `offsets`. Offsets are sorted ascending.
   std::vector<KeyConfig> keys() const;

@@ -39,6 +39,9 @@ struct RunnerOptions {
   /// kMedoid: average the medoid with its nearest samples, this many in all (1: the medoid
   /// alone; `samples`: the mean): less variance inside the medoid's mode, no blur across modes.
   int medoid_neighbours = 1;
+  /// Initial-noise scale of the sampler (train::Policy::sample_from_tokens): 1 the EDM
+  /// sampler; below 1 less spread between samples, without averaging them.
+  double temperature = 1.0;
   /// Images must have the height and width the policy configuration names (what training
   /// read); false accepts any size (the encoders pool globally).
   bool check_image_size = true;

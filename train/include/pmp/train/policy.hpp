@@ -137,8 +137,12 @@ class PolicyImpl : public torch::nn::Module {
   /// sum to 1 together). Empty without object points. No gradients.
   std::vector<torch::Tensor> object_attention(const Observation& obs);
   /// sample() from tokens encode() already computed: cond {B, T, d} -> {B, H, A} normalised.
+  /// `temperature` scales the initial noise (sigma_max x temperature; 1: the EDM sampler):
+  /// below 1 the deterministic DDIM path starts nearer the distribution's centre, so samples
+  /// spread less.
   torch::Tensor sample_from_tokens(const torch::Tensor& cond, int steps = 0,
-                                   c10::optional<at::Generator> generator = c10::nullopt);
+                                   c10::optional<at::Generator> generator = c10::nullopt,
+                                   double temperature = 1.0);
 
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
