@@ -39,10 +39,12 @@ std::pair<int, std::string> run(const std::string& cmd) {
 
 // Starts `pmp serve` on a free port for `run_dir`; returns its pid and the port it wrote to
 // `port_file` ("" if it did not start within 60 s, e.g. on a loaded CI machine).
-std::pair<pid_t, std::string> spawn_serve(const std::string& run_dir, const std::string& pf) {
+std::pair<pid_t, std::string> spawn_serve(const std::string& run_dir, const std::string& pf,
+                                          const std::vector<std::string>& extra = {}) {
   const std::string bin = pmp_binary();
   std::vector<std::string> args = {bin,           "serve", "--checkpoint", run_dir, "--port", "0",
                                    "--port-file", pf,      "--threads",    "1",     "--quiet"};
+  args.insert(args.end(), extra.begin(), extra.end());
   std::vector<char*> argv;
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);
@@ -105,6 +107,31 @@ TEST_F(ServeCliTest, ServesACheckpointLikeInProcessInferenceAndStopsOnSigterm) {
   ASSERT_EQ(::waitpid(pid, &status, 0), pid);
   ASSERT_TRUE(WIFEXITED(status));
   EXPECT_EQ(WEXITSTATUS(status), 0);
+}
+
+TEST_F(ServeCliTest, SamplingOptionsServeWhatTheSameInProcessOptionsGive) {
+  const std::string pf = (dir_ / "port").string();
+  const auto [pid, port_text] =
+      spawn_serve((dir_.path() / "run").string(), pf,
+                  {"--samples", "4", "--sample-reduce", "mean", "--temperature", "0.5"});
+  ASSERT_GT(pid, 0);
+  ASSERT_FALSE(port_text.empty()) << "pmp serve did not write " << pf;
+  {
+    PolicyClient client({"127.0.0.1", uint16_t(std::stoi(port_text)), "", 30});
+    RunnerOptions o;
+    o.samples = 4;
+    o.sample_reduce = RunnerOptions::SampleReduce::kMean;
+    o.temperature = 0.5;
+    PolicyRunner local(train::load_policy(checkpoint_), o);
+    PolicyRunner plain(train::load_policy(checkpoint_));
+    const auto frame = ServeEnvironment::get().frame(1, 2);
+    const auto served = client.act(frame.obs, 7);
+    EXPECT_TRUE(testing::same_actions(served, local.act(frame.obs, 7)));
+    EXPECT_FALSE(testing::same_actions(served, plain.act(frame.obs, 7)));
+  }
+  ASSERT_EQ(::kill(pid, SIGTERM), 0);
+  int status = 0;
+  ASSERT_EQ(::waitpid(pid, &status, 0), pid);
 }
 
 TEST_F(ServeCliTest, BadCheckpointsAndFlagsFailClearly) {

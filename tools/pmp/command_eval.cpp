@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "sampling_options.hpp"
 #include "pmp/formats/atomic_file.hpp"
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/report.hpp"
@@ -86,12 +87,13 @@ void register_eval_command(CLI::App& app) {
       "eval", "Evaluate a policy closed-loop on the built-in tasks, or offline on a dataset");
   struct Args {
     std::string checkpoint, out, data, label, split = "auto", server, token, ablate;
-    std::string action_mode = "joints", sample_reduce = "medoid";
+    std::string action_mode = "joints";
     bool expert = false, random = false, chain = false, json = false, keep_going = false;
     bool teacher_forced = false, policy_drives = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
-    int samples = 1, ensemble_window = 0, medoid_neighbours = 1;
+    int ensemble_window = 0;
+    evaluate::RunnerOptions runner;  ///< --samples, --temperature, ...
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
     int64_t max_batches = 0;
     uint64_t seed = 100000000;
@@ -99,7 +101,7 @@ void register_eval_command(CLI::App& app) {
     double joint_error = 0;
     double object_state_error = 0;
     std::optional<double> ensemble;
-    double ensemble_tolerance = 0, temperature = 1.0;
+    double ensemble_tolerance = 0;
     bool binary_gripper = false;
   };
   auto a = std::make_shared<Args>();
@@ -150,26 +152,7 @@ void register_eval_command(CLI::App& app) {
       ->check(CLI::Range(0.0, 100.0));
   sub->add_flag("--binary-gripper", a->binary_gripper,
                 "Snap the predicted gripper width to fully open or closed, whichever is nearer");
-  sub->add_option("--samples", a->samples,
-                  "Chunks sampled per plan from the same observation and averaged (less DDIM "
-                  "sampling variance)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 256));
-  sub->add_option("--sample-reduce", a->sample_reduce,
-                  "How --samples chunks become one: medoid (the sample closest to the others, "
-                  "a real trajectory) or mean")
-      ->capture_default_str()
-      ->check(CLI::IsMember({"medoid", "mean"}));
-  sub->add_option("--medoid-neighbours", a->medoid_neighbours,
-                  "--sample-reduce medoid: average the medoid with its nearest samples, K in all "
-                  "(1: the medoid alone)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 256));
-  sub->add_option("--temperature", a->temperature,
-                  "Initial-noise scale of the DDIM sampler (1: EDM's sigma_max; below 1 samples "
-                  "spread less)")
-      ->capture_default_str()
-      ->check(CLI::Range(0.0, 10.0));
+  add_sampling_options(sub, a->runner);
   sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
       ->capture_default_str();
   sub->add_option("--save-rollouts", a->save_rollouts,
@@ -377,14 +360,8 @@ void register_eval_command(CLI::App& app) {
           };
         } else {
 #if PMP_WITH_TORCH
-          evaluate::RunnerOptions ro;
+          evaluate::RunnerOptions ro = a->runner;
           ro.sampling_steps = a->sampling_steps;
-          ro.samples = a->samples;
-          ro.sample_reduce = a->sample_reduce == "mean"
-                                 ? evaluate::RunnerOptions::SampleReduce::kMean
-                                 : evaluate::RunnerOptions::SampleReduce::kMedoid;
-          ro.medoid_neighbours = a->medoid_neighbours;
-          ro.temperature = a->temperature;
           ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
           replicas = std::make_shared<evaluate::PolicyReplicas>(
               evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
@@ -425,13 +402,7 @@ void register_eval_command(CLI::App& app) {
           results.settings["ensemble_window"] = a->ensemble_window;
           results.settings["ensemble_tolerance"] = a->ensemble_tolerance;
         }
-        if (a->temperature != 1.0) results.settings["temperature"] = a->temperature;
-        if (a->samples > 1) {
-          results.settings["samples"] = a->samples;
-          results.settings["sample_reduce"] = a->sample_reduce;
-          if (a->sample_reduce == "medoid")
-            results.settings["medoid_neighbours"] = a->medoid_neighbours;
-        }
+        results.settings.update(sampling_settings(a->runner));
         if (a->binary_gripper) results.settings["binary_gripper"] = true;
         results.settings["sampling_steps"] = a->sampling_steps;
         if (a->object_state_error > 0)

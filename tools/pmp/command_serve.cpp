@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "cli.hpp"
+#include "sampling_options.hpp"
 #include "evaluate/serve_bench.hpp"
 #include "pmp/evaluate/inference.hpp"
 #include "pmp/evaluate/server.hpp"
@@ -92,6 +93,7 @@ void register_serve_command(CLI::App& app) {
                   "First DDIM seed of requests without one (then +1 per such request)");
   sub->add_option("--steps", a->runner.sampling_steps, "DDIM steps (default: the policy's)")
       ->check(CLI::Range(0, 1000));
+  add_sampling_options(sub, a->runner);
   sub->add_option("--threads", a->threads, "LibTorch threads (default: every hardware thread)")
       ->check(CLI::Range(0, 256));
   sub->add_option("--device", a->device, "cpu, or cuda[:N] with a CUDA LibTorch (default cpu)");
