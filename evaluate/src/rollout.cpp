@@ -105,9 +105,9 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
     // One action per control step: the weighted mean over the predictions covering it.
     predictions_.push_back({step_, chunk.actions, chunk.horizon});
     std::erase_if(predictions_, [&](const Prediction& p) { return p.start + p.horizon <= step_; });
-    if (execution_.ensemble_window > 0 && predictions_.size() > size_t(execution_.ensemble_window))
-      predictions_.erase(predictions_.begin(),
-                         predictions_.end() - execution_.ensemble_window);
+    const auto window = size_t(execution_.ensemble_window);
+    if (window > 0 && predictions_.size() > window)
+      predictions_.erase(predictions_.begin(), predictions_.end() - std::ptrdiff_t(window));
     std::vector<double> mean(size_t(chunk.action_dim), 0.0);
     double total = 0;
     const float* newest = chunk.at(0);
@@ -117,8 +117,12 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
       double w = std::exp(-*execution_.ensemble * double(i));
       if (execution_.ensemble_tolerance > 0) {
         double d2 = 0;
-        for (int64_t d = 0; d < chunk.action_dim; ++d) d2 += double(a[d] - newest[d]) * (a[d] - newest[d]);
-        w *= std::exp(-d2 / (2 * execution_.ensemble_tolerance * execution_.ensemble_tolerance));
+        for (int64_t d = 0; d < chunk.action_dim; ++d) {
+          const double diff = double(a[d]) - double(newest[d]);
+          d2 += diff * diff;
+        }
+        const double tol = execution_.ensemble_tolerance;
+        w *= std::exp(-d2 / (2 * tol * tol));
       }
       for (size_t d = 0; d < mean.size(); ++d) mean[d] += w * a[d];
       total += w;

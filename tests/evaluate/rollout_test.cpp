@@ -305,6 +305,14 @@ TEST(RolloutTest, TemporalEnsemblingAveragesEveryPredictionCoveringTheStep) {
     EXPECT_NEAR(a[0], want, 1e-3) << s;
     EXPECT_EQ(a.back(), 0.0f) << "0.03 m snaps to closed";
   }
+  // A tolerance far below the predictions' disagreement (>= 99 units) leaves the newest alone.
+  CountingSource far(env.action_dim());
+  ChunkExecution tight;
+  tight.ensemble = 0.0;
+  tight.ensemble_tolerance = 1.0;
+  PolicyController faded(far, 5, tight);
+  faded.reset(1);
+  for (int s = 0; s < 4; ++s) EXPECT_NEAR(faded.plan(env, obs).actions.at(0)[0], 100.0 * s, 1e-3);
   // Without ensembling: the first `execute` actions of each chunk, the gripper snapped open.
   source.gripper = 0.05f;
   PolicyController open_loop(source, 3, {.gripper_open = 0.08f});

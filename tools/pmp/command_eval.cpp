@@ -6,7 +6,6 @@
 #include <cstdio>
 #include <memory>
 #include <mutex>
-#include <optional>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
@@ -92,17 +91,14 @@ void register_eval_command(CLI::App& app) {
     bool teacher_forced = false, policy_drives = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
-    int ensemble_window = 0;
-    evaluate::RunnerOptions runner;  ///< --samples, --temperature, ...
+    evaluate::RunnerOptions runner;       ///< --samples, --temperature, ...
+    evaluate::ChunkExecution execution;  ///< --ensemble*, --binary-gripper
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
     int64_t max_batches = 0;
     uint64_t seed = 100000000;
     double noise = 1.0;
     double joint_error = 0;
     double object_state_error = 0;
-    std::optional<double> ensemble;
-    double ensemble_tolerance = 0;
-    bool binary_gripper = false;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("--checkpoint", a->checkpoint, "Training run directory (or checkpoint file)");
@@ -135,23 +131,25 @@ void register_eval_command(CLI::App& app) {
                   "(0: the whole chunk)")
       ->capture_default_str()
       ->check(CLI::Range(0, 10000));
-  sub->add_option("--ensemble", a->ensemble,
+  sub->add_option("--ensemble", a->execution.ensemble,
                   "Temporal ensembling (ACT): re-plan at every control step and execute the "
                   "weighted mean of every prediction covering the step, the i-th oldest weighted "
                   "exp(-M * i) (0: plain mean; M < 0 favours the newest); replaces --execute "
                   "(default off)")
       ->check(CLI::Range(-100.0, 100.0));
-  sub->add_option("--ensemble-window", a->ensemble_window,
+  sub->add_option("--ensemble-window", a->execution.ensemble_window,
                   "--ensemble over the newest K predictions only (0: all that cover the step)")
       ->capture_default_str()
       ->check(CLI::Range(0, 10000));
-  sub->add_option("--ensemble-tolerance", a->ensemble_tolerance,
+  sub->add_option("--ensemble-tolerance", a->execution.ensemble_tolerance,
                   "--ensemble: fade older predictions that disagree with the newest, weight "
                   "x exp(-d^2 / 2 TOL^2), d in action units (rad, m); 0: off")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 100.0));
-  sub->add_flag("--binary-gripper", a->binary_gripper,
-                "Snap the predicted gripper width to fully open or closed, whichever is nearer");
+  sub->add_flag_function(
+      "--binary-gripper",
+      [a](int64_t) { a->execution.gripper_open = float(sim::kMaxGripperWidth); },
+      "Snap the predicted gripper width to fully open or closed, whichever is nearer");
   add_sampling_options(sub, a->runner);
   sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
       ->capture_default_str();
@@ -325,11 +323,6 @@ void register_eval_command(CLI::App& app) {
         s.media_dir = out / "rollouts";
         s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
         s.chain_length = a->chain_length;
-        evaluate::ChunkExecution execution;
-        execution.ensemble = a->ensemble;
-        execution.ensemble_window = a->ensemble_window;
-        execution.ensemble_tolerance = a->ensemble_tolerance;
-        if (a->binary_gripper) execution.gripper_open = float(sim::kMaxGripperWidth);
         std::function<std::unique_ptr<evaluate::Controller>(int)> make;
 #if PMP_WITH_TORCH
         std::shared_ptr<evaluate::PolicyReplicas> replicas;
@@ -354,9 +347,9 @@ void register_eval_command(CLI::App& app) {
           }
           s.env.action_mode = action_mode_for(meta);
           results.checkpoint = {{"server", a->server}};
-          make = [clients, a, execution](int w) {
+          make = [clients, a](int w) {
             return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)], a->execute,
-                                                                execution);
+                                                                a->execution);
           };
         } else {
 #if PMP_WITH_TORCH
@@ -376,9 +369,9 @@ void register_eval_command(CLI::App& app) {
                                 "); the built-in tasks render every camera at one size");
           }
           results.checkpoint = replicas->checkpoint;
-          make = [replicas, a, execution](int w) {
-            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)], a->execute,
-                                                                execution);
+          make = [replicas, a](int w) {
+            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)],
+                                                                a->execute, a->execution);
           };
 #else
           throw UserError("eval --checkpoint: this pmp was built without LibTorch");
@@ -397,13 +390,13 @@ void register_eval_command(CLI::App& app) {
         results = suite;
         results.checkpoint = checkpoint;
         results.settings["execute"] = a->execute;
-        if (a->ensemble) {
-          results.settings["ensemble"] = *a->ensemble;
-          results.settings["ensemble_window"] = a->ensemble_window;
-          results.settings["ensemble_tolerance"] = a->ensemble_tolerance;
+        if (const auto& ex = a->execution; ex.ensemble) {
+          results.settings["ensemble"] = *ex.ensemble;
+          results.settings["ensemble_window"] = ex.ensemble_window;
+          results.settings["ensemble_tolerance"] = ex.ensemble_tolerance;
         }
         results.settings.update(sampling_settings(a->runner));
-        if (a->binary_gripper) results.settings["binary_gripper"] = true;
+        if (a->execution.gripper_open > 0) results.settings["binary_gripper"] = true;
         results.settings["sampling_steps"] = a->sampling_steps;
         if (a->object_state_error > 0)
           results.settings["object_state_error_m"] = a->object_state_error;
