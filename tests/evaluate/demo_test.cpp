@@ -133,6 +133,12 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   // The same episodes with random actions.
   const auto pmp = nlohmann::json::parse(testing::read_all(out / "runs/pmp/eval/results.json"));
   const int episodes = pmp["settings"]["episodes"];
+  // Each lane is evaluated with its measured best execution: the PMP lane with temporal
+  // ensembling, the others with open-loop chunks of 5 actions.
+  EXPECT_DOUBLE_EQ(pmp["settings"]["ensemble"].get<double>(), -0.3) << pmp["settings"].dump();
+  const auto state = nlohmann::json::parse(testing::read_all(out / "runs/state/eval/results.json"));
+  EXPECT_FALSE(state["settings"].contains("ensemble")) << state["settings"].dump();
+  EXPECT_EQ(state["settings"]["execute"], 5) << state["settings"].dump();
   const auto random_run = testing::run_pmp(exe, dir.path(),
                                            "eval --random --tasks open_drawer --episodes " +
                                                std::to_string(episodes) + " --out " +

@@ -310,6 +310,35 @@ TEST(EncoderTest, SpatialSoftmaxGivesTheExpectedCoordinatesOfEachMap) {
   EXPECT_NEAR(out_t[0][1].item<float>(), 1.0f, 1e-4);
 }
 
+// GroupNorm's groups follow encoder.group_channels: the stem (width 16) of the tiny presets has
+// one group by default, i.e. it normalises all its channels together; 4 channels per group give
+// it four, and every group count divides its layer's channels.
+TEST(EncoderTest, GroupChannelsSetTheGroupNormGroups) {
+  auto groups_of = [](int group_channels) {
+    ImageEncoderConfig e{ImageEncoder::kResNet18, 16, false, Norm::kGroup};
+    e.group_channels = group_channels;
+    auto encoder = make_vision_encoder(e, 3, 0);
+    std::vector<int64_t> groups;
+    for (const auto& m : encoder->modules(/*include_self=*/false))
+      if (const auto* g = m->as<torch::nn::GroupNormImpl>()) {
+        EXPECT_EQ(g->options.num_channels() % g->options.num_groups(), 0);
+        groups.push_back(g->options.num_groups());
+      }
+    return groups;
+  };
+  const auto by16 = groups_of(16), by4 = groups_of(4), by12 = groups_of(12);
+  ASSERT_FALSE(by16.empty());
+  EXPECT_EQ(by16.front(), 1);   // the stem: 16 channels
+  EXPECT_EQ(by4.front(), 4);
+  EXPECT_EQ(by12.front(), 1);   // 16 / 12 -> 1
+  EXPECT_EQ(by12.back(), 8);    // the last stage, 128 channels: 10 groups do not divide, 8 do
+  EXPECT_EQ(by16.back(), 8);
+  // The setting travels through the configuration's JSON.
+  PolicyConfig c = preset("tiny-pmp");
+  c.encoder.group_channels = 4;
+  EXPECT_EQ(policy_config_from_json(policy_config_to_json(c)).encoder.group_channels, 4);
+}
+
 TEST(EncoderTest, KeypointsAndTheStemPoolChangeTheResNetsOutput) {
   ImageEncoderConfig e{ImageEncoder::kResNet18, 8, false, Norm::kGroup};
   const auto x = torch::rand({2, 3, 32, 32});

@@ -166,6 +166,9 @@ struct PipelineArgs {
   std::vector<std::string> sets;   ///< --set overrides for every training run
   double dart = 0;                 ///< pmp sim demos --dart
   int execute = 5;
+  /// "best": each lane evaluated with its measured best execution (kDemoPmpExecution);
+  /// "open-loop": every lane executes `execute` actions of each chunk, then re-plans.
+  std::string execution = "best";
 };
 
 /// One stage's run: this binary with `args`, stdout and stderr to OUT/logs/<name>.{out,err}.
@@ -279,6 +282,14 @@ const std::vector<std::string> kDemoPmpRecipe = {
     "policy.object_points={keypoints: 8, width: 16, layers: 3}",
     "policy.probe={weight: 1, feed: true, points: [[0, 1, -1]]}"};
 
+/// How the lanes' predicted chunks become executed actions in evaluation. Temporal ensembling
+/// (newest predictions weighted exp(0.3 i) more, i = 0 the oldest) took the PMP lane's
+/// 1500-step policy from 28.6 to 37.1 % on the demo's scenes, +3.6 on two other episode sets,
+/// and lost 1.4-2.1 points for the state lane and 5.0 -> 0.7 % for PMP-xyz (LEARNING.md
+/// section 7); those keep open-loop chunks.
+const std::vector<std::string> kDemoPmpExecution = {"--ensemble", "-0.3"};
+const std::vector<std::string> kDemoOpenLoop = {};
+
 int run_pipeline(const PipelineArgs& a) {
 #if !PMP_WITH_TORCH
   (void)a;
@@ -330,14 +341,17 @@ int run_pipeline(const PipelineArgs& a) {
     std::string dir, preset, label;
     int encoders;  // image encoders per camera: the training cost, for placing it on a lane
     const std::vector<std::string>* recipe;  // the lane's --set overrides
+    const std::vector<std::string>* execution;  // the lane's pmp eval flags (--execution best)
   };
   // The privileged-state lane sees the true object poses instead of images: what the policy,
   // the action space and the data reach without perception (an upper bound for the others).
   const std::vector<Variant> all_variants = {
-      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe},
-      {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe},
-      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe},
-      {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe}};
+      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe, &kDemoPmpExecution},
+      {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe, &kDemoOpenLoop},
+      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe, &kDemoOpenLoop},
+      {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe, &kDemoOpenLoop}};
+  if (a.execution != "best" && a.execution != "open-loop")
+    throw UsageError("demo: --execution: expected best or open-loop, got '" + a.execution + "'");
   std::vector<Variant> variants;
   for (const auto& v : all_variants)
     if (a.lanes.empty() || std::find(a.lanes.begin(), a.lanes.end(), v.dir) != a.lanes.end())
@@ -410,31 +424,38 @@ int run_pipeline(const PipelineArgs& a) {
   }
   ++group;
   for (const auto& v : variants) {
+    // Half of each 10-step chunk open loop, then re-plan: measured best of 2, 5 and 10 for the
+    // small presets (RGB 8.6, 18.6 and 11.4 % over the seven tasks); or the lane's own.
+    std::vector<std::string> execution = {"--execute", std::to_string(a.execute)};
+    if (a.execution == "best" && !v.execution->empty()) execution = *v.execution;
+    auto with_execution = [&](std::vector<std::string> args) {
+      args.insert(args.end(), execution.begin(), execution.end());
+      return args;
+    };
     add("eval-" + v.dir,
-        {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
-         std::to_string(episodes), "--threads", std::to_string(threads), "--label", v.label,
-         // Half of each 10-step chunk open loop, then re-plan: measured best of 2, 5 and 10
-         // for the small presets (RGB 8.6, 18.6 and 11.4 % over the seven tasks).
-         "--execute", std::to_string(a.execute)});
+        with_execution({"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list,
+                        "--episodes", std::to_string(episodes), "--threads",
+                        std::to_string(threads), "--label", v.label}));
     // The scenes the demonstrations were recorded in (seeds 0, 1, ...): fitting vs
     // generalising.
     // --long: the earlier checkpoints of the learning curve (1x and 2x the steps).
     for (int c = 0; c + 1 < curve_points; ++c) {
       const std::string at = std::to_string(base_steps << c);
       add("eval-step" + at + "-" + v.dir,
-          {"eval", "--checkpoint",
-           (runs / v.dir / "checkpoints" / ("step_" + at + ".pt")).string(), "--tasks", task_list,
-           "--episodes", std::to_string(episodes), "--threads", std::to_string(threads),
-           "--label", v.label + " @" + at, "--execute", std::to_string(a.execute),
-           "--save-rollouts", "0", "--out", (runs / v.dir / ("eval-step" + at)).string()});
+          with_execution({"eval", "--checkpoint",
+                          (runs / v.dir / "checkpoints" / ("step_" + at + ".pt")).string(),
+                          "--tasks", task_list, "--episodes", std::to_string(episodes),
+                          "--threads", std::to_string(threads), "--label", v.label + " @" + at,
+                          "--save-rollouts", "0", "--out",
+                          (runs / v.dir / ("eval-step" + at)).string()}));
     }
     if (train_scene_episodes > 0)
       add("eval-train-scenes-" + v.dir,
-          {"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list, "--episodes",
-           std::to_string(train_scene_episodes), "--seed", "0", "--threads",
-           std::to_string(threads), "--label", v.label + " [training scenes]", "--execute",
-           std::to_string(a.execute), "--save-rollouts", "0", "--out",
-           (runs / v.dir / "eval-train-scenes").string()});
+          with_execution({"eval", "--checkpoint", (runs / v.dir).string(), "--tasks", task_list,
+                          "--episodes", std::to_string(train_scene_episodes), "--seed", "0",
+                          "--threads", std::to_string(threads), "--label",
+                          v.label + " [training scenes]", "--save-rollouts", "0", "--out",
+                          (runs / v.dir / "eval-train-scenes").string()}));
   }
   std::vector<std::string> report_args = {"report"};
   std::string labels;
@@ -632,8 +653,14 @@ void register_demo(CLI::App& app) {
                   "DART noise (rad) of the demonstrations (pmp sim demos --dart; default 0)")
       ->check(CLI::Range(0.0, 0.5));
   sub->add_option("--execute", p->execute,
-                  "Actions of each chunk executed before re-planning in evaluation (default 5)")
+                  "Actions of each chunk executed before re-planning in evaluation, for the "
+                  "lanes that run open-loop chunks (default 5)")
       ->check(CLI::Range(1, 1000));
+  sub->add_option("--execution", p->execution,
+                  "best: each lane its measured best (the PMP lane temporal ensembling, "
+                  "--ensemble -0.3; the others --execute); open-loop: every lane --execute")
+      ->check(CLI::IsMember({"best", "open-loop"}))
+      ->capture_default_str();
   sub->add_option("--threads", p->threads, "Parallel demos, rollouts and training lanes (0: one per core)")
       ->check(CLI::Range(0, 1024));
   sub->add_flag("--synthetic", *synthetic,

@@ -15,17 +15,26 @@ nn::Conv2d conv(int64_t in, int64_t out, int64_t kernel, int64_t stride, int64_t
   return c;
 }
 
-nn::AnyModule make_norm(Norm norm, int64_t channels) {
-  if (norm == Norm::kGroup)
-    return nn::AnyModule(
-        nn::GroupNorm(nn::GroupNormOptions(std::max<int64_t>(1, channels / 16), channels)));
+// The ResNets' normalisation: BatchNorm, or GroupNorm with about `group_channels` channels per
+// group (the largest group count <= channels / group_channels that divides the channels).
+struct NormLayer {
+  Norm kind = Norm::kBatch;
+  int64_t group_channels = 16;
+};
+
+nn::AnyModule make_norm(NormLayer norm, int64_t channels) {
+  if (norm.kind == Norm::kGroup) {
+    int64_t groups = std::max<int64_t>(1, channels / std::max<int64_t>(1, norm.group_channels));
+    while (channels % groups != 0) --groups;
+    return nn::AnyModule(nn::GroupNorm(nn::GroupNormOptions(groups, channels)));
+  }
   return nn::AnyModule(nn::BatchNorm2d(channels));
 }
 
 // torchvision's BasicBlock (ResNet-18/34): conv3x3-norm-relu-conv3x3-norm + shortcut, relu.
 class BasicBlockImpl : public nn::Module {
  public:
-  BasicBlockImpl(int64_t in, int64_t planes, int64_t stride, Norm norm) {
+  BasicBlockImpl(int64_t in, int64_t planes, int64_t stride, NormLayer norm) {
     conv1_ = register_module("conv1", conv(in, planes, 3, stride, 1));
     bn1_ = make_norm(norm, planes);
     register_module("bn1", bn1_.ptr());
@@ -53,7 +62,7 @@ TORCH_MODULE(BasicBlock);
 // torchvision's Bottleneck (ResNet-50, stride on the 3x3 conv): 1x1-3x3-1x1, 4x expansion.
 class BottleneckImpl : public nn::Module {
  public:
-  BottleneckImpl(int64_t in, int64_t planes, int64_t stride, Norm norm) {
+  BottleneckImpl(int64_t in, int64_t planes, int64_t stride, NormLayer norm) {
     conv1_ = register_module("conv1", conv(in, planes, 1, 1, 0));
     bn1_ = make_norm(norm, planes);
     register_module("bn1", bn1_.ptr());
@@ -227,10 +236,11 @@ torch::Tensor pool_points(const torch::Tensor& logits, const torch::Tensor& poin
 }
 
 FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-                       Norm norm, int64_t keypoints, bool stem_pool, int keypoint_stage,
-                       bool keypoint_values)
+                       Norm norm_kind, int64_t keypoints, bool stem_pool, int keypoint_stage,
+                       bool keypoint_values, int group_channels)
     : keypoint_stage_(keypoint_stage > 0 ? keypoint_stage : 4), keypoint_values_(keypoint_values) {
   const int64_t w = base_width > 0 ? base_width : 64;
+  const NormLayer norm{norm_kind, group_channels};
   const bool bottleneck = kind == ImageEncoder::kResNet50;
   const std::array<int, 4> depths = kind == ImageEncoder::kResNet18
                                         ? std::array<int, 4>{2, 2, 2, 2}
@@ -361,7 +371,8 @@ std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& con
     case ImageEncoder::kResNet50:
       return std::make_shared<FilmResNet>(config.kind, in_channels, config.base_width, cond_dim,
                                           config.norm, config.keypoints, config.stem_pool,
-                                          config.keypoint_stage, config.keypoint_xyz);
+                                          config.keypoint_stage, config.keypoint_xyz,
+                                          config.group_channels);
     default:
       return std::make_shared<ConvNeXtV2>(config.kind, in_channels, config.base_width, cond_dim,
                                           config.keypoints);

@@ -175,6 +175,7 @@ PolicyConfig policy_config_from_json(const json& j) {
     er.integer("base_width", c.encoder.base_width, 0);
     er.boolean("film", c.encoder.film);
     er.enumeration("norm", c.encoder.norm, kNorms);
+    er.integer("group_channels", c.encoder.group_channels, 1);
     er.integer("keypoints", c.encoder.keypoints, 0);
     er.boolean("stem_pool", c.encoder.stem_pool);
     er.integer("keypoint_stage", c.encoder.keypoint_stage, 0);
@@ -290,6 +291,7 @@ json policy_config_to_json(const PolicyConfig& c) {
         {"base_width", c.encoder.base_width},
         {"film", c.encoder.film},
         {"norm", kNorms.name(c.encoder.norm)},
+        {"group_channels", c.encoder.group_channels},
         {"keypoints", c.encoder.keypoints},
         {"stem_pool", c.encoder.stem_pool},
         {"keypoint_stage", c.encoder.keypoint_stage},

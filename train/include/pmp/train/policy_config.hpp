@@ -91,6 +91,9 @@ struct ImageEncoderConfig {
   /// language.
   bool film = true;
   Norm norm = Norm::kBatch;  ///< ResNets only
+  /// GroupNorm's channels per group (ResNets with norm: group). 16 gives the tiny presets'
+  /// width-16 stem one group, i.e. a LayerNorm over the stem's channels; 4 gives it four.
+  int group_channels = 16;
   /// 0: global average pooling of the last feature map (the paper's encoders). K > 0: a
   /// spatial softmax instead (robomimic, Diffusion Policy): a 1x1 conv to K maps, a softmax
   /// over positions, the expected (x, y) in [-1, 1] of each, 2K features. It keeps where things
