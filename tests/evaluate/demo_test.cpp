@@ -55,6 +55,13 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   EXPECT_EQ(config["policy"]["object_points"]["keypoints"], 8) << config["policy"].dump();
   EXPECT_EQ(config["policy"]["probe"]["points"], nlohmann::json::parse("[[0, 1, -1]]"));
   EXPECT_EQ(config["policy"]["probe"]["feed"], true);
+  // It reads the front camera alone and trains twice the steps of the others (--quick: 120).
+  ASSERT_EQ(config["policy"]["cameras"].size(), 1u) << config["policy"]["cameras"].dump();
+  EXPECT_EQ(config["policy"]["cameras"][0]["name"], "front");
+  EXPECT_EQ(config["steps"], 240) << config.dump();
+  const auto rgb_config = nlohmann::json::parse(testing::read_all(out / "runs/rgb/config.json"));
+  EXPECT_EQ(rgb_config["policy"]["cameras"].size(), 2u);
+  EXPECT_EQ(rgb_config["steps"], 120);
 
   // Input ablation (issue 18): permuting an input a trained policy reads changes its loss;
   // an input it does not read is refused.
@@ -115,7 +122,7 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
     EXPECT_EQ(j["tasks"]["open_drawer"].contains("success_rate"), policy_drives);
   }
   // Grad-CAM++ of the PMP policy: one map per camera and modality, then the attention of its
-  // first four object points per camera.
+  // first four object points per camera (it has one).
   const auto explain = testing::run_pmp(
       exe, dir.path(),
       "explain --checkpoint " + testing::quote((out / "runs/pmp").string()) + " --data " +
@@ -123,11 +130,11 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
           testing::quote((dir / "explain").string()));
   ASSERT_EQ(explain.rc, 0) << explain.out << explain.err;
   const auto ex = nlohmann::json::parse(explain.out);
-  ASSERT_EQ(ex["inputs"].size(), 4u + 4u * 2u) << ex.dump();
+  ASSERT_EQ(ex["inputs"].size(), 2u + 4u) << ex.dump();
   EXPECT_EQ(ex["inputs"][0]["input"], "rgb/front");
   EXPECT_EQ(ex["inputs"][1]["input"], "pointmap/front");
-  EXPECT_EQ(ex["inputs"][4]["input"], "objects0/front");
-  EXPECT_EQ(ex["inputs"][5]["input"], "objects0/wrist");
+  EXPECT_EQ(ex["inputs"][2]["input"], "objects0/front");
+  EXPECT_EQ(ex["inputs"][5]["input"], "objects3/front");
   EXPECT_TRUE(fs::exists(dir / "explain/explain.png"));
 
   // The same episodes with random actions.

@@ -274,7 +274,9 @@ std::vector<std::string> split_words(const std::string& line) {
 /// 6.4 / 8.6 / 3.6 %, so those keep the default. The PMP lane adds object points whose first
 /// map is taught by the probe to sit on the named object (the true target x, y: a training
 /// label only, inference reads none) and whose estimate is fed as the object-state token:
-/// 28.6 % against 19.3 % (section 6).
+/// 28.6 % against 19.3 % (section 6). It sees the front camera only and trains twice the steps:
+/// without the wrist camera a step costs 0.56x, and at about the same wall-clock the one-camera
+/// policy reached 35.0 % (42.1 % with ensembling) against 28.6 % (37.1 %) with both (section 8).
 const std::vector<std::string> kDemoStateRecipe = {"optim.lr=1e-3"};
 const std::vector<std::string> kDemoImageRecipe = {};
 const std::vector<std::string> kDemoPmpRecipe = {
@@ -333,7 +335,8 @@ int run_pipeline(const PipelineArgs& a) {
   for (const auto& t : tasks) task_list += (task_list.empty() ? "" : ",") + t;
   std::printf(
       "pmp demo%s: %zu tasks (%s), %d demonstrations each, %s cameras, %d training "
-      "steps per policy, %d evaluation episodes per task, %d threads -> %s\n",
+      "steps per policy (the PMP lane, one camera: twice that), %d evaluation episodes per "
+      "task, %d threads -> %s\n",
       a.quick ? " --quick" : "", tasks.size(), task_list.c_str(), demos_per_task, size.c_str(),
       steps, episodes, threads, out.c_str());
 
@@ -342,14 +345,18 @@ int run_pipeline(const PipelineArgs& a) {
     int encoders;  // image encoders per camera: the training cost, for placing it on a lane
     const std::vector<std::string>* recipe;  // the lane's --set overrides
     const std::vector<std::string>* execution;  // the lane's pmp eval flags (--execution best)
+    std::vector<std::string> views;  // the cameras it reads (image lanes)
+    int step_factor;                 // its training steps, in units of the base steps
   };
   // The privileged-state lane sees the true object poses instead of images: what the policy,
   // the action space and the data reach without perception (an upper bound for the others).
   const std::vector<Variant> all_variants = {
-      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe, &kDemoPmpExecution},
-      {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe, &kDemoOpenLoop},
-      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe, &kDemoOpenLoop},
-      {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe, &kDemoOpenLoop}};
+      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe, &kDemoPmpExecution,
+       {"front"}, 2},
+      {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe, &kDemoOpenLoop, {"front", "wrist"}, 1},
+      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe, &kDemoOpenLoop,
+       {"front", "wrist"}, 1},
+      {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe, &kDemoOpenLoop, {}, 1}};
   if (a.execution != "best" && a.execution != "open-loop")
     throw UsageError("demo: --execution: expected best or open-loop, got '" + a.execution + "'");
   std::vector<Variant> variants;
@@ -366,8 +373,13 @@ int run_pipeline(const PipelineArgs& a) {
   // The presets name their cameras "static" and "gripper"; the built-in scenes' are a static
   // front camera and the wrist camera. Every variant also reads the robot's joint state.
   const std::string wh = size.substr(0, size.find('x')), ht = size.substr(size.find('x') + 1);
-  const std::string cameras = "[{name: front, width: " + wh + ", height: " + ht +
-                              "}, {name: wrist, width: " + wh + ", height: " + ht + "}]";
+  auto cameras_of = [&](const std::vector<std::string>& views) {
+    std::string list;
+    for (const auto& view : views)
+      list += (list.empty() ? "" : ", ") + std::string("{name: ") + view + ", width: " + wh +
+              ", height: " + ht + "}";
+    return "[" + list + "]";
+  };
   // Training lanes: longest first onto the least-loaded lane, one lane per core.
   const int lanes = std::max(1, std::min<int>(threads, int(variants.size())));
   std::vector<int> lane_of(variants.size()), lane_load(size_t(lanes), 0);
@@ -406,13 +418,16 @@ int run_pipeline(const PipelineArgs& a) {
   for (size_t i = 0; i < variants.size(); ++i) {
     const auto& v = variants[i];
     const std::string policy =
-        v.encoders == 0 ? "policy={preset: " + v.preset + "}"
-                        : "policy={preset: " + v.preset + ", cameras: " + cameras + ", state_dim: 8}";
+        v.views.empty() ? "policy={preset: " + v.preset + "}"
+                        : "policy={preset: " + v.preset + ", cameras: " + cameras_of(v.views) +
+                              ", state_dim: 8}";
+    const int lane_steps = steps * v.step_factor;
     std::vector<std::string> train = {
         "train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set", policy,
-        "--set", "steps=" + std::to_string(steps), "--set",
-        "val_every=" + std::to_string(std::max(1, steps / 5)), "--set",
-        "checkpoint_every=" + std::to_string(base_steps), "--set", "keep_checkpoints=4", "--set",
+        "--set", "steps=" + std::to_string(lane_steps), "--set",
+        "val_every=" + std::to_string(std::max(1, lane_steps / 5)), "--set",
+        "checkpoint_every=" + std::to_string(base_steps * v.step_factor), "--set",
+        "keep_checkpoints=4", "--set",
         "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
         workspace, "--set", "threads=" + std::to_string(train_threads)};
     // The best measured recipe per lane (evaluate/LEARNING.md).
@@ -440,7 +455,7 @@ int run_pipeline(const PipelineArgs& a) {
     // generalising.
     // --long: the earlier checkpoints of the learning curve (1x and 2x the steps).
     for (int c = 0; c + 1 < curve_points; ++c) {
-      const std::string at = std::to_string(base_steps << c);
+      const std::string at = std::to_string((base_steps * v.step_factor) << c);
       add("eval-step" + at + "-" + v.dir,
           with_execution({"eval", "--checkpoint",
                           (runs / v.dir / "checkpoints" / ("step_" + at + ".pt")).string(),
@@ -578,14 +593,14 @@ int run_pipeline(const PipelineArgs& a) {
     chart.x_label = "training steps";
     chart.y_label = "success rate (mean over tasks, %)";
     nlohmann::json curve = nlohmann::json::object();
-    std::printf("\nlearning curve (success %%, new scenes):\n  %-20s", "steps");
-    for (int c = 0; c < curve_points; ++c) std::printf(" %8d", base_steps << c);
+    std::printf("\nlearning curve (success %%, new scenes; steps):\n  %-20s", "");
+    for (int c = 0; c < curve_points; ++c) std::printf(" %13dx", 1 << c);
     std::printf("\n");
     for (const auto& v : variants) {
       plot::Series series{v.label, {}, {}};
       std::printf("  %-20s", v.label.c_str());
       for (int c = 0; c < curve_points; ++c) {
-        const int at = base_steps << c;
+        const int at = (base_steps * v.step_factor) << c;
         const fs::path file = c + 1 == curve_points
                                   ? runs / v.dir / "eval" / "results.json"
                                   : runs / v.dir / ("eval-step" + std::to_string(at)) /
@@ -596,7 +611,7 @@ int run_pipeline(const PipelineArgs& a) {
         series.x.push_back(at);
         series.y.push_back(rate);
         curve[v.label].push_back({{"steps", at}, {"success_rate", rate / 100}});
-        std::printf(" %8.1f", rate);
+        std::printf(" %5.1f (%6d)", rate, at);
       }
       std::printf("\n");
       chart.series.push_back(std::move(series));
@@ -633,7 +648,8 @@ void register_demo(CLI::App& app) {
   sub->add_option("--demos", p->demos, "Demonstrations per task (default 40; --quick 8)")
       ->check(CLI::Range(1, 100000));
   sub->add_option("--train-steps", p->train_steps,
-                  "Training steps per policy (default 1500; --quick 120)")
+                  "Training steps per policy (default 1500; --quick 120); the PMP lane, which "
+                  "reads one camera, trains twice that")
       ->check(CLI::Range(1, 10000000));
   sub->add_option("--eval-episodes", p->eval_episodes,
                   "Closed-loop episodes per task and policy (default 20; --quick 3)")
