@@ -152,6 +152,13 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
                                                testing::quote((dir / "random").string()));
   ASSERT_EQ(random_run.rc, 0) << random_run.out << random_run.err;
   const auto random = nlohmann::json::parse(testing::read_all(dir / "random/results.json"));
+  // Ensembling re-plans at every step, so an open-loop length beside it is refused.
+  const auto both = testing::run_pmp(exe, dir.path(),
+                                     "eval --random --tasks open_drawer --episodes 1 --ensemble 0 "
+                                     "--execute 5 --out " +
+                                         testing::quote((dir / "both").string()));
+  EXPECT_EQ(both.rc, 2) << both.out << both.err;
+  EXPECT_NE(both.err.find("excludes --execute"), std::string::npos) << both.err;
   EXPECT_GT(pmp["average"]["success_rate"].get<double>(),
             random["average"]["success_rate"].get<double>())
       << "PMP " << pmp["tasks"].dump() << "\nrandom " << random["tasks"].dump();

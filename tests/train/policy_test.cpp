@@ -865,7 +865,7 @@ TEST(LanguageTest, LoadsATorchScriptTextEncoder) {
 TEST(WeightLoadingTest, LoadsAStateDictSavedByPyTorch) {
   if (!python_torch_available()) GTEST_SKIP() << "/usr/bin/python3 has no torch";
   testing::TempDir dir;
-  FilmResNet resnet(ImageEncoder::kResNet18, 3, 8, 0, Norm::kBatch);
+  FilmResNet resnet(ImageEncoderConfig{ImageEncoder::kResNet18, 8, true, Norm::kBatch}, 3, 0);
   // The Python side fills every tensor named by the module with (index + 1) / 1000 and adds a
   // classifier entry, as a torchvision state dict has.
   nlohmann::json names = nlohmann::json::array();
@@ -902,7 +902,7 @@ TEST(WeightLoadingTest, LoadsAStateDictSavedByPyTorch) {
         << entries[i].first;
   }
   // A shape mismatch names the key.
-  FilmResNet wider(ImageEncoder::kResNet18, 3, 16, 0, Norm::kBatch);
+  FilmResNet wider(ImageEncoderConfig{ImageEncoder::kResNet18, 16, true, Norm::kBatch}, 3, 0);
   EXPECT_THROW(load_state_dict_file(wider, (dir / "sd.pt").string(), "backbone.", ""),
                std::invalid_argument);
 }

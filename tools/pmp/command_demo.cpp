@@ -357,8 +357,6 @@ int run_pipeline(const PipelineArgs& a) {
       {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe, &kDemoOpenLoop,
        {"front", "wrist"}, 1},
       {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe, &kDemoOpenLoop, {}, 1}};
-  if (a.execution != "best" && a.execution != "open-loop")
-    throw UsageError("demo: --execution: expected best or open-loop, got '" + a.execution + "'");
   std::vector<Variant> variants;
   for (const auto& v : all_variants)
     if (a.lanes.empty() || std::find(a.lanes.begin(), a.lanes.end(), v.dir) != a.lanes.end())

@@ -134,7 +134,7 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--ensemble", a->execution.ensemble,
                   "Temporal ensembling (ACT): re-plan at every control step and execute the "
                   "weighted mean of every prediction covering the step, the i-th oldest weighted "
-                  "exp(-M * i) (0: plain mean; M < 0 favours the newest); replaces --execute "
+                  "exp(-M * i) (0: plain mean; M < 0 favours the newest); excludes --execute "
                   "(default off)")
       ->check(CLI::Range(-100.0, 100.0));
   sub->add_option("--ensemble-window", a->execution.ensemble_window,
@@ -213,6 +213,9 @@ void register_eval_command(CLI::App& app) {
       throw UsageError("eval --teacher-forced needs --checkpoint and no --data");
     if (!a->ablate.empty() && a->data.empty())
       throw UsageError("eval --ablate needs --data (it is an offline measurement)");
+    if (a->execution.ensemble && a->execute > 0)
+      throw UsageError("eval --ensemble re-plans at every step and executes the mean; it "
+                       "excludes --execute");
     const std::string kind = a->expert   ? "expert"
                              : a->random ? "random"
                              : !a->server.empty() ? "server"

@@ -235,21 +235,22 @@ torch::Tensor pool_points(const torch::Tensor& logits, const torch::Tensor& poin
   return torch::cat({mean, spread}, -1);
 }
 
-FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-                       Norm norm_kind, int64_t keypoints, bool stem_pool, int keypoint_stage,
-                       bool keypoint_values, int group_channels)
-    : keypoint_stage_(keypoint_stage > 0 ? keypoint_stage : 4), keypoint_values_(keypoint_values) {
-  const int64_t w = base_width > 0 ? base_width : 64;
-  const NormLayer norm{norm_kind, group_channels};
-  const bool bottleneck = kind == ImageEncoder::kResNet50;
-  const std::array<int, 4> depths = kind == ImageEncoder::kResNet18
+FilmResNet::FilmResNet(const ImageEncoderConfig& config, int64_t in_channels, int64_t cond_dim)
+    : keypoint_stage_(config.keypoint_stage > 0 ? config.keypoint_stage : 4),
+      keypoint_values_(config.keypoint_xyz) {
+  const int64_t w = config.base_width > 0 ? config.base_width : 64;
+  const int64_t keypoints = config.keypoints;
+  const NormLayer norm{config.norm, config.group_channels};
+  const bool bottleneck = config.kind == ImageEncoder::kResNet50;
+  const std::array<int, 4> depths = config.kind == ImageEncoder::kResNet18
                                         ? std::array<int, 4>{2, 2, 2, 2}
                                         : std::array<int, 4>{3, 4, 6, 3};
   auto conv1 = register_module("conv1", conv(in_channels, w, 7, 2, 3));
   auto bn1 = make_norm(norm, w);
   register_module("bn1", bn1.ptr());
   stem_ = nn::Sequential(conv1, bn1, nn::Functional(torch::relu));
-  if (stem_pool) stem_->push_back(nn::MaxPool2d(nn::MaxPool2dOptions(3).stride(2).padding(1)));
+  if (config.stem_pool)
+    stem_->push_back(nn::MaxPool2d(nn::MaxPool2dOptions(3).stride(2).padding(1)));
   int64_t in = w, keypoint_channels = 0;
   // Keypoints off an earlier stage: the later stages would be unused, so they are not built.
   const int stages = keypoints > 0 ? keypoint_stage_ : 4;
@@ -278,7 +279,7 @@ FilmResNet::FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_widt
   }
   if (keypoints > 0) {  // after the init loop: the keypoint conv keeps PyTorch's default init
     keypoints_ = register_module("keypoints", SpatialSoftmax(keypoint_channels, keypoints));
-    out_dim_ = (2 + (keypoint_values ? in_channels : 0)) * keypoints;
+    out_dim_ = (2 + (keypoint_values_ ? in_channels : 0)) * keypoints;
   }
 }
 
@@ -369,10 +370,7 @@ std::shared_ptr<VisionEncoder> make_vision_encoder(const ImageEncoderConfig& con
     case ImageEncoder::kResNet18:
     case ImageEncoder::kResNet34:
     case ImageEncoder::kResNet50:
-      return std::make_shared<FilmResNet>(config.kind, in_channels, config.base_width, cond_dim,
-                                          config.norm, config.keypoints, config.stem_pool,
-                                          config.keypoint_stage, config.keypoint_xyz,
-                                          config.group_channels);
+      return std::make_shared<FilmResNet>(config, in_channels, cond_dim);
     default:
       return std::make_shared<ConvNeXtV2>(config.kind, in_channels, config.base_width, cond_dim,
                                           config.keypoints);

@@ -106,13 +106,10 @@ torch::Tensor pool_points(const torch::Tensor& logits, const torch::Tensor& poin
 /// or a spatial softmax of K keypoints -> 2K features.
 class FilmResNet : public VisionEncoder {
  public:
-  /// cond_dim 0 = no FiLM; keypoints 0 = average pooling; stem_pool false drops the stem's
-  /// max-pool; keypoint_stage 1..4 reads the keypoints off that stage (0: the last);
-  /// keypoint_values adds the expected input value per keypoint; group_channels is GroupNorm's
-  /// channels per group (ImageEncoderConfig).
-  FilmResNet(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
-             Norm norm, int64_t keypoints = 0, bool stem_pool = true, int keypoint_stage = 0,
-             bool keypoint_values = false, int group_channels = 16);
+  /// The ResNet `config` describes (kind, base width, norm and its group_channels, keypoints,
+  /// stem_pool, keypoint_stage, keypoint_xyz: ImageEncoderConfig) over `in_channels` input
+  /// channels; cond_dim 0 = no FiLM.
+  FilmResNet(const ImageEncoderConfig& config, int64_t in_channels, int64_t cond_dim);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond) override;
   int64_t out_dim() const override { return out_dim_; }
 
