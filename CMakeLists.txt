@@ -8,7 +8,8 @@ include(PmpDependencies)  # every find_package the project needs
 enable_testing()
 
 # Libraries, in dependency order (each depends only on those above it).
-add_subdirectory(plot)     # charts and picture grids (no pmp dependencies)
+add_subdirectory(core)     # status, errors, randomness, geometry, files, text (no pmp deps)
+add_subdirectory(plot)     # charts and picture grids
 add_subdirectory(formats)
 add_subdirectory(ingest)
 add_subdirectory(preprocess)
@@ -30,6 +31,7 @@ endif()
 find_program(PMP_CLANG_FORMAT clang-format)
 if(PMP_CLANG_FORMAT)
   file(GLOB_RECURSE PMP_ALL_SOURCES CONFIGURE_DEPENDS
+       ${PROJECT_SOURCE_DIR}/core/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/formats/*.[ch]pp ${PROJECT_SOURCE_DIR}/ingest/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/plot/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp

@@ -29,6 +29,6 @@ if(PMP_WITH_TORCH)
   # `pmp bench serve`: the policy server's loopback overhead.
   add_library(pmp_serve_bench_lib STATIC evaluate/serve_bench.cpp)
   target_include_directories(pmp_serve_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-  target_link_libraries(pmp_serve_bench_lib PUBLIC pmp_train_bench_lib PRIVATE pmp::evaluate pmp_warnings)
+  target_link_libraries(pmp_serve_bench_lib PUBLIC pmp_train_bench_lib PRIVATE pmp::inference pmp_warnings)
   target_precompile_headers(pmp_serve_bench_lib REUSE_FROM pmp_train)
 endif()

@@ -47,24 +47,22 @@ if(PMP_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
-# pmp_add_library(NAME <folder> SOURCES ... PUBLIC_DEPS ... PRIVATE_DEPS ...)
-# Creates pmp_<folder> with alias pmp::<folder>, public headers under <folder>/include.
-function(pmp_add_library folder)
+# pmp_add_library(<name> SOURCES ... PUBLIC_DEPS ... PRIVATE_DEPS ...)
+# Creates pmp_<name> with alias pmp::<name>, public headers under the folder's include/
+# (<name> is the folder's name, or one of the libraries a folder holds, as evaluate/ does).
+# Every library is installed and exported (cmake/pmpConfig.cmake.in).
+function(pmp_add_library name)
   cmake_parse_arguments(ARG "" "" "SOURCES;PUBLIC_DEPS;PRIVATE_DEPS" ${ARGN})
-  set(target pmp_${folder})
-  if(NOT ARG_SOURCES)  # a folder whose code has not landed yet: headers and deps only
-    add_library(${target} INTERFACE)
-    add_library(pmp::${folder} ALIAS ${target})
-    target_include_directories(${target} INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)
-    target_link_libraries(${target} INTERFACE ${ARG_PUBLIC_DEPS})
-    return()
-  endif()
+  set(target pmp_${name})
   add_library(${target} STATIC ${ARG_SOURCES})
   # Compiled in batches of 8 sources (a unity build): the headers every file of a library
   # shares (JSON, HDF5, OpenCV, LibTorch) are parsed and instantiated once per batch. File-local
   # names must therefore be unique within a library.
   set_target_properties(${target} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
-  add_library(pmp::${folder} ALIAS ${target})
-  target_include_directories(${target} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-  target_link_libraries(${target} PUBLIC ${ARG_PUBLIC_DEPS} PRIVATE ${ARG_PRIVATE_DEPS} pmp_warnings)
+  add_library(pmp::${name} ALIAS ${target})
+  set_target_properties(${target} PROPERTIES EXPORT_NAME ${name})
+  target_include_directories(${target} PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+                                              $<INSTALL_INTERFACE:include>)
+  target_link_libraries(${target} PUBLIC ${ARG_PUBLIC_DEPS}
+                        PRIVATE ${ARG_PRIVATE_DEPS} $<BUILD_INTERFACE:pmp_warnings>)
 endfunction()

@@ -1,28 +1,25 @@
-# Closed-loop evaluation, reports, policy server — issues 9 and 10.
-# Scoring, results and reports (issue 9) need no LibTorch: without PMP_WITH_TORCH (the
-# sanitizer build) pmp::evaluate holds only these, so their tests run under ASan too.
-set(PMP_EVALUATE_CORE_SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp)
-# Policy server (issue 10): observation types, wire protocol, server and client are torch-free
-# (so rollouts and the protocol test build without LibTorch); in-process inference is not.
-set(PMP_EVALUATE_SERVE_SOURCES
-    src/observation.cpp src/serve_protocol.cpp src/socket.cpp src/server.cpp src/client.cpp)
-set(PMP_EVALUATE_INFERENCE_SOURCES src/inference.cpp)
+# Closed-loop evaluation, reports and the policy server, as three libraries so that each user
+# builds only what it needs:
+#   pmp_serve      observation types, wire protocol, socket, server core and client: what a
+#                  robot links to talk to `pmp serve` (core, formats and JSON only);
+#   pmp_evaluate   scoring, results, reports and closed-loop rollouts on the sim suite;
+#   pmp_inference  in-process policies and offline evaluation (LibTorch, through train/).
+pmp_add_library(serve
+  SOURCES src/observation.cpp src/serve_protocol.cpp src/socket.cpp src/server.cpp src/client.cpp
+  PUBLIC_DEPS pmp::formats pmp::core nlohmann_json::nlohmann_json
+  PRIVATE_DEPS Threads::Threads)
+
+pmp_add_library(evaluate
+  SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp
+  PUBLIC_DEPS pmp::serve pmp::sim pmp::plot
+  PRIVATE_DEPS pmp::preprocess)
+
 if(PMP_WITH_TORCH)
-  pmp_add_library(evaluate
-    SOURCES ${PMP_EVALUATE_CORE_SOURCES} ${PMP_EVALUATE_SERVE_SOURCES}
-            ${PMP_EVALUATE_INFERENCE_SOURCES}
-            src/policy_eval.cpp  # `pmp eval`: policy replicas, offline metrics
-    PUBLIC_DEPS pmp::train pmp::sim pmp::plot
-    PRIVATE_DEPS pmp::preprocess)
-  # inference.cpp and policy_eval.cpp include LibTorch (through pmp/train): they reuse
-  # pmp_train's precompiled <torch/torch.h> (same flags: a static library, PIC), ~30 s less each.
-  # The torch-free sources skip it rather than load a header they do not use.
-  target_precompile_headers(pmp_evaluate REUSE_FROM pmp_train)
-  set_source_files_properties(${PMP_EVALUATE_CORE_SOURCES} ${PMP_EVALUATE_SERVE_SOURCES}
-                              PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
-else()
-  pmp_add_library(evaluate
-    SOURCES ${PMP_EVALUATE_CORE_SOURCES} ${PMP_EVALUATE_SERVE_SOURCES}
-    PUBLIC_DEPS pmp::sim pmp::plot nlohmann_json::nlohmann_json
-    PRIVATE_DEPS pmp::preprocess)
+  pmp_add_library(inference
+    SOURCES src/inference.cpp src/policy_eval.cpp
+    PUBLIC_DEPS pmp::serve pmp::evaluate pmp::train
+    PRIVATE_DEPS pmp::preprocess pmp::datasets)
+  # Both sources include LibTorch (through pmp/train): they reuse pmp_train's precompiled
+  # <torch/torch.h> (same flags: a static library, PIC).
+  target_precompile_headers(pmp_inference REUSE_FROM pmp_train)
 endif()

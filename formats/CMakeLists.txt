@@ -17,6 +17,6 @@ pmp_add_library(formats
     src/npy.cpp
     src/synthetic.cpp
     src/render.cpp
-  PUBLIC_DEPS nlohmann_json::nlohmann_json
+  PUBLIC_DEPS pmp::core nlohmann_json::nlohmann_json
   PRIVATE_DEPS zstd::libzstd_shared PkgConfig::LZ4 ${OpenCV_LIBS} Threads::Threads)
 target_include_directories(pmp_formats SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -25,6 +25,7 @@ function(pmp_add_test name)
                        PROPERTIES ENVIRONMENT "PMP_BINARY=$<TARGET_FILE:pmp>")
 endfunction()
 
+add_subdirectory(core)
 add_subdirectory(plot)
 add_subdirectory(formats)
 add_subdirectory(preprocess)

@@ -37,6 +37,6 @@ target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::
 if(PMP_WITH_TORCH)
   target_sources(pmp PRIVATE pmp/command_policy.cpp pmp/command_train.cpp pmp/command_serve.cpp
                  pmp/command_explain.cpp)
-  target_link_libraries(pmp PRIVATE pmp::train pmp::evaluate pmp_train_bench_lib pmp_serve_bench_lib)
+  target_link_libraries(pmp PRIVATE pmp::train pmp::inference pmp_train_bench_lib pmp_serve_bench_lib)
   target_compile_definitions(pmp PRIVATE PMP_WITH_TORCH=1)
 endif()

@@ -12,6 +12,7 @@
 
 #include "pmp/datasets/loader.hpp"
 #include "pmp/formats/synthetic.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::bench {
 
@@ -19,14 +20,10 @@ namespace {
 
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
-using formats::Status;
 
 const std::vector<std::string> kObservations = {"rgb/static", "pointmap/static", "rgb/gripper",
                                                 "pointmap/gripper", "state"};
 
-double seconds_since(Clock::time_point t0) {
-  return std::chrono::duration<double>(Clock::now() - t0).count();
-}
 
 /// User + system CPU seconds of the whole process (every thread).
 double process_cpu_seconds() {
@@ -77,8 +74,8 @@ Status write_calvin_like(const fs::path& path, const LoaderBenchOptions& o) {
   const auto codec = formats::codec_from_name(o.rgb_codec);
   if (!codec || (*codec != formats::Codec::kPng && *codec != formats::Codec::kLz4 &&
                  *codec != formats::Codec::kZstd))
-    return formats::make_error(
-        formats::StatusCode::kInvalidArgument,
+    return pmp::make_error(
+        pmp::StatusCode::kInvalidArgument,
         "bench loader: rgb codec must be png, lz4 or zstd, not '" + o.rgb_codec + "'");
   for (auto& s : specs)
     if (s.name.rfind("rgb/", 0) == 0) s.codec = *codec;
@@ -87,7 +84,7 @@ Status write_calvin_like(const fs::path& path, const LoaderBenchOptions& o) {
   wo.commit_every_episodes = 1 << 20;  // one commit at close
   wo.writer = "pmp bench loader";
   auto opened = formats::DatasetWriter::open(path, wo);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   formats::DatasetWriter& w = **opened;
   for (const auto& s : specs) PMP_RETURN_IF_ERROR(w.declare_stream(s));
   const std::vector<std::string> stream_names(names.begin(), names.end());
@@ -95,7 +92,7 @@ Status write_calvin_like(const fs::path& path, const LoaderBenchOptions& o) {
     const formats::SyntheticEpisode a = formats::make_synthetic_episode(st, i);
     const formats::SyntheticEpisode b = formats::make_synthetic_episode(gr, i);
     auto begun = w.begin_episode(a.key, stream_names);
-    if (!begun.is_ok()) return begun.status();
+    if (!begun.ok()) return begun.status();
     formats::EpisodeWriter& ep = **begun;
     for (const auto* e : {&a, &b})
       for (const auto& [cam, k] : e->cameras) ep.set_camera(cam, k);
@@ -132,10 +129,10 @@ datasets::LoaderConfig case_config(const LoaderBenchOptions& o, int workers, boo
   return c;
 }
 
-formats::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenchOptions& o,
+pmp::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenchOptions& o,
                                           int workers, bool on_the_fly) {
   auto loader = datasets::Loader::open(path, case_config(o, workers, on_the_fly));
-  if (!loader.is_ok()) return loader.status();
+  if (!loader.ok()) return loader.status();
   datasets::Loader& l = **loader;
   LoaderBenchCase bc;
   bc.pointmaps = on_the_fly ? "on_the_fly" : "stored";
@@ -154,7 +151,7 @@ formats::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenc
       bc.samples += b->size;
       for (const auto& [key, t] : b->tensors) bc.batch_bytes += double(t.bytes);
     }
-    bc.seconds = seconds_since(t0);
+    bc.seconds = seconds_between(t0);
     bc.cpu_seconds = process_cpu_seconds() - cpu0;
     const datasets::LoaderStats after = l.stats();
     bc.decoded_bytes = double(after.decoded_bytes - before.decoded_bytes);
@@ -162,17 +159,17 @@ formats::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenc
         double(after.cache_hits + after.cache_misses - before.cache_hits - before.cache_misses);
     bc.cache_hit_rate = lookups > 0 ? double(after.cache_hits - before.cache_hits) / lookups : 0;
   } catch (const datasets::LoaderError& e) {
-    return formats::make_error(e.code(), e.what());
+    return pmp::make_error(e.code(), e.what());
   }
   return bc;
 }
 
 /// The baseline: every sample read on its own, in random order, through Dataset::read_array
 /// (the Dataset's default 64 MiB block cache, one thread), copied into a batch buffer.
-formats::Result<double> run_baseline(const fs::path& path, const LoaderBenchOptions& o,
+pmp::Result<double> run_baseline(const fs::path& path, const LoaderBenchOptions& o,
                                      double& sample_bytes) {
   auto opened = formats::Dataset::open(path);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   const formats::Dataset& ds = **opened;
   std::vector<std::pair<int64_t, int64_t>> samples;
   for (const auto& e : ds.episodes())
@@ -193,38 +190,38 @@ formats::Result<double> run_baseline(const fs::path& path, const LoaderBenchOpti
     };
     for (const auto& key : kObservations) {
       auto a = ds.read_array(e, key, t, t + 1);
-      if (!a.is_ok()) return a.status();
+      if (!a.ok()) return a.status();
       put(*a);
     }
     auto act = ds.read_array(e, "actions", t, std::min(steps, t + o.action_chunk));
-    if (!act.is_ok()) return act.status();
+    if (!act.ok()) return act.status();
     put(*act);
     sample_bytes = double(at);
   }
-  return double(n) / seconds_since(t0);
+  return double(n) / seconds_between(t0);
 }
 
 /// Runs calvin_npz_baseline.py for one window size; its JSON, or an error saying why not.
-formats::Result<nlohmann::json> run_calvin_script(const fs::path& frames_dir,
+pmp::Result<nlohmann::json> run_calvin_script(const fs::path& frames_dir,
                                                   const LoaderBenchOptions& o, int window,
                                                   int samples) {
   const fs::path script = PMP_CALVIN_BASELINE_SCRIPT;
   if (!fs::exists(script))
-    return formats::make_error(formats::StatusCode::kNotFound, script.string() + " not found");
+    return pmp::make_error(pmp::StatusCode::kNotFound, script.string() + " not found");
   const std::string cmd = "/usr/bin/python3 '" + script.string() + "' --dir '" +
                           frames_dir.string() + "' --frames 200 --samples " +
                           std::to_string(samples) + " --window " + std::to_string(window) +
                           " --static-size " + std::to_string(o.static_size) +
                           " --gripper-size " + std::to_string(o.gripper_size) + " 2>&1";
   FILE* pipe = ::popen(cmd.c_str(), "r");
-  if (!pipe) return formats::make_error(formats::StatusCode::kIoError, "cannot run " + cmd);
+  if (!pipe) return pmp::make_error(pmp::StatusCode::kIoError, "cannot run " + cmd);
   std::string out;
   char buf[4096];
   while (size_t n = std::fread(buf, 1, sizeof buf, pipe)) out.append(buf, n);
   const int rc = ::pclose(pipe);
   const auto brace = out.rfind('{');
   if (rc != 0 || brace == std::string::npos)
-    return formats::make_error(formats::StatusCode::kIoError,
+    return pmp::make_error(pmp::StatusCode::kIoError,
                                "calvin_npz_baseline.py failed (needs /usr/bin/python3 with "
                                "NumPy): " + out.substr(0, 300));
   return nlohmann::json::parse(out.substr(brace), nullptr, false);
@@ -342,7 +339,7 @@ std::string LoaderBenchReport::table() const {
   return out;
 }
 
-formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o) {
+pmp::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o) {
   WorkDir dir(o.dir);
   const fs::path path = dir.path / ("calvin-like-" + o.rgb_codec);
   if (!fs::exists(path / "versions")) PMP_RETURN_IF_ERROR(write_calvin_like(path, o));
@@ -354,7 +351,7 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
   r.cores = int(std::thread::hardware_concurrency());
   {
     auto ds = formats::Dataset::open(path);
-    if (!ds.is_ok()) return ds.status();
+    if (!ds.ok()) return ds.status();
     r.episodes = int((*ds)->episodes().size());
     r.samples_per_epoch = (*ds)->total_steps();
     for (const auto& e : (*ds)->episodes())
@@ -366,20 +363,20 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
   }
   if (o.progress) o.progress("baseline");
   auto baseline = run_baseline(path, o, r.sample_bytes);
-  if (!baseline.is_ok()) return baseline.status();
+  if (!baseline.ok()) return baseline.status();
   r.baseline_samples_per_s = *baseline;
   if (o.calvin_baseline) {
     if (o.progress) o.progress("CALVIN npz baseline (python3)");
     const fs::path frames = dir.path / "calvin-npz-frames";
     const int window = o.action_chunk;
     auto frame = run_calvin_script(frames, o, 1, 300);
-    auto win = frame.is_ok() ? run_calvin_script(frames, o, window, 60) : frame;
-    if (win.is_ok() && frame->is_object() && win->is_object()) {
+    auto win = frame.ok() ? run_calvin_script(frames, o, window, 60) : frame;
+    if (win.ok() && frame->is_object() && win->is_object()) {
       r.calvin_frame_samples_per_s = frame->value("samples_per_s", 0.0);
       r.calvin_window_samples_per_s = win->value("samples_per_s", 0.0);
       r.calvin_window = window;
     } else {
-      r.calvin_note = win.is_ok() ? "unreadable output" : win.status().message;
+      r.calvin_note = win.ok() ? "unreadable output" : win.status().message;
     }
   }
   for (bool on_the_fly : {false, true}) {
@@ -389,7 +386,7 @@ formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o)
         o.progress(std::string(on_the_fly ? "on-the-fly" : "stored") + " point maps, " +
                    std::to_string(workers) + (workers == 1 ? " worker" : " workers"));
       auto c = run_case(path, o, workers, on_the_fly);
-      if (!c.is_ok()) return c.status();
+      if (!c.ok()) return c.status();
       r.cases.push_back(*c);
     }
   }

@@ -17,7 +17,7 @@
 #include <string>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::bench {
 
@@ -81,6 +81,6 @@ struct LoaderBenchReport {
   std::string table() const;
 };
 
-formats::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& options = {});
+pmp::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& options = {});
 
 }  // namespace pmp::bench

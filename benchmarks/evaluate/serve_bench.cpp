@@ -11,6 +11,7 @@
 #include "pmp/evaluate/inference.hpp"
 #include "pmp/evaluate/server.hpp"
 #include "pmp/train/checkpoint.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::bench {
 namespace {
@@ -60,9 +61,6 @@ Scene make_scene(const evaluate::PolicyMetadata& m, int size) {
   return s;
 }
 
-double ms_since(Clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
 
 }  // namespace
 
@@ -173,7 +171,7 @@ ServeBenchReport run_serve_bench(const ServeBenchOptions& o) {
   for (int i = 0; i < o.runs; ++i) {
     const auto t0 = Clock::now();
     runner.act(scene.obs, uint64_t(i));
-    local.push_back(ms_since(t0));
+    local.push_back(ms_between(t0));
     const auto chunk = client.act(scene.obs, uint64_t(i));
     rtt.push_back(chunk.timing.round_trip_ms);
     model.push_back(chunk.timing.model_ms);

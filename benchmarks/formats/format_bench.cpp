@@ -17,24 +17,19 @@
 #include <thread>
 
 #include "pmp/formats/synthetic.hpp"
+#include "pmp/core/time.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::bench {
 
 namespace fs = std::filesystem;
 using formats::Codec;
 using formats::Filter;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 namespace {
 
 using Clock = std::chrono::steady_clock;
 
-double seconds_since(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
 
 /// CPU seconds this process has used (all threads); the writer works on the calling thread.
 double cpu_seconds() {
@@ -58,16 +53,16 @@ Result<Timed> repeat_for(double min_seconds, Pass pass) {
   const auto start = Clock::now();
   do {
     Result<uint64_t> n = pass();
-    if (!n.is_ok()) return n.status();
+    if (!n.ok()) return n.status();
     t.bytes += *n;
     ++t.passes;
-    t.seconds = seconds_since(start);
+    t.seconds = seconds_between(start);
   } while (t.seconds < min_seconds);
   return t;
 }
 
 Status with_context(const Status& s, const std::string& context) {
-  return s.is_ok() ? s : make_error(s.code, context + ": " + s.message);
+  return s.ok() ? s : make_error(s.code, context + ": " + s.message);
 }
 
 std::string stream_name(DataKind kind) { return std::string(data_kind_name(kind)) + "/bench"; }
@@ -128,19 +123,12 @@ std::vector<CodecCase> codec_cases(DataKind kind) {
 
 namespace {
 
-uint64_t mix64(uint64_t x) {
-  x += 0x9E3779B97F4A7C15ull;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
-  return x ^ (x >> 31);
-}
-
 /// A depth-camera reading of a clean ray-cast depth z (metres): Gaussian noise with
 /// sigma = 1.5 mm * z^2, as structured-light and stereo sensors roughly have, rounded to whole
 /// millimetres as a sensor reporting uint16 mm does. 0 (invalid) stays 0.
 float sensor_depth(float z, uint64_t key) {
   if (z <= 0) return 0;
-  const uint64_t h = mix64(key);
+  const uint64_t h = splitmix64(key);
   // Box-Muller from two 32-bit uniforms in (0, 1].
   const double u1 = (double(h >> 32) + 1.0) / 4294967296.0;
   const double u2 = double(h & 0xFFFFFFFFu) / 4294967296.0;
@@ -247,24 +235,24 @@ Status write_bench_dataset(const BenchData& data, const CodecCase& codec, const 
   formats::WriterOptions wo;
   wo.writer = "pmp bench format";
   auto opened = formats::DatasetWriter::open(path, wo);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   formats::DatasetWriter& writer = **opened;
   const auto spec = bench_stream_spec(data.kind, codec, data.width, data.height);
   Status status = writer.declare_stream(spec);
   const auto step = static_cast<size_t>(data.frame_bytes);
   const uint8_t* p = data.bytes.data();
-  for (size_t e = 0; e < data.episode_steps.size() && status.is_ok(); ++e) {
+  for (size_t e = 0; e < data.episode_steps.size() && status.ok(); ++e) {
     auto ep = writer.begin_episode("bench-" + std::to_string(e), {spec.name});
-    if (!ep.is_ok()) {
+    if (!ep.ok()) {
       status = ep.status();
       break;
     }
-    for (int64_t t = 0; t < data.episode_steps[e] && status.is_ok(); ++t, p += step)
+    for (int64_t t = 0; t < data.episode_steps[e] && status.ok(); ++t, p += step)
       status = (*ep)->append(spec.name, p, step);
-    if (status.is_ok()) status = (*ep)->finish();
+    if (status.ok()) status = (*ep)->finish();
   }
   Status closed = writer.close();
-  return status.is_ok() ? closed : status;
+  return status.ok() ? closed : status;
 }
 
 Result<uint64_t> read_all_episodes(const formats::Dataset& dataset, const std::string& stream,
@@ -510,13 +498,13 @@ Result<FormatBenchReport> run_format_bench(const FormatBenchOptions& options) {
       const auto w0 = Clock::now();
       const double c0 = cpu_seconds();
       PMP_RETURN_IF_ERROR(with_context(write_bench_dataset(d, codec, path), name + ": write"));
-      r.write_seconds = seconds_since(w0);
+      r.write_seconds = seconds_between(w0);
       r.write_cpu_seconds = cpu_seconds() - c0;
       r.write_MBps = mbps(double(r.raw_bytes), r.write_seconds);
       r.write_cpu_MBps = mbps(double(r.raw_bytes), r.write_cpu_seconds);
 
       auto opened = formats::Dataset::open(path);
-      if (!opened.is_ok()) return with_context(opened.status(), name + ": open");
+      if (!opened.ok()) return with_context(opened.status(), name + ": open");
       const formats::Dataset& ds = **opened;
       for (const auto& e : ds.episodes())
         for (const auto& b : e.blocks.at(stream)) r.stored_bytes += b.size;
@@ -536,17 +524,17 @@ Result<FormatBenchReport> run_format_bench(const FormatBenchOptions& options) {
         return make_error(StatusCode::kCorrupt, name + ": data read back differs from written");
       auto timed =
           repeat_for(options.min_seconds, [&] { return read_all_episodes(ds, stream, buffer); });
-      if (!timed.is_ok()) return with_context(timed.status(), name + ": read");
+      if (!timed.ok()) return with_context(timed.status(), name + ": read");
       r.read_seconds = timed->seconds;
       r.read_passes = timed->passes;
       r.read_MBps = mbps(double(timed->bytes), timed->seconds);
 
       if (d.kind == DataKind::kDepth && codec.codec == Codec::kZstd) {
         auto blocks = read_stored_blocks(ds, stream);
-        if (!blocks.is_ok()) return with_context(blocks.status(), name + ": stored blocks");
+        if (!blocks.ok()) return with_context(blocks.status(), name + ": stored blocks");
         auto z =
             repeat_for(options.min_seconds, [&] { return zstd_decompress_all(*blocks, buffer); });
-        if (!z.is_ok()) return with_context(z.status(), name + ": zstd baseline");
+        if (!z.ok()) return with_context(z.status(), name + ": zstd baseline");
         ZstdBaseline b;
         b.label = codec.label;
         b.zstd_MBps = mbps(double(z->bytes), z->seconds);
@@ -564,7 +552,7 @@ Result<FormatBenchReport> run_format_bench(const FormatBenchOptions& options) {
       remove_all_quietly(path);  // keeps disk use to one case at a time
     }
   }
-  report.total_seconds = seconds_since(start);
+  report.total_seconds = seconds_between(start);
   return report;
 }
 

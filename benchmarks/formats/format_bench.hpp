@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "pmp/formats/dataset.hpp"
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::bench {
@@ -72,12 +72,12 @@ formats::StreamSpec bench_stream_spec(DataKind kind, const CodecCase& codec, int
 
 /// Writes `data` as a new dataset at `path` (which must not hold one) through DatasetWriter,
 /// one step per append as a recorder does, committing (with fsync) after every episode.
-formats::Status write_bench_dataset(const BenchData& data, const CodecCase& codec,
+pmp::Status write_bench_dataset(const BenchData& data, const CodecCase& codec,
                                     const std::filesystem::path& path);
 
 /// Reads every episode of `stream` whole through Dataset::read into `buffer` (resized as
 /// needed). Returns the raw bytes read.
-formats::Result<uint64_t> read_all_episodes(const formats::Dataset& dataset,
+pmp::Result<uint64_t> read_all_episodes(const formats::Dataset& dataset,
                                             const std::string& stream,
                                             std::vector<uint8_t>& buffer);
 
@@ -89,11 +89,11 @@ struct StoredBlock {
 
 /// The stored bytes of every block of `stream`, read straight from the data files at the
 /// offsets the manifest gives (no checksum or decoding).
-formats::Result<std::vector<StoredBlock>> read_stored_blocks(const formats::Dataset& dataset,
+pmp::Result<std::vector<StoredBlock>> read_stored_blocks(const formats::Dataset& dataset,
                                                              const std::string& stream);
 
 /// Plain single-threaded ZSTD_decompress of every block into `buffer`. Returns raw bytes.
-formats::Result<uint64_t> zstd_decompress_all(const std::vector<StoredBlock>& blocks,
+pmp::Result<uint64_t> zstd_decompress_all(const std::vector<StoredBlock>& blocks,
                                               std::vector<uint8_t>& buffer);
 
 /// Raw bytes over stored bytes of `stream`, from the manifest's block sizes.
@@ -155,6 +155,6 @@ struct FormatBenchReport {
 };
 
 /// Runs every case of every kind. Fails with the first error, naming the case.
-formats::Result<FormatBenchReport> run_format_bench(const FormatBenchOptions& options);
+pmp::Result<FormatBenchReport> run_format_bench(const FormatBenchOptions& options);
 
 }  // namespace pmp::bench

@@ -57,12 +57,12 @@ struct Fixture {
     auto it = datasets.find(name);
     if (it != datasets.end()) return it->second.get();
     const fs::path path = dir / name;
-    if (auto s = pmp::bench::write_bench_dataset(data.at(kind), codec, path); !s.is_ok()) {
+    if (auto s = pmp::bench::write_bench_dataset(data.at(kind), codec, path); !s.ok()) {
       state.SkipWithError(s.message.c_str());
       return nullptr;
     }
     auto opened = pmp::formats::Dataset::open(path);
-    if (!opened.is_ok()) {
+    if (!opened.ok()) {
       state.SkipWithError(opened.status().message.c_str());
       return nullptr;
     }
@@ -98,7 +98,7 @@ void BM_Write(benchmark::State& state, DataKind kind, CodecCase codec) {
     std::error_code ec;
     fs::remove_all(path, ec);
     state.ResumeTiming();
-    if (auto s = pmp::bench::write_bench_dataset(data, codec, path); !s.is_ok()) {
+    if (auto s = pmp::bench::write_bench_dataset(data, codec, path); !s.ok()) {
       state.SkipWithError(s.message.c_str());
       break;
     }
@@ -116,7 +116,7 @@ void BM_Read(benchmark::State& state, DataKind kind, CodecCase codec) {
   uint64_t bytes = 0;
   for (auto _ : state) {
     auto n = pmp::bench::read_all_episodes(*ds, stream, buffer);
-    if (!n.is_ok()) {
+    if (!n.ok()) {
       state.SkipWithError(n.status().message.c_str());
       break;
     }
@@ -130,7 +130,7 @@ void BM_ZstdDecompress(benchmark::State& state, CodecCase codec) {
   const auto* ds = fixture().dataset(DataKind::kDepth, codec, state);
   if (!ds) return;
   auto blocks = pmp::bench::read_stored_blocks(*ds, stream_of(DataKind::kDepth));
-  if (!blocks.is_ok()) {
+  if (!blocks.ok()) {
     state.SkipWithError(blocks.status().message.c_str());
     return;
   }
@@ -138,7 +138,7 @@ void BM_ZstdDecompress(benchmark::State& state, CodecCase codec) {
   uint64_t bytes = 0;
   for (auto _ : state) {
     auto n = pmp::bench::zstd_decompress_all(*blocks, buffer);
-    if (!n.is_ok()) {
+    if (!n.ok()) {
       state.SkipWithError(n.status().message.c_str());
       break;
     }

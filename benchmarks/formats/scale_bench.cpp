@@ -13,20 +13,17 @@
 
 #include "bench_util.hpp"
 #include "pmp/datasets/sampler.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::bench {
 
 namespace fs = std::filesystem;
-using formats::Status;
 
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double ms_since(Clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
 
 /// Four small streams, as a tiny real episode has: actions, state, 8x8 RGB and depth.
 std::vector<formats::StreamSpec> tiny_specs() {
@@ -53,7 +50,7 @@ Status write_tiny(formats::DatasetWriter& w, int64_t first, int64_t last) {
   std::mt19937 rng{uint32_t(first)};
   for (int64_t i = first; i < last; ++i) {
     auto ep = w.begin_episode("episode_" + std::to_string(i), names);
-    if (!ep.is_ok()) return ep.status();
+    if (!ep.ok()) return ep.status();
     for (const auto& s : specs) {
       std::vector<uint8_t> bytes(size_t(s.step_bytes() * 2));
       for (auto& b : bytes) b = uint8_t(rng() & 0x0f);
@@ -64,7 +61,7 @@ Status write_tiny(formats::DatasetWriter& w, int64_t first, int64_t last) {
     (*ep)->set_camera("static", {60, 60, 4, 4, 8, 8, "none", {}, "opencv"});
     PMP_RETURN_IF_ERROR((*ep)->finish());
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 double rss_mib() {
@@ -76,26 +73,26 @@ double rss_mib() {
 
 /// A minimal commit: fsync of a data file and its directory, then one small file published
 /// atomically (write, fsync, rename, fsync of the directory).
-formats::Result<double> fsync_floor(const fs::path& dir, int runs) {
+pmp::Result<double> fsync_floor(const fs::path& dir, int runs) {
   fs::create_directories(dir / "data");
   const fs::path data = dir / "data" / "blocks";
   const int fd = ::open(data.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-  if (fd < 0) return formats::make_error(formats::StatusCode::kIoError, "cannot create " + data.string());
+  if (fd < 0) return pmp::make_error(pmp::StatusCode::kIoError, "cannot create " + data.string());
   const int dir_fd = ::open((dir / "data").c_str(), O_RDONLY | O_DIRECTORY);
   const std::string record(1500, 'x');  // about one episode's log record
   std::vector<double> ms;
   for (int r = 0; r < runs; ++r) {
     const auto t0 = Clock::now();
     if (::write(fd, record.data(), 256) != 256 || ::fsync(fd) != 0 || ::fsync(dir_fd) != 0) break;
-    if (!formats::write_file_atomic(dir / ("record" + std::to_string(r)), record).is_ok()) break;
-    ms.push_back(ms_since(t0));
+    if (!pmp::write_file_atomic(dir / ("record" + std::to_string(r)), record).ok()) break;
+    ms.push_back(ms_between(t0));
   }
   ::close(dir_fd);
   ::close(fd);
   return median(ms);
 }
 
-formats::Result<ScalePoint> measure(const fs::path& path, int format, int64_t episodes,
+pmp::Result<ScalePoint> measure(const fs::path& path, int format, int64_t episodes,
                                     int64_t already, const ScaleBenchOptions& o) {
   formats::WriterOptions options;
   options.format_version = format;
@@ -103,7 +100,7 @@ formats::Result<ScalePoint> measure(const fs::path& path, int format, int64_t ep
   options.commit_every_episodes = 1 << 30;
   {  // Grow to `episodes - commits` in batches (their cost is not what is measured).
     auto w = formats::DatasetWriter::open(path, options);
-    if (!w.is_ok()) return w.status();
+    if (!w.ok()) return w.status();
     for (const auto& s : tiny_specs()) PMP_RETURN_IF_ERROR((*w)->declare_stream(s));
     const int64_t target = std::max<int64_t>(already, episodes - o.commits);
     for (int64_t i = already; i < target; i += 2000) {
@@ -118,13 +115,13 @@ formats::Result<ScalePoint> measure(const fs::path& path, int format, int64_t ep
   {  // Then single-episode commits, each timed.
     options.commit_every_episodes = 1;
     auto w = formats::DatasetWriter::open(path, options);
-    if (!w.is_ok()) return w.status();
+    if (!w.ok()) return w.status();
     const int64_t have = int64_t((*w)->manifest().episodes.size());
     std::vector<double> ms;
     for (int64_t i = have; i < episodes; ++i) {
       const auto t0 = Clock::now();
       PMP_RETURN_IF_ERROR(write_tiny(**w, i, i + 1));
-      ms.push_back(ms_since(t0));
+      ms.push_back(ms_between(t0));
     }
     PMP_RETURN_IF_ERROR((*w)->close());
     p.commit_ms = median(ms);
@@ -138,16 +135,16 @@ formats::Result<ScalePoint> measure(const fs::path& path, int format, int64_t ep
   p.open_ms = median_ms(o.opens, [&] { (void)formats::Dataset::open(path, {.cache_bytes = 0}); });
   {
     auto d = formats::Dataset::open(path, {.cache_bytes = 0});
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     p.open_rss_mib = std::max(0.0, rss_mib() - rss_before);
   }
   p.first_episode_ms = median_ms(o.opens, [&] {
     auto d = formats::Dataset::open(path, {.cache_bytes = 0});
-    if (d.is_ok()) (void)(*d)->episodes()[(*d)->episodes().size() / 2].blocks.size();
+    if (d.ok()) (void)(*d)->episodes()[(*d)->episodes().size() / 2].blocks.size();
   });
   p.sample_index_ms = median_ms(std::max(1, o.opens / 2), [&] {
     auto d = formats::Dataset::open(path, {.cache_bytes = 0});
-    if (!d.is_ok()) return;
+    if (!d.ok()) return;
     datasets::IndexOptions index;
     index.unit_stream = "actions";
     index.episodes.resize((*d)->episodes().size());
@@ -160,7 +157,7 @@ formats::Result<ScalePoint> measure(const fs::path& path, int format, int64_t ep
 
 }  // namespace
 
-formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
+pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
   const bool temporary = o.dir.empty();
   const fs::path root = temporary ? fs::temp_directory_path() /
                                         ("pmp-bench-scale-" + std::to_string(::getpid()))
@@ -173,7 +170,7 @@ formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
     if (o.progress) o.progress(line);
   };
   auto floor = fsync_floor(root / "floor", 100);
-  if (!floor.is_ok()) return floor.status();
+  if (!floor.ok()) return floor.status();
   report.fsync_floor_ms = *floor;
   say("fsync floor " + std::to_string(report.fsync_floor_ms) + " ms");
   for (int format : {2, 1}) {
@@ -185,7 +182,7 @@ formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
       if (format == 1 && n > o.old_layout_max) break;
       say("format " + std::to_string(format) + ": " + std::to_string(n) + " episodes");
       auto p = measure(path, format, n, have, run);
-      if (!p.is_ok()) return p.status();
+      if (!p.ok()) return p.status();
       report.points.push_back(*p);
       have = n;
     }
@@ -199,19 +196,19 @@ formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
       formats::WriterOptions options;
       options.commit_every_episodes = 1 << 30;
       auto w = formats::DatasetWriter::open(shards.back(), options);
-      if (!w.is_ok()) return w.status();
+      if (!w.ok()) return w.status();
       for (const auto& s : tiny_specs()) PMP_RETURN_IF_ERROR((*w)->declare_stream(s));
       // Distinct keys across shards: episode numbers continue from shard to shard.
       PMP_RETURN_IF_ERROR(write_tiny(**w, k * o.merge_shard_episodes, (k + 1) * o.merge_shard_episodes));
       PMP_RETURN_IF_ERROR((*w)->close());
       auto compacted = formats::compact_dataset(shards.back());
-      if (!compacted.is_ok()) return compacted.status();
+      if (!compacted.ok()) return compacted.status();
     }
     say("merge: merging");
     const auto t0 = Clock::now();
     auto merged = formats::merge_datasets(root / "merged", shards, "pmp bench scale");
-    if (!merged.is_ok()) return merged.status();
-    report.merge_ms = ms_since(t0);
+    if (!merged.ok()) return merged.status();
+    report.merge_ms = ms_between(t0);
     report.merge_shards = o.merge_shards;
     report.merge_episodes = merged->episodes;
     report.merged_open_ms =

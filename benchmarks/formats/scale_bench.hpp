@@ -14,7 +14,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::bench {
 
@@ -54,6 +54,6 @@ struct ScaleBenchReport {
   std::string table() const;
 };
 
-formats::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& options);
+pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& options);
 
 }  // namespace pmp::bench

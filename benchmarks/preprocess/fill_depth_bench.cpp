@@ -53,9 +53,9 @@ std::vector<Frame> make_frames(int height, int width, const FillDepthBenchOption
 
 }  // namespace
 
-formats::Result<FillDepthBenchReport> run_fill_depth_bench(const FillDepthBenchOptions& options) {
+pmp::Result<FillDepthBenchReport> run_fill_depth_bench(const FillDepthBenchOptions& options) {
   using Clock = std::chrono::steady_clock;
-  using Fill = std::function<formats::Result<preprocess::FilledDepth>(const Frame&, int, int)>;
+  using Fill = std::function<pmp::Result<preprocess::FilledDepth>(const Frame&, int, int)>;
   const std::vector<std::pair<std::string, Fill>> methods = {
       {"laplacian-guided",
        [](const Frame& f, int h, int w) { return preprocess::fill_depth(f.holed, h, w, f.rgb); }},
@@ -85,7 +85,7 @@ formats::Result<FillDepthBenchReport> run_fill_depth_bench(const FillDepthBenchO
           const auto start = Clock::now();
           auto out = fill(f, height, width);
           ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - start).count());
-          if (!out.is_ok()) return out.status();
+          if (!out.ok()) return out.status();
           if (r > 0) continue;
           const double rmse = preprocess::masked_rmse(out->depth, f.truth, f.mask);
           const double k = double(std::count(f.mask.begin(), f.mask.end(), 1));

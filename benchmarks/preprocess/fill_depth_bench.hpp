@@ -11,7 +11,7 @@
 #include <utility>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::bench {
 
@@ -41,6 +41,6 @@ struct FillDepthBenchReport {
   std::string table() const;
 };
 
-formats::Result<FillDepthBenchReport> run_fill_depth_bench(const FillDepthBenchOptions& options);
+pmp::Result<FillDepthBenchReport> run_fill_depth_bench(const FillDepthBenchOptions& options);
 
 }  // namespace pmp::bench

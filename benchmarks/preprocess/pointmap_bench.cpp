@@ -94,7 +94,7 @@ PointmapBenchReport run_pointmap_bench(const PointmapBenchOptions& options) {
     std::vector<std::vector<float>> depth;
     std::vector<std::vector<float>> points(size_t(options.cameras), std::vector<float>(3 * px));
     std::vector<std::vector<uint8_t>> valid(size_t(options.cameras), std::vector<uint8_t>(px));
-    std::vector<preprocess::Mat4> poses;
+    std::vector<Pose> poses;
     formats::Intrinsics k;
     k.width = w;
     k.height = h;
@@ -104,7 +104,7 @@ PointmapBenchReport run_pointmap_bench(const PointmapBenchOptions& options) {
     preprocess::UnprojectOptions o;
     o.min_depth = 0.1f;
     o.max_depth = 1.5f;
-    o.box = preprocess::Box{{-1, -1, -1}, {1, 1, 2}};
+    o.box = Box3{{-1, -1, -1}, {1, 1, 2}};
     for (int c = 0; c < options.cameras; ++c) {
       depth.push_back(make_depth(w, h, c));
       const double a = 0.7 * c;  // a rotation about z and an offset per camera

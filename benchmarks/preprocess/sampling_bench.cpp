@@ -91,7 +91,7 @@ std::string SamplingBenchReport::table() const {
   return buf;
 }
 
-formats::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptions& options) {
+pmp::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptions& options) {
   SamplingBenchReport rep;
   rep.options = options;
   rep.threads = static_cast<int>(std::thread::hardware_concurrency());
@@ -105,9 +105,9 @@ formats::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptio
 
   // One untimed call each: PCL's start-seed search and page faults are not what is measured.
   auto pmp_sel = preprocess::farthest_point_sampling(cloud, options.samples, 0, Backend::kPmp, so);
-  if (!pmp_sel.is_ok()) return pmp_sel.status();
+  if (!pmp_sel.ok()) return pmp_sel.status();
   auto pcl_sel = preprocess::farthest_point_sampling(cloud, options.samples, 0, Backend::kPcl);
-  if (!pcl_sel.is_ok()) return pcl_sel.status();
+  if (!pcl_sel.ok()) return pcl_sel.status();
   rep.fps_identical = *pmp_sel == *pcl_sel;
   say("fps: pmp");
   rep.fps_pmp_ms = median_ms(options.runs, [&] {
@@ -125,9 +125,9 @@ formats::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptio
     queries.insert(queries.end(), cloud.begin() + 3 * s, cloud.begin() + 3 * s + 3);
   }
   auto pmp_nn = preprocess::knn(cloud, queries, options.k, Backend::kPmp, so);
-  if (!pmp_nn.is_ok()) return pmp_nn.status();
+  if (!pmp_nn.ok()) return pmp_nn.status();
   auto pcl_nn = preprocess::knn(cloud, queries, options.k, Backend::kPcl);
-  if (!pcl_nn.is_ok()) return pcl_nn.status();
+  if (!pcl_nn.ok()) return pcl_nn.status();
   rep.knn_identical = true;
   const auto k = static_cast<size_t>(options.k);
   auto sq = [&](size_t point, size_t query) {

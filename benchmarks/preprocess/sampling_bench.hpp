@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::bench {
 
@@ -47,6 +47,6 @@ struct SamplingBenchReport {
 /// cameras of size x size pixels, topped up from later steps to views*size*size points.
 std::vector<float> make_sampling_cloud(int views, int size);
 
-formats::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptions& options);
+pmp::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptions& options);
 
 }  // namespace pmp::bench

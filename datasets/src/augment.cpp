@@ -5,29 +5,23 @@
 #include <cmath>
 #include <cstring>
 
-#include "random.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::datasets {
 
 namespace {
-
-uint64_t fnv1a(std::string_view s) {
-  uint64_t h = 0xCBF29CE484222325ull;
-  for (unsigned char c : s) h = (h ^ c) * 0x100000001B3ull;
-  return h;
-}
 
 uint8_t to_u8(float x) { return static_cast<uint8_t>(std::clamp(std::lround(x), 0L, 255L)); }
 
 }  // namespace
 
 uint64_t sample_seed(uint64_t seed, int64_t epoch, int64_t flat_sample) {
-  return detail::mix(detail::mix(seed ^ 0xA5A5A5A5ull, uint64_t(epoch)), uint64_t(flat_sample));
+  return pmp::mix(pmp::mix(seed ^ 0xA5A5A5A5ull, uint64_t(epoch)), uint64_t(flat_sample));
 }
 
 ShiftOffset draw_shift(uint64_t seed, std::string_view camera, int pad) {
   if (pad <= 0) return {pad, pad};  // the identity crop
-  detail::Rng rng(detail::mix(seed, fnv1a(camera) ^ 0x5157ull));
+  pmp::Rng rng(pmp::mix(seed, hash_text(camera) ^ 0x5157ull));
   const auto span = uint64_t(2 * pad + 1);
   ShiftOffset o;
   o.dx = int(rng.below(span));
@@ -56,7 +50,7 @@ void shift_image(const void* src, void* dst, int height, int width, size_t pixel
 }
 
 ColorJitter draw_jitter(uint64_t seed, std::string_view camera, const AugmentConfig& c) {
-  detail::Rng rng(detail::mix(seed, fnv1a(camera) ^ 0xC010ull));
+  pmp::Rng rng(pmp::mix(seed, hash_text(camera) ^ 0xC010ull));
   ColorJitter j;
   // Always three draws, so enabling one factor does not change the others' values.
   const double b = rng.uniform(), k = rng.uniform(), s = rng.uniform();
@@ -86,7 +80,7 @@ void jitter_rgb(uint8_t* rgb, int64_t pixels, const ColorJitter& j) {
 
 void add_point_noise(float* points, int64_t pixels, float std, uint64_t seed) {
   if (!(std > 0)) return;
-  detail::Rng rng(seed);
+  pmp::Rng rng(seed);
   // Box-Muller gives two normals per pair of uniforms; keep the spare.
   double spare = 0;
   bool have_spare = false;

@@ -73,13 +73,13 @@ BlockCache::Data BlockCache::allocate(size_t bytes) {
   });
 }
 
-formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, int64_t episode,
+pmp::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, int64_t episode,
                                                   int stream_id, const std::string& stream,
                                                   size_t block_index,
                                                   const formats::BlockRef& block) {
   const Key key{episode, stream_id, block_index};
-  std::promise<formats::Result<Data>> promise;
-  std::shared_future<formats::Result<Data>> waiting;
+  std::promise<pmp::Result<Data>> promise;
+  std::shared_future<pmp::Result<Data>> waiting;
   {
     std::lock_guard lock(mutex_);
     if (auto it = index_.find(key); it != index_.end()) {
@@ -97,16 +97,16 @@ formats::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& datase
   // This caller decodes. A whole-block read decodes straight into our buffer (the Dataset's
   // own block cache is bypassed), so each block is decoded once while it stays cached here.
   Data buffer = allocate(block.raw_size);
-  const formats::Status s = dataset.read(episode, stream, block.begin, block.end,
+  const pmp::Status s = dataset.read(episode, stream, block.begin, block.end,
                                          const_cast<uint8_t*>(buffer.get()), block.raw_size);
-  formats::Result<Data> result =
-      s.is_ok() ? formats::Result<Data>(std::move(buffer)) : formats::Result<Data>(s);
+  pmp::Result<Data> result =
+      s.ok() ? pmp::Result<Data>(std::move(buffer)) : pmp::Result<Data>(s);
   promise.set_value(result);
   std::lock_guard lock(mutex_);
-  if (s.is_ok()) decoded_bytes_ += int64_t(block.raw_size);
+  if (s.ok()) decoded_bytes_ += int64_t(block.raw_size);
   auto it = index_.find(key);
   if (it == index_.end()) return result;  // evicted while decoding
-  if (!s.is_ok()) {  // not cached: a later read retries (and fails again if the data is bad)
+  if (!s.ok()) {  // not cached: a later read retries (and fails again if the data is bad)
     lru_.erase(it->second);
     index_.erase(it);
     return result;

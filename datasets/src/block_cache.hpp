@@ -32,7 +32,7 @@ class BlockCache {
   /// Decoded steps [block.begin, block.end) of `stream` (id `stream_id`, any small integer
   /// unique per stream name) of `episode`. Errors come from Dataset::read and name the
   /// dataset, episode, stream and chunk.
-  formats::Result<Data> get(const formats::Dataset& dataset, int64_t episode, int stream_id,
+  pmp::Result<Data> get(const formats::Dataset& dataset, int64_t episode, int stream_id,
                             const std::string& stream, size_t block_index,
                             const formats::BlockRef& block);
 
@@ -55,7 +55,7 @@ class BlockCache {
   };
   struct Entry {
     Key key;
-    std::shared_future<formats::Result<Data>> value;
+    std::shared_future<pmp::Result<Data>> value;
     size_t bytes = 0;  ///< 0 while decoding
   };
 

@@ -1,5 +1,6 @@
 // LoaderConfig: defaults, validation and JSON.
 #include "pmp/datasets/config.hpp"
+#include "pmp/core/json_reader.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -10,9 +11,6 @@ namespace pmp::datasets {
 
 namespace {
 
-using formats::make_error;
-using formats::Status;
-using formats::StatusCode;
 using nlohmann::json;
 
 /// A bad field: "loader config: '<field>' <problem>".
@@ -53,27 +51,26 @@ const EnumNames<PointmapSource> kPointmapNames{{{PointmapSource::kAuto, "auto"},
 const EnumNames<SplitPart> kSplitNames{
     {{SplitPart::kAll, "all"}, {SplitPart::kTrain, "train"}, {SplitPart::kVal, "val"}}};
 
+// Typed values through the shared field reader, so the wording matches every other config:
+// "loader config: batch_size: expected an integer >= 1, got \"x\"".
+template <class T>
+T read_value(const json& j, const std::string& field, T min = std::numeric_limits<T>::lowest()) {
+  try {
+    return fields::get_as<T>(j, field, min);
+  } catch (const fields::FieldError& e) {
+    throw ConfigError(std::string("loader config: ") + e.what());
+  }
+}
 template <class T>
 T read_integer(const json& j, const std::string& field, T min) {
-  if (!j.is_number_integer() || (j.is_number_unsigned() ? false : j.get<int64_t>() < int64_t(min)))
-    fail(field, "must be an integer >= " + std::to_string(min) + ", got " + j.dump());
-  return j.get<T>();
+  return read_value<T>(j, field, min);
 }
-
 double read_number(const json& j, const std::string& field, double min) {
-  if (!j.is_number() || !(j.get<double>() >= min))
-    fail(field, "must be a number >= " + std::to_string(min) + ", got " + j.dump());
-  return j.get<double>();
+  return read_value<double>(j, field, min);
 }
-
-bool read_bool(const json& j, const std::string& field) {
-  if (!j.is_boolean()) fail(field, "must be true or false, got " + j.dump());
-  return j.get<bool>();
-}
-
+bool read_bool(const json& j, const std::string& field) { return read_value<bool>(j, field); }
 std::string read_string(const json& j, const std::string& field) {
-  if (!j.is_string()) fail(field, "must be a string, got " + j.dump());
-  return j.get<std::string>();
+  return read_value<std::string>(j, field);
 }
 
 std::vector<int64_t> read_offsets(const json& j, const std::string& field) {
@@ -116,8 +113,8 @@ void read_augment(const json& j, AugmentConfig& a) {
   }
 }
 
-WorkspaceBox read_workspace(const json& j, const std::string& field) {
-  WorkspaceBox box;
+Box3 read_workspace(const json& j, const std::string& field) {
+  Box3 box;
   for (const auto& [key, v] : object_field(j, field).items()) {
     if (key != "min" && key != "max") fail(field + "." + key, "is not a known field (min, max)");
     if (!v.is_array() || v.size() != 3)
@@ -309,7 +306,7 @@ Status LoaderConfig::validate() const {
       if (mode != NormMode::kNone && is_pointmap_key(key))
         return bad("normalize." + key, "is set, but 'workspace' normalises the point maps");
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 json LoaderConfig::to_json() const {
@@ -362,7 +359,7 @@ json LoaderConfig::to_json() const {
             {"point_noise_std", augment.point_noise_std}}}};
 }
 
-formats::Result<LoaderConfig> LoaderConfig::from_json(const json& j) {
+pmp::Result<LoaderConfig> LoaderConfig::from_json(const json& j) {
   LoaderConfig c;
   if (!j.is_object())
     return make_error(StatusCode::kInvalidArgument, "loader config: expected a JSON object");

@@ -19,7 +19,9 @@
 #include "pmp/datasets/augment.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/preprocess/pointmap.hpp"
-#include "random.hpp"
+#include "pmp/core/random.hpp"
+#include "pmp/core/text.hpp"
+#include "pmp/core/error.hpp"
 
 namespace pmp::datasets {
 
@@ -28,21 +30,12 @@ namespace {
 using formats::BlockRef;
 using formats::DType;
 using formats::EpisodeInfo;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 constexpr size_t kAlign = 64;  // bytes; every tensor starts on a cache line (and AVX-512 load)
 
 size_t align_up(size_t n) { return (n + kAlign - 1) / kAlign * kAlign; }
 
-std::string shape_str(const std::vector<int64_t>& s) {
-  std::string out = "[";
-  for (size_t i = 0; i < s.size(); ++i) out += (i ? "," : "") + std::to_string(s[i]);
-  return out + "]";
-}
 
 /// How stored step bytes become delivered step bytes.
 enum class Convert { kCopy, kHalfToFloat, kDoubleToFloat, kDepthToMetres };
@@ -313,7 +306,7 @@ Status Loader::Impl::build_plans(const std::vector<int64_t>& episodes) {
                                 std::to_string(cam->second.width) + "x" +
                                 std::to_string(cam->second.height) + ", convention '" +
                                 cam->second.convention + "') do not fit stream '" + p.stream +
-                                "' " + shape_str(p.spec->shape));
+                                "' " + shape_text(p.spec->shape));
       }
       p.layout.dtype = p.source == Source::kPointmap ? DType::kFloat32 : DType::kUInt8;
       p.layout.step_shape = p.source == Source::kPointmap ? std::vector<int64_t>{h, w, 3}
@@ -356,7 +349,7 @@ Status Loader::Impl::build_plans(const std::vector<int64_t>& episodes) {
     }
     plans.push_back(std::move(p));
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Status Loader::Impl::build_normalization() {
@@ -376,7 +369,7 @@ Status Loader::Impl::build_normalization() {
                             "; only float keys are normalised");
   }
   auto loaded = Normalization::for_reader(*ds, cfg);
-  if (!loaded.is_ok()) return loaded.status();
+  if (!loaded.ok()) return loaded.status();
   norm = std::move(loaded).value();
   for (Plan& p : plans) {
     if (!norm.has(p.layout.key)) continue;
@@ -390,12 +383,12 @@ Status Loader::Impl::build_normalization() {
                             std::to_string(last));
     p.normalized = true;
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Status Loader::Impl::build_relative_actions() {
   const auto n = int64_t(cfg.relative_actions);
-  if (n == 0) return Status::ok();
+  if (n == 0) return OkStatus();
   auto bad = [&](const std::string& why) {
     return make_error(StatusCode::kInvalidArgument,
                       who() + ": loader config 'relative_actions' = " + std::to_string(n) + ": " +
@@ -408,13 +401,13 @@ Status Loader::Impl::build_relative_actions() {
     if (l.key == cfg.action && !found_action) {
       if (!vector || l.step_shape[0] < n)
         return bad("action '" + cfg.action + "' must be a float vector of at least " +
-                   std::to_string(n) + " values, is " + shape_str(l.step_shape));
+                   std::to_string(n) + " values, is " + shape_text(l.step_shape));
       action_plan = i;
       found_action = true;
     } else if (l.key == "state" && !found_state) {
       if (!vector || l.step_shape[0] < n)
         return bad("'state' must be a float vector of at least " + std::to_string(n) +
-                   " values, is " + shape_str(l.step_shape));
+                   " values, is " + shape_text(l.step_shape));
       if (std::find(l.offsets.begin(), l.offsets.end(), 0) == l.offsets.end())
         return bad("'state' is not read at the sample's step (offset 0)");
       state_plan = i;
@@ -422,7 +415,7 @@ Status Loader::Impl::build_relative_actions() {
     }
   }
   if (!found_action || !found_state) return bad("needs both the action and 'state' keys");
-  return Status::ok();
+  return OkStatus();
 }
 
 Status Loader::Impl::make_actions_relative(const EpisodeInfo& e, int64_t step, uint8_t* actions,
@@ -436,7 +429,7 @@ Status Loader::Impl::make_actions_relative(const EpisodeInfo& e, int64_t step, u
   auto* a = reinterpret_cast<float*>(actions);
   for (size_t j = 0; j < steps; ++j)
     for (size_t d = 0; d < size_t(cfg.relative_actions); ++d) a[j * a_dims + d] -= scratch.state[d];
-  return Status::ok();
+  return OkStatus();
 }
 
 void Loader::Impl::build_layout() {
@@ -469,7 +462,7 @@ Status Loader::Impl::check_position(const Position& p) {
                       "loader: position sample_in_epoch " + std::to_string(p.sample_in_epoch) +
                           " is past this rank's " + std::to_string(shard.size()) +
                           " samples per epoch");
-  return Status::ok();
+  return OkStatus();
 }
 
 // --- Scheduling -------------------------------------------------------------------------------
@@ -524,13 +517,14 @@ void Loader::Impl::worker() {
     Result<Batch> r = [&]() -> Result<Batch> {
       try {
         return assemble(job, scratch);
-      } catch (const std::exception& e) {  // bad_alloc and the like
-        return make_error(StatusCode::kIoError, std::string("loader worker: ") + e.what());
+      } catch (...) {  // bad_alloc becomes kOutOfMemory, not an I/O error
+        const Status s = status_of_current_exception();
+        return make_error(s.code, "loader worker: " + s.message);
       }
     }();
     {
       std::lock_guard lock(mutex);
-      if (!r.is_ok()) issuing_done = true;  // stop after the failed batch; earlier ones finish
+      if (!r.ok()) issuing_done = true;  // stop after the failed batch; earlier ones finish
       results.emplace(job.ticket, std::move(r));
     }
     result_cv.notify_all();
@@ -550,7 +544,7 @@ Result<const uint8_t*> Loader::Impl::step_data(const EpisodeInfo& e, const std::
     return make_error(StatusCode::kCorrupt, who(e) + ", stream '" + stream +
                                                 "': no block holds step " + std::to_string(step));
   auto data = cache->get(*ds, e.index, id, stream, size_t(it - blocks.begin()), *it);
-  if (!data.is_ok()) return data.status();
+  if (!data.ok()) return data.status();
   hold = std::move(data).value();
   return hold.get() + size_t(step - it->begin) * step_bytes;
 }
@@ -560,7 +554,7 @@ Status Loader::Impl::produce(const Plan& p, const EpisodeInfo& e, int64_t step, 
   detail::BlockCache::Data hold, hold_pose;
   const auto in_bytes = size_t(p.spec->step_bytes());
   auto data = step_data(e, p.stream, p.stream_id, step, in_bytes, hold);
-  if (!data.is_ok()) return data.status();
+  if (!data.ok()) return data.status();
   const uint8_t* in = *data;
   if (p.source == Source::kStored) {
     const size_t n = in_bytes / formats::dtype_size(p.spec->dtype);
@@ -591,14 +585,14 @@ Status Loader::Impl::produce(const Plan& p, const EpisodeInfo& e, int64_t step, 
         }
         break;
     }
-    return Status::ok();
+    return OkStatus();
   }
 
   // On the fly: unproject this step's depth with its pose, as `pmp preprocess pointmaps` does.
   const auto pose_bytes = size_t(p.extrinsics_spec->step_bytes());
   auto pose_data = step_data(e, p.extrinsics, p.extrinsics_id, step, pose_bytes, hold_pose);
-  if (!pose_data.is_ok()) return pose_data.status();
-  preprocess::Mat4 pose;
+  if (!pose_data.ok()) return pose_data.status();
+  Pose pose;
   for (size_t i = 0; i < 16; ++i) {
     if (p.extrinsics_spec->dtype == DType::kFloat64) {
       std::memcpy(&pose[i], *pose_data + 8 * i, 8);
@@ -630,7 +624,7 @@ Status Loader::Impl::produce(const Plan& p, const EpisodeInfo& e, int64_t step, 
     preprocess::unproject_depth(reinterpret_cast<const float*>(in), k, pose, o, points, valid);
   else
     preprocess::unproject_depth(reinterpret_cast<const uint16_t*>(in), k, pose, o, points, valid);
-  return Status::ok();
+  return OkStatus();
 }
 
 void Loader::Impl::augment(const Plan& p, uint8_t* base, size_t steps, uint64_t seed,
@@ -655,7 +649,7 @@ void Loader::Impl::augment(const Plan& p, uint8_t* base, size_t steps, uint64_t 
     for (size_t j = 0; j < steps; ++j)
       add_point_noise(reinterpret_cast<float*>(base + j * p.out_step_bytes), pixels,
                       a.point_noise_std,
-                      detail::mix(seed, (uint64_t(p.stream_id) << 32) + uint64_t(j)));
+                      pmp::mix(seed, (uint64_t(p.stream_id) << 32) + uint64_t(j)));
   }
 }
 
@@ -694,7 +688,7 @@ Status Loader::Impl::assemble_sample(Batch& b, size_t i, Scratch& scratch) {
         std::fill(emb, emb + embedding_dims, 0.0f);
     }
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<Batch> Loader::Impl::assemble(const Job& job, Scratch& scratch) {
@@ -737,7 +731,7 @@ Result<Batch> Loader::Impl::assemble(const Job& job, Scratch& scratch) {
   }
   for (size_t i = 0; i < n; ++i) {
     Status s = assemble_sample(b, i, scratch);
-    if (!s.is_ok())
+    if (!s.ok())
       return make_error(s.code, "loader: epoch " + std::to_string(job.epoch) + ", batch " +
                                     std::to_string(job.index) + ": " + s.message);
   }
@@ -766,7 +760,7 @@ Result<std::unique_ptr<Loader>> Loader::open(const std::filesystem::path& path,
   formats::OpenOptions o;
   o.cache_bytes = 0;  // the loader's decode-once cache replaces the Dataset's
   auto ds = formats::Dataset::open(path, o);
-  if (!ds.is_ok()) return ds.status();
+  if (!ds.ok()) return ds.status();
   return create(std::move(ds).value(), config, start);
 }
 
@@ -779,7 +773,7 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
   m.ds = std::move(dataset);
   m.cfg = config;
   auto episodes = select_episodes(*m.ds, m.cfg);
-  if (!episodes.is_ok()) return episodes.status();
+  if (!episodes.ok()) return episodes.status();
   PMP_RETURN_IF_ERROR(m.build_plans(*episodes));
   for (const std::string& entry : m.cfg.blank) {
     bool matched = false;
@@ -810,7 +804,7 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
     io.max_offset = std::max(io.max_offset, p.layout.offsets.back());
   }
   auto index = SampleIndex::build(*m.ds, io);
-  if (!index.is_ok()) return index.status();
+  if (!index.ok()) return index.status();
   m.index = std::make_shared<const SampleIndex>(std::move(index).value());
   m.total = m.index->size();
   m.window_chunks = m.cfg.shuffle_chunks > 0 ? m.cfg.shuffle_chunks : m.sized_window(*episodes);
@@ -873,7 +867,7 @@ std::optional<Batch> Loader::next() {
   Result<Batch> r = std::move(it->second);
   m.results.erase(it);
   ++m.consumed;
-  if (!r.is_ok()) {
+  if (!r.ok()) {
     m.error.emplace(r.status().code, r.status().message);
     m.stop = true;
     lock.unlock();

@@ -7,8 +7,6 @@ namespace pmp::datasets {
 
 namespace {
 
-using formats::make_error;
-using formats::StatusCode;
 using nlohmann::json;
 
 preprocess::NormKind kind_of(NormMode m) {
@@ -16,7 +14,7 @@ preprocess::NormKind kind_of(NormMode m) {
 }
 
 /// The min-max normaliser of rows [x, y, z] that maps `box` to [-1, 1] per axis.
-preprocess::StreamNormalizer box_normalizer(const WorkspaceBox& box) {
+preprocess::StreamNormalizer box_normalizer(const Box3& box) {
   preprocess::StreamNormalizer n;
   for (size_t i = 0; i < 3; ++i) {
     preprocess::DimStats d;
@@ -37,7 +35,7 @@ const char* mode_name(NormMode m) {
 
 }  // namespace
 
-formats::Result<Normalization> Normalization::from_dataset(
+pmp::Result<Normalization> Normalization::from_dataset(
     const formats::Dataset& ds, const std::map<std::string, NormMode>& modes) {
   Normalization out;
   const std::string who = "dataset " + ds.path().string() + ": ";
@@ -51,7 +49,7 @@ formats::Result<Normalization> Normalization::from_dataset(
                           "' is to be normalised but the dataset stores no normalizers "
                           "(run `pmp preprocess DATASET stats`)");
   auto parsed = preprocess::normalizers_from_json(attrs["normalizers"]);
-  if (!parsed.is_ok()) return make_error(parsed.status().code, who + parsed.status().message);
+  if (!parsed.ok()) return make_error(parsed.status().code, who + parsed.status().message);
   const preprocess::Normalizers stored = std::move(parsed).value();
   for (const auto& [key, mode] : modes) {
     if (mode == NormMode::kNone) continue;
@@ -65,14 +63,14 @@ formats::Result<Normalization> Normalization::from_dataset(
   return out;
 }
 
-formats::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
+pmp::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
                                                          const LoaderConfig& config) {
   auto loaded = from_dataset(ds, config.normalize);
-  if (loaded.is_ok() && config.workspace)
+  if (loaded.ok() && config.workspace)
     for (const KeyConfig& k : config.keys())
       if (is_pointmap_key(k.stream))
         loaded->set(k.stream, box_normalizer(*config.workspace), NormMode::kBox);
-  if (!loaded.is_ok() || config.relative_actions == 0 || !loaded->has(config.action))
+  if (!loaded.ok() || config.relative_actions == 0 || !loaded->has(config.action))
     return loaded;
   Normalization out = std::move(loaded).value();
   const auto n = size_t(config.relative_actions);
@@ -93,9 +91,9 @@ formats::Result<Normalization> Normalization::for_reader(const formats::Dataset&
   for (const formats::EpisodeInfo& e : ds.episodes()) {
     if (!e.has_stream(config.action) || !e.has_stream("state") || e.num_steps == 0) continue;
     auto a = preprocess::read_floats(ds, e.index, config.action);
-    if (!a.is_ok()) return a.status();
+    if (!a.ok()) return a.status();
     auto s = preprocess::read_floats(ds, e.index, "state");
-    if (!s.is_ok()) return s.status();
+    if (!s.ok()) return s.status();
     if (a->size() != a_dims * size_t(e.num_steps) || s->size() != s_dims * size_t(e.num_steps))
       return make_error(StatusCode::kInvalidArgument,
                         who + "episode " + std::to_string(e.index) + " ('" + e.key +
@@ -126,7 +124,7 @@ json Normalization::to_json() const {
   return j;
 }
 
-formats::Result<Normalization> Normalization::from_json(const json& j) {
+pmp::Result<Normalization> Normalization::from_json(const json& j) {
   auto bad = [](const std::string& why) {
     return make_error(StatusCode::kInvalidArgument, "normalization: " + why);
   };
@@ -142,7 +140,7 @@ formats::Result<Normalization> Normalization::from_json(const json& j) {
     if (mode == "box") m = NormMode::kBox;
     if (m == NormMode::kNone) return bad("'" + key + "' mode must be min_max, mean_std or box");
     auto n = preprocess::normalizers_from_json(json{{key, v["normalizer"]}});
-    if (!n.is_ok()) return bad("'" + key + "': " + n.status().message);
+    if (!n.ok()) return bad("'" + key + "': " + n.status().message);
     out.entries_[key] = {n->streams.at(key), m};
   }
   return out;

@@ -7,14 +7,13 @@
 #include <set>
 #include <tuple>
 
-#include "random.hpp"
+#include "pmp/core/random.hpp"
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::datasets {
 
 namespace {
 
-using formats::make_error;
-using formats::StatusCode;
 using nlohmann::json;
 
 /// A keyed permutation of [0, n): a 4-round Feistel network over the smallest even number of
@@ -27,7 +26,7 @@ class Feistel {
     while (bits < 64 && (uint64_t(1) << bits) < n) bits += 2;
     half_ = bits / 2;
     mask_ = (uint64_t(1) << half_) - 1;
-    for (int i = 0; i < 4; ++i) keys_[i] = detail::mix(key, uint64_t(i) + 1);
+    for (int i = 0; i < 4; ++i) keys_[i] = pmp::mix(key, uint64_t(i) + 1);
   }
   uint64_t operator()(uint64_t x) const {
     if (n_ <= 1) return x;
@@ -40,7 +39,7 @@ class Feistel {
   uint64_t encrypt(uint64_t x) const {
     uint64_t l = x >> half_, r = x & mask_;
     for (uint64_t k : keys_) {
-      const uint64_t next = l ^ (detail::splitmix64(r ^ k) & mask_);
+      const uint64_t next = l ^ (pmp::splitmix64(r ^ k) & mask_);
       l = r;
       r = next;
     }
@@ -55,7 +54,7 @@ class Feistel {
 
 template <class T>
 void shuffle(std::vector<T>& v, uint64_t key) {
-  detail::Rng rng(key);
+  pmp::Rng rng(key);
   for (size_t i = v.size(); i > 1; --i) std::swap(v[i - 1], v[rng.below(i)]);
 }
 
@@ -85,16 +84,18 @@ json Position::to_json() const {
   return {{"seed", seed}, {"epoch", epoch}, {"sample_in_epoch", sample_in_epoch}};
 }
 
-formats::Result<Position> Position::from_json(const json& j) {
+pmp::Result<Position> Position::from_json(const json& j) {
   auto bad = [](const std::string& why) {
     return make_error(StatusCode::kInvalidArgument, "position: " + why);
   };
   if (!j.is_object()) return bad("expected an object {seed, epoch, sample_in_epoch}");
   Position p;
   for (const auto& [key, v] : j.items()) {
-    const bool non_negative =
-        v.is_number_unsigned() || (v.is_number_integer() && v.get<int64_t>() >= 0);
-    if (!non_negative) return bad("'" + key + "' must be an integer >= 0, got " + v.dump());
+    try {
+      (void)fields::get_as<uint64_t>(v, key);
+    } catch (const fields::FieldError& e) {
+      return bad(e.what());
+    }
     if (key == "seed")
       p.seed = v.get<uint64_t>();
     else if (key == "epoch")
@@ -121,7 +122,7 @@ SampleRef SampleIndex::at(int64_t flat) const {
   return {units_[u].episode, units_[u].begin + (flat - prefix_[u])};
 }
 
-formats::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, const IndexOptions& o) {
+pmp::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, const IndexOptions& o) {
   struct Keyed {
     std::tuple<uint32_t, uint64_t, int64_t> order;  // (file, offset, begin) of the unit's block
     SampleUnit unit;
@@ -179,13 +180,13 @@ EpochOrder::EpochOrder(std::shared_ptr<const SampleIndex> index, ShuffleMode mod
     : index_(std::move(index)),
       mode_(mode),
       shuffle_chunks_(std::max(1, shuffle_chunks)),
-      key_(detail::mix(seed, uint64_t(epoch))),
+      key_(pmp::mix(seed, uint64_t(epoch))),
       epoch_(epoch) {
   if (mode_ != ShuffleMode::kChunkBuffer) return;
   const size_t units = index_->units().size();
   unit_order_.resize(units);
   std::iota(unit_order_.begin(), unit_order_.end(), 0u);
-  shuffle(unit_order_, detail::mix(key_, 1));
+  shuffle(unit_order_, pmp::mix(key_, 1));
   // ceil(units / k) windows of as equal a size as they divide into (at most k units each):
   // a short last window would hand its batches fewer distinct chunks than the others.
   const auto k = size_t(shuffle_chunks_);
@@ -209,7 +210,7 @@ std::vector<int64_t> EpochOrder::window(size_t w) const {
     const size_t u = unit_order_[i];
     for (int64_t f = index_->unit_start(u); f < index_->unit_start(u + 1); ++f) flat.push_back(f);
   }
-  shuffle(flat, detail::mix(key_, 2 + w));
+  shuffle(flat, pmp::mix(key_, 2 + w));
   return flat;
 }
 
@@ -220,7 +221,7 @@ void EpochOrder::fill(int64_t begin, std::span<int64_t> out) const {
       for (int64_t i = 0; i < n; ++i) out[size_t(i)] = begin + i;
       return;
     case ShuffleMode::kFullRandom: {
-      const Feistel permute(uint64_t(size()), detail::mix(key_, 3));
+      const Feistel permute(uint64_t(size()), pmp::mix(key_, 3));
       for (int64_t i = 0; i < n; ++i) out[size_t(i)] = int64_t(permute(uint64_t(begin + i)));
       return;
     }
@@ -253,7 +254,7 @@ ShardRange shard_range(int64_t n, int world, int rank) {
   return {boundary(rank), boundary(rank + 1)};
 }
 
-formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds,
+pmp::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds,
                                                       const LoaderConfig& c) {
   const auto& episodes = ds.episodes();
   const std::string who = "dataset " + ds.path().string() + ": ";
@@ -304,7 +305,7 @@ formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds
                             " of " + std::to_string(n) +
                             " selected episodes leaves no training episode");
     std::vector<int64_t> shuffled = out;
-    shuffle(shuffled, detail::mix(c.split_seed, 0x5EED));
+    shuffle(shuffled, pmp::mix(c.split_seed, 0x5EED));
     const std::set<int64_t> val_set(shuffled.begin(), shuffled.begin() + val);
     std::vector<int64_t> part;
     for (int64_t i : out)

@@ -13,16 +13,13 @@
 
 #include "pmp/evaluate/prepare.hpp"
 #include "pmp/preprocess/pointmap.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::evaluate {
 namespace {
 
 using Clock = std::chrono::steady_clock;
 using formats::DType;
-
-double ms_since(Clock::time_point t0, Clock::time_point t1 = Clock::now()) {
-  return std::chrono::duration<double, std::milli>(t1 - t0).count();
-}
 
 [[noreturn]] void fail(const std::string& message) { throw ObservationError(message); }
 
@@ -33,10 +30,10 @@ void expect(const ArrayView& view, DType dtype, const std::vector<int64_t>& shap
   for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] < 0 || view.shape[i] == shape[i];
   if (!ok) {
     std::vector<int64_t> want = shape;
-    std::string s = std::string(formats::dtype_name(dtype)) + " {";
+    std::string s = std::string(formats::dtype_name(dtype)) + " [";
     for (size_t i = 0; i < want.size(); ++i)
-      s += (i ? ", " : "") + (want[i] < 0 ? std::string("*") : std::to_string(want[i]));
-    fail(what + ": expected " + s + "}, got " + describe(view.dtype, view.shape));
+      s += (i ? "," : "") + (want[i] < 0 ? std::string("*") : std::to_string(want[i]));
+    fail(what + ": expected " + s + "], got " + describe(view.dtype, view.shape));
   }
 }
 
@@ -106,7 +103,7 @@ torch::Tensor pointmap_input(const train::LoadedPolicy& p, const PolicyMetadata:
     o.depth_scale = c.depth.dtype == DType::kUInt16 ? c.depth_scale : 1.0f;
     thread_local std::vector<uint8_t> valid;
     valid.resize(size_t(h * w));
-    preprocess::Mat4 pose;
+    Pose pose;
     std::copy(c.camera_to_world->begin(), c.camera_to_world->end(), pose.begin());
     if (c.depth.dtype == DType::kFloat32)
       preprocess::unproject_depth(static_cast<const float*>(c.depth.data), k, pose, o,
@@ -249,8 +246,8 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
     }
     auto t = float_input(p, key, it->second);
     if (key == "object_state" && t.numel() != cfg_object_state_dim(p))
-      fail("object_state: expected float32 {" + std::to_string(cfg_object_state_dim(p)) +
-           "}, got " + describe(it->second.dtype, it->second.shape));
+      fail("object_state: expected float32 [" + std::to_string(cfg_object_state_dim(p)) +
+           "], got " + describe(it->second.dtype, it->second.shape));
     (key == "pointcloud"     ? o.point_cloud
      : key == "patches"      ? o.patches
      : key == "object_state" ? o.object_state
@@ -261,7 +258,7 @@ train::Observation prepare_observation(const train::LoadedPolicy& p, const Polic
       fail("state: the policy reads a state of " + std::to_string(m.state_dim) +
            " values; none was sent");
     if (obs.state.shape != std::vector<int64_t>{m.state_dim})
-      fail("state: expected float32 {" + std::to_string(m.state_dim) + "}, got " +
+      fail("state: expected float32 [" + std::to_string(m.state_dim) + "], got " +
            describe(obs.state.dtype, obs.state.shape));
     o.state = float_input(p, m.state_key, obs.state);
   }
@@ -386,9 +383,9 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
     s.policy.normalization.invert(s.metadata.action_key, chunk.actions);
   add_state_back(s.policy, obs, chunk);
   const auto t3 = Clock::now();
-  chunk.timing.prepare_ms = ms_since(t0, t1);
-  chunk.timing.queue_ms = ms_since(t1, t2);
-  chunk.timing.model_ms = ms_since(t2, t3);
+  chunk.timing.prepare_ms = ms_between(t0, t1);
+  chunk.timing.queue_ms = ms_between(t1, t2);
+  chunk.timing.model_ms = ms_between(t2, t3);
   return chunk;
 }
 

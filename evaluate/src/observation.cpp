@@ -4,6 +4,8 @@
 #include <cmath>
 #include <limits>
 
+#include "pmp/core/text.hpp"
+
 namespace pmp::evaluate {
 
 int64_t ArrayView::elements() const {
@@ -15,9 +17,7 @@ int64_t ArrayView::elements() const {
 size_t ArrayView::bytes() const { return size_t(elements()) * formats::dtype_size(dtype); }
 
 std::string describe(formats::DType dtype, const std::vector<int64_t>& shape) {
-  std::string s = std::string(formats::dtype_name(dtype)) + " {";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-  return s + "}";
+  return std::string(formats::dtype_name(dtype)) + " " + shape_text(shape);
 }
 
 nlohmann::json ActTiming::to_json() const {

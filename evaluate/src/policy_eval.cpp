@@ -235,7 +235,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   // The probe's target is read only where the dataset has it (a real robot's has none).
   if (cfg.probe.weight > 0 && cfg.object_state_dim == 0) {
     auto ds = formats::Dataset::open(dataset);
-    if (ds.is_ok() && !(*ds)->stream("object_state")) {
+    if (ds.ok() && !(*ds)->stream("object_state")) {
       std::erase(lc.observations, std::string("object_state"));
       lc.normalize.erase("object_state");
     }
@@ -244,7 +244,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   lc.seed = options.seed;
   if (options.batch_size > 0) lc.batch_size = options.batch_size;
   auto loader = datasets::Loader::open(dataset, lc);
-  if (!loader.is_ok()) throw std::runtime_error(dataset.string() + ": " + loader.status().message);
+  if (!loader.ok()) throw std::runtime_error(dataset.string() + ": " + loader.status().message);
   const datasets::Normalization& norm = loader.value()->normalization();
   const bool norm_matches = norm.to_json() == p.normalization.to_json();
 

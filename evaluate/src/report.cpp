@@ -1,5 +1,5 @@
 // `pmp report`: Markdown + HTML comparing policy variants, with plots drawn by pmp::plot.
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/evaluate/report.hpp"
 
 #include <algorithm>
@@ -12,6 +12,7 @@
 #include <stdexcept>
 
 #include "pmp/plot/plot.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::evaluate {
 
@@ -267,15 +268,6 @@ double min_of(const std::vector<MetricsRow>& rows, double MetricsRow::*field) {
   for (const auto& r : rows)
     if (std::isfinite(r.*field) && !(m <= r.*field)) m = r.*field;
   return m;
-}
-
-std::string utc_now() {
-  const std::time_t t = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%d %H:%M UTC", &tm);
-  return buf;
 }
 
 /// A file name made of [A-Za-z0-9._-] from a label.
@@ -710,7 +702,7 @@ ReportSummary write_report(const ReportOptions& options) {
         std::ifstream in(src, std::ios::binary);
         std::stringstream bytes;
         bytes << in.rdbuf();
-        formats::write_file_atomic_or_throw(options.out / rel, bytes.str());
+        pmp::write_file_atomic_or_throw(options.out / rel, bytes.str());
         if (!frames_heading) {
           heading("Example rollouts");
           paragraph(
@@ -753,8 +745,8 @@ ReportSummary write_report(const ReportOptions& options) {
 
   summary.markdown = options.out / "report.md";
   summary.html = options.out / "report.html";
-  formats::write_file_atomic_or_throw(summary.markdown, to_markdown(options.title, blocks));
-  formats::write_file_atomic_or_throw(summary.html, to_html(options.title, blocks));
+  pmp::write_file_atomic_or_throw(summary.markdown, to_markdown(options.title, blocks));
+  pmp::write_file_atomic_or_throw(summary.html, to_html(options.title, blocks));
   return summary;
 }
 

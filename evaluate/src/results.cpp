@@ -1,5 +1,5 @@
 // results.json: writing, reading and checking pmp eval results.
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/evaluate/results.hpp"
 
 #include <fstream>
@@ -252,7 +252,7 @@ EvalResults results_from_json(const json& j, const std::string& where) {
 }
 
 void write_results(const EvalResults& results, const fs::path& file) {
-  formats::write_file_atomic_or_throw(file, to_json(results).dump(2) + "\n");
+  pmp::write_file_atomic_or_throw(file, to_json(results).dump(2) + "\n");
 }
 
 EvalResults read_results(const fs::path& file) {

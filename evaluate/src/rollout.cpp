@@ -18,6 +18,7 @@
 
 #include "pmp/plot/plot.hpp"
 #include "pmp/preprocess/pointmap.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::evaluate {
 
@@ -25,28 +26,8 @@ namespace fs = std::filesystem;
 
 namespace {
 
-uint64_t splitmix64(uint64_t& x) {
-  uint64_t z = (x += 0x9E3779B97F4A7C15ull);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-/// Uniform in [lo, hi).
-float uniform(uint64_t& state, double lo, double hi) {
-  return float(lo + (hi - lo) * double(splitmix64(state) >> 11) * 0x1.0p-53);
-}
-
-/// Standard normal (Box-Muller on splitmix64: the same draws on every standard library).
-double normal(uint64_t& state) {
-  const double u1 = (double(splitmix64(state) >> 11) + 1.0) * 0x1.0p-53;  // (0, 1]
-  const double u2 = double(splitmix64(state) >> 11) * 0x1.0p-53;
-  return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
-}
-
-double ms_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
+/// Uniform in [lo, hi), as float.
+float uniform(pmp::Rng& rng, double lo, double hi) { return float(rng.uniform(lo, hi)); }
 
 /// Runs body(worker, failed) on `threads` workers (worker 0 on the calling thread). The first
 /// exception a worker throws sets `failed`, which bodies poll to stop early, and is rethrown
@@ -90,11 +71,11 @@ bool PolicyController::needs_images() const { return !source_.metadata().cameras
 
 PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation& obs) {
   const RawObservation raw = to_raw_observation(obs, &source_.metadata());
-  uint64_t s = seed_ * 1000003ull + chunk_++;
-  const auto t0 = std::chrono::steady_clock::now();
-  const ActionChunk chunk = source_.act(raw, splitmix64(s));
+  const uint64_t noise_seed = pmp::Rng(seed_ * 1000003ull + chunk_++).next();
+  const Stopwatch act_time;
+  const ActionChunk chunk = source_.act(raw, noise_seed);
   PlannedChunk out;
-  out.act_ms = ms_since(t0);
+  out.act_ms = act_time.ms();
   out.model_ms = chunk.timing.model_ms;
   out.object_state_estimate = chunk.object_state_estimate;
   if (chunk.action_dim != env.action_dim())
@@ -146,7 +127,7 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
 
 void ExpertController::reset(uint64_t seed) {
   expert_ = std::make_unique<sim::Expert>(seed, noise_);
-  rng_.seed(seed ^ 0x1E770Bull);
+  rng_ = pmp::Rng(seed ^ 0x1E770Bull);
   steps_ = 0;
 }
 
@@ -156,9 +137,8 @@ PlannedChunk ExpertController::plan(const sim::Env& env, const sim::Observation&
   out.actions.push_back(expert_->act(env));
   if (joint_error_ > 0 && env.options().action_mode == sim::ActionMode::kJointPositions) {
     if (steps_++ % kJointErrorHold == 0) {
-      std::normal_distribution<double> error(0.0, joint_error_);
       offset_.resize(sim::kArmJoints);
-      for (auto& o : offset_) o = float(error(rng_));
+      for (auto& o : offset_) o = float(rng_.normal(0.0, joint_error_));
     }
     for (int j = 0; j < sim::kArmJoints; ++j) out.actions[0][size_t(j)] += offset_[size_t(j)];
   }
@@ -232,7 +212,7 @@ RawObservation to_raw_observation(const sim::Observation& obs, const PolicyMetad
 
 Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
                     const RolloutOptions& options) {
-  const auto t0 = std::chrono::steady_clock::now();
+  const Stopwatch episode_time;
   env.reset(seed);
   controller.reset(seed);
   const int max_steps = options.max_steps > 0 ? options.max_steps : env.max_steps();
@@ -244,9 +224,9 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
   // A perception module's error: one offset per episode and position value.
   std::array<float, sim::kObjectStateDim> object_state_offset{};
   if (options.object_state_error > 0) {
-    uint64_t rng = seed ^ 0x0B1EC7E44ull;
+    pmp::Rng rng(seed ^ 0x0B1EC7E44ull);
     for (const int i : sim::kObjectStatePositionIndices)
-      object_state_offset[size_t(i)] = float(options.object_state_error * normal(rng));
+      object_state_offset[size_t(i)] = float(options.object_state_error * rng.normal());
   }
   auto observe = [&] {
     sim::Observation obs = render ? env.observe() : sim::Observation{};
@@ -311,7 +291,7 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     r.strip.push_back(env.observe());  // the final state
   r.outcome.success = success;
   r.outcome.steps = env.steps_taken();
-  r.outcome.seconds = ms_since(t0) / 1000.0;
+  r.outcome.seconds = episode_time.seconds();
   for (auto& errors : probe_errors) {
     r.outcome.probe_abs_error_first.push_back(double(errors.front()));
     std::nth_element(errors.begin(), errors.begin() + std::ptrdiff_t(errors.size() / 2),
@@ -375,7 +355,7 @@ std::vector<std::string> write_rollout_media(const Rollout& rollout, const fs::p
 
 EvalResults evaluate_suite(const SuiteOptions& options,
                            const std::function<std::unique_ptr<Controller>(int)>& make_controller) {
-  const auto t0 = std::chrono::steady_clock::now();
+  const Stopwatch suite_time;
   std::vector<std::string> tasks = options.tasks;
   if (tasks.empty())
     for (const auto& t : sim::tasks()) tasks.push_back(t.name);
@@ -445,10 +425,10 @@ EvalResults evaluate_suite(const SuiteOptions& options,
           media.emplace_back(j, RolloutMedia{task, seed, r.outcome.success, files});
       } else {
         ChainRecord chain;
-        uint64_t rng = options.seed ^ (0xC4A1Dull << 20) ^ uint64_t(job.index);
+        pmp::Rng rng(options.seed ^ (0xC4A1Dull << 20) ^ uint64_t(job.index));
         chain.seed = options.seed + uint64_t(job.index);
         for (int k = 0; k < options.chain_length; ++k)
-          chain.tasks.push_back(tasks[splitmix64(rng) % tasks.size()]);
+          chain.tasks.push_back(tasks[rng.next() % tasks.size()]);
         std::vector<double> a, m;
         for (int k = 0; k < options.chain_length; ++k) {
           const uint64_t seed = chain.seed * 16 + uint64_t(k);
@@ -489,7 +469,7 @@ EvalResults evaluate_suite(const SuiteOptions& options,
                       {"chains", options.chains},
                       {"chain_length", options.chain_length}};
   finalize(results, tasks, meta);
-  results.elapsed_s = ms_since(t0) / 1000.0;
+  results.elapsed_s = suite_time.seconds();
   return results;
 }
 
@@ -511,7 +491,7 @@ TeacherEpisode run_teacher_episode(sim::Env& env, ActionSource& source, uint64_t
   const PolicyMetadata& meta = source.metadata();
   const bool images = !meta.cameras.empty();
   TeacherEpisode ep;
-  uint64_t noise_seed = seed * 1000003ull;
+  pmp::Rng noise_seeds(seed * 1000003ull);
   while (env.steps_taken() < env.max_steps()) {
     sim::Observation obs;
     if (images) {
@@ -522,7 +502,7 @@ TeacherEpisode run_teacher_episode(sim::Env& env, ActionSource& source, uint64_t
       obs.instruction = env.instruction();
       obs.task = env.task().name;
     }
-    const ActionChunk chunk = source.act(to_raw_observation(obs, &meta), splitmix64(noise_seed));
+    const ActionChunk chunk = source.act(to_raw_observation(obs, &meta), noise_seeds.next());
     if (chunk.action_dim != env.action_dim())
       throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
                                "-D actions, task '" + env.task().name + "' takes " +

@@ -13,10 +13,10 @@
 #include <stdexcept>
 
 #include "file_io.hpp"
-#include "json_fields.hpp"
+#include "pmp/core/json_reader.hpp"
 #include "layout.hpp"
 #include "manifest_json.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/formats/codec.hpp"
 
 namespace pmp::formats::detail {
@@ -26,6 +26,11 @@ static_assert(std::endian::native == std::endian::little,
 
 namespace fs = std::filesystem;
 using nlohmann::json;
+using fields::FieldError;
+using fields::get;
+using fields::get_array;
+using fields::get_as;
+using fields::get_object;
 
 namespace {
 

@@ -663,7 +663,7 @@ Status check_image_spec(const StreamSpec& spec, Layout& layout) {
   layout.width = static_cast<int>(s[1]);
   layout.channels = channels;
   layout.cv_depth = u16 ? CV_16U : CV_8U;
-  return Status::ok();
+  return OkStatus();
 }
 
 Status make_layout(const StreamSpec& spec, int64_t steps, Layout& layout) {
@@ -692,13 +692,13 @@ Status make_layout(const StreamSpec& spec, int64_t steps, Layout& layout) {
   switch (spec.codec) {
     case Codec::kNone:
     case Codec::kZstd:
-      return Status::ok();
+      return OkStatus();
     case Codec::kLz4:
       if (layout.total > static_cast<size_t>(LZ4_MAX_INPUT_SIZE)) {
         return invalid("lz4 blocks hold at most " + str(LZ4_MAX_INPUT_SIZE) + " bytes, not " +
                        str(layout.total));
       }
-      return Status::ok();
+      return OkStatus();
     case Codec::kPng:
     case Codec::kJpeg:
       return check_image_spec(spec, layout);
@@ -799,7 +799,7 @@ Status zstd_decompress(std::span<const uint8_t> src, std::span<uint8_t> dst) {
   if (n != dst.size()) {
     return corrupt("zstd frame decodes to " + str(n) + " bytes, expected " + str(dst.size()));
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<std::vector<uint8_t>> lz4_compress(std::span<const uint8_t> src) {
@@ -825,7 +825,7 @@ Status lz4_decompress(std::span<const uint8_t> src, std::span<uint8_t> dst) {
   if (static_cast<size_t>(n) != dst.size()) {
     return corrupt("lz4 block decodes to " + str(n) + " bytes, expected " + str(dst.size()));
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 // --- Images --------------------------------------------------------------------------------
@@ -851,7 +851,7 @@ Status peek_png_size(const uint8_t* p, size_t n, uint32_t& width, uint32_t& heig
   if (n < 24 || std::memcmp(p + 12, "IHDR", 4) != 0) return corrupt("png header is missing");
   width = get_be32(p + 16);
   height = get_be32(p + 20);
-  return Status::ok();
+  return OkStatus();
 }
 
 Status peek_jpeg_size(const uint8_t* p, size_t n, uint32_t& width, uint32_t& height) {
@@ -875,7 +875,7 @@ Status peek_jpeg_size(const uint8_t* p, size_t n, uint32_t& width, uint32_t& hei
       if (length < 8) return corrupt("jpeg frame header is too short");
       height = get_be16(p + pos + 3);
       width = get_be16(p + pos + 5);
-      return Status::ok();
+      return OkStatus();
     }
     pos += length;
   }
@@ -945,7 +945,7 @@ Status decode_images(const StreamSpec& spec, const Layout& l, std::span<const ui
     uint32_t width = 0, height = 0;
     Status peek = png ? peek_png_size(data, length, width, height)
                       : peek_jpeg_size(data, length, width, height);
-    if (!peek.is_ok()) return corrupt(where + peek.message);
+    if (!peek.ok()) return corrupt(where + peek.message);
     if (width != static_cast<uint32_t>(l.width) || height != static_cast<uint32_t>(l.height)) {
       return corrupt(where + "image is " + str(width) + "x" + str(height) + ", expected " +
                      str(l.width) + "x" + str(l.height));
@@ -980,7 +980,7 @@ Status decode_images(const StreamSpec& spec, const Layout& l, std::span<const ui
     return corrupt(name + " block has " + str(stored.size() - pos) + " bytes after its " +
                    std::to_string(steps) + " images");
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace
@@ -1034,7 +1034,7 @@ Status decode_block(const StreamSpec& spec, std::span<const uint8_t> stored, int
                      str(l.total));
     }
     undo_filter(spec.filter, l.elem_size, stored, out);
-    return Status::ok();
+    return OkStatus();
   }
   // Unfiltered blocks decode straight into the caller's buffer.
   const bool filtered = spec.filter != Filter::kNone;
@@ -1042,7 +1042,7 @@ Status decode_block(const StreamSpec& spec, std::span<const uint8_t> stored, int
   if (filtered) dst = std::span<uint8_t>(tls_scratch.get(l.total), l.total);
   Status status =
       spec.codec == Codec::kZstd ? zstd_decompress(stored, dst) : lz4_decompress(stored, dst);
-  if (status.is_ok() && filtered) undo_filter(spec.filter, l.elem_size, dst, out);
+  if (status.ok() && filtered) undo_filter(spec.filter, l.elem_size, dst, out);
   if (filtered) tls_scratch.trim();
   return status;
 }

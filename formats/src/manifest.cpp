@@ -5,7 +5,7 @@
 #include <cstdio>
 #include <set>
 
-#include "json_fields.hpp"
+#include "pmp/core/json_reader.hpp"
 #include "manifest_json.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -13,10 +13,10 @@
 namespace pmp::formats {
 
 using nlohmann::json;
-using detail::FieldError;
-using detail::get;
-using detail::get_array;
-using detail::get_object;
+using fields::FieldError;
+using fields::get;
+using fields::get_array;
+using fields::get_object;
 
 const EpisodeInfo* Manifest::find_episode(std::string_view key) const {
   return episodes.find(key);
@@ -84,7 +84,7 @@ StreamSpec stream_from_json(const std::string& name, const json& j, const std::s
   if (!dtype) throw FieldError(path + ".dtype: unknown dtype");
   s.dtype = *dtype;
   for (const auto& d : get_array(j, "shape", path))
-    s.shape.push_back(detail::get_as<int64_t>(d, path + ".shape[]"));
+    s.shape.push_back(fields::get_as<int64_t>(d, path + ".shape[]"));
   const auto codec = codec_from_name(get<std::string>(j, "codec", path));
   if (!codec) throw FieldError(path + ".codec: unknown codec");
   s.codec = *codec;
@@ -114,7 +114,7 @@ Intrinsics intrinsics_from_json(const json& j, const std::string& path) {
   c.height = get<int>(j, "height", path);
   c.distortion_model = get<std::string>(j, "distortion_model", path);
   for (const auto& d : get_array(j, "distortion", path))
-    c.distortion.push_back(detail::get_as<double>(d, path + ".distortion[]"));
+    c.distortion.push_back(fields::get_as<double>(d, path + ".distortion[]"));
   c.convention = get<std::string>(j, "convention", path);
   if (c.width <= 0 || c.height <= 0) throw FieldError(path + ": width and height must be > 0");
   return c;
@@ -147,7 +147,7 @@ void episode_aux_from_json(const json& j, EpisodeInfo& e, const std::string& pat
     seg.task = get<std::string>(l, "task", lp);
     if (l.contains("embedding"))
       for (const auto& v : get_array(l, "embedding", lp))
-        seg.embedding.push_back(detail::get_as<float>(v, lp + ".embedding[]"));
+        seg.embedding.push_back(fields::get_as<float>(v, lp + ".embedding[]"));
     if (seg.start < 0 || seg.end < seg.start || seg.end > e.num_steps)
       throw FieldError(lp + ": range [" + std::to_string(seg.start) + ", " +
                        std::to_string(seg.end) + ") outside the episode's " +
@@ -173,13 +173,13 @@ std::vector<BlockRef> blocks_from_json(const json& list, const StreamSpec& spec,
   for (const auto& b : list) {
     if (!b.is_array() || b.size() != 7) throw FieldError(bp + ": a block is 7 integers");
     BlockRef r;
-    r.file = detail::get_as<uint32_t>(b[0], bp + "[].file");
-    r.offset = detail::get_as<uint64_t>(b[1], bp + "[].offset");
-    r.size = detail::get_as<uint64_t>(b[2], bp + "[].size");
-    r.raw_size = detail::get_as<uint64_t>(b[3], bp + "[].raw_size");
-    r.begin = detail::get_as<int64_t>(b[4], bp + "[].begin");
-    r.end = detail::get_as<int64_t>(b[5], bp + "[].end");
-    r.crc32c = detail::get_as<uint32_t>(b[6], bp + "[].crc32c");
+    r.file = fields::get_as<uint32_t>(b[0], bp + "[].file");
+    r.offset = fields::get_as<uint64_t>(b[1], bp + "[].offset");
+    r.size = fields::get_as<uint64_t>(b[2], bp + "[].size");
+    r.raw_size = fields::get_as<uint64_t>(b[3], bp + "[].raw_size");
+    r.begin = fields::get_as<int64_t>(b[4], bp + "[].begin");
+    r.end = fields::get_as<int64_t>(b[5], bp + "[].end");
+    r.crc32c = fields::get_as<uint32_t>(b[6], bp + "[].crc32c");
     const std::string where = bp + " steps [" + std::to_string(r.begin) + ", " +
                               std::to_string(r.end) + ")";
     if (r.file >= file_count) throw FieldError(where + ": file index out of range");
@@ -250,7 +250,7 @@ void copy_header(const Manifest& from, Manifest& to) {
 }
 
 std::string checked_file_name(const json& f, const std::string& path) {
-  auto name = detail::get_as<std::string>(f, path);
+  auto name = fields::get_as<std::string>(f, path);
   if (name.empty() || name.find('/') != std::string::npos || name[0] == '.')
     throw FieldError(path + ": bad data file name '" + name + "'");
   return name;
@@ -279,7 +279,7 @@ Result<Manifest> parse_manifest(std::string_view bytes, std::string_view origin)
   const std::string where = "manifest " + std::string(origin);
   int format_version = 0;
   auto body = detail::unframe(bytes, "PMPM", kFormatVersion, where, &format_version);
-  if (!body.is_ok()) return body.status();
+  if (!body.ok()) return body.status();
   if (format_version != 1)  // later formats keep their index in log/ and checkpoints/
     return make_error(StatusCode::kCorrupt,
                       where + ": a versions/ manifest is format 1, this one says " +

@@ -3,7 +3,8 @@
 #include <set>
 
 #include "file_io.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/time.hpp"
+#include "pmp/core/file.hpp"
 #include "layout.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "checkpoint.hpp"
@@ -39,7 +40,7 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
   size_t files_total = 0;
   for (const auto& in : inputs) {
     auto dataset = Dataset::open(in, {.cache_bytes = 0});
-    if (!dataset.is_ok()) return dataset.status();
+    if (!dataset.ok()) return dataset.status();
     const Manifest& m = (*dataset)->manifest();
     for (const auto& [name, spec] : m.streams) {
       auto [it, inserted] = merged.streams.emplace(name, spec);
@@ -59,7 +60,7 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
   fs::create_directories(out / layout::kDataDir, ec);
   if (ec) return merge_error(out, "cannot create: " + ec.message());
   auto lock = detail::lock_dataset(out, "merging into it");
-  if (!lock.is_ok()) return lock.status();
+  if (!lock.ok()) return lock.status();
 
   MergeReport report;
   nlohmann::json merged_from = nlohmann::json::array();
@@ -81,7 +82,7 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
         ec.clear();
         fs::copy_file(from, to, ec);
         if (ec) return merge_error(out, "cannot link or copy " + from.string() + ": " + ec.message());
-        PMP_RETURN_IF_ERROR(detail::fsync_path(to));
+        PMP_RETURN_IF_ERROR(pmp::fsync_path(to));
         ++report.files_copied;
       } else {
         ++report.files_linked;
@@ -108,19 +109,19 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
   if (!merged.attrs.is_object()) merged.attrs = nlohmann::json::object();
   merged.attrs["merged_from"] = merged_from;
   merged.version = 1;
-  merged.created_utc = detail::utc_now();
+  merged.created_utc = pmp::utc_now();
   merged.writer = writer;
 
   // One checkpoint holds the merged version: the inputs' checkpoint rows are copied with
   // their file indices shifted, so no episode is decoded where an input was compacted.
-  PMP_RETURN_IF_ERROR(detail::fsync_path(out / layout::kDataDir));
+  PMP_RETURN_IF_ERROR(pmp::fsync_path(out / layout::kDataDir));
   detail::CheckpointBuilder builder(merged);
   for (size_t k = 0; k < sources.size(); ++k)
     builder.add_table(sources[k]->episodes(), file_bases[k]);
   fs::create_directories(out / layout::kCheckpointsDir, ec);
   if (ec) return merge_error(out, "cannot create: " + ec.message());
   PMP_RETURN_IF_ERROR(write_file_atomic(layout::checkpoint_path(out, 1), builder.finish()));
-  PMP_RETURN_IF_ERROR(detail::fsync_path(out));
+  PMP_RETURN_IF_ERROR(pmp::fsync_path(out));
   return report;
 }
 

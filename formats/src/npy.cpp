@@ -15,6 +15,7 @@
 #include <string_view>
 
 #include "file_io.hpp"
+#include "pmp/core/text.hpp"
 
 namespace pmp::formats {
 
@@ -52,13 +53,6 @@ std::string_view npy_descr(DType dtype) {
   return "?";
 }
 
-/// A Python tuple literal as NumPy writes it: "()", "(5,)", "(2, 3)".
-std::string shape_literal(const std::vector<int64_t>& shape) {
-  std::string s = "(";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-  if (shape.size() == 1) s += ",";
-  return s + ")";
-}
 
 /// The parsed header dictionary.
 struct Header {
@@ -200,10 +194,10 @@ Status write_npy(const fs::path& path, const Array& array) {
   if (uint64_t(elements) * dtype_size(array.dtype) != array.bytes.size())
     return make_error(StatusCode::kInvalidArgument,
                       where + ": " + std::to_string(array.bytes.size()) + " bytes do not hold " +
-                          std::string(dtype_name(array.dtype)) + " " + shape_literal(array.shape));
+                          std::string(dtype_name(array.dtype)) + " " + shape_text(array.shape, ShapeStyle::kPython));
 
   std::string header = "{'descr': '" + std::string(npy_descr(array.dtype)) +
-                       "', 'fortran_order': False, 'shape': " + shape_literal(array.shape) + ", }";
+                       "', 'fortran_order': False, 'shape': " + shape_text(array.shape, ShapeStyle::kPython) + ", }";
   // Preamble (magic, version, length) + header + '\n' ends on the alignment boundary.
   const size_t preamble = sizeof kMagic + 2 + 2;
   const size_t total = (preamble + header.size() + 1 + kAlignment - 1) / kAlignment * kAlignment;
@@ -222,24 +216,24 @@ Status write_npy(const fs::path& path, const Array& array) {
   // here rather than with write_file_atomic to avoid copying the data into one string.
   const fs::path target = fs::absolute(path);
   const fs::path tmp =
-      target.parent_path() / ("." + target.filename().string() + ".tmp-" + detail::random_hex(8));
+      target.parent_path() / ("." + target.filename().string() + ".tmp-" + pmp::random_hex(8));
   {
-    detail::Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
-    if (!fd) return detail::errno_error("cannot create", tmp);
-    Status s = detail::write_all(fd.get(), head.data(), head.size(), tmp);
-    if (s.is_ok()) s = detail::write_all(fd.get(), array.bytes.data(), array.bytes.size(), tmp);
-    if (s.is_ok() && ::fsync(fd.get()) != 0) s = detail::errno_error("cannot fsync", tmp);
-    if (!s.is_ok()) {
+    pmp::Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+    if (!fd) return pmp::errno_error("cannot create", tmp);
+    Status s = pmp::write_all(fd.get(), head.data(), head.size(), tmp);
+    if (s.ok()) s = pmp::write_all(fd.get(), array.bytes.data(), array.bytes.size(), tmp);
+    if (s.ok() && ::fsync(fd.get()) != 0) s = pmp::errno_error("cannot fsync", tmp);
+    if (!s.ok()) {
       ::unlink(tmp.c_str());
       return s;
     }
   }
   if (::rename(tmp.c_str(), target.c_str()) != 0) {
-    Status s = detail::errno_error("cannot rename to " + path.string() + " from", tmp);
+    Status s = pmp::errno_error("cannot rename to " + path.string() + " from", tmp);
     ::unlink(tmp.c_str());
     return s;
   }
-  return detail::fsync_path(target.parent_path());
+  return pmp::fsync_path(target.parent_path());
 }
 
 Result<Array> read_npy(const fs::path& path) {
@@ -247,16 +241,16 @@ Result<Array> read_npy(const fs::path& path) {
   auto corrupt = [&](const std::string& why) {
     return make_error(StatusCode::kCorrupt, where + ": " + why);
   };
-  detail::Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
-  if (!fd) return detail::errno_error("cannot open", path);
+  pmp::Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
+  if (!fd) return pmp::errno_error("cannot open", path);
   struct stat st {};
-  if (::fstat(fd.get(), &st) != 0) return detail::errno_error("cannot stat", path);
+  if (::fstat(fd.get(), &st) != 0) return pmp::errno_error("cannot stat", path);
   if (!S_ISREG(st.st_mode)) return make_error(StatusCode::kInvalidArgument, where + ": not a file");
   const auto file_size = static_cast<uint64_t>(st.st_size);
 
   unsigned char pre[12] = {};
   if (file_size < 10) return corrupt("too short for an npy header");
-  PMP_RETURN_IF_ERROR(detail::pread_exact(fd.get(), pre, 10, 0, where));
+  PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), pre, 10, 0, where));
   if (std::memcmp(pre, kMagic, sizeof kMagic) != 0) return corrupt("no \\x93NUMPY magic");
   const int major = pre[6];
   uint64_t header_bytes = 0, header_offset = 0;
@@ -265,7 +259,7 @@ Result<Array> read_npy(const fs::path& path) {
     header_offset = 10;
   } else if (major == 2 || major == 3) {  // same layout with a 4-byte header length
     if (file_size < 12) return corrupt("too short for an npy header");
-    PMP_RETURN_IF_ERROR(detail::pread_exact(fd.get(), pre, 12, 0, where));
+    PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), pre, 12, 0, where));
     header_bytes =
         pre[8] | (uint64_t(pre[9]) << 8) | (uint64_t(pre[10]) << 16) | (uint64_t(pre[11]) << 24);
     header_offset = 12;
@@ -279,7 +273,7 @@ Result<Array> read_npy(const fs::path& path) {
                    std::to_string(file_size) + "-byte file");
   std::string text(header_bytes, '\0');
   PMP_RETURN_IF_ERROR(
-      detail::pread_exact(fd.get(), text.data(), header_bytes, header_offset, where));
+      pmp::pread_exact(fd.get(), text.data(), header_bytes, header_offset, where));
   if (text.empty() || text.back() != '\n') return corrupt("header does not end with a newline");
 
   Header h;
@@ -304,7 +298,7 @@ Result<Array> read_npy(const fs::path& path) {
   const uint64_t data_bytes = elements * dtype_size(*dtype);
   const uint64_t data_offset = header_offset + header_bytes;
   if (file_size - data_offset < data_bytes)
-    return corrupt("truncated: shape " + shape_literal(h.shape) + " needs " +
+    return corrupt("truncated: shape " + shape_text(h.shape, ShapeStyle::kPython) + " needs " +
                    std::to_string(data_bytes) + " data bytes, the file holds " +
                    std::to_string(file_size - data_offset));
   if (file_size - data_offset > data_bytes)
@@ -315,7 +309,7 @@ Result<Array> read_npy(const fs::path& path) {
   a.shape = std::move(h.shape);
   a.bytes.resize(static_cast<size_t>(data_bytes));
   PMP_RETURN_IF_ERROR(
-      detail::pread_exact(fd.get(), a.bytes.data(), data_bytes, data_offset, where));
+      pmp::pread_exact(fd.get(), a.bytes.data(), data_bytes, data_offset, where));
   return a;
 }
 

@@ -34,7 +34,7 @@ struct Dataset::Impl {
   // Data files, opened on first use. A missing or foreign file is reported when first read.
   struct DataFile {
     std::once_flag opened;
-    detail::Fd fd;
+    pmp::Fd fd;
     uint64_t size = 0;
     Status status;
   };
@@ -67,24 +67,24 @@ struct Dataset::Impl {
     DataFile& f = *files[index];
     std::call_once(f.opened, [&] {
       const fs::path p = path / layout::kDataDir / manifest.files[index];
-      f.fd = detail::Fd(::open(p.c_str(), O_RDONLY | O_CLOEXEC));
+      f.fd = pmp::Fd(::open(p.c_str(), O_RDONLY | O_CLOEXEC));
       if (!f.fd) {
         f.status = errno == ENOENT
                        ? make_error(StatusCode::kNotFound, "data file data/" +
                                                                manifest.files[index] +
                                                                " is missing")
-                       : detail::errno_error("cannot open data file", p);
+                       : pmp::errno_error("cannot open data file", p);
         return;
       }
       struct stat st {};
       if (::fstat(f.fd.get(), &st) != 0) {
-        f.status = detail::errno_error("cannot stat", p);
+        f.status = pmp::errno_error("cannot stat", p);
         return;
       }
       f.size = static_cast<uint64_t>(st.st_size);
       char header[layout::kDataHeaderBytes] = {};
       if (f.size < layout::kDataHeaderBytes ||
-          !detail::pread_exact(f.fd.get(), header, sizeof header, 0, p.string()).is_ok() ||
+          !pmp::pread_exact(f.fd.get(), header, sizeof header, 0, p.string()).ok() ||
           std::memcmp(header, layout::kDataMagic, sizeof layout::kDataMagic) != 0 ||
           header[8] < 1 || header[8] > kDataFormatVersion ||
           std::any_of(header + 9, header + sizeof header, [](char c) { return c != 0; })) {
@@ -102,15 +102,15 @@ struct Dataset::Impl {
     auto fail = [&](StatusCode code, const std::string& why) {
       return make_error(code, describe(episode, stream, b) + ": " + why);
     };
-    if (!f.status.is_ok()) return fail(f.status.code, f.status.message);
+    if (!f.status.ok()) return fail(f.status.code, f.status.message);
     if (b.offset < layout::kDataHeaderBytes || b.offset + b.size > f.size)
       return fail(StatusCode::kCorrupt,
                   "block of " + std::to_string(b.size) + " bytes lies past the end of the " +
                       std::to_string(f.size) + "-byte file (truncated)");
     static thread_local std::vector<uint8_t> stored;
     stored.resize(b.size);
-    Status s = detail::pread_exact(f.fd.get(), stored.data(), b.size, b.offset, "read");
-    if (!s.is_ok()) return fail(s.code, s.message);
+    Status s = pmp::pread_exact(f.fd.get(), stored.data(), b.size, b.offset, "read");
+    if (!s.ok()) return fail(s.code, s.message);
     const uint32_t crc = crc32c(stored.data(), stored.size());
     if (crc != b.crc32c) {
       char msg[96];
@@ -119,8 +119,8 @@ struct Dataset::Impl {
       return fail(StatusCode::kCorrupt, msg);
     }
     s = decode_block(spec, stored, b.end - b.begin, out);
-    if (!s.is_ok()) return fail(s.code, s.message);
-    return Status::ok();
+    if (!s.ok()) return fail(s.code, s.message);
+    return OkStatus();
   }
 
   Result<std::shared_ptr<const std::vector<uint8_t>>> decoded_block(int64_t episode,
@@ -162,7 +162,7 @@ Result<std::shared_ptr<Dataset>> Dataset::open(const fs::path& path, OpenOptions
   if (!fs::is_directory(path, ec))
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no such directory");
   auto manifest = detail::load_version(path, options.version);
-  if (!manifest.is_ok()) return manifest.status();
+  if (!manifest.ok()) return manifest.status();
   auto impl = std::make_unique<Impl>();
   impl->path = path;
   impl->manifest = std::move(manifest).value();
@@ -228,7 +228,7 @@ Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, in
                       who() + ", stream '" + std::string(stream) + "': buffer of " +
                           std::to_string(out_bytes) + " bytes for " + std::to_string(end - begin) +
                           " steps of " + std::to_string(step_bytes) + " bytes");
-  if (begin == end) return Status::ok();  // `out` may be null for an empty range
+  if (begin == end) return OkStatus();  // `out` may be null for an empty range
   const auto& blocks = blocks_it->second;
   // First block whose end is past `begin`.
   auto it = std::upper_bound(blocks.begin(), blocks.end(), begin,
@@ -244,11 +244,11 @@ Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, in
       continue;
     }
     auto decoded = impl_->decoded_block(episode, stream, spec, b);
-    if (!decoded.is_ok()) return decoded.status();
+    if (!decoded.ok()) return decoded.status();
     std::memcpy(target, (*decoded)->data() + uint64_t(lo - b.begin) * step_bytes,
                 uint64_t(hi - lo) * step_bytes);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<Array> Dataset::read_array(int64_t episode, std::string_view stream, int64_t begin,
@@ -313,7 +313,7 @@ int64_t Dataset::verify(const std::function<void(const std::string&)>& problem,
       buffer.resize(b->raw_size);
       Status s = impl_->decode(chunk.episode, stream, impl_->manifest.streams.at(stream), *b,
                                buffer);
-      if (!s.is_ok()) {
+      if (!s.ok()) {
         ++problems;
         problem(s.message);
       }

@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "file_io.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/formats/codec.hpp"
 
 namespace pmp::formats {
@@ -227,14 +227,14 @@ Result<Tile> make_tile(const Dataset& dataset, const EpisodeInfo& e, int64_t fra
   if (!e.has_stream(name))
     return missing_tile(scaled_size(size.width, size.height), label, "no " + kind);
   auto a = dataset.read_array(e.index, name, frame, frame + 1);
-  if (!a.is_ok()) return a.status();
+  if (!a.ok()) return a.status();
   const StreamSpec& spec = *dataset.stream(name);
   if (kind == "rgb") return rgb_tile(*a, label);
   if (kind == "depth") return depth_tile(*a, spec, label);
   const std::string valid_name = "pointmap_valid/" + camera;
   if (e.has_stream(valid_name)) {
     auto valid = dataset.read_array(e.index, valid_name, frame, frame + 1);
-    if (!valid.is_ok()) return valid.status();
+    if (!valid.ok()) return valid.status();
     return pointmap_tile(*a, &*valid, label);
   }
   return pointmap_tile(*a, nullptr, label);
@@ -275,7 +275,7 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
     for (size_t r = 0; r < kinds.size(); ++r) {
       for (size_t c = 0; c < cameras.size(); ++c) {
         auto tile = make_tile(dataset, e, frame, kinds[r], cameras[c]);
-        if (!tile.is_ok()) return tile.status();
+        if (!tile.ok()) return tile.status();
         col_width[c] = std::max(col_width[c], tile->image.cols);
         row_height[r] = std::max(row_height[r], tile->image.rows);
         grid[r].push_back(std::move(tile).value());

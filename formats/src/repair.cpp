@@ -21,10 +21,10 @@ std::optional<std::set<std::string>> referenced_data_files(const fs::path& path)
   std::set<std::string> names;
   if (listing.format() == 1) {
     for (int64_t v : listing.manifests) {
-      auto bytes = detail::read_file(layout::manifest_path(path, v));
-      if (!bytes.is_ok()) continue;
+      auto bytes = pmp::read_file(layout::manifest_path(path, v));
+      if (!bytes.ok()) continue;
       auto m = parse_manifest(*bytes, layout::manifest_name(v));
-      if (!m.is_ok()) continue;
+      if (!m.ok()) continue;
       names.insert(m->files.begin(), m->files.end());
     }
     return names;
@@ -32,7 +32,7 @@ std::optional<std::set<std::string>> referenced_data_files(const fs::path& path)
   if (listing.format() == 0) return names;
   // Format 2: the file list only grows, so the latest version names every older one's files.
   auto m = detail::load_version(path, -1);
-  if (!m.is_ok()) return std::nullopt;
+  if (!m.ok()) return std::nullopt;
   names.insert(m->files.begin(), m->files.end());
   return names;
 }
@@ -46,8 +46,8 @@ Status set_aside(const fs::path& from, const std::function<void(const std::strin
   fs::rename(from, to, ec);
   if (ec) return make_error(StatusCode::kIoError, "cannot move " + from.string() + ": " + ec.message());
   action("moved unreadable " + from.string() + " to " + to.string() + " (" + why + ")");
-  (void)detail::fsync_path(from.parent_path());
-  return Status::ok();
+  (void)pmp::fsync_path(from.parent_path());
+  return OkStatus();
 }
 
 }  // namespace
@@ -80,7 +80,7 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
       !fs::is_directory(path / layout::kCheckpointsDir, ec))
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": not a pmp dataset");
   auto lock = detail::lock_dataset(path, "repairing");
-  if (!lock.is_ok()) return lock.status();
+  if (!lock.ok()) return lock.status();
 
   bool moved = false;
   const detail::Listing listing = detail::list_storage(path);
@@ -88,7 +88,7 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
     // Newest manifests that do not parse are set aside (never deleted) until one opens.
     for (auto versions = listing.manifests; !versions.empty(); versions.pop_back()) {
       auto opened = Dataset::open(path, {.version = versions.back(), .cache_bytes = 0});
-      if (opened.is_ok() || opened.status().code != StatusCode::kCorrupt) break;
+      if (opened.ok() || opened.status().code != StatusCode::kCorrupt) break;
       PMP_RETURN_IF_ERROR(set_aside(layout::manifest_path(path, versions.back()), action,
                                     opened.status().message));
       moved = true;
@@ -98,14 +98,14 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
     for (int64_t c : listing.checkpoints) {
       const fs::path file = layout::checkpoint_path(path, c);
       auto index = detail::CheckpointIndex::open(file, file.string());
-      if (index.is_ok() || index.status().code != StatusCode::kCorrupt) continue;
+      if (index.ok() || index.status().code != StatusCode::kCorrupt) continue;
       PMP_RETURN_IF_ERROR(set_aside(file, action, index.status().message));
       moved = true;
     }
     // Then the newest log records that do not apply, until the latest version opens.
     for (auto log = detail::list_storage(path).log; !log.empty(); log.pop_back()) {
       auto opened = Dataset::open(path, {.version = -1, .cache_bytes = 0});
-      if (opened.is_ok() || opened.status().code != StatusCode::kCorrupt) break;
+      if (opened.ok() || opened.status().code != StatusCode::kCorrupt) break;
       PMP_RETURN_IF_ERROR(set_aside(layout::log_path(path, log.back()), action,
                                     opened.status().message));
       moved = true;
@@ -123,8 +123,8 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
     if (ec) return make_error(StatusCode::kIoError, "cannot remove " + file.string() + ": " + ec.message());
     action("removed uncommitted " + file.string());
   }
-  (void)detail::fsync_path(path / layout::kDataDir);
-  return Status::ok();
+  (void)pmp::fsync_path(path / layout::kDataDir);
+  return OkStatus();
 }
 
 }  // namespace pmp::formats

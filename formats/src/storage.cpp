@@ -5,7 +5,7 @@
 
 #include "checkpoint.hpp"
 #include "file_io.hpp"
-#include "json_fields.hpp"
+#include "pmp/core/json_reader.hpp"
 #include "layout.hpp"
 #include "manifest_json.hpp"
 
@@ -13,6 +13,11 @@ namespace pmp::formats {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
+using fields::FieldError;
+using fields::get;
+using fields::get_array;
+using fields::get_as;
+using fields::get_object;
 
 namespace detail {
 
@@ -73,12 +78,12 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
   if (listing.format() == 1) {
     const fs::path path = layout::manifest_path(root, want);
     auto bytes = read_file(path);
-    if (!bytes.is_ok()) vanished = bytes.status().code == StatusCode::kNotFound;
-    if (!bytes.is_ok())
+    if (!bytes.ok()) vanished = bytes.status().code == StatusCode::kNotFound;
+    if (!bytes.ok())
       return make_error(bytes.status().code, who + ": version " + std::to_string(want) + ": " +
                                                  bytes.status().message);
     auto m = parse_manifest(*bytes, path.string());
-    if (!m.is_ok()) return make_error(m.status().code, who + ": " + m.status().message);
+    if (!m.ok()) return make_error(m.status().code, who + ": " + m.status().message);
     if (m->version != want)
       return make_error(StatusCode::kCorrupt, who + ": " + path.filename().string() +
                                                   " claims version " + std::to_string(m->version));
@@ -93,13 +98,13 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
     if (*it > want) continue;
     const fs::path path = layout::checkpoint_path(root, *it);
     auto index = CheckpointIndex::open(path, who + ": checkpoint " + path.filename().string());
-    if (index.is_ok() && (*index)->header().version == *it) {
+    if (index.ok() && (*index)->header().version == *it) {
       base = std::move(index).value();
       break;
     }
-    if (!index.is_ok() && index.status().code == StatusCode::kNotFound) vanished = true;
-    if (first_error.is_ok())
-      first_error = index.is_ok() ? make_error(StatusCode::kCorrupt,
+    if (!index.ok() && index.status().code == StatusCode::kNotFound) vanished = true;
+    if (first_error.ok())
+      first_error = index.ok() ? make_error(StatusCode::kCorrupt,
                                                who + ": " + path.filename().string() +
                                                    " claims another version")
                                   : index.status();
@@ -114,16 +119,16 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
   for (int64_t v = m.version + 1; v <= want; ++v) {
     const fs::path path = layout::log_path(root, v);
     auto bytes = read_file(path);
-    if (!bytes.is_ok()) {
+    if (!bytes.ok()) {
       if (bytes.status().code == StatusCode::kNotFound) vanished = true;
-      if (!first_error.is_ok()) return first_error;
+      if (!first_error.ok()) return first_error;
       return make_error(bytes.status().code == StatusCode::kNotFound ? StatusCode::kCorrupt
                                                                      : bytes.status().code,
                         who + ": version " + std::to_string(want) + " needs log record " +
                             path.filename().string() + ": " + bytes.status().message);
     }
     Status s = apply_log_record(m, *bytes, who + ": log record " + path.filename().string(), keys);
-    if (!s.is_ok()) return first_error.is_ok() ? s : first_error;
+    if (!s.ok()) return first_error.ok() ? s : first_error;
   }
   return m;
 }
@@ -136,7 +141,7 @@ Result<Manifest> load_version(const fs::path& root, int64_t version) {
   for (int attempt = 0;; ++attempt) {
     bool vanished = false;
     auto m = load_listed_version(root, version, vanished);
-    if (m.is_ok() || !vanished || attempt == 8) return m;
+    if (m.ok() || !vanished || attempt == 8) return m;
   }
 }
 
@@ -182,7 +187,7 @@ std::string serialize_log_record(const Manifest& m, const CommitDelta& d) {
 Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& origin,
                         std::set<std::string>& keys) {
   auto body = unframe(bytes, "PMPL", kFormatVersion, origin, nullptr);
-  if (!body.is_ok()) return body.status();
+  if (!body.ok()) return body.status();
   try {
     const json j = json::parse(*body);
     const std::string p = "log";
@@ -238,7 +243,7 @@ Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& 
   } catch (const std::exception& e) {
     return make_error(StatusCode::kCorrupt, origin + ": " + e.what());
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 // --- Pruning ----------------------------------------------------------------------------------
@@ -312,24 +317,24 @@ int64_t verify_index(const fs::path& dataset,
   const detail::Listing l = detail::list_storage(dataset);
   int64_t problems = 0;
   auto report = [&](const Status& s) {
-    if (s.is_ok()) return;
+    if (s.ok()) return;
     ++problems;
     problem(s.message);
   };
   for (int64_t v : l.manifests) {
     const fs::path file = layout::manifest_path(dataset, v);
-    auto bytes = detail::read_file(file);
-    report(bytes.is_ok() ? parse_manifest(*bytes, file.string()).status() : bytes.status());
+    auto bytes = pmp::read_file(file);
+    report(bytes.ok() ? parse_manifest(*bytes, file.string()).status() : bytes.status());
   }
   for (int64_t v : l.log) {
     const fs::path file = layout::log_path(dataset, v);
-    auto bytes = detail::read_file(file);
-    if (!bytes.is_ok()) {
+    auto bytes = pmp::read_file(file);
+    if (!bytes.ok()) {
       report(bytes.status());
       continue;
     }
     auto body = detail::unframe(*bytes, "PMPL", kFormatVersion, "log record " + file.string(), nullptr);
-    if (!body.is_ok()) {
+    if (!body.ok()) {
       report(body.status());
       continue;
     }

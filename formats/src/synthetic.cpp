@@ -1,14 +1,15 @@
 // Synthetic RGB-D episodes: a small ray-cast scene per episode (formats/include/pmp/formats/
 // synthetic.hpp). Everything derives from (options, episode index) through one local
-// std::mt19937_64 and a stateless pixel hash, so episodes are reproducible and independent.
+// pmp::Rng and a stateless pixel hash, so episodes are reproducible and independent.
 #include "pmp/formats/synthetic.hpp"
+
+#include "pmp/core/random.hpp"
 
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstring>
 #include <limits>
-#include <random>
 #include <set>
 #include <string_view>
 
@@ -41,35 +42,6 @@ Vec3 cross(Vec3 a, Vec3 b) {
 Vec3 normalize(Vec3 a) {
   const double n = std::sqrt(dot(a, a));
   return n > 0 ? a * (1.0 / n) : a;
-}
-
-// --- Deterministic randomness -----------------------------------------------------------------
-
-uint64_t splitmix64(uint64_t x) {
-  x += 0x9E3779B97F4A7C15ull;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
-  return x ^ (x >> 31);
-}
-
-/// Draws from std::mt19937_64 with our own mapping to doubles: std's distributions may differ
-/// between standard libraries, this does not.
-class Random {
- public:
-  explicit Random(uint64_t seed) : engine_(seed) {}
-  double uniform(double lo, double hi) {
-    return lo + (hi - lo) * static_cast<double>(engine_() >> 11) * 0x1.0p-53;
-  }
-  size_t below(size_t n) { return static_cast<size_t>(engine_() % n); }
-
- private:
-  std::mt19937_64 engine_;
-};
-
-uint64_t fnv1a(std::string_view s) {
-  uint64_t h = 0xCBF29CE484222325ull;
-  for (unsigned char c : s) h = (h ^ c) * 0x100000001B3ull;
-  return h;
 }
 
 // --- The scene --------------------------------------------------------------------------------
@@ -112,7 +84,7 @@ struct Scene {
 };
 
 Scene make_scene(const SyntheticOptions& options, int index) {
-  Random rng(splitmix64(options.seed ^ splitmix64(static_cast<uint64_t>(index) + 1)));
+  pmp::Rng rng(splitmix64(options.seed ^ splitmix64(static_cast<uint64_t>(index) + 1)));
   Scene scene;
   const size_t count = 2 + rng.below(3);  // 2..4 objects
 
@@ -347,7 +319,7 @@ void render_frame(const Scene& scene, const std::vector<Object>& objects, const 
 /// texts get equal embeddings.
 std::vector<float> text_embedding(const std::string& text) {
   std::vector<float> e(kEmbeddingDims);
-  uint64_t h = fnv1a(text);
+  uint64_t h = hash_text(text);
   double norm = 0;
   for (auto& x : e) {
     h = splitmix64(h);
@@ -400,7 +372,7 @@ Status check_options(const SyntheticOptions& o) {
       return bad("camera name '" + c + "' must be non-empty and hold no '/'");
     if (!seen.insert(c).second) return bad("camera '" + c + "' is listed twice");
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace
@@ -532,27 +504,27 @@ Status write_synthetic_dataset(const std::filesystem::path& path, const Syntheti
                                const std::function<void(int, int)>& progress) {
   PMP_RETURN_IF_ERROR(check_options(options));
   auto opened = DatasetWriter::open(path, writer_options);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   DatasetWriter& writer = **opened;
   const auto specs = synthetic_stream_specs(options);
   std::vector<std::string> names;
   Status first;
   auto fail = [&first](const Status& s, const std::string& context) {
-    if (first.is_ok() && !s.is_ok()) first = make_error(s.code, context + s.message);
+    if (first.ok() && !s.ok()) first = make_error(s.code, context + s.message);
   };
   for (const auto& spec : specs) {
     names.push_back(spec.name);
     fail(writer.declare_stream(spec), "synthetic dataset: ");
   }
-  if (first.is_ok() && writer.manifest().episodes.empty() && writer.manifest().attrs.empty())
+  if (first.ok() && writer.manifest().episodes.empty() && writer.manifest().attrs.empty())
     writer.set_attrs({{"source", "synthetic"}});
-  for (int i = 0; i < options.episodes && first.is_ok(); ++i) {
+  for (int i = 0; i < options.episodes && first.ok(); ++i) {
     const std::string key = key_of(options, i);
     if (!writer.has_episode(key)) {
       const std::string context = "synthetic episode " + std::to_string(i) + ": ";
       const SyntheticEpisode ep = make_synthetic_episode(options, i);
       auto begun = writer.begin_episode(key, names);
-      if (!begun.is_ok()) {
+      if (!begun.ok()) {
         fail(begun.status(), context);
         break;
       }
@@ -563,19 +535,19 @@ Status write_synthetic_dataset(const std::filesystem::path& path, const Syntheti
       const int64_t steps = ep.streams.at("timestamp").shape[0];
       // One step of every stream per iteration, as a recorder would, so the writer's chunk
       // buffering is exercised the way it is in practice.
-      for (int64_t t = 0; t < steps && first.is_ok(); ++t) {
+      for (int64_t t = 0; t < steps && first.ok(); ++t) {
         for (const auto& spec : specs) {
           const auto step_bytes = static_cast<size_t>(spec.step_bytes());
           const Array& a = ep.streams.at(spec.name);
           fail(episode.append(spec.name, a.bytes.data() + static_cast<size_t>(t) * step_bytes,
                               step_bytes),
                context);
-          if (!first.is_ok()) break;
+          if (!first.ok()) break;
         }
       }
-      if (first.is_ok()) fail(episode.finish(), context);
+      if (first.ok()) fail(episode.finish(), context);
     }
-    if (progress && first.is_ok()) progress(i + 1, options.episodes);
+    if (progress && first.ok()) progress(i + 1, options.episodes);
   }
   // Close even after an error: finished episodes are committed, so a rerun resumes after them.
   fail(writer.close(), "synthetic dataset: ");

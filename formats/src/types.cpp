@@ -3,7 +3,8 @@
 #include <array>
 #include <cctype>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
+#include "pmp/core/text.hpp"
 
 namespace pmp::formats {
 
@@ -63,27 +64,7 @@ std::optional<Enum> value_of(const Table& table, std::string_view name) {
   return std::nullopt;
 }
 
-std::string shape_string(const std::vector<int64_t>& shape) {
-  std::string s = "[";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "," : "") + std::to_string(shape[i]);
-  return s + "]";
-}
-
 }  // namespace
-
-const char* status_code_name(StatusCode code) {
-  switch (code) {
-    case StatusCode::kOk: return "ok";
-    case StatusCode::kInvalidArgument: return "invalid argument";
-    case StatusCode::kNotFound: return "not found";
-    case StatusCode::kCorrupt: return "corrupt";
-    case StatusCode::kUnsupported: return "unsupported";
-    case StatusCode::kIoError: return "i/o error";
-    case StatusCode::kAlreadyExists: return "already exists";
-    case StatusCode::kBusy: return "busy";
-  }
-  return "unknown";
-}
 
 size_t dtype_size(DType dtype) { return info(dtype).size; }
 std::string_view dtype_name(DType dtype) { return info(dtype).name; }
@@ -134,7 +115,7 @@ std::string validate_stream_spec(const StreamSpec& spec) {
   const bool has_camera = n.find('/') != std::string::npos;
   const auto& s = spec.shape;
   const std::string what = "stream '" + n + "' (" + std::string(dtype_name(spec.dtype)) + " " +
-                           shape_string(s) + ")";
+                           shape_text(s) + ")";
   if (kind == "rgb") {
     if (!has_camera) return what + ": name must be rgb/<camera>";
     if (spec.dtype != DType::kUInt8 || s.size() != 3 || s[2] != 3)

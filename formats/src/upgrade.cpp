@@ -24,13 +24,13 @@ Result<UpgradeReport> upgrade_locked(const fs::path& path) {
   // both; format 2 wins, so only the removal is left to do.
   if (listing.format() == 1) {
     auto m = load_version(path, -1);
-    if (!m.is_ok()) return m.status();
+    if (!m.ok()) return m.status();
     m->format_version = kFormatVersion;
     PMP_RETURN_IF_ERROR(write_checkpoint(path, *m));
     PMP_RETURN_IF_ERROR(fsync_path(path));
   }
   const auto state = load_version(path, -1);  // proves the checkpoint opens before removing
-  if (!state.is_ok()) return state.status();
+  if (!state.ok()) return state.status();
   report.version = state->version;
   report.episodes = int64_t(state->episodes.size());
   std::error_code ec;
@@ -50,7 +50,7 @@ Result<UpgradeReport> upgrade_locked(const fs::path& path) {
 namespace {
 
 /// The writer lock of an existing dataset directory.
-Result<detail::Fd> lock_existing(const fs::path& path, const std::string& doing) {
+Result<pmp::Fd> lock_existing(const fs::path& path, const std::string& doing) {
   std::error_code ec;
   if (!fs::is_directory(path, ec))
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no such directory");
@@ -61,23 +61,23 @@ Result<detail::Fd> lock_existing(const fs::path& path, const std::string& doing)
 
 Result<UpgradeReport> upgrade_dataset(const fs::path& path) {
   auto lock = lock_existing(path, "upgrading");
-  if (!lock.is_ok()) return lock.status();
+  if (!lock.ok()) return lock.status();
   return detail::upgrade_locked(path);
 }
 
 Result<StorageInfo> compact_dataset(const fs::path& path) {
   auto lock = lock_existing(path, "compacting");
-  if (!lock.is_ok()) return lock.status();
+  if (!lock.ok()) return lock.status();
   if (detail::list_storage(path).format() == 1) {
     auto upgraded = detail::upgrade_locked(path);
-    if (!upgraded.is_ok()) return upgraded.status();
+    if (!upgraded.ok()) return upgraded.status();
   }
   const detail::Listing listing = detail::list_storage(path);
   if (listing.format() == 0)
     return make_error(StatusCode::kNotFound, "dataset " + path.string() + ": no committed version");
   if (listing.checkpoints.empty() || listing.checkpoints.back() != listing.latest()) {
     auto m = detail::load_version(path, -1);
-    if (!m.is_ok()) return m.status();
+    if (!m.ok()) return m.status();
     PMP_RETURN_IF_ERROR(detail::write_checkpoint(path, *m));
   }
   detail::prune_storage(path, WriterOptions{}.keep_versions);

@@ -11,7 +11,8 @@
 #include <set>
 
 #include "file_io.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
+#include "pmp/core/time.hpp"
 #include "layout.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -35,7 +36,7 @@ bool same_layout(const StreamSpec& a, const StreamSpec& b) {
 struct DatasetWriter::Impl {
   fs::path path;
   WriterOptions options;
-  detail::Fd lock;
+  pmp::Fd lock;
   Manifest manifest;         // committed state plus finished episodes
   int64_t committed_version = 0;
   bool dirty = false;
@@ -57,12 +58,12 @@ struct DatasetWriter::Impl {
   std::mutex mutex;
 
   // The data file blocks are appended to; files of this session not yet fsynced.
-  detail::Fd data_fd;
+  pmp::Fd data_fd;
   uint32_t data_index = 0;
   uint64_t data_size = 0;
-  std::string session = detail::random_hex(8);
+  std::string session = pmp::random_hex(8);
   int data_seq = 0;
-  std::vector<detail::Fd> unsynced;
+  std::vector<pmp::Fd> unsynced;
 
   std::string where() const { return "dataset " + path.string(); }
 
@@ -71,24 +72,24 @@ struct DatasetWriter::Impl {
     char name[64];
     fs::path p;
     for (int attempt = 0; !data_fd && attempt < 8; ++attempt) {
-      if (attempt > 0) session = detail::random_hex(8);  // a name taken by a crashed writer
+      if (attempt > 0) session = pmp::random_hex(8);  // a name taken by a crashed writer
       std::snprintf(name, sizeof name, "v%08lld-%s-%04d.pmpd",
                     static_cast<long long>(committed_version + 1), session.c_str(), data_seq);
       p = path / layout::kDataDir / name;
-      data_fd = detail::Fd(::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+      data_fd = pmp::Fd(::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
       if (!data_fd && errno != EEXIST) break;
     }
-    if (!data_fd) return detail::errno_error("cannot create data file", p);
+    if (!data_fd) return pmp::errno_error("cannot create data file", p);
     ++data_seq;
     char header[layout::kDataHeaderBytes] = {};
     std::memcpy(header, layout::kDataMagic, sizeof layout::kDataMagic);
     header[8] = static_cast<char>(kDataFormatVersion);
-    PMP_RETURN_IF_ERROR(detail::write_all(data_fd.get(), header, sizeof header, p));
+    PMP_RETURN_IF_ERROR(pmp::write_all(data_fd.get(), header, sizeof header, p));
     data_size = sizeof header;
     data_index = static_cast<uint32_t>(manifest.files.size());
     manifest.files.emplace_back(name);
     dirty = true;
-    return Status::ok();
+    return OkStatus();
   }
 
   /// Appends stored bytes to the current data file; fills file, offset, size, crc of `ref`.
@@ -99,29 +100,29 @@ struct DatasetWriter::Impl {
       PMP_RETURN_IF_ERROR(open_data_file());
     }
     const fs::path p = path / layout::kDataDir / manifest.files[data_index];
-    PMP_RETURN_IF_ERROR(detail::write_all(data_fd.get(), bytes.data(), bytes.size(), p));
+    PMP_RETURN_IF_ERROR(pmp::write_all(data_fd.get(), bytes.data(), bytes.size(), p));
     ref.file = data_index;
     ref.offset = data_size;
     ref.size = bytes.size();
     ref.crc32c = crc;
     data_size += bytes.size();
-    return Status::ok();
+    return OkStatus();
   }
 
   /// Call with `mutex` held.
   Status commit_locked() {
-    if (!dirty) return Status::ok();
+    if (!dirty) return OkStatus();
     // 1. Data first: every byte a commit will reference is on disk before the commit.
     if (data_fd && ::fsync(data_fd.get()) != 0)
-      return detail::errno_error("cannot fsync data file in", path);
+      return pmp::errno_error("cannot fsync data file in", path);
     for (auto& fd : unsynced)
-      if (::fsync(fd.get()) != 0) return detail::errno_error("cannot fsync data file in", path);
+      if (::fsync(fd.get()) != 0) return pmp::errno_error("cannot fsync data file in", path);
     unsynced.clear();
-    PMP_RETURN_IF_ERROR(detail::fsync_path(path / layout::kDataDir));
+    PMP_RETURN_IF_ERROR(pmp::fsync_path(path / layout::kDataDir));
     // 2. The commit, atomically (temporary name, fsync, rename, fsync of the directory):
     // format 2 writes only what changed; format 1 rewrites the whole manifest.
     const int64_t version = committed_version + 1;
-    const std::string created = detail::utc_now();
+    const std::string created = pmp::utc_now();
     const int64_t previous_version = manifest.version;
     const std::string previous_created = manifest.created_utc, previous_writer = manifest.writer;
     manifest.version = version;
@@ -135,7 +136,7 @@ struct DatasetWriter::Impl {
       written = write_file_atomic(layout::log_path(path, version), record);
       tail_bytes += record.size();
     }
-    if (!written.is_ok()) {  // nothing was published: the next commit retries the same version
+    if (!written.ok()) {  // nothing was published: the next commit retries the same version
       manifest.version = previous_version;
       manifest.created_utc = previous_created;
       manifest.writer = previous_writer;
@@ -149,12 +150,12 @@ struct DatasetWriter::Impl {
     committed_stats = manifest.stats;
     if (options.format_version == 1) {
       prune_versions();
-      return Status::ok();
+      return OkStatus();
     }
     if (++commits_since_checkpoint >= std::max(1, options.checkpoint_every_commits) ||
         tail_bytes >= options.checkpoint_every_bytes)
       return checkpoint_locked();
-    return Status::ok();
+    return OkStatus();
   }
 
   /// Folds the log into a checkpoint of the committed version, then maps it as the base of
@@ -169,9 +170,9 @@ struct DatasetWriter::Impl {
     // table can be swapped under them.
     const fs::path file = layout::checkpoint_path(path, manifest.version);
     auto index = detail::CheckpointIndex::open(file, where() + ": checkpoint " + file.filename().string());
-    if (!index.is_ok()) return index.status();
+    if (!index.ok()) return index.status();
     manifest.episodes = EpisodeTable(std::move(index).value());
-    return Status::ok();
+    return OkStatus();
   }
 
   /// Format 1: keeps the newest `keep_versions` manifests. Data is never deleted here, so
@@ -217,7 +218,7 @@ struct EpisodeWriter::Impl {
     for (auto& c : columns) {
       const auto bytes = static_cast<size_t>(steps * c.spec->step_bytes());
       auto encoded = encode_block(*c.spec, {c.buffer.data() + c.consumed, bytes}, steps);
-      if (!encoded.is_ok())
+      if (!encoded.ok())
         return make_error(encoded.status().code,
                           where(c.spec->name) + ": " + encoded.status().message);
       BlockRef ref;
@@ -233,14 +234,14 @@ struct EpisodeWriter::Impl {
       }
     }
     flushed += steps;
-    return Status::ok();
+    return OkStatus();
   }
 
   Status flush_full_chunks() {
     int64_t ready = INT64_MAX;
     for (const auto& c : columns) ready = std::min(ready, c.appended);
     while (ready - flushed >= chunk_steps) PMP_RETURN_IF_ERROR(flush(chunk_steps));
-    return Status::ok();
+    return OkStatus();
   }
 };
 
@@ -357,7 +358,7 @@ Status EpisodeWriter::finish() {
   if (++d.finished_since_commit >= std::max(1, d.options.commit_every_episodes) ||
       (d.options.commit_every_seconds > 0 && since_commit >= d.options.commit_every_seconds))
     return d.commit_locked();
-  return Status::ok();
+  return OkStatus();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -386,7 +387,7 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
     return make_error(StatusCode::kIoError,
                       "dataset " + path.string() + ": cannot create: " + ec.message());
   auto lock = detail::lock_dataset(path, "opening a second writer");
-  if (!lock.is_ok()) return lock.status();
+  if (!lock.ok()) return lock.status();
   impl->lock = std::move(lock).value();
   if (options.format_version != 1 && options.format_version != kFormatVersion)
     return make_error(StatusCode::kInvalidArgument,
@@ -395,7 +396,7 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   detail::Listing listing = detail::list_storage(path);
   if (listing.format() == 1 && options.format_version != 1) {
     auto upgraded = detail::upgrade_locked(path);  // we hold LOCK
-    if (!upgraded.is_ok()) return upgraded.status();
+    if (!upgraded.ok()) return upgraded.status();
     listing = detail::list_storage(path);
   } else if (listing.format() == 2 && options.format_version == 1) {
     return make_error(StatusCode::kInvalidArgument,
@@ -403,7 +404,7 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   }
   if (listing.format() != 0) {
     auto dataset = Dataset::open(path, {.version = -1, .cache_bytes = 0});
-    if (!dataset.is_ok()) return dataset.status();
+    if (!dataset.ok()) return dataset.status();
     impl->manifest = (*dataset)->manifest();
     impl->committed_version = impl->manifest.version;
     const EpisodeTable& table = impl->manifest.episodes;
@@ -414,7 +415,7 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   }
   impl->delta = {impl->manifest.files.size(), impl->manifest.episodes.size(), {}, {}, {}, false};
   impl->committed_stats = impl->manifest.stats;
-  (void)detail::fsync_path(path);
+  (void)pmp::fsync_path(path);
   return std::unique_ptr<DatasetWriter>(new DatasetWriter(std::move(impl)));
 }
 
@@ -435,13 +436,13 @@ Status DatasetWriter::declare_stream(const StreamSpec& spec) {
     streams[spec.name] = spec;
     impl_->delta.streams.insert(spec.name);
     impl_->dirty = true;
-    return Status::ok();
+    return OkStatus();
   }
   if (!same_layout(it->second, spec))
     return make_error(StatusCode::kInvalidArgument,
                       impl_->where() + ": stream '" + spec.name + "' exists as " +
                           std::string(dtype_name(it->second.dtype)) + " with another shape");
-  return Status::ok();
+  return OkStatus();
 }
 
 namespace {
@@ -479,7 +480,7 @@ Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::begin_episode(
   w->writer = &d;
   w->info.key = key;
   auto made = make_columns(d, streams, std::move(w));
-  if (!made.is_ok()) return made.status();
+  if (!made.ok()) return made.status();
   d.open_keys.insert(key);
   return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
 }
@@ -506,7 +507,7 @@ Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::extend_episode(
   w->info.key = e.key;
   w->info.num_steps = e.num_steps;
   auto made = make_columns(d, streams, std::move(w));
-  if (!made.is_ok()) return made.status();
+  if (!made.ok()) return made.status();
   d.open_extends.insert(episode);
   return std::unique_ptr<EpisodeWriter>(new EpisodeWriter(std::move(made).value()));
 }

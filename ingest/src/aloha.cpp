@@ -14,10 +14,6 @@
 namespace pmp::ingest {
 
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 namespace fs = std::filesystem;
@@ -43,7 +39,7 @@ struct AlohaCamera {
 /// Whether a file is the compressed variant (root attribute compress, a NumPy bool).
 Result<bool> is_compressed(const h5::File& file) {
   auto c = file.number_attr("/", "compress");
-  if (!c.is_ok()) return c.status();
+  if (!c.ok()) return c.status();
   return c->has_value() && **c != 0;
 }
 
@@ -141,17 +137,17 @@ Status AlohaSource::decode(const h5::File& file, const AlohaCamera& c, int64_t t
     cv::cvtColor(image, target, cv::COLOR_BGR2RGB);
   else
     image.copyTo(target);
-  return Status::ok();
+  return OkStatus();
 }
 
 Status AlohaSource::learn_layout() {
   auto file = h5::File::open(first_);
-  if (!file.is_ok()) return file.status();
+  if (!file.ok()) return file.status();
   auto compressed = is_compressed(*file);
-  if (!compressed.is_ok()) return compressed.status();
+  if (!compressed.ok()) return compressed.status();
   compressed_ = *compressed;
   auto names = file->members(kImages);
-  if (!names.is_ok()) return names.status();
+  if (!names.ok()) return names.status();
   if (names->empty())
     return make_error(StatusCode::kCorrupt, file->where(kImages) + ": no cameras");
   std::vector<std::string> order = opt_.camera_order.empty() ? *names : opt_.camera_order;
@@ -181,7 +177,7 @@ Status AlohaSource::learn_layout() {
                               "files do not hold; give camera_to_world or nothing");
     }
     auto d = file->dataset(kImages + "/" + n);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     if (compressed_) {
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {-1, -1}, "padded JPEG bytes"));
       if (d->rows() == 0) return make_error(StatusCode::kCorrupt, d->where() + ": no frames");
@@ -205,49 +201,49 @@ Status AlohaSource::learn_layout() {
     cams_.push_back(std::move(c));
   }
   auto action = file->dataset("/action");
-  if (!action.is_ok()) return action.status();
+  if (!action.ok()) return action.status();
   PMP_RETURN_IF_ERROR(action->expect({h5::Kind::kFloat}, {-1, -1}, "actions"));
   action_dim_ = action->info().shape[1];
   auto qpos = file->dataset("/observations/qpos");
-  if (!qpos.is_ok()) return qpos.status();
+  if (!qpos.ok()) return qpos.status();
   PMP_RETURN_IF_ERROR(qpos->expect({h5::Kind::kFloat}, {-1, -1}, "joint positions"));
   state_dim_ = qpos->info().shape[1];
   for (const auto& [name, path] : kExtraJoints) {
     if (!file->exists(path)) continue;
     auto d = file->dataset(path);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, {-1, -1}, name));
     extra_.emplace_back(name, d->info().shape[1]);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
                                            formats::EpisodeWriter& out) {
   auto file = h5::File::open(episode.origin);
-  if (!file.is_ok()) return file.status();
+  if (!file.ok()) return file.status();
   auto compressed = is_compressed(*file);
-  if (!compressed.is_ok()) return compressed.status();
+  if (!compressed.ok()) return compressed.status();
   if (*compressed != compressed_)
     return make_error(StatusCode::kCorrupt, file->where("/") + ": attribute compress is " +
                                                 (*compressed ? "true" : "false") +
                                                 " but the first episode's is " +
                                                 (compressed_ ? "true" : "false"));
   auto action_d = file->dataset("/action");
-  if (!action_d.is_ok()) return action_d.status();
+  if (!action_d.ok()) return action_d.status();
   const int64_t steps = action_d->rows();
   if (steps <= 0) return make_error(StatusCode::kCorrupt, action_d->where() + ": no steps");
   auto actions = read_float_rows(*file, "/action", steps, {action_dim_}, "actions");
-  if (!actions.is_ok()) return actions.status();
+  if (!actions.ok()) return actions.status();
   auto state = read_float_rows(*file, "/observations/qpos", steps, {state_dim_},
                                "joint positions, one row per action");
-  if (!state.is_ok()) return state.status();
+  if (!state.ok()) return state.status();
   std::vector<std::vector<float>> extra;
   for (const auto& [name, dim] : extra_) {
     const auto it = std::find_if(kExtraJoints.begin(), kExtraJoints.end(),
                                  [&](const auto& p) { return p.first == name; });
     auto v = read_float_rows(*file, it->second, steps, {dim}, name + ", one row per action");
-    if (!v.is_ok()) return v.status();
+    if (!v.ok()) return v.status();
     extra.push_back(std::move(*v));
   }
 
@@ -257,7 +253,7 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
   int64_t step_bytes = 1;
   for (const auto& c : cams_) {
     auto d = file->dataset(kImages + "/" + c.name);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     if (compressed_) {
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {steps, -1},
                                     "padded JPEG bytes, one row per action"));
@@ -275,12 +271,12 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
   if (compressed_) {
     if (file->exists("/compress_len")) {
       auto d = file->dataset("/compress_len");
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       PMP_RETURN_IF_ERROR(d->expect(
           {h5::Kind::kFloat, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt},
           {static_cast<int64_t>(cams_.size()), steps}, "JPEG lengths per camera and step"));
       auto v = d->read_all<double>();
-      if (!v.is_ok()) return v.status();
+      if (!v.ok()) return v.status();
       for (size_t i = 0; i < cams_.size(); ++i) {
         const size_t row = static_cast<size_t>(cams_[i].compress_row);
         for (int64_t t = 0; t < steps; ++t) {
@@ -306,13 +302,13 @@ Result<EpisodeReport> AlohaSource::convert(const SourceEpisode& episode,
     if (!c.params) continue;
     auto k =
         intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
-    if (!k.is_ok()) return make_error(k.status().code, episode.origin + ": " + k.status().message);
+    if (!k.ok()) return make_error(k.status().code, episode.origin + ": " + k.status().message);
     if (*k) out.set_camera(c.name, **k);
   }
   nlohmann::json meta = {
       {"source", "aloha"}, {"file", episode.origin}, {"compressed", compressed_}};
   auto sim = file->number_attr("/", "sim");
-  if (sim.is_ok() && *sim) meta["sim"] = **sim != 0;
+  if (sim.ok() && *sim) meta["sim"] = **sim != 0;
   out.set_metadata(std::move(meta));
 
   const int64_t batch =

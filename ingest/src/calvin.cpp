@@ -15,10 +15,6 @@ namespace pmp::ingest {
 
 namespace fs = std::filesystem;
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 namespace {
@@ -79,7 +75,7 @@ Result<NpyView> read_small_npy(const fs::path& path, std::vector<uint8_t>& bytes
 Result<std::vector<std::pair<int64_t, int64_t>>> read_episode_ranges(const fs::path& path) {
   std::vector<uint8_t> bytes;
   auto view = read_small_npy(path, bytes);
-  if (!view.is_ok()) return view.status();
+  if (!view.ok()) return view.status();
   if ((view->kind != 'i' && view->kind != 'u') || view->shape.size() != 2 || view->shape[1] != 2)
     return make_error(
         StatusCode::kInvalidArgument,
@@ -119,12 +115,12 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
   std::span<const uint8_t> pickled = bytes;
   if (!bytes.empty() && bytes[0] != 0x80) {
     auto view = parse_npy(bytes, where);
-    if (!view.is_ok()) return view.status();
+    if (!view.ok()) return view.status();
     if (view->kind != 'O') return bad("expected a pickled object array, found " + view->describe());
     pickled = view->data;
   }
   auto doc = pickle::parse(pickled, where);
-  if (!doc.is_ok()) return doc.status();
+  if (!doc.ok()) return doc.status();
   const pickle::Object* root = doc->root;
   if (root->kind == pickle::Kind::kArray && root->descr == "|O" && root->items.size() == 1)
     root = root->items[0];
@@ -138,7 +134,7 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
   };
   auto strings = [&](const char* a, const char* b) -> Result<std::vector<std::string>> {
     auto f = field(a, b);
-    if (!f.is_ok()) return f.status();
+    if (!f.ok()) return f.status();
     const pickle::Object* list = *f;
     if (list->kind != pickle::Kind::kList && list->kind != pickle::Kind::kTuple &&
         !(list->kind == pickle::Kind::kArray && list->descr == "|O"))
@@ -152,11 +148,11 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
     return out;
   };
   auto ann = strings("language", "ann");
-  if (!ann.is_ok()) return ann.status();
+  if (!ann.ok()) return ann.status();
   auto task = strings("language", "task");
-  if (!task.is_ok()) return task.status();
+  if (!task.ok()) return task.status();
   auto indx = field("info", "indx");
-  if (!indx.is_ok()) return indx.status();
+  if (!indx.ok()) return indx.status();
   const size_t n = ann->size();
   if (task->size() != n || (*indx)->items.size() != n ||
       ((*indx)->kind != pickle::Kind::kList && (*indx)->kind != pickle::Kind::kTuple))
@@ -191,7 +187,7 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
     auto view = make_npy_view(a->descr, a->shape, a->fortran_order,
                               {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()},
                               where + ": 'language.emb'");
-    if (!view.is_ok()) return view.status();
+    if (!view.ok()) return view.status();
     if (view->kind != 'f' ||
         (expect_rows && (view->shape.empty() || uint64_t(view->shape[0]) != expect_rows)))
       return bad("'language.emb' is a " + view->describe() + ", expected float (" +
@@ -265,9 +261,9 @@ class FrameReader {
     archive_.reset();
     PMP_RETURN_IF_ERROR(read_file_bytes(path, file_, uint64_t{1} << 31));
     auto archive = ZipArchive::parse(file_, path_);
-    if (!archive.is_ok()) return archive.status();
+    if (!archive.ok()) return archive.status();
     archive_.emplace(std::move(*archive));
-    return Status::ok();
+    return OkStatus();
   }
 
   /// Extracts and parses member "<key>.npy" into slot `slot`.
@@ -301,8 +297,8 @@ Status check_key(const NpyView& v, const KeySpec& k, const std::string& path,
   if (k.role != Role::kImage && !(v.kind == 'f' && (v.itemsize == 4 || v.itemsize == 8)))
     return bad("expected float32 or float64");
   if (expected) {
-    if (v.shape != *expected) return bad("expected shape " + shape_text(*expected));
-    return Status::ok();
+    if (v.shape != *expected) return bad("expected shape " + shape_text(*expected, ShapeStyle::kPython));
+    return OkStatus();
   }
   const size_t rank = v.shape.size();
   const bool rank_ok = k.role == Role::kVector ? rank == 1
@@ -316,7 +312,7 @@ Status check_key(const NpyView& v, const KeySpec& k, const std::string& path,
     if (d <= 0) return bad("empty dimension");
   if (std::string_view(k.key) == "robot_obs" && v.shape[0] < int64_t(kRobotObsPoseDims))
     return bad("robot_obs needs at least the TCP position and Euler angles (6 values)");
-  return Status::ok();
+  return OkStatus();
 }
 
 // --- The source --------------------------------------------------------------------------------
@@ -364,24 +360,24 @@ class CalvinSource final : public Source {
     }
     keys_.assign(std::begin(kKeys), std::end(kKeys));
     if (o_.tactile) keys_.insert(keys_.end(), std::begin(kTactileKeys), std::end(kTactileKeys));
-    return Status::ok();
+    return OkStatus();
   }
 
   std::string name() const override { return "calvin"; }
 
   Result<std::vector<SourceEpisode>> list_episodes() override {
     auto pattern = detect_pattern(o_.split_dir);
-    if (!pattern.is_ok()) return pattern.status();
+    if (!pattern.ok()) return pattern.status();
     pattern_ = *pattern;
     auto ranges = read_episode_ranges(o_.split_dir / "ep_start_end_ids.npy");
-    if (!ranges.is_ok()) return ranges.status();
+    if (!ranges.ok()) return ranges.status();
 
     fs::path ann_path = o_.annotations;
     if (ann_path.empty()) ann_path = o_.split_dir / "lang_annotations" / "auto_lang_ann.npy";
     std::vector<Annotation> annotations;
     if (!o_.annotations.empty() || fs::exists(ann_path)) {
       auto read = read_annotations(ann_path);
-      if (!read.is_ok()) return read.status();
+      if (!read.ok()) return read.status();
       annotations = std::move(*read);
       annotations_file_ = ann_path.filename().string();
     } else if (o_.annotated_only) {
@@ -463,7 +459,7 @@ class CalvinSource final : public Source {
     layouts_.clear();
     for (size_t k = 0; k < keys_.size(); ++k) {
       auto v = reader.array(k, keys_[k].key);
-      if (!v.is_ok()) return v.status();
+      if (!v.ok()) return v.status();
       PMP_RETURN_IF_ERROR(check_key(*v, keys_[k], reader.path(), nullptr));
       layouts_.push_back(
           {keys_[k], v->shape, keys_[k].role == Role::kImage ? DType::kUInt8 : DType::kFloat32});
@@ -549,7 +545,7 @@ class CalvinSource final : public Source {
       for (size_t k = 0; k < layouts_.size(); ++k) {
         const KeyLayout& l = layouts_[k];
         auto v = reader.array(k, l.spec.key);
-        if (!v.is_ok()) return v.status();
+        if (!v.ok()) return v.status();
         PMP_RETURN_IF_ERROR(check_key(*v, l.spec, reader.path(), &l.shape));
         const std::string where = reader.path() + ": key '" + l.spec.key + "'";
         PMP_RETURN_IF_ERROR(npy_convert(*v, l.dtype, step[k].data(), step[k].size(), where));
@@ -603,12 +599,12 @@ class CalvinSource final : public Source {
       formats::Intrinsics k = calvin_intrinsics(fov, w, h);
       if (auto it = o_.camera_file.find(cam); it != o_.camera_file.end()) {
         auto from_file = intrinsics_for(it->second, cam, w, h);
-        if (!from_file.is_ok()) return from_file.status();
+        if (!from_file.ok()) return from_file.status();
         if (*from_file) k = **from_file;
       }
       intrinsics_[cam] = k;
     }
-    return Status::ok();
+    return OkStatus();
   }
 
   CalvinOptions o_;

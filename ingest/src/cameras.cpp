@@ -6,13 +6,10 @@
 
 namespace pmp::ingest {
 
-using formats::make_error;
-using formats::Result;
-using formats::StatusCode;
 
 namespace {
 
-formats::Status field_error(const std::string& origin, const std::string& camera,
+pmp::Status field_error(const std::string& origin, const std::string& camera,
                             const std::string& field, const std::string& what) {
   return make_error(StatusCode::kInvalidArgument,
                     origin + ": camera '" + camera + "', field '" + field + "': " + what);
@@ -71,9 +68,9 @@ Result<CameraFile> parse_camera_file(const nlohmann::json& json, const std::stri
       return std::optional<int>{j[key].get<int>()};
     };
     auto width = positive_int("width");
-    if (!width.is_ok()) return width.status();
+    if (!width.ok()) return width.status();
     auto height = positive_int("height");
-    if (!height.is_ok()) return height.status();
+    if (!height.ok()) return height.status();
     p.width = *width;
     p.height = *height;
     if (j.contains("K")) {
@@ -125,7 +122,7 @@ Result<CameraFile> parse_camera_file(const nlohmann::json& json, const std::stri
     for (const char* key : {"camera_to_world", "hand_eye"}) {
       if (!j.contains(key)) continue;
       auto m = read_matrix4(j[key], origin, name, key);
-      if (!m.is_ok()) return m.status();
+      if (!m.ok()) return m.status();
       Pose pose = convention == "opengl" ? opengl_to_opencv(*m) : *m;
       (std::string(key) == "camera_to_world" ? p.camera_to_world : p.hand_eye) = pose;
     }

@@ -12,10 +12,6 @@
 namespace pmp::ingest {
 
 namespace fs = std::filesystem;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 nlohmann::json IngestSummary::to_json() const {
   nlohmann::json skipped_json = nlohmann::json::array();
@@ -84,7 +80,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
                       "ingest: shard " + std::to_string(options.shard_index) + "/" +
                           std::to_string(options.shard_count) + " is not a valid shard");
   auto listed = source.list_episodes();
-  if (!listed.is_ok()) return listed.status();
+  if (!listed.ok()) return listed.status();
   std::set<std::string> keys;
   for (const auto& e : *listed)
     if (!keys.insert(e.key).second)
@@ -105,7 +101,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
   summary.episodes_in_shard = static_cast<int64_t>(shard.size());
 
   auto specs = source.streams();
-  if (!specs.is_ok()) return specs.status();
+  if (!specs.ok()) return specs.status();
   if (options.rgb_codec) {
     for (auto& spec : *specs)
       if (spec.name.rfind("rgb/", 0) == 0) spec.codec = *options.rgb_codec;
@@ -114,7 +110,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
   if (writer_options.writer == formats::WriterOptions{}.writer)
     writer_options.writer = "pmp ingest " + source.name();
   auto opened = formats::DatasetWriter::open(out, writer_options);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   formats::DatasetWriter& writer = **opened;
   std::vector<std::string> names;
   for (const auto& spec : *specs) {
@@ -148,7 +144,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
   std::condition_variable turn_changed;
   size_t next = 0, turn = 0;
   bool stop = false;
-  Status failure = Status::ok();
+  Status failure = OkStatus();
   IngestProgress progress{static_cast<size_t>(summary.episodes_present), shard.size(), 0};
   if (options.progress) options.progress(progress);
 
@@ -163,15 +159,15 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
       }
       const SourceEpisode& episode = todo[k];
       auto begun = writer.begin_episode(episode.key, names);
-      Result<EpisodeReport> report = begun.is_ok() ? convert_guarded(source, episode, **begun)
+      Result<EpisodeReport> report = begun.ok() ? convert_guarded(source, episode, **begun)
                                                    : Result<EpisodeReport>(begun.status());
       std::unique_lock lock(mutex);
       turn_changed.wait(lock, [&] { return turn == k || stop; });
       if (stop) return;
       lock.unlock();
-      Status finished = report.is_ok() ? (*begun)->finish() : report.status();
+      Status finished = report.ok() ? (*begun)->finish() : report.status();
       lock.lock();
-      if (finished.is_ok()) {
+      if (finished.ok()) {
         ++summary.episodes_written;
         summary.frames_written += report->frames;
         progress.frames_done += report->frames;
@@ -199,8 +195,8 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
   for (auto& t : pool) t.join();
 
   Status closed = writer.close();
-  if (!failure.is_ok()) return failure;
-  if (!closed.is_ok()) return closed;
+  if (!failure.ok()) return failure;
+  if (!closed.ok()) return closed;
   summary.cancelled = turn < todo.size();
   summary.version = writer.manifest().version;
   summary.seconds =

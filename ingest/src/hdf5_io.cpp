@@ -1,14 +1,11 @@
 #include "hdf5_io.hpp"
+#include "pmp/core/text.hpp"
 
 #include <algorithm>
 #include <cstring>
 
 namespace pmp::ingest::h5 {
 
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 namespace {
 
@@ -147,11 +144,7 @@ std::string DatasetInfo::dtype_name() const {
   return "non-numeric type";
 }
 
-std::string DatasetInfo::shape_text() const {
-  std::string s = "[";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "," : "") + std::to_string(shape[i]);
-  return s + "]";
-}
+std::string DatasetInfo::shape_text() const { return pmp::shape_text(shape); }
 
 int64_t DatasetInfo::row_elements() const {
   int64_t n = 1;
@@ -165,7 +158,7 @@ Status Dataset::expect(std::initializer_list<Kind> kinds, const std::vector<int6
   bool shape_ok = shape.size() == info_.shape.size();
   for (size_t i = 0; shape_ok && i < shape.size(); ++i)
     shape_ok = shape[i] < 0 || shape[i] == info_.shape[i];
-  if (kind_ok && shape_ok) return Status::ok();
+  if (kind_ok && shape_ok) return OkStatus();
   std::string expected;
   for (Kind k : kinds) expected += (expected.empty() ? "" : " or ") + std::string(kind_name(k));
   expected += " [";
@@ -201,7 +194,7 @@ Status Dataset::read_rows(int64_t begin, int64_t end, hid_t memory_type, void* o
     return make_error(StatusCode::kInvalidArgument, where_ + ": read buffer of " +
                                                         std::to_string(out_bytes) + " bytes for " +
                                                         std::to_string(elements) + " elements");
-  if (elements == 0) return Status::ok();
+  if (elements == 0) return OkStatus();
   Id file_space(H5Dget_space(id_.get()));
   if (!file_space.valid()) return fail(StatusCode::kCorrupt, where_, "cannot read the dataspace");
   // The memory space has the selection's shape: libhdf5 then copies whole chunk rows instead
@@ -222,7 +215,7 @@ Status Dataset::read_rows(int64_t begin, int64_t end, hid_t memory_type, void* o
     return fail(StatusCode::kCorrupt, where_,
                 "cannot read rows [" + std::to_string(begin) + ", " + std::to_string(end) +
                     ") (truncated or damaged file?)");
-  return Status::ok();
+  return OkStatus();
 }
 
 template <class T>
@@ -406,7 +399,7 @@ Result<std::optional<std::string>> File::string_attr(const std::string& object,
 Result<std::optional<nlohmann::json>> File::json_attr(const std::string& object,
                                                       const std::string& name) const {
   auto text = string_attr(object, name);
-  if (!text.is_ok()) return text.status();
+  if (!text.ok()) return text.status();
   if (!*text) return std::optional<nlohmann::json>{};
   auto parsed = nlohmann::json::parse(**text, nullptr, /*allow_exceptions=*/false);
   if (parsed.is_discarded())

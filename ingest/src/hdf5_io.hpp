@@ -15,7 +15,7 @@
 #include <string>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::ingest::h5 {
 
@@ -66,18 +66,18 @@ class Dataset {
 
   /// Fails unless the dataset is of `kind` (any of `kinds`) and its shape matches `shape`
   /// (-1 matches any extent), with a message naming the file, path and what was found.
-  formats::Status expect(std::initializer_list<Kind> kinds, const std::vector<int64_t>& shape,
+  pmp::Status expect(std::initializer_list<Kind> kinds, const std::vector<int64_t>& shape,
                          const std::string& what) const;
   /// Reads rows [begin, end) of the first axis, converted by libhdf5 to `memory_type` (e.g.
   /// H5T_NATIVE_FLOAT), into `out`, which must hold (end - begin) * row_elements elements.
-  formats::Status read_rows(int64_t begin, int64_t end, hid_t memory_type, void* out,
+  pmp::Status read_rows(int64_t begin, int64_t end, hid_t memory_type, void* out,
                             size_t out_bytes) const;
   /// The whole dataset converted to T (uint8_t, int64_t, float, double).
   template <class T>
-  formats::Result<std::vector<T>> read_all() const;
+  pmp::Result<std::vector<T>> read_all() const;
   /// A 1-D dataset of strings (fixed or variable length, as h5py writes NumPy "S" arrays
   /// and str lists).
-  formats::Result<std::vector<std::string>> read_strings() const;
+  pmp::Result<std::vector<std::string>> read_strings() const;
 
  private:
   friend class File;
@@ -90,7 +90,7 @@ class Dataset {
 class File {
  public:
   /// Opens `path` read-only. A missing, truncated or non-HDF5 file is an error naming it.
-  static formats::Result<File> open(const std::filesystem::path& path);
+  static pmp::Result<File> open(const std::filesystem::path& path);
 
   /// The file name as given, for messages.
   const std::string& origin() const { return origin_; }
@@ -102,18 +102,18 @@ class File {
   /// True if `path` exists and is a group.
   bool is_group(const std::string& path) const;
   /// Names of the members of a group, in libhdf5's name order.
-  formats::Result<std::vector<std::string>> members(const std::string& group) const;
-  formats::Result<Dataset> dataset(const std::string& path) const;
+  pmp::Result<std::vector<std::string>> members(const std::string& group) const;
+  pmp::Result<Dataset> dataset(const std::string& path) const;
 
   /// A string attribute of an object (variable or fixed length); nullopt if absent.
-  formats::Result<std::optional<std::string>> string_attr(const std::string& object,
+  pmp::Result<std::optional<std::string>> string_attr(const std::string& object,
                                                           const std::string& name) const;
   /// A string attribute parsed as JSON; nullopt if absent.
-  formats::Result<std::optional<nlohmann::json>> json_attr(const std::string& object,
+  pmp::Result<std::optional<nlohmann::json>> json_attr(const std::string& object,
                                                            const std::string& name) const;
   /// A scalar numeric or boolean attribute (NumPy bools are HDF5 enums) as a double; nullopt
   /// if absent.
-  formats::Result<std::optional<double>> number_attr(const std::string& object,
+  pmp::Result<std::optional<double>> number_attr(const std::string& object,
                                                      const std::string& name) const;
 
  private:

@@ -6,10 +6,6 @@
 namespace pmp::ingest {
 
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 formats::StreamSpec make_stream_spec(const std::string& name, DType dtype,
                                      std::vector<int64_t> shape, nlohmann::json attrs) {
@@ -56,7 +52,7 @@ Result<std::vector<float>> read_float_rows(const h5::File& file, const std::stri
                                            int64_t rows, const std::vector<int64_t>& per_step,
                                            const std::string& what) {
   auto d = file.dataset(path);
-  if (!d.is_ok()) return d.status();
+  if (!d.ok()) return d.status();
   std::vector<int64_t> shape{rows};
   shape.insert(shape.end(), per_step.begin(), per_step.end());
   PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, shape, what));
@@ -94,7 +90,7 @@ Status check_camera_names(const CameraFile& cameras, const std::set<std::string>
                       "camera file names camera '" + name + "', which " + origin +
                           " does not have (its cameras: " + (list.empty() ? "none" : list) + ")");
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 std::vector<float> pose_floats(const Pose& pose) {

@@ -27,7 +27,7 @@ std::optional<formats::DType> dtype_for(const h5::DatasetInfo& info);
 /// Reads a float dataset of shape [rows, per_step...] (float32 or float64; integers are
 /// refused, since a command stored as integers is a sign of a wrong file) as float32.
 /// `per_step` may hold -1 for "any".
-formats::Result<std::vector<float>> read_float_rows(const h5::File& file, const std::string& path,
+pmp::Result<std::vector<float>> read_float_rows(const h5::File& file, const std::string& path,
                                                     int64_t rows,
                                                     const std::vector<int64_t>& per_step,
                                                     const std::string& what);
@@ -40,7 +40,7 @@ std::vector<int64_t> fixed_rate_timestamps(int64_t steps, double rate_hz);
 
 /// Fails if the camera file names a camera the input does not have (a misspelt name would
 /// otherwise silently lose its parameters). `origin` names the input in the message.
-formats::Status check_camera_names(const CameraFile& cameras, const std::set<std::string>& known,
+pmp::Status check_camera_names(const CameraFile& cameras, const std::set<std::string>& known,
                                    const std::string& origin);
 
 /// Returns the static camera-to-world pose of a camera file entry as 16 floats (OpenCV axes).

@@ -13,10 +13,6 @@
 namespace pmp::ingest {
 
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 static_assert(std::endian::native == std::endian::little, "pmp assumes a little-endian host");
 
@@ -179,7 +175,7 @@ Scalar load(const uint8_t* p, char kind, int size) {
 }  // namespace
 
 std::string NpyView::describe() const {
-  return kind_name(kind, itemsize) + " " + shape_text(shape) +
+  return kind_name(kind, itemsize) + " " + shape_text(shape, ShapeStyle::kPython) +
          (fortran_order ? " (Fortran order)" : "");
 }
 
@@ -261,9 +257,9 @@ Result<NpyView> make_npy_view(std::string descr, std::vector<int64_t> shape, boo
 
   uint64_t elements = 1;
   for (int64_t n : v.shape) {
-    if (n < 0) return corrupt("negative dimension in shape " + shape_text(v.shape));
+    if (n < 0) return corrupt("negative dimension in shape " + shape_text(v.shape, ShapeStyle::kPython));
     if (n != 0 && elements > std::numeric_limits<uint64_t>::max() / 8 / uint64_t(n))
-      return corrupt("shape " + shape_text(v.shape) + " is too large");
+      return corrupt("shape " + shape_text(v.shape, ShapeStyle::kPython) + " is too large");
     elements *= uint64_t(n);
   }
   v.elements = static_cast<int64_t>(elements);
@@ -328,7 +324,7 @@ Status npy_convert(const NpyView& v, DType target, void* out, size_t out_bytes,
   const auto same = npy_native_dtype(v);
   if (same && *same == target && v.kind != 'b') {
     std::memcpy(out, src, out_bytes);
-    return Status::ok();
+    return OkStatus();
   }
   auto* dst = static_cast<uint8_t*>(out);
   for (int64_t e = 0; e < v.elements; ++e) {
@@ -367,13 +363,8 @@ Status npy_convert(const NpyView& v, DType target, void* out, size_t out_bytes,
                             " does not fit " + std::string(formats::dtype_name(target)));
     std::memcpy(o, &s.i, tsize);  // little-endian: the low bytes
   }
-  return Status::ok();
+  return OkStatus();
 }
 
-std::string shape_text(const std::vector<int64_t>& shape) {
-  std::string s = "(";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-  return s + (shape.size() == 1 ? ",)" : ")");
-}
 
 }  // namespace pmp::ingest

@@ -10,7 +10,8 @@
 #include <string>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
+#include "pmp/core/text.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::ingest {
@@ -34,11 +35,11 @@ struct NpyView {
 /// Parses the header of an .npy file in `bytes` (format 1.0, 2.0, 3.0). Checks that the data
 /// holds exactly the elements the header promises (object arrays excepted). Errors start with
 /// `origin`.
-formats::Result<NpyView> parse_npy(std::span<const uint8_t> bytes, const std::string& origin);
+pmp::Result<NpyView> parse_npy(std::span<const uint8_t> bytes, const std::string& origin);
 
 /// A view of `data` holding elements of NumPy type `descr` ("<f4", "|u1", "|O", ...) in
 /// `shape`, checked as parse_npy checks a file's header (object arrays: data is not checked).
-formats::Result<NpyView> make_npy_view(std::string descr, std::vector<int64_t> shape,
+pmp::Result<NpyView> make_npy_view(std::string descr, std::vector<int64_t> shape,
                                        bool fortran_order, std::span<const uint8_t> data,
                                        const std::string& origin);
 
@@ -46,13 +47,10 @@ formats::Result<NpyView> make_npy_view(std::string descr, std::vector<int64_t> s
 /// hold view.elements * dtype_size(target) bytes. Conversions: any float to float32 or float64
 /// (float64 -> float32 rounds to nearest); bool and integers to any integer type when every
 /// value fits; the same dtype copies bits. Anything else (e.g. float to integer) is an error.
-formats::Status npy_convert(const NpyView& view, formats::DType target, void* out, size_t out_bytes,
+pmp::Status npy_convert(const NpyView& view, formats::DType target, void* out, size_t out_bytes,
                             const std::string& origin);
 
 /// The pmp dtype with the same kind and size as the view's elements, if any.
 std::optional<formats::DType> npy_native_dtype(const NpyView& view);
-
-/// A shape as numpy prints it: "(3, 4)", "(5,)".
-std::string shape_text(const std::vector<int64_t>& shape);
 
 }  // namespace pmp::ingest

@@ -13,10 +13,6 @@
 
 namespace pmp::ingest::pickle {
 
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 const Object* Object::get(std::string_view key) const {
   if (kind != Kind::kDict) return nullptr;
@@ -149,7 +145,7 @@ class Parser {
         doc_.root = stack_.back();
         return std::move(doc_);
       }
-      if (Status s = step(); !s.is_ok()) return s;
+      if (Status s = step(); !s.ok()) return s;
     }
   }
 
@@ -184,7 +180,7 @@ class Parser {
   Status push_new(Object* o) {
     if (!o) return fail("more than " + std::to_string(limits_.max_objects) + " objects");
     stack_.push_back(o);
-    return Status::ok();
+    return OkStatus();
   }
   /// Pops the values above the topmost mark.
   Result<std::vector<Object*>> pop_mark() {
@@ -233,13 +229,13 @@ class Parser {
     Object* o = top();
     if (!o) return fail("memo put with an empty stack");
     memo_[index] = o;
-    return Status::ok();
+    return OkStatus();
   }
   Status memo_get(uint64_t index) {
     auto it = memo_.find(index);
     if (it == memo_.end()) return fail("memo entry " + std::to_string(index) + " is not set");
     stack_.push_back(it->second);
-    return Status::ok();
+    return OkStatus();
   }
 
   // --- Opcodes -----------------------------------------------------------------------------
@@ -249,15 +245,15 @@ class Parser {
         uint8_t v = 0;
         if (!take_le(v)) return fail("truncated");
         if (v > 5) return fail("protocol " + std::to_string(v) + " is newer than 5");
-        return Status::ok();
+        return OkStatus();
       }
       case FRAME: {
         uint64_t n = 0;
-        return take_le(n) ? Status::ok() : fail("truncated");
+        return take_le(n) ? OkStatus() : fail("truncated");
       }
       case MARK:
         marks_.push_back(stack_.size());
-        return Status::ok();
+        return OkStatus();
       case POP:
         if (top()) {
           stack_.pop_back();
@@ -266,16 +262,16 @@ class Parser {
         } else {
           return fail("stack underflow");
         }
-        return Status::ok();
+        return OkStatus();
       case POP_MARK: {
         auto items = pop_mark();
-        return items.is_ok() ? Status::ok() : items.status();
+        return items.ok() ? OkStatus() : items.status();
       }
       case DUP: {
         Object* o = top();
         if (!o) return fail("stack underflow");
         stack_.push_back(o);
-        return Status::ok();
+        return OkStatus();
       }
       case NONE:
         return push_new(make(Kind::kNone));
@@ -355,7 +351,7 @@ class Parser {
       case FROZENSET:
       case DICT: {
         auto items = pop_mark();
-        if (!items.is_ok()) return items.status();
+        if (!items.ok()) return items.status();
         Object* o = make(op_ == LIST    ? Kind::kList
                          : op_ == TUPLE ? Kind::kTuple
                          : op_ == DICT  ? Kind::kDict
@@ -378,7 +374,7 @@ class Parser {
         t->items.resize(n);
         for (size_t i = n; i-- > 0;) {
           auto v = pop();
-          if (!v.is_ok()) return v.status();
+          if (!v.ok()) return v.status();
           t->items[i] = *v;
         }
         return push_new(t);
@@ -389,11 +385,11 @@ class Parser {
         std::vector<Object*> items;
         if (op_ == APPEND) {
           auto v = pop();
-          if (!v.is_ok()) return v.status();
+          if (!v.ok()) return v.status();
           items.push_back(*v);
         } else {
           auto v = pop_mark();
-          if (!v.is_ok()) return v.status();
+          if (!v.ok()) return v.status();
           items = std::move(*v);
         }
         Object* target = top();
@@ -402,18 +398,18 @@ class Parser {
           return fail(std::string(op_ == ADDITEMS ? "ADDITEMS" : "APPEND") + " to " +
                       (target ? target->describe() : "nothing"));
         target->items.insert(target->items.end(), items.begin(), items.end());
-        return Status::ok();
+        return OkStatus();
       }
       case SETITEM:
       case SETITEMS: {
         std::vector<Object*> items;
         if (op_ == SETITEM) {
           auto v = pop(), k = pop();
-          if (!v.is_ok() || !k.is_ok()) return fail("stack underflow");
+          if (!v.ok() || !k.ok()) return fail("stack underflow");
           items = {*k, *v};
         } else {
           auto v = pop_mark();
-          if (!v.is_ok()) return v.status();
+          if (!v.ok()) return v.status();
           items = std::move(*v);
         }
         Object* d = top();
@@ -424,7 +420,7 @@ class Parser {
         // (Replacing here would make a dict of n keys cost n^2.)
         for (size_t i = 0; i < items.size(); i += 2)
           d->entries.emplace_back(items[i], items[i + 1]);
-        return Status::ok();
+        return OkStatus();
       }
       case BINPUT:
         return with_index<uint8_t>(&Parser::memo_put);
@@ -443,19 +439,19 @@ class Parser {
       }
       case STACK_GLOBAL: {
         auto name = pop(), module = pop();
-        if (!name.is_ok() || !module.is_ok()) return fail("stack underflow");
+        if (!name.ok() || !module.ok()) return fail("stack underflow");
         if ((*name)->kind != Kind::kStr || (*module)->kind != Kind::kStr)
           return fail("STACK_GLOBAL needs two strings");
         return push_global((*module)->text, (*name)->text);
       }
       case REDUCE: {
         auto args = pop(), callable = pop();
-        if (!args.is_ok() || !callable.is_ok()) return fail("stack underflow");
+        if (!args.ok() || !callable.ok()) return fail("stack underflow");
         return reduce(*callable, *args);
       }
       case BUILD: {
         auto state = pop();
-        if (!state.is_ok()) return state.status();
+        if (!state.ok()) return state.status();
         Object* target = top();
         if (!target) return fail("stack underflow");
         return build(target, *state);
@@ -505,12 +501,12 @@ class Parser {
       if (n != a->items.size())
         return fail("object array of " + std::to_string(n) + " elements holds " +
                     std::to_string(a->items.size()));
-      return Status::ok();
+      return OkStatus();
     }
     auto v =
         make_npy_view(a->descr, a->shape, a->fortran_order,
                       {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, "array");
-    return v.is_ok() ? Status::ok() : fail(v.status().message);
+    return v.ok() ? OkStatus() : fail(v.status().message);
   }
 
   Result<std::vector<int64_t>> shape_of(const Object* t) {
@@ -536,7 +532,7 @@ class Parser {
     const auto& a = args->items;
     auto arg_count = [&](size_t lo, size_t hi) {
       return a.size() >= lo && a.size() <= hi
-                 ? Status::ok()
+                 ? OkStatus()
                  : fail(callable->text + " called with " + std::to_string(a.size()) + " arguments");
     };
     switch (*what) {
@@ -560,15 +556,15 @@ class Parser {
         auto v = make_npy_view(
             a[0]->descr, {}, false,
             {reinterpret_cast<const uint8_t*>(a[1]->text.data()), a[1]->text.size()}, "scalar");
-        if (!v.is_ok()) return fail(v.status().message);
+        if (!v.ok()) return fail(v.status().message);
         Object* o = nullptr;
         if (v->kind == 'f') {
           o = make(Kind::kFloat);
-          if (o && !npy_convert(*v, formats::DType::kFloat64, &o->real, 8, "scalar").is_ok())
+          if (o && !npy_convert(*v, formats::DType::kFloat64, &o->real, 8, "scalar").ok())
             return fail("bad float scalar");
         } else if (v->kind == 'b' || v->kind == 'i' || v->kind == 'u') {
           o = make(v->kind == 'b' ? Kind::kBool : Kind::kInt);
-          if (o && !npy_convert(*v, formats::DType::kInt64, &o->integer, 8, "scalar").is_ok())
+          if (o && !npy_convert(*v, formats::DType::kInt64, &o->integer, 8, "scalar").ok())
             return fail("integer scalar does not fit int64");
           if (o) o->boolean = o->integer != 0;
         } else {
@@ -581,7 +577,7 @@ class Parser {
         if (a[0]->kind != Kind::kBytes || a[1]->kind != Kind::kDType || a[3]->kind != Kind::kStr)
           return fail("_frombuffer needs bytes, a dtype, a shape and an order");
         auto shape = shape_of(a[2]);
-        if (!shape.is_ok()) return shape.status();
+        if (!shape.ok()) return shape.status();
         Object* o = make(Kind::kArray);
         if (!o) return push_new(o);
         o->descr = a[1]->descr;
@@ -638,7 +634,7 @@ class Parser {
       if (target->descr.size() > 1 && target->descr[0] == '|' && target->descr != "|O")
         target->descr[0] = order[0] == '=' ? '<' : order[0];
       target->built = true;
-      return Status::ok();
+      return OkStatus();
     }
     if (target->kind == Kind::kArray) {
       // (version, shape, dtype, is_fortran, data) or the older form without the version.
@@ -651,7 +647,7 @@ class Parser {
       if (dtype->kind != Kind::kDType || fortran->kind != Kind::kBool)
         return fail("unexpected numpy array state");
       auto shape = shape_of(state->items[o]);
-      if (!shape.is_ok()) return shape.status();
+      if (!shape.ok()) return shape.status();
       target->descr = dtype->descr;
       target->shape = std::move(*shape);
       target->fortran_order = fortran->boolean;

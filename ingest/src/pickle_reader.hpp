@@ -19,7 +19,7 @@
 #include <utility>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::ingest::pickle {
 
@@ -71,7 +71,7 @@ struct Document {
 };
 
 /// Reads a pickle. Errors start with `origin` and say the byte offset and opcode.
-formats::Result<Document> parse(std::span<const uint8_t> bytes, const std::string& origin,
+pmp::Result<Document> parse(std::span<const uint8_t> bytes, const std::string& origin,
                                 Limits limits = {});
 
 }  // namespace pmp::ingest::pickle

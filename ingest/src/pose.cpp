@@ -23,23 +23,11 @@ Rotation from3(const Mat3& m) {
 }
 }  // namespace
 
-Pose identity_pose() { return from(Mat4::Identity()); }
-
 Pose make_pose(const Rotation& rotation, const Vec3& translation) {
   Mat4 m = Mat4::Identity();
   m.topLeftCorner<3, 3>() = Eigen::Map<const Mat3>(rotation.data());
   m.topRightCorner<3, 1>() = Eigen::Vector3d(translation[0], translation[1], translation[2]);
   return from(m);
-}
-
-Pose multiply(const Pose& a, const Pose& b) { return from(view(a) * view(b)); }
-
-Pose inverse_rigid(const Pose& pose) {
-  const Mat4 m = view(pose);
-  Mat4 inv = Mat4::Identity();
-  inv.topLeftCorner<3, 3>() = m.topLeftCorner<3, 3>().transpose();
-  inv.topRightCorner<3, 1>() = -m.topLeftCorner<3, 3>().transpose() * m.topRightCorner<3, 1>();
-  return from(inv);
 }
 
 Rotation rotation_from_euler_xyz(double roll, double pitch, double yaw) {

@@ -13,10 +13,6 @@
 namespace pmp::ingest {
 
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 double mujoco_zbuffer_to_metres(double d, double near, double far) {
@@ -122,12 +118,12 @@ class RobomimicSource final : public Source {
       return make_error(StatusCode::kCorrupt,
                         file_.where("/data") + ": missing (not a robomimic file?)");
     auto env_args = file_.json_attr("/data", "env_args");
-    if (!env_args.is_ok()) return env_args.status();
+    if (!env_args.ok()) return env_args.status();
     if (*env_args) env_args_ = **env_args;
     std::vector<std::string> demos;
     if (opt_.filter_key.empty()) {
       auto members = file_.members("/data");
-      if (!members.is_ok()) return members.status();
+      if (!members.ok()) return members.status();
       for (const auto& m : *members)
         if (m.rfind("demo", 0) == 0 && file_.is_group("/data/" + m)) demos.push_back(m);
       h5::sort_numerically(demos, "demo_");
@@ -137,7 +133,7 @@ class RobomimicSource final : public Source {
         std::string known;
         if (file_.is_group("/mask")) {
           auto keys = file_.members("/mask");
-          if (keys.is_ok())
+          if (keys.ok())
             for (const auto& k : *keys) known += (known.empty() ? "" : ", ") + k;
         }
         return make_error(StatusCode::kInvalidArgument, file_.where(mask) +
@@ -145,9 +141,9 @@ class RobomimicSource final : public Source {
                                                             (known.empty() ? "none" : known) + ")");
       }
       auto d = file_.dataset(mask);
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       auto names = d->read_strings();
-      if (!names.is_ok()) return names.status();
+      if (!names.ok()) return names.status();
       for (const auto& n : *names) {
         if (!file_.is_group("/data/" + n))
           return make_error(StatusCode::kCorrupt, file_.where(mask) + ": lists demo '" + n +
@@ -161,7 +157,7 @@ class RobomimicSource final : public Source {
       e.key = demo;
       e.origin = file_.origin() + ":/data/" + demo;
       auto n = file_.number_attr("/data/" + demo, "num_samples");
-      if (n.is_ok() && *n && **n >= 0 && **n < 1e12) e.frames = static_cast<int64_t>(**n);
+      if (n.ok() && *n && **n >= 0 && **n < 1e12) e.frames = static_cast<int64_t>(**n);
       episodes.push_back(std::move(e));
     }
     demos_ = std::move(demos);
@@ -269,7 +265,7 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
   std::vector<std::string> keys;
   if (file_.is_group(obs)) {
     auto members = file_.members(obs);
-    if (!members.is_ok()) return members.status();
+    if (!members.ok()) return members.status();
     keys = *members;
   }
   // Cameras: <cam>_image and <cam>_depth.
@@ -281,7 +277,7 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
     image_keys.insert(k);
     const std::string name = k.substr(0, k.size() - 6);
     auto d = file_.dataset(obs + "/" + k);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     const auto& shape = d->info().shape;
     Camera& c = cams[name];
     c.name = name;
@@ -320,7 +316,7 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
   PMP_RETURN_IF_ERROR(check_camera_names(opt_.cameras, names, file_.origin()));
 
   auto actions = file_.dataset(demo + "/actions");
-  if (!actions.is_ok()) return actions.status();
+  if (!actions.ok()) return actions.status();
   PMP_RETURN_IF_ERROR(actions->expect({h5::Kind::kFloat}, {-1, -1}, "actions"));
   action_dim_ = actions->info().shape[1];
 
@@ -346,14 +342,14 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
   }
   if (state_from_states_) {
     auto d = file_.dataset(demo + "/states");
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, {-1, -1}, "simulator states"));
     state_dim_ = d->info().shape[1];
   } else {
     state_dim_ = 0;
     for (const auto& k : state_keys_) {
       auto d = file_.dataset(obs + "/" + k);
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       const auto& shape = d->info().shape;
       if (shape.size() == 1) {
         PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, {-1}, "a state key"));
@@ -374,17 +370,17 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
 
   if (has_states) {
     auto d = file_.dataset(demo + "/states");
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, {-1, -1}, "simulator states"));
     plain_.push_back({"sim_state", "states", *dtype_for(d->info()), {d->info().shape[1]}, 0});
   }
   for (const auto& k : keys) {
     if (image_keys.count(k)) continue;
     auto d = file_.dataset(obs + "/" + k);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     const auto dtype = dtype_for(d->info());
     auto per_step = per_step_shape(*d);
-    if (!dtype || !per_step.is_ok()) {
+    if (!dtype || !per_step.ok()) {
       skipped_obs_.push_back(k);
       continue;
     }
@@ -404,14 +400,14 @@ Status RobomimicSource::learn_layout(const std::string& demo) {
     const double f = env_args_["env_kwargs"]["control_freq"].get<double>();
     if (f > 0 && std::isfinite(f)) rate_hz_ = f;
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<std::pair<double, double>> RobomimicSource::depth_planes(const std::string& demo) const {
   std::string xml;
   if (!opt_.znear || !opt_.zfar || !opt_.extent) {
     auto model = file_.string_attr(demo, "model_file");
-    if (!model.is_ok()) return model.status();
+    if (!model.ok()) return model.status();
     if (*model) xml = **model;
   }
   const size_t visual = xml.find("<visual");
@@ -447,11 +443,11 @@ Result<std::vector<float>> RobomimicSource::read_extrinsics(
   std::vector<float> out(static_cast<size_t>(steps) * 16);
   if (p.extrinsics_key && file_.exists(demo + "/" + *p.extrinsics_key)) {
     auto d = file_.dataset(demo + "/" + *p.extrinsics_key);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     PMP_RETURN_IF_ERROR(
         d->expect({h5::Kind::kFloat}, {steps, 4, 4}, "camera poses of '" + cam.name + "'"));
     auto poses = d->read_all<double>();
-    if (!poses.is_ok()) return poses.status();
+    if (!poses.ok()) return poses.status();
     for (int64_t t = 0; t < steps; ++t) {
       Pose pose;
       std::copy_n(poses->begin() + t * 16, 16, pose.begin());
@@ -485,38 +481,38 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   const std::string demo = "/data/" + episode.key;
   const std::string obs = demo + "/obs";
   auto actions_d = file_.dataset(demo + "/actions");
-  if (!actions_d.is_ok()) return actions_d.status();
+  if (!actions_d.ok()) return actions_d.status();
   PMP_RETURN_IF_ERROR(actions_d->expect({h5::Kind::kFloat}, {-1, action_dim_}, "actions"));
   const int64_t steps = actions_d->rows();
   if (steps == 0) return make_error(StatusCode::kCorrupt, actions_d->where() + ": no steps");
   auto num_samples = file_.number_attr(demo, "num_samples");
-  if (!num_samples.is_ok()) return num_samples.status();
+  if (!num_samples.ok()) return num_samples.status();
   if (*num_samples && **num_samples != double(steps))
     return make_error(StatusCode::kCorrupt,
                       file_.where(demo) + ": attribute num_samples is " +
                           std::to_string(static_cast<long long>(**num_samples)) +
                           " but actions has " + std::to_string(steps) + " rows");
   auto actions = actions_d->read_all<float>();
-  if (!actions.is_ok()) return actions.status();
+  if (!actions.ok()) return actions.status();
 
   // state
   std::vector<float> state(static_cast<size_t>(steps * state_dim_));
   if (state_from_states_) {
     auto s = read_float_rows(file_, demo + "/states", steps, {state_dim_}, "simulator states");
-    if (!s.is_ok()) return s.status();
+    if (!s.ok()) return s.status();
     state = std::move(*s);
   } else {
     int64_t offset = 0;
     for (size_t i = 0; i < state_keys_.size(); ++i) {
       const int64_t k = state_key_dims_[i];
       auto d = file_.dataset(obs + "/" + state_keys_[i]);
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       const bool flat = d->info().shape.size() == 1 && k == 1;
       PMP_RETURN_IF_ERROR(d->expect(
           {h5::Kind::kFloat}, flat ? std::vector<int64_t>{steps} : std::vector<int64_t>{steps, k},
           "a state key (" + std::to_string(k) + " values per step)"));
       auto v = d->read_all<float>();
-      if (!v.is_ok()) return v.status();
+      if (!v.ok()) return v.status();
       for (int64_t t = 0; t < steps; ++t)
         std::copy_n(v->begin() + t * k, k, state.begin() + t * state_dim_ + offset);
       offset += k;
@@ -527,7 +523,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   for (size_t i = 0; i < plain_.size(); ++i) {
     const auto& p = plain_[i];
     auto d = file_.dataset(demo + "/" + p.path);
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     std::vector<int64_t> shape{steps};
     shape.insert(shape.end(), p.per_step.begin(), p.per_step.end());
     const auto dtype = dtype_for(d->info());
@@ -543,23 +539,23 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   std::vector<float> rewards;
   if (has_rewards_) {
     auto r = read_float_rows(file_, demo + "/rewards", steps, {}, "rewards");
-    if (!r.is_ok()) return r.status();
+    if (!r.ok()) return r.status();
     rewards = std::move(*r);
   }
   std::vector<uint8_t> dones;
   if (has_dones_) {
     auto d = file_.dataset(demo + "/dones");
-    if (!d.is_ok()) return d.status();
+    if (!d.ok()) return d.status();
     PMP_RETURN_IF_ERROR(
         d->expect({h5::Kind::kBool, h5::Kind::kSignedInt, h5::Kind::kUnsignedInt, h5::Kind::kFloat},
                   {steps}, "done flags"));
     if (d->info().kind == h5::Kind::kBool) {
       auto v = d->read_all<uint8_t>();
-      if (!v.is_ok()) return v.status();
+      if (!v.ok()) return v.status();
       dones = std::move(*v);
     } else {
       auto v = d->read_all<double>();
-      if (!v.is_ok()) return v.status();
+      if (!v.ok()) return v.status();
       for (double x : *v) dones.push_back(x != 0 ? 1 : 0);
     }
   }
@@ -567,10 +563,10 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   std::vector<float> eef_pos, eef_quat;
   if (needs_eef_pose_) {
     auto p = read_float_rows(file_, obs + "/robot0_eef_pos", steps, {3}, "end-effector positions");
-    if (!p.is_ok()) return p.status();
+    if (!p.ok()) return p.status();
     auto q =
         read_float_rows(file_, obs + "/robot0_eef_quat", steps, {4}, "end-effector quaternions");
-    if (!q.is_ok()) return q.status();
+    if (!q.ok()) return q.status();
     eef_pos = std::move(*p);
     eef_quat = std::move(*q);
   }
@@ -588,7 +584,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
     const Camera& c = cams_[i];
     if (c.rgb) {
       auto d = file_.dataset(obs + "/" + c.name + "_image");
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kUnsignedInt}, {steps, c.height, c.width, 3},
                                     "uint8 RGB images, one per step"));
       if (d->info().element_bytes != 1)
@@ -599,7 +595,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
     }
     if (c.depth) {
       auto d = file_.dataset(obs + "/" + c.name + "_depth");
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       std::vector<int64_t> shape{steps, c.height, c.width};
       if (c.depth_has_channel) shape.push_back(1);
       PMP_RETURN_IF_ERROR(d->expect({h5::Kind::kFloat}, shape, "depth images, one per step"));
@@ -609,13 +605,13 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
     }
     if (c.extrinsics) {
       auto e = read_extrinsics(demo, c, steps, eef_pos, eef_quat);
-      if (!e.is_ok()) return e.status();
+      if (!e.ok()) return e.status();
       open[i].extrinsics = std::move(*e);
     }
     if (c.params) {
       auto k =
           intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
-      if (!k.is_ok())
+      if (!k.ok())
         return make_error(k.status().code, file_.origin() + ": " + k.status().message);
       if (*k) out.set_camera(c.name, **k);
     }
@@ -623,7 +619,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   const bool zbuffer = opt_.depth_units == RobomimicOptions::DepthUnits::kZBuffer;
   if (any_depth && zbuffer) {
     auto p = depth_planes(demo);
-    if (!p.is_ok()) return p.status();
+    if (!p.ok()) return p.status();
     planes = *p;
   }
 
@@ -634,7 +630,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
   if (!rewards.empty()) meta["final_reward"] = rewards.back();
   if (planes) meta["depth_planes_m"] = {{"near", planes->first}, {"far", planes->second}};
   auto ep_meta = file_.string_attr(demo, "ep_meta");
-  if (!ep_meta.is_ok()) return ep_meta.status();
+  if (!ep_meta.ok()) return ep_meta.status();
   if (*ep_meta) {
     auto parsed = nlohmann::json::parse(**ep_meta, nullptr, false);
     if (parsed.is_discarded())
@@ -743,7 +739,7 @@ Result<std::unique_ptr<Source>> make_robomimic_source(const RobomimicOptions& op
       return make_error(StatusCode::kInvalidArgument,
                         "robomimic: --znear, --zfar and --extent must be positive");
   auto file = h5::File::open(options.file);
-  if (!file.is_ok()) return file.status();
+  if (!file.ok()) return file.status();
   return std::unique_ptr<Source>(new RobomimicSource(options, std::move(*file)));
 }
 

@@ -20,10 +20,6 @@ namespace pmp::ingest {
 
 namespace fs = std::filesystem;
 using formats::DType;
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 TeleopSource::~TeleopSource() = default;
@@ -150,7 +146,7 @@ std::string mat_type_name(const cv::Mat& m) {
 
 Result<cv::Mat> decode(const fs::path& file) {
   auto bytes = teleop::read_file_bytes(file);
-  if (!bytes.is_ok()) return bytes.status();
+  if (!bytes.ok()) return bytes.status();
   if (bytes->empty()) return image_error(file, "empty file");
   if (bytes->size() > static_cast<size_t>(INT32_MAX))
     return image_error(file, "larger than 2 GiB, not an image pmp reads");
@@ -167,7 +163,7 @@ Result<cv::Mat> decode(const fs::path& file) {
 }
 
 Status check_size(const fs::path& file, const cv::Mat& m, int width, int height) {
-  if (m.cols == width && m.rows == height) return Status::ok();
+  if (m.cols == width && m.rows == height) return OkStatus();
   return image_error(file, "image is " + std::to_string(m.cols) + "x" + std::to_string(m.rows) +
                                ", camera.json says " + std::to_string(width) + "x" +
                                std::to_string(height));
@@ -176,7 +172,7 @@ Status check_size(const fs::path& file, const cv::Mat& m, int width, int height)
 /// Decodes a colour image into RGB uint8, undistorted (bilinear) if the camera has maps.
 Status load_rgb(const fs::path& file, const Layout::Camera& cam, CameraImages& images) {
   auto decoded = decode(file);
-  if (!decoded.is_ok()) return decoded.status();
+  if (!decoded.ok()) return decoded.status();
   cv::Mat& m = *decoded;
   PMP_RETURN_IF_ERROR(check_size(file, m, cam.width, cam.height));
   cv::Mat rgb;
@@ -192,7 +188,7 @@ Status load_rgb(const fs::path& file, const Layout::Camera& cam, CameraImages& i
     rgb = out;
   }
   images.rgb = rgb.isContinuous() ? rgb : rgb.clone();
-  return Status::ok();
+  return OkStatus();
 }
 
 /// Decodes a 16-bit depth PNG into float32 metres (0 stays 0), undistorted with
@@ -200,7 +196,7 @@ Status load_rgb(const fs::path& file, const Layout::Camera& cam, CameraImages& i
 Status load_depth(const fs::path& file, const Layout::Camera& cam, double depth_scale,
                   CameraImages& images) {
   auto decoded = decode(file);
-  if (!decoded.is_ok()) return decoded.status();
+  if (!decoded.ok()) return decoded.status();
   cv::Mat m = *decoded;
   PMP_RETURN_IF_ERROR(check_size(file, m, cam.width, cam.height));
   if (m.type() != CV_16UC1)
@@ -218,7 +214,7 @@ Status load_depth(const fs::path& file, const Layout::Camera& cam, double depth_
     float* out = images.depth.ptr<float>(y);
     for (int x = 0; x < m.cols; ++x) out[x] = static_cast<float>(in[x] * depth_scale);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 class TeleopSourceImpl final : public TeleopSource {
@@ -228,13 +224,13 @@ class TeleopSourceImpl final : public TeleopSource {
   /// Validates the --cameras file once (load_camera_file) and keeps its raw fields, which are
   /// overlaid on each camera.json before that is parsed.
   Status init() {
-    if (options_.cameras_file.empty()) return Status::ok();
+    if (options_.cameras_file.empty()) return OkStatus();
     auto file = load_camera_file(options_.cameras_file);
-    if (!file.is_ok()) return file.status();
+    if (!file.ok()) return file.status();
     auto bytes = teleop::read_file_bytes(options_.cameras_file);
-    if (!bytes.is_ok()) return bytes.status();
+    if (!bytes.ok()) return bytes.status();
     overrides_ = nlohmann::json::parse(*bytes)["cameras"];
-    return Status::ok();
+    return OkStatus();
   }
 
   std::string name() const override { return "teleop"; }
@@ -268,7 +264,7 @@ class TeleopSourceImpl final : public TeleopSource {
   Result<std::vector<StreamSpec>> streams() override {
     const fs::path dir = first_.origin;
     auto meta = teleop::read_meta(dir / "meta.json");
-    if (!meta.is_ok()) return meta.status();
+    if (!meta.ok()) return meta.status();
     layout_.joint_names = meta->joint_names;
     for (const auto& [stream, columns] :
          {std::pair{kLeaderGripper, &layout_.gripper_columns_leader},
@@ -277,21 +273,21 @@ class TeleopSourceImpl final : public TeleopSource {
       std::error_code ec;
       if (!fs::exists(file, ec)) continue;
       auto log = teleop::read_csv_log(file, {});
-      if (!log.is_ok()) return log.status();
+      if (!log.ok()) return log.status();
       *columns = log->columns;
     }
     auto extras = list_extra_logs(dir);
-    if (!extras.is_ok()) return extras.status();
+    if (!extras.ok()) return extras.status();
     for (const auto& name : *extras) {
       auto log = teleop::read_csv_log(dir / "streams" / (name + ".csv"), {});
-      if (!log.is_ok()) return log.status();
+      if (!log.ok()) return log.status();
       layout_.extras.push_back({name, log->columns});
     }
     auto names = teleop::list_cameras(dir);
-    if (!names.is_ok()) return names.status();
+    if (!names.ok()) return names.status();
     for (const auto& name : *names) {
       auto cam = teleop::read_camera(dir / "cameras" / name, name, override_for(name));
-      if (!cam.is_ok()) return cam.status();
+      if (!cam.ok()) return cam.status();
       Layout::Camera c{name, cam->width, cam->height, cam->has_depth,
                        cam->params.hand_eye.has_value()};
       layout_.needs_ee_pose |= c.wrist;
@@ -403,7 +399,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
                                                 formats::EpisodeWriter& out) {
   const fs::path dir = episode.origin;
   auto meta = teleop::read_meta(dir / "meta.json");
-  if (!meta.is_ok()) return meta.status();
+  if (!meta.ok()) return meta.status();
   if (meta->joint_names != layout_.joint_names)
     return make_error(StatusCode::kInvalidArgument,
                       (dir / "meta.json").string() +
@@ -457,7 +453,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
   const size_t first_extra = logs.size();
   {
     auto extras = list_extra_logs(dir);
-    if (!extras.is_ok()) return extras.status();
+    if (!extras.ok()) return extras.status();
     std::vector<std::string> want;
     for (const auto& x : layout_.extras) want.push_back(x.name);
     if (*extras != want)
@@ -479,7 +475,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     const fs::path file =
         l < first_extra ? dir / (stream + ".csv") : dir / "streams" / (stream + ".csv");
     auto read = teleop::read_csv_log(file, *log.columns);
-    if (!read.is_ok()) return read.status();
+    if (!read.ok()) return read.status();
     log.signal = std::move(read->signal);
     shifted(log.signal.t_ns, stream);
     window(log.signal.t_ns, file.string());
@@ -488,7 +484,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
   if (layout_.needs_ee_pose) {
     const fs::path file = dir / (std::string(kEePose) + ".csv");
     auto read = teleop::read_pose_log(file);
-    if (!read.is_ok()) return read.status();
+    if (!read.ok()) return read.status();
     ee = std::move(*read);
     shifted(ee.t_ns, kEePose);
     window(ee.t_ns, file.string());
@@ -496,7 +492,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
 
   // Cameras: frames, duplicates (same time or same file bytes) and gaps.
   auto names = teleop::list_cameras(dir);
-  if (!names.is_ok()) return names.status();
+  if (!names.ok()) return names.status();
   std::vector<std::string> want;
   for (const auto& c : layout_.cameras) want.push_back(c.name);
   if (*names != want)
@@ -509,7 +505,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     const Layout::Camera& lc = layout_.cameras[c];
     cam.layout = &lc;
     auto log = teleop::read_camera(dir / "cameras" / lc.name, lc.name, override_for(lc.name));
-    if (!log.is_ok()) return log.status();
+    if (!log.ok()) return log.status();
     cam.log = std::move(*log);
     const fs::path json = cam.log.dir / "camera.json";
     if (cam.log.width != lc.width || cam.log.height != lc.height || cam.log.has_depth != lc.depth ||
@@ -523,7 +519,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     for (size_t i = 0; i < raw.size(); ++i) {
       raw[i] = cam.log.frames[i].t_ns;
       auto bytes = teleop::read_file_bytes(cam.log.frames[i].color);
-      if (!bytes.is_ok()) return bytes.status();
+      if (!bytes.ok()) return bytes.status();
       content[i] = std::hash<std::string>{}(*bytes) ^ (bytes->size() * 0x9E3779B97F4A7C15ull);
     }
     cam.timeline = align::analyse_frames(raw, content);
@@ -535,7 +531,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     window(cam.t_ns, cam.log.index.string());
 
     auto k = intrinsics_for(cam.log.params, lc.name, lc.width, lc.height);
-    if (!k.is_ok()) return k.status();
+    if (!k.ok()) return k.status();
     cam.intrinsics = **k;
     if (has_distortion(cam.log.params)) {
       const auto& [fx, fy, cx, cy] = *cam.log.params.fx_fy_cx_cy;

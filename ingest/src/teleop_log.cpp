@@ -11,17 +11,14 @@
 namespace pmp::ingest::teleop {
 
 namespace fs = std::filesystem;
-using formats::make_error;
-using formats::Result;
-using formats::StatusCode;
 
 namespace {
 
-formats::Status bad(const fs::path& file, const std::string& what) {
+pmp::Status bad(const fs::path& file, const std::string& what) {
   return make_error(StatusCode::kCorrupt, file.string() + ": " + what);
 }
 
-formats::Status bad_line(const fs::path& file, size_t line, const std::string& what) {
+pmp::Status bad_line(const fs::path& file, size_t line, const std::string& what) {
   return bad(file, "line " + std::to_string(line) + ": " + what);
 }
 
@@ -81,7 +78,7 @@ struct Table {
 };
 Result<Table> read_table(const fs::path& file) {
   auto bytes = read_file_bytes(file);
-  if (!bytes.is_ok()) return bytes.status();
+  if (!bytes.ok()) return bytes.status();
   const auto lines = data_lines(*bytes);
   if (lines.empty()) return bad(file, "empty (expected a header line \"t_ns,...\")");
   const auto header = split_commas(lines[0].text);
@@ -149,7 +146,7 @@ Result<std::string> read_file_bytes(const fs::path& file) {
 
 Result<EpisodeMeta> read_meta(const fs::path& file) {
   auto bytes = read_file_bytes(file);
-  if (!bytes.is_ok()) return bytes.status();
+  if (!bytes.ok()) return bytes.status();
   EpisodeMeta meta;
   try {
     meta.raw = nlohmann::json::parse(*bytes);
@@ -159,7 +156,7 @@ Result<EpisodeMeta> read_meta(const fs::path& file) {
   if (!meta.raw.is_object()) return bad(file, "expected a JSON object");
   const auto& j = meta.raw;
   auto robot = meta_field<std::string>(j, "robot", file);
-  if (!robot.is_ok()) return robot.status();
+  if (!robot.ok()) return robot.status();
   meta.robot = *robot;
   if (!j.contains("joint_names")) return bad(file, "field 'joint_names': missing");
   if (!j["joint_names"].is_array() || j["joint_names"].empty())
@@ -173,16 +170,16 @@ Result<EpisodeMeta> read_meta(const fs::path& file) {
     meta.joint_names.push_back(n.get<std::string>());
   }
   auto language = meta_field<std::string>(j, "language", file);
-  if (!language.is_ok()) return language.status();
+  if (!language.ok()) return language.status();
   meta.language = *language;
   if (j.contains("task")) {
     auto task = meta_field<std::string>(j, "task", file);
-    if (!task.is_ok()) return task.status();
+    if (!task.ok()) return task.status();
     meta.task = *task;
   }
   if (j.contains("success") && !j["success"].is_null()) {
     auto success = meta_field<bool>(j, "success", file);
-    if (!success.is_ok()) return success.status();
+    if (!success.ok()) return success.status();
     meta.success = *success;
   }
   if (j.contains("machines")) {
@@ -211,7 +208,7 @@ Result<EpisodeMeta> read_meta(const fs::path& file) {
 
 Result<CsvLog> read_csv_log(const fs::path& file, const std::vector<std::string>& expected) {
   auto table = read_table(file);
-  if (!table.is_ok()) return table.status();
+  if (!table.ok()) return table.status();
   if (table->columns.empty()) return bad(file, "no value columns after t_ns");
   if (!expected.empty() && table->columns != expected) {
     std::string want, got;
@@ -230,7 +227,7 @@ Result<CsvLog> read_csv_log(const fs::path& file, const std::vector<std::string>
 Result<align::PoseTrack> read_pose_log(const fs::path& file) {
   static const std::vector<std::string> kColumns = {"x", "y", "z", "qw", "qx", "qy", "qz"};
   auto log = read_csv_log(file, kColumns);
-  if (!log.is_ok()) return log.status();
+  if (!log.ok()) return log.status();
   align::PoseTrack track;
   track.t_ns = log->signal.t_ns;
   for (size_t i = 0; i < track.t_ns.size(); ++i) {
@@ -272,7 +269,7 @@ bool is_image_name(const fs::path& p) {
 Result<std::vector<Frame>> frames_from_index(const fs::path& dir, const fs::path& index,
                                              bool& has_depth) {
   auto bytes = read_file_bytes(index);
-  if (!bytes.is_ok()) return bytes.status();
+  if (!bytes.ok()) return bytes.status();
   const auto lines = data_lines(*bytes);
   if (lines.empty()) return bad(index, "empty (expected a header \"t_ns,color[,depth]\")");
   const auto header = split_commas(lines[0].text);
@@ -330,7 +327,7 @@ Result<CameraLog> read_camera(const fs::path& dir, const std::string& name,
   cam.dir = dir;
   const fs::path json_path = dir / "camera.json";
   auto bytes = read_file_bytes(json_path);
-  if (!bytes.is_ok()) return bytes.status();
+  if (!bytes.ok()) return bytes.status();
   nlohmann::json j;
   try {
     j = nlohmann::json::parse(*bytes);
@@ -349,7 +346,7 @@ Result<CameraLog> read_camera(const fs::path& dir, const std::string& name,
     for (const auto& [key, value] : override_json.items())
       j[key == "camera_to_base" ? "camera_to_world" : key] = value;
   auto parsed = parse_camera_file(nlohmann::json{{"cameras", {{name, j}}}}, json_path.string());
-  if (!parsed.is_ok()) return parsed.status();
+  if (!parsed.ok()) return parsed.status();
   cam.params = parsed->at(name);
   if (!cam.params.width || !cam.params.height)
     return bad(json_path, "field 'width'/'height': missing (the images' size)");
@@ -367,7 +364,7 @@ Result<CameraLog> read_camera(const fs::path& dir, const std::string& name,
   if (fs::exists(index, ec)) {
     cam.index = index;
     auto frames = frames_from_index(dir, index, cam.has_depth);
-    if (!frames.is_ok()) return frames.status();
+    if (!frames.ok()) return frames.status();
     cam.frames = std::move(*frames);
   } else {
     cam.index = dir / "color";
@@ -375,12 +372,12 @@ Result<CameraLog> read_camera(const fs::path& dir, const std::string& name,
       return make_error(StatusCode::kNotFound,
                         dir.string() + ": neither frames.csv nor a color/ folder");
     auto color = timed_files(cam.index);
-    if (!color.is_ok()) return color.status();
+    if (!color.ok()) return color.status();
     std::map<int64_t, fs::path> depth;
     cam.has_depth = fs::is_directory(dir / "depth", ec);
     if (cam.has_depth) {
       auto d = timed_files(dir / "depth");
-      if (!d.is_ok()) return d.status();
+      if (!d.ok()) return d.status();
       depth = std::move(*d);
       if (depth.size() != color->size())
         return bad(dir / "depth", std::to_string(depth.size()) + " depth images for " +

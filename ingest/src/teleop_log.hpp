@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "align.hpp"
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/ingest/cameras.hpp"
 
 namespace pmp::ingest::teleop {
@@ -32,7 +32,7 @@ struct EpisodeMeta {
   nlohmann::json raw;
 };
 
-formats::Result<EpisodeMeta> read_meta(const std::filesystem::path& file);
+pmp::Result<EpisodeMeta> read_meta(const std::filesystem::path& file);
 
 /// A CSV log: header "t_ns,<name>,..." then one row per sample. Times must strictly increase.
 struct CsvLog {
@@ -41,12 +41,12 @@ struct CsvLog {
 };
 
 /// Reads a CSV log; if `expected_columns` is non-empty the value columns must be exactly those.
-formats::Result<CsvLog> read_csv_log(const std::filesystem::path& file,
+pmp::Result<CsvLog> read_csv_log(const std::filesystem::path& file,
                                      const std::vector<std::string>& expected_columns);
 
 /// The follower end-effector pose log: "t_ns,x,y,z,qw,qx,qy,qz" (metres; unit quaternion,
 /// normalised here), pose of the end effector in the robot base frame.
-formats::Result<align::PoseTrack> read_pose_log(const std::filesystem::path& file);
+pmp::Result<align::PoseTrack> read_pose_log(const std::filesystem::path& file);
 
 /// One recorded camera frame.
 struct Frame {
@@ -68,13 +68,13 @@ struct CameraLog {
   std::filesystem::path index;  ///< frames.csv, or the color folder
 };
 
-formats::Result<CameraLog> read_camera(const std::filesystem::path& dir, const std::string& name,
+pmp::Result<CameraLog> read_camera(const std::filesystem::path& dir, const std::string& name,
                                        const nlohmann::json& override_json);
 
 /// Camera folder names under <episode>/cameras, sorted.
-formats::Result<std::vector<std::string>> list_cameras(const std::filesystem::path& episode);
+pmp::Result<std::vector<std::string>> list_cameras(const std::filesystem::path& episode);
 
 /// Whole file as bytes; errors name the file.
-formats::Result<std::string> read_file_bytes(const std::filesystem::path& file);
+pmp::Result<std::string> read_file_bytes(const std::filesystem::path& file);
 
 }  // namespace pmp::ingest::teleop

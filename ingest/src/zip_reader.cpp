@@ -14,10 +14,6 @@
 
 namespace pmp::ingest {
 
-using formats::make_error;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 namespace {
 
@@ -73,7 +69,7 @@ Status read_file_bytes(const std::filesystem::path& path, std::vector<uint8_t>& 
     done += static_cast<size_t>(n);
   }
   ::close(fd);
-  return Status::ok();
+  return OkStatus();
 }
 
 Result<ZipArchive> ZipArchive::parse(std::span<const uint8_t> bytes, std::string origin) {
@@ -181,7 +177,7 @@ Status ZipArchive::parse_directory() {
     members_.push_back(std::move(m));
     pos += kCentralBytes + var;
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 const ZipMember* ZipArchive::find(std::string_view name) const {
@@ -291,7 +287,7 @@ Status ZipArchive::extract(const ZipMember& m, std::vector<uint8_t>& out, uint64
                   static_cast<uint32_t>(crc));
     return corrupt(buf);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace pmp::ingest

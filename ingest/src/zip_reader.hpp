@@ -12,7 +12,7 @@
 #include <string_view>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::ingest {
 
@@ -31,14 +31,14 @@ struct ZipMember {
 class ZipArchive {
  public:
   /// Parses the central directory of `bytes`. `origin` (a file name) prefixes every error.
-  static formats::Result<ZipArchive> parse(std::span<const uint8_t> bytes, std::string origin);
+  static pmp::Result<ZipArchive> parse(std::span<const uint8_t> bytes, std::string origin);
 
   const std::vector<ZipMember>& members() const { return members_; }
   /// The member called `name`, or nullptr.
   const ZipMember* find(std::string_view name) const;
   /// Decompresses a member into `out` (resized to its size) and checks its CRC-32. Members
   /// larger than `max_size` bytes are refused, which bounds memory on a hostile archive.
-  formats::Status extract(const ZipMember& member, std::vector<uint8_t>& out,
+  pmp::Status extract(const ZipMember& member, std::vector<uint8_t>& out,
                           uint64_t max_size = uint64_t{1} << 32) const;
   /// Comma-separated member names, for messages.
   std::string member_list() const;
@@ -47,7 +47,7 @@ class ZipArchive {
  private:
   ZipArchive(std::span<const uint8_t> bytes, std::string origin)
       : bytes_(bytes), origin_(std::move(origin)) {}
-  formats::Status parse_directory();
+  pmp::Status parse_directory();
 
   std::span<const uint8_t> bytes_;
   std::string origin_;
@@ -55,7 +55,7 @@ class ZipArchive {
 };
 
 /// Reads a whole file into `out`; errors name the file. Files above `max_bytes` are refused.
-formats::Status read_file_bytes(const std::filesystem::path& path, std::vector<uint8_t>& out,
+pmp::Status read_file_bytes(const std::filesystem::path& path, std::vector<uint8_t>& out,
                                 uint64_t max_bytes = uint64_t{1} << 34);
 
 }  // namespace pmp::ingest

@@ -1,6 +1,6 @@
 // Text, ticks, legend, conversions and atomic file output shared by every picture.
 #include "canvas.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 
 #include <fcntl.h>
 #include <unistd.h>
@@ -173,7 +173,7 @@ void write_png(const Image& image, const fs::path& png) {
   std::vector<uint8_t> bytes;
   if (!cv::imencode(".png", bgr, bytes))
     throw std::runtime_error("cannot write " + png.string() + ": PNG encoding failed");
-  formats::write_file_atomic_or_throw(png,
+  pmp::write_file_atomic_or_throw(png,
                     std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
 }
 

@@ -1,4 +1,5 @@
 #include "pmp/preprocess/fill_depth.hpp"
+#include "pmp/core/text.hpp"
 
 #include <cholmod.h>
 
@@ -13,9 +14,6 @@ namespace pmp::preprocess {
 
 using formats::Array;
 using formats::DType;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 using formats::StreamSpec;
 
 namespace {
@@ -66,41 +64,41 @@ using Factor = CholmodPtr<cholmod_factor, cholmod_free_factor>;
 using Dense = CholmodPtr<cholmod_dense, cholmod_free_dense>;
 
 Status cholmod_error(const char* step, const cholmod_common& c) {
-  return formats::make_error(StatusCode::kInvalidArgument, std::string("fill_depth: CHOLMOD ") +
+  return pmp::make_error(StatusCode::kInvalidArgument, std::string("fill_depth: CHOLMOD ") +
                                                                step + " failed (status " +
                                                                std::to_string(c.status) + ")");
 }
 
 Status check_sizes(size_t depth_size, int height, int width, size_t rgb_size) {
   if (height <= 0 || width <= 0)
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "fill_depth: image size must be positive, got " +
                                    std::to_string(height) + "x" + std::to_string(width));
   const size_t n = static_cast<size_t>(height) * static_cast<size_t>(width);
   if (depth_size != n)
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "fill_depth: depth holds " + std::to_string(depth_size) +
                                    " values, expected " + std::to_string(height) + "x" +
                                    std::to_string(width));
   if (rgb_size != 0 && rgb_size != 3 * n)
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "fill_depth: rgb guide holds " + std::to_string(rgb_size) +
                                    " bytes, expected " + std::to_string(height) + "x" +
                                    std::to_string(width) + "x3");
-  return Status::ok();
+  return OkStatus();
 }
 
 Status check_options(const FillDepthOptions& o) {
   if (!(o.min_depth >= 0.0f) || !(o.max_depth > o.min_depth))
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "fill_depth: need 0 <= min_depth < max_depth, got " +
                                    std::to_string(o.min_depth) + " and " +
                                    std::to_string(o.max_depth));
   if (!(o.sigma > 0.0f) || !std::isfinite(o.sigma) || !(o.min_weight > 0.0f) ||
       !(o.min_weight <= 1.0f))
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "fill_depth: need sigma > 0 and 0 < min_weight <= 1");
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace
@@ -322,11 +320,6 @@ double masked_rmse(std::span<const float> a, std::span<const float> b,
 
 namespace {
 
-std::string shape_string(const std::vector<int64_t>& shape) {
-  std::string s = "[";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "," : "") + std::to_string(shape[i]);
-  return s + "]";
-}
 
 std::string where(const formats::Dataset& ds, const formats::EpisodeInfo& e,
                   const std::string& camera, const std::string& stream) {
@@ -335,14 +328,14 @@ std::string where(const formats::Dataset& ds, const formats::EpisodeInfo& e,
 }
 
 Status bad_input(std::string message) {
-  return formats::make_error(StatusCode::kInvalidArgument, std::move(message));
+  return pmp::make_error(StatusCode::kInvalidArgument, std::move(message));
 }
 
 /// Metres per unit of a depth declaration: 1 for float32, attrs.depth_scale for uint16, or
 /// the reason it is unusable.
 Result<double> depth_scale(const StreamSpec& spec) {
   if (spec.shape.size() != 2 || spec.shape[0] <= 0 || spec.shape[1] <= 0)
-    return bad_input("depth must be [H,W], declared " + shape_string(spec.shape));
+    return bad_input("depth must be [H,W], declared " + shape_text(spec.shape));
   if (spec.dtype == DType::kFloat32) return 1.0;
   if (spec.dtype != DType::kUInt16)
     return bad_input("depth must be float32 (metres) or uint16 with attrs.depth_scale, declared " +
@@ -368,13 +361,13 @@ std::string filled_depth_stream(const std::string& camera) { return "depth_fille
 Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
                                                 FillDepthStreamOptions& options) {
   const std::string name = "dataset " + ds.path().string();
-  if (Status st = check_options(options.fill); !st.is_ok())
+  if (Status st = check_options(options.fill); !st.ok())
     return bad_input(name + ": " + st.message);
   if (options.cameras.empty()) {
     for (const auto& [stream, spec] : ds.manifest().streams)
       if (stream.rfind("depth/", 0) == 0) options.cameras.push_back(stream.substr(6));
     if (options.cameras.empty())
-      return formats::make_error(StatusCode::kNotFound,
+      return pmp::make_error(StatusCode::kNotFound,
                                  name + ": no depth/<camera> stream to fill");
   }
   std::vector<StreamSpec> outputs;
@@ -385,7 +378,7 @@ Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
       std::string known;
       for (const auto& [stream, spec] : ds.manifest().streams)
         if (stream.rfind("depth/", 0) == 0) known += (known.empty() ? "" : ", ") + stream.substr(6);
-      return formats::make_error(StatusCode::kNotFound,
+      return pmp::make_error(StatusCode::kNotFound,
                                  name + ": camera '" + camera + "' has no stream '" + depth_name +
                                      "' (cameras with depth: " + (known.empty() ? "none" : known) +
                                      ")");
@@ -400,7 +393,7 @@ Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
     }
     if (holder == nullptr) continue;  // every episode is done: nothing to do for this camera
     const auto scale = depth_scale(*depth);
-    if (!scale.is_ok())
+    if (!scale.ok())
       return bad_input(where(ds, *holder, camera, depth_name) + ": " + scale.status().message);
     const StreamSpec* rgb = ds.stream(rgb_name);
     if (options.fill.use_guide && rgb != nullptr) {
@@ -414,9 +407,9 @@ Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
           }
         return bad_input(where(ds, *e, camera, rgb_name) + ": the guide is " +
                          std::string(formats::dtype_name(rgb->dtype)) + " " +
-                         shape_string(rgb->shape) + " but depth '" + depth_name + "' is " +
-                         shape_string(depth->shape) + ", so it must be uint8 " +
-                         shape_string(expected) + " (or pass --no-guide)");
+                         shape_text(rgb->shape) + " but depth '" + depth_name + "' is " +
+                         shape_text(depth->shape) + ", so it must be uint8 " +
+                         shape_text(expected) + " (or pass --no-guide)");
       }
     }
     StreamSpec out;
@@ -443,10 +436,10 @@ EpisodeFunction make_fill_depth_function(const FillDepthStreamOptions& options,
       if (spec == nullptr || !e.has_stream(depth_name))
         return bad_input(where(ds, e, camera, depth_name) + ": the episode has no such stream");
       const auto scale = depth_scale(*spec);
-      if (!scale.is_ok())
+      if (!scale.ok())
         return bad_input(where(ds, e, camera, depth_name) + ": " + scale.status().message);
       auto raw = ds.read_array(e.index, depth_name);
-      if (!raw.is_ok()) return raw.status();
+      if (!raw.ok()) return raw.status();
       const int height = static_cast<int>(spec->shape[0]), width = static_cast<int>(spec->shape[1]);
       const size_t frame = static_cast<size_t>(height) * static_cast<size_t>(width);
       const size_t steps = static_cast<size_t>(e.num_steps);
@@ -463,10 +456,10 @@ EpisodeFunction make_fill_depth_function(const FillDepthStreamOptions& options,
       Array guide;
       if (has_guide(ds, e, camera, options.fill)) {
         auto rgb = ds.read_array(e.index, rgb_name);
-        if (!rgb.is_ok()) return rgb.status();
+        if (!rgb.ok()) return rgb.status();
         if (rgb->bytes.size() != 3 * metres.size())
           return bad_input(where(ds, e, camera, rgb_name) + ": the guide is " +
-                           shape_string(rgb->shape) + ", not the depth's size");
+                           shape_text(rgb->shape) + ", not the depth's size");
         guide = std::move(rgb).value();
       }
 
@@ -478,7 +471,7 @@ EpisodeFunction make_fill_depth_function(const FillDepthStreamOptions& options,
         std::span<const uint8_t> rgb;
         if (!guide.bytes.empty()) rgb = {guide.bytes.data() + t * frame * 3, frame * 3};
         auto result = fill_depth(src, height, width, rgb, options.fill);
-        if (!result.is_ok())
+        if (!result.ok())
           return bad_input(where(ds, e, camera, depth_name) + ", step " + std::to_string(t) + ": " +
                            result.status().message);
         std::copy(result->depth.begin(), result->depth.end(), dst.begin() + long(t * frame));
@@ -502,9 +495,9 @@ Result<FillDepthTally> fill_depth_dataset(const std::filesystem::path& dataset_p
   std::vector<StreamSpec> outputs;
   {
     auto ds = formats::Dataset::open(dataset_path);
-    if (!ds.is_ok()) return ds.status();
+    if (!ds.ok()) return ds.status();
     auto planned = plan_fill_depth(**ds, options);
-    if (!planned.is_ok()) return planned.status();
+    if (!planned.ok()) return planned.status();
     outputs = std::move(planned).value();
   }
   auto tally = std::make_shared<FillDepthTally>();
@@ -518,7 +511,7 @@ Result<FillDepthTally> fill_depth_dataset(const std::filesystem::path& dataset_p
   pipeline.progress = progress;
   auto written =
       add_streams(dataset_path, outputs, make_fill_depth_function(options, tally), pipeline);
-  if (!written.is_ok()) return written.status();
+  if (!written.ok()) return written.status();
   return *tally;
 }
 

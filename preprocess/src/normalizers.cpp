@@ -13,14 +13,11 @@ namespace pmp::preprocess {
 
 using formats::Array;
 using formats::DType;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
 
 Result<std::vector<float>> read_floats(const formats::Dataset& ds, int64_t e,
                                        const std::string& name) {
   auto a = ds.read_array(e, name);
-  if (!a.is_ok()) return a.status();
+  if (!a.ok()) return a.status();
   if (a->dtype == DType::kFloat32) {
     auto s = a->as<float>();
     return std::vector<float>(s.begin(), s.end());
@@ -35,7 +32,7 @@ Result<std::vector<float>> read_floats(const formats::Dataset& ds, int64_t e,
     for (size_t i = 0; i < s.size(); ++i) out[i] = formats::half_to_float(s[i]);
     return out;
   }
-  return formats::make_error(StatusCode::kInvalidArgument,
+  return pmp::make_error(StatusCode::kInvalidArgument,
                              "dataset " + ds.path().string() + ": episode " + std::to_string(e) +
                                  ": stream '" + name + "' is " +
                                  std::string(formats::dtype_name(a->dtype)) +
@@ -73,7 +70,7 @@ struct Layout {
 Result<Layout> layout_of(const formats::Dataset& ds, const std::string& name) {
   const auto* spec = ds.stream(name);
   auto err = [&](const std::string& why) {
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "dataset " + ds.path().string() + ": stream '" + name + "': " + why);
   };
   if (!spec) return err("not in the dataset");
@@ -99,19 +96,19 @@ Status for_each_row(const formats::Dataset& ds, const std::string& name, const L
   for (const auto& e : ds.episodes()) {
     if (!e.has_stream(name)) continue;
     auto values = read_floats(ds, e.index, name);
-    if (!values.is_ok()) return values.status();
+    if (!values.ok()) return values.status();
     const size_t d = size_t(l.dims);
     if (!l.pointmap) {
       for (size_t r = 0; r * d < values->size(); ++r) f(values->data() + r * d, true);
       continue;
     }
     if (!e.has_stream(l.valid_stream))
-      return formats::make_error(StatusCode::kInvalidArgument,
+      return pmp::make_error(StatusCode::kInvalidArgument,
                                  "dataset " + ds.path().string() + ": episode " +
                                      std::to_string(e.index) + " ('" + e.key + "') has '" + name +
                                      "' but not '" + l.valid_stream + "'");
     auto valid = ds.read_array(e.index, l.valid_stream);
-    if (!valid.is_ok()) return valid.status();
+    if (!valid.ok()) return valid.status();
     const size_t pixels = values->size() / 3;
     const size_t per_step = pixels / size_t(std::max<int64_t>(1, e.num_steps));
     const size_t stride = std::max<size_t>(1, (per_step + kSketchPerStep - 1) / kSketchPerStep);
@@ -119,7 +116,7 @@ Status for_each_row(const formats::Dataset& ds, const std::string& name, const L
     for (size_t p = 0; p < pixels; ++p)
       if (v[p]) f(values->data() + 3 * p, (p % per_step) % stride == 0);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace
@@ -199,7 +196,7 @@ Result<Normalizers> compute_normalizers(const formats::Dataset& ds,
   Normalizers out;
   for (const auto& name : streams) {
     auto layout = layout_of(ds, name);
-    if (!layout.is_ok()) return layout.status();
+    if (!layout.ok()) return layout.status();
     RowStats stats(size_t(layout->dims));
     PMP_RETURN_IF_ERROR(for_each_row(
         ds, name, *layout, [&](const float* row, bool sample) { stats.first(row, sample); }));
@@ -260,7 +257,7 @@ Result<Normalizers> normalizers_from_json(const nlohmann::json& j) {
       out.streams[name] = std::move(n);
     }
   } catch (const std::exception& e) {
-    return formats::make_error(StatusCode::kCorrupt,
+    return pmp::make_error(StatusCode::kCorrupt,
                                std::string("normalizers: cannot parse: ") + e.what());
   }
   return out;
@@ -291,7 +288,7 @@ Result<int64_t> store_normalizers(const std::filesystem::path& path, const Norma
   formats::WriterOptions options;
   options.writer = writer;
   auto w = formats::DatasetWriter::open(path, options);
-  if (!w.is_ok()) return w.status();
+  if (!w.ok()) return w.status();
   nlohmann::json attrs = (*w)->manifest().attrs;
   if (!attrs.is_object()) attrs = nlohmann::json::object();
   attrs["normalizers"] = to_json(normalizers);

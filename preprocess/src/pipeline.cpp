@@ -7,8 +7,6 @@
 
 namespace pmp::preprocess {
 
-using formats::Status;
-using formats::StatusCode;
 
 namespace {
 
@@ -25,25 +23,25 @@ Status check_outputs(const formats::EpisodeInfo& e,
     const bool declared = std::any_of(outputs.begin(), outputs.end(),
                                       [&](const formats::StreamSpec& s) { return s.name == name; });
     if (!declared)
-      return formats::make_error(StatusCode::kInvalidArgument,
+      return pmp::make_error(StatusCode::kInvalidArgument,
                                  "episode " + std::to_string(e.index) + " ('" + e.key +
                                      "'): output '" + name + "' is not a declared output");
   }
   for (const auto& s : outputs) {
     auto it = out.streams.find(s.name);
     if (it == out.streams.end())
-      return formats::make_error(StatusCode::kInvalidArgument,
+      return pmp::make_error(StatusCode::kInvalidArgument,
                                  "episode " + std::to_string(e.index) + " ('" + e.key +
                                      "'): no output for stream '" + s.name + "'");
     const auto& a = it->second;
     std::vector<int64_t> expected{e.num_steps};
     expected.insert(expected.end(), s.shape.begin(), s.shape.end());
     if (a.dtype != s.dtype || a.shape != expected)
-      return formats::make_error(StatusCode::kInvalidArgument,
+      return pmp::make_error(StatusCode::kInvalidArgument,
                                  "episode " + std::to_string(e.index) + " ('" + e.key +
                                      "'): output '" + s.name + "' has the wrong dtype or shape");
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 /// Writes one episode's (checked) outputs through an EpisodeWriter.
@@ -52,7 +50,7 @@ Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo&
   std::vector<std::string> names;
   for (const auto& s : outputs) names.push_back(s.name);
   auto ep = writer.extend_episode(e.index, names);
-  if (!ep.is_ok()) return ep.status();
+  if (!ep.ok()) return ep.status();
   for (const auto& [name, camera] : out.cameras) (*ep)->set_camera(name, camera);
   for (const auto& s : outputs) {
     const auto& a = out.streams.at(s.name);
@@ -63,12 +61,12 @@ Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo&
 
 }  // namespace
 
-formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
+pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
                                      const std::vector<formats::StreamSpec>& outputs,
                                      const EpisodeFunction& compute,
                                      const PipelineOptions& options) {
   auto dataset = formats::Dataset::open(dataset_path);
-  if (!dataset.is_ok()) return dataset.status();
+  if (!dataset.ok()) return dataset.status();
   const auto& episodes = (*dataset)->episodes();
   std::vector<const formats::EpisodeInfo*> todo;
   for (const auto& e : episodes)
@@ -76,7 +74,7 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
   for (const auto* e : todo)
     for (const auto& s : outputs)
       if (e->has_stream(s.name))
-        return formats::make_error(StatusCode::kAlreadyExists,
+        return pmp::make_error(StatusCode::kAlreadyExists,
                                    "dataset " + dataset_path.string() + ": episode " +
                                        std::to_string(e->index) + " ('" + e->key +
                                        "') already has '" + s.name + "' but not every output");
@@ -84,15 +82,15 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
 
   auto fail = [&](const Status& s) {
     if (s.message.rfind("dataset ", 0) == 0) return s;  // already names it (reader, writer)
-    return formats::make_error(s.code, "dataset " + dataset_path.string() + ": " + s.message);
+    return pmp::make_error(s.code, "dataset " + dataset_path.string() + ": " + s.message);
   };
   std::vector<EpisodeOutputs> computed;
   if (options.validate_all_first) {
     for (size_t i = 0; i < todo.size(); ++i) {
       auto out = compute(**dataset, *todo[i]);
-      if (!out.is_ok()) return fail(out.status());
+      if (!out.ok()) return fail(out.status());
       Status st = check_outputs(*todo[i], outputs, *out);
-      if (!st.is_ok()) return fail(st);
+      if (!st.ok()) return fail(st);
       computed.push_back(std::move(out).value());
     }
   }
@@ -102,9 +100,9 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
   // All or nothing: one commit at the end. Otherwise one per episode, so a re-run resumes.
   if (options.validate_all_first) writer_options.commit_every_episodes = INT_MAX;
   auto writer = formats::DatasetWriter::open(dataset_path, writer_options);
-  if (!writer.is_ok()) return writer.status();
+  if (!writer.ok()) return writer.status();
   if ((*writer)->manifest().version != (*dataset)->version())
-    return formats::make_error(StatusCode::kBusy, "dataset " + dataset_path.string() +
+    return pmp::make_error(StatusCode::kBusy, "dataset " + dataset_path.string() +
                                                       ": changed while preprocessing; run again");
   // Streams are declared just before the first episode is written: a declaration alone marks
   // the writer dirty, and the writer commits on close, so declaring up front would commit a
@@ -116,29 +114,29 @@ formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
       out = std::move(computed[i]);
     } else {
       auto r = compute(**dataset, *todo[i]);
-      if (!r.is_ok()) {
+      if (!r.ok()) {
         (void)(*writer)->close();  // what was finished so far stays committed: a re-run resumes
         return fail(r.status());
       }
       out = std::move(r).value();
     }
     Status st = check_outputs(*todo[i], outputs, out);
-    if (st.is_ok() && !declared) {
+    if (st.ok() && !declared) {
       for (const auto& s : outputs) {
         st = (*writer)->declare_stream(s);
-        if (!st.is_ok()) break;
+        if (!st.ok()) break;
       }
-      declared = st.is_ok();
+      declared = st.ok();
     }
-    if (st.is_ok()) st = write_outputs(**writer, *todo[i], outputs, out);
-    if (!st.is_ok()) {
+    if (st.ok()) st = write_outputs(**writer, *todo[i], outputs, out);
+    if (!st.ok()) {
       (void)(*writer)->close();
       return fail(st);
     }
     if (options.progress) options.progress(i + 1, todo.size());
   }
   Status st = (*writer)->close();
-  if (!st.is_ok()) return st;
+  if (!st.ok()) return st;
   return static_cast<int64_t>(todo.size());
 }
 

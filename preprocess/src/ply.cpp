@@ -13,9 +13,6 @@
 
 namespace pmp::preprocess {
 
-using formats::make_error;
-using formats::Status;
-using formats::StatusCode;
 
 namespace {
 
@@ -33,7 +30,7 @@ Status write_all(int fd, const void* data, size_t size, const std::filesystem::p
     p += n;
     size -= static_cast<size_t>(n);
   }
-  return Status::ok();
+  return OkStatus();
 }
 
 }  // namespace
@@ -68,11 +65,11 @@ Status write_ply(const std::filesystem::path& path, std::span<const float> xyz,
   const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd < 0) return io_error(tmp, "create");
   Status s = write_all(fd, header.data(), header.size(), tmp);
-  if (s.is_ok()) s = write_all(fd, body.data(), body.size(), tmp);
-  if (s.is_ok() && ::fsync(fd) != 0) s = io_error(tmp, "fsync");
-  if (::close(fd) != 0 && s.is_ok()) s = io_error(tmp, "close");
-  if (s.is_ok() && std::rename(tmp.c_str(), path.c_str()) != 0) s = io_error(path, "rename onto");
-  if (!s.is_ok()) ::unlink(tmp.c_str());
+  if (s.ok()) s = write_all(fd, body.data(), body.size(), tmp);
+  if (s.ok() && ::fsync(fd) != 0) s = io_error(tmp, "fsync");
+  if (::close(fd) != 0 && s.ok()) s = io_error(tmp, "close");
+  if (s.ok() && std::rename(tmp.c_str(), path.c_str()) != 0) s = io_error(path, "rename onto");
+  if (!s.ok()) ::unlink(tmp.c_str());
   return s;
 }
 

@@ -16,25 +16,13 @@
 
 #include "pmp/formats/codec.hpp"
 #include "pmp/preprocess/pipeline.hpp"
+#include "pmp/core/text.hpp"
 
 namespace pmp::preprocess {
 
 using formats::Array;
 using formats::DType;
 using formats::Intrinsics;
-using formats::Result;
-using formats::Status;
-using formats::StatusCode;
-
-Mat4 identity4() { return {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1}; }
-
-Mat4 mul4(const Mat4& a, const Mat4& b) {
-  Mat4 c{};
-  for (int r = 0; r < 4; ++r)
-    for (int k = 0; k < 4; ++k)
-      for (int col = 0; col < 4; ++col) c[4 * r + col] += a[4 * r + k] * b[4 * k + col];
-  return c;
-}
 
 namespace {
 
@@ -45,14 +33,16 @@ struct Kernel {
   std::vector<float> ax, ay, az;  // per column u: column 0 of m times (u - cx) / fx
   float zmin = 0, zmax = 0;
   bool has_box = false;
-  Box box;
+  struct {
+    std::array<float, 3> min{}, max{};
+  } box;  // the box in float, as the points are compared
 };
 
-Kernel make_kernel(const Intrinsics& k, const Mat4& camera_to_world, const UnprojectOptions& o) {
-  Mat4 t = camera_to_world;
+Kernel make_kernel(const Intrinsics& k, const Pose& camera_to_world, const UnprojectOptions& o) {
+  Pose t = camera_to_world;
   // An OpenGL camera point is diag(1, -1, -1) times the OpenCV one: fold that into the pose.
-  if (k.convention == "opengl") t = mul4(t, {1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1});
-  if (o.output_transform) t = mul4(*o.output_transform, t);
+  if (k.convention == "opengl") t = multiply(t, {1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1});
+  if (o.output_transform) t = multiply(*o.output_transform, t);
   Kernel kr;
   kr.w = k.width;
   kr.h = k.height;
@@ -71,7 +61,10 @@ Kernel make_kernel(const Intrinsics& k, const Mat4& camera_to_world, const Unpro
   kr.zmax = std::min(o.max_depth, std::numeric_limits<float>::max());
   if (o.box) {
     kr.has_box = true;
-    kr.box = *o.box;
+    for (int i = 0; i < 3; ++i) {
+      kr.box.min[size_t(i)] = float(o.box->min[size_t(i)]);
+      kr.box.max[size_t(i)] = float(o.box->max[size_t(i)]);
+    }
   }
   return kr;
 }
@@ -342,7 +335,7 @@ int64_t unproject_row_any(const Kernel& k, const Depth* depth, float scale, floa
 }
 
 template <class Depth>
-int64_t unproject_impl(const Depth* depth, const Intrinsics& intr, const Mat4& pose,
+int64_t unproject_impl(const Depth* depth, const Intrinsics& intr, const Pose& pose,
                        const UnprojectOptions& o, void* points, uint8_t* valid, PointDType dtype) {
   const Kernel k = make_kernel(intr, pose, o);
   const float scale = std::is_same_v<Depth, float> ? 1.0f : o.depth_scale;
@@ -372,13 +365,13 @@ int64_t unproject_impl(const Depth* depth, const Intrinsics& intr, const Mat4& p
 }  // namespace
 
 int64_t unproject_depth(const float* depth, const Intrinsics& intrinsics,
-                        const Mat4& camera_to_world, const UnprojectOptions& options, void* points,
+                        const Pose& camera_to_world, const UnprojectOptions& options, void* points,
                         uint8_t* valid, PointDType dtype) {
   return unproject_impl(depth, intrinsics, camera_to_world, options, points, valid, dtype);
 }
 
 int64_t unproject_depth(const uint16_t* depth, const Intrinsics& intrinsics,
-                        const Mat4& camera_to_world, const UnprojectOptions& options, void* points,
+                        const Pose& camera_to_world, const UnprojectOptions& options, void* points,
                         uint8_t* valid, PointDType dtype) {
   return unproject_impl(depth, intrinsics, camera_to_world, options, points, valid, dtype);
 }
@@ -458,18 +451,13 @@ Intrinsics rescale_intrinsics(const Intrinsics& k, int new_w, int new_h) {
 
 namespace {
 
-std::string shape_str(const std::vector<int64_t>& s) {
-  std::string out = "[";
-  for (size_t i = 0; i < s.size(); ++i) out += (i ? "," : "") + std::to_string(s[i]);
-  return out + "]";
-}
 
 Status bad(const std::string& dataset, const formats::EpisodeInfo* e, const std::string& camera,
            const std::string& what) {
   std::string m = "dataset " + dataset + ": ";
   if (e) m += "episode " + std::to_string(e->index) + " ('" + e->key + "'), ";
   m += "camera '" + camera + "': " + what;
-  return formats::make_error(StatusCode::kInvalidArgument, m);
+  return pmp::make_error(StatusCode::kInvalidArgument, m);
 }
 
 /// What one source camera reads and writes.
@@ -481,8 +469,8 @@ struct CameraPlan {
   std::vector<formats::StreamSpec> outputs;
 };
 
-Result<Mat4> pose_at(const Array& extrinsics, int64_t t) {
-  Mat4 m;
+Result<Pose> pose_at(const Array& extrinsics, int64_t t) {
+  Pose m;
   if (extrinsics.dtype == DType::kFloat64) {
     const double* p = extrinsics.as<double>().data() + 16 * t;
     std::copy(p, p + 16, m.begin());
@@ -499,21 +487,21 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
                                             const PointmapJobOptions& options) {
   const std::string ds_name = path.string();
   auto opened = formats::Dataset::open(path);
-  if (!opened.is_ok()) return opened.status();
+  if (!opened.ok()) return opened.status();
   const formats::Dataset& ds = **opened;
   PointmapJobReport report;
   report.version_before = ds.version();
 
   if (options.frame != "world" && options.frame != "base" && options.frame != "camera")
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "frame must be world, base or camera, not '" + options.frame + "'");
   if (options.frame == "base" && !options.base_transform)
-    return formats::make_error(StatusCode::kInvalidArgument,
+    return pmp::make_error(StatusCode::kInvalidArgument,
                                "frame 'base' needs the world-to-base transform");
   if (!(options.min_depth >= 0) || !(options.max_depth > options.min_depth))
-    return formats::make_error(StatusCode::kInvalidArgument, "need 0 <= min_depth < max_depth");
+    return pmp::make_error(StatusCode::kInvalidArgument, "need 0 <= min_depth < max_depth");
   if (options.size && (options.size->first <= 0 || options.size->second <= 0))
-    return formats::make_error(StatusCode::kInvalidArgument, "size must be positive");
+    return pmp::make_error(StatusCode::kInvalidArgument, "size must be positive");
 
   // Cameras: as asked, or every camera with a depth stream.
   std::vector<std::string> cameras = options.cameras;
@@ -522,7 +510,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
     for (const auto& [name, spec] : ds.manifest().streams)
       if (name.rfind(prefix, 0) == 0) cameras.push_back(name.substr(prefix.size()));
   if (cameras.empty())
-    return formats::make_error(StatusCode::kNotFound, "dataset " + ds_name + ": no '" + prefix +
+    return pmp::make_error(StatusCode::kNotFound, "dataset " + ds_name + ": no '" + prefix +
                                                           "<camera>' depth streams");
 
   const auto& episodes = ds.episodes();
@@ -540,7 +528,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
       return bad(ds_name, nullptr, cam,
                  "stream '" + p.depth + "' must be float32 or uint16 [H,W], is " +
                      std::string(formats::dtype_name(ds_spec.dtype)) + " " +
-                     shape_str(ds_spec.shape));
+                     shape_text(ds_spec.shape));
     if (ds_spec.dtype == DType::kUInt16 && !ds_spec.attrs.contains("depth_scale"))
       return bad(ds_name, nullptr, cam, "uint16 stream '" + p.depth + "' has no depth_scale");
     if (options.frame != "camera") {
@@ -554,7 +542,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
           (es->dtype != DType::kFloat64 && es->dtype != DType::kFloat32))
         return bad(ds_name, nullptr, cam,
                    "stream '" + p.extrinsics + "' must be float32 or float64 [4,4], is " +
-                       std::string(formats::dtype_name(es->dtype)) + " " + shape_str(es->shape));
+                       std::string(formats::dtype_name(es->dtype)) + " " + shape_text(es->shape));
     }
     const int h = int(ds_spec.shape[0]), w = int(ds_spec.shape[1]);
     p.out_w = options.size ? options.size->first : w;
@@ -629,7 +617,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
       const Intrinsics& k = it->second;
       if (k.width != p.depth_spec->shape[1] || k.height != p.depth_spec->shape[0])
         return bad(ds_name, &e, p.camera,
-                   "stream '" + p.depth + "' is " + shape_str(p.depth_spec->shape) +
+                   "stream '" + p.depth + "' is " + shape_text(p.depth_spec->shape) +
                        " but the intrinsics are " + std::to_string(k.width) + "x" +
                        std::to_string(k.height) + " (W x H)");
       if (!(k.fx > 0) || !(k.fy > 0))
@@ -661,17 +649,17 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
     EpisodeOutputs out;
     const int64_t steps = e.num_steps;
     auto where = [&](const CameraPlan& p, const std::string& what) {
-      return formats::make_error(StatusCode::kInvalidArgument,
+      return pmp::make_error(StatusCode::kInvalidArgument,
                                  "episode " + std::to_string(e.index) + " ('" + e.key +
                                      "'), camera '" + p.camera + "': " + what);
     };
     for (const auto& p : plans) {
       auto depth = d.read_array(e.index, p.depth);
-      if (!depth.is_ok()) return depth.status();
+      if (!depth.ok()) return depth.status();
       Array extr;
       if (!p.extrinsics.empty()) {
         auto x = d.read_array(e.index, p.extrinsics);
-        if (!x.is_ok()) return x.status();
+        if (!x.ok()) return x.status();
         extr = std::move(x).value();
       }
       Intrinsics k = e.cameras.at(p.camera);
@@ -694,7 +682,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
       valid.shape = {steps, p.out_h, p.out_w};
       valid.bytes.resize(size_t(steps) * frame);
       for (int64_t t = 0; t < steps; ++t) {
-        Mat4 pose = identity4();
+        Pose pose = identity_pose();
         if (!p.extrinsics.empty()) pose = *pose_at(extr, t);
         const bool finite =
             std::all_of(pose.begin(), pose.end(), [](double x) { return std::isfinite(x); });
@@ -719,7 +707,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
         out.streams[prefix + p.out_camera] = std::move(depth).value();
         if (!p.rgb.empty()) {
           auto rgb = d.read_array(e.index, p.rgb);
-          if (!rgb.is_ok()) return rgb.status();
+          if (!rgb.ok()) return rgb.status();
           out.streams["rgb/" + p.out_camera] = resize_rgb_area(*rgb, p.out_w, p.out_h);
         }
         if (!p.extrinsics.empty()) out.streams["extrinsics/" + p.out_camera] = std::move(extr);
@@ -733,10 +721,10 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
   po.progress = options.progress;
   po.validate_all_first = false;
   auto written = add_streams(path, outputs, compute, po);
-  if (!written.is_ok()) return written.status();
+  if (!written.ok()) return written.status();
   report.episodes_written = *written;
   auto after = formats::Dataset::open(path);
-  if (!after.is_ok()) return after.status();
+  if (!after.ok()) return after.status();
   report.version_after = (*after)->version();
   return report;
 }

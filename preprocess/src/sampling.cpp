@@ -29,9 +29,6 @@
 
 namespace pmp::preprocess {
 
-using formats::make_error;
-using formats::Result;
-using formats::StatusCode;
 
 namespace {
 
@@ -48,7 +45,7 @@ int thread_count(const SamplingOptions& options, size_t work_items, size_t min_p
   return std::min(hw, by_size);
 }
 
-formats::Status check_points(std::span<const float> points, const char* what) {
+pmp::Status check_points(std::span<const float> points, const char* what) {
   if (points.size() % 3 != 0)
     return make_error(StatusCode::kInvalidArgument,
                       std::string(what) + ": " + std::to_string(points.size()) +
@@ -60,7 +57,7 @@ formats::Status check_points(std::span<const float> points, const char* what) {
       return make_error(StatusCode::kInvalidArgument,
                         std::string(what) + ": point " + std::to_string(i / 3) +
                             " has a non-finite coordinate");
-  return formats::Status::ok();
+  return pmp::OkStatus();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -544,7 +541,7 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
   m.h = spec->shape[0];
   m.w = spec->shape[1];
   auto a = ds.read_array(e.index, pm, begin, end);
-  if (!a.is_ok()) return a.status();
+  if (!a.ok()) return a.status();
   if (spec->dtype == formats::DType::kFloat32) {
     const auto v = a->as<float>();
     m.xyz.assign(v.begin(), v.end());
@@ -562,7 +559,7 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
                         where(ds, e) + ": camera '" + cam + "': stream '" + vs +
                             "' must be uint8 [H,W] matching '" + pm + "'");
     auto v = ds.read_array(e.index, vs, begin, end);
-    if (!v.is_ok()) return v.status();
+    if (!v.ok()) return v.status();
     m.valid = std::move(v).value();
   }
   if (source.color) {
@@ -578,7 +575,7 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
                         where(ds, e) + ": camera '" + cam + "': stream '" + rs +
                             "' must be uint8 [H,W,3] matching '" + pm + "'");
     auto r = ds.read_array(e.index, rs, begin, end);
-    if (!r.is_ok()) return r.status();
+    if (!r.ok()) return r.status();
     m.rgb = std::move(r).value();
   }
   return m;
@@ -596,7 +593,7 @@ Result<std::vector<FusedCloud>> fuse_range(const formats::Dataset& ds,
   std::vector<FusedCloud> clouds(static_cast<size_t>(end - begin));
   for (const auto& cam : cams) {
     auto maps = read_camera(ds, e, cam, source, begin, end);
-    if (!maps.is_ok()) return maps.status();
+    if (!maps.ok()) return maps.status();
     const size_t pixels = static_cast<size_t>(maps->h * maps->w);
     const uint8_t* valid = maps->valid.bytes.empty() ? nullptr : maps->valid.bytes.data();
     const uint8_t* rgb = maps->rgb.bytes.empty() ? nullptr : maps->rgb.bytes.data();
@@ -609,9 +606,10 @@ Result<std::vector<FusedCloud>> fuse_range(const formats::Dataset& ds,
         if (!std::isfinite(q[0]) || !std::isfinite(q[1]) || !std::isfinite(q[2])) continue;
         if (source.box) {
           const auto& b = *source.box;
-          if (q[0] < b[0] || q[1] < b[1] || q[2] < b[2] || q[0] > b[3] || q[1] > b[4] ||
-              q[2] > b[5])
-            continue;
+          bool inside = true;
+          for (int a = 0; a < 3; ++a)
+            inside = inside && q[a] >= float(b.min[size_t(a)]) && q[a] <= float(b.max[size_t(a)]);
+          if (!inside) continue;
         }
         c.xyz.insert(c.xyz.end(), q, q + 3);
         if (rgb != nullptr) c.rgb.insert(c.rgb.end(), rgb + 3 * i, rgb + 3 * i + 3);
@@ -621,7 +619,7 @@ Result<std::vector<FusedCloud>> fuse_range(const formats::Dataset& ds,
   return clouds;
 }
 
-formats::Status empty_cloud_error(const formats::Dataset& ds, const formats::EpisodeInfo& e,
+pmp::Status empty_cloud_error(const formats::Dataset& ds, const formats::EpisodeInfo& e,
                                   int64_t step, const CloudSource& source) {
   return make_error(StatusCode::kInvalidArgument,
                     where(ds, e) + ": step " + std::to_string(step) + " has no valid points" +
@@ -638,14 +636,15 @@ formats::StreamSpec cloud_spec(std::string name, std::vector<int64_t> shape,
   s.filter = formats::Filter::kShuffle;
   s.attrs = {{"unit", "m"}, {"frame", "world"}, {"cameras", cams}};
   if (source.box)
-    s.attrs["box"] = std::vector<float>(source.box->begin(), source.box->end());
+    s.attrs["box"] = {source.box->min[0], source.box->min[1], source.box->min[2],
+                      source.box->max[0], source.box->max[1], source.box->max[2]};
   return s;
 }
 
-formats::Status check_source(const formats::Dataset& ds, const CloudSource& source) {
+pmp::Status check_source(const formats::Dataset& ds, const CloudSource& source) {
   if (source.box) {
     const auto& b = *source.box;
-    if (!(b[0] <= b[3] && b[1] <= b[4] && b[2] <= b[5]))
+    if (!(b.min[0] <= b.max[0] && b.min[1] <= b.max[1] && b.min[2] <= b.max[2]))
       return make_error(StatusCode::kInvalidArgument,
                         "box must be xmin,ymin,zmin,xmax,ymax,zmax with min <= max");
   }
@@ -661,7 +660,7 @@ formats::Status check_source(const formats::Dataset& ds, const CloudSource& sour
                         "dataset " + ds.path().string() + ": camera '" + cam +
                             "' has no stream 'pointmap/" + cam + "'; run `pmp preprocess " +
                             ds.path().string() + " pointmaps` first");
-  return formats::Status::ok();
+  return pmp::OkStatus();
 }
 
 }  // namespace
@@ -680,7 +679,7 @@ Result<FusedCloud> fuse_step_cloud(const formats::Dataset& dataset,
                       where(dataset, episode) + ": no step " + std::to_string(step) + " (it has " +
                           std::to_string(episode.num_steps) + ")");
   auto c = fuse_range(dataset, episode, source, step, step + 1);
-  if (!c.is_ok()) return c.status();
+  if (!c.ok()) return c.status();
   return std::move(c->front());
 }
 
@@ -688,7 +687,7 @@ Result<std::vector<int64_t>> fps_padded(std::span<const float> xyz, int64_t n) {
   const auto m = static_cast<int64_t>(xyz.size() / 3);
   if (m == 0) return make_error(StatusCode::kInvalidArgument, "the cloud has no points");
   auto sel = farthest_point_sampling(xyz, std::min(n, m), 0);
-  if (!sel.is_ok()) return sel.status();
+  if (!sel.ok()) return sel.status();
   for (int64_t i = m; i < n; ++i) sel->push_back((*sel)[static_cast<size_t>(i % m)]);
   return sel;
 }
@@ -698,7 +697,7 @@ Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
   if (options.points < 1)
     return make_error(StatusCode::kInvalidArgument, "--points must be at least 1");
   auto ds = formats::Dataset::open(dataset);
-  if (!ds.is_ok()) return ds.status();
+  if (!ds.ok()) return ds.status();
   PMP_RETURN_IF_ERROR(check_source(**ds, options.source));
   const int64_t n = options.points;
   const int64_t cols = options.source.color ? 6 : 3;
@@ -707,7 +706,7 @@ Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
   auto compute = [&](const formats::Dataset& d,
                      const formats::EpisodeInfo& e) -> Result<EpisodeOutputs> {
     auto clouds = fuse_episode_clouds(d, e, options.source);
-    if (!clouds.is_ok()) return clouds.status();
+    if (!clouds.ok()) return clouds.status();
     formats::Array out;
     out.dtype = formats::DType::kFloat32;
     out.shape = {e.num_steps, n, cols};
@@ -717,7 +716,7 @@ Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
       const FusedCloud& c = (*clouds)[static_cast<size_t>(t)];
       if (c.size() == 0) return empty_cloud_error(d, e, t, options.source);
       auto sel = fps_padded(c.xyz, n);
-      if (!sel.is_ok())
+      if (!sel.ok())
         return make_error(sel.status().code,
                           where(d, e) + ": step " + std::to_string(t) + ": " +
                               sel.status().message);
@@ -745,7 +744,7 @@ Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
   if (options.centers < 1 || options.k < 1)
     return make_error(StatusCode::kInvalidArgument, "--centers and --k must be at least 1");
   auto ds = formats::Dataset::open(dataset);
-  if (!ds.is_ok()) return ds.status();
+  if (!ds.ok()) return ds.status();
   CloudSource source = options.source;
   source.color = false;
   PMP_RETURN_IF_ERROR(check_source(**ds, source));
@@ -757,7 +756,7 @@ Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
   auto compute = [&](const formats::Dataset& d,
                      const formats::EpisodeInfo& e) -> Result<EpisodeOutputs> {
     auto clouds = fuse_episode_clouds(d, e, source);
-    if (!clouds.is_ok()) return clouds.status();
+    if (!clouds.ok()) return clouds.status();
     formats::Array centers, patches;
     centers.dtype = patches.dtype = formats::DType::kFloat32;
     centers.shape = {e.num_steps, nc, 3};
@@ -770,13 +769,13 @@ Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
       const FusedCloud& c = (*clouds)[static_cast<size_t>(t)];
       if (c.size() == 0) return empty_cloud_error(d, e, t, source);
       auto sel = fps_padded(c.xyz, nc);
-      if (!sel.is_ok()) return sel.status();
+      if (!sel.ok()) return sel.status();
       std::vector<float> q(static_cast<size_t>(nc * 3));
       for (size_t i = 0; i < static_cast<size_t>(nc); ++i)
         for (size_t a = 0; a < 3; ++a) q[3 * i + a] = c.xyz[3 * static_cast<size_t>((*sel)[i]) + a];
       const int64_t kk = std::min(k, c.size());
       auto nn = knn(c.xyz, q, kk);
-      if (!nn.is_ok()) return nn.status();
+      if (!nn.ok()) return nn.status();
       std::copy(q.begin(), q.end(), co.begin() + t * nc * 3);
       for (int64_t i = 0; i < nc; ++i)
         for (int64_t j = 0; j < k; ++j) {

@@ -64,7 +64,7 @@ TEST(LoaderConfig, JsonRoundTripKeepsEveryField) {
   c.augment.point_noise_std = 0.01f;
   const json j = c.to_json();
   auto back = LoaderConfig::from_json(j);
-  ASSERT_TRUE(back.is_ok()) << back.status().message;
+  ASSERT_TRUE(back.ok()) << back.status().message;
   EXPECT_EQ(back->to_json(), j);
   EXPECT_TRUE(std::isinf(back->max_depth));
   EXPECT_EQ(back->augment.pad_for("static"), 10);
@@ -74,7 +74,7 @@ TEST(LoaderConfig, JsonRoundTripKeepsEveryField) {
 
 TEST(LoaderConfig, ShiftPadAcceptsOneNumberForEveryCamera) {
   auto c = LoaderConfig::from_json({{"augment", {{"shift_pad", 4}}}});
-  ASSERT_TRUE(c.is_ok()) << c.status().message;
+  ASSERT_TRUE(c.ok()) << c.status().message;
   EXPECT_EQ(c->augment.pad_for("anything"), 4);
   EXPECT_TRUE(c->augment.enabled());
 }
@@ -85,8 +85,8 @@ TEST(LoaderConfig, BadFieldsAreNamed) {
     std::string says;
   };
   const Case cases[] = {
-      {{{"batch_size", "x"}}, "'batch_size' must be an integer >= 1"},
-      {{{"batch_size", 0}}, "'batch_size' must be an integer >= 1"},
+      {{{"batch_size", "x"}}, "batch_size: expected an integer >= 1, got \"x\""},
+      {{{"batch_size", 0}}, "batch_size: expected an integer >= 1, got 0"},
       {{{"batchsize", 4}}, "'batchsize' is not a known field"},
       {{{"shuffle", "random"}}, "'shuffle' must be one of none, chunk_buffer, full_random"},
       {{{"normalize", {{"actions", "zscore"}}}}, "'normalize.actions' must be one of"},
@@ -101,7 +101,7 @@ TEST(LoaderConfig, BadFieldsAreNamed) {
   };
   for (const auto& c : cases) {
     auto r = LoaderConfig::from_json(c.j);
-    ASSERT_FALSE(r.is_ok()) << c.j.dump();
+    ASSERT_FALSE(r.ok()) << c.j.dump();
     EXPECT_NE(r.status().message.find(c.says), std::string::npos)
         << c.j.dump() << " -> " << r.status().message;
     EXPECT_EQ(r.status().message.rfind("loader config: ", 0), 0u) << r.status().message;
@@ -109,9 +109,9 @@ TEST(LoaderConfig, BadFieldsAreNamed) {
 }
 
 TEST(LoaderConfig, DefaultsAreValid) {
-  EXPECT_TRUE(LoaderConfig{}.validate().is_ok());
+  EXPECT_TRUE(LoaderConfig{}.validate().ok());
   auto c = LoaderConfig::from_json(json::object());
-  ASSERT_TRUE(c.is_ok());
+  ASSERT_TRUE(c.ok());
   EXPECT_EQ(c->batch_size, 128);
   EXPECT_EQ(c->action_chunk, 10);
   EXPECT_EQ(c->history, 1);

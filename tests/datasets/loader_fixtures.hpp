@@ -39,24 +39,24 @@ inline void write_id_dataset(const std::filesystem::path& path, const std::vecto
   wo.chunk_bytes = uint64_t(step_bytes * steps_per_chunk);
   wo.commit_every_episodes = 1000;
   auto writer = formats::DatasetWriter::open(path, wo);
-  ASSERT_TRUE(writer.is_ok()) << writer.status().message;
+  ASSERT_TRUE(writer.ok()) << writer.status().message;
   std::vector<std::string> names;
   for (const auto& s : specs) {
-    ASSERT_TRUE((*writer)->declare_stream(s).is_ok());
+    ASSERT_TRUE((*writer)->declare_stream(s).ok());
     names.push_back(s.name);
   }
   for (size_t e = 0; e < steps.size(); ++e) {
     auto ep = (*writer)->begin_episode("ep" + std::to_string(e), names);
-    ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+    ASSERT_TRUE(ep.ok()) << ep.status().message;
     const int64_t n = steps[e];
     for (int64_t t = 0; t < n; ++t) {
       const int64_t id[2] = {int64_t(e), t};
       const float a[3] = {float(e), float(t), float(int64_t(e) * 1000 + t)};
       uint8_t obs[16];
       std::memset(obs, int(t % 251), sizeof obs);
-      ASSERT_TRUE((*ep)->append("id", id, sizeof id).is_ok());
-      ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
-      ASSERT_TRUE((*ep)->append("obs", obs, sizeof obs).is_ok());
+      ASSERT_TRUE((*ep)->append("id", id, sizeof id).ok());
+      ASSERT_TRUE((*ep)->append("actions", a, sizeof a).ok());
+      ASSERT_TRUE((*ep)->append("obs", obs, sizeof obs).ok());
     }
     (*ep)->set_metadata({{"success", e % 2 == 0}, {"task", "task" + std::to_string(e % 3)}});
     std::vector<formats::LanguageSegment> lang;
@@ -65,9 +65,9 @@ inline void write_id_dataset(const std::filesystem::path& path, const std::vecto
       lang.push_back({n / 2 + 1, n, "second half", "second", {2.0f, float(e)}});
     }
     (*ep)->set_language(lang);
-    ASSERT_TRUE((*ep)->finish().is_ok());
+    ASSERT_TRUE((*ep)->finish().ok());
   }
-  ASSERT_TRUE((*writer)->close().is_ok());
+  ASSERT_TRUE((*writer)->close().ok());
 }
 
 /// A loader config over the id dataset: "id" at history `history`, "actions" chunk `chunk`.
@@ -102,7 +102,7 @@ inline void write_small_synthetic(const std::filesystem::path& path, bool pointm
   formats::WriterOptions wo;
   wo.chunk_bytes = 3 * 2 * (16 * 12 * (3 + 4 + 12 + 1) + 128) + 100;
   wo.commit_every_episodes = 1000;
-  ASSERT_TRUE(formats::write_synthetic_dataset(path, small_synthetic(pointmaps), wo).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(path, small_synthetic(pointmaps), wo).ok());
 }
 
 /// Every batch until the loader ends (or `limit` batches).

@@ -33,8 +33,8 @@ class LoaderTest : public ::testing::Test {
   fs::path path() const { return dir_ / "ds"; }
   std::unique_ptr<Loader> open(const LoaderConfig& c, std::optional<Position> start = {}) {
     auto l = Loader::open(path(), c, start);
-    EXPECT_TRUE(l.is_ok()) << l.status().message;
-    return l.is_ok() ? std::move(l).value() : nullptr;
+    EXPECT_TRUE(l.ok()) << l.status().message;
+    return l.ok() ? std::move(l).value() : nullptr;
   }
   TempDir dir_;
 };
@@ -163,7 +163,7 @@ TEST_F(LoaderTest, RestoredPositionContinuesTheSameSequenceWithAnyWorkerCount) {
   ASSERT_TRUE(b);
   EXPECT_EQ(b->first_sample, 7);
   auto wrong_seed = Loader::open(path(), c, Position{1, 0, 0});
-  EXPECT_FALSE(wrong_seed.is_ok());
+  EXPECT_FALSE(wrong_seed.ok());
 }
 
 TEST_F(LoaderTest, DropLastAndBatchCounts) {
@@ -182,7 +182,7 @@ TEST_F(LoaderTest, ACorruptChunkSurfacesAsAnErrorAndDoesNotHang) {
   // Flip bytes in the block holding steps [4, 8) of "obs" in episode 2.
   {
     auto ds = formats::Dataset::open(path());
-    ASSERT_TRUE(ds.is_ok());
+    ASSERT_TRUE(ds.ok());
     const auto& e = (*ds)->episodes()[2];
     const formats::BlockRef& b = e.blocks.at("obs")[1];
     const fs::path file = path() / "data" / (*ds)->manifest().files[b.file];
@@ -196,7 +196,7 @@ TEST_F(LoaderTest, ACorruptChunkSurfacesAsAnErrorAndDoesNotHang) {
       LoaderConfig c = id_config(3, workers);
       c.epochs = 0;  // endless: only the error can end it
       auto loader = Loader::open(path(), c);
-      if (!loader.is_ok()) return std::string("open failed: ") + loader.status().message;
+      if (!loader.ok()) return std::string("open failed: ") + loader.status().message;
       std::string message;
       try {
         for (int i = 0; i < 1000; ++i) (*loader)->next();
@@ -250,7 +250,7 @@ TEST_F(LoaderTest, BadConfigurationsAreNamed) {
     LoaderConfig c = id_config(4, 1);
     k.change(c);
     auto l = Loader::open(path(), c);
-    ASSERT_FALSE(l.is_ok()) << k.says;
+    ASSERT_FALSE(l.ok()) << k.says;
     EXPECT_NE(l.status().message.find(k.says), std::string::npos) << l.status().message;
   }
 }
@@ -259,14 +259,14 @@ TEST_F(LoaderTest, NormalisationRoundTripsThroughTheInverse) {
   {
     auto ds = formats::Dataset::open(path());
     auto n = preprocess::compute_normalizers(**ds, {"actions"});
-    ASSERT_TRUE(n.is_ok()) << n.status().message;
-    ASSERT_TRUE(preprocess::store_normalizers(path(), *n).is_ok());
+    ASSERT_TRUE(n.ok()) << n.status().message;
+    ASSERT_TRUE(preprocess::store_normalizers(path(), *n).ok());
   }
   // uint8 keys cannot be normalised.
   LoaderConfig bad = id_config(4, 1);
   bad.normalize["obs"] = NormMode::kMinMax;
   auto l = Loader::open(path(), bad);
-  ASSERT_FALSE(l.is_ok());
+  ASSERT_FALSE(l.ok());
   EXPECT_NE(l.status().message.find("only float keys"), std::string::npos);
 
   for (auto mode : {NormMode::kMinMax, NormMode::kMeanStd}) {
@@ -368,13 +368,13 @@ TEST_F(LoaderTest, BlankKeysArriveAsZerosAndAnUnknownOneIsNamed) {
   EXPECT_GT(nonzero_steps, 20);  // the obs bytes would have been step % 251, mostly non-zero
   c.blank = {"rgb/"};
   auto bad = Loader::open(path(), c);
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("loader.blank: 'rgb/' matches no key"), std::string::npos)
       << bad.status().message;
   // Round trip through the configuration JSON.
   c.blank = {"obs", "rgb/"};
   const auto back = LoaderConfig::from_json(c.to_json());
-  ASSERT_TRUE(back.is_ok()) << back.status().message;
+  ASSERT_TRUE(back.ok()) << back.status().message;
   EXPECT_EQ(back->blank, c.blank);
 }
 
@@ -403,7 +403,7 @@ TEST(LoaderShuffle, SizedWindowDrawsABatchOfManyDistinctEpisodesWithinTheCache) 
   c.epochs = 1;
   c.shuffle_chunks = 0;
   auto sized = Loader::open(ds, c);
-  ASSERT_TRUE(sized.is_ok()) << sized.status().message;
+  ASSERT_TRUE(sized.ok()) << sized.status().message;
   EXPECT_EQ((*sized)->stats().shuffle_window_chunks, 128);  // 2 x batch: the cache holds them
   const auto [mean, fewest] = distinct_episodes_per_batch(**sized);
   EXPECT_GE(mean, 40.0);
@@ -415,14 +415,14 @@ TEST(LoaderShuffle, SizedWindowDrawsABatchOfManyDistinctEpisodesWithinTheCache) 
   // A fixed window of 4 chunks: what the issue measured.
   c.shuffle_chunks = 4;
   auto fixed = Loader::open(ds, c);
-  ASSERT_TRUE(fixed.is_ok());
+  ASSERT_TRUE(fixed.ok());
   EXPECT_LE(distinct_episodes_per_batch(**fixed).first, 8.0);
 
   // A cache that holds 20 episodes' chunks caps the window at 10 (half the cache), not 128.
   c.shuffle_chunks = 0;
   c.cache_bytes = 20 * 24 * (16 + 12 + 16);
   auto capped = Loader::open(ds, c);
-  ASSERT_TRUE(capped.is_ok());
+  ASSERT_TRUE(capped.ok());
   EXPECT_EQ((*capped)->stats().shuffle_window_chunks, 10);
 }
 
@@ -447,8 +447,8 @@ class RgbdLoaderTest : public ::testing::Test {
   std::vector<Batch> plain_rgbd_batches(const fs::path& ds) {
     testing::write_small_synthetic(ds, /*pointmaps=*/true);
     auto loader = Loader::open(ds, rgbd_config());
-    EXPECT_TRUE(loader.is_ok()) << loader.status().message;
-    return loader.is_ok() ? drain(**loader) : std::vector<Batch>{};
+    EXPECT_TRUE(loader.ok()) << loader.status().message;
+    return loader.ok() ? drain(**loader) : std::vector<Batch>{};
   }
 };
 
@@ -459,13 +459,13 @@ TEST_F(RgbdLoaderTest, OnTheFlyPointMapsEqualStoredOnes) {
   std::vector<Batch> computed;
   {
     auto loader = Loader::open(ds, c);  // pointmaps "auto": absent, so computed
-    ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+    ASSERT_TRUE(loader.ok()) << loader.status().message;
     EXPECT_TRUE((*loader)->layout()[1].on_the_fly);
     computed = drain(**loader);
   }
-  ASSERT_TRUE(preprocess::compute_pointmaps(ds, {}).is_ok());
+  ASSERT_TRUE(preprocess::compute_pointmaps(ds, {}).ok());
   auto stored_loader = Loader::open(ds, c);
-  ASSERT_TRUE(stored_loader.is_ok()) << stored_loader.status().message;
+  ASSERT_TRUE(stored_loader.ok()) << stored_loader.status().message;
   EXPECT_FALSE((*stored_loader)->layout()[1].on_the_fly);
   const auto stored = drain(**stored_loader);
   ASSERT_EQ(computed.size(), stored.size());
@@ -481,7 +481,7 @@ TEST_F(RgbdLoaderTest, OnTheFlyPointMapsEqualStoredOnes) {
   // Forcing "on_the_fly" on the materialised dataset gives the same again.
   c.pointmaps = PointmapSource::kOnTheFly;
   auto forced = Loader::open(ds, c);
-  ASSERT_TRUE(forced.is_ok());
+  ASSERT_TRUE(forced.ok());
   const auto again = drain(**forced);
   EXPECT_EQ(fingerprint(again[0]), fingerprint(stored[0]));
 }
@@ -493,7 +493,7 @@ TEST_F(RgbdLoaderTest, ShiftMovesRgbAndPointMapOfAViewTogether) {
   LoaderConfig c = rgbd_config();
   c.augment.shift_pad = {{"static", 3}, {"gripper", 2}};
   auto aug_loader = Loader::open(ds, c);
-  ASSERT_TRUE(aug_loader.is_ok());
+  ASSERT_TRUE(aug_loader.ok());
   const auto aug = drain(**aug_loader);
   ASSERT_EQ(plain.size(), aug.size());
   const int h = 12, w = 16;
@@ -543,14 +543,14 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
       lo[a] = std::min(lo[a], double(p[a]));
       hi[a] = std::max(hi[a], double(p[a]));
     }
-  WorkspaceBox box;
+  Box3 box;
   for (int a = 0; a < 3; ++a) {
     box.min[size_t(a)] = lo[a] + 0.25 * (hi[a] - lo[a]);
     box.max[size_t(a)] = hi[a] - 0.25 * (hi[a] - lo[a]);
   }
   c.workspace = box;
   auto loader = Loader::open(ds, c);
-  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  ASSERT_TRUE(loader.ok()) << loader.status().message;
   const auto boxed = drain(**loader);
   ASSERT_EQ(boxed.size(), plain.size());
   int inside = 0, clamped = 0;
@@ -573,7 +573,7 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
                         boxed[0].at("state").bytes),
             0);
   const auto copy = Normalization::from_json((*loader)->normalization().to_json());
-  ASSERT_TRUE(copy.is_ok()) << copy.status().message;
+  ASSERT_TRUE(copy.ok()) << copy.status().message;
   EXPECT_EQ(copy->mode("pointmap/gripper"), NormMode::kBox);
   std::vector<float> far = {1e3f, -1e3f, float(0.5 * (box.min[2] + box.max[2]))};
   copy->apply("pointmap/gripper", far);
@@ -584,7 +584,7 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
   // The configuration: read from JSON, written back, and its errors name the field.
   auto parsed = LoaderConfig::from_json(
       nlohmann::json::parse(R"({"workspace": {"min": [0, -1, -0.5], "max": [1, 1, 0.5]}})"));
-  ASSERT_TRUE(parsed.is_ok()) << parsed.status().message;
+  ASSERT_TRUE(parsed.ok()) << parsed.status().message;
   EXPECT_EQ(parsed->workspace->max[1], 1.0);
   EXPECT_EQ(parsed->to_json()["workspace"]["min"][2], -0.5);
   EXPECT_TRUE(LoaderConfig::from_json(nlohmann::json::parse(R"({"workspace": null})"))
@@ -594,13 +594,13 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
                            R"({"workspace": {"max": [1, 1, 1]}})",
                            R"({"workspace": {"min": [0, 0, 0], "max": [1, 1, 1], "pad": 1}})"}) {
     auto r = LoaderConfig::from_json(nlohmann::json::parse(text));
-    ASSERT_FALSE(r.is_ok()) << text;
+    ASSERT_FALSE(r.ok()) << text;
     EXPECT_NE(r.status().message.find("workspace"), std::string::npos) << r.status().message;
   }
   LoaderConfig both = c;
   both.normalize["pointmap/static"] = NormMode::kMeanStd;
   const auto status = both.validate();
-  ASSERT_FALSE(status.is_ok());
+  ASSERT_FALSE(status.ok());
   EXPECT_NE(status.message.find("normalize.pointmap/static"), std::string::npos);
 }
 
@@ -616,7 +616,7 @@ TEST_F(RgbdLoaderTest, JitterAndNoiseAreSeededPerSampleNotPerWorker) {
   for (int workers : {1, 2}) {
     c.workers = workers;
     auto loader = Loader::open(ds, c);
-    ASSERT_TRUE(loader.is_ok());
+    ASSERT_TRUE(loader.ok());
     std::vector<uint64_t> prints;
     for (const Batch& b : drain(**loader)) prints.push_back(fingerprint(b));
     runs.push_back(prints);
@@ -634,11 +634,11 @@ TEST_F(RgbdLoaderTest, RelativeActionsAreActionMinusTheCurrentStateWithTheirOwnS
   {
     auto d = formats::Dataset::open(ds);
     auto n = preprocess::compute_normalizers(**d, {"actions", "state"});
-    ASSERT_TRUE(n.is_ok()) << n.status().message;
-    ASSERT_TRUE(preprocess::store_normalizers(ds, *n).is_ok());
+    ASSERT_TRUE(n.ok()) << n.status().message;
+    ASSERT_TRUE(preprocess::store_normalizers(ds, *n).ok());
   }
   auto dataset = formats::Dataset::open(ds);
-  ASSERT_TRUE(dataset.is_ok());
+  ASSERT_TRUE(dataset.ok());
   LoaderConfig c;
   c.observations = {"state"};
   c.action_chunk = 4;
@@ -649,11 +649,11 @@ TEST_F(RgbdLoaderTest, RelativeActionsAreActionMinusTheCurrentStateWithTheirOwnS
   c.normalize = {{"actions", NormMode::kMinMax}, {"state", NormMode::kMeanStd}};
   c.relative_actions = 2;
   auto loader = Loader::open(ds, c);
-  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  ASSERT_TRUE(loader.ok()) << loader.status().message;
   const Normalization& norm = (*loader)->normalization();
   // What the trainer stores in checkpoints is what the reader applies.
   auto for_reader = Normalization::for_reader(**dataset, c);
-  ASSERT_TRUE(for_reader.is_ok()) << for_reader.status().message;
+  ASSERT_TRUE(for_reader.ok()) << for_reader.status().message;
   EXPECT_EQ(for_reader->to_json(), norm.to_json());
   const size_t a_dims = norm.dims("actions");
   ASSERT_GE(a_dims, 3u);
@@ -692,14 +692,14 @@ TEST_F(RgbdLoaderTest, RelativeActionsAreActionMinusTheCurrentStateWithTheirOwnS
   no_state.observations = {};
   no_state.normalize.erase("state");
   auto bad = Loader::open(ds, no_state);
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("'relative_actions' needs \"state\" among the observations"),
             std::string::npos)
       << bad.status().message;
   LoaderConfig too_many = c;
   too_many.relative_actions = 1000;
   bad = Loader::open(ds, too_many);
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("relative_actions"), std::string::npos)
       << bad.status().message;
 }

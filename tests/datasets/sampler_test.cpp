@@ -93,12 +93,12 @@ TEST(ShardRange, RanksAreDisjointCompleteAndBalanced) {
 TEST(Position, JsonRoundTripAndErrors) {
   const Position p{7, 3, 1234};
   auto back = Position::from_json(p.to_json());
-  ASSERT_TRUE(back.is_ok());
+  ASSERT_TRUE(back.ok());
   EXPECT_EQ(*back, p);
   auto bad = Position::from_json({{"epoch", -1}});
-  ASSERT_FALSE(bad.is_ok());
-  EXPECT_NE(bad.status().message.find("'epoch' must be an integer >= 0"), std::string::npos);
-  EXPECT_FALSE(Position::from_json({{"sample", 1}}).is_ok());
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message.find("epoch: expected an integer >= 0, got -1"), std::string::npos);
+  EXPECT_FALSE(Position::from_json({{"sample", 1}}).ok());
 }
 
 class IdDatasetTest : public ::testing::Test {
@@ -106,15 +106,15 @@ class IdDatasetTest : public ::testing::Test {
   void SetUp() override {
     testing::write_id_dataset(dir_ / "ds", {9, 5, 12, 3}, 4);
     auto ds = formats::Dataset::open(dir_ / "ds");
-    ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+    ASSERT_TRUE(ds.ok()) << ds.status().message;
     ds_ = *ds;
   }
   SampleIndex build(IndexOptions o) {
     if (o.episodes.empty()) o.episodes = {0, 1, 2, 3};
     if (o.unit_stream.empty()) o.unit_stream = "id";
     auto index = SampleIndex::build(*ds_, o);
-    EXPECT_TRUE(index.is_ok()) << index.status().message;
-    return index.is_ok() ? std::move(index).value() : SampleIndex();
+    EXPECT_TRUE(index.ok()) << index.status().message;
+    return index.ok() ? std::move(index).value() : SampleIndex();
   }
   TempDir dir_;
   std::shared_ptr<formats::Dataset> ds_;
@@ -183,11 +183,11 @@ TEST_F(IdDatasetTest, SelectionByIndexKeyMetadataAndSplit) {
   c = {};
   c.episode_keys = {"nope"};
   auto bad = select_episodes(*ds_, c);
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("'nope'"), std::string::npos);
   c = {};
   c.metadata_filter = {{"success", "maybe"}};
-  EXPECT_FALSE(select_episodes(*ds_, c).is_ok());
+  EXPECT_FALSE(select_episodes(*ds_, c).ok());
 }
 
 }  // namespace

@@ -5,12 +5,12 @@ pmp_add_test(evaluate_eval_test metrics_test.cpp report_test.cpp rollout_test.cp
 target_include_directories(evaluate_eval_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The policy server's wire format (issue 10): torch-free, runs under ASan too.
-pmp_add_test(evaluate_serve_protocol_test serve_protocol_test.cpp LIBS pmp::evaluate)
+pmp_add_test(evaluate_serve_protocol_test serve_protocol_test.cpp LIBS pmp::serve)
 
 if(PMP_WITH_TORCH)
   # Policy server (issue 10): in-process inference, server + C++ and Python clients, the CLI.
   pmp_add_test(evaluate_serve_test inference_test.cpp server_test.cpp serve_cli_test.cpp
-               LIBS pmp::evaluate pmp::preprocess OWN_PCH)
+               LIBS pmp::inference pmp::preprocess OWN_PCH)
   target_precompile_headers(evaluate_serve_test REUSE_FROM train_policy_test)
   # server_test.cpp drives the raw socket helpers and the Python client from the source tree.
   target_include_directories(evaluate_serve_test PRIVATE ${PROJECT_SOURCE_DIR}/evaluate/src)

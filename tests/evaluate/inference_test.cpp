@@ -18,7 +18,7 @@ using testing::ServeEnvironment;
 datasets::Batch loader_sample(int64_t episode, int64_t step) {
   auto& env = ServeEnvironment::get();
   auto loader = datasets::Loader::open(env.dataset_path(), testing::micro_loader());
-  EXPECT_TRUE(loader.is_ok()) << loader.status().message;
+  EXPECT_TRUE(loader.ok()) << loader.status().message;
   int64_t skip = step;
   for (int64_t e = 0; e < episode; ++e) skip += env.dataset().episodes()[size_t(e)].num_steps;
   for (int64_t i = 0; i < skip; ++i) (*loader)->next();
@@ -170,7 +170,7 @@ TEST(InferenceTest, ReadyPointMapsAndUint16DepthGiveTheSameInputs) {
     preprocess::UnprojectOptions o;
     o.min_depth = policy.loader.min_depth;
     o.max_depth = policy.loader.max_depth;
-    preprocess::Mat4 pose;
+    Pose pose;
     std::copy(c.camera_to_world->begin(), c.camera_to_world->end(), pose.begin());
     preprocess::unproject_depth(static_cast<const float*>(c.depth.data), *c.intrinsics, pose, o,
                                 p.data(), valid.data());
@@ -242,7 +242,7 @@ TEST(InferenceTest, BadObservationsNameTheField) {
   expect_error(o, "camera 'gripper' is missing");
   o = frame.obs;
   o.cameras["static"].rgb.shape = {testing::kHeight, 3};
-  expect_error(o, "camera 'static': rgb: expected uint8 {12, 16, 3}");
+  expect_error(o, "camera 'static': rgb: expected uint8 [12,16,3]");
   o = frame.obs;
   o.cameras["static"].rgb.dtype = formats::DType::kUInt16;
   expect_error(o, "camera 'static': rgb");
@@ -263,7 +263,7 @@ TEST(InferenceTest, BadObservationsNameTheField) {
   expect_error(o, "state");
   o = frame.obs;
   o.state.shape = {3};
-  expect_error(o, "state: expected float32 {8}");
+  expect_error(o, "state: expected float32 [8]");
   o = frame.obs;
   o.instruction = "make coffee";
   expect_error(o, "not in the policy's vocabulary");

@@ -97,7 +97,7 @@ class ServeEnvironment {
     const auto& e = dataset_->episodes()[size_t(episode)];
     const auto read = [&](const std::string& stream) -> const formats::Array& {
       auto a = dataset_->read_array(episode, stream, step, step + 1);
-      EXPECT_TRUE(a.is_ok()) << stream;
+      EXPECT_TRUE(a.ok()) << stream;
       f.hold.push_back(std::move(a).value());
       auto& arr = f.hold.back();
       arr.shape.erase(arr.shape.begin());  // drop the step axis
@@ -132,13 +132,13 @@ class ServeEnvironment {
     o.height = kHeight;
     o.pointmaps = true;  // stored point maps give the statistics of pointmap/<cam>
     o.seed = 3;
-    EXPECT_TRUE(formats::write_synthetic_dataset(path_, o).is_ok());
+    EXPECT_TRUE(formats::write_synthetic_dataset(path_, o).ok());
     {
       auto ds = formats::Dataset::open(path_);
       auto n = preprocess::compute_normalizers(
           **ds, {"actions", "state", "pointmap/static", "pointmap/gripper"});
-      EXPECT_TRUE(n.is_ok()) << n.status().message;
-      EXPECT_TRUE(preprocess::store_normalizers(path_, *n).is_ok());
+      EXPECT_TRUE(n.ok()) << n.status().message;
+      EXPECT_TRUE(preprocess::store_normalizers(path_, *n).ok());
     }
     dataset_ = std::move(formats::Dataset::open(path_)).value();
     normalization_ =

@@ -92,7 +92,7 @@ TEST(ServeProtocolTest, ArraysArePaddedToEightBytesAndMustFillThePayload) {
   fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [9]}]})", 8, "larger than");
   fails(R"({"arrays": [{"name": "x", "dtype": "uint8", "shape": [8]},
                        {"name": "y", "dtype": "uint8", "shape": [4]}]})",
-        8, "'y' (uint8 {4}, 4 bytes) runs past");
+        8, "'y' (uint8 [4], 4 bytes) runs past");
   // No arrays and no payload is valid (metadata, ping).
   EXPECT_TRUE(parse_arrays(nlohmann::json::object(), 0).empty());
 }

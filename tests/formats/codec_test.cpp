@@ -67,7 +67,7 @@ Bytes mixed_bytes(std::mt19937_64& rng, size_t n) {
 Bytes decode_or_die(const StreamSpec& spec, const Bytes& stored, int64_t steps) {
   Bytes out(static_cast<size_t>(steps) * step_size(spec));
   Status s = decode_block(spec, stored, steps, out);
-  EXPECT_TRUE(s.is_ok()) << s.message;
+  EXPECT_TRUE(s.ok()) << s.message;
   return out;
 }
 
@@ -254,10 +254,10 @@ TEST(CodecTest, RoundTripsEveryDtypeCodecFilterShapeAndStepCount) {
             const StreamSpec spec = make_spec(dtype, shape, codec, filter);
             const Bytes raw = mixed_bytes(rng, static_cast<size_t>(steps) * step_size(spec));
             auto stored = encode_block(spec, raw, steps);
-            ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+            ASSERT_TRUE(stored.ok()) << stored.status().message;
             Bytes out(raw.size());
             const Status s = decode_block(spec, *stored, steps, out);
-            ASSERT_TRUE(s.is_ok()) << s.message;
+            ASSERT_TRUE(s.ok()) << s.message;
             ASSERT_EQ(out, raw) << "dtype " << int(dtype) << " codec " << int(codec) << " filter "
                                 << int(filter) << " steps " << steps;
           }
@@ -282,7 +282,7 @@ TEST(CodecTest, LargeBlocksRoundTripAndCompressSmoothData) {
       spec.codec = codec;
       spec.filter = filter;
       auto stored = encode_block(spec, raw, steps);
-      ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+      ASSERT_TRUE(stored.ok()) << stored.status().message;
       EXPECT_LT(stored->size(), raw.size() / 2) << int(codec) << " " << int(filter);
       EXPECT_EQ(decode_or_die(spec, *stored, steps), raw);
     }
@@ -295,7 +295,7 @@ TEST(CodecTest, ZstdLevelIsClampedToTheSupportedRange) {
     const StreamSpec spec = make_spec(DType::kFloat32, {16}, Codec::kZstd, Filter::kNone, level);
     const Bytes raw = mixed_bytes(rng, 10 * step_size(spec));
     auto stored = encode_block(spec, raw, 10);
-    ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+    ASSERT_TRUE(stored.ok()) << stored.status().message;
     EXPECT_EQ(decode_or_die(spec, *stored, 10), raw);
   }
 }
@@ -314,7 +314,7 @@ TEST(CodecTest, PngRoundTripsExactly) {
     for (int64_t steps : {0, 1, 3}) {
       const Bytes raw = mixed_bytes(rng, static_cast<size_t>(steps) * step_size(spec));
       auto stored = encode_block(spec, raw, steps);
-      ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+      ASSERT_TRUE(stored.ok()) << stored.status().message;
       EXPECT_EQ(decode_or_die(spec, *stored, steps), raw) << spec.shape.size();
     }
   }
@@ -383,7 +383,7 @@ TEST(CodecTest, PngBlocksHoldStandardRgbImages) {
   EXPECT_EQ(decode_or_die(spec, block, 1), rgb);
   // And what pmp writes decodes to the same pixels, so it is standard too.
   auto stored = encode_block(spec, rgb, 1);
-  ASSERT_TRUE(stored.is_ok());
+  ASSERT_TRUE(stored.ok());
   EXPECT_EQ(decode_or_die(spec, *stored, 1), rgb);
   EXPECT_EQ((*stored)[4 + 25], 2) << "pmp should write truecolor RGB PNGs";  // IHDR color type
 }
@@ -400,7 +400,7 @@ TEST(CodecTest, JpegRoundTripsApproximately) {
       raw[i] = static_cast<uint8_t>(40 + 2 * x + y + 30 * c);
     }
     auto stored = encode_block(spec, raw, steps);
-    ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+    ASSERT_TRUE(stored.ok()) << stored.status().message;
     EXPECT_LT(stored->size(), raw.size());
     const Bytes out = decode_or_die(spec, *stored, steps);
     double err = 0;
@@ -417,7 +417,7 @@ TEST(CodecTest, JpegQualityFollowsTheLevel) {
   const Bytes raw = random_bytes(rng, step_size(low));
   auto small = encode_block(low, raw, 1);
   auto large = encode_block(high, raw, 1);
-  ASSERT_TRUE(small.is_ok() && large.is_ok());
+  ASSERT_TRUE(small.ok() && large.ok());
   EXPECT_LT(small->size(), large->size());
 }
 
@@ -438,7 +438,7 @@ TEST(CodecTest, ImageCodecsRejectUnsupportedDtypesShapesAndFilters) {
   for (const auto& spec : bad) {
     const Bytes raw(step_size(spec));
     auto stored = encode_block(spec, raw, 1);
-    ASSERT_FALSE(stored.is_ok());
+    ASSERT_FALSE(stored.ok());
     EXPECT_EQ(stored.status().code, StatusCode::kInvalidArgument);
     Bytes out(raw.size());
     EXPECT_EQ(decode_block(spec, Bytes(16, 0), 1, out).code, StatusCode::kInvalidArgument);
@@ -448,7 +448,7 @@ TEST(CodecTest, ImageCodecsRejectUnsupportedDtypesShapesAndFilters) {
 TEST(CodecTest, EncodeRejectsInconsistentArguments) {
   const StreamSpec spec = make_spec(DType::kFloat32, {3}, Codec::kZstd);
   const Bytes raw(24);
-  EXPECT_TRUE(encode_block(spec, raw, 2).is_ok());
+  EXPECT_TRUE(encode_block(spec, raw, 2).ok());
   EXPECT_EQ(encode_block(spec, raw, 3).status().code, StatusCode::kInvalidArgument);
   EXPECT_EQ(encode_block(spec, raw, -1).status().code, StatusCode::kInvalidArgument);
   EXPECT_EQ(encode_block(make_spec(DType::kFloat32, {-3}, Codec::kZstd), raw, 2).status().code,
@@ -486,9 +486,9 @@ TEST(CodecTest, DecodeWithWrongStepsOrOutputSizeFails) {
     const size_t step = step_size(spec);
     const Bytes raw = mixed_bytes(rng, 4 * step);
     auto stored = encode_block(spec, raw, 4);
-    ASSERT_TRUE(stored.is_ok()) << stored.status().message;
+    ASSERT_TRUE(stored.ok()) << stored.status().message;
     Bytes out(4 * step);
-    EXPECT_TRUE(decode_block(spec, *stored, 4, out).is_ok());
+    EXPECT_TRUE(decode_block(spec, *stored, 4, out).ok());
     // Output buffer that does not match the steps: the caller's mistake.
     EXPECT_EQ(decode_block(spec, *stored, 3, out).code, StatusCode::kInvalidArgument);
     Bytes short_out(4 * step - 1);
@@ -506,7 +506,7 @@ TEST(CodecTest, DecodeWithWrongStepsOrOutputSizeFails) {
 TEST(CodecTest, DecodeErrorsSayWhatIsWrong) {
   const StreamSpec zstd = make_spec(DType::kUInt8, {1000}, Codec::kZstd);
   auto stored = encode_block(zstd, Bytes(1000, 7), 1);
-  ASSERT_TRUE(stored.is_ok());
+  ASSERT_TRUE(stored.ok());
   Bytes out(4096);
   const StreamSpec bigger = make_spec(DType::kUInt8, {4096}, Codec::kZstd);
   Status s = decode_block(bigger, *stored, 1, out);
@@ -515,7 +515,7 @@ TEST(CodecTest, DecodeErrorsSayWhatIsWrong) {
 
   const StreamSpec png = make_spec(DType::kUInt8, {4, 4}, Codec::kPng);
   auto image = encode_block(png, Bytes(16 * 4, 9), 4);
-  ASSERT_TRUE(image.is_ok());
+  ASSERT_TRUE(image.ok());
   // Step 3's length field: after three (length, image) records.
   size_t pos = 0;
   for (int i = 0; i < 3; ++i) {
@@ -565,7 +565,7 @@ TEST(CodecTest, DamagedBlocksNeverCrashAndFailAsCorrupt) {
     const size_t raw_size = static_cast<size_t>(c.steps) * step_size(c.spec);
     const Bytes raw = mixed_bytes(rng, raw_size);
     auto encoded = encode_block(c.spec, raw, c.steps);
-    ASSERT_TRUE(encoded.is_ok()) << encoded.status().message;
+    ASSERT_TRUE(encoded.ok()) << encoded.status().message;
     const Bytes& good = *encoded;
     int failures = 0;
     for (int t = 0; t < c.trials; ++t) {
@@ -587,7 +587,7 @@ TEST(CodecTest, DamagedBlocksNeverCrashAndFailAsCorrupt) {
       // Exactly sized heap buffers, so ASan sees any overrun.
       Bytes out(raw_size);
       const Status s = decode_block(c.spec, bad, c.steps, out);
-      if (!s.is_ok()) {
+      if (!s.ok()) {
         ++failures;
         ASSERT_EQ(s.code, StatusCode::kCorrupt) << s.message;
         ASSERT_FALSE(s.message.empty());

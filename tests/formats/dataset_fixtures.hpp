@@ -65,16 +65,16 @@ inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& 
                     const std::vector<int64_t>& steps, WriterOptions options = {},
                     int first_index = 0, int64_t append_steps_per_call = 3) {
   auto writer = DatasetWriter::open(path, options);
-  ASSERT_TRUE(writer.is_ok()) << writer.status().message;
+  ASSERT_TRUE(writer.ok()) << writer.status().message;
   std::vector<std::string> names;
   for (const auto& s : specs) {
-    ASSERT_TRUE((*writer)->declare_stream(s).is_ok());
+    ASSERT_TRUE((*writer)->declare_stream(s).ok());
     names.push_back(s.name);
   }
   for (size_t e = 0; e < steps.size(); ++e) {
     const int index = first_index + int(e);
     auto ep = (*writer)->begin_episode("ep" + std::to_string(index), names);
-    ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+    ASSERT_TRUE(ep.ok()) << ep.status().message;
     std::vector<std::vector<uint8_t>> data;
     for (const auto& s : specs) data.push_back(content(s, uint64_t(index) * 1000 + s.name.size(), steps[e]));
     // Append streams interleaved in small step groups, as a recorder would.
@@ -82,7 +82,7 @@ inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& 
       const int64_t n = std::min(append_steps_per_call, steps[e] - t);
       for (size_t k = 0; k < specs.size(); ++k) {
         const auto sb = size_t(specs[k].step_bytes());
-        ASSERT_TRUE((*ep)->append(specs[k].name, data[k].data() + size_t(t) * sb, size_t(n) * sb).is_ok());
+        ASSERT_TRUE((*ep)->append(specs[k].name, data[k].data() + size_t(t) * sb, size_t(n) * sb).ok());
       }
     }
     (*ep)->set_metadata({{"index", index}, {"success", index % 2 == 0}});
@@ -90,10 +90,10 @@ inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& 
                          {steps[e] / 2, steps[e], "place it", "place", {}}});
     (*ep)->set_camera("static", {100, 101, 48, 47.5, 96, 96, "plumb_bob", {0.1, -0.01, 0, 0, 0}, "opencv"});
     Status s = (*ep)->finish();
-    ASSERT_TRUE(s.is_ok()) << s.message;
+    ASSERT_TRUE(s.ok()) << s.message;
   }
   Status s = (*writer)->close();
-  ASSERT_TRUE(s.is_ok()) << s.message;
+  ASSERT_TRUE(s.ok()) << s.message;
 }
 
 inline void expect_content(const Dataset& d, const std::vector<StreamSpec>& specs, int64_t episode,
@@ -101,7 +101,7 @@ inline void expect_content(const Dataset& d, const std::vector<StreamSpec>& spec
   const auto& info = d.episodes()[size_t(episode)];
   for (const auto& s : specs) {
     auto a = d.read_array(episode, s.name);
-    ASSERT_TRUE(a.is_ok()) << a.status().message;
+    ASSERT_TRUE(a.ok()) << a.status().message;
     EXPECT_EQ(a->bytes, content(s, uint64_t(index) * 1000 + s.name.size(), info.num_steps))
         << "episode " << episode << " stream " << s.name;
   }
@@ -125,25 +125,25 @@ inline std::vector<fs::path> files_of(const fs::path& dir) {
 inline void write_or_exit(const fs::path& path, const std::vector<StreamSpec>& specs, int episodes,
                           const WriterOptions& options) {
   auto w = DatasetWriter::open(path, options);
-  if (!w.is_ok()) _exit(3);
+  if (!w.ok()) _exit(3);
   std::vector<std::string> names;
   for (const auto& s : specs) {
-    if (!(*w)->declare_stream(s).is_ok()) _exit(4);
+    if (!(*w)->declare_stream(s).ok()) _exit(4);
     names.push_back(s.name);
   }
   for (int i = 0; i < episodes; ++i) {
     const std::string key = "ep" + std::to_string(i);
     if ((*w)->has_episode(key)) continue;
     auto ep = (*w)->begin_episode(key, names);
-    if (!ep.is_ok()) _exit(5);
+    if (!ep.ok()) _exit(5);
     const int64_t steps = 20 + i;
     for (const auto& s : specs) {
       const auto bytes = content(s, uint64_t(i) * 1000 + s.name.size(), steps);
-      if (!(*ep)->append(s.name, bytes.data(), bytes.size()).is_ok()) _exit(6);
+      if (!(*ep)->append(s.name, bytes.data(), bytes.size()).ok()) _exit(6);
     }
-    if (!(*ep)->finish().is_ok()) _exit(7);
+    if (!(*ep)->finish().ok()) _exit(7);
   }
-  if (!(*w)->close().is_ok()) _exit(8);
+  if (!(*w)->close().ok()) _exit(8);
 }
 
 /// Runs `job` in a forked child and SIGKILLs it after a random delay below `max_us`. True if the

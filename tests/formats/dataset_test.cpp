@@ -44,7 +44,7 @@ TEST(DatasetTest, EveryDtypeCodecAndFilterRoundTripsAcrossManyChunks) {
   options.chunk_bytes = 4096;  // many chunks per episode
   write_episodes(dir / "ds", specs, {0, 1, 37, 120}, options);
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  ASSERT_TRUE(d.ok()) << d.status().message;
   ASSERT_EQ((*d)->episodes().size(), 4u);
   EXPECT_EQ((*d)->total_steps(), 158);
   for (int e = 0; e < 4; ++e) expect_content(**d, specs, e, e);
@@ -59,7 +59,7 @@ TEST(DatasetTest, ImageCodecsRoundTripLosslessStreamsExactly) {
   TempDir dir;
   write_episodes(dir / "ds", {rgb, depth, mono}, {9, 4});
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  ASSERT_TRUE(d.ok()) << d.status().message;
   expect_content(**d, {rgb, depth, mono}, 0, 0);
   expect_content(**d, {rgb, depth, mono}, 1, 1);
   EXPECT_DOUBLE_EQ((*d)->stream("depth/static")->attrs.at("depth_scale").get<double>(), 0.001);
@@ -74,7 +74,7 @@ TEST(DatasetTest, RandomStepRangesAcrossChunkBordersMatchTheWholeEpisode) {
   write_episodes(dir / "ds", specs, {200}, options);
   for (size_t cache : {size_t(0), size_t(1) << 20}) {
     auto d = Dataset::open(dir / "ds", {.version = -1, .cache_bytes = cache});
-    ASSERT_TRUE(d.is_ok());
+    ASSERT_TRUE(d.ok());
     std::mt19937 rng(7);
     for (const auto& s : specs) {
       const auto whole = content(s, s.name.size(), 200);
@@ -84,7 +84,7 @@ TEST(DatasetTest, RandomStepRangesAcrossChunkBordersMatchTheWholeEpisode) {
         if (a > b) std::swap(a, b);
         std::vector<uint8_t> out(size_t(b - a) * sb);
         Status st = (*d)->read(0, s.name, a, b, out.data(), out.size());
-        ASSERT_TRUE(st.is_ok()) << st.message;
+        ASSERT_TRUE(st.ok()) << st.message;
         ASSERT_TRUE(std::equal(out.begin(), out.end(), whole.begin() + a * int64_t(sb)))
             << s.name << " [" << a << "," << b << ")";
       }
@@ -99,7 +99,7 @@ TEST(DatasetTest, ConcurrentReadersGetTheSameBytes) {
   options.chunk_bytes = 512;
   write_episodes(dir / "ds", specs, {300}, options);
   auto d = Dataset::open(dir / "ds", {.version = -1, .cache_bytes = 8192});
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   const auto whole = content(specs[0], specs[0].name.size(), 300);
   std::atomic<int> mismatches{0};
   std::vector<std::thread> threads;
@@ -109,7 +109,7 @@ TEST(DatasetTest, ConcurrentReadersGetTheSameBytes) {
       std::vector<uint8_t> out(64 * 10);
       for (int i = 0; i < 500; ++i) {
         const int64_t a = rng() % 290;
-        if (!(*d)->read(0, "state", a, a + 10, out.data(), out.size()).is_ok() ||
+        if (!(*d)->read(0, "state", a, a + 10, out.data(), out.size()).ok() ||
             !std::equal(out.begin(), out.end(), whole.begin() + a * 64))
           ++mismatches;
       }
@@ -127,14 +127,14 @@ TEST(DatasetTest, EpisodeWritersInParallelThreadsWriteWholeEpisodes) {
   options.commit_every_episodes = 3;
   options.checkpoint_every_commits = 1;  // the writer swaps its table while others write
   auto w = DatasetWriter::open(dir / "ds", options);
-  ASSERT_TRUE(w.is_ok());
-  ASSERT_TRUE((*w)->declare_stream(image).is_ok() && (*w)->declare_stream(state).is_ok());
+  ASSERT_TRUE(w.ok());
+  ASSERT_TRUE((*w)->declare_stream(image).ok() && (*w)->declare_stream(state).ok());
   // The same key cannot be open twice.
   {
     auto a = (*w)->begin_episode("same", {"state"});
-    ASSERT_TRUE(a.is_ok());
+    ASSERT_TRUE(a.ok());
     auto b = (*w)->begin_episode("same", {"state"});
-    ASSERT_FALSE(b.is_ok());
+    ASSERT_FALSE(b.ok());
     EXPECT_NE(b.status().message.find("being written"), std::string::npos);
   }  // abandoned: the key is free again
   std::vector<std::thread> threads;
@@ -144,28 +144,28 @@ TEST(DatasetTest, EpisodeWritersInParallelThreadsWriteWholeEpisodes) {
       for (int e = 0; e < 3; ++e) {
         const int id = 10 * t + e, steps = 40 + id;
         auto ep = (*w)->begin_episode("ep" + std::to_string(id), {"rgb/cam", "state"});
-        if (!ep.is_ok()) { ++failures; continue; }
+        if (!ep.ok()) { ++failures; continue; }
         const auto rgb = content(image, uint64_t(id), steps);
         const auto st = content(state, uint64_t(id) + 1000, steps);
         for (int s = 0; s < steps; ++s)  // step by step, interleaving with other threads
-          if (!(*ep)->append("rgb/cam", rgb.data() + s * 768, 768).is_ok() ||
-              !(*ep)->append("state", st.data() + s * 16, 16).is_ok())
+          if (!(*ep)->append("rgb/cam", rgb.data() + s * 768, 768).ok() ||
+              !(*ep)->append("state", st.data() + s * 16, 16).ok())
             ++failures;
-        if (!(*ep)->finish().is_ok()) ++failures;
+        if (!(*ep)->finish().ok()) ++failures;
       }
     });
   for (auto& th : threads) th.join();
   ASSERT_EQ(failures.load(), 0);
-  ASSERT_TRUE((*w)->close().is_ok());
+  ASSERT_TRUE((*w)->close().ok());
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   ASSERT_EQ((*d)->episodes().size(), 12u);
   for (const auto& e : (*d)->episodes()) {
     const int id = std::stoi(e.key.substr(2));
     ASSERT_EQ(e.num_steps, 40 + id);
     auto rgb = (*d)->read_array(e.index, "rgb/cam");
     auto st = (*d)->read_array(e.index, "state");
-    ASSERT_TRUE(rgb.is_ok() && st.is_ok());
+    ASSERT_TRUE(rgb.ok() && st.ok());
     EXPECT_EQ(rgb->bytes, content(image, uint64_t(id), e.num_steps)) << e.key;
     EXPECT_EQ(st->bytes, content(state, uint64_t(id) + 1000, e.num_steps)) << e.key;
   }
@@ -177,18 +177,18 @@ TEST(DatasetTest, AppendingMakesANewVersionWhileOldReadersKeepReadingTheirs) {
   TempDir dir;
   write_episodes(dir / "ds", specs, {10, 11});
   auto v_old = Dataset::open(dir / "ds");
-  ASSERT_TRUE(v_old.is_ok());
+  ASSERT_TRUE(v_old.ok());
   const int64_t old_version = (*v_old)->version();
   write_episodes(dir / "ds", specs, {12}, {}, /*first_index=*/2);
   auto v_new = Dataset::open(dir / "ds");
-  ASSERT_TRUE(v_new.is_ok());
+  ASSERT_TRUE(v_new.ok());
   EXPECT_GT((*v_new)->version(), old_version);
   EXPECT_EQ((*v_old)->episodes().size(), 2u);
   EXPECT_EQ((*v_new)->episodes().size(), 3u);
   expect_content(**v_old, specs, 1, 1);
   expect_content(**v_new, specs, 2, 2);
   auto pinned = Dataset::open(dir / "ds", {.version = old_version});
-  ASSERT_TRUE(pinned.is_ok()) << pinned.status().message;
+  ASSERT_TRUE(pinned.ok()) << pinned.status().message;
   EXPECT_EQ((*pinned)->episodes().size(), 2u);
   EXPECT_EQ(list_versions(dir / "ds").back(), (*v_new)->version());
 }
@@ -200,21 +200,21 @@ TEST(DatasetTest, ExtendingAnEpisodeAddsAStreamAndKeepsTheSourceStreams) {
   StreamSpec extra = spec("pointmap/cam", DType::kFloat16, {4, 4, 3}, Codec::kZstd, Filter::kShuffle);
   {
     auto w = DatasetWriter::open(dir / "ds");
-    ASSERT_TRUE(w.is_ok());
-    ASSERT_TRUE((*w)->declare_stream(extra).is_ok());
+    ASSERT_TRUE(w.ok());
+    ASSERT_TRUE((*w)->declare_stream(extra).ok());
     for (int e = 0; e < 2; ++e) {
       auto ep = (*w)->extend_episode(e, {extra.name});
-      ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+      ASSERT_TRUE(ep.ok()) << ep.status().message;
       const auto bytes = content(extra, uint64_t(e) * 1000 + extra.name.size(), 6 + e);
-      ASSERT_TRUE((*ep)->append(extra.name, bytes.data(), bytes.size()).is_ok());
-      ASSERT_TRUE((*ep)->finish().is_ok());
+      ASSERT_TRUE((*ep)->append(extra.name, bytes.data(), bytes.size()).ok());
+      ASSERT_TRUE((*ep)->finish().ok());
     }
     auto again = (*w)->extend_episode(0, {extra.name});
     EXPECT_EQ(again.status().code, StatusCode::kAlreadyExists);
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   for (int e = 0; e < 2; ++e) expect_content(**d, {specs[0], extra}, e, e);
   EXPECT_EQ((*d)->manifest().stats.at(extra.name).channels.size(), 3u);
 }
@@ -226,14 +226,14 @@ TEST(DatasetTest, StatisticsMergedOverAppendsMatchADirectComputation) {
   write_episodes(dir / "ds", specs, {33}, {}, 2);
   write_episodes(dir / "ds", specs, {8, 90}, {}, 3);
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   const auto& stats = (*d)->manifest().stats.at("actions");
   ASSERT_EQ(stats.channels.size(), 4u);
   for (int c = 0; c < 4; ++c) {
     std::vector<double> values;
     for (int e = 0; e < 5; ++e) {
       auto a = (*d)->read_array(e, "actions");
-      ASSERT_TRUE(a.is_ok());
+      ASSERT_TRUE(a.ok());
       auto f = a->as<float>();
       for (size_t i = size_t(c); i < f.size(); i += 4) values.push_back(f[i]);
     }
@@ -258,39 +258,39 @@ TEST(DatasetTest, StatisticsMergedOverAppendsMatchADirectComputation) {
 TEST(DatasetTest, BadWritesAreRejectedWithMessagesNamingTheStream) {
   TempDir dir;
   auto w = DatasetWriter::open(dir / "ds");
-  ASSERT_TRUE(w.is_ok());
-  EXPECT_FALSE((*w)->declare_stream(spec("rgb/cam", DType::kFloat32, {4, 4, 3})).is_ok());
-  EXPECT_FALSE((*w)->declare_stream(spec("bad name!", DType::kFloat32, {4})).is_ok());
-  ASSERT_TRUE((*w)->declare_stream(spec("actions", DType::kFloat32, {4})).is_ok());
-  ASSERT_TRUE((*w)->declare_stream(spec("state", DType::kFloat32, {2})).is_ok());
+  ASSERT_TRUE(w.ok());
+  EXPECT_FALSE((*w)->declare_stream(spec("rgb/cam", DType::kFloat32, {4, 4, 3})).ok());
+  EXPECT_FALSE((*w)->declare_stream(spec("bad name!", DType::kFloat32, {4})).ok());
+  ASSERT_TRUE((*w)->declare_stream(spec("actions", DType::kFloat32, {4})).ok());
+  ASSERT_TRUE((*w)->declare_stream(spec("state", DType::kFloat32, {2})).ok());
   Status redeclare = (*w)->declare_stream(spec("actions", DType::kFloat32, {5}));
-  EXPECT_FALSE(redeclare.is_ok());
+  EXPECT_FALSE(redeclare.ok());
   EXPECT_NE(redeclare.message.find("actions"), std::string::npos);
-  EXPECT_FALSE((*w)->begin_episode("e", {"nope"}).is_ok());
+  EXPECT_FALSE((*w)->begin_episode("e", {"nope"}).ok());
   {
     auto ep = (*w)->begin_episode("e", {"actions", "state"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     float v[5] = {};
     Status s = (*ep)->append("actions", v, sizeof v);  // 5 floats: not whole 4-float steps
     EXPECT_EQ(s.code, StatusCode::kInvalidArgument);
     EXPECT_NE(s.message.find("'actions'"), std::string::npos) << s.message;
     EXPECT_NE(s.message.find("'e'"), std::string::npos) << s.message;
-    ASSERT_TRUE((*ep)->append("actions", v, 4 * sizeof(float)).is_ok());
+    ASSERT_TRUE((*ep)->append("actions", v, 4 * sizeof(float)).ok());
     Status mismatch = (*ep)->finish();  // state has 0 steps, actions 1
     EXPECT_EQ(mismatch.code, StatusCode::kInvalidArgument);
     EXPECT_NE(mismatch.message.find("state"), std::string::npos);
   }
   {
     auto ep = (*w)->begin_episode("e2", {"actions"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     float v[4] = {};
-    ASSERT_TRUE((*ep)->append("actions", v, sizeof v).is_ok());
+    ASSERT_TRUE((*ep)->append("actions", v, sizeof v).ok());
     (*ep)->set_language({{0, 3, "too long", "t", {}}});
-    EXPECT_FALSE((*ep)->finish().is_ok());
+    EXPECT_FALSE((*ep)->finish().ok());
   }
-  ASSERT_TRUE((*w)->close().is_ok());
+  ASSERT_TRUE((*w)->close().ok());
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   EXPECT_TRUE((*d)->episodes().empty());  // nothing half-written became visible
 }
 
@@ -299,7 +299,7 @@ TEST(DatasetTest, BadReadsAreRejected) {
   TempDir dir;
   write_episodes(dir / "ds", specs, {5});
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   std::vector<uint8_t> buf(64);
   EXPECT_EQ((*d)->read(3, "actions", 0, 1, buf.data(), 8).code, StatusCode::kNotFound);
   EXPECT_EQ((*d)->read(0, "state", 0, 1, buf.data(), 8).code, StatusCode::kNotFound);
@@ -311,11 +311,11 @@ TEST(DatasetTest, BadReadsAreRejected) {
 TEST(DatasetTest, ASecondWriterIsTurnedAwayWhileTheFirstHoldsTheLock) {
   TempDir dir;
   auto first = DatasetWriter::open(dir / "ds");
-  ASSERT_TRUE(first.is_ok());
+  ASSERT_TRUE(first.ok());
   auto second = DatasetWriter::open(dir / "ds");
   EXPECT_EQ(second.status().code, StatusCode::kBusy);
-  ASSERT_TRUE((*first)->close().is_ok());
-  EXPECT_TRUE(DatasetWriter::open(dir / "ds").is_ok());
+  ASSERT_TRUE((*first)->close().ok());
+  EXPECT_TRUE(DatasetWriter::open(dir / "ds").ok());
 }
 
 /// The newest committed index file: versions/v<N>.pmpm (format 1) or log/v<N>.pmpl.
@@ -355,9 +355,9 @@ TEST(DatasetTest, AMissingDataFileIsNamedWithEpisodeStreamAndChunk) {
   write_episodes(dir / "ds", specs, {3});
   for (const auto& f : fs::directory_iterator(dir / "ds" / "data")) fs::remove(f.path());
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   auto a = (*d)->read_array(0, "actions");
-  ASSERT_FALSE(a.is_ok());
+  ASSERT_FALSE(a.ok());
   const std::string& m = a.status().message;
   EXPECT_NE(m.find("episode 0 ('ep0')"), std::string::npos) << m;
   EXPECT_NE(m.find("'actions'"), std::string::npos) << m;
@@ -374,11 +374,11 @@ TEST(DatasetTest, AMissingDataFileIsNamedWithEpisodeStreamAndChunk) {
 /// True if opening or fully reading (and verifying) the dataset reports a problem.
 bool detects_problem(const fs::path& path, const std::vector<StreamSpec>& specs) {
   auto d = Dataset::open(path, {.version = -1, .cache_bytes = 0});
-  if (!d.is_ok()) return true;
+  if (!d.ok()) return true;
   if ((*d)->verify([](const std::string&) {}) > 0) return true;
   for (const auto& e : (*d)->episodes())
     for (const auto& s : specs)
-      if (!(*d)->read_array(e.index, s.name).is_ok()) return true;
+      if (!(*d)->read_array(e.index, s.name).ok()) return true;
   return false;
 }
 
@@ -443,7 +443,7 @@ TEST_F(CorruptionTest, EveryTruncationOfAnyFileIsDetected) {
 TEST_F(CorruptionTest, ABitFlipInABlockIsReportedWithItsEpisodeStreamAndFile) {
   copy_tree(dir_ / "pristine", dir_ / "work");
   auto d = Dataset::open(dir_ / "work");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   const BlockRef b = (*d)->episodes()[1].blocks.at("depth/cam").back();
   const fs::path file = dir_ / "work" / "data" / (*d)->manifest().files[b.file];
   {
@@ -452,9 +452,9 @@ TEST_F(CorruptionTest, ABitFlipInABlockIsReportedWithItsEpisodeStreamAndFile) {
     f.put('\x5a');
   }
   auto fresh = Dataset::open(dir_ / "work", {.version = -1, .cache_bytes = 0});
-  ASSERT_TRUE(fresh.is_ok());
+  ASSERT_TRUE(fresh.ok());
   auto a = (*fresh)->read_array(1, "depth/cam");
-  ASSERT_FALSE(a.is_ok());
+  ASSERT_FALSE(a.ok());
   EXPECT_EQ(a.status().code, StatusCode::kCorrupt);
   const std::string& m = a.status().message;
   EXPECT_NE(m.find("episode 1 ('ep1')"), std::string::npos) << m;
@@ -493,7 +493,7 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
       // Whatever happened, the dataset opens at a committed version whose episodes are intact.
       if (list_versions(path).empty()) continue;
       auto d = Dataset::open(path, {.version = -1, .cache_bytes = 0});
-      ASSERT_TRUE(d.is_ok()) << d.status().message;
+      ASSERT_TRUE(d.ok()) << d.status().message;
       seen_episode_counts.insert((*d)->episodes().size());
       for (const auto& e : (*d)->episodes()) {
         ASSERT_EQ(e.key, "ep" + std::to_string(e.index));
@@ -503,15 +503,15 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
     }
     resumable_job(path, specs, kEpisodes);
     auto d = Dataset::open(path);
-    ASSERT_TRUE(d.is_ok()) << d.status().message;
+    ASSERT_TRUE(d.ok()) << d.status().message;
     ASSERT_EQ((*d)->episodes().size(), size_t(kEpisodes));
     for (int e = 0; e < kEpisodes; ++e) expect_content(**d, specs, e, e);
     // What the killed runs left is reported, and repair removes it without touching the data.
     std::vector<std::string> actions;
-    ASSERT_TRUE(repair_dataset(path, [&](const std::string& a) { actions.push_back(a); }).is_ok());
+    ASSERT_TRUE(repair_dataset(path, [&](const std::string& a) { actions.push_back(a); }).ok());
     EXPECT_TRUE(uncommitted_files(path).empty());
     auto repaired = Dataset::open(path);
-    ASSERT_TRUE(repaired.is_ok());
+    ASSERT_TRUE(repaired.ok());
     for (int e = 0; e < kEpisodes; ++e) expect_content(**repaired, specs, e, e);
   }
   std::printf("%d of 100 kills interrupted the job (%lld us uninterrupted); %zu distinct "
@@ -534,12 +534,12 @@ TEST(RepairTest, AnUnreadableNewestManifestOrLogRecordIsSetAsideSoThePreviousVer
     fs::resize_file(newest, fs::file_size(newest) / 2);
     EXPECT_EQ(Dataset::open(dir / "ds").status().code, StatusCode::kCorrupt);
     std::vector<std::string> actions;
-    ASSERT_TRUE(repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).is_ok());
+    ASSERT_TRUE(repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).ok());
     ASSERT_FALSE(actions.empty());
     EXPECT_NE(actions.front().find("moved unreadable"), std::string::npos) << actions.front();
     EXPECT_NE(actions.front().find(newest.filename().string()), std::string::npos) << actions.front();
     auto d = Dataset::open(dir / "ds");
-    ASSERT_TRUE(d.is_ok()) << d.status().message;
+    ASSERT_TRUE(d.ok()) << d.status().message;
     EXPECT_EQ((*d)->version(), versions[versions.size() - 2]);
   }
 }

@@ -42,8 +42,8 @@ std::string observable(const Dataset& d) {
     for (const auto& l : e.language) ep["language"].push_back({l.start, l.end, l.text, l.embedding});
     for (const auto& [stream, _] : e.blocks) {
       auto a = d.read_array(e.index, stream);
-      EXPECT_TRUE(a.is_ok()) << a.status().message;
-      if (a.is_ok()) ep["streams"][stream] = crc32c(a->bytes.data(), a->bytes.size());
+      EXPECT_TRUE(a.ok()) << a.status().message;
+      if (a.ok()) ep["streams"][stream] = crc32c(a->bytes.data(), a->bytes.size());
     }
     out.push_back(std::move(ep));
   }
@@ -62,8 +62,8 @@ std::string observable(const Dataset& d) {
 
 std::string observable(const fs::path& path, int64_t version = -1) {
   auto d = Dataset::open(path, {.version = version, .cache_bytes = 0});
-  EXPECT_TRUE(d.is_ok()) << d.status().message;
-  return d.is_ok() ? observable(**d) : std::string("<does not open>");
+  EXPECT_TRUE(d.ok()) << d.status().message;
+  return d.ok() ? observable(**d) : std::string("<does not open>");
 }
 
 TEST(LogTest, ACommitWritesOnlyWhatItAddsWhateverTheDatasetsSize) {
@@ -93,8 +93,8 @@ TEST(LogTest, CheckpointsBoundTheTailAndEveryKeptVersionOpensAsItWasCommitted) {
   std::map<int64_t, std::string> committed;
   {
     auto w = DatasetWriter::open(dir / "ds", options);
-    ASSERT_TRUE(w.is_ok());
-    for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).is_ok());
+    ASSERT_TRUE(w.ok());
+    for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).ok());
   }
   for (int i = 0; i < 40; ++i) {
     write_episodes(dir / "ds", small_specs(), {int64_t(4 + i % 5)}, options, i);
@@ -112,7 +112,7 @@ TEST(LogTest, CheckpointsBoundTheTailAndEveryKeptVersionOpensAsItWasCommitted) {
     EXPECT_EQ(observable(dir / "ds", v), committed[v]) << "version " << v;
   }
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   ASSERT_EQ((*d)->episodes().size(), 40u);
   for (int e = 0; e < 40; ++e) expect_content(**d, small_specs(), e, e);
   EXPECT_EQ((*d)->episodes().key(17), "ep17");
@@ -125,22 +125,22 @@ TEST(LogTest, ACheckpointOfADatasetWithoutEpisodesOpensAndTakesAppends) {
   TempDir dir;
   {
     auto w = DatasetWriter::open(dir / "ds");
-    ASSERT_TRUE(w.is_ok());
-    for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).is_ok());
+    ASSERT_TRUE(w.ok());
+    for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).ok());
     (*w)->set_attrs({{"robot", "none yet"}});
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   auto compacted = compact_dataset(dir / "ds");
-  ASSERT_TRUE(compacted.is_ok()) << compacted.status().message;
+  ASSERT_TRUE(compacted.ok()) << compacted.status().message;
   EXPECT_EQ(compacted->checkpoint_version, 1);
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  ASSERT_TRUE(d.ok()) << d.status().message;
   EXPECT_TRUE((*d)->episodes().empty());
   EXPECT_EQ((*d)->manifest().attrs["robot"], "none yet");
   EXPECT_EQ((*d)->manifest().streams.size(), 2u);
   write_episodes(dir / "ds", small_specs(), {4});
   auto after = Dataset::open(dir / "ds");
-  ASSERT_TRUE(after.is_ok());
+  ASSERT_TRUE(after.ok());
   ASSERT_EQ((*after)->episodes().size(), 1u);
   expect_content(**after, small_specs(), 0, 0);
 }
@@ -152,7 +152,7 @@ TEST(LogTest, AReaderKeepsItsVersionWhileTheWriterCheckpointsAndPrunesItAway) {
   options.keep_versions = 2;
   write_episodes(dir / "ds", small_specs(), {5, 6, 7, 8}, options);  // checkpoint at v4
   auto reader = Dataset::open(dir / "ds", {.version = -1, .cache_bytes = 0});
-  ASSERT_TRUE(reader.is_ok());
+  ASSERT_TRUE(reader.ok());
   const int64_t version = (*reader)->version();
   std::vector<int64_t> more(24, 5);
   write_episodes(dir / "ds", small_specs(), more, options, 4);
@@ -161,7 +161,7 @@ TEST(LogTest, AReaderKeepsItsVersionWhileTheWriterCheckpointsAndPrunesItAway) {
   ASSERT_EQ((*reader)->episodes().size(), 4u);
   for (int e = 0; e < 4; ++e) expect_content(**reader, small_specs(), e, e);  // decoded only now
   auto now = Dataset::open(dir / "ds");
-  ASSERT_TRUE(now.is_ok());
+  ASSERT_TRUE(now.ok());
   EXPECT_EQ((*now)->episodes().size(), 28u);
 }
 
@@ -181,7 +181,7 @@ TEST(LogTest, OpensRacingAWriterThatCheckpointsAndPrunesEveryCommitAlwaysSucceed
   size_t last_count = 0;
   while (!done || opens < 5) {
     auto d = Dataset::open(dir / "ds", {.version = -1, .cache_bytes = 0});
-    ASSERT_TRUE(d.is_ok()) << "open " << opens << ": " << d.status().message;
+    ASSERT_TRUE(d.ok()) << "open " << opens << ": " << d.status().message;
     const size_t n = (*d)->episodes().size();
     ASSERT_GE(n, last_count);  // versions only move forward
     last_count = n;
@@ -190,7 +190,7 @@ TEST(LogTest, OpensRacingAWriterThatCheckpointsAndPrunesEveryCommitAlwaysSucceed
   }
   writer.join();
   auto final_state = Dataset::open(dir / "ds");
-  ASSERT_TRUE(final_state.is_ok());
+  ASSERT_TRUE(final_state.ok());
   EXPECT_EQ((*final_state)->episodes().size(), 61u);
   std::printf("%d opens raced the writer\n", opens);
 }
@@ -228,7 +228,7 @@ TEST(LogTest, DamagedLogRecordsAndCheckpointsAreReportedAndNeverReadAsWrongData)
     // checkpoint with an older one and the log behind it) gives exactly the committed content.
     EXPECT_GT(verify_index(dir / "work", [](const std::string&) {}), 0) << rel;
     auto d = Dataset::open(dir / "work", {.version = -1, .cache_bytes = 0});
-    if (!d.is_ok()) {
+    if (!d.ok()) {
       EXPECT_TRUE(d.status().code == StatusCode::kCorrupt ||
                   d.status().code == StatusCode::kUnsupported) << d.status().message;
       ++refused;
@@ -249,15 +249,15 @@ TEST(UpgradeTest, AFormat1DatasetReadsTheSameBeforeAndAfterUpgradeWithItsDataUnt
   write_episodes(dir / "ds", small_specs(), {5, 9, 3}, v1);
   {  // an extended episode, as pmp preprocess makes
     auto w = DatasetWriter::open(dir / "ds", v1);
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     const StreamSpec extra = spec("extra", DType::kFloat32, {2});
-    ASSERT_TRUE((*w)->declare_stream(extra).is_ok());
+    ASSERT_TRUE((*w)->declare_stream(extra).ok());
     auto ep = (*w)->extend_episode(1, {"extra"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     const auto bytes = content(extra, 99, 9);
-    ASSERT_TRUE((*ep)->append("extra", bytes.data(), bytes.size()).is_ok());
-    ASSERT_TRUE((*ep)->finish().is_ok());
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*ep)->append("extra", bytes.data(), bytes.size()).ok());
+    ASSERT_TRUE((*ep)->finish().ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   ASSERT_EQ(storage_info(dir / "ds").format_version, 1);
   const std::string before = observable(dir / "ds");
@@ -267,7 +267,7 @@ TEST(UpgradeTest, AFormat1DatasetReadsTheSameBeforeAndAfterUpgradeWithItsDataUnt
   const int64_t version = list_versions(dir / "ds").back();
 
   auto report = upgrade_dataset(dir / "ds");
-  ASSERT_TRUE(report.is_ok()) << report.status().message;
+  ASSERT_TRUE(report.ok()) << report.status().message;
   EXPECT_EQ(report->from_format, 1);
   EXPECT_EQ(report->to_format, 2);
   EXPECT_EQ(report->version, version);
@@ -280,15 +280,15 @@ TEST(UpgradeTest, AFormat1DatasetReadsTheSameBeforeAndAfterUpgradeWithItsDataUnt
     data_after[f.path().filename().string()] = f.file_size();
   EXPECT_EQ(data_after, data_before);
   auto again = upgrade_dataset(dir / "ds");  // nothing left to do
-  ASSERT_TRUE(again.is_ok());
+  ASSERT_TRUE(again.ok());
   EXPECT_EQ(again->manifests_removed, 0);
   // A format-2 writer appends to it; a format-1 writer is refused.
   write_episodes(dir / "ds", small_specs(), {4}, {}, 3);
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   EXPECT_EQ((*d)->episodes().size(), 4u);
   expect_content(**d, small_specs(), 3, 3);
-  EXPECT_FALSE(DatasetWriter::open(dir / "ds", v1).is_ok());
+  EXPECT_FALSE(DatasetWriter::open(dir / "ds", v1).ok());
 }
 
 TEST(UpgradeTest, AWriterOpeningAFormat1DatasetUpgradesItFirst) {
@@ -301,10 +301,10 @@ TEST(UpgradeTest, AWriterOpeningAFormat1DatasetUpgradesItFirst) {
   EXPECT_EQ(storage_info(dir / "ds").format_version, 2);
   EXPECT_FALSE(fs::exists(dir / "ds" / "versions" / "v00000002.pmpm"));
   auto d = Dataset::open(dir / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   for (int e = 0; e < 3; ++e) expect_content(**d, small_specs(), e, e);
   auto old = Dataset::open(dir / "ds", {.version = 2, .cache_bytes = 0});
-  ASSERT_TRUE(old.is_ok()) << old.status().message;
+  ASSERT_TRUE(old.ok()) << old.status().message;
   EXPECT_EQ(observable(**old), before);
 }
 
@@ -314,7 +314,7 @@ TEST(UpgradeTest, TheCheckedInFormat1DatasetOpensAndUpgrades) {
   const fs::path fixture = fs::path(PMP_SOURCE_DIR) / "tests" / "formats" / "data" / "format1";
   ASSERT_TRUE(fs::exists(fixture / "versions")) << fixture;
   auto d = Dataset::open(fixture);
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  ASSERT_TRUE(d.ok()) << d.status().message;
   EXPECT_EQ((*d)->manifest().format_version, 1);
   ASSERT_EQ((*d)->episodes().size(), 3u);
   for (int e = 0; e < 3; ++e) expect_content(**d, small_specs(), e, e);
@@ -323,7 +323,7 @@ TEST(UpgradeTest, TheCheckedInFormat1DatasetOpensAndUpgrades) {
   TempDir dir;
   copy_tree(fixture, dir / "ds");
   const std::string before = observable(dir / "ds");
-  ASSERT_TRUE(upgrade_dataset(dir / "ds").is_ok());
+  ASSERT_TRUE(upgrade_dataset(dir / "ds").ok());
   EXPECT_EQ(observable(dir / "ds"), before);
 }
 
@@ -349,13 +349,13 @@ TEST(MergeTest, ManyShardsWithCheckpointsAndTailsMergeIntoTheSameContent) {
     for (int i = 0; i < kPerShard; ++i) steps.push_back(3 + (k + i) % 4);
     shards.push_back(dir / ("shard" + std::to_string(k)));
     write_episodes(shards.back(), small_specs(), steps, options, k * kPerShard);
-    if (k % 3 == 0) ASSERT_TRUE(compact_dataset(shards.back()).is_ok());
+    if (k % 3 == 0) ASSERT_TRUE(compact_dataset(shards.back()).ok());
   }
   auto report = merge_datasets(dir / "merged", shards);
-  ASSERT_TRUE(report.is_ok()) << report.status().message;
+  ASSERT_TRUE(report.ok()) << report.status().message;
   EXPECT_EQ(report->episodes, kShards * kPerShard);
   auto d = Dataset::open(dir / "merged");
-  ASSERT_TRUE(d.is_ok()) << d.status().message;
+  ASSERT_TRUE(d.ok()) << d.status().message;
   ASSERT_EQ((*d)->episodes().size(), size_t(kShards * kPerShard));
   for (int e = 0; e < kShards * kPerShard; ++e) {
     EXPECT_EQ((*d)->episodes()[size_t(e)].key, "ep" + std::to_string(e));
@@ -389,10 +389,10 @@ void run_history(const fs::path& path, const std::vector<Op>& ops, WriterOptions
   std::unique_ptr<DatasetWriter> w;
   auto open = [&] {
     auto opened = DatasetWriter::open(path, options);
-    ASSERT_TRUE(opened.is_ok()) << opened.status().message;
+    ASSERT_TRUE(opened.ok()) << opened.status().message;
     w = std::move(opened).value();
-    for (const auto& s : small_specs()) ASSERT_TRUE(w->declare_stream(s).is_ok());
-    ASSERT_TRUE(w->declare_stream(extra_spec()).is_ok());
+    for (const auto& s : small_specs()) ASSERT_TRUE(w->declare_stream(s).ok());
+    ASSERT_TRUE(w->declare_stream(extra_spec()).ok());
   };
   open();
   std::vector<std::string> names;
@@ -401,42 +401,42 @@ void run_history(const fs::path& path, const std::vector<Op>& ops, WriterOptions
     switch (op.kind) {
       case Op::kAppend: {
         auto ep = w->begin_episode("ep" + std::to_string(op.episode), names);
-        ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+        ASSERT_TRUE(ep.ok()) << ep.status().message;
         const int64_t steps = 3 + op.episode % 5;
         for (const auto& s : small_specs()) {
           const auto bytes = content(s, uint64_t(op.episode) * 1000 + s.name.size(), steps);
-          ASSERT_TRUE((*ep)->append(s.name, bytes.data(), bytes.size()).is_ok());
+          ASSERT_TRUE((*ep)->append(s.name, bytes.data(), bytes.size()).ok());
         }
         (*ep)->set_metadata({{"index", op.episode}});
-        ASSERT_TRUE((*ep)->finish().is_ok());
+        ASSERT_TRUE((*ep)->finish().ok());
         break;
       }
       case Op::kExtend: {
         const EpisodeInfo* e = w->manifest().find_episode("ep" + std::to_string(op.episode));
         ASSERT_NE(e, nullptr);
         auto ep = w->extend_episode(e->index, {extra_spec().name});
-        ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+        ASSERT_TRUE(ep.ok()) << ep.status().message;
         const auto bytes = content(extra_spec(), uint64_t(op.episode) + 7, e->num_steps);
-        ASSERT_TRUE((*ep)->append(extra_spec().name, bytes.data(), bytes.size()).is_ok());
+        ASSERT_TRUE((*ep)->append(extra_spec().name, bytes.data(), bytes.size()).ok());
         (*ep)->set_camera("extra", {10, 10, 2, 2, 4, 4, "none", {}, "opencv"});
-        ASSERT_TRUE((*ep)->finish().is_ok());
+        ASSERT_TRUE((*ep)->finish().ok());
         break;
       }
       case Op::kCommit:
-        ASSERT_TRUE(w->commit().is_ok());
+        ASSERT_TRUE(w->commit().ok());
         break;
       case Op::kReopen:
-        ASSERT_TRUE(w->close().is_ok());
+        ASSERT_TRUE(w->close().ok());
         open();
         break;
       case Op::kCompact:
-        ASSERT_TRUE(w->close().is_ok());
-        ASSERT_TRUE(compact_dataset(path).is_ok());
+        ASSERT_TRUE(w->close().ok());
+        ASSERT_TRUE(compact_dataset(path).ok());
         open();
         break;
     }
   }
-  ASSERT_TRUE(w->close().is_ok());
+  ASSERT_TRUE(w->close().ok());
 }
 
 TEST(PropertyTest, AnyHistoryOfAppendsExtendsCommitsAndCheckpointsEqualsWritingInOneGo) {
@@ -491,7 +491,7 @@ void checkpointing_job(const fs::path& path, int episodes) {
   options.checkpoint_every_commits = 2;
   options.keep_versions = 2;
   write_or_exit(path, small_specs(), episodes, options);
-  if (!compact_dataset(path).is_ok()) _exit(9);
+  if (!compact_dataset(path).ok()) _exit(9);
 }
 
 TEST(CrashTest, KillsDuringCheckpointsAndCompactionLeaveTheLastCommitAndResumeIdentically) {
@@ -510,7 +510,7 @@ TEST(CrashTest, KillsDuringCheckpointsAndCompactionLeaveTheLastCommitAndResumeId
       if (run_and_kill([&] { checkpointing_job(path, kEpisodes); }, rng, job_us)) ++interrupted;
       if (list_versions(path).empty()) continue;
       auto d = Dataset::open(path, {.version = -1, .cache_bytes = 0});
-      ASSERT_TRUE(d.is_ok()) << d.status().message;
+      ASSERT_TRUE(d.ok()) << d.status().message;
       for (const auto& e : (*d)->episodes()) {
         ASSERT_EQ(e.key, "ep" + std::to_string(e.index));
         expect_content(**d, small_specs(), e.index, int(e.index));
@@ -519,7 +519,7 @@ TEST(CrashTest, KillsDuringCheckpointsAndCompactionLeaveTheLastCommitAndResumeId
     checkpointing_job(path, kEpisodes);
     ASSERT_EQ(observable(path), reference) << "trial " << trial;
     std::vector<std::string> actions;
-    ASSERT_TRUE(repair_dataset(path, [&](const std::string& a) { actions.push_back(a); }).is_ok());
+    ASSERT_TRUE(repair_dataset(path, [&](const std::string& a) { actions.push_back(a); }).ok());
     EXPECT_TRUE(uncommitted_files(path).empty());
     EXPECT_EQ(verify_index(path, [](const std::string& p) { ADD_FAILURE() << p; }), 0);
     EXPECT_EQ(observable(path), reference);
@@ -535,20 +535,20 @@ TEST(WriterTest, CommitEverySecondsCommitsOnceThatMuchTimePassed) {
   options.commit_every_episodes = 1000;
   options.commit_every_seconds = 0.02;
   auto w = DatasetWriter::open(dir / "ds", options);
-  ASSERT_TRUE(w.is_ok());
-  for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).is_ok());
+  ASSERT_TRUE(w.ok());
+  for (const auto& s : small_specs()) ASSERT_TRUE((*w)->declare_stream(s).ok());
   for (int i = 0; i < 4; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(40));  // > commit_every_seconds
     auto ep = (*w)->begin_episode("ep" + std::to_string(i), {"actions", "depth/cam"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     for (const auto& s : small_specs()) {
       const auto bytes = content(s, uint64_t(i) * 1000 + s.name.size(), 3);
-      ASSERT_TRUE((*ep)->append(s.name, bytes.data(), bytes.size()).is_ok());
+      ASSERT_TRUE((*ep)->append(s.name, bytes.data(), bytes.size()).ok());
     }
-    ASSERT_TRUE((*ep)->finish().is_ok());
+    ASSERT_TRUE((*ep)->finish().ok());
     EXPECT_EQ(list_versions(dir / "ds").size(), size_t(i + 1));  // committed by the clock
   }
-  ASSERT_TRUE((*w)->close().is_ok());
+  ASSERT_TRUE((*w)->close().ok());
 }
 
 }  // namespace

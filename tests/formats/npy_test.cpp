@@ -75,9 +75,9 @@ TEST_F(NpyTest, RoundTripsEveryDType) {
     SCOPED_TRACE(std::string(dtype_name(dtype)));
     const Array a = make_array(dtype, {2, 3, 4, 3});
     const fs::path p = dir_ / "a.npy";
-    ASSERT_TRUE(write_npy(p, a).is_ok());
+    ASSERT_TRUE(write_npy(p, a).ok());
     auto b = read_npy(p);
-    ASSERT_TRUE(b.is_ok()) << b.status().message;
+    ASSERT_TRUE(b.ok()) << b.status().message;
     EXPECT_EQ(b->dtype, a.dtype);
     EXPECT_EQ(b->shape, a.shape);
     EXPECT_EQ(b->bytes, a.bytes);
@@ -86,7 +86,7 @@ TEST_F(NpyTest, RoundTripsEveryDType) {
 
 TEST_F(NpyTest, HeaderIsVersion1AlignedTo64) {
   const fs::path p = dir_ / "h.npy";
-  ASSERT_TRUE(write_npy(p, make_array(DType::kFloat32, {5, 4, 6, 3})).is_ok());
+  ASSERT_TRUE(write_npy(p, make_array(DType::kFloat32, {5, 4, 6, 3})).ok());
   const std::string s = read_all(p);
   ASSERT_GE(s.size(), 10u);
   EXPECT_EQ(s.substr(0, 6), "\x93NUMPY");
@@ -112,10 +112,10 @@ TEST_F(NpyTest, ShapesOfEveryRank) {
     SCOPED_TRACE(c.literal);
     const fs::path p = dir_ / "s.npy";
     const Array a = make_array(DType::kUInt8, c.shape);
-    ASSERT_TRUE(write_npy(p, a).is_ok());
+    ASSERT_TRUE(write_npy(p, a).ok());
     EXPECT_NE(read_all(p).find(std::string("'shape': ") + c.literal + ", }"), std::string::npos);
     auto b = read_npy(p);
-    ASSERT_TRUE(b.is_ok()) << b.status().message;
+    ASSERT_TRUE(b.ok()) << b.status().message;
     EXPECT_EQ(b->shape, a.shape);
     EXPECT_EQ(b->bytes, a.bytes);
   }
@@ -123,10 +123,10 @@ TEST_F(NpyTest, ShapesOfEveryRank) {
 
 TEST_F(NpyTest, WriteReplacesAtomicallyAndLeavesNoTemporaries) {
   const fs::path p = dir_ / "r.npy";
-  ASSERT_TRUE(write_npy(p, make_array(DType::kInt64, {100})).is_ok());
-  ASSERT_TRUE(write_npy(p, make_array(DType::kInt16, {3})).is_ok());
+  ASSERT_TRUE(write_npy(p, make_array(DType::kInt64, {100})).ok());
+  ASSERT_TRUE(write_npy(p, make_array(DType::kInt16, {3})).ok());
   auto b = read_npy(p);
-  ASSERT_TRUE(b.is_ok());
+  ASSERT_TRUE(b.ok());
   EXPECT_EQ(b->dtype, DType::kInt16);
   int files = 0;
   for (const auto& entry : fs::directory_iterator(dir_)) {
@@ -141,7 +141,7 @@ TEST_F(NpyTest, WriteRejectsInconsistentArraysAndMissingDirectories) {
   a.bytes.pop_back();
   EXPECT_EQ(write_npy(dir_ / "bad.npy", a).code, StatusCode::kInvalidArgument);
   EXPECT_FALSE(fs::exists(dir_ / "bad.npy"));
-  EXPECT_FALSE(write_npy(dir_ / "no" / "such" / "dir.npy", make_array(DType::kUInt8, {1})).is_ok());
+  EXPECT_FALSE(write_npy(dir_ / "no" / "such" / "dir.npy", make_array(DType::kUInt8, {1})).ok());
 }
 
 TEST_F(NpyTest, WritesRelativePaths) {
@@ -149,8 +149,8 @@ TEST_F(NpyTest, WritesRelativePaths) {
   fs::current_path(dir_);
   const Status s = write_npy("rel.npy", make_array(DType::kUInt8, {4}));
   fs::current_path(old);
-  EXPECT_TRUE(s.is_ok()) << s.message;
-  EXPECT_TRUE(read_npy(dir_ / "rel.npy").is_ok());
+  EXPECT_TRUE(s.ok()) << s.message;
+  EXPECT_TRUE(read_npy(dir_ / "rel.npy").ok());
 }
 
 TEST_F(NpyTest, ReadRejectsMalformedFiles) {
@@ -198,7 +198,7 @@ TEST_F(NpyTest, ReadRejectsMalformedFiles) {
     const fs::path p = dir_ / "m.npy";
     write_all(p, c.bytes);
     auto r = read_npy(p);
-    ASSERT_FALSE(r.is_ok());
+    ASSERT_FALSE(r.ok());
     EXPECT_EQ(r.status().code, c.code) << r.status().message;
     EXPECT_NE(r.status().message.find(p.string()), std::string::npos) << r.status().message;
   }
@@ -209,18 +209,18 @@ TEST_F(NpyTest, FortranOrderOfOneLongAxisIsCOrder) {
   const fs::path p = dir_ / "f.npy";
   write_all(p, npy_bytes("{'descr': '|u1', 'fortran_order': True, 'shape': (1, 3), }", "abc"));
   auto r = read_npy(p);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   EXPECT_EQ(r->shape, (std::vector<int64_t>{1, 3}));
 }
 
 TEST_F(NpyTest, EveryTruncationAndByteFlipFailsCleanly) {
   const fs::path good = dir_ / "good.npy";
-  ASSERT_TRUE(write_npy(good, make_array(DType::kUInt16, {3, 5})).is_ok());
+  ASSERT_TRUE(write_npy(good, make_array(DType::kUInt16, {3, 5})).ok());
   const std::string bytes = read_all(good);
   const fs::path p = dir_ / "mutated.npy";
   for (size_t n = 0; n < bytes.size(); ++n) {
     write_all(p, bytes.substr(0, n));
-    EXPECT_FALSE(read_npy(p).is_ok()) << "truncated to " << n;
+    EXPECT_FALSE(read_npy(p).ok()) << "truncated to " << n;
   }
   for (size_t i = 0; i < 128; ++i) {  // the header: every value of each byte position
     for (int v : {0x00, 0x20, 0x27, 0x29, 0x2c, 0x39, 0x7d, 0xff}) {
@@ -299,7 +299,7 @@ TEST_F(NpyTest, NumpyLoadsWhatPmpWrites) {
   for (const Case& c : cases) {
     SCOPED_TRACE(c.expected);
     const fs::path p = dir_ / "for_numpy.npy";
-    ASSERT_TRUE(write_npy(p, c.array).is_ok());
+    ASSERT_TRUE(write_npy(p, c.array).ok());
     const auto out = run(*python + " -c \"import numpy as np; a=np.load('" + p.string() +
                          "'); print(a.dtype, a.shape, float(a.sum(dtype=np.float64)))\"");
     ASSERT_TRUE(out.has_value());
@@ -337,7 +337,7 @@ TEST_F(NpyTest, PmpReadsWhatNumpyWrites) {
                     p.string() + "', a); open('" + raw.string() +
                     "', 'wb').write(np.ascontiguousarray(a).tobytes())\""));
     auto a = read_npy(p);
-    ASSERT_TRUE(a.is_ok()) << a.status().message;
+    ASSERT_TRUE(a.ok()) << a.status().message;
     EXPECT_EQ(a->dtype, c.dtype);
     EXPECT_EQ(a->shape, c.shape);
     const std::string expected = read_all(raw);

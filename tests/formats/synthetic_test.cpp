@@ -206,11 +206,11 @@ TEST(SyntheticTest, WrittenDatasetReadsBackExactlyAndResumes) {
                 ++calls;
                 EXPECT_EQ(total, 2);
                 EXPECT_EQ(done, calls);
-              }).is_ok());
+              }).ok());
   EXPECT_EQ(calls, 2);
 
   auto opened = Dataset::open(path);
-  ASSERT_TRUE(opened.is_ok()) << opened.status().message;
+  ASSERT_TRUE(opened.ok()) << opened.status().message;
   const auto& ds = **opened;
   ASSERT_EQ(ds.episodes().size(), 2u);
   for (const auto& spec : synthetic_stream_specs(o)) {
@@ -228,7 +228,7 @@ TEST(SyntheticTest, WrittenDatasetReadsBackExactlyAndResumes) {
     EXPECT_EQ(info.metadata, ep.metadata);
     for (const auto& [name, array] : ep.streams) {
       auto read = ds.read_array(i, name);
-      ASSERT_TRUE(read.is_ok()) << name << ": " << read.status().message;
+      ASSERT_TRUE(read.ok()) << name << ": " << read.status().message;
       EXPECT_EQ(read->shape, array.shape) << name;
       EXPECT_TRUE(read->bytes == array.bytes) << name;
     }
@@ -237,17 +237,17 @@ TEST(SyntheticTest, WrittenDatasetReadsBackExactlyAndResumes) {
 
   // The same run again adds nothing, not even a new version.
   const auto versions = list_versions(path);
-  ASSERT_TRUE(write_synthetic_dataset(path, o).is_ok());
+  ASSERT_TRUE(write_synthetic_dataset(path, o).ok());
   EXPECT_EQ(list_versions(path), versions);
   auto again = Dataset::open(path);
-  ASSERT_TRUE(again.is_ok());
+  ASSERT_TRUE(again.ok());
   EXPECT_EQ((*again)->episodes().size(), 2u);
 
   // More episodes: only the missing ones are written, after the existing ones.
   o.episodes = 4;
-  ASSERT_TRUE(write_synthetic_dataset(path, o).is_ok());
+  ASSERT_TRUE(write_synthetic_dataset(path, o).ok());
   auto more = Dataset::open(path);
-  ASSERT_TRUE(more.is_ok());
+  ASSERT_TRUE(more.ok());
   ASSERT_EQ((*more)->episodes().size(), 4u);
   for (int i = 0; i < 4; ++i)
     EXPECT_EQ((*more)->episodes()[size_t(i)].key, make_synthetic_episode(o, i).key);
@@ -263,7 +263,7 @@ TEST(SyntheticTest, WrittenDatasetReadsBackExactlyAndResumes) {
   }
   const auto ep3 = make_synthetic_episode(o, 3);
   auto depth = (*more)->read_array(3, "depth/gripper");
-  ASSERT_TRUE(depth.is_ok());
+  ASSERT_TRUE(depth.ok());
   EXPECT_TRUE(depth->bytes == ep3.streams.at("depth/gripper").bytes);
 }
 
@@ -273,9 +273,9 @@ TEST(SyntheticTest, WithoutPointMapsNoPointMapStreamsAreWritten) {
   o.episodes = 1;
   o.pointmaps = false;
   o.cameras = {"static"};
-  ASSERT_TRUE(write_synthetic_dataset(dir.path() / "ds", o).is_ok());
+  ASSERT_TRUE(write_synthetic_dataset(dir.path() / "ds", o).ok());
   auto ds = Dataset::open(dir.path() / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   EXPECT_EQ((*ds)->stream("pointmap/static"), nullptr);
   EXPECT_NE((*ds)->stream("depth/static"), nullptr);
 }

@@ -80,7 +80,7 @@ void fuzz_checkpoint(std::string bytes) {
   static const std::string path = "/tmp/pmp-fuzz-checkpoint-" + std::to_string(::getpid());
   std::ofstream(path, std::ios::binary | std::ios::trunc) << bytes;
   auto index = detail::CheckpointIndex::open(path, "fuzz");
-  if (!index.is_ok()) return;
+  if (!index.ok()) return;
   for (size_t i = 0; i < (*index)->episode_count(); ++i) {
     try {
       (void)(*index)->decode(i);
@@ -103,9 +103,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
                   crc32c(payload.data(), payload.size()));
     auto m = parse_manifest(std::string(header) + std::string(payload), "fuzz");
     // A manifest that parses must serialise and parse back to the same thing.
-    if (m.is_ok()) {
+    if (m.ok()) {
       auto again = parse_manifest(serialize_manifest(*m), "fuzz-again");
-      if (!again.is_ok()) __builtin_trap();
+      if (!again.ok()) __builtin_trap();
     }
   } else if (mode == 2) {
     fuzz_block(data + 1, size - 1);

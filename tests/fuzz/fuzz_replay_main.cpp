@@ -60,7 +60,7 @@ std::vector<std::vector<uint8_t>> make_seeds() {
     std::vector<uint8_t> raw(2 * 9);
     for (size_t i = 0; i < raw.size(); ++i) raw[i] = uint8_t(i * 13);
     auto enc = encode_block(s, raw, 2);
-    if (!enc.is_ok()) continue;
+    if (!enc.ok()) continue;
     // mode 2, dtype uint8, codec, filter none with steps nibble 1 (2 steps), shape 3x3.
     std::vector<uint8_t> seed = {2, 0, uint8_t(codec), uint8_t(1 << 4), uint8_t(2 | (2 << 3))};
     seed.insert(seed.end(), enc->begin(), enc->end());

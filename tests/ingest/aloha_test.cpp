@@ -40,16 +40,16 @@ class AlohaTest : public ::testing::Test {
   }
   std::shared_ptr<formats::Dataset> ingest(AlohaOptions options, const std::filesystem::path& out) {
     auto source = make_aloha_source(options);
-    EXPECT_TRUE(source.is_ok()) << source.status().message;
-    if (!source.is_ok()) return nullptr;
+    EXPECT_TRUE(source.ok()) << source.status().message;
+    if (!source.ok()) return nullptr;
     IngestOptions io;
     io.threads = 2;
     auto summary = run_ingest(**source, out, io);
-    EXPECT_TRUE(summary.is_ok()) << summary.status().message;
-    if (!summary.is_ok()) return nullptr;
+    EXPECT_TRUE(summary.ok()) << summary.status().message;
+    if (!summary.ok()) return nullptr;
     auto ds = formats::Dataset::open(out);
-    EXPECT_TRUE(ds.is_ok());
-    return ds.is_ok() ? *ds : nullptr;
+    EXPECT_TRUE(ds.ok());
+    return ds.ok() ? *ds : nullptr;
   }
   pmp::testing::Outcome cli(const std::string& args) {
     return pmp::testing::run_pmp(pmp::testing::pmp_binary(), tmp_.path(), args);
@@ -68,7 +68,7 @@ TEST_F(AlohaTest, RawEpisodesConvertBitExactlyInNumericOrder) {
       "width": 640, "height": 480, "K": [[600, 0, 319.5], [0, 600, 239.5], [0, 0, 1]],
       "camera_to_world": [[1,0,0,0.1],[0,1,0,0.2],[0,0,1,0.9],[0,0,0,1]]}}})"),
                                 "test");
-  ASSERT_TRUE(cams.is_ok()) << cams.status().message;
+  ASSERT_TRUE(cams.ok()) << cams.status().message;
   options.cameras = *cams;
   auto ds = ingest(options, out_);
   ASSERT_TRUE(ds);
@@ -227,11 +227,11 @@ TEST_F(AlohaTest, TruncatedEpisodeIsAnErrorNamingIt) {
   AlohaOptions options;
   options.dir = raw_;
   auto source = make_aloha_source(options);
-  ASSERT_TRUE(source.is_ok());
+  ASSERT_TRUE(source.ok());
   IngestOptions io;
   io.skip_bad = true;
   auto summary = run_ingest(**source, tmp_ / "skip", io);
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   EXPECT_EQ(summary->episodes_written, 1);
   ASSERT_EQ(summary->skipped.size(), 1u);
   EXPECT_EQ(summary->skipped[0].key, "episode_1");
@@ -255,7 +255,7 @@ TEST_F(AlohaTest, ResumesAndShardsMergeToTheFullRun) {
   const auto s0 = tmp_ / "s0", s1 = tmp_ / "s1", merged = tmp_ / "merged";
   run(in + quote(s0.string()) + " --shard 0/2");
   run(in + quote(s1.string()) + " --shard 1/2");
-  ASSERT_TRUE(formats::merge_datasets(merged, {s0, s1}).is_ok());
+  ASSERT_TRUE(formats::merge_datasets(merged, {s0, s1}).ok());
   pmp::testing::expect_same_content(full, merged);
 }
 

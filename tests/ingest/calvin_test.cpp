@@ -34,7 +34,7 @@ constexpr const char* kPython = "/usr/bin/python3";
 
 std::vector<uint8_t> read_bytes(const fs::path& p) {
   std::vector<uint8_t> out;
-  EXPECT_TRUE(read_file_bytes(p, out).is_ok()) << p;
+  EXPECT_TRUE(read_file_bytes(p, out).ok()) << p;
   return out;
 }
 
@@ -100,10 +100,10 @@ class CalvinFixture : public ::testing::Test {
     return -1;
   }
 
-  static formats::Result<IngestSummary> ingest(const CalvinOptions& options, const fs::path& out,
+  static pmp::Result<IngestSummary> ingest(const CalvinOptions& options, const fs::path& out,
                                                bool skip_bad = false, int threads = 2) {
     auto source = make_calvin_source(options);
-    if (!source.is_ok()) return source.status();
+    if (!source.ok()) return source.status();
     IngestOptions io;
     io.threads = threads;
     io.skip_bad = skip_bad;
@@ -129,15 +129,15 @@ TEST_F(ZipTest, ReadsStoredAndDeflatedMembers) {
     });
     const auto bytes = read_bytes(frame_file(id));
     auto zip = ZipArchive::parse(bytes, "frame");
-    ASSERT_TRUE(zip.is_ok()) << zip.status().message;
+    ASSERT_TRUE(zip.ok()) << zip.status().message;
     ASSERT_EQ(zip->members().size(), 8u);
     const ZipMember* m = zip->find("rgb_static.npy");
     ASSERT_NE(m, nullptr);
     EXPECT_EQ(m->method, compressed ? 8 : 0);
     std::vector<uint8_t> member;
-    ASSERT_TRUE(zip->extract(*m, member).is_ok());
+    ASSERT_TRUE(zip->extract(*m, member).ok());
     auto npy = parse_npy(member, "rgb_static");
-    ASSERT_TRUE(npy.is_ok()) << npy.status().message;
+    ASSERT_TRUE(npy.ok()) << npy.status().message;
     const auto want = expected(id, "rgb_static");
     ASSERT_EQ(npy->data.size(), want.size());
     EXPECT_EQ(0, std::memcmp(npy->data.data(), want.data(), want.size()));
@@ -151,22 +151,22 @@ TEST_F(ZipTest, TruncatedAndCorruptArchivesAreErrors) {
   const auto bytes = read_bytes(frame_file(id));
   auto extract_all = [](std::span<const uint8_t> b) {
     auto zip = ZipArchive::parse(b, "f");
-    if (!zip.is_ok()) return zip.status();
+    if (!zip.ok()) return zip.status();
     std::vector<uint8_t> out;
     for (const auto& m : zip->members()) PMP_RETURN_IF_ERROR(zip->extract(m, out));
-    return formats::Status::ok();
+    return pmp::OkStatus();
   };
-  ASSERT_TRUE(extract_all(bytes).is_ok());
+  ASSERT_TRUE(extract_all(bytes).ok());
   for (size_t n = 0; n < bytes.size(); ++n) {
     std::vector<uint8_t> prefix(bytes.begin(),
                                 bytes.begin() + n);  // exact size: ASan sees reads past
-    EXPECT_FALSE(extract_all(prefix).is_ok()) << "prefix of " << n << " bytes";
+    EXPECT_FALSE(extract_all(prefix).ok()) << "prefix of " << n << " bytes";
   }
   size_t errors = 0;
   for (size_t i = 0; i < bytes.size(); ++i) {
     auto copy = bytes;
     copy[i] ^= 0xA5;
-    errors += !extract_all(copy).is_ok();
+    errors += !extract_all(copy).ok();
   }
   // Member data is CRC-checked, so nearly every flip is caught (not timestamps and the like).
   EXPECT_GT(errors, bytes.size() * 8 / 10);
@@ -204,17 +204,17 @@ std::vector<uint8_t> zip64_archive(const std::string& name, const std::string& d
 TEST(ZipReader, ReadsZip64Records) {
   const auto z = zip64_archive("a.npy", "hello zip64");
   auto zip = ZipArchive::parse(z, "z64");
-  ASSERT_TRUE(zip.is_ok()) << zip.status().message;
+  ASSERT_TRUE(zip.ok()) << zip.status().message;
   ASSERT_EQ(zip->members().size(), 1u);
   EXPECT_EQ(zip->members()[0].size, 11u);
   std::vector<uint8_t> out;
-  ASSERT_TRUE(zip->extract(zip->members()[0], out).is_ok());
+  ASSERT_TRUE(zip->extract(zip->members()[0], out).ok());
   EXPECT_EQ(std::string(out.begin(), out.end()), "hello zip64");
   for (size_t n = 0; n < z.size(); ++n) {
     std::vector<uint8_t> prefix(z.begin(), z.begin() + n);
     auto p = ZipArchive::parse(prefix, "z64");
-    if (p.is_ok() && !p->members().empty()) {
-      EXPECT_FALSE(p->extract(p->members()[0], out).is_ok()) << n;
+    if (p.ok() && !p->members().empty()) {
+      EXPECT_FALSE(p->extract(p->members()[0], out).ok()) << n;
     }
   }
 }
@@ -239,9 +239,9 @@ TEST(NpyMemory, FortranOrderBigEndianAndConversions) {
   // Views point into their buffer: keep each buffer alive while its view is used.
   const auto b1 = npy_bytes("{'descr': '<i2', 'fortran_order': True, 'shape': (2, 3), }", data);
   auto v = parse_npy(b1, "t");
-  ASSERT_TRUE(v.is_ok()) << v.status().message;
+  ASSERT_TRUE(v.ok()) << v.status().message;
   std::vector<int64_t> c(6);
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kInt64, c.data(), 48, "t").is_ok());
+  ASSERT_TRUE(npy_convert(*v, formats::DType::kInt64, c.data(), 48, "t").ok());
   EXPECT_EQ(c, (std::vector<int64_t>{0, 1, 2, 3, 4, 5}));
 
   // Rank 3 Fortran: element (i, j, k) at i + 2 (j + 3 k).
@@ -256,9 +256,9 @@ TEST(NpyMemory, FortranOrderBigEndianAndConversions) {
   const auto b2 =
       npy_bytes("{'descr': '|u1', 'fortran_order': True, 'shape': (2, 3, 4), }", f3_fortran);
   v = parse_npy(b2, "t");
-  ASSERT_TRUE(v.is_ok());
+  ASSERT_TRUE(v.ok());
   std::vector<uint8_t> c3(24);
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kUInt8, c3.data(), 24, "t").is_ok());
+  ASSERT_TRUE(npy_convert(*v, formats::DType::kUInt8, c3.data(), 24, "t").ok());
   for (int i = 0; i < 2; ++i)
     for (int j = 0; j < 3; ++j)
       for (int k = 0; k < 4; ++k) EXPECT_EQ(c3[(i * 3 + j) * 4 + k], 100 * i + 10 * j + k);
@@ -271,17 +271,17 @@ TEST(NpyMemory, FortranOrderBigEndianAndConversions) {
   for (int s = 56; s >= 0; s -= 8) be.push_back(uint8_t(raw >> s));
   const auto b3 = npy_bytes("{'descr': '>f8', 'fortran_order': False, 'shape': (1,), }", be);
   v = parse_npy(b3, "t");
-  ASSERT_TRUE(v.is_ok());
+  ASSERT_TRUE(v.ok());
   float f = 0;
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat32, &f, 4, "t").is_ok());
+  ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat32, &f, 4, "t").ok());
   EXPECT_EQ(f, 0.1f);
   // Floats never become integers; integers that do not fit are refused.
-  EXPECT_FALSE(npy_convert(*v, formats::DType::kInt64, c.data(), 8, "t").is_ok());
+  EXPECT_FALSE(npy_convert(*v, formats::DType::kInt64, c.data(), 8, "t").ok());
   const auto b4 = npy_bytes("{'descr': '<i2', 'fortran_order': False, 'shape': (1,), }", {0, 1});
   v = parse_npy(b4, "t");
-  ASSERT_TRUE(v.is_ok());
+  ASSERT_TRUE(v.ok());
   uint8_t small = 0;
-  EXPECT_FALSE(npy_convert(*v, formats::DType::kUInt8, &small, 1, "t").is_ok());
+  EXPECT_FALSE(npy_convert(*v, formats::DType::kUInt8, &small, 1, "t").ok());
 }
 
 TEST(NpyMemory, RejectsBadHeaders) {
@@ -297,12 +297,12 @@ TEST(NpyMemory, RejectsBadHeaders) {
            "99999999999), }",  // overflow
            "['descr']",
        })
-    EXPECT_FALSE(parse_npy(npy_bytes(header, four), "t").is_ok()) << header;
+    EXPECT_FALSE(parse_npy(npy_bytes(header, four), "t").ok()) << header;
   EXPECT_TRUE(
       parse_npy(npy_bytes("{'descr': '<f4', 'fortran_order': False, 'shape': (1,), }", four), "t")
-          .is_ok());
+          .ok());
   const std::vector<uint8_t> junk = {0x93, 'N', 'U', 'M', 'P', 'Y', 1, 0, 0xff, 0xff};
-  EXPECT_FALSE(parse_npy(junk, "t").is_ok());
+  EXPECT_FALSE(parse_npy(junk, "t").ok());
 }
 
 // --- Pickle ------------------------------------------------------------------------------------
@@ -311,14 +311,14 @@ using PickleTest = CalvinFixture;
 
 std::span<const uint8_t> pickle_part(const std::vector<uint8_t>& file) {
   auto v = parse_npy(file, "ann");
-  EXPECT_TRUE(v.is_ok());
-  return v.is_ok() ? v->data : std::span<const uint8_t>();
+  EXPECT_TRUE(v.ok());
+  return v.ok() ? v->data : std::span<const uint8_t>();
 }
 
 TEST_F(PickleTest, ReadsNumpysAnnotationDict) {
   const auto file = read_bytes(split() / "lang_annotations" / "auto_lang_ann.npy");
   auto doc = pickle::parse(pickle_part(file), "ann");
-  ASSERT_TRUE(doc.is_ok()) << doc.status().message;
+  ASSERT_TRUE(doc.ok()) << doc.status().message;
   ASSERT_EQ(doc->root->kind, pickle::Kind::kArray);
   ASSERT_EQ(doc->root->items.size(), 1u);
   const pickle::Object* d = doc->root->items[0];
@@ -348,7 +348,7 @@ TEST_F(PickleTest, ReadsProtocols2To5) {
     ASSERT_EQ(std::system(cmd.c_str()), 0);
     const auto bytes = read_bytes(out);
     auto doc = pickle::parse(bytes, "p");
-    ASSERT_TRUE(doc.is_ok()) << protocol << ": " << doc.status().message;
+    ASSERT_TRUE(doc.ok()) << protocol << ": " << doc.status().message;
     const pickle::Object* r = doc->root;
     for (const char* key : {"a", "f"}) {
       const pickle::Object* a = r->get(key);
@@ -356,9 +356,9 @@ TEST_F(PickleTest, ReadsProtocols2To5) {
       auto v =
           make_npy_view(a->descr, a->shape, a->fortran_order,
                         {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, key);
-      ASSERT_TRUE(v.is_ok()) << v.status().message;
+      ASSERT_TRUE(v.ok()) << v.status().message;
       std::vector<double> c(6);
-      ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat64, c.data(), 48, key).is_ok());
+      ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat64, c.data(), 48, key).ok());
       EXPECT_EQ(c, (std::vector<double>{0, 1, 2, 3, 4, 5})) << protocol << " " << key;
     }
     EXPECT_EQ(r->get("i")->integer, -7);
@@ -375,7 +375,7 @@ TEST_F(PickleTest, ReadsProtocols2To5) {
 TEST_F(PickleTest, RefusesCodeAndSurvivesDamage) {
   const auto evil = read_bytes(split("bad_pickle") / "lang_annotations" / "auto_lang_ann.npy");
   auto doc = pickle::parse(pickle_part(evil), "ann");
-  ASSERT_FALSE(doc.is_ok());
+  ASSERT_FALSE(doc.ok());
   EXPECT_NE(doc.status().message.find("refusing global 'posix.system'"), std::string::npos)
       << doc.status().message;
 
@@ -383,7 +383,7 @@ TEST_F(PickleTest, RefusesCodeAndSurvivesDamage) {
   const auto good = pickle_part(file);
   for (size_t n = 0; n < good.size(); n += 2) {  // every other length keeps ASan runs short
     std::vector<uint8_t> prefix(good.begin(), good.begin() + n);
-    EXPECT_FALSE(pickle::parse(prefix, "ann").is_ok()) << n;
+    EXPECT_FALSE(pickle::parse(prefix, "ann").ok()) << n;
   }
   for (size_t i = 0; i < good.size(); i += 5) {
     std::vector<uint8_t> copy(good.begin(), good.end());
@@ -393,16 +393,16 @@ TEST_F(PickleTest, RefusesCodeAndSurvivesDamage) {
   // Self-reference and deep nesting are plain data for the arena.
   const std::vector<uint8_t> cycle = {0x80, 2, ']', 'q', 0, 'h', 0, 'a', '.'};
   auto c = pickle::parse(cycle, "cycle");
-  ASSERT_TRUE(c.is_ok()) << c.status().message;
+  ASSERT_TRUE(c.ok()) << c.status().message;
   EXPECT_EQ(c->root->items[0], c->root);
   std::vector<uint8_t> deep = {0x80, 2};
   for (int i = 0; i < 50000; ++i) deep.push_back(']');
   for (int i = 0; i < 49999; ++i) deep.push_back('a');
   deep.push_back('.');
-  EXPECT_TRUE(pickle::parse(deep, "deep").is_ok());
+  EXPECT_TRUE(pickle::parse(deep, "deep").ok());
   pickle::Limits small;
   small.max_objects = 1000;
-  EXPECT_FALSE(pickle::parse(deep, "deep", small).is_ok());
+  EXPECT_FALSE(pickle::parse(deep, "deep", small).ok());
 }
 
 // --- Cameras -----------------------------------------------------------------------------------
@@ -488,11 +488,11 @@ TEST_F(CalvinIngest, ConvertsEveryStreamBitExactly) {
   CalvinOptions o;
   o.split_dir = split();
   auto summary = ingest(o, out / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   EXPECT_EQ(summary->episodes_written, 3);
   EXPECT_EQ(summary->frames_written, 18);
   auto ds = Dataset::open(out / "ds");
-  ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
   const auto& eps = (*ds)->episodes();
   ASSERT_EQ(eps.size(), 3u);
   const int sh = info_["static"][0], sw = info_["static"][1];
@@ -523,7 +523,7 @@ TEST_F(CalvinIngest, ConvertsEveryStreamBitExactly) {
     EXPECT_EQ(eps[e].cameras.at("gripper"), calvin_intrinsics(75, gw, gh));
     for (const auto& [key, stream] : stream_of) {
       auto a = (*ds)->read_array(static_cast<int64_t>(e), stream);
-      ASSERT_TRUE(a.is_ok()) << a.status().message;
+      ASSERT_TRUE(a.ok()) << a.status().message;
       const size_t step = a->bytes.size() / size_t(eps[e].num_steps);
       for (int64_t s = 0; s < eps[e].num_steps; ++s) {
         const auto want = expected(first + s, key);
@@ -535,7 +535,7 @@ TEST_F(CalvinIngest, ConvertsEveryStreamBitExactly) {
     auto ts = (*ds)->read_array(static_cast<int64_t>(e), "timestamp");
     auto xs = (*ds)->read_array(static_cast<int64_t>(e), "extrinsics/static");
     auto xg = (*ds)->read_array(static_cast<int64_t>(e), "extrinsics/gripper");
-    ASSERT_TRUE(ts.is_ok() && xs.is_ok() && xg.is_ok());
+    ASSERT_TRUE(ts.ok() && xs.ok() && xg.ok());
     for (int64_t s = 0; s < eps[e].num_steps; ++s) {
       EXPECT_EQ(ts->as<int64_t>()[size_t(s)], std::llround((first + s) * 1e9 / 30));
       EXPECT_EQ(0, std::memcmp(xs->as<float>().data() + 16 * s, static_pose, 64));
@@ -591,16 +591,16 @@ TEST_F(CalvinIngest, FrameRangeCutsEpisodesAndLanguage) {
   o.frames_begin = first0 + 2;
   o.frames_end = first1 + 3;  // exclusive
   auto summary = ingest(o, out / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(out / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const auto& eps = (*ds)->episodes();
   ASSERT_EQ(eps.size(), 2u);
   EXPECT_EQ(eps[0].num_steps, 6 - 2);
   EXPECT_EQ(eps[0].metadata["frame_first"], first0 + 2);
   EXPECT_EQ(eps[1].num_steps, 3);
   auto rgb = (*ds)->read_array(1, "rgb/gripper");
-  ASSERT_TRUE(rgb.is_ok());
+  ASSERT_TRUE(rgb.ok());
   const auto want = expected(first1 + 2, "rgb_gripper");
   EXPECT_EQ(0, std::memcmp(rgb->bytes.data() + 2 * want.size(), want.data(), want.size()));
   // Inclusive windows [first0+1, first0+3] and [first0, first0+5] cut to frames from
@@ -625,9 +625,9 @@ TEST_F(CalvinIngest, AnnotatedOnlyMakesOneEpisodePerWindow) {
   o.split_dir = split();
   o.annotated_only = true;
   auto summary = ingest(o, out / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(out / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const auto& anns = info_["annotations"];
   const auto& eps = (*ds)->episodes();
   ASSERT_EQ(eps.size(), anns.size());
@@ -640,7 +640,7 @@ TEST_F(CalvinIngest, AnnotatedOnlyMakesOneEpisodePerWindow) {
     EXPECT_EQ(eps[i].language[0].text, anns[i]["text"]);
     EXPECT_EQ(eps[i].metadata["annotation_index"], i);
     auto st = (*ds)->read_array(static_cast<int64_t>(i), "state");
-    ASSERT_TRUE(st.is_ok());
+    ASSERT_TRUE(st.ok());
     const auto want = expected(b, "robot_obs");
     EXPECT_EQ(0, std::memcmp(st->bytes.data() + st->bytes.size() - want.size(), want.data(),
                              want.size()));
@@ -657,22 +657,22 @@ TEST_F(CalvinIngest, CameraFileAndFlagsOverrideTheDefaults) {
   s.fovy_deg = 20;
   o.camera_file["static"] = s;
   auto summary = ingest(o, out / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(out / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const auto& ep = (*ds)->episodes()[0];
   const int sh = info_["static"][0], sw = info_["static"][1];
   const int gh = info_["gripper"][0], gw = info_["gripper"][1];
   EXPECT_NEAR(ep.cameras.at("static").fy, 0.5 * sh / std::tan(10 * std::numbers::pi / 180), 1e-9);
   EXPECT_EQ(ep.cameras.at("gripper"), calvin_intrinsics(60, gw, gh));
   auto xs = (*ds)->read_array(0, "extrinsics/static");
-  ASSERT_TRUE(xs.is_ok());
+  ASSERT_TRUE(xs.ok());
   for (int i = 0; i < 16; ++i) EXPECT_EQ(xs->as<float>()[size_t(i)], i % 5 == 0 ? 1.f : 0.f);
   (void)sw;
 
   o.camera_file.clear();
   o.camera_file["wrist"] = CameraParams{};
-  EXPECT_FALSE(make_calvin_source(o).is_ok());  // CALVIN has no camera 'wrist'
+  EXPECT_FALSE(make_calvin_source(o).ok());  // CALVIN has no camera 'wrist'
 }
 
 struct BadCase {
@@ -700,18 +700,18 @@ TEST_F(CalvinIngest, BadInputsNameFileAndKey) {
     CalvinOptions o;
     o.split_dir = split(c.variant);
     auto r = ingest(o, out / "ds");
-    ASSERT_FALSE(r.is_ok());
+    ASSERT_FALSE(r.ok());
     const std::string& m = r.status().message;
     EXPECT_NE(m.find(c.message), std::string::npos) << m;
     if (!c.per_episode) continue;
     EXPECT_NE(m.find(victim_name), std::string::npos) << m;
     EXPECT_NE(m.find("episode 'frames_"), std::string::npos) << m;
     auto skipped = ingest(o, out / "ds", /*skip_bad=*/true);
-    ASSERT_TRUE(skipped.is_ok()) << skipped.status().message;
+    ASSERT_TRUE(skipped.ok()) << skipped.status().message;
     ASSERT_EQ(skipped->skipped.size(), 1u);
     EXPECT_NE(skipped->skipped[0].reason.find(victim_name), std::string::npos);
     auto ds = Dataset::open(out / "ds");
-    ASSERT_TRUE(ds.is_ok());
+    ASSERT_TRUE(ds.ok());
     EXPECT_EQ((*ds)->episodes().size(), 2u);  // the first (committed before the error) and last
   }
 }
@@ -754,7 +754,7 @@ TEST_F(CalvinCli, ResumesShardsMergesAndFailsWithExitCode1) {
   ASSERT_EQ(merged.rc, 0) << merged.err;
   auto a = Dataset::open(t / "full"), b = Dataset::open(t / "merged"),
        c = Dataset::open(t / "part");
-  ASSERT_TRUE(a.is_ok() && b.is_ok() && c.is_ok());
+  ASSERT_TRUE(a.ok() && b.ok() && c.ok());
   // Shard 0 holds episodes 0 and 2, shard 1 episode 1: compare by key.
   for (const auto* other : {&*b, &*c}) {
     ASSERT_EQ((**other).episodes().size(), 3u);
@@ -767,7 +767,7 @@ TEST_F(CalvinCli, ResumesShardsMergesAndFailsWithExitCode1) {
       EXPECT_EQ((**other).episodes()[size_t(j)].cameras, ep.cameras);
       for (const auto& [name, spec] : (*a)->manifest().streams) {
         auto x = (*a)->read_array(ep.index, name), y = (**other).read_array(j, name);
-        ASSERT_TRUE(x.is_ok() && y.is_ok()) << name;
+        ASSERT_TRUE(x.ok() && y.ok()) << name;
         EXPECT_EQ(x->bytes, y->bytes) << ep.key << " " << name;
       }
     }

@@ -29,19 +29,19 @@ class CountingSource : public Source {
       : episodes_(episodes), failing_(std::move(failing)), throwing_(std::move(throwing)) {}
 
   std::string name() const override { return "counting"; }
-  formats::Result<std::vector<SourceEpisode>> list_episodes() override {
+  pmp::Result<std::vector<SourceEpisode>> list_episodes() override {
     std::vector<SourceEpisode> out;
     for (int i = 0; i < episodes_; ++i)
       out.push_back({"ep" + std::to_string(i), "input/ep" + std::to_string(i), steps(i)});
     return out;
   }
-  formats::Result<std::vector<StreamSpec>> streams() override {
+  pmp::Result<std::vector<StreamSpec>> streams() override {
     StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {2}};
     StreamSpec state{.name = "state", .dtype = DType::kFloat32, .shape = {1}};
     return std::vector<StreamSpec>{actions, state};
   }
   nlohmann::json attrs() const override { return {{"option", option}}; }
-  formats::Result<EpisodeReport> convert(const SourceEpisode& episode,
+  pmp::Result<EpisodeReport> convert(const SourceEpisode& episode,
                                          formats::EpisodeWriter& out) override {
     const int i = std::stoi(episode.key.substr(2));
     {
@@ -50,7 +50,7 @@ class CountingSource : public Source {
     }
     if (throwing_.count(i)) throw std::runtime_error("decoder exploded");
     if (failing_.count(i))
-      return formats::make_error(formats::StatusCode::kCorrupt,
+      return pmp::make_error(pmp::StatusCode::kCorrupt,
                                  episode.origin + ": field 'actions' is truncated");
     for (int t = 0; t < steps(i); ++t) {
       const float a[2] = {float(i), float(t)};
@@ -77,7 +77,7 @@ class CountingSource : public Source {
 /// Checks that `path` holds exactly the episodes `expected` (in order) with correct content.
 void expect_episodes(const fs::path& path, const std::vector<int>& expected) {
   auto ds = Dataset::open(path);
-  ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
   const auto& episodes = (*ds)->episodes();
   ASSERT_EQ(episodes.size(), expected.size());
   for (size_t k = 0; k < expected.size(); ++k) {
@@ -86,7 +86,7 @@ void expect_episodes(const fs::path& path, const std::vector<int>& expected) {
     ASSERT_EQ(episodes[k].num_steps, CountingSource::steps(i));
     auto actions = (*ds)->read_array(int64_t(k), "actions");
     auto state = (*ds)->read_array(int64_t(k), "state");
-    ASSERT_TRUE(actions.is_ok() && state.is_ok());
+    ASSERT_TRUE(actions.ok() && state.ok());
     for (int t = 0; t < CountingSource::steps(i); ++t) {
       EXPECT_EQ(actions->as<float>()[2 * t], float(i));
       EXPECT_EQ(actions->as<float>()[2 * t + 1], float(t));
@@ -108,7 +108,7 @@ TEST(IngestDriver, ParallelConversionKeepsListOrder) {
   IngestOptions options;
   options.threads = 4;
   auto summary = run_ingest(source, dir / "ds", options);
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   EXPECT_EQ(summary->episodes_written, 14);
   int64_t frames = 0;
   for (int i = 0; i < 14; ++i) frames += CountingSource::steps(i);
@@ -134,7 +134,7 @@ TEST(IngestDriver, CancelledRunResumesWithoutDuplicates) {
     if (p.episodes_done >= 3) cancel.store(true);
   };
   auto first = run_ingest(source, dir / "ds", options);
-  ASSERT_TRUE(first.is_ok()) << first.status().message;
+  ASSERT_TRUE(first.ok()) << first.status().message;
   EXPECT_TRUE(first->cancelled);
   EXPECT_GE(first->episodes_written, 3);
   EXPECT_LT(first->episodes_written, 10);
@@ -142,7 +142,7 @@ TEST(IngestDriver, CancelledRunResumesWithoutDuplicates) {
   cancel.store(false);
   options.progress = {};
   auto second = run_ingest(source, dir / "ds", options);
-  ASSERT_TRUE(second.is_ok()) << second.status().message;
+  ASSERT_TRUE(second.ok()) << second.status().message;
   EXPECT_FALSE(second->cancelled);
   EXPECT_EQ(second->episodes_present, first->episodes_written);
   EXPECT_EQ(first->episodes_written + second->episodes_written, 10);
@@ -159,7 +159,7 @@ TEST(IngestDriver, FailingEpisodeStopsWithItsNameOrIsSkipped) {
     IngestOptions options;
     options.threads = 3;
     auto result = run_ingest(source, dir / "stop", options);
-    ASSERT_FALSE(result.is_ok());
+    ASSERT_FALSE(result.ok());
     const auto& msg = result.status().message;
     EXPECT_NE(msg.find("episode 'ep5'"), std::string::npos) << msg;
     EXPECT_NE(msg.find("input/ep5"), std::string::npos) << msg;
@@ -173,7 +173,7 @@ TEST(IngestDriver, FailingEpisodeStopsWithItsNameOrIsSkipped) {
     options.threads = 3;
     options.skip_bad = true;
     auto result = run_ingest(source, dir / "skip", options);
-    ASSERT_TRUE(result.is_ok()) << result.status().message;
+    ASSERT_TRUE(result.ok()) << result.status().message;
     ASSERT_EQ(result->skipped.size(), 3u);
     EXPECT_EQ(result->skipped[0].key, "ep2");
     EXPECT_EQ(result->skipped[1].key, "ep5");
@@ -191,10 +191,10 @@ TEST(IngestDriver, FailingEpisodeStopsWithItsNameOrIsSkipped) {
 TEST(IngestDriver, ResumeWithOtherSourceOptionsIsRefused) {
   testing::TempDir dir;
   CountingSource source(3);
-  ASSERT_TRUE(run_ingest(source, dir / "ds", {}).is_ok());
+  ASSERT_TRUE(run_ingest(source, dir / "ds", {}).ok());
   source.option = 2;
   auto again = run_ingest(source, dir / "ds", {});
-  ASSERT_FALSE(again.is_ok());
+  ASSERT_FALSE(again.ok());
   EXPECT_NE(again.status().message.find("other source options"), std::string::npos);
 }
 
@@ -209,15 +209,15 @@ TEST(IngestDriver, ShardsMergeIntoTheFullDataset) {
     options.threads = 2;
     shards.push_back(dir / ("shard" + std::to_string(s)));
     auto r = run_ingest(source, shards.back(), options);
-    ASSERT_TRUE(r.is_ok()) << r.status().message;
+    ASSERT_TRUE(r.ok()) << r.status().message;
     EXPECT_EQ(r->episodes_listed, 11);
     EXPECT_EQ(r->episodes_in_shard, s < 2 ? 4 : 3);
   }
   CountingSource full_source(11);
-  ASSERT_TRUE(run_ingest(full_source, dir / "full", {}).is_ok());
+  ASSERT_TRUE(run_ingest(full_source, dir / "full", {}).ok());
 
   auto merged = formats::merge_datasets(dir / "merged", shards);
-  ASSERT_TRUE(merged.is_ok()) << merged.status().message;
+  ASSERT_TRUE(merged.ok()) << merged.status().message;
   EXPECT_EQ(merged->episodes, 11);
   EXPECT_EQ(merged->files_linked + merged->files_copied, 3);
   expect_episodes(dir / "merged", {0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8});
@@ -242,25 +242,25 @@ TEST(IngestDriver, ShardsMergeIntoTheFullDataset) {
 TEST(IngestDriver, MergeRefusesDuplicatesConflictsAndNonEmptyOutput) {
   testing::TempDir dir;
   CountingSource source(2);
-  ASSERT_TRUE(run_ingest(source, dir / "a", {}).is_ok());
+  ASSERT_TRUE(run_ingest(source, dir / "a", {}).ok());
   auto dup = formats::merge_datasets(dir / "out1", {dir / "a", dir / "a"});
-  ASSERT_FALSE(dup.is_ok());
+  ASSERT_FALSE(dup.ok());
   EXPECT_NE(dup.status().message.find("'ep0'"), std::string::npos) << dup.status().message;
   EXPECT_TRUE(formats::list_versions(dir / "out1").empty());
 
   {  // same stream name, other shape
     auto w = formats::DatasetWriter::open(dir / "b");
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {3}})
-                    .is_ok());
-    ASSERT_TRUE((*w)->commit().is_ok());
+                    .ok());
+    ASSERT_TRUE((*w)->commit().ok());
   }
   auto conflict = formats::merge_datasets(dir / "out2", {dir / "a", dir / "b"});
-  ASSERT_FALSE(conflict.is_ok());
+  ASSERT_FALSE(conflict.ok());
   EXPECT_NE(conflict.status().message.find("stream 'actions'"), std::string::npos);
 
   auto nonempty = formats::merge_datasets(dir / "a", {dir / "b"});
-  ASSERT_FALSE(nonempty.is_ok());
+  ASSERT_FALSE(nonempty.ok());
   EXPECT_NE(nonempty.status().message.find("not empty"), std::string::npos);
 }
 
@@ -268,16 +268,16 @@ TEST(IngestDriver, MergeRefusesDuplicatesConflictsAndNonEmptyOutput) {
 class RgbSource : public Source {
  public:
   std::string name() const override { return "rgb"; }
-  formats::Result<std::vector<SourceEpisode>> list_episodes() override {
+  pmp::Result<std::vector<SourceEpisode>> list_episodes() override {
     return std::vector<SourceEpisode>{{"ep0", "input/ep0", 3}};
   }
-  formats::Result<std::vector<StreamSpec>> streams() override {
+  pmp::Result<std::vector<StreamSpec>> streams() override {
     StreamSpec rgb{.name = "rgb/cam", .dtype = DType::kUInt8, .shape = {4, 6, 3}};
     rgb.codec = formats::Codec::kPng;
     StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {1}};
     return std::vector<StreamSpec>{rgb, actions};
   }
-  formats::Result<EpisodeReport> convert(const SourceEpisode&,
+  pmp::Result<EpisodeReport> convert(const SourceEpisode&,
                                          formats::EpisodeWriter& out) override {
     for (int t = 0; t < 3; ++t) {
       uint8_t image[4 * 6 * 3];
@@ -296,13 +296,13 @@ TEST(IngestDriver, RgbCodecOverrideChangesOnlyTheRgbStreams) {
   IngestOptions options;
   options.rgb_codec = formats::Codec::kLz4;
   auto summary = run_ingest(source, dir / "ds", options);
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(dir / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   EXPECT_EQ((*ds)->stream("rgb/cam")->codec, formats::Codec::kLz4);
   EXPECT_EQ((*ds)->stream("actions")->codec, StreamSpec{}.codec);
   auto rgb = (*ds)->read_array(0, "rgb/cam");
-  ASSERT_TRUE(rgb.is_ok());
+  ASSERT_TRUE(rgb.ok());
   for (int t = 0; t < 3; ++t)
     for (size_t i = 0; i < 72; ++i) ASSERT_EQ(rgb->bytes[size_t(t) * 72 + i], uint8_t(i * 7 + t));
 }
@@ -311,7 +311,7 @@ TEST(IngestDriver, ParseShard) {
   EXPECT_EQ(*parse_shard("0/1"), std::pair(0, 1));
   EXPECT_EQ(*parse_shard("3/4"), std::pair(3, 4));
   for (const char* bad : {"4/4", "-1/2", "1", "a/b", "1/0", "1/2x", ""})
-    EXPECT_FALSE(parse_shard(bad).is_ok()) << bad;
+    EXPECT_FALSE(parse_shard(bad).ok()) << bad;
   EXPECT_NE(parse_shard("4/4").status().message.find("'4/4'"), std::string::npos);
 }
 

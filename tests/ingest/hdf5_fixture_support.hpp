@@ -27,16 +27,16 @@ inline void run_fixture(const std::string& script, const std::string& args) {
 
 inline formats::Array load_npy(const std::filesystem::path& path) {
   auto a = formats::read_npy(path);
-  EXPECT_TRUE(a.is_ok()) << path << ": " << a.status().message;
-  return a.is_ok() ? std::move(*a) : formats::Array{};
+  EXPECT_TRUE(a.ok()) << path << ": " << a.status().message;
+  return a.ok() ? std::move(*a) : formats::Array{};
 }
 
 /// Reads a whole stream of an episode.
 inline formats::Array read_stream(const formats::Dataset& ds, int64_t episode,
                                   const std::string& stream) {
   auto a = ds.read_array(episode, stream);
-  EXPECT_TRUE(a.is_ok()) << stream << ": " << a.status().message;
-  return a.is_ok() ? std::move(*a) : formats::Array{};
+  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
+  return a.ok() ? std::move(*a) : formats::Array{};
 }
 
 /// A copy of an array's elements (a span of a temporary Array would dangle).
@@ -70,7 +70,7 @@ inline ::testing::AssertionResult same_bytes(const formats::Array& got,
 /// cameras, language and metadata.
 inline void expect_same_content(const std::filesystem::path& a, const std::filesystem::path& b) {
   auto da = formats::Dataset::open(a), db = formats::Dataset::open(b);
-  ASSERT_TRUE(da.is_ok() && db.is_ok());
+  ASSERT_TRUE(da.ok() && db.ok());
   ASSERT_EQ((*da)->episodes().size(), (*db)->episodes().size());
   for (const auto& ea : (*da)->episodes()) {
     const auto* eb = (*db)->manifest().find_episode(ea.key);
@@ -82,7 +82,7 @@ inline void expect_same_content(const std::filesystem::path& a, const std::files
     ASSERT_EQ(ea.blocks.size(), eb->blocks.size()) << ea.key;
     for (const auto& [stream, blocks] : ea.blocks) {
       auto x = (*da)->read_array(ea.index, stream), y = (*db)->read_array(eb->index, stream);
-      ASSERT_TRUE(x.is_ok() && y.is_ok()) << ea.key << " " << stream;
+      ASSERT_TRUE(x.ok() && y.ok()) << ea.key << " " << stream;
       EXPECT_EQ(x->bytes, y->bytes) << ea.key << " " << stream;
     }
   }

@@ -29,7 +29,7 @@ const std::string kHand = "robot0_eye_in_hand";
 double extent_of(int i) { return 1.5 + 0.25 * i; }
 
 struct Run {
-  formats::Result<IngestSummary> summary = formats::Status{};
+  pmp::Result<IngestSummary> summary = pmp::Status{};
   std::shared_ptr<formats::Dataset> dataset;
 };
 
@@ -37,16 +37,16 @@ Run ingest(const RobomimicOptions& options, const std::filesystem::path& out,
            IngestOptions ingest_options = {}) {
   Run r;
   auto source = make_robomimic_source(options);
-  if (!source.is_ok()) {
+  if (!source.ok()) {
     r.summary = source.status();
     return r;
   }
   if (ingest_options.threads == 0) ingest_options.threads = 2;
   r.summary = run_ingest(**source, out, ingest_options);
-  if (r.summary.is_ok()) {
+  if (r.summary.ok()) {
     auto ds = formats::Dataset::open(out);
-    EXPECT_TRUE(ds.is_ok()) << ds.status().message;
-    if (ds.is_ok()) r.dataset = *ds;
+    EXPECT_TRUE(ds.ok()) << ds.status().message;
+    if (ds.ok()) r.dataset = *ds;
   }
   return r;
 }
@@ -55,7 +55,7 @@ CameraFile left_camera_file() {
   auto cams = parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_agentview_left": {
         "fovy_deg": 60, "camera_to_world": [[1,0,0,0.5],[0,1,0,-0.25],[0,0,1,1.5],[0,0,0,1]]}}})"),
                                 "test cameras");
-  EXPECT_TRUE(cams.is_ok()) << cams.status().message;
+  EXPECT_TRUE(cams.ok()) << cams.status().message;
   return *cams;
 }
 
@@ -98,7 +98,7 @@ TEST_F(RobomimicTest, ConvertsEveryStreamInNumericDemoOrder) {
   auto options = this->options();
   options.cameras = left_camera_file();
   auto run = ingest(options, out_);
-  ASSERT_TRUE(run.summary.is_ok()) << run.summary.status().message;
+  ASSERT_TRUE(run.summary.ok()) << run.summary.status().message;
   const auto& ds = *run.dataset;
   ASSERT_EQ(ds.episodes().size(), 3u);
   for (size_t i = 0; i < names.size(); ++i) EXPECT_EQ(ds.episodes()[i].key, names[i]);
@@ -190,7 +190,7 @@ TEST_F(RobomimicTest, FlipYesFlipsRgbAndDepthTogetherBitExactly) {
   options.flip = RobomimicOptions::Flip::kYes;
   options.depth_units = RobomimicOptions::DepthUnits::kMeters;
   auto run = ingest(options, out_);
-  ASSERT_TRUE(run.summary.is_ok()) << run.summary.status().message;
+  ASSERT_TRUE(run.summary.ok()) << run.summary.status().message;
   for (const auto& cam : {kLeft, kHand}) {
     EXPECT_TRUE(same_bytes(read_stream(*run.dataset, 0, "rgb/" + cam),
                            flipped(expected("demo_0", "rgb_" + cam), kW * 3)));
@@ -201,7 +201,7 @@ TEST_F(RobomimicTest, FlipYesFlipsRgbAndDepthTogetherBitExactly) {
   // Metres are copied as stored when not flipped.
   options.flip = RobomimicOptions::Flip::kNo;
   auto plain = ingest(options, tmp_ / "plain");
-  ASSERT_TRUE(plain.summary.is_ok()) << plain.summary.status().message;
+  ASSERT_TRUE(plain.summary.ok()) << plain.summary.status().message;
   EXPECT_TRUE(same_bytes(read_stream(*plain.dataset, 0, "depth/" + kLeft),
                          expected("demo_0", "depth_" + kLeft).bytes));
   EXPECT_EQ(plain.dataset->stream("depth/" + kLeft)->attrs["source_units"], "meters");
@@ -212,13 +212,13 @@ TEST_F(RobomimicTest, FilterKeySelectsTheListedDemos) {
   auto options = this->options();
   options.filter_key = "50_demos";
   auto run = ingest(options, out_);
-  ASSERT_TRUE(run.summary.is_ok()) << run.summary.status().message;
+  ASSERT_TRUE(run.summary.ok()) << run.summary.status().message;
   std::vector<std::string> keys;
   for (const auto& e : run.dataset->episodes()) keys.push_back(e.key);
   EXPECT_EQ(keys, (std::vector<std::string>{"demo_0", "demo_2", "demo_4"}));
   options.filter_key = "no_such_filter";
   auto bad = ingest(options, tmp_ / "bad");
-  ASSERT_FALSE(bad.summary.is_ok());
+  ASSERT_FALSE(bad.summary.ok());
   EXPECT_NE(bad.summary.status().message.find("no_such_filter"), std::string::npos);
   EXPECT_NE(bad.summary.status().message.find("50_demos"), std::string::npos);
 }
@@ -232,10 +232,10 @@ TEST_F(RobomimicTest, StateKeysChooseTheStateAndPerStepPosesAreRead) {
       parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {"fovy_deg": 75,
         "extrinsics_key": "cam_poses"}}})"),
                         "test");
-  ASSERT_TRUE(cams.is_ok());
+  ASSERT_TRUE(cams.ok());
   options.cameras = *cams;
   auto run = ingest(options, out_);
-  ASSERT_TRUE(run.summary.is_ok()) << run.summary.status().message;
+  ASSERT_TRUE(run.summary.ok()) << run.summary.status().message;
   EXPECT_EQ(run.dataset->stream("state")->shape, std::vector<int64_t>{7});
   EXPECT_EQ(run.dataset->stream("depth/" + kHand), nullptr);
   const auto poses = expected("demo_0", "poses_" + kHand);
@@ -247,7 +247,7 @@ TEST_F(RobomimicTest, StateKeysChooseTheStateAndPerStepPosesAreRead) {
   // "states" selects the simulator state.
   options.state_keys = {"states"};
   auto sim = ingest(options, tmp_ / "sim");
-  ASSERT_TRUE(sim.summary.is_ok()) << sim.summary.status().message;
+  ASSERT_TRUE(sim.summary.ok()) << sim.summary.status().message;
   const auto states = pmp::testing::values<double>(expected("demo_0", "states"));
   const auto state = pmp::testing::values<float>(read_stream(*sim.dataset, 0, "state"));
   ASSERT_EQ(state.size(), states.size());
@@ -260,10 +260,10 @@ TEST_F(RobomimicTest, HandEyeCameraFollowsTheEndEffector) {
   auto cams = parse_camera_file(nlohmann::json::parse(R"({"cameras": {"robot0_eye_in_hand": {
         "hand_eye": [[1,0,0,0],[0,1,0,0],[0,0,1,0.1],[0,0,0,1]]}}})"),
                                 "test");
-  ASSERT_TRUE(cams.is_ok());
+  ASSERT_TRUE(cams.ok());
   options.cameras = *cams;
   auto run = ingest(options, out_);
-  ASSERT_TRUE(run.summary.is_ok()) << run.summary.status().message;
+  ASSERT_TRUE(run.summary.ok()) << run.summary.status().message;
   const auto pos = pmp::testing::values<double>(expected("demo_0", "eef_pos"));
   const auto quat = pmp::testing::values<double>(expected("demo_0", "eef_quat"));  // x y z w
   const auto got = pmp::testing::values<float>(read_stream(*run.dataset, 0, "extrinsics/" + kHand));
@@ -280,14 +280,14 @@ TEST_F(RobomimicTest, HandEyeCameraFollowsTheEndEffector) {
 TEST_F(RobomimicTest, ZBufferWithoutExtentNamesTheFlag) {
   make("--demos 1 --no-extent");
   auto run = ingest(options(), out_);
-  ASSERT_FALSE(run.summary.is_ok());
+  ASSERT_FALSE(run.summary.ok());
   EXPECT_NE(run.summary.status().message.find("--extent"), std::string::npos)
       << run.summary.status().message;
   auto options = this->options();
   options.extent = 2.0;
   options.znear = 0.01;
   auto fixed = ingest(options, tmp_ / "fixed");
-  ASSERT_TRUE(fixed.summary.is_ok()) << fixed.summary.status().message;
+  ASSERT_TRUE(fixed.summary.ok()) << fixed.summary.status().message;
   const auto d = pmp::testing::values<float>(read_stream(*fixed.dataset, 0, "depth/" + kLeft));
   EXPECT_NEAR(d[0], 0.02, 1e-9);         // flag znear * flag extent
   EXPECT_NEAR(d[1], kZfar * 2.0, 1e-4);  // model_file zfar * flag extent
@@ -298,10 +298,10 @@ TEST_F(RobomimicTest, CameraFileWithAnUnknownCameraIsAnError) {
   auto options = this->options();
   auto cams = parse_camera_file(
       nlohmann::json::parse(R"({"cameras": {"agentview": {"fovy_deg": 45}}})"), "test");
-  ASSERT_TRUE(cams.is_ok());
+  ASSERT_TRUE(cams.ok());
   options.cameras = *cams;
   auto run = ingest(options, out_);
-  ASSERT_FALSE(run.summary.is_ok());
+  ASSERT_FALSE(run.summary.ok());
   EXPECT_NE(run.summary.status().message.find("'agentview'"), std::string::npos);
   EXPECT_NE(run.summary.status().message.find(kLeft), std::string::npos);
 }
@@ -344,7 +344,7 @@ TEST_F(RobomimicTest, BadDemosFailNamingFileDemoAndFieldAndSkipBadSkipsThem) {
     EXPECT_NE(reason.find(cases[i].second), std::string::npos) << cases[i].first << ": " << reason;
   }
   auto ds = formats::Dataset::open(tmp_ / "skip");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   ASSERT_EQ((*ds)->episodes().size(), 2u);
   EXPECT_EQ((*ds)->episodes()[0].key, "demo_0");
   EXPECT_EQ((*ds)->episodes()[1].key, "demo_" + std::to_string(demos - 1));
@@ -360,7 +360,7 @@ TEST_F(RobomimicTest, TruncatedFileIsAnErrorNamingIt) {
     auto options = this->options();
     options.file = cut;
     auto run = ingest(options, tmp_ / ("cut_out" + std::to_string(fraction)));
-    ASSERT_FALSE(run.summary.is_ok()) << fraction;
+    ASSERT_FALSE(run.summary.ok()) << fraction;
     EXPECT_NE(run.summary.status().message.find("cut.hdf5"), std::string::npos)
         << run.summary.status().message;
   }
@@ -380,7 +380,7 @@ TEST_F(RobomimicTest, ResumesAndShardsMergeToTheFullRun) {
     return r;
   };
   const auto full = tmp_ / "full", resumed = tmp_ / "resumed";
-  ASSERT_TRUE(ingest(options(), full).summary.is_ok());
+  ASSERT_TRUE(ingest(options(), full).summary.ok());
   run(in + quote(resumed.string()) + " --max-episodes 1");
   auto second = run(in + quote(resumed.string()) + " --json");
   const auto summary = nlohmann::json::parse(second.out);
@@ -391,7 +391,7 @@ TEST_F(RobomimicTest, ResumesAndShardsMergeToTheFullRun) {
   const auto s0 = tmp_ / "s0", s1 = tmp_ / "s1", merged = tmp_ / "merged";
   run(in + quote(s0.string()) + " --shard 0/2");
   run(in + quote(s1.string()) + " --shard 1/2");
-  ASSERT_TRUE(formats::merge_datasets(merged, {s0, s1}).is_ok());
+  ASSERT_TRUE(formats::merge_datasets(merged, {s0, s1}).ok());
   pmp::testing::expect_same_content(full, merged);
 }
 

@@ -103,16 +103,16 @@ TEST(TeleopAlignTest, NearestAndLatestBeforeMatching) {
 
 TEST(TeleopAlignTest, NamedSecondsAcceptSecondsAndMilliseconds) {
   auto v = parse_named_seconds("cam_wrist=0.125,cam_left=30ms,leader=2s", "--latency");
-  ASSERT_TRUE(v.is_ok()) << v.status().message;
+  ASSERT_TRUE(v.ok()) << v.status().message;
   EXPECT_DOUBLE_EQ(v->at("cam_wrist"), 0.125);
   EXPECT_DOUBLE_EQ(v->at("cam_left"), 0.030);
   EXPECT_DOUBLE_EQ(v->at("leader"), 2.0);
   EXPECT_TRUE(parse_named_seconds("", "--latency")->empty());
   auto bad = parse_named_seconds("cam=fast", "--latency");
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("--latency: 'cam=fast'"), std::string::npos);
-  EXPECT_FALSE(parse_named_seconds("=1", "--latency").is_ok());
-  EXPECT_FALSE(parse_named_seconds("a=1,a=2", "--latency").is_ok());
+  EXPECT_FALSE(parse_named_seconds("=1", "--latency").ok());
+  EXPECT_FALSE(parse_named_seconds("a=1,a=2", "--latency").ok());
 }
 
 // --- Log writer -------------------------------------------------------------------------------
@@ -286,10 +286,10 @@ TeleopOptions options_for(const fs::path& log, double rate = 20) {
   return o;
 }
 
-formats::Result<IngestSummary> ingest(const TeleopOptions& options, const fs::path& out,
+pmp::Result<IngestSummary> ingest(const TeleopOptions& options, const fs::path& out,
                                       bool skip_bad = false) {
   auto source = make_teleop_source(options);
-  if (!source.is_ok()) return source.status();
+  if (!source.ok()) return source.status();
   IngestOptions io;
   io.threads = 2;
   io.skip_bad = skip_bad;
@@ -299,8 +299,8 @@ formats::Result<IngestSummary> ingest(const TeleopOptions& options, const fs::pa
 template <class T>
 std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string& stream) {
   auto a = ds.read_array(episode, stream);
-  EXPECT_TRUE(a.is_ok()) << stream << ": " << a.status().message;
-  if (!a.is_ok()) return {};
+  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
+  if (!a.ok()) return {};
   auto s = a->as<T>();
   return {s.begin(), s.end()};
 }
@@ -312,9 +312,9 @@ TEST(TeleopIngestTest, ConvertsAlignedStreamsBitExactly) {
   const EpisodeSpec spec = two_camera_episode();
   write_episode(tmp / "logs" / "ep_000", spec);
   auto summary = ingest(options_for(tmp / "logs"), tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
-  ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
   const auto& ep = (*ds)->episodes().at(0);
   // Window: from the first frames (50 ms) to the last joint sample (790 ms) or last frame
   // (600 ms ± 4): steps every 50 ms from 50 ms while within both.
@@ -403,7 +403,7 @@ TEST(TeleopIngestTest, InterpolatesJointsBetweenSamples) {
   spec.cameras[1].t_ns = frame_times(12, 53, 50, 0);
   write_episode(tmp / "logs" / "ep", spec);
   auto summary = ingest(options_for(tmp / "logs"), tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   const auto actions = read_stream<float>(**ds, 0, "actions");
   for (size_t s = 0; s * 4 < actions.size(); ++s) {
@@ -428,9 +428,9 @@ TEST(TeleopIngestTest, ExtraStreamLogsBecomeInterpolatedStreams) {
     write_text(ep / "streams" / "wrench.csv", csv);
   }
   auto summary = ingest(options_for(tmp / "logs"), tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const auto* spec = (*ds)->stream("wrench");
   ASSERT_NE(spec, nullptr);
   EXPECT_EQ(spec->shape, (std::vector<int64_t>{2}));
@@ -458,9 +458,9 @@ TEST(TeleopBadInputTest, ExtraStreamLogsMustMatchTheFirstEpisode) {
   IngestOptions io;
   io.threads = 1;
   auto source = make_teleop_source(options_for(tmp / "logs"));
-  ASSERT_TRUE(source.is_ok());
+  ASSERT_TRUE(source.ok());
   auto summary = run_ingest(**source, tmp / "ds", io);
-  ASSERT_FALSE(summary.is_ok());
+  ASSERT_FALSE(summary.ok());
   EXPECT_NE(summary.status().message.find("wrench.csv"), std::string::npos)
       << summary.status().message;
   // A reserved or malformed name is refused with the file.
@@ -468,10 +468,10 @@ TEST(TeleopBadInputTest, ExtraStreamLogsMustMatchTheFirstEpisode) {
   const fs::path ep = write_episode(bad / "logs" / "ep", two_camera_episode());
   write_text(ep / "streams" / "state.csv", "t_ns,a\n1,0\n");
   auto refused = make_teleop_source(options_for(bad / "logs"));
-  std::string message = refused.is_ok() ? "" : refused.status().message;
-  if (refused.is_ok()) {
+  std::string message = refused.ok() ? "" : refused.status().message;
+  if (refused.ok()) {
     auto r = run_ingest(**refused, bad / "ds", io);
-    message = r.is_ok() ? "" : r.status().message;
+    message = r.ok() ? "" : r.status().message;
   }
   EXPECT_NE(message.find("streams/state.csv"), std::string::npos) << message;
 }
@@ -493,7 +493,7 @@ TEST(TeleopIngestTest, ReportsDroppedAndDuplicatedFramesAndUsesNeighbours) {
   TeleopOptions o = options_for(tmp / "logs");
   o.tolerance_ns = 50 * kMs;
   auto summary = ingest(o, tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   const auto& al = summary->details["ep"]["alignment"]["cam_left"];
   EXPECT_EQ(al["duplicated"], 2) << al.dump();
   EXPECT_EQ(al["dropped"], 2) << al.dump();
@@ -527,8 +527,8 @@ TEST(TeleopIngestTest, LatencyAndClockOffsetsMoveFramesOntoTheRobotClock) {
   write_episode(tmp / "logs" / "ep", spec);
   auto max_error = [&](const TeleopOptions& o, const std::string& out) {
     auto s = ingest(o, tmp / out);
-    EXPECT_TRUE(s.is_ok()) << s.status().message;
-    return s.is_ok() ? s->details["ep"]["alignment"]["cam_left"]["max_ms"].get<double>() : -1.0;
+    EXPECT_TRUE(s.ok()) << s.status().message;
+    return s.ok() ? s->details["ep"]["alignment"]["cam_left"]["max_ms"].get<double>() : -1.0;
   };
   TeleopOptions o = options_for(tmp / "logs");
   EXPECT_NEAR(max_error(o, "clock_only"), 15.0, 1e-9);
@@ -542,12 +542,12 @@ TEST(TeleopIngestTest, LatencyAndClockOffsetsMoveFramesOntoTheRobotClock) {
   EXPECT_EQ(0, std::memcmp(rgb.data(), rgb_image(spec.cameras[0], 2).data, 32 * 24 * 3));
   o.clock_offset_s = {{"no_such_pc", 0.1}};
   auto bad = ingest(o, tmp / "bad");
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("--clock-offset: 'no_such_pc'"), std::string::npos);
   o.clock_offset_s.clear();
   o.latency_s = {{"cam_lefty", 0.1}};
   bad = ingest(o, tmp / "bad2");
-  ASSERT_FALSE(bad.is_ok());
+  ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message.find("--latency: 'cam_lefty'"), std::string::npos);
 }
 
@@ -560,7 +560,7 @@ TEST(TeleopIngestTest, ToleranceRejectsEpisodeUnlessKeepViolations) {
   spec.cameras[1].content = {0, 1, 2, 3, 7, 8, 9, 10, 11};
   write_episode(tmp / "logs" / "ep_bad", spec);
   auto rejected = ingest(options_for(tmp / "logs"), tmp / "ds");
-  ASSERT_FALSE(rejected.is_ok());
+  ASSERT_FALSE(rejected.ok());
   const std::string& m = rejected.status().message;
   EXPECT_NE(m.find("episode 'ep_bad'"), std::string::npos) << m;
   EXPECT_NE(m.find("camera 'cam_wrist' at step 5"), std::string::npos) << m;
@@ -569,7 +569,7 @@ TEST(TeleopIngestTest, ToleranceRejectsEpisodeUnlessKeepViolations) {
   TeleopOptions o = options_for(tmp / "logs");
   o.keep_violations = true;
   auto kept = ingest(o, tmp / "ds2");
-  ASSERT_TRUE(kept.is_ok()) << kept.status().message;
+  ASSERT_TRUE(kept.ok()) << kept.status().message;
   EXPECT_EQ(kept->details["ep_bad"]["alignment"]["cam_wrist"]["violations"], 1);
   bool warned = false;
   for (const auto& w : kept->warnings)
@@ -587,7 +587,7 @@ TEST(TeleopIngestTest, ReferenceCameraAndLatestBeforeMatching) {
   o.reference_camera = "cam_wrist";
   o.latest_frame = true;
   auto summary = ingest(o, tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   const auto ts = read_stream<int64_t>(**ds, 0, "timestamp");
   ASSERT_EQ(ts.size(), 11u);  // the left camera's last frame (≈ 600 ms) ends the window
@@ -610,7 +610,7 @@ TEST(TeleopIngestTest, SingleEpisodeFolderIsOneEpisode) {
   testing::TempDir tmp;
   write_episode(tmp / "logs" / "ep_42", two_camera_episode());
   auto summary = ingest(options_for(tmp.path() / "logs" / "ep_42" / ""), tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   ASSERT_EQ((*ds)->episodes().size(), 1u);
   EXPECT_EQ((*ds)->episodes()[0].key, "ep_42");
@@ -626,7 +626,7 @@ TEST(TeleopIngestTest, CameraFileOverridesCameraJson) {
   TeleopOptions o = options_for(tmp / "logs");
   o.cameras_file = tmp / "cameras.json";
   auto summary = ingest(o, tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   const auto ext = read_stream<float>(**ds, 0, "extrinsics/cam_left");
   EXPECT_EQ(ext[3], 0.5f);
@@ -636,7 +636,7 @@ TEST(TeleopIngestTest, CameraFileOverridesCameraJson) {
   EXPECT_EQ(k.fx, 31);
   EXPECT_EQ(k.cx, 16);
   o.cameras_file = tmp / "missing.json";
-  EXPECT_FALSE(make_teleop_source(o).is_ok());
+  EXPECT_FALSE(make_teleop_source(o).ok());
 }
 
 // --- Undistortion -----------------------------------------------------------------------------
@@ -686,7 +686,7 @@ TEST(TeleopIngestTest, UndistortionRestoresPinholeGeometryAndDepthValues) {
     cv::imwrite((cdir / "depth" / (std::to_string(k) + ".png")).string(), depth);
   }
   auto summary = ingest(options_for(tmp / "logs"), tmp / "ds");
-  ASSERT_TRUE(summary.is_ok()) << summary.status().message;
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   const auto& k = (*ds)->episodes()[0].cameras.at("cam_left");
   EXPECT_EQ(k.distortion_model, "none");
@@ -696,7 +696,7 @@ TEST(TeleopIngestTest, UndistortionRestoresPinholeGeometryAndDepthValues) {
 
   // Blob centroids in the stored (undistorted) image sit at the pinhole positions.
   auto rgb = (*ds)->read_array(0, "rgb/cam_left", 0, 1);
-  ASSERT_TRUE(rgb.is_ok());
+  ASSERT_TRUE(rgb.ok());
   const uint8_t* img = rgb->as<uint8_t>().data();
   double worst = 0;
   for (const auto& c : centres) {
@@ -715,7 +715,7 @@ TEST(TeleopIngestTest, UndistortionRestoresPinholeGeometryAndDepthValues) {
 
   // Depth: nearest-neighbour remap, so only values the sensor gave (or 0) appear.
   auto d = (*ds)->read_array(0, "depth/cam_left", 0, 1);
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   std::set<float> allowed;
   for (uint16_t l : levels) allowed.insert(float(l * kDepthScale));
   for (float v : d->as<float>()) ASSERT_TRUE(allowed.count(v)) << v;
@@ -730,8 +730,8 @@ std::string error_after(const std::function<void(const fs::path&)>& damage,
   const fs::path ep = write_episode(tmp / "logs" / "ep_7", spec);
   damage(ep);
   auto s = ingest(options_for(tmp / "logs"), tmp / "ds");
-  EXPECT_FALSE(s.is_ok());
-  return s.is_ok() ? "" : s.status().message;
+  EXPECT_FALSE(s.ok());
+  return s.ok() ? "" : s.status().message;
 }
 
 TEST(TeleopBadInputTest, MissingMetaField) {
@@ -830,7 +830,7 @@ TEST(TeleopBadInputTest, SkipBadListsTheEpisodeAndWritesTheRest) {
   write_episode(tmp / "logs" / "ep_2", two_camera_episode(2));
   std::ofstream(tmp / "logs/ep_1/cameras/cam_left/color/4.png", std::ios::trunc) << "xx";
   auto s = ingest(options_for(tmp / "logs"), tmp / "ds", /*skip_bad=*/true);
-  ASSERT_TRUE(s.is_ok()) << s.status().message;
+  ASSERT_TRUE(s.ok()) << s.status().message;
   ASSERT_EQ(s->skipped.size(), 1u);
   EXPECT_EQ(s->skipped[0].key, "ep_1");
   EXPECT_NE(s->skipped[0].reason.find("color/4.png"), std::string::npos);
@@ -877,7 +877,7 @@ TEST(TeleopCliTest, ResumesAndShardsMergeToTheFullRun) {
   ASSERT_EQ(r.rc, 0) << r.err;
   auto full = Dataset::open(tmp / "full");
   auto merged = Dataset::open(tmp / "merged");
-  ASSERT_TRUE(merged.is_ok());
+  ASSERT_TRUE(merged.ok());
   std::set<std::string> full_keys, merged_keys;
   for (const auto& e : (*full)->episodes()) full_keys.insert(e.key);
   for (const auto& e : (*merged)->episodes()) merged_keys.insert(e.key);
@@ -888,7 +888,7 @@ TEST(TeleopCliTest, ResumesAndShardsMergeToTheFullRun) {
     for (const auto& [stream, spec] : (*full)->manifest().streams) {
       auto a = (*full)->read_array(f->index, stream);
       auto b = (*merged)->read_array(e.index, stream);
-      ASSERT_TRUE(a.is_ok() && b.is_ok()) << stream;
+      ASSERT_TRUE(a.ok() && b.ok()) << stream;
       EXPECT_EQ(a->bytes, b->bytes) << e.key << " " << stream;
     }
     EXPECT_EQ(f->metadata, e.metadata);
@@ -916,7 +916,7 @@ TEST(TeleopCliTest, CommitEveryBatchesCommitsAndEndsWithTheSameEpisodes) {
   EXPECT_EQ(formats::list_versions(tmp / "timed").size(), 1u);
   auto each = Dataset::open(tmp / "each");
   auto batched = Dataset::open(tmp / "batched");
-  ASSERT_TRUE(each.is_ok() && batched.is_ok());
+  ASSERT_TRUE(each.ok() && batched.ok());
   ASSERT_EQ((*batched)->episodes().size(), 3u);
   for (size_t e = 0; e < 3; ++e) EXPECT_EQ((*each)->episodes()[e].key, (*batched)->episodes()[e].key);
   for (const char* bad : {"0", "-2", "1.5", "10m", "s"}) {
@@ -959,7 +959,7 @@ TEST(TeleopCliTest, ExampleRecorderScriptWritesAnIngestibleLog) {
   EXPECT_EQ(json["episodes_written"], 2);
   EXPECT_GT(json["frames_written"].get<int64_t>(), 20);
   auto ds = Dataset::open(tmp / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   EXPECT_NE((*ds)->stream("depth/cam_wrist"), nullptr);
   EXPECT_NE((*ds)->stream("extrinsics/cam_wrist"), nullptr);
 }

@@ -57,11 +57,11 @@ TEST(FillDepth, BeatsNearestNeighbourOnASyntheticSceneWithHoles) {
   ASSERT_GT(punched, size_t(h * w) / 50);
 
   const auto guided = fill_depth(holed, h, w, rgb);
-  ASSERT_TRUE(guided.is_ok()) << guided.status().message;
+  ASSERT_TRUE(guided.ok()) << guided.status().message;
   const auto plain = fill_depth(holed, h, w, {}, {.use_guide = false});
-  ASSERT_TRUE(plain.is_ok()) << plain.status().message;
+  ASSERT_TRUE(plain.ok()) << plain.status().message;
   const auto nearest = fill_depth_nearest(holed, h, w);
-  ASSERT_TRUE(nearest.is_ok()) << nearest.status().message;
+  ASSERT_TRUE(nearest.ok()) << nearest.status().message;
 
   const double rmse_guided = masked_rmse(guided->depth, truth, mask);
   const double rmse_plain = masked_rmse(plain->depth, truth, mask);
@@ -76,7 +76,7 @@ TEST(FillDepth, LeavesValidPixelsExactlyUnchanged) {
   auto [truth, rgb] = synthetic_frame(h, w);
   std::vector<float> holed = with_holes(truth, w, 10, 20, 6);
   const auto out = fill_depth(holed, h, w, rgb);
-  ASSERT_TRUE(out.is_ok()) << out.status().message;
+  ASSERT_TRUE(out.ok()) << out.status().message;
   for (size_t p = 0; p < holed.size(); ++p)
     if (holed[p] > 0) {
       ASSERT_EQ(std::memcmp(&out->depth[p], &holed[p], sizeof(float)), 0) << p;
@@ -89,7 +89,7 @@ TEST(FillDepth, FillsAConstantImageWithThatConstant) {
   std::vector<uint8_t> rgb(size_t(h * w * 3));
   for (size_t i = 0; i < rgb.size(); ++i) rgb[i] = uint8_t((i * 37) % 256);  // arbitrary guide
   const auto out = fill_depth(depth, h, w, rgb);
-  ASSERT_TRUE(out.is_ok()) << out.status().message;
+  ASSERT_TRUE(out.ok()) << out.status().message;
   EXPECT_EQ(out->holes, 102);
   EXPECT_EQ(out->filled, 102);
   for (float d : out->depth) EXPECT_NEAR(d, 1.25f, 1e-5f);
@@ -104,7 +104,7 @@ TEST(FillDepth, FillsALinearRampNearlyExactly) {
   // fill reproduces it.
   const std::vector<float> holed = with_holes(ramp, w, 4, 10, 12);
   const auto out = fill_depth(holed, h, w);
-  ASSERT_TRUE(out.is_ok()) << out.status().message;
+  ASSERT_TRUE(out.ok()) << out.status().message;
   for (size_t p = 0; p < ramp.size(); ++p) EXPECT_NEAR(out->depth[p], ramp[p], 1e-4f) << p;
 }
 
@@ -113,12 +113,12 @@ TEST(FillDepth, KeepsAnImageWithoutValidPixelsAtZero) {
   std::vector<float> depth(size_t(h * w), 0.0f);
   depth[5] = std::numeric_limits<float>::quiet_NaN();
   const auto out = fill_depth(depth, h, w);
-  ASSERT_TRUE(out.is_ok()) << out.status().message;
+  ASSERT_TRUE(out.ok()) << out.status().message;
   EXPECT_EQ(out->holes, h * w);
   EXPECT_EQ(out->filled, 0);
   for (float d : out->depth) EXPECT_EQ(d, 0.0f);
   const auto nearest = fill_depth_nearest(depth, h, w);
-  ASSERT_TRUE(nearest.is_ok());
+  ASSERT_TRUE(nearest.ok());
   for (float d : nearest->depth) EXPECT_EQ(d, 0.0f);
 }
 
@@ -126,7 +126,7 @@ TEST(FillDepth, ReturnsAnImageWithoutHolesAsItIs) {
   const int h = 10, w = 10;
   std::vector<float> depth(size_t(h * w), 2.0f);
   const auto out = fill_depth(depth, h, w);
-  ASSERT_TRUE(out.is_ok());
+  ASSERT_TRUE(out.ok());
   EXPECT_EQ(out->holes, 0);
   EXPECT_EQ(out->filled, 0);
   EXPECT_EQ(out->depth, depth);
@@ -146,21 +146,21 @@ TEST(FillDepth, TreatsNanInfAndOutOfRangeAsHoles) {
   options.min_depth = 0.1f;
   options.max_depth = 10.0f;
   const auto out = fill_depth(depth, h, w, {}, options);
-  ASSERT_TRUE(out.is_ok()) << out.status().message;
+  ASSERT_TRUE(out.ok()) << out.status().message;
   EXPECT_EQ(out->holes, 7);
   EXPECT_EQ(out->filled, 7);
   for (float d : out->depth) EXPECT_NEAR(d, 1.0f, 1e-6f);
   const auto nearest = fill_depth_nearest(depth, h, w, options);
-  ASSERT_TRUE(nearest.is_ok());
+  ASSERT_TRUE(nearest.ok());
   for (float d : nearest->depth) EXPECT_EQ(d, 1.0f);
 }
 
 TEST(FillDepth, RejectsSizesThatDoNotMatch) {
   std::vector<float> depth(12, 1.0f);
   std::vector<uint8_t> rgb(12 * 2);
-  EXPECT_FALSE(fill_depth(depth, 3, 5).is_ok());
-  EXPECT_FALSE(fill_depth(depth, 3, 4, rgb).is_ok());
-  EXPECT_FALSE(fill_depth(depth, 3, 4, {}, {.min_depth = 2, .max_depth = 1}).is_ok());
+  EXPECT_FALSE(fill_depth(depth, 3, 5).ok());
+  EXPECT_FALSE(fill_depth(depth, 3, 4, rgb).ok());
+  EXPECT_FALSE(fill_depth(depth, 3, 4, {}, {.min_depth = 2, .max_depth = 1}).ok());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -180,7 +180,7 @@ TEST(FillDepthDataset, AddsFilledDepthAsANewVersionAndResumes) {
   synth.width = 40;
   synth.height = 30;
   synth.pointmaps = false;
-  ASSERT_TRUE(formats::write_synthetic_dataset(path, synth).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(path, synth).ok());
   const int64_t before = latest_version(path);
 
   FillDepthStreamOptions options;
@@ -188,22 +188,22 @@ TEST(FillDepthDataset, AddsFilledDepthAsANewVersionAndResumes) {
   std::vector<StreamSpec> outputs;
   {
     auto ds = formats::Dataset::open(path);
-    ASSERT_TRUE(ds.is_ok());
+    ASSERT_TRUE(ds.ok());
     auto planned = plan_fill_depth(**ds, options);
-    ASSERT_TRUE(planned.is_ok()) << planned.status().message;
+    ASSERT_TRUE(planned.ok()) << planned.status().message;
     outputs = *planned;
   }
   ASSERT_EQ(outputs.size(), 1u);
   auto tally = std::make_shared<FillDepthTally>();
   auto written = add_streams(path, outputs, make_fill_depth_function(options, tally));
-  ASSERT_TRUE(written.is_ok()) << written.status().message;
+  ASSERT_TRUE(written.ok()) << written.status().message;
   EXPECT_EQ(*written, 2);
   EXPECT_GT(latest_version(path), before);
   EXPECT_EQ(tally->episodes, 2);
   EXPECT_EQ(tally->pixels, tally->frames * 40 * 30);
 
   auto ds = formats::Dataset::open(path);
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const StreamSpec* spec = (*ds)->stream("depth_filled/static");
   ASSERT_NE(spec, nullptr);
   EXPECT_EQ(spec->dtype, DType::kFloat32);
@@ -215,7 +215,7 @@ TEST(FillDepthDataset, AddsFilledDepthAsANewVersionAndResumes) {
   for (const auto& e : (*ds)->episodes()) {
     auto depth = (*ds)->read_array(e.index, "depth/static");
     auto filled = (*ds)->read_array(e.index, "depth_filled/static");
-    ASSERT_TRUE(depth.is_ok() && filled.is_ok());
+    ASSERT_TRUE(depth.ok() && filled.ok());
     const auto d = depth->as<float>(), f = filled->as<float>();
     ASSERT_EQ(d.size(), f.size());
     for (size_t i = 0; i < d.size(); ++i) {
@@ -229,11 +229,11 @@ TEST(FillDepthDataset, AddsFilledDepthAsANewVersionAndResumes) {
   // A re-run finds every episode done and writes nothing; the other camera can be added.
   const int64_t after = latest_version(path);
   auto again = fill_depth_dataset(path, {.cameras = {"static"}});
-  ASSERT_TRUE(again.is_ok()) << again.status().message;
+  ASSERT_TRUE(again.ok()) << again.status().message;
   EXPECT_EQ(again->episodes, 0);
   EXPECT_EQ(latest_version(path), after);
   auto rest = fill_depth_dataset(path, {});
-  ASSERT_TRUE(rest.is_ok()) << rest.status().message;
+  ASSERT_TRUE(rest.ok()) << rest.status().message;
   EXPECT_EQ(rest->cameras, (std::vector<std::string>{"gripper"}));
   EXPECT_EQ(rest->episodes, 2);
 }
@@ -242,17 +242,17 @@ TEST(FillDepthDataset, AddsFilledDepthAsANewVersionAndResumes) {
 void write_dataset(const std::filesystem::path& path, const StreamSpec& depth,
                    const StreamSpec& rgb) {
   auto writer = formats::DatasetWriter::open(path);
-  ASSERT_TRUE(writer.is_ok()) << writer.status().message;
-  ASSERT_TRUE((*writer)->declare_stream(depth).is_ok());
-  ASSERT_TRUE((*writer)->declare_stream(rgb).is_ok());
+  ASSERT_TRUE(writer.ok()) << writer.status().message;
+  ASSERT_TRUE((*writer)->declare_stream(depth).ok());
+  ASSERT_TRUE((*writer)->declare_stream(rgb).ok());
   auto ep = (*writer)->begin_episode("ep0", {depth.name, rgb.name});
-  ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+  ASSERT_TRUE(ep.ok()) << ep.status().message;
   const std::vector<uint8_t> d(size_t(2 * depth.step_bytes()), 1);
   const std::vector<uint8_t> c(size_t(2 * rgb.step_bytes()), 100);
-  ASSERT_TRUE((*ep)->append(depth.name, d.data(), d.size()).is_ok());
-  ASSERT_TRUE((*ep)->append(rgb.name, c.data(), c.size()).is_ok());
-  ASSERT_TRUE((*ep)->finish().is_ok());
-  ASSERT_TRUE((*writer)->close().is_ok());
+  ASSERT_TRUE((*ep)->append(depth.name, d.data(), d.size()).ok());
+  ASSERT_TRUE((*ep)->append(rgb.name, c.data(), c.size()).ok());
+  ASSERT_TRUE((*ep)->finish().ok());
+  ASSERT_TRUE((*writer)->close().ok());
 }
 
 StreamSpec spec(std::string name, DType dtype, std::vector<int64_t> shape,
@@ -272,7 +272,7 @@ TEST(FillDepthDataset, RejectsDepthWhoseShapeDoesNotMatchRgbAndWritesNothing) {
                 spec("rgb/cam", DType::kUInt8, {8, 8, 3}));
   const int64_t before = latest_version(path);
   auto result = fill_depth_dataset(path, {});
-  ASSERT_FALSE(result.is_ok());
+  ASSERT_FALSE(result.ok());
   const std::string& message = result.status().message;
   EXPECT_NE(message.find("dataset " + path.string()), std::string::npos) << message;
   EXPECT_NE(message.find("episode 0 ('ep0')"), std::string::npos) << message;
@@ -284,7 +284,7 @@ TEST(FillDepthDataset, RejectsDepthWhoseShapeDoesNotMatchRgbAndWritesNothing) {
   FillDepthStreamOptions options;
   options.fill.use_guide = false;
   auto unguided = fill_depth_dataset(path, options);
-  ASSERT_TRUE(unguided.is_ok()) << unguided.status().message;
+  ASSERT_TRUE(unguided.ok()) << unguided.status().message;
   EXPECT_EQ(unguided->frames, 2);
 }
 
@@ -296,7 +296,7 @@ TEST(FillDepthDataset, RejectsUint16DepthWithoutAUsableScaleAndWritesNothing) {
                 spec("rgb/cam", DType::kUInt8, {4, 5, 3}));
   const int64_t before = latest_version(path);
   auto result = fill_depth_dataset(path, {.cameras = {"cam"}});
-  ASSERT_FALSE(result.is_ok());
+  ASSERT_FALSE(result.ok());
   const std::string& message = result.status().message;
   EXPECT_NE(message.find("episode 0 ('ep0'), camera 'cam', stream 'depth/cam'"), std::string::npos)
       << message;
@@ -311,11 +311,11 @@ TEST(FillDepthDataset, ConvertsUint16DepthToMetres) {
   write_dataset(path, spec("depth/cam", DType::kUInt16, {4, 5}, {{"depth_scale", 0.001}}),
                 spec("rgb/cam", DType::kUInt8, {4, 5, 3}));
   auto result = fill_depth_dataset(path, {});
-  ASSERT_TRUE(result.is_ok()) << result.status().message;
+  ASSERT_TRUE(result.ok()) << result.status().message;
   auto ds = formats::Dataset::open(path);
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   auto filled = (*ds)->read_array(0, "depth_filled/cam");
-  ASSERT_TRUE(filled.is_ok());
+  ASSERT_TRUE(filled.ok());
   for (float f : filled->as<float>()) EXPECT_FLOAT_EQ(f, 257 * 0.001f);  // bytes 0x0101
 }
 
@@ -325,7 +325,7 @@ TEST(FillDepthDataset, NamesAnUnknownCamera) {
   write_dataset(path, spec("depth/cam", DType::kFloat32, {4, 5}),
                 spec("rgb/cam", DType::kUInt8, {4, 5, 3}));
   auto result = fill_depth_dataset(path, {.cameras = {"wrist"}});
-  ASSERT_FALSE(result.is_ok());
+  ASSERT_FALSE(result.ok());
   EXPECT_NE(result.status().message.find("camera 'wrist' has no stream 'depth/wrist'"),
             std::string::npos)
       << result.status().message;

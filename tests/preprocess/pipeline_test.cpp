@@ -16,7 +16,6 @@ namespace {
 using formats::Array;
 using formats::DType;
 using formats::EpisodeInfo;
-using formats::Result;
 using formats::StreamSpec;
 using pmp::testing::TempDir;
 
@@ -52,7 +51,7 @@ void make_dataset(const std::filesystem::path& path, int episodes = 3) {
   o.width = o.height = 8;
   o.cameras = {"static"};
   o.pointmaps = false;
-  ASSERT_TRUE(formats::write_synthetic_dataset(path, o).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(path, o).ok());
 }
 
 int64_t latest(const std::filesystem::path& path) { return formats::list_versions(path).back(); }
@@ -62,17 +61,17 @@ TEST(Pipeline, AddsStreamsToEveryEpisodeAndSkipsDoneEpisodesOnReRun) {
   make_dataset(dir / "ds");
   int calls = 0;
   auto r = add_streams(dir / "ds", {scalar("a")}, fill({"a"}, &calls));
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   EXPECT_EQ(*r, 3);
   EXPECT_EQ(calls, 3);
   const int64_t v = latest(dir / "ds");
   auto again = add_streams(dir / "ds", {scalar("a")}, fill({"a"}, &calls));
-  ASSERT_TRUE(again.is_ok());
+  ASSERT_TRUE(again.ok());
   EXPECT_EQ(*again, 0);
   EXPECT_EQ(calls, 3);
   EXPECT_EQ(latest(dir / "ds"), v);
   auto ds = formats::Dataset::open(dir / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   EXPECT_EQ((*ds)->read_array(2, "a")->as<float>()[0], 2.0f);
 }
 
@@ -82,17 +81,17 @@ TEST(Pipeline, AnInterruptedRunResumesWhereItStopped) {
   const int64_t before = latest(dir / "ds");
   // Fails on episode 1: episode 0 stays committed.
   auto failing = [&](const formats::Dataset& d, const EpisodeInfo& e) -> Result<EpisodeOutputs> {
-    if (e.index == 1) return formats::make_error(formats::StatusCode::kInvalidArgument, "boom");
+    if (e.index == 1) return pmp::make_error(pmp::StatusCode::kInvalidArgument, "boom");
     return fill({"a"})(d, e);
   };
   auto r = add_streams(dir / "ds", {scalar("a")}, failing);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("dataset " + (dir / "ds").string()), std::string::npos);
   EXPECT_NE(r.status().message.find("boom"), std::string::npos);
   EXPECT_EQ(latest(dir / "ds"), before + 1);
   int calls = 0;
   auto resumed = add_streams(dir / "ds", {scalar("a")}, fill({"a"}, &calls));
-  ASSERT_TRUE(resumed.is_ok()) << resumed.status().message;
+  ASSERT_TRUE(resumed.ok()) << resumed.status().message;
   EXPECT_EQ(*resumed, 2);
   EXPECT_EQ(calls, 2);
 }
@@ -102,9 +101,9 @@ TEST(Pipeline, AFailureOnTheFirstEpisodeCommitsNothing) {
   make_dataset(dir / "ds");
   const int64_t before = latest(dir / "ds");
   auto failing = [](const formats::Dataset&, const EpisodeInfo&) -> Result<EpisodeOutputs> {
-    return formats::make_error(formats::StatusCode::kInvalidArgument, "bad input");
+    return pmp::make_error(pmp::StatusCode::kInvalidArgument, "bad input");
   };
-  EXPECT_FALSE(add_streams(dir / "ds", {scalar("a")}, failing).is_ok());
+  EXPECT_FALSE(add_streams(dir / "ds", {scalar("a")}, failing).ok());
   EXPECT_EQ(latest(dir / "ds"), before);
   auto ds = formats::Dataset::open(dir / "ds");
   EXPECT_EQ((*ds)->stream("a"), nullptr);
@@ -113,11 +112,11 @@ TEST(Pipeline, AFailureOnTheFirstEpisodeCommitsNothing) {
 TEST(Pipeline, RejectsEpisodesThatHoldOnlySomeOfTheOutputs) {
   TempDir dir;
   make_dataset(dir / "ds");
-  ASSERT_TRUE(add_streams(dir / "ds", {scalar("a")}, fill({"a"})).is_ok());
+  ASSERT_TRUE(add_streams(dir / "ds", {scalar("a")}, fill({"a"})).ok());
   const int64_t v = latest(dir / "ds");
   auto r = add_streams(dir / "ds", {scalar("a"), scalar("b")}, fill({"a", "b"}));
-  ASSERT_FALSE(r.is_ok());
-  EXPECT_EQ(r.status().code, formats::StatusCode::kAlreadyExists);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code, pmp::StatusCode::kAlreadyExists);
   EXPECT_NE(r.status().message.find("already has 'a'"), std::string::npos) << r.status().message;
   EXPECT_EQ(latest(dir / "ds"), v);
 }
@@ -129,14 +128,14 @@ TEST(Pipeline, ValidateAllFirstWritesNothingWhenAnyEpisodeFails) {
   PipelineOptions o;
   o.validate_all_first = true;
   auto failing = [&](const formats::Dataset& d, const EpisodeInfo& e) -> Result<EpisodeOutputs> {
-    if (e.index == 2) return formats::make_error(formats::StatusCode::kInvalidArgument, "last");
+    if (e.index == 2) return pmp::make_error(pmp::StatusCode::kInvalidArgument, "last");
     return fill({"a"})(d, e);
   };
-  EXPECT_FALSE(add_streams(dir / "ds", {scalar("a")}, failing, o).is_ok());
+  EXPECT_FALSE(add_streams(dir / "ds", {scalar("a")}, failing, o).ok());
   EXPECT_EQ(latest(dir / "ds"), before);
   // Success commits all episodes as one new version.
   auto r = add_streams(dir / "ds", {scalar("a")}, fill({"a"}), o);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   EXPECT_EQ(latest(dir / "ds"), before + 1);
 }
 
@@ -154,10 +153,10 @@ TEST(Pipeline, OutputsOfTheWrongShapeOrUndeclaredNamesAreRefused) {
     return out;
   };
   auto r = add_streams(dir / "ds", {scalar("a")}, wrong);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("wrong dtype or shape"), std::string::npos);
   auto extra = add_streams(dir / "ds", {scalar("a")}, fill({"a", "z"}));
-  ASSERT_FALSE(extra.is_ok());
+  ASSERT_FALSE(extra.ok());
   EXPECT_NE(extra.status().message.find("'z'"), std::string::npos);
   EXPECT_EQ(latest(dir / "ds"), before);
 }
@@ -168,7 +167,7 @@ TEST(Pipeline, ReportsProgressPerEpisode) {
   std::vector<std::pair<size_t, size_t>> seen;
   PipelineOptions o;
   o.progress = [&](size_t done, size_t total) { seen.emplace_back(done, total); };
-  ASSERT_TRUE(add_streams(dir / "ds", {scalar("a")}, fill({"a"}), o).is_ok());
+  ASSERT_TRUE(add_streams(dir / "ds", {scalar("a")}, fill({"a"}), o).ok());
   const std::vector<std::pair<size_t, size_t>> want = {{1, 3}, {2, 3}, {3, 3}};
   EXPECT_EQ(seen, want);
 }

@@ -50,7 +50,7 @@ TEST(Unproject, OpenCvPointsMatchHandComputedOnes) {
   std::vector<float> depth(12, 2.0f);
   depth[5] = 4.0f;  // u = 1, v = 1
   // Pose: translate by (1, 2, 3).
-  const Mat4 pose = {1, 0, 0, 1, 0, 1, 0, 2, 0, 0, 1, 3, 0, 0, 0, 1};
+  const Pose pose = {1, 0, 0, 1, 0, 1, 0, 2, 0, 0, 1, 3, 0, 0, 0, 1};
   std::vector<float> pts(36);
   std::vector<uint8_t> valid(12);
   EXPECT_EQ(unproject_depth(depth.data(), k, pose, {}, pts.data(), valid.data()), 12);
@@ -69,15 +69,15 @@ TEST(Unproject, OpenGlConventionFlipsYAndZOfTheCameraPoint) {
   std::vector<float> depth(12, 2.0f);
   std::vector<float> pts(36);
   std::vector<uint8_t> valid(12);
-  unproject_depth(depth.data(), k, identity4(), {}, pts.data(), valid.data());
+  unproject_depth(depth.data(), k, identity_pose(), {}, pts.data(), valid.data());
   // u = 3, v = 2: x = (3 - 2) * 2 / 100 = 0.02, y = -(2 - 1) * 2 / 50 = -0.04, z = -2.
   const size_t i = 3 * (2 * 4 + 3);
   EXPECT_NEAR(pts[i], 0.02, 1e-6);
   EXPECT_NEAR(pts[i + 1], -0.04, 1e-6);
   EXPECT_NEAR(pts[i + 2], -2.0, 1e-6);
   // An OpenGL pose equals the OpenCV pose times diag(1, -1, -1, 1): same world points.
-  const Mat4 gl_pose = {0, 0, 1, 0.5, 1, 0, 0, 0, 0, 1, 0, 1, 0, 0, 0, 1};
-  const Mat4 cv_pose = mul4(gl_pose, {1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1});
+  const Pose gl_pose = {0, 0, 1, 0.5, 1, 0, 0, 0, 0, 1, 0, 1, 0, 0, 0, 1};
+  const Pose cv_pose = multiply(gl_pose, {1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1});
   std::vector<float> gl(36), cv(36);
   unproject_depth(depth.data(), k, gl_pose, {}, gl.data(), valid.data());
   unproject_depth(depth.data(), small_camera(), cv_pose, {}, cv.data(), valid.data());
@@ -94,14 +94,14 @@ TEST(Unproject, EveryPixelOfAnOddWidthRowMatchesADoublePrecisionReferenceOnEvery
     k.height = 5;
     k.cx = 6.2;
     k.cy = 2.1;
-    const Mat4 pose = {0.8, -0.6, 0, 0.3, 0.6, 0.8, 0, -0.2, 0, 0, 1, 0.7, 0, 0, 0, 1};
+    const Pose pose = {0.8, -0.6, 0, 0.3, 0.6, 0.8, 0, -0.2, 0, 0, 1, 0.7, 0, 0, 0, 1};
     const size_t n_px = 29 * 5;
     std::vector<float> depth(n_px);
     for (size_t i = 0; i < depth.size(); ++i)
       depth[i] = (i % 7 == 3) ? 0.0f : 0.5f + 0.003f * float(i);
     depth[20] = NAN;
     UnprojectOptions o;
-    o.box = Box{{-10, -10, -10}, {10, 10, 1.4345f}};
+    o.box = Box3{{-10, -10, -10}, {10, 10, 1.4345f}};
     std::vector<float> pts(n_px * 3);
     std::vector<uint8_t> valid(n_px);
     const int64_t n = unproject_depth(depth.data(), k, pose, o, pts.data(), valid.data());
@@ -134,7 +134,7 @@ TEST(Unproject, MasksByDepthRangeInvalidValuesAndBox) {
   o.max_depth = 2.0f;
   std::vector<float> pts(36, 7.0f);
   std::vector<uint8_t> valid(12, 7);
-  EXPECT_EQ(unproject_depth(depth.data(), k, identity4(), o, pts.data(), valid.data()), 6);
+  EXPECT_EQ(unproject_depth(depth.data(), k, identity_pose(), o, pts.data(), valid.data()), 6);
   const std::vector<uint8_t> expected = {0, 0, 0, 0, 0, 1, 1, 1, 0, 1, 1, 1};
   EXPECT_EQ(valid, expected);
   for (size_t i = 0; i < 12; ++i)
@@ -142,8 +142,8 @@ TEST(Unproject, MasksByDepthRangeInvalidValuesAndBox) {
       EXPECT_EQ(pts[3 * i] + pts[3 * i + 1] + pts[3 * i + 2], 0.0f) << i;
     }
   // A box in the output frame: only x >= 0 (u >= 2) survives.
-  o.box = Box{{0.0f, -10, -10}, {10, 10, 10}};
-  unproject_depth(depth.data(), k, identity4(), o, pts.data(), valid.data());
+  o.box = Box3{{0.0f, -10, -10}, {10, 10, 10}};
+  unproject_depth(depth.data(), k, identity_pose(), o, pts.data(), valid.data());
   const std::vector<uint8_t> boxed = {0, 0, 0, 0, 0, 0, 1, 1, 0, 0, 1, 1};
   EXPECT_EQ(valid, boxed);
 }
@@ -157,7 +157,7 @@ TEST(Unproject, Uint16DepthUsesTheScaleAndFloat16OutputMatchesFloat32) {
   std::vector<float> a(36), b(36);
   std::vector<uint16_t> half(36);
   std::vector<uint8_t> valid(12);
-  const Mat4 pose = {0, -1, 0, 0.3, 1, 0, 0, -0.2, 0, 0, 1, 0.7, 0, 0, 0, 1};
+  const Pose pose = {0, -1, 0, 0.3, 1, 0, 0, -0.2, 0, 0, 1, 0.7, 0, 0, 0, 1};
   unproject_depth(mm.data(), k, pose, o, a.data(), valid.data());
   unproject_depth(metres.data(), k, pose, {}, b.data(), valid.data());
   unproject_depth(metres.data(), k, pose, {}, half.data(), valid.data(), PointDType::kFloat16);
@@ -169,22 +169,22 @@ TEST(Unproject, Uint16DepthUsesTheScaleAndFloat16OutputMatchesFloat32) {
 
 TEST(Unproject, MovingWristCameraMatchesTheGeneratorsPointMaps) {
   TempDir dir;
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(true)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(true)).ok());
   auto ds = formats::Dataset::open(dir / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   const auto& e = (*ds)->episodes()[1];
   const Intrinsics k = e.cameras.at("gripper");
   auto depth = (*ds)->read_array(1, "depth/gripper");
   auto extr = (*ds)->read_array(1, "extrinsics/gripper");
   auto expected = (*ds)->read_array(1, "pointmap/gripper");
   auto expected_valid = (*ds)->read_array(1, "pointmap_valid/gripper");
-  ASSERT_TRUE(depth.is_ok() && extr.is_ok() && expected.is_ok() && expected_valid.is_ok());
+  ASSERT_TRUE(depth.ok() && extr.ok() && expected.ok() && expected_valid.ok());
   const size_t frame = size_t(k.width) * size_t(k.height);
   std::vector<float> pts(frame * 3);
   std::vector<uint8_t> valid(frame);
   std::set<double> first_elements;  // the pose really changes per step
   for (int64_t t = 0; t < e.num_steps; ++t) {
-    Mat4 pose;
+    Pose pose;
     std::copy_n(extr->as<double>().data() + 16 * t, 16, pose.begin());
     first_elements.insert(pose[3]);
     unproject_depth(depth->as<float>().data() + size_t(t) * frame, k, pose, {}, pts.data(),
@@ -248,19 +248,19 @@ TEST(Intrinsics, RescalingKeepsAPointAtTheSameRelativeImageLocation) {
 TEST(PointmapJob, AddsStreamsAsANewVersionKeepsSourcesAndReRunAddsNothing) {
   TempDir dir;
   const auto ds_path = dir / "ds";
-  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).is_ok());
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ref", synthetic(true)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ref", synthetic(true)).ok());
   const int64_t before = formats::list_versions(ds_path).back();
   auto src = formats::Dataset::open(ds_path);
-  ASSERT_TRUE(src.is_ok());
+  ASSERT_TRUE(src.ok());
   PointmapJobOptions o;
   auto r = compute_pointmaps(ds_path, o);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   EXPECT_EQ(r->episodes_written, 2);
   EXPECT_GT(r->version_after, before);
   auto ds = formats::Dataset::open(ds_path);
   auto ref = formats::Dataset::open(dir / "ref");
-  ASSERT_TRUE(ds.is_ok() && ref.is_ok());
+  ASSERT_TRUE(ds.ok() && ref.ok());
   for (const auto& cam : {"static", "gripper"}) {
     const std::string c = cam;
     ASSERT_NE((*ds)->stream("pointmap/" + c), nullptr);
@@ -269,7 +269,7 @@ TEST(PointmapJob, AddsStreamsAsANewVersionKeepsSourcesAndReRunAddsNothing) {
     for (int64_t e = 0; e < 2; ++e) {
       auto got = (*ds)->read_array(e, "pointmap/" + c);
       auto want = (*ref)->read_array(e, "pointmap/" + c);
-      ASSERT_TRUE(got.is_ok() && want.is_ok());
+      ASSERT_TRUE(got.ok() && want.ok());
       auto g = got->as<float>(), w = want->as<float>();
       ASSERT_EQ(g.size(), w.size());
       for (size_t i = 0; i < g.size(); ++i) ASSERT_NEAR(g[i], w[i], 1e-4) << i;
@@ -279,7 +279,7 @@ TEST(PointmapJob, AddsStreamsAsANewVersionKeepsSourcesAndReRunAddsNothing) {
     }
   }
   auto again = compute_pointmaps(ds_path, o);
-  ASSERT_TRUE(again.is_ok()) << again.status().message;
+  ASSERT_TRUE(again.ok()) << again.status().message;
   EXPECT_EQ(again->episodes_written, 0);
   EXPECT_EQ(formats::list_versions(ds_path).back(), r->version_after);
 }
@@ -287,15 +287,15 @@ TEST(PointmapJob, AddsStreamsAsANewVersionKeepsSourcesAndReRunAddsNothing) {
 TEST(PointmapJob, ResizedOutputsGoToANewAlignedCamera) {
   TempDir dir;
   const auto ds_path = dir / "ds";
-  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).ok());
   PointmapJobOptions o;
   o.cameras = {"gripper"};
   o.size = std::make_pair(16, 12);
   o.dtype = PointDType::kFloat16;
   auto r = compute_pointmaps(ds_path, o);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   auto ds = formats::Dataset::open(ds_path);
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   for (const char* s : {"pointmap/gripper_16x12", "pointmap_valid/gripper_16x12",
                         "depth/gripper_16x12", "rgb/gripper_16x12", "extrinsics/gripper_16x12"})
     ASSERT_NE((*ds)->stream(s), nullptr) << s;
@@ -309,43 +309,43 @@ TEST(PointmapJob, BadInputGivesAClearErrorAndLeavesTheVersionUnchanged) {
   TempDir dir;
   const auto ds_path = dir / "ds";
   auto opts = synthetic(false);
-  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, opts).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, opts).ok());
   {
     // A camera with depth but no intrinsics, in the second episode only, and a depth stream of
     // the wrong shape for its intrinsics.
     auto w = formats::DatasetWriter::open(ds_path);
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     formats::StreamSpec d;
     d.name = "depth/extra";
     d.shape = {5, 5};
-    ASSERT_TRUE((*w)->declare_stream(d).is_ok());
+    ASSERT_TRUE((*w)->declare_stream(d).ok());
     formats::StreamSpec x;
     x.name = "extrinsics/extra";
     x.dtype = DType::kFloat64;
     x.shape = {4, 4};
-    ASSERT_TRUE((*w)->declare_stream(x).is_ok());
+    ASSERT_TRUE((*w)->declare_stream(x).ok());
     for (int64_t e = 0; e < 2; ++e) {
       const int64_t steps = (*w)->manifest().episodes[size_t(e)].num_steps;
       auto ep = (*w)->extend_episode(e, {"depth/extra", "extrinsics/extra"});
-      ASSERT_TRUE(ep.is_ok());
+      ASSERT_TRUE(ep.ok());
       std::vector<float> depth(size_t(steps) * 25, 1.0f);
       std::vector<double> pose;
       for (int64_t t = 0; t < steps; ++t)
-        for (double v : identity4()) pose.push_back(v);
+        for (double v : identity_pose()) pose.push_back(v);
       Intrinsics k = small_camera();
       k.width = e == 0 ? 5 : 6;  // episode 1: 6 wide, depth 5 wide
       k.height = 5;
       (*ep)->set_camera("extra", k);
-      ASSERT_TRUE((*ep)->append<float>("depth/extra", depth).is_ok());
-      ASSERT_TRUE((*ep)->append<double>("extrinsics/extra", pose).is_ok());
-      ASSERT_TRUE((*ep)->finish().is_ok());
+      ASSERT_TRUE((*ep)->append<float>("depth/extra", depth).ok());
+      ASSERT_TRUE((*ep)->append<double>("extrinsics/extra", pose).ok());
+      ASSERT_TRUE((*ep)->finish().ok());
     }
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   const int64_t before = formats::list_versions(ds_path).back();
   PointmapJobOptions o;
   auto r = compute_pointmaps(ds_path, o);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   const std::string& m = r.status().message;
   EXPECT_NE(m.find("dataset " + ds_path.string()), std::string::npos) << m;
   EXPECT_NE(m.find("episode 1"), std::string::npos) << m;
@@ -355,40 +355,40 @@ TEST(PointmapJob, BadInputGivesAClearErrorAndLeavesTheVersionUnchanged) {
   // A camera with no intrinsics at all.
   o.cameras = {"nosuch"};
   r = compute_pointmaps(ds_path, o);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("nosuch"), std::string::npos);
   EXPECT_EQ(formats::list_versions(ds_path).back(), before);
   // The good cameras alone work.
   o.cameras = {"static"};
-  EXPECT_TRUE(compute_pointmaps(ds_path, o).is_ok());
+  EXPECT_TRUE(compute_pointmaps(ds_path, o).ok());
 }
 
 TEST(PointmapJob, CameraWithoutIntrinsicsIsRefusedBeforeWriting) {
   TempDir dir;
   const auto ds_path = dir / "ds";
-  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(ds_path, synthetic(false)).ok());
   {
     auto w = formats::DatasetWriter::open(ds_path);
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     formats::StreamSpec d;
     d.name = "depth/bare";
     d.shape = {3, 4};
-    ASSERT_TRUE((*w)->declare_stream(d).is_ok());
+    ASSERT_TRUE((*w)->declare_stream(d).ok());
     for (int64_t e = 0; e < 2; ++e) {
       const int64_t steps = (*w)->manifest().episodes[size_t(e)].num_steps;
       auto ep = (*w)->extend_episode(e, {"depth/bare"});
-      ASSERT_TRUE(ep.is_ok());
+      ASSERT_TRUE(ep.ok());
       std::vector<float> depth(size_t(steps) * 12, 1.0f);
-      ASSERT_TRUE((*ep)->append<float>("depth/bare", depth).is_ok());
-      ASSERT_TRUE((*ep)->finish().is_ok());
+      ASSERT_TRUE((*ep)->append<float>("depth/bare", depth).ok());
+      ASSERT_TRUE((*ep)->finish().ok());
     }
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   const int64_t before = formats::list_versions(ds_path).back();
   PointmapJobOptions o;
   o.frame = "camera";
   auto r = compute_pointmaps(ds_path, o);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("camera 'bare': no intrinsics"), std::string::npos)
       << r.status().message;
   EXPECT_EQ(formats::list_versions(ds_path).back(), before);
@@ -398,18 +398,18 @@ TEST(PointmapJob, CameraWithoutIntrinsicsIsRefusedBeforeWriting) {
 
 TEST(Normalizers, StatisticsMatchADirectTwoPassComputation) {
   TempDir dir;
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(true)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(true)).ok());
   auto ds = formats::Dataset::open(dir / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   auto n = compute_normalizers(**ds, default_stat_streams(**ds));
-  ASSERT_TRUE(n.is_ok()) << n.status().message;
+  ASSERT_TRUE(n.ok()) << n.status().message;
   ASSERT_TRUE(n->streams.count("actions") && n->streams.count("state"));
   ASSERT_TRUE(n->streams.count("pointmap/static"));
   // Direct computation for actions.
   std::vector<std::vector<double>> values(8);
   for (const auto& e : (*ds)->episodes()) {
     auto a = (*ds)->read_array(e.index, "actions");
-    ASSERT_TRUE(a.is_ok());
+    ASSERT_TRUE(a.ok());
     auto f = a->as<float>();
     for (size_t i = 0; i < f.size(); ++i) values[i % 8].push_back(f[i]);
   }
@@ -455,13 +455,13 @@ TEST(Normalizers, StatisticsMatchADirectTwoPassComputation) {
 
 TEST(Normalizers, ApplyThenInvertIsTheIdentityAndJsonRoundTrips) {
   TempDir dir;
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(false)).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "ds", synthetic(false)).ok());
   auto ds = formats::Dataset::open(dir / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   auto n = compute_normalizers(**ds, {"actions"});
-  ASSERT_TRUE(n.is_ok()) << n.status().message;
+  ASSERT_TRUE(n.ok()) << n.status().message;
   auto a = (*ds)->read_array(0, "actions");
-  ASSERT_TRUE(a.is_ok());
+  ASSERT_TRUE(a.ok());
   const auto& sn = n->streams.at("actions");
   const std::vector<float> original(a->as<float>().begin(), a->as<float>().end());
   for (auto kind : {NormKind::kMinMax, NormKind::kMeanStd}) {
@@ -477,15 +477,15 @@ TEST(Normalizers, ApplyThenInvertIsTheIdentityAndJsonRoundTrips) {
       EXPECT_NEAR(v[i], original[i], 1e-5 * (1 + std::abs(original[i])));
   }
   auto back = normalizers_from_json(to_json(*n));
-  ASSERT_TRUE(back.is_ok()) << back.status().message;
+  ASSERT_TRUE(back.ok()) << back.status().message;
   EXPECT_EQ(to_json(*back), to_json(*n));
   // Stored in the attrs as a new version, other attrs kept.
   const auto attrs_before = (*ds)->manifest().attrs;
   auto v = store_normalizers(dir / "ds", *n);
-  ASSERT_TRUE(v.is_ok()) << v.status().message;
+  ASSERT_TRUE(v.ok()) << v.status().message;
   EXPECT_EQ(*v, (*ds)->version() + 1);
   auto after = formats::Dataset::open(dir / "ds");
-  ASSERT_TRUE(after.is_ok());
+  ASSERT_TRUE(after.ok());
   EXPECT_EQ((*after)->manifest().attrs["normalizers"], to_json(*n));
   for (const auto& [key, value] : attrs_before.items())
     EXPECT_EQ((*after)->manifest().attrs[key], value) << key;

@@ -47,8 +47,8 @@ std::vector<float> synthetic_cloud(int size, int cameras) {
 std::vector<int64_t> fps(std::span<const float> p, int64_t n, int64_t start, Backend b,
                          int threads = 0) {
   auto r = farthest_point_sampling(p, n, start, b, {.threads = threads});
-  EXPECT_TRUE(r.is_ok()) << r.status().message;
-  return r.is_ok() ? *r : std::vector<int64_t>{};
+  EXPECT_TRUE(r.ok()) << r.status().message;
+  return r.ok() ? *r : std::vector<int64_t>{};
 }
 
 float d2(std::span<const float> p, size_t i, const float* q) {
@@ -150,9 +150,9 @@ TEST(SamplingTest, FpsBreaksTiesOfFloatDistancesAsPclDoes) {
 
 TEST(SamplingTest, FpsRejectsBadArguments) {
   const auto p = random_cloud(10, 1);
-  EXPECT_FALSE(farthest_point_sampling(p, 11, 0).is_ok());
-  EXPECT_FALSE(farthest_point_sampling(p, 3, 10).is_ok());
-  EXPECT_FALSE(farthest_point_sampling(std::span(p).first(29), 3, 0).is_ok());
+  EXPECT_FALSE(farthest_point_sampling(p, 11, 0).ok());
+  EXPECT_FALSE(farthest_point_sampling(p, 3, 10).ok());
+  EXPECT_FALSE(farthest_point_sampling(std::span(p).first(29), 3, 0).ok());
   EXPECT_TRUE(farthest_point_sampling(p, 0, 0)->empty());
 }
 
@@ -167,8 +167,8 @@ TEST(SamplingTest, KnnNeighbourSetsEqualPclAndBruteForce) {
     const int64_t k = 32;
     auto mine = knn(p, q, k);
     auto ref = knn(p, q, k, Backend::kPcl);
-    ASSERT_TRUE(mine.is_ok()) << mine.status().message;
-    ASSERT_TRUE(ref.is_ok()) << ref.status().message;
+    ASSERT_TRUE(mine.ok()) << mine.status().message;
+    ASSERT_TRUE(ref.ok()) << ref.status().message;
     const auto brute = brute_knn(p, q, k);
     expect_same_neighbours(p, q, *mine, *ref, k);
     expect_same_neighbours(p, q, *mine, brute, k);
@@ -185,21 +185,21 @@ TEST(SamplingTest, KnnWithKAboveTheCloudSizeIsAnError) {
   const auto p = random_cloud(10, 1);
   const std::vector<float> q = {0, 0, 0};
   const auto r = knn(p, q, 11);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("1 <= k <= N"), std::string::npos);
-  EXPECT_FALSE(knn(p, q, 0).is_ok());
+  EXPECT_FALSE(knn(p, q, 0).ok());
   auto all = knn(p, q, 10);
-  ASSERT_TRUE(all.is_ok());
+  ASSERT_TRUE(all.ok());
   EXPECT_EQ(std::set<int64_t>(all->begin(), all->end()).size(), 10u);
 }
 
 TEST(SamplingTest, FpsPaddedRepeatsTheSelectionForSmallClouds) {
   const auto p = random_cloud(5, 2);
   auto r = fps_padded(p, 12);
-  ASSERT_TRUE(r.is_ok());
+  ASSERT_TRUE(r.ok());
   ASSERT_EQ(r->size(), 12u);
   for (size_t i = 5; i < 12; ++i) EXPECT_EQ((*r)[i], (*r)[i % 5]);
-  EXPECT_FALSE(fps_padded({}, 4).is_ok());
+  EXPECT_FALSE(fps_padded({}, 4).ok());
 }
 
 class CloudDatasetTest : public ::testing::Test {
@@ -209,7 +209,7 @@ class CloudDatasetTest : public ::testing::Test {
     options_.steps = 3;
     options_.width = options_.height = 32;
     options_.pointmaps = true;
-    ASSERT_TRUE(formats::write_synthetic_dataset(path(), options_).is_ok());
+    ASSERT_TRUE(formats::write_synthetic_dataset(path(), options_).ok());
   }
   std::filesystem::path path() const { return dir_ / "ds"; }
   testing::TempDir dir_;
@@ -221,9 +221,9 @@ TEST_F(CloudDatasetTest, PointcloudAddsANewVersionWithTheRightShapesInsideTheBox
   PointCloudOptions o;
   o.points = 256;
   o.source.color = true;
-  o.source.box = std::array<float, 6>{-0.3f, -0.3f, -0.05f, 0.3f, 0.3f, 0.5f};
+  o.source.box = Box3{{-0.3f, -0.3f, -0.05f}, {0.3f, 0.3f, 0.5f}};
   auto r = add_pointcloud_stream(path(), o);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   EXPECT_EQ(*r, 2);
   auto ds = *formats::Dataset::open(path());
   EXPECT_GT(ds->version(), before);
@@ -231,14 +231,14 @@ TEST_F(CloudDatasetTest, PointcloudAddsANewVersionWithTheRightShapesInsideTheBox
   EXPECT_EQ(ds->stream("pointcloud")->shape, (std::vector<int64_t>{256, 6}));
   for (const auto& e : ds->episodes()) {
     auto a = ds->read_array(e.index, "pointcloud");
-    ASSERT_TRUE(a.is_ok()) << a.status().message;
+    ASSERT_TRUE(a.ok()) << a.status().message;
     EXPECT_EQ(a->shape, (std::vector<int64_t>{e.num_steps, 256, 6}));
     const auto v = a->as<float>();
     for (size_t i = 0; i < v.size(); i += 6) {
       const auto& b = *o.source.box;
       for (int c = 0; c < 3; ++c) {
-        EXPECT_GE(v[i + c], b[c]);
-        EXPECT_LE(v[i + c], b[3 + c]);
+        EXPECT_GE(v[i + c], float(b.min[size_t(c)]));
+        EXPECT_LE(v[i + c], float(b.max[size_t(c)]));
         EXPECT_GE(v[i + 3 + c], 0.0f);
         EXPECT_LE(v[i + 3 + c], 1.0f);
       }
@@ -252,15 +252,15 @@ TEST_F(CloudDatasetTest, PointcloudOfTheWholeCloudMatchesFpsOfTheFusedStep) {
   PointCloudOptions o;
   o.points = 64;
   o.source.cameras = {"static"};
-  ASSERT_TRUE(add_pointcloud_stream(path(), o).is_ok());
+  ASSERT_TRUE(add_pointcloud_stream(path(), o).ok());
   auto ds = *formats::Dataset::open(path());
   EXPECT_EQ(ds->stream("pointcloud")->shape, (std::vector<int64_t>{64, 3}));
   const auto& e = ds->episodes()[1];
   auto cloud = fuse_step_cloud(*ds, e, 2, o.source);
-  ASSERT_TRUE(cloud.is_ok());
+  ASSERT_TRUE(cloud.ok());
   const auto sel = *farthest_point_sampling(cloud->xyz, 64, 0);
   auto a = ds->read_array(e.index, "pointcloud", 2, 3);
-  ASSERT_TRUE(a.is_ok());
+  ASSERT_TRUE(a.ok());
   const auto v = a->as<float>();
   for (size_t i = 0; i < 64; ++i)
     for (size_t c = 0; c < 3; ++c)
@@ -272,7 +272,7 @@ TEST_F(CloudDatasetTest, PatchesAddCentresAndCentreRelativeNeighbours) {
   o.centers = 16;
   o.k = 8;
   auto r = add_patch_streams(path(), o);
-  ASSERT_TRUE(r.is_ok()) << r.status().message;
+  ASSERT_TRUE(r.ok()) << r.status().message;
   auto ds = *formats::Dataset::open(path());
   EXPECT_EQ(ds->stream("patches")->shape, (std::vector<int64_t>{16, 8, 3}));
   EXPECT_EQ(ds->stream("patch_centers")->shape, (std::vector<int64_t>{16, 3}));
@@ -289,7 +289,7 @@ TEST_F(CloudDatasetTest, MissingPointMapsNameTheCameraAndThePointmapsCommand) {
   PointCloudOptions o;
   o.source.cameras = {"nowhere"};
   auto r = add_pointcloud_stream(path(), o);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("pointmap/nowhere"), std::string::npos);
   EXPECT_NE(r.status().message.find("pointmaps"), std::string::npos);
   EXPECT_NE(r.status().message.find(path().string()), std::string::npos);
@@ -297,9 +297,9 @@ TEST_F(CloudDatasetTest, MissingPointMapsNameTheCameraAndThePointmapsCommand) {
 
 TEST_F(CloudDatasetTest, AnEmptyBoxIsAnErrorNamingTheEpisodeAndStep) {
   PointCloudOptions o;
-  o.source.box = std::array<float, 6>{10, 10, 10, 11, 11, 11};
+  o.source.box = Box3{{10, 10, 10}, {11, 11, 11}};
   auto r = add_pointcloud_stream(path(), o);
-  ASSERT_FALSE(r.is_ok());
+  ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message.find("episode 0"), std::string::npos);
   EXPECT_NE(r.status().message.find("step 0"), std::string::npos);
 }
@@ -310,7 +310,7 @@ TEST(PlyTest, WrittenCloudReadsBackWithItsHeaderAndBinaryBody) {
   std::vector<uint8_t> rgb(300);
   for (size_t i = 0; i < rgb.size(); ++i) rgb[i] = static_cast<uint8_t>(i * 7);
   const auto path = dir / "cloud.ply";
-  ASSERT_TRUE(write_ply(path, xyz, rgb).is_ok());
+  ASSERT_TRUE(write_ply(path, xyz, rgb).ok());
 
   std::ifstream in(path, std::ios::binary);
   std::string line, header;
@@ -350,7 +350,7 @@ TEST(PlyTest, WrittenCloudReadsBackWithItsHeaderAndBinaryBody) {
   EXPECT_EQ(std::distance(std::filesystem::directory_iterator(dir.path()),
                           std::filesystem::directory_iterator()),
             1);
-  EXPECT_FALSE(write_ply(dir / "bad.ply", std::span(xyz).first(10)).is_ok());
+  EXPECT_FALSE(write_ply(dir / "bad.ply", std::span(xyz).first(10)).ok());
 }
 
 }  // namespace

@@ -89,7 +89,7 @@ void expect_stream_equals(const formats::Dataset& ds, int64_t e, const std::stri
                           const std::vector<std::vector<float>>& want) {
   if (!ds.stream(name)) return;
   auto got = ds.read_array(e, name);
-  ASSERT_TRUE(got.is_ok()) << got.status().message;
+  ASSERT_TRUE(got.ok()) << got.status().message;
   const int64_t n = int64_t(want.size()), d = int64_t(want.front().size());
   ASSERT_EQ(got->shape, (std::vector<int64_t>{n, d})) << name;
   for (int64_t k = 0; k < n; ++k)
@@ -107,8 +107,8 @@ void expect_episode_matches(const formats::Dataset& ds, int64_t e, const std::st
   const Rollout r = replay(task, seed, int(n));
   auto actions = ds.read_array(e, "actions");
   auto state = ds.read_array(e, "state");
-  ASSERT_TRUE(actions.is_ok()) << actions.status().message;
-  ASSERT_TRUE(state.is_ok()) << state.status().message;
+  ASSERT_TRUE(actions.ok()) << actions.status().message;
+  ASSERT_TRUE(state.ok()) << state.status().message;
   ASSERT_EQ(actions->shape, (std::vector<int64_t>{n, 8}));
   ASSERT_EQ(state->shape, (std::vector<int64_t>{n, 8}));
   for (int64_t k = 0; k < n; ++k)
@@ -127,8 +127,8 @@ void expect_episode_matches(const formats::Dataset& ds, int64_t e, const std::st
     const std::string cam = kCameraNames[size_t(c)];
     auto rgb = ds.read_array(e, "rgb/" + cam);
     auto depth = ds.read_array(e, "depth/" + cam);
-    ASSERT_TRUE(rgb.is_ok()) << rgb.status().message;
-    ASSERT_TRUE(depth.is_ok()) << depth.status().message;
+    ASSERT_TRUE(rgb.ok()) << rgb.status().message;
+    ASSERT_TRUE(depth.ok()) << depth.status().message;
     ASSERT_EQ(depth->shape, (std::vector<int64_t>{n, kH, kW}));
     for (int64_t k = 0; k < n; ++k) {
       const CameraView& v = r.obs[size_t(k)].cameras[size_t(c)];
@@ -167,8 +167,8 @@ double point_map_agreement(const formats::Dataset& ds, int64_t e, const std::str
         const auto& K = ds.episodes()[size_t(e)].cameras.at(cam);
         auto depth = ds.read_array(e, "depth/" + cam, k, k + 1);
         auto pose = ds.read_array(e, "extrinsics/" + cam, k, k + 1);
-        EXPECT_TRUE(depth.is_ok() && pose.is_ok());
-        if (!depth.is_ok() || !pose.is_ok()) return 0;
+        EXPECT_TRUE(depth.ok() && pose.ok());
+        if (!depth.ok() || !pose.ok()) return 0;
         const float* T = pose->as<float>().data();
         const float* z = depth->as<float>().data();
         // The true camera, for the rays.
@@ -243,7 +243,7 @@ TEST_F(SimDump, TeleopDumpIngestsAndMatchesTheEnv) {
       "ingest teleop " + quote(raw.string()) + " " + quote(out.string()) + " " + flags + " --json");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   auto ds = formats::Dataset::open(out);
-  ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
   ASSERT_EQ((*ds)->episodes().size(), 4u);
   ASSERT_NE((*ds)->stream("object_state"), nullptr);
   ASSERT_NE((*ds)->stream(kPoseCommandStream), nullptr);
@@ -279,10 +279,10 @@ TEST_F(SimDump, DartDumpRecordsTheCleanExpertFromPerturbedStates) {
   }
   auto clean = formats::Dataset::open(out_clean);
   auto dart = formats::Dataset::open(out_dart);
-  ASSERT_TRUE(clean.is_ok() && dart.is_ok());
+  ASSERT_TRUE(clean.ok() && dart.ok());
   auto ca = (*clean)->read_array(0, "actions"), da = (*dart)->read_array(0, "actions");
   auto cs = (*clean)->read_array(0, "state"), dst = (*dart)->read_array(0, "state");
-  ASSERT_TRUE(ca.is_ok() && da.is_ok() && cs.is_ok() && dst.is_ok());
+  ASSERT_TRUE(ca.ok() && da.ok() && cs.ok() && dst.ok());
   // The expert's plan is open loop in time, so its clean labels are the same commands whatever
   // the executed noise did; the states it visited are not.
   const size_t n = std::min(ca->as<float>().size(), da->as<float>().size());
@@ -330,7 +330,7 @@ TEST_F(SimDump, RobomimicDumpIngestsWithZBufferDepth) {
                               quote(out.string()) + " " + flags + " --json");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   auto ds = formats::Dataset::open(out);
-  ASSERT_TRUE(ds.is_ok()) << ds.status().message;
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
   ASSERT_EQ((*ds)->episodes().size(), 2u);
   for (int64_t e = 0; e < 2; ++e) {
     // Depth through a float32 z-buffer keeps ~micrometres here; misses come back at the far
@@ -338,7 +338,7 @@ TEST_F(SimDump, RobomimicDumpIngestsWithZBufferDepth) {
     const int64_t n = (*ds)->episodes()[size_t(e)].num_steps;
     const Rollout r = replay("place_on_pad", 40 + uint64_t(e), int(n));
     auto depth = (*ds)->read_array(e, "depth/front");
-    ASSERT_TRUE(depth.is_ok());
+    ASSERT_TRUE(depth.ok());
     for (int64_t k = 0; k < n; ++k)
       for (int i = 0; i < kW * kH; ++i) {
         const float truth = r.obs[size_t(k)].cameras[0].depth[size_t(i)];
@@ -354,7 +354,7 @@ TEST_F(SimDump, RobomimicDumpIngestsWithZBufferDepth) {
     // Actions and the joint state as the Env has them (state keys from the printed command).
     auto actions = (*ds)->read_array(e, "actions");
     auto state = (*ds)->read_array(e, "state");
-    ASSERT_TRUE(actions.is_ok() && state.is_ok());
+    ASSERT_TRUE(actions.ok() && state.ok());
     for (int64_t k = 0; k < n; ++k)
       for (int j = 0; j < 8; ++j) {
         ASSERT_NEAR(actions->as<float>()[size_t(k * 8 + j)], r.actions[size_t(k)][size_t(j)], 1e-6);

@@ -66,7 +66,7 @@ class CliTest : public ::testing::Test {
     options.commit_every_episodes = 100;  // one version holding both episodes
     options.writer = "cli_test";
     auto writer = formats::DatasetWriter::open(dataset_, options);
-    ASSERT_TRUE(writer.is_ok()) << writer.status().message;
+    ASSERT_TRUE(writer.ok()) << writer.status().message;
     auto& w = **writer;
     formats::StreamSpec rgb{.name = "rgb/cam", .dtype = DType::kUInt8, .shape = {8, 8, 3}};
     formats::StreamSpec depth{.name = "depth/cam",
@@ -74,12 +74,12 @@ class CliTest : public ::testing::Test {
                               .shape = {8, 8},
                               .filter = formats::Filter::kShuffle};
     formats::StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {4}};
-    for (const auto& spec : {rgb, depth, actions}) ASSERT_TRUE(w.declare_stream(spec).is_ok());
+    for (const auto& spec : {rgb, depth, actions}) ASSERT_TRUE(w.declare_stream(spec).ok());
     w.set_attrs({{"source", "cli_test"}});
     const std::vector<std::pair<std::string, int>> episodes = {{"ep-a", 6}, {"ep-b", 5}};
     for (size_t e = 0; e < episodes.size(); ++e) {
       auto ep = w.begin_episode(episodes[e].first, {"rgb/cam", "depth/cam", "actions"});
-      ASSERT_TRUE(ep.is_ok()) << ep.status().message;
+      ASSERT_TRUE(ep.ok()) << ep.status().message;
       const int steps = episodes[e].second;
       for (int t = 0; t < steps; ++t) {
         std::vector<uint8_t> image(8 * 8 * 3);
@@ -87,9 +87,9 @@ class CliTest : public ::testing::Test {
         std::vector<float> d(8 * 8);
         for (int i = 0; i < 64; ++i) d[size_t(i)] = i == 0 ? 0.0f : 0.5f + 0.01f * i + 0.1f * t;
         std::vector<float> a = {0.1f * t, 1.0f, -1.0f * float(e), 2.5f};
-        ASSERT_TRUE((*ep)->append("rgb/cam", std::span<const uint8_t>(image)).is_ok());
-        ASSERT_TRUE((*ep)->append("depth/cam", std::span<const float>(d)).is_ok());
-        ASSERT_TRUE((*ep)->append("actions", std::span<const float>(a)).is_ok());
+        ASSERT_TRUE((*ep)->append("rgb/cam", std::span<const uint8_t>(image)).ok());
+        ASSERT_TRUE((*ep)->append("depth/cam", std::span<const float>(d)).ok());
+        ASSERT_TRUE((*ep)->append("actions", std::span<const float>(a)).ok());
       }
       // ep-b's calibration differs; "wrist" has intrinsics but no streams (ep-a only).
       (*ep)->set_camera(
@@ -104,11 +104,11 @@ class CliTest : public ::testing::Test {
                             .task = "reach",
                             .embedding = {0.1f, 0.2f, 0.3f}}});
       (*ep)->set_metadata({{"robot", "sim"}, {"success", e == 0}});
-      const formats::Status s = (*ep)->finish();
-      ASSERT_TRUE(s.is_ok()) << s.message;
+      const pmp::Status s = (*ep)->finish();
+      ASSERT_TRUE(s.ok()) << s.message;
     }
-    const formats::Status s = w.close();
-    ASSERT_TRUE(s.is_ok()) << s.message;
+    const pmp::Status s = w.close();
+    ASSERT_TRUE(s.ok()) << s.message;
   }
 
   /// Runs pmp with `args` (already shell-quoted where needed).
@@ -243,13 +243,13 @@ TEST_F(CliTest, InspectJson) {
 TEST_F(CliTest, InspectOlderVersion) {
   {  // a second commit adds an episode
     auto w = formats::DatasetWriter::open(dataset_);
-    ASSERT_TRUE(w.is_ok()) << w.status().message;
+    ASSERT_TRUE(w.ok()) << w.status().message;
     auto ep = (*w)->begin_episode("ep-c", {"actions"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     const float a[4] = {1, 2, 3, 4};
-    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
-    ASSERT_TRUE((*ep)->finish().is_ok());
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).ok());
+    ASSERT_TRUE((*ep)->finish().ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   const json latest = json::parse(pmp("inspect --json " + ds()).out);
   EXPECT_EQ(latest["version"], 2);
@@ -267,7 +267,7 @@ TEST_F(CliTest, InspectOlderVersion) {
 
 TEST_F(CliTest, ExportMatchesReadArray) {
   auto dataset = formats::Dataset::open(dataset_);
-  ASSERT_TRUE(dataset.is_ok());
+  ASSERT_TRUE(dataset.ok());
   const auto& d = **dataset;
   const fs::path out = dir_ / "out.npy";
   for (const char* stream : {"rgb/cam", "depth/cam", "actions"}) {
@@ -277,9 +277,9 @@ TEST_F(CliTest, ExportMatchesReadArray) {
                       " --out " + quote(out.string()));
       ASSERT_EQ(r.rc, 0) << r.err;
       auto expected = d.read_array(1, stream);
-      ASSERT_TRUE(expected.is_ok());
+      ASSERT_TRUE(expected.ok());
       auto got = formats::read_npy(out);
-      ASSERT_TRUE(got.is_ok()) << got.status().message;
+      ASSERT_TRUE(got.ok()) << got.status().message;
       EXPECT_EQ(got->dtype, expected->dtype);
       EXPECT_EQ(got->shape, expected->shape);
       EXPECT_EQ(got->bytes, expected->bytes);
@@ -288,10 +288,10 @@ TEST_F(CliTest, ExportMatchesReadArray) {
               quote(out.string()));
       ASSERT_EQ(r.rc, 0) << r.err;
       auto frame = d.read_array(1, stream, 3, 4);
-      ASSERT_TRUE(frame.is_ok());
+      ASSERT_TRUE(frame.ok());
       frame->shape.erase(frame->shape.begin());
       got = formats::read_npy(out);
-      ASSERT_TRUE(got.is_ok()) << got.status().message;
+      ASSERT_TRUE(got.ok()) << got.status().message;
       EXPECT_EQ(got->shape, frame->shape);
       EXPECT_EQ(got->bytes, frame->bytes);
     }
@@ -358,7 +358,7 @@ TEST_F(CliTest, VerifyFindsAFlippedByte) {
   std::string file;
   {
     auto dataset = formats::Dataset::open(dataset_);
-    ASSERT_TRUE(dataset.is_ok());
+    ASSERT_TRUE(dataset.ok());
     const auto& m = (*dataset)->manifest();
     const formats::BlockRef& b = m.episodes[1].blocks.at("depth/cam")[1];
     file = m.files[b.file];
@@ -412,13 +412,13 @@ TEST_F(CliTest, VerifyReportsAndRepairsLeftoverFiles) {
 TEST_F(CliTest, VerifyRepairSetsAsideAnUnreadableNewestManifest) {
   {
     auto w = formats::DatasetWriter::open(dataset_);
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     auto ep = (*w)->begin_episode("ep-c", {"actions"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     const float a[4] = {1, 2, 3, 4};
-    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
-    ASSERT_TRUE((*ep)->finish().is_ok());
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).ok());
+    ASSERT_TRUE((*ep)->finish().ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   const fs::path v2 = dataset_ / "log" / "v00000002.pmpl";
   ASSERT_TRUE(fs::exists(v2));
@@ -476,16 +476,16 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
     formats::WriterOptions options;
     options.format_version = 1;
     auto w = formats::DatasetWriter::open(old, options);
-    ASSERT_TRUE(w.is_ok());
-    ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {4}}).is_ok());
+    ASSERT_TRUE(w.ok());
+    ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {4}}).ok());
     for (int e = 0; e < 3; ++e) {
       auto ep = (*w)->begin_episode("ep" + std::to_string(e), {"actions"});
-      ASSERT_TRUE(ep.is_ok());
+      ASSERT_TRUE(ep.ok());
       const float a[8] = {1, 2, 3, 4, 5, 6, 7, float(e)};
-      ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
-      ASSERT_TRUE((*ep)->finish().is_ok());
+      ASSERT_TRUE((*ep)->append("actions", a, sizeof a).ok());
+      ASSERT_TRUE((*ep)->finish().ok());
     }
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   const std::string path = quote(old.string());
   Outcome r = pmp("inspect " + path);
@@ -509,13 +509,13 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
   // Two more commits, then compact folds them.
   for (int e = 3; e < 5; ++e) {
     auto w = formats::DatasetWriter::open(old);
-    ASSERT_TRUE(w.is_ok());
+    ASSERT_TRUE(w.ok());
     auto ep = (*w)->begin_episode("ep" + std::to_string(e), {"actions"});
-    ASSERT_TRUE(ep.is_ok());
+    ASSERT_TRUE(ep.ok());
     const float a[4] = {1, 2, 3, float(e)};
-    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).is_ok());
-    ASSERT_TRUE((*ep)->finish().is_ok());
-    ASSERT_TRUE((*w)->close().is_ok());
+    ASSERT_TRUE((*ep)->append("actions", a, sizeof a).ok());
+    ASSERT_TRUE((*ep)->finish().ok());
+    ASSERT_TRUE((*w)->close().ok());
   }
   r = pmp("compact --json " + path);
   ASSERT_EQ(r.rc, 0) << r.err;

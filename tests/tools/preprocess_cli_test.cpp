@@ -28,7 +28,7 @@ class PreprocessCliTest : public ::testing::Test {
     options_.pointmaps = false;  // pmp preprocess computes them
     formats::WriterOptions w;
     w.commit_every_episodes = 100;
-    ASSERT_TRUE(formats::write_synthetic_dataset(dir_ / "ds", options_, w).is_ok());
+    ASSERT_TRUE(formats::write_synthetic_dataset(dir_ / "ds", options_, w).ok());
   }
   Outcome pmp(const std::string& args) const {
     return pmp::testing::run_pmp(binary_, dir_.path(), args);
@@ -49,7 +49,7 @@ TEST_F(PreprocessCliTest, EveryOperationRunsAndAddsItsStreams) {
     ASSERT_EQ(r.rc, 0) << op << "\n" << r.out << r.err;
   }
   auto d = formats::Dataset::open(dir_ / "ds");
-  ASSERT_TRUE(d.is_ok());
+  ASSERT_TRUE(d.ok());
   const auto& e = (*d)->episodes()[1];
   for (const char* s : {"depth_filled/static", "pointmap/static", "pointmap_valid/gripper",
                         "pointcloud", "patches", "patch_centers"})
@@ -64,7 +64,7 @@ TEST_F(PreprocessCliTest, EveryOperationRunsAndAddsItsStreams) {
   with.pointmaps = true;
   const auto truth = formats::make_synthetic_episode(with, 1);
   const auto got = (*d)->read_array(1, "pointmap/gripper");
-  ASSERT_TRUE(got.is_ok());
+  ASSERT_TRUE(got.ok());
   const auto a = got->as<float>(), b = truth.streams.at("pointmap/gripper").as<float>();
   ASSERT_EQ(a.size(), b.size());
   double worst = 0;

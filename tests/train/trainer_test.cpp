@@ -46,13 +46,13 @@ void make_dataset(const fs::path& dir, int episodes, int steps, uint64_t seed = 
   o.seed = seed;
   formats::WriterOptions w;
   w.commit_every_episodes = 1000;
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir, o, w).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(dir, o, w).ok());
   auto ds = formats::Dataset::open(dir);
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   auto n = preprocess::compute_normalizers(**ds, preprocess::default_stat_streams(**ds));
-  ASSERT_TRUE(n.is_ok()) << n.status().message;
+  ASSERT_TRUE(n.ok()) << n.status().message;
   ds.value().reset();
-  ASSERT_TRUE(preprocess::store_normalizers(dir, *n).is_ok());
+  ASSERT_TRUE(preprocess::store_normalizers(dir, *n).ok());
 }
 
 // Every tensor of the "model" and "ema" records of a checkpoint, by name.
@@ -238,7 +238,7 @@ TEST(RunConfigTest, ScheduleWarmsUpThenFollowsTheCosine) {
 
 TEST_F(TrainerTest, BatchAdapterWrapsTheReaderBuffersWithoutCopying) {
   auto ds = formats::Dataset::open(*dir_ / "ds");
-  ASSERT_TRUE(ds.is_ok());
+  ASSERT_TRUE(ds.ok());
   RunConfig c = parse_run_config({{"policy", "tiny-pmp"}});
   fit_policy_to_dataset(c, **ds);
   EXPECT_EQ(c.policy.action_dim, 8);  // synthetic actions are 8-D
@@ -247,7 +247,7 @@ TEST_F(TrainerTest, BatchAdapterWrapsTheReaderBuffersWithoutCopying) {
   lc.batch_size = 8;
   EXPECT_EQ(lc.action_chunk, c.policy.horizon);
   auto loader = datasets::Loader::open(*dir_ / "ds", lc);
-  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  ASSERT_TRUE(loader.ok()) << loader.status().message;
   Batch b;
   std::weak_ptr<void> storage;
   const void* rgb_data = nullptr;
@@ -305,7 +305,7 @@ TEST_F(TrainerTest, BadConfigurationsFailBeforeTrainingNamingTheKeyOrStream) {
   o.episodes = 1;
   o.steps = 6;
   o.width = o.height = 32;
-  ASSERT_TRUE(formats::write_synthetic_dataset(out("raw"), o).is_ok());
+  ASSERT_TRUE(formats::write_synthetic_dataset(out("raw"), o).ok());
   r = pmp("train --data " + quote(out("raw").string()) + " --out " + quote(out("b").string()) +
           kTiny);
   EXPECT_EQ(r.rc, 1);
@@ -380,7 +380,7 @@ TEST_F(TrainerTest, RunWritesMetricsPlotsAndCheckpointsThatLoadAsTheEmaPolicy) {
     c.split = datasets::SplitPart::kAll;
     return c;
   }());
-  ASSERT_TRUE(loader.is_ok()) << loader.status().message;
+  ASSERT_TRUE(loader.ok()) << loader.status().message;
   const auto b = to_train_batch(*(*loader)->next());
   const auto chunk = lp.policy->sample(b.observation);
   EXPECT_EQ(chunk.sizes(), (std::vector<int64_t>{2, lp.policy->config().horizon, 8}));

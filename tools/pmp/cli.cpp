@@ -6,6 +6,8 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <sstream>
+#include <vector>
 #include <thread>
 
 #include "pmp/formats/dataset.hpp"
@@ -19,8 +21,8 @@ std::map<CLI::App*, CommandBody>& bodies() {
 }
 }  // namespace
 
-void check(const formats::Status& status) {
-  if (!status.is_ok()) throw UserError(status.message);
+void check(const pmp::Status& status) {
+  if (!status.ok()) throw UserError(status.message);
 }
 
 std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own, const char* op) {
@@ -135,12 +137,28 @@ bool parse_size(const std::string& text, int& width, int& height, int min_side, 
   }
 }
 
-std::string number_text(double v, int significant) {
-  if (std::isnan(v)) return "nan";
-  if (v == 0) v = 0;  // no "-0"
-  char buf[40];
-  std::snprintf(buf, sizeof buf, "%.*g", significant, v);
-  return buf;
+Box3 parse_box(const std::string& text, const std::string& option) {
+  const std::string usage = option + " must be six numbers xmin,ymin,zmin,xmax,ymax,zmax (metres), got '" + text + "'";
+  std::stringstream ss(text);
+  std::string item;
+  std::vector<double> v;
+  while (std::getline(ss, item, ',')) {
+    size_t used = 0;
+    double x = 0;
+    try {
+      x = std::stod(item, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used == 0 || used != item.size() || !std::isfinite(x) || v.size() >= 6) throw UserError(usage);
+    v.push_back(x);
+  }
+  if (v.size() != 6) throw UserError(usage);
+  Box3 box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
+  for (int i = 0; i < 3; ++i)
+    if (box.min[size_t(i)] > box.max[size_t(i)])
+      throw UserError(option + ": each min must be <= its max, got '" + text + "'");
+  return box;
 }
 
 int threads_or_cores(int requested) {

@@ -7,7 +7,9 @@
 #include <stdexcept>
 #include <string>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/geometry.hpp"
+#include "pmp/core/status.hpp"
+#include "pmp/core/text.hpp"
 
 namespace pmp::formats {
 class Dataset;
@@ -37,10 +39,10 @@ struct UsageError : std::runtime_error {
 std::string preprocess_dataset(const CLI::App* preprocess, const std::string& own, const char* op);
 
 /// Throws UserError with the status message if `status` failed.
-void check(const formats::Status& status);
+void check(const pmp::Status& status);
 template <class T>
-T check(formats::Result<T> result) {
-  if (!result.is_ok()) check(result.status());
+T check(pmp::Result<T> result) {
+  if (!result.ok()) check(result.status());
   return std::move(result).value();
 }
 
@@ -52,11 +54,12 @@ const formats::EpisodeInfo& resolve_episode(const formats::Dataset& dataset,
 /// Parses "WIDTHxHEIGHT" (pixels, each in [min_side, max_side]); false if malformed.
 bool parse_size(const std::string& text, int& width, int& height, int min_side, int max_side);
 
+/// A box from "xmin,ymin,zmin,xmax,ymax,zmax" (metres); UserError naming `option` if the text
+/// is not six finite numbers or a min exceeds its max.
+Box3 parse_box(const std::string& text, const std::string& option);
+
 /// `requested` threads if > 0, else one per core (at least 1).
 int threads_or_cores(int requested);
-
-/// `v` with `significant` digits (printf %g), "nan" for NaN, never "-0".
-std::string number_text(double v, int significant);
 
 /// A subcommand's body, run after parsing; returns the exit code.
 using CommandBody = std::function<int()>;

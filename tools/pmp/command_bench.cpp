@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "cli.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "formats/format_bench.hpp"
 #include "formats/scale_bench.hpp"
 
@@ -27,7 +27,7 @@ struct BenchFormatArgs {
 /// given, atomically.
 void emit_report(const nlohmann::json& json, const std::string& table, bool as_json,
                  const std::string& out) {
-  if (!out.empty()) formats::write_file_atomic_or_throw(out, json.dump(2) + "\n");
+  if (!out.empty()) pmp::write_file_atomic_or_throw(out, json.dump(2) + "\n");
   if (as_json)
     std::printf("%s\n", json.dump(2).c_str());
   else

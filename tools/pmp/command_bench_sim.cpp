@@ -18,6 +18,7 @@
 #include "pmp/sim/env.hpp"
 #include "pmp/sim/mujoco_access.hpp"
 #include "pmp/sim/render.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::cli {
 
@@ -27,9 +28,6 @@ namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 using nlohmann::json;
 
-double since_ms(Clock::time_point t) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
-}
 
 /// CPU time of the calling thread, ms: on a loaded machine closer to the idle cost than the
 /// wall clock.
@@ -98,16 +96,16 @@ void register_bench_sim(CLI::App* bench) {
           const double cpu0 = thread_cpu_ms();
           auto t = Clock::now();
           const auto obs = env.observe();
-          r_ms += since_ms(t);
+          r_ms += ms_between(t);
           t = Clock::now();
           env.step(expert.act(env));
-          p_ms += since_ms(t);
+          p_ms += ms_between(t);
           cpu_ms += thread_cpu_ms() - cpu0;
           ++n;
           if (env.steps_taken() % 8 == 1) {  // the baseline on a sample of the steps
             t = Clock::now();
             const auto now = env.observe();
-            sampled_ours_ms += since_ms(t);
+            sampled_ours_ms += ms_between(t);
             std::vector<float> depth(size_t(o.width) * size_t(o.height));
             t = Clock::now();
             for (int c = 0; c < 3; ++c) {
@@ -118,7 +116,7 @@ void register_bench_sim(CLI::App* bench) {
                 far_pixels += std::fabs(depth[i] - now.cameras[size_t(c)].depth[i]) > 1e-3f;
               }
             }
-            baseline_ms += since_ms(t);
+            baseline_ms += ms_between(t);
             ++baseline_frames;
           }
           if (expert.done()) break;

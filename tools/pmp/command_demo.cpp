@@ -26,7 +26,7 @@
 #include <vector>
 
 #include "cli.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/formats/npy.hpp"
 #include "pmp/formats/render.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -237,12 +237,8 @@ size_t wait_stage(std::vector<Stage>& stages, std::vector<std::pair<pid_t, size_
   throw UserError("demo: waitpid returned an unknown child " + std::to_string(pid));
 }
 
-std::string read_all(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+/// The file's text, or "" when it does not exist (yet): a stage's output is optional.
+std::string read_all(const fs::path& path) { return read_file(path).value_or(""); }
 
 /// The words of a command line with single-quoted parts (as sim::DemoReport prints it).
 std::vector<std::string> split_words(const std::string& line) {
@@ -501,7 +497,7 @@ int run_pipeline(const PipelineArgs& a) {
                       {"seconds", s.seconds},
                       {"log", s.log.string()}});
     j["stages"] = list;
-    formats::write_file_atomic_or_throw(out / "demo.json", j.dump(2) + "\n");
+    pmp::write_file_atomic_or_throw(out / "demo.json", j.dump(2) + "\n");
   };
   // The ingest command the demos printed, OUT = our dataset.
   auto fill_ingest = [&](Stage& s) {
@@ -615,7 +611,7 @@ int run_pipeline(const PipelineArgs& a) {
       chart.series.push_back(std::move(series));
     }
     plot::write_line_chart(chart, report / "learning_curve.png");
-    formats::write_file_atomic_or_throw(report / "learning_curve.json", curve.dump(2) + "\n");
+    pmp::write_file_atomic_or_throw(report / "learning_curve.json", curve.dump(2) + "\n");
     std::printf("  plot: %s\n", (report / "learning_curve.png").c_str());
   }
   std::printf("\ndone in %.1f s (budget %.0f s%s); report: %s\n", seconds, budget_s,

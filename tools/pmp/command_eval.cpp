@@ -14,7 +14,7 @@
 
 #include "cli.hpp"
 #include "sampling_options.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/report.hpp"
 #include "pmp/evaluate/rollout.hpp"
@@ -270,7 +270,7 @@ void register_eval_command(CLI::App& app) {
         bar.reset();
         tf["checkpoint"] = replicas->checkpoint;
         tf["variant"] = label;
-        formats::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
+        pmp::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
         if (a->json) {
           std::printf("%s\n", tf.dump(2).c_str());
         } else {

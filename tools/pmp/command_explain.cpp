@@ -10,7 +10,7 @@
 #include "cli.hpp"
 #include "pmp/datasets/loader.hpp"
 #include "pmp/evaluate/policy_eval.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/plot/plot.hpp"
 #include "pmp/train/batch_adapter.hpp"
@@ -51,18 +51,18 @@ plot::Image base_picture(const formats::Dataset& ds, int64_t episode, int64_t t,
   const std::string cam = input.substr(input.find('/') + 1);
   auto read = [&](const std::string& stream) {
     return ds.stream(stream) ? ds.read_array(episode, stream, t, t + 1)
-                             : formats::Result<formats::Array>(formats::make_error(
-                                   formats::StatusCode::kNotFound, stream));
+                             : pmp::Result<formats::Array>(pmp::make_error(
+                                   pmp::StatusCode::kNotFound, stream));
   };
-  if (auto rgb = read("rgb/" + cam); rgb.is_ok() && rgb->shape.size() == 4) {
+  if (auto rgb = read("rgb/" + cam); rgb.ok() && rgb->shape.size() == 4) {
     plot::Image img(int(rgb->shape[2]), int(rgb->shape[1]));
     const auto px = rgb->as<uint8_t>();
     img.rgb.assign(px.begin(), px.end());
     return img;
   }
-  if (auto pm = read("pointmap/" + cam); pm.is_ok() && pm->dtype == formats::DType::kFloat32)
+  if (auto pm = read("pointmap/" + cam); pm.ok() && pm->dtype == formats::DType::kFloat32)
     return plot::pointmap_image(pm->as<float>(), int(pm->shape[2]), int(pm->shape[1]));
-  if (auto d = read("depth/" + cam); d.is_ok() && d->dtype == formats::DType::kFloat32)
+  if (auto d = read("depth/" + cam); d.ok() && d->dtype == formats::DType::kFloat32)
     return plot::depth_image(d->as<float>(), int(d->shape[2]), int(d->shape[1]));
   return plot::Image(width, height, {128, 128, 128});
 }
@@ -177,7 +177,7 @@ void register_explain(CLI::App& app) {
                                       {"frame", a->frame},
                                       {"inputs", inputs},
                                       {"png", (out / "explain.png").string()}};
-      formats::write_file_atomic_or_throw(out / "explain.json", summary.dump(2) + "\n");
+      pmp::write_file_atomic_or_throw(out / "explain.json", summary.dump(2) + "\n");
       if (a->json) {
         std::printf("%s\n", summary.dump(2).c_str());
       } else {

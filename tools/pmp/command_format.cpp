@@ -19,6 +19,7 @@
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/npy.hpp"
 #include "pmp/formats/render.hpp"
+#include "pmp/core/text.hpp"
 
 namespace pmp::cli {
 
@@ -39,27 +40,7 @@ std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
          "')";
 }
 
-std::string shape_string(const std::vector<int64_t>& shape) {
-  std::string s = "[";
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "," : "") + std::to_string(shape[i]);
-  return s + "]";
-}
 
-std::string human_bytes(uint64_t bytes) {
-  const char* units[] = {"B", "KiB", "MiB", "GiB", "TiB"};
-  double v = double(bytes);
-  int u = 0;
-  while (v >= 1024 && u < 4) {
-    v /= 1024;
-    ++u;
-  }
-  char buf[32];
-  if (u == 0)
-    std::snprintf(buf, sizeof buf, "%" PRIu64 " B", bytes);
-  else
-    std::snprintf(buf, sizeof buf, "%.1f %s", v, units[u]);
-  return buf;
-}
 
 /// Compact number for tables: 4 significant digits.
 std::string num(double v) { return number_text(v, 4); }
@@ -384,7 +365,7 @@ void print_inspect(const Json& info) {
     if (codec == "zstd" || codec == "jpeg") codec += " " + s["level"].dump();
     if (str(s["filter"]) != "none") codec += " +" + str(s["filter"]);
     std::vector<int64_t> shape = s["shape"].get<std::vector<int64_t>>();
-    streams.add({str(s["name"]), str(s["dtype"]), shape_string(shape), codec,
+    streams.add({str(s["name"]), str(s["dtype"]), shape_text(shape), codec,
                  human_bytes(s["stored_bytes"].get<uint64_t>()),
                  human_bytes(s["raw_bytes"].get<uint64_t>()),
                  s["ratio"].is_number() ? num(s["ratio"].get<double>()) + "x" : "-",
@@ -536,21 +517,21 @@ void register_verify(CLI::App& app) {
       std::fflush(stdout);
     };
     auto repair = [&] {
-      formats::Status s = formats::repair_dataset(
+      pmp::Status s = formats::repair_dataset(
           path, [&](const std::string& action) { note(actions, "repair", action); });
-      if (!s.is_ok()) note(problems, "problem", "repair failed: " + s.message);
-      return s.is_ok();
+      if (!s.ok()) note(problems, "problem", "repair failed: " + s.message);
+      return s.ok();
     };
 
     bool repaired = false;
     auto opened = Dataset::open(path, {.cache_bytes = 0});
-    if (!opened.is_ok()) {
+    if (!opened.ok()) {
       note(problems, "problem", opened.status().message);
-      if (opt->repair && opened.status().code != formats::StatusCode::kNotFound) {
+      if (opt->repair && opened.status().code != pmp::StatusCode::kNotFound) {
         repaired = true;
         if (repair()) {
           opened = Dataset::open(path, {.cache_bytes = 0});
-          if (!opened.is_ok())
+          if (!opened.ok())
             note(problems, "problem", "after repair: " + opened.status().message);
         }
       }
@@ -569,7 +550,7 @@ void register_verify(CLI::App& app) {
 
     int64_t episodes = 0, blocks = 0;
     uint64_t bytes = 0;
-    if (opened.is_ok()) {
+    if (opened.ok()) {
       const Dataset& ds = **opened;
       episodes = int64_t(ds.episodes().size());
       const auto chunks = ds.chunks_in_storage_order();
@@ -591,7 +572,7 @@ void register_verify(CLI::App& app) {
     if (opt->json) {
       Json report;
       report["dataset"] = path.string();
-      report["version"] = opened.is_ok() ? Json((*opened)->version()) : Json();
+      report["version"] = opened.ok() ? Json((*opened)->version()) : Json();
       report["ok"] = problems.empty();
       report["episodes"] = episodes;
       report["blocks"] = blocks;
@@ -655,7 +636,7 @@ void register_export(CLI::App& app) {
     check(formats::write_npy(opt->out, array));
     std::printf("wrote %s: %s %s (%s)\n", opt->out.c_str(),
                 std::string(formats::dtype_name(array.dtype)).c_str(),
-                shape_string(array.shape).c_str(), what.c_str());
+                shape_text(array.shape).c_str(), what.c_str());
     return kExitOk;
   });
 }

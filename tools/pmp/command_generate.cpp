@@ -44,7 +44,7 @@ uint64_t bytes_on_disk(const fs::path& path) {
 size_t existing_episodes(const fs::path& path) {
   if (formats::list_versions(path).empty()) return 0;
   auto ds = formats::Dataset::open(path);
-  return ds.is_ok() ? (*ds)->episodes().size() : 0;
+  return ds.ok() ? (*ds)->episodes().size() : 0;
 }
 
 }  // namespace

@@ -111,7 +111,7 @@ void register_pointmaps(CLI::App* pre_app) {
     o.frame = a->frame;
     if (!a->base_transform.empty()) {
       const auto m = parse_numbers(a->base_transform, "--base-transform", 16);
-      pre::Mat4 t;
+      Pose t;
       std::copy(m.begin(), m.end(), t.begin());
       o.base_transform = t;
     }
@@ -120,15 +120,7 @@ void register_pointmaps(CLI::App* pre_app) {
     o.min_depth = float(a->min_depth);
     o.max_depth = float(a->max_depth);
     if (!a->box.empty()) {
-      const auto b = parse_numbers(a->box, "--box", 6);
-      pre::Box box;
-      for (int i = 0; i < 3; ++i) {
-        box.min[size_t(i)] = float(b[size_t(i)]);
-        box.max[size_t(i)] = float(b[size_t(i) + 3]);
-        if (!(box.min[size_t(i)] <= box.max[size_t(i)]))
-          throw UserError("--box: min must not exceed max");
-      }
-      o.box = box;
+      o.box = parse_box(a->box, "--box");
     }
     if (!a->size.empty()) {
       const auto x = a->size.find_first_of("xX");

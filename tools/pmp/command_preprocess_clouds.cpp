@@ -31,33 +31,6 @@ struct CloudArgs {
   int64_t k = 32;
 };
 
-std::optional<std::array<float, 6>> parse_box(const std::string& text) {
-  if (text.empty()) return std::nullopt;
-  std::array<float, 6> box{};
-  std::stringstream ss(text);
-  std::string item;
-  size_t n = 0;
-  while (std::getline(ss, item, ',')) {
-    size_t used = 0;
-    float v = 0;
-    try {
-      v = std::stof(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used == 0 || used != item.size() || !std::isfinite(v) || n >= 6)
-      throw UserError("--box must be six numbers xmin,ymin,zmin,xmax,ymax,zmax (metres), got '" +
-                      text + "'");
-    box[n++] = v;
-  }
-  if (n != 6)
-    throw UserError("--box must be six numbers xmin,ymin,zmin,xmax,ymax,zmax (metres), got '" +
-                    text + "'");
-  if (box[0] > box[3] || box[1] > box[4] || box[2] > box[5])
-    throw UserError("--box: each min must be <= its max, got '" + text + "'");
-  return box;
-}
-
 void add_source_options(CLI::App* sub, CloudArgs& a) {
   sub->add_option("DATASET", a.dataset, "Dataset directory (or give it before the operation)");
   sub->add_option("--cameras", a.cameras,
@@ -70,7 +43,7 @@ void add_source_options(CLI::App* sub, CloudArgs& a) {
 pre::CloudSource source_of(const CloudArgs& a) {
   pre::CloudSource s;
   s.cameras = a.cameras;
-  s.box = parse_box(a.box);
+  if (!a.box.empty()) s.box = parse_box(a.box, "--box");
   s.color = a.color;
   return s;
 }

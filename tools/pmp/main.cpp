@@ -3,6 +3,7 @@
 #include <exception>
 
 #include "cli.hpp"
+#include "pmp/core/error.hpp"
 
 namespace pmp::cli {
 int run_chosen(CLI::App& app);
@@ -51,8 +52,14 @@ int main(int argc, char** argv) {
   } catch (const UserError& e) {
     std::fprintf(stderr, "pmp: error: %s\n", e.what());
     return kExitBadInput;
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "pmp: internal error: %s\n", e.what());
+  } catch (...) {
+    // Every other failure by its code (pmp::Error keeps its own; bad_alloc is out of memory,
+    // std::invalid_argument bad input, anything else a bug): one line, exit 1.
+    const pmp::Status s = pmp::status_of_current_exception();
+    const char* label = s.code == pmp::StatusCode::kInternal      ? "internal error"
+                        : s.code == pmp::StatusCode::kOutOfMemory ? "out of memory"
+                                                                  : "error";
+    std::fprintf(stderr, "pmp: %s: %s\n", label, s.message.c_str());
     return kExitBadInput;
   }
 }

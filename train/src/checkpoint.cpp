@@ -1,7 +1,7 @@
 // Checkpoints (checkpoint.hpp): one torch archive per save, written atomically, and loading a
 // trained policy for inference.
 #include "pmp/train/checkpoint.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -20,13 +20,6 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 constexpr const char* kFormat = "pmp-checkpoint";
-
-std::string read_text(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
 
 void fnv(uint64_t& h, std::string_view s) {
   for (const unsigned char c : s) {
@@ -125,7 +118,7 @@ void save_checkpoint(const fs::path& path, const CheckpointState& state) {
     bytes.append(static_cast<const char*>(data), n);
     return n;
   });
-  formats::write_file_atomic_or_throw(path, bytes);
+  pmp::write_file_atomic_or_throw(path, bytes);
 }
 
 fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const CheckpointState& state,
@@ -134,7 +127,7 @@ fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const Checkp
   fs::create_directories(dir);
   const fs::path file = dir / ("step_" + std::to_string(step) + ".pt");
   save_checkpoint(file, state);
-  formats::write_file_atomic_or_throw(dir / "latest", file.filename().string() + "\n");
+  pmp::write_file_atomic_or_throw(dir / "latest", file.filename().string() + "\n");
   std::vector<std::pair<int64_t, fs::path>> all;
   for (const auto& e : fs::directory_iterator(dir))
     if (const int64_t s = step_of(e.path()); s >= 0) all.emplace_back(s, e.path());
@@ -179,7 +172,7 @@ fs::path resolve_checkpoint(const fs::path& run_dir_or_file) {
   const fs::path dir = run_dir_or_file / "checkpoints";
   const fs::path latest = dir / "latest";
   if (fs::is_regular_file(latest, ec)) {
-    std::string name = read_text(latest);
+    std::string name = read_file(latest).value_or("");
     while (!name.empty() && (name.back() == '\n' || name.back() == '\r' || name.back() == ' '))
       name.pop_back();
     if (!name.empty() && name.find('/') == std::string::npos && fs::is_regular_file(dir / name, ec))
@@ -208,10 +201,10 @@ LoadedPolicy load_policy(const fs::path& run_dir_or_file, torch::Device device) 
     out.step = meta.value("step", int64_t(0));
     PolicyConfig config = policy_config_from_json(out.run_config.at("policy"));
     auto loader = datasets::LoaderConfig::from_json(meta.at("loader"));
-    if (!loader.is_ok()) bad_file(out.file, loader.status().message);
+    if (!loader.ok()) bad_file(out.file, loader.status().message);
     out.loader = std::move(loader).value();
     auto norm = datasets::Normalization::from_json(meta.value("normalization", json::object()));
-    if (!norm.is_ok()) bad_file(out.file, norm.status().message);
+    if (!norm.ok()) bad_file(out.file, norm.status().message);
     out.normalization = std::move(norm).value();
     out.policy = Policy(std::move(config));
   } catch (const json::exception& e) {

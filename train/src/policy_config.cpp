@@ -1,4 +1,5 @@
 #include "pmp/train/policy_config.hpp"
+#include "pmp/core/json_reader.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -65,58 +66,39 @@ const Names<LanguageSource> kLanguages{{{LanguageSource::kNone, "none"},
                                         {LanguageSource::kVocabulary, "vocabulary"},
                                         {LanguageSource::kTorchScript, "torchscript"}}};
 
-// Reads the keys of one JSON object, rejecting unknown ones so that typos are caught.
+// Reads the keys of one JSON object with the shared field reader (pmp/core/json_reader.hpp),
+// rejecting unknown ones so that typos are caught; its FieldErrors become "policy config: ..."
+// std::invalid_argument.
 class ObjectReader {
  public:
-  ObjectReader(const json& j, std::string path) : j_(j), path_(std::move(path)) {
-    if (!j_.is_object()) fail(path_.empty() ? "(root)" : path_, "expected an object");
-  }
-  std::string key(const char* k) const { return path_.empty() ? k : path_ + "." + k; }
-  const json* find(const char* k) {
-    seen_.push_back(k);
-    const auto it = j_.find(k);
-    return it == j_.end() ? nullptr : &*it;
-  }
+  ObjectReader(const json& j, std::string path) : r_(guard([&] { return fields::ObjectReader(j, path); })) {}
+  std::string key(const char* k) const { return r_.key_path(k); }
+  const json* find(const char* k) { return r_.find(k); }
   void integer(const char* k, int& out, int min_value) {
-    if (const json* v = find(k)) {
-      if (!v->is_number_integer() || v->get<int64_t>() < min_value || v->get<int64_t>() > 1 << 30)
-        fail(key(k), "expected an integer >= " + std::to_string(min_value));
-      out = v->get<int>();
-    }
+    guard([&] { return r_.read(k, out, min_value), 0; });
   }
   void number(const char* k, double& out, bool positive) {
-    if (const json* v = find(k)) {
-      if (!v->is_number() || (positive && v->get<double>() <= 0))
-        fail(key(k), positive ? "expected a number > 0" : "expected a number");
-      out = v->get<double>();
-    }
+    const double lowest = positive ? 0.0 : -std::numeric_limits<double>::infinity();
+    guard([&] { return r_.number(k, out, lowest, positive), 0; });
   }
-  void boolean(const char* k, bool& out) {
-    if (const json* v = find(k)) {
-      if (!v->is_boolean()) fail(key(k), "expected true or false");
-      out = v->get<bool>();
-    }
-  }
-  void string(const char* k, std::string& out) {
-    if (const json* v = find(k)) {
-      if (!v->is_string()) fail(key(k), "expected a string");
-      out = v->get<std::string>();
-    }
-  }
+  void boolean(const char* k, bool& out) { guard([&] { return r_.read(k, out), 0; }); }
+  void string(const char* k, std::string& out) { guard([&] { return r_.read(k, out), 0; }); }
   template <class E>
   void enumeration(const char* k, E& out, const Names<E>& names) {
     if (const json* v = find(k)) out = names.parse(key(k), *v);
   }
-  void finish() const {
-    for (const auto& [k, v] : j_.items())
-      if (std::find(seen_.begin(), seen_.end(), k) == seen_.end())
-        fail(key(k.c_str()), "unknown key");
-  }
+  void finish() const { guard([&] { return r_.finish(), 0; }); }
 
  private:
-  const json& j_;
-  std::string path_;
-  std::vector<std::string> seen_;
+  template <class F>
+  static auto guard(F&& f) {
+    try {
+      return f();
+    } catch (const fields::FieldError& e) {
+      throw std::invalid_argument(std::string("policy config: ") + e.what());
+    }
+  }
+  fields::ObjectReader r_;
 };
 
 }  // namespace

@@ -15,6 +15,7 @@
 #include <string_view>
 
 #include "pmp/datasets/normalize.hpp"
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::train {
 namespace {
@@ -26,63 +27,36 @@ namespace fs = std::filesystem;
   throw std::invalid_argument("config: " + key + ": " + what);
 }
 
-// Reads the fields of one object of the configuration; finish() rejects unknown keys.
+// Reads the fields of one object of the configuration with the shared field reader
+// (pmp/core/json_reader.hpp); finish() rejects unknown keys. FieldErrors become "config: ..."
+// std::invalid_argument.
 class Fields {
  public:
-  Fields(const json& object, std::string prefix) : object_(object), prefix_(std::move(prefix)) {
-    if (!object_.is_object())
-      fail_config(prefix_.empty() ? "(top level)" : prefix_, "must be a map");
-  }
-  std::string key(const std::string& name) const {
-    return prefix_.empty() ? name : prefix_ + "." + name;
-  }
-  const json* get(const std::string& name) {
-    known_.push_back(name);
-    const auto it = object_.find(name);
-    return it == object_.end() || it->is_null() ? nullptr : &*it;
-  }
+  Fields(const json& object, std::string prefix)
+      : r_(guard([&] { return fields::ObjectReader(object, prefix); })) {}
+  std::string key(const std::string& name) const { return r_.key_path(name); }
+  const json* get(const std::string& name) { return r_.find(name); }
   void number(const std::string& name, double& out, double min, bool exclusive,
               double max = std::numeric_limits<double>::infinity()) {
-    const json* v = get(name);
-    if (!v) return;
-    const bool ok = v->is_number() &&
-                    (exclusive ? v->get<double>() > min : v->get<double>() >= min) &&
-                    v->get<double>() <= max;
-    if (!ok) {
-      std::ostringstream s;
-      s << "must be a number " << (exclusive ? "> " : ">= ") << min;
-      if (std::isfinite(max)) s << " and <= " << max;
-      fail_config(key(name), s.str() + ", got " + v->dump());
-    }
-    out = v->get<double>();
+    guard([&] { return r_.number(name, out, min, exclusive, max), 0; });
   }
   template <class Int>
   void integer(const std::string& name, Int& out, int64_t min) {
-    const json* v = get(name);
-    if (!v) return;
-    if (!v->is_number_integer() || v->get<int64_t>() < min)
-      fail_config(key(name), "must be an integer >= " + std::to_string(min) + ", got " + v->dump());
-    out = static_cast<Int>(v->get<int64_t>());
+    guard([&] { return r_.read(name, out, static_cast<Int>(min)), 0; });
   }
-  void boolean(const std::string& name, bool& out) {
-    const json* v = get(name);
-    if (!v) return;
-    if (!v->is_boolean()) fail_config(key(name), "must be true or false, got " + v->dump());
-    out = v->get<bool>();
-  }
-  void finish() const {
-    for (const auto& [k, v] : object_.items()) {
-      if (std::find(known_.begin(), known_.end(), k) != known_.end()) continue;
-      std::string names;
-      for (const auto& n : known_) names += (names.empty() ? "" : ", ") + n;
-      fail_config(key(k), "unknown key (known here: " + names + ")");
-    }
-  }
+  void boolean(const std::string& name, bool& out) { guard([&] { return r_.read(name, out), 0; }); }
+  void finish() const { guard([&] { return r_.finish(), 0; }); }
 
  private:
-  const json& object_;
-  std::string prefix_;
-  std::vector<std::string> known_;
+  template <class F>
+  static auto guard(F&& f) {
+    try {
+      return f();
+    } catch (const fields::FieldError& e) {
+      throw std::invalid_argument(std::string("config: ") + e.what());
+    }
+  }
+  fields::ObjectReader r_;
 };
 
 size_t skip_digits(std::string_view s, size_t i) {
@@ -503,7 +477,7 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   tree["world_size"] = world_size;
   tree["rank"] = rank;
   auto parsed = datasets::LoaderConfig::from_json(tree);
-  if (!parsed.is_ok()) {
+  if (!parsed.ok()) {
     std::string m = parsed.status().message;
     if (m.rfind("loader config: ", 0) == 0) m = m.substr(15);
     throw std::invalid_argument("config: loader: " + m);
@@ -521,7 +495,7 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   for (const auto& [key, mode] : c.normalize) {
     if (mode == datasets::NormMode::kNone) continue;
     auto n = datasets::Normalization::from_dataset(ds, {{key, mode}});
-    if (!n.is_ok())
+    if (!n.ok())
       throw std::invalid_argument(
           n.status().message + " (compute normalisers with `pmp preprocess " + ds.path().string() +
           " stats`, or set loader.normalize." + key + "=none)");

@@ -1,6 +1,6 @@
 // The trainer (trainer.hpp) and the batch adapter (batch_adapter.hpp): one torch TU.
 #include "pmp/train/trainer.hpp"
-#include "pmp/formats/atomic_file.hpp"
+#include "pmp/core/file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -21,6 +21,8 @@
 #include "pmp/train/checkpoint.hpp"
 #include "pmp/train/distributed.hpp"
 #include "pmp/train/run_config.hpp"
+#include "pmp/core/random.hpp"
+#include "pmp/core/time.hpp"
 
 namespace pmp::train {
 
@@ -135,18 +137,7 @@ namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-using Clock = std::chrono::steady_clock;
 
-double seconds_since(Clock::time_point t) {
-  return std::chrono::duration<double>(Clock::now() - t).count();
-}
-
-uint64_t mix64(uint64_t x) {  // splitmix64 finaliser
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
-}
 
 // σ {B} and ε {B, H, A} of a batch, each sample's from its own generator keyed by (seed,
 // epoch, sample index), so they are the same whatever the batching, ranks or resume point.
@@ -156,7 +147,7 @@ std::pair<torch::Tensor, torch::Tensor> keyed_noise(const PolicyConfig& config, 
   std::vector<torch::Tensor> sigmas, noises;
   for (const int64_t s : samples) {
     auto gen = at::make_generator<at::CPUGeneratorImpl>(
-        mix64(seed ^ mix64(uint64_t(epoch) * 0x100000001b3ull ^ mix64(uint64_t(s)))));
+        splitmix64(seed ^ splitmix64(uint64_t(epoch) * 0x100000001b3ull ^ splitmix64(uint64_t(s)))));
     sigmas.push_back(sample_training_sigma(1, config.edm, gen));
     noises.push_back(torch::randn({config.horizon, config.action_dim}, gen));
   }
@@ -207,7 +198,7 @@ void set_probe_point_affine(PolicyConfig& p, const formats::Dataset& ds,
   const auto coordinates = probe_point_coordinates(p.probe);
   if (coordinates.empty()) return;
   const auto norm = datasets::Normalization::for_reader(ds, loader);
-  if (!norm.is_ok()) throw std::invalid_argument(norm.status().message);
+  if (!norm.ok()) throw std::invalid_argument(norm.status().message);
   const std::string pointmap = "pointmap/" + p.cameras.at(0).name;
   p.probe.point_scale.clear();
   p.probe.point_offset.clear();
@@ -265,8 +256,8 @@ class MetricsLog {
       csv += csv_row(r) + "\n";
       remember(r);
     }
-    formats::write_file_atomic_or_throw(dir / "metrics.jsonl", jl);
-    formats::write_file_atomic_or_throw(dir / "metrics.csv", csv);
+    pmp::write_file_atomic_or_throw(dir / "metrics.jsonl", jl);
+    pmp::write_file_atomic_or_throw(dir / "metrics.csv", csv);
     jsonl_ = std::fopen((dir / "metrics.jsonl").c_str(), "a");
     csv_ = std::fopen((dir / "metrics.csv").c_str(), "a");
     if (!jsonl_ || !csv_)
@@ -361,7 +352,7 @@ std::shared_ptr<formats::Dataset> open_dataset(const fs::path& path) {
   formats::OpenOptions o;
   o.cache_bytes = 0;  // the loader has its own cache
   auto ds = formats::Dataset::open(path, o);
-  if (!ds.is_ok()) throw std::invalid_argument(ds.status().message);
+  if (!ds.ok()) throw std::invalid_argument(ds.status().message);
   return std::move(ds).value();
 }
 
@@ -369,7 +360,7 @@ std::unique_ptr<datasets::Loader> open_loader(std::shared_ptr<formats::Dataset> 
                                               const datasets::LoaderConfig& config,
                                               std::optional<datasets::Position> start) {
   auto l = datasets::Loader::create(std::move(ds), config, start);
-  if (!l.is_ok()) throw std::invalid_argument(l.status().message);
+  if (!l.ok()) throw std::invalid_argument(l.status().message);
   return std::move(l).value();
 }
 
@@ -422,7 +413,7 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
   double probe_norm_sum = 0, probe_rows = 0;
   std::vector<double> probe_sq;
   int64_t batches = 0;
-  const uint64_t seed = mix64(config.seed ^ 0x76616cull);  // "val"
+  const uint64_t seed = splitmix64(config.seed ^ 0x76616cull);  // "val"
   while (auto b = loader->next()) {
     if (config.val_batches > 0 && batches >= config.val_batches) break;
     ++batches;
@@ -433,7 +424,7 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
     n += double(b->size);
     c10::optional<at::Generator> gen;
     if (device.is_cpu())
-      gen = at::make_generator<at::CPUGeneratorImpl>(mix64(seed ^ uint64_t(b->first_sample)));
+      gen = at::make_generator<at::CPUGeneratorImpl>(splitmix64(seed ^ uint64_t(b->first_sample)));
     const auto chunk = ema->sample(batch.observation, config.val_sampling_steps, gen);
     auto err = (chunk - batch.actions).pow(2).mean(-1);  // {B, H}
     auto keep = batch.actions_is_pad.defined() ? (~batch.actions_is_pad).to(err.dtype())
@@ -522,7 +513,7 @@ TrainResult run_training(const TrainOptions& options) {
   Resolved r = resolve(tree, *ds, env.world_size, env.rank);
   const RunConfig& cfg = r.config;
   auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
-  if (!loader_norm.is_ok()) throw std::invalid_argument(loader_norm.status().message);
+  if (!loader_norm.ok()) throw std::invalid_argument(loader_norm.status().message);
   if (options.resume) {
     if (const auto why = dataset_mismatch(meta.at("dataset"), identity); !why.empty())
       throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() + ": " +
@@ -536,7 +527,7 @@ TrainResult run_training(const TrainOptions& options) {
   std::optional<datasets::Position> start;
   if (options.resume) {
     auto p = datasets::Position::from_json(meta.at("loader_position"));
-    if (!p.is_ok()) throw std::invalid_argument(resume_from.string() + ": " + p.status().message);
+    if (!p.ok()) throw std::invalid_argument(resume_from.string() + ": " + p.status().message);
     start = p.value();
   }
   auto loader = open_loader(ds, r.loader, start);
@@ -580,7 +571,7 @@ TrainResult run_training(const TrainOptions& options) {
   std::unique_ptr<MetricsLog> log;
   if (leader) {
     fs::create_directories(run);
-    formats::write_file_atomic_or_throw(run / "config.json", r.tree.dump(2) + "\n");
+    pmp::write_file_atomic_or_throw(run / "config.json", r.tree.dump(2) + "\n");
     log = std::make_unique<MetricsLog>(run, options.resume, step);
   }
   const std::string title =
@@ -616,13 +607,13 @@ TrainResult run_training(const TrainOptions& options) {
   };
 
   // ---- the loop
-  const auto run_start = Clock::now();
+  const Stopwatch run_time;
   double wait_total = 0;
   int64_t samples_total = 0, steps_this_session = 0;
   StepMetrics m;
   bool stop = false;
   while (step < cfg.steps && !stop) {
-    const auto t0 = Clock::now();
+    const Stopwatch step_time;
     std::optional<datasets::Batch> b;
     try {
       b = loader->next();
@@ -630,7 +621,7 @@ TrainResult run_training(const TrainOptions& options) {
       throw std::runtime_error(std::string("reading the dataset: ") + e.what());
     }
     if (!b) throw std::runtime_error("the reader ended unexpectedly");
-    const double wait = seconds_since(t0);
+    const double wait = step_time.seconds();
     const Batch batch = to_train_batch(*b, device, r.loader.action);
     const auto [sigma, noise] = keyed_noise(cfg.policy, cfg.seed, b->epoch, b->flat_samples);
     const double lr = learning_rate(cfg, step);
@@ -683,7 +674,7 @@ TrainResult run_training(const TrainOptions& options) {
     }
     ++step;
     ++steps_this_session;
-    const double step_s = seconds_since(t0);
+    const double step_s = step_time.seconds();
     wait_total += wait;
     samples_total += global_samples;
 
@@ -716,7 +707,7 @@ TrainResult run_training(const TrainOptions& options) {
     result.checkpoint = options.resume ? resume_from : fs::path();
   }
   comm->barrier();  // no rank exits while rank 0 still writes
-  const double wall = seconds_since(run_start);
+  const double wall = run_time.seconds();
   result.step = step;
   result.interrupted = step < cfg.steps;
   result.loss = m.loss;

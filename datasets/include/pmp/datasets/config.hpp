@@ -13,7 +13,8 @@
 #include <string_view>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
+#include "pmp/core/geometry.hpp"
 
 namespace pmp::datasets {
 
@@ -30,11 +31,6 @@ enum class ShuffleMode {
 /// normalisation (LoaderConfig::workspace): min-max to [-1, 1] with given bounds, then clamped;
 /// it is not a `normalize` value.
 enum class NormMode { kNone, kMinMax, kMeanStd, kBox };
-
-/// An axis-aligned box in the point maps' world frame, metres.
-struct WorkspaceBox {
-  std::array<double, 3> min{}, max{};
-};
 
 /// True for the point-map keys "pointmap/<cam>" (not "pointmap_valid/<cam>"), the keys
 /// LoaderConfig::workspace normalises.
@@ -141,7 +137,7 @@ struct LoaderConfig {
   /// If set, every pointmap/<cam> key is mapped from this box to [-1, 1] per axis and clamped
   /// there (points outside land on its faces): the table-top region the policy acts in gets the
   /// network's input range instead of the far floor and walls. Replaces `normalize` for them.
-  std::optional<WorkspaceBox> workspace;
+  std::optional<Box3> workspace;
 
   AugmentConfig augment;
 
@@ -155,14 +151,14 @@ struct LoaderConfig {
   /// named in `offsets`. Offsets are sorted ascending.
   std::vector<KeyConfig> keys() const;
   /// Checks ranges and consistency that do not depend on a dataset. Errors name the key.
-  formats::Status validate() const;
+  pmp::Status validate() const;
 
   /// Every field, under the names from_json reads.
   nlohmann::json to_json() const;
   /// Reads the fields present (others keep their defaults) and validates. Unknown fields and
   /// fields of the wrong type are errors naming the field, e.g. "loader config: 'batch_size'
   /// must be an integer >= 1, got "x"".
-  static formats::Result<LoaderConfig> from_json(const nlohmann::json& json);
+  static pmp::Result<LoaderConfig> from_json(const nlohmann::json& json);
 };
 
 }  // namespace pmp::datasets

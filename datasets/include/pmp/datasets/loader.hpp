@@ -36,12 +36,12 @@ namespace pmp::datasets {
 /// next() calls throw it again.
 class LoaderError : public std::runtime_error {
  public:
-  LoaderError(formats::StatusCode code, const std::string& message)
+  LoaderError(pmp::StatusCode code, const std::string& message)
       : std::runtime_error(message), code_(code) {}
-  formats::StatusCode code() const { return code_; }
+  pmp::StatusCode code() const { return code_; }
 
  private:
-  formats::StatusCode code_;
+  pmp::StatusCode code_;
 };
 
 /// The layout of one key in every batch.
@@ -69,11 +69,11 @@ class Loader {
   /// episode, normalisers present, a rank with no sample) and starts the workers. `start`
   /// restores a position; its seed must equal config.seed. Errors name the dataset, episode
   /// and key.
-  static formats::Result<std::unique_ptr<Loader>> create(
+  static pmp::Result<std::unique_ptr<Loader>> create(
       std::shared_ptr<const formats::Dataset> dataset, const LoaderConfig& config,
       std::optional<Position> start = std::nullopt);
   /// Opens the dataset (without its own block cache: the loader has one) and creates.
-  static formats::Result<std::unique_ptr<Loader>> open(const std::filesystem::path& dataset,
+  static pmp::Result<std::unique_ptr<Loader>> open(const std::filesystem::path& dataset,
                                                        const LoaderConfig& config,
                                                        std::optional<Position> start = {});
   ~Loader();  ///< stops and joins the workers; batches already returned stay valid

@@ -29,7 +29,7 @@ struct Position {
   bool operator==(const Position&) const = default;
   nlohmann::json to_json() const;
   /// Errors name the field: "position: 'epoch' must be an integer >= 0".
-  static formats::Result<Position> from_json(const nlohmann::json& json);
+  static pmp::Result<Position> from_json(const nlohmann::json& json);
 };
 
 /// One contiguous run of samples: steps [begin, end) of one episode that lie in one stored
@@ -59,7 +59,7 @@ struct IndexOptions {
 class SampleIndex {
  public:
   /// Errors name the dataset and episode (e.g. an episode without the unit stream).
-  static formats::Result<SampleIndex> build(const formats::Dataset& dataset,
+  static pmp::Result<SampleIndex> build(const formats::Dataset& dataset,
                                             const IndexOptions& options);
   /// From explicit units (tests); `units` are taken as the storage order.
   explicit SampleIndex(std::vector<SampleUnit> units);
@@ -118,7 +118,7 @@ ShardRange shard_range(int64_t n, int world, int rank);
 /// The episodes a configuration selects, ascending: `episode_indices` and `episode_keys`
 /// (all if both are empty), then `metadata_filter`, then the train/validation split. Unknown
 /// indices or keys are errors naming them.
-formats::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& dataset,
+pmp::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& dataset,
                                                       const LoaderConfig& config);
 
 /// The language segment covering `step` of `episode`: the one with the latest start among

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "pmp/formats/types.hpp"
+#include "pmp/core/geometry.hpp"
 
 namespace pmp::evaluate {
 
@@ -54,7 +55,7 @@ struct CameraObservation {
   /// axis convention of the camera frame ("opencv": x right, y down, z forward; "opengl").
   std::optional<formats::Intrinsics> intrinsics;
   /// The camera pose, row-major 4x4: p_world = camera_to_world * p_camera, metres.
-  std::optional<std::array<double, 16>> camera_to_world;
+  std::optional<Pose> camera_to_world;
 };
 
 /// One observation of every camera, the robot state and the instruction (batch of one).
@@ -131,7 +132,7 @@ struct PolicyMetadata {
 };
 
 /// A request the policy cannot answer (a missing camera, a wrong shape or dtype): the message
-/// names the field, e.g. "camera 'static': rgb: expected uint8 {64, 64, 3}, got uint8 {64, 3}".
+/// names the field, e.g. "camera 'static': rgb: expected uint8 [64,64,3], got uint8 [64,3]".
 struct ObservationError : std::invalid_argument {
   using std::invalid_argument::invalid_argument;
 };

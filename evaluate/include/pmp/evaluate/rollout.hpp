@@ -10,10 +10,10 @@
 #include <functional>
 #include <memory>
 #include <optional>
-#include <random>
 #include <string>
 #include <vector>
 
+#include "pmp/core/random.hpp"
 #include "pmp/evaluate/observation.hpp"
 #include "pmp/evaluate/results.hpp"
 #include "pmp/sim/env.hpp"
@@ -114,7 +114,7 @@ class ExpertController : public Controller {
  private:
   double noise_, joint_error_;
   std::unique_ptr<sim::Expert> expert_;
-  std::mt19937_64 rng_;
+  pmp::Rng rng_{0};
   int steps_ = 0;
   std::vector<float> offset_;
 };
@@ -123,13 +123,13 @@ class ExpertController : public Controller {
 /// width (end-effector mode: uniform ±2 cm / ±0.1 rad). The floor a trained policy must beat.
 class RandomController : public Controller {
  public:
-  void reset(uint64_t seed) override { rng_ = seed * 0x9E3779B97F4A7C15ull + 1; }
+  void reset(uint64_t seed) override { rng_ = pmp::Rng(seed * 0x9E3779B97F4A7C15ull + 1); }
   PlannedChunk plan(const sim::Env& env, const sim::Observation& obs) override;
   bool needs_images() const override { return false; }
   std::string kind() const override { return "random"; }
 
  private:
-  uint64_t rng_ = 1;
+  pmp::Rng rng_{1};
 };
 
 /// The sim observation as the policy's raw observation: per camera rgb uint8 {H, W, 3},

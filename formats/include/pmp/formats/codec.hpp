@@ -7,7 +7,7 @@
 #include <span>
 #include <vector>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::formats {

@@ -19,7 +19,7 @@
 
 #include "pmp/formats/episode_table.hpp"
 #include "pmp/formats/stats.hpp"
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::formats {

@@ -42,6 +42,6 @@ struct AlohaOptions {
 };
 
 /// An ALOHA source. Fails if DIR holds no episode_*.hdf5.
-formats::Result<std::unique_ptr<Source>> make_aloha_source(const AlohaOptions& options);
+pmp::Result<std::unique_ptr<Source>> make_aloha_source(const AlohaOptions& options);
 
 }  // namespace pmp::ingest

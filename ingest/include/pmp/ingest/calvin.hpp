@@ -19,7 +19,7 @@
 #include <optional>
 #include <string>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 #include "pmp/ingest/cameras.hpp"
 #include "pmp/ingest/driver.hpp"
@@ -65,7 +65,7 @@ struct CalvinOptions {
 };
 
 /// Makes the source; checks the split folder and options, not the frames.
-formats::Result<std::unique_ptr<Source>> make_calvin_source(const CalvinOptions& options);
+pmp::Result<std::unique_ptr<Source>> make_calvin_source(const CalvinOptions& options);
 
 /// Intrinsics of a CALVIN camera of vertical fov `fov_deg` on a width x height image:
 /// f = height / (2 tan(fov / 2)) for both axes, centre (width / 2, height / 2) in integer

@@ -9,7 +9,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 #include "pmp/ingest/pose.hpp"
 
@@ -39,9 +39,9 @@ struct CameraParams {
 using CameraFile = std::map<std::string, CameraParams>;
 
 /// Reads a camera file. Errors name the file, the camera and the field.
-formats::Result<CameraFile> load_camera_file(const std::filesystem::path& path);
+pmp::Result<CameraFile> load_camera_file(const std::filesystem::path& path);
 /// Same, from parsed JSON; `origin` names it in errors.
-formats::Result<CameraFile> parse_camera_file(const nlohmann::json& json,
+pmp::Result<CameraFile> parse_camera_file(const nlohmann::json& json,
                                               const std::string& origin);
 
 /// Pinhole intrinsics of a width x height image with vertical field of view `fovy_deg`:
@@ -52,7 +52,7 @@ formats::Intrinsics intrinsics_from_fovy(double fovy_deg, int width, int height,
 /// The intrinsics a camera file gives for `camera` at width x height (the image's size): from
 /// K (scaled if the file's width/height differ from the image's) or from fovy with the
 /// centre (width / 2, height / 2). nullopt if the file gives neither.
-formats::Result<std::optional<formats::Intrinsics>> intrinsics_for(const CameraParams& params,
+pmp::Result<std::optional<formats::Intrinsics>> intrinsics_for(const CameraParams& params,
                                                                    const std::string& camera,
                                                                    int width, int height);
 

@@ -43,16 +43,16 @@ class Source {
   /// Short name recorded in the dataset, e.g. "calvin".
   virtual std::string name() const = 0;
   /// Every episode of the input, in the order they should appear in the dataset.
-  virtual formats::Result<std::vector<SourceEpisode>> list_episodes() = 0;
+  virtual pmp::Result<std::vector<SourceEpisode>> list_episodes() = 0;
   /// The streams every episode has (rgb/<cam>, depth/<cam>, extrinsics/<cam>, actions, state,
   /// timestamp, ...). Called after list_episodes (a source may inspect the first episode).
-  virtual formats::Result<std::vector<formats::StreamSpec>> streams() = 0;
+  virtual pmp::Result<std::vector<formats::StreamSpec>> streams() = 0;
   /// Dataset-level attributes: the source, its parameters, the conversion options.
   virtual nlohmann::json attrs() const { return nlohmann::json::object(); }
   /// Reads one episode and appends every stream of streams() to `out` (begun with all of
   /// them), and sets its cameras, language and metadata. Must not call out.finish(): the
   /// driver does, in episode order. Errors name the file, episode, stream and field.
-  virtual formats::Result<EpisodeReport> convert(const SourceEpisode& episode,
+  virtual pmp::Result<EpisodeReport> convert(const SourceEpisode& episode,
                                                  formats::EpisodeWriter& out) = 0;
 };
 
@@ -108,10 +108,10 @@ struct IngestSummary {
 /// order, so the dataset's episode order does not depend on thread timing. Without skip_bad
 /// the first failing episode stops the job with its error (episodes before it stay committed
 /// and a rerun resumes after them); with skip_bad it is listed in the summary instead.
-formats::Result<IngestSummary> run_ingest(Source& source, const std::filesystem::path& out,
+pmp::Result<IngestSummary> run_ingest(Source& source, const std::filesystem::path& out,
                                           const IngestOptions& options);
 
 /// Parses "i/N" (0 <= i < N) into (i, N); errors quote the text.
-formats::Result<std::pair<int, int>> parse_shard(const std::string& text);
+pmp::Result<std::pair<int, int>> parse_shard(const std::string& text);
 
 }  // namespace pmp::ingest

@@ -5,18 +5,15 @@
 #include <array>
 #include <span>
 
+#include "pmp/core/geometry.hpp"  // Pose, identity_pose, multiply, inverse_rigid
+
 namespace pmp::ingest {
 
-using Pose = std::array<double, 16>;
 using Rotation = std::array<double, 9>;  ///< 3x3 row-major
 using Vec3 = std::array<double, 3>;
 
-Pose identity_pose();
 /// [R t; 0 1].
 Pose make_pose(const Rotation& rotation, const Vec3& translation);
-Pose multiply(const Pose& a, const Pose& b);
-/// Inverse of a rigid transform.
-Pose inverse_rigid(const Pose& pose);
 
 /// Fixed-axis XYZ Euler angles (roll, pitch, yaw) in radians, as in URDF and PyBullet:
 /// R = Rz(yaw) Ry(pitch) Rx(roll).

@@ -62,7 +62,7 @@ struct RobomimicOptions {
 
 /// A robomimic/RoboCasa source. Fails if the file does not open, has no data group or the
 /// filter key is unknown; per-demo problems surface from convert, naming file, demo and field.
-formats::Result<std::unique_ptr<Source>> make_robomimic_source(const RobomimicOptions& options);
+pmp::Result<std::unique_ptr<Source>> make_robomimic_source(const RobomimicOptions& options);
 
 /// Metric depth of a MuJoCo normalised z-buffer value d in [0, 1]:
 /// near / (1 - d (1 - near / far)), near and far in metres.

@@ -11,7 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 #include "pmp/ingest/driver.hpp"
 
@@ -56,12 +56,12 @@ class TeleopSource : public Source {
 
 /// Checks the options (rate, tolerance, codec) and returns the source; episodes are read by
 /// list_episodes / convert. Errors name the option.
-formats::Result<std::unique_ptr<TeleopSource>> make_teleop_source(const TeleopOptions& options);
+pmp::Result<std::unique_ptr<TeleopSource>> make_teleop_source(const TeleopOptions& options);
 
 /// Parses "name=value,name=value" where a value is seconds, or milliseconds with an "ms" suffix
 /// (an "s" suffix is allowed): "cam_wrist=0.125,cam_left=30ms" -> {0.125, 0.030}. `flag` names
 /// the option in errors.
-formats::Result<std::map<std::string, double>> parse_named_seconds(const std::string& text,
+pmp::Result<std::map<std::string, double>> parse_named_seconds(const std::string& text,
                                                                    const std::string& flag);
 
 }  // namespace pmp::ingest

@@ -63,13 +63,13 @@ inline bool is_valid_depth(float d, const FillDepthOptions& options) {
 /// Fills the holes of `depth` ([height, width] float32 metres, row-major) by the colour-guided
 /// Laplacian above. `rgb` is the guide, [height, width, 3] uint8 RGB, or empty for none.
 /// Errors: sizes that do not match, bad options, or a CHOLMOD failure (out of memory).
-formats::Result<FilledDepth> fill_depth(std::span<const float> depth, int height, int width,
+pmp::Result<FilledDepth> fill_depth(std::span<const float> depth, int height, int width,
                                         std::span<const uint8_t> rgb = {},
                                         const FillDepthOptions& options = {});
 
 /// Baseline: every hole takes the depth of its nearest valid pixel (Euclidean distance, 5x5
 /// chamfer approximation). An image with no valid pixel stays 0. Uses min/max_depth only.
-formats::Result<FilledDepth> fill_depth_nearest(std::span<const float> depth, int height, int width,
+pmp::Result<FilledDepth> fill_depth_nearest(std::span<const float> depth, int height, int width,
                                                 const FillDepthOptions& options = {});
 
 /// Simulated sensor dropout, for tests and benchmarks: sets to 0 the valid pixels (> 0, finite)
@@ -107,7 +107,7 @@ std::string filled_depth_stream(const std::string& camera);
 /// Errors name the dataset, episode, camera and stream: no depth/<camera>; depth that is not
 /// float32 or uint16 [H,W]; uint16 without a positive numeric attrs.depth_scale; an
 /// rgb/<camera> guide that is not uint8 [H,W,3] of the depth's size; bad options.
-formats::Result<std::vector<formats::StreamSpec>> plan_fill_depth(const formats::Dataset& dataset,
+pmp::Result<std::vector<formats::StreamSpec>> plan_fill_depth(const formats::Dataset& dataset,
                                                                   FillDepthStreamOptions& options);
 
 /// The per-episode computation for add_streams: reads depth/<camera> (uint16 converted to
@@ -118,7 +118,7 @@ EpisodeFunction make_fill_depth_function(const FillDepthStreamOptions& options,
 
 /// plan_fill_depth, then add_streams (episodes are committed one by one, so an interrupted
 /// run resumes; on bad input nothing is written). `progress(done, total)` per episode.
-formats::Result<FillDepthTally> fill_depth_dataset(
+pmp::Result<FillDepthTally> fill_depth_dataset(
     const std::filesystem::path& dataset_path, FillDepthStreamOptions options,
     const std::function<void(size_t, size_t)>& progress = {});
 

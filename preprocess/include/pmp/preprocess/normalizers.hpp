@@ -41,7 +41,7 @@ struct Normalizers {
 };
 
 /// Episode `episode`'s stream `name` (float16, float32 or float64) as float32 values.
-formats::Result<std::vector<float>> read_floats(const formats::Dataset& dataset, int64_t episode,
+pmp::Result<std::vector<float>> read_floats(const formats::Dataset& dataset, int64_t episode,
                                                 const std::string& name);
 
 /// The streams `pmp preprocess stats` uses by default: actions and state if present, every
@@ -53,7 +53,7 @@ std::vector<std::string> default_stat_streams(const formats::Dataset& dataset);
 /// min, max and the quantile sketch, a second for the variance. Streams must be float32 or
 /// float16 (point maps) with at most 64 dimensions. The sketch takes every element of small
 /// streams and at most 4096 valid pixels per step of a point map (a deterministic stride).
-formats::Result<Normalizers> compute_normalizers(const formats::Dataset& dataset,
+pmp::Result<Normalizers> compute_normalizers(const formats::Dataset& dataset,
                                                  const std::vector<std::string>& streams);
 
 /// The same statistics and normalisers for values held in memory: `rows` is [N, dims]
@@ -61,7 +61,7 @@ formats::Result<Normalizers> compute_normalizers(const formats::Dataset& dataset
 StreamNormalizer normalizer_of_rows(std::span<const float> rows, size_t dims);
 
 nlohmann::json to_json(const Normalizers& normalizers);
-formats::Result<Normalizers> normalizers_from_json(const nlohmann::json& json);
+pmp::Result<Normalizers> normalizers_from_json(const nlohmann::json& json);
 
 enum class NormKind { kMinMax, kMeanStd };
 
@@ -73,7 +73,7 @@ void invert_normalizer(const StreamNormalizer& normalizer, NormKind kind, std::s
 
 /// Writes `normalizers` into the dataset attrs under "normalizers" (other attrs kept) and
 /// commits a new version. Returns that version.
-formats::Result<int64_t> store_normalizers(const std::filesystem::path& dataset,
+pmp::Result<int64_t> store_normalizers(const std::filesystem::path& dataset,
                                            const Normalizers& normalizers,
                                            const std::string& writer = "pmp preprocess stats");
 

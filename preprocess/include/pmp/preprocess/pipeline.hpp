@@ -21,7 +21,7 @@ struct EpisodeOutputs {
 
 /// Computes an episode's outputs from the dataset (read-only). Returns a Status error naming
 /// the episode and stream on bad input.
-using EpisodeFunction = std::function<formats::Result<EpisodeOutputs>(
+using EpisodeFunction = std::function<pmp::Result<EpisodeOutputs>(
     const formats::Dataset& dataset, const formats::EpisodeInfo& episode)>;
 
 struct PipelineOptions {
@@ -38,7 +38,7 @@ struct PipelineOptions {
 /// every episode that lacks them, by calling `compute`. Episodes that already hold every
 /// output are skipped, so a re-run after an interruption resumes. Returns the number of
 /// episodes written.
-formats::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
+pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
                                      const std::vector<formats::StreamSpec>& outputs,
                                      const EpisodeFunction& compute,
                                      const PipelineOptions& options = {});

@@ -6,7 +6,7 @@
 #include <filesystem>
 #include <span>
 
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::preprocess {
 
@@ -14,7 +14,7 @@ namespace pmp::preprocess {
 /// little-endian PLY: one `vertex` element with properties `float x, y, z` and, with colours,
 /// `uchar red, green, blue`. Written to a temporary file in the same directory, fsynced and
 /// renamed, so `path` is either the old file or the complete new one.
-formats::Status write_ply(const std::filesystem::path& path, std::span<const float> xyz,
+pmp::Status write_ply(const std::filesystem::path& path, std::span<const float> xyz,
                           std::span<const uint8_t> rgb = {});
 
 }  // namespace pmp::preprocess

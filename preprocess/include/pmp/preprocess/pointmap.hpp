@@ -15,28 +15,18 @@
 #include <string>
 #include <vector>
 
+#include "pmp/core/geometry.hpp"
 #include "pmp/formats/dataset.hpp"
 
 namespace pmp::preprocess {
 
-/// A 4x4 rigid (or affine) transform, row-major: element (r, c) is m[4 * r + c].
-using Mat4 = std::array<double, 16>;
-Mat4 identity4();
-/// a * b.
-Mat4 mul4(const Mat4& a, const Mat4& b);
-
-/// An axis-aligned box in the output frame, metres.
-struct Box {
-  std::array<float, 3> min{}, max{};
-};
-
 struct UnprojectOptions {
   float min_depth = 0.0f;  ///< metres; pixels with z < min_depth are invalid
   float max_depth = std::numeric_limits<float>::infinity();  ///< metres; z > max_depth invalid
-  std::optional<Box> box;  ///< if set, points outside it (output frame) are invalid
+  std::optional<Box3> box;  ///< if set, points outside it (output frame) are invalid
   /// If set, applied after camera_to_world: p_out = output_transform * camera_to_world * p_cam
   /// (e.g. world -> robot base).
-  std::optional<Mat4> output_transform;
+  std::optional<Pose> output_transform;
   float depth_scale = 1.0f;  ///< metres per unit, for uint16 depth
 };
 
@@ -53,16 +43,16 @@ enum class PointDType { kFloat32, kFloat16 };
 ///   - "opengl": x right, y up, looking along -z (the pose is an OpenGL camera pose):
 ///     p_cam = ((u - cx) z / fx, -(v - cy) z / fy, -z). Rows still run top to bottom. This
 ///     equals the OpenCV point with the pose camera_to_world * diag(1, -1, -1, 1).
-///   Pass identity4() for camera-frame points (in the camera's own convention).
+///   Pass identity_pose() for camera-frame points (in the camera's own convention).
 /// points: [H, W, 3] float32, or float16 bit patterns (uint16) for PointDType::kFloat16.
 /// valid: [H, W] uint8, 1 for a valid point. Invalid pixels (z <= 0, NaN or inf, outside
 ///   [min_depth, max_depth], outside the box) get point (0, 0, 0) and valid 0.
 /// Returns the number of valid pixels.
 int64_t unproject_depth(const float* depth, const formats::Intrinsics& intrinsics,
-                        const Mat4& camera_to_world, const UnprojectOptions& options, void* points,
+                        const Pose& camera_to_world, const UnprojectOptions& options, void* points,
                         uint8_t* valid, PointDType dtype = PointDType::kFloat32);
 int64_t unproject_depth(const uint16_t* depth, const formats::Intrinsics& intrinsics,
-                        const Mat4& camera_to_world, const UnprojectOptions& options, void* points,
+                        const Pose& camera_to_world, const UnprojectOptions& options, void* points,
                         uint8_t* valid, PointDType dtype = PointDType::kFloat32);
 
 /// For tests and benchmarks: the widest SIMD path unproject_depth may use, 0 (SSE2 and
@@ -95,10 +85,10 @@ struct PointmapJobOptions {
   std::vector<std::string> cameras;  ///< empty: every camera with a <depth_prefix>/<cam> stream
   /// "world" (extrinsics), "base" (base_transform * extrinsics) or "camera" (no extrinsics).
   std::string frame = "world";
-  std::optional<Mat4> base_transform;  ///< world -> base, row-major; required for "base"
+  std::optional<Pose> base_transform;  ///< world -> base, row-major; required for "base"
   float min_depth = 0.0f;              ///< metres
   float max_depth = std::numeric_limits<float>::infinity();  ///< metres
-  std::optional<Box> box;                                    ///< output frame, metres
+  std::optional<Box3> box;                                    ///< output frame, metres
   /// If set (width, height): outputs go to a new camera "<cam>_<W>x<H>" with resized depth,
   /// RGB and extrinsics and rescaled intrinsics; the source streams stay as they are.
   std::optional<std::pair<int, int>> size;
@@ -120,7 +110,7 @@ struct PointmapJobReport {
 /// run resumes). Every episode's inputs are checked first (intrinsics present, depth shape
 /// equal to the intrinsics' size, extrinsics [4,4] per step), so bad input writes nothing;
 /// errors name the dataset, episode, camera and stream.
-formats::Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& dataset,
+pmp::Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& dataset,
                                                      const PointmapJobOptions& options);
 
 }  // namespace pmp::preprocess

@@ -14,8 +14,9 @@
 #include <string>
 #include <vector>
 
+#include "pmp/core/geometry.hpp"
 #include "pmp/formats/dataset.hpp"
-#include "pmp/formats/status.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::preprocess {
 
@@ -40,7 +41,7 @@ struct SamplingOptions {
 ///
 /// Errors (kInvalidArgument): `points` not a multiple of 3, n_samples > N, start_index out of
 /// range, non-finite coordinates. n_samples == 0 gives an empty result.
-formats::Result<std::vector<int64_t>> farthest_point_sampling(std::span<const float> points,
+pmp::Result<std::vector<int64_t>> farthest_point_sampling(std::span<const float> points,
                                                               int64_t n_samples,
                                                               int64_t start_index = 0,
                                                               Backend backend = Backend::kPmp,
@@ -53,7 +54,7 @@ formats::Result<std::vector<int64_t>> farthest_point_sampling(std::span<const fl
 ///
 /// k > N is an error (kInvalidArgument), as is k < 1 or N == 0: a caller wanting fewer
 /// neighbours clamps k itself, so the output shape is always what was asked for.
-formats::Result<std::vector<int64_t>> knn(std::span<const float> points,
+pmp::Result<std::vector<int64_t>> knn(std::span<const float> points,
                                           std::span<const float> queries, int64_t k,
                                           Backend backend = Backend::kPmp,
                                           const SamplingOptions& options = {});
@@ -66,9 +67,8 @@ struct CloudSource {
   /// Cameras whose pointmap/<cam> are fused, in this order; empty = every camera with a
   /// pointmap/<cam> stream, sorted by name.
   std::vector<std::string> cameras;
-  /// Keep only points with xmin <= x <= xmax etc. (world frame, metres):
-  /// {xmin, ymin, zmin, xmax, ymax, zmax}.
-  std::optional<std::array<float, 6>> box;
+  /// Keep only points inside the box (world frame, metres; compared in float).
+  std::optional<Box3> box;
   bool color = false;  ///< also gather rgb/<cam> of each point's pixel
 };
 
@@ -84,17 +84,17 @@ struct FusedCloud {
 /// Reads one episode's point maps (float32 or float16) and fuses each step. Errors name the
 /// dataset, episode, camera and stream (a missing pointmap/<cam> says to run `pmp preprocess
 /// DATASET pointmaps` first).
-formats::Result<std::vector<FusedCloud>> fuse_episode_clouds(const formats::Dataset& dataset,
+pmp::Result<std::vector<FusedCloud>> fuse_episode_clouds(const formats::Dataset& dataset,
                                                              const formats::EpisodeInfo& episode,
                                                              const CloudSource& source);
 /// The same for one step.
-formats::Result<FusedCloud> fuse_step_cloud(const formats::Dataset& dataset,
+pmp::Result<FusedCloud> fuse_step_cloud(const formats::Dataset& dataset,
                                             const formats::EpisodeInfo& episode, int64_t step,
                                             const CloudSource& source);
 
 /// `n` FPS indices of a cloud of `m` points from index 0, padded when m < n by repeating the
 /// selection from its start (selection[i % m]). An empty cloud is an error.
-formats::Result<std::vector<int64_t>> fps_padded(std::span<const float> xyz, int64_t n);
+pmp::Result<std::vector<int64_t>> fps_padded(std::span<const float> xyz, int64_t n);
 
 struct PointCloudOptions {
   CloudSource source;
@@ -106,7 +106,7 @@ struct PointCloudOptions {
 /// Adds stream `pointcloud`: float32 [N,3] (xyz, world frame, metres) or [N,6] (xyz, then
 /// rgb/255) per step, the FPS of the step's fused cloud from its first point (fps_padded).
 /// Returns the episodes written.
-formats::Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
+pmp::Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
                                                const PointCloudOptions& options);
 
 struct PatchOptions {
@@ -120,7 +120,7 @@ struct PatchOptions {
 /// float32 [C,K,3]: each centre's K nearest neighbours in the fused cloud, nearest first, as
 /// offsets from the centre (metres). A cloud of fewer than K points repeats its neighbours
 /// cyclically. Returns the episodes written.
-formats::Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
+pmp::Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
                                            const PatchOptions& options);
 
 namespace detail {

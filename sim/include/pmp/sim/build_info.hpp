@@ -1,7 +1,7 @@
 // Versions of the libraries pmp_sim links, for `pmp info`.
 #pragma once
 
-#include "pmp/formats/build_info.hpp"
+#include "pmp/core/build_info.hpp"
 
 namespace pmp::sim {
 /// (library, version) pairs as reported by the linked libraries at run time.

@@ -1,0 +1,2 @@
+# The base library.
+pmp_add_test(core_test core_test.cpp LIBS pmp::core)
