@@ -12,6 +12,9 @@
 #include "env_impl.hpp"
 #include "pmp/sim/mesh.hpp"
 #include "pmp/sim/mujoco_access.hpp"
+#include "scene_constants.hpp"
+#include "tasks/common.hpp"
+#include "tasks/task.hpp"
 
 namespace pmp::sim {
 
@@ -33,45 +36,10 @@ const char* category_name(TaskCategory c) {
   }
 }
 
-const std::vector<TaskInfo>& tasks() {
-  static const std::vector<TaskInfo> list = {
-      {"pick_color", TaskCategory::kColour,
-       "pick up the block of the named colour among 3-4 same-sized blocks of other colours",
-       "pick up the red block", 50},
-      {"pick_shape", TaskCategory::kGeometry,
-       "pick up the named shape (block, cylinder, hexagonal prism) among same-coloured objects "
-       "of other shapes and sizes (a ball, a triangular prism)",
-       "pick up the cylinder", 50},
-      {"stack_blocks", TaskCategory::kGeometry,
-       "put the small block on the large block (same colour; a distractor cylinder)",
-       "put the small block on the large block", 70},
-      {"place_on_pad", TaskCategory::kColour,
-       "put the block on the pad of the named colour among 2-3 pads",
-       "put the block on the blue pad", 70},
-      {"open_drawer", TaskCategory::kArticulated, "pull the drawer open by its handle",
-       "open the drawer", 50},
-      {"close_drawer", TaskCategory::kArticulated, "push the open drawer shut by its handle",
-       "close the drawer", 50},
-      {"press_button", TaskCategory::kArticulated,
-       "press the button of the named colour of two (the other must stay unpressed)",
-       "press the green button", 45},
-  };
-  return list;
-}
-
-const TaskInfo& task_info(const std::string& name) {
-  std::string known;
-  for (const auto& t : tasks()) {
-    if (t.name == name) return t;
-    known += (known.empty() ? "" : ", ") + t.name;
-  }
-  throw std::invalid_argument("unknown task '" + name + "' (tasks: " + known + ")");
-}
-
 Workspace task_workspace() {
   // Objects are placed at x 0.36..0.62, |y| <= 0.22 (sample_places) and the cabinet at
-  // x 0.6..0.66, |y| <= 0.18 plus its size; lifts go to z 0.2, hovers to 0.22. The margins keep
-  // the objects off the faces, where the box clamps.
+  // x 0.6..0.66, |y| <= 0.18 plus its size; lifts go to z 0.2 (kPickLiftZ), hovers to 0.22
+  // (kHandleApproachZ). The margins keep the objects off the faces, where the box clamps.
   return {{0.15, -0.45, -0.05}, {0.95, 0.45, 0.35}};
 }
 
@@ -83,14 +51,7 @@ std::array<double, 4> down_quat(double yaw) {
 
 namespace {
 
-// --- Geometry constants (m) ------------------------------------------------------------------
-constexpr double kBlockHalf = 0.02, kSmallHalf = 0.018, kLargeHalf = 0.035;
-constexpr double kCylR = 0.02, kCylHalf = 0.025, kBallR = 0.022;
-constexpr double kHexR = 0.024, kHexHalf = 0.022, kTriR = 0.03, kTriHalf = 0.02;
-constexpr double kPadR = 0.05;
-constexpr double kButtonTop = 0.044, kButtonPress = -0.008;  // cap top at rest; pressed below
-constexpr double kDrawerOpen = 0.10, kDrawerClosed = 0.02, kDrawerTravel = 0.16;
-constexpr double kTcpInHand = 0.1034;
+// --- Arm and cameras (task constants: scene_constants.hpp) ---------------------------------
 constexpr std::array<double, 7> kJointLo = {-2.8973, -1.7628, -2.8973, -3.0718,
                                             -2.8973, -0.0175, -2.8973};
 constexpr std::array<double, 7> kJointHi = {2.8973, 1.7628, 2.8973, -0.0698,
@@ -117,45 +78,6 @@ std::string look_at(const std::array<double, 3>& pos, const std::array<double, 3
   Eigen::Vector3d x = f.cross(Eigen::Vector3d(up[0], up[1], up[2])).normalized();
   Eigen::Vector3d y = x.cross(f);
   return vec({x[0], x[1], x[2], y[0], y[1], y[2]});
-}
-
-struct SceneSpec {
-  std::vector<SceneObject> objects;
-  int pads = 0, buttons = 0;
-  bool cabinet = false;
-};
-
-SceneSpec spec_for(const std::string& task) {
-  SceneSpec s;
-  auto obj = [&](std::string name, std::string word, Shape shape, double half, double grip,
-                 double period) {
-    s.objects.push_back({std::move(name), std::move(word), shape, half, grip, period});
-  };
-  if (task == "pick_color") {
-    for (int i = 0; i < 4; ++i)
-      obj("block_" + std::to_string(i), "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
-  } else if (task == "pick_shape") {
-    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
-    obj("cylinder", "cylinder", Shape::kCylinder, kCylHalf, kCylR, 0);
-    obj("hex_prism", "hexagonal prism", Shape::kHexPrism, kHexHalf, kHexR * std::sqrt(0.75),
-        M_PI / 3);
-    obj("ball", "ball", Shape::kSphere, kBallR, kBallR, 0);
-    obj("tri_prism", "triangular prism", Shape::kTriPrism, kTriHalf, kTriR, 2 * M_PI / 3);
-  } else if (task == "stack_blocks") {
-    obj("small", "small block", Shape::kBox, kSmallHalf, kSmallHalf, M_PI / 2);
-    obj("large", "large block", Shape::kBox, kLargeHalf, kLargeHalf, M_PI / 2);
-    obj("cylinder", "cylinder", Shape::kCylinder, kCylHalf, kCylR, 0);
-  } else if (task == "place_on_pad") {
-    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
-    s.pads = 3;
-  } else if (task == "open_drawer" || task == "close_drawer") {
-    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
-    s.cabinet = true;
-  } else if (task == "press_button") {
-    obj("block", "block", Shape::kBox, kBlockHalf, kBlockHalf, M_PI / 2);
-    s.buttons = 2;
-  }
-  return s;
 }
 
 std::string object_geom(const SceneObject& o) {
@@ -355,57 +277,16 @@ int id_of(const mjModel* m, mjtObj type, const std::string& name) {
   return id;
 }
 
-double uniform(std::mt19937_64& rng, double a, double b) {
-  return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
-}
-int uniform_int(std::mt19937_64& rng, int n) { return static_cast<int>(rng() % uint64_t(n)); }
-
-/// Distinct palette colours, `n` of them, in random order.
-std::vector<int> distinct_colours(std::mt19937_64& rng, int n) {
-  std::vector<int> c(kPalette.size());
-  for (size_t i = 0; i < c.size(); ++i) c[i] = static_cast<int>(i);
-  for (size_t i = c.size() - 1; i > 0; --i) std::swap(c[i], c[uniform_int(rng, int(i) + 1)]);
-  c.resize(static_cast<size_t>(n));
-  return c;
-}
-
-void set_rgb(mjModel* m, int geom, int colour, float alpha = 1.0f) {
-  for (int k = 0; k < 3; ++k) m->geom_rgba[4 * geom + k] = kPalette[size_t(colour)].rgb[k];
-  m->geom_rgba[4 * geom + 3] = alpha;
-}
-
-/// Places `n` discs of radius `radius[i]` in the workspace without overlaps and outside the
-/// rectangle `keep_out` (x0, x1, y0, y1).
-std::vector<std::array<double, 2>> sample_places(std::mt19937_64& rng,
-                                                 const std::vector<double>& radius,
-                                                 const std::array<double, 4>& keep_out) {
-  for (int attempt = 0;; ++attempt) {
-    std::vector<std::array<double, 2>> p;
-    bool ok = true;
-    for (size_t i = 0; i < radius.size() && ok; ++i) {
-      ok = false;
-      for (int t = 0; t < 200 && !ok; ++t) {
-        const std::array<double, 2> q = {uniform(rng, 0.36, 0.62), uniform(rng, -0.22, 0.22)};
-        ok = !(q[0] > keep_out[0] - radius[i] && q[0] < keep_out[1] + radius[i] &&
-               q[1] > keep_out[2] - radius[i] && q[1] < keep_out[3] + radius[i]);
-        for (size_t j = 0; j < p.size() && ok; ++j)
-          ok = std::hypot(q[0] - p[j][0], q[1] - p[j][1]) > radius[i] + radius[j] + 0.03;
-        if (ok) p.push_back(q);
-      }
-    }
-    if (ok || attempt > 50) return p;
-  }
-}
-
 }  // namespace
 
 // --- Impl ------------------------------------------------------------------------------------
 
-Env::Impl::Impl(const std::string& task, EnvOptions options) : info(task_info(task)), opt(options) {
+Env::Impl::Impl(const std::string& task, EnvOptions options)
+    : info(task_info(task)), def(&task_def(task)), opt(options) {
   if (opt.width < 8 || opt.height < 8 || opt.width > 4096 || opt.height > 4096)
     throw std::invalid_argument("sim: image size must be 8..4096 pixels a side, not " +
                                 std::to_string(opt.width) + "x" + std::to_string(opt.height));
-  SceneSpec spec = spec_for(task);
+  SceneSpec spec = def->scene();
   xml = build_xml(task, spec);
   m = compile(xml, task);
   d = mj_makeData(m);
@@ -529,20 +410,19 @@ double Env::Impl::solve_ik(const double pos[3], const double quat[4],
   return err;
 }
 
-void Env::Impl::reset(uint64_t new_seed) {
-  seed = new_seed;
-  step = 0;
-  pressed = {};
-  std::mt19937_64 rng(new_seed * 0x9E3779B97F4A7C15ull + std::hash<std::string>{}(info.name));
-  mj_resetData(m, d);
-  // Cameras, from their own stream so that the rest of an episode does not depend on
-  // randomize_cameras.
-  std::mt19937_64 cam_rng(new_seed * 0xD1B54A32D192ED03ull + 0xCA3E7A);
+namespace {
+
+/// The static cameras at their defaults, or moved by up to 4 cm and turned by up to 0.05 rad
+/// with randomize_cameras; from their own stream so that the rest of an episode does not
+/// depend on randomize_cameras.
+void place_cameras(Env::Impl& e, uint64_t seed) {
+  mjModel* m = e.m;
+  std::mt19937_64 cam_rng(seed * 0xD1B54A32D192ED03ull + 0xCA3E7A);
   for (int i = 0; i < 2; ++i) {
-    const int c = cams[size_t(i)];
-    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] = cam_default[size_t(i)][size_t(k)];
-    for (int k = 0; k < 4; ++k) m->cam_quat[4 * c + k] = cam_default[size_t(i)][size_t(3 + k)];
-    if (!opt.randomize_cameras) continue;
+    const int c = e.cams[size_t(i)];
+    for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] = e.cam_default[size_t(i)][size_t(k)];
+    for (int k = 0; k < 4; ++k) m->cam_quat[4 * c + k] = e.cam_default[size_t(i)][size_t(3 + k)];
+    if (!e.opt.randomize_cameras) continue;
     for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] += uniform(cam_rng, -0.04, 0.04);
     mjtNum axis[3] = {uniform(cam_rng, -1, 1), uniform(cam_rng, -1, 1), uniform(cam_rng, -1, 1)};
     mju_normalize3(axis);
@@ -552,6 +432,79 @@ void Env::Impl::reset(uint64_t new_seed) {
     mju_normalize4(out);
     std::memcpy(m->cam_quat + 4 * c, out, sizeof out);
   }
+}
+
+/// Positions (sample_places) and yaws for what the task put in `layout`, in its order.
+void place_layout(Env::Impl& e, std::mt19937_64& rng, const Layout& layout) {
+  std::vector<double> radius;
+  for (const auto& item : layout.items) radius.push_back(item.radius);
+  const auto places = sample_places(rng, radius, layout.keep_out);
+  for (size_t k = 0; k < layout.items.size() && k < places.size(); ++k) {
+    const Layout::Item& item = layout.items[k];
+    const double yaw = uniform(rng, -M_PI, M_PI);
+    if (item.kind == Layout::Kind::kObject) {
+      SceneObject& o = e.objects[size_t(item.index)];
+      mjtNum* q = e.d->qpos + o.qpos;
+      q[0] = places[k][0];
+      q[1] = places[k][1];
+      q[2] = o.half_height + 0.001;
+      q[3] = std::cos(yaw / 2);
+      q[4] = q[5] = 0;
+      q[6] = std::sin(yaw / 2);
+    } else {
+      const Fixture& f = item.kind == Layout::Kind::kPad ? e.pads[size_t(item.index)]
+                                                         : e.buttons[size_t(item.index)];
+      e.m->body_pos[3 * f.body] = places[k][0];
+      e.m->body_pos[3 * f.body + 1] = places[k][1];
+      e.m->body_pos[3 * f.body + 2] = 0;
+    }
+  }
+}
+
+/// Active things in their colours; the others invisible, without collisions, off the table on
+/// the floor (step_joints holds parked objects still).
+void park_inactive(Env::Impl& e) {
+  mjModel* m = e.m;
+  int parked = 0;
+  for (auto& o : e.objects) {
+    m->geom_contype[o.geom] = o.active ? 1 : 0;
+    m->geom_conaffinity[o.geom] = o.active ? 3 : 0;
+    if (o.active) {
+      set_rgb(m, o.geom, o.colour);
+      continue;
+    }
+    set_rgb(m, o.geom, 0, 0.0f);
+    mjtNum* q = e.d->qpos + o.qpos;
+    q[0] = -2.0 - 0.3 * parked++;
+    q[1] = 2.0;
+    q[2] = -0.5;
+    q[3] = 1;
+    q[4] = q[5] = q[6] = 0;
+    std::copy_n(q, 7, o.parked.begin());
+  }
+  for (auto* list : {&e.pads, &e.buttons})
+    for (auto& f : *list) {
+      for (int g : f.geoms) set_rgb(m, g, f.active ? f.colour : 0, f.active ? 1.0f : 0.0f);
+      if (!f.active) {
+        m->body_pos[3 * f.body] = -2.0 - 0.3 * parked++;
+        m->body_pos[3 * f.body + 1] = -2.0;
+        m->body_pos[3 * f.body + 2] = -0.75;
+      }
+      if (list == &e.buttons)  // a parked button's base vanishes too
+        m->geom_rgba[4 * m->body_geomadr[f.body] + 3] = f.active ? 1.f : 0.f;
+    }
+}
+
+}  // namespace
+
+void Env::Impl::reset(uint64_t new_seed) {
+  seed = new_seed;
+  step = 0;
+  pressed = {};
+  // The episode's stream: the arm's pose, then the task's draws, then the placements.
+  std::mt19937_64 rng(new_seed * 0x9E3779B97F4A7C15ull + std::hash<std::string>{}(info.name));
+  mj_resetData(m, d);
+  place_cameras(*this, new_seed);
   // Arm near home, gripper open.
   for (int j = 0; j < kArmJoints; ++j) {
     const double q = home[size_t(j)] + uniform(rng, -0.04, 0.04);
@@ -560,152 +513,24 @@ void Env::Impl::reset(uint64_t new_seed) {
   }
   for (int f = 0; f < 2; ++f) d->qpos[finger_qpos[size_t(f)]] = kMaxGripperWidth / 2;
   command[kArmJoints] = kMaxGripperWidth;
-
-  // Which objects, fixtures and colours this episode has.
-  const std::string& t = info.name;
+  // Which objects, fixtures and colours this episode has, and where they go.
   for (auto& o : objects) o.active = false;
   for (auto& p : pads) p.active = false;
   for (auto& b : buttons) b.active = false;
-  std::vector<double> radius;
-  std::vector<std::pair<int, int>> placed;  // (kind 0 object / 1 pad / 2 button, index)
-  auto use_object = [&](int i, int colour) {
-    objects[size_t(i)].active = true;
-    objects[size_t(i)].colour = colour;
-    radius.push_back(
-        objects[size_t(i)].shape == Shape::kBox && objects[size_t(i)].half_height > 0.03 ? 0.05
-                                                                                         : 0.035);
-    placed.push_back({0, i});
-  };
-  std::array<double, 4> keep_out = {10, 10, 10, 10};
   goal = -1;
   target = -1;
-  if (t == "pick_color") {
-    const int n = 3 + uniform_int(rng, 2);
-    const auto colours = distinct_colours(rng, n);
-    for (int i = 0; i < n; ++i) use_object(i, colours[size_t(i)]);
-    target = uniform_int(rng, n);
-    instruction =
-        std::string("pick up the ") + kPalette[size_t(colours[size_t(target)])].name + " block";
-  } else if (t == "pick_shape") {
-    const int colour = distinct_colours(rng, 1)[0];
-    target = uniform_int(rng, 3);  // block, cylinder or hexagonal prism
-    std::vector<int> others;
-    for (int i = 0; i < 5; ++i)
-      if (i != target) others.push_back(i);
-    for (size_t i = others.size() - 1; i > 0; --i)
-      std::swap(others[i], others[size_t(uniform_int(rng, int(i) + 1))]);
-    others.resize(size_t(2 + uniform_int(rng, 2)));
-    use_object(target, colour);
-    for (int o : others) use_object(o, colour);
-    instruction = "pick up the " + objects[size_t(target)].word;
-  } else if (t == "stack_blocks") {
-    const int colour = distinct_colours(rng, 1)[0];
-    use_object(0, colour);
-    use_object(1, colour);
-    if (uniform(rng, 0, 1) < 0.7) use_object(2, colour);
-    target = 0;
-    goal = 1;
-    instruction = "put the small block on the large block";
-  } else if (t == "place_on_pad") {
-    const int n = 2 + uniform_int(rng, 2);
-    const auto colours = distinct_colours(rng, n + 1);
-    use_object(0, colours[size_t(n)]);
-    for (int i = 0; i < n; ++i) {
-      pads[size_t(i)].active = true;
-      pads[size_t(i)].colour = colours[size_t(i)];
-      radius.push_back(kPadR + 0.005);
-      placed.push_back({1, i});
-    }
-    target = 0;
-    goal = uniform_int(rng, n);
-    instruction = std::string("put the block on the ") +
-                  kPalette[size_t(pads[size_t(goal)].colour)].name + " pad";
-  } else if (t == "open_drawer" || t == "close_drawer") {
-    const double side = uniform(rng, 0, 1) < 0.5 ? -1.0 : 1.0;
-    const double cx = uniform(rng, 0.6, 0.66), cy = side * uniform(rng, 0.1, 0.18);
-    const double yaw = uniform(rng, -0.15, 0.15);
-    m->body_pos[3 * cabinet.body] = cx;
-    m->body_pos[3 * cabinet.body + 1] = cy;
-    m->body_pos[3 * cabinet.body + 2] = 0;
-    m->body_quat[4 * cabinet.body] = std::cos(yaw / 2);
-    m->body_quat[4 * cabinet.body + 1] = 0;
-    m->body_quat[4 * cabinet.body + 2] = 0;
-    m->body_quat[4 * cabinet.body + 3] = std::sin(yaw / 2);
-    d->qpos[cabinet.joint_qpos] =
-        t == "open_drawer" ? uniform(rng, 0.0, 0.01) : uniform(rng, 0.12, 0.15);
-    keep_out = {cx - 0.35, 1.0, cy - 0.15, cy + 0.15};
-    if (uniform(rng, 0, 1) < 0.6) use_object(0, distinct_colours(rng, 1)[0]);
-    instruction = t == "open_drawer" ? "open the drawer" : "close the drawer";
-  } else if (t == "press_button") {
-    const auto colours = distinct_colours(rng, 3);
-    for (int i = 0; i < 2; ++i) {
-      buttons[size_t(i)].active = true;
-      buttons[size_t(i)].colour = colours[size_t(i)];
-      radius.push_back(0.055);
-      placed.push_back({2, i});
-    }
-    if (uniform(rng, 0, 1) < 0.6) use_object(0, colours[2]);
-    target = uniform_int(rng, 2);
-    instruction = std::string("press the ") +
-                  kPalette[size_t(buttons[size_t(target)].colour)].name + " button";
-  }
-  // Poses.
-  const auto places = sample_places(rng, radius, keep_out);
-  for (size_t k = 0; k < placed.size() && k < places.size(); ++k) {
-    const auto [kind, i] = placed[k];
-    const double yaw = uniform(rng, -M_PI, M_PI);
-    if (kind == 0) {
-      SceneObject& o = objects[size_t(i)];
-      mjtNum* q = d->qpos + o.qpos;
-      q[0] = places[k][0];
-      q[1] = places[k][1];
-      q[2] = o.half_height + 0.001;
-      q[3] = std::cos(yaw / 2);
-      q[4] = q[5] = 0;
-      q[6] = std::sin(yaw / 2);
-    } else {
-      const Fixture& f = kind == 1 ? pads[size_t(i)] : buttons[size_t(i)];
-      m->body_pos[3 * f.body] = places[k][0];
-      m->body_pos[3 * f.body + 1] = places[k][1];
-      m->body_pos[3 * f.body + 2] = 0;
-    }
-  }
-  // Parked things: invisible, off the table on the floor.
-  int parked = 0;
-  for (auto& o : objects) {
-    m->geom_contype[o.geom] = o.active ? 1 : 0;
-    m->geom_conaffinity[o.geom] = o.active ? 3 : 0;
-    if (o.active) {
-      set_rgb(m, o.geom, o.colour);
-      continue;
-    }
-    // Parked: invisible, without collisions, held still off the table (step_joints).
-    set_rgb(m, o.geom, 0, 0.0f);
-    mjtNum* q = d->qpos + o.qpos;
-    q[0] = -2.0 - 0.3 * parked++;
-    q[1] = 2.0;
-    q[2] = -0.5;
-    q[3] = 1;
-    q[4] = q[5] = q[6] = 0;
-    std::copy_n(q, 7, o.parked.begin());
-  }
-  for (auto* list : {&pads, &buttons})
-    for (auto& f : *list) {
-      for (int g : f.geoms) set_rgb(m, g, f.active ? f.colour : 0, f.active ? 1.0f : 0.0f);
-      if (!f.active) {
-        m->body_pos[3 * f.body] = -2.0 - 0.3 * parked++;
-        m->body_pos[3 * f.body + 1] = -2.0;
-        m->body_pos[3 * f.body + 2] = -0.75;
-      }
-      if (list == &buttons)  // a parked button's base vanishes too
-        m->geom_rgba[4 * m->body_geomadr[f.body] + 3] = f.active ? 1.f : 0.f;
-    }
+  Layout layout;
+  def->randomize(*this, rng, layout);
+  instruction = def->instruction(*this);
+  place_layout(*this, rng, layout);
+  park_inactive(*this);
   mj_forward(m, d);
   for (int k = 0; k < 7; ++k) ee_target[size_t(k)] = site_pose(tcp_site)[size_t(k)];
   update_latches();
 }
 
-std::array<double, kArmJoints + 1> Env::Impl::clamped(const std::array<double, kArmJoints + 1>& cmd) {
+std::array<double, kArmJoints + 1> Env::Impl::clamped(
+    const std::array<double, kArmJoints + 1>& cmd) {
   std::array<double, kArmJoints + 1> out{};
   for (int j = 0; j < kArmJoints; ++j)
     out[size_t(j)] = std::clamp(cmd[size_t(j)], kJointLo[size_t(j)], kJointHi[size_t(j)]);
@@ -753,39 +578,7 @@ bool Env::Impl::finger_touches(int geom) const {
   return false;
 }
 
-bool Env::Impl::success() const {
-  const std::string& t = info.name;
-  auto z_of = [&](int i) { return d->qpos[objects[size_t(i)].qpos + 2]; };
-  if (t == "pick_color" || t == "pick_shape") {
-    const SceneObject& o = objects[size_t(target)];
-    if (z_of(target) < o.half_height + 0.05) return false;
-    for (size_t i = 0; i < objects.size(); ++i)
-      if (int(i) != target && objects[i].active && z_of(int(i)) > objects[i].half_height + 0.03)
-        return false;
-    return true;
-  }
-  if (t == "stack_blocks" || t == "place_on_pad") {
-    const SceneObject& o = objects[size_t(target)];
-    const mjtNum* p = d->qpos + o.qpos;
-    if (finger_touches(o.geom)) return false;
-    mjtNum lin[6];
-    mj_objectVelocity(m, d, mjOBJ_BODY, o.body, lin, 0);
-    if (std::hypot(lin[3], lin[4], lin[5]) > 0.05) return false;
-    if (t == "stack_blocks") {
-      const SceneObject& g = objects[size_t(goal)];
-      const mjtNum* q = d->qpos + g.qpos;
-      const double expect = q[2] + g.half_height + o.half_height;
-      return std::hypot(p[0] - q[0], p[1] - q[1]) < g.half_height - 0.005 &&
-             std::fabs(p[2] - expect) < 0.01;
-    }
-    const mjtNum* pad = d->xpos + 3 * pads[size_t(goal)].body;
-    return std::hypot(p[0] - pad[0], p[1] - pad[1]) < kPadR - 0.01 && p[2] < o.half_height + 0.01;
-  }
-  if (t == "open_drawer") return d->qpos[cabinet.joint_qpos] > kDrawerOpen;
-  if (t == "close_drawer") return d->qpos[cabinet.joint_qpos] < kDrawerClosed;
-  if (t == "press_button") return pressed[size_t(target)] && !pressed[size_t(1 - target)];
-  return false;
-}
+bool Env::Impl::success() const { return def->success(*this); }
 
 double Env::Impl::gripper_width() const {
   return d->qpos[finger_qpos[0]] + d->qpos[finger_qpos[1]];
@@ -801,26 +594,7 @@ std::vector<float> Env::Impl::state() const {
 
 std::vector<float> Env::Impl::object_state() const {
   std::vector<float> s(kObjectStateDim, 0.0f);
-  auto put = [&](size_t at, const mjtNum* p, int n) {
-    for (int k = 0; k < n; ++k) s[at + size_t(k)] = static_cast<float>(p[k]);
-  };
-  const std::string& t = info.name;
-  if (t == "open_drawer" || t == "close_drawer") {
-    put(0, d->geom_xpos + 3 * mj_name2id(m, mjOBJ_GEOM, "handle"), 3);
-    s[3] = static_cast<float>(
-        std::remainder(body_yaw(m->body_quat + 4 * cabinet.body) - M_PI / 2, 2 * M_PI));
-    s[7] = static_cast<float>(d->qpos[cabinet.joint_qpos]);
-  } else if (t == "press_button") {
-    const Fixture& b = buttons[size_t(target)];
-    put(0, d->xpos + 3 * b.body, 3);
-    s[7] = static_cast<float>(d->qpos[b.joint_qpos]);
-  } else if (target >= 0) {
-    const SceneObject& o = objects[size_t(target)];
-    put(0, d->qpos + o.qpos, 3);
-    s[3] = static_cast<float>(nearest_yaw(body_yaw(d->qpos + o.qpos + 3), o.yaw_period, 0.0));
-    if (t == "stack_blocks") put(4, d->qpos + objects[size_t(goal)].qpos, 3);
-    if (t == "place_on_pad") put(4, d->xpos + 3 * pads[size_t(goal)].body, 3);
-  }
+  def->object_state(*this, s);
   return s;
 }
 
@@ -915,7 +689,8 @@ void Env::step(std::span<const float> action) {
     // Gram-Schmidt on the two columns, the third their cross product.
     double a[3] = {action[3], action[4], action[5]}, b[3] = {action[6], action[7], action[8]};
     const double na = std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
-    if (na < 1e-9) throw std::invalid_argument("sim: pose action: the rotation's first column is 0");
+    if (na < 1e-9)
+      throw std::invalid_argument("sim: pose action: the rotation's first column is 0");
     for (double& v : a) v /= na;
     const double d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     for (int k = 0; k < 3; ++k) b[k] -= d * a[k];
@@ -1013,17 +788,26 @@ double Env::joint(const std::string& joint) const {
   return impl_->d->qpos[impl_->joint_qpos(joint)];
 }
 
+namespace {
+/// The name of what `index` points at in the list `referent` names ("" for none).
+std::string referent_name(const Env::Impl& i, Referent referent, int index) {
+  if (index < 0) return "";
+  switch (referent) {
+    case Referent::kPad:
+      return i.pads[size_t(index)].name;
+    case Referent::kButton:
+      return i.buttons[size_t(index)].name;
+    default:
+      return i.objects[size_t(index)].name;
+  }
+}
+}  // namespace
+
 std::string Env::target_object() const {
-  const auto& i = *impl_;
-  if (i.target < 0) return "";
-  return i.info.name == "press_button" ? i.buttons[size_t(i.target)].name
-                                       : i.objects[size_t(i.target)].name;
+  return referent_name(*impl_, impl_->def->target, impl_->target);
 }
 std::string Env::goal_object() const {
-  const auto& i = *impl_;
-  if (i.goal < 0) return "";
-  return i.info.name == "place_on_pad" ? i.pads[size_t(i.goal)].name
-                                       : i.objects[size_t(i.goal)].name;
+  return referent_name(*impl_, impl_->def->goal, impl_->goal);
 }
 
 void Env::forward() {

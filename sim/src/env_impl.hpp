@@ -1,4 +1,5 @@
-// Internals of Env shared by env.cpp (scene, tasks, success), expert.cpp and dump.cpp.
+// Internals of Env shared by env.cpp (scene, physics), the task files (tasks/), expert.cpp and
+// dump.cpp.
 #pragma once
 
 #include <mujoco/mujoco.h>
@@ -47,8 +48,11 @@ struct Palette {
 };
 extern const std::array<Palette, 6> kPalette;
 
+struct TaskDef;
+
 struct Env::Impl {
   TaskInfo info;
+  const TaskDef* def = nullptr;  ///< the task's scene, randomisation, success and expert
   EnvOptions opt;
   mjModel* m = nullptr;
   mjData* d = nullptr;

@@ -1,77 +1,70 @@
-// Scripted experts (env.hpp): per task a list of TCP waypoints (position, yaw about the
-// vertical, gripper width, duration in control steps) computed from the true scene at the
-// first step, followed by interpolating between waypoints and solving IK each step.
+// Scripted experts (env.hpp): per task (TaskDef::plan, sim/src/tasks/) a list of TCP waypoints
+// (position, yaw about the vertical, gripper width, duration in control steps) computed from
+// the true scene at the first step, followed by interpolating between waypoints and solving IK
+// each step.
 #include <algorithm>
 #include <cmath>
 
 #include "env_impl.hpp"
+#include "expert_plan.hpp"
+#include "scene_constants.hpp"
+#include "tasks/task.hpp"
 
 namespace pmp::sim {
 
-namespace {
+double PlanBuilder::gauss(double sigma) {
+  std::normal_distribution<double> g(0.0, sigma * noise);
+  return noise > 0 ? std::clamp(g(rng), -2.5 * sigma * noise, 2.5 * sigma * noise) : 0.0;
+}
 
-struct Waypoint {
-  std::array<double, 3> p;
-  double yaw;
-  double grip;  ///< gripper width command during the segment, m
-  int steps;
-};
+double PlanBuilder::uniform(double a, double b) {
+  return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
+}
 
-double wrap(double a) { return std::remainder(a, 2 * M_PI); }
+int PlanBuilder::steps_for(double dist, double per_step, int at_least) const {
+  return std::max(at_least, static_cast<int>(std::ceil(dist / (per_step * speed))));
+}
 
-}  // namespace
+void PlanBuilder::add(std::array<double, 3> p, double yaw, double grip, double per_step,
+                      int at_least) {
+  const std::array<double, 3> prev = plan.empty() ? from_p : plan.back().p;
+  const double dist = std::hypot(p[0] - prev[0], p[1] - prev[1], p[2] - prev[2]);
+  plan.push_back({p, yaw, grip, steps_for(dist, per_step, at_least)});
+}
 
-struct Expert::Impl {
-  std::mt19937_64 rng;
-  double noise;
+void PlanBuilder::hold(double grip, int steps) {
+  Waypoint w = plan.back();
+  w.grip = grip;
+  w.steps = steps;
+  plan.push_back(w);
+}
+
+void PlanBuilder::pick(const std::array<double, 3>& p, double yaw, double zg) {
+  const double nx = gauss(0.003), ny = gauss(0.003);
+  add({p[0] + nx, p[1] + ny, kPickApproachZ + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
+  add({p[0] + nx, p[1] + ny, zg}, yaw, kMaxGripperWidth, 0.03, 3);
+  hold(0.0, 3);
+  add({p[0] + nx, p[1] + ny, kPickLiftZ + gauss(0.01)}, yaw, 0.0, 0.04, 3);
+}
+
+double PlanBuilder::grasp_yaw(const Env::Impl& e, int i) {
+  const SceneObject& o = e.objects[size_t(i)];
+  return nearest_yaw(body_yaw(e.d->qpos + o.qpos + 3), o.yaw_period, ref_yaw) + gauss(0.03);
+}
+
+struct Expert::Impl : PlanBuilder {
   bool planned = false;
   uint64_t planned_seed = 0;
   int last_step = -1;
-  std::vector<Waypoint> plan;
   size_t seg = 0;
   int in_seg = 0;
-  std::array<double, 3> from_p{};
   double from_yaw = 0;
   std::array<double, kArmJoints> q{};
-  double speed = 1;
   std::vector<float> pose;  ///< the last act()'s TCP pose command (kEndEffectorPose layout)
 
-  Impl(uint64_t seed, double n) : rng(seed ^ 0xE7E7E7E7ull), noise(n) {}
+  Impl(uint64_t seed, double n) : PlanBuilder(seed, n) {}
 
-  double gauss(double sigma) {
-    std::normal_distribution<double> g(0.0, sigma * noise);
-    return noise > 0 ? std::clamp(g(rng), -2.5 * sigma * noise, 2.5 * sigma * noise) : 0.0;
-  }
-  double uniform(double a, double b) {
-    return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
-  }
-
-  /// Steps to move `dist` metres at `per_step` metres per step (scaled by the speed noise).
-  int steps_for(double dist, double per_step, int at_least) const {
-    return std::max(at_least, static_cast<int>(std::ceil(dist / (per_step * speed))));
-  }
-
-  void add(std::array<double, 3> p, double yaw, double grip, double per_step, int at_least) {
-    const std::array<double, 3> prev = plan.empty() ? from_p : plan.back().p;
-    const double dist = std::hypot(p[0] - prev[0], p[1] - prev[1], p[2] - prev[2]);
-    plan.push_back({p, yaw, grip, steps_for(dist, per_step, at_least)});
-  }
-  void hold(double grip, int steps) {
-    Waypoint w = plan.back();
-    w.grip = grip;
-    w.steps = steps;
-    plan.push_back(w);
-  }
-
-  /// Above, down, close, up: the grasp of an object at `p` (centre height zg).
-  void pick(const std::array<double, 3>& p, double yaw, double zg) {
-    const double nx = gauss(0.003), ny = gauss(0.003);
-    add({p[0] + nx, p[1] + ny, 0.12 + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
-    add({p[0] + nx, p[1] + ny, zg}, yaw, kMaxGripperWidth, 0.03, 3);
-    hold(0.0, 3);
-    add({p[0] + nx, p[1] + ny, 0.2 + gauss(0.01)}, yaw, 0.0, 0.04, 3);
-  }
-
+  /// The task's waypoints from where the TCP is now.
   void make_plan(const Env::Impl& e) {
     plan.clear();
     seg = 0;
@@ -82,68 +75,10 @@ struct Expert::Impl {
     const mjtNum* R = e.d->site_xmat + 9 * e.tcp_site;
     from_yaw = std::atan2(R[3], R[0]);
     for (int j = 0; j < kArmJoints; ++j) q[size_t(j)] = e.command[size_t(j)];
-    const double ref_yaw = gauss(0.08);
-    const std::string& t = e.info.name;
-    auto obj_pos = [&](int i) {
-      const mjtNum* p = e.d->qpos + e.objects[size_t(i)].qpos;
-      return std::array<double, 3>{p[0], p[1], p[2]};
-    };
-    auto grasp_yaw = [&](int i) {
-      const SceneObject& o = e.objects[size_t(i)];
-      return nearest_yaw(body_yaw(e.d->qpos + o.qpos + 3), o.yaw_period, ref_yaw) + gauss(0.03);
-    };
-    auto grasp_z = [&](int i) { return std::max(e.objects[size_t(i)].half_height, 0.016); };
-    if (t == "pick_color" || t == "pick_shape") {
-      pick(obj_pos(e.target), grasp_yaw(e.target), grasp_z(e.target));
-      hold(0.0, 2);
-    } else if (t == "stack_blocks" || t == "place_on_pad") {
-      const SceneObject& o = e.objects[size_t(e.target)];
-      const double yaw = grasp_yaw(e.target);
-      pick(obj_pos(e.target), yaw, grasp_z(e.target));
-      std::array<double, 3> g;
-      double top;
-      if (t == "stack_blocks") {
-        g = obj_pos(e.goal);
-        top = g[2] + e.objects[size_t(e.goal)].half_height;
-      } else {
-        const mjtNum* p = e.d->xpos + 3 * e.pads[size_t(e.goal)].body;
-        g = {p[0], p[1], p[2]};
-        top = 0.002;
-      }
-      const double nx = gauss(0.002), ny = gauss(0.002);
-      const double zg = grasp_z(e.target) - o.half_height;  // TCP below the object's centre
-      add({g[0] + nx, g[1] + ny, top + o.half_height + zg + 0.08}, yaw, 0.0, 0.04, 3);
-      add({g[0] + nx, g[1] + ny, top + o.half_height + zg + 0.006}, yaw, 0.0, 0.025, 3);
-      hold(kMaxGripperWidth, 3);
-      add({g[0] + nx, g[1] + ny, top + 0.15}, yaw, kMaxGripperWidth, 0.04, 3);
-    } else if (t == "open_drawer" || t == "close_drawer") {
-      const int handle = mj_name2id(e.m, mjOBJ_GEOM, "handle");
-      const mjtNum* h = e.d->geom_xpos + 3 * handle;
-      const double alpha = body_yaw(e.m->body_quat + 4 * e.cabinet.body);
-      const double yaw = wrap(alpha - M_PI / 2) + gauss(0.03);
-      const double open = e.d->qpos[e.cabinet.joint_qpos];
-      // The drawer opens along the cabinet's -x axis.
-      const double dx = -std::cos(alpha), dy = -std::sin(alpha);
-      const double travel =
-          t == "open_drawer" ? 0.14 - open + uniform(0, 0.01) * noise : -(open + 0.02);
-      const double nx = gauss(0.002), ny = gauss(0.002);
-      add({h[0] + nx, h[1] + ny, 0.22 + gauss(0.01)}, yaw, kMaxGripperWidth, 0.04, 3);
-      add({h[0] + nx, h[1] + ny, 0.13}, yaw, kMaxGripperWidth, 0.03, 3);
-      hold(0.0, 3);
-      add({h[0] + nx + travel * dx, h[1] + ny + travel * dy, 0.13}, yaw, 0.0, 0.025, 4);
-      hold(0.0, 1);
-    } else if (t == "press_button") {
-      const mjtNum* b = e.d->xpos + 3 * e.buttons[size_t(e.target)].body;
-      const double nx = gauss(0.003), ny = gauss(0.003);
-      add({b[0] + nx, b[1] + ny, 0.14 + gauss(0.01)}, ref_yaw, 0.0, 0.04, 3);
-      add({b[0] + nx, b[1] + ny, 0.08}, ref_yaw, 0.0, 0.04, 2);
-      add({b[0] + nx, b[1] + ny, kButtonTopZ() - 0.013 + 0.005}, ref_yaw, 0.0, 0.02, 3);
-      hold(0.0, 1);
-      add({b[0] + nx, b[1] + ny, 0.15}, ref_yaw, 0.0, 0.04, 3);
-    }
+    ref_yaw = gauss(0.08);
+    e.def->plan(*this, e);
     planned = true;
   }
-  static constexpr double kButtonTopZ() { return 0.044; }
 };
 
 Expert::Expert(uint64_t seed, double noise) : impl_(std::make_unique<Impl>(seed, noise)) {}
@@ -195,8 +130,8 @@ std::vector<float> Expert::act(const Env& env) {
   e.solve_ik(p.data(), quat.data(), x.q);
   mjtNum R[9];
   mju_quat2Mat(R, quat.data());
-  x.pose = {float(p[0]), float(p[1]), float(p[2]), float(R[0]), float(R[3]), float(R[6]),
-            float(R[1]), float(R[4]), float(R[7]), float(grip)};
+  x.pose = {float(p[0]), float(p[1]), float(p[2]), float(R[0]), float(R[3]),
+            float(R[6]), float(R[1]), float(R[4]), float(R[7]), float(grip)};
   std::vector<float> action;
   if (env.options().action_mode == ActionMode::kEndEffectorPose) {
     action = x.pose;
