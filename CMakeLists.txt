@@ -41,3 +41,29 @@ if(PMP_CLANG_FORMAT)
   add_custom_target(format COMMAND ${PMP_CLANG_FORMAT} -i ${PMP_ALL_SOURCES})
   add_custom_target(format-check COMMAND ${PMP_CLANG_FORMAT} --dry-run --Werror ${PMP_ALL_SOURCES})
 endif()
+
+# Install: the libraries a robot or another tool links without LibTorch or MuJoCo, their
+# headers and a CMake package, so that another project can
+#   find_package(pmp REQUIRED COMPONENTS serve formats datasets)
+#   target_link_libraries(app PRIVATE pmp::serve pmp::datasets)
+# (tests/install builds such a project against `cmake --install` output).
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+set(PMP_INSTALLED_LIBRARIES pmp_core pmp_formats pmp_serve pmp_preprocess pmp_datasets)
+install(TARGETS ${PMP_INSTALLED_LIBRARIES} EXPORT pmpTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY core/include/ formats/include/ preprocess/include/ datasets/include/
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(FILES evaluate/include/pmp/evaluate/observation.hpp
+              evaluate/include/pmp/evaluate/serve_protocol.hpp
+              evaluate/include/pmp/evaluate/client.hpp evaluate/include/pmp/evaluate/server.hpp
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/pmp/evaluate)
+set(PMP_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/pmp)
+install(EXPORT pmpTargets NAMESPACE pmp:: DESTINATION ${PMP_CMAKE_DIR})
+configure_package_config_file(cmake/pmpConfig.cmake.in ${PROJECT_BINARY_DIR}/pmpConfig.cmake
+                              INSTALL_DESTINATION ${PMP_CMAKE_DIR})
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/pmpConfigVersion.cmake
+                                 VERSION ${PROJECT_VERSION} COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/pmpConfig.cmake ${PROJECT_BINARY_DIR}/pmpConfigVersion.cmake
+              cmake/FindCHOLMOD.cmake
+        DESTINATION ${PMP_CMAKE_DIR})

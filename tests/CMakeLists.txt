@@ -38,3 +38,6 @@ if(PMP_WITH_TORCH)
   add_subdirectory(train)
 endif()
 add_subdirectory(evaluate)  # its LibTorch tests are guarded inside
+if(NOT PMP_SANITIZE AND NOT PMP_FUZZ)  # an external project against the installed tree
+  add_subdirectory(install)
+endif()

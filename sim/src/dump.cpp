@@ -24,6 +24,7 @@
 #include <thread>
 
 #include "env_impl.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::sim {
 
@@ -80,8 +81,7 @@ Record record_episode(Env& env, uint64_t seed, const DemoOptions& opt, bool robo
   Expert expert(seed, opt.noise);
   // DART: the executed command is the expert's plus joint noise; the recorded action stays
   // the expert's clean command, which from the perturbed state labels the way back.
-  std::mt19937_64 dart_rng(seed ^ 0xDA27DA27ull);
-  std::normal_distribution<double> dart_noise(0.0, 1.0);
+  pmp::Rng dart_rng(seed ^ 0xDA27DA27ull);
   r.info.task = e.info.name;
   r.info.instruction = e.instruction;
   r.info.seed = seed;
@@ -112,7 +112,7 @@ Record record_episode(Env& env, uint64_t seed, const DemoOptions& opt, bool robo
     const int64_t t_step = int64_t(e.step) * kPeriodNs;
     std::array<double, 8> executed = cmd;
     if (opt.dart_sigma > 0)
-      for (int k = 0; k < kArmJoints; ++k) executed[size_t(k)] += opt.dart_sigma * dart_noise(dart_rng);
+      for (int k = 0; k < kArmJoints; ++k) executed[size_t(k)] += opt.dart_sigma * dart_rng.normal();
     e.step_joints(executed, [&](int s) {
       if ((s + 1) % kFollowerEvery == 0)
         r.follower.push_back(
@@ -206,7 +206,7 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
   const fs::path tmp = dir.parent_path() / ("." + dir.filename().string() + ".tmp");
   fs::remove_all(tmp);
   fs::create_directories(tmp);
-  std::mt19937_64 jitter_rng(r.info.seed ^ 0x5EED5EEDull);
+  pmp::Rng jitter_rng(r.info.seed ^ 0x5EED5EEDull);
   auto csv = [&](const char* name, const std::string& header) {
     auto f = std::make_unique<std::ofstream>(tmp / name, std::ios::binary);
     *f << "t_ns," << header << '\n';
@@ -285,7 +285,7 @@ void write_teleop(const Record& r, const fs::path& dir, const DemoOptions& opt, 
       const CameraView& v = k == 0 ? r.first[c] : r.frames[k - 1][size_t(c)];
       const int64_t capture = t0 + (int64_t(k) - 1) * kPeriodNs;
       // Up to 0.4 ms late, never early: the last frame then still covers the last step.
-      const int64_t jitter = static_cast<int64_t>(jitter_rng() % 400001);
+      const int64_t jitter = static_cast<int64_t>(jitter_rng.below(400001));
       const int64_t logged = capture + static_cast<int64_t>(lat_ms * 1e6) + jitter -
                              opt.camera_clock_offset_ns;  // on the camera machine's clock
       char stem[16];

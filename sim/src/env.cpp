@@ -15,6 +15,7 @@
 #include "scene_constants.hpp"
 #include "tasks/common.hpp"
 #include "tasks/task.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::sim {
 
@@ -36,7 +37,7 @@ const char* category_name(TaskCategory c) {
   }
 }
 
-Workspace task_workspace() {
+Box3 task_workspace() {
   // Objects are placed at x 0.36..0.62, |y| <= 0.22 (sample_places) and the cabinet at
   // x 0.6..0.66, |y| <= 0.18 plus its size; lifts go to z 0.2 (kPickLiftZ), hovers to 0.22
   // (kHandleApproachZ). The margins keep the objects off the faces, where the box clamps.
@@ -417,7 +418,7 @@ namespace {
 /// depend on randomize_cameras.
 void place_cameras(Env::Impl& e, uint64_t seed) {
   mjModel* m = e.m;
-  std::mt19937_64 cam_rng(seed * 0xD1B54A32D192ED03ull + 0xCA3E7A);
+  pmp::Rng cam_rng(seed * 0xD1B54A32D192ED03ull + 0xCA3E7A);
   for (int i = 0; i < 2; ++i) {
     const int c = e.cams[size_t(i)];
     for (int k = 0; k < 3; ++k) m->cam_pos[3 * c + k] = e.cam_default[size_t(i)][size_t(k)];
@@ -435,7 +436,7 @@ void place_cameras(Env::Impl& e, uint64_t seed) {
 }
 
 /// Positions (sample_places) and yaws for what the task put in `layout`, in its order.
-void place_layout(Env::Impl& e, std::mt19937_64& rng, const Layout& layout) {
+void place_layout(Env::Impl& e, pmp::Rng& rng, const Layout& layout) {
   std::vector<double> radius;
   for (const auto& item : layout.items) radius.push_back(item.radius);
   const auto places = sample_places(rng, radius, layout.keep_out);
@@ -502,7 +503,8 @@ void Env::Impl::reset(uint64_t new_seed) {
   step = 0;
   pressed = {};
   // The episode's stream: the arm's pose, then the task's draws, then the placements.
-  std::mt19937_64 rng(new_seed * 0x9E3779B97F4A7C15ull + std::hash<std::string>{}(info.name));
+  // A fixed hash of the task name (not std::hash): the same episode on every standard library.
+  pmp::Rng rng(new_seed * 0x9E3779B97F4A7C15ull + hash_text(info.name));
   mj_resetData(m, d);
   place_cameras(*this, new_seed);
   // Arm near home, gripper open.

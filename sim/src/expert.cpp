@@ -13,12 +13,12 @@
 namespace pmp::sim {
 
 double PlanBuilder::gauss(double sigma) {
-  std::normal_distribution<double> g(0.0, sigma * noise);
-  return noise > 0 ? std::clamp(g(rng), -2.5 * sigma * noise, 2.5 * sigma * noise) : 0.0;
+  if (noise <= 0) return 0.0;
+  return std::clamp(rng.normal(0.0, sigma * noise), -2.5 * sigma * noise, 2.5 * sigma * noise);
 }
 
 double PlanBuilder::uniform(double a, double b) {
-  return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
+  return rng.uniform(a, b);
 }
 
 int PlanBuilder::steps_for(double dist, double per_step, int at_least) const {

@@ -5,9 +5,9 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
-#include <random>
 #include <vector>
 
+#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
 
 namespace pmp::sim {
@@ -23,7 +23,7 @@ struct Waypoint {
 inline double wrap(double a) { return std::remainder(a, 2 * M_PI); }
 
 struct PlanBuilder {
-  std::mt19937_64 rng;  ///< the expert's noise; draws happen in plan order
+  pmp::Rng rng;  ///< the expert's noise; draws happen in plan order
   double noise;         ///< noise scale (0: none)
   std::vector<Waypoint> plan;
   std::array<double, 3> from_p{};  ///< the TCP where the plan starts

@@ -76,9 +76,9 @@ std::string PrivilegedLaneTest::setup_error_;
 TEST_F(PrivilegedLaneTest, LearnsOneTaskFromTrueObjectStateAndLosesItToLocalisationError) {
   const fs::path run = *dir_ / "state";
   auto rc = pmp("train --data " + ds() + " --out " + quote(run.string()) +
-                " --set 'policy={preset: tiny-state}' --set steps=500"
+                " --set 'policy={preset: tiny-state}' --set steps=1000"
                 " --set optim.lr=1e-3 --set loader.batch_size=32 --set threads=2"
-                " --set checkpoint_every=500 --set 'loader.shuffle=full_random'");
+                " --set checkpoint_every=1000 --set 'loader.shuffle=full_random'");
   ASSERT_EQ(rc.rc, 0) << rc.out << rc.err;
   rc = pmp("eval --checkpoint " + quote(run.string()) +
            " --tasks open_drawer --episodes 10 --execute 5 --threads 2");

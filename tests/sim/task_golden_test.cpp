@@ -1,10 +1,12 @@
-// Golden values of the task suite, recorded from the code as it was before the tasks moved
-// into a registry: per task and seed, a hash of the first observation after reset and the
-// scripted expert's outcome. A refactoring of sim/ must reproduce them bit for bit.
+// Golden values of the task suite: per task and seed, a hash of the first observation after
+// reset, of the compiled scene, and the scripted expert's outcome. A refactoring of sim/ must
+// reproduce them bit for bit. Recorded before the tasks moved into a registry (which kept them),
+// then once more when the suite switched to the portable pmp::Rng and a fixed hash of the task
+// name (which changes every episode on purpose).
 //
-// The hashes pin floating-point results of this platform (x86-64, libstdc++: the episode seed
-// includes std::hash of the task name). A change of behaviour on purpose regenerates the table:
-// a failing row prints its new value in the table's syntax.
+// The randomness is the same on every standard library; the hashes still pin this platform's
+// floating-point results (x86-64, MuJoCo's build). A change of behaviour on purpose regenerates
+// the table: a failing row prints its new value in the table's syntax.
 #include <gtest/gtest.h>
 
 #include <cstdint>
@@ -94,27 +96,27 @@ struct Golden {
 
 // clang-format off
 constexpr Golden kGolden[] = {
-    {"pick_color", 0, 0x6a4b4beeb40803f8ull, 0x69dc7751526d1a0aull, true, 20, 0xb2f453e4f640f78cull},
-    {"pick_color", 1, 0xc7526f53f528c9bfull, 0x2040ce0261ba42d5ull, true, 17, 0xc05fc5ac17b0e58dull},
-    {"pick_color", 2, 0x713574045caf1cdfull, 0xc7b17800e2e83bdfull, true, 22, 0xd8a2e265fe09cac8ull},
-    {"pick_shape", 0, 0x2e8e6c812c29a4feull, 0x8c07130acbce8014ull, true, 19, 0x5641fa2fcd77f0b3ull},
-    {"pick_shape", 1, 0x40731c1a04f73546ull, 0x71ee480207510ae3ull, true, 19, 0xb9caecbfc51230b9ull},
-    {"pick_shape", 2, 0x0888ae2dc13c74bfull, 0x1ee36b1d7a4a2a9eull, true, 20, 0x5a10c69418e09c64ull},
-    {"stack_blocks", 0, 0x8ce1e77ad3bc57d8ull, 0xab96dc41f86b2257ull, true, 34, 0x8afc01cc7f9ccb91ull},
-    {"stack_blocks", 1, 0xd45bf1a1f5c389a9ull, 0x9cb33b2a10f58734ull, true, 35, 0xd0f9c854620b67e7ull},
-    {"stack_blocks", 2, 0x0a09c42a543dcccbull, 0xbf4315d45555416bull, true, 36, 0xdb9f853d4858bc28ull},
-    {"place_on_pad", 0, 0xedf702e41339127eull, 0x37a63b3f7f7b793cull, true, 34, 0x07afbd030f991005ull},
-    {"place_on_pad", 1, 0x2f959648e5c9c667ull, 0x53b0145ce62041fcull, true, 32, 0x29bfb4cca551b7cfull},
-    {"place_on_pad", 2, 0x5a3752b819e0c53aull, 0x4d8088a066460c1dull, true, 44, 0x9b162d6507c582dcull},
-    {"open_drawer", 0, 0x60abe61118575378ull, 0x72eac984e2dab258ull, true, 19, 0x4f686ce525cb0392ull},
-    {"open_drawer", 1, 0x5f7639c17c1ef126ull, 0x46cba05c6a505799ull, true, 17, 0x2e98234ca12a2d75ull},
-    {"open_drawer", 2, 0xfa657cf6db19f2daull, 0x6040f4486cc7cf94ull, true, 19, 0x7f1d2d1bbcc0045full},
-    {"close_drawer", 0, 0x077b07a08bea69e3ull, 0xe31deac623c4a5fdull, true, 18, 0xc2af29510960acd3ull},
-    {"close_drawer", 1, 0x4b9017fe35684bdfull, 0x1670d2ef6b28d087ull, true, 17, 0xb240cfae24fbcb5cull},
-    {"close_drawer", 2, 0x747941aa812ab554ull, 0x2a6ad93f52acdb1dull, true, 20, 0xa4ecd49493254324ull},
-    {"press_button", 0, 0x0095e6c3ac640e51ull, 0x18611986a4b79698ull, true, 15, 0x435f0ee41acc42c1ull},
-    {"press_button", 1, 0x7aa313383ecd8c86ull, 0x1121c703d888e2b8ull, true, 14, 0x7cf05f6cbaf5d183ull},
-    {"press_button", 2, 0xd5dca7074dcbd315ull, 0xb5c23889c2142b60ull, true, 15, 0xbd625e541da3208bull},
+    {"pick_color", 0, 0xfb28a37f6a262896ull, 0x5d2aa7f49bb31469ull, true, 19, 0x27d142d2f489d2ddull},
+    {"pick_color", 1, 0xd9bc71438eeac923ull, 0x8ecd201004f8c205ull, true, 22, 0x53012817d9963453ull},
+    {"pick_color", 2, 0x9f9c86e2e811b1c0ull, 0x4af4d5d6f4541515ull, true, 19, 0xd2d6b9fc434656bfull},
+    {"pick_shape", 0, 0x8843f93def07ecc1ull, 0x6a73c381fbc5f31bull, true, 19, 0xbd2ad12c2a767107ull},
+    {"pick_shape", 1, 0xf6700fa41e334b9bull, 0x6a73c381fbc5f31bull, true, 20, 0x21c40179ec446267ull},
+    {"pick_shape", 2, 0xc3cdbb53803e3702ull, 0xdc3f314d9db430d4ull, true, 19, 0x30fda622e12d9324ull},
+    {"stack_blocks", 0, 0xbdbc70266857460dull, 0x92b12e4421776719ull, true, 33, 0xb94a8360b0118888ull},
+    {"stack_blocks", 1, 0x070ecd2c0bf459e0ull, 0xdd253bf6c67fc12eull, true, 35, 0x06c122b98d0ff557ull},
+    {"stack_blocks", 2, 0xd33ead9b42aa91eaull, 0xf9e3346b82e2564bull, true, 35, 0x5ee2ecda9ae91363ull},
+    {"place_on_pad", 0, 0x0627727aff7ea76cull, 0x7982fd57d752216full, true, 30, 0x995c5c06859910fdull},
+    {"place_on_pad", 1, 0x7f83fbded56aaea8ull, 0xd2f4b9abaa774875ull, true, 41, 0xbabcf205521d8553ull},
+    {"place_on_pad", 2, 0x710b143f24de9472ull, 0x9318b34dc8cf5760ull, true, 33, 0x96d4512a50d5632aull},
+    {"open_drawer", 0, 0x32e7d17cdb95032cull, 0x2eb65172762130d2ull, true, 19, 0x07d2af3ad0a94bd5ull},
+    {"open_drawer", 1, 0x137efbe3fe014263ull, 0x601dd25a9add8304ull, true, 17, 0xce700dc82fae03bdull},
+    {"open_drawer", 2, 0x749167d8f7b433dbull, 0x13d39d4fdfc9a237ull, true, 19, 0x876600bad494d0e9ull},
+    {"close_drawer", 0, 0x656ea97d9ec05065ull, 0x6e0b9d389c1574a2ull, true, 16, 0x0d33abde01bdd018ull},
+    {"close_drawer", 1, 0x35edf947e82e290bull, 0xda67357b702b8be5ull, true, 18, 0x21a8fe7f7471a3aeull},
+    {"close_drawer", 2, 0xdbe4956e6af6ff87ull, 0xb86ac94e55de1298ull, true, 18, 0xfebf64e91ad18e89ull},
+    {"press_button", 0, 0x4948ec9f2f3f19bcull, 0x7b549c3bdc3bf7c4ull, true, 15, 0x2d4c7ae95ae47ee3ull},
+    {"press_button", 1, 0x24bd4c20c17bdd34ull, 0x82120e8164682632ull, true, 15, 0xfd949636f1902ef1ull},
+    {"press_button", 2, 0x64a3e1c328791d77ull, 0x5194f5b1fd62f87cull, true, 15, 0xc5c5483d449abcb5ull},
 };
 // clang-format on
 

@@ -137,27 +137,38 @@ bool parse_size(const std::string& text, int& width, int& height, int min_side, 
   }
 }
 
-Box3 parse_box(const std::string& text, const std::string& option) {
-  const std::string usage = option + " must be six numbers xmin,ymin,zmin,xmax,ymax,zmax (metres), got '" + text + "'";
+std::vector<double> parse_numbers(const std::string& text, const char* what, size_t count) {
+  std::vector<double> out;
   std::stringstream ss(text);
   std::string item;
-  std::vector<double> v;
   while (std::getline(ss, item, ',')) {
-    size_t used = 0;
-    double x = 0;
-    try {
-      x = std::stod(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
+    std::stringstream words(item);
+    std::string t;
+    while (words >> t) {
+      size_t used = 0;
+      double v = 0;
+      try {
+        v = std::stod(t, &used);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (used != t.size() || !std::isfinite(v))
+        throw UserError(std::string(what) + ": '" + t + "' is not a number");
+      out.push_back(v);
     }
-    if (used == 0 || used != item.size() || !std::isfinite(x) || v.size() >= 6) throw UserError(usage);
-    v.push_back(x);
   }
-  if (v.size() != 6) throw UserError(usage);
+  if (out.size() != count)
+    throw UserError(std::string(what) + ": needs " + std::to_string(count) + " numbers, got " +
+                    std::to_string(out.size()));
+  return out;
+}
+
+Box3 parse_box(const std::string& text, const std::string& option) {
+  const auto v = parse_numbers(text, option.c_str(), 6);
   Box3 box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
   for (int i = 0; i < 3; ++i)
     if (box.min[size_t(i)] > box.max[size_t(i)])
-      throw UserError(option + ": each min must be <= its max, got '" + text + "'");
+      throw UserError(option + ": each min must be <= its max (xmin,ymin,zmin,xmax,ymax,zmax), got '" + text + "'");
   return box;
 }
 

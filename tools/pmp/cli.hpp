@@ -6,6 +6,7 @@
 #include <functional>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include "pmp/core/geometry.hpp"
 #include "pmp/core/status.hpp"
@@ -53,6 +54,9 @@ const formats::EpisodeInfo& resolve_episode(const formats::Dataset& dataset,
 
 /// Parses "WIDTHxHEIGHT" (pixels, each in [min_side, max_side]); false if malformed.
 bool parse_size(const std::string& text, int& width, int& height, int min_side, int max_side);
+
+/// `count` numbers separated by commas and/or spaces; UserError naming `what` otherwise.
+std::vector<double> parse_numbers(const std::string& text, const char* what, size_t count);
 
 /// A box from "xmin,ymin,zmin,xmax,ymax,zmax" (metres); UserError naming `option` if the text
 /// is not six finite numbers or a min exceeds its max.

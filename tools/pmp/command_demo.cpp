@@ -406,7 +406,7 @@ int run_pipeline(const PipelineArgs& a) {
   ++group;
   // Point maps enter the encoders mapped from the tasks' workspace to [-1, 1] (the RGB variant
   // reads none, so it is unaffected).
-  const sim::Workspace box = sim::task_workspace();
+  const Box3 box = sim::task_workspace();
   const std::string workspace = "loader.workspace={min: " + nlohmann::json(box.min).dump() +
                                 ", max: " + nlohmann::json(box.max).dump() + "}";
   for (size_t i = 0; i < variants.size(); ++i) {

@@ -29,28 +29,6 @@ std::vector<std::string> split(const std::string& text, char sep = ',') {
   return out;
 }
 
-std::vector<double> parse_numbers(const std::string& text, const char* what, size_t count) {
-  std::vector<double> out;
-  for (const auto& s : split(text, ',')) {
-    for (const auto& t : split(s, ' ')) {
-      size_t used = 0;
-      double v = 0;
-      try {
-        v = std::stod(t, &used);
-      } catch (const std::exception&) {
-        used = 0;
-      }
-      if (used != t.size() || !std::isfinite(v))
-        throw UserError(std::string(what) + ": '" + t + "' is not a number");
-      out.push_back(v);
-    }
-  }
-  if (out.size() != count)
-    throw UserError(std::string(what) + ": needs " + std::to_string(count) + " numbers, got " +
-                    std::to_string(out.size()));
-  return out;
-}
-
 struct PointmapArgs {
   std::string dataset;
   std::string cameras, frame = "world", base_transform, box, size, dtype = "float32";

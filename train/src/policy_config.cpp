@@ -91,7 +91,7 @@ class ObjectReader {
 
  private:
   template <class F>
-  static auto guard(F&& f) {
+  static auto guard(F&& f) -> decltype(f()) {
     try {
       return f();
     } catch (const fields::FieldError& e) {

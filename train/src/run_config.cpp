@@ -49,7 +49,7 @@ class Fields {
 
  private:
   template <class F>
-  static auto guard(F&& f) {
+  static auto guard(F&& f) -> decltype(f()) {
     try {
       return f();
     } catch (const fields::FieldError& e) {

@@ -9,13 +9,11 @@
 
 namespace pmp::sim {
 
-double uniform(std::mt19937_64& rng, double a, double b) {
-  return a + (b - a) * (static_cast<double>(rng() >> 11) * 0x1.0p-53);
-}
+double uniform(pmp::Rng& rng, double a, double b) { return rng.uniform(a, b); }
 
-int uniform_int(std::mt19937_64& rng, int n) { return static_cast<int>(rng() % uint64_t(n)); }
+int uniform_int(pmp::Rng& rng, int n) { return static_cast<int>(rng.below(uint64_t(n))); }
 
-std::vector<int> distinct_colours(std::mt19937_64& rng, int n) {
+std::vector<int> distinct_colours(pmp::Rng& rng, int n) {
   std::vector<int> c(kPalette.size());
   for (size_t i = 0; i < c.size(); ++i) c[i] = static_cast<int>(i);
   for (size_t i = c.size() - 1; i > 0; --i) std::swap(c[i], c[uniform_int(rng, int(i) + 1)]);
@@ -26,7 +24,7 @@ std::vector<int> distinct_colours(std::mt19937_64& rng, int n) {
 namespace {
 
 /// One try at placing every disc: a candidate is drawn up to 200 times per disc.
-bool try_places(std::mt19937_64& rng, const std::vector<double>& radius,
+bool try_places(pmp::Rng& rng, const std::vector<double>& radius,
                 const std::array<double, 4>& keep_out, std::vector<std::array<double, 2>>& p) {
   bool ok = true;
   for (size_t i = 0; i < radius.size() && ok; ++i) {
@@ -45,7 +43,7 @@ bool try_places(std::mt19937_64& rng, const std::vector<double>& radius,
 
 }  // namespace
 
-std::vector<std::array<double, 2>> sample_places(std::mt19937_64& rng,
+std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng,
                                                  const std::vector<double>& radius,
                                                  const std::array<double, 4>& keep_out) {
   for (int attempt = 0;; ++attempt) {
@@ -92,7 +90,7 @@ void use_button(Env::Impl& e, Layout& layout, int i, int colour) {
   layout.items.push_back({Layout::Kind::kButton, i, 0.055});
 }
 
-void randomize_cabinet(Env::Impl& e, std::mt19937_64& rng, Layout& layout, double open_lo,
+void randomize_cabinet(Env::Impl& e, pmp::Rng& rng, Layout& layout, double open_lo,
                        double open_hi) {
   const double side = uniform(rng, 0, 1) < 0.5 ? -1.0 : 1.0;
   const double cx = uniform(rng, 0.6, 0.66), cy = side * uniform(rng, 0.1, 0.18);

@@ -4,11 +4,11 @@
 
 #include <array>
 #include <cstdint>
-#include <random>
 #include <span>
 #include <string>
 #include <vector>
 
+#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
 #include "expert_plan.hpp"
 #include "tasks/task.hpp"
@@ -17,14 +17,14 @@ namespace pmp::sim {
 
 // --- Random draws (the episode's stream: their order is part of the behaviour) ----------------
 /// Uniform in [a, b) from the top 53 bits of one draw.
-double uniform(std::mt19937_64& rng, double a, double b);
+double uniform(pmp::Rng& rng, double a, double b);
 /// Uniform in 0..n-1 (one draw, modulo).
-int uniform_int(std::mt19937_64& rng, int n);
+int uniform_int(pmp::Rng& rng, int n);
 /// Distinct palette colours, `n` of them, in random order.
-std::vector<int> distinct_colours(std::mt19937_64& rng, int n);
+std::vector<int> distinct_colours(pmp::Rng& rng, int n);
 /// Places discs of radius `radius[i]` in the object area without overlaps and outside the
 /// rectangle `keep_out` (x0, x1, y0, y1), m.
-std::vector<std::array<double, 2>> sample_places(std::mt19937_64& rng,
+std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng,
                                                  const std::vector<double>& radius,
                                                  const std::array<double, 4>& keep_out);
 
@@ -47,7 +47,7 @@ void use_button(Env::Impl& e, Layout& layout, int i, int colour);
 /// The cabinet at a random pose beside the object area (drawer tasks) with the drawer open by
 /// a uniform draw in [open_lo, open_hi] m; objects are kept out of its way and a distractor
 /// block may stand beside it.
-void randomize_cabinet(Env::Impl& e, std::mt19937_64& rng, Layout& layout, double open_lo,
+void randomize_cabinet(Env::Impl& e, pmp::Rng& rng, Layout& layout, double open_lo,
                        double open_hi);
 
 // --- Success --------------------------------------------------------------------------------

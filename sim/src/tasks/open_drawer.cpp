@@ -12,7 +12,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   randomize_cabinet(e, rng, layout, 0.0, 0.01);
 }
 

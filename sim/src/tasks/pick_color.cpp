@@ -10,7 +10,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   const int n = 3 + uniform_int(rng, 2);
   const auto colours = distinct_colours(rng, n);
   for (int i = 0; i < n; ++i) use_object(e, layout, i, colours[size_t(i)]);

@@ -23,7 +23,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   const int colour = distinct_colours(rng, 1)[0];
   e.target = uniform_int(rng, 3);  // block, cylinder or hexagonal prism
   std::vector<int> others;

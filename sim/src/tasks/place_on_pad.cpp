@@ -14,7 +14,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   const int n = 2 + uniform_int(rng, 2);
   const auto colours = distinct_colours(rng, n + 1);
   use_object(e, layout, 0, colours[size_t(n)]);

@@ -12,7 +12,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   const auto colours = distinct_colours(rng, 3);
   for (int i = 0; i < 2; ++i) use_button(e, layout, i, colours[size_t(i)]);
   if (uniform(rng, 0, 1) < 0.6) use_object(e, layout, 0, colours[2]);

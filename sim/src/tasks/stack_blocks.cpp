@@ -17,7 +17,7 @@ SceneSpec scene() {
   return s;
 }
 
-void randomize(Env::Impl& e, std::mt19937_64& rng, Layout& layout) {
+void randomize(Env::Impl& e, pmp::Rng& rng, Layout& layout) {
   const int colour = distinct_colours(rng, 1)[0];
   use_object(e, layout, 0, colour);
   use_object(e, layout, 1, colour);

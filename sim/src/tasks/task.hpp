@@ -3,11 +3,11 @@
 #pragma once
 
 #include <array>
-#include <random>
 #include <span>
 #include <string>
 #include <vector>
 
+#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
 
 namespace pmp::sim {
@@ -45,7 +45,7 @@ struct TaskDef {
   /// Per episode, after the arm's pose: which objects and fixtures are active, their colours,
   /// target and goal, fixture poses; what to place goes into the Layout. Draws from `rng` in a
   /// fixed order (the episode depends on it).
-  void (*randomize)(Env::Impl&, std::mt19937_64& rng, Layout&) = nullptr;
+  void (*randomize)(Env::Impl&, pmp::Rng& rng, Layout&) = nullptr;
   /// The instruction of the episode randomize() made.
   std::string (*instruction)(const Env::Impl&) = nullptr;
   bool (*success)(const Env::Impl&) = nullptr;

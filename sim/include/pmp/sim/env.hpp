@@ -28,6 +28,8 @@
 #include <string>
 #include <vector>
 
+#include "pmp/core/geometry.hpp"
+
 namespace pmp::sim {
 
 /// What a task needs to be solved: seeing colour, seeing geometry (shape, size), or operating
@@ -51,10 +53,7 @@ const TaskInfo& task_info(const std::string& name);
 /// The region every task acts in, world frame (x forward from the robot base, z up from the
 /// table top), metres: the object area, the cabinet and buttons, and up to where the gripper
 /// lifts. A point-map policy's loader.workspace for these tasks.
-struct Workspace {
-  std::array<double, 3> min, max;
-};
-Workspace task_workspace();
+Box3 task_workspace();
 
 /// Camera names, in observation order: two static cameras and the wrist camera.
 inline const std::array<const char*, 3> kCameraNames = {"front", "side", "wrist"};
