@@ -12,6 +12,7 @@
 #include "pmp/evaluate/server.hpp"
 #include "pmp/train/checkpoint.hpp"
 #include "pmp/core/time.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::bench {
 namespace {

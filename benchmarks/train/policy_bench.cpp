@@ -16,6 +16,7 @@
 
 #include "bench_util.hpp"
 #include "pmp/train/policy.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::bench {
 namespace {
@@ -69,17 +70,17 @@ void time_inference(train::Policy& policy, const PolicyBenchOptions& o, int step
   const int runs = std::max(1, o.runs);
   policy->eval();
   const auto obs = policy->example_observation(o.batch);
-  for (int w = 0; w < 2; ++w) policy->predict(obs, train::Normalizer{}, steps);
-  t.predict = time_runs(runs, [&] { policy->predict(obs, {}, steps); });
+  for (int w = 0; w < 2; ++w) policy->sample(obs, steps);
+  t.predict = time_runs(runs, [&] { policy->sample(obs, steps); });
   if (blas_default > 0 && blas_default != train::blas_num_threads()) {
     // The path before the fix: LibTorch at the requested threads, OpenBLAS at its own default.
     const int aligned = train::blas_num_threads();
     train::set_blas_num_threads(blas_default);
-    policy->predict(obs, {}, steps);
-    *predict_blas_default = time_runs(runs, [&] { policy->predict(obs, {}, steps); });
+    policy->sample(obs, steps);
+    *predict_blas_default = time_runs(runs, [&] { policy->sample(obs, steps); });
     train::set_blas_num_threads(aligned);
   }
-  // The parts of a prediction, through the public pieces predict() is made of (which runs
+  // The parts of a prediction, through the public pieces sample() is made of (which runs
   // under NoGradGuard too; the reference uses torch.inference_mode, PyTorch's fastest eager).
   torch::NoGradGuard no_grad;
   t.encode = time_runs(runs, [&] { policy->encode(obs); });

@@ -13,7 +13,9 @@
 #include "pmp/evaluate/metrics.hpp"
 #include "pmp/train/batch_adapter.hpp"
 #include "pmp/train/checkpoint.hpp"
+#include "pmp/train/held_out.hpp"
 #include "pmp/train/run_config.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::evaluate {
 
@@ -98,9 +100,12 @@ bool reads_input(const train::PolicyConfig& c, const std::string& input) {
   return false;
 }
 
-/// Sums of the metrics over the samples of a split (one set per observation variant).
+/// Sums of the metrics over the samples of a split (one set per observation variant): the
+/// held-out loss and MSE (train::evaluate_held_out's, as validation computes them) plus the
+/// errors in dataset units.
 struct ErrorSums {
-  double loss = 0, mse = 0, mse_units = 0, samples = 0;
+  train::HeldOutSums held_out;
+  double mse_units = 0;
   ChunkErrors chunks;
 
   ErrorSums(int64_t horizon, int64_t dims) : chunks(horizon, dims) {}
@@ -119,9 +124,9 @@ struct ErrorSums {
     const double nan = std::numeric_limits<double>::quiet_NaN();
     const double count = double(chunks.count());
     json out = chunks.to_json();
-    out["samples"] = int64_t(samples);
-    out["denoising_loss"] = samples > 0 ? loss / samples : nan;
-    out["action_mse"] = count > 0 ? mse / count : nan;
+    out["samples"] = int64_t(held_out.samples);
+    out["denoising_loss"] = held_out.denoising_loss();
+    out["action_mse"] = held_out.action_mse();
     out["action_mse_dataset_units"] = count > 0 ? mse_units / count : nan;
     return out;
   }
@@ -241,7 +246,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
     }
   }
   if (!options.ablate.empty()) lc.shuffle = datasets::ShuffleMode::kFullRandom;
-  lc.seed = options.seed;
+  if (options.seed) lc.seed = *options.seed;
   if (options.batch_size > 0) lc.batch_size = options.batch_size;
   auto loader = datasets::Loader::open(dataset, lc);
   if (!loader.ok()) throw std::runtime_error(dataset.string() + ": " + loader.status().message);
@@ -254,37 +259,27 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
   ErrorSums clean(cfg.horizon, cfg.action_dim), ablation(cfg.horizon, cfg.action_dim);
   int64_t batches = 0;
   ProbeSums probe;
-  auto measure = [&](const train::Batch& batch, const train::Observation& obs, uint64_t seed,
-                     ErrorSums& into) {
-    const int64_t B = batch.actions.size(0);
-    train::Batch b = batch;
-    b.observation = obs;
-    // The same σ, noise and sampling noise for the clean and the ablated pass.
-    auto gen = at::detail::createCPUGenerator(seed);
-    const auto sigma = train::sample_training_sigma(B, cfg.edm, gen);
-    const auto noise = torch::randn(batch.actions.sizes(), gen, batch.actions.options());
-    into.loss += policy->loss_terms(b, sigma, noise).denoising.item<double>() * double(B);
-    into.samples += double(B);
-    const torch::Tensor chunk = policy->sample(obs, options.sampling_steps, gen).contiguous();
-    const torch::Tensor target = batch.actions.to(torch::kFloat32).contiguous();
-    const torch::Tensor keep = batch.actions_is_pad.defined()
-                                   ? (~batch.actions_is_pad).to(torch::kFloat32).contiguous()
-                                   : torch::ones({chunk.size(0), chunk.size(1)});
-    into.mse += ((chunk - target).pow(2).mean(-1) * keep).sum().item<double>();
-    // Dataset units: predictions through the checkpoint's normaliser, targets through the
-    // reader's (they differ when the dataset's statistics are not the training set's).
-    torch::Tensor pred = chunk.clone(), truth = target.clone();
+  // The noise of validation (train/held_out.hpp): keyed by the run's seed unless given.
+  train::HeldOutOptions held_out;
+  held_out.seed = options.seed ? *options.seed : p.run_config.value("seed", uint64_t(0));
+  held_out.sampling_steps = options.sampling_steps > 0
+                                ? options.sampling_steps
+                                : p.run_config.value("val_sampling_steps", 4);
+  held_out.action_key = lc.action;
+  // Dataset units: predictions through the checkpoint's normaliser, targets through the
+  // reader's (they differ when the dataset's statistics are not the training set's).
+  auto in_units = [&](const train::Batch& batch, const train::HeldOutChunk& m, ErrorSums& into) {
+    torch::Tensor pred = m.chunk.clone(), truth = batch.actions.to(torch::kFloat32).clone();
     p.normalization.invert(lc.action, {pred.data_ptr<float>(), size_t(pred.numel())});
     norm.invert(lc.action, {truth.data_ptr<float>(), size_t(truth.numel())});
-    into.mse_units += ((pred - truth).pow(2).mean(-1) * keep).sum().item<double>();
-    into.add_chunks(pred, truth, keep);
+    into.mse_units += ((pred - truth).pow(2).mean(-1) * m.keep).sum().item<double>();
+    into.add_chunks(pred, truth, m.keep);
   };
   while (auto b = loader.value()->next()) {
     if (options.max_batches > 0 && batches >= options.max_batches) break;
     ++batches;
     const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
-    const uint64_t seed = options.seed * 7919 + uint64_t(batches);
-    measure(batch, batch.observation, seed, clean);
+    in_units(batch, train::add_held_out_batch(policy, *b, batch, held_out, clean.held_out), clean);
     if (const auto& target = batch.observation.object_state; target.defined()) {
       if (auto pred = policy->probe(batch.observation); pred.defined()) {
         pred = pred.to(torch::kFloat32).contiguous();
@@ -296,10 +291,14 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
         probe.add(pred, truth, b->task, first);
       }
     }
-    if (!options.ablate.empty()) {
-      auto gen = at::detail::createCPUGenerator(seed ^ 0xAB1A7Eull);
+    if (!options.ablate.empty()) {  // the same samples, so the same noise as the clean pass
+      auto gen = at::detail::createCPUGenerator(held_out.seed ^ 0xAB1A7Eull ^ uint64_t(batches));
       const auto perm = torch::randperm(batch.actions.size(0), gen, torch::kLong);
-      measure(batch, ablated(batch.observation, options.ablate, perm), seed, ablation);
+      train::Batch permuted = batch;
+      permuted.observation = ablated(batch.observation, options.ablate, perm);
+      in_units(permuted,
+               train::add_held_out_batch(policy, *b, permuted, held_out, ablation.held_out),
+               ablation);
     }
   }
   json out = clean.to_json();

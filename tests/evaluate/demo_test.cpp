@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdlib>
+#include <sstream>
 #include <nlohmann/json.hpp>
 
 #include "test_support.hpp"
@@ -82,6 +83,26 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
     EXPECT_EQ(j["rms_per_index"].size(), j["ablation"]["rms_per_index"].size());
     EXPECT_GT(std::abs(j["ablation"]["loss_ratio"].get<double>() - 1.0), 1e-6)
         << run << " " << input << ": " << j.dump();
+  }
+  // One held-out computation (train/held_out.hpp): `pmp eval --data --split val` on the final
+  // checkpoint reports the run's own last validation numbers (same split, batches and noise).
+  for (const char* run : {"state", "pmp"}) {
+    const fs::path dir_run = out / "runs" / run;
+    const auto r = testing::run_pmp(exe, dir.path(),
+                                    "eval --checkpoint " + testing::quote(dir_run.string()) +
+                                        " --data " + testing::quote((out / "dataset").string()) +
+                                        " --split val --json");
+    ASSERT_EQ(r.rc, 0) << r.out << r.err;
+    const auto offline = nlohmann::json::parse(r.out)["offline"];
+    nlohmann::json last;
+    std::istringstream rows(testing::read_all(dir_run / "metrics.jsonl"));
+    for (std::string line; std::getline(rows, line);)
+      if (!line.empty()) last = nlohmann::json::parse(line);
+    ASSERT_TRUE(last.contains("val_loss")) << run << ": " << last.dump();
+    ASSERT_EQ(last["step"], offline["checkpoint_step"]) << run;
+    const double loss = last["val_loss"], mse = last["val_action_mse"];
+    EXPECT_NEAR(offline["denoising_loss"].get<double>(), loss, 1e-6 * std::abs(loss)) << run;
+    EXPECT_NEAR(offline["action_mse"].get<double>(), mse, 1e-6 * std::abs(mse)) << run;
   }
   // A policy trained with its images zeroed (loader.blank) has nothing in them to use: the
   // ablation reports exactly no change, where the same lane trained on images does.

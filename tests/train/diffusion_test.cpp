@@ -9,6 +9,7 @@
 
 #include "pmp/train/backbone.hpp"
 #include "pmp/train/edm.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
 namespace {

@@ -270,7 +270,7 @@ TEST(PolicyTest, EveryVariantHasTheRightShapesAndGradientsReachEveryParameter) {
     }
     policy->eval();
     const int64_t before = policy->network_evaluations(), encoded = policy->encoder_evaluations();
-    const auto chunk = policy->predict(batch.observation, Normalizer{});
+    const auto chunk = policy->sample(batch.observation);
     EXPECT_EQ(chunk.sizes(), (std::vector<int64_t>{3, 4, 3}));
     EXPECT_EQ(policy->network_evaluations() - before, c.edm.sampling_steps);
     // The observation tokens are computed once and reused by every denoising step.
@@ -614,15 +614,11 @@ TEST(PolicyTest, PredictIsBatchableAndDenormalises) {
   first.lang_id = obs.lang_id.slice(0, 0, 1);
   torch::NoGradGuard g;
   EXPECT_LT((policy->encode(obs)[0] - policy->encode(first)[0]).abs().max().item<double>(), 1e-5);
-  const auto norm =
-      Normalizer::min_max(torch::tensor({-1.0f, 0.0f, 10.0f}), torch::tensor({1.0f, 2.0f, 30.0f}));
   torch::manual_seed(9);
   const auto raw = policy->sample(obs, 6);
   EXPECT_EQ(policy->network_evaluations(), 6);
-  torch::manual_seed(9);
-  const auto chunk = policy->predict(obs, norm, 6);
-  EXPECT_LT((chunk - norm.denormalize(raw)).abs().max().item<double>(), 1e-5);
-  EXPECT_LT((norm.normalize(chunk) - raw).abs().max().item<double>(), 1e-4);
+  torch::manual_seed(9);  // the same seed, the same chunk
+  EXPECT_LT((policy->sample(obs, 6) - raw).abs().max().item<double>(), 1e-6);
 }
 
 // The conditioning tokens are [language, per camera RGB then XYZ (Cat), state]: changing one

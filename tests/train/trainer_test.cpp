@@ -23,6 +23,7 @@
 #include "pmp/train/run_config.hpp"
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
 namespace {

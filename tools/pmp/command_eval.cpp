@@ -112,9 +112,12 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--episodes", a->episodes, "Episodes per task")
       ->capture_default_str()
       ->check(CLI::Range(0, 100000));
-  sub->add_option("--seed", a->seed,
-                  "Seed of episode 0 (episode i uses seed + i; training demos use 0, 1, ...)")
-      ->capture_default_str();
+  CLI::Option* seed_option =
+      sub->add_option("--seed", a->seed,
+                      "Seed of episode 0 (episode i uses seed + i; training demos use 0, 1, ...); "
+                      "with --data, the seed of the loss and sampling noise (default: the run's, "
+                      "so --split val reports the run's validation numbers)")
+          ->capture_default_str();
   sub->add_option("--threads", a->threads, "Parallel rollouts (0: one per core)")
       ->capture_default_str()
       ->check(CLI::Range(0, 1024));
@@ -202,7 +205,7 @@ void register_eval_command(CLI::App& app) {
       "actions from the current observation, --execute of them run open loop, then it "
       "re-plans, until the task succeeds or its step limit. Success rates come with 95 % "
       "Wilson intervals. Writes OUT/results.json (read by `pmp report`) and OUT/rollouts/.");
-  set_body(sub, [a] {
+  set_body(sub, [a, seed_option] {
     const int kinds = int(!a->checkpoint.empty()) + int(a->expert) + int(a->random) +
                       int(!a->server.empty());
     if (kinds != 1)
@@ -303,7 +306,7 @@ void register_eval_command(CLI::App& app) {
         o.split = a->split;
         o.max_batches = a->max_batches;
         o.sampling_steps = a->sampling_steps;
-        o.seed = a->seed;
+        if (seed_option->count() > 0) o.seed = a->seed;
         o.ablate = a->ablate;
         results.offline = evaluate::evaluate_offline(a->checkpoint, a->data, o);
         results.checkpoint = evaluate::load_policy_replicas(a->checkpoint, 1).checkpoint;

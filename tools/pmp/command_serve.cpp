@@ -19,6 +19,7 @@
 #include "pmp/evaluate/inference.hpp"
 #include "pmp/evaluate/server.hpp"
 #include "pmp/train/checkpoint.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::cli {
 namespace {

@@ -1,5 +1,6 @@
 // The policy (policy.hpp): encoders per variant, language, score network, EDM loss and DDIM.
 #include "pmp/train/policy.hpp"
+#include "pmp/train/runtime.hpp"
 
 #include <ATen/Parallel.h>
 #include <dlfcn.h>
@@ -110,38 +111,6 @@ torch::Tensor depth_input(const torch::Tensor& raw) {
 
 }  // namespace
 
-// ------------------------------------------------------------------------------ Normalizer
-
-Normalizer Normalizer::min_max(torch::Tensor min, torch::Tensor max) {
-  return {Mode::kMinMax, std::move(min), std::move(max)};
-}
-
-Normalizer Normalizer::mean_std(torch::Tensor mean, torch::Tensor std) {
-  return {Mode::kMeanStd, std::move(mean), std::move(std)};
-}
-
-torch::Tensor Normalizer::normalize(const torch::Tensor& x) const {
-  switch (mode) {
-    case Mode::kMinMax:
-      return 2.0 * (x - a.to(x.device())) / (b - a).clamp_min(1e-8).to(x.device()) - 1.0;
-    case Mode::kMeanStd:
-      return (x - a.to(x.device())) / b.clamp_min(1e-8).to(x.device());
-    default:
-      return x;
-  }
-}
-
-torch::Tensor Normalizer::denormalize(const torch::Tensor& x) const {
-  switch (mode) {
-    case Mode::kMinMax:
-      return (x + 1.0) * 0.5 * (b - a).clamp_min(1e-8).to(x.device()) + a.to(x.device());
-    case Mode::kMeanStd:
-      return x * b.clamp_min(1e-8).to(x.device()) + a.to(x.device());
-    default:
-      return x;
-  }
-}
-
 // ---------------------------------------------------------------------------- ViewEncoder
 
 ViewEncoderImpl::ViewEncoderImpl(const ImageEncoderConfig& config, int64_t in_channels,
@@ -158,9 +127,6 @@ torch::Tensor ViewEncoderImpl::forward(const torch::Tensor& x, const torch::Tens
 
 PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
   validate(config_);
-  tune_allocator_for_training();
-  // Callers that set only at::set_num_threads would leave OpenBLAS at one thread per core.
-  if (blas_num_threads() != at::get_num_threads()) set_blas_num_threads(at::get_num_threads());
   const int64_t d = config_.backbone.width;
   const auto& lang = config_.language;
   const bool has_lang = lang.source != LanguageSource::kNone;
@@ -554,11 +520,6 @@ torch::Tensor PolicyImpl::sample_from_tokens(const torch::Tensor& cond, int step
   return ddim_sample(
       [&](const torch::Tensor& xi, const torch::Tensor& sigma) { return denoise(xi, sigma, cond); },
       x, sigmas);
-}
-
-torch::Tensor PolicyImpl::predict(const Observation& obs, const Normalizer& actions, int steps) {
-  torch::NoGradGuard no_grad;
-  return actions.denormalize(sample(obs, steps));
 }
 
 std::vector<std::pair<std::string, std::shared_ptr<VisionEncoder>>> PolicyImpl::view_encoders()

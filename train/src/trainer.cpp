@@ -20,9 +20,11 @@
 #include "pmp/train/batch_adapter.hpp"
 #include "pmp/train/checkpoint.hpp"
 #include "pmp/train/distributed.hpp"
+#include "pmp/train/held_out.hpp"
 #include "pmp/train/run_config.hpp"
 #include "pmp/core/random.hpp"
 #include "pmp/core/time.hpp"
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
 
@@ -396,8 +398,9 @@ struct Validation {
   std::vector<double> probe_rms;  // per object-state value, dataset units
 };
 
-// Denoising loss (fixed per-sample noise) and MSE of sampled chunks against the
-// demonstrations over the held-out episodes, with the EMA weights.
+// Denoising loss and MSE of sampled chunks against the demonstrations over the held-out
+// episodes, with the EMA weights (evaluate_held_out: the numbers `pmp eval --data` reports),
+// and the object-state probe's error where the policy has one.
 Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
                     torch::Device device, const datasets::Normalization& norm) {
   auto lc = resolve_loader(config, *ds, datasets::SplitPart::kVal);
@@ -409,30 +412,20 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
   auto loader = open_loader(ds, lc, std::nullopt);
   torch::NoGradGuard no_grad;
   ema->eval();
-  double loss_sum = 0, mse_sum = 0, n = 0, elements = 0;
   double probe_norm_sum = 0, probe_rows = 0;
   std::vector<double> probe_sq;
-  int64_t batches = 0;
-  const uint64_t seed = splitmix64(config.seed ^ 0x76616cull);  // "val"
-  while (auto b = loader->next()) {
-    if (config.val_batches > 0 && batches >= config.val_batches) break;
-    ++batches;
-    const Batch batch = to_train_batch(*b, device, lc.action);
-    const auto [sigma, noise] = keyed_noise(ema->config(), seed, 0, b->flat_samples);
-    // The denoising loss alone, comparable with runs without a probe.
-    loss_sum += ema->loss_terms(batch, sigma, noise).denoising.item<double>() * double(b->size);
-    n += double(b->size);
-    c10::optional<at::Generator> gen;
-    if (device.is_cpu())
-      gen = at::make_generator<at::CPUGeneratorImpl>(splitmix64(seed ^ uint64_t(b->first_sample)));
-    const auto chunk = ema->sample(batch.observation, config.val_sampling_steps, gen);
-    auto err = (chunk - batch.actions).pow(2).mean(-1);  // {B, H}
-    auto keep = batch.actions_is_pad.defined() ? (~batch.actions_is_pad).to(err.dtype())
-                                               : torch::ones_like(err);
-    mse_sum += (err * keep).sum().item<double>();
-    elements += keep.sum().item<double>();
-    if (const auto& target = batch.observation.object_state; target.defined()) {
-      if (const auto pred = ema->probe(batch.observation); pred.defined()) {
+  HeldOutOptions options;
+  options.seed = config.seed;
+  options.max_batches = config.val_batches;
+  options.sampling_steps = config.val_sampling_steps;
+  options.action_key = lc.action;
+  options.device = device;
+  const HeldOutSums sums = evaluate_held_out(
+      ema, *loader, options, [&](const datasets::Batch&, const Batch& batch, const HeldOutChunk&) {
+        const auto& target = batch.observation.object_state;
+        if (!target.defined()) return;
+        const auto pred = ema->probe(batch.observation);
+        if (!pred.defined()) return;
         auto t = target.reshape(pred.sizes()).to(torch::kCPU, torch::kFloat32).contiguous();
         auto p = pred.to(torch::kCPU, torch::kFloat32).contiguous();
         probe_norm_sum += (p - t).pow(2).sum().item<double>();
@@ -442,12 +435,10 @@ Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<format
         if (probe_sq.empty()) probe_sq.assign(size_t(sq.numel()), 0.0);
         for (size_t i = 0; i < probe_sq.size(); ++i) probe_sq[i] += sq[int64_t(i)].item<double>();
         probe_rows += double(p.size(0));
-      }
-    }
-  }
+      });
   Validation v;
-  v.loss = n > 0 ? loss_sum / n : std::numeric_limits<double>::quiet_NaN();
-  v.action_mse = elements > 0 ? mse_sum / elements : std::numeric_limits<double>::quiet_NaN();
+  v.loss = sums.denoising_loss();
+  v.action_mse = sums.action_mse();
   if (probe_rows > 0) {
     v.probe_mse = probe_norm_sum / (probe_rows * double(probe_sq.size()));
     for (const double sq : probe_sq) v.probe_rms.push_back(std::sqrt(sq / probe_rows));
@@ -537,6 +528,7 @@ TrainResult run_training(const TrainOptions& options) {
   set_num_threads(cfg.threads > 0
                           ? cfg.threads
                           : std::max(1, int(std::thread::hardware_concurrency()) / env.world_size));
+  tune_allocator_for_training();
   auto comm = Communicator::create(env, device.is_cuda(),
                                    std::chrono::milliseconds(int64_t(cfg.dist_timeout_s * 1000)));
 
@@ -715,6 +707,49 @@ TrainResult run_training(const TrainOptions& options) {
   result.steps_per_s = double(steps_this_session) / std::max(wall, 1e-9);
   result.data_wait = wait_total / std::max(wall, 1e-9);
   return result;
+}
+
+// --- Held-out metrics (held_out.hpp) ----------------------------------------------------------
+
+HeldOutChunk add_held_out_batch(Policy& policy, const datasets::Batch& raw, const Batch& batch,
+                                const HeldOutOptions& options, HeldOutSums& into) {
+  torch::NoGradGuard no_grad;
+  const uint64_t seed = splitmix64(options.seed ^ 0x76616cull);  // "val"
+  const auto [sigma, noise] = keyed_noise(policy->config(), seed, 0, raw.flat_samples);
+  const auto on = [&](const torch::Tensor& t) { return t.to(options.device); };
+  // The denoising loss alone, comparable with runs without a probe.
+  into.loss += policy->loss_terms(batch, on(sigma), on(noise)).denoising.item<double>() *
+               double(raw.size);
+  into.samples += double(raw.size);
+  c10::optional<at::Generator> gen;
+  if (options.device.is_cpu())
+    gen = at::make_generator<at::CPUGeneratorImpl>(splitmix64(seed ^ uint64_t(raw.first_sample)));
+  HeldOutChunk out;
+  out.chunk = policy->sample(batch.observation, options.sampling_steps, gen)
+                  .to(torch::kCPU, torch::kFloat32)
+                  .contiguous();
+  const auto target = batch.actions.to(torch::kCPU, torch::kFloat32);
+  out.keep = batch.actions_is_pad.defined()
+                 ? (~batch.actions_is_pad).to(torch::kCPU, torch::kFloat32).contiguous()
+                 : torch::ones({out.chunk.size(0), out.chunk.size(1)});
+  into.squared_error += ((out.chunk - target).pow(2).mean(-1) * out.keep).sum().item<double>();
+  into.steps += out.keep.sum().item<double>();
+  return out;
+}
+
+HeldOutSums evaluate_held_out(
+    Policy& policy, datasets::Loader& loader, const HeldOutOptions& options,
+    const std::function<void(const datasets::Batch&, const Batch&, const HeldOutChunk&)>& each) {
+  HeldOutSums sums;
+  int64_t batches = 0;
+  while (auto b = loader.next()) {
+    if (options.max_batches > 0 && batches >= options.max_batches) break;
+    ++batches;
+    const Batch batch = to_train_batch(*b, options.device, options.action_key);
+    const HeldOutChunk measured = add_held_out_batch(policy, *b, batch, options, sums);
+    if (each) each(*b, batch, measured);
+  }
+  return sums;
 }
 
 }  // namespace pmp::train

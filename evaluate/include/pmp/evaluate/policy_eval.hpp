@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -38,8 +39,11 @@ struct OfflineOptions {
   std::string split = "auto";
   int64_t max_batches = 0;  ///< 0: the whole split
   int batch_size = 0;       ///< 0: the training batch size
-  int sampling_steps = 0;   ///< DDIM steps of the sampled chunks; 0: the policy's own
-  uint64_t seed = 0;        ///< noise of the denoising loss and of the samples
+  int sampling_steps = 0;   ///< DDIM steps of the sampled chunks; 0: the run's val_sampling_steps
+  /// Keys the noise of the denoising loss and of the samples (train/held_out.hpp); unset: the
+  /// run's seed, so that "val" reports the run's own validation numbers (metrics.jsonl
+  /// val_loss, val_action_mse) for the same checkpoint.
+  std::optional<uint64_t> seed;
   /// Input ablation: "rgb", "pointmap" (also depth and point clouds), "state",
   /// "object_state" or "language" is permuted across each (randomly ordered) batch, and the
   /// metrics are reported for the clean and the permuted input with the same noise. A policy

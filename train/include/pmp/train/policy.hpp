@@ -1,11 +1,16 @@
 // The policy: observation encoders + fusion variant + language + EDM score network behind one
-// interface. Training calls loss(batch); inference calls predict(observation, normalizer),
-// which runs the encoders once and the score network `sampling_steps` times (DDIM).
+// interface. Training calls loss(batch); sampling runs the encoders once and the score network
+// `sampling_steps` times (DDIM) and returns a normalised chunk.
 //
 //   Policy policy(preset("tiny-pmp"));
-//   auto loss = policy->loss(batch);           // batch.actions already normalised
+//   auto loss = policy->loss(batch);             // inputs and batch.actions normalised
 //   policy->eval();
-//   auto chunk = policy->predict(obs, norm);   // {B, H, A} in dataset units
+//   torch::Tensor chunk = policy->sample(obs);   // {B, H, A}, normalised
+//   normalization.invert("actions", {chunk.data_ptr<float>(), size_t(chunk.numel())});
+//
+// `normalization` is the datasets::Normalization the reader applied in training (a checkpoint
+// carries it: train::LoadedPolicy::normalization). Robot code uses evaluate::PolicyRunner,
+// which also builds point maps and normalises raw observations as training did.
 #pragma once
 
 #include <torch/torch.h>
@@ -50,21 +55,6 @@ struct Batch {
   Observation observation;
   torch::Tensor actions;         ///< {B, H, A} float, normalised
   torch::Tensor actions_is_pad;  ///< {B, H} bool (true = padding past the episode end) or undefined
-};
-
-/// Per-dimension affine normalisation of actions (or state): min-max maps [min, max] to
-/// [-1, 1], mean-std gives zero mean and unit deviation. Identity when default-constructed.
-struct Normalizer {
-  enum class Mode { kIdentity, kMinMax, kMeanStd };
-  Mode mode = Mode::kIdentity;
-  torch::Tensor a, b;  ///< {D}: min and max, or mean and std
-
-  static Normalizer min_max(torch::Tensor min, torch::Tensor max);
-  static Normalizer mean_std(torch::Tensor mean, torch::Tensor std);
-  /// x {..., D} -> normalised {..., D}.
-  torch::Tensor normalize(const torch::Tensor& x) const;
-  /// The inverse of normalize.
-  torch::Tensor denormalize(const torch::Tensor& x) const;
 };
 
 /// One view and modality: a 2-D encoder and its Linear projection to the backbone width.
@@ -118,8 +108,6 @@ class PolicyImpl : public torch::nn::Module {
   /// config's sampling_steps) score-network passes. No gradients.
   torch::Tensor sample(const Observation& obs, int steps = 0,
                        c10::optional<at::Generator> generator = c10::nullopt);
-  /// sample(), then the caller's normaliser inverted: {B, H, A} in dataset units.
-  torch::Tensor predict(const Observation& obs, const Normalizer& actions, int steps = 0);
 
   /// The object-state probe's prediction (config().probe): {B, probe.dim} in normalised
   /// units, from the perception tokens of encode(obs). Undefined without a probe. No gradients.
@@ -146,7 +134,7 @@ class PolicyImpl : public torch::nn::Module {
 
   /// Score-network passes since construction (each denoise() call adds one).
   int64_t network_evaluations() const { return evaluations_; }
-  /// encode() calls since construction (sample() and predict() add exactly one).
+  /// encode() calls since construction (sample() adds exactly one).
   int64_t encoder_evaluations() const { return encodings_; }
   /// Trainable parameters by component.
   ParameterCounts parameter_counts() const;
