@@ -29,7 +29,7 @@ json checkpoint_json(const fs::path& run_dir, const train::LoadedPolicy& p) {
           {"file", p.file.string()},
           {"step", p.step},
           {"variant", train::to_string(p.policy->config().variant)},
-          {"dataset", p.dataset}};
+          {"dataset", train::to_json(p.dataset)}};
 }
 
 }  // namespace
@@ -200,7 +200,7 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
                       const OfflineOptions& options) {
   train::LoadedPolicy p = train::load_policy(run_dir);
   datasets::LoaderConfig lc = p.loader;
-  const std::string trained_on = p.dataset.value("path", "");
+  const std::string trained_on = p.dataset.path;
   std::error_code ec;
   const bool same_dataset =
       !trained_on.empty() && fs::equivalent(fs::path(trained_on), dataset, ec);

@@ -65,15 +65,13 @@ class ServeCliTest : public ::testing::Test {
     if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
     auto& env = ServeEnvironment::get();
     const auto p = env.policy();
-    nlohmann::json meta = {
-        {"step", 42},
-        {"config", {{"policy", train::policy_config_to_json(p.policy->config())}}},
-        {"loader", p.loader.to_json()},
-        {"normalization", p.normalization.to_json()},
-        {"dataset", p.dataset}};
     train::CheckpointState state;
     state.model = p.policy;
-    state.meta = meta;
+    state.meta.step = 42;
+    state.meta.config = {{"policy", train::policy_config_to_json(p.policy->config())}};
+    state.meta.loader = p.loader;
+    state.meta.normalization = p.normalization;
+    state.meta.dataset = p.dataset;
     checkpoint_ = train::save_run_checkpoint(dir_.path() / "run", 42, state, 1);
   }
 
@@ -200,11 +198,9 @@ TEST(EvalThroughServerTest, GivesTheSameRolloutsAsInProcessEvaluation) {
   loader.max_depth = 3.0f;
   train::CheckpointState state;
   state.model = policy;
-  state.meta = {{"step", 1},
-                {"config", {{"policy", train::policy_config_to_json(config)}}},
-                {"loader", loader.to_json()},
-                {"normalization", datasets::Normalization().to_json()},
-                {"dataset", nlohmann::json::object()}};
+  state.meta.step = 1;
+  state.meta.config = {{"policy", train::policy_config_to_json(config)}};
+  state.meta.loader = loader;
   train::save_run_checkpoint(dir.path() / "run", 1, state, 1);
 
   const std::string bin = pmp_binary();

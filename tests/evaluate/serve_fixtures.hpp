@@ -81,7 +81,7 @@ class ServeEnvironment {
     p.normalization = normalization_;
     p.step = 7;
     p.file = "in-memory";
-    p.dataset = {{"path", path_.string()}};
+    p.dataset.path = path_.string();
     return p;
   }
 

@@ -59,7 +59,7 @@ void make_dataset(const fs::path& dir, int episodes, int steps, uint64_t seed = 
 // Every tensor of the "model" and "ema" records of a checkpoint, by name.
 std::map<std::string, torch::Tensor> checkpoint_tensors(const fs::path& file) {
   const auto meta = read_checkpoint_meta(file);
-  const auto config = policy_config_from_json(meta["config"]["policy"]);
+  const auto config = policy_config_from_json(meta.config["policy"]);
   Policy model(config), ema(config);
   load_checkpoint(file, {model, ema, nullptr, {}});
   std::map<std::string, torch::Tensor> out;
@@ -363,7 +363,7 @@ TEST_F(TrainerTest, RunWritesMetricsPlotsAndCheckpointsThatLoadAsTheEmaPolicy) {
   EXPECT_FALSE(lp.policy->is_training());
   EXPECT_EQ(lp.loader.action_chunk, lp.policy->config().horizon);
   EXPECT_TRUE(lp.normalization.has("actions"));
-  EXPECT_EQ(lp.dataset["episodes"], 4);
+  EXPECT_EQ(lp.dataset.episodes, 4);
   const auto t = checkpoint_tensors(lp.file);
   double to_ema = 0, to_model = 0;
   for (const auto& p : lp.policy->named_parameters()) {
@@ -414,7 +414,7 @@ TEST_F(TrainerTest, ResumeAfterSigkillEndsBitIdenticalToAnUninterruptedRun) {
   int status = 0;
   waitpid(pid, &status, 0);
   ASSERT_TRUE(WIFSIGNALED(status)) << "the run finished before it was killed";
-  const int64_t saved = read_checkpoint_meta(resolve_checkpoint(out("killed")))["step"];
+  const int64_t saved = read_checkpoint_meta(resolve_checkpoint(out("killed"))).step;
   ASSERT_LT(saved, 60);
 
   const Outcome r = pmp("train --resume " + quote(out("killed").string()));
@@ -446,8 +446,8 @@ TEST_F(TrainerTest, SigtermCheckpointsAndExitsCleanly) {
   ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << text("term", ".err");
   EXPECT_NE(text("term", ".out").find("stopped at step"), std::string::npos);
   const auto meta = read_checkpoint_meta(resolve_checkpoint(out("term")));
-  EXPECT_GE(meta["step"].get<int64_t>(), 3);
-  EXPECT_LT(meta["step"].get<int64_t>(), 100000);
+  EXPECT_GE(meta.step, 3);
+  EXPECT_LT(meta.step, 100000);
 }
 
 TEST_F(TrainerTest, NonFiniteLossStopsAndKeepsTheLastGoodCheckpoint) {
@@ -460,7 +460,7 @@ TEST_F(TrainerTest, NonFiniteLossStopsAndKeepsTheLastGoodCheckpoint) {
               r.err.find("gradient norm is") != std::string::npos)
       << r.err;
   EXPECT_NE(r.err.find("last good checkpoint"), std::string::npos) << r.err;
-  const auto step = read_checkpoint_meta(resolve_checkpoint(out("nan")))["step"].get<int64_t>();
+  const auto step = read_checkpoint_meta(resolve_checkpoint(out("nan"))).step;
   EXPECT_GE(step, 1);
   EXPECT_LT(step, 20);
   for (const auto& [k, t] : checkpoint_tensors(resolve_checkpoint(out("nan"))))

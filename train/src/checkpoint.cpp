@@ -12,6 +12,7 @@
 #include <stdexcept>
 
 #include "pmp/train/run_config.hpp"
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::train {
 namespace {
@@ -96,9 +97,7 @@ void read_module(torch::serialize::InputArchive& ar, const char* key, torch::nn:
 
 void save_checkpoint(const fs::path& path, const CheckpointState& state) {
   TORCH_CHECK(state.model, "save_checkpoint: no model");
-  json meta = state.meta;
-  meta["format"] = kFormat;
-  meta["format_version"] = kCheckpointFormatVersion;
+  const json meta = to_json(state.meta);
   torch::serialize::OutputArchive ar;
   ar.write("meta", c10::IValue(meta.dump()));
   torch::serialize::OutputArchive model;
@@ -137,9 +136,9 @@ fs::path save_run_checkpoint(const fs::path& run_dir, int64_t step, const Checkp
   return file;
 }
 
-json load_checkpoint(const fs::path& path, const CheckpointState& state) {
+CheckpointMeta load_checkpoint(const fs::path& path, const CheckpointState& state) {
   auto ar = open_archive(path);
-  json meta = read_meta(ar, path);
+  CheckpointMeta meta = checkpoint_meta_from_json(read_meta(ar, path), path);
   if (state.model) read_module(ar, "model", *state.model.ptr(), path);
   if (state.ema) read_module(ar, "ema", *state.ema.ptr(), path);
   if (state.optimizer) {
@@ -159,9 +158,90 @@ json load_checkpoint(const fs::path& path, const CheckpointState& state) {
   return meta;
 }
 
-json read_checkpoint_meta(const fs::path& path) {
+CheckpointMeta read_checkpoint_meta(const fs::path& path) {
   auto ar = open_archive(path);
-  return read_meta(ar, path);
+  return checkpoint_meta_from_json(read_meta(ar, path), path);
+}
+
+// --- Records ------------------------------------------------------------------------------
+
+json to_json(const DatasetIdentity& d) {
+  return {{"path", d.path},
+          {"uuid", d.uuid.empty() ? json(nullptr) : json(d.uuid)},
+          {"version", d.version},
+          {"fingerprint", d.fingerprint},
+          {"episodes", d.episodes},
+          {"steps", d.steps},
+          {"source", d.source},
+          {"attrs_ingest", d.attrs_ingest}};
+}
+
+DatasetIdentity dataset_identity_from_json(const json& j) {
+  DatasetIdentity d;
+  if (j.is_null()) return d;
+  try {
+    fields::ObjectReader r(j, "dataset");
+    r.read("path", d.path);
+    if (const json* u = r.find("uuid")) d.uuid = u->is_string() ? u->get<std::string>() : u->dump();
+    r.read("version", d.version);
+    r.read("fingerprint", d.fingerprint);
+    r.read("episodes", d.episodes);
+    r.read("steps", d.steps);
+    if (const json* s = r.find("source")) d.source = *s;
+    if (const json* a = r.find("attrs_ingest")) d.attrs_ingest = *a;
+  } catch (const fields::FieldError& e) {
+    throw std::invalid_argument(e.what());
+  }
+  return d;
+}
+
+json to_json(const CheckpointMeta& m) {
+  json j = {{"format", kFormat},
+            {"format_version", kCheckpointFormatVersion},
+            {"step", m.step},
+            {"epoch", m.epoch},
+            {"config", m.config},
+            {"loader", m.loader.to_json()},
+            {"dataset", to_json(m.dataset)},
+            {"normalization", m.normalization.to_json()},
+            {"ema_updates", m.ema_updates},
+            {"world_size", m.world_size}};
+  if (m.loader_position) j["loader_position"] = m.loader_position->to_json();
+  if (!m.device.empty()) j["device"] = m.device;
+  if (!m.metrics.is_null()) j["metrics"] = m.metrics;
+  return j;
+}
+
+CheckpointMeta checkpoint_meta_from_json(const json& j, const fs::path& file) {
+  CheckpointMeta m;
+  try {
+    if (!j.contains("config")) bad_file(file, "incomplete meta record: no \"config\"");
+    if (!j.contains("loader")) bad_file(file, "incomplete meta record: no \"loader\"");
+    m.config = j.at("config");
+    m.step = fields::get<int64_t>(j, "step", "meta");
+    fields::read(j, "epoch", "meta", m.epoch);
+    fields::read(j, "ema_updates", "meta", m.ema_updates);
+    fields::read(j, "world_size", "meta", m.world_size, 1);
+    fields::read(j, "device", "meta", m.device);
+    if (j.contains("metrics")) m.metrics = j.at("metrics");
+    m.dataset = dataset_identity_from_json(j.value("dataset", json(nullptr)));
+    auto loader = datasets::LoaderConfig::from_json(j.at("loader"));
+    if (!loader.ok()) bad_file(file, loader.status().message);
+    m.loader = std::move(loader).value();
+    auto norm = datasets::Normalization::from_json(j.value("normalization", json::object()));
+    if (!norm.ok()) bad_file(file, norm.status().message);
+    m.normalization = std::move(norm).value();
+    if (j.contains("loader_position")) {
+      auto p = datasets::Position::from_json(j.at("loader_position"));
+      if (!p.ok()) bad_file(file, p.status().message);
+      m.loader_position = p.value();
+    }
+  } catch (const fields::FieldError& e) {
+    bad_file(file, std::string("meta record: ") + e.what());
+  } catch (const std::invalid_argument& e) {
+    bad_file(file, std::string("meta record: ") + e.what());
+  }
+  return m;
 }
 
 fs::path resolve_checkpoint(const fs::path& run_dir_or_file) {
@@ -194,18 +274,14 @@ LoadedPolicy load_policy(const fs::path& run_dir_or_file, torch::Device device) 
   LoadedPolicy out;
   out.file = resolve_checkpoint(run_dir_or_file);
   auto ar = open_archive(out.file);
-  const json meta = read_meta(ar, out.file);
+  CheckpointMeta meta = checkpoint_meta_from_json(read_meta(ar, out.file), out.file);
   try {
-    out.run_config = meta.at("config");
-    out.dataset = meta.value("dataset", json::object());
-    out.step = meta.value("step", int64_t(0));
+    out.run_config = std::move(meta.config);
+    out.dataset = std::move(meta.dataset);
+    out.step = meta.step;
     PolicyConfig config = policy_config_from_json(out.run_config.at("policy"));
-    auto loader = datasets::LoaderConfig::from_json(meta.at("loader"));
-    if (!loader.ok()) bad_file(out.file, loader.status().message);
-    out.loader = std::move(loader).value();
-    auto norm = datasets::Normalization::from_json(meta.value("normalization", json::object()));
-    if (!norm.ok()) bad_file(out.file, norm.status().message);
-    out.normalization = std::move(norm).value();
+    out.loader = std::move(meta.loader);
+    out.normalization = std::move(meta.normalization);
     out.policy = Policy(std::move(config));
   } catch (const json::exception& e) {
     bad_file(out.file, std::string("incomplete meta record: ") + e.what());
@@ -218,7 +294,7 @@ LoadedPolicy load_policy(const fs::path& run_dir_or_file, torch::Device device) 
   return out;
 }
 
-json dataset_identity(const formats::Dataset& ds) {
+DatasetIdentity dataset_identity(const formats::Dataset& ds) {
   const auto& m = ds.manifest();
   uint64_t h = 1469598103934665603ull;
   for (const auto& [name, s] : m.streams) {
@@ -240,28 +316,28 @@ json dataset_identity(const formats::Dataset& ds) {
   const auto attr = [&](const char* k) -> json {
     return attrs.is_object() && attrs.contains(k) ? attrs[k] : json(nullptr);
   };
-  return {{"path", fs::absolute(ds.path()).lexically_normal().string()},
-          {"uuid", attr("uuid")},
-          {"version", m.version},
-          {"fingerprint", hex},
-          {"episodes", m.episodes.size()},
-          {"steps", ds.total_steps()},
-          {"source", attr("source")},
-          {"attrs_ingest", attr("ingest")}};
+  DatasetIdentity d;
+  d.path = fs::absolute(ds.path()).lexically_normal().string();
+  const json uuid = attr("uuid");
+  d.uuid = uuid.is_null() ? "" : uuid.is_string() ? uuid.get<std::string>() : uuid.dump();
+  d.version = m.version;
+  d.fingerprint = hex;
+  d.episodes = int64_t(m.episodes.size());
+  d.steps = ds.total_steps();
+  d.source = attr("source");
+  d.attrs_ingest = attr("ingest");
+  return d;
 }
 
-std::string dataset_mismatch(const json& saved, const json& current) {
-  const auto s = [](const json& j, const char* k) {
-    return j.contains(k) && !j[k].is_null() ? j[k].dump() : std::string();
-  };
-  if (!s(saved, "uuid").empty() && !s(current, "uuid").empty() &&
-      s(saved, "uuid") != s(current, "uuid"))
-    return "dataset uuid " + s(current, "uuid") + " is not the run's " + s(saved, "uuid");
-  if (s(saved, "fingerprint") != s(current, "fingerprint"))
+std::string dataset_mismatch(const DatasetIdentity& saved, const DatasetIdentity& current) {
+  if (!saved.uuid.empty() && !current.uuid.empty() && saved.uuid != current.uuid)
+    return "dataset uuid " + current.uuid + " is not the run's " + saved.uuid;
+  if (saved.fingerprint != current.fingerprint)
     return "dataset content differs from the one the run trained on (fingerprint " +
-           s(current, "fingerprint") + ", run: " + s(saved, "fingerprint") + ", version " +
-           s(current, "version") + " vs " + s(saved, "version") + ", " + s(current, "episodes") +
-           " vs " + s(saved, "episodes") + " episodes; run dataset " + s(saved, "path") + ")";
+           current.fingerprint + ", run: " + saved.fingerprint + ", version " +
+           std::to_string(current.version) + " vs " + std::to_string(saved.version) + ", " +
+           std::to_string(current.episodes) + " vs " + std::to_string(saved.episodes) +
+           " episodes; run dataset " + saved.path + ")";
   return {};
 }
 

@@ -470,13 +470,13 @@ TrainResult run_training(const TrainOptions& options) {
 
   // ---- configuration, dataset, resume state (all checks before the first step)
   json tree = options.config;
-  json meta;
+  CheckpointMeta meta;
   fs::path resume_from;
   fs::path data = options.data;
   if (options.resume) {
     resume_from = resolve_checkpoint(run);
     meta = read_checkpoint_meta(resume_from);
-    json saved = meta.at("config");
+    json saved = meta.config;
     if (!tree.is_object()) tree = json::object();
     for (const auto& [k, v] : tree.items()) {
       if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
@@ -486,8 +486,8 @@ TrainResult run_training(const TrainOptions& options) {
       saved[k] = v;
     }
     tree = saved;
-    if (data.empty()) data = meta.at("dataset").at("path").get<std::string>();
-    const int saved_world = meta.value("world_size", 1);
+    if (data.empty()) data = meta.dataset.path;
+    const int saved_world = meta.world_size;
     if (saved_world != env.world_size)
       throw std::invalid_argument("the run was trained with " + std::to_string(saved_world) +
                                   " ranks; resume it with the same number (got " +
@@ -500,16 +500,16 @@ TrainResult run_training(const TrainOptions& options) {
                                   "choose another --out");
   }
   auto ds = open_dataset(data);
-  const json identity = dataset_identity(*ds);
+  const DatasetIdentity identity = dataset_identity(*ds);
   Resolved r = resolve(tree, *ds, env.world_size, env.rank);
   const RunConfig& cfg = r.config;
   auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
   if (!loader_norm.ok()) throw std::invalid_argument(loader_norm.status().message);
   if (options.resume) {
-    if (const auto why = dataset_mismatch(meta.at("dataset"), identity); !why.empty())
+    if (const auto why = dataset_mismatch(meta.dataset, identity); !why.empty())
       throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() + ": " +
                                   why);
-    if (meta.value("normalization", json::object()) != loader_norm.value().to_json())
+    if (meta.normalization.to_json() != loader_norm.value().to_json())
       throw std::invalid_argument("cannot resume " + run.string() + ": the normalisers of " +
                                   data.string() +
                                   " changed since the run started (was `pmp preprocess stats` "
@@ -517,9 +517,9 @@ TrainResult run_training(const TrainOptions& options) {
   }
   std::optional<datasets::Position> start;
   if (options.resume) {
-    auto p = datasets::Position::from_json(meta.at("loader_position"));
-    if (!p.ok()) throw std::invalid_argument(resume_from.string() + ": " + p.status().message);
-    start = p.value();
+    if (!meta.loader_position)
+      throw std::invalid_argument(resume_from.string() + ": the checkpoint has no loader_position");
+    start = *meta.loader_position;
   }
   auto loader = open_loader(ds, r.loader, start);
   if (cfg.val_every > 0 && leader)  // fails early if the split or a stream is unusable
@@ -547,8 +547,8 @@ TrainResult run_training(const TrainOptions& options) {
   int64_t step = 0, ema_updates = 0;
   if (options.resume) {
     load_checkpoint(resume_from, state);
-    step = meta.value("step", int64_t(0));
-    ema_updates = meta.value("ema_updates", int64_t(0));
+    step = meta.step;
+    ema_updates = meta.ema_updates;
     message("resuming " + run.string() + " from " + resume_from.filename().string() + " (step " +
             std::to_string(step) + ")");
   } else {
@@ -572,22 +572,23 @@ TrainResult run_training(const TrainOptions& options) {
   result.world_size = env.world_size;
   result.step = step;
 
-  json rank0_loader = r.loader.to_json();  // what inference reads: no shard
-  rank0_loader["world_size"] = 1;
-  rank0_loader["rank"] = 0;
+  datasets::LoaderConfig rank0_loader = r.loader;  // what inference reads: no shard
+  rank0_loader.world_size = 1;
+  rank0_loader.rank = 0;
   const auto save = [&](const StepMetrics* last) {
     if (!leader) return;
-    json m = {{"step", step},
-              {"epoch", loader->position().epoch},
-              {"config", r.tree},
-              {"loader", rank0_loader},
-              {"dataset", identity},
-              {"normalization", loader_norm.value().to_json()},
-              {"loader_position", loader->position().to_json()},
-              {"ema_updates", ema_updates},
-              {"world_size", env.world_size},
-              {"device", device.str()}};
-    if (last) m["metrics"] = last->to_json();
+    CheckpointMeta m;
+    m.step = step;
+    m.epoch = loader->position().epoch;
+    m.config = r.tree;
+    m.loader = rank0_loader;
+    m.dataset = identity;
+    m.normalization = loader_norm.value();
+    m.loader_position = loader->position();
+    m.ema_updates = ema_updates;
+    m.world_size = env.world_size;
+    m.device = device.str();
+    if (last) m.metrics = last->to_json();
     state.meta = std::move(m);
     result.checkpoint = save_run_checkpoint(run, step, state, cfg.keep_checkpoints);
     try {

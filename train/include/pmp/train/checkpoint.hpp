@@ -1,7 +1,5 @@
-// Checkpoints of training runs, and loading a trained policy for inference.
-//
-// CONTRACT (written before the implementation, so that the trainer, evaluation and the
-// policy server agree; the trainer issue implements it in src/checkpoint.cpp):
+// Checkpoints of training runs, and loading a trained policy for inference. The trainer,
+// evaluation and the policy server share this layout:
 //
 //   RUN_DIR/config.json                the resolved training configuration
 //   RUN_DIR/checkpoints/step_<N>.pt    one checkpoint per save, last K kept, written atomically
@@ -16,14 +14,59 @@
 #include <cstdint>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 
 #include "pmp/datasets/config.hpp"
 #include "pmp/datasets/normalize.hpp"
+#include "pmp/datasets/sampler.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/train/policy.hpp"
 
 namespace pmp::train {
+
+/// The identity of a dataset, as checkpoints store it, so that resuming and evaluation can
+/// tell whether a dataset is the one a run trained on.
+struct DatasetIdentity {
+  std::string path;         ///< absolute and lexically normal; "" when unknown
+  std::string uuid;         ///< attrs.uuid; "" when the dataset has none
+  int64_t version = 0;      ///< the committed version read
+  /// Hex FNV-1a over the stream declarations, episode keys and lengths and every block's
+  /// CRC32C of that version; "" when unknown.
+  std::string fingerprint;
+  int64_t episodes = 0, steps = 0;
+  nlohmann::json source;        ///< attrs.source (free-form), null when absent
+  nlohmann::json attrs_ingest;  ///< attrs.ingest (free-form), null when absent
+};
+/// {"path", "uuid" (or null), "version", "fingerprint", "episodes", "steps", "source",
+/// "attrs_ingest"}: the meta record's "dataset".
+nlohmann::json to_json(const DatasetIdentity& identity);
+/// The inverse of to_json; absent keys stay empty (checkpoints written by hand or by tests).
+/// Throws std::invalid_argument naming the key when one has the wrong type.
+DatasetIdentity dataset_identity_from_json(const nlohmann::json& j);
+
+/// Everything a checkpoint file holds besides the tensors: its "meta" record.
+struct CheckpointMeta {
+  int64_t step = 0;           ///< optimiser steps taken
+  int64_t epoch = 0;          ///< the training reader's epoch
+  nlohmann::json config;      ///< the resolved run configuration tree (as config.json)
+  datasets::LoaderConfig loader;  ///< rank 0's training reader, unsharded: what inference reads
+  DatasetIdentity dataset;
+  datasets::Normalization normalization;  ///< the normalisers training applied
+  std::optional<datasets::Position> loader_position;  ///< where training resumes reading
+  int64_t ema_updates = 0;
+  int world_size = 1;
+  std::string device;       ///< e.g. "cpu", "cuda:0"
+  nlohmann::json metrics;   ///< the last logged metrics row (free-form), null if none
+};
+/// The meta record as stored: {"format": "pmp-checkpoint", "format_version", "step", "epoch",
+/// "config", "loader", "dataset", "normalization", "loader_position", "ema_updates",
+/// "world_size", "device", "metrics"} (absent optional parts left out).
+nlohmann::json to_json(const CheckpointMeta& meta);
+/// The inverse of to_json. Throws std::runtime_error naming `file` and the key when the
+/// record lacks "step", "config" or "loader" or a part does not parse.
+CheckpointMeta checkpoint_meta_from_json(const nlohmann::json& j,
+                                         const std::filesystem::path& file);
 
 /// A trained policy ready for inference, with everything needed to feed it the way training
 /// did.
@@ -37,20 +80,14 @@ struct LoadedPolicy {
   /// Inference applies them to inputs and inverts "actions" on the output chunk.
   datasets::Normalization normalization;
   nlohmann::json run_config;  ///< the resolved training configuration (config.json)
-  /// The training dataset's identity: {"path", "uuid", "version", "attrs_ingest"...}.
-  nlohmann::json dataset;
+  DatasetIdentity dataset;  ///< the training dataset's identity
   int64_t step = 0;            ///< optimiser steps taken when the checkpoint was written
   std::filesystem::path file;  ///< the checkpoint file that was read
 };
 
-/// Everything a checkpoint file holds besides the tensors (the "meta" record, JSON):
-///   {"format": "pmp-checkpoint", "format_version": 1, "step", "epoch", "config" (resolved run
-///    configuration), "dataset" (identity), "normalization" (datasets::Normalization JSON),
-///    "loader" (the resolved datasets::LoaderConfig JSON of rank 0's training reader),
-///    "loader_position" (datasets::Position JSON), "ema_updates", "world_size", "metrics"
-///    (the last logged row)}
-/// and the tensor records "model" (training weights), "ema" (EMA weights), "optimizer"
-/// (torch::optim state) and "rng/cpu" (the default CPU generator's state).
+/// A checkpoint file holds the meta record (CheckpointMeta, as JSON) and the tensor records
+/// "model" (training weights), "ema" (EMA weights), "optimizer" (torch::optim state) and
+/// "rng/cpu" (the default CPU generator's state).
 inline constexpr int kCheckpointFormatVersion = 1;
 
 /// The modules and state saved with a checkpoint. `optimizer` may be null (weights only).
@@ -58,7 +95,7 @@ struct CheckpointState {
   Policy model{nullptr};
   Policy ema{nullptr};  ///< null: `model` doubles as the EMA weights
   torch::optim::Optimizer* optimizer = nullptr;
-  nlohmann::json meta;  ///< see above; "format" and "format_version" are filled in by save
+  CheckpointMeta meta;
 };
 
 /// Writes `state` to `path` atomically: a temporary file in the same directory, fsync,
@@ -73,19 +110,17 @@ std::filesystem::path save_run_checkpoint(const std::filesystem::path& run_dir, 
 /// Reads a checkpoint into existing modules (same configuration) and optimiser; returns its
 /// meta record. `state.ema` / `state.optimizer` may be null to skip them. Throws
 /// std::runtime_error naming the path on a missing, truncated or foreign file.
-nlohmann::json load_checkpoint(const std::filesystem::path& path, const CheckpointState& state);
+CheckpointMeta load_checkpoint(const std::filesystem::path& path, const CheckpointState& state);
 
 /// Only the meta record of a checkpoint (cheap: no module is built).
-nlohmann::json read_checkpoint_meta(const std::filesystem::path& path);
+CheckpointMeta read_checkpoint_meta(const std::filesystem::path& path);
 
-/// The identity of a dataset, as stored in checkpoints: {"path", "uuid" (attrs.uuid or null),
-/// "version", "fingerprint" (hex FNV-1a over episode keys and lengths, stream declarations
-/// and data files of the version), "episodes", "steps", "source", "attrs_ingest" (or null)}.
-nlohmann::json dataset_identity(const formats::Dataset& dataset);
+/// The identity of `dataset`'s open version.
+DatasetIdentity dataset_identity(const formats::Dataset& dataset);
 
 /// Empty if `current` is the dataset `saved` describes (same fingerprint, and uuid where
 /// both have one), else a message saying what differs.
-std::string dataset_mismatch(const nlohmann::json& saved, const nlohmann::json& current);
+std::string dataset_mismatch(const DatasetIdentity& saved, const DatasetIdentity& current);
 
 /// Loads the newest complete checkpoint of a run directory, or the given checkpoint file.
 /// Throws std::runtime_error naming the path on a missing, truncated or foreign file.
