@@ -1,4 +1,4 @@
-# Streaming training reader (issue 5): windows, pads, order, shards, prefetching workers,
+# Streaming training reader: windows, pads, order, shards, prefetching workers,
 # on-the-fly point maps, augmentation, normalisation. No LibTorch: batches are plain buffers.
 find_package(Threads REQUIRED)
 pmp_add_library(datasets

@@ -1,4 +1,4 @@
-# Converters from source layouts (teleop logs, ALOHA HDF5, CALVIN, robomimic) — issue 3.
+# Converters from source layouts (teleop logs, ALOHA HDF5, CALVIN, robomimic).
 pmp_add_library(ingest
   SOURCES
     src/build_info.cpp

@@ -1,4 +1,4 @@
-# Point maps, depth repair, FPS/KNN, statistics — issue 4.
+# Point maps, depth repair, FPS/KNN, statistics.
 pmp_add_library(preprocess
   SOURCES
     src/build_info.cpp

@@ -1,8 +1,8 @@
-# Policies and trainer (LibTorch) — issues 6 and 7.
+# Policies and trainer (LibTorch).
 pmp_add_library(train
   SOURCES src/build_info.cpp src/policy_config.cpp src/diffusion.cpp src/encoders.cpp
           src/policy.cpp src/explain.cpp
-          # trainer (issue 7)
+          # trainer
           src/run_config.cpp src/checkpoint.cpp src/trainer.cpp src/distributed.cpp
   PUBLIC_DEPS pmp::datasets ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json
   PRIVATE_DEPS ${CMAKE_DL_LIBS} yaml-cpp pmp::plot)

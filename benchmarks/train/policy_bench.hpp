@@ -20,7 +20,7 @@ namespace pmp::bench {
 /// benchmarks/train/policy_reference.py in the source tree this was built from.
 std::string default_policy_reference_script();
 
-/// The presets of the benchmark: PMP-xyz and PMP, the small preset and RoboCasa's.
+/// The presets of the standard policy benchmark: PMP-xyz and PMP, the small preset and RoboCasa's.
 std::vector<std::string> policy_bench_suite();
 
 struct PolicyBenchOptions {

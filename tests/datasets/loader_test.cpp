@@ -393,7 +393,7 @@ std::pair<double, int64_t> distinct_episodes_per_batch(Loader& loader) {
   return {batches ? total / double(batches) : 0.0, fewest};
 }
 
-// Issue 18: with the old window of 4 chunks, a batch of 64 on one-chunk episodes (the demo's
+// With the old window of 4 chunks, a batch of 64 on one-chunk episodes (the demo's
 // 24-step demonstrations) held ~5 episodes; the sized window gives >= 32 within the cache.
 TEST(LoaderShuffle, SizedWindowDrawsABatchOfManyDistinctEpisodesWithinTheCache) {
   TempDir dir;
@@ -412,7 +412,7 @@ TEST(LoaderShuffle, SizedWindowDrawsABatchOfManyDistinctEpisodesWithinTheCache) 
   const LoaderStats s = (*sized)->stats();
   EXPECT_LE(s.decoded_bytes, int64_t(300 * 24 * (16 + 12 + 16) * 5 / 4)) << s.decoded_bytes;
 
-  // A fixed window of 4 chunks: what the issue measured.
+  // A fixed window of 4 chunks: what was measured before.
   c.shuffle_chunks = 4;
   auto fixed = Loader::open(ds, c);
   ASSERT_TRUE(fixed.ok());

@@ -64,7 +64,7 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   EXPECT_EQ(rgb_config["policy"]["cameras"].size(), 2u);
   EXPECT_EQ(rgb_config["steps"], 120);
 
-  // Input ablation (issue 18): permuting an input a trained policy reads changes its loss;
+  // Input ablation: permuting an input a trained policy reads changes its loss;
   // an input it does not read is refused.
   const auto ablate = [&](const std::string& run, const std::string& input) {
     return testing::run_pmp(exe, dir.path(),

@@ -81,7 +81,7 @@ void register_bench_policy(CLI::App* bench) {
       "parameter count must equal the C++ one (exit 1 otherwise) and the C++/PyTorch ratios "
       "are printed. Each time is given as wall-clock min and median and as the median of the "
       "process's CPU time, which a loaded machine inflates far less. The paper's GPU figures "
-      "(2.9 ms PMP-xyz, 3.9 ms PMP, RTX 5080) are printed for scale. --suite runs the issue's "
+      "(2.9 ms PMP-xyz, 3.9 ms PMP, RTX 5080) are printed for scale. --suite runs the standard "
       "set: PMP-xyz and PMP at the small preset and at RoboCasa's (the paper-sized presets run "
       "only their smallest training batch unless --full; --quick makes the whole suite take a "
       "few minutes on 2 cores). CPU, float32. Progress goes to stderr.");

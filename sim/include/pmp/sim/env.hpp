@@ -1,4 +1,4 @@
-// The built-in MuJoCo task suite (issue 8): a tabletop with a 7-joint Panda-like arm, a
+// The built-in MuJoCo task suite: a tabletop with a 7-joint Panda-like arm, a
 // parallel gripper, objects, a drawer, buttons and target pads; language-conditioned tasks
 // with success checks; RGB-D cameras rendered by ray casting (no GPU); a scripted expert per
 // task. See sim/README.md.
