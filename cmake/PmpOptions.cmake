@@ -5,6 +5,9 @@ option(PMP_BUILD_BENCHMARKS "Build the benchmarks" ON)
 option(PMP_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(PMP_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 option(PMP_WERROR "Treat warnings as errors" OFF)
+# Unity builds (batches of 8 sources) halve a clean build; scripts/check-nonunity.sh builds
+# with them off, so that a file-local name two sources of a batch share cannot hide.
+option(PMP_UNITY_BUILD "Compile pmp's libraries and the CLI in unity batches" ON)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -58,7 +61,7 @@ function(pmp_add_library name)
   # Compiled in batches of 8 sources (a unity build): the headers every file of a library
   # shares (JSON, HDF5, OpenCV, LibTorch) are parsed and instantiated once per batch. File-local
   # names must therefore be unique within a library.
-  set_target_properties(${target} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
+  set_target_properties(${target} PROPERTIES UNITY_BUILD ${PMP_UNITY_BUILD} UNITY_BUILD_BATCH_SIZE 8)
   add_library(pmp::${name} ALIAS ${target})
   set_target_properties(${target} PROPERTIES EXPORT_NAME ${name})
   target_include_directories(${target} PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>

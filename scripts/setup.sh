@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 
 PACKAGES=(
   build-essential cmake ninja-build ccache pkg-config git
-  clang libclang-rt-14-dev
+  clang libclang-rt-14-dev clang-format
   libtorch-dev libopenblas0-openmp libopenblas-dev
   libopencv-dev libpcl-dev libeigen3-dev libsuitesparse-dev libassimp-dev libmujoco-dev
   libhdf5-dev zlib1g-dev libzstd-dev liblz4-dev

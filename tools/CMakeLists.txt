@@ -31,7 +31,7 @@ target_precompile_headers(pmp PRIVATE <CLI/CLI.hpp> <nlohmann/json.hpp> <filesys
 # and JSON code; compiled in batches of 8 (a unity build) the 28 files take a sixth of the time
 # (measured: 8 files, 91 s one by one, 15 s as one). File-local names must therefore be unique
 # across the command files.
-set_target_properties(pmp PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
+set_target_properties(pmp PROPERTIES UNITY_BUILD ${PMP_UNITY_BUILD} UNITY_BUILD_BATCH_SIZE 8)
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
                       pmp::evaluate pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)

@@ -401,7 +401,7 @@ struct Validation {
 // Denoising loss and MSE of sampled chunks against the demonstrations over the held-out
 // episodes, with the EMA weights (evaluate_held_out: the numbers `pmp eval --data` reports),
 // and the object-state probe's error where the policy has one.
-Validation validate(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
+Validation validate_held_out(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
                     torch::Device device, const datasets::Normalization& norm) {
   auto lc = resolve_loader(config, *ds, datasets::SplitPart::kVal);
   lc.shuffle = datasets::ShuffleMode::kNone;
@@ -459,153 +459,163 @@ json resolve_training_config(const fs::path& data, const json& config) {
   return r.tree;
 }
 
-TrainResult run_training(const TrainOptions& options) {
-  const DistEnv env = DistEnv::from_environment();
-  const torch::Device device = pick_device(options.device, env);
-  const bool leader = env.rank == 0;
-  const fs::path run = options.out;
-  const auto message = [&](const std::string& m) {
-    if (leader && options.on_message) options.on_message(m);
-  };
+// --- Trainer (trainer.hpp) ------------------------------------------------------------------
 
-  // ---- configuration, dataset, resume state (all checks before the first step)
-  json tree = options.config;
-  CheckpointMeta meta;
-  fs::path resume_from;
-  fs::path data = options.data;
-  if (options.resume) {
-    resume_from = resolve_checkpoint(run);
-    meta = read_checkpoint_meta(resume_from);
-    json saved = meta.config;
-    if (!tree.is_object()) tree = json::object();
-    for (const auto& [k, v] : tree.items()) {
-      if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
-        throw std::invalid_argument("config: " + k +
-                                    ": cannot change when resuming (only steps, "
-                                    "val_every, val_batches, checkpoint_every, keep_checkpoints)");
-      saved[k] = v;
-    }
-    tree = saved;
-    if (data.empty()) data = meta.dataset.path;
-    const int saved_world = meta.world_size;
-    if (saved_world != env.world_size)
-      throw std::invalid_argument("the run was trained with " + std::to_string(saved_world) +
-                                  " ranks; resume it with the same number (got " +
-                                  std::to_string(env.world_size) + ")");
-  } else if (leader) {
-    std::error_code ec;
-    if (fs::exists(run / "checkpoints", ec) && !fs::is_empty(run / "checkpoints", ec))
-      throw std::invalid_argument(run.string() +
-                                  " already holds a run: pass --resume to continue it, or "
-                                  "choose another --out");
-  }
-  auto ds = open_dataset(data);
-  const DatasetIdentity identity = dataset_identity(*ds);
-  Resolved r = resolve(tree, *ds, env.world_size, env.rank);
-  const RunConfig& cfg = r.config;
-  auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
-  if (!loader_norm.ok()) throw std::invalid_argument(loader_norm.status().message);
-  if (options.resume) {
-    if (const auto why = dataset_mismatch(meta.dataset, identity); !why.empty())
-      throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() + ": " +
-                                  why);
-    if (meta.normalization.to_json() != loader_norm.value().to_json())
-      throw std::invalid_argument("cannot resume " + run.string() + ": the normalisers of " +
-                                  data.string() +
-                                  " changed since the run started (was `pmp preprocess stats` "
-                                  "rerun?)");
-  }
-  std::optional<datasets::Position> start;
-  if (options.resume) {
-    if (!meta.loader_position)
-      throw std::invalid_argument(resume_from.string() + ": the checkpoint has no loader_position");
-    start = *meta.loader_position;
-  }
-  auto loader = open_loader(ds, r.loader, start);
-  if (cfg.val_every > 0 && leader)  // fails early if the split or a stream is unusable
-    (void)open_loader(ds, resolve_loader(cfg, *ds, datasets::SplitPart::kVal), std::nullopt);
+namespace {
 
-  set_num_threads(cfg.threads > 0
-                          ? cfg.threads
-                          : std::max(1, int(std::thread::hardware_concurrency()) / env.world_size));
-  tune_allocator_for_training();
-  auto comm = Communicator::create(env, device.is_cuda(),
-                                   std::chrono::milliseconds(int64_t(cfg.dist_timeout_s * 1000)));
+// The exponential moving average of a model's weights (buffers copied), with the optional
+// warm-up d = min(decay, (1 + n) / (10 + n)) after n updates.
+struct Ema {
+  Policy weights{nullptr};  ///< null: EMA disabled
+  int64_t updates = 0;
 
-  // ---- model, EMA, optimiser
-  torch::manual_seed(cfg.seed);
-  Policy model(cfg.policy);
-  model->to(device);
-  Policy ema{nullptr};
-  if (cfg.ema.enabled) {
-    ema = Policy(cfg.policy);
-    ema->to(device);
-    for (auto& p : ema->parameters()) p.set_requires_grad(false);
+  void update(Policy& model, const EmaConfig& config) {
+    if (!weights) return;
+    torch::NoGradGuard no_grad;
+    const double n = double(updates);
+    const double d = config.warmup ? std::min(config.decay, (1 + n) / (10 + n)) : config.decay;
+    auto src = model->parameters(), dst = weights->parameters();
+    for (size_t i = 0; i < src.size(); ++i) dst[i].mul_(d).add_(src[i], 1 - d);
+    auto bs = model->buffers(), bd = weights->buffers();
+    for (size_t i = 0; i < bs.size(); ++i) bd[i].copy_(bs[i]);
+    ++updates;
   }
-  auto optimizer = make_optimizer(model, cfg.optim);
-  CheckpointState state{model, ema, optimizer.get(), {}};
-  int64_t step = 0, ema_updates = 0;
-  if (options.resume) {
-    load_checkpoint(resume_from, state);
-    step = meta.step;
-    ema_updates = meta.ema_updates;
-    message("resuming " + run.string() + " from " + resume_from.filename().string() + " (step " +
-            std::to_string(step) + ")");
-  } else {
-    auto params = model->parameters();
-    comm->broadcast(params, 0);  // identical start on every rank
-    if (ema) copy_weights(model, ema);
-  }
-  std::vector<torch::Tensor> params;
-  for (auto& p : model->parameters())
-    if (p.requires_grad()) params.push_back(p);
+};
 
+}  // namespace
+
+struct Trainer::Impl {
+  TrainOptions options;
+  DistEnv env;
+  torch::Device device = torch::kCPU;
+  bool leader = true;
+  fs::path run, resume_from;
+  CheckpointMeta resumed;  ///< the checkpoint resumed from (options.resume)
+  std::shared_ptr<formats::Dataset> ds;
+  DatasetIdentity identity;
+  Resolved r;
+  datasets::Normalization norm;  ///< the training reader's normalisers
+  std::unique_ptr<datasets::Loader> loader;
+  std::unique_ptr<Communicator> comm;
+  Policy model{nullptr};
+  Ema ema;
+  std::unique_ptr<torch::optim::AdamW> optimizer;
+  std::vector<torch::Tensor> params;  ///< the trainable ones
   std::unique_ptr<MetricsLog> log;
-  if (leader) {
-    fs::create_directories(run);
-    pmp::write_file_atomic_or_throw(run / "config.json", r.tree.dump(2) + "\n");
-    log = std::make_unique<MetricsLog>(run, options.resume, step);
-  }
-  const std::string title =
-      cfg.policy.name.empty() ? to_string(cfg.policy.variant) : cfg.policy.name;
+  std::string title;
   TrainResult result;
-  result.world_size = env.world_size;
-  result.step = step;
-
-  datasets::LoaderConfig rank0_loader = r.loader;  // what inference reads: no shard
-  rank0_loader.world_size = 1;
-  rank0_loader.rank = 0;
-  const auto save = [&](const StepMetrics* last) {
-    if (!leader) return;
-    CheckpointMeta m;
-    m.step = step;
-    m.epoch = loader->position().epoch;
-    m.config = r.tree;
-    m.loader = rank0_loader;
-    m.dataset = identity;
-    m.normalization = loader_norm.value();
-    m.loader_position = loader->position();
-    m.ema_updates = ema_updates;
-    m.world_size = env.world_size;
-    m.device = device.str();
-    if (last) m.metrics = last->to_json();
-    state.meta = std::move(m);
-    result.checkpoint = save_run_checkpoint(run, step, state, cfg.keep_checkpoints);
-    try {
-      log->plot(title);
-    } catch (const std::exception& e) {
-      message(std::string("warning: loss.png not drawn: ") + e.what());
-    }
-    message("checkpoint " + result.checkpoint.string() + " (step " + std::to_string(step) + ")");
-  };
-
-  // ---- the loop
-  const Stopwatch run_time;
+  int64_t step = 0;
+  // This session's totals.
+  Stopwatch session_time;
   double wait_total = 0;
   int64_t samples_total = 0, steps_this_session = 0;
-  StepMetrics m;
-  bool stop = false;
-  while (step < cfg.steps && !stop) {
+  StepMetrics last;
+  bool stopped = false;
+
+  void message(const std::string& m) const {
+    if (leader && options.on_message) options.on_message(m);
+  }
+  const RunConfig& cfg() const { return r.config; }
+  Policy& eval_weights() { return ema.weights ? ema.weights : model; }
+
+  // ---- configuration, dataset, resume state (all checks before the first step)
+  void configure() {
+    json tree = options.config;
+    fs::path data = options.data;
+    if (options.resume) {
+      resume_from = resolve_checkpoint(run);
+      resumed = read_checkpoint_meta(resume_from);
+      json saved = resumed.config;
+      if (!tree.is_object()) tree = json::object();
+      for (const auto& [k, v] : tree.items()) {
+        if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
+          throw std::invalid_argument("config: " + k +
+                                      ": cannot change when resuming (only steps, "
+                                      "val_every, val_batches, checkpoint_every, keep_checkpoints)");
+        saved[k] = v;
+      }
+      tree = saved;
+      if (data.empty()) data = resumed.dataset.path;
+      if (resumed.world_size != env.world_size)
+        throw std::invalid_argument("the run was trained with " +
+                                    std::to_string(resumed.world_size) +
+                                    " ranks; resume it with the same number (got " +
+                                    std::to_string(env.world_size) + ")");
+    } else if (leader) {
+      std::error_code ec;
+      if (fs::exists(run / "checkpoints", ec) && !fs::is_empty(run / "checkpoints", ec))
+        throw std::invalid_argument(run.string() +
+                                    " already holds a run: pass --resume to continue it, or "
+                                    "choose another --out");
+    }
+    ds = open_dataset(data);
+    identity = dataset_identity(*ds);
+    r = resolve(tree, *ds, env.world_size, env.rank);
+    auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
+    if (!loader_norm.ok()) throw std::invalid_argument(loader_norm.status().message);
+    norm = std::move(loader_norm).value();
+    std::optional<datasets::Position> start;
+    if (options.resume) {
+      if (const auto why = dataset_mismatch(resumed.dataset, identity); !why.empty())
+        throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() +
+                                    ": " + why);
+      if (resumed.normalization.to_json() != norm.to_json())
+        throw std::invalid_argument("cannot resume " + run.string() + ": the normalisers of " +
+                                    data.string() +
+                                    " changed since the run started (was `pmp preprocess stats` "
+                                    "rerun?)");
+      if (!resumed.loader_position)
+        throw std::invalid_argument(resume_from.string() +
+                                    ": the checkpoint has no loader_position");
+      start = *resumed.loader_position;
+    }
+    loader = open_loader(ds, r.loader, start);
+    if (cfg().val_every > 0 && leader)  // fails early if the split or a stream is unusable
+      (void)open_loader(ds, resolve_loader(cfg(), *ds, datasets::SplitPart::kVal), std::nullopt);
+  }
+
+  // ---- run-time set-up, model, EMA, optimiser, metrics log
+  void build() {
+    set_num_threads(cfg().threads > 0 ? cfg().threads
+                                      : std::max(1, int(std::thread::hardware_concurrency()) /
+                                                        env.world_size));
+    tune_allocator_for_training();
+    comm = Communicator::create(env, device.is_cuda(),
+                                std::chrono::milliseconds(int64_t(cfg().dist_timeout_s * 1000)));
+    torch::manual_seed(cfg().seed);
+    model = Policy(cfg().policy);
+    model->to(device);
+    if (cfg().ema.enabled) {
+      ema.weights = Policy(cfg().policy);
+      ema.weights->to(device);
+      for (auto& p : ema.weights->parameters()) p.set_requires_grad(false);
+    }
+    optimizer = make_optimizer(model, cfg().optim);
+    if (options.resume) {
+      load_checkpoint(resume_from, {model, ema.weights, optimizer.get(), {}});
+      step = resumed.step;
+      ema.updates = resumed.ema_updates;
+      message("resuming " + run.string() + " from " + resume_from.filename().string() +
+              " (step " + std::to_string(step) + ")");
+    } else {
+      auto all = model->parameters();
+      comm->broadcast(all, 0);  // identical start on every rank
+      if (ema.weights) copy_weights(model, ema.weights);
+    }
+    for (auto& p : model->parameters())
+      if (p.requires_grad()) params.push_back(p);
+    if (leader) {
+      fs::create_directories(run);
+      pmp::write_file_atomic_or_throw(run / "config.json", r.tree.dump(2) + "\n");
+      log = std::make_unique<MetricsLog>(run, options.resume, step);
+    }
+    title = cfg().policy.name.empty() ? to_string(cfg().policy.variant) : cfg().policy.name;
+    result.world_size = env.world_size;
+    result.step = step;
+  }
+
+  // ---- one optimiser step on every rank; the metrics are global over the ranks
+  StepMetrics train_step() {
     const Stopwatch step_time;
     std::optional<datasets::Batch> b;
     try {
@@ -616,8 +626,8 @@ TrainResult run_training(const TrainOptions& options) {
     if (!b) throw std::runtime_error("the reader ended unexpectedly");
     const double wait = step_time.seconds();
     const Batch batch = to_train_batch(*b, device, r.loader.action);
-    const auto [sigma, noise] = keyed_noise(cfg.policy, cfg.seed, b->epoch, b->flat_samples);
-    const double lr = learning_rate(cfg, step);
+    const auto [sigma, noise] = keyed_noise(cfg().policy, cfg().seed, b->epoch, b->flat_samples);
+    const double lr = learning_rate(cfg(), step);
     model->train();
     optimizer->zero_grad();
     const auto terms = model->loss_terms(batch, sigma, noise);
@@ -636,44 +646,35 @@ TrainResult run_training(const TrainOptions& options) {
     comm->allreduce_sum(flags);
     const auto f = flags[0].to(torch::kCPU);
     const double global_loss = f[0].item<double>() / env.world_size;
-    stop = f[1].item<double>() > 0;
+    stopped = f[1].item<double>() > 0;
     const int64_t global_samples = int64_t(f[2].item<double>());
-    const double max_norm =
-        cfg.optim.grad_clip > 0 ? cfg.optim.grad_clip : std::numeric_limits<double>::infinity();
+    const double max_norm = cfg().optim.grad_clip > 0 ? cfg().optim.grad_clip
+                                                      : std::numeric_limits<double>::infinity();
     const double grad_norm = torch::nn::utils::clip_grad_norm_(params, max_norm);
     if (!std::isfinite(global_loss) || !std::isfinite(grad_norm)) {
-      std::string last = result.checkpoint.empty() && options.resume ? resume_from.string()
+      std::string good = result.checkpoint.empty() && options.resume ? resume_from.string()
                                                                      : result.checkpoint.string();
       throw std::runtime_error(
           "step " + std::to_string(step + 1) + " (epoch " + std::to_string(b->epoch) + "): the " +
           (std::isfinite(global_loss) ? "gradient norm" : "loss") + " is " +
           std::to_string(std::isfinite(global_loss) ? grad_norm : global_loss) +
           "; training stopped without applying it (lower optim.lr, check the data). " +
-          (last.empty() ? "No checkpoint was written yet."
-                        : "The last good checkpoint is " + last + "."));
+          (good.empty() ? "No checkpoint was written yet."
+                        : "The last good checkpoint is " + good + "."));
     }
     for (auto& g : optimizer->param_groups())
       static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
     optimizer->step();
-    if (ema) {
-      torch::NoGradGuard no_grad;
-      const double n = double(ema_updates);
-      const double d = cfg.ema.warmup ? std::min(cfg.ema.decay, (1 + n) / (10 + n)) : cfg.ema.decay;
-      auto src = model->parameters(), dst = ema->parameters();
-      for (size_t i = 0; i < src.size(); ++i) dst[i].mul_(d).add_(src[i], 1 - d);
-      auto bs = model->buffers(), bd = ema->buffers();
-      for (size_t i = 0; i < bs.size(); ++i) bd[i].copy_(bs[i]);
-      ++ema_updates;
-    }
+    ema.update(model, cfg().ema);
     ++step;
     ++steps_this_session;
     const double step_s = step_time.seconds();
     wait_total += wait;
     samples_total += global_samples;
 
-    m = StepMetrics{};
+    StepMetrics m;
     m.step = step;
-    m.steps = cfg.steps;
+    m.steps = cfg().steps;
     m.epoch = b->epoch;
     m.loss = global_loss;
     if (terms.probe.defined()) m.probe_mse = terms.probe.item<double>();
@@ -682,32 +683,103 @@ TrainResult run_training(const TrainOptions& options) {
     m.step_s = step_s;
     m.samples_per_s = double(global_samples) / std::max(step_s, 1e-9);
     m.data_wait = wait / std::max(step_s, 1e-9);
-    if (leader && cfg.val_every > 0 && (step % cfg.val_every == 0 || step == cfg.steps)) {
-      const auto v = validate(ema ? ema : model, cfg, ds, device, loader_norm.value());
-      m.validated = true;
-      m.val_loss = v.loss;
-      m.val_action_mse = v.action_mse;
-      m.val_probe_mse = v.probe_mse;
-      m.val_probe_rms = v.probe_rms;
-    }
-    if (leader) {
-      log->append(m);
-      if (options.on_step) options.on_step(m);
-    }
-    if (step % cfg.checkpoint_every == 0 || step == cfg.steps || stop) save(&m);
+    return m;
   }
-  if (leader && steps_this_session == 0 && result.checkpoint.empty()) {
-    result.checkpoint = options.resume ? resume_from : fs::path();
+
+  // ---- held-out metrics into `m` (rank 0), with the EMA weights
+  void validate_into(StepMetrics& m) {
+    const auto v = validate_held_out(eval_weights(), cfg(), ds, device, norm);
+    m.validated = true;
+    m.val_loss = v.loss;
+    m.val_action_mse = v.action_mse;
+    m.val_probe_mse = v.probe_mse;
+    m.val_probe_rms = v.probe_rms;
   }
-  comm->barrier();  // no rank exits while rank 0 still writes
-  const double wall = run_time.seconds();
-  result.step = step;
-  result.interrupted = step < cfg.steps;
-  result.loss = m.loss;
-  result.samples_per_s = double(samples_total) / std::max(wall, 1e-9);
-  result.steps_per_s = double(steps_this_session) / std::max(wall, 1e-9);
-  result.data_wait = wait_total / std::max(wall, 1e-9);
+
+  // ---- RUN_DIR/checkpoints/step_<N>.pt (rank 0) and the loss plot
+  void save(const StepMetrics* metrics) {
+    if (!leader) return;
+    CheckpointMeta m;
+    m.step = step;
+    m.epoch = loader->position().epoch;
+    m.config = r.tree;
+    m.loader = r.loader;  // what inference reads: no shard
+    m.loader.world_size = 1;
+    m.loader.rank = 0;
+    m.dataset = identity;
+    m.normalization = norm;
+    m.loader_position = loader->position();
+    m.ema_updates = ema.updates;
+    m.world_size = env.world_size;
+    m.device = device.str();
+    if (metrics) m.metrics = metrics->to_json();
+    const CheckpointState state{model, ema.weights, optimizer.get(), std::move(m)};
+    result.checkpoint = save_run_checkpoint(run, step, state, cfg().keep_checkpoints);
+    try {
+      log->plot(title);
+    } catch (const std::exception& e) {
+      message(std::string("warning: loss.png not drawn: ") + e.what());
+    }
+    message("checkpoint " + result.checkpoint.string() + " (step " + std::to_string(step) + ")");
+  }
+};
+
+Trainer::Trainer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+Trainer::~Trainer() = default;
+
+std::unique_ptr<Trainer> Trainer::create(const TrainOptions& options) {
+  auto t = std::make_unique<Impl>();
+  t->options = options;
+  t->env = DistEnv::from_environment();
+  t->device = pick_device(options.device, t->env);
+  t->leader = t->env.rank == 0;
+  t->run = options.out;
+  t->configure();
+  t->build();
+  return std::unique_ptr<Trainer>(new Trainer(std::move(t)));
+}
+
+bool Trainer::done() const { return impl_->step >= impl_->cfg().steps || impl_->stopped; }
+int64_t Trainer::step_count() const { return impl_->step; }
+
+const StepMetrics& Trainer::step() {
+  Impl& t = *impl_;
+  t.last = t.train_step();
+  const RunConfig& c = t.cfg();
+  if (t.leader && c.val_every > 0 && (t.step % c.val_every == 0 || t.step == c.steps))
+    validate(t.last);
+  if (t.leader) {
+    t.log->append(t.last);
+    if (t.options.on_step) t.options.on_step(t.last);
+  }
+  if (t.step % c.checkpoint_every == 0 || t.step == c.steps || t.stopped) checkpoint();
+  return t.last;
+}
+
+void Trainer::validate(StepMetrics& metrics) { impl_->validate_into(metrics); }
+
+void Trainer::checkpoint() { impl_->save(impl_->steps_this_session > 0 ? &impl_->last : nullptr); }
+
+TrainResult Trainer::finish() {
+  Impl& t = *impl_;
+  if (t.leader && t.steps_this_session == 0 && t.result.checkpoint.empty())
+    t.result.checkpoint = t.options.resume ? t.resume_from : fs::path();
+  t.comm->barrier();  // no rank exits while rank 0 still writes
+  const double wall = t.session_time.seconds();
+  TrainResult result = t.result;
+  result.step = t.step;
+  result.interrupted = t.step < t.cfg().steps;
+  result.loss = t.last.loss;
+  result.samples_per_s = double(t.samples_total) / std::max(wall, 1e-9);
+  result.steps_per_s = double(t.steps_this_session) / std::max(wall, 1e-9);
+  result.data_wait = t.wait_total / std::max(wall, 1e-9);
   return result;
+}
+
+TrainResult run_training(const TrainOptions& options) {
+  auto trainer = Trainer::create(options);
+  while (!trainer->done()) trainer->step();
+  return trainer->finish();
 }
 
 // --- Held-out metrics (held_out.hpp) ----------------------------------------------------------

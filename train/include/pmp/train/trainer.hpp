@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <memory>
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -73,6 +74,39 @@ struct TrainResult {
   double data_wait = 0;  ///< fraction of wall time spent waiting for data
   int world_size = 1;
   nlohmann::json to_json() const;
+};
+
+/// One training job as steps, for callers that drive the loop themselves (run_training is
+/// create, step until done, finish). Rank 0 writes RUN_DIR exactly as run_training does.
+class Trainer {
+ public:
+  /// Everything before the first step: configuration, dataset, resume state, thread and
+  /// allocator set-up (train/runtime.hpp), model, EMA, optimiser, metrics log. Throws as
+  /// run_training does.
+  static std::unique_ptr<Trainer> create(const TrainOptions& options);
+  ~Trainer();
+  Trainer(const Trainer&) = delete;
+  Trainer& operator=(const Trainer&) = delete;
+
+  /// True once config.steps are done or options.stop was seen.
+  bool done() const;
+  /// Optimiser steps taken, resumed ones included.
+  int64_t step_count() const;
+  /// One optimiser step on every rank, then on rank 0 the validation when due (val_every),
+  /// the metrics log, and on every rank the checkpoint when due (checkpoint_every, the last
+  /// step, a stop). Returns the step's metrics (global over the ranks).
+  const StepMetrics& step();
+  /// Held-out metrics with the EMA weights (train/held_out.hpp) into `metrics`; rank 0.
+  void validate(StepMetrics& metrics);
+  /// Writes RUN_DIR/checkpoints/step_<N>.pt for the current step now (rank 0).
+  void checkpoint();
+  /// Waits for every rank and returns this session's totals.
+  TrainResult finish();
+
+ private:
+  struct Impl;
+  explicit Trainer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
 };
 
 /// Runs (or resumes) a job; blocks until done. The rank and world come from the environment
