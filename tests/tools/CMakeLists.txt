@@ -5,3 +5,5 @@ pmp_add_test(tools_preprocess_cli_test preprocess_cli_test.cpp LIBS pmp::formats
 add_dependencies(tools_preprocess_cli_test pmp)
 pmp_add_test(tools_bench_loader_cli_test bench_loader_cli_test.cpp LIBS pmp::formats)
 add_dependencies(tools_bench_loader_cli_test pmp)
+pmp_add_test(tools_bench_sim_test bench_sim_test.cpp LIBS pmp_bench_lib)
+add_dependencies(tools_bench_sim_test pmp)
