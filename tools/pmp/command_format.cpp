@@ -8,18 +8,17 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
-#include <set>
 #include <string>
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/core/text.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/npy.hpp"
 #include "pmp/formats/render.hpp"
-#include "pmp/core/text.hpp"
+#include "pmp/formats/summary.hpp"
 
 namespace pmp::cli {
 
@@ -44,9 +43,6 @@ std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
 
 /// Compact number for tables: 4 significant digits.
 std::string num(double v) { return number_text(v, 4); }
-
-/// A JSON number, or null for NaN/inf (which JSON cannot hold).
-Json json_number(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
 
 /// Left-aligned columns sized to their widest cell.
 class Table {
@@ -77,220 +73,12 @@ class Table {
 // ---------------------------------------------------------------------------------------------
 // inspect
 
-uint64_t tree_bytes(const fs::path& dir) {
-  uint64_t total = 0;
-  std::error_code ec;
-  for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::end(it);
-       it.increment(ec)) {
-    std::error_code size_ec;  // a file removed meanwhile is skipped, not counted as -1
-    if (it->is_regular_file(size_ec)) {
-      const auto n = it->file_size(size_ec);
-      if (!size_ec) total += n;
-    }
-  }
-  return total;
-}
-
-Json intrinsics_json(const formats::Intrinsics& c) {
-  return {{"fx", c.fx},
-          {"fy", c.fy},
-          {"cx", c.cx},
-          {"cy", c.cy},
-          {"width", c.width},
-          {"height", c.height},
-          {"distortion_model", c.distortion_model},
-          {"distortion", c.distortion},
-          {"convention", c.convention}};
-}
-
 Json storage_json(const fs::path& path) {
   const formats::StorageInfo s = formats::storage_info(path);
   return {{"format_version", s.format_version},   {"latest_version", s.latest_version},
           {"checkpoint_version", s.checkpoint_version}, {"tail_records", s.tail_records},
           {"tail_bytes", s.tail_bytes},           {"checkpoint_bytes", s.checkpoint_bytes},
           {"index_bytes", s.index_bytes}};
-}
-
-/// Everything `inspect` shows, as one JSON object; the text form is printed from it. The
-/// episode list holds episodes [offset, offset + limit) (limit 0: to the end); cameras and
-/// language summarise at most `summary_episodes` of them (0: all).
-Json describe(const Dataset& ds, int64_t offset, int64_t limit, int64_t summary_episodes) {
-  const auto& m = ds.manifest();
-  Json out;
-  out["dataset"] = ds.path().string();
-  out["version"] = m.version;
-  out["format_version"] = m.format_version;
-  out["created_utc"] = m.created_utc;
-  out["writer"] = m.writer;
-  out["versions"] = formats::list_versions(ds.path());
-  Json uncommitted = Json::array();
-  for (const auto& f : formats::uncommitted_files(ds.path()))
-    uncommitted.push_back(f.lexically_relative(ds.path()).string());
-  out["uncommitted_files"] = uncommitted;
-  out["episodes"] = m.episodes.size();
-  out["total_steps"] = ds.total_steps();
-  out["on_disk_bytes"] = tree_bytes(ds.path());
-  out["storage"] = storage_json(ds.path());
-  out["attrs"] = m.attrs;
-
-  // Streams, with storage summed over every block of every episode (read from the index rows,
-  // so no episode is decoded for it).
-  struct Storage {
-    uint64_t stored = 0, raw = 0, blocks = 0, episodes = 0;
-    int64_t last_episode = -1;
-  };
-  std::map<std::string, Storage, std::less<>> storage;
-  for (size_t i = 0; i < m.episodes.size(); ++i)
-    m.episodes.for_each_block(i, [&](std::string_view stream, const formats::BlockRef& b) {
-      auto it = storage.find(stream);
-      if (it == storage.end()) it = storage.emplace(std::string(stream), Storage{}).first;
-      Storage& st = it->second;
-      if (st.last_episode != int64_t(i)) {
-        ++st.episodes;
-        st.last_episode = int64_t(i);
-      }
-      st.stored += b.size;
-      st.raw += b.raw_size;
-      ++st.blocks;
-    });
-  Json streams = Json::array();
-  for (const auto& [name, spec] : m.streams) {
-    const Storage st = storage.count(name) ? storage.find(name)->second : Storage{};
-    streams.push_back({{"name", name},
-                       {"dtype", formats::dtype_name(spec.dtype)},
-                       {"shape", spec.shape},
-                       {"codec", formats::codec_name(spec.codec)},
-                       {"level", spec.level},
-                       {"filter", formats::filter_name(spec.filter)},
-                       {"attrs", spec.attrs},
-                       {"episodes", st.episodes},
-                       {"blocks", st.blocks},
-                       {"stored_bytes", st.stored},
-                       {"raw_bytes", st.raw},
-                       {"ratio", st.stored ? json_number(double(st.raw) / double(st.stored)) : Json()}});
-  }
-  out["streams"] = streams;
-
-  // Cameras and language need each episode decoded: over a large dataset they summarise an
-  // even sample of `summary_episodes` (0: all), so that inspect answers at once.
-  std::vector<size_t> summarised;
-  const size_t n = m.episodes.size();
-  if (summary_episodes <= 0 || n <= size_t(summary_episodes)) {
-    for (size_t i = 0; i < n; ++i) summarised.push_back(i);
-  } else {
-    for (int64_t k = 0; k < summary_episodes; ++k)
-      summarised.push_back(size_t(double(k) * double(n) / double(summary_episodes)));
-  }
-  out["summary_episodes"] = summarised.size();
-  std::set<std::string> camera_names;
-  for (size_t i : summarised)
-    for (const auto& [name, _] : m.episodes[i].cameras) camera_names.insert(name);
-  for (const auto& [name, _] : m.streams) {
-    const auto slash = name.find('/');
-    if (slash == std::string::npos) continue;
-    const auto kind = name.substr(0, slash);
-    if (kind == "rgb" || kind == "depth" || kind == "pointmap" || kind == "extrinsics")
-      camera_names.insert(name.substr(slash + 1));
-  }
-
-  // Cameras: intrinsics usually agree across episodes, so each distinct set is listed once.
-  Json cameras = Json::array();
-  for (const auto& name : camera_names) {
-    std::vector<std::pair<formats::Intrinsics, int64_t>> variants;
-    for (size_t i : summarised) {
-      const EpisodeInfo& e = m.episodes[i];
-      auto it = e.cameras.find(name);
-      if (it == e.cameras.end()) continue;
-      auto v = std::find_if(variants.begin(), variants.end(),
-                            [&](const auto& p) { return p.first == it->second; });
-      if (v == variants.end())
-        variants.emplace_back(it->second, 1);
-      else
-        ++v->second;
-    }
-    Json cam;
-    cam["name"] = name;
-    Json camera_streams = Json::array();
-    for (const auto& [stream, _] : m.streams) {
-      const auto slash = stream.find('/');
-      if (slash != std::string::npos && stream.substr(slash + 1) == name)
-        camera_streams.push_back(stream);
-    }
-    cam["streams"] = camera_streams;
-    int64_t with = 0;
-    Json list = Json::array();
-    for (const auto& [intr, count] : variants) {
-      with += count;
-      list.push_back({{"episodes", count}, {"intrinsics", intrinsics_json(intr)}});
-    }
-    cam["episodes_with_intrinsics"] = with;
-    cam["intrinsics_differ"] = variants.size() > 1;
-    cam["intrinsics"] = list;
-    cameras.push_back(cam);
-  }
-  out["cameras"] = cameras;
-
-  // Language: totals here, every segment under its episode.
-  int64_t segments = 0;
-  std::map<std::string, int64_t> tasks;
-  for (size_t i : summarised) {
-    const EpisodeInfo& e = m.episodes[i];
-    segments += int64_t(e.language.size());
-    for (const auto& l : e.language) ++tasks[l.task];
-  }
-  out["language"] = {{"segments", segments}, {"tasks", tasks}};
-
-  Json episodes = Json::array();
-  const auto first = size_t(std::min<int64_t>(offset, int64_t(m.episodes.size())));
-  const size_t last = limit > 0 ? std::min(m.episodes.size(), first + size_t(limit)) : m.episodes.size();
-  for (size_t i = first; i < last; ++i) {
-    const EpisodeInfo& e = m.episodes[i];
-    Json language = Json::array();
-    for (const auto& l : e.language)
-      language.push_back({{"start", l.start},
-                          {"end", l.end},
-                          {"text", l.text},
-                          {"task", l.task},
-                          {"embedding_dims", l.embedding.size()}});
-    Json cams = Json::array();
-    for (const auto& [name, _] : e.cameras) cams.push_back(name);
-    Json names = Json::array();
-    for (const auto& [name, _] : e.blocks) names.push_back(name);
-    episodes.push_back({{"index", e.index},
-                        {"key", e.key},
-                        {"num_steps", e.num_steps},
-                        {"metadata", e.metadata},
-                        {"cameras", cams},
-                        {"streams", names},
-                        {"language", language}});
-  }
-  out["episode_list_offset"] = first;
-  out["episode_list"] = episodes;
-
-  Json stats = Json::object();
-  for (const auto& [name, s] : m.stats) {
-    Json channels = Json::array();
-    for (size_t c = 0; c < s.channels.size(); ++c) {
-      const auto& ch = s.channels[c];
-      // Sketch quantiles are bucket midpoints, which can fall just outside the exact range.
-      auto quantile = [&](double q) {
-        return ch.count ? std::clamp(ch.sketch.quantile(q), ch.min, ch.max) : 0.0;
-      };
-      channels.push_back({{"channel", c},
-                          {"count", ch.count},
-                          {"nonfinite", ch.nonfinite},
-                          {"mean", json_number(ch.mean)},
-                          {"std", json_number(ch.std())},
-                          {"min", json_number(ch.min)},
-                          {"max", json_number(ch.max)},
-                          {"p01", json_number(quantile(0.01))},
-                          {"p50", json_number(quantile(0.50))},
-                          {"p99", json_number(quantile(0.99))}});
-    }
-    stats[name] = channels;
-  }
-  out["statistics"] = stats;
-  return out;
 }
 
 /// "robot=sim, success=true, source=[3]": scalars as values, containers by size.
@@ -312,46 +100,41 @@ std::string metadata_summary(const Json& metadata, size_t max_chars = 72) {
   return s.empty() ? "-" : s;
 }
 
-std::string str(const Json& j) { return j.is_string() ? j.get<std::string>() : j.dump(); }
-std::string num_or_dash(const Json& j) { return j.is_number() ? num(j.get<double>()) : "-"; }
+/// A statistic for the table: "-" where it is not a finite number.
+std::string num_or_dash(double v) { return std::isfinite(v) ? num(v) : "-"; }
 
-void print_inspect(const Json& info) {
+void print_inspect(const formats::DatasetSummary& info) {
   std::string versions;  // runs of consecutive versions as "a..b"
-  const auto& list_of_versions = info["versions"];
+  const auto& list_of_versions = info.versions;
   for (size_t i = 0; i < list_of_versions.size();) {
     size_t j = i;
-    while (j + 1 < list_of_versions.size() &&
-           list_of_versions[j + 1].get<int64_t>() == list_of_versions[j].get<int64_t>() + 1)
+    while (j + 1 < list_of_versions.size() && list_of_versions[j + 1] == list_of_versions[j] + 1)
       ++j;
-    versions += (versions.empty() ? "" : ", ") + list_of_versions[i].dump();
-    if (j > i) versions += (j == i + 1 ? ", " : "..") + list_of_versions[j].dump();
+    versions += (versions.empty() ? "" : ", ") + std::to_string(list_of_versions[i]);
+    if (j > i) versions += (j == i + 1 ? ", " : "..") + std::to_string(list_of_versions[j]);
     i = j + 1;
   }
-  std::printf("dataset   %s\n", str(info["dataset"]).c_str());
-  std::printf("version   %s (format %s; versions present: %s)\n", info["version"].dump().c_str(),
-              info["format_version"].dump().c_str(), versions.c_str());
-  std::printf("created   %s by %s\n", str(info["created_utc"]).c_str(),
-              str(info["writer"]).c_str());
-  std::printf("episodes  %s, %s steps\n", info["episodes"].dump().c_str(),
-              info["total_steps"].dump().c_str());
-  const auto disk = info["on_disk_bytes"].get<uint64_t>();
-  std::printf("on disk   %s (%" PRIu64 " bytes)\n", human_bytes(disk).c_str(), disk);
-  const auto& storage = info["storage"];
-  if (storage["format_version"] == 2)
-    std::printf("index     %s: checkpoint at version %s, %s log record(s) after it (%s); "
-                "`pmp compact` folds them\n",
-                human_bytes(storage["index_bytes"].get<uint64_t>()).c_str(),
-                storage["checkpoint_version"].dump().c_str(),
-                storage["tail_records"].dump().c_str(),
-                human_bytes(storage["tail_bytes"].get<uint64_t>()).c_str());
+  std::printf("dataset   %s\n", info.path.c_str());
+  std::printf("version   %" PRId64 " (format %d; versions present: %s)\n", info.version,
+              info.format_version, versions.c_str());
+  std::printf("created   %s by %s\n", info.created_utc.c_str(), info.writer.c_str());
+  std::printf("episodes  %" PRId64 ", %" PRId64 " steps\n", info.episode_count, info.total_steps);
+  std::printf("on disk   %s (%" PRIu64 " bytes)\n", human_bytes(info.on_disk_bytes).c_str(),
+              info.on_disk_bytes);
+  const auto& storage = info.storage;
+  if (storage.format_version == 2)
+    std::printf("index     %s: checkpoint at version %" PRId64 ", %" PRId64
+                " log record(s) after it (%s); `pmp compact` folds them\n",
+                human_bytes(storage.index_bytes).c_str(), storage.checkpoint_version,
+                storage.tail_records, human_bytes(storage.tail_bytes).c_str());
   else
     std::printf("index     %s of format-1 manifests (`pmp upgrade` converts them)\n",
-                human_bytes(storage["index_bytes"].get<uint64_t>()).c_str());
-  if (!info["attrs"].empty()) std::printf("attrs     %s\n", info["attrs"].dump().c_str());
-  const auto& uncommitted = info["uncommitted_files"];
+                human_bytes(storage.index_bytes).c_str());
+  if (!Json::parse(info.attrs_json).empty()) std::printf("attrs     %s\n", info.attrs_json.c_str());
+  const auto& uncommitted = info.uncommitted_files;
   if (!uncommitted.empty()) {
     std::string list;
-    for (const auto& f : uncommitted) list += (list.empty() ? "" : ", ") + str(f);
+    for (const auto& f : uncommitted) list += (list.empty() ? "" : ", ") + f;
     std::printf(
         "warning: %zu uncommitted file(s) not in any version (left by an interrupted or "
         "running writer; `pmp verify --repair` removes them): %s\n",
@@ -360,81 +143,76 @@ void print_inspect(const Json& info) {
 
   std::printf("\nstreams\n");
   Table streams({"name", "dtype", "shape", "codec", "stored", "raw", "ratio", "episodes"});
-  for (const auto& s : info["streams"]) {
-    std::string codec = str(s["codec"]);
-    if (codec == "zstd" || codec == "jpeg") codec += " " + s["level"].dump();
-    if (str(s["filter"]) != "none") codec += " +" + str(s["filter"]);
-    std::vector<int64_t> shape = s["shape"].get<std::vector<int64_t>>();
-    streams.add({str(s["name"]), str(s["dtype"]), shape_text(shape), codec,
-                 human_bytes(s["stored_bytes"].get<uint64_t>()),
-                 human_bytes(s["raw_bytes"].get<uint64_t>()),
-                 s["ratio"].is_number() ? num(s["ratio"].get<double>()) + "x" : "-",
-                 s["episodes"].dump()});
+  for (const auto& s : info.streams) {
+    std::string codec = s.codec;
+    if (codec == "zstd" || codec == "jpeg") codec += " " + std::to_string(s.level);
+    if (s.filter != "none") codec += " +" + s.filter;
+    streams.add({s.name, s.dtype, shape_text(s.shape), codec, human_bytes(s.stored_bytes),
+                 human_bytes(s.raw_bytes), s.ratio ? num(*s.ratio) + "x" : "-",
+                 std::to_string(s.episodes)});
   }
   streams.print();
 
-  if (!info["cameras"].empty()) {
+  if (!info.cameras.empty()) {
     std::printf("\ncameras\n");
     Table cameras({"name", "fx", "fy", "cx", "cy", "size", "distortion", "episodes"});
-    for (const auto& c : info["cameras"]) {
-      const auto& list = c["intrinsics"];
+    for (const auto& c : info.cameras) {
+      const auto& list = c.intrinsics;
       if (list.empty()) {
-        cameras.add({str(c["name"]), "-", "-", "-", "-", "-", "-", "no intrinsics"});
+        cameras.add({c.name, "-", "-", "-", "-", "-", "-", "no intrinsics"});
         continue;
       }
       bool first = true;
       for (const auto& v : list) {
-        const auto& k = v["intrinsics"];
-        std::string note = v["episodes"].dump();
-        if (first && c["intrinsics_differ"].get<bool>())
+        const auto& k = v.intrinsics;
+        std::string note = std::to_string(v.episodes);
+        if (first && c.intrinsics_differ)
           note += " (intrinsics differ: " + std::to_string(list.size()) + " variants)";
-        cameras.add({first ? str(c["name"]) : "", num(k["fx"].get<double>()),
-                     num(k["fy"].get<double>()), num(k["cx"].get<double>()),
-                     num(k["cy"].get<double>()), k["width"].dump() + "x" + k["height"].dump(),
-                     str(k["distortion_model"]), note});
+        cameras.add({first ? c.name : "", num(k.fx), num(k.fy), num(k.cx), num(k.cy),
+                     std::to_string(k.width) + "x" + std::to_string(k.height), k.distortion_model,
+                     note});
         first = false;
       }
     }
     cameras.print();
   }
 
-  const auto& language = info["language"];
+  const auto& language = info.language;
   std::string sample;
-  if (info["summary_episodes"] != info["episodes"])
-    sample = " (cameras and language over an even sample of " + info["summary_episodes"].dump() +
-             " episodes; --summary-episodes 0 for all)";
-  std::printf("\nlanguage  %s segments, %zu tasks%s\n", language["segments"].dump().c_str(),
-              language["tasks"].size(), sample.c_str());
-  for (const auto& [task, count] : language["tasks"].items())
-    std::printf("  %-32s %s\n", task.empty() ? "(no task)" : task.c_str(), count.dump().c_str());
+  if (info.summary_episodes != info.episode_count)
+    sample = " (cameras and language over an even sample of " +
+             std::to_string(info.summary_episodes) + " episodes; --summary-episodes 0 for all)";
+  std::printf("\nlanguage  %" PRId64 " segments, %zu tasks%s\n", language.segments,
+              language.tasks.size(), sample.c_str());
+  for (const auto& [task, count] : language.tasks)
+    std::printf("  %-32s %" PRId64 "\n", task.empty() ? "(no task)" : task.c_str(), count);
 
   std::printf("\nepisodes\n");
   Table episodes({"#", "key", "steps", "language", "metadata"});
-  const auto& list = info["episode_list"];
+  const auto& list = info.episode_page.episodes;
   for (const auto& e : list)
-    episodes.add({e["index"].dump(), str(e["key"]), e["num_steps"].dump(),
-                  std::to_string(e["language"].size()), metadata_summary(e["metadata"])});
+    episodes.add({std::to_string(e.index), e.key, std::to_string(e.num_steps),
+                  std::to_string(e.language.size()),
+                  metadata_summary(Json::parse(e.metadata_json))});
   episodes.print();
-  const auto first = info["episode_list_offset"].get<int64_t>();
-  const int64_t after = info["episodes"].get<int64_t>() - first - int64_t(list.size());
+  const int64_t first = info.episode_page.offset;
+  const int64_t after = info.episode_count - first - int64_t(list.size());
   if (first > 0 || after > 0)
-    std::printf("  episodes %" PRId64 "..%" PRId64 " of %s shown; %" PRId64
+    std::printf("  episodes %" PRId64 "..%" PRId64 " of %" PRId64 " shown; %" PRId64
                 " more after (--offset N pages, --max-episodes 0 lists all)\n",
-                first, first + int64_t(list.size()) - 1, info["episodes"].dump().c_str(), after);
+                first, first + int64_t(list.size()) - 1, info.episode_count, after);
 
-  if (!info["statistics"].empty()) {
+  if (!info.statistics.empty()) {
     std::printf("\nstatistics\n");
     Table stats({"stream", "ch", "count", "mean", "std", "min", "max", "p01", "p50", "p99"});
-    for (const auto& [name, channels] : info["statistics"].items()) {
-      for (const auto& c : channels) {
-        std::string count = c["count"].dump();
-        if (c["nonfinite"].get<uint64_t>() > 0)
-          count += " (+" + c["nonfinite"].dump() + " nan/inf)";
-        const bool empty = c["count"].get<uint64_t>() == 0;
-        auto value = [&](const char* field) { return empty ? "-" : num_or_dash(c[field]); };
-        stats.add({c["channel"].get<int>() == 0 ? name : "", c["channel"].dump(), count,
-                   value("mean"), value("std"), value("min"), value("max"), value("p01"),
-                   value("p50"), value("p99")});
+    for (const auto& s : info.statistics) {
+      for (const auto& c : s.channels) {
+        std::string count = std::to_string(c.count);
+        if (c.nonfinite > 0) count += " (+" + std::to_string(c.nonfinite) + " nan/inf)";
+        auto value = [&](double v) { return c.count == 0 ? "-" : num_or_dash(v); };
+        stats.add({c.channel == 0 ? s.stream : "", std::to_string(c.channel), count, value(c.mean),
+                   value(c.std), value(c.min), value(c.max), value(c.p01), value(c.p50),
+                   value(c.p99)});
       }
     }
     stats.print();
@@ -474,11 +252,12 @@ void register_inspect(CLI::App& app) {
   set_body(sub, [opt, max_episodes] {
     const auto ds = open_dataset(opt->dataset, opt->version);
     const int64_t limit = opt->json && max_episodes->count() == 0 ? 0 : opt->max_episodes;
-    const Json info = describe(*ds, opt->offset, limit, opt->summary_episodes);
+    const formats::DatasetSummary summary = check(formats::summarize(
+        *ds, {.offset = opt->offset, .limit = limit, .summary_episodes = opt->summary_episodes}));
     if (opt->json)
-      std::printf("%s\n", info.dump(2).c_str());
+      std::printf("%s\n", formats::to_json(summary).dump(2).c_str());
     else
-      print_inspect(info);
+      print_inspect(summary);
     return kExitOk;
   });
 }
