@@ -49,7 +49,8 @@ endif()
 # (tests/install builds such a project against `cmake --install` output).
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
-set(PMP_INSTALLED_LIBRARIES pmp_core pmp_formats pmp_serve pmp_preprocess pmp_datasets)
+# pmp_plot is there because formats links it (privately: `pmp render` draws through it).
+set(PMP_INSTALLED_LIBRARIES pmp_core pmp_plot pmp_formats pmp_serve pmp_preprocess pmp_datasets)
 install(TARGETS ${PMP_INSTALLED_LIBRARIES} EXPORT pmpTargets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(DIRECTORY core/include/ formats/include/ preprocess/include/ datasets/include/

@@ -2,18 +2,19 @@
 #include "pmp/formats/render.hpp"
 
 #include <algorithm>
-#include <cmath>
 #include <cstdio>
-#include <limits>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
 #include "file_io.hpp"
 #include "pmp/core/file.hpp"
 #include "pmp/formats/codec.hpp"
+#include "pmp/plot/plot.hpp"
 
 namespace pmp::formats {
 
@@ -126,6 +127,15 @@ Tile rgb_tile(const Array& a, const std::string& label) {
   return t;
 }
 
+/// A plot::Image (RGB) as the BGR Mat the tiles are drawn on.
+cv::Mat bgr_of_plot(const plot::Image& image) {
+  cv::Mat rgb(image.height, image.width, CV_8UC3, const_cast<uint8_t*>(image.rgb.data())), bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  return bgr;
+}
+
+// The colouring itself is plot's (depth_image, pointmap_image), shared with `pmp sim render`
+// and reports; this file only adds the placeholders and captions.
 Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label) {
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
   double scale = 1.0;
@@ -134,31 +144,12 @@ Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label
     scale = spec.attrs["depth_scale"].get<double>();
   const std::vector<float> metres = to_floats(a, scale);
   // Zero, negative and non-finite depths mean "no measurement".
-  float lo = std::numeric_limits<float>::max(), hi = std::numeric_limits<float>::lowest();
-  for (float d : metres) {
-    if (!std::isfinite(d) || d <= 0) continue;
-    lo = std::min(lo, d);
-    hi = std::max(hi, d);
-  }
-  if (lo > hi) return missing_tile(scaled_size(w, h), label, "no valid depth");
-  const float span = hi > lo ? hi - lo : 1.0f;
-  cv::Mat gray(h, w, CV_8UC1), mask(h, w, CV_8UC1);
-  for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      const float d = metres[size_t(y) * size_t(w) + size_t(x)];
-      const bool valid = std::isfinite(d) && d > 0;
-      mask.at<uint8_t>(y, x) = valid ? 255 : 0;
-      gray.at<uint8_t>(y, x) =
-          valid ? static_cast<uint8_t>(std::lround((d - lo) / span * 255.0f)) : 0;
-    }
-  }
-  cv::Mat colour;
-  cv::applyColorMap(gray, colour, cv::COLORMAP_TURBO);
-  colour.setTo(cv::Scalar(0, 0, 0), mask == 0);
+  const std::optional<plot::DepthRange> range = plot::valid_depth_range(metres);
+  if (!range) return missing_tile(scaled_size(w, h), label, "no valid depth");
   Tile t;
-  t.image = scale_up(colour);
+  t.image = scale_up(bgr_of_plot(plot::depth_image(metres, w, h, range->lo, range->hi)));
   t.label = label;
-  t.caption = format_range("min %.3f m, max %.3f m", lo, hi);
+  t.caption = format_range("min %.3f m, max %.3f m", range->lo, range->hi);
   return t;
 }
 
@@ -166,40 +157,15 @@ Tile pointmap_tile(const Array& a, const Array* valid_map, const std::string& la
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
   const std::vector<float> xyz = to_floats(a);
   const size_t pixels = size_t(h) * size_t(w);
-  const bool use_valid_map = valid_map && size_t(valid_map->elements()) == pixels;
-  std::vector<uint8_t> valid(pixels);
-  size_t count = 0;
-  float lo[3], hi[3];
-  for (int c = 0; c < 3; ++c) {
-    lo[c] = std::numeric_limits<float>::max();
-    hi[c] = std::numeric_limits<float>::lowest();
-  }
-  for (size_t i = 0; i < pixels; ++i) {
-    const float* p = &xyz[i * 3];
-    const bool finite = std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]);
-    const bool ok = finite && (use_valid_map ? valid_map->bytes[i] != 0
-                                             : (p[0] != 0 || p[1] != 0 || p[2] != 0));
-    valid[i] = ok;
-    if (!ok) continue;
-    ++count;
-    for (int c = 0; c < 3; ++c) {
-      lo[c] = std::min(lo[c], p[c]);
-      hi[c] = std::max(hi[c], p[c]);
-    }
-  }
+  // A pointmap_valid stream of the right size decides validity; otherwise all-zero points are
+  // missing ones.
+  std::span<const uint8_t> valid;
+  if (valid_map && size_t(valid_map->elements()) == pixels)
+    valid = std::span<const uint8_t>(valid_map->bytes.data(), pixels);
+  const size_t count = plot::pointmap_valid_count(xyz, w, h, valid);
   if (count == 0) return missing_tile(scaled_size(w, h), label, "no valid points");
-  cv::Mat bgr(h, w, CV_8UC3, cv::Scalar(0, 0, 0));
-  for (size_t i = 0; i < pixels; ++i) {
-    if (!valid[i]) continue;
-    auto& px = bgr.at<cv::Vec3b>(static_cast<int>(i / size_t(w)), static_cast<int>(i % size_t(w)));
-    for (int c = 0; c < 3; ++c) {
-      const float span = hi[c] > lo[c] ? hi[c] - lo[c] : 1.0f;
-      // x, y, z become R, G, B; OpenCV stores B first.
-      px[2 - c] = static_cast<uint8_t>(std::lround((xyz[i * 3 + c] - lo[c]) / span * 255.0f));
-    }
-  }
   Tile t;
-  t.image = scale_up(bgr);
+  t.image = scale_up(bgr_of_plot(plot::pointmap_image(xyz, w, h, valid)));
   t.label = label;
   char buf[64];
   std::snprintf(buf, sizeof buf, "xyz as rgb, %zu valid", count);

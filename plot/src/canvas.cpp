@@ -1,6 +1,5 @@
 // Text, ticks, legend, conversions and atomic file output shared by every picture.
 #include "canvas.hpp"
-#include "pmp/core/file.hpp"
 
 #include <fcntl.h>
 #include <unistd.h>
@@ -15,6 +14,8 @@
 #include <opencv2/imgproc.hpp>
 #include <random>
 #include <stdexcept>
+
+#include "pmp/core/file.hpp"
 
 namespace pmp::plot {
 
@@ -166,15 +167,47 @@ cv::Mat to_mat(const Image& image) {
 
 }  // namespace detail
 
-
 void write_png(const Image& image, const fs::path& png) {
   cv::Mat bgr;
   cv::cvtColor(detail::to_mat(image), bgr, cv::COLOR_RGB2BGR);
   std::vector<uint8_t> bytes;
   if (!cv::imencode(".png", bgr, bytes))
     throw std::runtime_error("cannot write " + png.string() + ": PNG encoding failed");
-  pmp::write_file_atomic_or_throw(png,
-                    std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
+  pmp::write_file_atomic_or_throw(
+      png, std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
+}
+
+namespace {
+
+bool depth_valid(float d) { return std::isfinite(d) && d > 0; }
+
+/// Checks pointmap_image's arguments and returns its per-pixel validity test.
+auto pointmap_validity(std::span<const float> xyz, int width, int height,
+                       std::span<const uint8_t> valid) {
+  const size_t pixels = size_t(std::max(width, 0)) * size_t(std::max(height, 0));
+  if (width <= 0 || height <= 0 || xyz.size() != pixels * 3)
+    throw std::invalid_argument("plot::pointmap_image: " + std::to_string(xyz.size()) +
+                                " values do not match " + std::to_string(width) + "x" +
+                                std::to_string(height) + "x3");
+  if (!valid.empty() && valid.size() != pixels)
+    throw std::invalid_argument("plot::pointmap_image: " + std::to_string(valid.size()) +
+                                " validity flags do not match " + std::to_string(width) + "x" +
+                                std::to_string(height));
+  return [xyz, valid](size_t i) {
+    const float* p = &xyz[i * 3];
+    if (!std::isfinite(p[0]) || !std::isfinite(p[1]) || !std::isfinite(p[2])) return false;
+    return valid.empty() ? (p[0] != 0 || p[1] != 0 || p[2] != 0) : valid[i] != 0;
+  };
+}
+
+}  // namespace
+
+std::optional<DepthRange> valid_depth_range(std::span<const float> metres) {
+  DepthRange r{std::numeric_limits<float>::max(), std::numeric_limits<float>::lowest()};
+  for (float d : metres)
+    if (depth_valid(d)) r.lo = std::min(r.lo, d), r.hi = std::max(r.hi, d);
+  if (r.lo > r.hi) return std::nullopt;
+  return r;
 }
 
 Image depth_image(std::span<const float> metres, int width, int height, float lo, float hi) {
@@ -182,20 +215,17 @@ Image depth_image(std::span<const float> metres, int width, int height, float lo
     throw std::invalid_argument("plot::depth_image: " + std::to_string(metres.size()) +
                                 " values do not match " + std::to_string(width) + "x" +
                                 std::to_string(height));
-  auto valid = [](float d) { return std::isfinite(d) && d > 0; };
   if (!(hi > lo)) {
-    lo = std::numeric_limits<float>::max();
-    hi = std::numeric_limits<float>::lowest();
-    for (float d : metres)
-      if (valid(d)) lo = std::min(lo, d), hi = std::max(hi, d);
-    if (lo > hi) return Image(width, height);
-    if (hi <= lo) hi = lo + 1e-3f;
+    const std::optional<DepthRange> fitted = valid_depth_range(metres);
+    if (!fitted) return Image(width, height);
+    lo = fitted->lo;
+    hi = fitted->hi > fitted->lo ? fitted->hi : fitted->lo + 1e-3f;
   }
   cv::Mat gray(height, width, CV_8UC1), invalid(height, width, CV_8UC1);
   for (size_t i = 0; i < metres.size(); ++i) {
     const float d = metres[i];
-    invalid.data[i] = valid(d) ? 0 : 255;
-    const float t = valid(d) ? std::clamp((d - lo) / (hi - lo), 0.0f, 1.0f) : 0.0f;
+    invalid.data[i] = depth_valid(d) ? 0 : 255;
+    const float t = depth_valid(d) ? std::clamp((d - lo) / (hi - lo), 0.0f, 1.0f) : 0.0f;
     gray.data[i] = static_cast<uint8_t>(std::lround(t * 255.0f));
   }
   cv::Mat bgr, rgb;
@@ -205,17 +235,10 @@ Image depth_image(std::span<const float> metres, int width, int height, float lo
   return detail::to_image(rgb);
 }
 
-Image pointmap_image(std::span<const float> xyz, int width, int height) {
-  const size_t pixels = size_t(std::max(width, 0)) * size_t(std::max(height, 0));
-  if (width <= 0 || height <= 0 || xyz.size() != pixels * 3)
-    throw std::invalid_argument("plot::pointmap_image: " + std::to_string(xyz.size()) +
-                                " values do not match " + std::to_string(width) + "x" +
-                                std::to_string(height) + "x3");
-  auto valid = [&](size_t i) {
-    const float* p = &xyz[i * 3];
-    return std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]) &&
-           (p[0] != 0 || p[1] != 0 || p[2] != 0);
-  };
+Image pointmap_image(std::span<const float> xyz, int width, int height,
+                     std::span<const uint8_t> valid_flags) {
+  const auto valid = pointmap_validity(xyz, width, height, valid_flags);
+  const size_t pixels = size_t(width) * size_t(height);
   float lo[3], hi[3];
   for (int c = 0; c < 3; ++c) {
     lo[c] = std::numeric_limits<float>::max();
@@ -235,6 +258,14 @@ Image pointmap_image(std::span<const float> xyz, int width, int height) {
     }
   }
   return out;
+}
+
+size_t pointmap_valid_count(std::span<const float> xyz, int width, int height,
+                            std::span<const uint8_t> valid_flags) {
+  const auto valid = pointmap_validity(xyz, width, height, valid_flags);
+  size_t count = 0;
+  for (size_t i = 0; i < size_t(width) * size_t(height); ++i) count += valid(i) ? 1 : 0;
+  return count;
 }
 
 }  // namespace pmp::plot

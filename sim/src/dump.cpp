@@ -19,12 +19,14 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 #include <thread>
 
 #include "env_impl.hpp"
 #include "pmp/core/random.hpp"
+#include "pmp/plot/plot.hpp"
 
 namespace pmp::sim {
 
@@ -46,7 +48,7 @@ struct Record {
   std::vector<std::vector<CameraView>>
       frames;           ///< per control step, per camera (obs before the action)
   CameraView first[3];  ///< teleop: the frame one period before step 0
-  std::vector<std::array<double, 8>> actions;  ///< joint targets + gripper width
+  std::vector<std::array<double, 8>> actions;     ///< joint targets + gripper width
   std::vector<std::vector<float>> pose_commands;  ///< the expert's TCP pose commands [10]
   std::vector<std::array<double, 8>> states;
   struct Sample {
@@ -112,7 +114,8 @@ Record record_episode(Env& env, uint64_t seed, const DemoOptions& opt, bool robo
     const int64_t t_step = int64_t(e.step) * kPeriodNs;
     std::array<double, 8> executed = cmd;
     if (opt.dart_sigma > 0)
-      for (int k = 0; k < kArmJoints; ++k) executed[size_t(k)] += opt.dart_sigma * dart_rng.normal();
+      for (int k = 0; k < kArmJoints; ++k)
+        executed[size_t(k)] += opt.dart_sigma * dart_rng.normal();
     e.step_joints(executed, [&](int s) {
       if ((s + 1) % kFollowerEvery == 0)
         r.follower.push_back(
@@ -166,6 +169,12 @@ void write_png(const fs::path& path, const cv::Mat& image, const std::string& te
 
 cv::Mat bgr_of(const CameraView& v) {
   cv::Mat rgb(v.height, v.width, CV_8UC3, const_cast<uint8_t*>(v.rgb.data())), bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  return bgr;
+}
+
+cv::Mat bgr_of(const plot::Image& image) {
+  cv::Mat rgb(image.height, image.width, CV_8UC3, const_cast<uint8_t*>(image.rgb.data())), bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   return bgr;
 }
@@ -648,26 +657,21 @@ void write_views_png(const Env& env, const fs::path& out, int scale) {
   for (int c = 0; c < 3; ++c) {
     const CameraView v = e.view(c);
     cv::Mat rgb = bgr_of(v);
-    float lo = 1e9f, hi = 0;
-    for (float z : v.depth)
-      if (z > 0) lo = std::min(lo, z), hi = std::max(hi, z);
-    cv::Mat grey(h, w, CV_8UC1), depth;
-    for (int i = 0; i < h * w; ++i) {
-      const float z = v.depth[size_t(i)];
-      grey.at<uint8_t>(i) =
-          z > 0 ? static_cast<uint8_t>(1 + 254 * (hi > lo ? (z - lo) / (hi - lo) : 0)) : 0;
-    }
-    cv::applyColorMap(grey, depth, cv::COLORMAP_TURBO);
-    depth.setTo(cv::Scalar(0, 0, 0), grey == 0);
+    // plot's depth colouring, the one `pmp render` uses: turbo at round(255 * t) over the
+    // valid range, misses masked black. It replaced a local truncated 1 + 254 * t (0 kept for
+    // "no hit"), so colours shift by at most one turbo step.
+    const std::optional<plot::DepthRange> range = plot::valid_depth_range(v.depth);
+    const float lo = range ? range->lo : 0.0f, hi = range ? range->hi : 0.0f;
+    const cv::Mat depth = bgr_of(plot::depth_image(v.depth, w, h, lo, hi));
     cv::Mat column;
     cv::vconcat(rgb, depth, column);
     cv::resize(column, column, {}, scale, scale, cv::INTER_NEAREST);
     const double font = 0.4 + 0.1 * std::min(scale, 4);
     cv::putText(column, v.name, {4, int(16 * font / 0.5)}, cv::FONT_HERSHEY_SIMPLEX, font,
                 cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
-    char range[64];
-    std::snprintf(range, sizeof range, "%.2f-%.2f m", lo > hi ? 0.0 : lo, hi);
-    cv::putText(column, range, {4, column.rows - 6}, cv::FONT_HERSHEY_SIMPLEX, font,
+    char caption[64];
+    std::snprintf(caption, sizeof caption, "%.2f-%.2f m", lo, hi);
+    cv::putText(column, caption, {4, column.rows - 6}, cv::FONT_HERSHEY_SIMPLEX, font,
                 cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
     columns.push_back(column);
   }

@@ -221,6 +221,29 @@ TEST(PlotTest, DepthAndPointMapViewsMarkMissingDataBlack) {
   EXPECT_THROW(depth_image(depth, 3, 2), std::invalid_argument);
 }
 
+TEST(PlotTest, DepthRangeAndPointMapValidityFlags) {
+  const std::vector<float> depth = {0.5f, 1.0f, 0.0f, NAN, -1.0f, INFINITY};
+  const auto range = valid_depth_range(depth);
+  ASSERT_TRUE(range.has_value());
+  EXPECT_EQ(range->lo, 0.5f);
+  EXPECT_EQ(range->hi, 1.0f);
+  EXPECT_FALSE(valid_depth_range(std::vector<float>{0.0f, NAN}).has_value());
+  // A given range clamps: both depths beyond it get the far colour.
+  const Image d = depth_image(std::vector<float>{2.0f, 3.0f}, 2, 1, 0.0f, 1.0f);
+  EXPECT_EQ(d.at(0, 0), d.at(1, 0));
+
+  // With flags, an all-zero point can be valid and a flagged-off one is not.
+  const std::vector<float> xyz = {0, 0, 0, 1, 2, 3, -1, 0, 1, NAN, 0, 0};
+  const std::vector<uint8_t> flags = {1, 0, 1, 1};  // the NaN point stays invalid
+  EXPECT_EQ(pointmap_valid_count(xyz, 2, 2), 2u);
+  EXPECT_EQ(pointmap_valid_count(xyz, 2, 2, flags), 2u);
+  const Image p = pointmap_image(xyz, 2, 2, flags);
+  EXPECT_EQ(p.at(0, 0), (std::array<uint8_t, 3>{255, 0, 0}));  // x max; y constant; z min
+  EXPECT_EQ(p.at(1, 0), (std::array<uint8_t, 3>{0, 0, 0}));    // flagged off
+  EXPECT_EQ(p.at(0, 1), (std::array<uint8_t, 3>{0, 0, 255}));  // x min; z max
+  EXPECT_THROW(pointmap_image(xyz, 2, 2, std::vector<uint8_t>{1, 1}), std::invalid_argument);
+}
+
 // A GIF decoder written from the format description, to read back what write_gif wrote.
 struct DecodedGif {
   int width = 0, height = 0;

@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <limits>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -113,13 +114,30 @@ void write_png(const Image& image, const std::filesystem::path& png);
 void write_gif(const std::vector<Image>& frames, const std::filesystem::path& gif,
                double delay_s = 0.1);
 
-/// A depth map {height, width} in metres shown with a perceptual colour map (near = blue, far
-/// = red) over [lo, hi] metres; non-finite or <= 0 depths (no measurement) are black. With
-/// lo >= hi the range is fitted to the valid depths.
+/// The depth range [lo, hi] in metres over the valid depths of a depth map (finite and > 0;
+/// anything else means "no measurement").
+struct DepthRange {
+  float lo = 0, hi = 0;
+};
+/// The range depth_image fits when given none; nullopt when no depth is valid.
+std::optional<DepthRange> valid_depth_range(std::span<const float> metres);
+
+/// A depth map {height, width} in metres shown with a perceptual colour map (turbo: near =
+/// blue, far = red) over [lo, hi] metres, depth d at 255 * (d - lo) / (hi - lo) of the map
+/// (clamped); non-finite or <= 0 depths (no measurement) are black. With lo >= hi the range is
+/// fitted to the valid depths (valid_depth_range; a single depth spans 1 mm); with none valid
+/// the picture is all black. This is the one depth colouring of `pmp render` and
+/// `pmp sim render`.
 Image depth_image(std::span<const float> metres, int width, int height, float lo = 0, float hi = 0);
 
 /// A point map {height, width, 3} (metres, any frame) shown as RGB = (x, y, z), each axis
-/// scaled over the valid points; non-finite or all-zero points are black.
-Image pointmap_image(std::span<const float> xyz, int width, int height);
+/// scaled over the valid points; invalid points are black. A point is valid when all three
+/// coordinates are finite and, without `valid`, not all zero; with `valid` ({height, width},
+/// non-zero = measured, e.g. a pointmap_valid stream) when its entry is non-zero.
+Image pointmap_image(std::span<const float> xyz, int width, int height,
+                     std::span<const uint8_t> valid = {});
+/// The number of points pointmap_image treats as valid (same arguments).
+size_t pointmap_valid_count(std::span<const float> xyz, int width, int height,
+                            std::span<const uint8_t> valid = {});
 
 }  // namespace pmp::plot
