@@ -6,7 +6,6 @@ pmp_add_library(ingest
     src/pose.cpp
     src/cameras.cpp
     src/zip_reader.cpp
-    src/npy_memory.cpp
     src/pickle_reader.cpp
     src/calvin.cpp
     src/hdf5_io.cpp

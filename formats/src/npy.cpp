@@ -1,4 +1,5 @@
-// NumPy .npy reading and writing (format 1.0 written; 1.0, 2.0 and 3.0 read).
+// NumPy .npy reading and writing (format 1.0 written; 1.0, 2.0 and 3.0 read), from files and
+// from memory, through one header parser.
 // https://numpy.org/doc/stable/reference/generated/numpy.lib.format.html
 #include "pmp/formats/npy.hpp"
 
@@ -6,11 +7,14 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <bit>
 #include <cctype>
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 
@@ -53,22 +57,15 @@ std::string_view npy_descr(DType dtype) {
   return "?";
 }
 
-
-/// The parsed header dictionary.
-struct Header {
-  std::string descr;
-  bool fortran_order = false;
-  std::vector<int64_t> shape;
-};
-
-/// Parses the restricted Python literal NumPy writes as the header: a dict with the keys
-/// 'descr' (string), 'fortran_order' (bool) and 'shape' (tuple of ints), nothing else.
+/// Parses the restricted Python literal NumPy writes as the header into `out`'s descr,
+/// fortran_order and shape: a dict with the keys 'descr' (string), 'fortran_order' (bool) and
+/// 'shape' (tuple of ints) in any order, an optional trailing comma, nothing else.
 class HeaderParser {
  public:
   explicit HeaderParser(std::string_view text) : text_(text) {}
 
   /// Empty on success, else what is wrong.
-  std::string parse(Header& out) {
+  std::string parse(NpyView& out) {
     bool has_descr = false, has_order = false, has_shape = false;
     skip_space();
     if (!eat('{')) return "header is not a dict";
@@ -80,13 +77,12 @@ class HeaderParser {
       skip_space();
       if (!eat(':')) return "expected ':' after '" + *key + "'";
       skip_space();
-      if (*key == "descr") {
+      if (*key == "descr" && !has_descr) {
         auto v = string_literal();
-        if (!v || has_descr) return "bad or repeated 'descr'";
+        if (!v) return "'descr' is not a string (structured dtypes are refused)";
         out.descr = *v;
         has_descr = true;
-      } else if (*key == "fortran_order") {
-        if (has_order) return "repeated 'fortran_order'";
+      } else if (*key == "fortran_order" && !has_order) {
         if (word("True")) {
           out.fortran_order = true;
         } else if (word("False")) {
@@ -95,11 +91,11 @@ class HeaderParser {
           return "'fortran_order' is not True or False";
         }
         has_order = true;
-      } else if (*key == "shape") {
-        if (has_shape || !tuple(out.shape)) return "bad or repeated 'shape'";
+      } else if (*key == "shape" && !has_shape) {
+        if (!tuple(out.shape)) return "'shape' is not a tuple of non-negative integers";
         has_shape = true;
       } else {
-        return "unexpected header key '" + *key + "'";
+        return "unexpected or repeated header key '" + *key + "'";
       }
       skip_space();
       if (eat(',')) continue;
@@ -168,18 +164,148 @@ class HeaderParser {
   size_t pos_ = 0;
 };
 
-/// The pmp dtype of a NumPy type string, or nullopt.
-std::optional<DType> dtype_of_descr(std::string_view descr) {
-  for (DType d : {DType::kUInt8, DType::kUInt16, DType::kInt16, DType::kInt32, DType::kInt64,
-                  DType::kFloat16, DType::kFloat32, DType::kFloat64}) {
-    const std::string_view want = npy_descr(d);
-    if (descr == want) return d;
-    // Byte order does not apply to one-byte types; NumPy may say '<', '=' or '|'.
-    if (want[0] == '|' && descr.size() == 3 && (descr[0] == '<' || descr[0] == '=') &&
-        descr.substr(1) == want.substr(1))
-      return d;
+/// Where an .npy file's header dict lies.
+struct NpyPreamble {
+  uint64_t header_offset = 0;  ///< bytes before the dict (magic, version, length)
+  uint64_t header_bytes = 0;   ///< the dict with its padding and newline
+};
+
+/// Reads magic, version and header length from `first`, the first min(12, file_size) bytes of
+/// an .npy file of `file_size` bytes. The error message says what is wrong, without origin.
+Result<NpyPreamble> read_preamble(std::span<const uint8_t> first, uint64_t file_size) {
+  auto corrupt = [](const std::string& why) { return make_error(StatusCode::kCorrupt, why); };
+  if (first.size() < 10) return corrupt("too short for an npy header");
+  if (std::memcmp(first.data(), kMagic, sizeof kMagic) != 0) return corrupt("no \\x93NUMPY magic");
+  const int major = first[6];
+  NpyPreamble p;
+  if (major == 1) {
+    p.header_bytes = first[8] | (uint64_t(first[9]) << 8);
+    p.header_offset = 10;
+  } else if (major == 2 || major == 3) {  // same layout with a 4-byte header length
+    if (first.size() < 12) return corrupt("too short for an npy header");
+    p.header_bytes = first[8] | (uint64_t(first[9]) << 8) | (uint64_t(first[10]) << 16) |
+                     (uint64_t(first[11]) << 24);
+    p.header_offset = 12;
+  } else {
+    return make_error(StatusCode::kUnsupported, "format version " + std::to_string(major) + "." +
+                                                    std::to_string(first[7]) + " is not supported");
   }
-  return std::nullopt;
+  if (p.header_bytes > kMaxHeaderBytes || p.header_offset + p.header_bytes > file_size)
+    return corrupt("header of " + std::to_string(p.header_bytes) + " bytes does not fit the " +
+                   std::to_string(file_size) + "-byte file");
+  return p;
+}
+
+/// Parses the header dict `text` (as the file holds it, ending in a newline) into `out`.
+Status parse_header_text(std::string_view text, NpyView& out) {
+  if (text.empty() || text.back() != '\n')
+    return make_error(StatusCode::kCorrupt, "header does not end with a newline");
+  if (auto why = HeaderParser(text).parse(out); !why.empty())
+    return make_error(StatusCode::kCorrupt, why);
+  return OkStatus();
+}
+
+std::string kind_name(char kind, int itemsize) {
+  switch (kind) {
+    case 'b':
+      return "bool";
+    case 'u':
+      return "uint" + std::to_string(8 * itemsize);
+    case 'i':
+      return "int" + std::to_string(8 * itemsize);
+    case 'f':
+      return "float" + std::to_string(8 * itemsize);
+    case 'O':
+      return "object";
+  }
+  return "?";
+}
+
+/// Fills kind, itemsize, big_endian and elements of `v` from its descr and shape. The error
+/// message says what is wrong, without origin: kUnsupported for a dtype pmp does not take,
+/// kCorrupt for a bad shape.
+Status check_descr_and_shape(NpyView& v) {
+  // descr: byte order, kind, size ("<f4", "|u1", "|b1", "|O").
+  const std::string& d = v.descr;
+  const Status unsupported =
+      make_error(StatusCode::kUnsupported, "dtype '" + d + "' is not supported");
+  if (d.size() < 2 || std::string_view("<>|=").find(d[0]) == std::string_view::npos)
+    return unsupported;
+  v.big_endian = d[0] == '>';
+  v.kind = d[1];
+  if (v.kind == 'O' && (d.size() == 2 || d.substr(2) == "8")) {
+    v.itemsize = 8;
+  } else if (d.size() == 3 && std::isdigit(static_cast<unsigned char>(d[2]))) {
+    v.itemsize = d[2] - '0';
+    const bool ok = (v.kind == 'b' && v.itemsize == 1) ||
+                    ((v.kind == 'u' || v.kind == 'i') &&
+                     (v.itemsize == 1 || v.itemsize == 2 || v.itemsize == 4 || v.itemsize == 8)) ||
+                    (v.kind == 'f' && (v.itemsize == 2 || v.itemsize == 4 || v.itemsize == 8));
+    if (!ok) return unsupported;
+  } else {
+    return unsupported;
+  }
+
+  uint64_t elements = 1;
+  for (int64_t n : v.shape) {
+    if (n < 0)
+      return make_error(StatusCode::kCorrupt,
+                        "negative dimension in shape " + shape_text(v.shape, ShapeStyle::kPython));
+    // Bounded so that elements * itemsize cannot overflow either.
+    if (n != 0 && elements > std::numeric_limits<uint64_t>::max() / 8 / uint64_t(n))
+      return make_error(StatusCode::kCorrupt,
+                        "shape " + shape_text(v.shape, ShapeStyle::kPython) + " is too large");
+    elements *= uint64_t(n);
+  }
+  v.elements = static_cast<int64_t>(elements);
+  return OkStatus();
+}
+
+/// `s` with `prefix` before its message.
+Status prefixed(const Status& s, const std::string& prefix) {
+  return make_error(s.code, prefix + s.message);
+}
+
+/// Element i of the C-order little-endian buffer `p` of the view's kind, as int64 (integers)
+/// or double (floats); `is_int` says which.
+struct NpyScalar {
+  bool is_int = true;
+  int64_t i = 0;
+  uint64_t u = 0;  ///< for uint64 values above int64's range
+  bool big = false;
+  double f = 0;
+};
+
+NpyScalar load_scalar(const uint8_t* p, char kind, int size) {
+  NpyScalar s;
+  if (kind == 'f') {
+    s.is_int = false;
+    if (size == 4) {
+      float v;
+      std::memcpy(&v, p, 4);
+      s.f = v;
+    } else if (size == 8) {
+      std::memcpy(&s.f, p, 8);
+    } else {  // binary16
+      uint16_t h;
+      std::memcpy(&h, p, 2);
+      const int e = (h >> 10) & 0x1f, m = h & 0x3ff;
+      const double sign = (h & 0x8000) ? -1 : 1;
+      s.f = e == 0    ? sign * std::ldexp(m, -24)
+            : e == 31 ? (m ? std::nan("") : sign * INFINITY)
+                      : sign * std::ldexp(m + 1024, e - 25);
+    }
+    return s;
+  }
+  uint64_t raw = 0;
+  std::memcpy(&raw, p, static_cast<size_t>(size));
+  if (kind == 'i' && size < 8 && (raw >> (8 * size - 1)) & 1) raw |= ~uint64_t{0} << (8 * size);
+  if (kind == 'u' && size == 8 && raw > uint64_t(std::numeric_limits<int64_t>::max())) {
+    s.big = true;
+    s.u = raw;
+  }
+  s.i = static_cast<int64_t>(raw);
+  return s;
 }
 
 }  // namespace
@@ -194,10 +320,12 @@ Status write_npy(const fs::path& path, const Array& array) {
   if (uint64_t(elements) * dtype_size(array.dtype) != array.bytes.size())
     return make_error(StatusCode::kInvalidArgument,
                       where + ": " + std::to_string(array.bytes.size()) + " bytes do not hold " +
-                          std::string(dtype_name(array.dtype)) + " " + shape_text(array.shape, ShapeStyle::kPython));
+                          std::string(dtype_name(array.dtype)) + " " +
+                          shape_text(array.shape, ShapeStyle::kPython));
 
-  std::string header = "{'descr': '" + std::string(npy_descr(array.dtype)) +
-                       "', 'fortran_order': False, 'shape': " + shape_text(array.shape, ShapeStyle::kPython) + ", }";
+  std::string header =
+      "{'descr': '" + std::string(npy_descr(array.dtype)) +
+      "', 'fortran_order': False, 'shape': " + shape_text(array.shape, ShapeStyle::kPython) + ", }";
   // Preamble (magic, version, length) + header + '\n' ends on the alignment boundary.
   const size_t preamble = sizeof kMagic + 2 + 2;
   const size_t total = (preamble + header.size() + 1 + kAlignment - 1) / kAlignment * kAlignment;
@@ -248,55 +376,35 @@ Result<Array> read_npy(const fs::path& path) {
   if (!S_ISREG(st.st_mode)) return make_error(StatusCode::kInvalidArgument, where + ": not a file");
   const auto file_size = static_cast<uint64_t>(st.st_size);
 
-  unsigned char pre[12] = {};
-  if (file_size < 10) return corrupt("too short for an npy header");
-  PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), pre, 10, 0, where));
-  if (std::memcmp(pre, kMagic, sizeof kMagic) != 0) return corrupt("no \\x93NUMPY magic");
-  const int major = pre[6];
-  uint64_t header_bytes = 0, header_offset = 0;
-  if (major == 1) {
-    header_bytes = pre[8] | (uint64_t(pre[9]) << 8);
-    header_offset = 10;
-  } else if (major == 2 || major == 3) {  // same layout with a 4-byte header length
-    if (file_size < 12) return corrupt("too short for an npy header");
-    PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), pre, 12, 0, where));
-    header_bytes =
-        pre[8] | (uint64_t(pre[9]) << 8) | (uint64_t(pre[10]) << 16) | (uint64_t(pre[11]) << 24);
-    header_offset = 12;
-  } else {
-    return make_error(StatusCode::kUnsupported, where + ": npy format version " +
-                                                    std::to_string(major) + "." +
-                                                    std::to_string(pre[7]) + " is not supported");
-  }
-  if (header_bytes > kMaxHeaderBytes || header_offset + header_bytes > file_size)
-    return corrupt("header of " + std::to_string(header_bytes) + " bytes does not fit the " +
-                   std::to_string(file_size) + "-byte file");
-  std::string text(header_bytes, '\0');
+  // The header is read on its own, so that the data is read once, straight into the Array.
+  uint8_t first[12] = {};
+  const size_t first_bytes = static_cast<size_t>(std::min<uint64_t>(file_size, sizeof first));
+  PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), first, first_bytes, 0, where));
+  auto pre = read_preamble(std::span<const uint8_t>(first, first_bytes), file_size);
+  if (!pre.ok()) return prefixed(pre.status(), where + ": ");
+  std::string text(pre->header_bytes, '\0');
   PMP_RETURN_IF_ERROR(
-      pmp::pread_exact(fd.get(), text.data(), header_bytes, header_offset, where));
-  if (text.empty() || text.back() != '\n') return corrupt("header does not end with a newline");
+      pmp::pread_exact(fd.get(), text.data(), pre->header_bytes, pre->header_offset, where));
+  NpyView h;
+  if (Status s = parse_header_text(text, h); !s.ok()) return prefixed(s, where + ": ");
 
-  Header h;
-  if (auto why = HeaderParser(text).parse(h); !why.empty()) return corrupt(why);
-  const auto dtype = dtype_of_descr(h.descr);
-  if (!dtype)
+  // The parser takes more than pmp stores; read_npy takes the dtypes it stores as they lie.
+  const Status checked = check_descr_and_shape(h);
+  const std::optional<DType> dtype = checked.ok() ? npy_native_dtype(h) : std::nullopt;
+  if (checked.code == StatusCode::kUnsupported ||
+      (checked.ok() && (!dtype || h.kind == 'b' || (h.big_endian && h.itemsize > 1))))
     return make_error(
         StatusCode::kUnsupported,
         where + ": dtype '" + h.descr + "' is not one pmp reads (|u1 <u2 <i2 <i4 <i8 <f2 <f4 <f8)");
+  if (!checked.ok()) return prefixed(checked, where + ": ");
   // Fortran order changes the element order only when two or more axes are longer than 1.
   int long_axes = 0;
   for (int64_t d : h.shape) long_axes += d > 1;
   if (h.fortran_order && long_axes > 1)
     return make_error(StatusCode::kUnsupported, where + ": Fortran-order arrays are not read");
 
-  const uint64_t limit = std::numeric_limits<uint64_t>::max() / 8;
-  uint64_t elements = 1;
-  for (int64_t d : h.shape) {
-    if (d != 0 && elements > limit / uint64_t(d)) return corrupt("shape overflows");
-    elements *= uint64_t(d);
-  }
-  const uint64_t data_bytes = elements * dtype_size(*dtype);
-  const uint64_t data_offset = header_offset + header_bytes;
+  const uint64_t data_bytes = uint64_t(h.elements) * uint64_t(h.itemsize);
+  const uint64_t data_offset = pre->header_offset + pre->header_bytes;
   if (file_size - data_offset < data_bytes)
     return corrupt("truncated: shape " + shape_text(h.shape, ShapeStyle::kPython) + " needs " +
                    std::to_string(data_bytes) + " data bytes, the file holds " +
@@ -308,9 +416,160 @@ Result<Array> read_npy(const fs::path& path) {
   a.dtype = *dtype;
   a.shape = std::move(h.shape);
   a.bytes.resize(static_cast<size_t>(data_bytes));
-  PMP_RETURN_IF_ERROR(
-      pmp::pread_exact(fd.get(), a.bytes.data(), data_bytes, data_offset, where));
+  PMP_RETURN_IF_ERROR(pmp::pread_exact(fd.get(), a.bytes.data(), data_bytes, data_offset, where));
   return a;
+}
+
+// --- From memory ------------------------------------------------------------------------------
+
+std::string NpyView::describe() const {
+  return kind_name(kind, itemsize) + " " + shape_text(shape, ShapeStyle::kPython) +
+         (fortran_order ? " (Fortran order)" : "");
+}
+
+std::optional<DType> npy_native_dtype(const NpyView& v) {
+  switch (v.kind) {
+    case 'b':
+    case 'u':
+      if (v.itemsize == 1) return DType::kUInt8;
+      if (v.itemsize == 2) return DType::kUInt16;
+      return std::nullopt;
+    case 'i':
+      if (v.itemsize == 2) return DType::kInt16;
+      if (v.itemsize == 4) return DType::kInt32;
+      if (v.itemsize == 8) return DType::kInt64;
+      return std::nullopt;
+    case 'f':
+      if (v.itemsize == 2) return DType::kFloat16;
+      if (v.itemsize == 4) return DType::kFloat32;
+      if (v.itemsize == 8) return DType::kFloat64;
+  }
+  return std::nullopt;
+}
+
+Result<NpyView> parse_npy(std::span<const uint8_t> bytes, const std::string& origin) {
+  const std::string prefix = origin + ": npy: ";
+  auto pre = read_preamble(bytes.first(std::min<size_t>(bytes.size(), 12)), bytes.size());
+  if (!pre.ok()) return prefixed(pre.status(), prefix);
+  NpyView v;
+  const std::string_view text(reinterpret_cast<const char*>(bytes.data() + pre->header_offset),
+                              static_cast<size_t>(pre->header_bytes));
+  if (Status s = parse_header_text(text, v); !s.ok()) return prefixed(s, prefix);
+  return make_npy_view(std::move(v.descr), std::move(v.shape), v.fortran_order,
+                       bytes.subspan(static_cast<size_t>(pre->header_offset + pre->header_bytes)),
+                       origin);
+}
+
+Result<NpyView> make_npy_view(std::string descr, std::vector<int64_t> shape, bool fortran_order,
+                              std::span<const uint8_t> data, const std::string& origin) {
+  NpyView v;
+  v.descr = std::move(descr);
+  v.shape = std::move(shape);
+  v.fortran_order = fortran_order;
+  if (Status s = check_descr_and_shape(v); !s.ok()) return prefixed(s, origin + ": npy: ");
+  v.data = data;
+  if (v.kind != 'O') {
+    const uint64_t need = uint64_t(v.elements) * uint64_t(v.itemsize);
+    if (v.data.size() != need)
+      return make_error(StatusCode::kCorrupt, origin + ": npy: " + v.describe() + " needs " +
+                                                  std::to_string(need) + " data bytes, found " +
+                                                  std::to_string(v.data.size()) +
+                                                  (v.data.size() < need ? " (truncated)" : ""));
+  }
+  return v;
+}
+
+Status npy_convert(const NpyView& v, DType target, void* out, size_t out_bytes,
+                   const std::string& origin) {
+  const size_t tsize = dtype_size(target);
+  if (v.kind == 'O')
+    return make_error(StatusCode::kUnsupported, origin + ": object arrays hold no numbers");
+  if (out_bytes != uint64_t(v.elements) * tsize)
+    return make_error(StatusCode::kInvalidArgument,
+                      origin + ": output holds " + std::to_string(out_bytes) + " bytes, not " +
+                          std::to_string(uint64_t(v.elements) * tsize));
+  const bool float_src = v.kind == 'f', float_dst = dtype_is_float(target);
+  if (float_src != float_dst || target == DType::kFloat16)
+    return make_error(StatusCode::kInvalidArgument, origin + ": " + kind_name(v.kind, v.itemsize) +
+                                                        " cannot be stored as " +
+                                                        std::string(dtype_name(target)));
+
+  // 1. C order, native byte order, in the source dtype. The common case (C order,
+  // little-endian) reads the caller's buffer in place.
+  const size_t isize = static_cast<size_t>(v.itemsize);
+  std::vector<uint8_t> scratch;
+  const uint8_t* src = v.data.data();
+  if (v.fortran_order || (v.big_endian && isize > 1)) {
+    scratch.resize(v.data.size());
+    const size_t rank = v.shape.size();
+    if (v.fortran_order && rank > 1 && v.elements > 0) {
+      // Walk C order with an odometer; the Fortran offset of index (i0..in) is
+      // i0 + d0 (i1 + d1 (i2 + ...)).
+      std::vector<uint64_t> stride(rank, 1), index(rank, 0);
+      for (size_t k = 1; k < rank; ++k) stride[k] = stride[k - 1] * uint64_t(v.shape[k - 1]);
+      uint64_t f = 0;
+      for (int64_t c = 0; c < v.elements; ++c) {
+        std::memcpy(scratch.data() + size_t(c) * isize, src + f * isize, isize);
+        for (size_t k = rank; k-- > 0;) {  // increment the last axis first
+          f += stride[k];
+          if (++index[k] < uint64_t(v.shape[k])) break;
+          f -= stride[k] * index[k];
+          index[k] = 0;
+        }
+      }
+    } else {
+      std::memcpy(scratch.data(), src, v.data.size());
+    }
+    if (v.big_endian && isize > 1)
+      for (size_t e = 0; e < scratch.size(); e += isize)
+        std::reverse(scratch.begin() + e, scratch.begin() + e + isize);
+    src = scratch.data();
+  }
+
+  // 2. To the target dtype.
+  const auto same = npy_native_dtype(v);
+  if (same && *same == target && v.kind != 'b') {
+    std::memcpy(out, src, out_bytes);
+    return OkStatus();
+  }
+  auto* dst = static_cast<uint8_t*>(out);
+  for (int64_t e = 0; e < v.elements; ++e) {
+    const NpyScalar s = load_scalar(src + size_t(e) * isize, v.kind, v.itemsize);
+    uint8_t* o = dst + size_t(e) * tsize;
+    if (!s.is_int) {
+      if (target == DType::kFloat32) {
+        const float f = static_cast<float>(s.f);  // round to nearest (IEEE default)
+        std::memcpy(o, &f, 4);
+      } else {
+        std::memcpy(o, &s.f, 8);
+      }
+      continue;
+    }
+    int64_t lo = 0;
+    uint64_t hi = 0;
+    switch (target) {
+      case DType::kUInt8:
+        hi = 0xFF;
+        break;
+      case DType::kUInt16:
+        hi = 0xFFFF;
+        break;
+      case DType::kInt16:
+        lo = -32768, hi = 32767;
+        break;
+      case DType::kInt32:
+        lo = std::numeric_limits<int32_t>::min(), hi = std::numeric_limits<int32_t>::max();
+        break;
+      default:
+        lo = std::numeric_limits<int64_t>::min(), hi = std::numeric_limits<int64_t>::max();
+    }
+    if (s.big || s.i < lo || (s.i > 0 && uint64_t(s.i) > hi))
+      return make_error(StatusCode::kInvalidArgument,
+                        origin + ": value " + (s.big ? std::to_string(s.u) : std::to_string(s.i)) +
+                            " does not fit " + std::string(dtype_name(target)));
+    std::memcpy(o, &s.i, tsize);  // little-endian: the low bytes
+  }
+  return OkStatus();
 }
 
 }  // namespace pmp::formats

@@ -7,8 +7,9 @@
 #include <set>
 #include <unordered_map>
 
-#include "npy_memory.hpp"
 #include "pickle_reader.hpp"
+#include "pmp/core/text.hpp"
+#include "pmp/formats/npy.hpp"
 #include "zip_reader.hpp"
 
 namespace pmp::ingest {
@@ -66,9 +67,9 @@ Result<FramePattern> detect_pattern(const fs::path& dir) {
   return FramePattern{padded || widths.size() == 1 ? static_cast<int>(*widths.begin()) : 0};
 }
 
-Result<NpyView> read_small_npy(const fs::path& path, std::vector<uint8_t>& bytes) {
+Result<formats::NpyView> read_small_npy(const fs::path& path, std::vector<uint8_t>& bytes) {
   PMP_RETURN_IF_ERROR(read_file_bytes(path, bytes, uint64_t{1} << 31));
-  return parse_npy(bytes, path.string());
+  return formats::parse_npy(bytes, path.string());
 }
 
 /// ep_start_end_ids.npy: (N, 2) integer rows of first and last (inclusive) frame ids.
@@ -81,7 +82,8 @@ Result<std::vector<std::pair<int64_t, int64_t>>> read_episode_ranges(const fs::p
         StatusCode::kInvalidArgument,
         path.string() + ": expected an (N, 2) integer array, found " + view->describe());
   std::vector<int64_t> ids(static_cast<size_t>(view->elements));
-  PMP_RETURN_IF_ERROR(npy_convert(*view, DType::kInt64, ids.data(), ids.size() * 8, path.string()));
+  PMP_RETURN_IF_ERROR(
+      formats::npy_convert(*view, DType::kInt64, ids.data(), ids.size() * 8, path.string()));
   std::vector<std::pair<int64_t, int64_t>> ranges;
   for (size_t r = 0; r < ids.size() / 2; ++r) {
     const int64_t first = ids[2 * r], last = ids[2 * r + 1];
@@ -114,7 +116,7 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
   // pickle of the dict is accepted too.
   std::span<const uint8_t> pickled = bytes;
   if (!bytes.empty() && bytes[0] != 0x80) {
-    auto view = parse_npy(bytes, where);
+    auto view = formats::parse_npy(bytes, where);
     if (!view.ok()) return view.status();
     if (view->kind != 'O') return bad("expected a pickled object array, found " + view->describe());
     pickled = view->data;
@@ -184,17 +186,18 @@ Result<std::vector<Annotation>> read_annotations(const fs::path& path) {
                        std::vector<float>& dst) -> Status {
     if (a->kind != pickle::Kind::kArray || a->descr == "|O")
       return bad("'language.emb' is a " + a->describe() + ", not a float array");
-    auto view = make_npy_view(a->descr, a->shape, a->fortran_order,
-                              {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()},
-                              where + ": 'language.emb'");
+    auto view =
+        formats::make_npy_view(a->descr, a->shape, a->fortran_order,
+                               {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()},
+                               where + ": 'language.emb'");
     if (!view.ok()) return view.status();
     if (view->kind != 'f' ||
         (expect_rows && (view->shape.empty() || uint64_t(view->shape[0]) != expect_rows)))
       return bad("'language.emb' is a " + view->describe() + ", expected float (" +
                  std::to_string(n) + ", 1, D)");
     dst.resize(static_cast<size_t>(view->elements));
-    return npy_convert(*view, DType::kFloat32, dst.data(), dst.size() * 4,
-                       where + ": 'language.emb'");
+    return formats::npy_convert(*view, DType::kFloat32, dst.data(), dst.size() * 4,
+                                where + ": 'language.emb'");
   };
   if (emb->kind == pickle::Kind::kArray && emb->descr != "|O") {
     std::vector<float> all;
@@ -267,14 +270,14 @@ class FrameReader {
   }
 
   /// Extracts and parses member "<key>.npy" into slot `slot`.
-  Result<NpyView> array(size_t slot, const std::string& key) {
+  Result<formats::NpyView> array(size_t slot, const std::string& key) {
     const ZipMember* m = archive_->find(key + ".npy");
     if (!m)
       return make_error(
           StatusCode::kInvalidArgument,
           path_ + ": key '" + key + "' missing (members: " + archive_->member_list() + ")");
     PMP_RETURN_IF_ERROR(archive_->extract(*m, members_[slot], uint64_t{1} << 30));
-    return parse_npy(members_[slot], path_ + ": key '" + key + "'");
+    return formats::parse_npy(members_[slot], path_ + ": key '" + key + "'");
   }
 
   const std::string& path() const { return path_; }
@@ -287,7 +290,7 @@ class FrameReader {
 };
 
 /// Checks a key's dtype and shape against what its role allows; `shape` empty: learn it.
-Status check_key(const NpyView& v, const KeySpec& k, const std::string& path,
+Status check_key(const formats::NpyView& v, const KeySpec& k, const std::string& path,
                  const std::vector<int64_t>* expected) {
   auto bad = [&](const std::string& what) {
     return make_error(StatusCode::kInvalidArgument,
@@ -297,7 +300,8 @@ Status check_key(const NpyView& v, const KeySpec& k, const std::string& path,
   if (k.role != Role::kImage && !(v.kind == 'f' && (v.itemsize == 4 || v.itemsize == 8)))
     return bad("expected float32 or float64");
   if (expected) {
-    if (v.shape != *expected) return bad("expected shape " + shape_text(*expected, ShapeStyle::kPython));
+    if (v.shape != *expected)
+      return bad("expected shape " + shape_text(*expected, ShapeStyle::kPython));
     return OkStatus();
   }
   const size_t rank = v.shape.size();
@@ -548,12 +552,14 @@ class CalvinSource final : public Source {
         if (!v.ok()) return v.status();
         PMP_RETURN_IF_ERROR(check_key(*v, l.spec, reader.path(), &l.shape));
         const std::string where = reader.path() + ": key '" + l.spec.key + "'";
-        PMP_RETURN_IF_ERROR(npy_convert(*v, l.dtype, step[k].data(), step[k].size(), where));
+        PMP_RETURN_IF_ERROR(
+            formats::npy_convert(*v, l.dtype, step[k].data(), step[k].size(), where));
         if (v->kind == 'f' && v->itemsize == 8) rounded.insert(l.spec.key);
         if (k == robot_obs) {
           // The wrist pose uses robot_obs at the file's own precision.
           std::vector<double> obs(static_cast<size_t>(v->elements));
-          PMP_RETURN_IF_ERROR(npy_convert(*v, DType::kFloat64, obs.data(), obs.size() * 8, where));
+          PMP_RETURN_IF_ERROR(
+              formats::npy_convert(*v, DType::kFloat64, obs.data(), obs.size() * 8, where));
           std::copy_n(obs.begin(), kRobotObsPoseDims, tcp.begin());
         }
         PMP_RETURN_IF_ERROR(out.append(l.spec.stream, step[k].data(), step[k].size()));

@@ -9,10 +9,9 @@
 #include <map>
 #include <optional>
 
-#include "npy_memory.hpp"
+#include "pmp/formats/npy.hpp"
 
 namespace pmp::ingest::pickle {
-
 
 const Object* Object::get(std::string_view key) const {
   if (kind != Kind::kDict) return nullptr;
@@ -166,7 +165,7 @@ class Parser {
   bool take_le(T& v) {
     const uint8_t* p = nullptr;
     if (!take(sizeof(T), p)) return false;
-    std::memcpy(&v, p, sizeof(T));  // little-endian host (npy_memory.cpp asserts it)
+    std::memcpy(&v, p, sizeof(T));  // little-endian host (formats/src/npy.cpp asserts it)
     return true;
   }
 
@@ -503,9 +502,9 @@ class Parser {
                     std::to_string(a->items.size()));
       return OkStatus();
     }
-    auto v =
-        make_npy_view(a->descr, a->shape, a->fortran_order,
-                      {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, "array");
+    auto v = formats::make_npy_view(
+        a->descr, a->shape, a->fortran_order,
+        {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, "array");
     return v.ok() ? OkStatus() : fail(v.status().message);
   }
 
@@ -553,18 +552,18 @@ class Parser {
         PMP_RETURN_IF_ERROR(arg_count(2, 2));
         if (a[0]->kind != Kind::kDType || a[1]->kind != Kind::kBytes)
           return fail("numpy scalar needs a dtype and bytes");
-        auto v = make_npy_view(
+        auto v = formats::make_npy_view(
             a[0]->descr, {}, false,
             {reinterpret_cast<const uint8_t*>(a[1]->text.data()), a[1]->text.size()}, "scalar");
         if (!v.ok()) return fail(v.status().message);
         Object* o = nullptr;
         if (v->kind == 'f') {
           o = make(Kind::kFloat);
-          if (o && !npy_convert(*v, formats::DType::kFloat64, &o->real, 8, "scalar").ok())
+          if (o && !formats::npy_convert(*v, formats::DType::kFloat64, &o->real, 8, "scalar").ok())
             return fail("bad float scalar");
         } else if (v->kind == 'b' || v->kind == 'i' || v->kind == 'u') {
           o = make(v->kind == 'b' ? Kind::kBool : Kind::kInt);
-          if (o && !npy_convert(*v, formats::DType::kInt64, &o->integer, 8, "scalar").ok())
+          if (o && !formats::npy_convert(*v, formats::DType::kInt64, &o->integer, 8, "scalar").ok())
             return fail("integer scalar does not fit int64");
           if (o) o->boolean = o->integer != 0;
         } else {

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -12,6 +13,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "pmp/formats/codec.hpp"
 #include "test_support.hpp"
@@ -230,6 +232,93 @@ TEST_F(NpyTest, EveryTruncationAndByteFlipFailsCleanly) {
       (void)read_npy(p);  // may succeed (a space for a space); must not crash
     }
   }
+}
+
+// --- From memory ---------------------------------------------------------------------------------
+
+/// npy_bytes as the bytes parse_npy views.
+std::vector<uint8_t> npy_vec(const std::string& dict, const std::vector<uint8_t>& data) {
+  const std::string s = npy_bytes(dict, std::string(data.begin(), data.end()));
+  return {s.begin(), s.end()};
+}
+
+TEST(NpyMemoryTest, FortranOrderBigEndianAndConversions) {
+  // int16 (2, 3) in Fortran order: memory holds column by column.
+  std::vector<uint8_t> data;
+  for (int16_t v : {0, 3, 1, 4, 2, 5}) data.push_back(uint8_t(v)), data.push_back(0);
+  // Views point into their buffer: keep each buffer alive while its view is used.
+  const auto b1 = npy_vec("{'descr': '<i2', 'fortran_order': True, 'shape': (2, 3), }", data);
+  auto v = parse_npy(b1, "t");
+  ASSERT_TRUE(v.ok()) << v.status().message;
+  std::vector<int64_t> c(6);
+  ASSERT_TRUE(npy_convert(*v, DType::kInt64, c.data(), 48, "t").ok());
+  EXPECT_EQ(c, (std::vector<int64_t>{0, 1, 2, 3, 4, 5}));
+
+  // Rank 3 Fortran: element (i, j, k) at i + 2 (j + 3 k).
+  std::vector<uint8_t> f3;
+  for (int k = 0; k < 4; ++k)
+    for (int j = 0; j < 3; ++j)
+      for (int i = 0; i < 2; ++i) f3.push_back(uint8_t(100 * i + 10 * j + k));
+  std::vector<uint8_t> f3_fortran(24);
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 3; ++j)
+      for (int k = 0; k < 4; ++k) f3_fortran[i + 2 * (j + 3 * k)] = uint8_t(100 * i + 10 * j + k);
+  const auto b2 =
+      npy_vec("{'descr': '|u1', 'fortran_order': True, 'shape': (2, 3, 4), }", f3_fortran);
+  v = parse_npy(b2, "t");
+  ASSERT_TRUE(v.ok());
+  std::vector<uint8_t> c3(24);
+  ASSERT_TRUE(npy_convert(*v, DType::kUInt8, c3.data(), 24, "t").ok());
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 3; ++j)
+      for (int k = 0; k < 4; ++k) EXPECT_EQ(c3[(i * 3 + j) * 4 + k], 100 * i + 10 * j + k);
+
+  // Big-endian float64 to float32, rounding to nearest.
+  const double d = 0.1;
+  uint64_t raw;
+  std::memcpy(&raw, &d, 8);
+  std::vector<uint8_t> be;
+  for (int s = 56; s >= 0; s -= 8) be.push_back(uint8_t(raw >> s));
+  const auto b3 = npy_vec("{'descr': '>f8', 'fortran_order': False, 'shape': (1,), }", be);
+  v = parse_npy(b3, "t");
+  ASSERT_TRUE(v.ok());
+  float f = 0;
+  ASSERT_TRUE(npy_convert(*v, DType::kFloat32, &f, 4, "t").ok());
+  EXPECT_EQ(f, 0.1f);
+  // Floats never become integers; integers that do not fit are refused.
+  EXPECT_FALSE(npy_convert(*v, DType::kInt64, c.data(), 8, "t").ok());
+  const auto b4 = npy_vec("{'descr': '<i2', 'fortran_order': False, 'shape': (1,), }", {0, 1});
+  v = parse_npy(b4, "t");
+  ASSERT_TRUE(v.ok());
+  uint8_t small = 0;
+  EXPECT_FALSE(npy_convert(*v, DType::kUInt8, &small, 1, "t").ok());
+}
+
+TEST(NpyMemoryTest, RejectsBadHeaders) {
+  const std::vector<uint8_t> four(4);
+  for (const char* header : {
+           "{'descr': '<f4', 'fortran_order': False}",                            // no shape
+           "{'descr': '<f4', 'fortran_order': Maybe, 'shape': (1,), }",           // bad bool
+           "{'descr': '<c8', 'fortran_order': False, 'shape': (1,), }",           // complex
+           "{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (1,), }",  // structured
+           "{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }",           // too little data
+           "{'descr': '<f4', 'fortran_order': False, 'shape': (1), }",            // not a tuple
+           "{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999, 99999999999, "
+           "99999999999), }",  // overflow
+           "['descr']",
+       })
+    EXPECT_FALSE(parse_npy(npy_vec(header, four), "t").ok()) << header;
+  EXPECT_TRUE(
+      parse_npy(npy_vec("{'descr': '<f4', 'fortran_order': False, 'shape': (1,), }", four), "t")
+          .ok());
+  const std::vector<uint8_t> junk = {0x93, 'N', 'U', 'M', 'P', 'Y', 1, 0, 0xff, 0xff};
+  EXPECT_FALSE(parse_npy(junk, "t").ok());
+  // Messages name the origin, then what is wrong.
+  auto bad = parse_npy(npy_vec("{'descr': '<c8', 'fortran_order': False, 'shape': (1,), }", four),
+                       "m.npz: key 'x'");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().message.rfind("m.npz: key 'x': npy: dtype '<c8'", 0), 0u)
+      << bad.status().message;
 }
 
 // --- NumPy itself -----------------------------------------------------------------------------

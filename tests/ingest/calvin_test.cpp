@@ -16,9 +16,9 @@
 #include <string>
 #include <vector>
 
-#include "npy_memory.hpp"
 #include "pickle_reader.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "pmp/formats/npy.hpp"
 #include "pmp/ingest/driver.hpp"
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
@@ -101,7 +101,7 @@ class CalvinFixture : public ::testing::Test {
   }
 
   static pmp::Result<IngestSummary> ingest(const CalvinOptions& options, const fs::path& out,
-                                               bool skip_bad = false, int threads = 2) {
+                                           bool skip_bad = false, int threads = 2) {
     auto source = make_calvin_source(options);
     if (!source.ok()) return source.status();
     IngestOptions io;
@@ -136,7 +136,7 @@ TEST_F(ZipTest, ReadsStoredAndDeflatedMembers) {
     EXPECT_EQ(m->method, compressed ? 8 : 0);
     std::vector<uint8_t> member;
     ASSERT_TRUE(zip->extract(*m, member).ok());
-    auto npy = parse_npy(member, "rgb_static");
+    auto npy = formats::parse_npy(member, "rgb_static");
     ASSERT_TRUE(npy.ok()) << npy.status().message;
     const auto want = expected(id, "rgb_static");
     ASSERT_EQ(npy->data.size(), want.size());
@@ -219,98 +219,12 @@ TEST(ZipReader, ReadsZip64Records) {
   }
 }
 
-// --- .npy --------------------------------------------------------------------------------------
-
-std::vector<uint8_t> npy_bytes(const std::string& header, const std::vector<uint8_t>& data) {
-  std::string h = header;
-  while ((10 + h.size() + 1) % 64) h.push_back(' ');
-  h.push_back('\n');
-  std::string all = "\x93NUMPY";
-  all += {'\x01', '\x00', char(h.size() & 0xff), char(h.size() >> 8)};
-  all += h;
-  all.append(data.begin(), data.end());
-  return {all.begin(), all.end()};
-}
-
-TEST(NpyMemory, FortranOrderBigEndianAndConversions) {
-  // int16 (2, 3) in Fortran order: memory holds column by column.
-  std::vector<uint8_t> data;
-  for (int16_t v : {0, 3, 1, 4, 2, 5}) data.push_back(uint8_t(v)), data.push_back(0);
-  // Views point into their buffer: keep each buffer alive while its view is used.
-  const auto b1 = npy_bytes("{'descr': '<i2', 'fortran_order': True, 'shape': (2, 3), }", data);
-  auto v = parse_npy(b1, "t");
-  ASSERT_TRUE(v.ok()) << v.status().message;
-  std::vector<int64_t> c(6);
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kInt64, c.data(), 48, "t").ok());
-  EXPECT_EQ(c, (std::vector<int64_t>{0, 1, 2, 3, 4, 5}));
-
-  // Rank 3 Fortran: element (i, j, k) at i + 2 (j + 3 k).
-  std::vector<uint8_t> f3;
-  for (int k = 0; k < 4; ++k)
-    for (int j = 0; j < 3; ++j)
-      for (int i = 0; i < 2; ++i) f3.push_back(uint8_t(100 * i + 10 * j + k));
-  std::vector<uint8_t> f3_fortran(24);
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < 3; ++j)
-      for (int k = 0; k < 4; ++k) f3_fortran[i + 2 * (j + 3 * k)] = uint8_t(100 * i + 10 * j + k);
-  const auto b2 =
-      npy_bytes("{'descr': '|u1', 'fortran_order': True, 'shape': (2, 3, 4), }", f3_fortran);
-  v = parse_npy(b2, "t");
-  ASSERT_TRUE(v.ok());
-  std::vector<uint8_t> c3(24);
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kUInt8, c3.data(), 24, "t").ok());
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < 3; ++j)
-      for (int k = 0; k < 4; ++k) EXPECT_EQ(c3[(i * 3 + j) * 4 + k], 100 * i + 10 * j + k);
-
-  // Big-endian float64 to float32, rounding to nearest.
-  const double d = 0.1;
-  uint64_t raw;
-  std::memcpy(&raw, &d, 8);
-  std::vector<uint8_t> be;
-  for (int s = 56; s >= 0; s -= 8) be.push_back(uint8_t(raw >> s));
-  const auto b3 = npy_bytes("{'descr': '>f8', 'fortran_order': False, 'shape': (1,), }", be);
-  v = parse_npy(b3, "t");
-  ASSERT_TRUE(v.ok());
-  float f = 0;
-  ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat32, &f, 4, "t").ok());
-  EXPECT_EQ(f, 0.1f);
-  // Floats never become integers; integers that do not fit are refused.
-  EXPECT_FALSE(npy_convert(*v, formats::DType::kInt64, c.data(), 8, "t").ok());
-  const auto b4 = npy_bytes("{'descr': '<i2', 'fortran_order': False, 'shape': (1,), }", {0, 1});
-  v = parse_npy(b4, "t");
-  ASSERT_TRUE(v.ok());
-  uint8_t small = 0;
-  EXPECT_FALSE(npy_convert(*v, formats::DType::kUInt8, &small, 1, "t").ok());
-}
-
-TEST(NpyMemory, RejectsBadHeaders) {
-  const std::vector<uint8_t> four(4);
-  for (const char* header : {
-           "{'descr': '<f4', 'fortran_order': False}",                            // no shape
-           "{'descr': '<f4', 'fortran_order': Maybe, 'shape': (1,), }",           // bad bool
-           "{'descr': '<c8', 'fortran_order': False, 'shape': (1,), }",           // complex
-           "{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (1,), }",  // structured
-           "{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }",           // too little data
-           "{'descr': '<f4', 'fortran_order': False, 'shape': (1), }",            // not a tuple
-           "{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999, 99999999999, "
-           "99999999999), }",  // overflow
-           "['descr']",
-       })
-    EXPECT_FALSE(parse_npy(npy_bytes(header, four), "t").ok()) << header;
-  EXPECT_TRUE(
-      parse_npy(npy_bytes("{'descr': '<f4', 'fortran_order': False, 'shape': (1,), }", four), "t")
-          .ok());
-  const std::vector<uint8_t> junk = {0x93, 'N', 'U', 'M', 'P', 'Y', 1, 0, 0xff, 0xff};
-  EXPECT_FALSE(parse_npy(junk, "t").ok());
-}
-
 // --- Pickle ------------------------------------------------------------------------------------
 
 using PickleTest = CalvinFixture;
 
 std::span<const uint8_t> pickle_part(const std::vector<uint8_t>& file) {
-  auto v = parse_npy(file, "ann");
+  auto v = formats::parse_npy(file, "ann");
   EXPECT_TRUE(v.ok());
   return v.ok() ? v->data : std::span<const uint8_t>();
 }
@@ -353,12 +267,12 @@ TEST_F(PickleTest, ReadsProtocols2To5) {
     for (const char* key : {"a", "f"}) {
       const pickle::Object* a = r->get(key);
       ASSERT_NE(a, nullptr);
-      auto v =
-          make_npy_view(a->descr, a->shape, a->fortran_order,
-                        {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, key);
+      auto v = formats::make_npy_view(
+          a->descr, a->shape, a->fortran_order,
+          {reinterpret_cast<const uint8_t*>(a->data.data()), a->data.size()}, key);
       ASSERT_TRUE(v.ok()) << v.status().message;
       std::vector<double> c(6);
-      ASSERT_TRUE(npy_convert(*v, formats::DType::kFloat64, c.data(), 48, key).ok());
+      ASSERT_TRUE(formats::npy_convert(*v, formats::DType::kFloat64, c.data(), 48, key).ok());
       EXPECT_EQ(c, (std::vector<double>{0, 1, 2, 3, 4, 5})) << protocol << " " << key;
     }
     EXPECT_EQ(r->get("i")->integer, -7);
