@@ -220,9 +220,7 @@ struct Loader::Impl {
   }
 
   std::string who() const { return "dataset " + ds->path().string(); }
-  std::string who(const EpisodeInfo& e) const {
-    return who() + ": episode " + std::to_string(e.index) + " ('" + e.key + "')";
-  }
+  std::string who(const EpisodeInfo& e) const { return formats::episode_context(*ds, e); }
 
   Status build_plans(const std::vector<int64_t>& episodes);
   Status build_normalization();

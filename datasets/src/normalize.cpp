@@ -95,9 +95,9 @@ pmp::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
     auto s = preprocess::read_floats(ds, e.index, "state");
     if (!s.ok()) return s.status();
     if (a->size() != a_dims * size_t(e.num_steps) || s->size() != s_dims * size_t(e.num_steps))
-      return make_error(StatusCode::kInvalidArgument,
-                        who + "episode " + std::to_string(e.index) + " ('" + e.key +
-                            "') holds fewer action or state values than its steps");
+      return make_error(
+          StatusCode::kInvalidArgument,
+          who + formats::episode_label(e) + " holds fewer action or state values than its steps");
     // The sample at step t, action offset k: a[t + k] - s[t], clamped as the reader pads.
     for (int64_t t = 0; t < e.num_steps; ++t)
       for (int64_t k : offsets) {

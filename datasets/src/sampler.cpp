@@ -148,10 +148,9 @@ pmp::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, const In
       });
     }
     if (unit_blocks.empty() && episodes.num_steps(size_t(index)) > 0)
-      return make_error(StatusCode::kNotFound, "dataset " + ds.path().string() + ": episode " +
-                                                   std::to_string(index) + " ('" +
-                                                   std::string(episodes.key(size_t(index))) +
-                                                   "') has no stream '" + o.unit_stream + "'");
+      return make_error(StatusCode::kNotFound,
+                        formats::episode_context(ds.path(), index, episodes.key(size_t(index))) +
+                            " has no stream '" + o.unit_stream + "'");
     const int64_t t = episodes.num_steps(size_t(index));
     int64_t lo = 0, hi = t;
     if (!o.pad_windows) {

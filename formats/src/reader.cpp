@@ -57,10 +57,9 @@ struct Dataset::Impl {
 
   std::string describe(int64_t episode, std::string_view stream, const BlockRef& b) const {
     const auto& e = manifest.episodes[static_cast<size_t>(episode)];
-    return "dataset " + path.string() + ": episode " + std::to_string(episode) + " ('" + e.key +
-           "'), stream '" + std::string(stream) + "', chunk steps [" + std::to_string(b.begin) +
-           ", " + std::to_string(b.end) + ") in data/" + manifest.files[b.file] + " at offset " +
-           std::to_string(b.offset);
+    return episode_context(path, episode, e.key) + ", stream '" + std::string(stream) +
+           "', chunk steps [" + std::to_string(b.begin) + ", " + std::to_string(b.end) +
+           ") in data/" + manifest.files[b.file] + " at offset " + std::to_string(b.offset);
   }
 
   const DataFile& data_file(uint32_t index) const {
@@ -201,6 +200,22 @@ std::vector<std::string> Dataset::cameras() const {
   return {names.begin(), names.end()};
 }
 
+std::string episode_label(int64_t index, std::string_view key) {
+  return "episode " + std::to_string(index) + " ('" + std::string(key) + "')";
+}
+
+std::string episode_label(const EpisodeInfo& episode) {
+  return episode_label(episode.index, episode.key);
+}
+
+std::string episode_context(const fs::path& dataset, int64_t index, std::string_view key) {
+  return "dataset " + dataset.string() + ": " + episode_label(index, key);
+}
+
+std::string episode_context(const Dataset& dataset, const EpisodeInfo& episode) {
+  return episode_context(dataset.path(), episode.index, episode.key);
+}
+
 Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, int64_t end,
                      void* out, size_t out_bytes) const {
   const Manifest& m = impl_->manifest;
@@ -214,20 +229,22 @@ Status Dataset::read(int64_t episode, std::string_view stream, int64_t begin, in
   const EpisodeInfo& e = m.episodes[static_cast<size_t>(episode)];
   auto blocks_it = e.blocks.find(stream);
   if (blocks_it == e.blocks.end())
-    return make_error(StatusCode::kNotFound,
-                      who() + " ('" + e.key + "') has no stream '" + std::string(stream) + "'");
+    return make_error(StatusCode::kNotFound, episode_context(impl_->path, episode, e.key) +
+                                                 " has no stream '" + std::string(stream) + "'");
   const StreamSpec& spec = m.streams.at(blocks_it->first);
   if (begin < 0 || end < begin || end > e.num_steps)
     return make_error(StatusCode::kInvalidArgument,
-                      who() + " ('" + e.key + "'), stream '" + std::string(stream) + "': steps [" +
-                          std::to_string(begin) + ", " + std::to_string(end) +
-                          ") outside [0, " + std::to_string(e.num_steps) + ")");
+                      episode_context(impl_->path, episode, e.key) + ", stream '" +
+                          std::string(stream) + "': steps [" + std::to_string(begin) + ", " +
+                          std::to_string(end) + ") outside [0, " + std::to_string(e.num_steps) +
+                          ")");
   const auto step_bytes = static_cast<uint64_t>(spec.step_bytes());
   if (out_bytes != uint64_t(end - begin) * step_bytes)
     return make_error(StatusCode::kInvalidArgument,
-                      who() + ", stream '" + std::string(stream) + "': buffer of " +
-                          std::to_string(out_bytes) + " bytes for " + std::to_string(end - begin) +
-                          " steps of " + std::to_string(step_bytes) + " bytes");
+                      episode_context(impl_->path, episode, e.key) + ", stream '" +
+                          std::string(stream) + "': buffer of " + std::to_string(out_bytes) +
+                          " bytes for " + std::to_string(end - begin) + " steps of " +
+                          std::to_string(step_bytes) + " bytes");
   if (begin == end) return OkStatus();  // `out` may be null for an empty range
   const auto& blocks = blocks_it->second;
   // First block whose end is past `begin`.

@@ -218,8 +218,7 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
                                                  std::to_string(episodes.size()) + " episodes)");
   const EpisodeInfo& e = episodes[static_cast<size_t>(episode)];
   if (frame < 0 || frame >= e.num_steps)
-    return make_error(StatusCode::kInvalidArgument, where + ": episode " + std::to_string(episode) +
-                                                        " ('" + e.key + "'): frame " +
+    return make_error(StatusCode::kInvalidArgument, episode_context(dataset, e) + ": frame " +
                                                         std::to_string(frame) + " outside [0, " +
                                                         std::to_string(e.num_steps) + ")");
   const std::vector<std::string> cameras = dataset.cameras();
@@ -276,8 +275,8 @@ Status render_step_png(const Dataset& dataset, int64_t episode, int64_t frame,
       return make_error(StatusCode::kIoError, where + ": cannot encode PNG for " + out.string());
     return write_file_atomic(fs::absolute(out), std::string(png.begin(), png.end()));
   } catch (const cv::Exception& ex) {
-    return make_error(StatusCode::kInvalidArgument, where + ": episode " + std::to_string(episode) +
-                                                        " frame " + std::to_string(frame) +
+    return make_error(StatusCode::kInvalidArgument, episode_context(dataset, e) + ", frame " +
+                                                        std::to_string(frame) +
                                                         ": cannot render: " + ex.what());
   }
 }

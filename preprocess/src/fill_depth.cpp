@@ -323,8 +323,7 @@ namespace {
 
 std::string where(const formats::Dataset& ds, const formats::EpisodeInfo& e,
                   const std::string& camera, const std::string& stream) {
-  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" + e.key +
-         "'), camera '" + camera + "', stream '" + stream + "'";
+  return formats::episode_context(ds, e) + ", camera '" + camera + "', stream '" + stream + "'";
 }
 
 Status bad_input(std::string message) {

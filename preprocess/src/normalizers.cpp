@@ -33,10 +33,9 @@ Result<std::vector<float>> read_floats(const formats::Dataset& ds, int64_t e,
     return out;
   }
   return pmp::make_error(StatusCode::kInvalidArgument,
-                             "dataset " + ds.path().string() + ": episode " + std::to_string(e) +
-                                 ": stream '" + name + "' is " +
-                                 std::string(formats::dtype_name(a->dtype)) +
-                                 ", not float16/32/64");
+                         formats::episode_context(ds.path(), e, ds.episodes().key(size_t(e))) +
+                             ": stream '" + name + "' is " +
+                             std::string(formats::dtype_name(a->dtype)) + ", not float16/32/64");
 }
 
 std::vector<std::string> default_stat_streams(const formats::Dataset& dataset) {
@@ -103,10 +102,9 @@ Status for_each_row(const formats::Dataset& ds, const std::string& name, const L
       continue;
     }
     if (!e.has_stream(l.valid_stream))
-      return pmp::make_error(StatusCode::kInvalidArgument,
-                                 "dataset " + ds.path().string() + ": episode " +
-                                     std::to_string(e.index) + " ('" + e.key + "') has '" + name +
-                                     "' but not '" + l.valid_stream + "'");
+      return pmp::make_error(
+          StatusCode::kInvalidArgument,
+          formats::episode_context(ds, e) + " has '" + name + "' but not '" + l.valid_stream + "'");
     auto valid = ds.read_array(e.index, l.valid_stream);
     if (!valid.ok()) return valid.status();
     const size_t pixels = values->size() / 3;

@@ -23,23 +23,22 @@ Status check_outputs(const formats::EpisodeInfo& e,
     const bool declared = std::any_of(outputs.begin(), outputs.end(),
                                       [&](const formats::StreamSpec& s) { return s.name == name; });
     if (!declared)
-      return pmp::make_error(StatusCode::kInvalidArgument,
-                                 "episode " + std::to_string(e.index) + " ('" + e.key +
-                                     "'): output '" + name + "' is not a declared output");
+      return pmp::make_error(
+          StatusCode::kInvalidArgument,
+          formats::episode_label(e) + ": output '" + name + "' is not a declared output");
   }
   for (const auto& s : outputs) {
     auto it = out.streams.find(s.name);
     if (it == out.streams.end())
       return pmp::make_error(StatusCode::kInvalidArgument,
-                                 "episode " + std::to_string(e.index) + " ('" + e.key +
-                                     "'): no output for stream '" + s.name + "'");
+                             formats::episode_label(e) + ": no output for stream '" + s.name + "'");
     const auto& a = it->second;
     std::vector<int64_t> expected{e.num_steps};
     expected.insert(expected.end(), s.shape.begin(), s.shape.end());
     if (a.dtype != s.dtype || a.shape != expected)
-      return pmp::make_error(StatusCode::kInvalidArgument,
-                                 "episode " + std::to_string(e.index) + " ('" + e.key +
-                                     "'): output '" + s.name + "' has the wrong dtype or shape");
+      return pmp::make_error(
+          StatusCode::kInvalidArgument,
+          formats::episode_label(e) + ": output '" + s.name + "' has the wrong dtype or shape");
   }
   return OkStatus();
 }
@@ -75,9 +74,8 @@ pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
     for (const auto& s : outputs)
       if (e->has_stream(s.name))
         return pmp::make_error(StatusCode::kAlreadyExists,
-                                   "dataset " + dataset_path.string() + ": episode " +
-                                       std::to_string(e->index) + " ('" + e->key +
-                                       "') already has '" + s.name + "' but not every output");
+                               formats::episode_context(dataset_path, e->index, e->key) +
+                                   " already has '" + s.name + "' but not every output");
   if (todo.empty()) return int64_t{0};
 
   auto fail = [&](const Status& s) {

@@ -455,7 +455,7 @@ namespace {
 Status bad(const std::string& dataset, const formats::EpisodeInfo* e, const std::string& camera,
            const std::string& what) {
   std::string m = "dataset " + dataset + ": ";
-  if (e) m += "episode " + std::to_string(e->index) + " ('" + e->key + "'), ";
+  if (e) m += formats::episode_label(*e) + ", ";
   m += "camera '" + camera + "': " + what;
   return pmp::make_error(StatusCode::kInvalidArgument, m);
 }
@@ -650,8 +650,7 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
     const int64_t steps = e.num_steps;
     auto where = [&](const CameraPlan& p, const std::string& what) {
       return pmp::make_error(StatusCode::kInvalidArgument,
-                                 "episode " + std::to_string(e.index) + " ('" + e.key +
-                                     "'), camera '" + p.camera + "': " + what);
+                             formats::episode_label(e) + ", camera '" + p.camera + "': " + what);
     };
     for (const auto& p : plans) {
       auto depth = d.read_array(e.index, p.depth);

@@ -503,8 +503,7 @@ Result<std::vector<int64_t>> knn(std::span<const float> points, std::span<const 
 namespace {
 
 std::string where(const formats::Dataset& ds, const formats::EpisodeInfo& e) {
-  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" +
-         e.key + "')";
+  return formats::episode_context(ds, e);
 }
 
 std::vector<std::string> cloud_cameras(const formats::Dataset& ds, const CloudSource& source) {

@@ -349,6 +349,19 @@ TEST(DatasetTest, AManifestOrLogRecordFromANewerFormatVersionIsRefused) {
   }
 }
 
+TEST(DatasetTest, EpisodeContextNamesDatasetIndexAndKey) {
+  EXPECT_EQ(episode_label(3, "pick-7"), "episode 3 ('pick-7')");
+  EXPECT_EQ(episode_context(fs::path("/data/ds"), 3, "pick-7"),
+            "dataset /data/ds: episode 3 ('pick-7')");
+  std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {2})};
+  TempDir dir;
+  write_episodes(dir / "ds", specs, {3, 2});
+  auto d = Dataset::open(dir / "ds");
+  ASSERT_TRUE(d.ok());
+  const EpisodeInfo& e = (*d)->episodes()[1];
+  EXPECT_EQ(episode_context(**d, e), "dataset " + (dir / "ds").string() + ": episode 1 ('ep1')");
+}
+
 TEST(DatasetTest, AMissingDataFileIsNamedWithEpisodeStreamAndChunk) {
   std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {2})};
   TempDir dir;

@@ -123,8 +123,7 @@ int run_synthetic(const SyntheticArgs* args) {
       const bool computed = name.rfind("pointmap", 0) == 0;  // by preprocess, not stored
       if (got.shape != array.shape || (!computed && got.bytes != array.bytes) ||
           (computed && max_abs_difference(got, array) > 1e-4))
-        throw UserError("dataset " + dataset_path.string() + ": episode " +
-                        std::to_string(e.index) + ", stream '" + name +
+        throw UserError(formats::episode_context(*dataset, e) + ", stream '" + name +
                         "' differs from the generator");
     }
     for (const auto& [_, blocks] : e.blocks)

@@ -35,13 +35,6 @@ std::shared_ptr<Dataset> open_dataset(const std::string& path, int64_t version =
   return check(Dataset::open(path, {.version = version}));
 }
 
-std::string episode_name(const Dataset& ds, const EpisodeInfo& e) {
-  return "dataset " + ds.path().string() + ": episode " + std::to_string(e.index) + " ('" + e.key +
-         "')";
-}
-
-
-
 /// Compact number for tables: 4 significant digits.
 std::string num(double v) { return number_text(v, 4); }
 
@@ -618,11 +611,11 @@ void register_export(CLI::App& app) {
     if (!e.has_stream(opt->stream)) {
       std::string names;
       for (const auto& [name, _] : e.blocks) names += (names.empty() ? "" : ", ") + name;
-      throw UserError(episode_name(*ds, e) + " has no stream '" + opt->stream +
+      throw UserError(formats::episode_context(*ds, e) + " has no stream '" + opt->stream +
                       "' (it has: " + (names.empty() ? "none" : names) + ")");
     }
     formats::Array array;
-    std::string what = episode_name(*ds, e) + ", stream '" + opt->stream + "'";
+    std::string what = formats::episode_context(*ds, e) + ", stream '" + opt->stream + "'";
     if (frame->count() > 0) {
       if (opt->frame >= e.num_steps)
         throw UserError(what + ": frame " + std::to_string(opt->frame) + " outside [0, " +
@@ -663,7 +656,7 @@ void register_render(CLI::App& app) {
     const EpisodeInfo& e = resolve_episode(*ds, opt->episode);
     check(formats::render_step_png(*ds, e.index, opt->frame, opt->out));
     std::printf("wrote %s (%s, frame %" PRId64 ")\n", opt->out.c_str(),
-                episode_name(*ds, e).c_str(), opt->frame);
+                formats::episode_context(*ds, e).c_str(), opt->frame);
     return kExitOk;
   });
 }

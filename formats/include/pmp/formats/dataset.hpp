@@ -142,6 +142,15 @@ class Dataset {
   std::unique_ptr<Impl> impl_;
 };
 
+/// "episode <index> ('<key>')": how messages name an episode.
+std::string episode_label(int64_t index, std::string_view key);
+std::string episode_label(const EpisodeInfo& episode);
+/// "dataset <path>: episode <index> ('<key>')", the context that starts a message about one
+/// episode of a dataset. The path form serves code that holds a path, not an open Dataset.
+std::string episode_context(const std::filesystem::path& dataset, int64_t index,
+                            std::string_view key);
+std::string episode_context(const Dataset& dataset, const EpisodeInfo& episode);
+
 struct WriterOptions {
   uint64_t chunk_bytes = 8u << 20;       ///< target raw bytes per chunk (all streams)
   uint64_t data_file_bytes = 1ull << 30; ///< a new data file starts past this size
