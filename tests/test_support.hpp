@@ -1,6 +1,7 @@
 // Shared test fixtures: temporary directories and small helpers.
 #pragma once
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <filesystem>
@@ -8,8 +9,6 @@
 #include <random>
 #include <sstream>
 #include <string>
-
-#include <gtest/gtest.h>
 
 namespace pmp::testing {
 

@@ -10,9 +10,9 @@
 #include <set>
 #include <thread>
 
+#include "pmp/core/time.hpp"
 #include "pmp/datasets/loader.hpp"
 #include "pmp/formats/synthetic.hpp"
-#include "pmp/core/time.hpp"
 
 namespace pmp::bench {
 
@@ -23,7 +23,6 @@ using Clock = std::chrono::steady_clock;
 
 const std::vector<std::string> kObservations = {"rgb/static", "pointmap/static", "rgb/gripper",
                                                 "pointmap/gripper", "state"};
-
 
 /// User + system CPU seconds of the whole process (every thread).
 double process_cpu_seconds() {
@@ -130,7 +129,7 @@ datasets::LoaderConfig case_config(const LoaderBenchOptions& o, int workers, boo
 }
 
 pmp::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenchOptions& o,
-                                          int workers, bool on_the_fly) {
+                                      int workers, bool on_the_fly) {
   auto loader = datasets::Loader::open(path, case_config(o, workers, on_the_fly));
   if (!loader.ok()) return loader.status();
   datasets::Loader& l = **loader;
@@ -167,7 +166,7 @@ pmp::Result<LoaderBenchCase> run_case(const fs::path& path, const LoaderBenchOpt
 /// The baseline: every sample read on its own, in random order, through Dataset::read_array
 /// (the Dataset's default 64 MiB block cache, one thread), copied into a batch buffer.
 pmp::Result<double> run_baseline(const fs::path& path, const LoaderBenchOptions& o,
-                                     double& sample_bytes) {
+                                 double& sample_bytes) {
   auto opened = formats::Dataset::open(path);
   if (!opened.ok()) return opened.status();
   const formats::Dataset& ds = **opened;
@@ -203,16 +202,16 @@ pmp::Result<double> run_baseline(const fs::path& path, const LoaderBenchOptions&
 
 /// Runs calvin_npz_baseline.py for one window size; its JSON, or an error saying why not.
 pmp::Result<nlohmann::json> run_calvin_script(const fs::path& frames_dir,
-                                                  const LoaderBenchOptions& o, int window,
-                                                  int samples) {
+                                              const LoaderBenchOptions& o, int window,
+                                              int samples) {
   const fs::path script = PMP_CALVIN_BASELINE_SCRIPT;
   if (!fs::exists(script))
     return pmp::make_error(pmp::StatusCode::kNotFound, script.string() + " not found");
   const std::string cmd = "/usr/bin/python3 '" + script.string() + "' --dir '" +
                           frames_dir.string() + "' --frames 200 --samples " +
                           std::to_string(samples) + " --window " + std::to_string(window) +
-                          " --static-size " + std::to_string(o.static_size) +
-                          " --gripper-size " + std::to_string(o.gripper_size) + " 2>&1";
+                          " --static-size " + std::to_string(o.static_size) + " --gripper-size " +
+                          std::to_string(o.gripper_size) + " 2>&1";
   FILE* pipe = ::popen(cmd.c_str(), "r");
   if (!pipe) return pmp::make_error(pmp::StatusCode::kIoError, "cannot run " + cmd);
   std::string out;
@@ -222,8 +221,9 @@ pmp::Result<nlohmann::json> run_calvin_script(const fs::path& frames_dir,
   const auto brace = out.rfind('{');
   if (rc != 0 || brace == std::string::npos)
     return pmp::make_error(pmp::StatusCode::kIoError,
-                               "calvin_npz_baseline.py failed (needs /usr/bin/python3 with "
-                               "NumPy): " + out.substr(0, 300));
+                           "calvin_npz_baseline.py failed (needs /usr/bin/python3 with "
+                           "NumPy): " +
+                               out.substr(0, 300));
   return nlohmann::json::parse(out.substr(brace), nullptr, false);
 }
 
@@ -269,8 +269,9 @@ nlohmann::json LoaderBenchReport::to_json() const {
             {"samples_per_s", baseline_samples_per_s},
             {"training_steps_per_s", baseline_samples_per_s / batch}}},
           {"calvin_npz",
-           {{"what", "CALVIN's loading: one .npz per frame, np.load per frame of the window "
-                     "(/usr/bin/python3, 1 process)"},
+           {{"what",
+             "CALVIN's loading: one .npz per frame, np.load per frame of the window "
+             "(/usr/bin/python3, 1 process)"},
             {"frame_only_samples_per_s", calvin_frame_samples_per_s},
             {"window", calvin_window},
             {"window_samples_per_s", calvin_window_samples_per_s},

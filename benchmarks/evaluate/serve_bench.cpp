@@ -7,11 +7,11 @@
 #include <cstdio>
 #include <random>
 
+#include "pmp/core/time.hpp"
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/inference.hpp"
 #include "pmp/evaluate/server.hpp"
 #include "pmp/train/checkpoint.hpp"
-#include "pmp/core/time.hpp"
 #include "pmp/train/runtime.hpp"
 
 namespace pmp::bench {
@@ -61,7 +61,6 @@ Scene make_scene(const evaluate::PolicyMetadata& m, int size) {
   }
   return s;
 }
-
 
 }  // namespace
 

@@ -16,9 +16,9 @@
 #include <random>
 #include <thread>
 
-#include "pmp/formats/synthetic.hpp"
-#include "pmp/core/time.hpp"
 #include "pmp/core/random.hpp"
+#include "pmp/core/time.hpp"
+#include "pmp/formats/synthetic.hpp"
 
 namespace pmp::bench {
 
@@ -29,7 +29,6 @@ using formats::Filter;
 namespace {
 
 using Clock = std::chrono::steady_clock;
-
 
 /// CPU seconds this process has used (all threads); the writer works on the calling thread.
 double cpu_seconds() {

@@ -14,8 +14,8 @@
 #include <string_view>
 #include <vector>
 
-#include "pmp/formats/dataset.hpp"
 #include "pmp/core/status.hpp"
+#include "pmp/formats/dataset.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::bench {
@@ -73,13 +73,12 @@ formats::StreamSpec bench_stream_spec(DataKind kind, const CodecCase& codec, int
 /// Writes `data` as a new dataset at `path` (which must not hold one) through DatasetWriter,
 /// one step per append as a recorder does, committing (with fsync) after every episode.
 pmp::Status write_bench_dataset(const BenchData& data, const CodecCase& codec,
-                                    const std::filesystem::path& path);
+                                const std::filesystem::path& path);
 
 /// Reads every episode of `stream` whole through Dataset::read into `buffer` (resized as
 /// needed). Returns the raw bytes read.
-pmp::Result<uint64_t> read_all_episodes(const formats::Dataset& dataset,
-                                            const std::string& stream,
-                                            std::vector<uint8_t>& buffer);
+pmp::Result<uint64_t> read_all_episodes(const formats::Dataset& dataset, const std::string& stream,
+                                        std::vector<uint8_t>& buffer);
 
 /// A block exactly as stored in a data file.
 struct StoredBlock {
@@ -90,11 +89,11 @@ struct StoredBlock {
 /// The stored bytes of every block of `stream`, read straight from the data files at the
 /// offsets the manifest gives (no checksum or decoding).
 pmp::Result<std::vector<StoredBlock>> read_stored_blocks(const formats::Dataset& dataset,
-                                                             const std::string& stream);
+                                                         const std::string& stream);
 
 /// Plain single-threaded ZSTD_decompress of every block into `buffer`. Returns raw bytes.
 pmp::Result<uint64_t> zstd_decompress_all(const std::vector<StoredBlock>& blocks,
-                                              std::vector<uint8_t>& buffer);
+                                          std::vector<uint8_t>& buffer);
 
 /// Raw bytes over stored bytes of `stream`, from the manifest's block sizes.
 double compression_ratio(const formats::Manifest& manifest, const std::string& stream);

@@ -12,10 +12,10 @@
 #include <random>
 
 #include "bench_util.hpp"
-#include "pmp/datasets/sampler.hpp"
 #include "pmp/core/file.hpp"
-#include "pmp/formats/dataset.hpp"
 #include "pmp/core/time.hpp"
+#include "pmp/datasets/sampler.hpp"
+#include "pmp/formats/dataset.hpp"
 
 namespace pmp::bench {
 
@@ -92,8 +92,8 @@ pmp::Result<double> fsync_floor(const fs::path& dir, int runs) {
   return median(ms);
 }
 
-pmp::Result<ScalePoint> measure(const fs::path& path, int format, int64_t episodes,
-                                    int64_t already, const ScaleBenchOptions& o) {
+pmp::Result<ScalePoint> measure(const fs::path& path, int format, int64_t episodes, int64_t already,
+                                const ScaleBenchOptions& o) {
   formats::WriterOptions options;
   options.format_version = format;
   options.writer = "pmp bench scale";
@@ -159,9 +159,9 @@ pmp::Result<ScalePoint> measure(const fs::path& path, int format, int64_t episod
 
 pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
   const bool temporary = o.dir.empty();
-  const fs::path root = temporary ? fs::temp_directory_path() /
-                                        ("pmp-bench-scale-" + std::to_string(::getpid()))
-                                  : fs::path(o.dir);
+  const fs::path root =
+      temporary ? fs::temp_directory_path() / ("pmp-bench-scale-" + std::to_string(::getpid()))
+                : fs::path(o.dir);
   std::error_code ec;
   fs::remove_all(root, ec);
   fs::create_directories(root, ec);
@@ -199,7 +199,8 @@ pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
       if (!w.ok()) return w.status();
       for (const auto& s : tiny_specs()) PMP_RETURN_IF_ERROR((*w)->declare_stream(s));
       // Distinct keys across shards: episode numbers continue from shard to shard.
-      PMP_RETURN_IF_ERROR(write_tiny(**w, k * o.merge_shard_episodes, (k + 1) * o.merge_shard_episodes));
+      PMP_RETURN_IF_ERROR(
+          write_tiny(**w, k * o.merge_shard_episodes, (k + 1) * o.merge_shard_episodes));
       PMP_RETURN_IF_ERROR((*w)->close());
       auto compacted = formats::compact_dataset(shards.back());
       if (!compacted.ok()) return compacted.status();
@@ -211,8 +212,8 @@ pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
     report.merge_ms = ms_between(t0);
     report.merge_shards = o.merge_shards;
     report.merge_episodes = merged->episodes;
-    report.merged_open_ms =
-        median_ms(o.opens, [&] { (void)formats::Dataset::open(root / "merged", {.cache_bytes = 0}); });
+    report.merged_open_ms = median_ms(
+        o.opens, [&] { (void)formats::Dataset::open(root / "merged", {.cache_bytes = 0}); });
   }
   if (temporary) fs::remove_all(root, ec);
   return report;
@@ -221,23 +222,25 @@ pmp::Result<ScaleBenchReport> run_scale_bench(const ScaleBenchOptions& o) {
 nlohmann::json ScaleBenchReport::to_json() const {
   nlohmann::json points = nlohmann::json::array();
   for (const auto& p : this->points)
-    points.push_back({{"format", p.format},
-                      {"episodes", p.episodes},
-                      {"commit_ms", p.commit_ms},
-                      {"commit_p90_ms", p.commit_p90_ms},
-                      {"commit_mean_ms", p.commit_mean_ms},
-                      {"commit_vs_fsync_floor", fsync_floor_ms > 0 ? p.commit_ms / fsync_floor_ms : 0},
-                      {"open_ms", p.open_ms},
-                      {"first_episode_ms", p.first_episode_ms},
-                      {"sample_index_ms", p.sample_index_ms},
-                      {"open_rss_mib", p.open_rss_mib},
-                      {"index_bytes", p.index_bytes}});
+    points.push_back(
+        {{"format", p.format},
+         {"episodes", p.episodes},
+         {"commit_ms", p.commit_ms},
+         {"commit_p90_ms", p.commit_p90_ms},
+         {"commit_mean_ms", p.commit_mean_ms},
+         {"commit_vs_fsync_floor", fsync_floor_ms > 0 ? p.commit_ms / fsync_floor_ms : 0},
+         {"open_ms", p.open_ms},
+         {"first_episode_ms", p.first_episode_ms},
+         {"sample_index_ms", p.sample_index_ms},
+         {"open_rss_mib", p.open_rss_mib},
+         {"index_bytes", p.index_bytes}});
   return {{"fsync_floor_ms", fsync_floor_ms},
           {"points", points},
-          {"merge", {{"shards", merge_shards},
-                     {"episodes", merge_episodes},
-                     {"merge_ms", merge_ms},
-                     {"merged_open_ms", merged_open_ms}}}};
+          {"merge",
+           {{"shards", merge_shards},
+            {"episodes", merge_episodes},
+            {"merge_ms", merge_ms},
+            {"merged_open_ms", merged_open_ms}}}};
 }
 
 std::string ScaleBenchReport::table() const {
@@ -250,12 +253,11 @@ std::string ScaleBenchReport::table() const {
                 "+index ms", "open MiB", "index MB");
   out += line;
   for (const auto& p : points) {
-    std::snprintf(line, sizeof line,
-                  "%-6d %9lld %10.2f %8.2f %9.2f %9.2f %9.1f %10.1f %11.1f %9.1f %10.1f\n",
-                  p.format, static_cast<long long>(p.episodes), p.commit_ms, p.commit_p90_ms,
-                  p.commit_mean_ms, fsync_floor_ms > 0 ? p.commit_ms / fsync_floor_ms : 0,
-                  p.open_ms, p.first_episode_ms, p.sample_index_ms, p.open_rss_mib,
-                  double(p.index_bytes) / 1e6);
+    std::snprintf(
+        line, sizeof line, "%-6d %9lld %10.2f %8.2f %9.2f %9.2f %9.1f %10.1f %11.1f %9.1f %10.1f\n",
+        p.format, static_cast<long long>(p.episodes), p.commit_ms, p.commit_p90_ms,
+        p.commit_mean_ms, fsync_floor_ms > 0 ? p.commit_ms / fsync_floor_ms : 0, p.open_ms,
+        p.first_episode_ms, p.sample_index_ms, p.open_rss_mib, double(p.index_bytes) / 1e6);
     out += line;
   }
   if (merge_shards > 0) {

@@ -9,10 +9,9 @@
 
 #include <cstdint>
 #include <functional>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/core/status.hpp"
 
@@ -25,14 +24,14 @@ struct ScaleBenchOptions {
   int opens = 5;                   ///< opens timed at each size (median)
   int merge_shards = 100;          ///< shards merged by the merge measurement (0: skip it)
   int64_t merge_shard_episodes = 1000;
-  std::string dir;                 ///< scratch directory ("": a temporary one, removed after)
+  std::string dir;  ///< scratch directory ("": a temporary one, removed after)
   std::function<void(const std::string&)> progress;
 };
 
 struct ScalePoint {
   int format = 2;
   int64_t episodes = 0;
-  double commit_ms = 0;         ///< median of `commits` single-episode commits at this size
+  double commit_ms = 0;  ///< median of `commits` single-episode commits at this size
   double commit_p90_ms = 0;
   double commit_mean_ms = 0;    ///< includes the checkpoints that fell in the window
   double open_ms = 0;           ///< Dataset::open of the latest version, median

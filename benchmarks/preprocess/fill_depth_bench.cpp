@@ -1,5 +1,4 @@
 #include "preprocess/fill_depth_bench.hpp"
-#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -8,6 +7,7 @@
 #include <functional>
 #include <span>
 
+#include "bench_util.hpp"
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/fill_depth.hpp"
 

@@ -1,5 +1,4 @@
 #include "preprocess/pointmap_bench.hpp"
-#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -8,6 +7,7 @@
 #include <cstring>
 #include <vector>
 
+#include "bench_util.hpp"
 #include "pmp/preprocess/pointmap.hpp"
 
 namespace pmp::bench {

@@ -1,6 +1,5 @@
 // `pmp bench sampling`: pmp vs PCL farthest point sampling and KNN (sampling_bench.hpp).
 #include "preprocess/sampling_bench.hpp"
-#include "bench_util.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -8,6 +7,7 @@
 #include <set>
 #include <thread>
 
+#include "bench_util.hpp"
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/sampling.hpp"
 
@@ -73,21 +73,20 @@ nlohmann::ordered_json SamplingBenchReport::to_json() const {
 
 std::string SamplingBenchReport::table() const {
   char buf[1024];
-  std::snprintf(
-      buf, sizeof buf,
-      "sampling: %lld points (%d views x %dx%d), %d hardware threads, median of %d runs\n"
-      "  %-26s %10s %10s %8s %8s  %s\n"
-      "  %-26s %10.2f %10.2f %7.1fx %7.1fx  %s\n"
-      "  %-26s %10.2f %10.2f %7.1fx %7.1fx  %s\n",
-      static_cast<long long>(points), options.views, options.size, options.size, threads,
-      options.runs, "case", "pmp ms", "pcl ms", "ratio", "target", "same selection",
-      ("fps to " + std::to_string(options.samples)).c_str(), fps_pmp_ms, fps_pcl_ms, fps_ratio(),
-      options.target_fps_ratio, fps_identical ? "yes" : "NO",
-      ("knn " + std::to_string(options.centers) + " x " + std::to_string(options.k) +
-       " (build+query)")
-          .c_str(),
-      knn_pmp_ms, knn_pcl_ms, knn_ratio(), options.target_knn_ratio,
-      knn_identical ? "yes" : "NO");
+  std::snprintf(buf, sizeof buf,
+                "sampling: %lld points (%d views x %dx%d), %d hardware threads, median of %d runs\n"
+                "  %-26s %10s %10s %8s %8s  %s\n"
+                "  %-26s %10.2f %10.2f %7.1fx %7.1fx  %s\n"
+                "  %-26s %10.2f %10.2f %7.1fx %7.1fx  %s\n",
+                static_cast<long long>(points), options.views, options.size, options.size, threads,
+                options.runs, "case", "pmp ms", "pcl ms", "ratio", "target", "same selection",
+                ("fps to " + std::to_string(options.samples)).c_str(), fps_pmp_ms, fps_pcl_ms,
+                fps_ratio(), options.target_fps_ratio, fps_identical ? "yes" : "NO",
+                ("knn " + std::to_string(options.centers) + " x " + std::to_string(options.k) +
+                 " (build+query)")
+                    .c_str(),
+                knn_pmp_ms, knn_pcl_ms, knn_ratio(), options.target_knn_ratio,
+                knn_identical ? "yes" : "NO");
   return buf;
 }
 
@@ -149,9 +148,8 @@ pmp::Result<SamplingBenchReport> run_sampling_bench(const SamplingBenchOptions& 
     (void)preprocess::knn(cloud, queries, options.k, Backend::kPmp, so);
   });
   say("knn: pcl");
-  rep.knn_pcl_ms = median_ms(options.runs * 4, [&] {
-    (void)preprocess::knn(cloud, queries, options.k, Backend::kPcl);
-  });
+  rep.knn_pcl_ms = median_ms(
+      options.runs * 4, [&] { (void)preprocess::knn(cloud, queries, options.k, Backend::kPcl); });
   return rep;
 }
 

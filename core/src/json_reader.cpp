@@ -19,8 +19,7 @@ const nlohmann::json& field(const nlohmann::json& j, const char* key, const std:
   return *it;
 }
 
-const nlohmann::json& get_array(const nlohmann::json& j, const char* key,
-                                const std::string& path) {
+const nlohmann::json& get_array(const nlohmann::json& j, const char* key, const std::string& path) {
   const auto& v = field(j, key, path);
   if (!v.is_array()) throw FieldError(path + "." + key + ": expected an array, got " + excerpt(v));
   return v;

@@ -11,24 +11,34 @@ namespace pmp {
 
 const char* status_code_name(StatusCode code) {
   switch (code) {
-    case StatusCode::kOk: return "ok";
-    case StatusCode::kInvalidArgument: return "invalid argument";
-    case StatusCode::kNotFound: return "not found";
-    case StatusCode::kCorrupt: return "corrupt";
-    case StatusCode::kUnsupported: return "unsupported";
-    case StatusCode::kIoError: return "i/o error";
-    case StatusCode::kAlreadyExists: return "already exists";
-    case StatusCode::kBusy: return "busy";
-    case StatusCode::kOutOfMemory: return "out of memory";
-    case StatusCode::kInternal: return "internal error";
+    case StatusCode::kOk:
+      return "ok";
+    case StatusCode::kInvalidArgument:
+      return "invalid argument";
+    case StatusCode::kNotFound:
+      return "not found";
+    case StatusCode::kCorrupt:
+      return "corrupt";
+    case StatusCode::kUnsupported:
+      return "unsupported";
+    case StatusCode::kIoError:
+      return "i/o error";
+    case StatusCode::kAlreadyExists:
+      return "already exists";
+    case StatusCode::kBusy:
+      return "busy";
+    case StatusCode::kOutOfMemory:
+      return "out of memory";
+    case StatusCode::kInternal:
+      return "internal error";
   }
   return "unknown";
 }
 
 namespace detail {
 void die_on_value_of_error(const Status& status) {
-  std::fprintf(stderr, "pmp: value() of a failed Result: %s: %s\n",
-               status_code_name(status.code), status.message.c_str());
+  std::fprintf(stderr, "pmp: value() of a failed Result: %s: %s\n", status_code_name(status.code),
+               status.message.c_str());
   std::abort();
 }
 }  // namespace detail

@@ -74,9 +74,8 @@ BlockCache::Data BlockCache::allocate(size_t bytes) {
 }
 
 pmp::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, int64_t episode,
-                                                  int stream_id, const std::string& stream,
-                                                  size_t block_index,
-                                                  const formats::BlockRef& block) {
+                                              int stream_id, const std::string& stream,
+                                              size_t block_index, const formats::BlockRef& block) {
   const Key key{episode, stream_id, block_index};
   std::promise<pmp::Result<Data>> promise;
   std::shared_future<pmp::Result<Data>> waiting;
@@ -98,9 +97,8 @@ pmp::Result<BlockCache::Data> BlockCache::get(const formats::Dataset& dataset, i
   // own block cache is bypassed), so each block is decoded once while it stays cached here.
   Data buffer = allocate(block.raw_size);
   const pmp::Status s = dataset.read(episode, stream, block.begin, block.end,
-                                         const_cast<uint8_t*>(buffer.get()), block.raw_size);
-  pmp::Result<Data> result =
-      s.ok() ? pmp::Result<Data>(std::move(buffer)) : pmp::Result<Data>(s);
+                                     const_cast<uint8_t*>(buffer.get()), block.raw_size);
+  pmp::Result<Data> result = s.ok() ? pmp::Result<Data>(std::move(buffer)) : pmp::Result<Data>(s);
   promise.set_value(result);
   std::lock_guard lock(mutex_);
   if (s.ok()) decoded_bytes_ += int64_t(block.raw_size);

@@ -33,8 +33,8 @@ class BlockCache {
   /// unique per stream name) of `episode`. Errors come from Dataset::read and name the
   /// dataset, episode, stream and chunk.
   pmp::Result<Data> get(const formats::Dataset& dataset, int64_t episode, int stream_id,
-                            const std::string& stream, size_t block_index,
-                            const formats::BlockRef& block);
+                        const std::string& stream, size_t block_index,
+                        const formats::BlockRef& block);
 
   int64_t hits() const;
   int64_t misses() const;

@@ -1,11 +1,12 @@
 // LoaderConfig: defaults, validation and JSON.
 #include "pmp/datasets/config.hpp"
-#include "pmp/core/json_reader.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <set>
 #include <stdexcept>
+
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::datasets {
 
@@ -349,8 +350,8 @@ json LoaderConfig::to_json() const {
           {"pointmaps", kPointmapNames.name(pointmaps)},
           {"min_depth", min_depth},
           {"max_depth", std::isfinite(max_depth) ? json(max_depth) : json(nullptr)},
-          {"workspace", workspace ? json{{"min", workspace->min}, {"max", workspace->max}}
-                                  : json(nullptr)},
+          {"workspace",
+           workspace ? json{{"min", workspace->min}, {"max", workspace->max}} : json(nullptr)},
           {"augment",
            {{"shift_pad", shift},
             {"brightness", augment.brightness},

@@ -2,6 +2,8 @@
 // batches in order.
 #include "pmp/datasets/loader.hpp"
 
+#include <sys/mman.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -13,15 +15,13 @@
 #include <new>
 #include <thread>
 
-#include <sys/mman.h>
-
 #include "block_cache.hpp"
+#include "pmp/core/error.hpp"
+#include "pmp/core/random.hpp"
+#include "pmp/core/text.hpp"
 #include "pmp/datasets/augment.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/preprocess/pointmap.hpp"
-#include "pmp/core/random.hpp"
-#include "pmp/core/text.hpp"
-#include "pmp/core/error.hpp"
 
 namespace pmp::datasets {
 
@@ -35,7 +35,6 @@ using formats::StreamSpec;
 constexpr size_t kAlign = 64;  // bytes; every tensor starts on a cache line (and AVX-512 load)
 
 size_t align_up(size_t n) { return (n + kAlign - 1) / kAlign * kAlign; }
-
 
 /// How stored step bytes become delivered step bytes.
 enum class Convert { kCopy, kHalfToFloat, kDoubleToFloat, kDepthToMetres };
@@ -66,7 +65,7 @@ struct Plan {
   int height = 0, width = 0;
   size_t pixel_bytes = 0;
   bool normalized = false;
-  bool blank = false;  ///< LoaderConfig::blank: delivered as zeros
+  bool blank = false;                 ///< LoaderConfig::blank: delivered as zeros
   size_t offset = 0, pad_offset = 0;  ///< of its tensor and its pad mask in a batch's storage
 };
 
@@ -226,8 +225,8 @@ struct Loader::Impl {
   Status build_normalization();
   Status build_relative_actions();
   /// actions: `steps` rows of the action key (raw units); subtracts the state at `step`.
-  Status make_actions_relative(const EpisodeInfo& e, int64_t step, uint8_t* actions,
-                               size_t steps, Scratch& scratch);
+  Status make_actions_relative(const EpisodeInfo& e, int64_t step, uint8_t* actions, size_t steps,
+                               Scratch& scratch);
   void build_layout();
   Status check_position(const Position& p);
 
@@ -388,9 +387,9 @@ Status Loader::Impl::build_relative_actions() {
   const auto n = int64_t(cfg.relative_actions);
   if (n == 0) return OkStatus();
   auto bad = [&](const std::string& why) {
-    return make_error(StatusCode::kInvalidArgument,
-                      who() + ": loader config 'relative_actions' = " + std::to_string(n) + ": " +
-                          why);
+    return make_error(
+        StatusCode::kInvalidArgument,
+        who() + ": loader config 'relative_actions' = " + std::to_string(n) + ": " + why);
   };
   bool found_action = false, found_state = false;
   for (size_t i = 0; i < plans.size(); ++i) {
@@ -780,8 +779,8 @@ Result<std::unique_ptr<Loader>> Loader::create(std::shared_ptr<const formats::Da
       if (k == entry || (entry.ends_with('/') && k.starts_with(entry))) p.blank = matched = true;
     }
     if (!matched)
-      return make_error(StatusCode::kInvalidArgument,
-                        m.who() + ": loader.blank: '" + entry + "' matches no key the loader reads");
+      return make_error(StatusCode::kInvalidArgument, m.who() + ": loader.blank: '" + entry +
+                                                          "' matches no key the loader reads");
   }
   PMP_RETURN_IF_ERROR(m.build_normalization());
   PMP_RETURN_IF_ERROR(m.build_relative_actions());

@@ -64,25 +64,24 @@ pmp::Result<Normalization> Normalization::from_dataset(
 }
 
 pmp::Result<Normalization> Normalization::for_reader(const formats::Dataset& ds,
-                                                         const LoaderConfig& config) {
+                                                     const LoaderConfig& config) {
   auto loaded = from_dataset(ds, config.normalize);
   if (loaded.ok() && config.workspace)
     for (const KeyConfig& k : config.keys())
       if (is_pointmap_key(k.stream))
         loaded->set(k.stream, box_normalizer(*config.workspace), NormMode::kBox);
-  if (!loaded.ok() || config.relative_actions == 0 || !loaded->has(config.action))
-    return loaded;
+  if (!loaded.ok() || config.relative_actions == 0 || !loaded->has(config.action)) return loaded;
   Normalization out = std::move(loaded).value();
   const auto n = size_t(config.relative_actions);
-  const std::string who = "dataset " + ds.path().string() + ": loader config 'relative_actions' = " +
-                          std::to_string(n) + ": ";
+  const std::string who = "dataset " + ds.path().string() +
+                          ": loader config 'relative_actions' = " + std::to_string(n) + ": ";
   const auto* action = ds.stream(config.action);
   const auto* state = ds.stream("state");
   if (!action || !state || action->shape.size() != 1 || state->shape.size() != 1 ||
       size_t(action->shape[0]) < n || size_t(state->shape[0]) < n)
-    return make_error(StatusCode::kInvalidArgument,
-                      who + "needs vector streams '" + config.action + "' and 'state' of at least " +
-                          std::to_string(n) + " values each");
+    return make_error(StatusCode::kInvalidArgument, who + "needs vector streams '" + config.action +
+                                                        "' and 'state' of at least " +
+                                                        std::to_string(n) + " values each");
   std::vector<int64_t> offsets;
   for (const KeyConfig& k : config.keys())
     if (k.stream == config.action) offsets = k.offsets;
@@ -118,8 +117,7 @@ json Normalization::to_json() const {
   for (const auto& [key, e] : entries_) {
     preprocess::Normalizers one;
     one.streams[key] = e.normalizer;
-    j[key] = {{"mode", mode_name(e.mode)},
-              {"normalizer", preprocess::to_json(one)[key]}};
+    j[key] = {{"mode", mode_name(e.mode)}, {"normalizer", preprocess::to_json(one)[key]}};
   }
   return j;
 }

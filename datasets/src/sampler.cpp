@@ -7,8 +7,8 @@
 #include <set>
 #include <tuple>
 
-#include "pmp/core/random.hpp"
 #include "pmp/core/json_reader.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::datasets {
 
@@ -143,9 +143,10 @@ pmp::Result<SampleIndex> SampleIndex::build(const formats::Dataset& ds, const In
       if (auto it = e.blocks.find(o.unit_stream); it != e.blocks.end()) unit_blocks = it->second;
     } else {
       allowed.emplace_back(0, episodes.num_steps(size_t(index)));
-      episodes.for_each_block(size_t(index), [&](std::string_view stream, const formats::BlockRef& b) {
-        if (stream == o.unit_stream) unit_blocks.push_back(b);
-      });
+      episodes.for_each_block(size_t(index),
+                              [&](std::string_view stream, const formats::BlockRef& b) {
+                                if (stream == o.unit_stream) unit_blocks.push_back(b);
+                              });
     }
     if (unit_blocks.empty() && episodes.num_steps(size_t(index)) > 0)
       return make_error(StatusCode::kNotFound,
@@ -254,7 +255,7 @@ ShardRange shard_range(int64_t n, int world, int rank) {
 }
 
 pmp::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& ds,
-                                                      const LoaderConfig& c) {
+                                                  const LoaderConfig& c) {
   const auto& episodes = ds.episodes();
   const std::string who = "dataset " + ds.path().string() + ": ";
   std::set<int64_t> chosen;

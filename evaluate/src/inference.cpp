@@ -11,9 +11,9 @@
 #include <cstring>
 #include <mutex>
 
+#include "pmp/core/time.hpp"
 #include "pmp/evaluate/prepare.hpp"
 #include "pmp/preprocess/pointmap.hpp"
-#include "pmp/core/time.hpp"
 
 namespace pmp::evaluate {
 namespace {
@@ -203,7 +203,8 @@ PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions
   m.variant = train::to_string(v);
   m.normalization = p.normalization.to_json();
   m.policy_config = train::policy_config_to_json(cfg);
-  m.checkpoint = {{"file", p.file.string()}, {"step", p.step}, {"dataset", train::to_json(p.dataset)}};
+  m.checkpoint = {
+      {"file", p.file.string()}, {"step", p.step}, {"dataset", train::to_json(p.dataset)}};
   return m;
 }
 
@@ -351,9 +352,9 @@ ActionChunk PolicyRunner::act(const RawObservation& obs, std::optional<uint64_t>
         if (s.options.sample_reduce == RunnerOptions::SampleReduce::kMean) {
           x = x.mean(1);
         } else {  // per observation, the sample with the least summed squared distance
-          const auto flat = x.flatten(2);                                     // {B, N, H A}
+          const auto flat = x.flatten(2);                                           // {B, N, H A}
           const auto dist = (flat.unsqueeze(2) - flat.unsqueeze(1)).pow(2).sum(3);  // {B, N, N}
-          const auto medoid = dist.sum(2).argmin(1);                          // {B}
+          const auto medoid = dist.sum(2).argmin(1);                                // {B}
           const auto rows = torch::arange(x.size(0));
           const int64_t k = std::clamp<int64_t>(s.options.medoid_neighbours, 1, x.size(1));
           // The medoid is its own nearest (distance 0), so it is always among the k.

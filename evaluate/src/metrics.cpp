@@ -207,7 +207,9 @@ nlohmann::json ChunkErrors::to_json() const {
     }
     return out;
   };
-  auto value = [](double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr); };
+  auto value = [](double x) {
+    return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr);
+  };
   return {{"actions", int64_t(count_)},
           {"action_rms", value(rms())},
           {"along_path_rms", value(along_rms())},

@@ -178,8 +178,7 @@ struct ProbeSums {
     out["per_task"] = json::object();
     for (const auto& [name, s] : by_task) out["per_task"][name] = s.to_json();
     out["first_step_per_task"] = json::object();
-    for (const auto& [name, s] : first_step_by_task)
-      out["first_step_per_task"][name] = s.to_json();
+    for (const auto& [name, s] : first_step_by_task) out["first_step_per_task"][name] = s.to_json();
     return out;
   }
 };
@@ -231,8 +230,8 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
                                   ": expected rgb, pointmap, state, object_state or language");
     if (!reads_input(cfg, options.ablate))
       throw std::invalid_argument("--ablate " + options.ablate + ": the " +
-                                  train::to_string(cfg.variant) + " policy of " +
-                                  run_dir.string() + " does not read it");
+                                  train::to_string(cfg.variant) + " policy of " + run_dir.string() +
+                                  " does not read it");
   }
   // A random order, so that a batch mixes episodes and a permutation across it really swaps
   // one scene's input for another's (storage order would swap neighbouring steps).

@@ -1,5 +1,4 @@
 // results.json: writing, reading and checking pmp eval results.
-#include "pmp/core/file.hpp"
 #include "pmp/evaluate/results.hpp"
 
 #include <fstream>
@@ -7,6 +6,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "pmp/core/file.hpp"
 #include "pmp/plot/plot.hpp"
 
 namespace pmp::evaluate {

@@ -10,15 +10,15 @@
 #include <exception>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <span>
-#include <mutex>
 #include <stdexcept>
 #include <thread>
 
+#include "pmp/core/time.hpp"
 #include "pmp/plot/plot.hpp"
 #include "pmp/preprocess/pointmap.hpp"
-#include "pmp/core/time.hpp"
 
 namespace pmp::evaluate {
 
@@ -547,7 +547,8 @@ struct TeacherSums {
       }
       double sq = 0;
       for (int64_t d = 0; d < A; ++d) {
-        const double e = double(ep.chunks[size_t(t)].at(0)[d]) - double(ep.labels[size_t(t)][size_t(d)]);
+        const double e =
+            double(ep.chunks[size_t(t)].at(0)[d]) - double(ep.labels[size_t(t)][size_t(d)]);
         sq += e * e;
       }
       step_sq[size_t(t)] += sq;
@@ -574,8 +575,7 @@ nlohmann::json teacher_forced_suite(const TeacherForcedOptions& options,
   if (tasks.empty())
     for (const auto& t : sim::tasks()) tasks.push_back(t.name);
   for (const auto& t : tasks) (void)sim::task_info(t);  // throws listing the known names
-  if (options.episodes < 1)
-    throw std::invalid_argument("teacher forcing: episodes must be >= 1");
+  if (options.episodes < 1) throw std::invalid_argument("teacher forcing: episodes must be >= 1");
   std::vector<std::pair<int, int>> jobs;
   for (int t = 0; t < int(tasks.size()); ++t)
     for (int e = 0; e < options.episodes; ++e) jobs.emplace_back(t, e);

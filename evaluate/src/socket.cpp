@@ -115,7 +115,8 @@ Fd connect_tcp(const std::string& host, uint16_t port, double timeout_s) {
     if (rc != 0 && errno == EINPROGRESS) {
       const auto deadline =
           Clock::now() + std::chrono::microseconds(int64_t(std::max(0.001, timeout_s) * 1e6));
-      if (wait_for(fd.get(), POLLOUT, deadline, -1) != IoResult::kOk) return std::string("timed out");
+      if (wait_for(fd.get(), POLLOUT, deadline, -1) != IoResult::kOk)
+        return std::string("timed out");
       int err = 0;
       socklen_t len = sizeof err;
       ::getsockopt(fd.get(), SOL_SOCKET, SO_ERROR, &err, &len);

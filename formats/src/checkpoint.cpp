@@ -13,10 +13,10 @@
 #include <stdexcept>
 
 #include "file_io.hpp"
-#include "pmp/core/json_reader.hpp"
 #include "layout.hpp"
 #include "manifest_json.hpp"
 #include "pmp/core/file.hpp"
+#include "pmp/core/json_reader.hpp"
 #include "pmp/formats/codec.hpp"
 
 namespace pmp::formats::detail {
@@ -25,12 +25,12 @@ static_assert(std::endian::native == std::endian::little,
               "checkpoint rows are little-endian and read in place");
 
 namespace fs = std::filesystem;
-using nlohmann::json;
 using fields::FieldError;
 using fields::get;
 using fields::get_array;
 using fields::get_as;
 using fields::get_object;
+using nlohmann::json;
 
 namespace {
 
@@ -141,7 +141,8 @@ std::string CheckpointBuilder::finish() {
   const std::string_view parts[kCheckpointSections] = {
       meta, bytes_of(episodes_.data(), episodes_.size() * sizeof(EpisodeRow)),
       bytes_of(blocks_.data(), blocks_.size() * sizeof(BlockRow)),
-      bytes_of(order.data(), order.size() * sizeof(uint64_t)), bytes_of(heap_.data(), heap_.size())};
+      bytes_of(order.data(), order.size() * sizeof(uint64_t)),
+      bytes_of(heap_.data(), heap_.size())};
   std::string out(sizeof h, '\0');
   for (int s = 0; s < kCheckpointSections; ++s) {
     while (out.size() % 8) out.push_back('\0');  // rows stay 8-byte aligned in the mapping
@@ -219,7 +220,8 @@ Result<std::shared_ptr<const CheckpointIndex>> CheckpointIndex::open(const fs::p
     if (sec.offset < expect || sec.offset - expect >= 8)
       return corrupt(std::string(names[s]) + " is not where the previous section ends");
     for (uint64_t b = expect; b < sec.offset; ++b)
-      if (index->data_[b] != 0) return corrupt("non-zero padding before the " + std::string(names[s]));
+      if (index->data_[b] != 0)
+        return corrupt("non-zero padding before the " + std::string(names[s]));
     expect = sec.offset + sec.size;
   }
   if (expect != index->size_)
@@ -285,7 +287,8 @@ Result<std::shared_ptr<const CheckpointIndex>> CheckpointIndex::open(const fs::p
     int64_t stream = -1;
     for (uint64_t r = e.first_block; r < e.first_block + e.block_count; ++r) {
       const BlockRow& b = index->block_rows_[r];
-      if (b.stream >= streams || b.file >= m.files.size()) return bad("stream or file index out of range");
+      if (b.stream >= streams || b.file >= m.files.size())
+        return bad("stream or file index out of range");
       if (int64_t(b.stream) != stream) {
         if (int64_t(b.stream) < stream || (stream >= 0 && next != e.num_steps))
           return bad("blocks must cover each stream's steps in order without gaps");
@@ -350,8 +353,8 @@ EpisodeInfo CheckpointIndex::decode(size_t i) const {
 
 BlockRef CheckpointIndex::block_ref(const BlockRow& b) const {
   const StreamSpec& spec = *stream_specs_[b.stream];
-  return {b.file, b.offset, b.size, uint64_t(b.end - b.begin) * uint64_t(spec.step_bytes()),
-          b.begin, b.end, b.crc32c};
+  return {b.file,  b.offset, b.size,  uint64_t(b.end - b.begin) * uint64_t(spec.step_bytes()),
+          b.begin, b.end,    b.crc32c};
 }
 
 }  // namespace pmp::formats::detail

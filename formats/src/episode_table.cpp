@@ -97,8 +97,8 @@ int64_t EpisodeTable::num_steps(size_t index) const {
 
 void EpisodeTable::for_each_block(
     size_t index, const std::function<void(std::string_view, const BlockRef&)>& f) const {
-  const EpisodeInfo* decoded =
-      index >= base_count_ ? &tail_[index - base_count_] : slots_[index].load(std::memory_order_acquire);
+  const EpisodeInfo* decoded = index >= base_count_ ? &tail_[index - base_count_]
+                                                    : slots_[index].load(std::memory_order_acquire);
   if (decoded) {
     for (const auto& [stream, blocks] : decoded->blocks)
       for (const auto& b : blocks) f(stream, b);

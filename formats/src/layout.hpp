@@ -26,8 +26,8 @@ inline constexpr uint64_t kDataHeaderBytes = 16;
 /// ".pmpc" (checkpoint).
 inline std::string version_file_name(int64_t version, std::string_view ext) {
   char name[48];
-  std::snprintf(name, sizeof name, "v%08lld%.*s", static_cast<long long>(version),
-                int(ext.size()), ext.data());
+  std::snprintf(name, sizeof name, "v%08lld%.*s", static_cast<long long>(version), int(ext.size()),
+                ext.data());
   return name;
 }
 

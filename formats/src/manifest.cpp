@@ -5,22 +5,20 @@
 #include <cstdio>
 #include <set>
 
-#include "pmp/core/json_reader.hpp"
 #include "manifest_json.hpp"
+#include "pmp/core/json_reader.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
 
 namespace pmp::formats {
 
-using nlohmann::json;
 using fields::FieldError;
 using fields::get;
 using fields::get_array;
 using fields::get_object;
+using nlohmann::json;
 
-const EpisodeInfo* Manifest::find_episode(std::string_view key) const {
-  return episodes.find(key);
-}
+const EpisodeInfo* Manifest::find_episode(std::string_view key) const { return episodes.find(key); }
 
 namespace detail {
 
@@ -31,9 +29,8 @@ std::string frame(std::string_view magic, int format_version, std::string body) 
   return header + body;
 }
 
-Result<std::string_view> unframe(std::string_view bytes, std::string_view magic,
-                                 int newest_version, const std::string& where,
-                                 int* format_version_out) {
+Result<std::string_view> unframe(std::string_view bytes, std::string_view magic, int newest_version,
+                                 const std::string& where, int* format_version_out) {
   auto corrupt = [&](const std::string& why) {
     return make_error(StatusCode::kCorrupt, where + ": " + why);
   };
@@ -72,8 +69,8 @@ Result<std::string_view> unframe(std::string_view bytes, std::string_view magic,
 }
 
 json stream_to_json(const StreamSpec& s) {
-  return {{"dtype", dtype_name(s.dtype)}, {"shape", s.shape},
-          {"codec", codec_name(s.codec)}, {"level", s.level},
+  return {{"dtype", dtype_name(s.dtype)},    {"shape", s.shape},
+          {"codec", codec_name(s.codec)},    {"level", s.level},
           {"filter", filter_name(s.filter)}, {"attrs", s.attrs}};
 }
 
@@ -98,9 +95,14 @@ StreamSpec stream_from_json(const std::string& name, const json& j, const std::s
 }
 
 json intrinsics_to_json(const Intrinsics& c) {
-  return {{"fx", c.fx}, {"fy", c.fy}, {"cx", c.cx}, {"cy", c.cy},
-          {"width", c.width}, {"height", c.height},
-          {"distortion_model", c.distortion_model}, {"distortion", c.distortion},
+  return {{"fx", c.fx},
+          {"fy", c.fy},
+          {"cx", c.cx},
+          {"cy", c.cy},
+          {"width", c.width},
+          {"height", c.height},
+          {"distortion_model", c.distortion_model},
+          {"distortion", c.distortion},
           {"convention", c.convention}};
 }
 
@@ -129,8 +131,8 @@ json episode_aux_to_json(const EpisodeInfo& e) {
     if (!l.embedding.empty()) seg["embedding"] = l.embedding;
     language.push_back(std::move(seg));
   }
-  return {{"metadata", e.metadata}, {"cameras", std::move(cameras)},
-          {"language", std::move(language)}};
+  return {
+      {"metadata", e.metadata}, {"cameras", std::move(cameras)}, {"language", std::move(language)}};
 }
 
 void episode_aux_from_json(const json& j, EpisodeInfo& e, const std::string& path) {
@@ -163,9 +165,8 @@ json blocks_to_json(const std::vector<BlockRef>& refs) {
   return list;
 }
 
-std::vector<BlockRef> blocks_from_json(const json& list, const StreamSpec& spec,
-                                       size_t file_count, int64_t num_steps,
-                                       const std::string& bp) {
+std::vector<BlockRef> blocks_from_json(const json& list, const StreamSpec& spec, size_t file_count,
+                                       int64_t num_steps, const std::string& bp) {
   if (!list.is_array()) throw FieldError(bp + ": expected an array");
   std::vector<BlockRef> refs;
   refs.reserve(list.size());
@@ -180,15 +181,15 @@ std::vector<BlockRef> blocks_from_json(const json& list, const StreamSpec& spec,
     r.begin = fields::get_as<int64_t>(b[4], bp + "[].begin");
     r.end = fields::get_as<int64_t>(b[5], bp + "[].end");
     r.crc32c = fields::get_as<uint32_t>(b[6], bp + "[].crc32c");
-    const std::string where = bp + " steps [" + std::to_string(r.begin) + ", " +
-                              std::to_string(r.end) + ")";
+    const std::string where =
+        bp + " steps [" + std::to_string(r.begin) + ", " + std::to_string(r.end) + ")";
     if (r.file >= file_count) throw FieldError(where + ": file index out of range");
     if (r.begin != next || r.end <= r.begin)
       throw FieldError(where + ": blocks must cover the steps in order without gaps");
     const uint64_t expected = uint64_t(r.end - r.begin) * uint64_t(spec.step_bytes());
     if (r.raw_size != expected)
-      throw FieldError(where + ": raw size " + std::to_string(r.raw_size) + " != " +
-                       std::to_string(expected) + " for the declared shape");
+      throw FieldError(where + ": raw size " + std::to_string(r.raw_size) +
+                       " != " + std::to_string(expected) + " for the declared shape");
     if (r.offset > (uint64_t(1) << 50) || r.size > (uint64_t(1) << 40))
       throw FieldError(where + ": offset or size out of range");
     next = r.end;

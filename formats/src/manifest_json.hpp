@@ -5,10 +5,9 @@
 
 #include <cstdint>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/formats/dataset.hpp"
 
@@ -18,9 +17,8 @@ namespace pmp::formats::detail {
 std::string frame(std::string_view magic, int format_version, std::string body);
 /// Checks the header of a framed file and returns its body. Errors (kCorrupt, or
 /// kUnsupported for a newer format) start with `where`. `format_version` receives the version.
-Result<std::string_view> unframe(std::string_view bytes, std::string_view magic,
-                                 int newest_version, const std::string& where,
-                                 int* format_version);
+Result<std::string_view> unframe(std::string_view bytes, std::string_view magic, int newest_version,
+                                 const std::string& where, int* format_version);
 
 nlohmann::json stream_to_json(const StreamSpec& s);
 StreamSpec stream_from_json(const std::string& name, const nlohmann::json& j,
@@ -45,8 +43,8 @@ std::vector<BlockRef> blocks_from_json(const nlohmann::json& list, const StreamS
 /// An episode in full (v1 manifests, v2 log records).
 nlohmann::json episode_to_json(const EpisodeInfo& e);
 EpisodeInfo episode_from_json(const nlohmann::json& j, int64_t index,
-                              const std::map<std::string, StreamSpec>& streams,
-                              size_t file_count, const std::string& path);
+                              const std::map<std::string, StreamSpec>& streams, size_t file_count,
+                              const std::string& path);
 
 /// One stream's statistics, checked against its declaration in `streams`.
 StreamStats stats_from_json(const std::string& name, const nlohmann::json& j,

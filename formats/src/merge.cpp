@@ -2,12 +2,12 @@
 // references in one new manifest. No block is decoded.
 #include <set>
 
-#include "file_io.hpp"
-#include "pmp/core/time.hpp"
-#include "pmp/core/file.hpp"
-#include "layout.hpp"
-#include "pmp/formats/dataset.hpp"
 #include "checkpoint.hpp"
+#include "file_io.hpp"
+#include "layout.hpp"
+#include "pmp/core/file.hpp"
+#include "pmp/core/time.hpp"
+#include "pmp/formats/dataset.hpp"
 
 namespace pmp::formats {
 
@@ -51,8 +51,8 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
     }
     for (const auto& e : m.episodes)
       if (!keys.insert(e.key).second)
-        return merge_error(out, "episode '" + e.key + "' of " + in.string() +
-                                    " is also in an earlier input");
+        return merge_error(
+            out, "episode '" + e.key + "' of " + in.string() + " is also in an earlier input");
     files_total += m.files.size();
     sources.push_back(std::move(dataset).value());
   }
@@ -81,7 +81,8 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
       if (ec) {
         ec.clear();
         fs::copy_file(from, to, ec);
-        if (ec) return merge_error(out, "cannot link or copy " + from.string() + ": " + ec.message());
+        if (ec)
+          return merge_error(out, "cannot link or copy " + from.string() + ": " + ec.message());
         PMP_RETURN_IF_ERROR(pmp::fsync_path(to));
         ++report.files_copied;
       } else {
@@ -102,9 +103,8 @@ Result<MergeReport> merge_datasets(const fs::path& out, const std::vector<fs::pa
   // Normalisers are derived from statistics of one input; the merged ones differ.
   if (merged.attrs.is_object() && merged.attrs.contains("normalizers")) {
     merged.attrs.erase("normalizers");
-    report.notes.push_back(
-        "stored normalisers dropped: recompute them with `pmp preprocess " + out.string() +
-        " stats`");
+    report.notes.push_back("stored normalisers dropped: recompute them with `pmp preprocess " +
+                           out.string() + " stats`");
   }
   if (!merged.attrs.is_object()) merged.attrs = nlohmann::json::object();
   merged.attrs["merged_from"] = merged_from;

@@ -69,9 +69,8 @@ struct Dataset::Impl {
       f.fd = pmp::Fd(::open(p.c_str(), O_RDONLY | O_CLOEXEC));
       if (!f.fd) {
         f.status = errno == ENOENT
-                       ? make_error(StatusCode::kNotFound, "data file data/" +
-                                                               manifest.files[index] +
-                                                               " is missing")
+                       ? make_error(StatusCode::kNotFound,
+                                    "data file data/" + manifest.files[index] + " is missing")
                        : pmp::errno_error("cannot open data file", p);
         return;
       }
@@ -95,17 +94,17 @@ struct Dataset::Impl {
   }
 
   /// Reads the stored bytes of a block, checks the checksum, decodes into `out`.
-  Status decode(int64_t episode, std::string_view stream, const StreamSpec& spec,
-                const BlockRef& b, std::span<uint8_t> out) const {
+  Status decode(int64_t episode, std::string_view stream, const StreamSpec& spec, const BlockRef& b,
+                std::span<uint8_t> out) const {
     const DataFile& f = data_file(b.file);
     auto fail = [&](StatusCode code, const std::string& why) {
       return make_error(code, describe(episode, stream, b) + ": " + why);
     };
     if (!f.status.ok()) return fail(f.status.code, f.status.message);
     if (b.offset < layout::kDataHeaderBytes || b.offset + b.size > f.size)
-      return fail(StatusCode::kCorrupt,
-                  "block of " + std::to_string(b.size) + " bytes lies past the end of the " +
-                      std::to_string(f.size) + "-byte file (truncated)");
+      return fail(StatusCode::kCorrupt, "block of " + std::to_string(b.size) +
+                                            " bytes lies past the end of the " +
+                                            std::to_string(f.size) + "-byte file (truncated)");
     static thread_local std::vector<uint8_t> stored;
     stored.resize(b.size);
     Status s = pmp::pread_exact(f.fd.get(), stored.data(), b.size, b.offset, "read");
@@ -272,8 +271,8 @@ Result<Array> Dataset::read_array(int64_t episode, std::string_view stream, int6
                                   int64_t end) const {
   const StreamSpec* spec = this->stream(stream);
   if (!spec)
-    return make_error(StatusCode::kNotFound, "dataset " + impl_->path.string() +
-                                                 ": no stream '" + std::string(stream) + "'");
+    return make_error(StatusCode::kNotFound, "dataset " + impl_->path.string() + ": no stream '" +
+                                                 std::string(stream) + "'");
   if (end < begin) return make_error(StatusCode::kInvalidArgument, "end < begin");
   Array a;
   a.dtype = spec->dtype;
@@ -328,8 +327,8 @@ int64_t Dataset::verify(const std::function<void(const std::string&)>& problem,
     const ChunkView& chunk = chunks[i];
     for (const auto& [stream, b] : chunk.blocks) {
       buffer.resize(b->raw_size);
-      Status s = impl_->decode(chunk.episode, stream, impl_->manifest.streams.at(stream), *b,
-                               buffer);
+      Status s =
+          impl_->decode(chunk.episode, stream, impl_->manifest.streams.at(stream), *b, buffer);
       if (!s.ok()) {
         ++problems;
         problem(s.message);

@@ -44,7 +44,8 @@ Status set_aside(const fs::path& from, const std::function<void(const std::strin
   fs::create_directories(dir, ec);
   const fs::path to = dir / from.filename();
   fs::rename(from, to, ec);
-  if (ec) return make_error(StatusCode::kIoError, "cannot move " + from.string() + ": " + ec.message());
+  if (ec)
+    return make_error(StatusCode::kIoError, "cannot move " + from.string() + ": " + ec.message());
   action("moved unreadable " + from.string() + " to " + to.string() + " (" + why + ")");
   (void)pmp::fsync_path(from.parent_path());
   return OkStatus();
@@ -55,8 +56,9 @@ Status set_aside(const fs::path& from, const std::function<void(const std::strin
 std::vector<fs::path> uncommitted_files(const fs::path& path) {
   std::vector<fs::path> out;
   std::error_code ec;
-  const std::pair<const char*, const char*> index_dirs[] = {
-      {layout::kVersionsDir, ".pmpm"}, {layout::kLogDir, ".pmpl"}, {layout::kCheckpointsDir, ".pmpc"}};
+  const std::pair<const char*, const char*> index_dirs[] = {{layout::kVersionsDir, ".pmpm"},
+                                                            {layout::kLogDir, ".pmpl"},
+                                                            {layout::kCheckpointsDir, ".pmpc"}};
   for (const auto& [dir, ext] : index_dirs)
     for (const auto& entry : fs::directory_iterator(path / dir, ec)) {
       const auto name = entry.path().filename().string();
@@ -89,8 +91,8 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
     for (auto versions = listing.manifests; !versions.empty(); versions.pop_back()) {
       auto opened = Dataset::open(path, {.version = versions.back(), .cache_bytes = 0});
       if (opened.ok() || opened.status().code != StatusCode::kCorrupt) break;
-      PMP_RETURN_IF_ERROR(set_aside(layout::manifest_path(path, versions.back()), action,
-                                    opened.status().message));
+      PMP_RETURN_IF_ERROR(
+          set_aside(layout::manifest_path(path, versions.back()), action, opened.status().message));
       moved = true;
     }
   } else if (listing.format() == 2) {
@@ -106,8 +108,8 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
     for (auto log = detail::list_storage(path).log; !log.empty(); log.pop_back()) {
       auto opened = Dataset::open(path, {.version = -1, .cache_bytes = 0});
       if (opened.ok() || opened.status().code != StatusCode::kCorrupt) break;
-      PMP_RETURN_IF_ERROR(set_aside(layout::log_path(path, log.back()), action,
-                                    opened.status().message));
+      PMP_RETURN_IF_ERROR(
+          set_aside(layout::log_path(path, log.back()), action, opened.status().message));
       moved = true;
     }
   }
@@ -120,7 +122,9 @@ Status repair_dataset(const fs::path& path, const std::function<void(const std::
       continue;
     }
     fs::remove(file, ec);
-    if (ec) return make_error(StatusCode::kIoError, "cannot remove " + file.string() + ": " + ec.message());
+    if (ec)
+      return make_error(StatusCode::kIoError,
+                        "cannot remove " + file.string() + ": " + ec.message());
     action("removed uncommitted " + file.string());
   }
   (void)pmp::fsync_path(path / layout::kDataDir);

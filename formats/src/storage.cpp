@@ -5,19 +5,19 @@
 
 #include "checkpoint.hpp"
 #include "file_io.hpp"
-#include "pmp/core/json_reader.hpp"
 #include "layout.hpp"
 #include "manifest_json.hpp"
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::formats {
 
 namespace fs = std::filesystem;
-using nlohmann::json;
 using fields::FieldError;
 using fields::get;
 using fields::get_array;
 using fields::get_as;
 using fields::get_object;
+using nlohmann::json;
 
 namespace detail {
 
@@ -68,7 +68,8 @@ namespace {
 Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool& vanished) {
   const Listing listing = list_storage(root);
   const std::string who = "dataset " + root.string();
-  if (listing.format() == 0) return not_found(root, "no committed version (no log/, checkpoints/ or versions/)");
+  if (listing.format() == 0)
+    return not_found(root, "no committed version (no log/, checkpoints/ or versions/)");
   const int64_t latest = listing.latest();
   const int64_t want = version < 0 ? latest : version;
   if (want < 1 || want > latest)
@@ -80,8 +81,8 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
     auto bytes = read_file(path);
     if (!bytes.ok()) vanished = bytes.status().code == StatusCode::kNotFound;
     if (!bytes.ok())
-      return make_error(bytes.status().code, who + ": version " + std::to_string(want) + ": " +
-                                                 bytes.status().message);
+      return make_error(bytes.status().code,
+                        who + ": version " + std::to_string(want) + ": " + bytes.status().message);
     auto m = parse_manifest(*bytes, path.string());
     if (!m.ok()) return make_error(m.status().code, who + ": " + m.status().message);
     if (m->version != want)
@@ -104,10 +105,10 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
     }
     if (!index.ok() && index.status().code == StatusCode::kNotFound) vanished = true;
     if (first_error.ok())
-      first_error = index.ok() ? make_error(StatusCode::kCorrupt,
-                                               who + ": " + path.filename().string() +
-                                                   " claims another version")
-                                  : index.status();
+      first_error = index.ok()
+                        ? make_error(StatusCode::kCorrupt, who + ": " + path.filename().string() +
+                                                               " claims another version")
+                        : index.status();
   }
   Manifest m;
   m.format_version = 2;
@@ -122,10 +123,10 @@ Result<Manifest> load_listed_version(const fs::path& root, int64_t version, bool
     if (!bytes.ok()) {
       if (bytes.status().code == StatusCode::kNotFound) vanished = true;
       if (!first_error.ok()) return first_error;
-      return make_error(bytes.status().code == StatusCode::kNotFound ? StatusCode::kCorrupt
-                                                                     : bytes.status().code,
-                        who + ": version " + std::to_string(want) + " needs log record " +
-                            path.filename().string() + ": " + bytes.status().message);
+      return make_error(
+          bytes.status().code == StatusCode::kNotFound ? StatusCode::kCorrupt : bytes.status().code,
+          who + ": version " + std::to_string(want) + " needs log record " +
+              path.filename().string() + ": " + bytes.status().message);
     }
     Status s = apply_log_record(m, *bytes, who + ": log record " + path.filename().string(), keys);
     if (!s.ok()) return first_error.ok() ? s : first_error;
@@ -156,7 +157,8 @@ std::string serialize_log_record(const Manifest& m, const CommitDelta& d) {
                {"files_before", d.first_file},
                {"episodes_before", d.first_episode}};
   if (d.attrs) body["attrs"] = m.attrs;
-  body["files"] = std::vector<std::string>(m.files.begin() + std::ptrdiff_t(d.first_file), m.files.end());
+  body["files"] =
+      std::vector<std::string>(m.files.begin() + std::ptrdiff_t(d.first_file), m.files.end());
   json streams = json::object();
   for (const auto& name : d.streams) streams[name] = stream_to_json(m.streams.at(name));
   body["streams"] = std::move(streams);
@@ -171,7 +173,8 @@ std::string serialize_log_record(const Manifest& m, const CommitDelta& d) {
     for (const auto& [name, c] : e.cameras) cameras[name] = intrinsics_to_json(c);
     json blocks = json::object();
     for (const auto& stream : added) blocks[stream] = blocks_to_json(e.blocks.at(stream));
-    extends.push_back({{"index", index}, {"cameras", std::move(cameras)}, {"blocks", std::move(blocks)}});
+    extends.push_back(
+        {{"index", index}, {"cameras", std::move(cameras)}, {"blocks", std::move(blocks)}});
   }
   body["extends"] = std::move(extends);
   // Statistics of what this commit added, merged into the committed ones on replay (mean/M2
@@ -204,11 +207,13 @@ Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& 
     m.created_utc = get<std::string>(j, "created_utc", p);
     m.writer = get<std::string>(j, "writer", p);
     if (j.contains("attrs")) m.attrs = get_object(j, "attrs", p);
-    for (const auto& f : get_array(j, "files", p)) m.files.push_back(checked_file_name(f, p + ".files[]"));
+    for (const auto& f : get_array(j, "files", p))
+      m.files.push_back(checked_file_name(f, p + ".files[]"));
     for (const auto& [name, s] : get_object(j, "streams", p).items()) {
       StreamSpec spec = stream_from_json(name, s, p + ".streams." + name);
       auto it = m.streams.find(name);
-      if (it != m.streams.end() && (it->second.dtype != spec.dtype || it->second.shape != spec.shape))
+      if (it != m.streams.end() &&
+          (it->second.dtype != spec.dtype || it->second.shape != spec.shape))
         throw FieldError(p + ".streams." + name + ": redeclared with another dtype or shape");
       m.streams[name] = std::move(spec);
     }
@@ -232,8 +237,10 @@ Status apply_log_record(Manifest& m, std::string_view bytes, const std::string& 
         e.cameras[name] = intrinsics_from_json(c, xp + ".cameras." + name);
       for (const auto& [stream, list] : get_object(x, "blocks", xp).items()) {
         auto spec = m.streams.find(stream);
-        if (spec == m.streams.end()) throw FieldError(xp + ".blocks." + stream + ": stream is not declared");
-        if (e.has_stream(stream)) throw FieldError(xp + ".blocks." + stream + ": episode has it already");
+        if (spec == m.streams.end())
+          throw FieldError(xp + ".blocks." + stream + ": stream is not declared");
+        if (e.has_stream(stream))
+          throw FieldError(xp + ".blocks." + stream + ": episode has it already");
         e.blocks[stream] = blocks_from_json(list, spec->second, m.files.size(), e.num_steps,
                                             xp + ".blocks." + stream);
       }
@@ -258,8 +265,9 @@ void prune_storage(const fs::path& root, int keep_versions) {
   for (int64_t c : l.checkpoints)
     if (c <= oldest_kept) floor_checkpoint = c;
   if (l.checkpoints.size() >= 2)
-    floor_checkpoint = floor_checkpoint < 0 ? l.checkpoints[l.checkpoints.size() - 2]
-                                            : std::min(floor_checkpoint, l.checkpoints[l.checkpoints.size() - 2]);
+    floor_checkpoint = floor_checkpoint < 0
+                           ? l.checkpoints[l.checkpoints.size() - 2]
+                           : std::min(floor_checkpoint, l.checkpoints[l.checkpoints.size() - 2]);
   if (floor_checkpoint < 0) return;
   std::error_code ec;
   for (int64_t c : l.checkpoints)
@@ -333,7 +341,8 @@ int64_t verify_index(const fs::path& dataset,
       report(bytes.status());
       continue;
     }
-    auto body = detail::unframe(*bytes, "PMPL", kFormatVersion, "log record " + file.string(), nullptr);
+    auto body =
+        detail::unframe(*bytes, "PMPL", kFormatVersion, "log record " + file.string(), nullptr);
     if (!body.ok()) {
       report(body.status());
       continue;

@@ -32,8 +32,8 @@ Result<Manifest> load_version(const std::filesystem::path& root, int64_t version
 
 /// What a commit adds to the committed state; the writer keeps it between commits.
 struct CommitDelta {
-  size_t first_file = 0;     ///< files [first_file, size) are new
-  size_t first_episode = 0;  ///< episodes [first_episode, size) are new
+  size_t first_file = 0;          ///< files [first_file, size) are new
+  size_t first_episode = 0;       ///< episodes [first_episode, size) are new
   std::set<std::string> streams;  ///< declared since the last commit
   /// Statistics of what was added since the last commit, per stream (merged into the
   /// committed ones on replay).

@@ -3,8 +3,6 @@
 // pmp::Rng and a stateless pixel hash, so episodes are reproducible and independent.
 #include "pmp/formats/synthetic.hpp"
 
-#include "pmp/core/random.hpp"
-
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -12,6 +10,8 @@
 #include <limits>
 #include <set>
 #include <string_view>
+
+#include "pmp/core/random.hpp"
 
 namespace pmp::formats {
 

@@ -114,8 +114,8 @@ std::string validate_stream_spec(const StreamSpec& spec) {
   const auto kind = n.substr(0, n.find('/'));
   const bool has_camera = n.find('/') != std::string::npos;
   const auto& s = spec.shape;
-  const std::string what = "stream '" + n + "' (" + std::string(dtype_name(spec.dtype)) + " " +
-                           shape_text(s) + ")";
+  const std::string what =
+      "stream '" + n + "' (" + std::string(dtype_name(spec.dtype)) + " " + shape_text(s) + ")";
   if (kind == "rgb") {
     if (!has_camera) return what + ": name must be rgb/<camera>";
     if (spec.dtype != DType::kUInt8 || s.size() != 3 || s[2] != 3)
@@ -146,8 +146,7 @@ std::string validate_stream_spec(const StreamSpec& spec) {
   }
   if ((spec.codec == Codec::kPng || spec.codec == Codec::kJpeg) && spec.filter != Filter::kNone)
     return what + ": image codecs take no filter";
-  if (spec.codec == Codec::kJpeg && spec.dtype != DType::kUInt8)
-    return what + ": jpeg needs uint8";
+  if (spec.codec == Codec::kJpeg && spec.dtype != DType::kUInt8) return what + ": jpeg needs uint8";
   if (spec.codec == Codec::kPng && spec.dtype != DType::kUInt8 && spec.dtype != DType::kUInt16)
     return what + ": png needs uint8 or uint16";
   if (spec.codec == Codec::kPng || spec.codec == Codec::kJpeg) {

@@ -10,13 +10,13 @@
 #include <mutex>
 #include <set>
 
+#include "checkpoint.hpp"
 #include "file_io.hpp"
+#include "layout.hpp"
 #include "pmp/core/file.hpp"
 #include "pmp/core/time.hpp"
-#include "layout.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
-#include "checkpoint.hpp"
 #include "storage.hpp"
 #include "upgrade.hpp"
 
@@ -37,7 +37,7 @@ struct DatasetWriter::Impl {
   fs::path path;
   WriterOptions options;
   pmp::Fd lock;
-  Manifest manifest;         // committed state plus finished episodes
+  Manifest manifest;  // committed state plus finished episodes
   int64_t committed_version = 0;
   bool dirty = false;
   int finished_since_commit = 0;
@@ -130,7 +130,8 @@ struct DatasetWriter::Impl {
     manifest.writer = options.writer;
     Status written;
     if (options.format_version == 1) {
-      written = write_file_atomic(layout::manifest_path(path, version), serialize_manifest(manifest));
+      written =
+          write_file_atomic(layout::manifest_path(path, version), serialize_manifest(manifest));
     } else {
       const std::string record = detail::serialize_log_record(manifest, delta);
       written = write_file_atomic(layout::log_path(path, version), record);
@@ -169,7 +170,8 @@ struct DatasetWriter::Impl {
     // Open episode writers hold copies and indices, never references into the table, so the
     // table can be swapped under them.
     const fs::path file = layout::checkpoint_path(path, manifest.version);
-    auto index = detail::CheckpointIndex::open(file, where() + ": checkpoint " + file.filename().string());
+    auto index =
+        detail::CheckpointIndex::open(file, where() + ": checkpoint " + file.filename().string());
     if (!index.ok()) return index.status();
     manifest.episodes = EpisodeTable(std::move(index).value());
     return OkStatus();
@@ -193,7 +195,7 @@ struct EpisodeWriter::Impl {
   DatasetWriter::Impl* writer = nullptr;
   bool extend = false;  // adding streams to an existing episode
   bool finished = false;
-  EpisodeInfo info;     // for extend: a copy of the existing episode
+  EpisodeInfo info;  // for extend: a copy of the existing episode
   int64_t chunk_steps = 1;
   int64_t flushed = 0;  // steps written out as chunks
 
@@ -229,7 +231,8 @@ struct EpisodeWriter::Impl {
       c.blocks.push_back(ref);
       c.consumed += bytes;
       if (c.consumed * 2 >= c.buffer.size()) {  // compact rarely: moves less than it keeps
-        c.buffer.erase(c.buffer.begin(), c.buffer.begin() + static_cast<std::ptrdiff_t>(c.consumed));
+        c.buffer.erase(c.buffer.begin(),
+                       c.buffer.begin() + static_cast<std::ptrdiff_t>(c.consumed));
         c.consumed = 0;
       }
     }
@@ -267,21 +270,23 @@ Status EpisodeWriter::append(std::string_view stream, const void* data, size_t b
   auto& c = w.columns[it->second];
   const auto step_bytes = static_cast<size_t>(c.spec->step_bytes());
   if (bytes % step_bytes != 0)
-    return make_error(StatusCode::kInvalidArgument,
-                      w.where(stream) + ": " + std::to_string(bytes) +
-                          " bytes is not a whole number of " + std::to_string(step_bytes) +
-                          "-byte steps (" + std::string(dtype_name(c.spec->dtype)) + " shape [" +
-                          [&] {
-                            std::string s;
-                            for (size_t i = 0; i < c.spec->shape.size(); ++i)
-                              s += (i ? "," : "") + std::to_string(c.spec->shape[i]);
-                            return s;
-                          }() + "])");
+    return make_error(
+        StatusCode::kInvalidArgument,
+        w.where(stream) + ": " + std::to_string(bytes) + " bytes is not a whole number of " +
+            std::to_string(step_bytes) + "-byte steps (" + std::string(dtype_name(c.spec->dtype)) +
+            " shape [" +
+            [&] {
+              std::string s;
+              for (size_t i = 0; i < c.spec->shape.size(); ++i)
+                s += (i ? "," : "") + std::to_string(c.spec->shape[i]);
+              return s;
+            }() +
+            "])");
   const auto steps = static_cast<int64_t>(bytes / step_bytes);
   if (w.extend && c.appended + steps > w.info.num_steps)
-    return make_error(StatusCode::kInvalidArgument,
-                      w.where(stream) + ": more steps than the episode's " +
-                          std::to_string(w.info.num_steps));
+    return make_error(
+        StatusCode::kInvalidArgument,
+        w.where(stream) + ": more steps than the episode's " + std::to_string(w.info.num_steps));
   const auto* p = static_cast<const uint8_t*>(data);
   c.buffer.insert(c.buffer.end(), p, p + bytes);
   c.stats.add(data, steps);
@@ -390,9 +395,9 @@ Result<std::unique_ptr<DatasetWriter>> DatasetWriter::open(const fs::path& path,
   if (!lock.ok()) return lock.status();
   impl->lock = std::move(lock).value();
   if (options.format_version != 1 && options.format_version != kFormatVersion)
-    return make_error(StatusCode::kInvalidArgument,
-                      impl->where() + ": cannot write format version " +
-                          std::to_string(options.format_version));
+    return make_error(
+        StatusCode::kInvalidArgument,
+        impl->where() + ": cannot write format version " + std::to_string(options.format_version));
   detail::Listing listing = detail::list_storage(path);
   if (listing.format() == 1 && options.format_version != 1) {
     auto upgraded = detail::upgrade_locked(path);  // we hold LOCK
@@ -461,7 +466,8 @@ Result<std::unique_ptr<EpisodeWriter::Impl>> make_columns(DatasetWriter::Impl& d
     w->columns.push_back({&it->second, {}, 0, 0, StatsAccumulator(it->second), {}});
     step_bytes += it->second.step_bytes();
   }
-  w->chunk_steps = std::max<int64_t>(1, int64_t(d.options.chunk_bytes) / std::max<int64_t>(1, step_bytes));
+  w->chunk_steps =
+      std::max<int64_t>(1, int64_t(d.options.chunk_bytes) / std::max<int64_t>(1, step_bytes));
   return w;
 }
 }  // namespace
@@ -469,7 +475,8 @@ Result<std::unique_ptr<EpisodeWriter::Impl>> make_columns(DatasetWriter::Impl& d
 Result<std::unique_ptr<EpisodeWriter>> DatasetWriter::begin_episode(
     const std::string& key, const std::vector<std::string>& streams) {
   Impl& d = *impl_;
-  if (key.empty()) return make_error(StatusCode::kInvalidArgument, d.where() + ": empty episode key");
+  if (key.empty())
+    return make_error(StatusCode::kInvalidArgument, d.where() + ": empty episode key");
   std::lock_guard guard(d.mutex);
   if (d.keys.count(key))
     return make_error(StatusCode::kAlreadyExists, d.where() + ": episode '" + key + "' exists");

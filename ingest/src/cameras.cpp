@@ -6,11 +6,10 @@
 
 namespace pmp::ingest {
 
-
 namespace {
 
 pmp::Status field_error(const std::string& origin, const std::string& camera,
-                            const std::string& field, const std::string& what) {
+                        const std::string& field, const std::string& what) {
   return make_error(StatusCode::kInvalidArgument,
                     origin + ": camera '" + camera + "', field '" + field + "': " + what);
 }
@@ -50,9 +49,10 @@ Result<CameraFile> parse_camera_file(const nlohmann::json& json, const std::stri
   if (!json.is_object() || !json.contains("cameras") || !json["cameras"].is_object())
     return make_error(StatusCode::kInvalidArgument,
                       origin + ": expected an object with a \"cameras\" object");
-  static const std::set<std::string> known = {
-      "width",     "height",      "K",        "fovy_deg",       "distortion",  "camera_to_world",
-      "hand_eye",  "convention",  "extrinsics_key", "depth_scale", "comment"};
+  static const std::set<std::string> known = {"width",       "height",     "K",
+                                              "fovy_deg",    "distortion", "camera_to_world",
+                                              "hand_eye",    "convention", "extrinsics_key",
+                                              "depth_scale", "comment"};
   CameraFile file;
   for (const auto& [name, j] : json["cameras"].items()) {
     if (!j.is_object())
@@ -177,7 +177,7 @@ Result<std::optional<formats::Intrinsics>> intrinsics_for(const CameraParams& pa
     // integer coordinates, as preprocess::rescale_intrinsics).
     const double sx = double(width) / *params.width, sy = double(height) / *params.height;
     k = formats::Intrinsics{fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5,
-                            width, height};
+                            width,   height};
   } else if (params.fovy_deg) {
     k = intrinsics_from_fovy(*params.fovy_deg, width, height, width / 2.0, height / 2.0);
   } else {

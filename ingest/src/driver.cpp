@@ -160,7 +160,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
       const SourceEpisode& episode = todo[k];
       auto begun = writer.begin_episode(episode.key, names);
       Result<EpisodeReport> report = begun.ok() ? convert_guarded(source, episode, **begun)
-                                                   : Result<EpisodeReport>(begun.status());
+                                                : Result<EpisodeReport>(begun.status());
       std::unique_lock lock(mutex);
       turn_changed.wait(lock, [&] { return turn == k || stop; });
       if (stop) return;
@@ -177,8 +177,8 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
         summary.skipped.push_back({episode.key, episode.origin, finished.message});
         summary.frames_skipped += episode.frames;
       } else {
-        failure = make_error(finished.code,
-                             episode_context(source, episode) + ": " + finished.message);
+        failure =
+            make_error(finished.code, episode_context(source, episode) + ": " + finished.message);
         stop = true;
       }
       ++turn;
@@ -188,8 +188,8 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
     }
   };
   const size_t cores = std::max(1u, std::thread::hardware_concurrency());
-  const size_t threads = std::min(
-      todo.size(), options.threads > 0 ? static_cast<size_t>(options.threads) : cores);
+  const size_t threads =
+      std::min(todo.size(), options.threads > 0 ? static_cast<size_t>(options.threads) : cores);
   std::vector<std::thread> pool;
   for (size_t t = 0; t < threads; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();
@@ -199,8 +199,7 @@ Result<IngestSummary> run_ingest(Source& source, const fs::path& out,
   if (!closed.ok()) return closed;
   summary.cancelled = turn < todo.size();
   summary.version = writer.manifest().version;
-  summary.seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return summary;
 }
 

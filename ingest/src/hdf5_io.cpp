@@ -1,11 +1,11 @@
 #include "hdf5_io.hpp"
-#include "pmp/core/text.hpp"
 
 #include <algorithm>
 #include <cstring>
 
-namespace pmp::ingest::h5 {
+#include "pmp/core/text.hpp"
 
+namespace pmp::ingest::h5 {
 
 namespace {
 
@@ -208,9 +208,9 @@ Status Dataset::read_rows(int64_t begin, int64_t end, hid_t memory_type, void* o
                             nullptr) < 0)
       return fail(StatusCode::kCorrupt, where_, "cannot select rows");
   }
-  Id memory_space(count.empty() ? H5Screate(H5S_SCALAR)
-                                : H5Screate_simple(static_cast<int>(count.size()), count.data(),
-                                                   nullptr));
+  Id memory_space(count.empty()
+                      ? H5Screate(H5S_SCALAR)
+                      : H5Screate_simple(static_cast<int>(count.size()), count.data(), nullptr));
   if (H5Dread(id_.get(), memory_type, memory_space.get(), file_space.get(), H5P_DEFAULT, out) < 0)
     return fail(StatusCode::kCorrupt, where_,
                 "cannot read rows [" + std::to_string(begin) + ", " + std::to_string(end) +

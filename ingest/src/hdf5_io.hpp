@@ -67,11 +67,11 @@ class Dataset {
   /// Fails unless the dataset is of `kind` (any of `kinds`) and its shape matches `shape`
   /// (-1 matches any extent), with a message naming the file, path and what was found.
   pmp::Status expect(std::initializer_list<Kind> kinds, const std::vector<int64_t>& shape,
-                         const std::string& what) const;
+                     const std::string& what) const;
   /// Reads rows [begin, end) of the first axis, converted by libhdf5 to `memory_type` (e.g.
   /// H5T_NATIVE_FLOAT), into `out`, which must hold (end - begin) * row_elements elements.
   pmp::Status read_rows(int64_t begin, int64_t end, hid_t memory_type, void* out,
-                            size_t out_bytes) const;
+                        size_t out_bytes) const;
   /// The whole dataset converted to T (uint8_t, int64_t, float, double).
   template <class T>
   pmp::Result<std::vector<T>> read_all() const;
@@ -107,14 +107,14 @@ class File {
 
   /// A string attribute of an object (variable or fixed length); nullopt if absent.
   pmp::Result<std::optional<std::string>> string_attr(const std::string& object,
-                                                          const std::string& name) const;
+                                                      const std::string& name) const;
   /// A string attribute parsed as JSON; nullopt if absent.
   pmp::Result<std::optional<nlohmann::json>> json_attr(const std::string& object,
-                                                           const std::string& name) const;
+                                                       const std::string& name) const;
   /// A scalar numeric or boolean attribute (NumPy bools are HDF5 enums) as a double; nullopt
   /// if absent.
   pmp::Result<std::optional<double>> number_attr(const std::string& object,
-                                                     const std::string& name) const;
+                                                 const std::string& name) const;
 
  private:
   Id id_;

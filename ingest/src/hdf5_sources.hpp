@@ -28,9 +28,8 @@ std::optional<formats::DType> dtype_for(const h5::DatasetInfo& info);
 /// refused, since a command stored as integers is a sign of a wrong file) as float32.
 /// `per_step` may hold -1 for "any".
 pmp::Result<std::vector<float>> read_float_rows(const h5::File& file, const std::string& path,
-                                                    int64_t rows,
-                                                    const std::vector<int64_t>& per_step,
-                                                    const std::string& what);
+                                                int64_t rows, const std::vector<int64_t>& per_step,
+                                                const std::string& what);
 
 /// Flips `frames` images of `height` rows of `row_bytes` bytes each upside down, in place.
 void flip_rows(uint8_t* data, int64_t frames, int64_t height, size_t row_bytes);
@@ -41,7 +40,7 @@ std::vector<int64_t> fixed_rate_timestamps(int64_t steps, double rate_hz);
 /// Fails if the camera file names a camera the input does not have (a misspelt name would
 /// otherwise silently lose its parameters). `origin` names the input in the message.
 pmp::Status check_camera_names(const CameraFile& cameras, const std::set<std::string>& known,
-                                   const std::string& origin);
+                               const std::string& origin);
 
 /// Returns the static camera-to-world pose of a camera file entry as 16 floats (OpenCV axes).
 std::vector<float> pose_floats(const Pose& pose);

@@ -72,6 +72,6 @@ struct Document {
 
 /// Reads a pickle. Errors start with `origin` and say the byte offset and opcode.
 pmp::Result<Document> parse(std::span<const uint8_t> bytes, const std::string& origin,
-                                Limits limits = {});
+                            Limits limits = {});
 
 }  // namespace pmp::ingest::pickle

@@ -1,8 +1,7 @@
 #include "pmp/ingest/pose.hpp"
 
-#include <cmath>
-
 #include <Eigen/Geometry>
+#include <cmath>
 
 namespace pmp::ingest {
 
@@ -61,8 +60,8 @@ Pose interpolate_pose(const Pose& a, const Pose& b, double t) {
   auto rotation_of = [](const Pose& p) {
     return Rotation{p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10]};
   };
-  const auto q = slerp(quaternion_from_rotation(rotation_of(a)),
-                       quaternion_from_rotation(rotation_of(b)), t);
+  const auto q =
+      slerp(quaternion_from_rotation(rotation_of(a)), quaternion_from_rotation(rotation_of(b)), t);
   const Vec3 translation{a[3] + t * (b[3] - a[3]), a[7] + t * (b[7] - a[7]),
                          a[11] + t * (b[11] - a[11])};
   return make_pose(rotation_from_quaternion(q[0], q[1], q[2], q[3]), translation);

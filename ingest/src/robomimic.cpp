@@ -611,8 +611,7 @@ Result<EpisodeReport> RobomimicSource::convert(const SourceEpisode& episode,
     if (c.params) {
       auto k =
           intrinsics_for(*c.params, c.name, static_cast<int>(c.width), static_cast<int>(c.height));
-      if (!k.ok())
-        return make_error(k.status().code, file_.origin() + ": " + k.status().message);
+      if (!k.ok()) return make_error(k.status().code, file_.origin() + ": " + k.status().message);
       if (*k) out.set_camera(c.name, **k);
     }
   }

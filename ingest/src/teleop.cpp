@@ -332,10 +332,11 @@ class TeleopSourceImpl final : public TeleopSource {
     specs.push_back({.name = "actions", .dtype = DType::kFloat32, .shape = {actions}});
     specs.push_back({.name = "state", .dtype = DType::kFloat32, .shape = {state}});
     for (const auto& x : layout_.extras)
-      specs.push_back({.name = x.name,
-                       .dtype = DType::kFloat32,
-                       .shape = {static_cast<int64_t>(x.columns.size())},
-                       .attrs = {{"columns", x.columns}, {"source", "streams/" + x.name + ".csv"}}});
+      specs.push_back(
+          {.name = x.name,
+           .dtype = DType::kFloat32,
+           .shape = {static_cast<int64_t>(x.columns.size())},
+           .attrs = {{"columns", x.columns}, {"source", "streams/" + x.name + ".csv"}}});
     specs.push_back({.name = "timestamp",
                      .dtype = DType::kInt64,
                      .shape = {},
@@ -458,8 +459,8 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     for (const auto& x : layout_.extras) want.push_back(x.name);
     if (*extras != want)
       return make_error(StatusCode::kInvalidArgument,
-                        (dir / "streams").string() + ": the logs differ from the first episode's (" +
-                            first_.origin + ")");
+                        (dir / "streams").string() +
+                            ": the logs differ from the first episode's (" + first_.origin + ")");
     for (const auto& x : layout_.extras) logs.push_back({nullptr, &x.columns, {}});
   }
   int64_t start = INT64_MIN, end = INT64_MAX;

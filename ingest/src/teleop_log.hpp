@@ -42,7 +42,7 @@ struct CsvLog {
 
 /// Reads a CSV log; if `expected_columns` is non-empty the value columns must be exactly those.
 pmp::Result<CsvLog> read_csv_log(const std::filesystem::path& file,
-                                     const std::vector<std::string>& expected_columns);
+                                 const std::vector<std::string>& expected_columns);
 
 /// The follower end-effector pose log: "t_ns,x,y,z,qw,qx,qy,qz" (metres; unit quaternion,
 /// normalised here), pose of the end effector in the robot base frame.
@@ -69,7 +69,7 @@ struct CameraLog {
 };
 
 pmp::Result<CameraLog> read_camera(const std::filesystem::path& dir, const std::string& name,
-                                       const nlohmann::json& override_json);
+                                   const nlohmann::json& override_json);
 
 /// Camera folder names under <episode>/cameras, sorted.
 pmp::Result<std::vector<std::string>> list_cameras(const std::filesystem::path& episode);

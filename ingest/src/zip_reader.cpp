@@ -14,7 +14,6 @@
 
 namespace pmp::ingest {
 
-
 namespace {
 
 constexpr uint32_t kLocalHeaderSig = 0x04034b50;

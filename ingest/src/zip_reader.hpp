@@ -39,7 +39,7 @@ class ZipArchive {
   /// Decompresses a member into `out` (resized to its size) and checks its CRC-32. Members
   /// larger than `max_size` bytes are refused, which bounds memory on a hostile archive.
   pmp::Status extract(const ZipMember& member, std::vector<uint8_t>& out,
-                          uint64_t max_size = uint64_t{1} << 32) const;
+                      uint64_t max_size = uint64_t{1} << 32) const;
   /// Comma-separated member names, for messages.
   std::string member_list() const;
   const std::string& origin() const { return origin_; }
@@ -56,6 +56,6 @@ class ZipArchive {
 
 /// Reads a whole file into `out`; errors name the file. Files above `max_bytes` are refused.
 pmp::Status read_file_bytes(const std::filesystem::path& path, std::vector<uint8_t>& out,
-                                uint64_t max_bytes = uint64_t{1} << 34);
+                            uint64_t max_bytes = uint64_t{1} << 34);
 
 }  // namespace pmp::ingest

@@ -229,7 +229,8 @@ void write_gif(const std::vector<Image>& frames, const std::filesystem::path& gi
     lzw_encode(indices, out);
   }
   out.push_back(0x3B);
-  pmp::write_file_atomic_or_throw(gif, std::string_view(reinterpret_cast<const char*>(out.data()), out.size()));
+  pmp::write_file_atomic_or_throw(
+      gif, std::string_view(reinterpret_cast<const char*>(out.data()), out.size()));
 }
 
 }  // namespace pmp::plot

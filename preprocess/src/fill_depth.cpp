@@ -1,5 +1,4 @@
 #include "pmp/preprocess/fill_depth.hpp"
-#include "pmp/core/text.hpp"
 
 #include <cholmod.h>
 
@@ -9,6 +8,8 @@
 #include <opencv2/imgproc.hpp>
 #include <random>
 #include <utility>
+
+#include "pmp/core/text.hpp"
 
 namespace pmp::preprocess {
 
@@ -64,40 +65,39 @@ using Factor = CholmodPtr<cholmod_factor, cholmod_free_factor>;
 using Dense = CholmodPtr<cholmod_dense, cholmod_free_dense>;
 
 Status cholmod_error(const char* step, const cholmod_common& c) {
-  return pmp::make_error(StatusCode::kInvalidArgument, std::string("fill_depth: CHOLMOD ") +
-                                                               step + " failed (status " +
-                                                               std::to_string(c.status) + ")");
+  return pmp::make_error(StatusCode::kInvalidArgument, std::string("fill_depth: CHOLMOD ") + step +
+                                                           " failed (status " +
+                                                           std::to_string(c.status) + ")");
 }
 
 Status check_sizes(size_t depth_size, int height, int width, size_t rgb_size) {
   if (height <= 0 || width <= 0)
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "fill_depth: image size must be positive, got " +
-                                   std::to_string(height) + "x" + std::to_string(width));
+                           "fill_depth: image size must be positive, got " +
+                               std::to_string(height) + "x" + std::to_string(width));
   const size_t n = static_cast<size_t>(height) * static_cast<size_t>(width);
   if (depth_size != n)
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "fill_depth: depth holds " + std::to_string(depth_size) +
-                                   " values, expected " + std::to_string(height) + "x" +
-                                   std::to_string(width));
+                           "fill_depth: depth holds " + std::to_string(depth_size) +
+                               " values, expected " + std::to_string(height) + "x" +
+                               std::to_string(width));
   if (rgb_size != 0 && rgb_size != 3 * n)
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "fill_depth: rgb guide holds " + std::to_string(rgb_size) +
-                                   " bytes, expected " + std::to_string(height) + "x" +
-                                   std::to_string(width) + "x3");
+                           "fill_depth: rgb guide holds " + std::to_string(rgb_size) +
+                               " bytes, expected " + std::to_string(height) + "x" +
+                               std::to_string(width) + "x3");
   return OkStatus();
 }
 
 Status check_options(const FillDepthOptions& o) {
   if (!(o.min_depth >= 0.0f) || !(o.max_depth > o.min_depth))
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "fill_depth: need 0 <= min_depth < max_depth, got " +
-                                   std::to_string(o.min_depth) + " and " +
-                                   std::to_string(o.max_depth));
+                           "fill_depth: need 0 <= min_depth < max_depth, got " +
+                               std::to_string(o.min_depth) + " and " + std::to_string(o.max_depth));
   if (!(o.sigma > 0.0f) || !std::isfinite(o.sigma) || !(o.min_weight > 0.0f) ||
       !(o.min_weight <= 1.0f))
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "fill_depth: need sigma > 0 and 0 < min_weight <= 1");
+                           "fill_depth: need sigma > 0 and 0 < min_weight <= 1");
   return OkStatus();
 }
 
@@ -320,7 +320,6 @@ double masked_rmse(std::span<const float> a, std::span<const float> b,
 
 namespace {
 
-
 std::string where(const formats::Dataset& ds, const formats::EpisodeInfo& e,
                   const std::string& camera, const std::string& stream) {
   return formats::episode_context(ds, e) + ", camera '" + camera + "', stream '" + stream + "'";
@@ -360,14 +359,12 @@ std::string filled_depth_stream(const std::string& camera) { return "depth_fille
 Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
                                                 FillDepthStreamOptions& options) {
   const std::string name = "dataset " + ds.path().string();
-  if (Status st = check_options(options.fill); !st.ok())
-    return bad_input(name + ": " + st.message);
+  if (Status st = check_options(options.fill); !st.ok()) return bad_input(name + ": " + st.message);
   if (options.cameras.empty()) {
     for (const auto& [stream, spec] : ds.manifest().streams)
       if (stream.rfind("depth/", 0) == 0) options.cameras.push_back(stream.substr(6));
     if (options.cameras.empty())
-      return pmp::make_error(StatusCode::kNotFound,
-                                 name + ": no depth/<camera> stream to fill");
+      return pmp::make_error(StatusCode::kNotFound, name + ": no depth/<camera> stream to fill");
   }
   std::vector<StreamSpec> outputs;
   for (const auto& camera : options.cameras) {
@@ -378,9 +375,9 @@ Result<std::vector<StreamSpec>> plan_fill_depth(const formats::Dataset& ds,
       for (const auto& [stream, spec] : ds.manifest().streams)
         if (stream.rfind("depth/", 0) == 0) known += (known.empty() ? "" : ", ") + stream.substr(6);
       return pmp::make_error(StatusCode::kNotFound,
-                                 name + ": camera '" + camera + "' has no stream '" + depth_name +
-                                     "' (cameras with depth: " + (known.empty() ? "none" : known) +
-                                     ")");
+                             name + ": camera '" + camera + "' has no stream '" + depth_name +
+                                 "' (cameras with depth: " + (known.empty() ? "none" : known) +
+                                 ")");
     }
     // Declarations are shared by all episodes; name the first one that holds the stream.
     const formats::EpisodeInfo* holder = nullptr;

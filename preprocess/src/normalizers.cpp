@@ -70,7 +70,7 @@ Result<Layout> layout_of(const formats::Dataset& ds, const std::string& name) {
   const auto* spec = ds.stream(name);
   auto err = [&](const std::string& why) {
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "dataset " + ds.path().string() + ": stream '" + name + "': " + why);
+                           "dataset " + ds.path().string() + ": stream '" + name + "': " + why);
   };
   if (!spec) return err("not in the dataset");
   if (spec->dtype != DType::kFloat32 && spec->dtype != DType::kFloat16)
@@ -256,7 +256,7 @@ Result<Normalizers> normalizers_from_json(const nlohmann::json& j) {
     }
   } catch (const std::exception& e) {
     return pmp::make_error(StatusCode::kCorrupt,
-                               std::string("normalizers: cannot parse: ") + e.what());
+                           std::string("normalizers: cannot parse: ") + e.what());
   }
   return out;
 }

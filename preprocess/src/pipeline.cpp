@@ -7,7 +7,6 @@
 
 namespace pmp::preprocess {
 
-
 namespace {
 
 bool has_all(const formats::EpisodeInfo& e, const std::vector<formats::StreamSpec>& outputs) {
@@ -17,8 +16,8 @@ bool has_all(const formats::EpisodeInfo& e, const std::vector<formats::StreamSpe
 }
 
 /// Checks that `out` holds every output with its declared dtype and shape, and nothing else.
-Status check_outputs(const formats::EpisodeInfo& e,
-                     const std::vector<formats::StreamSpec>& outputs, const EpisodeOutputs& out) {
+Status check_outputs(const formats::EpisodeInfo& e, const std::vector<formats::StreamSpec>& outputs,
+                     const EpisodeOutputs& out) {
   for (const auto& [name, _] : out.streams) {
     const bool declared = std::any_of(outputs.begin(), outputs.end(),
                                       [&](const formats::StreamSpec& s) { return s.name == name; });
@@ -61,9 +60,8 @@ Status write_outputs(formats::DatasetWriter& writer, const formats::EpisodeInfo&
 }  // namespace
 
 pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
-                                     const std::vector<formats::StreamSpec>& outputs,
-                                     const EpisodeFunction& compute,
-                                     const PipelineOptions& options) {
+                                 const std::vector<formats::StreamSpec>& outputs,
+                                 const EpisodeFunction& compute, const PipelineOptions& options) {
   auto dataset = formats::Dataset::open(dataset_path);
   if (!dataset.ok()) return dataset.status();
   const auto& episodes = (*dataset)->episodes();
@@ -101,7 +99,7 @@ pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
   if (!writer.ok()) return writer.status();
   if ((*writer)->manifest().version != (*dataset)->version())
     return pmp::make_error(StatusCode::kBusy, "dataset " + dataset_path.string() +
-                                                      ": changed while preprocessing; run again");
+                                                  ": changed while preprocessing; run again");
   // Streams are declared just before the first episode is written: a declaration alone marks
   // the writer dirty, and the writer commits on close, so declaring up front would commit a
   // new (empty) version even when the first episode's input is bad.

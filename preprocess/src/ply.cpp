@@ -13,7 +13,6 @@
 
 namespace pmp::preprocess {
 
-
 namespace {
 
 Status io_error(const std::filesystem::path& path, const char* what) {

@@ -14,9 +14,9 @@
 #include <immintrin.h>
 #endif
 
+#include "pmp/core/text.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/preprocess/pipeline.hpp"
-#include "pmp/core/text.hpp"
 
 namespace pmp::preprocess {
 
@@ -281,9 +281,12 @@ __attribute__((target("avx512f,avx512bw,avx512vl"))) int64_t unproject_frame_avx
         const __m512i wide = _mm512_maskz_cvtepu16_epi32(0xFFFF, raw);
         z = _mm512_mul_ps(_mm512_maskz_cvtepi32_ps(0xFFFF, wide), vscale);
       }
-      const __m512 x = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ax + u), vbx)), vtx);
-      const __m512 y = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ay + u), vby)), vty);
-      const __m512 zz = _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(az + u), vbz)), vtz);
+      const __m512 x =
+          _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ax + u), vbx)), vtx);
+      const __m512 y =
+          _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(ay + u), vby)), vty);
+      const __m512 zz =
+          _mm512_add_ps(_mm512_mul_ps(z, _mm512_add_ps(_mm512_loadu_ps(az + u), vbz)), vtz);
       __mmask16 ok =
           _mm512_cmp_ps_mask(z, vmin, _CMP_GE_OQ) & _mm512_cmp_ps_mask(z, vmax, _CMP_LE_OQ);
       if constexpr (kBox) {
@@ -328,8 +331,7 @@ int64_t unproject_row_any(const Kernel& k, const Depth* depth, float scale, floa
   int done = 0;
   int64_t count = 0;
 #if defined(__x86_64__) && defined(__GNUC__)
-  if (cpu_has_avx2())
-    count = unproject_row_avx2<kBox>(k, depth, scale, yf, out, valid, done);
+  if (cpu_has_avx2()) count = unproject_row_avx2<kBox>(k, depth, scale, yf, out, valid, done);
 #endif
   return count + unproject_row<kBox>(k, depth, scale, yf, out, valid, done);
 }
@@ -342,8 +344,10 @@ int64_t unproject_impl(const Depth* depth, const Intrinsics& intr, const Pose& p
   const size_t w = size_t(k.w);
 #if defined(__x86_64__) && defined(__GNUC__)
   if (dtype == PointDType::kFloat32 && cpu_has_avx512())
-    return k.has_box ? unproject_frame_avx512<true>(k, depth, scale, intr, static_cast<float*>(points), valid)
-                     : unproject_frame_avx512<false>(k, depth, scale, intr, static_cast<float*>(points), valid);
+    return k.has_box ? unproject_frame_avx512<true>(k, depth, scale, intr,
+                                                    static_cast<float*>(points), valid)
+                     : unproject_frame_avx512<false>(k, depth, scale, intr,
+                                                     static_cast<float*>(points), valid);
 #endif
   std::vector<float> row_buffer(dtype == PointDType::kFloat16 ? 3 * w : 0);
   int64_t count = 0;
@@ -451,7 +455,6 @@ Intrinsics rescale_intrinsics(const Intrinsics& k, int new_w, int new_h) {
 
 namespace {
 
-
 Status bad(const std::string& dataset, const formats::EpisodeInfo* e, const std::string& camera,
            const std::string& what) {
   std::string m = "dataset " + dataset + ": ";
@@ -494,10 +497,10 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
 
   if (options.frame != "world" && options.frame != "base" && options.frame != "camera")
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "frame must be world, base or camera, not '" + options.frame + "'");
+                           "frame must be world, base or camera, not '" + options.frame + "'");
   if (options.frame == "base" && !options.base_transform)
     return pmp::make_error(StatusCode::kInvalidArgument,
-                               "frame 'base' needs the world-to-base transform");
+                           "frame 'base' needs the world-to-base transform");
   if (!(options.min_depth >= 0) || !(options.max_depth > options.min_depth))
     return pmp::make_error(StatusCode::kInvalidArgument, "need 0 <= min_depth < max_depth");
   if (options.size && (options.size->first <= 0 || options.size->second <= 0))
@@ -510,8 +513,8 @@ Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& path,
     for (const auto& [name, spec] : ds.manifest().streams)
       if (name.rfind(prefix, 0) == 0) cameras.push_back(name.substr(prefix.size()));
   if (cameras.empty())
-    return pmp::make_error(StatusCode::kNotFound, "dataset " + ds_name + ": no '" + prefix +
-                                                          "<camera>' depth streams");
+    return pmp::make_error(StatusCode::kNotFound,
+                           "dataset " + ds_name + ": no '" + prefix + "<camera>' depth streams");
 
   const auto& episodes = ds.episodes();
   std::vector<CameraPlan> plans;

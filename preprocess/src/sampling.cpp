@@ -11,9 +11,6 @@
 // around each query until the k-th best distance is provably below anything unvisited.
 #include "pmp/preprocess/sampling.hpp"
 
-#include "pmp/formats/codec.hpp"
-#include "pmp/preprocess/pipeline.hpp"
-
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -22,13 +19,15 @@
 #include <string>
 #include <thread>
 
+#include "pmp/formats/codec.hpp"
+#include "pmp/preprocess/pipeline.hpp"
+
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define PMP_SAMPLING_X86 1
 #endif
 
 namespace pmp::preprocess {
-
 
 namespace {
 
@@ -54,9 +53,9 @@ pmp::Status check_points(std::span<const float> points, const char* what) {
     return make_error(StatusCode::kInvalidArgument, std::string(what) + ": too many points");
   for (size_t i = 0; i < points.size(); ++i)
     if (!std::isfinite(points[i]))
-      return make_error(StatusCode::kInvalidArgument,
-                        std::string(what) + ": point " + std::to_string(i / 3) +
-                            " has a non-finite coordinate");
+      return make_error(
+          StatusCode::kInvalidArgument,
+          std::string(what) + ": point " + std::to_string(i / 3) + " has a non-finite coordinate");
   return pmp::OkStatus();
 }
 
@@ -89,8 +88,8 @@ PassResult reduce_lanes(const float* best, const int32_t* index, const float* pr
 inline float sq_dist(float dx, float dy, float dz) { return (dx * dx + dy * dy) + dz * dz; }
 
 #ifndef PMP_SAMPLING_X86
-PassResult pass_scalar(const float* x, const float* y, const float* z, float* d, size_t b,
-                       size_t e, float px, float py, float pz) {
+PassResult pass_scalar(const float* x, const float* y, const float* z, float* d, size_t b, size_t e,
+                       float px, float py, float pz) {
   PassResult r;
   for (size_t i = b; i < e; ++i) {
     const float nd = std::min(d[i], sq_dist(x[i] - px, y[i] - py, z[i] - pz));
@@ -109,9 +108,9 @@ PassResult pass_scalar(const float* x, const float* y, const float* z, float* d,
 
 #ifdef PMP_SAMPLING_X86
 // No "fma" in the target: a fused multiply-add would round differently from PCL.
-__attribute__((target("avx2"))) PassResult pass_avx2(const float* x, const float* y,
-                                                     const float* z, float* d, size_t b,
-                                                     size_t e, float px, float py, float pz) {
+__attribute__((target("avx2"))) PassResult pass_avx2(const float* x, const float* y, const float* z,
+                                                     float* d, size_t b, size_t e, float px,
+                                                     float py, float pz) {
   const __m256 vx = _mm256_set1_ps(px), vy = _mm256_set1_ps(py), vz = _mm256_set1_ps(pz);
   __m256 best = _mm256_set1_ps(-2), prev = best;
   __m256i best_idx = _mm256_setzero_si256();
@@ -140,8 +139,8 @@ __attribute__((target("avx2"))) PassResult pass_avx2(const float* x, const float
   return reduce_lanes(bv, iv, pv, 8);
 }
 
-PassResult pass_sse2(const float* x, const float* y, const float* z, float* d, size_t b,
-                     size_t e, float px, float py, float pz) {
+PassResult pass_sse2(const float* x, const float* y, const float* z, float* d, size_t b, size_t e,
+                     float px, float py, float pz) {
   const __m128 vx = _mm_set1_ps(px), vy = _mm_set1_ps(py), vz = _mm_set1_ps(pz);
   __m128 best = _mm_set1_ps(-2), prev = best;
   __m128i best_idx = _mm_setzero_si128();
@@ -223,8 +222,8 @@ void wait_until(Pred pred) {
   }
 }
 
-std::vector<int64_t> fps_pmp(std::span<const float> points, int64_t n_samples,
-                             int64_t start_index, const SamplingOptions& options) {
+std::vector<int64_t> fps_pmp(std::span<const float> points, int64_t n_samples, int64_t start_index,
+                             const SamplingOptions& options) {
   const size_t n = points.size() / 3;
   const size_t padded = (n + kLanes - 1) / kLanes * kLanes;
   // Padding has distance -1, as selected points do, so it is never picked.
@@ -240,8 +239,8 @@ std::vector<int64_t> fps_pmp(std::span<const float> points, int64_t n_samples,
   const int threads = thread_count(options, n, 131072);
   std::vector<size_t> bounds(static_cast<size_t>(threads) + 1);
   for (int t = 0; t <= threads; ++t)
-    bounds[static_cast<size_t>(t)] = padded / kLanes * static_cast<size_t>(t) /
-                                     static_cast<size_t>(threads) * kLanes;
+    bounds[static_cast<size_t>(t)] =
+        padded / kLanes * static_cast<size_t>(t) / static_cast<size_t>(threads) * kLanes;
   const PassFn pass = pick_pass();
 
   std::vector<int64_t> out;
@@ -273,8 +272,8 @@ std::vector<int64_t> fps_pmp(std::span<const float> points, int64_t n_samples,
     sy.store(y[s], std::memory_order_relaxed);
     sz.store(z[s], std::memory_order_relaxed);
     go.store(j + 1, std::memory_order_release);
-    results[0] = pass(x.data(), y.data(), z.data(), d.data(), bounds[0], bounds[1], x[s], y[s],
-                      z[s]);
+    results[0] =
+        pass(x.data(), y.data(), z.data(), d.data(), bounds[0], bounds[1], x[s], y[s], z[s]);
     const int64_t want = (j + 1) * (threads - 1);
     wait_until([&] { return done.load(std::memory_order_acquire) >= want; });
     PassResult r = results[0];
@@ -330,8 +329,7 @@ Grid build_grid(std::span<const float> points, int64_t k) {
     }
   // About max(k, 8) / 2 points per cell if the cloud filled its box; clouds from depth lie on
   // surfaces, so occupied cells hold more and a ring or two of cells covers k neighbours.
-  const double target_cells =
-      std::max(1.0, double(n) / (0.5 * double(std::max<int64_t>(k, 8))));
+  const double target_cells = std::max(1.0, double(n) / (0.5 * double(std::max<int64_t>(k, 8))));
   double ext[3], max_ext = 0;
   for (int a = 0; a < 3; ++a) max_ext = std::max(max_ext, ext[a] = double(hi[a]) - g.lo[a]);
   if (max_ext <= 0) max_ext = 1;
@@ -471,9 +469,9 @@ Result<std::vector<int64_t>> farthest_point_sampling(std::span<const float> poin
   PMP_RETURN_IF_ERROR(check_points(points, "farthest point sampling"));
   const auto n = static_cast<int64_t>(points.size() / 3);
   if (n_samples < 0 || n_samples > n)
-    return make_error(StatusCode::kInvalidArgument,
-                      "farthest point sampling: cannot select " + std::to_string(n_samples) +
-                          " of " + std::to_string(n) + " points");
+    return make_error(StatusCode::kInvalidArgument, "farthest point sampling: cannot select " +
+                                                        std::to_string(n_samples) + " of " +
+                                                        std::to_string(n) + " points");
   if (n_samples == 0) return std::vector<int64_t>{};
   if (start_index < 0 || start_index >= n)
     return make_error(StatusCode::kInvalidArgument,
@@ -517,8 +515,8 @@ std::vector<std::string> cloud_cameras(const formats::Dataset& ds, const CloudSo
 /// One camera's streams of an episode, steps [begin, end), decoded to float xyz.
 struct CameraMaps {
   int64_t h = 0, w = 0;
-  std::vector<float> xyz;      // [T,H,W,3]
-  formats::Array valid, rgb;   // uint8 [T,H,W], [T,H,W,3]; empty if not used
+  std::vector<float> xyz;     // [T,H,W,3]
+  formats::Array valid, rgb;  // uint8 [T,H,W], [T,H,W,3]; empty if not used
 };
 
 Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::EpisodeInfo& e,
@@ -529,13 +527,12 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
   if (spec == nullptr || !e.has_stream(pm))
     return make_error(StatusCode::kNotFound,
                       where(ds, e) + ": camera '" + cam + "' has no stream '" + pm +
-                          "'; run `pmp preprocess " + ds.path().string() +
-                          " pointmaps` first");
+                          "'; run `pmp preprocess " + ds.path().string() + " pointmaps` first");
   if (spec->shape.size() != 3 || spec->shape[2] != 3 ||
       (spec->dtype != formats::DType::kFloat32 && spec->dtype != formats::DType::kFloat16))
-    return make_error(StatusCode::kInvalidArgument,
-                      where(ds, e) + ": camera '" + cam + "': stream '" + pm +
-                          "' must be float32 or float16 [H,W,3]");
+    return make_error(StatusCode::kInvalidArgument, where(ds, e) + ": camera '" + cam +
+                                                        "': stream '" + pm +
+                                                        "' must be float32 or float16 [H,W,3]");
   CameraMaps m;
   m.h = spec->shape[0];
   m.w = spec->shape[1];
@@ -552,8 +549,7 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
   const std::string vs = "pointmap_valid/" + cam;
   if (e.has_stream(vs)) {
     const formats::StreamSpec* vspec = ds.stream(vs);
-    if (vspec->dtype != formats::DType::kUInt8 ||
-        vspec->shape != std::vector<int64_t>{m.h, m.w})
+    if (vspec->dtype != formats::DType::kUInt8 || vspec->shape != std::vector<int64_t>{m.h, m.w})
       return make_error(StatusCode::kInvalidArgument,
                         where(ds, e) + ": camera '" + cam + "': stream '" + vs +
                             "' must be uint8 [H,W] matching '" + pm + "'");
@@ -566,10 +562,8 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
     const formats::StreamSpec* rspec = ds.stream(rs);
     if (rspec == nullptr || !e.has_stream(rs))
       return make_error(StatusCode::kNotFound, where(ds, e) + ": camera '" + cam +
-                                                   "' has no stream '" + rs +
-                                                   "' for --color");
-    if (rspec->dtype != formats::DType::kUInt8 ||
-        rspec->shape != std::vector<int64_t>{m.h, m.w, 3})
+                                                   "' has no stream '" + rs + "' for --color");
+    if (rspec->dtype != formats::DType::kUInt8 || rspec->shape != std::vector<int64_t>{m.h, m.w, 3})
       return make_error(StatusCode::kInvalidArgument,
                         where(ds, e) + ": camera '" + cam + "': stream '" + rs +
                             "' must be uint8 [H,W,3] matching '" + pm + "'");
@@ -581,9 +575,8 @@ Result<CameraMaps> read_camera(const formats::Dataset& ds, const formats::Episod
 }
 
 Result<std::vector<FusedCloud>> fuse_range(const formats::Dataset& ds,
-                                           const formats::EpisodeInfo& e,
-                                           const CloudSource& source, int64_t begin,
-                                           int64_t end) {
+                                           const formats::EpisodeInfo& e, const CloudSource& source,
+                                           int64_t begin, int64_t end) {
   const auto cams = cloud_cameras(ds, source);
   if (cams.empty())
     return make_error(StatusCode::kNotFound, where(ds, e) + ": no pointmap/<camera> streams; " +
@@ -619,10 +612,10 @@ Result<std::vector<FusedCloud>> fuse_range(const formats::Dataset& ds,
 }
 
 pmp::Status empty_cloud_error(const formats::Dataset& ds, const formats::EpisodeInfo& e,
-                                  int64_t step, const CloudSource& source) {
-  return make_error(StatusCode::kInvalidArgument,
-                    where(ds, e) + ": step " + std::to_string(step) + " has no valid points" +
-                        (source.box ? " inside the box" : ""));
+                              int64_t step, const CloudSource& source) {
+  return make_error(StatusCode::kInvalidArgument, where(ds, e) + ": step " + std::to_string(step) +
+                                                      " has no valid points" +
+                                                      (source.box ? " inside the box" : ""));
 }
 
 formats::StreamSpec cloud_spec(std::string name, std::vector<int64_t> shape,
@@ -655,10 +648,10 @@ pmp::Status check_source(const formats::Dataset& ds, const CloudSource& source) 
                           ds.path().string() + " pointmaps` first");
   for (const auto& cam : cams)
     if (ds.stream("pointmap/" + cam) == nullptr)
-      return make_error(StatusCode::kNotFound,
-                        "dataset " + ds.path().string() + ": camera '" + cam +
-                            "' has no stream 'pointmap/" + cam + "'; run `pmp preprocess " +
-                            ds.path().string() + " pointmaps` first");
+      return make_error(StatusCode::kNotFound, "dataset " + ds.path().string() + ": camera '" +
+                                                   cam + "' has no stream 'pointmap/" + cam +
+                                                   "'; run `pmp preprocess " + ds.path().string() +
+                                                   " pointmaps` first");
   return pmp::OkStatus();
 }
 
@@ -674,9 +667,9 @@ Result<FusedCloud> fuse_step_cloud(const formats::Dataset& dataset,
                                    const formats::EpisodeInfo& episode, int64_t step,
                                    const CloudSource& source) {
   if (step < 0 || step >= episode.num_steps)
-    return make_error(StatusCode::kInvalidArgument,
-                      where(dataset, episode) + ": no step " + std::to_string(step) + " (it has " +
-                          std::to_string(episode.num_steps) + ")");
+    return make_error(StatusCode::kInvalidArgument, where(dataset, episode) + ": no step " +
+                                                        std::to_string(step) + " (it has " +
+                                                        std::to_string(episode.num_steps) + ")");
   auto c = fuse_range(dataset, episode, source, step, step + 1);
   if (!c.ok()) return c.status();
   return std::move(c->front());
@@ -716,9 +709,8 @@ Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
       if (c.size() == 0) return empty_cloud_error(d, e, t, options.source);
       auto sel = fps_padded(c.xyz, n);
       if (!sel.ok())
-        return make_error(sel.status().code,
-                          where(d, e) + ": step " + std::to_string(t) + ": " +
-                              sel.status().message);
+        return make_error(sel.status().code, where(d, e) + ": step " + std::to_string(t) + ": " +
+                                                 sel.status().message);
       for (int64_t i = 0; i < n; ++i) {
         const auto s = static_cast<size_t>((*sel)[static_cast<size_t>(i)]);
         float* row = o.data() + static_cast<size_t>((t * n + i) * cols);

@@ -1,15 +1,15 @@
 // The PCL reference behind preprocess/sampling.hpp. PCL headers stay in this file: they
 // compile slowly and must not leak into pmp's public headers.
+#include <pcl/filters/farthest_point_sampling.h>
+#include <pcl/kdtree/kdtree_flann.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+
 #include <algorithm>
 #include <map>
 #include <mutex>
 #include <random>
 #include <utility>
-
-#include <pcl/filters/farthest_point_sampling.h>
-#include <pcl/kdtree/kdtree_flann.h>
-#include <pcl/point_cloud.h>
-#include <pcl/point_types.h>
 
 #include "pmp/preprocess/sampling.hpp"
 

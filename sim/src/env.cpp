@@ -10,12 +10,12 @@
 #include <stdexcept>
 
 #include "env_impl.hpp"
+#include "pmp/core/random.hpp"
 #include "pmp/sim/mesh.hpp"
 #include "pmp/sim/mujoco_access.hpp"
 #include "scene_constants.hpp"
 #include "tasks/common.hpp"
 #include "tasks/task.hpp"
-#include "pmp/core/random.hpp"
 
 namespace pmp::sim {
 

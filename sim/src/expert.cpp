@@ -17,9 +17,7 @@ double PlanBuilder::gauss(double sigma) {
   return std::clamp(rng.normal(0.0, sigma * noise), -2.5 * sigma * noise, 2.5 * sigma * noise);
 }
 
-double PlanBuilder::uniform(double a, double b) {
-  return rng.uniform(a, b);
-}
+double PlanBuilder::uniform(double a, double b) { return rng.uniform(a, b); }
 
 int PlanBuilder::steps_for(double dist, double per_step, int at_least) const {
   return std::max(at_least, static_cast<int>(std::ceil(dist / (per_step * speed))));

@@ -7,8 +7,8 @@
 #include <cstdint>
 #include <vector>
 
-#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::sim {
 
@@ -24,7 +24,7 @@ inline double wrap(double a) { return std::remainder(a, 2 * M_PI); }
 
 struct PlanBuilder {
   pmp::Rng rng;  ///< the expert's noise; draws happen in plan order
-  double noise;         ///< noise scale (0: none)
+  double noise;  ///< noise scale (0: none)
   std::vector<Waypoint> plan;
   std::array<double, 3> from_p{};  ///< the TCP where the plan starts
   double speed = 1;                ///< speed noise factor

@@ -536,7 +536,7 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
   LoaderConfig c = rgbd_config();
   // A box through the middle of the scene's points, so some land inside and some clamp.
   double lo[3] = {1e9, 1e9, 1e9}, hi[3] = {-1e9, -1e9, -1e9};
-  for (const float* p = plain[0].at("pointmap/static").as<float>().data(),
+  for (const float *p = plain[0].at("pointmap/static").as<float>().data(),
                    *end = p + plain[0].at("pointmap/static").as<float>().size();
        p < end; p += 3)
     for (int a = 0; a < 3; ++a) {
@@ -569,9 +569,9 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
   EXPECT_GT(inside, 0);
   EXPECT_GT(clamped, 0);
   // Other keys are as stored, and the checkpoint's copy of the normaliser does the same.
-  EXPECT_EQ(std::memcmp(boxed[0].at("state").data, plain[0].at("state").data,
-                        boxed[0].at("state").bytes),
-            0);
+  EXPECT_EQ(
+      std::memcmp(boxed[0].at("state").data, plain[0].at("state").data, boxed[0].at("state").bytes),
+      0);
   const auto copy = Normalization::from_json((*loader)->normalization().to_json());
   ASSERT_TRUE(copy.ok()) << copy.status().message;
   EXPECT_EQ(copy->mode("pointmap/gripper"), NormMode::kBox);
@@ -588,7 +588,8 @@ TEST_F(RgbdLoaderTest, WorkspaceMapsPointMapsIntoTheBoxAndClampsTheRest) {
   EXPECT_EQ(parsed->workspace->max[1], 1.0);
   EXPECT_EQ(parsed->to_json()["workspace"]["min"][2], -0.5);
   EXPECT_TRUE(LoaderConfig::from_json(nlohmann::json::parse(R"({"workspace": null})"))
-                  ->to_json()["workspace"].is_null());
+                  ->to_json()["workspace"]
+                  .is_null());
   for (const char* text : {R"({"workspace": {"min": [0, 0, 0], "max": [1, 0, 1]}})",
                            R"({"workspace": {"min": [0, 0], "max": [1, 1, 1]}})",
                            R"({"workspace": {"max": [1, 1, 1]}})",

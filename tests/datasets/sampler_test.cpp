@@ -97,7 +97,8 @@ TEST(Position, JsonRoundTripAndErrors) {
   EXPECT_EQ(*back, p);
   auto bad = Position::from_json({{"epoch", -1}});
   ASSERT_FALSE(bad.ok());
-  EXPECT_NE(bad.status().message.find("epoch: expected an integer >= 0, got -1"), std::string::npos);
+  EXPECT_NE(bad.status().message.find("epoch: expected an integer >= 0, got -1"),
+            std::string::npos);
   EXPECT_FALSE(Position::from_json({{"sample", 1}}).ok());
 }
 

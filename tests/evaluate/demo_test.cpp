@@ -5,8 +5,8 @@
 
 #include <cmath>
 #include <cstdlib>
-#include <sstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
@@ -23,7 +23,8 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   const auto demo = testing::run_pmp(
-      exe, dir.path(), "demo --quick --tasks open_drawer --threads 2 --out " + testing::quote(out.string()));
+      exe, dir.path(),
+      "demo --quick --tasks open_drawer --threads 2 --out " + testing::quote(out.string()));
   ASSERT_EQ(demo.rc, 0) << demo.out << demo.err;
 
   const auto summary = nlohmann::json::parse(testing::read_all(out / "demo.json"));
@@ -39,8 +40,9 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
         "eval-train-scenes-pmp", "eval-train-scenes-state", "report"})
     EXPECT_NE(std::find(names.begin(), names.end(), stage), names.end()) << stage;
   const std::string md = testing::read_all(out / "report/report.md");
-  EXPECT_NE(md.find("| Task | Category | PMP + object points | RGB | PMP-xyz | State (privileged) |"),
-            std::string::npos)
+  EXPECT_NE(
+      md.find("| Task | Category | PMP + object points | RGB | PMP-xyz | State (privileged) |"),
+      std::string::npos)
       << md;
   EXPECT_NE(md.find("PMP + object points [training scenes]"), std::string::npos) << md;
   EXPECT_NE(md.find("| open_drawer | articulated |"), std::string::npos);
@@ -88,10 +90,10 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   // checkpoint reports the run's own last validation numbers (same split, batches and noise).
   for (const char* run : {"state", "pmp"}) {
     const fs::path dir_run = out / "runs" / run;
-    const auto r = testing::run_pmp(exe, dir.path(),
-                                    "eval --checkpoint " + testing::quote(dir_run.string()) +
-                                        " --data " + testing::quote((out / "dataset").string()) +
-                                        " --split val --json");
+    const auto r =
+        testing::run_pmp(exe, dir.path(),
+                         "eval --checkpoint " + testing::quote(dir_run.string()) + " --data " +
+                             testing::quote((out / "dataset").string()) + " --split val --json");
     ASSERT_EQ(r.rc, 0) << r.out << r.err;
     const auto offline = nlohmann::json::parse(r.out)["offline"];
     nlohmann::json last;
@@ -107,13 +109,13 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   // A policy trained with its images zeroed (loader.blank) has nothing in them to use: the
   // ablation reports exactly no change, where the same lane trained on images does.
   const fs::path blank_run = out / "runs" / "rgb-blank";
-  const auto blank_train = testing::run_pmp(
-      exe, dir.path(),
-      "train --config " + testing::quote((out / "runs/rgb/config.json").string()) + " --data " +
-          testing::quote((out / "dataset").string()) + " --out " +
-          testing::quote(blank_run.string()) +
-          " --set 'loader.blank=[rgb/]' --set steps=30 --set val_every=30"
-          " --set checkpoint_every=30");
+  const auto blank_train =
+      testing::run_pmp(exe, dir.path(),
+                       "train --config " + testing::quote((out / "runs/rgb/config.json").string()) +
+                           " --data " + testing::quote((out / "dataset").string()) + " --out " +
+                           testing::quote(blank_run.string()) +
+                           " --set 'loader.blank=[rgb/]' --set steps=30 --set val_every=30"
+                           " --set checkpoint_every=30");
   ASSERT_EQ(blank_train.rc, 0) << blank_train.out << blank_train.err;
   const auto blank = ablate("rgb-blank", "rgb");
   ASSERT_EQ(blank.rc, 0) << blank.out << blank.err;
@@ -167,10 +169,10 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
   const auto state = nlohmann::json::parse(testing::read_all(out / "runs/state/eval/results.json"));
   EXPECT_FALSE(state["settings"].contains("ensemble")) << state["settings"].dump();
   EXPECT_EQ(state["settings"]["execute"], 5) << state["settings"].dump();
-  const auto random_run = testing::run_pmp(exe, dir.path(),
-                                           "eval --random --tasks open_drawer --episodes " +
-                                               std::to_string(episodes) + " --out " +
-                                               testing::quote((dir / "random").string()));
+  const auto random_run =
+      testing::run_pmp(exe, dir.path(),
+                       "eval --random --tasks open_drawer --episodes " + std::to_string(episodes) +
+                           " --out " + testing::quote((dir / "random").string()));
   ASSERT_EQ(random_run.rc, 0) << random_run.out << random_run.err;
   const auto random = nlohmann::json::parse(testing::read_all(dir / "random/results.json"));
   // Ensembling re-plans at every step, so an open-loop length beside it is refused.
@@ -198,8 +200,7 @@ TEST(DemoTest, LongDemoDrawsTheLearningCurveOfEachLane) {
           testing::quote(out.string()));
   ASSERT_EQ(demo.rc, 0) << demo.out << demo.err;
   EXPECT_NE(demo.out.find("learning curve"), std::string::npos) << demo.out;
-  const auto curve =
-      nlohmann::json::parse(testing::read_all(out / "report/learning_curve.json"));
+  const auto curve = nlohmann::json::parse(testing::read_all(out / "report/learning_curve.json"));
   ASSERT_TRUE(curve.contains("State (privileged)")) << curve.dump();
   const auto& points = curve["State (privileged)"];
   ASSERT_EQ(points.size(), 3u);

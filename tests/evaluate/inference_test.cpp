@@ -127,8 +127,8 @@ TEST(InferenceTest, SeveralSamplesReduceToTheirMeanOrTheirMedoid) {
   PolicyRunner one(env.policy());
   PolicyRunner mean(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMean});
   PolicyRunner medoid(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMedoid});
-  PolicyRunner all_neighbours(env.policy(), {.samples = 8, .sample_reduce = Reduce::kMedoid,
-                                             .medoid_neighbours = 8});
+  PolicyRunner all_neighbours(
+      env.policy(), {.samples = 8, .sample_reduce = Reduce::kMedoid, .medoid_neighbours = 8});
   // The medoid's neighbourhood of every sample is the mean; the medoid alone is not.
   const auto m = mean.act(frame.obs, 3);
   EXPECT_EQ(m.horizon, one.act(frame.obs, 3).horizon);

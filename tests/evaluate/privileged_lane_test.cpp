@@ -128,8 +128,7 @@ TEST_F(PrivilegedLaneTest, AnObjectStateProbeReportsHowWellTheEncodersLocateTheT
   EXPECT_GT(probe["samples"].get<int64_t>(), 0);
   rc = pmp("inspect " + ds() + " --json");
   ASSERT_EQ(rc.rc, 0) << rc.err;
-  const json spread =
-      json::parse(rc.out)["attrs"]["normalizers"]["object_state"]["meanstd"]["std"];
+  const json spread = json::parse(rc.out)["attrs"]["normalizers"]["object_state"]["meanstd"]["std"];
   double rms = 0, std = 0;  // over the handle's x and y
   for (int i : {0, 1}) {
     rms += std::pow(probe["rms"][i].get<double>(), 2);

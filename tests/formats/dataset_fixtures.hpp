@@ -2,22 +2,21 @@
 // metadata, language and cameras, and a check that an episode reads back that content.
 #pragma once
 
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
-#include <functional>
-#include <thread>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
@@ -32,25 +31,41 @@ inline std::vector<uint8_t> content(const StreamSpec& spec, uint64_t seed, int64
   std::vector<uint8_t> out(static_cast<size_t>(n * int64_t(dtype_size(spec.dtype))));
   std::mt19937_64 rng(seed);
   for (int64_t i = 0; i < n; ++i) {
-    const double smooth = std::sin(double(i) * 0.013 + double(seed % 97)) * 100.0 +
-                          double(rng() % 5);
+    const double smooth =
+        std::sin(double(i) * 0.013 + double(seed % 97)) * 100.0 + double(rng() % 5);
     auto put = [&](auto v) { std::memcpy(out.data() + i * int64_t(sizeof v), &v, sizeof v); };
     switch (spec.dtype) {
-      case DType::kUInt8: put(uint8_t(int64_t(smooth + 128) & 0xff)); break;
-      case DType::kUInt16: put(uint16_t(int64_t(smooth * 50 + 30000) & 0xffff)); break;
-      case DType::kInt16: put(int16_t(smooth * 50)); break;
-      case DType::kInt32: put(int32_t(smooth * 1e5)); break;
-      case DType::kInt64: put(int64_t(smooth * 1e12) + int64_t(i) * 100000000); break;
-      case DType::kFloat16: put(float_to_half(float(smooth / 10))); break;
-      case DType::kFloat32: put(float(smooth / 3)); break;
-      case DType::kFloat64: put(smooth / 7); break;
+      case DType::kUInt8:
+        put(uint8_t(int64_t(smooth + 128) & 0xff));
+        break;
+      case DType::kUInt16:
+        put(uint16_t(int64_t(smooth * 50 + 30000) & 0xffff));
+        break;
+      case DType::kInt16:
+        put(int16_t(smooth * 50));
+        break;
+      case DType::kInt32:
+        put(int32_t(smooth * 1e5));
+        break;
+      case DType::kInt64:
+        put(int64_t(smooth * 1e12) + int64_t(i) * 100000000);
+        break;
+      case DType::kFloat16:
+        put(float_to_half(float(smooth / 10)));
+        break;
+      case DType::kFloat32:
+        put(float(smooth / 3));
+        break;
+      case DType::kFloat64:
+        put(smooth / 7);
+        break;
     }
   }
   return out;
 }
 
 inline StreamSpec spec(std::string name, DType dtype, std::vector<int64_t> shape,
-                Codec codec = Codec::kZstd, Filter filter = Filter::kNone) {
+                       Codec codec = Codec::kZstd, Filter filter = Filter::kNone) {
   StreamSpec s;
   s.name = std::move(name);
   s.dtype = dtype;
@@ -62,8 +77,8 @@ inline StreamSpec spec(std::string name, DType dtype, std::vector<int64_t> shape
 
 /// Writes episodes with the given step counts; stream content is content(spec, key seed).
 inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& specs,
-                    const std::vector<int64_t>& steps, WriterOptions options = {},
-                    int first_index = 0, int64_t append_steps_per_call = 3) {
+                           const std::vector<int64_t>& steps, WriterOptions options = {},
+                           int first_index = 0, int64_t append_steps_per_call = 3) {
   auto writer = DatasetWriter::open(path, options);
   ASSERT_TRUE(writer.ok()) << writer.status().message;
   std::vector<std::string> names;
@@ -76,19 +91,22 @@ inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& 
     auto ep = (*writer)->begin_episode("ep" + std::to_string(index), names);
     ASSERT_TRUE(ep.ok()) << ep.status().message;
     std::vector<std::vector<uint8_t>> data;
-    for (const auto& s : specs) data.push_back(content(s, uint64_t(index) * 1000 + s.name.size(), steps[e]));
+    for (const auto& s : specs)
+      data.push_back(content(s, uint64_t(index) * 1000 + s.name.size(), steps[e]));
     // Append streams interleaved in small step groups, as a recorder would.
     for (int64_t t = 0; t < steps[e]; t += append_steps_per_call) {
       const int64_t n = std::min(append_steps_per_call, steps[e] - t);
       for (size_t k = 0; k < specs.size(); ++k) {
         const auto sb = size_t(specs[k].step_bytes());
-        ASSERT_TRUE((*ep)->append(specs[k].name, data[k].data() + size_t(t) * sb, size_t(n) * sb).ok());
+        ASSERT_TRUE(
+            (*ep)->append(specs[k].name, data[k].data() + size_t(t) * sb, size_t(n) * sb).ok());
       }
     }
     (*ep)->set_metadata({{"index", index}, {"success", index % 2 == 0}});
     (*ep)->set_language({{0, steps[e] / 2, "pick up the cube", "pick", {0.5f, -1.25f}},
                          {steps[e] / 2, steps[e], "place it", "place", {}}});
-    (*ep)->set_camera("static", {100, 101, 48, 47.5, 96, 96, "plumb_bob", {0.1, -0.01, 0, 0, 0}, "opencv"});
+    (*ep)->set_camera("static",
+                      {100, 101, 48, 47.5, 96, 96, "plumb_bob", {0.1, -0.01, 0, 0, 0}, "opencv"});
     Status s = (*ep)->finish();
     ASSERT_TRUE(s.ok()) << s.message;
   }
@@ -97,7 +115,7 @@ inline void write_episodes(const fs::path& path, const std::vector<StreamSpec>& 
 }
 
 inline void expect_content(const Dataset& d, const std::vector<StreamSpec>& specs, int64_t episode,
-                    int index) {
+                           int index) {
   const auto& info = d.episodes()[size_t(episode)];
   for (const auto& s : specs) {
     auto a = d.read_array(episode, s.name);

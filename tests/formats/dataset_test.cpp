@@ -1,4 +1,7 @@
 // Writer/reader round trips, versions, appends, statistics, bad input, corruption, crashes.
+#include "pmp/formats/dataset.hpp"
+
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -10,11 +13,8 @@
 #include <set>
 #include <thread>
 
-#include <gtest/gtest.h>
-
-#include "pmp/formats/codec.hpp"
-#include "pmp/formats/dataset.hpp"
 #include "dataset_fixtures.hpp"
+#include "pmp/formats/codec.hpp"
 #include "test_support.hpp"
 
 namespace pmp::formats {
@@ -26,7 +26,7 @@ using namespace pmp::formats::fixtures;
 
 TEST(DatasetTest, EveryDtypeCodecAndFilterRoundTripsAcrossManyChunks) {
   std::vector<StreamSpec> specs;
-  const DType dtypes[] = {DType::kUInt8, DType::kUInt16, DType::kInt16, DType::kInt32,
+  const DType dtypes[] = {DType::kUInt8, DType::kUInt16,  DType::kInt16,   DType::kInt32,
                           DType::kInt64, DType::kFloat16, DType::kFloat32, DType::kFloat64};
   const Codec codecs[] = {Codec::kNone, Codec::kZstd, Codec::kLz4};
   const Filter filters[] = {Filter::kNone, Filter::kShuffle, Filter::kDelta, Filter::kDeltaShuffle};
@@ -34,10 +34,11 @@ TEST(DatasetTest, EveryDtypeCodecAndFilterRoundTripsAcrossManyChunks) {
   for (DType dt : dtypes)
     for (Codec c : codecs)
       for (Filter f : filters) {
-        std::vector<int64_t> shape = (i % 3 == 0) ? std::vector<int64_t>{} :
-                                     (i % 3 == 1) ? std::vector<int64_t>{5} :
-                                                    std::vector<int64_t>{3, 2, 2};
-        specs.push_back(spec("s" + std::to_string(i++) + "/" + std::string(dtype_name(dt)), dt, shape, c, f));
+        std::vector<int64_t> shape = (i % 3 == 0)   ? std::vector<int64_t>{}
+                                     : (i % 3 == 1) ? std::vector<int64_t>{5}
+                                                    : std::vector<int64_t>{3, 2, 2};
+        specs.push_back(
+            spec("s" + std::to_string(i++) + "/" + std::string(dtype_name(dt)), dt, shape, c, f));
       }
   TempDir dir;
   WriterOptions options;
@@ -66,8 +67,9 @@ TEST(DatasetTest, ImageCodecsRoundTripLosslessStreamsExactly) {
 }
 
 TEST(DatasetTest, RandomStepRangesAcrossChunkBordersMatchTheWholeEpisode) {
-  std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {7}),
-                                   spec("pointmap/cam", DType::kFloat32, {4, 5, 3}, Codec::kLz4, Filter::kShuffle)};
+  std::vector<StreamSpec> specs = {
+      spec("actions", DType::kFloat32, {7}),
+      spec("pointmap/cam", DType::kFloat32, {4, 5, 3}, Codec::kLz4, Filter::kShuffle)};
   TempDir dir;
   WriterOptions options;
   options.chunk_bytes = 1000;
@@ -144,7 +146,10 @@ TEST(DatasetTest, EpisodeWritersInParallelThreadsWriteWholeEpisodes) {
       for (int e = 0; e < 3; ++e) {
         const int id = 10 * t + e, steps = 40 + id;
         auto ep = (*w)->begin_episode("ep" + std::to_string(id), {"rgb/cam", "state"});
-        if (!ep.ok()) { ++failures; continue; }
+        if (!ep.ok()) {
+          ++failures;
+          continue;
+        }
         const auto rgb = content(image, uint64_t(id), steps);
         const auto st = content(state, uint64_t(id) + 1000, steps);
         for (int s = 0; s < steps; ++s)  // step by step, interleaving with other threads
@@ -197,7 +202,8 @@ TEST(DatasetTest, ExtendingAnEpisodeAddsAStreamAndKeepsTheSourceStreams) {
   std::vector<StreamSpec> specs = {spec("depth/cam", DType::kFloat32, {4, 4})};
   TempDir dir;
   write_episodes(dir / "ds", specs, {6, 7});
-  StreamSpec extra = spec("pointmap/cam", DType::kFloat16, {4, 4, 3}, Codec::kZstd, Filter::kShuffle);
+  StreamSpec extra =
+      spec("pointmap/cam", DType::kFloat16, {4, 4, 3}, Codec::kZstd, Filter::kShuffle);
   {
     auto w = DatasetWriter::open(dir / "ds");
     ASSERT_TRUE(w.ok());
@@ -395,7 +401,6 @@ bool detects_problem(const fs::path& path, const std::vector<StreamSpec>& specs)
   return false;
 }
 
-
 class CorruptionTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -486,8 +491,9 @@ void resumable_job(const fs::path& path, const std::vector<StreamSpec>& specs, i
 }
 
 TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) {
-  const std::vector<StreamSpec> specs = {spec("actions", DType::kFloat32, {7}),
-                                         spec("depth/cam", DType::kFloat32, {32, 32}, Codec::kZstd, Filter::kShuffle)};
+  const std::vector<StreamSpec> specs = {
+      spec("actions", DType::kFloat32, {7}),
+      spec("depth/cam", DType::kFloat32, {32, 32}, Codec::kZstd, Filter::kShuffle)};
   constexpr int kEpisodes = 12;
   TempDir dir;
   std::mt19937_64 rng(2024);
@@ -495,7 +501,8 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
   const auto start = std::chrono::steady_clock::now();
   resumable_job(dir / "reference", specs, kEpisodes);
   const auto job_us = std::chrono::duration_cast<std::chrono::microseconds>(
-                          std::chrono::steady_clock::now() - start).count();
+                          std::chrono::steady_clock::now() - start)
+                          .count();
   int interrupted = 0;  // kills that found the job unfinished
   std::set<size_t> seen_episode_counts;
   for (int trial = 0; trial < 25; ++trial) {
@@ -527,10 +534,11 @@ TEST(CrashTest, AWriterKilledAtRandomPointsAlwaysLeavesTheLastCommitAndResumes) 
     ASSERT_TRUE(repaired.ok());
     for (int e = 0; e < kEpisodes; ++e) expect_content(**repaired, specs, e, e);
   }
-  std::printf("%d of 100 kills interrupted the job (%lld us uninterrupted); %zu distinct "
-              "committed episode counts seen\n", interrupted, static_cast<long long>(job_us),
-              seen_episode_counts.size());
-  EXPECT_GE(interrupted, 10);  // else the kills came too late to test anything
+  std::printf(
+      "%d of 100 kills interrupted the job (%lld us uninterrupted); %zu distinct "
+      "committed episode counts seen\n",
+      interrupted, static_cast<long long>(job_us), seen_episode_counts.size());
+  EXPECT_GE(interrupted, 10);                 // else the kills came too late to test anything
   EXPECT_GE(seen_episode_counts.size(), 3u);  // kills landed at many points of the job
 }
 
@@ -547,10 +555,12 @@ TEST(RepairTest, AnUnreadableNewestManifestOrLogRecordIsSetAsideSoThePreviousVer
     fs::resize_file(newest, fs::file_size(newest) / 2);
     EXPECT_EQ(Dataset::open(dir / "ds").status().code, StatusCode::kCorrupt);
     std::vector<std::string> actions;
-    ASSERT_TRUE(repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).ok());
+    ASSERT_TRUE(
+        repair_dataset(dir / "ds", [&](const std::string& a) { actions.push_back(a); }).ok());
     ASSERT_FALSE(actions.empty());
     EXPECT_NE(actions.front().find("moved unreadable"), std::string::npos) << actions.front();
-    EXPECT_NE(actions.front().find(newest.filename().string()), std::string::npos) << actions.front();
+    EXPECT_NE(actions.front().find(newest.filename().string()), std::string::npos)
+        << actions.front();
     auto d = Dataset::open(dir / "ds");
     ASSERT_TRUE(d.ok()) << d.status().message;
     EXPECT_EQ((*d)->version(), versions[versions.size() - 2]);

@@ -1,6 +1,7 @@
 // Format 2: log records, checkpoints, pruning, upgrade from format 1, merge of many shards,
 // crashes during checkpoints and compaction, and the equivalence of any write history with
 // writing the same content in one go.
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -12,8 +13,6 @@
 #include <random>
 #include <set>
 #include <thread>
-
-#include <gtest/gtest.h>
 
 #include "dataset_fixtures.hpp"
 #include "test_support.hpp"
@@ -39,7 +38,8 @@ std::string observable(const Dataset& d) {
   for (const auto& e : d.episodes()) {
     nlohmann::json ep = {{"key", e.key}, {"steps", e.num_steps}, {"metadata", e.metadata}};
     for (const auto& [name, c] : e.cameras) ep["cameras"][name] = {c.fx, c.fy, c.cx, c.cy, c.width};
-    for (const auto& l : e.language) ep["language"].push_back({l.start, l.end, l.text, l.embedding});
+    for (const auto& l : e.language)
+      ep["language"].push_back({l.start, l.end, l.text, l.embedding});
     for (const auto& [stream, _] : e.blocks) {
       auto a = d.read_array(e.index, stream);
       EXPECT_TRUE(a.ok()) << a.status().message;
@@ -230,7 +230,8 @@ TEST(LogTest, DamagedLogRecordsAndCheckpointsAreReportedAndNeverReadAsWrongData)
     auto d = Dataset::open(dir / "work", {.version = -1, .cache_bytes = 0});
     if (!d.ok()) {
       EXPECT_TRUE(d.status().code == StatusCode::kCorrupt ||
-                  d.status().code == StatusCode::kUnsupported) << d.status().message;
+                  d.status().code == StatusCode::kUnsupported)
+          << d.status().message;
       ++refused;
       continue;
     }
@@ -500,7 +501,8 @@ TEST(CrashTest, KillsDuringCheckpointsAndCompactionLeaveTheLastCommitAndResumeId
   const auto start = std::chrono::steady_clock::now();
   checkpointing_job(dir / "reference", kEpisodes);
   const auto job_us = std::chrono::duration_cast<std::chrono::microseconds>(
-                          std::chrono::steady_clock::now() - start).count();
+                          std::chrono::steady_clock::now() - start)
+                          .count();
   const std::string reference = observable(dir / "reference");
   std::mt19937_64 rng(99);
   int interrupted = 0;

@@ -33,8 +33,8 @@ using namespace pmp::formats;
 
 void fuzz_block(const uint8_t* data, size_t size) {
   if (size < 4) return;
-  static constexpr DType kDTypes[] = {DType::kUInt8,   DType::kUInt16,  DType::kInt16,
-                                      DType::kInt32,   DType::kInt64,   DType::kFloat16,
+  static constexpr DType kDTypes[] = {DType::kUInt8,   DType::kUInt16, DType::kInt16,
+                                      DType::kInt32,   DType::kInt64,  DType::kFloat16,
                                       DType::kFloat32, DType::kFloat64};
   static constexpr Codec kCodecs[] = {Codec::kNone, Codec::kZstd, Codec::kLz4, Codec::kPng,
                                       Codec::kJpeg};

@@ -47,7 +47,8 @@ std::vector<std::vector<uint8_t>> make_seeds() {
     delta.streams = {"actions", "rgb/cam"};
     const std::string record = detail::serialize_log_record(next, delta);
     seeds.push_back({3});
-    seeds.back().insert(seeds.back().end(), record.begin() + long(record.find('\n')) + 1, record.end());
+    seeds.back().insert(seeds.back().end(), record.begin() + long(record.find('\n')) + 1,
+                        record.end());
     detail::CheckpointBuilder builder(m);
     builder.add_table(m.episodes);
     const std::string checkpoint = builder.finish();
@@ -81,10 +82,18 @@ int main(int argc, char** argv) {
     for (int k = 0; k < edits && !input.empty(); ++k) {
       const size_t at = 1 + rng() % std::max<size_t>(1, input.size() - 1);
       switch (rng() % 4) {
-        case 0: if (at < input.size()) input[at] ^= uint8_t(1u << (rng() % 8)); break;
-        case 1: if (at < input.size()) input[at] = uint8_t(rng()); break;
-        case 2: input.resize(at); break;
-        case 3: input.insert(input.begin() + long(std::min(at, input.size())), uint8_t(rng())); break;
+        case 0:
+          if (at < input.size()) input[at] ^= uint8_t(1u << (rng() % 8));
+          break;
+        case 1:
+          if (at < input.size()) input[at] = uint8_t(rng());
+          break;
+        case 2:
+          input.resize(at);
+          break;
+        case 3:
+          input.insert(input.begin() + long(std::min(at, input.size())), uint8_t(rng()));
+          break;
       }
     }
     LLVMFuzzerTestOneInput(input.data(), input.size());

@@ -2,13 +2,13 @@
 // conversion, resume after cancellation, skip-bad, shards + merge equal to one full run.
 #include "pmp/ingest/driver.hpp"
 
+#include <gtest/gtest.h>
+
 #include <chrono>
 #include <random>
 #include <set>
 #include <stdexcept>
 #include <thread>
-
-#include <gtest/gtest.h>
 
 #include "pmp/formats/dataset.hpp"
 #include "test_support.hpp"
@@ -42,7 +42,7 @@ class CountingSource : public Source {
   }
   nlohmann::json attrs() const override { return {{"option", option}}; }
   pmp::Result<EpisodeReport> convert(const SourceEpisode& episode,
-                                         formats::EpisodeWriter& out) override {
+                                     formats::EpisodeWriter& out) override {
     const int i = std::stoi(episode.key.substr(2));
     {
       thread_local std::mt19937 rng(std::random_device{}());
@@ -51,7 +51,7 @@ class CountingSource : public Source {
     if (throwing_.count(i)) throw std::runtime_error("decoder exploded");
     if (failing_.count(i))
       return pmp::make_error(pmp::StatusCode::kCorrupt,
-                                 episode.origin + ": field 'actions' is truncated");
+                             episode.origin + ": field 'actions' is truncated");
     for (int t = 0; t < steps(i); ++t) {
       const float a[2] = {float(i), float(t)};
       const float s = float(10 * i + t);
@@ -251,8 +251,8 @@ TEST(IngestDriver, MergeRefusesDuplicatesConflictsAndNonEmptyOutput) {
   {  // same stream name, other shape
     auto w = formats::DatasetWriter::open(dir / "b");
     ASSERT_TRUE(w.ok());
-    ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {3}})
-                    .ok());
+    ASSERT_TRUE(
+        (*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {3}}).ok());
     ASSERT_TRUE((*w)->commit().ok());
   }
   auto conflict = formats::merge_datasets(dir / "out2", {dir / "a", dir / "b"});
@@ -277,8 +277,7 @@ class RgbSource : public Source {
     StreamSpec actions{.name = "actions", .dtype = DType::kFloat32, .shape = {1}};
     return std::vector<StreamSpec>{rgb, actions};
   }
-  pmp::Result<EpisodeReport> convert(const SourceEpisode&,
-                                         formats::EpisodeWriter& out) override {
+  pmp::Result<EpisodeReport> convert(const SourceEpisode&, formats::EpisodeWriter& out) override {
     for (int t = 0; t < 3; ++t) {
       uint8_t image[4 * 6 * 3];
       for (size_t i = 0; i < sizeof image; ++i) image[i] = uint8_t(i * 7 + t);

@@ -287,7 +287,7 @@ TeleopOptions options_for(const fs::path& log, double rate = 20) {
 }
 
 pmp::Result<IngestSummary> ingest(const TeleopOptions& options, const fs::path& out,
-                                      bool skip_bad = false) {
+                                  bool skip_bad = false) {
   auto source = make_teleop_source(options);
   if (!source.ok()) return source.status();
   IngestOptions io;
@@ -449,7 +449,8 @@ TEST(TeleopIngestTest, ExtraStreamLogsBecomeInterpolatedStreams) {
 TEST(TeleopBadInputTest, ExtraStreamLogsMustMatchTheFirstEpisode) {
   testing::TempDir tmp;
   for (int e = 0; e < 2; ++e) {
-    const fs::path ep = write_episode(tmp / "logs" / ("ep" + std::to_string(e)), two_camera_episode(e));
+    const fs::path ep =
+        write_episode(tmp / "logs" / ("ep" + std::to_string(e)), two_camera_episode(e));
     std::string csv = e == 0 ? "t_ns,fx,fy\n" : "t_ns,fx\n";
     for (int i = 0; i < 80; ++i)
       csv += std::to_string(kT0 + i * 10 * kMs) + (e == 0 ? ",1,2\n" : ",1\n");
@@ -918,7 +919,8 @@ TEST(TeleopCliTest, CommitEveryBatchesCommitsAndEndsWithTheSameEpisodes) {
   auto batched = Dataset::open(tmp / "batched");
   ASSERT_TRUE(each.ok() && batched.ok());
   ASSERT_EQ((*batched)->episodes().size(), 3u);
-  for (size_t e = 0; e < 3; ++e) EXPECT_EQ((*each)->episodes()[e].key, (*batched)->episodes()[e].key);
+  for (size_t e = 0; e < 3; ++e)
+    EXPECT_EQ((*each)->episodes()[e].key, (*batched)->episodes()[e].key);
   for (const char* bad : {"0", "-2", "1.5", "10m", "s"}) {
     r = run("bad", bad);
     EXPECT_EQ(r.rc, 2) << bad << ": " << r.out << r.err;

@@ -1,6 +1,8 @@
 // Farthest point sampling, KNN, fused clouds and PLY export (preprocess/sampling.hpp, ply.hpp).
 #include "pmp/preprocess/sampling.hpp"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -8,8 +10,6 @@
 #include <random>
 #include <set>
 #include <sstream>
-
-#include <gtest/gtest.h>
 
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/ply.hpp"

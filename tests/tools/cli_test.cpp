@@ -38,7 +38,8 @@ std::vector<std::string> lines(const std::string& s) {
   return out;
 }
 
-constexpr const char* kSubcommands[] = {"inspect", "verify", "compact", "upgrade", "export", "render"};
+constexpr const char* kSubcommands[] = {"inspect", "verify", "compact",
+                                        "upgrade", "export", "render"};
 
 /// A two-episode dataset with one camera, written with DatasetWriter so the test depends on
 /// nothing but the format library.
@@ -450,7 +451,8 @@ TEST_F(CliTest, VerifyFindsADamagedCheckpoint) {
   const Outcome r = pmp("verify " + ds());
   EXPECT_EQ(r.rc, 1) << r.out;
   EXPECT_NE(r.out.find("checkpoint " + checkpoint.string() + ": heap checksum mismatch"),
-            std::string::npos) << r.out;
+            std::string::npos)
+      << r.out;
 }
 
 TEST_F(CliTest, InspectPagesThroughEpisodesAndShowsTheIndex) {
@@ -477,7 +479,8 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
     options.format_version = 1;
     auto w = formats::DatasetWriter::open(old, options);
     ASSERT_TRUE(w.ok());
-    ASSERT_TRUE((*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {4}}).ok());
+    ASSERT_TRUE(
+        (*w)->declare_stream({.name = "actions", .dtype = DType::kFloat32, .shape = {4}}).ok());
     for (int e = 0; e < 3; ++e) {
       auto ep = (*w)->begin_episode("ep" + std::to_string(e), {"actions"});
       ASSERT_TRUE(ep.ok());
@@ -490,8 +493,10 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
   const std::string path = quote(old.string());
   Outcome r = pmp("inspect " + path);
   ASSERT_EQ(r.rc, 0) << r.err;
-  EXPECT_NE(r.out.find("format-1 manifests (`pmp upgrade` converts them)"), std::string::npos) << r.out;
-  const std::string before = pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "a.npy").string())).out;
+  EXPECT_NE(r.out.find("format-1 manifests (`pmp upgrade` converts them)"), std::string::npos)
+      << r.out;
+  const std::string before =
+      pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "a.npy").string())).out;
   r = pmp("upgrade --json " + path);
   ASSERT_EQ(r.rc, 0) << r.err;
   json j = json::parse(r.out);
@@ -504,7 +509,8 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
   EXPECT_EQ(r.rc, 0);
   EXPECT_NE(r.out.find("format 2 already; nothing to do"), std::string::npos) << r.out;
   EXPECT_EQ(pmp("verify " + path).rc, 0);
-  EXPECT_EQ(pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "b.npy").string())).rc, 0);
+  EXPECT_EQ(pmp("export " + path + " -e 2 -s actions -o " + quote((dir_ / "b.npy").string())).rc,
+            0);
   EXPECT_EQ(read_all(dir_ / "a.npy"), read_all(dir_ / "b.npy"));
   // Two more commits, then compact folds them.
   for (int e = 3; e < 5; ++e) {
@@ -530,7 +536,9 @@ TEST_F(CliTest, UpgradeAndCompactAFormat1Dataset) {
 }
 
 TEST_F(CliTest, BenchScaleMeasuresBothFormatsNextToTheFsyncFloor) {
-  const Outcome r = pmp("bench scale --sizes 30 60 --old-max 30 --commits 3 --merge-shards 3 --merge-shard-episodes 4 --json");
+  const Outcome r =
+      pmp("bench scale --sizes 30 60 --old-max 30 --commits 3 --merge-shards 3 "
+          "--merge-shard-episodes 4 --json");
   ASSERT_EQ(r.rc, 0) << r.err;
   const json j = json::parse(r.out);
   EXPECT_GT(j["fsync_floor_ms"].get<double>(), 0);

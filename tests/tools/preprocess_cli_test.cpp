@@ -1,8 +1,8 @@
 // `pmp preprocess ...`, `pmp export-ply` and `pmp bench` run as a user runs them.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdlib>
-
-#include <gtest/gtest.h>
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/synthetic.hpp"
@@ -42,9 +42,9 @@ class PreprocessCliTest : public ::testing::Test {
 };
 
 TEST_F(PreprocessCliTest, EveryOperationRunsAndAddsItsStreams) {
-  for (const std::string op : {"fill-depth", "pointmaps --max-depth 2.9",
-                               "pointcloud --points 64 --color", "patches --centers 8 --k 4",
-                               "stats"}) {
+  for (const std::string op :
+       {"fill-depth", "pointmaps --max-depth 2.9", "pointcloud --points 64 --color",
+        "patches --centers 8 --k 4", "stats"}) {
     const Outcome r = pmp("preprocess " + ds() + " " + op);
     ASSERT_EQ(r.rc, 0) << op << "\n" << r.out << r.err;
   }

@@ -12,8 +12,8 @@ namespace {
 
 TEST(GradCamTest, MatchesAHandComputationOnAHandBuiltNetwork) {
   // Features A {1, 2, 2, 2} and a score Y = sum_c v_c sum_ij A_cij^2 / 2, so g = v_c A_cij.
-  const auto A = torch::tensor({1.0f, 2.0f, 0.0f, 1.0f,     // channel 0
-                                0.5f, 0.0f, 3.0f, 1.0f})   // channel 1
+  const auto A = torch::tensor({1.0f, 2.0f, 0.0f, 1.0f,   // channel 0
+                                0.5f, 0.0f, 3.0f, 1.0f})  // channel 1
                      .view({1, 2, 2, 2})
                      .requires_grad_(true);
   const auto v = torch::tensor({1.0f, -2.0f}).view({1, 2, 1, 1});

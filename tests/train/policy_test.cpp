@@ -10,10 +10,10 @@
 #include <cstdlib>
 #include <fstream>
 #include <map>
-#include <tuple>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
+#include <tuple>
 
 #include "test_support.hpp"
 
@@ -59,7 +59,8 @@ Batch example_batch(Policy& policy, int64_t batch) {
 }
 
 // The conditioning tokens of `o` that differ from `base` (encode() of another observation).
-std::vector<int64_t> changed_tokens(Policy& policy, const Observation& o, const torch::Tensor& base) {
+std::vector<int64_t> changed_tokens(Policy& policy, const Observation& o,
+                                    const torch::Tensor& base) {
   const auto t = policy->encode(o);
   std::vector<int64_t> tokens;
   for (int64_t i = 0; i < t.size(1); ++i)
@@ -187,8 +188,8 @@ TEST(ProbeTest, AddsItsWeightedErrorAndTeachesTheEncodersOnlyWhenAttached) {
     const int64_t encoded = policy->encoder_evaluations();
     const auto chunk = policy->sample_from_tokens(tokens, 0, at::detail::createCPUGenerator(9));
     EXPECT_EQ(policy->encoder_evaluations(), encoded);
-    EXPECT_TRUE(
-        torch::equal(chunk, policy->sample(batch.observation, 0, at::detail::createCPUGenerator(9))));
+    EXPECT_TRUE(torch::equal(
+        chunk, policy->sample(batch.observation, 0, at::detail::createCPUGenerator(9))));
     auto j = policy_config_to_json(f);
     EXPECT_TRUE(j["probe"]["feed"].get<bool>());
     j["object_state_dim"] = 4;
@@ -328,10 +329,10 @@ TEST(EncoderTest, GroupChannelsSetTheGroupNormGroups) {
   };
   const auto by16 = groups_of(16), by4 = groups_of(4), by12 = groups_of(12);
   ASSERT_FALSE(by16.empty());
-  EXPECT_EQ(by16.front(), 1);   // the stem: 16 channels
+  EXPECT_EQ(by16.front(), 1);  // the stem: 16 channels
   EXPECT_EQ(by4.front(), 4);
-  EXPECT_EQ(by12.front(), 1);   // 16 / 12 -> 1
-  EXPECT_EQ(by12.back(), 8);    // the last stage, 128 channels: 10 groups do not divide, 8 do
+  EXPECT_EQ(by12.front(), 1);  // 16 / 12 -> 1
+  EXPECT_EQ(by12.back(), 8);   // the last stage, 128 channels: 10 groups do not divide, 8 do
   EXPECT_EQ(by16.back(), 8);
   // The setting travels through the configuration's JSON.
   PolicyConfig c = preset("tiny-pmp");
@@ -388,8 +389,8 @@ TEST(EncoderTest, ObjectPointsOfAFlatMapAreTheMeanAndSpreadOfThePoints) {
   EXPECT_EQ(op->logits(xyz, {}).sizes(), (std::vector<int64_t>{2, 2, 35}));
   const auto out = op(xyz, xyz, torch::Tensor());
   ASSERT_EQ(out.sizes(), (std::vector<int64_t>{2, 2, 4}));  // (x, y, z, spread) per map
-  const auto points = xyz.flatten(2);                        // {B, 3, H·W}
-  const auto mean = points.mean(2);                          // {B, 3}
+  const auto points = xyz.flatten(2);                       // {B, 3, H·W}
+  const auto mean = points.mean(2);                         // {B, 3}
   const auto spread = (points - mean.unsqueeze(2)).pow(2).sum(1).mean(1).sqrt();  // {B}
   for (int k = 0; k < 2; ++k) {
     EXPECT_LT((out.select(1, k).slice(1, 0, 3) - mean).abs().max().item<float>(), 1e-5);
@@ -436,17 +437,22 @@ TEST(EncoderTest, ObjectPointsLearnToPlaceAMarkedObjectBelowAPixel) {
   torch::Tensor f, xyz, target;
   for (int step = 0; step < 300; ++step) {
     make(f, xyz, target);
-    const auto loss = (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 3) - target).pow(2).mean();
+    const auto loss =
+        (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 3) - target).pow(2).mean();
     opt.zero_grad();
     loss.backward();
     opt.step();
   }
   torch::NoGradGuard g;
   make(f, xyz, target);
-  const auto error = (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 2) - target.slice(1, 0, 2)).pow(2).mean().sqrt();
+  const auto error =
+      (op(f, xyz, torch::Tensor()).select(1, 0).slice(1, 0, 2) - target.slice(1, 0, 2))
+          .pow(2)
+          .mean()
+          .sqrt();
   const double pixel = 2.0 / double(n - 1);
-  EXPECT_LT(error.item<double>(), 0.25 * pixel) << "RMS error " << error.item<double>() / pixel
-                                                << " px";
+  EXPECT_LT(error.item<double>(), 0.25 * pixel)
+      << "RMS error " << error.item<double>() / pixel << " px";
   // Against knowing nothing: the spread of the object's position is about 0.55 (x and y).
   EXPECT_GT(target.slice(1, 0, 2).std().item<double>(), 0.4);
 }

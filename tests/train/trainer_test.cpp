@@ -21,9 +21,9 @@
 #include "pmp/train/checkpoint.hpp"
 #include "pmp/train/distributed.hpp"
 #include "pmp/train/run_config.hpp"
+#include "pmp/train/runtime.hpp"
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
-#include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
 namespace {

@@ -7,8 +7,8 @@
 #include <cstdio>
 #include <map>
 #include <sstream>
-#include <vector>
 #include <thread>
+#include <vector>
 
 #include "pmp/formats/dataset.hpp"
 
@@ -168,7 +168,9 @@ Box3 parse_box(const std::string& text, const std::string& option) {
   Box3 box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
   for (int i = 0; i < 3; ++i)
     if (box.min[size_t(i)] > box.max[size_t(i)])
-      throw UserError(option + ": each min must be <= its max (xmin,ymin,zmin,xmax,ymax,zmax), got '" + text + "'");
+      throw UserError(option +
+                      ": each min must be <= its max (xmin,ymin,zmin,xmax,ymax,zmax), got '" +
+                      text + "'");
   return box;
 }
 

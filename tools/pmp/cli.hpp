@@ -119,9 +119,9 @@ void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patch
 void register_export_ply(CLI::App& app);                    // export-ply
 void register_sim(CLI::App& app);                           // sim tasks|render|demos
 #if PMP_WITH_TORCH
-void register_policy(CLI::App& app);  // policy presets|config; bench policy
-void register_train(CLI::App& app);   // train; bench train
-void register_serve(CLI::App& app);   // serve; bench serve
+void register_policy(CLI::App& app);   // policy presets|config; bench policy
+void register_train(CLI::App& app);    // train; bench train
+void register_serve(CLI::App& app);    // serve; bench serve
 void register_explain(CLI::App& app);  // explain
 #endif
 // Sub-benchmarks of `pmp bench`, registered by register_bench.

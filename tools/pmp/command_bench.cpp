@@ -8,9 +8,9 @@
 #include <vector>
 
 #include "cli.hpp"
-#include "pmp/core/file.hpp"
 #include "formats/format_bench.hpp"
 #include "formats/scale_bench.hpp"
+#include "pmp/core/file.hpp"
 
 namespace pmp::cli {
 

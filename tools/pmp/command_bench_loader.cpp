@@ -55,7 +55,9 @@ void register_bench_loader(CLI::App* bench) {
   sub->add_option("--batch", args->batch, "Samples per batch (default 128)")
       ->check(CLI::Range(1, 65536));
   sub->add_option("--workers", args->workers, "Worker thread counts to run, e.g. 1,2 (default)");
-  sub->add_option("--steps", args->steps, "Timed batches per case, after a warm-up that allocates every recycled batch buffer (default 12)")
+  sub->add_option("--steps", args->steps,
+                  "Timed batches per case, after a warm-up that allocates every recycled batch "
+                  "buffer (default 12)")
       ->check(CLI::Range(1, 100000));
   sub->add_flag("--stored", args->stored_only, "Only the case with stored point maps");
   sub->add_flag("--on-the-fly", args->on_the_fly_only,
@@ -89,7 +91,8 @@ void register_bench_loader(CLI::App* bench) {
       "10) for each worker count, with stored point maps and with point maps computed on the "
       "fly from depth, next to a baseline measured in the same run: per-sample "
       "Dataset::read_array in random order on one thread, and CALVIN's own loading (one .npz "
-      "per frame, np.load for each frame of a sample's window, in /usr/bin/python3). Reports samples/s, MB/s of batch "
+      "per frame, np.load for each frame of a sample's window, in /usr/bin/python3). Reports "
+      "samples/s, MB/s of batch "
       "tensors (MB = 10^6 bytes) and the training steps per second that would feed. Target: "
       ">= 2000 samples/s (reported, not enforced). Progress goes to stderr.");
   set_body(sub, [args] {

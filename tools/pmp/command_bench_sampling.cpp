@@ -19,8 +19,7 @@ void register_bench_sampling(CLI::App* bench) {
   auto o = std::make_shared<bench::SamplingBenchOptions>();
   auto json = std::make_shared<bool>(false);
   sub->add_flag("--json", *json, "Print JSON on stdout instead of the table");
-  sub->add_option("--runs", o->runs, "Timed runs per case (default 5)")
-      ->check(CLI::Range(1, 1000));
+  sub->add_option("--runs", o->runs, "Timed runs per case (default 5)")->check(CLI::Range(1, 1000));
   sub->add_option("--threads", o->threads, "pmp worker threads (default: every hardware thread)")
       ->check(CLI::Range(0, 256));
   set_body(sub, [o, json] {

@@ -275,8 +275,7 @@ std::vector<std::string> split_words(const std::string& line) {
 const std::vector<std::string> kDemoStateRecipe = {"optim.lr=1e-3"};
 const std::vector<std::string> kDemoImageRecipe = {};
 const std::vector<std::string> kDemoPmpRecipe = {
-    "optim.lr=1e-3",
-    "policy.object_points={keypoints: 8, width: 16, layers: 3}",
+    "optim.lr=1e-3", "policy.object_points={keypoints: 8, width: 16, layers: 3}",
     "policy.probe={weight: 1, feed: true, points: [[0, 1, -1]]}"};
 
 /// How the lanes' predicted chunks become executed actions in evaluation. Temporal ensembling
@@ -338,19 +337,31 @@ int run_pipeline(const PipelineArgs& a) {
   struct Variant {
     std::string dir, preset, label;
     int encoders;  // image encoders per camera: the training cost, for placing it on a lane
-    const std::vector<std::string>* recipe;  // the lane's --set overrides
+    const std::vector<std::string>* recipe;     // the lane's --set overrides
     const std::vector<std::string>* execution;  // the lane's pmp eval flags (--execution best)
-    std::vector<std::string> views;  // the cameras it reads (image lanes)
-    int step_factor;                 // its training steps, in units of the base steps
+    std::vector<std::string> views;             // the cameras it reads (image lanes)
+    int step_factor;                            // its training steps, in units of the base steps
   };
   // The privileged-state lane sees the true object poses instead of images: what the policy,
   // the action space and the data reach without perception (an upper bound for the others).
   const std::vector<Variant> all_variants = {
-      {"pmp", "tiny-pmp", "PMP + object points", 3, &kDemoPmpRecipe, &kDemoPmpExecution,
-       {"front"}, 2},
+      {"pmp",
+       "tiny-pmp",
+       "PMP + object points",
+       3,
+       &kDemoPmpRecipe,
+       &kDemoPmpExecution,
+       {"front"},
+       2},
       {"rgb", "tiny-rgb", "RGB", 1, &kDemoImageRecipe, &kDemoOpenLoop, {"front", "wrist"}, 1},
-      {"pmp-xyz", "tiny-xyz", "PMP-xyz", 1, &kDemoImageRecipe, &kDemoOpenLoop,
-       {"front", "wrist"}, 1},
+      {"pmp-xyz",
+       "tiny-xyz",
+       "PMP-xyz",
+       1,
+       &kDemoImageRecipe,
+       &kDemoOpenLoop,
+       {"front", "wrist"},
+       1},
       {"state", "tiny-state", "State (privileged)", 0, &kDemoStateRecipe, &kDemoOpenLoop, {}, 1}};
   std::vector<Variant> variants;
   for (const auto& v : all_variants)
@@ -393,10 +404,9 @@ int run_pipeline(const PipelineArgs& a) {
     stages.push_back(std::move(st));
   };
   for (const auto& t : tasks)
-    add("demos-" + t,
-        {"sim", "demos", "--task", t, "--episodes", std::to_string(demos_per_task), "--out",
-         demos.string(), "--size", size, "--threads", std::to_string(threads), "--dart",
-         number_text(a.dart, 6), "--json"});
+    add("demos-" + t, {"sim", "demos", "--task", t, "--episodes", std::to_string(demos_per_task),
+                       "--out", demos.string(), "--size", size, "--threads",
+                       std::to_string(threads), "--dart", number_text(a.dart, 6), "--json"});
   ++group;
   const size_t ingest_stage = stages.size();
   add("ingest", {});  // arguments from the demos' printed ingest command
@@ -410,22 +420,37 @@ int run_pipeline(const PipelineArgs& a) {
                                 ", max: " + nlohmann::json(box.max).dump() + "}";
   for (size_t i = 0; i < variants.size(); ++i) {
     const auto& v = variants[i];
-    const std::string policy =
-        v.views.empty() ? "policy={preset: " + v.preset + "}"
-                        : "policy={preset: " + v.preset + ", cameras: " + cameras_of(v.views) +
-                              ", state_dim: 8}";
+    const std::string policy = v.views.empty()
+                                   ? "policy={preset: " + v.preset + "}"
+                                   : "policy={preset: " + v.preset +
+                                         ", cameras: " + cameras_of(v.views) + ", state_dim: 8}";
     const int lane_steps = steps * v.step_factor;
     std::vector<std::string> train = {
-        "train", "--data", dataset.string(), "--out", (runs / v.dir).string(), "--set", policy,
-        "--set", "steps=" + std::to_string(lane_steps), "--set",
-        "val_every=" + std::to_string(std::max(1, lane_steps / 5)), "--set",
-        "checkpoint_every=" + std::to_string(base_steps * v.step_factor), "--set",
-        "keep_checkpoints=4", "--set",
-        "loader.batch_size=" + std::to_string(batch), "--set", "loader.workers=1", "--set",
-        workspace, "--set", "threads=" + std::to_string(train_threads)};
+        "train",
+        "--data",
+        dataset.string(),
+        "--out",
+        (runs / v.dir).string(),
+        "--set",
+        policy,
+        "--set",
+        "steps=" + std::to_string(lane_steps),
+        "--set",
+        "val_every=" + std::to_string(std::max(1, lane_steps / 5)),
+        "--set",
+        "checkpoint_every=" + std::to_string(base_steps * v.step_factor),
+        "--set",
+        "keep_checkpoints=4",
+        "--set",
+        "loader.batch_size=" + std::to_string(batch),
+        "--set",
+        "loader.workers=1",
+        "--set",
+        workspace,
+        "--set",
+        "threads=" + std::to_string(train_threads)};
     // The best measured recipe per lane (evaluate/LEARNING.md).
-    for (const auto& set : *v.recipe)
-      train.insert(train.end(), {"--set", set});
+    for (const auto& set : *v.recipe) train.insert(train.end(), {"--set", set});
     for (const auto& set : a.sets) train.insert(train.end(), {"--set", set});
     train.push_back("--json");
     add("train-" + v.dir, train, lane_of[i]);
@@ -452,8 +477,8 @@ int run_pipeline(const PipelineArgs& a) {
       add("eval-step" + at + "-" + v.dir,
           with_execution({"eval", "--checkpoint",
                           (runs / v.dir / "checkpoints" / ("step_" + at + ".pt")).string(),
-                          "--tasks", task_list, "--episodes", std::to_string(episodes),
-                          "--threads", std::to_string(threads), "--label", v.label + " @" + at,
+                          "--tasks", task_list, "--episodes", std::to_string(episodes), "--threads",
+                          std::to_string(threads), "--label", v.label + " @" + at,
                           "--save-rollouts", "0", "--out",
                           (runs / v.dir / ("eval-step" + at)).string()}));
     }
@@ -594,10 +619,10 @@ int run_pipeline(const PipelineArgs& a) {
       std::printf("  %-20s", v.label.c_str());
       for (int c = 0; c < curve_points; ++c) {
         const int at = (base_steps * v.step_factor) << c;
-        const fs::path file = c + 1 == curve_points
-                                  ? runs / v.dir / "eval" / "results.json"
-                                  : runs / v.dir / ("eval-step" + std::to_string(at)) /
-                                        "results.json";
+        const fs::path file =
+            c + 1 == curve_points
+                ? runs / v.dir / "eval" / "results.json"
+                : runs / v.dir / ("eval-step" + std::to_string(at)) / "results.json";
         const auto j = nlohmann::json::parse(read_all(file), nullptr, false);
         const double rate =
             j.is_object() ? j["average"]["success_rate"].get<double>() * 100 : std::nan("");
@@ -634,8 +659,9 @@ void register_demo(CLI::App& app) {
   sub->add_flag("--long", p->long_run,
                 "4x the training steps (budget 2 h), with learning curves: every lane evaluated "
                 "at 1x, 2x and 4x the steps (OUT/report/learning_curve.png)");
-  sub->add_flag("--quick", p->quick,
-                "Small and fast (the CI smoke test; budget 3 min): 2 tasks, 8 demonstrations, 120 steps");
+  sub->add_flag(
+      "--quick", p->quick,
+      "Small and fast (the CI smoke test; budget 3 min): 2 tasks, 8 demonstrations, 120 steps");
   sub->add_option("--tasks", p->tasks, "Tasks, comma-separated (default: all; --quick: 2)")
       ->delimiter(',');
   sub->add_option("--demos", p->demos, "Demonstrations per task (default 40; --quick 8)")
@@ -670,7 +696,8 @@ void register_demo(CLI::App& app) {
                   "--ensemble -0.3; the others --execute); open-loop: every lane --execute")
       ->check(CLI::IsMember({"best", "open-loop"}))
       ->capture_default_str();
-  sub->add_option("--threads", p->threads, "Parallel demos, rollouts and training lanes (0: one per core)")
+  sub->add_option("--threads", p->threads,
+                  "Parallel demos, rollouts and training lanes (0: one per core)")
       ->check(CLI::Range(0, 1024));
   sub->add_flag("--synthetic", *synthetic,
                 "Run only the data path on synthetic RGB-D data: dataset -> point maps and point "

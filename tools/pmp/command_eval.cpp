@@ -13,11 +13,11 @@
 #include <vector>
 
 #include "cli.hpp"
-#include "sampling_options.hpp"
 #include "pmp/core/file.hpp"
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/report.hpp"
 #include "pmp/evaluate/rollout.hpp"
+#include "sampling_options.hpp"
 #if PMP_WITH_TORCH
 #include "pmp/evaluate/policy_eval.hpp"
 #endif
@@ -91,7 +91,7 @@ void register_eval_command(CLI::App& app) {
     bool teacher_forced = false, policy_drives = false;
     std::vector<std::string> tasks;
     int episodes = 10, threads = 0, execute = 0, sampling_steps = 0, save_rollouts = 1;
-    evaluate::RunnerOptions runner;       ///< --samples, --temperature, ...
+    evaluate::RunnerOptions runner;      ///< --samples, --temperature, ...
     evaluate::ChunkExecution execution;  ///< --ensemble*, --binary-gripper
     int chains = 0, chain_length = 5, width = 96, height = 96, max_steps = 0;
     int64_t max_batches = 0;
@@ -206,8 +206,8 @@ void register_eval_command(CLI::App& app) {
       "re-plans, until the task succeeds or its step limit. Success rates come with 95 % "
       "Wilson intervals. Writes OUT/results.json (read by `pmp report`) and OUT/rollouts/.");
   set_body(sub, [a, seed_option] {
-    const int kinds = int(!a->checkpoint.empty()) + int(a->expert) + int(a->random) +
-                      int(!a->server.empty());
+    const int kinds =
+        int(!a->checkpoint.empty()) + int(a->expert) + int(a->random) + int(!a->server.empty());
     if (kinds != 1)
       throw UsageError("eval: give exactly one of --checkpoint, --server, --expert, --random");
     if (a->policy_drives && !a->teacher_forced)
@@ -217,16 +217,17 @@ void register_eval_command(CLI::App& app) {
     if (!a->ablate.empty() && a->data.empty())
       throw UsageError("eval --ablate needs --data (it is an offline measurement)");
     if (a->execution.ensemble && a->execute > 0)
-      throw UsageError("eval --ensemble re-plans at every step and executes the mean; it "
-                       "excludes --execute");
-    const std::string kind = a->expert   ? "expert"
-                             : a->random ? "random"
+      throw UsageError(
+          "eval --ensemble re-plans at every step and executes the mean; it "
+          "excludes --execute");
+    const std::string kind = a->expert            ? "expert"
+                             : a->random          ? "random"
                              : !a->server.empty() ? "server"
                                                   : "checkpoint";
     fs::path out = a->out;
     if (out.empty())
       out = kind == "checkpoint"
-                ? fs::path(a->checkpoint) / (a->teacher_forced  ? "eval-teacher-forced"
+                ? fs::path(a->checkpoint) / (a->teacher_forced ? "eval-teacher-forced"
                                              : a->data.empty() ? "eval"
                                                                : "eval-offline")
                 : fs::path("eval-" + kind);
@@ -248,8 +249,8 @@ void register_eval_command(CLI::App& app) {
         t.seed = a->seed;
         t.threads = threads_or_cores(a->threads);
         t.noise = a->noise;
-        t.driver = a->policy_drives ? evaluate::TeacherDriver::kPolicy
-                                    : evaluate::TeacherDriver::kExpert;
+        t.driver =
+            a->policy_drives ? evaluate::TeacherDriver::kPolicy : evaluate::TeacherDriver::kExpert;
         evaluate::RunnerOptions ro;
         ro.sampling_steps = a->sampling_steps;
         ro.unknown_instruction_as_none = true;

@@ -8,9 +8,9 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/datasets/loader.hpp"
 #include "pmp/evaluate/policy_eval.hpp"
-#include "pmp/core/file.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/plot/plot.hpp"
 #include "pmp/train/batch_adapter.hpp"
@@ -50,9 +50,9 @@ plot::Image base_picture(const formats::Dataset& ds, int64_t episode, int64_t t,
                          const std::string& input, int width, int height) {
   const std::string cam = input.substr(input.find('/') + 1);
   auto read = [&](const std::string& stream) {
-    return ds.stream(stream) ? ds.read_array(episode, stream, t, t + 1)
-                             : pmp::Result<formats::Array>(pmp::make_error(
-                                   pmp::StatusCode::kNotFound, stream));
+    return ds.stream(stream)
+               ? ds.read_array(episode, stream, t, t + 1)
+               : pmp::Result<formats::Array>(pmp::make_error(pmp::StatusCode::kNotFound, stream));
   };
   if (auto rgb = read("rgb/" + cam); rgb.ok() && rgb->shape.size() == 4) {
     plot::Image img(int(rgb->shape[2]), int(rgb->shape[1]));
@@ -166,10 +166,9 @@ void register_explain(CLI::App& app) {
             {{"input", m.input},
              {"stage", m.stage},
              {"peak", m.peak},
-             {"centroid_px",
-              total > 0 ? nlohmann::json{(m.map * xs).sum().item<double>() / total,
-                                         (m.map * ys).sum().item<double>() / total}
-                        : nlohmann::json(nullptr)}});
+             {"centroid_px", total > 0 ? nlohmann::json{(m.map * xs).sum().item<double>() / total,
+                                                        (m.map * ys).sum().item<double>() / total}
+                                       : nlohmann::json(nullptr)}});
       }
       plot::write_image_grid(grid, out / "explain.png");
       const nlohmann::json summary = {{"checkpoint", p.file.string()},

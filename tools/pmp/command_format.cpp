@@ -68,9 +68,12 @@ class Table {
 
 Json storage_json(const fs::path& path) {
   const formats::StorageInfo s = formats::storage_info(path);
-  return {{"format_version", s.format_version},   {"latest_version", s.latest_version},
-          {"checkpoint_version", s.checkpoint_version}, {"tail_records", s.tail_records},
-          {"tail_bytes", s.tail_bytes},           {"checkpoint_bytes", s.checkpoint_bytes},
+  return {{"format_version", s.format_version},
+          {"latest_version", s.latest_version},
+          {"checkpoint_version", s.checkpoint_version},
+          {"tail_records", s.tail_records},
+          {"tail_bytes", s.tail_bytes},
+          {"checkpoint_bytes", s.checkpoint_bytes},
           {"index_bytes", s.index_bytes}};
 }
 
@@ -303,17 +306,15 @@ void register_verify(CLI::App& app) {
         repaired = true;
         if (repair()) {
           opened = Dataset::open(path, {.cache_bytes = 0});
-          if (!opened.ok())
-            note(problems, "problem", "after repair: " + opened.status().message);
+          if (!opened.ok()) note(problems, "problem", "after repair: " + opened.status().message);
         }
       }
     } else if (opt->repair) {
       repaired = true;
       repair();
     }
-    formats::verify_index(path, [&](const std::string& message) {
-      note(problems, "problem", message);
-    });
+    formats::verify_index(path,
+                          [&](const std::string& message) { note(problems, "problem", message); });
     for (const auto& f : formats::uncommitted_files(path))
       note(warnings, "warning",
            "uncommitted file " + f.string() +
@@ -444,11 +445,12 @@ void register_render(CLI::App& app) {
 // compact, upgrade
 
 void print_storage(const Json& storage) {
-  std::printf("index: format %s, version %s, checkpoint at %s, %s log record(s) after it, "
-              "%s on disk\n",
-              storage["format_version"].dump().c_str(), storage["latest_version"].dump().c_str(),
-              storage["checkpoint_version"].dump().c_str(), storage["tail_records"].dump().c_str(),
-              human_bytes(storage["index_bytes"].get<uint64_t>()).c_str());
+  std::printf(
+      "index: format %s, version %s, checkpoint at %s, %s log record(s) after it, "
+      "%s on disk\n",
+      storage["format_version"].dump().c_str(), storage["latest_version"].dump().c_str(),
+      storage["checkpoint_version"].dump().c_str(), storage["tail_records"].dump().c_str(),
+      human_bytes(storage["index_bytes"].get<uint64_t>()).c_str());
 }
 
 void register_compact(CLI::App& app) {
@@ -475,8 +477,12 @@ void register_compact(CLI::App& app) {
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     const Json after = storage_json(opt->dataset);
     if (opt->json) {
-      std::printf("%s\n", Json{{"dataset", opt->dataset}, {"before", before}, {"after", after},
-                              {"seconds", seconds}}.dump(2).c_str());
+      std::printf(
+          "%s\n",
+          Json{
+              {"dataset", opt->dataset}, {"before", before}, {"after", after}, {"seconds", seconds}}
+              .dump(2)
+              .c_str());
     } else {
       std::printf("compacted %s in %.2f s (%s log record(s) folded)\n", opt->dataset.c_str(),
                   seconds, before["tail_records"].dump().c_str());

@@ -1,8 +1,7 @@
 // `pmp info`: the versions of every library pmp was built with, and the thread setup.
 #include <cstdio>
-#include <thread>
-
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "cli.hpp"
 #include "pmp/formats/build_info.hpp"
@@ -24,7 +23,8 @@ void register_info(CLI::App& app) {
     out["pmp"] = "0.1.0";
     out["hardware_threads"] = std::thread::hardware_concurrency();
     auto add = [&](const char* lib, const DependencyVersions& deps) {
-      for (const auto& [name, version] : deps) out["libraries"][name] = {{"version", version}, {"used_by", lib}};
+      for (const auto& [name, version] : deps)
+        out["libraries"][name] = {{"version", version}, {"used_by", lib}};
     };
     add("formats", formats::dependency_versions());
     add("ingest", ingest::dependency_versions());

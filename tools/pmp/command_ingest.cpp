@@ -5,9 +5,8 @@
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
-#include <limits>
 #include <fstream>
-
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "cli.hpp"
@@ -24,14 +23,15 @@ extern "C" void on_interrupt(int) { g_interrupted.store(true); }
 void print_summary(const ingest::IngestSummary& s) {
   std::printf("%s -> %s (version %lld)\n", s.source.c_str(), s.dataset.string().c_str(),
               static_cast<long long>(s.version));
-  std::printf("  episodes: %lld written, %lld already present, %zu skipped (%lld in shard, %lld "
-              "listed)\n",
-              static_cast<long long>(s.episodes_written),
-              static_cast<long long>(s.episodes_present), s.skipped.size(),
-              static_cast<long long>(s.episodes_in_shard),
-              static_cast<long long>(s.episodes_listed));
-  std::printf("  frames:   %lld written in %.1f s (%.0f frames/s)", static_cast<long long>(s.frames_written),
-              s.seconds, s.seconds > 0 ? double(s.frames_written) / s.seconds : 0.0);
+  std::printf(
+      "  episodes: %lld written, %lld already present, %zu skipped (%lld in shard, %lld "
+      "listed)\n",
+      static_cast<long long>(s.episodes_written), static_cast<long long>(s.episodes_present),
+      s.skipped.size(), static_cast<long long>(s.episodes_in_shard),
+      static_cast<long long>(s.episodes_listed));
+  std::printf("  frames:   %lld written in %.1f s (%.0f frames/s)",
+              static_cast<long long>(s.frames_written), s.seconds,
+              s.seconds > 0 ? double(s.frames_written) / s.seconds : 0.0);
   if (s.frames_skipped > 0)
     std::printf(", %lld in skipped episodes", static_cast<long long>(s.frames_skipped));
   std::printf("\n");
@@ -51,17 +51,17 @@ void register_merge(CLI::App& app) {
   auto* sub = app.add_subcommand(
       "merge", "Join datasets (e.g. the shards of one ingest job) without re-encoding chunks");
   auto a = std::make_shared<MergeArgs>();
-  sub->add_option("out", a->out, "New dataset directory (must not exist or be empty)")
-      ->required();
+  sub->add_option("out", a->out, "New dataset directory (must not exist or be empty)")->required();
   sub->add_option("inputs", a->inputs, "Datasets to join, in episode order")->required();
   sub->add_flag("--json", a->json, "Print the result as JSON");
   set_body(sub, [a] {
     std::vector<std::filesystem::path> inputs(a->inputs.begin(), a->inputs.end());
     std::unique_ptr<ProgressBar> bar;
-    auto report = check(formats::merge_datasets(a->out, inputs, "pmp merge", [&](size_t done, size_t total) {
-      if (!bar) bar = std::make_unique<ProgressBar>("merge: data files", total);
-      bar->update(done);
-    }));
+    auto report =
+        check(formats::merge_datasets(a->out, inputs, "pmp merge", [&](size_t done, size_t total) {
+          if (!bar) bar = std::make_unique<ProgressBar>("merge: data files", total);
+          bar->update(done);
+        }));
     bar.reset();
     if (a->json) {
       std::printf("%s\n", nlohmann::json{{"dataset", a->out},
@@ -73,11 +73,12 @@ void register_merge(CLI::App& app) {
                               .dump(2)
                               .c_str());
     } else {
-      std::printf("merged %zu datasets into %s: %lld episodes, %lld data files linked, %lld "
-                  "copied, %.1f MB\n",
-                  inputs.size(), a->out.c_str(), static_cast<long long>(report.episodes),
-                  static_cast<long long>(report.files_linked),
-                  static_cast<long long>(report.files_copied), double(report.bytes) / 1e6);
+      std::printf(
+          "merged %zu datasets into %s: %lld episodes, %lld data files linked, %lld "
+          "copied, %.1f MB\n",
+          inputs.size(), a->out.c_str(), static_cast<long long>(report.episodes),
+          static_cast<long long>(report.files_linked), static_cast<long long>(report.files_copied),
+          double(report.bytes) / 1e6);
       for (const auto& n : report.notes) std::printf("  note: %s\n", n.c_str());
     }
     return kExitOk;
@@ -128,7 +129,7 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
     if (every.empty() || end == every.c_str() || !(value > 0) || (unit != "" && unit != "s") ||
         (unit.empty() && value != std::floor(value)))
       throw UsageError("--commit-every '" + every +
-                      "': expected a whole number of episodes (100) or seconds (30s)");
+                       "': expected a whole number of episodes (100) or seconds (30s)");
     if (unit == "s") {
       options.writer.commit_every_episodes = std::numeric_limits<int>::max();
       options.writer.commit_every_seconds = value;

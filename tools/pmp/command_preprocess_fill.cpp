@@ -25,7 +25,6 @@ struct FillArgs {
   bool no_guide = false;
 };
 
-
 }  // namespace
 
 void register_preprocess_fill_depth(CLI::App* preprocess) {

@@ -14,12 +14,12 @@
 #include <thread>
 
 #include "cli.hpp"
-#include "sampling_options.hpp"
 #include "evaluate/serve_bench.hpp"
 #include "pmp/evaluate/inference.hpp"
 #include "pmp/evaluate/server.hpp"
 #include "pmp/train/checkpoint.hpp"
 #include "pmp/train/runtime.hpp"
+#include "sampling_options.hpp"
 
 namespace pmp::cli {
 namespace {

@@ -147,9 +147,10 @@ void register_sim(CLI::App& app) {
   demos->add_option("--noise", a->noise, "Expert noise scale (0: none)")
       ->check(CLI::Range(0.0, 5.0))
       ->capture_default_str();
-  demos->add_option("--dart", a->dart,
-                    "DART: execute each joint target plus N(0, SIGMA^2) rad noise and record the "
-                    "expert's clean command (0: off)")
+  demos
+      ->add_option("--dart", a->dart,
+                   "DART: execute each joint target plus N(0, SIGMA^2) rad noise and record the "
+                   "expert's clean command (0: off)")
       ->check(CLI::Range(0.0, 0.5))
       ->capture_default_str();
   demos->add_flag("--randomize-cameras", a->randomize_cameras,

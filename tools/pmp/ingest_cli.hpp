@@ -3,10 +3,9 @@
 // run_ingest_command.
 #pragma once
 
+#include <CLI/CLI.hpp>
 #include <memory>
 #include <string>
-
-#include <CLI/CLI.hpp>
 
 #include "pmp/ingest/driver.hpp"
 
@@ -18,9 +17,9 @@ struct IngestCommonArgs {
   bool skip_bad = false;
   int64_t max_episodes = -1;
   double chunk_mib = 8;
-  std::string report;  ///< write the JSON summary to this file too
-  bool json = false;   ///< print the JSON summary on stdout instead of text
-  std::string rgb_codec;  ///< "": the source's (PNG); png, zstd, lz4 or jpeg
+  std::string report;              ///< write the JSON summary to this file too
+  bool json = false;               ///< print the JSON summary on stdout instead of text
+  std::string rgb_codec;           ///< "": the source's (PNG); png, zstd, lz4 or jpeg
   std::string commit_every = "1";  ///< "N" episodes or "Ts" seconds between commits
 };
 

@@ -4,7 +4,6 @@
 #include <dlfcn.h>
 #include <torch/version.h>
 
-
 namespace pmp::train {
 
 namespace {

@@ -1,7 +1,6 @@
 // Checkpoints (checkpoint.hpp): one torch archive per save, written atomically, and loading a
 // trained policy for inference.
 #include "pmp/train/checkpoint.hpp"
-#include "pmp/core/file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -11,8 +10,9 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "pmp/train/run_config.hpp"
+#include "pmp/core/file.hpp"
 #include "pmp/core/json_reader.hpp"
+#include "pmp/train/run_config.hpp"
 
 namespace pmp::train {
 namespace {
@@ -166,14 +166,10 @@ CheckpointMeta read_checkpoint_meta(const fs::path& path) {
 // --- Records ------------------------------------------------------------------------------
 
 json to_json(const DatasetIdentity& d) {
-  return {{"path", d.path},
-          {"uuid", d.uuid.empty() ? json(nullptr) : json(d.uuid)},
-          {"version", d.version},
-          {"fingerprint", d.fingerprint},
-          {"episodes", d.episodes},
-          {"steps", d.steps},
-          {"source", d.source},
-          {"attrs_ingest", d.attrs_ingest}};
+  return {{"path", d.path},         {"uuid", d.uuid.empty() ? json(nullptr) : json(d.uuid)},
+          {"version", d.version},   {"fingerprint", d.fingerprint},
+          {"episodes", d.episodes}, {"steps", d.steps},
+          {"source", d.source},     {"attrs_ingest", d.attrs_ingest}};
 }
 
 DatasetIdentity dataset_identity_from_json(const json& j) {

@@ -178,10 +178,10 @@ torch::Tensor SpatialSoftmaxImpl::forward(const torch::Tensor& x, const torch::T
     grid_ = torch::stack(torch::meshgrid({ys, xs}, "ij"), -1).view({h * w, 2});
   }
   const auto yx = torch::matmul(maps, grid_);  // {B, K, 2}
-  auto xy = yx.flip(-1).flatten(1);             // (x, y) per keypoint
+  auto xy = yx.flip(-1).flatten(1);            // (x, y) per keypoint
   if (!values.defined()) return xy;
   const auto pooled = torch::nn::functional::adaptive_avg_pool2d(
-      values, torch::nn::functional::AdaptiveAvgPool2dFuncOptions({h, w}));  // {B, V, h, w}
+      values, torch::nn::functional::AdaptiveAvgPool2dFuncOptions({h, w}));      // {B, V, h, w}
   const auto expected = torch::matmul(maps, pooled.flatten(2).transpose(1, 2));  // {B, K, V}
   return torch::cat({xy, expected.flatten(1)}, 1);
 }
@@ -193,8 +193,9 @@ ObjectPointsImpl::ObjectPointsImpl(int64_t in_channels, int64_t width, int64_t l
     const int64_t dilation = l >= std::max<int64_t>(1, layers - 2) ? 2 : 1;
     const std::string n = std::to_string(l + 1);
     convs_.push_back(register_module(
-        "conv" + n, nn::Conv2d(nn::Conv2dOptions(in, width, 3).padding(dilation).dilation(dilation)
-                                   .bias(false))));
+        "conv" + n,
+        nn::Conv2d(
+            nn::Conv2dOptions(in, width, 3).padding(dilation).dilation(dilation).bias(false))));
     norms_.push_back(register_module(
         "norm" + n, nn::GroupNorm(nn::GroupNormOptions(std::max<int64_t>(1, width / 8), width))));
     if (cond_dim > 0) films_.push_back(register_module("film" + n, Film(cond_dim, width)));
@@ -218,8 +219,8 @@ torch::Tensor ObjectPointsImpl::forward(const torch::Tensor& features, const tor
                                         const torch::Tensor& cond) {
   TORCH_CHECK(xyz.dim() == 4 && xyz.size(1) == 3 && features.dim() == 4 &&
                   xyz.size(2) == features.size(2) && xyz.size(3) == features.size(3),
-              "Expected features {B, C, H, W} and xyz {B, 3, H, W}, got ", features.sizes(), " and ",
-              xyz.sizes());
+              "Expected features {B, C, H, W} and xyz {B, 3, H, W}, got ", features.sizes(),
+              " and ", xyz.sizes());
   return pool_points(logits(features, cond), xyz.flatten(2).transpose(1, 2));
 }
 
@@ -294,8 +295,8 @@ torch::Tensor FilmResNet::forward(const torch::Tensor& x, const torch::Tensor& c
   return keypoints_ ? keypoints_(h, keypoint_values_ ? x : torch::Tensor()) : h.mean({2, 3});
 }
 
-ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width,
-                       int64_t cond_dim, int64_t keypoints) {
+ConvNeXtV2::ConvNeXtV2(ImageEncoder kind, int64_t in_channels, int64_t base_width, int64_t cond_dim,
+                       int64_t keypoints) {
   int64_t w = 96;
   std::array<int, 4> depths{2, 2, 6, 2};
   switch (kind) {

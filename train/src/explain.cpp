@@ -63,8 +63,7 @@ std::vector<SaliencyMap> explain_policy(Policy& policy, const Observation& obs, 
     }
     if (chosen >= int(stages.size()))
       throw std::invalid_argument("explain: stage " + std::to_string(stage) + " of " + name +
-                                  ": the encoder has " + std::to_string(stages.size()) +
-                                  " stages");
+                                  ": the encoder has " + std::to_string(stages.size()) + " stages");
     const auto& A = stages[size_t(chosen)];
     const auto g = A.grad().defined() ? A.grad() : torch::zeros_like(A);
     const auto raw = grad_cam_plus_plus(A.detach(), g.detach());  // {1, h, w}
@@ -73,11 +72,11 @@ std::vector<SaliencyMap> explain_policy(Policy& policy, const Observation& obs, 
     int64_t H = 0, W = 0;
     for (const auto& c : policy->config().cameras)
       if (c.name == cam) H = c.height, W = c.width;
-    auto up = torch::nn::functional::interpolate(
-                  raw.unsqueeze(1), torch::nn::functional::InterpolateFuncOptions()
-                                        .size(std::vector<int64_t>{H, W})
-                                        .mode(torch::kBilinear)
-                                        .align_corners(false))
+    auto up = torch::nn::functional::interpolate(raw.unsqueeze(1),
+                                                 torch::nn::functional::InterpolateFuncOptions()
+                                                     .size(std::vector<int64_t>{H, W})
+                                                     .mode(torch::kBilinear)
+                                                     .align_corners(false))
                   .squeeze(1)[0];
     const double peak = raw.max().item<double>();
     if (peak > 0) up = up / up.max().clamp_min(1e-12);

@@ -1,6 +1,5 @@
 // The policy (policy.hpp): encoders per variant, language, score network, EDM loss and DDIM.
 #include "pmp/train/policy.hpp"
-#include "pmp/train/runtime.hpp"
 
 #include <ATen/Parallel.h>
 #include <dlfcn.h>
@@ -10,6 +9,8 @@
 #include <fstream>
 #include <iterator>
 #include <stdexcept>
+
+#include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
 
@@ -23,11 +24,13 @@ namespace {
 using BlasSetThreads = void (*)(int);
 using BlasGetThreads = int (*)();
 BlasSetThreads blas_set_threads_fn() {
-  static auto fn = reinterpret_cast<BlasSetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"));
+  static auto fn =
+      reinterpret_cast<BlasSetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"));
   return fn;
 }
 BlasGetThreads blas_get_threads_fn() {
-  static auto fn = reinterpret_cast<BlasGetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  static auto fn =
+      reinterpret_cast<BlasGetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
   return fn;
 }
 
@@ -212,13 +215,14 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
       "score", ScoreNetwork(config_.backbone, config_.action_dim, config_.horizon, tokens));
   if (config_.probe.weight > 0) {
     if (config_.probe.dim <= 0)
-      throw std::invalid_argument("policy config: probe.dim: the probe needs the object-state size");
+      throw std::invalid_argument(
+          "policy config: probe.dim: the probe needs the object-state size");
     if (perception_tokens_ == 0)
       throw std::invalid_argument(
           "policy config: probe: the policy has no language or perception tokens to probe");
-    probe_ = register_module(
-        "probe", nn::Sequential(nn::Linear(perception_tokens_ * d, 256), nn::GELU(),
-                                nn::Linear(256, config_.probe.dim)));
+    probe_ =
+        register_module("probe", nn::Sequential(nn::Linear(perception_tokens_ * d, 256), nn::GELU(),
+                                                nn::Linear(256, config_.probe.dim)));
     if (!config_.probe.points.empty()) {
       // validate() checked the indices against probe.dim and the object points' count.
       std::vector<int64_t> index, source;  // object-state index <- flattened {J, 3} coordinate
@@ -233,11 +237,13 @@ PolicyImpl::PolicyImpl(PolicyConfig config) : config_(std::move(config)) {
       const auto& offset = config_.probe.point_offset;
       // Buffers: they move with the module to its device.
       probe_point_scale_ = register_buffer(
-          "probe_point_scale", scale.empty() ? torch::ones({n})
-                                             : torch::tensor(scale, torch::kFloat64).to(torch::kFloat32));
+          "probe_point_scale", scale.empty()
+                                   ? torch::ones({n})
+                                   : torch::tensor(scale, torch::kFloat64).to(torch::kFloat32));
       probe_point_offset_ = register_buffer(
-          "probe_point_offset", offset.empty() ? torch::zeros({n})
-                                               : torch::tensor(offset, torch::kFloat64).to(torch::kFloat32));
+          "probe_point_offset", offset.empty()
+                                    ? torch::zeros({n})
+                                    : torch::tensor(offset, torch::kFloat64).to(torch::kFloat32));
     }
   }
 }
@@ -380,8 +386,8 @@ std::vector<torch::Tensor> PolicyImpl::object_logits(const Observation& obs,
     const auto features = reads_rgb(config_.variant)
                               ? torch::cat({xyz, rgb_input(need(obs.rgb, cam.name, "rgb"))}, 1)
                               : xyz;
-    logits.push_back(objects_[c]->logits(features, film).view(
-        {xyz.size(0), -1, xyz.size(2), xyz.size(3)}));
+    logits.push_back(
+        objects_[c]->logits(features, film).view({xyz.size(0), -1, xyz.size(2), xyz.size(3)}));
     if (points) points->push_back(xyz.flatten(2).transpose(1, 2));
   }
   return logits;
@@ -450,8 +456,7 @@ torch::Tensor PolicyImpl::encode(const Observation& obs) {
   } else if (object_state_proj_) {
     TORCH_CHECK(obs.object_state.defined(), "Expected observation object_state {B, ",
                 config_.object_state_dim, "}");
-    tokens.push_back(
-        object_state_proj_(drop_history(obs.object_state, 2).to(torch::kFloat32)));
+    tokens.push_back(object_state_proj_(drop_history(obs.object_state, 2).to(torch::kFloat32)));
   }
   return torch::stack(tokens, 1);
 }

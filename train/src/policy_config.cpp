@@ -1,5 +1,4 @@
 #include "pmp/train/policy_config.hpp"
-#include "pmp/core/json_reader.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -7,6 +6,8 @@
 #include <set>
 #include <stdexcept>
 #include <utility>
+
+#include "pmp/core/json_reader.hpp"
 
 namespace pmp::train {
 namespace {
@@ -71,7 +72,8 @@ const Names<LanguageSource> kLanguages{{{LanguageSource::kNone, "none"},
 // std::invalid_argument.
 class ObjectReader {
  public:
-  ObjectReader(const json& j, std::string path) : r_(guard([&] { return fields::ObjectReader(j, path); })) {}
+  ObjectReader(const json& j, std::string path)
+      : r_(guard([&] { return fields::ObjectReader(j, path); })) {}
   std::string key(const char* k) const { return r_.key_path(k); }
   const json* find(const char* k) { return r_.find(k); }
   void integer(const char* k, int& out, int min_value) {
@@ -81,13 +83,19 @@ class ObjectReader {
     const double lowest = positive ? 0.0 : -std::numeric_limits<double>::infinity();
     guard([&] { return r_.number(k, out, lowest, positive), 0; });
   }
-  void boolean(const char* k, bool& out) { guard([&] { return r_.read(k, out), 0; }); }
-  void string(const char* k, std::string& out) { guard([&] { return r_.read(k, out), 0; }); }
+  void boolean(const char* k, bool& out) {
+    guard([&] { return r_.read(k, out), 0; });
+  }
+  void string(const char* k, std::string& out) {
+    guard([&] { return r_.read(k, out), 0; });
+  }
   template <class E>
   void enumeration(const char* k, E& out, const Names<E>& names) {
     if (const json* v = find(k)) out = names.parse(key(k), *v);
   }
-  void finish() const { guard([&] { return r_.finish(), 0; }); }
+  void finish() const {
+    guard([&] { return r_.finish(), 0; });
+  }
 
  private:
   template <class F>
@@ -241,8 +249,9 @@ PolicyConfig policy_config_from_json(const json& j) {
         c.probe.points.push_back(triple);
       }
     }
-    for (const auto& [key, values] : {std::pair<const char*, std::vector<double>*>{"point_scale", &c.probe.point_scale},
-                                      {"point_offset", &c.probe.point_offset}}) {
+    for (const auto& [key, values] :
+         {std::pair<const char*, std::vector<double>*>{"point_scale", &c.probe.point_scale},
+          {"point_offset", &c.probe.point_offset}}) {
       const json* v = prr.find(key);
       if (!v) continue;
       if (!v->is_array()) fail(std::string("probe.") + key, "expected an array of numbers");
@@ -363,7 +372,8 @@ void validate(const PolicyConfig& c) {
       }
   }
   const size_t coordinates = probe_point_coordinates(c.probe).size();
-  for (const auto& [key, values] : {std::pair<const char*, const std::vector<double>*>{"probe.point_scale", &c.probe.point_scale},
+  for (const auto& [key, values] : {std::pair<const char*, const std::vector<double>*>{
+                                        "probe.point_scale", &c.probe.point_scale},
                                     {"probe.point_offset", &c.probe.point_offset}})
     if (!values->empty() && values->size() != coordinates)
       fail(key, std::to_string(values->size()) + " values for the " + std::to_string(coordinates) +

@@ -14,8 +14,8 @@
 #include <stdexcept>
 #include <string_view>
 
-#include "pmp/datasets/normalize.hpp"
 #include "pmp/core/json_reader.hpp"
+#include "pmp/datasets/normalize.hpp"
 
 namespace pmp::train {
 namespace {
@@ -44,8 +44,12 @@ class Fields {
   void integer(const std::string& name, Int& out, int64_t min) {
     guard([&] { return r_.read(name, out, static_cast<Int>(min)), 0; });
   }
-  void boolean(const std::string& name, bool& out) { guard([&] { return r_.read(name, out), 0; }); }
-  void finish() const { guard([&] { return r_.finish(), 0; }); }
+  void boolean(const std::string& name, bool& out) {
+    guard([&] { return r_.read(name, out), 0; });
+  }
+  void finish() const {
+    guard([&] { return r_.finish(), 0; });
+  }
 
  private:
   template <class F>
@@ -372,8 +376,8 @@ void fit_policy_to_dataset(RunConfig& config, const formats::Dataset& ds) {
     }
   }
   if (p.probe.weight > 0) {
-    const auto* s = need_stream(ds, "object_state",
-                                "policy.probe regresses the privileged object state");
+    const auto* s =
+        need_stream(ds, "object_state", "policy.probe regresses the privileged object state");
     if (p.probe.dim > 0 && s->step_elements() != p.probe.dim) {
       if (!fit) size_mismatch("policy.probe.dim", p.probe.dim, "object_state", s->step_elements());
     }
@@ -446,7 +450,8 @@ datasets::LoaderConfig resolve_loader(const RunConfig& config, const formats::Da
   datasets::LoaderConfig d;
   d.observations = policy_observation_streams(config.policy);
   // The probe's target is read in training and validation only, never at inference.
-  const bool reads_object_state = config.policy.object_state_dim > 0 || config.policy.probe.weight > 0;
+  const bool reads_object_state =
+      config.policy.object_state_dim > 0 || config.policy.probe.weight > 0;
   if (config.policy.object_state_dim == 0 && config.policy.probe.weight > 0)
     d.observations.push_back("object_state");
   d.history = 1;

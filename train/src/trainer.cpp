@@ -1,6 +1,5 @@
 // The trainer (trainer.hpp) and the batch adapter (batch_adapter.hpp): one torch TU.
 #include "pmp/train/trainer.hpp"
-#include "pmp/core/file.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 
@@ -15,6 +14,9 @@
 #include <stdexcept>
 #include <thread>
 
+#include "pmp/core/file.hpp"
+#include "pmp/core/random.hpp"
+#include "pmp/core/time.hpp"
 #include "pmp/datasets/loader.hpp"
 #include "pmp/plot/plot.hpp"
 #include "pmp/train/batch_adapter.hpp"
@@ -22,8 +24,6 @@
 #include "pmp/train/distributed.hpp"
 #include "pmp/train/held_out.hpp"
 #include "pmp/train/run_config.hpp"
-#include "pmp/core/random.hpp"
-#include "pmp/core/time.hpp"
 #include "pmp/train/runtime.hpp"
 
 namespace pmp::train {
@@ -140,7 +140,6 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-
 // σ {B} and ε {B, H, A} of a batch, each sample's from its own generator keyed by (seed,
 // epoch, sample index), so they are the same whatever the batching, ranks or resume point.
 std::pair<torch::Tensor, torch::Tensor> keyed_noise(const PolicyConfig& config, uint64_t seed,
@@ -148,8 +147,8 @@ std::pair<torch::Tensor, torch::Tensor> keyed_noise(const PolicyConfig& config, 
                                                     const std::vector<int64_t>& samples) {
   std::vector<torch::Tensor> sigmas, noises;
   for (const int64_t s : samples) {
-    auto gen = at::make_generator<at::CPUGeneratorImpl>(
-        splitmix64(seed ^ splitmix64(uint64_t(epoch) * 0x100000001b3ull ^ splitmix64(uint64_t(s)))));
+    auto gen = at::make_generator<at::CPUGeneratorImpl>(splitmix64(
+        seed ^ splitmix64(uint64_t(epoch) * 0x100000001b3ull ^ splitmix64(uint64_t(s)))));
     sigmas.push_back(sample_training_sigma(1, config.edm, gen));
     noises.push_back(torch::randn({config.horizon, config.action_dim}, gen));
   }
@@ -232,9 +231,10 @@ void copy_weights(Policy& from, Policy& to) {
 // Rows of metrics.jsonl / metrics.csv, and the loss curve drawn from them.
 class MetricsLog {
  public:
-  static constexpr const char* kColumns[] = {"step",      "epoch",         "loss",      "lr",
-                                             "grad_norm", "samples_per_s", "data_wait", "step_s",
-                                             "val_loss",  "val_action_mse", "probe_mse", "val_probe_mse"};
+  static constexpr const char* kColumns[] = {
+      "step",      "epoch",          "loss",      "lr",
+      "grad_norm", "samples_per_s",  "data_wait", "step_s",
+      "val_loss",  "val_action_mse", "probe_mse", "val_probe_mse"};
 
   // Opens the files; on resume keeps the rows of steps <= `keep_through` (a killed run may
   // have logged steps after its last checkpoint) and drops the rest.
@@ -401,8 +401,9 @@ struct Validation {
 // Denoising loss and MSE of sampled chunks against the demonstrations over the held-out
 // episodes, with the EMA weights (evaluate_held_out: the numbers `pmp eval --data` reports),
 // and the object-state probe's error where the policy has one.
-Validation validate_held_out(Policy& ema, const RunConfig& config, std::shared_ptr<formats::Dataset> ds,
-                    torch::Device device, const datasets::Normalization& norm) {
+Validation validate_held_out(Policy& ema, const RunConfig& config,
+                             std::shared_ptr<formats::Dataset> ds, torch::Device device,
+                             const datasets::Normalization& norm) {
   auto lc = resolve_loader(config, *ds, datasets::SplitPart::kVal);
   lc.shuffle = datasets::ShuffleMode::kNone;
   lc.epochs = 1;
@@ -529,18 +530,18 @@ struct Trainer::Impl {
       if (!tree.is_object()) tree = json::object();
       for (const auto& [k, v] : tree.items()) {
         if (std::find(std::begin(kResumable), std::end(kResumable), k) == std::end(kResumable))
-          throw std::invalid_argument("config: " + k +
-                                      ": cannot change when resuming (only steps, "
-                                      "val_every, val_batches, checkpoint_every, keep_checkpoints)");
+          throw std::invalid_argument(
+              "config: " + k +
+              ": cannot change when resuming (only steps, "
+              "val_every, val_batches, checkpoint_every, keep_checkpoints)");
         saved[k] = v;
       }
       tree = saved;
       if (data.empty()) data = resumed.dataset.path;
       if (resumed.world_size != env.world_size)
-        throw std::invalid_argument("the run was trained with " +
-                                    std::to_string(resumed.world_size) +
-                                    " ranks; resume it with the same number (got " +
-                                    std::to_string(env.world_size) + ")");
+        throw std::invalid_argument(
+            "the run was trained with " + std::to_string(resumed.world_size) +
+            " ranks; resume it with the same number (got " + std::to_string(env.world_size) + ")");
     } else if (leader) {
       std::error_code ec;
       if (fs::exists(run / "checkpoints", ec) && !fs::is_empty(run / "checkpoints", ec))
@@ -576,9 +577,9 @@ struct Trainer::Impl {
 
   // ---- run-time set-up, model, EMA, optimiser, metrics log
   void build() {
-    set_num_threads(cfg().threads > 0 ? cfg().threads
-                                      : std::max(1, int(std::thread::hardware_concurrency()) /
-                                                        env.world_size));
+    set_num_threads(cfg().threads > 0
+                        ? cfg().threads
+                        : std::max(1, int(std::thread::hardware_concurrency()) / env.world_size));
     tune_allocator_for_training();
     comm = Communicator::create(env, device.is_cuda(),
                                 std::chrono::milliseconds(int64_t(cfg().dist_timeout_s * 1000)));
@@ -595,8 +596,8 @@ struct Trainer::Impl {
       load_checkpoint(resume_from, {model, ema.weights, optimizer.get(), {}});
       step = resumed.step;
       ema.updates = resumed.ema_updates;
-      message("resuming " + run.string() + " from " + resume_from.filename().string() +
-              " (step " + std::to_string(step) + ")");
+      message("resuming " + run.string() + " from " + resume_from.filename().string() + " (step " +
+              std::to_string(step) + ")");
     } else {
       auto all = model->parameters();
       comm->broadcast(all, 0);  // identical start on every rank
@@ -648,8 +649,8 @@ struct Trainer::Impl {
     const double global_loss = f[0].item<double>() / env.world_size;
     stopped = f[1].item<double>() > 0;
     const int64_t global_samples = int64_t(f[2].item<double>());
-    const double max_norm = cfg().optim.grad_clip > 0 ? cfg().optim.grad_clip
-                                                      : std::numeric_limits<double>::infinity();
+    const double max_norm =
+        cfg().optim.grad_clip > 0 ? cfg().optim.grad_clip : std::numeric_limits<double>::infinity();
     const double grad_norm = torch::nn::utils::clip_grad_norm_(params, max_norm);
     if (!std::isfinite(global_loss) || !std::isfinite(grad_norm)) {
       std::string good = result.checkpoint.empty() && options.resume ? resume_from.string()
@@ -791,8 +792,8 @@ HeldOutChunk add_held_out_batch(Policy& policy, const datasets::Batch& raw, cons
   const auto [sigma, noise] = keyed_noise(policy->config(), seed, 0, raw.flat_samples);
   const auto on = [&](const torch::Tensor& t) { return t.to(options.device); };
   // The denoising loss alone, comparable with runs without a probe.
-  into.loss += policy->loss_terms(batch, on(sigma), on(noise)).denoising.item<double>() *
-               double(raw.size);
+  into.loss +=
+      policy->loss_terms(batch, on(sigma), on(noise)).denoising.item<double>() * double(raw.size);
   into.samples += double(raw.size);
   c10::optional<at::Generator> gen;
   if (options.device.is_cpu())

@@ -43,8 +43,7 @@ bool try_places(pmp::Rng& rng, const std::vector<double>& radius,
 
 }  // namespace
 
-std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng,
-                                                 const std::vector<double>& radius,
+std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng, const std::vector<double>& radius,
                                                  const std::array<double, 4>& keep_out) {
   for (int attempt = 0;; ++attempt) {
     std::vector<std::array<double, 2>> p;

@@ -8,9 +8,9 @@
 #include <string>
 #include <vector>
 
-#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
 #include "expert_plan.hpp"
+#include "pmp/core/random.hpp"
 #include "tasks/task.hpp"
 
 namespace pmp::sim {
@@ -24,8 +24,7 @@ int uniform_int(pmp::Rng& rng, int n);
 std::vector<int> distinct_colours(pmp::Rng& rng, int n);
 /// Places discs of radius `radius[i]` in the object area without overlaps and outside the
 /// rectangle `keep_out` (x0, x1, y0, y1), m.
-std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng,
-                                                 const std::vector<double>& radius,
+std::vector<std::array<double, 2>> sample_places(pmp::Rng& rng, const std::vector<double>& radius,
                                                  const std::array<double, 4>& keep_out);
 
 // --- Scene ----------------------------------------------------------------------------------
@@ -47,8 +46,7 @@ void use_button(Env::Impl& e, Layout& layout, int i, int colour);
 /// The cabinet at a random pose beside the object area (drawer tasks) with the drawer open by
 /// a uniform draw in [open_lo, open_hi] m; objects are kept out of its way and a distractor
 /// block may stand beside it.
-void randomize_cabinet(Env::Impl& e, pmp::Rng& rng, Layout& layout, double open_lo,
-                       double open_hi);
+void randomize_cabinet(Env::Impl& e, pmp::Rng& rng, Layout& layout, double open_lo, double open_hi);
 
 // --- Success --------------------------------------------------------------------------------
 /// The target lifted >= 5 cm above its resting height, no other object >= 3 cm.

@@ -7,8 +7,8 @@
 #include <string>
 #include <vector>
 
-#include "pmp/core/random.hpp"
 #include "env_impl.hpp"
+#include "pmp/core/random.hpp"
 
 namespace pmp::sim {
 

@@ -62,18 +62,18 @@ std::string concat(const Parts&... parts) {
 
 /// Throws pmp::Error(kInvalidArgument, <the streamed message parts>) unless `cond` holds. For
 /// checks of what a caller passed: the message is for the user and names the offending value.
-#define PMP_CHECK(cond, ...)                                                             \
-  do {                                                                                   \
-    if (!(cond))                                                                         \
+#define PMP_CHECK(cond, ...)                                                                       \
+  do {                                                                                             \
+    if (!(cond))                                                                                   \
       throw ::pmp::Error(::pmp::StatusCode::kInvalidArgument, ::pmp::detail::concat(__VA_ARGS__)); \
   } while (0)
 
 /// Throws pmp::Error(kInternal, "internal error at file:line: (cond) ...") unless `cond`
 /// holds. For invariants pmp itself must keep; a failure is a bug to report.
-#define PMP_INTERNAL_ASSERT(cond, ...)                                                     \
-  do {                                                                                     \
-    if (!(cond))                                                                           \
-      throw ::pmp::Error(::pmp::StatusCode::kInternal,                                     \
+#define PMP_INTERNAL_ASSERT(cond, ...)                                                        \
+  do {                                                                                        \
+    if (!(cond))                                                                              \
+      throw ::pmp::Error(::pmp::StatusCode::kInternal,                                        \
                          ::pmp::detail::concat("internal error at ", __FILE__, ":", __LINE__, \
-                                               ": (" #cond ") " __VA_OPT__(, ) __VA_ARGS__));          \
+                                               ": (" #cond ") " __VA_OPT__(, ) __VA_ARGS__)); \
   } while (0)

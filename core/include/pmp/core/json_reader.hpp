@@ -6,12 +6,11 @@
 #pragma once
 
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 namespace pmp::fields {
 
@@ -117,7 +116,6 @@ class ObjectReader {
 /// The field `key` of `j`, which must be an array.
 const nlohmann::json& get_array(const nlohmann::json& j, const char* key, const std::string& path);
 /// The field `key` of `j`, which must be an object.
-const nlohmann::json& get_object(const nlohmann::json& j, const char* key,
-                                 const std::string& path);
+const nlohmann::json& get_object(const nlohmann::json& j, const char* key, const std::string& path);
 
 }  // namespace pmp::fields

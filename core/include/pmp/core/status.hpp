@@ -59,7 +59,7 @@ namespace detail {
 template <class T>
 class [[nodiscard]] Result {
  public:
-  Result(T value) : value_(std::move(value)) {}  // NOLINT: implicit by design
+  Result(T value) : value_(std::move(value)) {}         // NOLINT: implicit by design
   Result(Status status) : status_(std::move(status)) {  // NOLINT: implicit by design
     if (status_.ok()) status_ = make_error(StatusCode::kInternal, "Result made from an OK Status");
   }
@@ -91,8 +91,8 @@ class [[nodiscard]] Result {
 }  // namespace pmp
 
 /// Returns early from the enclosing function if `expr` (a Status) failed.
-#define PMP_RETURN_IF_ERROR(expr)                   \
-  do {                                              \
-    ::pmp::Status pmp_status_ = (expr);             \
-    if (!pmp_status_.ok()) return pmp_status_;      \
+#define PMP_RETURN_IF_ERROR(expr)              \
+  do {                                         \
+    ::pmp::Status pmp_status_ = (expr);        \
+    if (!pmp_status_.ok()) return pmp_status_; \
   } while (0)

@@ -21,14 +21,16 @@ class Stopwatch {
 };
 
 /// Milliseconds from `t0` to `t1` (default: now) on the steady clock.
-inline double ms_between(std::chrono::steady_clock::time_point t0,
-                         std::chrono::steady_clock::time_point t1 = std::chrono::steady_clock::now()) {
+inline double ms_between(
+    std::chrono::steady_clock::time_point t0,
+    std::chrono::steady_clock::time_point t1 = std::chrono::steady_clock::now()) {
   return std::chrono::duration<double, std::milli>(t1 - t0).count();
 }
 
 /// Seconds from `t0` to `t1` (default: now) on the steady clock.
-inline double seconds_between(std::chrono::steady_clock::time_point t0,
-                              std::chrono::steady_clock::time_point t1 = std::chrono::steady_clock::now()) {
+inline double seconds_between(
+    std::chrono::steady_clock::time_point t0,
+    std::chrono::steady_clock::time_point t1 = std::chrono::steady_clock::now()) {
   return std::chrono::duration<double>(t1 - t0).count();
 }
 

@@ -7,23 +7,24 @@
 #include <cstdint>
 #include <limits>
 #include <map>
-#include <optional>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
 
-#include "pmp/core/status.hpp"
 #include "pmp/core/geometry.hpp"
+#include "pmp/core/status.hpp"
 
 namespace pmp::datasets {
 
 /// How the samples of an epoch are ordered before sharding.
 enum class ShuffleMode {
-  kNone,         ///< storage order: chunk by chunk, steps ascending
-  kChunkBuffer,  ///< chunks shuffled, then samples shuffled inside windows of at most shuffle_chunks
-                 ///< consecutive chunks (I/O-friendly: a chunk is decoded about once per epoch)
-  kFullRandom,   ///< a uniformly random permutation of all samples
+  kNone,  ///< storage order: chunk by chunk, steps ascending
+  /// Chunks shuffled, then samples shuffled inside windows of at most shuffle_chunks
+  /// consecutive chunks (I/O-friendly: a chunk is decoded about once per epoch).
+  kChunkBuffer,
+  kFullRandom,  ///< a uniformly random permutation of all samples
 };
 
 /// Affine normalisation of a float key with the dataset's stored statistics
@@ -107,8 +108,8 @@ struct LoaderConfig {
   /// 2 x batch_size chunks within half of cache_bytes (at least 4), so that a batch of 64
   /// draws from ~50 distinct chunks (episodes, for episodes of one chunk) instead of ~5.
   int shuffle_chunks = 4;
-  uint64_t seed = 0;       ///< order and augmentation seed
-  int64_t epochs = 0;      ///< next() ends after this many epochs; 0: never ends
+  uint64_t seed = 0;   ///< order and augmentation seed
+  int64_t epochs = 0;  ///< next() ends after this many epochs; 0: never ends
 
   int world_size = 1, rank = 0;  ///< data-parallel shard: rank in [0, world_size)
 

@@ -74,8 +74,8 @@ class Loader {
       std::optional<Position> start = std::nullopt);
   /// Opens the dataset (without its own block cache: the loader has one) and creates.
   static pmp::Result<std::unique_ptr<Loader>> open(const std::filesystem::path& dataset,
-                                                       const LoaderConfig& config,
-                                                       std::optional<Position> start = {});
+                                                   const LoaderConfig& config,
+                                                   std::optional<Position> start = {});
   ~Loader();  ///< stops and joins the workers; batches already returned stay valid
   Loader(const Loader&) = delete;
   Loader& operator=(const Loader&) = delete;

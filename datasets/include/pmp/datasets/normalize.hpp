@@ -21,14 +21,14 @@ class Normalization {
   /// The normalisers of the keys in `modes` (kNone entries skipped) from the dataset's
   /// attrs.normalizers. Errors name the dataset and key (no stored statistics for it).
   static pmp::Result<Normalization> from_dataset(const formats::Dataset& dataset,
-                                                     const std::map<std::string, NormMode>& modes);
+                                                 const std::map<std::string, NormMode>& modes);
   /// The normalisers a reader with `config` applies: from_dataset(config.normalize), with the
   /// action's replaced by the statistics of the relative actions when
   /// config.relative_actions > 0 (over every episode holding the action and "state" streams,
   /// so a training and a validation reader agree), and with a kBox normaliser for every
   /// pointmap/<cam> key when config.workspace is set. The trainer stores this in checkpoints.
   static pmp::Result<Normalization> for_reader(const formats::Dataset& dataset,
-                                                   const LoaderConfig& config);
+                                               const LoaderConfig& config);
   /// {key: {"mode": "min_max"|"mean_std"|"box", "normalizer": <preprocess normaliser JSON>}}.
   nlohmann::json to_json() const;
   static pmp::Result<Normalization> from_json(const nlohmann::json& json);

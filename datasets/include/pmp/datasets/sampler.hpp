@@ -60,7 +60,7 @@ class SampleIndex {
  public:
   /// Errors name the dataset and episode (e.g. an episode without the unit stream).
   static pmp::Result<SampleIndex> build(const formats::Dataset& dataset,
-                                            const IndexOptions& options);
+                                        const IndexOptions& options);
   /// From explicit units (tests); `units` are taken as the storage order.
   explicit SampleIndex(std::vector<SampleUnit> units);
   SampleIndex() = default;
@@ -119,7 +119,7 @@ ShardRange shard_range(int64_t n, int world, int rank);
 /// (all if both are empty), then `metadata_filter`, then the train/validation split. Unknown
 /// indices or keys are errors naming them.
 pmp::Result<std::vector<int64_t>> select_episodes(const formats::Dataset& dataset,
-                                                      const LoaderConfig& config);
+                                                  const LoaderConfig& config);
 
 /// The language segment covering `step` of `episode`: the one with the latest start among
 /// those that cover it (the most recent instruction), or nullptr.

@@ -105,8 +105,7 @@ Distribution distribution(std::vector<double> values);
 
 /// The median target_distance_m of `task`'s episodes, metres; negative when
 /// none of them names a movable target.
-double median_target_distance(const std::vector<EpisodeOutcome>& episodes,
-                              const std::string& task);
+double median_target_distance(const std::vector<EpisodeOutcome>& episodes, const std::string& task);
 
 /// Action-chunk errors against demonstrated (or expert) actions, accumulated over samples, in
 /// the actions' own units (joints rad, gripper m). Besides the RMS per chunk index k it splits

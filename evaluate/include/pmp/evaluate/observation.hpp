@@ -22,8 +22,8 @@
 #include <type_traits>
 #include <vector>
 
-#include "pmp/formats/types.hpp"
 #include "pmp/core/geometry.hpp"
+#include "pmp/formats/types.hpp"
 
 namespace pmp::evaluate {
 

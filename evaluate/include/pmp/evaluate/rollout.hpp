@@ -24,8 +24,8 @@ namespace pmp::evaluate {
 /// the plan took (milliseconds; 0 where not measured).
 struct PlannedChunk {
   std::vector<std::vector<float>> actions;
-  double act_ms = 0;    ///< wall time of the request
-  double model_ms = 0;  ///< the policy's own time (ActTiming::model_ms)
+  double act_ms = 0;                         ///< wall time of the request
+  double model_ms = 0;                       ///< the policy's own time (ActTiming::model_ms)
   std::vector<float> object_state_estimate;  ///< ActionChunk::object_state_estimate
 };
 
@@ -90,7 +90,7 @@ class PolicyController : public Controller {
   ChunkExecution execution_;
   uint64_t seed_ = 0;
   uint64_t chunk_ = 0;
-  int64_t step_ = 0;  ///< control steps planned this episode (ensembling)
+  int64_t step_ = 0;                     ///< control steps planned this episode (ensembling)
   std::vector<Prediction> predictions_;  ///< oldest first (ensembling)
 };
 

@@ -17,9 +17,9 @@
 #include <string_view>
 #include <vector>
 
+#include "pmp/core/status.hpp"
 #include "pmp/formats/episode_table.hpp"
 #include "pmp/formats/stats.hpp"
-#include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::formats {
@@ -27,13 +27,13 @@ namespace pmp::formats {
 /// Everything a committed version of a dataset says about itself.
 struct Manifest {
   int format_version = kFormatVersion;
-  int64_t version = 0;       ///< 1 for the first commit, +1 per commit
-  std::string created_utc;   ///< ISO 8601 time of the commit
-  std::string writer;        ///< program that committed it, e.g. "pmp ingest teleop"
+  int64_t version = 0;      ///< 1 for the first commit, +1 per commit
+  std::string created_utc;  ///< ISO 8601 time of the commit
+  std::string writer;       ///< program that committed it, e.g. "pmp ingest teleop"
   nlohmann::json attrs = nlohmann::json::object();  ///< dataset-level metadata
   std::vector<std::string> files;                   ///< data file names, relative to data/
   std::map<std::string, StreamSpec> streams;
-  EpisodeTable episodes;  ///< in dataset order; decoded lazily from a checkpoint
+  EpisodeTable episodes;                     ///< in dataset order; decoded lazily from a checkpoint
   std::map<std::string, StreamStats> stats;  ///< per stream, over all episodes holding it
 
   /// Episode by key, or nullptr.
@@ -69,13 +69,13 @@ std::vector<int64_t> list_versions(const std::filesystem::path& dataset);
 
 /// How a dataset's versions are stored, for `pmp inspect` and `pmp bench scale`.
 struct StorageInfo {
-  int format_version = 0;          ///< 1 (versions/), 2 (log/ + checkpoints/), 0 if none
+  int format_version = 0;  ///< 1 (versions/), 2 (log/ + checkpoints/), 0 if none
   int64_t latest_version = 0;
   int64_t checkpoint_version = 0;  ///< newest checkpoint (format 2); 0 if none
   int64_t tail_records = 0;        ///< log records after it: what an open replays
   uint64_t tail_bytes = 0;
   uint64_t checkpoint_bytes = 0;
-  uint64_t index_bytes = 0;        ///< all manifests, log records and checkpoints on disk
+  uint64_t index_bytes = 0;  ///< all manifests, log records and checkpoints on disk
 };
 StorageInfo storage_info(const std::filesystem::path& dataset);
 /// Checks every index file on disk (format 1 manifests, log records, checkpoints), including
@@ -91,7 +91,7 @@ struct OpenOptions {
 /// One stored chunk: the blocks of the streams that share a step range of one episode.
 struct ChunkView {
   int64_t episode = 0;
-  int64_t begin = 0, end = 0;  ///< steps
+  int64_t begin = 0, end = 0;                                   ///< steps
   std::vector<std::pair<std::string, const BlockRef*>> blocks;  ///< (stream, block)
 };
 
@@ -152,9 +152,9 @@ std::string episode_context(const std::filesystem::path& dataset, int64_t index,
 std::string episode_context(const Dataset& dataset, const EpisodeInfo& episode);
 
 struct WriterOptions {
-  uint64_t chunk_bytes = 8u << 20;       ///< target raw bytes per chunk (all streams)
-  uint64_t data_file_bytes = 1ull << 30; ///< a new data file starts past this size
-  int commit_every_episodes = 1;         ///< auto-commit after this many finished episodes
+  uint64_t chunk_bytes = 8u << 20;        ///< target raw bytes per chunk (all streams)
+  uint64_t data_file_bytes = 1ull << 30;  ///< a new data file starts past this size
+  int commit_every_episodes = 1;          ///< auto-commit after this many finished episodes
   /// Also auto-commit once this many seconds passed since the last commit (0: off).
   double commit_every_seconds = 0;
   /// At least this many newest versions stay openable; older manifests, log records and
@@ -168,7 +168,7 @@ struct WriterOptions {
   /// only for datasets that are format 1, benchmarks and compatibility fixtures). Opening a
   /// format-1 dataset with 2 upgrades it first.
   int format_version = kFormatVersion;
-  std::string writer = "pmp";            ///< recorded in each commit
+  std::string writer = "pmp";  ///< recorded in each commit
 };
 
 class DatasetWriter;
@@ -284,7 +284,7 @@ struct UpgradeReport {
   int from_format = 0, to_format = 0;  ///< equal if there was nothing to do
   int64_t version = 0;                 ///< the version now current
   int64_t episodes = 0;
-  int64_t manifests_removed = 0;       ///< format-1 manifests replaced by the checkpoint
+  int64_t manifests_removed = 0;  ///< format-1 manifests replaced by the checkpoint
 };
 /// Rewrites a format-1 dataset's index into format 2 in place: a checkpoint of its latest
 /// version, then the old manifests are removed. Data files are not touched. Takes the writer

@@ -53,8 +53,9 @@ class EpisodeTable {
   int64_t num_steps(size_t index) const;
   /// Calls f(stream, block) for every block of episode `index` (streams in name order, blocks
   /// in step order) without decoding the episode: checkpoint rows are read as they are.
-  void for_each_block(size_t index,
-                      const std::function<void(std::string_view stream, const BlockRef& block)>& f) const;
+  void for_each_block(
+      size_t index,
+      const std::function<void(std::string_view stream, const BlockRef& block)>& f) const;
   /// Episode by key (binary search in the checkpoint's key index, then the tail), or nullptr.
   const EpisodeInfo* find(std::string_view key) const;
 
@@ -84,12 +85,32 @@ class EpisodeTable {
     reference operator*() const { return (*table_)[index_]; }
     pointer operator->() const { return &(*table_)[index_]; }
     reference operator[](difference_type n) const { return (*table_)[index_ + size_t(n)]; }
-    const_iterator& operator++() { ++index_; return *this; }
-    const_iterator operator++(int) { auto t = *this; ++index_; return t; }
-    const_iterator& operator--() { --index_; return *this; }
-    const_iterator operator--(int) { auto t = *this; --index_; return t; }
-    const_iterator& operator+=(difference_type n) { index_ += size_t(n); return *this; }
-    const_iterator& operator-=(difference_type n) { index_ -= size_t(n); return *this; }
+    const_iterator& operator++() {
+      ++index_;
+      return *this;
+    }
+    const_iterator operator++(int) {
+      auto t = *this;
+      ++index_;
+      return t;
+    }
+    const_iterator& operator--() {
+      --index_;
+      return *this;
+    }
+    const_iterator operator--(int) {
+      auto t = *this;
+      --index_;
+      return t;
+    }
+    const_iterator& operator+=(difference_type n) {
+      index_ += size_t(n);
+      return *this;
+    }
+    const_iterator& operator-=(difference_type n) {
+      index_ -= size_t(n);
+      return *this;
+    }
     friend const_iterator operator+(const_iterator a, difference_type n) { return a += n; }
     friend const_iterator operator+(difference_type n, const_iterator a) { return a += n; }
     friend const_iterator operator-(const_iterator a, difference_type n) { return a -= n; }

@@ -3,9 +3,8 @@
 
 #include <cstdint>
 #include <map>
-#include <vector>
-
 #include <nlohmann/json.hpp>
+#include <vector>
 
 #include "pmp/formats/types.hpp"
 

@@ -17,10 +17,10 @@ namespace pmp::formats {
 
 struct SyntheticOptions {
   int episodes = 4;
-  int steps = 40;              ///< steps per episode (episode i has steps + (i % 3) steps)
-  int width = 96, height = 96; ///< pixels, every camera
+  int steps = 40;               ///< steps per episode (episode i has steps + (i % 3) steps)
+  int width = 96, height = 96;  ///< pixels, every camera
   std::vector<std::string> cameras = {"static", "gripper"};
-  bool pointmaps = true;       ///< also write pointmap/<cam> and pointmap_valid/<cam>
+  bool pointmaps = true;  ///< also write pointmap/<cam> and pointmap_valid/<cam>
   uint64_t seed = 0;
 };
 

@@ -4,12 +4,11 @@
 #include <cstddef>
 #include <cstdint>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 namespace pmp::formats {
 
@@ -93,10 +92,10 @@ struct Intrinsics {
 
 /// A language annotation over the steps [start, end) of an episode.
 struct LanguageSegment {
-  int64_t start = 0;  ///< first step, inclusive
-  int64_t end = 0;    ///< exclusive
-  std::string text;   ///< the instruction, e.g. "open the drawer"
-  std::string task;   ///< task name, e.g. "open_drawer"
+  int64_t start = 0;             ///< first step, inclusive
+  int64_t end = 0;               ///< exclusive
+  std::string text;              ///< the instruction, e.g. "open the drawer"
+  std::string task;              ///< task name, e.g. "open_drawer"
   std::vector<float> embedding;  ///< optional sentence embedding; empty if none
 
   bool operator==(const LanguageSegment&) const = default;
@@ -104,19 +103,19 @@ struct LanguageSegment {
 
 /// Where one stream's steps [begin, end) of one episode are stored.
 struct BlockRef {
-  uint32_t file = 0;       ///< index into Manifest::files
-  uint64_t offset = 0;     ///< bytes from the start of the data file
-  uint64_t size = 0;       ///< stored (compressed) bytes
-  uint64_t raw_size = 0;   ///< decoded bytes = (end - begin) * step_bytes
-  int64_t begin = 0;       ///< first step, inclusive
-  int64_t end = 0;         ///< exclusive
-  uint32_t crc32c = 0;     ///< CRC32C of the stored bytes
+  uint32_t file = 0;      ///< index into Manifest::files
+  uint64_t offset = 0;    ///< bytes from the start of the data file
+  uint64_t size = 0;      ///< stored (compressed) bytes
+  uint64_t raw_size = 0;  ///< decoded bytes = (end - begin) * step_bytes
+  int64_t begin = 0;      ///< first step, inclusive
+  int64_t end = 0;        ///< exclusive
+  uint32_t crc32c = 0;    ///< CRC32C of the stored bytes
 };
 
 /// One episode as recorded in a manifest.
 struct EpisodeInfo {
-  int64_t index = 0;     ///< position in the dataset, 0-based
-  std::string key;       ///< unique, stable id chosen by the writer (e.g. the source file)
+  int64_t index = 0;  ///< position in the dataset, 0-based
+  std::string key;    ///< unique, stable id chosen by the writer (e.g. the source file)
   int64_t num_steps = 0;
   nlohmann::json metadata = nlohmann::json::object();  ///< source, robot, success, ...
   std::map<std::string, Intrinsics> cameras;

@@ -4,10 +4,9 @@
 
 #include <filesystem>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/core/status.hpp"
 #include "pmp/formats/types.hpp"
@@ -41,8 +40,7 @@ using CameraFile = std::map<std::string, CameraParams>;
 /// Reads a camera file. Errors name the file, the camera and the field.
 pmp::Result<CameraFile> load_camera_file(const std::filesystem::path& path);
 /// Same, from parsed JSON; `origin` names it in errors.
-pmp::Result<CameraFile> parse_camera_file(const nlohmann::json& json,
-                                              const std::string& origin);
+pmp::Result<CameraFile> parse_camera_file(const nlohmann::json& json, const std::string& origin);
 
 /// Pinhole intrinsics of a width x height image with vertical field of view `fovy_deg`:
 /// fy = fx = 0.5 height / tan(fovy / 2), principal point (cx, cy).
@@ -53,7 +51,7 @@ formats::Intrinsics intrinsics_from_fovy(double fovy_deg, int width, int height,
 /// K (scaled if the file's width/height differ from the image's) or from fovy with the
 /// centre (width / 2, height / 2). nullopt if the file gives neither.
 pmp::Result<std::optional<formats::Intrinsics>> intrinsics_for(const CameraParams& params,
-                                                                   const std::string& camera,
-                                                                   int width, int height);
+                                                               const std::string& camera, int width,
+                                                               int height);
 
 }  // namespace pmp::ingest

@@ -8,12 +8,11 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
-#include <optional>
 #include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pmp/formats/dataset.hpp"
 
@@ -53,7 +52,7 @@ class Source {
   /// them), and sets its cameras, language and metadata. Must not call out.finish(): the
   /// driver does, in episode order. Errors name the file, episode, stream and field.
   virtual pmp::Result<EpisodeReport> convert(const SourceEpisode& episode,
-                                                 formats::EpisodeWriter& out) = 0;
+                                             formats::EpisodeWriter& out) = 0;
 };
 
 struct IngestProgress {
@@ -63,10 +62,10 @@ struct IngestProgress {
 };
 
 struct IngestOptions {
-  int threads = 0;          ///< 0: one per core
-  int shard_index = 0;      ///< with shard_count N: converts episodes i, i+N, i+2N, ...
+  int threads = 0;      ///< 0: one per core
+  int shard_index = 0;  ///< with shard_count N: converts episodes i, i+N, i+2N, ...
   int shard_count = 1;
-  bool skip_bad = false;    ///< a failing episode is skipped and listed, not fatal
+  bool skip_bad = false;      ///< a failing episode is skipped and listed, not fatal
   int64_t max_episodes = -1;  ///< -1: all; else only the first n of the shard (for trials)
   formats::WriterOptions writer;
   /// Codec of every rgb/<camera> stream, replacing the source's choice (PNG by default):
@@ -86,12 +85,12 @@ struct SkippedEpisode {
 struct IngestSummary {
   std::string source;
   std::filesystem::path dataset;
-  int64_t episodes_listed = 0;    ///< in the input, all shards
+  int64_t episodes_listed = 0;  ///< in the input, all shards
   int64_t episodes_in_shard = 0;
-  int64_t episodes_written = 0;   ///< converted in this run
-  int64_t episodes_present = 0;   ///< already in the dataset (a resumed run skips them)
+  int64_t episodes_written = 0;  ///< converted in this run
+  int64_t episodes_present = 0;  ///< already in the dataset (a resumed run skips them)
   int64_t frames_written = 0;
-  int64_t frames_skipped = 0;     ///< expected frames of skipped episodes, where known
+  int64_t frames_skipped = 0;  ///< expected frames of skipped episodes, where known
   std::vector<SkippedEpisode> skipped;
   std::vector<std::string> warnings;  ///< "<episode>: <warning>"
   /// Per episode key: EpisodeReport::details of the episodes written in this run.
@@ -109,7 +108,7 @@ struct IngestSummary {
 /// the first failing episode stops the job with its error (episodes before it stay committed
 /// and a rerun resumes after them); with skip_bad it is listed in the summary instead.
 pmp::Result<IngestSummary> run_ingest(Source& source, const std::filesystem::path& out,
-                                          const IngestOptions& options);
+                                      const IngestOptions& options);
 
 /// Parses "i/N" (0 <= i < N) into (i, N); errors quote the text.
 pmp::Result<std::pair<int, int>> parse_shard(const std::string& text);

@@ -62,6 +62,6 @@ pmp::Result<std::unique_ptr<TeleopSource>> make_teleop_source(const TeleopOption
 /// (an "s" suffix is allowed): "cam_wrist=0.125,cam_left=30ms" -> {0.125, 0.030}. `flag` names
 /// the option in errors.
 pmp::Result<std::map<std::string, double>> parse_named_seconds(const std::string& text,
-                                                                   const std::string& flag);
+                                                               const std::string& flag);
 
 }  // namespace pmp::ingest

@@ -64,13 +64,13 @@ inline bool is_valid_depth(float d, const FillDepthOptions& options) {
 /// Laplacian above. `rgb` is the guide, [height, width, 3] uint8 RGB, or empty for none.
 /// Errors: sizes that do not match, bad options, or a CHOLMOD failure (out of memory).
 pmp::Result<FilledDepth> fill_depth(std::span<const float> depth, int height, int width,
-                                        std::span<const uint8_t> rgb = {},
-                                        const FillDepthOptions& options = {});
+                                    std::span<const uint8_t> rgb = {},
+                                    const FillDepthOptions& options = {});
 
 /// Baseline: every hole takes the depth of its nearest valid pixel (Euclidean distance, 5x5
 /// chamfer approximation). An image with no valid pixel stays 0. Uses min/max_depth only.
 pmp::Result<FilledDepth> fill_depth_nearest(std::span<const float> depth, int height, int width,
-                                                const FillDepthOptions& options = {});
+                                            const FillDepthOptions& options = {});
 
 /// Simulated sensor dropout, for tests and benchmarks: sets to 0 the valid pixels (> 0, finite)
 /// on the far side of depth discontinuities (relative jump > 5 %, as structured-light and
@@ -108,7 +108,7 @@ std::string filled_depth_stream(const std::string& camera);
 /// float32 or uint16 [H,W]; uint16 without a positive numeric attrs.depth_scale; an
 /// rgb/<camera> guide that is not uint8 [H,W,3] of the depth's size; bad options.
 pmp::Result<std::vector<formats::StreamSpec>> plan_fill_depth(const formats::Dataset& dataset,
-                                                                  FillDepthStreamOptions& options);
+                                                              FillDepthStreamOptions& options);
 
 /// The per-episode computation for add_streams: reads depth/<camera> (uint16 converted to
 /// metres by depth_scale) and the guide, fills every frame, and adds the counts to `tally`.

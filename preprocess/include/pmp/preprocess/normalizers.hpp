@@ -42,7 +42,7 @@ struct Normalizers {
 
 /// Episode `episode`'s stream `name` (float16, float32 or float64) as float32 values.
 pmp::Result<std::vector<float>> read_floats(const formats::Dataset& dataset, int64_t episode,
-                                                const std::string& name);
+                                            const std::string& name);
 
 /// The streams `pmp preprocess stats` uses by default: actions and state if present, every
 /// other float vector stream of at most 64 values (object_state, ee_command, ...), and every
@@ -54,7 +54,7 @@ std::vector<std::string> default_stat_streams(const formats::Dataset& dataset);
 /// float16 (point maps) with at most 64 dimensions. The sketch takes every element of small
 /// streams and at most 4096 valid pixels per step of a point map (a deterministic stride).
 pmp::Result<Normalizers> compute_normalizers(const formats::Dataset& dataset,
-                                                 const std::vector<std::string>& streams);
+                                             const std::vector<std::string>& streams);
 
 /// The same statistics and normalisers for values held in memory: `rows` is [N, dims]
 /// row-major (e.g. action deltas the reader derives from two streams).
@@ -74,7 +74,7 @@ void invert_normalizer(const StreamNormalizer& normalizer, NormKind kind, std::s
 /// Writes `normalizers` into the dataset attrs under "normalizers" (other attrs kept) and
 /// commits a new version. Returns that version.
 pmp::Result<int64_t> store_normalizers(const std::filesystem::path& dataset,
-                                           const Normalizers& normalizers,
-                                           const std::string& writer = "pmp preprocess stats");
+                                       const Normalizers& normalizers,
+                                       const std::string& writer = "pmp preprocess stats");
 
 }  // namespace pmp::preprocess

@@ -39,8 +39,8 @@ struct PipelineOptions {
 /// output are skipped, so a re-run after an interruption resumes. Returns the number of
 /// episodes written.
 pmp::Result<int64_t> add_streams(const std::filesystem::path& dataset_path,
-                                     const std::vector<formats::StreamSpec>& outputs,
-                                     const EpisodeFunction& compute,
-                                     const PipelineOptions& options = {});
+                                 const std::vector<formats::StreamSpec>& outputs,
+                                 const EpisodeFunction& compute,
+                                 const PipelineOptions& options = {});
 
 }  // namespace pmp::preprocess

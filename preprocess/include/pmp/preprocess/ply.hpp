@@ -15,6 +15,6 @@ namespace pmp::preprocess {
 /// `uchar red, green, blue`. Written to a temporary file in the same directory, fsynced and
 /// renamed, so `path` is either the old file or the complete new one.
 pmp::Status write_ply(const std::filesystem::path& path, std::span<const float> xyz,
-                          std::span<const uint8_t> rgb = {});
+                      std::span<const uint8_t> rgb = {});
 
 }  // namespace pmp::preprocess

@@ -88,7 +88,7 @@ struct PointmapJobOptions {
   std::optional<Pose> base_transform;  ///< world -> base, row-major; required for "base"
   float min_depth = 0.0f;              ///< metres
   float max_depth = std::numeric_limits<float>::infinity();  ///< metres
-  std::optional<Box3> box;                                    ///< output frame, metres
+  std::optional<Box3> box;                                   ///< output frame, metres
   /// If set (width, height): outputs go to a new camera "<cam>_<W>x<H>" with resized depth,
   /// RGB and extrinsics and rescaled intrinsics; the source streams stay as they are.
   std::optional<std::pair<int, int>> size;
@@ -111,6 +111,6 @@ struct PointmapJobReport {
 /// equal to the intrinsics' size, extrinsics [4,4] per step), so bad input writes nothing;
 /// errors name the dataset, episode, camera and stream.
 pmp::Result<PointmapJobReport> compute_pointmaps(const std::filesystem::path& dataset,
-                                                     const PointmapJobOptions& options);
+                                                 const PointmapJobOptions& options);
 
 }  // namespace pmp::preprocess

@@ -15,8 +15,8 @@
 #include <vector>
 
 #include "pmp/core/geometry.hpp"
-#include "pmp/formats/dataset.hpp"
 #include "pmp/core/status.hpp"
+#include "pmp/formats/dataset.hpp"
 
 namespace pmp::preprocess {
 
@@ -42,10 +42,10 @@ struct SamplingOptions {
 /// Errors (kInvalidArgument): `points` not a multiple of 3, n_samples > N, start_index out of
 /// range, non-finite coordinates. n_samples == 0 gives an empty result.
 pmp::Result<std::vector<int64_t>> farthest_point_sampling(std::span<const float> points,
-                                                              int64_t n_samples,
-                                                              int64_t start_index = 0,
-                                                              Backend backend = Backend::kPmp,
-                                                              const SamplingOptions& options = {});
+                                                          int64_t n_samples,
+                                                          int64_t start_index = 0,
+                                                          Backend backend = Backend::kPmp,
+                                                          const SamplingOptions& options = {});
 
 /// k nearest neighbours of each query among `points` (both [.,3]). Returns indices, shape
 /// [Q,k] row-major, each row sorted by squared Euclidean distance, ties by lowest index (in
@@ -54,10 +54,9 @@ pmp::Result<std::vector<int64_t>> farthest_point_sampling(std::span<const float>
 ///
 /// k > N is an error (kInvalidArgument), as is k < 1 or N == 0: a caller wanting fewer
 /// neighbours clamps k itself, so the output shape is always what was asked for.
-pmp::Result<std::vector<int64_t>> knn(std::span<const float> points,
-                                          std::span<const float> queries, int64_t k,
-                                          Backend backend = Backend::kPmp,
-                                          const SamplingOptions& options = {});
+pmp::Result<std::vector<int64_t>> knn(std::span<const float> points, std::span<const float> queries,
+                                      int64_t k, Backend backend = Backend::kPmp,
+                                      const SamplingOptions& options = {});
 
 // ---------------------------------------------------------------------------------------------
 // Fused clouds of dataset steps, and the `pmp preprocess pointcloud|patches` operations.
@@ -76,8 +75,8 @@ struct CloudSource {
 /// as the mask where the dataset has it, else every finite point), cameras in order, pixels in
 /// row-major order, after the box crop.
 struct FusedCloud {
-  std::vector<float> xyz;      ///< [M,3], world frame
-  std::vector<uint8_t> rgb;    ///< [M,3] when CloudSource::color, else empty
+  std::vector<float> xyz;    ///< [M,3], world frame
+  std::vector<uint8_t> rgb;  ///< [M,3] when CloudSource::color, else empty
   int64_t size() const { return static_cast<int64_t>(xyz.size() / 3); }
 };
 
@@ -85,12 +84,12 @@ struct FusedCloud {
 /// dataset, episode, camera and stream (a missing pointmap/<cam> says to run `pmp preprocess
 /// DATASET pointmaps` first).
 pmp::Result<std::vector<FusedCloud>> fuse_episode_clouds(const formats::Dataset& dataset,
-                                                             const formats::EpisodeInfo& episode,
-                                                             const CloudSource& source);
+                                                         const formats::EpisodeInfo& episode,
+                                                         const CloudSource& source);
 /// The same for one step.
 pmp::Result<FusedCloud> fuse_step_cloud(const formats::Dataset& dataset,
-                                            const formats::EpisodeInfo& episode, int64_t step,
-                                            const CloudSource& source);
+                                        const formats::EpisodeInfo& episode, int64_t step,
+                                        const CloudSource& source);
 
 /// `n` FPS indices of a cloud of `m` points from index 0, padded when m < n by repeating the
 /// selection from its start (selection[i % m]). An empty cloud is an error.
@@ -107,10 +106,10 @@ struct PointCloudOptions {
 /// rgb/255) per step, the FPS of the step's fused cloud from its first point (fps_padded).
 /// Returns the episodes written.
 pmp::Result<int64_t> add_pointcloud_stream(const std::filesystem::path& dataset,
-                                               const PointCloudOptions& options);
+                                           const PointCloudOptions& options);
 
 struct PatchOptions {
-  CloudSource source;  ///< colour is ignored
+  CloudSource source;     ///< colour is ignored
   int64_t centers = 256;  ///< C
   int64_t k = 32;         ///< K
   std::function<void(size_t, size_t)> progress;
@@ -121,12 +120,11 @@ struct PatchOptions {
 /// offsets from the centre (metres). A cloud of fewer than K points repeats its neighbours
 /// cyclically. Returns the episodes written.
 pmp::Result<int64_t> add_patch_streams(const std::filesystem::path& dataset,
-                                           const PatchOptions& options);
+                                       const PatchOptions& options);
 
 namespace detail {
 // The PCL reference (sampling_pcl.cpp); arguments already validated.
-std::vector<int64_t> fps_pcl(std::span<const float> points, int64_t n_samples,
-                             int64_t start_index);
+std::vector<int64_t> fps_pcl(std::span<const float> points, int64_t n_samples, int64_t start_index);
 std::vector<int64_t> knn_pcl(std::span<const float> points, std::span<const float> queries,
                              int64_t k);
 }  // namespace detail

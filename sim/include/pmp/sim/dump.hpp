@@ -25,7 +25,7 @@ struct DemoOptions {
   uint64_t seed = 0;  ///< episode i of a task runs Env/Expert seed `seed + i` (+ 1000003 per retry)
   int width = 96, height = 96;
   bool randomize_cameras = false;
-  double noise = 1.0;          ///< expert noise scale
+  double noise = 1.0;  ///< expert noise scale
   /// DART (Laskey et al. 2017): > 0 adds N(0, dart_sigma^2) rad to each executed joint
   /// target, while the recorded action stays the expert's clean command, so the dataset holds
   /// states off the expert's path labelled with the way back. 0: the clean expert executes.

@@ -28,9 +28,9 @@ namespace pmp::train {
 /// The identity of a dataset, as checkpoints store it, so that resuming and evaluation can
 /// tell whether a dataset is the one a run trained on.
 struct DatasetIdentity {
-  std::string path;         ///< absolute and lexically normal; "" when unknown
-  std::string uuid;         ///< attrs.uuid; "" when the dataset has none
-  int64_t version = 0;      ///< the committed version read
+  std::string path;     ///< absolute and lexically normal; "" when unknown
+  std::string uuid;     ///< attrs.uuid; "" when the dataset has none
+  int64_t version = 0;  ///< the committed version read
   /// Hex FNV-1a over the stream declarations, episode keys and lengths and every block's
   /// CRC32C of that version; "" when unknown.
   std::string fingerprint;
@@ -47,17 +47,17 @@ DatasetIdentity dataset_identity_from_json(const nlohmann::json& j);
 
 /// Everything a checkpoint file holds besides the tensors: its "meta" record.
 struct CheckpointMeta {
-  int64_t step = 0;           ///< optimiser steps taken
-  int64_t epoch = 0;          ///< the training reader's epoch
-  nlohmann::json config;      ///< the resolved run configuration tree (as config.json)
+  int64_t step = 0;               ///< optimiser steps taken
+  int64_t epoch = 0;              ///< the training reader's epoch
+  nlohmann::json config;          ///< the resolved run configuration tree (as config.json)
   datasets::LoaderConfig loader;  ///< rank 0's training reader, unsharded: what inference reads
   DatasetIdentity dataset;
-  datasets::Normalization normalization;  ///< the normalisers training applied
+  datasets::Normalization normalization;              ///< the normalisers training applied
   std::optional<datasets::Position> loader_position;  ///< where training resumes reading
   int64_t ema_updates = 0;
   int world_size = 1;
-  std::string device;       ///< e.g. "cpu", "cuda:0"
-  nlohmann::json metrics;   ///< the last logged metrics row (free-form), null if none
+  std::string device;      ///< e.g. "cpu", "cuda:0"
+  nlohmann::json metrics;  ///< the last logged metrics row (free-form), null if none
 };
 /// The meta record as stored: {"format": "pmp-checkpoint", "format_version", "step", "epoch",
 /// "config", "loader", "dataset", "normalization", "loader_position", "ema_updates",
@@ -79,8 +79,8 @@ struct LoadedPolicy {
   /// The normalisers training applied (keys such as "actions", "state", "pointmap/<cam>").
   /// Inference applies them to inputs and inverts "actions" on the output chunk.
   datasets::Normalization normalization;
-  nlohmann::json run_config;  ///< the resolved training configuration (config.json)
-  DatasetIdentity dataset;  ///< the training dataset's identity
+  nlohmann::json run_config;   ///< the resolved training configuration (config.json)
+  DatasetIdentity dataset;     ///< the training dataset's identity
   int64_t step = 0;            ///< optimiser steps taken when the checkpoint was written
   std::filesystem::path file;  ///< the checkpoint file that was read
 };

@@ -26,9 +26,9 @@ class Loader;
 namespace pmp::train {
 
 struct HeldOutOptions {
-  uint64_t seed = 0;         ///< the run's seed (RunConfig::seed); keys every draw
-  int64_t max_batches = 0;   ///< 0: every batch the reader gives
-  int sampling_steps = 4;    ///< DDIM steps of the sampled chunks (RunConfig::val_sampling_steps)
+  uint64_t seed = 0;        ///< the run's seed (RunConfig::seed); keys every draw
+  int64_t max_batches = 0;  ///< 0: every batch the reader gives
+  int sampling_steps = 4;   ///< DDIM steps of the sampled chunks (RunConfig::val_sampling_steps)
   std::string action_key = "actions";
   torch::Device device = torch::kCPU;
 };
@@ -63,9 +63,9 @@ HeldOutChunk add_held_out_batch(Policy& policy, const datasets::Batch& raw, cons
 
 /// Reads `loader` to its end (or options.max_batches) and adds every batch; `each` is called
 /// after each batch with the raw batch, its tensors and what was measured.
-HeldOutSums evaluate_held_out(
-    Policy& policy, datasets::Loader& loader, const HeldOutOptions& options,
-    const std::function<void(const datasets::Batch&, const Batch&, const HeldOutChunk&)>& each =
-        {});
+HeldOutSums evaluate_held_out(Policy& policy, datasets::Loader& loader,
+                              const HeldOutOptions& options,
+                              const std::function<void(const datasets::Batch&, const Batch&,
+                                                       const HeldOutChunk&)>& each = {});
 
 }  // namespace pmp::train

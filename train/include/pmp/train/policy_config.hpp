@@ -256,5 +256,4 @@ struct ParameterCounts {
 };
 ParameterCounts count_parameters(const PolicyConfig& config);
 
-
 }  // namespace pmp::train

@@ -17,8 +17,8 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
-#include <memory>
 #include <limits>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -27,13 +27,14 @@ namespace pmp::train {
 
 /// One optimiser step as logged (global over the ranks).
 struct StepMetrics {
-  int64_t step = 0;           ///< steps done (1-based after the first)
-  int64_t steps = 0;          ///< the run's total
-  int64_t epoch = 0;          ///< epoch of the step's batch
-  double loss = 0;            ///< mean denoising loss of the step's batch (all ranks), plus
-                              ///< policy.probe.weight x probe_mse with an object-state probe
-  double probe_mse = std::numeric_limits<double>::quiet_NaN();  ///< the probe's MSE on the step's batch (normalised; rank 0)
-  double lr = 0;              ///< learning rate used by the step
+  int64_t step = 0;   ///< steps done (1-based after the first)
+  int64_t steps = 0;  ///< the run's total
+  int64_t epoch = 0;  ///< epoch of the step's batch
+  double loss = 0;    ///< mean denoising loss of the step's batch (all ranks), plus
+                      ///< policy.probe.weight x probe_mse with an object-state probe
+  double probe_mse = std::numeric_limits<double>::quiet_NaN();  ///< the probe's MSE on the step's
+                                                                ///< batch (normalised; rank 0)
+  double lr = 0;                                                ///< learning rate used by the step
   double grad_norm = 0;       ///< global L2 norm of the averaged gradients before clipping
   double samples_per_s = 0;   ///< all ranks' samples / wall time of the step
   double data_wait = 0;       ///< fraction of the step's wall time spent waiting for the batch
