@@ -11,6 +11,8 @@ scripts/setup.sh --no-build
 echo "== build (RelWithDebInfo) =="
 cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo
 cmake --build build -j"$JOBS"
+echo "== format-check (clang-format; 'cmake --build build --target format' fixes) =="
+cmake --build build --target format-check
 echo "== tests =="
 ctest --test-dir build --output-on-failure -j"$JOBS" --timeout 600
 
