@@ -4,6 +4,7 @@
 #include <charconv>
 #include <mutex>
 
+#include "pmp/core/time.hpp"
 #include "socket.hpp"
 
 namespace pmp::evaluate {
@@ -140,7 +141,7 @@ ActionChunk PolicyClient::act(const RawObservation& obs, std::optional<uint64_t>
   const Reply r = impl_->request(frame, wire::MessageKind::kActions);
   const auto arrays = wire::parse_arrays(r.header, r.payload.size());
   ActionChunk chunk = wire::decode_actions(r.header, arrays, r.payload);
-  chunk.timing.round_trip_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  chunk.timing.round_trip_ms = ms_between(t0);
   return chunk;
 }
 
@@ -149,7 +150,7 @@ double PolicyClient::ping() {
   const auto t0 = Clock::now();
   impl_->request(wire::make_frame(wire::MessageKind::kPing, impl_->base_header()),
                  wire::MessageKind::kPong);
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  return ms_between(t0);
 }
 
 }  // namespace pmp::evaluate

@@ -11,6 +11,7 @@
 #include <mutex>
 #include <thread>
 
+#include "pmp/core/time.hpp"
 #include "pmp/evaluate/serve_protocol.hpp"
 #include "socket.hpp"
 
@@ -19,10 +20,6 @@ namespace {
 
 using net::Clock;
 using net::IoResult;
-
-double ms_between(Clock::time_point a, Clock::time_point b) {
-  return std::chrono::duration<double, std::milli>(b - a).count();
-}
 
 Clock::duration seconds(double s) {
   return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));

@@ -22,6 +22,7 @@
 #include <string>
 #include <vector>
 
+#include "pmp/core/random.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "test_support.hpp"
@@ -47,10 +48,9 @@ const std::vector<std::string>& corpus_names() {
 // ---------------------------------------------------------------------------------------------
 // What a reader observes, as JSON: the same function writes the expected files and checks them.
 
-uint64_t fnv1a64(const void* data, size_t size, uint64_t h = 0xcbf29ce484222325ull) {
-  const auto* p = static_cast<const uint8_t*>(data);
-  for (size_t i = 0; i < size; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
-  return h;
+/// 64-bit FNV-1a of `size` bytes at `data` (pmp::hash_text over them).
+uint64_t fnv1a64(const void* data, size_t size) {
+  return hash_text(std::string_view(static_cast<const char*>(data), size));
 }
 
 std::string hex64(uint64_t v) {
@@ -428,12 +428,7 @@ TEST(ConformanceTest, TheCorpusHoldsEveryKindOfRecordTheFormatHas) {
 // decodes to the same bytes on any machine; only creation times, data file names and the
 // merge's input paths change.
 
-uint64_t splitmix(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
-}
+uint64_t splitmix(uint64_t x) { return splitmix64(x); }
 
 uint64_t seed_of(const std::string& key, const std::string& stream) {
   const std::string text = key + "|" + stream;
