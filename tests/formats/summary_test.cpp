@@ -3,11 +3,8 @@
 #include "pmp/formats/summary.hpp"
 
 #include <gtest/gtest.h>
-#include <unistd.h>
 
 #include <algorithm>
-#include <atomic>
-#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -19,31 +16,14 @@
 
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/synthetic.hpp"
+#include "test_support.hpp"
 
 namespace pmp::formats {
 namespace {
 
 namespace fs = std::filesystem;
 
-/// A fresh directory under the system temp dir, removed when the test ends.
-class TempDir {
- public:
-  TempDir() {
-    static std::atomic<int> counter{0};
-    const auto now = std::chrono::steady_clock::now().time_since_epoch().count();
-    path_ = fs::temp_directory_path() / ("pmp-summary-test-" + std::to_string(::getpid()) + "-" +
-                                         std::to_string(now) + "-" + std::to_string(counter++));
-    fs::create_directories(path_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const fs::path& path() const { return path_; }
-
- private:
-  fs::path path_;
-};
+using testing::TempDir;
 
 constexpr int kEpisodes = 5;
 

@@ -6,11 +6,11 @@
 #include <unistd.h>
 
 #include <array>
-#include <atomic>
-#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <string>
+
+#include "test_support.hpp"
 
 namespace pmp::formats {
 namespace {
@@ -27,25 +27,7 @@ SyntheticOptions small_options() {
   return o;
 }
 
-/// A fresh directory under the system temp dir, removed when the test ends.
-class TempDir {
- public:
-  TempDir() {
-    static std::atomic<int> counter{0};
-    const auto now = std::chrono::steady_clock::now().time_since_epoch().count();
-    path_ = fs::temp_directory_path() / ("pmp-synthetic-test-" + std::to_string(::getpid()) + "-" +
-                                         std::to_string(now) + "-" + std::to_string(counter++));
-    fs::create_directories(path_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const fs::path& path() const { return path_; }
-
- private:
-  fs::path path_;
-};
+using testing::TempDir;
 
 TEST(SyntheticTest, SameOptionsGiveIdenticalEpisodes) {
   const auto o = small_options();
