@@ -10,7 +10,7 @@ pmp_add_library(serve
   PRIVATE_DEPS Threads::Threads)
 
 pmp_add_library(evaluate
-  SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp
+  SOURCES src/metrics.cpp src/offline_metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp
   PUBLIC_DEPS pmp::serve pmp::sim pmp::plot
   PRIVATE_DEPS pmp::preprocess)
 

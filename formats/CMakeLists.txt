@@ -18,6 +18,7 @@ pmp_add_library(formats
     src/synthetic.cpp
     src/render.cpp
     src/summary.cpp
+    src/identity.cpp
   PUBLIC_DEPS pmp::core nlohmann_json::nlohmann_json
   PRIVATE_DEPS pmp::plot zstd::libzstd_shared PkgConfig::LZ4 ${OpenCV_LIBS} Threads::Threads)
 target_include_directories(pmp_formats SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -4,6 +4,7 @@
 #include <cstdlib>
 #include <new>
 #include <stdexcept>
+#include <system_error>
 
 #include "pmp/core/error.hpp"
 
@@ -29,6 +30,8 @@ const char* status_code_name(StatusCode code) {
       return "busy";
     case StatusCode::kOutOfMemory:
       return "out of memory";
+    case StatusCode::kFailed:
+      return "failed";
     case StatusCode::kInternal:
       return "internal error";
   }
@@ -57,6 +60,10 @@ Status status_of_current_exception() {
     return make_error(StatusCode::kOutOfMemory, "out of memory");
   } catch (const std::invalid_argument& e) {
     return make_error(StatusCode::kInvalidArgument, e.what());
+  } catch (const std::system_error& e) {
+    return make_error(StatusCode::kIoError, e.what());
+  } catch (const std::runtime_error& e) {
+    return make_error(StatusCode::kFailed, e.what());
   } catch (const std::exception& e) {
     return make_error(StatusCode::kInternal, e.what());
   } catch (...) {

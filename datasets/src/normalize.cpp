@@ -2,6 +2,7 @@
 #include "pmp/datasets/normalize.hpp"
 
 #include <algorithm>
+#include <nlohmann/json.hpp>
 
 namespace pmp::datasets {
 

@@ -203,8 +203,9 @@ PolicyMetadata describe_policy(const train::LoadedPolicy& p, const RunnerOptions
   m.variant = train::to_string(v);
   m.normalization = p.normalization.to_json();
   m.policy_config = train::policy_config_to_json(cfg);
-  m.checkpoint = {
-      {"file", p.file.string()}, {"step", p.step}, {"dataset", train::to_json(p.dataset)}};
+  m.checkpoint.file = p.file.string();
+  m.checkpoint.step = p.step;
+  m.checkpoint.dataset = p.dataset;
   return m;
 }
 

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <numeric>
 #include <stdexcept>
 
@@ -198,26 +199,89 @@ double ChunkErrors::along_rms() const {
   return count_ > 0 ? std::sqrt(total(along_) / count_) : std::nan("");
 }
 
-nlohmann::json ChunkErrors::to_json() const {
+ChunkErrorSummary ChunkErrors::summary() const {
   auto per = [&](const std::vector<double>& v, const std::vector<double>* n) {
-    nlohmann::json out = nlohmann::json::array();
+    std::vector<double> out;
     for (size_t k = 0; k < v.size(); ++k) {
       const double c = n ? (*n)[k] : count_;
-      out.push_back(c > 0 ? nlohmann::json(std::sqrt(v[k] / c)) : nlohmann::json(nullptr));
+      out.push_back(c > 0 ? std::sqrt(v[k] / c) : std::numeric_limits<double>::quiet_NaN());
     }
     return out;
   };
-  auto value = [](double x) {
-    return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr);
+  ChunkErrorSummary s;
+  s.actions = int64_t(count_);
+  s.action_rms = rms();
+  s.along_path_rms = along_rms();
+  s.across_path_rms = across_rms();
+  s.rms_per_index = per(sq_, &n_);
+  s.along_path_rms_per_index = per(along_, &n_);
+  s.across_path_rms_per_index = per(across_, &n_);
+  s.rms_per_dimension = per(per_dim_, nullptr);
+  return s;
+}
+
+namespace {
+nlohmann::json number_or_null(double x) {
+  return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr);
+}
+nlohmann::json numbers_or_null(const std::vector<double>& v) {
+  nlohmann::json out = nlohmann::json::array();
+  for (const double x : v) out.push_back(number_or_null(x));
+  return out;
+}
+}  // namespace
+
+nlohmann::json to_json(const ChunkErrorSummary& s) {
+  return {{"actions", s.actions},
+          {"action_rms", number_or_null(s.action_rms)},
+          {"along_path_rms", number_or_null(s.along_path_rms)},
+          {"across_path_rms", number_or_null(s.across_path_rms)},
+          {"rms_per_index", numbers_or_null(s.rms_per_index)},
+          {"along_path_rms_per_index", numbers_or_null(s.along_path_rms_per_index)},
+          {"across_path_rms_per_index", numbers_or_null(s.across_path_rms_per_index)},
+          {"rms_per_dimension", numbers_or_null(s.rms_per_dimension)}};
+}
+
+void read_chunk_error_summary(const nlohmann::json& j, const std::string& where,
+                              ChunkErrorSummary& s) {
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  auto number = [&](const char* key, double& out) {
+    if (!j.contains(key)) return;
+    const auto& v = j[key];
+    if (v.is_null())
+      out = nan;
+    else if (v.is_number())
+      out = v.get<double>();
+    else
+      throw std::invalid_argument(where + "." + key + ": expected a number or null, got " +
+                                  v.dump());
   };
-  return {{"actions", int64_t(count_)},
-          {"action_rms", value(rms())},
-          {"along_path_rms", value(along_rms())},
-          {"across_path_rms", value(across_rms())},
-          {"rms_per_index", per(sq_, &n_)},
-          {"along_path_rms_per_index", per(along_, &n_)},
-          {"across_path_rms_per_index", per(across_, &n_)},
-          {"rms_per_dimension", per(per_dim_, nullptr)}};
+  auto numbers = [&](const char* key, std::vector<double>& out) {
+    if (!j.contains(key)) return;
+    const auto& v = j[key];
+    if (!v.is_array())
+      throw std::invalid_argument(where + "." + key + ": expected an array, got " + v.dump());
+    out.clear();
+    for (const auto& x : v) {
+      if (!x.is_null() && !x.is_number())
+        throw std::invalid_argument(where + "." + key + ": expected numbers or null, got " +
+                                    x.dump());
+      out.push_back(x.is_null() ? nan : x.get<double>());
+    }
+  };
+  if (j.contains("actions")) {
+    if (!j["actions"].is_number_integer())
+      throw std::invalid_argument(where + ".actions: expected an integer, got " +
+                                  j["actions"].dump());
+    s.actions = j["actions"].get<int64_t>();
+  }
+  number("action_rms", s.action_rms);
+  number("along_path_rms", s.along_path_rms);
+  number("across_path_rms", s.across_path_rms);
+  numbers("rms_per_index", s.rms_per_index);
+  numbers("along_path_rms_per_index", s.along_path_rms_per_index);
+  numbers("across_path_rms_per_index", s.across_path_rms_per_index);
+  numbers("rms_per_dimension", s.rms_per_dimension);
 }
 
 }  // namespace pmp::evaluate

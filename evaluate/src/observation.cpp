@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 
+#include "pmp/core/json_reader.hpp"
 #include "pmp/core/text.hpp"
 
 namespace pmp::evaluate {
@@ -73,7 +74,7 @@ nlohmann::json PolicyMetadata::to_json() const {
           {"variant", variant},
           {"normalization", normalization},
           {"policy_config", policy_config},
-          {"checkpoint", checkpoint}};
+          {"checkpoint", evaluate::to_json(checkpoint)}};
 }
 
 PolicyMetadata PolicyMetadata::from_json(const nlohmann::json& j) {
@@ -110,11 +111,44 @@ PolicyMetadata PolicyMetadata::from_json(const nlohmann::json& j) {
     m.variant = j.at("variant").get<std::string>();
     m.normalization = j.value("normalization", nlohmann::json::object());
     m.policy_config = j.value("policy_config", nlohmann::json::object());
-    m.checkpoint = j.value("checkpoint", nlohmann::json::object());
+    m.checkpoint = checkpoint_ref_from_json(j.value("checkpoint", nlohmann::json()),
+                                            "policy metadata: checkpoint");
     return m;
   } catch (const nlohmann::json::exception& e) {
     throw std::invalid_argument(std::string("policy metadata: ") + e.what());
   }
+}
+
+nlohmann::json to_json(const CheckpointRef& c) {
+  nlohmann::json j = nlohmann::json::object();
+  if (!c.run_dir.empty()) j["run_dir"] = c.run_dir;
+  if (!c.file.empty()) j["file"] = c.file;
+  if (c.step) j["step"] = *c.step;
+  if (!c.variant.empty()) j["variant"] = c.variant;
+  if (!c.server.empty()) j["server"] = c.server;
+  if (c.dataset) j["dataset"] = formats::to_json(*c.dataset);
+  return j;
+}
+
+CheckpointRef checkpoint_ref_from_json(const nlohmann::json& j, const std::string& where) {
+  CheckpointRef c;
+  if (j.is_null()) return c;
+  try {
+    fields::ObjectReader r(j, where);
+    r.read("run_dir", c.run_dir);
+    r.read("file", c.file);
+    int64_t step = 0;
+    if (r.find("step")) r.read("step", step), c.step = step;
+    r.read("variant", c.variant);
+    r.read("server", c.server);
+    if (const nlohmann::json* d = r.find("dataset"))
+      c.dataset = formats::dataset_identity_from_json(*d);
+  } catch (const fields::FieldError& e) {
+    throw std::invalid_argument(e.what());
+  } catch (const std::invalid_argument& e) {  // the dataset record's own field error
+    throw std::invalid_argument(where + "." + e.what());
+  }
+  return c;
 }
 
 }  // namespace pmp::evaluate

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <stdexcept>
 
 #include "pmp/datasets/loader.hpp"
@@ -20,16 +21,17 @@
 namespace pmp::evaluate {
 
 namespace fs = std::filesystem;
-using nlohmann::json;
 
 namespace {
 
-json checkpoint_json(const fs::path& run_dir, const train::LoadedPolicy& p) {
-  return {{"run_dir", fs::absolute(run_dir).lexically_normal().string()},
-          {"file", p.file.string()},
-          {"step", p.step},
-          {"variant", train::to_string(p.policy->config().variant)},
-          {"dataset", train::to_json(p.dataset)}};
+CheckpointRef checkpoint_ref(const fs::path& run_dir, const train::LoadedPolicy& p) {
+  CheckpointRef c;
+  c.run_dir = fs::absolute(run_dir).lexically_normal().string();
+  c.file = p.file.string();
+  c.step = p.step;
+  c.variant = train::to_string(p.policy->config().variant);
+  c.dataset = p.dataset;
+  return c;
 }
 
 }  // namespace
@@ -44,7 +46,7 @@ PolicyReplicas load_policy_replicas(const fs::path& run_dir, int count,
   PolicyReplicas r;
   for (int i = 0; i < count; ++i) {
     train::LoadedPolicy p = train::load_policy(run_dir);
-    if (i == 0) r.checkpoint = checkpoint_json(run_dir, p);
+    if (i == 0) r.checkpoint = checkpoint_ref(run_dir, p);
     r.runners.push_back(std::make_unique<PolicyRunner>(std::move(p), options));
   }
   return r;
@@ -120,15 +122,15 @@ struct ErrorSums {
                  mask.data_ptr<bool>() + b * H);
   }
 
-  json to_json() const {
-    const double nan = std::numeric_limits<double>::quiet_NaN();
+  HeldOutMetrics metrics() const {
+    HeldOutMetrics m;
+    m.chunks = chunks.summary();
+    m.samples = int64_t(held_out.samples);
+    m.denoising_loss = held_out.denoising_loss();
+    m.action_mse = held_out.action_mse();
     const double count = double(chunks.count());
-    json out = chunks.to_json();
-    out["samples"] = int64_t(held_out.samples);
-    out["denoising_loss"] = held_out.denoising_loss();
-    out["action_mse"] = held_out.action_mse();
-    out["action_mse_dataset_units"] = count > 0 ? mse_units / count : nan;
-    return out;
+    if (count > 0) m.action_mse_dataset_units = mse_units / count;
+    return m;
   }
 };
 
@@ -138,14 +140,15 @@ struct ProbeSums {
     std::vector<double> squared;
     std::vector<std::vector<float>> abs;  // [D][sample]: for the medians
     double samples = 0;
-    json to_json() const {
-      json rms = json::array(), median = json::array();
-      for (const double s : squared) rms.push_back(samples > 0 ? std::sqrt(s / samples) : 0.0);
+    ProbeErrors errors() const {
+      ProbeErrors e;
+      for (const double s : squared) e.rms.push_back(samples > 0 ? std::sqrt(s / samples) : 0.0);
       for (auto v : abs) {
         std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(v.size() / 2), v.end());
-        median.push_back(v.empty() ? 0.0 : double(v[v.size() / 2]));
+        e.median_abs.push_back(v.empty() ? 0.0 : double(v[v.size() / 2]));
       }
-      return {{"rms", rms}, {"median_abs", median}, {"samples", int64_t(samples)}};
+      e.samples = int64_t(samples);
+      return e;
     }
   };
   Sums all;
@@ -173,13 +176,12 @@ struct ProbeSums {
       }
     }
   }
-  json to_json() const {
-    json out = all.to_json();
-    out["per_task"] = json::object();
-    for (const auto& [name, s] : by_task) out["per_task"][name] = s.to_json();
-    out["first_step_per_task"] = json::object();
-    for (const auto& [name, s] : first_step_by_task) out["first_step_per_task"][name] = s.to_json();
-    return out;
+  ProbeMetrics metrics() const {
+    ProbeMetrics m;
+    m.all = all.errors();
+    for (const auto& [name, s] : by_task) m.per_task[name] = s.errors();
+    for (const auto& [name, s] : first_step_by_task) m.first_step_per_task[name] = s.errors();
+    return m;
   }
 };
 
@@ -195,9 +197,10 @@ datasets::LoaderConfig offline_reader(datasets::LoaderConfig trained) {
   return trained;
 }
 
-json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
-                      const OfflineOptions& options) {
+OfflineMetrics evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
+                                const OfflineOptions& options, CheckpointRef* evaluated) {
   train::LoadedPolicy p = train::load_policy(run_dir);
+  if (evaluated) *evaluated = checkpoint_ref(run_dir, p);
   datasets::LoaderConfig lc = p.loader;
   const std::string trained_on = p.dataset.path;
   std::error_code ec;
@@ -300,21 +303,22 @@ json evaluate_offline(const fs::path& run_dir, const fs::path& dataset,
                ablation);
     }
   }
-  json out = clean.to_json();
-  out["dataset"] = fs::absolute(dataset).lexically_normal().string();
-  out["split"] = split;
-  out["batches"] = batches;
-  out["checkpoint_step"] = p.step;
-  out["normalization_matches"] = norm_matches;
-  if (probe.all.samples > 0) out["probe"] = probe.to_json();
+  OfflineMetrics out;
+  out.held_out = clean.metrics();
+  out.dataset = fs::absolute(dataset).lexically_normal().string();
+  out.split = split;
+  out.batches = batches;
+  out.checkpoint_step = p.step;
+  out.normalization_matches = norm_matches;
+  if (probe.all.samples > 0) out.probe = probe.metrics();
   if (!options.ablate.empty()) {
-    json a = ablation.to_json();
-    a["input"] = options.ablate;
-    const double l0 = out["denoising_loss"].get<double>(), l1 = a["denoising_loss"].get<double>();
+    AblationMetrics& a = out.ablation.emplace();
+    a.input = options.ablate;
+    a.metrics = ablation.metrics();
+    const double l0 = out.held_out.denoising_loss, l1 = a.metrics.denoising_loss;
     const double r0 = clean.chunks.rms(), r1 = ablation.chunks.rms();
-    a["loss_ratio"] = l0 > 0 ? l1 / l0 : std::numeric_limits<double>::quiet_NaN();
-    a["rms_ratio"] = r0 > 0 ? r1 / r0 : std::numeric_limits<double>::quiet_NaN();
-    out["ablation"] = a;
+    if (l0 > 0) a.loss_ratio = l1 / l0;
+    if (r0 > 0) a.rms_ratio = r1 / r0;
   }
   return out;
 }

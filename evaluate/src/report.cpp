@@ -675,7 +675,7 @@ std::vector<Block> latency_section(const std::vector<ReportVariant>& variants) {
     t.add({v->label, std::to_string(r.act_ms.count), fixed(r.act_ms.median, 2),
            fixed(r.act_ms.p99, 2), r.model_ms.count ? fixed(r.model_ms.median, 2) : "–",
            r.model_ms.count ? fixed(r.model_ms.p99, 2) : "–",
-           r.settings.contains("threads") ? r.settings["threads"].dump() : "–"});
+           r.settings.threads > 0 ? std::to_string(r.settings.threads) : "–"});
   }
   s.paragraph(
       "Time per action-chunk request during the closed-loop rollouts, batch 1 "
@@ -685,28 +685,29 @@ std::vector<Block> latency_section(const std::vector<ReportVariant>& variants) {
   return s.blocks;
 }
 
-/// The numeric offline metrics, one column per key any variant reports.
+/// The scalar offline metrics, one column per figure any variant reports.
 std::vector<Block> offline_section(const std::vector<ReportVariant>& variants) {
   Section s;
-  std::vector<const ReportVariant*> offline;
-  for (const auto& v : variants)
-    if (v.results && v.results->offline.is_object()) offline.push_back(&v);
-  if (offline.empty()) return s.blocks;
-  s.heading("Offline evaluation");
+  std::vector<std::pair<const ReportVariant*, std::vector<std::pair<std::string, double>>>> rows;
   std::vector<std::string> keys;
-  for (const auto* v : offline)
-    for (const auto& [k, val] : v->results->offline.items())
-      if (val.is_number() && std::find(keys.begin(), keys.end(), k) == keys.end())
-        keys.push_back(k);
+  for (const auto& v : variants) {
+    if (!v.results || !v.results->offline) continue;
+    rows.emplace_back(&v, scalar_metrics(*v.results->offline));
+    for (const auto& [k, value] : rows.back().second)
+      if (std::find(keys.begin(), keys.end(), k) == keys.end()) keys.push_back(k);
+  }
+  if (rows.empty()) return s.blocks;
+  s.heading("Offline evaluation");
   Table t;
   std::vector<std::string> header = {"Variant"};
   header.insert(header.end(), keys.begin(), keys.end());
   t.add(header);
-  for (const auto* v : offline) {
+  for (const auto& [v, metrics] : rows) {
     std::vector<std::string> row = {v->label};
     for (const auto& k : keys) {
-      const json& o = v->results->offline;
-      row.push_back(o.contains(k) && o[k].is_number() ? general(o[k].get<double>()) : "–");
+      const auto it =
+          std::find_if(metrics.begin(), metrics.end(), [&](const auto& m) { return m.first == k; });
+      row.push_back(it != metrics.end() ? general(it->second) : "–");
     }
     t.add(row);
   }
@@ -760,9 +761,9 @@ std::vector<Block> inputs_section(const std::vector<ReportVariant>& variants) {
     if (!v.run_dir.empty()) item += " run " + v.run_dir.string() + ";";
     if (v.results) {
       item += " eval " + v.eval_dir.string() + " (" + v.results->policy;
-      if (v.results->checkpoint.is_object() && v.results->checkpoint.contains("step"))
-        item += ", checkpoint step " + v.results->checkpoint["step"].dump();
-      item += "; settings " + v.results->settings.dump() + ")";
+      if (v.results->checkpoint && v.results->checkpoint->step)
+        item += ", checkpoint step " + std::to_string(*v.results->checkpoint->step);
+      item += "; settings " + to_json(v.results->settings).dump() + ")";
     }
     items.push_back(item);
   }

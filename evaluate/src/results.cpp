@@ -85,6 +85,66 @@ json to_json(const Distribution& d) {
           {"p90", d.p90},     {"p99", d.p99}, {"max", d.max}};
 }
 
+json to_json(const EvalSettings& s) {
+  json j = {{"tasks", s.tasks},
+            {"episodes", s.episodes},
+            {"seed", s.seed},
+            {"threads", s.threads},
+            {"image_size", {s.image_width, s.image_height}},
+            {"stop_on_success", s.stop_on_success},
+            {"chains", s.chains},
+            {"chain_length", s.chain_length}};
+  if (s.execute) j["execute"] = *s.execute;
+  if (s.ensemble) {
+    j["ensemble"] = *s.ensemble;
+    j["ensemble_window"] = s.ensemble_window;
+    j["ensemble_tolerance"] = s.ensemble_tolerance;
+  }
+  if (s.temperature != 1.0) j["temperature"] = s.temperature;
+  if (s.samples > 1) {
+    j["samples"] = s.samples;
+    j["sample_reduce"] = s.sample_reduce;
+    if (s.sample_reduce == "medoid") j["medoid_neighbours"] = s.medoid_neighbours;
+  }
+  if (s.binary_gripper) j["binary_gripper"] = true;
+  if (s.sampling_steps) j["sampling_steps"] = *s.sampling_steps;
+  if (s.object_state_error_m > 0) j["object_state_error_m"] = s.object_state_error_m;
+  if (s.expert_noise) j["noise"] = *s.expert_noise;
+  if (s.joint_error_rad) j["joint_error_rad"] = *s.joint_error_rad;
+  return j;
+}
+
+EvalSettings eval_settings_from_json(const json& j, const std::string& where) {
+  EvalSettings s;
+  if (j.is_null()) return s;
+  if (!j.is_object()) throw std::invalid_argument(where + ": expected an object");
+  s.tasks = field_or<std::vector<std::string>>(j, "tasks", {}, where);
+  s.episodes = field_or<int>(j, "episodes", 0, where);
+  s.seed = field_or<uint64_t>(j, "seed", 0, where);
+  s.threads = field_or<int>(j, "threads", 0, where);
+  if (const auto size = field_or<std::vector<int>>(j, "image_size", {}, where); size.size() == 2) {
+    s.image_width = size[0];
+    s.image_height = size[1];
+  }
+  s.stop_on_success = field_or<bool>(j, "stop_on_success", true, where);
+  s.chains = field_or<int>(j, "chains", 0, where);
+  s.chain_length = field_or<int>(j, "chain_length", 0, where);
+  if (j.contains("execute")) s.execute = field<int>(j, "execute", where);
+  if (j.contains("ensemble")) s.ensemble = field<double>(j, "ensemble", where);
+  s.ensemble_window = field_or<int>(j, "ensemble_window", 0, where);
+  s.ensemble_tolerance = field_or<double>(j, "ensemble_tolerance", 0, where);
+  s.temperature = field_or<double>(j, "temperature", 1.0, where);
+  s.samples = field_or<int>(j, "samples", 1, where);
+  s.sample_reduce = field_or<std::string>(j, "sample_reduce", "", where);
+  s.medoid_neighbours = field_or<int>(j, "medoid_neighbours", 0, where);
+  s.binary_gripper = field_or<bool>(j, "binary_gripper", false, where);
+  if (j.contains("sampling_steps")) s.sampling_steps = field<int>(j, "sampling_steps", where);
+  s.object_state_error_m = field_or<double>(j, "object_state_error_m", 0, where);
+  if (j.contains("noise")) s.expert_noise = field<double>(j, "noise", where);
+  if (j.contains("joint_error_rad")) s.joint_error_rad = field<double>(j, "joint_error_rad", where);
+  return s;
+}
+
 void finalize(EvalResults& r, const std::vector<std::string>& task_order,
               const std::map<std::string, TaskMeta>& task_meta) {
   std::vector<EpisodeOutcome> ordered;
@@ -163,15 +223,15 @@ json to_json(const EvalResults& r) {
           {"version", kVersion},
           {"variant", r.variant},
           {"policy", r.policy},
-          {"checkpoint", r.checkpoint},
-          {"settings", r.settings},
+          {"checkpoint", r.checkpoint ? to_json(*r.checkpoint) : json(nullptr)},
+          {"settings", to_json(r.settings)},
           {"tasks", std::move(tasks)},
           {"average", to_json(r.average)},
           {"episodes", std::move(episodes)},
           {"latency_ms", {{"act", to_json(r.act_ms)}, {"model", to_json(r.model_ms)}}},
           {"chain", std::move(chain)},
           {"rollouts", std::move(rollouts)},
-          {"offline", r.offline},
+          {"offline", r.offline ? to_json(*r.offline) : json(nullptr)},
           {"elapsed_s", r.elapsed_s}};
 }
 
@@ -186,8 +246,9 @@ EvalResults results_from_json(const json& j, const std::string& where) {
   EvalResults r;
   r.variant = field<std::string>(j, "variant", where);
   r.policy = field<std::string>(j, "policy", where);
-  r.checkpoint = j.value("checkpoint", json());
-  r.settings = j.value("settings", json::object());
+  if (const json c = j.value("checkpoint", json()); !c.is_null())
+    r.checkpoint = checkpoint_ref_from_json(c, where + ": checkpoint");
+  r.settings = eval_settings_from_json(j.value("settings", json::object()), where + ": settings");
   const json tasks = field<json>(j, "tasks", where);
   for (size_t i = 0; i < tasks.size(); ++i) {
     const std::string at = where + ": tasks[" + std::to_string(i) + "]";
@@ -246,7 +307,8 @@ EvalResults results_from_json(const json& j, const std::string& where) {
     m.files = field<std::vector<std::string>>(rollouts[i], "files", at);
     r.rollouts.push_back(std::move(m));
   }
-  r.offline = j.value("offline", json());
+  if (const json o = j.value("offline", json()); !o.is_null())
+    r.offline = offline_metrics_from_json(o, where + ": offline");
   r.elapsed_s = field_or<double>(j, "elapsed_s", 0, where);
   return r;
 }

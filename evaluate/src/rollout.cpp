@@ -353,6 +353,70 @@ std::vector<std::string> write_rollout_media(const Rollout& rollout, const fs::p
 
 // --- Parallel suite evaluation -------------------------------------------------------------
 
+const char* policy_kind_name(PolicyKind kind) {
+  switch (kind) {
+    case PolicyKind::kCheckpoint:
+      return "checkpoint";
+    case PolicyKind::kServer:
+      return "server";
+    case PolicyKind::kExpert:
+      return "expert";
+    case PolicyKind::kRandom:
+      return "random";
+  }
+  return "unknown";
+}
+
+std::function<std::unique_ptr<Controller>(int)> make_controllers(
+    const ControllerSpec& spec, std::function<ActionSource&(int)> source) {
+  switch (spec.kind) {
+    case PolicyKind::kExpert:
+      return [spec](int) {
+        return std::make_unique<ExpertController>(spec.expert_noise, spec.expert_joint_error_rad);
+      };
+    case PolicyKind::kRandom:
+      return [](int) { return std::make_unique<RandomController>(); };
+    case PolicyKind::kCheckpoint:
+    case PolicyKind::kServer:
+      break;
+  }
+  if (!source)
+    throw std::invalid_argument(std::string("make_controllers: a ") + policy_kind_name(spec.kind) +
+                                " policy needs an action source per rollout thread");
+  return [spec, source = std::move(source)](int worker) {
+    return std::make_unique<PolicyController>(source(worker), spec.execute_steps, spec.execution);
+  };
+}
+
+void record_controller_settings(const ControllerSpec& spec, EvalSettings& settings) {
+  if (spec.kind == PolicyKind::kExpert) {
+    settings.expert_noise = spec.expert_noise;
+    settings.joint_error_rad = spec.expert_joint_error_rad;
+  }
+  if (spec.kind != PolicyKind::kCheckpoint && spec.kind != PolicyKind::kServer) return;
+  settings.execute = spec.execute_steps;
+  if (const ChunkExecution& ex = spec.execution; ex.ensemble) {
+    settings.ensemble = *ex.ensemble;
+    settings.ensemble_window = ex.ensemble_window;
+    settings.ensemble_tolerance = ex.ensemble_tolerance;
+  }
+  settings.binary_gripper = spec.execution.gripper_open > 0;
+}
+
+void fit_env_to_policy(const PolicyMetadata& policy, sim::EnvOptions& env) {
+  env.action_mode = policy.action_key == sim::kPoseCommandStream ? sim::ActionMode::kEndEffectorPose
+                                                                 : sim::ActionMode::kJointPositions;
+  if (policy.cameras.empty()) return;
+  env.width = policy.cameras[0].width;
+  env.height = policy.cameras[0].height;
+  for (const auto& c : policy.cameras)
+    if (c.width != env.width || c.height != env.height)
+      throw std::invalid_argument("policy " + policy.checkpoint.file +
+                                  ": reads cameras of different sizes (" + c.name + " " +
+                                  std::to_string(c.width) + "x" + std::to_string(c.height) +
+                                  "); the built-in tasks render every camera at one size");
+}
+
 EvalResults evaluate_suite(const SuiteOptions& options,
                            const std::function<std::unique_ptr<Controller>(int)>& make_controller) {
   const Stopwatch suite_time;
@@ -460,14 +524,16 @@ EvalResults evaluate_suite(const SuiteOptions& options,
   results.policy = kind;
   results.act_ms = distribution(act_ms);
   results.model_ms = distribution(model_ms);
-  results.settings = {{"tasks", tasks},
-                      {"episodes", options.episodes},
-                      {"seed", options.seed},
-                      {"threads", threads},
-                      {"image_size", {options.env.width, options.env.height}},
-                      {"stop_on_success", options.rollout.stop_on_success},
-                      {"chains", options.chains},
-                      {"chain_length", options.chain_length}};
+  EvalSettings& settings = results.settings;
+  settings.tasks = tasks;
+  settings.episodes = options.episodes;
+  settings.seed = options.seed;
+  settings.threads = threads;
+  settings.image_width = options.env.width;
+  settings.image_height = options.env.height;
+  settings.stop_on_success = options.rollout.stop_on_success;
+  settings.chains = options.chains;
+  settings.chain_length = options.chain_length;
   finalize(results, tasks, meta);
   results.elapsed_s = suite_time.seconds();
   return results;
@@ -557,7 +623,7 @@ struct TeacherSums {
   }
 
   nlohmann::json to_json(bool with_success) const {
-    nlohmann::json j = chunks ? chunks->to_json() : nlohmann::json::object();
+    nlohmann::json j = chunks ? evaluate::to_json(chunks->summary()) : nlohmann::json::object();
     nlohmann::json steps = nlohmann::json::array();
     for (size_t t = 0; t < step_sq.size(); ++t) steps.push_back(std::sqrt(step_sq[t] / step_n[t]));
     j["rms_per_step"] = steps;

@@ -4,6 +4,7 @@
 #include <filesystem>
 #include <new>
 #include <numeric>
+#include <system_error>
 
 #include "pmp/core/error.hpp"
 #include "pmp/core/file.hpp"
@@ -103,7 +104,12 @@ TEST(ErrorTest, CurrentExceptionsMapToCodes) {
   };
   EXPECT_EQ(code_of([] { throw std::bad_alloc(); }).code, StatusCode::kOutOfMemory);
   EXPECT_EQ(code_of([] { throw std::invalid_argument("x"); }).code, StatusCode::kInvalidArgument);
-  EXPECT_EQ(code_of([] { throw std::runtime_error("y"); }).code, StatusCode::kInternal);
+  EXPECT_EQ(code_of([] { throw std::runtime_error("y"); }).code, StatusCode::kFailed);
+  EXPECT_EQ(
+      code_of([] { throw std::system_error(std::make_error_code(std::errc::io_error)); }).code,
+      StatusCode::kIoError);
+  EXPECT_EQ(code_of([] { throw std::out_of_range("z"); }).code, StatusCode::kInternal);
+  EXPECT_EQ(code_of([] { throw 7; }).code, StatusCode::kInternal);
   const Status s = code_of([] { throw Error(StatusCode::kCorrupt, "torn"); });
   EXPECT_EQ(s.code, StatusCode::kCorrupt);
   EXPECT_EQ(s.message, "torn");

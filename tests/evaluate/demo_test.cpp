@@ -17,9 +17,9 @@ namespace {
 namespace fs = std::filesystem;
 
 TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
-  if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
   // About 30 s on an idle 2-core machine (--quick on one task: 120 steps per policy).
-  const std::string exe = std::getenv("PMP_BINARY");
+  const std::string exe = testing::pmp_binary();
+  ASSERT_FALSE(exe.empty()) << testing::kNoPmpBinary;
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   const auto demo = testing::run_pmp(
@@ -188,8 +188,8 @@ TEST(DemoTest, QuickDemoRunsEveryStageAndTheTrainedPolicyBeatsRandomActions) {
 }
 
 TEST(DemoTest, LongDemoDrawsTheLearningCurveOfEachLane) {
-  if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
-  const std::string exe = std::getenv("PMP_BINARY");
+  const std::string exe = testing::pmp_binary();
+  ASSERT_FALSE(exe.empty()) << testing::kNoPmpBinary;
   testing::TempDir dir;
   const fs::path out = dir / "demo";
   // --long at a toy size: 4x 15 steps of the state lane, evaluated at 15, 30 and 60 steps.

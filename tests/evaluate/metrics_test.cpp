@@ -154,6 +154,102 @@ TEST(MetricsTest, ResultsRoundTripThroughJsonAndBadFieldsAreNamed) {
   EXPECT_THROW(results_from_json({{"format", "something else"}}, "r.json"), std::invalid_argument);
 }
 
+TEST(MetricsTest, TypedCheckpointSettingsAndOfflineRecordsRoundTrip) {
+  EvalResults r;
+  r.variant = "pmp";
+  r.checkpoint.emplace();
+  r.checkpoint->run_dir = "/runs/pmp";
+  r.checkpoint->file = "/runs/pmp/checkpoints/step_40.pt";
+  r.checkpoint->step = 40;
+  r.checkpoint->variant = "pmp";
+  r.checkpoint->dataset.emplace();
+  r.checkpoint->dataset->fingerprint = "00ff00ff00ff00ff";
+  r.checkpoint->dataset->episodes = 8;
+  r.checkpoint->dataset->source_json = R"({"kind":"sim","tasks":["pick"]})";
+  r.settings.tasks = {"pick"};
+  r.settings.episodes = 3;
+  r.settings.seed = 100;
+  r.settings.image_width = 64;
+  r.settings.image_height = 48;
+  r.settings.execute = 5;
+  r.settings.ensemble = -0.3;
+  r.settings.samples = 4;
+  r.settings.sample_reduce = "medoid";
+  r.settings.medoid_neighbours = 2;
+  r.settings.expert_noise = 0.5;
+  OfflineMetrics& o = r.offline.emplace();
+  o.dataset = "/data/d";
+  o.split = "val";
+  o.batches = 2;
+  o.checkpoint_step = 40;
+  o.normalization_matches = true;
+  o.held_out.samples = 64;
+  o.held_out.denoising_loss = 0.25;
+  o.held_out.action_mse = 0.125;
+  o.held_out.chunks.actions = 640;
+  o.held_out.chunks.action_rms = 0.5;
+  o.held_out.chunks.rms_per_index = {0.25, std::nan("")};  // index 1: never counted
+  o.probe.emplace().all = {{0.01, 0.02}, {0.005, 0.01}, 64};
+  o.probe->per_task["pick"] = o.probe->all;
+  o.ablation.emplace().input = "rgb";
+  o.ablation->metrics.denoising_loss = 0.5;
+  o.ablation->loss_ratio = 2;
+
+  const nlohmann::json j = to_json(r);
+  // The keys results.json has always had.
+  EXPECT_EQ(j["checkpoint"]["step"], 40);
+  EXPECT_EQ(j["checkpoint"]["dataset"]["source"]["tasks"][0], "pick");
+  EXPECT_FALSE(j["checkpoint"].contains("server"));
+  EXPECT_EQ(j["settings"]["image_size"], nlohmann::json({64, 48}));
+  EXPECT_EQ(j["settings"]["noise"], 0.5);
+  EXPECT_EQ(j["settings"]["medoid_neighbours"], 2);
+  EXPECT_FALSE(j["settings"].contains("temperature"));  // the default is not recorded
+  EXPECT_FALSE(j["settings"].contains("binary_gripper"));
+  EXPECT_EQ(j["offline"]["denoising_loss"], 0.25);
+  EXPECT_TRUE(j["offline"]["rms_per_index"][1].is_null());
+  EXPECT_EQ(j["offline"]["probe"]["per_task"]["pick"]["samples"], 64);
+  EXPECT_EQ(j["offline"]["ablation"]["loss_ratio"], 2.0);
+
+  const EvalResults back = results_from_json(j, "results.json");
+  EXPECT_EQ(to_json(back), j);
+  ASSERT_TRUE(back.checkpoint && back.checkpoint->dataset);
+  EXPECT_EQ(back.checkpoint->dataset->source_json, r.checkpoint->dataset->source_json);
+  EXPECT_EQ(back.settings.ensemble, -0.3);
+  ASSERT_TRUE(back.offline && back.offline->probe && back.offline->ablation);
+  EXPECT_TRUE(std::isnan(back.offline->held_out.chunks.rms_per_index[1]));
+  EXPECT_TRUE(std::isnan(back.offline->held_out.action_mse_dataset_units));  // null
+  EXPECT_EQ(back.offline->normalization_matches, true);
+  // The report's columns: the measured scalars only, in a fixed order.
+  const auto scalars = scalar_metrics(*back.offline);
+  ASSERT_GE(scalars.size(), 3u);
+  EXPECT_EQ(scalars[0].first, "denoising_loss");
+  EXPECT_EQ(scalars[1].first, "action_mse");
+  EXPECT_EQ(scalars[2].first, "action_rms");
+
+  // A partial record (hand-written, or an older pmp's) reads with defaults; a wrong type is named.
+  const OfflineMetrics partial =
+      offline_metrics_from_json({{"denoising_loss", 0.05}}, "r.json: offline");
+  EXPECT_EQ(partial.held_out.denoising_loss, 0.05);
+  EXPECT_TRUE(std::isnan(partial.held_out.action_mse));
+  EXPECT_EQ(scalar_metrics(partial).size(), 1u);
+  nlohmann::json bad = j;
+  bad["offline"]["probe"]["per_task"]["pick"]["samples"] = "many";
+  try {
+    results_from_json(bad, "r.json");
+    FAIL();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("r.json: offline.probe.per_task.pick.samples"),
+              std::string::npos)
+        << e.what();
+  }
+  bad = j;
+  bad["checkpoint"]["step"] = "forty";
+  EXPECT_THROW(results_from_json(bad, "r.json"), std::invalid_argument);
+  bad = j;
+  bad["settings"]["execute"] = "all";
+  EXPECT_THROW(results_from_json(bad, "r.json"), std::invalid_argument);
+}
+
 TEST(ChunkErrorsTest, SplitsErrorIntoAlongAndAcrossThePath) {
   // A straight demonstrated path in 2-D: (0,0), (1,0), (2,0); the third step is padding.
   const std::vector<float> truth = {0, 0, 1, 0, 2, 0, 2, 0};
@@ -168,7 +264,7 @@ TEST(ChunkErrorsTest, SplitsErrorIntoAlongAndAcrossThePath) {
   EXPECT_NEAR(e.rms(), 0.5, 1e-9);
   EXPECT_NEAR(e.across_rms(), std::sqrt(0.25 / 3), 1e-9);
   EXPECT_NEAR(e.along_rms(), std::sqrt(0.5 / 3), 1e-9);
-  const auto j = e.to_json();
+  const auto j = to_json(e.summary());
   ASSERT_EQ(j["rms_per_index"].size(), 4u);
   EXPECT_NEAR(j["rms_per_index"][0].get<double>(), 0.5, 1e-9);
   EXPECT_NEAR(j["across_path_rms_per_index"][0].get<double>(), 0.0, 1e-9);

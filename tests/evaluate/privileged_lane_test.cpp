@@ -24,7 +24,7 @@ using testing::quote;
 class PrivilegedLaneTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    if (!std::getenv("PMP_BINARY")) return;
+    if (testing::pmp_binary().empty()) return;  // SetUp fails each test
     dir_ = new testing::TempDir();
     const fs::path raw = *dir_ / "raw";
     for (const std::string& args :
@@ -33,7 +33,7 @@ class PrivilegedLaneTest : public ::testing::Test {
           "ingest teleop " + quote(raw.string()) + " " + ds() +
               " --rate 10 --latency front=12ms,side=17ms,wrist=8ms",
           "preprocess " + ds() + " pointmaps", "preprocess " + ds() + " stats"}) {
-      const auto rc = testing::run_pmp(std::getenv("PMP_BINARY"), dir_->path(), args);
+      const auto rc = testing::run_pmp(testing::pmp_binary(), dir_->path(), args);
       if (rc.rc != 0) {
         setup_error_ = args + ": " + rc.out + rc.err;
         return;
@@ -45,9 +45,9 @@ class PrivilegedLaneTest : public ::testing::Test {
     dir_ = nullptr;
   }
   void SetUp() override {
-    if (!std::getenv("PMP_BINARY")) GTEST_SKIP() << "PMP_BINARY is not set";
+    exe_ = testing::pmp_binary();
+    ASSERT_FALSE(exe_.empty()) << testing::kNoPmpBinary;
     ASSERT_TRUE(setup_error_.empty()) << setup_error_;
-    exe_ = std::getenv("PMP_BINARY");
   }
   static std::string ds() { return quote((*dir_ / "ds").string()); }
   testing::Outcome pmp(const std::string& args) const {

@@ -64,7 +64,7 @@ TEST(RolloutTest, SuiteEvaluationOfTheExpertGivesItsSuccessRateOnAnyThreadCount)
   ASSERT_EQ(one.episodes.size(), 12u);
   ASSERT_EQ(one.tasks.size(), 3u);
   EXPECT_EQ(one.policy, "expert");
-  EXPECT_EQ(three.settings["threads"], 3);
+  EXPECT_EQ(three.settings.threads, 3);
   // The known rate: sim::run_expert on the same seeds.
   int64_t expected = 0;
   for (const auto& task : s.tasks) {

@@ -13,18 +13,15 @@
 #include "pmp/evaluate/client.hpp"
 #include "pmp/evaluate/results.hpp"
 #include "serve_fixtures.hpp"
+#include "tools/pmp_runner.hpp"
 
 extern char** environ;
 
 namespace pmp::evaluate {
 namespace {
 
+using pmp::testing::pmp_binary;
 using testing::ServeEnvironment;
-
-std::string pmp_binary() {
-  const char* b = std::getenv("PMP_BINARY");
-  return b ? b : "";
-}
 
 // Runs `cmd` through the shell; returns (exit code, stdout + stderr).
 std::pair<int, std::string> run(const std::string& cmd) {
@@ -62,7 +59,7 @@ std::pair<pid_t, std::string> spawn_serve(const std::string& run_dir, const std:
 class ServeCliTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
+    ASSERT_FALSE(pmp_binary().empty()) << pmp::testing::kNoPmpBinary;
     auto& env = ServeEnvironment::get();
     const auto p = env.policy();
     train::CheckpointState state;
@@ -88,7 +85,7 @@ TEST_F(ServeCliTest, ServesACheckpointLikeInProcessInferenceAndStopsOnSigterm) {
 
   {
     PolicyClient client({"127.0.0.1", port, "", 30});
-    EXPECT_EQ(client.metadata().checkpoint.value("step", 0), 42);
+    EXPECT_EQ(client.metadata().checkpoint.step.value_or(-1), 42);
     EXPECT_EQ(client.metadata().horizon, 4);
     // In-process inference of the same file, on one thread like the server.
     PolicyRunner local(train::load_policy(checkpoint_));
@@ -176,7 +173,7 @@ std::string read_bytes(const std::filesystem::path& p) {
 // same seeds the served chunks are bit-identical, so the episodes (steps, success) and the
 // saved rollout pictures (which show where the arm went) are identical too.
 TEST(EvalThroughServerTest, GivesTheSameRolloutsAsInProcessEvaluation) {
-  if (pmp_binary().empty()) GTEST_SKIP() << "PMP_BINARY is not set";
+  ASSERT_FALSE(pmp_binary().empty()) << pmp::testing::kNoPmpBinary;
   pmp::testing::TempDir dir;
   // An untrained policy for the built-in cameras: its actions are arbitrary but deterministic.
   train::PolicyConfig config;

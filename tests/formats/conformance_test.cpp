@@ -25,6 +25,7 @@
 #include "pmp/core/random.hpp"
 #include "pmp/formats/codec.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "pmp/formats/identity.hpp"
 #include "test_support.hpp"
 
 namespace pmp::formats {
@@ -307,6 +308,41 @@ TEST(ConformanceTest, EveryCheckedInDatasetOpensVerifiesAndReadsItsExpectedConte
     }
     EXPECT_EQ(snapshot(copy.path), snapshot(corpus_dir() / name)) << "reading wrote to it";
   }
+}
+
+// Checkpoints store this fingerprint and refuse to resume on a dataset whose fingerprint
+// differs: a change to how it is computed would orphan every existing run.
+TEST(ConformanceTest, TheDatasetIdentityOfEveryCorpusDatasetIsStable) {
+  const std::map<std::string, std::string> fingerprints = {{"everything", "cd5a025d4bb58175"},
+                                                           {"merged", "ab4e73a72034eebb"},
+                                                           {"multiversion", "4d91e195a9921f23"}};
+  for (const auto& name : corpus_names()) {
+    SCOPED_TRACE("dataset " + name);
+    CorpusCopy copy(name);
+    auto d = Dataset::open(copy.path, {.version = -1, .cache_bytes = 0});
+    ASSERT_TRUE(d.ok()) << d.status().message;
+    const DatasetIdentity id = dataset_identity(**d);
+    ASSERT_TRUE(fingerprints.count(name)) << name << " " << id.fingerprint;
+    EXPECT_EQ(id.fingerprint, fingerprints.at(name));
+    EXPECT_EQ(id.version, (*d)->version());
+    EXPECT_EQ(id.episodes, int64_t((*d)->episodes().size()));
+    EXPECT_EQ(id.path, fs::absolute(copy.path).lexically_normal().string());
+    // The record round-trips, free-form attributes included.
+    const DatasetIdentity back = dataset_identity_from_json(to_json(id));
+    EXPECT_EQ(to_json(back), to_json(id));
+    EXPECT_EQ(back.source_json, id.source_json);
+    EXPECT_TRUE(dataset_mismatch(id, back).empty());
+  }
+  DatasetIdentity a, b;
+  a.fingerprint = "0000000000000001";
+  b.fingerprint = "0000000000000002";
+  EXPECT_NE(dataset_mismatch(a, b).find("fingerprint 0000000000000002, run: 0000000000000001"),
+            std::string::npos);
+  a.uuid = "u1";
+  b.uuid = "u2";
+  EXPECT_EQ(dataset_mismatch(a, b), "dataset uuid u2 is not the run's u1");
+  EXPECT_THROW(dataset_identity_from_json({{"version", "one"}}), std::invalid_argument);
+  EXPECT_TRUE(dataset_identity_from_json(nullptr).fingerprint.empty());
 }
 
 TEST(ConformanceTest, EveryOlderVersionOfTheMultiVersionDatasetStillOpens) {

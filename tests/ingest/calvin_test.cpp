@@ -635,8 +635,8 @@ TEST_F(CalvinIngest, BadInputsNameFileAndKey) {
 using CalvinCli = CalvinFixture;
 
 TEST_F(CalvinCli, ResumesShardsMergesAndFailsWithExitCode1) {
-  const char* binary = std::getenv("PMP_BINARY");
-  if (!binary) GTEST_SKIP() << "PMP_BINARY not set";
+  const std::string binary = testing::pmp_binary();
+  ASSERT_FALSE(binary.empty()) << testing::kNoPmpBinary;
   testing::TempDir t;
   const std::string in = testing::quote(split().string());
   auto run = [&](const std::string& args) { return testing::run_pmp(binary, t.path(), args); };

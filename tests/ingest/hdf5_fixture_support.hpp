@@ -88,9 +88,4 @@ inline void expect_same_content(const std::filesystem::path& a, const std::files
   }
 }
 
-inline std::string pmp_binary() {
-  const char* b = std::getenv("PMP_BINARY");
-  return b ? b : "pmp";
-}
-
 }  // namespace pmp::testing

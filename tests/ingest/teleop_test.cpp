@@ -842,10 +842,7 @@ TEST(TeleopBadInputTest, SkipBadListsTheEpisodeAndWritesTheRest) {
 
 // --- CLI --------------------------------------------------------------------------------------
 
-std::string pmp_binary() {
-  const char* b = std::getenv("PMP_BINARY");
-  return b ? b : "pmp";
-}
+using testing::pmp_binary;
 
 TEST(TeleopCliTest, ResumesAndShardsMergeToTheFullRun) {
   testing::TempDir tmp;

@@ -33,9 +33,8 @@ constexpr int kW = 40, kH = 32;
 class SimDump : public ::testing::Test {
  protected:
   void SetUp() override {
-    const char* bin = std::getenv("PMP_BINARY");
-    ASSERT_NE(bin, nullptr) << "PMP_BINARY is not set";
-    binary_ = bin;
+    binary_ = pmp::testing::pmp_binary();
+    ASSERT_FALSE(binary_.empty()) << pmp::testing::kNoPmpBinary;
     dir_ = fs::temp_directory_path() /
            ("pmp_sim_dump_" + std::to_string(::getpid()) + "_" +
             ::testing::UnitTest::GetInstance()->current_test_info()->name());

@@ -15,9 +15,8 @@ using pmp::testing::Outcome;
 class BenchLoaderCliTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    const char* binary = std::getenv("PMP_BINARY");
-    ASSERT_NE(binary, nullptr);
-    binary_ = binary;
+    binary_ = pmp::testing::pmp_binary();
+    ASSERT_FALSE(binary_.empty()) << pmp::testing::kNoPmpBinary;
   }
   Outcome pmp(const std::string& args) const {
     return pmp::testing::run_pmp(binary_, dir_.path(), args);

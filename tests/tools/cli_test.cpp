@@ -46,9 +46,8 @@ constexpr const char* kSubcommands[] = {"inspect", "verify", "compact",
 class CliTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    const char* binary = std::getenv("PMP_BINARY");
-    ASSERT_NE(binary, nullptr) << "PMP_BINARY must name the pmp binary";
-    binary_ = binary;
+    binary_ = pmp::testing::pmp_binary();
+    ASSERT_FALSE(binary_.empty()) << pmp::testing::kNoPmpBinary;
     std::random_device rd;
     dir_ = fs::temp_directory_path() /
            ("pmp-cli-test-" + std::to_string(::getpid()) + "-" + std::to_string(rd()));

@@ -18,6 +18,16 @@ struct Outcome {
   std::string out, err;
 };
 
+/// The pmp binary under test: $PMP_BINARY, which pmp_add_test sets for every test ctest runs;
+/// "" when unset (a test binary started by hand). Tests assert it is set, with this message:
+/// a skipped CLI test would hide that nothing was checked.
+inline std::string pmp_binary() {
+  const char* binary = std::getenv("PMP_BINARY");
+  return binary ? binary : "";
+}
+inline constexpr const char* kNoPmpBinary =
+    "PMP_BINARY is not set: run through ctest, or set it to build/tools/pmp";
+
 /// Single-quotes `s` for /bin/sh.
 inline std::string quote(const std::string& s) {
   std::string q = "'";

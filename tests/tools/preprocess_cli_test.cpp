@@ -18,9 +18,8 @@ using pmp::testing::quote;
 class PreprocessCliTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    const char* binary = std::getenv("PMP_BINARY");
-    ASSERT_NE(binary, nullptr);
-    binary_ = binary;
+    binary_ = pmp::testing::pmp_binary();
+    ASSERT_FALSE(binary_.empty()) << pmp::testing::kNoPmpBinary;
     options_.episodes = 2;
     options_.steps = 5;
     options_.width = 32;

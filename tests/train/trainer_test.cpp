@@ -104,9 +104,8 @@ class TrainerTest : public ::testing::Test {
     dir_ = nullptr;
   }
   void SetUp() override {
-    const char* binary = std::getenv("PMP_BINARY");
-    ASSERT_NE(binary, nullptr);
-    binary_ = binary;
+    binary_ = pmp::testing::pmp_binary();
+    ASSERT_FALSE(binary_.empty()) << pmp::testing::kNoPmpBinary;
   }
   Outcome pmp(const std::string& args) const {
     return pmp::testing::run_pmp(binary_, scratch_.path(), args);

@@ -59,13 +59,6 @@ void print_summary(const evaluate::EvalResults& r) {
   std::printf("%.1f s\n", r.elapsed_s);
 }
 
-/// The built-in tasks' action mode for a policy: TCP pose commands if it was trained on the
-/// simulator's pose-command stream, else joint targets.
-sim::ActionMode action_mode_for(const evaluate::PolicyMetadata& meta) {
-  return meta.action_key == sim::kPoseCommandStream ? sim::ActionMode::kEndEffectorPose
-                                                    : sim::ActionMode::kJointPositions;
-}
-
 std::vector<std::string> split_list(const std::vector<std::string>& items) {
   std::vector<std::string> out;
   for (const auto& item : items) {
@@ -220,210 +213,175 @@ void register_eval_command(CLI::App& app) {
       throw UsageError(
           "eval --ensemble re-plans at every step and executes the mean; it "
           "excludes --execute");
-    const std::string kind = a->expert            ? "expert"
-                             : a->random          ? "random"
-                             : !a->server.empty() ? "server"
-                                                  : "checkpoint";
+    using evaluate::PolicyKind;
+    const PolicyKind kind = a->expert            ? PolicyKind::kExpert
+                            : a->random          ? PolicyKind::kRandom
+                            : !a->server.empty() ? PolicyKind::kServer
+                                                 : PolicyKind::kCheckpoint;
+    const std::string kind_name = evaluate::policy_kind_name(kind);
     fs::path out = a->out;
     if (out.empty())
-      out = kind == "checkpoint"
+      out = kind == PolicyKind::kCheckpoint
                 ? fs::path(a->checkpoint) / (a->teacher_forced ? "eval-teacher-forced"
                                              : a->data.empty() ? "eval"
                                                                : "eval-offline")
-                : fs::path("eval-" + kind);
+                : fs::path("eval-" + kind_name);
     std::string label = a->label;
     if (label.empty()) {
-      fs::path p = fs::absolute(a->checkpoint.empty() ? fs::path(kind) : fs::path(a->checkpoint))
-                       .lexically_normal();
+      fs::path p =
+          fs::absolute(a->checkpoint.empty() ? fs::path(kind_name) : fs::path(a->checkpoint))
+              .lexically_normal();
       if (p.filename().empty()) p = p.parent_path();
-      label = kind == "checkpoint" ? p.filename().string() : kind;
+      label = kind == PolicyKind::kCheckpoint ? p.filename().string() : kind_name;
     }
     evaluate::EvalResults results;
-    try {
-      fs::create_directories(out);
-      if (a->teacher_forced) {
+    fs::create_directories(out);
+    if (a->teacher_forced) {
 #if PMP_WITH_TORCH
-        evaluate::TeacherForcedOptions t;
-        t.tasks = split_list(a->tasks);
-        t.episodes = a->episodes;
-        t.seed = a->seed;
-        t.threads = threads_or_cores(a->threads);
-        t.noise = a->noise;
-        t.driver =
-            a->policy_drives ? evaluate::TeacherDriver::kPolicy : evaluate::TeacherDriver::kExpert;
-        evaluate::RunnerOptions ro;
-        ro.sampling_steps = a->sampling_steps;
-        ro.unknown_instruction_as_none = true;
-        auto replicas = std::make_shared<evaluate::PolicyReplicas>(
-            evaluate::load_policy_replicas(a->checkpoint, t.threads, ro));
-        const auto& meta = replicas->runners[0]->metadata();
-        if (!meta.cameras.empty()) {
-          t.env.width = meta.cameras[0].width;
-          t.env.height = meta.cameras[0].height;
-        }
-        t.env.action_mode = action_mode_for(meta);
-        std::unique_ptr<ProgressBar> bar;
-        std::mutex bar_mutex;
-        t.progress = [&](size_t done, size_t all) {
-          std::lock_guard lock(bar_mutex);
-          if (!bar) bar = std::make_unique<ProgressBar>("teacher-forced " + label, all);
-          bar->update(done);
-        };
-        nlohmann::json tf = evaluate::teacher_forced_suite(
-            t, [&](int w) -> evaluate::ActionSource& { return *replicas->runners[size_t(w)]; });
-        bar.reset();
-        tf["checkpoint"] = replicas->checkpoint;
-        tf["variant"] = label;
-        pmp::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
-        if (a->json) {
-          std::printf("%s\n", tf.dump(2).c_str());
-        } else {
-          std::printf("%-16s %9s %11s %11s %11s %9s\n", "task", "rms", "along", "across",
-                      "rms[k=0]", tf["driver"] == "policy" ? "success" : "");
-          auto row = [&](const std::string& name, const nlohmann::json& j) {
-            const auto num = [](const nlohmann::json& v) {
-              return v.is_number() ? v.get<double>() : std::nan("");
-            };
-            std::printf("%-16s %9.4f %11.4f %11.4f %11.4f", name.c_str(), num(j["action_rms"]),
-                        num(j["along_path_rms"]), num(j["across_path_rms"]),
-                        num(j["rms_per_index"][0]));
-            if (j.contains("success_rate"))
-              std::printf(" %8.1f%%", j["success_rate"].get<double>() * 100);
-            std::printf("\n");
-          };
-          for (const auto& [task, j] : tf["tasks"].items()) row(task, j);
-          row("all", tf["all"]);
-        }
-        std::fprintf(stderr, "wrote %s\n", (out / "teacher_forced.json").c_str());
-        return kExitOk;
-#else
-        throw UserError("eval --teacher-forced: this pmp was built without LibTorch");
-#endif
-      }
-      if (!a->data.empty()) {  // offline
-#if PMP_WITH_TORCH
-        if (kind != "checkpoint") throw UsageError("eval --data needs --checkpoint");
-        evaluate::OfflineOptions o;
-        o.split = a->split;
-        o.max_batches = a->max_batches;
-        o.sampling_steps = a->sampling_steps;
-        if (seed_option->count() > 0) o.seed = a->seed;
-        o.ablate = a->ablate;
-        results.offline = evaluate::evaluate_offline(a->checkpoint, a->data, o);
-        results.checkpoint = evaluate::load_policy_replicas(a->checkpoint, 1).checkpoint;
-#else
-        throw UserError("eval --data: this pmp was built without LibTorch");
-#endif
+      evaluate::TeacherForcedOptions t;
+      t.tasks = split_list(a->tasks);
+      t.episodes = a->episodes;
+      t.seed = a->seed;
+      t.threads = threads_or_cores(a->threads);
+      t.noise = a->noise;
+      t.driver =
+          a->policy_drives ? evaluate::TeacherDriver::kPolicy : evaluate::TeacherDriver::kExpert;
+      evaluate::RunnerOptions ro;
+      ro.sampling_steps = a->sampling_steps;
+      ro.unknown_instruction_as_none = true;
+      auto replicas = std::make_shared<evaluate::PolicyReplicas>(
+          evaluate::load_policy_replicas(a->checkpoint, t.threads, ro));
+      evaluate::fit_env_to_policy(replicas->runners[0]->metadata(), t.env);
+      std::unique_ptr<ProgressBar> bar;
+      std::mutex bar_mutex;
+      t.progress = [&](size_t done, size_t all) {
+        std::lock_guard lock(bar_mutex);
+        if (!bar) bar = std::make_unique<ProgressBar>("teacher-forced " + label, all);
+        bar->update(done);
+      };
+      nlohmann::json tf = evaluate::teacher_forced_suite(
+          t, [&](int w) -> evaluate::ActionSource& { return *replicas->runners[size_t(w)]; });
+      bar.reset();
+      tf["checkpoint"] = evaluate::to_json(replicas->checkpoint);
+      tf["variant"] = label;
+      pmp::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
+      if (a->json) {
+        std::printf("%s\n", tf.dump(2).c_str());
       } else {
-        evaluate::SuiteOptions s;
-        s.tasks = split_list(a->tasks);
-        s.episodes = a->episodes;
-        s.seed = a->seed;
-        s.threads = threads_or_cores(a->threads);
-        s.env.width = a->width;
-        s.env.height = a->height;
-        s.env.action_mode = a->action_mode == "pose" ? sim::ActionMode::kEndEffectorPose
-                                                     : sim::ActionMode::kJointPositions;
-        s.rollout.max_steps = a->max_steps;
-        s.rollout.object_state_error = a->object_state_error;
-        s.save_rollouts = a->save_rollouts;
-        s.media_dir = out / "rollouts";
-        s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
-        s.chain_length = a->chain_length;
-        std::function<std::unique_ptr<evaluate::Controller>(int)> make;
-#if PMP_WITH_TORCH
-        std::shared_ptr<evaluate::PolicyReplicas> replicas;
-#endif
-        if (kind == "expert") {
-          make = [a](int) {
-            return std::make_unique<evaluate::ExpertController>(a->noise, a->joint_error);
+        std::printf("%-16s %9s %11s %11s %11s %9s\n", "task", "rms", "along", "across", "rms[k=0]",
+                    tf["driver"] == "policy" ? "success" : "");
+        auto row = [&](const std::string& name, const nlohmann::json& j) {
+          const auto num = [](const nlohmann::json& v) {
+            return v.is_number() ? v.get<double>() : std::nan("");
           };
-        } else if (kind == "random") {
-          make = [](int) { return std::make_unique<evaluate::RandomController>(); };
-        } else if (kind == "server") {
-          // One connection per rollout thread; the server serialises nothing across them.
-          auto [host, port] = evaluate::parse_host_port(a->server);
-          auto clients = std::make_shared<std::vector<std::unique_ptr<evaluate::PolicyClient>>>();
-          for (int w = 0; w < s.threads; ++w)
-            clients->push_back(std::make_unique<evaluate::PolicyClient>(
-                evaluate::ClientOptions{.host = host, .port = port, .token = a->token}));
-          const auto& meta = (*clients)[0]->metadata();
-          if (!meta.cameras.empty()) {
-            s.env.width = meta.cameras[0].width;
-            s.env.height = meta.cameras[0].height;
-          }
-          s.env.action_mode = action_mode_for(meta);
-          results.checkpoint = {{"server", a->server}};
-          make = [clients, a](int w) {
-            return std::make_unique<evaluate::PolicyController>(*(*clients)[size_t(w)], a->execute,
-                                                                a->execution);
-          };
-        } else {
-#if PMP_WITH_TORCH
-          evaluate::RunnerOptions ro = a->runner;
-          ro.sampling_steps = a->sampling_steps;
-          ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
-          replicas = std::make_shared<evaluate::PolicyReplicas>(
-              evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
-          const auto& meta = replicas->runners[0]->metadata();
-          s.env.action_mode = action_mode_for(meta);
-          if (!meta.cameras.empty()) {
-            s.env.width = meta.cameras[0].width;
-            s.env.height = meta.cameras[0].height;
-            for (const auto& c : meta.cameras)
-              if (c.width != s.env.width || c.height != s.env.height)
-                throw UserError(a->checkpoint + ": cameras of different sizes (" + c.name +
-                                "); the built-in tasks render every camera at one size");
-          }
-          results.checkpoint = replicas->checkpoint;
-          make = [replicas, a](int w) {
-            return std::make_unique<evaluate::PolicyController>(*replicas->runners[size_t(w)],
-                                                                a->execute, a->execution);
-          };
-#else
-          throw UserError("eval --checkpoint: this pmp was built without LibTorch");
-#endif
-        }
-        std::unique_ptr<ProgressBar> bar;
-        std::mutex bar_mutex;
-        s.progress = [&](size_t done, size_t all) {
-          std::lock_guard lock(bar_mutex);
-          if (!bar) bar = std::make_unique<ProgressBar>("eval " + label, all);
-          bar->update(done);
+          std::printf("%-16s %9.4f %11.4f %11.4f %11.4f", name.c_str(), num(j["action_rms"]),
+                      num(j["along_path_rms"]), num(j["across_path_rms"]),
+                      num(j["rms_per_index"][0]));
+          if (j.contains("success_rate"))
+            std::printf(" %8.1f%%", j["success_rate"].get<double>() * 100);
+          std::printf("\n");
         };
-        const evaluate::EvalResults suite = evaluate::evaluate_suite(s, make);
-        bar.reset();
-        const nlohmann::json checkpoint = results.checkpoint;
-        results = suite;
-        results.checkpoint = checkpoint;
-        results.settings["execute"] = a->execute;
-        if (const auto& ex = a->execution; ex.ensemble) {
-          results.settings["ensemble"] = *ex.ensemble;
-          results.settings["ensemble_window"] = ex.ensemble_window;
-          results.settings["ensemble_tolerance"] = ex.ensemble_tolerance;
-        }
-        results.settings.update(sampling_settings(a->runner));
-        if (a->execution.gripper_open > 0) results.settings["binary_gripper"] = true;
-        results.settings["sampling_steps"] = a->sampling_steps;
-        if (a->object_state_error > 0)
-          results.settings["object_state_error_m"] = a->object_state_error;
-        if (kind == "expert") {
-          results.settings["noise"] = a->noise;
-          results.settings["joint_error_rad"] = a->joint_error;
-        }
+        for (const auto& [task, j] : tf["tasks"].items()) row(task, j);
+        row("all", tf["all"]);
       }
-      results.variant = label;
-      results.policy = kind;
-      evaluate::write_results(results, out / "results.json");
-    } catch (const std::invalid_argument& e) {
-      throw UserError(e.what());
-    } catch (const std::runtime_error& e) {
-      throw UserError(e.what());
+      std::fprintf(stderr, "wrote %s\n", (out / "teacher_forced.json").c_str());
+      return kExitOk;
+#else
+      throw UserError("eval --teacher-forced: this pmp was built without LibTorch");
+#endif
     }
+    if (!a->data.empty()) {  // offline
+#if PMP_WITH_TORCH
+      if (kind != evaluate::PolicyKind::kCheckpoint)
+        throw UsageError("eval --data needs --checkpoint");
+      evaluate::OfflineOptions o;
+      o.split = a->split;
+      o.max_batches = a->max_batches;
+      o.sampling_steps = a->sampling_steps;
+      if (seed_option->count() > 0) o.seed = a->seed;
+      o.ablate = a->ablate;
+      results.checkpoint.emplace();
+      results.offline = evaluate::evaluate_offline(a->checkpoint, a->data, o, &*results.checkpoint);
+#else
+      throw UserError("eval --data: this pmp was built without LibTorch");
+#endif
+    } else {
+      evaluate::SuiteOptions s;
+      s.tasks = split_list(a->tasks);
+      s.episodes = a->episodes;
+      s.seed = a->seed;
+      s.threads = threads_or_cores(a->threads);
+      s.env.width = a->width;
+      s.env.height = a->height;
+      s.env.action_mode = a->action_mode == "pose" ? sim::ActionMode::kEndEffectorPose
+                                                   : sim::ActionMode::kJointPositions;
+      s.rollout.max_steps = a->max_steps;
+      s.rollout.object_state_error = a->object_state_error;
+      s.save_rollouts = a->save_rollouts;
+      s.media_dir = out / "rollouts";
+      s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
+      s.chain_length = a->chain_length;
+      evaluate::ControllerSpec spec;
+      spec.kind = kind;
+      spec.execute_steps = a->execute;
+      spec.execution = a->execution;
+      spec.expert_noise = a->noise;
+      spec.expert_joint_error_rad = a->joint_error;
+      // A policy's action source per rollout thread, kept alive by the lambda that hands them out.
+      std::function<evaluate::ActionSource&(int)> source;
+      if (kind == evaluate::PolicyKind::kServer) {
+        // One connection per rollout thread; the server serialises nothing across them.
+        auto [host, port] = evaluate::parse_host_port(a->server);
+        auto clients = std::make_shared<std::vector<std::unique_ptr<evaluate::PolicyClient>>>();
+        for (int w = 0; w < s.threads; ++w)
+          clients->push_back(std::make_unique<evaluate::PolicyClient>(
+              evaluate::ClientOptions{.host = host, .port = port, .token = a->token}));
+        const auto& meta = (*clients)[0]->metadata();
+        evaluate::fit_env_to_policy(meta, s.env);
+        results.checkpoint = meta.checkpoint;
+        results.checkpoint->server = a->server;
+        source = [clients](int w) -> evaluate::ActionSource& { return *(*clients)[size_t(w)]; };
+      } else if (kind == evaluate::PolicyKind::kCheckpoint) {
+#if PMP_WITH_TORCH
+        evaluate::RunnerOptions ro = a->runner;
+        ro.sampling_steps = a->sampling_steps;
+        ro.unknown_instruction_as_none = true;  // see RunnerOptions: unseen colours etc.
+        auto replicas = std::make_shared<evaluate::PolicyReplicas>(
+            evaluate::load_policy_replicas(a->checkpoint, s.threads, ro));
+        evaluate::fit_env_to_policy(replicas->runners[0]->metadata(), s.env);
+        results.checkpoint = replicas->checkpoint;
+        source = [replicas](int w) -> evaluate::ActionSource& {
+          return *replicas->runners[size_t(w)];
+        };
+#else
+        throw UserError("eval --checkpoint: this pmp was built without LibTorch");
+#endif
+      }
+      const auto make = evaluate::make_controllers(spec, source);
+      std::unique_ptr<ProgressBar> bar;
+      std::mutex bar_mutex;
+      s.progress = [&](size_t done, size_t all) {
+        std::lock_guard lock(bar_mutex);
+        if (!bar) bar = std::make_unique<ProgressBar>("eval " + label, all);
+        bar->update(done);
+      };
+      const evaluate::EvalResults suite = evaluate::evaluate_suite(s, make);
+      bar.reset();
+      const auto checkpoint = results.checkpoint;
+      results = suite;
+      results.checkpoint = checkpoint;
+      evaluate::record_controller_settings(spec, results.settings);
+      record_sampling(a->runner, results.settings);
+      results.settings.sampling_steps = a->sampling_steps;
+      results.settings.object_state_error_m = a->object_state_error;
+    }
+    results.variant = label;
+    results.policy = evaluate::policy_kind_name(kind);
+    evaluate::write_results(results, out / "results.json");
     if (a->json) {
       std::printf("%s\n", evaluate::to_json(results).dump(2).c_str());
-    } else if (!results.offline.is_null()) {
-      std::printf("%s\n", results.offline.dump(2).c_str());
+    } else if (results.offline) {
+      std::printf("%s\n", evaluate::to_json(*results.offline).dump(2).c_str());
     } else {
       print_summary(results);
     }

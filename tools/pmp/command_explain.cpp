@@ -116,79 +116,73 @@ void register_explain(CLI::App& app) {
       "that score. Writes OUT/explain.png (per input: the picture and its overlay) and "
       "OUT/explain.json.");
   set_body(sub, [a] {
-    try {
-      train::LoadedPolicy p = train::load_policy(a->checkpoint);
-      auto ds = check(formats::Dataset::open(a->data));
-      const formats::EpisodeInfo& e = resolve_episode(*ds, a->episode);
-      if (a->frame < 0 || a->frame >= e.num_steps)
-        throw UserError("explain: --frame " + std::to_string(a->frame) + " is outside episode " +
-                        std::to_string(e.index) + " ('" + e.key + "', " +
-                        std::to_string(e.num_steps) + " steps)");
-      datasets::LoaderConfig lc = evaluate::offline_reader(p.loader);
-      lc.episode_indices = {e.index};
-      lc.episode_keys.clear();
-      lc.metadata_filter = nlohmann::json::object();
-      lc.split = datasets::SplitPart::kAll;
-      lc.val_fraction = 0;
-      lc.batch_size = int(e.num_steps);
-      lc.drop_last = false;
-      auto loader = check(datasets::Loader::open(a->data, lc));
-      std::optional<train::Observation> obs;
-      while (auto b = loader->next()) {
-        for (size_t i = 0; i < b->samples.size(); ++i)
-          if (b->samples[i].step == a->frame) {
-            const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
-            obs = observation_row(batch.observation, int64_t(i));
-          }
-        if (obs) break;
-      }
-      if (!obs)
-        throw UserError("explain: step " + std::to_string(a->frame) + " of episode '" + e.key +
-                        "' is not a sample of the policy's reader");
-      const auto maps = train::explain_policy(p.policy, *obs, a->seed, a->stage);
-      const fs::path out = a->out;
-      fs::create_directories(out);
-      plot::ImageGrid grid;
-      grid.title = "Grad-CAM++ of " + train::to_string(p.policy->config().variant) + ", episode '" +
-                   e.key + "' step " + std::to_string(a->frame);
-      grid.column_labels = {"input", "Grad-CAM++ or attention"};
-      nlohmann::json inputs = nlohmann::json::array();
-      for (const auto& m : maps) {
-        const plot::Image base =
-            base_picture(*ds, e.index, a->frame, m.input, int(m.map.size(1)), int(m.map.size(0)));
-        grid.rows.push_back({base, overlay(base, m.map)});
-        grid.row_labels.push_back(m.input);
-        // Where the mass of the map lies, pixels (x right, y down).
-        const auto total = m.map.sum().item<double>();
-        const auto ys = torch::arange(m.map.size(0), torch::kFloat32).view({-1, 1});
-        const auto xs = torch::arange(m.map.size(1), torch::kFloat32).view({1, -1});
-        inputs.push_back(
-            {{"input", m.input},
-             {"stage", m.stage},
-             {"peak", m.peak},
-             {"centroid_px", total > 0 ? nlohmann::json{(m.map * xs).sum().item<double>() / total,
-                                                        (m.map * ys).sum().item<double>() / total}
-                                       : nlohmann::json(nullptr)}});
-      }
-      plot::write_image_grid(grid, out / "explain.png");
-      const nlohmann::json summary = {{"checkpoint", p.file.string()},
-                                      {"episode", e.key},
-                                      {"frame", a->frame},
-                                      {"inputs", inputs},
-                                      {"png", (out / "explain.png").string()}};
-      pmp::write_file_atomic_or_throw(out / "explain.json", summary.dump(2) + "\n");
-      if (a->json) {
-        std::printf("%s\n", summary.dump(2).c_str());
-      } else {
-        for (const auto& i : inputs)
-          std::printf("%-18s stage %d  peak %.3g\n", i["input"].get<std::string>().c_str(),
-                      i["stage"].get<int>(), i["peak"].get<double>());
-        std::printf("wrote %s\n", (out / "explain.png").c_str());
-      }
-    } catch (const std::invalid_argument& e) {
-      throw UserError(e.what());
-    } catch (const std::runtime_error& e) {
-      throw UserError(e.what());
+    train::LoadedPolicy p = train::load_policy(a->checkpoint);
+    auto ds = check(formats::Dataset::open(a->data));
+    const formats::EpisodeInfo& e = resolve_episode(*ds, a->episode);
+    if (a->frame < 0 || a->frame >= e.num_steps)
+      throw UserError("explain: --frame " + std::to_string(a->frame) + " is outside episode " +
+                      std::to_string(e.index) + " ('" + e.key + "', " +
+                      std::to_string(e.num_steps) + " steps)");
+    datasets::LoaderConfig lc = evaluate::offline_reader(p.loader);
+    lc.episode_indices = {e.index};
+    lc.episode_keys.clear();
+    lc.metadata_filter = nlohmann::json::object();
+    lc.split = datasets::SplitPart::kAll;
+    lc.val_fraction = 0;
+    lc.batch_size = int(e.num_steps);
+    lc.drop_last = false;
+    auto loader = check(datasets::Loader::open(a->data, lc));
+    std::optional<train::Observation> obs;
+    while (auto b = loader->next()) {
+      for (size_t i = 0; i < b->samples.size(); ++i)
+        if (b->samples[i].step == a->frame) {
+          const train::Batch batch = train::to_train_batch(*b, torch::kCPU, lc.action);
+          obs = observation_row(batch.observation, int64_t(i));
+        }
+      if (obs) break;
+    }
+    if (!obs)
+      throw UserError("explain: step " + std::to_string(a->frame) + " of episode '" + e.key +
+                      "' is not a sample of the policy's reader");
+    const auto maps = train::explain_policy(p.policy, *obs, a->seed, a->stage);
+    const fs::path out = a->out;
+    fs::create_directories(out);
+    plot::ImageGrid grid;
+    grid.title = "Grad-CAM++ of " + train::to_string(p.policy->config().variant) + ", episode '" +
+                 e.key + "' step " + std::to_string(a->frame);
+    grid.column_labels = {"input", "Grad-CAM++ or attention"};
+    nlohmann::json inputs = nlohmann::json::array();
+    for (const auto& m : maps) {
+      const plot::Image base =
+          base_picture(*ds, e.index, a->frame, m.input, int(m.map.size(1)), int(m.map.size(0)));
+      grid.rows.push_back({base, overlay(base, m.map)});
+      grid.row_labels.push_back(m.input);
+      // Where the mass of the map lies, pixels (x right, y down).
+      const auto total = m.map.sum().item<double>();
+      const auto ys = torch::arange(m.map.size(0), torch::kFloat32).view({-1, 1});
+      const auto xs = torch::arange(m.map.size(1), torch::kFloat32).view({1, -1});
+      inputs.push_back(
+          {{"input", m.input},
+           {"stage", m.stage},
+           {"peak", m.peak},
+           {"centroid_px", total > 0 ? nlohmann::json{(m.map * xs).sum().item<double>() / total,
+                                                      (m.map * ys).sum().item<double>() / total}
+                                     : nlohmann::json(nullptr)}});
+    }
+    plot::write_image_grid(grid, out / "explain.png");
+    const nlohmann::json summary = {{"checkpoint", p.file.string()},
+                                    {"episode", e.key},
+                                    {"frame", a->frame},
+                                    {"inputs", inputs},
+                                    {"png", (out / "explain.png").string()}};
+    pmp::write_file_atomic_or_throw(out / "explain.json", summary.dump(2) + "\n");
+    if (a->json) {
+      std::printf("%s\n", summary.dump(2).c_str());
+    } else {
+      for (const auto& i : inputs)
+        std::printf("%-18s stage %d  peak %.3g\n", i["input"].get<std::string>().c_str(),
+                    i["stage"].get<int>(), i["peak"].get<double>());
+      std::printf("wrote %s\n", (out / "explain.png").c_str());
     }
     return kExitOk;
   });

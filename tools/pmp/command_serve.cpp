@@ -156,7 +156,7 @@ void register_serve_command(CLI::App& app) {
     std::fprintf(stderr,
                  "pmp serve: %s (step %lld): %s policy, %s, chunk %lld x %lld, language %s\n",
                  runner->policy().file.string().c_str(),
-                 static_cast<long long>(m.checkpoint.value("step", int64_t(0))), m.variant.c_str(),
+                 static_cast<long long>(m.checkpoint.step.value_or(0)), m.variant.c_str(),
                  camera_summary(m).c_str(), static_cast<long long>(m.horizon),
                  static_cast<long long>(m.action_dim), m.language.c_str());
     std::fprintf(stderr, "pmp serve: listening on %s:%u%s (protocol 1, Ctrl-C stops)\n",

@@ -134,13 +134,9 @@ int launch_local_ranks(int n) {
 
 json config_tree(const TrainArgs& a) {
   json tree = json::object();
-  try {
-    if (!a.config.empty()) tree = train::read_config_file(a.config);
-    if (!tree.is_object()) throw std::invalid_argument(a.config + ": expected a map at the top");
-    for (const auto& s : a.sets) train::apply_override(tree, s);
-  } catch (const std::invalid_argument& e) {
-    throw UserError(e.what());
-  }
+  if (!a.config.empty()) tree = train::read_config_file(a.config);
+  if (!tree.is_object()) throw UserError(a.config + ": expected a map at the top");
+  for (const auto& s : a.sets) train::apply_override(tree, s);
   return tree;
 }
 
@@ -158,21 +154,11 @@ int run_train(const TrainArgs& a) {
   const json tree = config_tree(a);
   if (a.nproc > 1 && !std::getenv("RANK")) {
     // Check once here, so a bad configuration is reported once rather than by every rank.
-    if (a.resume.empty()) {
-      try {
-        (void)train::resolve_training_config(a.data, tree);
-      } catch (const std::invalid_argument& e) {
-        throw UserError(e.what());
-      }
-    }
+    if (a.resume.empty()) (void)train::resolve_training_config(a.data, tree);
     return launch_local_ranks(a.nproc);
   }
   if (a.dry_run) {
-    try {
-      std::printf("%s\n", train::resolve_training_config(a.data, tree).dump(2).c_str());
-    } catch (const std::invalid_argument& e) {
-      throw UserError(e.what());
-    }
+    std::printf("%s\n", train::resolve_training_config(a.data, tree).dump(2).c_str());
     return kExitOk;
   }
 
@@ -212,14 +198,7 @@ int run_train(const TrainArgs& a) {
     if (bar) bar->clear();
     std::fprintf(stderr, "train: %s\n", line.c_str());
   };
-  train::TrainResult r;
-  try {
-    r = train::run_training(o);
-  } catch (const std::invalid_argument& e) {
-    throw UserError(e.what());
-  } catch (const std::runtime_error& e) {
-    throw UserError(e.what());
-  }
+  const train::TrainResult r = train::run_training(o);  // errors: main() reports them
   bar.reset();
   if (std::getenv("RANK") && std::string(std::getenv("RANK")) != "0") return kExitOk;
   if (a.json) {

@@ -53,8 +53,9 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "pmp: error: %s\n", e.what());
     return kExitBadInput;
   } catch (...) {
-    // Every other failure by its code (pmp::Error keeps its own; bad_alloc is out of memory,
-    // std::invalid_argument bad input, anything else a bug): one line, exit 1.
+    // Every other failure by its code (core/error.hpp: pmp::Error keeps its own, bad_alloc is
+    // out of memory, the libraries' invalid_argument and runtime_error are errors the message
+    // explains, anything else a bug): one line, exit 1. Commands need not translate them.
     const pmp::Status s = pmp::status_of_current_exception();
     const char* label = s.code == pmp::StatusCode::kInternal      ? "internal error"
                         : s.code == pmp::StatusCode::kOutOfMemory ? "out of memory"

@@ -5,10 +5,10 @@
 
 #include <CLI/CLI.hpp>
 #include <map>
-#include <nlohmann/json.hpp>
 #include <string>
 
 #include "pmp/evaluate/inference.hpp"
+#include "pmp/evaluate/results.hpp"
 
 namespace pmp::cli {
 
@@ -38,17 +38,14 @@ inline void add_sampling_options(CLI::App* sub, evaluate::RunnerOptions& o) {
       ->check(CLI::Range(0.0, 10.0));
 }
 
-/// The options that differ from one plain sample, for results and logs.
-inline nlohmann::json sampling_settings(const evaluate::RunnerOptions& o) {
-  nlohmann::json j = nlohmann::json::object();
-  if (o.temperature != 1.0) j["temperature"] = o.temperature;
-  if (o.samples > 1) {
-    const bool medoid = o.sample_reduce == evaluate::RunnerOptions::SampleReduce::kMedoid;
-    j["samples"] = o.samples;
-    j["sample_reduce"] = medoid ? "medoid" : "mean";
-    if (medoid) j["medoid_neighbours"] = o.medoid_neighbours;
-  }
-  return j;
+/// The sampler options into the results' settings (to_json records those that differ from one
+/// plain sample).
+inline void record_sampling(const evaluate::RunnerOptions& o, evaluate::EvalSettings& settings) {
+  const bool medoid = o.sample_reduce == evaluate::RunnerOptions::SampleReduce::kMedoid;
+  settings.temperature = o.temperature;
+  settings.samples = o.samples;
+  settings.sample_reduce = medoid ? "medoid" : "mean";
+  settings.medoid_neighbours = o.medoid_neighbours;
 }
 
 }  // namespace pmp::cli

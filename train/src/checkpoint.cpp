@@ -22,15 +22,6 @@ using nlohmann::json;
 
 constexpr const char* kFormat = "pmp-checkpoint";
 
-void fnv(uint64_t& h, std::string_view s) {
-  for (const unsigned char c : s) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  h ^= 0xff;  // separator, so ("ab", "c") and ("a", "bc") differ
-  h *= 1099511628211ull;
-}
-
 // Step number of a checkpoint file name step_<N>.pt, or -1.
 int64_t step_of(const fs::path& p) {
   const std::string name = p.filename().string();
@@ -165,32 +156,6 @@ CheckpointMeta read_checkpoint_meta(const fs::path& path) {
 
 // --- Records ------------------------------------------------------------------------------
 
-json to_json(const DatasetIdentity& d) {
-  return {{"path", d.path},         {"uuid", d.uuid.empty() ? json(nullptr) : json(d.uuid)},
-          {"version", d.version},   {"fingerprint", d.fingerprint},
-          {"episodes", d.episodes}, {"steps", d.steps},
-          {"source", d.source},     {"attrs_ingest", d.attrs_ingest}};
-}
-
-DatasetIdentity dataset_identity_from_json(const json& j) {
-  DatasetIdentity d;
-  if (j.is_null()) return d;
-  try {
-    fields::ObjectReader r(j, "dataset");
-    r.read("path", d.path);
-    if (const json* u = r.find("uuid")) d.uuid = u->is_string() ? u->get<std::string>() : u->dump();
-    r.read("version", d.version);
-    r.read("fingerprint", d.fingerprint);
-    r.read("episodes", d.episodes);
-    r.read("steps", d.steps);
-    if (const json* s = r.find("source")) d.source = *s;
-    if (const json* a = r.find("attrs_ingest")) d.attrs_ingest = *a;
-  } catch (const fields::FieldError& e) {
-    throw std::invalid_argument(e.what());
-  }
-  return d;
-}
-
 json to_json(const CheckpointMeta& m) {
   json j = {{"format", kFormat},
             {"format_version", kCheckpointFormatVersion},
@@ -220,7 +185,7 @@ CheckpointMeta checkpoint_meta_from_json(const json& j, const fs::path& file) {
     fields::read(j, "world_size", "meta", m.world_size, 1);
     fields::read(j, "device", "meta", m.device);
     if (j.contains("metrics")) m.metrics = j.at("metrics");
-    m.dataset = dataset_identity_from_json(j.value("dataset", json(nullptr)));
+    m.dataset = formats::dataset_identity_from_json(j.value("dataset", json(nullptr)));
     auto loader = datasets::LoaderConfig::from_json(j.at("loader"));
     if (!loader.ok()) bad_file(file, loader.status().message);
     m.loader = std::move(loader).value();
@@ -288,53 +253,6 @@ LoadedPolicy load_policy(const fs::path& run_dir_or_file, torch::Device device) 
   out.policy->to(device);
   out.policy->eval();
   return out;
-}
-
-DatasetIdentity dataset_identity(const formats::Dataset& ds) {
-  const auto& m = ds.manifest();
-  uint64_t h = 1469598103934665603ull;
-  for (const auto& [name, s] : m.streams) {
-    fnv(h, name);
-    fnv(h, formats::dtype_name(s.dtype));
-    for (const int64_t d : s.shape) fnv(h, std::to_string(d));
-  }
-  for (const auto& e : m.episodes) {
-    fnv(h, e.key);
-    fnv(h, std::to_string(e.num_steps));
-    for (const auto& [stream, blocks] : e.blocks) {
-      fnv(h, stream);
-      for (const auto& b : blocks) fnv(h, std::to_string(b.crc32c));
-    }
-  }
-  char hex[17];
-  std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(h));
-  const json& attrs = m.attrs;
-  const auto attr = [&](const char* k) -> json {
-    return attrs.is_object() && attrs.contains(k) ? attrs[k] : json(nullptr);
-  };
-  DatasetIdentity d;
-  d.path = fs::absolute(ds.path()).lexically_normal().string();
-  const json uuid = attr("uuid");
-  d.uuid = uuid.is_null() ? "" : uuid.is_string() ? uuid.get<std::string>() : uuid.dump();
-  d.version = m.version;
-  d.fingerprint = hex;
-  d.episodes = int64_t(m.episodes.size());
-  d.steps = ds.total_steps();
-  d.source = attr("source");
-  d.attrs_ingest = attr("ingest");
-  return d;
-}
-
-std::string dataset_mismatch(const DatasetIdentity& saved, const DatasetIdentity& current) {
-  if (!saved.uuid.empty() && !current.uuid.empty() && saved.uuid != current.uuid)
-    return "dataset uuid " + current.uuid + " is not the run's " + saved.uuid;
-  if (saved.fingerprint != current.fingerprint)
-    return "dataset content differs from the one the run trained on (fingerprint " +
-           current.fingerprint + ", run: " + saved.fingerprint + ", version " +
-           std::to_string(current.version) + " vs " + std::to_string(saved.version) + ", " +
-           std::to_string(current.episodes) + " vs " + std::to_string(saved.episodes) +
-           " episodes; run dataset " + saved.path + ")";
-  return {};
 }
 
 }  // namespace pmp::train

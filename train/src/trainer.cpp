@@ -493,7 +493,7 @@ struct Trainer::Impl {
   fs::path run, resume_from;
   CheckpointMeta resumed;  ///< the checkpoint resumed from (options.resume)
   std::shared_ptr<formats::Dataset> ds;
-  DatasetIdentity identity;
+  formats::DatasetIdentity identity;
   Resolved r;
   datasets::Normalization norm;  ///< the training reader's normalisers
   std::unique_ptr<datasets::Loader> loader;
@@ -550,14 +550,14 @@ struct Trainer::Impl {
                                     "choose another --out");
     }
     ds = open_dataset(data);
-    identity = dataset_identity(*ds);
+    identity = formats::dataset_identity(*ds);
     r = resolve(tree, *ds, env.world_size, env.rank);
     auto loader_norm = datasets::Normalization::for_reader(*ds, r.loader);
     if (!loader_norm.ok()) throw std::invalid_argument(loader_norm.status().message);
     norm = std::move(loader_norm).value();
     std::optional<datasets::Position> start;
     if (options.resume) {
-      if (const auto why = dataset_mismatch(resumed.dataset, identity); !why.empty())
+      if (const auto why = formats::dataset_mismatch(resumed.dataset, identity); !why.empty())
         throw std::invalid_argument("cannot resume " + run.string() + " on " + data.string() +
                                     ": " + why);
       if (resumed.normalization.to_json() != norm.to_json())

@@ -45,8 +45,10 @@ T value_or_throw(Result<T> result) {
 }
 
 /// The Status of the exception in flight (call only inside a catch block): an Error keeps its
-/// code, std::bad_alloc becomes kOutOfMemory, std::invalid_argument kInvalidArgument and any
-/// other std::exception kInternal, each with its message.
+/// code, std::bad_alloc becomes kOutOfMemory, std::invalid_argument kInvalidArgument,
+/// std::system_error kIoError, any other std::runtime_error kFailed (the libraries report bad
+/// files and runs with it) and anything else (a logic_error, a foreign exception) kInternal,
+/// each with its message.
 Status status_of_current_exception();
 
 namespace detail {

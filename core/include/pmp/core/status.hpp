@@ -24,7 +24,10 @@ enum class StatusCode : int {
   kAlreadyExists,    ///< an episode key or stream that must be new already exists
   kBusy,             ///< another writer holds the dataset lock
   kOutOfMemory,      ///< an allocation failed
-  kInternal,         ///< a broken invariant inside pmp (a bug, not bad input)
+  /// an operation could not be done with what it was given, for the reason its message names
+  /// (the libraries' std::runtime_error: a run without checkpoints, a dataset without a stream)
+  kFailed,
+  kInternal,  ///< a broken invariant inside pmp (a bug, not bad input)
 };
 
 /// Human-readable name of a status code, e.g. "corrupt".

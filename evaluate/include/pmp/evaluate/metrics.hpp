@@ -4,8 +4,9 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <map>
-#include <nlohmann/json.hpp>
+#include <nlohmann/json_fwd.hpp>
 #include <string>
 #include <vector>
 
@@ -107,6 +108,27 @@ Distribution distribution(std::vector<double> values);
 /// none of them names a movable target.
 double median_target_distance(const std::vector<EpisodeOutcome>& episodes, const std::string& task);
 
+/// ChunkErrors' figures, in the actions' units; NaN where nothing was counted (a chunk index
+/// past every episode's end, or no chunk at all).
+struct ChunkErrorSummary {
+  int64_t actions = 0;  ///< predicted actions counted
+  double action_rms = std::numeric_limits<double>::quiet_NaN();
+  double along_path_rms = std::numeric_limits<double>::quiet_NaN();
+  double across_path_rms = std::numeric_limits<double>::quiet_NaN();
+  std::vector<double> rms_per_index;              ///< [H]
+  std::vector<double> along_path_rms_per_index;   ///< [H]
+  std::vector<double> across_path_rms_per_index;  ///< [H]
+  std::vector<double> rms_per_dimension;          ///< [A]
+};
+/// {"actions", "action_rms", "along_path_rms", "across_path_rms", "rms_per_index" [H],
+///  "along_path_rms_per_index" [H], "across_path_rms_per_index" [H], "rms_per_dimension" [A]};
+/// NaN as null.
+nlohmann::json to_json(const ChunkErrorSummary& summary);
+/// The inverse of to_json, into `out`, for the keys present in `json` (an object); null is NaN.
+/// Throws std::invalid_argument naming `where` and the field when one has the wrong type.
+void read_chunk_error_summary(const nlohmann::json& json, const std::string& where,
+                              ChunkErrorSummary& out);
+
 /// Action-chunk errors against demonstrated (or expert) actions, accumulated over samples, in
 /// the actions' own units (joints rad, gripper m). Besides the RMS per chunk index k it splits
 /// each error into the part across the demonstrated path (the distance from the predicted
@@ -124,10 +146,8 @@ class ChunkErrors {
   double rms() const;
   double across_rms() const;
   double along_rms() const;
-  /// {"action_rms", "along_path_rms", "across_path_rms", "rms_per_index" [H],
-  ///  "along_path_rms_per_index" [H], "across_path_rms_per_index" [H],
-  ///  "rms_per_dimension" [A], "actions" (predicted actions counted)}.
-  nlohmann::json to_json() const;
+  /// The figures so far (NaN where nothing was counted).
+  ChunkErrorSummary summary() const;
 
  private:
   int64_t horizon_, dims_;

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "pmp/core/geometry.hpp"
+#include "pmp/formats/identity.hpp"
 #include "pmp/formats/types.hpp"
 
 namespace pmp::evaluate {
@@ -100,6 +101,21 @@ struct ActionChunk {
   const float* at(int64_t t) const { return actions.data() + t * action_dim; }
 };
 
+/// Which checkpoint answered: what evaluation results and the server's metadata record.
+struct CheckpointRef {
+  std::string run_dir;  ///< the run directory evaluated (absolute); "" for a file or a server
+  std::string file;     ///< the checkpoint file read; "" when unknown
+  std::optional<int64_t> step;  ///< optimiser steps when the checkpoint was written
+  std::string variant;          ///< the policy variant ("pmp", "rgb", ...); "" when unknown
+  std::string server;           ///< HOST:PORT of the `pmp serve` that ran it; "" in-process
+  std::optional<formats::DatasetIdentity> dataset;  ///< the training dataset
+};
+/// {"run_dir", "file", "step", "variant", "server", "dataset"}: the parts that are set.
+nlohmann::json to_json(const CheckpointRef& checkpoint);
+/// The inverse of to_json; null gives an empty record. Throws std::invalid_argument naming
+/// `where` and the field when one has the wrong type.
+CheckpointRef checkpoint_ref_from_json(const nlohmann::json& json, const std::string& where);
+
 /// What the policy expects; the server's metadata reply (SERVE_PROTOCOL.md).
 struct PolicyMetadata {
   struct Camera {
@@ -124,7 +140,7 @@ struct PolicyMetadata {
   std::string variant;
   nlohmann::json normalization;  ///< datasets::Normalization JSON
   nlohmann::json policy_config;  ///< train::PolicyConfig JSON
-  nlohmann::json checkpoint;     ///< {"file", "step", "dataset"}
+  CheckpointRef checkpoint;      ///< file, step and training dataset
 
   nlohmann::json to_json() const;
   static PolicyMetadata from_json(const nlohmann::json& json);  ///< throws std::invalid_argument

@@ -5,20 +5,20 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
-#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "pmp/datasets/config.hpp"
 #include "pmp/evaluate/inference.hpp"
+#include "pmp/evaluate/offline_metrics.hpp"
 
 namespace pmp::evaluate {
 
 /// Independent copies of one checkpoint's EMA policy, one per rollout thread.
 struct PolicyReplicas {
   std::vector<std::unique_ptr<PolicyRunner>> runners;
-  nlohmann::json checkpoint;  ///< {"run_dir", "file", "step", "variant"}
+  CheckpointRef checkpoint;  ///< run directory, file, step, variant, training dataset
 };
 
 /// Loads the newest checkpoint of `run_dir` (or the checkpoint file) `count` times. With
@@ -52,24 +52,16 @@ struct OfflineOptions {
 };
 
 /// Offline metrics of the checkpoint on `dataset` (read with the training reader's keys,
-/// chunking and normalisation, without augmentation):
-///   {"dataset", "split", "samples", "batches",
-///    "denoising_loss":  EDM loss with the EMA weights (normalised units),
-///    "action_mse":      MSE of sampled chunks vs the demonstrations (normalised units),
-///    "action_mse_dataset_units": the same after inverting the action normaliser,
-///    "action_rms", "rms_per_index" [H], "along_path_rms", "across_path_rms" (+_per_index),
-///    "rms_per_dimension" [A]: ChunkErrors (metrics.hpp) in dataset units,
-///    "normalization_matches": whether the dataset's normalisers equal the checkpoint's,
-///    "probe" (a policy with an object-state probe, policy.probe): {"rms" [D] and
-///       "median_abs" [D] errors in the object_state stream's units, "samples", "per_task":
-///       {task: {"rms", "median_abs", "samples"}}, "first_step_per_task": the same over the
-///       episodes' first steps only (the initial scene)},
-///    "ablation": the same metrics with options.ablate permuted, plus "loss_ratio" and
-///       "rms_ratio" (ablated / clean)}
-/// Splits: "train" reads the run's training episodes.
-/// Throws std::runtime_error naming the dataset and key when it lacks what the policy reads.
-nlohmann::json evaluate_offline(const std::filesystem::path& run_dir,
+/// chunking and normalisation, without augmentation): the held-out loss and chunk errors of
+/// the EMA weights (the trainer's validation computation, train/held_out.hpp), the errors in
+/// dataset units, the object-state probe's errors per task (a policy with policy.probe) and
+/// with options.ablate the same metrics with that input permuted. Splits: "train" reads the
+/// run's training episodes. Throws std::runtime_error naming the dataset and key when it lacks
+/// what the policy reads, std::invalid_argument for a bad split or ablation. `evaluated`, when
+/// given, receives the checkpoint that was read (as load_policy_replicas records it).
+OfflineMetrics evaluate_offline(const std::filesystem::path& run_dir,
                                 const std::filesystem::path& dataset,
-                                const OfflineOptions& options = {});
+                                const OfflineOptions& options = {},
+                                CheckpointRef* evaluated = nullptr);
 
 }  // namespace pmp::evaluate

@@ -3,8 +3,8 @@
 //
 //   {"format": "pmp-eval-results", "version": 1,
 //    "variant": "pmp", "policy": "checkpoint" | "expert" | "random",
-//    "checkpoint": {"run_dir", "file", "step", "variant"} | null,
-//    "settings": {...},                      // episodes, seed, threads, execute steps, ...
+//    "checkpoint": {"run_dir", "file", "step", "variant", "server", "dataset"} | null,
+//    "settings": {"tasks", "episodes", "seed", "threads", "image_size", ...}  // EvalSettings
 //    "tasks": [{"task", "category", "max_steps", "episodes", "successes", "success_rate",
 //               "ci_low", "ci_high", "mean_steps", "mean_steps_success"}],
 //    "average": {... the same fields, over tasks ...},
@@ -13,19 +13,21 @@
 //    "chain": {"length", "chains", "average_length", "success_at": [...],
 //              "sequences": [{"seed", "tasks": [...], "outcomes": [...], "completed"}]} | null,
 //    "rollouts": [{"task", "seed", "success", "files": ["rollouts/....png", ...]}],
-//    "offline": {...} | null,                // `pmp eval --data`: offline metrics
+//    "offline": {...} | null,                // `pmp eval --data`: OfflineMetrics
 //    "elapsed_s"}
 #pragma once
 
 #include <cstdint>
 #include <filesystem>
 #include <map>
-#include <nlohmann/json.hpp>
+#include <nlohmann/json_fwd.hpp>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "pmp/evaluate/metrics.hpp"
+#include "pmp/evaluate/observation.hpp"
+#include "pmp/evaluate/offline_metrics.hpp"
 
 namespace pmp::evaluate {
 
@@ -52,11 +54,42 @@ struct RolloutMedia {
   std::vector<std::string> files;
 };
 
+/// How an evaluation ran (results.json "settings"; the report prints it). evaluate_suite fills
+/// the suite's part, the caller (`pmp eval`) how chunks were sampled and executed.
+struct EvalSettings {
+  std::vector<std::string> tasks;
+  int episodes = 0;                       ///< per task
+  uint64_t seed = 0;                      ///< episode 0's seed
+  int threads = 0;                        ///< parallel rollouts
+  int image_width = 0, image_height = 0;  ///< cameras, pixels
+  bool stop_on_success = true;
+  int chains = 0, chain_length = 0;  ///< chain mode (0 chains: none)
+  std::optional<int> execute;        ///< actions of each chunk executed open loop (0: all)
+  std::optional<double> ensemble;    ///< temporal ensembling's weight exponent M; unset: off
+  int ensemble_window = 0;           ///< with ensemble
+  double ensemble_tolerance = 0;     ///< with ensemble, action units
+  bool binary_gripper = false;
+  std::optional<int> sampling_steps;      ///< DDIM steps per chunk (0: the policy's)
+  double temperature = 1;                 ///< initial-noise scale of the sampler
+  int samples = 1;                        ///< chunks sampled per request, reduced to one
+  std::string sample_reduce;              ///< "medoid" or "mean" (samples > 1)
+  int medoid_neighbours = 0;              ///< sample_reduce "medoid"
+  double object_state_error_m = 0;        ///< std of the offset added to the object state, metres
+  std::optional<double> expert_noise;     ///< --expert: the expert's noise scale ("noise")
+  std::optional<double> joint_error_rad;  ///< --expert: std of the joint-target offset
+};
+/// Only the parts that were set, with the keys results.json has always used ("image_size":
+/// [width, height], "noise" for expert_noise).
+nlohmann::json to_json(const EvalSettings& settings);
+/// The inverse of to_json; absent keys keep their defaults, unknown keys (a newer pmp's) are
+/// ignored. Throws std::invalid_argument naming `where` and the field on a wrong type.
+EvalSettings eval_settings_from_json(const nlohmann::json& json, const std::string& where);
+
 struct EvalResults {
-  std::string variant;                ///< label in reports ("pmp", "rgb", "expert", ...)
-  std::string policy = "checkpoint";  ///< "checkpoint", "expert" or "random"
-  nlohmann::json checkpoint;          ///< {"run_dir", "file", "step", "variant"}, null if none
-  nlohmann::json settings = nlohmann::json::object();
+  std::string variant;                      ///< label in reports ("pmp", "rgb", "expert", ...)
+  std::string policy = "checkpoint";        ///< "checkpoint", "expert" or "random"
+  std::optional<CheckpointRef> checkpoint;  ///< the policy evaluated; unset for expert/random
+  EvalSettings settings;
   std::vector<EpisodeOutcome> episodes;
   /// Filled by finalize() from episodes (category and max_steps from `task_meta`).
   std::vector<TaskResult> tasks;
@@ -66,7 +99,7 @@ struct EvalResults {
   Distribution act_ms;              ///< wall time per chunk request, milliseconds
   Distribution model_ms;            ///< the policy's own time per chunk, milliseconds
   std::vector<RolloutMedia> rollouts;
-  nlohmann::json offline;  ///< offline metrics (`pmp eval --data`), null if none
+  std::optional<OfflineMetrics> offline;  ///< `pmp eval --data`; unset for closed loop
   double elapsed_s = 0;
 };
 

@@ -203,6 +203,37 @@ EvalResults evaluate_suite(
     const SuiteOptions& options,
     const std::function<std::unique_ptr<Controller>(int worker)>& make_controller);
 
+/// Which policy drives closed-loop rollouts (`pmp eval --checkpoint|--server|--expert|--random`).
+enum class PolicyKind { kCheckpoint, kServer, kExpert, kRandom };
+/// "checkpoint", "server", "expert" or "random": results.json's "policy".
+const char* policy_kind_name(PolicyKind kind);
+
+/// What make_controllers builds, and how.
+struct ControllerSpec {
+  PolicyKind kind = PolicyKind::kCheckpoint;
+  int execute_steps = 0;              ///< policies: actions of each chunk run open loop (0: all)
+  ChunkExecution execution;           ///< policies: ensembling, binary gripper
+  double expert_noise = 1.0;          ///< kExpert: the expert's plan noise scale
+  double expert_joint_error_rad = 0;  ///< kExpert: ExpertController's joint_error_rad
+};
+
+/// The controller factory evaluate_suite takes: kCheckpoint and kServer wrap source(worker)
+/// (a PolicyRunner replica or a PolicyClient per rollout thread, kept alive by the caller
+/// while the suite runs) in a PolicyController; kExpert and kRandom need no source. Throws
+/// std::invalid_argument when a policy kind is given no source.
+std::function<std::unique_ptr<Controller>(int worker)> make_controllers(
+    const ControllerSpec& spec, std::function<ActionSource&(int worker)> source = {});
+
+/// Records how the controllers ran into `settings` (execute, ensembling, binary gripper; the
+/// expert's noise and joint error).
+void record_controller_settings(const ControllerSpec& spec, EvalSettings& settings);
+
+/// Fits the simulator to what a policy reads: TCP pose commands if it was trained on the
+/// simulator's pose-command stream (sim::kPoseCommandStream), else joint targets; cameras at
+/// the size it was trained at. Throws std::invalid_argument when its cameras differ in size
+/// (the built-in tasks render every camera at one size).
+void fit_env_to_policy(const PolicyMetadata& policy, sim::EnvOptions& env);
+
 /// Teacher forcing (`pmp eval --teacher-forced`): who moves the robot while the policy
 /// predicts a chunk from the live observation at every step.
 enum class TeacherDriver {

@@ -21,29 +21,10 @@
 #include "pmp/datasets/normalize.hpp"
 #include "pmp/datasets/sampler.hpp"
 #include "pmp/formats/dataset.hpp"
+#include "pmp/formats/identity.hpp"
 #include "pmp/train/policy.hpp"
 
 namespace pmp::train {
-
-/// The identity of a dataset, as checkpoints store it, so that resuming and evaluation can
-/// tell whether a dataset is the one a run trained on.
-struct DatasetIdentity {
-  std::string path;     ///< absolute and lexically normal; "" when unknown
-  std::string uuid;     ///< attrs.uuid; "" when the dataset has none
-  int64_t version = 0;  ///< the committed version read
-  /// Hex FNV-1a over the stream declarations, episode keys and lengths and every block's
-  /// CRC32C of that version; "" when unknown.
-  std::string fingerprint;
-  int64_t episodes = 0, steps = 0;
-  nlohmann::json source;        ///< attrs.source (free-form), null when absent
-  nlohmann::json attrs_ingest;  ///< attrs.ingest (free-form), null when absent
-};
-/// {"path", "uuid" (or null), "version", "fingerprint", "episodes", "steps", "source",
-/// "attrs_ingest"}: the meta record's "dataset".
-nlohmann::json to_json(const DatasetIdentity& identity);
-/// The inverse of to_json; absent keys stay empty (checkpoints written by hand or by tests).
-/// Throws std::invalid_argument naming the key when one has the wrong type.
-DatasetIdentity dataset_identity_from_json(const nlohmann::json& j);
 
 /// Everything a checkpoint file holds besides the tensors: its "meta" record.
 struct CheckpointMeta {
@@ -51,7 +32,7 @@ struct CheckpointMeta {
   int64_t epoch = 0;              ///< the training reader's epoch
   nlohmann::json config;          ///< the resolved run configuration tree (as config.json)
   datasets::LoaderConfig loader;  ///< rank 0's training reader, unsharded: what inference reads
-  DatasetIdentity dataset;
+  formats::DatasetIdentity dataset;
   datasets::Normalization normalization;              ///< the normalisers training applied
   std::optional<datasets::Position> loader_position;  ///< where training resumes reading
   int64_t ema_updates = 0;
@@ -79,10 +60,10 @@ struct LoadedPolicy {
   /// The normalisers training applied (keys such as "actions", "state", "pointmap/<cam>").
   /// Inference applies them to inputs and inverts "actions" on the output chunk.
   datasets::Normalization normalization;
-  nlohmann::json run_config;   ///< the resolved training configuration (config.json)
-  DatasetIdentity dataset;     ///< the training dataset's identity
-  int64_t step = 0;            ///< optimiser steps taken when the checkpoint was written
-  std::filesystem::path file;  ///< the checkpoint file that was read
+  nlohmann::json run_config;         ///< the resolved training configuration (config.json)
+  formats::DatasetIdentity dataset;  ///< the training dataset's identity
+  int64_t step = 0;                  ///< optimiser steps taken when the checkpoint was written
+  std::filesystem::path file;        ///< the checkpoint file that was read
 };
 
 /// A checkpoint file holds the meta record (CheckpointMeta, as JSON) and the tensor records
@@ -114,13 +95,6 @@ CheckpointMeta load_checkpoint(const std::filesystem::path& path, const Checkpoi
 
 /// Only the meta record of a checkpoint (cheap: no module is built).
 CheckpointMeta read_checkpoint_meta(const std::filesystem::path& path);
-
-/// The identity of `dataset`'s open version.
-DatasetIdentity dataset_identity(const formats::Dataset& dataset);
-
-/// Empty if `current` is the dataset `saved` describes (same fingerprint, and uuid where
-/// both have one), else a message saying what differs.
-std::string dataset_mismatch(const DatasetIdentity& saved, const DatasetIdentity& current);
 
 /// Loads the newest complete checkpoint of a run directory, or the given checkpoint file.
 /// Throws std::runtime_error naming the path on a missing, truncated or foreign file.
