@@ -2,7 +2,8 @@
 # builds only what it needs:
 #   pmp_serve      observation types, wire protocol, socket, server core and client: what a
 #                  robot links to talk to `pmp serve` (core, formats and JSON only);
-#   pmp_evaluate   scoring, results, reports and closed-loop rollouts on the sim suite;
+#   pmp_evaluate   scoring, results, reports, closed-loop rollouts on the sim suite and the
+#                  stage runner (child processes in groups and lanes);
 #   pmp_inference  in-process policies and offline evaluation (LibTorch, through train/).
 pmp_add_library(serve
   SOURCES src/observation.cpp src/serve_protocol.cpp src/socket.cpp src/server.cpp src/client.cpp
@@ -10,7 +11,7 @@ pmp_add_library(serve
   PRIVATE_DEPS Threads::Threads)
 
 pmp_add_library(evaluate
-  SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp
+  SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp src/stage_runner.cpp
   PUBLIC_DEPS pmp::serve pmp::sim pmp::plot
   PRIVATE_DEPS pmp::preprocess)
 
