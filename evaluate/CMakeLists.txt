@@ -3,7 +3,7 @@
 #   pmp_serve      observation types, wire protocol, socket, server core and client: what a
 #                  robot links to talk to `pmp serve` (core, formats and JSON only);
 #   pmp_evaluate   scoring, results, reports, closed-loop rollouts on the sim suite and the
-#                  stage runner (child processes in groups and lanes);
+#                  `pmp demo` pipeline (stages run as pmp child processes);
 #   pmp_inference  in-process policies and offline evaluation (LibTorch, through train/).
 pmp_add_library(serve
   SOURCES src/observation.cpp src/serve_protocol.cpp src/socket.cpp src/server.cpp src/client.cpp
@@ -12,6 +12,7 @@ pmp_add_library(serve
 
 pmp_add_library(evaluate
   SOURCES src/metrics.cpp src/results.cpp src/report.cpp src/rollout.cpp src/stage_runner.cpp
+          src/demo_pipeline.cpp
   PUBLIC_DEPS pmp::serve pmp::sim pmp::plot
   PRIVATE_DEPS pmp::preprocess)
 

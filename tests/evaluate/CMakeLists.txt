@@ -4,8 +4,10 @@ pmp_add_test(evaluate_eval_test metrics_test.cpp report_test.cpp rollout_test.cp
              LIBS pmp::evaluate pmp::plot pmp::sim ${OpenCV_LIBS})
 target_include_directories(evaluate_eval_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
-# The stage runner (child processes of /bin/sh): torch-free.
-pmp_add_test(evaluate_demo_pipeline_test stage_runner_test.cpp LIBS pmp::evaluate)
+# `pmp demo`'s plan, its stage runner (child processes of /bin/sh or a stand-in pmp script)
+# and the reading of its results: torch-free.
+pmp_add_test(evaluate_demo_pipeline_test demo_pipeline_test.cpp stage_runner_test.cpp
+             LIBS pmp::evaluate)
 
 # The policy server's wire format: torch-free, runs under ASan too.
 pmp_add_test(evaluate_serve_protocol_test serve_protocol_test.cpp LIBS pmp::serve)
