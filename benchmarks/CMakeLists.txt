@@ -6,7 +6,8 @@ add_library(pmp_bench_lib STATIC
   preprocess/fill_depth_bench.cpp
   preprocess/sampling_bench.cpp
   datasets/loader_bench.cpp
-  sim/sim_bench.cpp)
+  sim/sim_bench.cpp
+  train/train_bench.cpp)
 target_include_directories(pmp_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(pmp_bench_lib PRIVATE
   PMP_CALVIN_BASELINE_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/datasets/calvin_npz_baseline.py")

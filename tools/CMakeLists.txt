@@ -21,7 +21,8 @@ add_executable(pmp
   pmp/command_bench_loader.cpp
   pmp/command_eval.cpp
   pmp/command_sim.cpp
-  pmp/command_bench_sim.cpp)
+  pmp/command_bench_sim.cpp
+  pmp/command_bench_train.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # CLI11 and nlohmann/json cost ~8 s of compile per translation unit (more under ASan); every
 # command file includes them, so they are parsed once.

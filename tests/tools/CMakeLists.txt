@@ -7,3 +7,5 @@ pmp_add_test(tools_bench_loader_cli_test bench_loader_cli_test.cpp LIBS pmp::for
 add_dependencies(tools_bench_loader_cli_test pmp)
 pmp_add_test(tools_bench_sim_test bench_sim_test.cpp LIBS pmp_bench_lib)
 add_dependencies(tools_bench_sim_test pmp)
+# `pmp bench train`'s measurement against a stand-in pmp script (torch-free).
+pmp_add_test(tools_bench_train_test bench_train_test.cpp LIBS pmp_bench_lib)

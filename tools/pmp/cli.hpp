@@ -120,7 +120,7 @@ void register_export_ply(CLI::App& app);                    // export-ply
 void register_sim(CLI::App& app);                           // sim tasks|render|demos
 #if PMP_WITH_TORCH
 void register_policy(CLI::App& app);   // policy presets|config; bench policy
-void register_train(CLI::App& app);    // train; bench train
+void register_train(CLI::App& app);    // train
 void register_serve(CLI::App& app);    // serve; bench serve
 void register_explain(CLI::App& app);  // explain
 #endif
@@ -130,5 +130,6 @@ void register_bench_fill_depth(CLI::App* bench);
 void register_bench_sampling(CLI::App* bench);
 void register_bench_loader(CLI::App* bench);
 void register_bench_sim(CLI::App* bench);
+void register_bench_train(CLI::App* bench);  // registered in LibTorch builds (runs `pmp train`)
 
 }  // namespace pmp::cli

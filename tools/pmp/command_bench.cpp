@@ -105,6 +105,9 @@ void register_bench(CLI::App& app) {
   register_bench_loader(bench);
   register_bench_sim(bench);
   register_bench_scale(bench);
+#if PMP_WITH_TORCH
+  register_bench_train(bench);
+#endif
 
   auto* format = bench->add_subcommand(
       "format", "Throughput and compression of each codec, against memcpy and zstd");

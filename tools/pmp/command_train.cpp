@@ -1,6 +1,6 @@
-// `pmp train`: a training job from a configuration file (train/trainer.hpp), local
-// multi-process data parallel with --nproc, and `pmp bench train` (throughput and data wait
-// with 1 and more ranks).
+// `pmp train`: a training job from a configuration file (train/trainer.hpp) and local
+// multi-process data parallel with --nproc (`pmp bench train` measures it:
+// command_bench_train.cpp).
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -10,14 +10,11 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
-#include <sstream>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include "cli.hpp"
@@ -28,7 +25,6 @@
 namespace pmp::cli {
 namespace {
 
-namespace fs = std::filesystem;
 using nlohmann::json;
 
 struct TrainArgs {
@@ -262,139 +258,8 @@ void register_train_command(CLI::App& app) {
   set_body(sub, [a] { return run_train(*a); });
 }
 
-// ------------------------------------------------------------------------- pmp bench train
-
-struct BenchArgs {
-  std::string data, preset = "tiny-pmp", ranks = "1,2", work;
-  int steps = 30, batch = 32, episodes = 8, workers = 2;
-  std::vector<std::string> sets;
-  bool json = false;
-};
-
-// Runs this binary with `args` (already quoted), returns stdout; throws on failure.
-std::string run_self(const std::string& args, const fs::path& scratch) {
-  const std::string exe = fs::read_symlink("/proc/self/exe").string();
-  const fs::path out = scratch / "bench.stdout";
-  const std::string cmd = "'" + exe + "' " + args + " >'" + out.string() + "'";
-  const int status = std::system(cmd.c_str());
-  std::ifstream in(out);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  if (!WIFEXITED(status) || WEXITSTATUS(status) != 0)
-    throw UserError("bench train: `pmp " + args + "` failed (" + describe_status(status) + ")");
-  return ss.str();
-}
-
-void register_bench_train(CLI::App* bench) {
-  auto* sub = bench->add_subcommand("train", "Training throughput and data wait, 1 and N ranks");
-  auto a = std::make_shared<BenchArgs>();
-  sub->add_option("--data", a->data,
-                  "Dataset (default: a synthetic one, 64x64, generated under --work)");
-  sub->add_option("--preset", a->preset, "Policy preset (default tiny-pmp)");
-  sub->add_option("--ranks", a->ranks, "Comma-separated rank counts (default 1,2)");
-  sub->add_option("--steps", a->steps, "Steps per run (default 30)")->check(CLI::Range(2, 100000));
-  sub->add_option("--batch", a->batch, "Batch per rank (default 32)")->check(CLI::Range(1, 4096));
-  sub->add_option("--workers", a->workers, "Reader threads per rank (default 2)")
-      ->check(CLI::Range(1, 64));
-  sub->add_option("--episodes", a->episodes, "Synthetic episodes (default 8)")
-      ->check(CLI::Range(2, 10000));
-  sub->add_option("--set", a->sets, "Extra configuration overrides (as for pmp train)");
-  sub->add_option("--work", a->work, "Scratch directory (default: a new one under /tmp)");
-  sub->add_flag("--json", a->json, "Print JSON on stdout");
-  sub->footer(
-      "Runs `pmp train` on the CPU for each rank count (--nproc) and reports samples/s (all "
-      "ranks), steps/s and the fraction of wall time the ranks waited for the reader, with the "
-      "ratio against the first rank count. The whole run is timed, including model "
-      "construction and the first step.");
-  set_body(sub, [a] {
-    fs::path work = a->work.empty() ? fs::temp_directory_path() /
-                                          ("pmp-bench-train-" + std::to_string(getpid()))
-                                    : fs::path(a->work);
-    fs::create_directories(work);
-    std::string data = a->data;
-    if (data.empty()) {
-      data = (work / "data").string();
-      std::fprintf(stderr, "bench: generating a synthetic dataset in %s\n", data.c_str());
-      run_self("generate synthetic '" + data + "' --episodes " + std::to_string(a->episodes) +
-                   " --size 64x64 --steps 40",
-               work);
-      run_self("preprocess '" + data + "' stats", work);
-    }
-    std::vector<int> ranks;
-    std::stringstream ss(a->ranks);
-    for (std::string t; std::getline(ss, t, ',');) {
-      try {
-        ranks.push_back(std::stoi(t));
-      } catch (const std::exception&) {
-        throw UsageError("--ranks " + a->ranks + ": expected numbers, e.g. 1,2");
-      }
-      if (ranks.back() < 1) throw UsageError("--ranks: counts must be >= 1");
-    }
-    json rows = json::array();
-    for (const int n : ranks) {
-      const fs::path out = work / ("run-" + std::to_string(n));
-      fs::remove_all(out);
-      std::string args = "train --data '" + data + "' --out '" + out.string() + "' --json" +
-                         " --nproc " + std::to_string(n) + " --set policy=" + a->preset +
-                         " --set steps=" + std::to_string(a->steps) +
-                         " --set loader.batch_size=" + std::to_string(a->batch) +
-                         " --set loader.workers=" + std::to_string(a->workers) +
-                         " --set checkpoint_every=" + std::to_string(a->steps);
-      for (const auto& s : a->sets) args += " --set '" + s + "'";
-      std::fprintf(stderr, "bench: %d rank(s), %d steps of batch %d per rank\n", n, a->steps,
-                   a->batch);
-      const json r = json::parse(run_self(args, work));
-      // Steady state from the metrics (skipping the first step: allocation and warm-up).
-      std::ifstream in(out / "metrics.jsonl");
-      double time = 0, waited = 0;
-      int64_t samples = 0, steps = 0;
-      for (std::string line; std::getline(in, line);) {
-        const json m = json::parse(line);
-        if (m["step"].get<int64_t>() <= 1) continue;
-        time += m["step_s"].get<double>();
-        waited += m["data_wait"].get<double>() * m["step_s"].get<double>();
-        samples += int64_t(m["samples_per_s"].get<double>() * m["step_s"].get<double>() + 0.5);
-        ++steps;
-      }
-      rows.push_back({{"ranks", n},
-                      {"samples_per_s", samples / std::max(time, 1e-9)},
-                      {"steps_per_s", steps / std::max(time, 1e-9)},
-                      {"data_wait", waited / std::max(time, 1e-9)},
-                      {"run_samples_per_s", r["samples_per_s"]},
-                      {"run_data_wait", r["data_wait"]}});
-    }
-    const double base = rows.empty() ? 1 : rows[0]["samples_per_s"].get<double>();
-    for (auto& row : rows) row["ratio"] = row["samples_per_s"].get<double>() / base;
-    if (a->json) {
-      std::printf("%s\n", json({{"preset", a->preset},
-                                {"batch_per_rank", a->batch},
-                                {"steps", a->steps},
-                                {"hardware_threads", std::thread::hardware_concurrency()},
-                                {"runs", rows}})
-                              .dump(2)
-                              .c_str());
-    } else {
-      std::printf(
-          "preset %s, batch %d per rank, %d steps (steady state: steps 2..%d), %u "
-          "hardware threads\n",
-          a->preset.c_str(), a->batch, a->steps, a->steps, std::thread::hardware_concurrency());
-      std::printf("%6s %12s %10s %10s %8s\n", "ranks", "samples/s", "steps/s", "data wait",
-                  "ratio");
-      for (const auto& row : rows)
-        std::printf("%6d %12.1f %10.2f %9.1f%% %7.2fx\n", row["ranks"].get<int>(),
-                    row["samples_per_s"].get<double>(), row["steps_per_s"].get<double>(),
-                    100 * row["data_wait"].get<double>(), row["ratio"].get<double>());
-    }
-    if (a->work.empty()) fs::remove_all(work);
-    return kExitOk;
-  });
-}
-
 }  // namespace
 
-void register_train(CLI::App& app) {
-  register_train_command(app);
-  register_bench_train(app.get_subcommand("bench"));
-}
+void register_train(CLI::App& app) { register_train_command(app); }
 
 }  // namespace pmp::cli

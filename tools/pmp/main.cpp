@@ -28,7 +28,7 @@ int main(int argc, char** argv) {
   register_sim(app);
 #if PMP_WITH_TORCH
   register_policy(app);   // policy presets|config, bench policy (needs bench registered)
-  register_train(app);    // train, bench train (needs bench registered)
+  register_train(app);    // train
   register_serve(app);    // serve, bench serve (needs bench registered)
   register_explain(app);  // explain (Grad-CAM++)
 #endif
