@@ -119,12 +119,12 @@ std::vector<LearningCurve> read_learning_curves(const DemoPlan& plan);
 std::string learning_curve_text(const DemoPlan& plan, const std::vector<LearningCurve>& curves);
 
 /// Writes OUT/report/learning_curve.png and learning_curve.json ({label: [{steps,
-/// success_rate}]}). Throws pmp::Error when a file cannot be written.
+/// success_rate}]}, null for a NaN rate). Throws pmp::Error when a file cannot be written.
 void write_learning_curve(const DemoPlan& plan, const std::vector<LearningCurve>& curves);
 
 struct DemoRunOptions {
   std::filesystem::path executable;  ///< the pmp binary every stage runs
-  std::FILE* out = stdout;           ///< progress and the summaries
+  std::FILE* out = stdout;           ///< progress and the summaries; nullptr: none
 };
 
 struct DemoRunResult {
