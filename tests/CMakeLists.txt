@@ -1,5 +1,8 @@
 # GoogleTest suite, mirroring the source folders.
-#   pmp_add_test(<name> <sources...> LIBS ... [OWN_PCH])
+#   pmp_add_test(<name> <sources...> LIBS ... [OWN_PCH] [COST seconds])
+# COST: the tests' expected seconds. ctest starts the costliest first (a clean checkout has no
+# timing history), so minute-long end-to-end tests overlap the short ones instead of running
+# alone at the end.
 # Test sources share one precompiled header (GoogleTest, gmock, nlohmann/json: ~6 s of parsing
 # per file, more under ASan) and one compiled main(). Tests that precompile their own header
 # (LibTorch ones) pass OWN_PCH.
@@ -13,7 +16,10 @@ target_precompile_headers(pmp_test_main PRIVATE <gtest/gtest.h> <gmock/gmock.h>
                           <nlohmann/json.hpp> <filesystem> <map> <string> <vector>)
 
 function(pmp_add_test name)
-  cmake_parse_arguments(ARG "OWN_PCH" "" "LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "OWN_PCH" "COST" "LIBS" ${ARGN})
+  if(NOT ARG_COST)
+    set(ARG_COST 0)
+  endif()
   add_executable(${name} ${ARG_UNPARSED_ARGUMENTS} $<TARGET_OBJECTS:pmp_test_main>)
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock
                         nlohmann_json::nlohmann_json pmp_warnings)
@@ -22,7 +28,7 @@ function(pmp_add_test name)
     target_precompile_headers(${name} REUSE_FROM pmp_test_main)
   endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
-                       PROPERTIES ENVIRONMENT "PMP_BINARY=$<TARGET_FILE:pmp>")
+                       PROPERTIES ENVIRONMENT "PMP_BINARY=$<TARGET_FILE:pmp>" COST ${ARG_COST})
 endfunction()
 
 add_subdirectory(core)

@@ -21,8 +21,8 @@ if(PMP_WITH_TORCH)
   target_include_directories(evaluate_serve_test PRIVATE ${PROJECT_SOURCE_DIR}/evaluate/src)
   target_compile_definitions(evaluate_serve_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # `pmp demo --quick` end to end, through the pmp binary (PMP_BINARY).
-  pmp_add_test(evaluate_demo_test demo_test.cpp LIBS nlohmann_json::nlohmann_json)
+  pmp_add_test(evaluate_demo_test demo_test.cpp LIBS nlohmann_json::nlohmann_json COST 100)
   # The privileged-state lane learns one task, through the pmp binary.
   pmp_add_test(evaluate_privileged_lane_test privileged_lane_test.cpp
-               LIBS nlohmann_json::nlohmann_json)
+               LIBS nlohmann_json::nlohmann_json COST 150)
 endif()

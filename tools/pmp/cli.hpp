@@ -4,6 +4,8 @@
 #include <CLI/CLI.hpp>
 #include <chrono>
 #include <functional>
+#include <memory>
+#include <mutex>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -103,6 +105,28 @@ class ProgressBar {
   std::chrono::steady_clock::time_point last_draw_{};
 
   std::string suffix(size_t done) const;
+};
+
+/// A ProgressBar for work that reports from worker threads (the rollout suites): started at the
+/// first report, when the total is known; the reports are serialised.
+class WorkerProgress {
+ public:
+  explicit WorkerProgress(std::string what) : what_(std::move(what)) {}
+  /// The callback to hand to the workers; valid while this object lives.
+  std::function<void(size_t done, size_t total)> callback() {
+    return [this](size_t done, size_t total) {
+      std::lock_guard lock(mutex_);
+      if (!bar_) bar_ = std::make_unique<ProgressBar>(what_, total);
+      bar_->update(done);
+    };
+  }
+  /// Ends the bar (before printing results).
+  void finish() { bar_.reset(); }
+
+ private:
+  std::string what_;
+  std::mutex mutex_;
+  std::unique_ptr<ProgressBar> bar_;
 };
 
 // Each command file registers its subcommands here.

@@ -5,7 +5,6 @@
 #include <cmath>
 #include <cstdio>
 #include <memory>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
@@ -252,16 +251,11 @@ void register_eval_command(CLI::App& app) {
       auto replicas = std::make_shared<evaluate::PolicyReplicas>(
           evaluate::load_policy_replicas(a->checkpoint, t.threads, ro));
       evaluate::fit_env_to_policy(replicas->runners[0]->metadata(), t.env);
-      std::unique_ptr<ProgressBar> bar;
-      std::mutex bar_mutex;
-      t.progress = [&](size_t done, size_t all) {
-        std::lock_guard lock(bar_mutex);
-        if (!bar) bar = std::make_unique<ProgressBar>("teacher-forced " + label, all);
-        bar->update(done);
-      };
+      WorkerProgress progress("teacher-forced " + label);
+      t.progress = progress.callback();
       nlohmann::json tf = evaluate::teacher_forced_suite(
           t, [&](int w) -> evaluate::ActionSource& { return *replicas->runners[size_t(w)]; });
-      bar.reset();
+      progress.finish();
       tf["checkpoint"] = evaluate::to_json(replicas->checkpoint);
       tf["variant"] = label;
       pmp::write_file_atomic_or_throw(out / "teacher_forced.json", tf.dump(2) + "\n");
@@ -358,15 +352,10 @@ void register_eval_command(CLI::App& app) {
 #endif
       }
       const auto make = evaluate::make_controllers(spec, source);
-      std::unique_ptr<ProgressBar> bar;
-      std::mutex bar_mutex;
-      s.progress = [&](size_t done, size_t all) {
-        std::lock_guard lock(bar_mutex);
-        if (!bar) bar = std::make_unique<ProgressBar>("eval " + label, all);
-        bar->update(done);
-      };
+      WorkerProgress progress("eval " + label);
+      s.progress = progress.callback();
       const evaluate::EvalResults suite = evaluate::evaluate_suite(s, make);
-      bar.reset();
+      progress.finish();
       const auto checkpoint = results.checkpoint;
       results = suite;
       results.checkpoint = checkpoint;
