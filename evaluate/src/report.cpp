@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <ctime>
 #include <fstream>
+#include <optional>
 #include <set>
 #include <sstream>
 #include <stdexcept>
@@ -396,6 +397,23 @@ struct EvaluatedTasks {
         categories.push_back(category.at(t));
   }
 
+  /// One row per task ("Task" [, "Category"], then one column per variant): cell(variant, task),
+  /// or "–" where it gives none. With skip_empty, rows without any cell are left out.
+  template <class Cell>
+  void add_task_rows(Table& t, bool with_category, bool skip_empty, Cell cell) const {
+    for (const auto& task : tasks) {
+      std::vector<std::string> row = {task};
+      if (with_category) row.push_back(category.at(task));
+      bool any = false;
+      for (const auto* v : variants) {
+        const std::optional<std::string> text = cell(*v, task);
+        any = any || text.has_value();
+        row.push_back(text.value_or("–"));
+      }
+      if (any || !skip_empty) t.add(row);
+    }
+  }
+
   static const TaskResult* find(const ReportVariant& v, const std::string& task) {
     for (const auto& t : v.results->tasks)
       if (t.task == task) return &t;
@@ -431,14 +449,12 @@ std::vector<Block> success_section(const EvaluatedTasks& e, const fs::path& out,
   std::vector<std::string> header = {"Task", "Category"};
   for (const auto* v : e.variants) header.push_back(v->label);
   t.add(header);
-  for (const auto& task : e.tasks) {
-    std::vector<std::string> row = {task, e.category.at(task)};
-    for (const auto* v : e.variants) {
-      const TaskResult* r = e.find(*v, task);
-      row.push_back(r ? success_cell(r->stats) : "–");
-    }
-    t.add(row);
-  }
+  e.add_task_rows(t, /*with_category=*/true, /*skip_empty=*/false,
+                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+                    const TaskResult* r = e.find(v, task);
+                    if (!r) return std::nullopt;
+                    return success_cell(r->stats);
+                  });
   if (e.categories.size() > 1) {
     for (const auto& cat : e.categories) {
       std::vector<std::string> row = {cat + " tasks (average)", cat};
@@ -535,18 +551,15 @@ std::vector<Block> episode_length_section(const EvaluatedTasks& e) {
   if (e.variants.empty()) return s.blocks;
   Table len;
   len.add(task_header(e));
-  for (const auto& task : e.tasks) {
-    std::vector<std::string> row = {task};
-    for (const auto* v : e.variants) {
-      const TaskResult* r = e.find(*v, task);
-      row.push_back(r ? fixed(r->stats.mean_steps, 1) +
-                            (r->stats.mean_steps_success > 0
-                                 ? " (" + fixed(r->stats.mean_steps_success, 1) + ")"
-                                 : "")
-                      : "–");
-    }
-    len.add(row);
-  }
+  e.add_task_rows(len, /*with_category=*/false, /*skip_empty=*/false,
+                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+                    const TaskResult* r = e.find(v, task);
+                    if (!r) return std::nullopt;
+                    const SuccessStats& st = r->stats;
+                    return fixed(st.mean_steps, 1) +
+                           (st.mean_steps_success > 0 ? " (" + fixed(st.mean_steps_success, 1) + ")"
+                                                      : "");
+                  });
   s.heading("Episode length");
   s.paragraph("Mean control steps per episode (in brackets: over successful episodes only).");
   s.table(std::move(len));
@@ -558,16 +571,12 @@ std::vector<Block> closest_approach_section(const EvaluatedTasks& e) {
   Section s;
   Table near;
   near.add(task_header(e));
-  for (const auto& task : e.tasks) {
-    std::vector<std::string> row = {task};
-    bool any = false;
-    for (const auto* v : e.variants) {
-      const double d = median_target_distance(v->results->episodes, task);
-      any = any || d >= 0;
-      row.push_back(d >= 0 ? fixed(d * 100, 1) : "–");
-    }
-    if (any) near.add(row);
-  }
+  e.add_task_rows(near, /*with_category=*/false, /*skip_empty=*/true,
+                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+                    const double d = median_target_distance(v.results->episodes, task);
+                    if (d < 0) return std::nullopt;
+                    return fixed(d * 100, 1);
+                  });
   if (near.rows.size() <= 1) return s.blocks;
   s.heading("Closest approach to the target");
   s.paragraph(
