@@ -449,12 +449,13 @@ std::vector<Block> success_section(const EvaluatedTasks& e, const fs::path& out,
   std::vector<std::string> header = {"Task", "Category"};
   for (const auto* v : e.variants) header.push_back(v->label);
   t.add(header);
-  e.add_task_rows(t, /*with_category=*/true, /*skip_empty=*/false,
-                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
-                    const TaskResult* r = e.find(v, task);
-                    if (!r) return std::nullopt;
-                    return success_cell(r->stats);
-                  });
+  e.add_task_rows(
+      t, /*with_category=*/true, /*skip_empty=*/false,
+      [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+        const TaskResult* r = e.find(v, task);
+        if (!r) return std::nullopt;
+        return success_cell(r->stats);
+      });
   if (e.categories.size() > 1) {
     for (const auto& cat : e.categories) {
       std::vector<std::string> row = {cat + " tasks (average)", cat};
@@ -551,15 +552,15 @@ std::vector<Block> episode_length_section(const EvaluatedTasks& e) {
   if (e.variants.empty()) return s.blocks;
   Table len;
   len.add(task_header(e));
-  e.add_task_rows(len, /*with_category=*/false, /*skip_empty=*/false,
-                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
-                    const TaskResult* r = e.find(v, task);
-                    if (!r) return std::nullopt;
-                    const SuccessStats& st = r->stats;
-                    return fixed(st.mean_steps, 1) +
-                           (st.mean_steps_success > 0 ? " (" + fixed(st.mean_steps_success, 1) + ")"
-                                                      : "");
-                  });
+  e.add_task_rows(
+      len, /*with_category=*/false, /*skip_empty=*/false,
+      [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+        const TaskResult* r = e.find(v, task);
+        if (!r) return std::nullopt;
+        const SuccessStats& st = r->stats;
+        return fixed(st.mean_steps, 1) +
+               (st.mean_steps_success > 0 ? " (" + fixed(st.mean_steps_success, 1) + ")" : "");
+      });
   s.heading("Episode length");
   s.paragraph("Mean control steps per episode (in brackets: over successful episodes only).");
   s.table(std::move(len));
@@ -571,12 +572,13 @@ std::vector<Block> closest_approach_section(const EvaluatedTasks& e) {
   Section s;
   Table near;
   near.add(task_header(e));
-  e.add_task_rows(near, /*with_category=*/false, /*skip_empty=*/true,
-                  [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
-                    const double d = median_target_distance(v.results->episodes, task);
-                    if (d < 0) return std::nullopt;
-                    return fixed(d * 100, 1);
-                  });
+  e.add_task_rows(
+      near, /*with_category=*/false, /*skip_empty=*/true,
+      [&](const ReportVariant& v, const std::string& task) -> std::optional<std::string> {
+        const double d = median_target_distance(v.results->episodes, task);
+        if (d < 0) return std::nullopt;
+        return fixed(d * 100, 1);
+      });
   if (near.rows.size() <= 1) return s.blocks;
   s.heading("Closest approach to the target");
   s.paragraph(
