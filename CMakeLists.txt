@@ -21,6 +21,9 @@ endif()
 add_subdirectory(evaluate)  # without LibTorch: scoring and reports only
 add_subdirectory(benchmarks)  # pmp_bench_lib is used by `pmp bench`
 add_subdirectory(tools)
+if(PMP_PYTHON)
+  add_subdirectory(python)  # `import pmp`: bindings of formats, preprocess and datasets
+endif()
 
 if(PMP_BUILD_TESTS)
   add_subdirectory(tests)
@@ -37,7 +40,8 @@ if(PMP_CLANG_FORMAT)
        ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/datasets/*.[ch]pp ${PROJECT_SOURCE_DIR}/evaluate/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/train/*.[ch]pp ${PROJECT_SOURCE_DIR}/tools/*.[ch]pp
-       ${PROJECT_SOURCE_DIR}/tests/*.[ch]pp ${PROJECT_SOURCE_DIR}/benchmarks/*.[ch]pp)
+       ${PROJECT_SOURCE_DIR}/tests/*.[ch]pp ${PROJECT_SOURCE_DIR}/benchmarks/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/python/*.[ch]pp)
   add_custom_target(format COMMAND ${PMP_CLANG_FORMAT} -i ${PMP_ALL_SOURCES})
   add_custom_target(format-check COMMAND ${PMP_CLANG_FORMAT} --dry-run --Werror ${PMP_ALL_SOURCES})
 endif()

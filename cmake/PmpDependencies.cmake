@@ -26,3 +26,34 @@ endif()
 if(PMP_BUILD_BENCHMARKS)
   find_package(benchmark REQUIRED)
 endif()
+
+# The Python package (python/): ON by default when pybind11, Python 3 (interpreter and
+# development files) and NumPy are found. Off under the sanitizers and fuzzing: an
+# ASan-instrumented extension cannot load into the uninstrumented interpreter.
+# The interpreter is Debian's /usr/bin/python3 unless Python3_EXECUTABLE says otherwise: the
+# python3 first on PATH may be another installation without NumPy or the Debian packages.
+set(PMP_PYTHON_DEFAULT OFF)
+if(NOT PMP_SANITIZE AND NOT PMP_FUZZ)
+  if(NOT Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+    set(Python3_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python interpreter of the pmp package")
+  endif()
+  find_package(Python3 COMPONENTS Interpreter Development.Module QUIET)
+  if(Python3_FOUND)
+    find_package(pybind11 CONFIG QUIET)  # after Python3: pybind11 then uses its targets
+    execute_process(COMMAND ${Python3_EXECUTABLE} -c "import numpy"
+                    RESULT_VARIABLE PMP_PYTHON_NUMPY_MISSING OUTPUT_QUIET ERROR_QUIET)
+    if(pybind11_FOUND AND NOT PMP_PYTHON_NUMPY_MISSING)
+      set(PMP_PYTHON_DEFAULT ON)
+    endif()
+  endif()
+endif()
+option(PMP_PYTHON "Build the Python package (import pmp; needs pybind11, Python 3, NumPy)"
+       ${PMP_PYTHON_DEFAULT})
+if(PMP_PYTHON AND (PMP_SANITIZE OR PMP_FUZZ))
+  message(STATUS "PMP_PYTHON is off under PMP_SANITIZE/PMP_FUZZ (an instrumented extension "
+                 "cannot load into python3)")
+  set(PMP_PYTHON OFF)
+elseif(PMP_PYTHON AND NOT PMP_PYTHON_DEFAULT)
+  message(FATAL_ERROR "PMP_PYTHON=ON needs pybind11 (pybind11-dev), Python 3 development files "
+                      "(python3-dev) and NumPy (python3-numpy) for ${Python3_EXECUTABLE}")
+endif()

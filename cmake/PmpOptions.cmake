@@ -5,6 +5,8 @@ option(PMP_BUILD_BENCHMARKS "Build the benchmarks" ON)
 option(PMP_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(PMP_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 option(PMP_WERROR "Treat warnings as errors" OFF)
+# PMP_PYTHON (the `import pmp` package, python/) is declared in PmpDependencies.cmake: its
+# default depends on whether pybind11 and a Python interpreter with NumPy are found.
 # Unity builds (batches of 8 sources) halve a clean build; scripts/check-nonunity.sh builds
 # with them off, so that a file-local name two sources of a batch share cannot hide.
 option(PMP_UNITY_BUILD "Compile pmp's libraries and the CLI in unity batches" ON)

@@ -44,6 +44,9 @@ if(PMP_WITH_TORCH)
   add_subdirectory(train)
 endif()
 add_subdirectory(evaluate)  # its LibTorch tests are guarded inside
+if(PMP_PYTHON)
+  add_subdirectory(python)  # pytest suites of the Python package
+endif()
 if(NOT PMP_SANITIZE AND NOT PMP_FUZZ)  # an external project against the installed tree
   add_subdirectory(install)
 endif()
