@@ -64,3 +64,18 @@ def log_record(path, version) -> dict:
     """The JSON body of a format-2 log record (formats/SPEC.md: a header line, then JSON)."""
     text = (Path(path) / "log" / f"v{version:08d}.pmpl").read_bytes()
     return json.loads(text.split(b"\n", 1)[1])
+
+
+def flip_block_byte(path, stream, episode=0):
+    """Flips one byte in the middle of the first block of `stream` of episode `episode` of a
+    dataset committed one episode per version (SPEC.md: record N adds episode N - 1 with its
+    blocks [file, offset, size, raw, begin, end, crc]; file indices count the files added by
+    records 1..N)."""
+    files = [f for v in range(1, episode + 2) for f in log_record(path, v)["files"]]
+    record = log_record(path, episode + 1)
+    file_index, offset, size, _, begin, end, _ = record["episodes"][0]["blocks"][stream][0]
+    data = path / "data" / files[file_index]
+    raw = bytearray(data.read_bytes())
+    raw[offset + size // 2] ^= 0x40
+    data.write_bytes(bytes(raw))
+    return begin, end

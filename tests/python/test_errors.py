@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import pmp
-from conftest import log_record, run_pmp
+from conftest import flip_block_byte, run_pmp
 
 
 def test_exception_hierarchy():
@@ -48,21 +48,6 @@ def test_missing_stream_and_episode(synthetic):
         ds.read(0, "actions", 5, 99)
     with pytest.raises(ValueError, match="episode must be"):
         ds.read(1.5, "actions")
-
-
-def flip_block_byte(path, stream, episode=0):
-    """Flips one byte in the middle of the first block of `stream` of episode `episode` of a
-    dataset committed one episode per version (SPEC.md: record N adds episode N - 1 with its
-    blocks [file, offset, size, raw, begin, end, crc]; file indices count the files added by
-    records 1..N)."""
-    files = [f for v in range(1, episode + 2) for f in log_record(path, v)["files"]]
-    record = log_record(path, episode + 1)
-    file_index, offset, size, _, begin, end, _ = record["episodes"][0]["blocks"][stream][0]
-    data = path / "data" / files[file_index]
-    raw = bytearray(data.read_bytes())
-    raw[offset + size // 2] ^= 0x40
-    data.write_bytes(bytes(raw))
-    return begin, end
 
 
 def test_corrupted_chunk_names_episode_and_stream(synthetic_copy):
