@@ -157,18 +157,22 @@ class Episode:
 
     @property
     def dataset(self) -> Dataset:
+        """The Dataset this episode belongs to."""
         return self._ds
 
     @property
     def index(self) -> int:
+        """Position in the dataset, 0-based."""
         return self._index
 
     @property
     def key(self) -> str:
+        """The writer's unique, stable id of the episode (e.g. the source file)."""
         return self._ds._episode_key(self._index)
 
     @property
     def num_steps(self) -> int:
+        """Steps in the episode (every stream of it holds this many)."""
         return self._ds._episode_num_steps(self._index)
 
     length = num_steps
@@ -178,20 +182,24 @@ class Episode:
 
     @property
     def metadata(self) -> Dict[str, Any]:
+        """The episode's metadata as a new dict (source, robot, success, ...)."""
         return self._ds._episode_metadata(self._index)
 
     @property
     def cameras(self) -> Dict[str, "_pmp.Intrinsics"]:
+        """{camera name: pmp.Intrinsics (pixels)} recorded for this episode."""
         return self._ds._episode_cameras(self._index)
 
     intrinsics = cameras
 
     @property
     def language(self) -> List["_pmp.LanguageSegment"]:
+        """Language annotations: pmp.LanguageSegment over steps [start, end)."""
         return self._ds._episode_language(self._index)
 
     @property
     def streams(self) -> List[str]:
+        """Names of the streams this episode holds, in name order."""
         return self._ds._episode_streams(self._index)
 
     def __contains__(self, stream: object) -> bool:
@@ -252,26 +260,32 @@ class StreamView:
 
     @property
     def name(self) -> str:
+        """The stream's name."""
         return self._name
 
     @property
     def info(self) -> "_pmp.StreamInfo":
+        """The stream's declaration (dtype, per-step shape, codec, filter, attrs)."""
         return self._info
 
     @property
     def dtype(self) -> np.dtype:
+        """numpy.dtype of the arrays a read returns."""
         return self._info.dtype
 
     @property
     def step_shape(self) -> tuple:
+        """Shape of one step."""
         return self._info.shape
 
     @property
     def shape(self) -> tuple:
+        """(num_steps, *step_shape): the shape of np.asarray(view)."""
         return (self._steps,) + tuple(self._info.shape)
 
     @property
     def ndim(self) -> int:
+        """1 + len(step_shape)."""
         return 1 + len(self._info.shape)
 
     def __len__(self) -> int:

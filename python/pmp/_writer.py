@@ -104,6 +104,7 @@ class EpisodeWriter:
 
     @property
     def finished(self) -> bool:
+        """True after finish()."""
         return self._w.finished
 
     def append(self, data: Union[Mapping[str, Any], str], array: Any = None) -> None:

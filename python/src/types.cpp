@@ -48,20 +48,28 @@ Attributes (read-only):
   step_bytes     bytes of one step, uncompressed
   step_elements  elements of one step (the product of shape)
 )doc")
-      .def_readonly("name", &formats::StreamSpec::name)
-      .def_property_readonly("dtype",
-                             [](const formats::StreamSpec& s) { return to_numpy(s.dtype); })
-      .def_property_readonly("shape",
-                             [](const formats::StreamSpec& s) { return shape_tuple(s.shape); })
+      .def_readonly("name", &formats::StreamSpec::name, "Stream name, e.g. 'rgb/static'.")
       .def_property_readonly(
-          "codec", [](const formats::StreamSpec& s) { return formats::codec_name(s.codec); })
-      .def_readonly("level", &formats::StreamSpec::level)
+          "dtype", [](const formats::StreamSpec& s) { return to_numpy(s.dtype); },
+          "numpy.dtype of the elements.")
       .def_property_readonly(
-          "filter", [](const formats::StreamSpec& s) { return formats::filter_name(s.filter); })
-      .def_property_readonly("attrs",
-                             [](const formats::StreamSpec& s) { return to_python(s.attrs); })
-      .def_property_readonly("step_bytes", &formats::StreamSpec::step_bytes)
-      .def_property_readonly("step_elements", &formats::StreamSpec::step_elements)
+          "shape", [](const formats::StreamSpec& s) { return shape_tuple(s.shape); },
+          "Per-step shape (tuple of int); () for a scalar per step.")
+      .def_property_readonly(
+          "codec", [](const formats::StreamSpec& s) { return formats::codec_name(s.codec); },
+          "Codec: 'none', 'zstd', 'lz4', 'png' or 'jpeg'.")
+      .def_readonly("level", &formats::StreamSpec::level,
+                    "zstd level or JPEG quality (meaningless for other codecs).")
+      .def_property_readonly(
+          "filter", [](const formats::StreamSpec& s) { return formats::filter_name(s.filter); },
+          "Filter: 'none', 'shuffle', 'delta' or 'delta+shuffle'.")
+      .def_property_readonly(
+          "attrs", [](const formats::StreamSpec& s) { return to_python(s.attrs); },
+          "The declaration's attrs (dict), e.g. {'depth_scale': 0.001} (metres per unit).")
+      .def_property_readonly("step_bytes", &formats::StreamSpec::step_bytes,
+                             "Bytes of one step, uncompressed.")
+      .def_property_readonly("step_elements", &formats::StreamSpec::step_elements,
+                             "Elements of one step (the product of shape).")
       .def("__repr__", [](const formats::StreamSpec& s) {
         return "StreamInfo('" + s.name + "', " + std::string(formats::dtype_name(s.dtype)) + ", " +
                shape_text(s.shape) + ", codec='" + std::string(formats::codec_name(s.codec)) +
@@ -111,23 +119,31 @@ Intrinsics(fx, fy, cx, cy, width, height, distortion_model="none", distortion=[]
           py::arg("K"), py::arg("width"), py::arg("height"), py::arg("convention") = "opencv",
           "Intrinsics from a 3x3 camera matrix K (pixels; skew ignored) and the image size in "
           "pixels.")
-      .def_readwrite("fx", &formats::Intrinsics::fx)
-      .def_readwrite("fy", &formats::Intrinsics::fy)
-      .def_readwrite("cx", &formats::Intrinsics::cx)
-      .def_readwrite("cy", &formats::Intrinsics::cy)
-      .def_readwrite("width", &formats::Intrinsics::width)
-      .def_readwrite("height", &formats::Intrinsics::height)
-      .def_readwrite("distortion_model", &formats::Intrinsics::distortion_model)
-      .def_readwrite("distortion", &formats::Intrinsics::distortion)
-      .def_readwrite("convention", &formats::Intrinsics::convention)
-      .def_property_readonly("K",
-                             [](const formats::Intrinsics& k) {
-                               py::array_t<double> K({3, 3});
-                               auto w = K.mutable_unchecked<2>();
-                               const double v[9] = {k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1};
-                               for (int i = 0; i < 9; ++i) w(i / 3, i % 3) = v[i];
-                               return K;
-                             })
+      .def_readwrite("fx", &formats::Intrinsics::fx, "Focal length along x, pixels.")
+      .def_readwrite("fy", &formats::Intrinsics::fy, "Focal length along y, pixels.")
+      .def_readwrite("cx", &formats::Intrinsics::cx,
+                     "Principal point x, pixels (pixel centres at integer coordinates).")
+      .def_readwrite("cy", &formats::Intrinsics::cy, "Principal point y, pixels.")
+      .def_readwrite("width", &formats::Intrinsics::width, "Image width, pixels.")
+      .def_readwrite("height", &formats::Intrinsics::height, "Image height, pixels.")
+      .def_readwrite("distortion_model", &formats::Intrinsics::distortion_model,
+                     "'none' or 'plumb_bob' (OpenCV k1 k2 p1 p2 k3 ...).")
+      .def_readwrite("distortion", &formats::Intrinsics::distortion,
+                     "Distortion coefficients in OpenCV order (list of float).")
+      .def_readwrite("convention", &formats::Intrinsics::convention,
+                     "Camera axes: 'opencv' (x right, y down, z forward) or 'opengl' (x right, "
+                     "y up, looking along -z).")
+      .def_property_readonly(
+          "K",
+          [](const formats::Intrinsics& k) {
+            py::array_t<double> K({3, 3});
+            auto w = K.mutable_unchecked<2>();
+            const double v[9] = {k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1};
+            for (int i = 0; i < 9; ++i) w(i / 3, i % 3) = v[i];
+            return K;
+          },
+          "The 3x3 camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] "
+          "(float64, pixels; a new array).")
       .def("to_dict", &intrinsics_dict, "The fields as a dict (the JSON the format stores).")
       .def(py::self == py::self)
       .def("__repr__", [](const formats::Intrinsics& k) {
@@ -157,16 +173,19 @@ LanguageSegment(start, end, text, task="", embedding=None)
            }),
            py::arg("start"), py::arg("end"), py::arg("text"), py::arg("task") = "",
            py::arg("embedding") = py::none())
-      .def_readwrite("start", &formats::LanguageSegment::start)
-      .def_readwrite("end", &formats::LanguageSegment::end)
-      .def_readwrite("text", &formats::LanguageSegment::text)
-      .def_readwrite("task", &formats::LanguageSegment::task)
+      .def_readwrite("start", &formats::LanguageSegment::start, "First step, inclusive.")
+      .def_readwrite("end", &formats::LanguageSegment::end, "Last step, exclusive.")
+      .def_readwrite("text", &formats::LanguageSegment::text,
+                     "The instruction, e.g. 'open the drawer'.")
+      .def_readwrite("task", &formats::LanguageSegment::task,
+                     "Task name, e.g. 'open_drawer' ('' if none).")
       .def_property(
           "embedding",
           [](const formats::LanguageSegment& s) {
             return py::array_t<float>(py::ssize_t(s.embedding.size()), s.embedding.data());
           },
-          [](formats::LanguageSegment& s, std::vector<float> e) { s.embedding = std::move(e); })
+          [](formats::LanguageSegment& s, std::vector<float> e) { s.embedding = std::move(e); },
+          "Sentence embedding, float32 (E,) (empty if none); assign any float sequence.")
       .def(py::self == py::self)
       .def("__repr__", [](const formats::LanguageSegment& s) {
         return "LanguageSegment(" + std::to_string(s.start) + ", " + std::to_string(s.end) + ", '" +

@@ -14,6 +14,16 @@ test -f "$scratch/prefix/include/pmp/evaluate/client.hpp" || { echo "no serve he
 if grep -rlE "torch/|mujoco" "$scratch/prefix/include" > "$scratch/leaks"; then
   echo "installed headers include LibTorch or MuJoCo:"; cat "$scratch/leaks"; exit 1
 fi
+# The Python package, where the build has one (PMP_PYTHON): it imports from the prefix alone.
+if compgen -G "$build/python/pmp/_pmp*.so" > /dev/null; then
+  module=$(find "$scratch/prefix" -name "_pmp*.so" | head -n1)
+  [ -n "$module" ] || { echo "the Python module _pmp was not installed"; exit 1; }
+  site=$(dirname "$(dirname "$module")")
+  python=$(sed -n 's/^Python3_EXECUTABLE:FILEPATH=//p' "$build/CMakeCache.txt")
+  (cd "$scratch" && PYTHONPATH="$site" "${python:-/usr/bin/python3}" -c \
+    "import pmp, sys; sys.exit(0 if pmp.__file__.startswith('$site') else 1)") ||
+    { echo "the installed Python package does not import from $site"; exit 1; }
+fi
 launcher=()
 command -v ccache > /dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S "$src/tests/install/external" -B "$scratch/build" -G Ninja -DCMAKE_BUILD_TYPE=Release \
