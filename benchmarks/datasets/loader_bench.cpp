@@ -343,7 +343,8 @@ std::string LoaderBenchReport::table() const {
 pmp::Result<LoaderBenchReport> run_loader_bench(const LoaderBenchOptions& o) {
   WorkDir dir(o.dir);
   const fs::path path = dir.path / ("calvin-like-" + o.rgb_codec);
-  if (!fs::exists(path / "versions")) PMP_RETURN_IF_ERROR(write_calvin_like(path, o));
+  // Reused when a previous run (--dir) committed it (format 2 keeps log/, not versions/).
+  if (formats::list_versions(path).empty()) PMP_RETURN_IF_ERROR(write_calvin_like(path, o));
   LoaderBenchReport r;
   r.batch = o.batch;
   r.rgb_codec = o.rgb_codec;
