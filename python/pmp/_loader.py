@@ -38,6 +38,9 @@ class Loader(_pmp.Loader):
         self.close()
 
     def __repr__(self) -> str:
-        c = self.config
+        try:
+            c = self.config
+        except ValueError:
+            return "<pmp.Loader (closed)>"
         return (f"<pmp.Loader batch {c['batch_size']}, {self.batches_per_epoch} batches per "
                 f"epoch, rank {c['rank']} of {c['world_size']}>")

@@ -206,6 +206,15 @@ py::object to_python(const nlohmann::json& json) { return json_to_python(json); 
 py::object to_python(const nlohmann::ordered_json& json) { return json_to_python(json); }
 
 nlohmann::json from_python(py::handle value, const std::string& what) {
+  // Nesting this deep is a container holding itself (or not JSON anyone writes): refuse it
+  // instead of recursing until the stack overflows.
+  static thread_local int depth = 0;
+  struct Nesting {
+    Nesting() { ++depth; }
+    ~Nesting() { --depth; }
+  } nesting;
+  if (depth > 256)
+    raise(StatusCode::kInvalidArgument, what + ": nested more than 256 levels (a cycle?)");
   if (value.is_none()) return nullptr;
   PyObject* o = value.ptr();
   if (PyBool_Check(o)) return o == Py_True;

@@ -17,6 +17,11 @@ struct PyLoader {
   std::unique_ptr<Loader> loader;
   std::string meta_prefix;
   bool done = false;
+
+  const Loader& get() const {
+    if (!loader) raise(StatusCode::kInvalidArgument, "loader is closed");
+    return *loader;
+  }
 };
 
 nlohmann::json json_argument(py::handle value, const char* what) {
@@ -106,7 +111,7 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
              }
              PyLoader self{check(std::move(l)), std::move(meta_prefix)};
              for (const char* meta : {"episode", "step", "text", "task"})
-               for (const auto& k : self.loader->layout())
+               for (const auto& k : self.get().layout())
                  if (k.key == self.meta_prefix + meta ||
                      k.key + "_is_pad" == self.meta_prefix + meta)
                    raise(StatusCode::kInvalidArgument,
@@ -134,22 +139,18 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
           },
           "The next batch (blocks until it is ready; the GIL is released while waiting).")
       .def(
-          "state",
-          [](const PyLoader& self) {
-            if (!self.loader) raise(StatusCode::kInvalidArgument, "loader is closed");
-            return to_python(self.loader->position().to_json());
-          },
+          "state", [](const PyLoader& self) { return to_python(self.get().position().to_json()); },
           "The position after the last batch delivered: {'seed', 'epoch', 'sample_in_epoch'}. "
           "Loader(dataset, config, state=that) continues with the next batch. At a batch "
           "boundary every rank has the same state.")
       .def_property_readonly(
-          "config", [](const PyLoader& self) { return to_python(self.loader->config().to_json()); },
+          "config", [](const PyLoader& self) { return to_python(self.get().config().to_json()); },
           "The full configuration in use (every field, as LoaderConfig::to_json writes it).")
       .def_property_readonly(
           "layout",
           [](const PyLoader& self) {
             py::list out;
-            for (const auto& k : self.loader->layout()) {
+            for (const auto& k : self.get().layout()) {
               py::dict d;
               d["key"] = k.key;
               d["dtype"] = to_numpy(k.dtype);
@@ -164,26 +165,24 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
           "relative to the sample's step), step_shape, on_the_fly (a point map computed from "
           "depth).")
       .def_property_readonly(
-          "samples_per_epoch",
-          [](const PyLoader& self) { return self.loader->samples_per_epoch(); },
+          "samples_per_epoch", [](const PyLoader& self) { return self.get().samples_per_epoch(); },
           "Samples of this rank per epoch.")
       .def_property_readonly(
-          "total_samples", [](const PyLoader& self) { return self.loader->total_samples(); },
+          "total_samples", [](const PyLoader& self) { return self.get().total_samples(); },
           "Samples of all ranks per epoch.")
       .def_property_readonly(
-          "batches_per_epoch",
-          [](const PyLoader& self) { return self.loader->batches_per_epoch(); },
+          "batches_per_epoch", [](const PyLoader& self) { return self.get().batches_per_epoch(); },
           "Batches of this rank per epoch.")
       .def(
           "normalization",
-          [](const PyLoader& self) { return to_python(self.loader->normalization().to_json()); },
+          [](const PyLoader& self) { return to_python(self.get().normalization().to_json()); },
           "The normalisers applied to the batches: {key: {'mode', 'normalizer'}} (the JSON a "
           "training checkpoint stores).")
       .def(
           "unnormalize",
           [](const PyLoader& self, const std::string& key,
              py::array_t<float, py::array::c_style | py::array::forcecast> values) {
-            const auto& n = self.loader->normalization();
+            const auto& n = self.get().normalization();
             py::array_t<float> out(
                 std::vector<py::ssize_t>(values.shape(), values.shape() + values.ndim()));
             std::memcpy(out.mutable_data(), values.data(), size_t(values.size()) * sizeof(float));
@@ -202,7 +201,7 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
       .def(
           "stats",
           [](const PyLoader& self) {
-            const auto s = self.loader->stats();
+            const auto s = self.get().stats();
             py::dict d;
             d["batches"] = s.batches;
             d["samples"] = s.samples;

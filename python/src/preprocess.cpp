@@ -314,8 +314,10 @@ that touch no valid pixel stay 0. The GIL is released.
         py::array a = py::array::ensure(frames, py::array::c_style);
         if (!a || a.ndim() < 3)
           raise(StatusCode::kInvalidArgument, "frames must have shape (T, H, W, ...)");
-        if (width < 1 || height < 1)
-          raise(StatusCode::kInvalidArgument, "width and height must be >= 1");
+        if (width < 1 || height < 1 || a.shape(1) < 1 || a.shape(2) < 1)
+          raise(StatusCode::kInvalidArgument,
+                "source and destination sizes must be >= 1 pixel, got " + shape_of(a) + " -> " +
+                    std::to_string(width) + "x" + std::to_string(height));
         size_t pixel = size_t(a.itemsize());
         for (py::ssize_t i = 3; i < a.ndim(); ++i) pixel *= size_t(a.shape(i));
         std::vector<py::ssize_t> shape(a.shape(), a.shape() + a.ndim());

@@ -136,3 +136,14 @@ def test_corrupt_chunk_stops_the_loader_with_corrupt_data_error(synthetic_copy):
         with pytest.raises(pmp.CorruptDataError, match=r"episode 1 .*stream 'rgb/static'"):
             for _ in loader:
                 pass
+
+
+def test_a_closed_loader_raises_instead_of_crashing(synthetic):
+    loader = pmp.Loader(synthetic, CONFIG)
+    loader.close()
+    for use in (lambda: loader.config, lambda: loader.layout, loader.state,
+                lambda: loader.batches_per_epoch, loader.normalization, loader.stats,
+                lambda: loader.unnormalize("actions", [0.0])):
+        with pytest.raises(ValueError, match="closed"):
+            use()
+    assert list(loader) == [] and "closed" in repr(loader)

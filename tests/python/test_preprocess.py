@@ -77,6 +77,8 @@ def test_unproject_formula_and_uint16():
     assert (points[~mask] == 0).all()
     with pytest.raises(ValueError, match="intrinsics are for 4x2"):
         pmp.unproject(np.zeros((3, 4), np.float32), k)
+    with pytest.raises(ValueError, match=">= 1 pixel"):
+        pmp.resize_nearest(np.zeros((1, 0, 4), np.uint8), 2, 2)  # nothing to take pixels from
 
 
 @pytest.fixture(scope="module")

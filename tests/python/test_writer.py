@@ -238,6 +238,12 @@ def test_conversions_and_shape_checks(tmp_path):
             w.declare_stream("y", np.float32, (1,), codec="gzip")
         with pytest.raises(ValueError, match="dtype"):
             w.declare_stream("z", np.complex64, (1,))
+        cycle = {}
+        cycle["self"] = cycle
+        with pytest.raises(ValueError, match="nested"):
+            w.set_attrs(cycle)
+        with pytest.raises(ValueError, match="not JSON"):
+            w.set_attrs({"when": object()})
     ds = pmp.Dataset(tmp_path / "ds")
     assert ds.episodes.keys() == ["e"]
     np.testing.assert_array_equal(ds.read("e", "u8"), [[3, 255], [1, 2], [1, 0]])
