@@ -14,7 +14,8 @@ namespace fs = std::filesystem;
 using datasets::Loader;
 
 struct PyLoader {
-  std::unique_ptr<Loader> loader;
+  // Shared: a next() waiting without the GIL keeps the loader alive if another thread closes it.
+  std::shared_ptr<Loader> loader;
   std::string meta_prefix;
   bool done = false;
 
@@ -126,10 +127,11 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
           "__next__",
           [](PyLoader& self) -> py::dict {
             if (self.done || !self.loader) throw py::stop_iteration();
+            const std::shared_ptr<Loader> loader = self.loader;
             std::optional<datasets::Batch> batch;
             {
               py::gil_scoped_release release;
-              batch = self.loader->next();  // LoaderError -> the pmp exception of its code
+              batch = loader->next();  // LoaderError -> the pmp exception of its code
             }
             if (!batch) {
               self.done = true;
@@ -218,8 +220,9 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
       .def(
           "close",
           [](PyLoader& self) {
-            py::gil_scoped_release release;  // joins the worker threads
-            self.loader.reset();
+            std::shared_ptr<Loader> loader = std::move(self.loader);
+            py::gil_scoped_release release;  // joins the worker threads (unless a next() of
+            loader.reset();                  // another thread still holds it)
           },
           "Stops and joins the worker threads. Iteration ends.");
 }

@@ -249,3 +249,31 @@ def test_conversions_and_shape_checks(tmp_path):
     np.testing.assert_array_equal(ds.read("e", "u8"), [[3, 255], [1, 2], [1, 0]])
     np.testing.assert_array_equal(ds.read("e", "f32"), np.float32([[1, 2.5], [0.1, 0.2], [3, 4]]))
     np.testing.assert_array_equal(ds.read("e", "t"), [7, 8, 9])
+
+
+def test_threads_write_episodes_of_one_writer_in_parallel(tmp_path):
+    import threading
+    rng = np.random.default_rng(3)
+    data = {f"t{i}": rng.integers(0, 255, (12, 32, 32, 3), dtype=np.uint8) for i in range(4)}
+    errors = []
+    with pmp.DatasetWriter(tmp_path / "ds", chunk_bytes=8000) as w:
+        w.declare_stream("rgb/cam", np.uint8, (32, 32, 3), codec="png")
+
+        def write(key):
+            try:
+                with w.episode(key) as ep:
+                    for frame in data[key]:  # PNG encoding runs without the GIL
+                        ep.append({"rgb/cam": frame})
+            except Exception as e:  # noqa: BLE001 -- reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=write, args=(k,)) for k in data]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert not errors
+    ds = pmp.Dataset(tmp_path / "ds")
+    assert sorted(ds.episodes.keys()) == sorted(data) and ds.verify() == []
+    for key, frames in data.items():
+        np.testing.assert_array_equal(ds.read(key, "rgb/cam"), frames)
