@@ -10,9 +10,10 @@ PNG 200x200 and 84x84, stored point maps, state, action chunk 10) in DIR/calvin-
 times the C++
 reader; then the same loader configuration (case_config in benchmarks/datasets/
 loader_bench.cpp: chunk-buffer shuffle, prefetch max(2, 2 x workers), the same cache) is timed
-through pmp.Loader, with the same warm-up and number of timed batches, and once more with each
-batch turned into torch tensors (pmp.torch.to_torch, no copy) when torch is installed. The
-cases run in interleaved rounds (--repeat) and the median round of each is reported.
+through pmp.Loader, with the same warm-up and number of timed batches (copies, and views with
+copy=False), and once more with each batch of copies turned into torch tensors
+(pmp.torch.to_torch, no further copy) when torch is installed. The cases run in interleaved
+rounds (--repeat) and the median round of each is reported.
 """
 
 import argparse
@@ -51,13 +52,13 @@ def median_case(runs):
     return sorted(runs, key=lambda r: r["samples_per_s"])[len(runs) // 2]
 
 
-def python_bench(args, directory, convert=None):
+def python_bench(args, directory, convert=None, copy=True):
     config = {"observations": OBSERVATIONS, "action": "actions", "action_chunk": 10,
               "batch_size": args.batch, "workers": args.workers,
               "prefetch_batches": max(2, 2 * args.workers),
               "cache_bytes": int(args.cache_mib * (1 << 20)), "shuffle": "chunk_buffer",
               "epochs": 0, "pointmaps": "stored"}
-    with pmp.Loader(directory, config) as loader:
+    with pmp.Loader(directory, config, copy=copy) as loader:
         it = iter(loader)
         for _ in range(config["prefetch_batches"] + args.workers + 2):  # as the C++ warm-up
             next(it)
@@ -96,7 +97,7 @@ def main():
         to_torch = pmp.torch.to_torch
     except ImportError:
         to_torch = None
-    cpp_runs, py_runs, torch_runs = [], [], []
+    cpp_runs, py_runs, view_runs, torch_runs = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="pmp-py-loader-bench-") as tmp:
         directory = args.dir or os.path.join(tmp, "ds")
         # pmp bench loader keeps its dataset in a subdirectory named after the RGB codec; the
@@ -107,20 +108,24 @@ def main():
             report, case = cpp_bench(args, directory)
             cpp_runs.append(case)
             py_runs.append(python_bench(args, data))
+            view_runs.append(python_bench(args, data, copy=False))
             if to_torch:
                 torch_runs.append(python_bench(args, data, to_torch))
-    cpp, py = median_case(cpp_runs), median_case(py_runs)
+    cpp, py, views = median_case(cpp_runs), median_case(py_runs), median_case(view_runs)
     torch_case = median_case(torch_runs) if torch_runs else None
     result = {"batch": args.batch, "workers": args.workers, "cores": os.cpu_count(),
               "repeat": args.repeat,
               "all_samples_per_s": {"cpp": [round(r["samples_per_s"]) for r in cpp_runs],
                                     "python": [round(r["samples_per_s"]) for r in py_runs],
+                                    "python_views": [round(r["samples_per_s"])
+                                                     for r in view_runs],
                                     "python_torch": [round(r["samples_per_s"])
                                                      for r in torch_runs]},
               "sample_mb": report["sample_mb"], "samples_per_epoch": report["samples_per_epoch"],
               "cpp": {k: cpp[k] for k in ("samples_per_s", "mb_per_s", "cpu_ms_per_sample")},
-              "python": py, "python_torch": torch_case,
-              "python_vs_cpp": py["samples_per_s"] / cpp["samples_per_s"]}
+              "python": py, "python_views": views, "python_torch": torch_case,
+              "python_vs_cpp": py["samples_per_s"] / cpp["samples_per_s"],
+              "python_views_vs_cpp": views["samples_per_s"] / cpp["samples_per_s"]}
     if args.json:
         print(json.dumps(result, indent=2))
         return
@@ -129,14 +134,16 @@ def main():
           f"median of {args.repeat} interleaved rounds")
     print(f"  {'case':<38} {'samples/s':>10} {'MB/s':>8} {'CPU ms/smp':>11}")
     rows = [("C++ loader (pmp bench loader)", result["cpp"]),
-            ("Python pmp.Loader (NumPy copies)", py)]
+            ("Python pmp.Loader (NumPy copies)", py),
+            ("Python pmp.Loader(copy=False) (views)", views)]
     if torch_case:
         rows.append(("Python pmp.Loader + torch.from_numpy", torch_case))
     for name, r in rows:
         print(f"  {name:<38} {r['samples_per_s']:>10.0f} {r['mb_per_s']:>8.0f} "
               f"{r['cpu_ms_per_sample']:>11.2f}")
-    print(f"  Python / C++: {result['python_vs_cpp']:.2f} (every round, samples/s: "
-          f"{json.dumps(result['all_samples_per_s'])})")
+    print(f"  Python / C++: {result['python_vs_cpp']:.2f} (copies), "
+          f"{result['python_views_vs_cpp']:.2f} (views); every round, samples/s: "
+          f"{json.dumps(result['all_samples_per_s'])}")
 
 
 if __name__ == "__main__":

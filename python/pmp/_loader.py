@@ -10,15 +10,17 @@ from . import _pmp
 class Loader(_pmp.Loader):
     """The streaming training reader (datasets::Loader) as an iterator of batches.
 
-    Loader(dataset, config=None, state=None, meta_prefix="")
+    Loader(dataset, config=None, state=None, meta_prefix="", copy=True)
 
       dataset  the dataset directory
       config   the trainer's "loader" configuration as a dict or JSON text
                (datasets::LoaderConfig::from_json; absent fields keep their defaults; unknown
                ones are errors). Sharding: "world_size" and "rank".
       state    a dict from state() to resume right after the batch it was taken at
+      copy     False: arrays are views of the loader's batch buffer instead of copies (one
+               memcpy per key saved); the buffer is reused once every array of it is gone
 
-    for batch in loader: batch is a dict of NumPy arrays (copies), e.g.
+    for batch in loader: batch is a dict of NumPy arrays, e.g.
       batch["rgb/static"]         uint8 (B, history, H, W, 3)
       batch["pointmap/static"]    float32 (B, history, H, W, 3), metres (or normalised)
       batch["actions"]            float32 (B, action_chunk, A)

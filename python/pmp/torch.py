@@ -42,7 +42,7 @@ class PmpIterableDataset(IterableDataset):
     dtypes and shapes).
 
     PmpIterableDataset(dataset, config=None, state=None, *, rank=None, world_size=None,
-                       per_epoch=True, meta_prefix="")
+                       per_epoch=True, meta_prefix="", copy=True)
 
       dataset    the dataset directory
       config     the trainer's loader configuration (dict or JSON text, as for pmp.Loader)
@@ -53,6 +53,7 @@ class PmpIterableDataset(IterableDataset):
                  of that epoch (so `for epoch ...: for batch in loader` works, and ends once
                  config["epochs"] epochs are done, if set); False: one iteration runs the loader
                  as configured (config["epochs"], 0 = endless)
+      copy       False: tensors share the loader's batch buffers (no copy; see pmp.Loader)
 
     Iterating again continues after the last batch delivered. state_dict() /
     load_state_dict() save and restore that position (a resumed run gets the batches the
@@ -62,7 +63,7 @@ class PmpIterableDataset(IterableDataset):
     def __init__(self, dataset: Any, config: Union[Mapping[str, Any], str, None] = None,
                  state: Optional[Mapping[str, Any]] = None, *, rank: Optional[int] = None,
                  world_size: Optional[int] = None, per_epoch: bool = True,
-                 meta_prefix: str = ""):
+                 meta_prefix: str = "", copy: bool = True):
         super().__init__()
         if isinstance(config, str):
             import json
@@ -71,6 +72,7 @@ class PmpIterableDataset(IterableDataset):
         self.config = dict(config or {})
         self.per_epoch = per_epoch
         self.meta_prefix = meta_prefix
+        self.copy = copy
         self._rank, self._world = rank, world_size
         self._state = dict(state) if state is not None else None
 
@@ -86,7 +88,8 @@ class PmpIterableDataset(IterableDataset):
     def _loader(self) -> Loader:
         config = dict(self.config)
         config["rank"], config["world_size"] = self.shard()
-        return Loader(self.dataset, config, state=self._state, meta_prefix=self.meta_prefix)
+        return Loader(self.dataset, config, state=self._state, meta_prefix=self.meta_prefix,
+                      copy=self.copy)
 
     def __iter__(self) -> Iterator[Dict[str, Any]]:
         info = get_worker_info()

@@ -17,6 +17,7 @@ struct PyLoader {
   // Shared: a next() waiting without the GIL keeps the loader alive if another thread closes it.
   std::shared_ptr<Loader> loader;
   std::string meta_prefix;
+  bool copy = true;
   bool done = false;
 
   const Loader& get() const {
@@ -36,21 +37,31 @@ nlohmann::json json_argument(py::handle value, const char* what) {
   return from_python(value, what);
 }
 
-/// The batch as a dict: every tensor as a new array, plus the samples' episodes, steps,
-/// instructions and tasks under "<prefix>episode", "<prefix>step", "<prefix>text",
-/// "<prefix>task".
-py::dict to_dict(const datasets::Batch& batch, const std::string& prefix) {
-  std::vector<std::pair<const datasets::Tensor*, py::array>> copies;
+/// The batch as a dict: every tensor as a new array (copy) or as a view of the batch's storage
+/// (kept alive by the arrays), plus the samples' episodes, steps, instructions and tasks under
+/// "<prefix>episode", "<prefix>step", "<prefix>text", "<prefix>task".
+py::dict to_dict(const datasets::Batch& batch, const std::string& prefix, bool copy) {
   py::dict d;
-  for (const auto& [key, t] : batch.tensors) {
-    std::vector<py::ssize_t> shape(t.shape.begin(), t.shape.end());
-    py::array a(to_numpy(t.dtype), shape);
-    d[py::str(key)] = a;
-    copies.emplace_back(&t, a);
-  }
-  std::vector<void*> targets;
-  for (auto& [t, a] : copies) targets.push_back(a.mutable_data());
-  {
+  if (!copy) {
+    // One capsule holds a reference to the storage; every array's base is the capsule, so the
+    // loader recycles the buffer once the last array is gone (its pool outlives nothing:
+    // the storage's deleter frees the buffer if the loader was destroyed first).
+    auto* keep = new std::shared_ptr<void>(batch.storage);
+    py::capsule owner(keep, [](void* p) { delete static_cast<std::shared_ptr<void>*>(p); });
+    for (const auto& [key, t] : batch.tensors) {
+      std::vector<py::ssize_t> shape(t.shape.begin(), t.shape.end());
+      d[py::str(key)] = py::array(to_numpy(t.dtype), shape, {}, t.data, owner);
+    }
+  } else {
+    std::vector<std::pair<const datasets::Tensor*, py::array>> copies;
+    for (const auto& [key, t] : batch.tensors) {
+      std::vector<py::ssize_t> shape(t.shape.begin(), t.shape.end());
+      py::array a(to_numpy(t.dtype), shape);
+      d[py::str(key)] = a;
+      copies.emplace_back(&t, a);
+    }
+    std::vector<void*> targets;
+    for (auto& [t, a] : copies) targets.push_back(a.mutable_data());
     py::gil_scoped_release release;  // the copies are most of a batch's cost on this side
     for (size_t i = 0; i < copies.size(); ++i)
       std::memcpy(targets[i], copies[i].first->data, copies[i].first->bytes);
@@ -77,7 +88,7 @@ assemble samples (observation history, action chunks, pad masks, language, on-th
 maps, augmentation, normalisation) and collate batches, delivered in the epoch's order
 whatever the number of workers.
 
-Loader(dataset, config=None, state=None, meta_prefix="")
+Loader(dataset, config=None, state=None, meta_prefix="", copy=True)
 
   dataset  the dataset directory
   config   the trainer's "loader" configuration (datasets::LoaderConfig::from_json): a dict or
@@ -87,8 +98,11 @@ Loader(dataset, config=None, state=None, meta_prefix="")
            world_size 1, rank 0). Unknown fields are errors naming the field.
   state    a dict from state(): resumes after the last batch that state was taken at
   meta_prefix  prefix of the non-tensor keys of a batch (see below)
+  copy     True: every array is a copy; False: the arrays are views of the loader's batch
+           buffer (no copy), which the loader reuses only once every array of the batch is
+           gone. Views save a memcpy per key; holding many batches costs a buffer each.
 
-Iterating gives one dict per batch (B samples), arrays copied out of the loader:
+Iterating gives one dict per batch (B samples):
   "<key>"         the stream at the key's offsets, (B, steps, *step_shape); integer streams
                   keep their dtype (images stay uint8), float16/float64 streams and uint16
                   depth become float32 (metres for depth and point maps)
@@ -100,7 +114,7 @@ Iteration ends after config["epochs"] epochs (never with epochs 0). Errors (a co
 raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops then.
 )doc")
       .def(py::init([](const fs::path& dataset, py::handle config, py::handle state,
-                       std::string meta_prefix) {
+                       std::string meta_prefix, bool copy) {
              auto cfg = check(datasets::LoaderConfig::from_json(json_argument(config, "config")));
              std::optional<datasets::Position> start;
              if (!state.is_none())
@@ -110,7 +124,7 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
                py::gil_scoped_release release;
                l = Loader::open(dataset, cfg, start);
              }
-             PyLoader self{check(std::move(l)), std::move(meta_prefix)};
+             PyLoader self{check(std::move(l)), std::move(meta_prefix), copy};
              for (const char* meta : {"episode", "step", "text", "task"})
                for (const auto& k : self.get().layout())
                  if (k.key == self.meta_prefix + meta ||
@@ -121,7 +135,7 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
              return self;
            }),
            py::arg("dataset"), py::arg("config") = py::none(), py::arg("state") = py::none(),
-           py::arg("meta_prefix") = "")
+           py::arg("meta_prefix") = "", py::arg("copy") = true)
       .def("__iter__", [](py::object self) { return self; })
       .def(
           "__next__",
@@ -137,7 +151,7 @@ raise pmp.CorruptDataError naming episode, stream and chunk; the loader stops th
               self.done = true;
               throw py::stop_iteration();
             }
-            return to_dict(*batch, self.meta_prefix);
+            return to_dict(*batch, self.meta_prefix, self.copy);
           },
           "The next batch (blocks until it is ready; the GIL is released while waiting).")
       .def(

@@ -147,3 +147,14 @@ def test_a_closed_loader_raises_instead_of_crashing(synthetic):
         with pytest.raises(ValueError, match="closed"):
             use()
     assert list(loader) == [] and "closed" in repr(loader)
+
+
+def test_zero_copy_batches_equal_the_copies_and_outlive_the_loader(synthetic):
+    copies, _ = batches(synthetic)
+    with pmp.Loader(synthetic, CONFIG, copy=False) as loader:
+        views = list(loader)  # every batch held: the loader allocates a buffer for each
+    assert len(views) == len(copies)
+    for v, c in zip(views, copies):
+        assert v["rgb/static"].base is not None and c["rgb/static"].base is None
+        same(v, c)  # still intact after the loader is gone
+    assert not np.shares_memory(views[0]["rgb/static"], views[1]["rgb/static"])
