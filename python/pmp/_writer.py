@@ -175,6 +175,8 @@ class DatasetWriter(_pmp.DatasetWriter):
                   commit_every_seconds=0, keep_versions=16, writer="pmp python")
 
       declare_stream(name, dtype, shape=(), codec="zstd", level=3, filter="none", attrs=None)
+      declare_streams({name: example (T, ...) array}, codecs=None): declares them all from
+          arrays, with conventional codecs (png for rgb/<cam>, shuffle for floats)
       episode(key, metadata=None, streams=None, cameras=None, language=None) -> EpisodeWriter
           a new episode over `streams` (default: every declared stream)
       write_episode(key, {stream: (T, ...) array}, metadata=None, ...) one call, one episode
@@ -208,6 +210,40 @@ class DatasetWriter(_pmp.DatasetWriter):
         return w
 
     begin_episode = episode
+
+    def declare_streams(self, arrays: Mapping[str, Any], *,
+                        codecs: Optional[Mapping[str, Any]] = None,
+                        one_step: bool = False) -> Dict[str, "_pmp.StreamInfo"]:
+        """Declares a stream for every array of `arrays` ({name: (T, *shape) array}, or one
+        step each with one_step=True), taking dtype and per-step shape from it, with the
+        codec SPEC.md's conventions suggest: "png" for rgb/<cam> uint8 (H, W, 3), zstd with
+        the shuffle filter for float streams, zstd with delta for int64 "timestamp", zstd
+        otherwise. `codecs` overrides per stream: {name: "lz4"} or {name: {"codec": ...,
+        "level": ..., "filter": ..., "attrs": {...}}}. Streams already declared are checked
+        to match. Returns {name: StreamInfo}."""
+        out = {}
+        for name, value in arrays.items():
+            a = np.asarray(value)
+            shape = a.shape if one_step else a.shape[1:]
+            spec = {"codec": "zstd", "level": 3, "filter": "none", "attrs": None}
+            if name.startswith("rgb/") and a.dtype == np.uint8 and len(shape) == 3 and (
+                    shape[2] == 3):
+                spec["codec"] = "png"
+            elif a.dtype.kind == "f":
+                spec["filter"] = "shuffle"
+            elif name == "timestamp" and a.dtype == np.int64:
+                spec["filter"] = "delta"
+            given = (codecs or {}).get(name)
+            if isinstance(given, str):
+                spec["codec"] = given
+                if given in ("png", "jpeg"):
+                    spec["filter"] = "none"
+            elif given is not None:
+                spec.update(given)
+            out[name] = self.declare_stream(name, a.dtype, shape, codec=spec["codec"],
+                                            level=spec["level"], filter=spec["filter"],
+                                            attrs=spec["attrs"])
+        return out
 
     def write_episode(self, key: str, data: Mapping[str, Any],
                       metadata: Optional[Mapping[str, Any]] = None, *,
