@@ -19,7 +19,8 @@ target_link_libraries(pmp_python_module PRIVATE pmp::formats pmp::preprocess pmp
 target_link_options(pmp_python_module PRIVATE -Wl,--exclude-libs,ALL)
 
 # The pure-Python files, copied next to the module (edits are picked up by the next build).
-set(PMP_PYTHON_FILES __init__.py __init__.pyi _dataset.py _writer.py _loader.py torch.py py.typed)
+set(PMP_PYTHON_FILES __init__.py __init__.pyi _dataset.py _writer.py _loader.py _policy.py torch.py
+                     py.typed)
 set(copied)
 foreach(f ${PMP_PYTHON_FILES})
   add_custom_command(OUTPUT ${PMP_PYTHON_BUILD_DIR}/pmp/${f}
@@ -44,3 +45,16 @@ set(PMP_PYTHON_INSTALL_DIR ${PMP_PYTHON_DEFAULT_INSTALL_DIR} CACHE STRING
 install(TARGETS pmp_python_module LIBRARY DESTINATION ${PMP_PYTHON_INSTALL_DIR}/pmp)
 list(TRANSFORM PMP_PYTHON_FILES PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/pmp/ OUTPUT_VARIABLE sources)
 install(FILES ${sources} DESTINATION ${PMP_PYTHON_INSTALL_DIR}/pmp)
+
+# pmp.Policy's module: a checkpoint's policy through evaluate::PolicyRunner (LibTorch), apart
+# from _pmp so that `import pmp` does not load LibTorch.
+if(PMP_WITH_TORCH)
+  pybind11_add_module(pmp_python_policy_module MODULE src/policy.cpp)
+  set_target_properties(pmp_python_policy_module PROPERTIES
+    OUTPUT_NAME _pmp_policy
+    LIBRARY_OUTPUT_DIRECTORY ${PMP_PYTHON_BUILD_DIR}/pmp)
+  target_link_libraries(pmp_python_policy_module PRIVATE pmp::inference pmp_warnings)
+  target_link_options(pmp_python_policy_module PRIVATE -Wl,--exclude-libs,ALL)
+  add_dependencies(pmp_python pmp_python_policy_module)
+  install(TARGETS pmp_python_policy_module LIBRARY DESTINATION ${PMP_PYTHON_INSTALL_DIR}/pmp)
+endif()

@@ -48,6 +48,7 @@ from ._pmp import (
 )
 from ._dataset import Dataset, Episode, Episodes, StreamView
 from ._loader import Loader
+from ._policy import Policy
 from ._writer import DatasetWriter, EpisodeWriter
 
 __version__ = _pmp.__version__
@@ -71,6 +72,7 @@ __all__ = [
     "LanguageSegment",
     "Loader",
     "NotFoundError",
+    "Policy",
     "StreamInfo",
     "StreamView",
     "fill_depth",
