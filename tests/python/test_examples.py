@@ -94,3 +94,67 @@ def test_hdf5_to_pmp_and_the_cli_pipeline(tmp_path):
     points, _ = pmp.unproject(ep["depth/cam"][:], ep.cameras["cam"], depth_scale=0.001)
     assert points.tobytes() == ep["pointmap/cam"][:].tobytes()
     assert pmp_inspect_json(out)["episodes"] == 2
+
+
+def lerobot_fixture(root: Path, lengths, fps=10.0):
+    """A LeRobot-style dataset (meta/ + per-episode tables, as .npz) written with NumPy: two
+    tasks, the second episode switching task half-way; returns its tables."""
+    rng = np.random.default_rng(3)
+    (root / "meta").mkdir(parents=True)
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    tasks = ["pick up the cube", "open the drawer"]
+    info = {"codebase_version": "v2.1", "fps": fps, "chunks_size": 1000,
+            "features": {"action": {"dtype": "float32", "shape": [7]},
+                         "observation.state": {"dtype": "float32", "shape": [8]},
+                         "observation.images.top": {"dtype": "image", "shape": [12, 16, 3]}}}
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    (root / "meta" / "tasks.jsonl").write_text(
+        "".join(json.dumps({"task_index": i, "task": t}) + "\n" for i, t in enumerate(tasks)))
+    episodes, tables, index = [], [], 0
+    for e, n in enumerate(lengths):
+        task_index = np.zeros(n, np.int64) if e == 0 else (np.arange(n) >= n // 2).astype(np.int64)
+        table = {"action": rng.standard_normal((n, 7)).astype(np.float32),
+                 "observation.state": rng.standard_normal((n, 8)).astype(np.float32),
+                 "observation.images.top": rng.integers(0, 255, (n, 12, 16, 3), dtype=np.uint8),
+                 "timestamp": np.arange(n) / fps, "frame_index": np.arange(n),
+                 "episode_index": np.full(n, e), "index": index + np.arange(n),
+                 "task_index": task_index}
+        index += n
+        np.savez(root / "data" / "chunk-000" / f"episode_{e:06d}.npz", **table)
+        episodes.append({"episode_index": e, "length": n,
+                         "tasks": sorted({tasks[i] for i in task_index})})
+        tables.append(table)
+    (root / "meta" / "episodes.jsonl").write_text(
+        "".join(json.dumps(ep) + "\n" for ep in episodes))
+    return tables, tasks
+
+
+def test_lerobot_to_pmp_maps_the_columns_tasks_and_times(tmp_path):
+    src, out = tmp_path / "lerobot", tmp_path / "ds"
+    tables, tasks = lerobot_fixture(src, [6, 8])
+    assert "2 new" in run_example("lerobot_to_pmp.py", src, out)
+    ds = pmp.Dataset(out)
+    assert ds.episodes.keys() == ["episode_000000", "episode_000001"]
+    assert set(ds.streams) == {"actions", "state", "rgb/top", "timestamp"}
+    assert ds.streams["rgb/top"].codec == "png"
+    for e, table in enumerate(tables):
+        ep = ds[e]
+        np.testing.assert_array_equal(ep["actions"][:], table["action"])
+        np.testing.assert_array_equal(ep["state"][:], table["observation.state"])
+        np.testing.assert_array_equal(ep["rgb/top"][:], table["observation.images.top"])
+        np.testing.assert_array_equal(ep["timestamp"][:], np.arange(len(table["action"])) * 100_000_000)
+        assert ep.metadata["lerobot_episode_index"] == e and ep.metadata["fps"] == 10.0
+    # The second episode's task switch is two segments.
+    segments = [(s.start, s.end, s.text) for s in ds[1].language]
+    assert segments == [(0, 4, tasks[0]), (4, 8, tasks[1])]
+    assert [(s.start, s.end) for s in ds[0].language] == [(0, 6)]
+    assert "0 new, 2 already there" in run_example("lerobot_to_pmp.py", src, out)
+    run_pmp("verify", out)
+    # A table whose length disagrees with meta/episodes.jsonl is refused, naming the file.
+    bad = tmp_path / "bad"
+    lerobot_fixture(bad, [5])
+    (bad / "meta" / "episodes.jsonl").write_text(json.dumps(
+        {"episode_index": 0, "length": 7, "tasks": []}) + "\n")
+    p = subprocess.run([sys.executable, str(EXAMPLES / "lerobot_to_pmp.py"), str(bad),
+                        str(tmp_path / "bad-ds")], capture_output=True, text=True)
+    assert p.returncode == 1 and "episode_000000.npz" in p.stderr and "7 frames" in p.stderr
