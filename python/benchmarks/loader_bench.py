@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Samples/s of the Python loader (pmp.Loader, batches copied into NumPy) against the C++
-loader (`pmp bench loader`), measured in the same run on the same dataset and configuration.
+loader (`pmp bench loader`) and CALVIN's per-frame .npz loading, measured in the same run on the
+same dataset and configuration.
 
     PYTHONPATH=build/python /usr/bin/python3 python/benchmarks/loader_bench.py \
         --pmp build/tools/pmp [--workers 2] [--batch 128] [--steps 12] [--dir DIR]
@@ -29,8 +30,10 @@ import pmp
 OBSERVATIONS = ["rgb/static", "pointmap/static", "rgb/gripper", "pointmap/gripper", "state"]
 
 
-def cpp_bench(args, directory):
-    cmd = [args.pmp, "bench", "loader", "--stored", "--json", "--no-calvin",
+def cpp_bench(args, directory, calvin=False):
+    """One `pmp bench loader` run; with `calvin`, also CALVIN's per-frame .npz loading
+    (benchmarks/datasets/calvin_npz_baseline.py, the way CALVIN's own loader reads frames)."""
+    cmd = [args.pmp, "bench", "loader", "--stored", "--json", *([] if calvin else ["--no-calvin"]),
            "--workers", str(args.workers), "--batch", str(args.batch), "--steps", str(args.steps),
            "--episodes", str(args.episodes), "--episode-steps", str(args.episode_steps),
            "--cache-mib", str(args.cache_mib), "--dir", directory]
@@ -104,8 +107,11 @@ def main():
         # first round writes it, the later ones reuse it. Rounds interleave the cases, so load
         # from other processes on the machine spreads over all of them.
         data = os.path.join(directory, "calvin-like-png")
-        for _ in range(args.repeat):
-            report, case = cpp_bench(args, directory)
+        calvin = None
+        for round_index in range(args.repeat):
+            report, case = cpp_bench(args, directory, calvin=round_index == 0)
+            if round_index == 0:
+                calvin = report.get("calvin_npz")
             cpp_runs.append(case)
             py_runs.append(python_bench(args, data))
             view_runs.append(python_bench(args, data, copy=False))
@@ -124,6 +130,7 @@ def main():
               "sample_mb": report["sample_mb"], "samples_per_epoch": report["samples_per_epoch"],
               "cpp": {k: cpp[k] for k in ("samples_per_s", "mb_per_s", "cpu_ms_per_sample")},
               "python": py, "python_views": views, "python_torch": torch_case,
+              "calvin_npz": calvin,
               "python_vs_cpp": py["samples_per_s"] / cpp["samples_per_s"],
               "python_views_vs_cpp": views["samples_per_s"] / cpp["samples_per_s"]}
     if args.json:
@@ -141,6 +148,15 @@ def main():
     for name, r in rows:
         print(f"  {name:<38} {r['samples_per_s']:>10.0f} {r['mb_per_s']:>8.0f} "
               f"{r['cpu_ms_per_sample']:>11.2f}")
+    if calvin and calvin.get("frame_only_samples_per_s"):
+        print(f"  {'CALVIN npz: observation frame':<38} "
+              f"{calvin['frame_only_samples_per_s']:>10.0f}")
+        print(f"  {'CALVIN npz: window of ' + str(calvin['window']) + ' frames':<38} "
+              f"{calvin['window_samples_per_s']:>10.0f}")
+        print(f"  Python views / CALVIN npz frame: "
+              f"{views['samples_per_s'] / calvin['frame_only_samples_per_s']:.1f}x")
+    elif calvin:
+        print(f"  (CALVIN npz baseline not run: {calvin.get('note', '')})")
     print(f"  Python / C++: {result['python_vs_cpp']:.2f} (copies), "
           f"{result['python_views_vs_cpp']:.2f} (views); every round, samples/s: "
           f"{json.dumps(result['all_samples_per_s'])}")

@@ -53,6 +53,45 @@ def test_npz_to_pmp(tmp_path):
     run_pmp("verify", out)
 
 
+def test_npz_to_pmp_reads_per_step_files_with_a_json_sidecar(tmp_path):
+    src = tmp_path / "steps"
+    ep_dir = src / "run_a"
+    ep_dir.mkdir(parents=True)
+    rng = np.random.default_rng(5)
+    # The streams of npz_episode's episodes, one file per step.
+    rgb = rng.integers(0, 255, (4, 16, 12, 3), dtype=np.uint8)
+    depth = rng.random((4, 16, 12), dtype=np.float32)
+    actions = rng.standard_normal((4, 4)).astype(np.float32)
+    for t in range(4):
+        np.savez(ep_dir / f"{t:06d}.npz", **{"rgb/front": rgb[t], "depth/front": depth[t],
+                                            "actions": actions[t],
+                                            "timestamp": np.int64(t * 50_000_000)})
+    (ep_dir / "episode.json").write_text(json.dumps({
+        "metadata": {"operator": "ana"},
+        "cameras": {"front": {"fx": 9.0, "fy": 9.0, "cx": 5.5, "cy": 7.5, "width": 12,
+                              "height": 16}},
+        "language": [{"start": 0, "end": 4, "text": "push the block", "task": "push"}]}))
+    npz_episode(src / "ep_b.npz", 3, 1)  # the per-episode layout beside it
+    out = tmp_path / "ds"
+    assert "2 new" in run_example("npz_to_pmp.py", src, out)
+    ds = pmp.Dataset(out)
+    ep = ds["run_a"]
+    np.testing.assert_array_equal(ep["rgb/front"][:], rgb)
+    np.testing.assert_array_equal(ep["actions"][:], actions)
+    assert ep.metadata == {"operator": "ana", "source": "run_a"}
+    np.testing.assert_array_equal(ep["depth/front"][:], depth)
+    assert ep.cameras["front"].fx == 9.0 and ep.cameras["front"].width == 12
+    assert [(s.start, s.end, s.text) for s in ep.language] == [(0, 4, "push the block")]
+    # A step with other arrays than the first is refused, naming the file.
+    bad = tmp_path / "bad" / "ep"
+    bad.mkdir(parents=True)
+    np.savez(bad / "000000.npz", actions=actions[0])
+    np.savez(bad / "000001.npz", action=actions[1])
+    p = subprocess.run([sys.executable, str(EXAMPLES / "npz_to_pmp.py"), str(bad.parent),
+                        str(tmp_path / "bad-ds")], capture_output=True, text=True)
+    assert p.returncode == 1 and "000001.npz" in p.stderr, p.stderr
+
+
 def test_hdf5_to_pmp_and_the_cli_pipeline(tmp_path):
     h5py = pytest.importorskip("h5py")
     path = tmp_path / "demos.hdf5"
