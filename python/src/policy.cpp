@@ -75,8 +75,8 @@ formats::Intrinsics intrinsics_of(py::handle value, const std::string& what) {
   try {
     return value.cast<formats::Intrinsics>();  // a pmp.Intrinsics
   } catch (const py::cast_error&) {
-    throw std::invalid_argument(what + ": expected a pmp.Intrinsics or a dict with fx, fy, cx, cy, " +
-                          "width and height");
+    throw std::invalid_argument(
+        what + ": expected a pmp.Intrinsics or a dict with fx, fy, cx, cy, " + "width and height");
   }
 }
 
@@ -96,8 +96,9 @@ evaluate::RawObservation raw_observation(const py::dict& obs, ObservationArrays&
   for (const auto& [key, _] : obs) {
     const auto k = py::str(key).cast<std::string>();
     if (std::find(known.begin(), known.end(), k) == known.end())
-      throw std::invalid_argument("observation: unknown key '" + k +
-                            "' (known: cameras, state, instruction, language_embedding, extra)");
+      throw std::invalid_argument(
+          "observation: unknown key '" + k +
+          "' (known: cameras, state, instruction, language_embedding, extra)");
   }
   evaluate::RawObservation raw;
   if (obs.contains("cameras")) {
@@ -134,19 +135,26 @@ evaluate::RunnerOptions runner_options(const py::dict& o) {
   evaluate::RunnerOptions r;
   for (const auto& [key, value] : o) {
     const std::string k = py::str(key).cast<std::string>();
-    if (k == "sampling_steps") r.sampling_steps = value.cast<int>();
-    else if (k == "samples") r.samples = value.cast<int>();
+    if (k == "sampling_steps")
+      r.sampling_steps = value.cast<int>();
+    else if (k == "samples")
+      r.samples = value.cast<int>();
     else if (k == "sample_reduce") {
       const auto s = value.cast<std::string>();
       if (s != "medoid" && s != "mean")
         throw std::invalid_argument("sample_reduce: expected 'medoid' or 'mean', got '" + s + "'");
       r.sample_reduce = s == "medoid" ? evaluate::RunnerOptions::SampleReduce::kMedoid
                                       : evaluate::RunnerOptions::SampleReduce::kMean;
-    } else if (k == "medoid_neighbours") r.medoid_neighbours = value.cast<int>();
-    else if (k == "temperature") r.temperature = value.cast<double>();
-    else if (k == "check_image_size") r.check_image_size = value.cast<bool>();
-    else if (k == "unknown_instruction_as_none") r.unknown_instruction_as_none = value.cast<bool>();
-    else throw std::invalid_argument("Policy: unknown option '" + k + "'");
+    } else if (k == "medoid_neighbours")
+      r.medoid_neighbours = value.cast<int>();
+    else if (k == "temperature")
+      r.temperature = value.cast<double>();
+    else if (k == "check_image_size")
+      r.check_image_size = value.cast<bool>();
+    else if (k == "unknown_instruction_as_none")
+      r.unknown_instruction_as_none = value.cast<bool>();
+    else
+      throw std::invalid_argument("Policy: unknown option '" + k + "'");
   }
   if (r.samples < 1) throw std::invalid_argument("samples: expected >= 1");
   if (r.medoid_neighbours < 1) throw std::invalid_argument("medoid_neighbours: expected >= 1");
@@ -194,10 +202,12 @@ PYBIND11_MODULE(_pmp_policy, m) {
                  LoadedPolicy{evaluate::load_policy_replicas(checkpoint, 1, o)});
            }),
            py::arg("checkpoint"), py::arg("options"))
-      .def_property_readonly("metadata",
-                             [](LoadedPolicy& p) { return json_to_python(p.runner().metadata().to_json()); })
-      .def_property_readonly("checkpoint",
-                             [](LoadedPolicy& p) { return json_to_python(evaluate::to_json(p.replicas.checkpoint)); })
+      .def_property_readonly(
+          "metadata",
+          [](LoadedPolicy& p) { return json_to_python(p.runner().metadata().to_json()); })
+      .def_property_readonly(
+          "checkpoint",
+          [](LoadedPolicy& p) { return json_to_python(evaluate::to_json(p.replicas.checkpoint)); })
       .def(
           "act",
           [](LoadedPolicy& p, const py::dict& observation, std::optional<uint64_t> seed) {
