@@ -49,11 +49,12 @@ install(FILES ${sources} DESTINATION ${PMP_PYTHON_INSTALL_DIR}/pmp)
 # pmp.Policy's module: a checkpoint's policy through evaluate::PolicyRunner (LibTorch), apart
 # from _pmp so that `import pmp` does not load LibTorch.
 if(PMP_WITH_TORCH)
-  pybind11_add_module(pmp_python_policy_module MODULE src/policy.cpp)
+  # common.cpp: the JSON -> Python conversion both modules use.
+  pybind11_add_module(pmp_python_policy_module MODULE src/policy.cpp src/common.cpp)
   set_target_properties(pmp_python_policy_module PROPERTIES
     OUTPUT_NAME _pmp_policy
     LIBRARY_OUTPUT_DIRECTORY ${PMP_PYTHON_BUILD_DIR}/pmp)
-  target_link_libraries(pmp_python_policy_module PRIVATE pmp::inference pmp_warnings)
+  target_link_libraries(pmp_python_policy_module PRIVATE pmp::inference pmp::datasets pmp_warnings)
   target_link_options(pmp_python_policy_module PRIVATE -Wl,--exclude-libs,ALL)
   add_dependencies(pmp_python pmp_python_policy_module)
   install(TARGETS pmp_python_policy_module LIBRARY DESTINATION ${PMP_PYTHON_INSTALL_DIR}/pmp)

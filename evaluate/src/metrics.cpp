@@ -7,6 +7,8 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "number_fields.hpp"
+
 namespace pmp::evaluate {
 
 Interval wilson_interval(int64_t successes, int64_t trials, double z) {
@@ -244,44 +246,19 @@ nlohmann::json to_json(const ChunkErrorSummary& s) {
 
 void read_chunk_error_summary(const nlohmann::json& j, const std::string& where,
                               ChunkErrorSummary& s) {
-  const double nan = std::numeric_limits<double>::quiet_NaN();
-  auto number = [&](const char* key, double& out) {
-    if (!j.contains(key)) return;
-    const auto& v = j[key];
-    if (v.is_null())
-      out = nan;
-    else if (v.is_number())
-      out = v.get<double>();
-    else
-      throw std::invalid_argument(where + "." + key + ": expected a number or null, got " +
-                                  v.dump());
-  };
-  auto numbers = [&](const char* key, std::vector<double>& out) {
-    if (!j.contains(key)) return;
-    const auto& v = j[key];
-    if (!v.is_array())
-      throw std::invalid_argument(where + "." + key + ": expected an array, got " + v.dump());
-    out.clear();
-    for (const auto& x : v) {
-      if (!x.is_null() && !x.is_number())
-        throw std::invalid_argument(where + "." + key + ": expected numbers or null, got " +
-                                    x.dump());
-      out.push_back(x.is_null() ? nan : x.get<double>());
-    }
-  };
-  if (j.contains("actions")) {
-    if (!j["actions"].is_number_integer())
-      throw std::invalid_argument(where + ".actions: expected an integer, got " +
-                                  j["actions"].dump());
-    s.actions = j["actions"].get<int64_t>();
+  try {
+    fields::ObjectReader r(j, where);  // absent or null figures keep their NaN default
+    r.read("actions", s.actions);
+    r.read("action_rms", s.action_rms);
+    r.read("along_path_rms", s.along_path_rms);
+    r.read("across_path_rms", s.across_path_rms);
+    read_numbers(r, "rms_per_index", s.rms_per_index);
+    read_numbers(r, "along_path_rms_per_index", s.along_path_rms_per_index);
+    read_numbers(r, "across_path_rms_per_index", s.across_path_rms_per_index);
+    read_numbers(r, "rms_per_dimension", s.rms_per_dimension);
+  } catch (const fields::FieldError& e) {
+    throw std::invalid_argument(e.what());
   }
-  number("action_rms", s.action_rms);
-  number("along_path_rms", s.along_path_rms);
-  number("across_path_rms", s.across_path_rms);
-  numbers("rms_per_index", s.rms_per_index);
-  numbers("along_path_rms_per_index", s.along_path_rms_per_index);
-  numbers("across_path_rms_per_index", s.across_path_rms_per_index);
-  numbers("rms_per_dimension", s.rms_per_dimension);
 }
 
 }  // namespace pmp::evaluate

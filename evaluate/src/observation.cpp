@@ -137,8 +137,7 @@ CheckpointRef checkpoint_ref_from_json(const nlohmann::json& j, const std::strin
     fields::ObjectReader r(j, where);
     r.read("run_dir", c.run_dir);
     r.read("file", c.file);
-    int64_t step = 0;
-    if (r.find("step")) r.read("step", step), c.step = step;
+    if (r.find("step")) r.read("step", c.step.emplace());
     r.read("variant", c.variant);
     r.read("server", c.server);
     if (const nlohmann::json* d = r.find("dataset"))

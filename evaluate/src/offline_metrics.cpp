@@ -5,6 +5,8 @@
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 
+#include "number_fields.hpp"
+
 namespace pmp::evaluate {
 
 namespace {
@@ -12,58 +14,6 @@ namespace {
 using nlohmann::json;
 
 json finite_or_null(double x) { return std::isfinite(x) ? json(x) : json(nullptr); }
-
-/// Reads the fields of one JSON object; every error names "<where>.<key>".
-class Fields {
- public:
-  Fields(const json& j, std::string where) : j_(j), where_(std::move(where)) {
-    if (!j.is_object())
-      throw std::invalid_argument(where_ + ": expected an object, got " + j.dump());
-  }
-  const json* find(const char* key) const {
-    return j_.contains(key) && !j_[key].is_null() ? &j_[key] : nullptr;
-  }
-  std::string at(const char* key) const { return where_ + "." + key; }
-  [[noreturn]] void fail(const char* key, const char* expected) const {
-    throw std::invalid_argument(at(key) + ": expected " + expected + ", got " + j_[key].dump());
-  }
-  void text(const char* key, std::string& out) const {
-    if (const json* v = find(key)) {
-      if (!v->is_string()) fail(key, "a string");
-      out = v->get<std::string>();
-    }
-  }
-  void integer(const char* key, int64_t& out) const {
-    if (const json* v = find(key)) {
-      if (!v->is_number_integer()) fail(key, "an integer");
-      out = v->get<int64_t>();
-    }
-  }
-  /// null or absent: NaN (not measured).
-  void number(const char* key, double& out) const {
-    if (j_.contains(key) && j_[key].is_null()) out = std::nan("");
-    if (const json* v = find(key)) {
-      if (!v->is_number()) fail(key, "a number or null");
-      out = v->get<double>();
-    }
-  }
-  void numbers(const char* key, std::vector<double>& out) const {
-    if (const json* v = find(key)) {
-      if (!v->is_array()) fail(key, "an array of numbers");
-      out.clear();
-      for (const auto& x : *v) {
-        if (!x.is_number() && !x.is_null()) fail(key, "an array of numbers");
-        out.push_back(x.is_null() ? std::nan("") : x.get<double>());
-      }
-    }
-  }
-  const json& object() const { return j_; }
-  const std::string& where() const { return where_; }
-
- private:
-  const json& j_;
-  std::string where_;
-};
 
 void write_held_out(const HeldOutMetrics& m, json& j) {
   j.update(to_json(m.chunks));
@@ -73,13 +23,13 @@ void write_held_out(const HeldOutMetrics& m, json& j) {
   j["action_mse_dataset_units"] = finite_or_null(m.action_mse_dataset_units);
 }
 
-HeldOutMetrics read_held_out(const Fields& f) {
+HeldOutMetrics read_held_out(const json& j, const std::string& where, fields::ObjectReader& r) {
   HeldOutMetrics m;
-  read_chunk_error_summary(f.object(), f.where(), m.chunks);
-  f.integer("samples", m.samples);
-  f.number("denoising_loss", m.denoising_loss);
-  f.number("action_mse", m.action_mse);
-  f.number("action_mse_dataset_units", m.action_mse_dataset_units);
+  read_chunk_error_summary(j, where, m.chunks);
+  r.read("samples", m.samples);
+  r.read("denoising_loss", m.denoising_loss);  // absent or null: NaN, not measured
+  r.read("action_mse", m.action_mse);
+  r.read("action_mse_dataset_units", m.action_mse_dataset_units);
   return m;
 }
 
@@ -90,20 +40,23 @@ json to_json(const ProbeErrors& p) {
   return {{"rms", rms}, {"median_abs", median}, {"samples", p.samples}};
 }
 
-ProbeErrors read_probe_errors(const Fields& f) {
+ProbeErrors read_probe_errors(const json& j, const std::string& where) {
+  fields::ObjectReader r(j, where);
   ProbeErrors p;
-  f.numbers("rms", p.rms);
-  f.numbers("median_abs", p.median_abs);
-  f.integer("samples", p.samples);
+  read_numbers(r, "rms", p.rms);
+  read_numbers(r, "median_abs", p.median_abs);
+  r.read("samples", p.samples);
   return p;
 }
 
-std::map<std::string, ProbeErrors> read_per_task(const Fields& f, const char* key) {
+std::map<std::string, ProbeErrors> read_per_task(fields::ObjectReader& r, const char* key) {
   std::map<std::string, ProbeErrors> out;
-  if (const json* v = f.find(key)) {
-    if (!v->is_object()) f.fail(key, "an object of tasks");
+  if (const json* v = r.find(key)) {
+    if (!v->is_object())
+      throw fields::FieldError(r.key_path(key) + ": expected an object of tasks, got " +
+                               fields::excerpt(*v));
     for (const auto& [task, errors] : v->items())
-      out[task] = read_probe_errors(Fields(errors, f.at(key) + "." + task));
+      out[task] = read_probe_errors(errors, r.key_path(key) + "." + task);
   }
   return out;
 }
@@ -139,31 +92,34 @@ json to_json(const OfflineMetrics& m) {
 }
 
 OfflineMetrics offline_metrics_from_json(const json& j, const std::string& where) {
-  const Fields f(j, where);
   OfflineMetrics m;
-  m.held_out = read_held_out(f);
-  f.text("dataset", m.dataset);
-  f.text("split", m.split);
-  f.integer("batches", m.batches);
-  if (f.find("checkpoint_step")) f.integer("checkpoint_step", m.checkpoint_step.emplace());
-  if (const json* v = f.find("normalization_matches")) {
-    if (!v->is_boolean()) f.fail("normalization_matches", "true or false");
-    m.normalization_matches = v->get<bool>();
-  }
-  if (const json* v = f.find("probe")) {
-    const Fields p(*v, f.at("probe"));
-    ProbeMetrics& probe = m.probe.emplace();
-    probe.all = read_probe_errors(p);
-    probe.per_task = read_per_task(p, "per_task");
-    probe.first_step_per_task = read_per_task(p, "first_step_per_task");
-  }
-  if (const json* v = f.find("ablation")) {
-    const Fields a(*v, f.at("ablation"));
-    AblationMetrics& ablation = m.ablation.emplace();
-    ablation.metrics = read_held_out(a);
-    a.text("input", ablation.input);
-    a.number("loss_ratio", ablation.loss_ratio);
-    a.number("rms_ratio", ablation.rms_ratio);
+  try {
+    fields::ObjectReader r(j, where);
+    m.held_out = read_held_out(j, where, r);
+    r.read("dataset", m.dataset);
+    r.read("split", m.split);
+    r.read("batches", m.batches);
+    if (r.find("checkpoint_step")) r.read("checkpoint_step", m.checkpoint_step.emplace());
+    if (r.find("normalization_matches"))
+      r.read("normalization_matches", m.normalization_matches.emplace());
+    if (const json* v = r.find("probe")) {
+      fields::ObjectReader p(*v, r.key_path("probe"));
+      ProbeMetrics& probe = m.probe.emplace();
+      probe.all = read_probe_errors(*v, r.key_path("probe"));
+      probe.per_task = read_per_task(p, "per_task");
+      probe.first_step_per_task = read_per_task(p, "first_step_per_task");
+    }
+    if (const json* v = r.find("ablation")) {
+      const std::string at = r.key_path("ablation");
+      fields::ObjectReader a(*v, at);
+      AblationMetrics& ablation = m.ablation.emplace();
+      ablation.metrics = read_held_out(*v, at, a);
+      a.read("input", ablation.input);
+      a.read("loss_ratio", ablation.loss_ratio);
+      a.read("rms_ratio", ablation.rms_ratio);
+    }
+  } catch (const fields::FieldError& e) {
+    throw std::invalid_argument(e.what());
   }
   return m;
 }

@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from typing import Any, Dict, Optional
 
+from ._writer import _intrinsics
+
 
 class Policy:
     """A trained pmp policy (the EMA weights of a checkpoint) that answers observations with
@@ -61,6 +63,11 @@ class Policy:
         "intrinsics", "camera_to_world" (4, 4), or a ready "pointmap" float32 (H, W, 3)}},
         "state" float32 (state_dim,), "instruction" str, "language_embedding" float32 (dim,),
         "extra" {key: array}. The GIL is released while the model runs."""
+        cameras = observation.get("cameras")
+        if cameras:
+            observation = dict(observation, cameras={
+                name: dict(cam, intrinsics=_intrinsics(cam["intrinsics"]))
+                if "intrinsics" in cam else cam for name, cam in cameras.items()})
         return self._runner.act(observation, seed)
 
     def __repr__(self) -> str:

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "common.hpp"
 #include "pmp/evaluate/policy_eval.hpp"
 
 namespace py = pybind11;
@@ -20,23 +21,13 @@ namespace pmp::python {
 namespace {
 using evaluate::ArrayView;
 
-/// JSON -> Python objects through the json module (metadata and timing are small records).
-py::object json_to_python(const nlohmann::json& j) {
-  return py::module_::import("json").attr("loads")(j.dump());
-}
-
-/// The pmp element type of a NumPy array's dtype; ValueError naming `what` for others.
+/// The pmp element type of a NumPy array's dtype (formats::dtype_from_name, as the writer
+/// maps them); an error naming `what` for one pmp does not read.
 formats::DType dtype_of(const py::array& a, const std::string& what) {
-  const py::dtype d = a.dtype();
-  const char kind = d.kind();
-  const auto size = d.itemsize();
-  if (kind == 'u' && size == 1) return formats::DType::kUInt8;
-  if (kind == 'u' && size == 2) return formats::DType::kUInt16;
-  if (kind == 'f' && size == 4) return formats::DType::kFloat32;
-  if (kind == 'f' && size == 8) return formats::DType::kFloat64;
-  if (kind == 'i' && size == 4) return formats::DType::kInt32;
-  if (kind == 'i' && size == 8) return formats::DType::kInt64;
-  throw std::invalid_argument(what + ": unsupported dtype " + std::string(py::str(py::handle(d))));
+  const std::string name = py::str(a.dtype().attr("name"));
+  const auto dtype = formats::dtype_from_name(name);
+  if (!dtype) throw std::invalid_argument(what + ": unsupported dtype " + name);
+  return *dtype;
 }
 
 /// One act() call's inputs: the C-contiguous arrays it views, kept alive for the call.
@@ -57,26 +48,12 @@ class ObservationArrays {
   std::vector<py::array> kept_;
 };
 
+/// A pmp.Intrinsics (pmp.Policy.act turns dicts of its fields into one before the call).
 formats::Intrinsics intrinsics_of(py::handle value, const std::string& what) {
-  if (py::isinstance<py::dict>(value)) {
-    const py::dict d = py::reinterpret_borrow<py::dict>(value);
-    formats::Intrinsics k;
-    for (const char* key : {"fx", "fy", "cx", "cy", "width", "height"})
-      if (!d.contains(key)) throw std::invalid_argument(what + ": missing '" + key + "'");
-    k.fx = d["fx"].cast<double>();
-    k.fy = d["fy"].cast<double>();
-    k.cx = d["cx"].cast<double>();
-    k.cy = d["cy"].cast<double>();
-    k.width = d["width"].cast<int>();
-    k.height = d["height"].cast<int>();
-    if (d.contains("convention")) k.convention = d["convention"].cast<std::string>();
-    return k;
-  }
   try {
-    return value.cast<formats::Intrinsics>();  // a pmp.Intrinsics
+    return value.cast<formats::Intrinsics>();
   } catch (const py::cast_error&) {
-    throw std::invalid_argument(
-        what + ": expected a pmp.Intrinsics or a dict with fx, fy, cx, cy, " + "width and height");
+    throw std::invalid_argument(what + ": expected a pmp.Intrinsics");
   }
 }
 
@@ -203,11 +180,10 @@ PYBIND11_MODULE(_pmp_policy, m) {
            }),
            py::arg("checkpoint"), py::arg("options"))
       .def_property_readonly(
-          "metadata",
-          [](LoadedPolicy& p) { return json_to_python(p.runner().metadata().to_json()); })
+          "metadata", [](LoadedPolicy& p) { return to_python(p.runner().metadata().to_json()); })
       .def_property_readonly(
           "checkpoint",
-          [](LoadedPolicy& p) { return json_to_python(evaluate::to_json(p.replicas.checkpoint)); })
+          [](LoadedPolicy& p) { return to_python(evaluate::to_json(p.replicas.checkpoint)); })
       .def(
           "act",
           [](LoadedPolicy& p, const py::dict& observation, std::optional<uint64_t> seed) {
@@ -224,7 +200,7 @@ PYBIND11_MODULE(_pmp_policy, m) {
             out["actions"] = actions;
             out["seed"] = chunk.seed;
             out["checkpoint_step"] = chunk.checkpoint_step;
-            out["timing"] = json_to_python(chunk.timing.to_json());
+            out["timing"] = to_python(chunk.timing.to_json());
             if (!chunk.object_state_estimate.empty()) {
               py::array_t<float> estimate(py::ssize_t(chunk.object_state_estimate.size()));
               std::copy(chunk.object_state_estimate.begin(), chunk.object_state_estimate.end(),
