@@ -19,6 +19,7 @@ if(PMP_WITH_TORCH)
   add_subdirectory(train)
 endif()
 add_subdirectory(evaluate)  # without LibTorch: scoring and reports only
+add_subdirectory(view)      # `pmp view`: the browser viewer's server and page
 add_subdirectory(benchmarks)  # pmp_bench_lib is used by `pmp bench`
 add_subdirectory(tools)
 if(PMP_PYTHON)
@@ -39,6 +40,7 @@ if(PMP_CLANG_FORMAT)
        ${PROJECT_SOURCE_DIR}/plot/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/preprocess/*.[ch]pp ${PROJECT_SOURCE_DIR}/sim/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/datasets/*.[ch]pp ${PROJECT_SOURCE_DIR}/evaluate/*.[ch]pp
+       ${PROJECT_SOURCE_DIR}/view/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/train/*.[ch]pp ${PROJECT_SOURCE_DIR}/tools/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/tests/*.[ch]pp ${PROJECT_SOURCE_DIR}/benchmarks/*.[ch]pp
        ${PROJECT_SOURCE_DIR}/python/*.[ch]pp)

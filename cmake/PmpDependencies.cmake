@@ -57,3 +57,14 @@ elseif(PMP_PYTHON AND NOT PMP_PYTHON_DEFAULT)
   message(FATAL_ERROR "PMP_PYTHON=ON needs pybind11 (pybind11-dev), Python 3 development files "
                       "(python3-dev) and NumPy (python3-numpy) for ${Python3_EXECUTABLE}")
 endif()
+
+# `pmp view`: the HTTP server (cpp-httplib, Debian's shared build; its Cflags carry the
+# feature defines the library was built with, which the header must see too) and three.js,
+# whose files are embedded into the binary (view/CMakeLists.txt).
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+set(PMP_THREE_JS_DIR /usr/share/javascript/three CACHE PATH "three.js (Debian libjs-three)")
+foreach(f build/three.min.js examples/js/controls/OrbitControls.js)
+  if(NOT EXISTS ${PMP_THREE_JS_DIR}/${f})
+    message(FATAL_ERROR "pmp view needs ${PMP_THREE_JS_DIR}/${f} (Debian package libjs-three)")
+  endif()
+endforeach()

@@ -22,7 +22,8 @@ add_executable(pmp
   pmp/command_eval.cpp
   pmp/command_sim.cpp
   pmp/command_bench_sim.cpp
-  pmp/command_bench_train.cpp)
+  pmp/command_bench_train.cpp
+  pmp/command_view.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # CLI11 and nlohmann/json cost ~8 s of compile per translation unit (more under ASan); every
 # command file includes them, so they are parsed once.
@@ -34,7 +35,7 @@ target_precompile_headers(pmp PRIVATE <CLI/CLI.hpp> <nlohmann/json.hpp> <filesys
 # across the command files.
 set_target_properties(pmp PROPERTIES UNITY_BUILD ${PMP_UNITY_BUILD} UNITY_BUILD_BATCH_SIZE 8)
 target_link_libraries(pmp PRIVATE pmp::formats pmp::ingest pmp::preprocess pmp::datasets pmp::sim
-                      pmp::evaluate pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
+                      pmp::evaluate pmp::view pmp::plot pmp_bench_lib CLI11::CLI11 pmp_warnings)
 if(PMP_WITH_TORCH)
   target_sources(pmp PRIVATE pmp/command_policy.cpp pmp/command_train.cpp pmp/command_serve.cpp
                  pmp/command_explain.cpp)

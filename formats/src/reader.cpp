@@ -26,6 +26,56 @@ int64_t Array::elements() const {
   return n;
 }
 
+std::vector<float> Array::to_float32(double scale) const {
+  std::vector<float> out(static_cast<size_t>(elements()));
+  auto convert = [&](auto tag) {
+    using T = decltype(tag);
+    auto v = as<T>();
+    const size_t n = std::min(out.size(), v.size());
+    for (size_t i = 0; i < n; ++i) out[i] = static_cast<float>(v[i] * scale);
+  };
+  switch (dtype) {
+    case DType::kFloat32: {
+      auto v = as<float>();
+      std::copy(v.begin(), v.begin() + std::min(out.size(), v.size()), out.begin());
+      break;
+    }
+    case DType::kFloat16: {
+      auto v = as<uint16_t>();
+      for (size_t i = 0; i < out.size() && i < v.size(); ++i) out[i] = half_to_float(v[i]);
+      break;
+    }
+    case DType::kFloat64: {
+      auto v = as<double>();
+      for (size_t i = 0; i < out.size() && i < v.size(); ++i) out[i] = static_cast<float>(v[i]);
+      break;
+    }
+    case DType::kUInt8:
+      convert(uint8_t{});
+      break;
+    case DType::kUInt16:
+      convert(uint16_t{});
+      break;
+    case DType::kInt16:
+      convert(int16_t{});
+      break;
+    case DType::kInt32:
+      convert(int32_t{});
+      break;
+    case DType::kInt64:
+      convert(int64_t{});
+      break;
+  }
+  return out;
+}
+
+double depth_metres_per_unit(const StreamSpec& spec) {
+  if (spec.dtype != DType::kUInt16) return 1.0;
+  auto it = spec.attrs.find("depth_scale");
+  if (it != spec.attrs.end() && it->is_number() && it->get<double>() > 0) return it->get<double>();
+  return 1.0;
+}
+
 struct Dataset::Impl {
   fs::path path;
   Manifest manifest;

@@ -89,31 +89,6 @@ std::string format_range(const char* fmt, double lo, double hi) {
   return buf;
 }
 
-/// Step data as floats: float32 as is, float16 through half_to_float, uint16 times `scale`.
-std::vector<float> to_floats(const Array& a, double scale = 1.0) {
-  std::vector<float> out(static_cast<size_t>(a.elements()));
-  switch (a.dtype) {
-    case DType::kFloat32: {
-      auto v = a.as<float>();
-      std::copy(v.begin(), v.end(), out.begin());
-      break;
-    }
-    case DType::kFloat16: {
-      auto v = a.as<uint16_t>();
-      for (size_t i = 0; i < out.size(); ++i) out[i] = half_to_float(v[i]);
-      break;
-    }
-    case DType::kUInt16: {
-      auto v = a.as<uint16_t>();
-      for (size_t i = 0; i < out.size(); ++i) out[i] = static_cast<float>(v[i] * scale);
-      break;
-    }
-    default:
-      break;  // validate_stream_spec rules out other types for depth and point maps
-  }
-  return out;
-}
-
 Tile rgb_tile(const Array& a, const std::string& label) {
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
   // A read-only view: cvtColor only reads it.
@@ -138,11 +113,8 @@ cv::Mat bgr_of_plot(const plot::Image& image) {
 // and reports; this file only adds the placeholders and captions.
 Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label) {
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
-  double scale = 1.0;
-  if (spec.dtype == DType::kUInt16 && spec.attrs.contains("depth_scale") &&
-      spec.attrs["depth_scale"].is_number())
-    scale = spec.attrs["depth_scale"].get<double>();
-  const std::vector<float> metres = to_floats(a, scale);
+  const std::vector<float> metres =
+      a.to_float32(depth_metres_per_unit(spec));
   // Zero, negative and non-finite depths mean "no measurement".
   const std::optional<plot::DepthRange> range = plot::valid_depth_range(metres);
   if (!range) return missing_tile(scaled_size(w, h), label, "no valid depth");
@@ -155,7 +127,7 @@ Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label
 
 Tile pointmap_tile(const Array& a, const Array* valid_map, const std::string& label) {
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
-  const std::vector<float> xyz = to_floats(a);
+  const std::vector<float> xyz = a.to_float32();
   const size_t pixels = size_t(h) * size_t(w);
   // A pointmap_valid stream of the right size decides validity; otherwise all-zero points are
   // missing ones.

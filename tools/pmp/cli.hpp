@@ -142,6 +142,7 @@ void register_preprocess_fill_depth(CLI::App* preprocess);  // fill-depth
 void register_preprocess_clouds(CLI::App* preprocess);      // pointcloud, patches
 void register_export_ply(CLI::App& app);                    // export-ply
 void register_sim(CLI::App& app);                           // sim tasks|render|demos
+void register_view(CLI::App& app);                          // view (the browser viewer)
 #if PMP_WITH_TORCH
 void register_policy(CLI::App& app);   // policy presets|config; bench policy
 void register_train(CLI::App& app);    // train

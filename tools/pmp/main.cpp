@@ -26,6 +26,7 @@ int main(int argc, char** argv) {
   register_preprocess(app);
   register_export_ply(app);
   register_sim(app);
+  register_view(app);
 #if PMP_WITH_TORCH
   register_policy(app);   // policy presets|config, bench policy (needs bench registered)
   register_train(app);    // train

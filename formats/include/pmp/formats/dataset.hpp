@@ -54,6 +54,9 @@ struct Array {
   std::vector<uint8_t> bytes;
 
   int64_t elements() const;
+  /// The values as float32: float16 and float64 converted, integer types times `scale` (e.g. a
+  /// uint16 depth stream's attrs.depth_scale, metres per unit).
+  std::vector<float> to_float32(double scale = 1.0) const;
   template <class T>
   std::span<const T> as() const {
     return {reinterpret_cast<const T*>(bytes.data()), bytes.size() / sizeof(T)};
@@ -63,6 +66,10 @@ struct Array {
     return {reinterpret_cast<T*>(bytes.data()), bytes.size() / sizeof(T)};
   }
 };
+
+/// Metres per stored unit of a depth stream: attrs.depth_scale for uint16 depth (when a positive
+/// number), else 1 (float depth is in metres).
+double depth_metres_per_unit(const StreamSpec& spec);
 
 /// The committed version numbers that can be opened, ascending.
 std::vector<int64_t> list_versions(const std::filesystem::path& dataset);
