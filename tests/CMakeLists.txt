@@ -44,6 +44,7 @@ if(PMP_WITH_TORCH)
   add_subdirectory(train)
 endif()
 add_subdirectory(evaluate)  # its LibTorch tests are guarded inside
+add_subdirectory(view)
 if(PMP_PYTHON)
   add_subdirectory(python)  # pytest suites of the Python package
 endif()

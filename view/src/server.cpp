@@ -3,6 +3,7 @@
 #include "pmp/view/server.hpp"
 
 #include <httplib.h>
+#include <sys/socket.h>
 
 #include <condition_variable>
 #include <list>
@@ -224,6 +225,12 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
   http.set_keep_alive_max_count(1000);
   http.set_read_timeout(10);
   http.set_payload_max_length(1 << 16);  // read-only: no request carries a body
+  // SO_REUSEADDR only: httplib's default also sets SO_REUSEPORT, with which a second viewer
+  // on a busy port would bind too and share its connections instead of failing.
+  http.set_socket_options([](int sock) {
+    int yes = 1;
+    setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
+  });
 
   http.set_pre_routing_handler([s](const httplib::Request& req, httplib::Response& res) {
     if (req.method != "GET" && req.method != "HEAD") {

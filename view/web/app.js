@@ -476,10 +476,16 @@ async function loadScene(step, signal) {
   drawFrusta(info);
   drawEndEffector(info);
   if (scene.resetView && n > 0) {
-    geometry.computeBoundingSphere();
-    const s = geometry.boundingSphere;
-    scene.controls.target.copy(s.center);
-    scene.camera.position.set(s.center.x + 1.6 * s.radius, s.center.y - 1.6 * s.radius, s.center.z + 1.2 * s.radius);
+    // Framed on the bulk of the points (median centre, 80th percentile distance): far
+    // background such as walls or the floor would otherwise shrink the scene to a dot.
+    const median = (k) => { const v = []; for (let i = k; i < xyz.length; i += 3) v.push(xyz[i]); v.sort((a, b) => a - b); return v[v.length >> 1]; };
+    const c = new THREE.Vector3(median(0), median(1), median(2));
+    const d = [];
+    for (let i = 0; i < xyz.length; i += 3) d.push(Math.hypot(xyz[i] - c.x, xyz[i + 1] - c.y, xyz[i + 2] - c.z));
+    d.sort((a, b) => a - b);
+    const r = Math.max(0.05, d[Math.floor(0.8 * (d.length - 1))]);
+    scene.controls.target.copy(c);
+    scene.camera.position.set(c.x + 1.3 * r, c.y - 1.3 * r, c.z + 1.0 * r);
     scene.controls.update();
     scene.resetView = false;
   }
