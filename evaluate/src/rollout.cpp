@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cmath>
 #include <exception>
+#include <limits>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -17,6 +18,7 @@
 #include <thread>
 
 #include "pmp/core/time.hpp"
+#include "pmp/formats/dataset.hpp"
 #include "pmp/plot/plot.hpp"
 #include "pmp/preprocess/pointmap.hpp"
 
@@ -78,6 +80,8 @@ PlannedChunk PolicyController::plan(const sim::Env& env, const sim::Observation&
   out.act_ms = act_time.ms();
   out.model_ms = chunk.timing.model_ms;
   out.object_state_estimate = chunk.object_state_estimate;
+  for (int64_t t = 0; t < chunk.horizon; ++t)
+    out.predicted.emplace_back(chunk.at(t), chunk.at(t) + chunk.action_dim);
   if (chunk.action_dim != env.action_dim())
     throw std::runtime_error("policy returns " + std::to_string(chunk.action_dim) +
                              "-D actions, task '" + env.task().name + "' takes " +
@@ -275,7 +279,19 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     }
     if (chunk.act_ms > 0) r.act_ms.push_back(chunk.act_ms);
     if (chunk.model_ms > 0) r.model_ms.push_back(chunk.model_ms);
-    for (const auto& action : chunk.actions) {  // open loop
+    std::vector<std::array<double, 3>> plan_tcp;
+    if (options.record)
+      plan_tcp = env.commanded_tcp_positions(chunk.predicted.empty() ? chunk.actions
+                                                                     : chunk.predicted);
+    for (size_t i = 0; i < chunk.actions.size(); ++i) {  // open loop
+      const auto& action = chunk.actions[i];
+      if (options.record) {
+        // Every control step, not only the planning ones: the first sees what the plan saw.
+        RecordedStep rec{i == 0 ? obs : env.observe(), action, plan_tcp, i == 0, {}};
+        const auto tcp = env.tcp_pose();
+        rec.tcp = {tcp[0], tcp[1], tcp[2]};
+        r.steps.push_back(std::move(rec));
+      }
       env.step(action);
       track_target();
       success = env.success();
@@ -299,6 +315,88 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     r.outcome.probe_abs_error.push_back(double(errors[errors.size() / 2]));
   }
   return r;
+}
+
+void write_rollout_recording(const Rollout& rollout, formats::DatasetWriter& writer,
+                             const std::string& key) {
+  using formats::DType;
+  using formats::StreamSpec;
+  if (rollout.steps.empty()) return;
+  const auto fail = [&](const Status& st) {
+    if (!st.ok()) throw std::runtime_error("rollout recording '" + key + "': " + st.message);
+  };
+  const sim::Observation& first = rollout.steps.front().observation;
+  const int64_t action_dim = int64_t(rollout.steps.front().action.size());
+  // One declaration for every recording of a dataset, whatever each policy's chunk length.
+  constexpr size_t plan_length = kRecordedPlanPoints;
+  std::vector<StreamSpec> specs;
+  auto declare = [&](std::string name, DType dtype, std::vector<int64_t> shape,
+                     formats::Codec codec, nlohmann::json attrs = nlohmann::json::object()) {
+    StreamSpec spec;
+    spec.name = std::move(name);
+    spec.dtype = dtype;
+    spec.shape = std::move(shape);
+    spec.codec = codec;
+    spec.attrs = std::move(attrs);
+    specs.push_back(spec);
+  };
+  for (const auto& cam : first.cameras) {
+    declare("rgb/" + cam.name, DType::kUInt8, {cam.height, cam.width, 3}, formats::Codec::kLz4);
+    declare("depth/" + cam.name, DType::kFloat32, {cam.height, cam.width}, formats::Codec::kZstd,
+            {{"unit", "m"}});
+    declare("extrinsics/" + cam.name, DType::kFloat32, {4, 4}, formats::Codec::kZstd);
+  }
+  declare("state", DType::kFloat32, {int64_t(first.state.size())}, formats::Codec::kZstd);
+  declare("actions", DType::kFloat32, {action_dim}, formats::Codec::kZstd);
+  declare("tcp", DType::kFloat32, {3}, formats::Codec::kZstd,
+          {{"columns", {"x", "y", "z"}}, {"unit", "m"}});
+  declare("plan_tcp", DType::kFloat32, {int64_t(plan_length), 3}, formats::Codec::kZstd,
+          {{"unit", "m"}, {"frame", "world"}});
+  declare("planned", DType::kUInt8, {}, formats::Codec::kZstd);
+  std::vector<std::string> names;
+  for (const auto& spec : specs) {
+    fail(writer.declare_stream(spec));
+    names.push_back(spec.name);
+  }
+  auto begun = writer.begin_episode(key, names);
+  fail(begun.status());
+  formats::EpisodeWriter& ep = **begun;
+  for (const auto& step : rollout.steps) {
+    const sim::Observation& obs = step.observation;
+    for (const auto& cam : obs.cameras) {
+      fail(ep.append("rgb/" + cam.name, cam.rgb.data(), cam.rgb.size()));
+      fail(ep.append("depth/" + cam.name, cam.depth.data(), cam.depth.size() * sizeof(float)));
+      std::array<float, 16> pose;
+      for (size_t i = 0; i < 16; ++i) pose[i] = float(cam.camera_to_world[i]);
+      fail(ep.append("extrinsics/" + cam.name, pose.data(), sizeof pose));
+    }
+    fail(ep.append("state", obs.state.data(), obs.state.size() * sizeof(float)));
+    std::vector<float> action = step.action;
+    action.resize(size_t(action_dim), std::numeric_limits<float>::quiet_NaN());
+    fail(ep.append("actions", action.data(), action.size() * sizeof(float)));
+    const std::array<float, 3> tcp = {float(step.tcp[0]), float(step.tcp[1]), float(step.tcp[2])};
+    fail(ep.append("tcp", tcp.data(), sizeof tcp));
+    std::vector<float> plan(plan_length * 3, std::numeric_limits<float>::quiet_NaN());
+    for (size_t i = 0; i < std::min(step.plan_tcp.size(), plan_length); ++i)
+      for (size_t k = 0; k < 3; ++k) plan[3 * i + k] = float(step.plan_tcp[i][k]);
+    fail(ep.append("plan_tcp", plan.data(), plan.size() * sizeof(float)));
+    const uint8_t planned = step.planned ? 1 : 0;
+    fail(ep.append("planned", &planned, 1));
+  }
+  for (const auto& cam : first.cameras) {
+    formats::Intrinsics k;
+    k.fx = cam.K[0], k.fy = cam.K[1], k.cx = cam.K[2], k.cy = cam.K[3];
+    k.width = cam.width, k.height = cam.height;
+    ep.set_camera(cam.name, k);
+  }
+  const int64_t steps = int64_t(rollout.steps.size());
+  ep.set_language({{0, steps, first.instruction, rollout.outcome.task, {}}});
+  ep.set_metadata({{"source", "pmp eval"},
+                   {"task", rollout.outcome.task},
+                   {"seed", rollout.outcome.seed},
+                   {"success", rollout.outcome.success},
+                   {"steps", rollout.outcome.steps}});
+  fail(ep.finish());
 }
 
 std::vector<std::string> write_rollout_media(const Rollout& rollout, const fs::path& dir,
@@ -454,6 +552,17 @@ EvalResults evaluate_suite(const SuiteOptions& options,
   std::atomic<size_t> next{0};
   size_t done = 0;
   std::string kind;
+  // The recordings belong to this evaluation: an older run's are replaced, not mixed in.
+  std::unique_ptr<formats::DatasetWriter> recordings;
+  if (!options.recordings_dir.empty() && !options.media_dir.empty() && options.save_rollouts > 0) {
+    std::error_code ec;
+    fs::remove_all(options.recordings_dir, ec);
+    formats::WriterOptions wo;
+    wo.writer = "pmp eval";
+    auto w = formats::DatasetWriter::open(options.recordings_dir, wo);
+    if (!w.ok()) throw std::runtime_error(w.status().message);
+    recordings = std::move(w).value();
+  }
 
   run_workers(threads, [&](int w, const std::atomic<bool>& failed) {
     std::unique_ptr<Controller> controller = make_controller(w);
@@ -482,6 +591,8 @@ EvalResults evaluate_suite(const SuiteOptions& options,
                write_rollout_media(r, options.media_dir, task + "_" + std::to_string(seed)))
             files.push_back(options.media_prefix + "/" + f);
         std::lock_guard lock(mutex);
+        if (ro.record && recordings)
+          write_rollout_recording(r, *recordings, task + "_" + std::to_string(seed));
         outcomes.emplace_back(j, r.outcome);
         act_ms.insert(act_ms.end(), r.act_ms.begin(), r.act_ms.end());
         model_ms.insert(model_ms.end(), r.model_ms.begin(), r.model_ms.end());
@@ -521,6 +632,10 @@ EvalResults evaluate_suite(const SuiteOptions& options,
   for (auto& [j, o] : outcomes) results.episodes.push_back(std::move(o));
   for (auto& [j, c] : chains) results.chains.push_back(std::move(c));
   for (auto& [j, m] : media) results.rollouts.push_back(std::move(m));
+  if (recordings) {
+    const Status closed = recordings->close();
+    if (!closed.ok()) throw std::runtime_error(closed.message);
+  }
   results.policy = kind;
   results.act_ms = distribution(act_ms);
   results.model_ms = distribution(model_ms);

@@ -753,6 +753,37 @@ const EnvOptions& Env::options() const { return impl_->opt; }
 uint64_t Env::seed() const { return impl_->seed; }
 std::array<double, 7> Env::tcp_pose() const { return impl_->site_pose(impl_->tcp_site); }
 
+std::vector<std::array<double, 3>> Env::commanded_tcp_positions(
+    const std::vector<std::vector<float>>& actions) const {
+  const Impl& im = *impl_;
+  std::vector<std::array<double, 3>> out;
+  std::array<double, 3> delta_target = {im.ee_target[0], im.ee_target[1], im.ee_target[2]};
+  for (const auto& a : actions) {
+    if (a.size() < 3) break;
+    switch (im.opt.action_mode) {
+      case ActionMode::kJointPositions: {
+        if (a.size() < size_t(kArmJoints)) return out;
+        // Forward kinematics on the scratch data (the live state stays untouched).
+        mjData* s = im.scratch;
+        std::memcpy(s->qpos, im.d->qpos, sizeof(mjtNum) * size_t(im.m->nq));
+        for (int j = 0; j < kArmJoints; ++j) s->qpos[im.arm_qpos[size_t(j)]] = a[size_t(j)];
+        mj_kinematics(im.m, s);
+        const mjtNum* p = s->site_xpos + 3 * im.tcp_site;
+        out.push_back({p[0], p[1], p[2]});
+        break;
+      }
+      case ActionMode::kEndEffectorPose:
+        out.push_back({a[0], a[1], a[2]});
+        break;
+      case ActionMode::kEndEffectorDelta:
+        for (int k = 0; k < 3; ++k) delta_target[size_t(k)] += a[size_t(k)];
+        out.push_back(delta_target);
+        break;
+    }
+  }
+  return out;
+}
+
 std::vector<std::string> Env::object_names() const {
   std::vector<std::string> n;
   for (const auto& o : impl_->objects) n.push_back(o.name);

@@ -55,7 +55,7 @@ struct Env::Impl {
   EnvOptions opt;
   mjModel* m = nullptr;
   mjData* d = nullptr;
-  mjData* scratch = nullptr;        ///< inverse kinematics
+  mjData* scratch = nullptr;        ///< inverse and forward kinematics off the live state
   RayRenderer* renderer = nullptr;  ///< owned
   std::string xml;                  ///< the MJCF the model was compiled from
 

@@ -149,7 +149,8 @@ void register_eval_command(CLI::App& app) {
   sub->add_option("--sampling-steps", a->sampling_steps, "DDIM steps per chunk (0: the policy's)")
       ->capture_default_str();
   sub->add_option("--save-rollouts", a->save_rollouts,
-                  "Rollouts per task saved as PNG strips and GIFs per camera")
+                  "Rollouts per task saved as PNG strips and GIFs per camera, and step by step "
+                  "as the dataset OUT/recordings (with the predicted chunks; pmp view OUT)")
       ->capture_default_str()
       ->check(CLI::Range(0, 1000));
   sub->add_option("--max-steps", a->max_steps, "Control steps per episode (0: the task's)")
@@ -313,6 +314,7 @@ void register_eval_command(CLI::App& app) {
       s.rollout.object_state_error = a->object_state_error;
       s.save_rollouts = a->save_rollouts;
       s.media_dir = out / "rollouts";
+      s.recordings_dir = out / "recordings";  // pmp view OUT shows them step by step
       s.chains = a->chain ? (a->chains > 0 ? a->chains : a->episodes) : 0;
       s.chain_length = a->chain_length;
       evaluate::ControllerSpec spec;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cmath>
 #include <set>
 
 #include "frames.hpp"
@@ -379,8 +380,26 @@ Reply DatasetPages::step(int64_t index, const Query& q) const {
     const std::vector<float> v = a->to_float32();
     ee = {{"stream", stream}, {"position", {v[0], v[1], v[2]}}};
   }
+  // A recorded rollout (pmp eval): where the plan in force commands the TCP.
+  json plan = nullptr;
+  if (e.has_stream("plan_tcp")) {
+    auto a = dataset_->read_array(e.index, "plan_tcp", s, s + 1);
+    if (!a.ok()) throw std::runtime_error(a.status().message);
+    const std::vector<float> v = a->to_float32();
+    json points = json::array();
+    for (size_t i = 0; i + 2 < v.size(); i += 3)
+      if (std::isfinite(v[i]) && std::isfinite(v[i + 1]) && std::isfinite(v[i + 2]))
+        points.push_back({v[i], v[i + 1], v[i + 2]});
+    bool planned = false;
+    if (e.has_stream("planned")) {
+      auto p = dataset_->read_array(e.index, "planned", s, s + 1);
+      if (!p.ok()) throw std::runtime_error(p.status().message);
+      planned = !p->bytes.empty() && p->bytes[0] != 0;
+    }
+    plan = {{"points", points}, {"planned_here", planned}};
+  }
   return json_reply(
-      {{"step", s}, {"cameras", cams}, {"language", segments}, {"ee", ee}}, true);
+      {{"step", s}, {"cameras", cams}, {"language", segments}, {"ee", ee}, {"plan", plan}}, true);
 }
 
 Reply DatasetPages::cloud(int64_t index, const Query& q, int64_t max_points) const {

@@ -381,7 +381,9 @@ function drawPlots() {
   }
 }
 
-function plotSeries(cv, columns, mark) {
+// Lines over the steps (or over `xs`); nulls break a line unless `bridge` (sparse curves such
+// as validation losses, logged every few hundred steps, are joined and dotted instead).
+function plotSeries(cv, columns, mark, xs, bridge) {
   const w = cv.clientWidth || 800, h = cv.height;
   cv.width = w;
   const g = cv.getContext('2d');
@@ -390,7 +392,8 @@ function plotSeries(cv, columns, mark) {
   for (const col of columns) { n = Math.max(n, col.length); for (const v of col) if (v !== null) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }
   if (!(hi > lo)) { hi = lo + 1; lo -= 1; }
   const left = 48, pad = 8;
-  const X = (i) => left + (n <= 1 ? 0 : (i / (n - 1)) * (w - left - pad));
+  const x0 = xs ? xs[0] : 0, x1 = xs ? xs[xs.length - 1] : n - 1;
+  const X = (i) => left + (x1 <= x0 ? 0 : (((xs ? xs[i] : i) - x0) / (x1 - x0)) * (w - left - pad));
   const Y = (v) => pad + (1 - (v - lo) / (hi - lo)) * (h - 2 * pad);
   g.strokeStyle = '#343943'; g.fillStyle = '#9097a3'; g.font = '11px sans-serif';
   for (let k = 0; k <= 4; k++) {
@@ -401,8 +404,13 @@ function plotSeries(cv, columns, mark) {
   columns.forEach((col, c) => {
     g.strokeStyle = PALETTE[c % PALETTE.length]; g.lineWidth = 1.4; g.beginPath();
     let started = false;
-    col.forEach((v, i) => { if (v === null) { started = false; return; } if (!started) { g.moveTo(X(i), Y(v)); started = true; } else g.lineTo(X(i), Y(v)); });
+    let values = 0;
+    col.forEach((v, i) => { if (v === null) { if (!bridge) started = false; return; } values++; if (!started) { g.moveTo(X(i), Y(v)); started = true; } else g.lineTo(X(i), Y(v)); });
     g.stroke();
+    if (bridge && values < 200) {
+      g.fillStyle = PALETTE[c % PALETTE.length];
+      col.forEach((v, i) => { if (v !== null) g.fillRect(X(i) - 2, Y(v) - 2, 4, 4); });
+    }
   });
   if (mark !== null && mark !== undefined) {
     g.strokeStyle = '#ffffff'; g.lineWidth = 1; g.beginPath(); g.moveTo(X(mark), 0); g.lineTo(X(mark), h); g.stroke();
@@ -475,6 +483,7 @@ async function loadScene(step, signal) {
     (cloud.headers.get('X-Pmp-Stride') > 1 ? ', every ' + cloud.headers.get('X-Pmp-Stride') + 'th pixel' : '');
   drawFrusta(info);
   drawEndEffector(info);
+  drawPlan(info);
   if (scene.resetView && n > 0) {
     // Framed on the bulk of the points (median centre, 80th percentile distance): far
     // background such as walls or the floor would otherwise shrink the scene to a dot.
@@ -538,24 +547,59 @@ function drawEndEffector(info) {
   }
 }
 
+// A recorded rollout's plan in force (pmp eval recordings): the predicted chunk's TCP path.
+function drawPlan(info) {
+  disposeObject(scene.plan);
+  scene.plan = null;
+  status.plan_points = info.plan ? info.plan.points.length : 0;
+  if (!info.plan || !info.plan.points.length) return;
+  scene.plan = new THREE.Group();
+  const pts = info.plan.points.map((p) => new THREE.Vector3(p[0], p[1], p[2]));
+  scene.plan.add(new THREE.Line(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color: 0xff4fd8 })));
+  for (const p of pts) {
+    const dot = new THREE.Mesh(new THREE.SphereGeometry(0.006, 8, 6), new THREE.MeshBasicMaterial({ color: 0xff4fd8 }));
+    dot.position.copy(p);
+    scene.plan.add(dot);
+  }
+  scene.three.add(scene.plan);
+  $('scene-info').textContent += ` · predicted chunk: ${pts.length} points` + (info.plan.planned_here ? ' (planned at this step)' : '');
+}
+
 // ---------------------------------------------------------------- runs and evaluations
 async function openRun(s) {
   $('run-view').hidden = false;
   const run = await api('run/' + s.id);
   $('run-title').textContent = 'Training run ' + s.name;
   const cols = Object.keys(run.metrics.columns).filter((c) => c !== 'step');
-  const sel = $('run-columns');
-  sel.innerHTML = '';
-  for (const c of cols) sel.append(el('option', { value: c, text: c, ...(c === 'loss' || c === 'val_loss' ? { selected: '' } : {}) }));
+  const steps = run.metrics.columns.step;
+  const picks = $('run-columns');
+  picks.innerHTML = '';
+  const preferred = ['loss', 'val_loss', 'val_action_mse', 'lr', 'grad_norm'];
+  for (const c of cols) {
+    const box = el('input', { type: 'checkbox', value: c });
+    box.checked = preferred.slice(0, 3).includes(c);
+    picks.append(el('label', {}, box, ' ' + c));
+  }
+  if (!picks.querySelector('input:checked') && cols.length) picks.querySelector('input').checked = true;
+  // One chart per curve, against the optimiser step: losses and learning rates differ by
+  // orders of magnitude, so they do not share an axis.
   const draw = () => {
-    const chosen = Array.from(sel.selectedOptions).map((o) => o.value);
-    const cv = $('run-plot');
-    plotSeries(cv, chosen.map((c) => run.metrics.columns[c]), null);
+    const chosen = Array.from(picks.querySelectorAll('input:checked')).map((b) => b.value);
+    const root = $('run-plots');
+    root.innerHTML = '';
+    for (const c of chosen) {
+      const cv = el('canvas', { height: 200 });
+      const last = run.metrics.columns[c].filter((v) => v !== null).pop();
+      root.append(el('div', { class: 'plot' }, el('h3', { class: 'mono', text: `${c}  (last ${fmt(last, 4)})` }), cv));
+      plotSeries(cv, [run.metrics.columns[c]], null, steps, true);
+    }
     status.run = { rows: run.metrics.rows, columns: cols, shown: chosen, checkpoints: run.checkpoints.length };
     publish();
   };
-  sel.onchange = draw;
+  picks.onchange = draw;
   draw();
+  $('run-meta').textContent = `${run.metrics.rows} logged steps` + (run.metrics.stride > 1 ? ` (every ${run.metrics.stride}th shown)` : '') +
+    (run.metrics.bad_lines ? ` · ${run.metrics.bad_lines} unfinished line(s) skipped` : '');
   const t = $('run-checkpoints');
   t.innerHTML = '';
   t.append(el('tr', {}, el('th', { text: 'file' }), el('th', { text: 'step' }), el('th', { text: 'size' })));
@@ -581,11 +625,23 @@ async function openEval(s) {
   }
   const media = $('eval-media');
   media.innerHTML = '';
+  const rec = sources.find((x) => x.kind === 'dataset' && x.path === (s.path === '.' ? 'recordings' : s.path + '/recordings'));
+  if (rec) {
+    const a = el('a', { href: `#source=${rec.id}`, text: 'Step through the recorded rollouts (cameras, 3D, predicted chunks) →' });
+    a.onclick = (ev) => { ev.preventDefault(); $('source-select').value = rec.id; openSource(rec.id); };
+    media.append(el('p', {}, a));
+  }
+  // One row per saved rollout: the animated RGB of each camera, then the picture strips.
   for (const m of r.media) {
-    for (const f of m.files.filter((f) => f.endsWith('.gif') || f.endsWith('.png'))) {
-      media.append(el('figure', {}, el('img', { src: apiUrl('file/' + s.id, { path: f }), alt: f }),
-        el('figcaption', { class: m.success ? 'ok' : 'fail', text: `${m.task} seed ${m.seed} ${m.success ? 'success' : 'failure'} · ${f.split('/').pop()}` })));
+    const row = el('div', { class: 'rollout' }, el('div', { class: m.success ? 'ok' : 'fail', text: `${m.task} · seed ${m.seed} · ${m.success ? 'success' : 'failure'}` }));
+    const pics = el('div', { class: 'row' });
+    const files = m.files.filter((f) => f.endsWith('.gif')).concat(m.files.filter((f) => f.endsWith('.png')));
+    for (const f of files) {
+      pics.append(el('figure', {}, el('img', { class: f.endsWith('.gif') ? 'gif' : 'strip', src: apiUrl('file/' + s.id, { path: f }), alt: f }),
+        el('figcaption', { class: 'muted', text: f.split('/').pop() })));
     }
+    row.append(pics);
+    media.append(row);
   }
   const draw = () => {
     const want = $('eval-filter').value;

@@ -5,6 +5,7 @@
 // policy side is the ActionSource interface (PolicyRunner, PolicyClient).
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <filesystem>
 #include <functional>
@@ -18,6 +19,10 @@
 #include "pmp/evaluate/results.hpp"
 #include "pmp/sim/env.hpp"
 
+namespace pmp::formats {
+class DatasetWriter;
+}
+
 namespace pmp::evaluate {
 
 /// Actions to execute open loop, each {action_dim} in the env's action units, with the time
@@ -27,6 +32,9 @@ struct PlannedChunk {
   double act_ms = 0;                         ///< wall time of the request
   double model_ms = 0;                       ///< the policy's own time (ActTiming::model_ms)
   std::vector<float> object_state_estimate;  ///< ActionChunk::object_state_estimate
+  /// A policy's whole predicted chunk {H, A}, of which `actions` executes a part (the first
+  /// steps, or one ensembled action); empty for the expert and random actions.
+  std::vector<std::vector<float>> predicted;
 };
 
 /// What drives a rollout. One controller serves one thread.
@@ -151,12 +159,24 @@ struct RolloutOptions {
   double object_state_error = 0;
 };
 
+/// One control step of a recorded rollout: what the cameras saw before the action ran.
+struct RecordedStep {
+  sim::Observation observation;  ///< every camera (RGB, depth, pose), state, instruction
+  std::vector<float> action;     ///< the action executed, {action_dim}
+  /// Where the plan in force commands the TCP ({H} points, m, world frame: the predicted
+  /// chunk of a policy, else the executed actions), from Env::commanded_tcp_positions.
+  std::vector<std::array<double, 3>> plan_tcp;
+  bool planned = false;           ///< a new chunk was planned at this step
+  std::array<double, 3> tcp{};    ///< the TCP position before the action, m
+};
+
 /// One finished rollout.
 struct Rollout {
   EpisodeOutcome outcome;
   std::vector<double> act_ms, model_ms;  ///< per plan
   std::vector<sim::Observation> strip;   ///< recorded: full observations at evenly spaced steps
-  std::vector<std::vector<std::vector<uint8_t>>> rgb;  ///< recorded: [step][camera] RGB
+  std::vector<std::vector<std::vector<uint8_t>>> rgb;  ///< recorded: [plan][camera] RGB
+  std::vector<RecordedStep> steps;       ///< recorded: every control step
 };
 
 /// Resets `env` with `seed` and runs `controller` until success (stop_on_success), the
@@ -171,6 +191,17 @@ std::vector<std::string> write_rollout_media(const Rollout& rollout,
                                              const std::filesystem::path& dir,
                                              const std::string& stem);
 
+/// Adds a recorded rollout to `writer` as episode `key` (commits with the writer's policy):
+/// per camera rgb/<cam> uint8 [H,W,3], depth/<cam> float32 [H,W] m, extrinsics/<cam> float32
+/// [4,4] and its intrinsics; state float32 [8]; actions float32 [A] (executed); tcp float32
+/// [3] (columns x, y, z); plan_tcp float32 [kRecordedPlanPoints,3] (the plan in force, NaN
+/// rows past its end, longer plans cut) and planned uint8 []; the instruction as a language segment; metadata
+/// task, seed, success, steps. `pmp view` draws plan_tcp into its 3D view. Throws
+/// std::runtime_error naming the episode on a write failure.
+inline constexpr size_t kRecordedPlanPoints = 64;
+void write_rollout_recording(const Rollout& rollout, formats::DatasetWriter& writer,
+                             const std::string& key);
+
 struct SuiteOptions {
   std::vector<std::string> tasks;  ///< empty: every task of the suite
   int episodes = 10;               ///< per task
@@ -184,6 +215,10 @@ struct SuiteOptions {
   std::filesystem::path media_dir;  ///< where pictures go (empty: none are saved)
   std::string media_prefix = "rollouts";  ///< media file names in results are relative to
                                           ///< media_dir's parent: "<prefix>/<file>"
+  /// The saved rollouts (save_rollouts per task) also go here as a pmp dataset, every control
+  /// step with all cameras (write_rollout_recording), replacing what the directory held.
+  /// Empty: not recorded.
+  std::filesystem::path recordings_dir;
   int chains = 0;  ///< chain mode: chains of chain_length instructions (0: none)
   int chain_length = 5;
   /// Called after each finished episode or chain (from worker threads, serialised).

@@ -153,6 +153,12 @@ class Env {
 
   /// TCP (between the fingertips) pose in the world: x, y, z (m), qw, qx, qy, qz.
   std::array<double, 7> tcp_pose() const;
+  /// Where `actions` (each action_dim() values, executed in order from now) command the TCP,
+  /// metres, world frame: joint targets through forward kinematics, pose targets as they are,
+  /// deltas accumulated from the current TCP target. Does not change the simulation. For
+  /// drawing a policy's predicted chunk.
+  std::vector<std::array<double, 3>> commanded_tcp_positions(
+      const std::vector<std::vector<float>>& actions) const;
 
   // --- Hand-made states (tests, debugging) ------------------------------------------------
   /// Names of the movable objects of the scene ("block_0", "cylinder", "small", ...), and of
