@@ -2,6 +2,7 @@
 // rollout code reproduces sim::run_expert episode by episode, results do not depend on the
 // thread count, random actions do worse, chains and rollout pictures are written.
 #include "pmp/evaluate/rollout.hpp"
+#include "pmp/formats/dataset.hpp"
 
 #include <gtest/gtest.h>
 
@@ -173,7 +174,9 @@ TEST(RolloutTest, ObjectStateErrorIsOneOffsetPerEpisodeOnThePositions) {
       const bool position = std::find(sim::kObjectStatePositionIndices.begin(),
                                       sim::kObjectStatePositionIndices.end(),
                                       i) != sim::kObjectStatePositionIndices.end();
-      if (!position) EXPECT_EQ(a[t][size_t(i)], 0.0f) << "value " << i;
+      if (!position) {
+        EXPECT_EQ(a[t][size_t(i)], 0.0f) << "value " << i;
+      }
       EXPECT_NEAR(a[t][size_t(i)], a[0][size_t(i)], 1e-6) << "constant within the episode";
       EXPECT_EQ(a[t][size_t(i)], b[t][size_t(i)]) << "seeded by the episode";
       if (position && t == 0) sum_sq += double(a[0][size_t(i)]) * a[0][size_t(i)];
@@ -233,6 +236,66 @@ TEST(RolloutTest, SavedRolloutsHavePictureStripsAndGifsPerCamera) {
       std::string head(6, '\0');
       in.read(head.data(), 6);
       EXPECT_EQ(head, "GIF89a");
+    }
+  }
+}
+
+TEST(RolloutTest, SavedRolloutsAreRecordedStepByStepAsADataset) {
+  testing::TempDir dir;
+  SuiteOptions s;
+  s.tasks = {"pick_color", "open_drawer"};
+  s.episodes = 2;
+  s.save_rollouts = 1;
+  s.env.width = 32;
+  s.env.height = 24;
+  s.rollout.max_steps = 8;
+  s.media_dir = dir / "rollouts";
+  s.recordings_dir = dir / "recordings";
+  fs::create_directories(s.recordings_dir / "stale");  // an older run's: replaced
+  const EvalResults r = evaluate_suite(s, [](int) { return std::make_unique<ExpertController>(); });
+  auto opened = formats::Dataset::open(s.recordings_dir);
+  ASSERT_TRUE(opened.ok()) << opened.status().message;
+  const formats::Dataset& ds = **opened;
+  EXPECT_FALSE(fs::exists(s.recordings_dir / "stale"));
+  ASSERT_EQ(ds.episodes().size(), 2u);  // the first episode of each task
+  for (size_t i = 0; i < 2; ++i) {
+    const formats::EpisodeInfo& e = ds.episodes()[i];
+    const EpisodeOutcome* outcome = nullptr;
+    for (const auto& o : r.episodes)
+      if (e.key == o.task + "_" + std::to_string(o.seed)) outcome = &o;
+    ASSERT_NE(outcome, nullptr) << e.key;
+    EXPECT_EQ(e.num_steps, outcome->steps);  // one row per executed action
+    EXPECT_EQ(e.metadata["success"], outcome->success);
+    EXPECT_EQ(e.metadata["task"], outcome->task);
+    ASSERT_EQ(e.language.size(), 1u);
+    EXPECT_FALSE(e.language[0].text.empty());
+    for (const auto& cam : sim::kCameraNames) {
+      EXPECT_TRUE(e.has_stream("rgb/" + std::string(cam)));
+      EXPECT_TRUE(e.has_stream("depth/" + std::string(cam)));
+      EXPECT_TRUE(e.has_stream("extrinsics/" + std::string(cam)));
+      EXPECT_EQ(e.cameras.at(std::string(cam)).width, 32);
+    }
+    // Replaying the recorded actions from the same seed reproduces the recorded TCP path.
+    sim::EnvOptions eo = s.env;
+    sim::Env env(outcome->task, eo);
+    env.reset(outcome->seed);
+    auto actions = ds.read_array(e.index, "actions");
+    auto tcp = ds.read_array(e.index, "tcp");
+    auto plan = ds.read_array(e.index, "plan_tcp");
+    ASSERT_TRUE(actions.ok() && tcp.ok() && plan.ok());
+    const int64_t a = actions->shape[1];
+    for (int64_t t = 0; t < e.num_steps; ++t) {
+      const auto pose = env.tcp_pose();
+      for (int k = 0; k < 3; ++k)
+        ASSERT_NEAR(tcp->as<float>()[size_t(3 * t + k)], pose[size_t(k)], 1e-5) << t;
+      // The expert plans one action at a time: its plan is where that action commands the TCP.
+      const std::vector<float> action(actions->as<float>().begin() + t * a,
+                                      actions->as<float>().begin() + (t + 1) * a);
+      const auto commanded = env.commanded_tcp_positions({action});
+      const float* p = plan->as<float>().data() + t * int64_t(kRecordedPlanPoints) * 3;
+      for (int k = 0; k < 3; ++k) ASSERT_NEAR(p[k], commanded[0][size_t(k)], 1e-5) << t;
+      EXPECT_TRUE(std::isnan(p[3]));  // past the plan's end
+      env.step(action);
     }
   }
 }

@@ -102,6 +102,48 @@ TEST(SimEnv, JointTargetsAreTracked) {
   EXPECT_NEAR(s[7], 0.03, 0.002);
 }
 
+TEST(SimEnv, CommandedTcpPositionsFollowEachActionMode) {
+  // Joint targets: forward kinematics. The current joints command the current TCP, and a
+  // joint target reached by stepping commands where the TCP then is.
+  Env env("pick_color", no_render());
+  env.reset(3);
+  const auto tcp = env.tcp_pose();
+  std::vector<float> here = env.state();
+  std::vector<float> moved = here;
+  moved[0] += 0.2f;
+  moved[1] -= 0.1f;
+  const auto path = env.commanded_tcp_positions({here, moved});
+  ASSERT_EQ(path.size(), 2u);
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(path[0][size_t(k)], tcp[size_t(k)], 1e-6) << k;
+  EXPECT_EQ(env.tcp_pose(), tcp);  // nothing moved
+  for (int i = 0; i < 30; ++i) env.step(moved);
+  const auto reached = env.tcp_pose();
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(path[1][size_t(k)], reached[size_t(k)], 0.01) << k;
+
+  // Pose targets: their position as it is.
+  EnvOptions pose = no_render();
+  pose.action_mode = ActionMode::kEndEffectorPose;
+  Env posed("pick_color", pose);
+  posed.reset(3);
+  const std::vector<float> target = {0.5f, 0.1f, 0.2f, 1, 0, 0, 0, -1, 0, 0.04f};
+  const auto p = posed.commanded_tcp_positions({target});
+  ASSERT_EQ(p.size(), 1u);
+  EXPECT_DOUBLE_EQ(p[0][0], 0.5f);
+  EXPECT_DOUBLE_EQ(p[0][2], 0.2f);
+
+  // Deltas: accumulated from the current target.
+  EnvOptions delta = no_render();
+  delta.action_mode = ActionMode::kEndEffectorDelta;
+  Env deltas("pick_color", delta);
+  deltas.reset(3);
+  const auto start = deltas.tcp_pose();
+  const std::vector<float> step = {0.01f, 0, -0.02f, 0, 0, 0, 0.04f};
+  const auto d = deltas.commanded_tcp_positions({step, step});
+  ASSERT_EQ(d.size(), 2u);
+  EXPECT_NEAR(d[1][0] - start[0], 0.02, 1e-6);
+  EXPECT_NEAR(d[1][2] - start[2], -0.04, 1e-6);
+}
+
 TEST(SimEnv, ResetIsDeterministicAndRandomises) {
   EnvOptions o;
   o.width = 24;

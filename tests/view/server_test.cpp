@@ -11,6 +11,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <thread>
 
+#include "pmp/evaluate/rollout.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/pointmap.hpp"
@@ -566,6 +567,44 @@ TEST(ViewServerOptionsTest, TokenGuardsTheApiAndIsNeededOffLoopback) {
   ASSERT_FALSE(clash.ok());
   EXPECT_EQ(clash.status().code, StatusCode::kIoError);
   EXPECT_NE(clash.status().message.find("--port 0"), std::string::npos);
+}
+
+TEST(ViewServerRecordingsTest, StepOfARecordedRolloutCarriesThePlanInForce) {
+  TempDir dir;
+  evaluate::SuiteOptions s;
+  s.tasks = {"pick_color"};
+  s.episodes = 1;
+  s.env.width = 16;
+  s.env.height = 12;
+  s.rollout.max_steps = 5;
+  s.media_dir = dir / "eval" / "rollouts";
+  s.recordings_dir = dir / "eval" / "recordings";
+  evaluate::EvalResults results = evaluate::evaluate_suite(
+      s, [](int) { return std::make_unique<evaluate::ExpertController>(); });
+  evaluate::write_results(results, dir / "eval" / "results.json");
+  ViewOptions o;
+  o.root = dir / "eval";
+  o.port = 0;
+  auto server = ViewServer::start(o);
+  ASSERT_TRUE(server.ok()) << server.status().message;
+  ASSERT_EQ((*server)->sources().size(), 2u);  // the eval and its recordings
+  const Source& rec = (*server)->sources()[1];
+  EXPECT_EQ(rec.relative, "recordings");
+  auto opened = formats::Dataset::open(rec.path);
+  ASSERT_TRUE(opened.ok());
+  auto plan = (*opened)->read_array(0, "plan_tcp", 2, 3);
+  ASSERT_TRUE(plan.ok());
+  httplib::Client c("127.0.0.1", (*server)->port());
+  auto r = c.Get("/api/ds/1/episode/0/step?step=2");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json j = json::parse(r->body);
+  ASSERT_TRUE(j["plan"].is_object()) << j.dump();
+  ASSERT_EQ(j["plan"]["points"].size(), 1u);  // the expert plans one action at a time
+  for (int k = 0; k < 3; ++k)
+    EXPECT_FLOAT_EQ(j["plan"]["points"][0][size_t(k)].get<float>(), plan->as<float>()[size_t(k)]);
+  EXPECT_TRUE(j["plan"]["planned_here"].get<bool>());
+  EXPECT_EQ(j["ee"]["stream"], "tcp");  // the recorded TCP is the end effector drawn
 }
 
 TEST(ViewServerOptionsTest, LoopbackNames) {
