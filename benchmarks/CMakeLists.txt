@@ -7,12 +7,13 @@ add_library(pmp_bench_lib STATIC
   preprocess/sampling_bench.cpp
   datasets/loader_bench.cpp
   sim/sim_bench.cpp
-  train/train_bench.cpp)
+  train/train_bench.cpp
+  view/view_bench.cpp)
 target_include_directories(pmp_bench_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(pmp_bench_lib PRIVATE
   PMP_CALVIN_BASELINE_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/datasets/calvin_npz_baseline.py")
 target_link_libraries(pmp_bench_lib PUBLIC pmp::formats pmp::preprocess pmp::datasets
-  PRIVATE pmp::sim zstd::libzstd_shared PkgConfig::LZ4 pmp_warnings)
+  PRIVATE pmp::sim pmp::view PkgConfig::HTTPLIB zstd::libzstd_shared PkgConfig::LZ4 pmp_warnings)
 
 if(PMP_BUILD_BENCHMARKS)
   # The same measurements as `pmp bench format`, as Google Benchmark cases.

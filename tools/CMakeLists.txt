@@ -23,7 +23,8 @@ add_executable(pmp
   pmp/command_sim.cpp
   pmp/command_bench_sim.cpp
   pmp/command_bench_train.cpp
-  pmp/command_view.cpp)
+  pmp/command_view.cpp
+  pmp/command_bench_view.cpp)
 target_include_directories(pmp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # CLI11 and nlohmann/json cost ~8 s of compile per translation unit (more under ASan); every
 # command file includes them, so they are parsed once.

@@ -10,3 +10,6 @@ pmp_add_test(view_browser_test browser_test.cpp LIBS pmp::formats pmp::evaluate 
 target_include_directories(view_browser_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(view_browser_test PRIVATE
                            PMP_CHROMIUM="$<IF:$<BOOL:${PMP_CHROMIUM}>,${PMP_CHROMIUM},>")
+pmp_add_test(view_bench_test bench_view_test.cpp LIBS nlohmann_json::nlohmann_json)
+add_dependencies(view_bench_test pmp)
+add_dependencies(view_browser_test pmp)

@@ -155,6 +155,7 @@ void register_bench_fill_depth(CLI::App* bench);
 void register_bench_sampling(CLI::App* bench);
 void register_bench_loader(CLI::App* bench);
 void register_bench_sim(CLI::App* bench);
+void register_bench_view(CLI::App* bench);
 void register_bench_train(CLI::App* bench);  // registered in LibTorch builds (runs `pmp train`)
 
 }  // namespace pmp::cli

@@ -104,6 +104,7 @@ void register_bench(CLI::App& app) {
   register_bench_sampling(bench);
   register_bench_loader(bench);
   register_bench_sim(bench);
+  register_bench_view(bench);
   register_bench_scale(bench);
 #if PMP_WITH_TORCH
   register_bench_train(bench);

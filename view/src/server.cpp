@@ -224,6 +224,9 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
   http.set_keep_alive_timeout(2);
   http.set_keep_alive_max_count(1000);
   http.set_read_timeout(10);
+  // Without it, a small answer on a keep-alive connection waits for the browser's delayed
+  // ACK (Nagle): 44 ms per request measured, instead of under 1 ms.
+  http.set_tcp_nodelay(true);
   http.set_payload_max_length(1 << 16);  // read-only: no request carries a body
   // SO_REUSEADDR only: httplib's default also sets SO_REUSEPORT, with which a second viewer
   // on a busy port would bind too and share its connections instead of failing.
