@@ -171,7 +171,7 @@ function renderInfo(info) {
   const facts = $('facts');
   facts.innerHTML = '';
   facts.append(el('div', { class: 'muted', text:
-    `version ${info.version} of ${info.versions.join(', ')} · format ${info.format_version} · ` +
+    `version ${info.version} (${info.versions.length} openable: ${info.versions[0]}–${info.versions[info.versions.length - 1]}) · format ${info.format_version} · ` +
     `${info.episodes} episodes · ${info.total_steps} steps · ${bytes(info.on_disk_bytes)} on disk` +
     (info.rate_hz ? ` · ${info.rate_hz} Hz` : '') + ` · written by ${info.writer} at ${info.created_utc}` }));
   const t = el('table');
@@ -185,14 +185,16 @@ function renderInfo(info) {
       el('td', { class: 'num', text: s.ratio ? s.ratio.toFixed(2) + '×' : '–' })));
   }
   facts.append(t);
-  if (info.statistics && info.statistics.length) {
+  // statistics: {stream: [per-channel summaries]} (pmp inspect --json)
+  const statistics = Object.entries(info.statistics || {});
+  if (statistics.length) {
     const d = el('details', {}, el('summary', { text: 'Statistics per channel' }));
     const st = el('table');
     st.append(el('tr', {}, ...['stream', 'ch', 'mean', 'std', 'min', 'p01', 'p50', 'p99', 'max']
       .map((h) => el('th', { text: h }))));
-    for (const s of info.statistics) {
-      for (const c of s.channels.slice(0, 16)) {
-        st.append(el('tr', {}, el('td', { class: 'mono', text: s.stream }), el('td', { text: c.channel }),
+    for (const [stream, channels] of statistics) {
+      for (const c of channels.slice(0, 16)) {
+        st.append(el('tr', {}, el('td', { class: 'mono', text: stream }), el('td', { text: c.channel }),
           ...['mean', 'std', 'min', 'p01', 'p50', 'p99', 'max'].map((k) => el('td', { class: 'num', text: fmt(c[k]) }))));
       }
     }
@@ -208,6 +210,7 @@ function renderInfo(info) {
   const d = el('details', {}, el('summary', { text: 'Dataset attributes' }));
   d.append(el('pre', { text: JSON.stringify(attrs, null, 1).slice(0, 40000) }));
   facts.append(d);
+  drawPlots();
   publish();
 }
 
@@ -365,16 +368,36 @@ function drawPlots() {
     root.innerHTML = '';
     root.dataset.episode = s.episode;
     for (const name of names) {
-      const legend = el('div', { class: 'legend-row' });
-      s.streams[name].names.forEach((n, i) => legend.append(el('span', {},
-        el('span', { class: 'swatch', style: 'background:' + PALETTE[i % PALETTE.length] }), n)));
       root.append(el('div', { class: 'plot', 'data-stream': name },
-        el('h3', { class: 'mono', text: name }), el('canvas', { height: 190 }), legend));
+        el('h3', { class: 'mono', text: name }), el('canvas', { height: 190 }),
+        el('div', { class: 'legend-row' }), el('div', { class: 'muted norm' })));
     }
+    root.dataset.legends = '';
     status.plots = {};
     for (const name of names) status.plots[name] = { channels: s.streams[name].names, steps: s.num_steps };
   }
   if (!names.length) root.textContent = 'No low-dimensional streams.';
+  // Legends name each channel with its range over the dataset (stored statistics: p01..p99)
+  // and the normaliser the trainer uses, once the dataset's facts have arrived.
+  const haveInfo = ds.info ? 'info' : 'none';
+  if (root.dataset.legends !== haveInfo) {
+    root.dataset.legends = haveInfo;
+    for (const div of root.children) {
+      const name = div.dataset.stream;
+      const stats = ds.info && (ds.info.statistics || {})[name];
+      const legend = div.querySelector('.legend-row');
+      legend.innerHTML = '';
+      s.streams[name].names.forEach((n, i) => {
+        const c = stats && stats.find((ch) => ch.channel === i);
+        legend.append(el('span', { title: c ? `mean ${fmt(c.mean)} std ${fmt(c.std)} min ${fmt(c.min)} max ${fmt(c.max)}` : '' },
+          el('span', { class: 'swatch', style: 'background:' + PALETTE[i % PALETTE.length] }),
+          n + (c ? ` [${fmt(c.p01, 2)}, ${fmt(c.p99, 2)}]` : '')));
+      });
+      const norm = ds.info && ds.info.attrs && ds.info.attrs.normalizers && ds.info.attrs.normalizers[name];
+      div.querySelector('.norm').textContent = norm ? 'normaliser (pmp preprocess stats): ' + Object.keys(norm).filter((k) => k !== 'stats').join(', ') +
+        (norm.minmax && norm.minmax.range ? ` → range [${norm.minmax.range.join(', ')}]` : '') : '';
+    }
+  }
   for (const div of root.children) {
     const data = s.streams[div.dataset.stream];
     if (data) plotSeries(div.querySelector('canvas'), data.values, ds.step);
