@@ -37,7 +37,8 @@ struct Kind {
   std::function<void(const formats::Dataset&, int64_t episode, int64_t step)> direct;
 };
 
-void must(const formats::Dataset& ds, int64_t e, const std::string& stream, int64_t b, int64_t end) {
+void must(const formats::Dataset& ds, int64_t e, const std::string& stream, int64_t b,
+          int64_t end) {
   auto a = ds.read_array(e, stream, b, end);
   if (!a.ok()) throw std::runtime_error(a.status().message);
 }
@@ -83,16 +84,15 @@ std::string ViewBenchReport::table() const {
                 options.episodes, options.steps, options.width, options.height, options.requests,
                 hardware_threads);
   out += line;
-  std::snprintf(line, sizeof line, "%-30s %9s %9s %9s %8s %10s %9s %9s %8s\n", "request",
-                "direct", "served", "p99", "ratio", "req/s", "x clients", "cached", "bytes");
+  std::snprintf(line, sizeof line, "%-30s %9s %9s %9s %8s %10s %9s %9s %8s\n", "request", "direct",
+                "served", "p99", "ratio", "req/s", "x clients", "cached", "bytes");
   out += line;
   for (const auto& c : cases) {
-    std::snprintf(line, sizeof line,
-                  "%-30s %7.3fms %7.3fms %7.3fms %7.1fx %10.0f %9.0f %7.3fms %8lld%s\n",
-                  c.name.c_str(), c.direct_ms, c.served_ms, c.served_p99_ms,
-                  c.direct_ms > 0 ? c.served_ms / c.direct_ms : 0.0, c.served_per_s,
-                  c.concurrent_per_s, c.cached_ms, static_cast<long long>(c.bytes),
-                  c.failures ? "  FAILURES" : "");
+    std::snprintf(
+        line, sizeof line, "%-30s %7.3fms %7.3fms %7.3fms %7.1fx %10.0f %9.0f %7.3fms %8lld%s\n",
+        c.name.c_str(), c.direct_ms, c.served_ms, c.served_p99_ms,
+        c.direct_ms > 0 ? c.served_ms / c.direct_ms : 0.0, c.served_per_s, c.concurrent_per_s,
+        c.cached_ms, static_cast<long long>(c.bytes), c.failures ? "  FAILURES" : "");
     out += line;
   }
   std::snprintf(line, sizeof line,
@@ -136,24 +136,35 @@ Result<ViewBenchReport> run_view_bench(const ViewBenchOptions& options) {
   if (!cached.ok()) return cached.status();
 
   const std::string base = "/api/ds/0/episode/";
-  auto at = [&](int64_t e, const std::string& what) { return base + std::to_string(e) + "/" + what; };
+  auto at = [&](int64_t e, const std::string& what) {
+    return base + std::to_string(e) + "/" + what;
+  };
   const std::vector<Kind> kinds = {
       {"episode list (page of 100)",
        [&](int64_t e, int64_t) {
          return "/api/ds/0/episodes?limit=100&offset=" + std::to_string(e / 100 * 100);
        },
        [](const formats::Dataset& d, int64_t e, int64_t) {
-         for (int64_t i = e / 100 * 100; i < std::min<int64_t>(e / 100 * 100 + 100, int64_t(d.episodes().size())); ++i)
+         for (int64_t i = e / 100 * 100;
+              i < std::min<int64_t>(e / 100 * 100 + 100, int64_t(d.episodes().size())); ++i)
            (void)d.episodes()[size_t(i)].metadata.size();
        }},
       {"rgb frame (PNG)",
-       [&](int64_t e, int64_t s) { return at(e, "image?camera=static&kind=rgb&step=" + std::to_string(s)); },
+       [&](int64_t e, int64_t s) {
+         return at(e, "image?camera=static&kind=rgb&step=" + std::to_string(s));
+       },
        [](const formats::Dataset& d, int64_t e, int64_t s) { must(d, e, "rgb/static", s, s + 1); }},
       {"depth frame (turbo PNG)",
-       [&](int64_t e, int64_t s) { return at(e, "image?camera=static&kind=depth&step=" + std::to_string(s)); },
-       [](const formats::Dataset& d, int64_t e, int64_t s) { must(d, e, "depth/static", s, s + 1); }},
+       [&](int64_t e, int64_t s) {
+         return at(e, "image?camera=static&kind=depth&step=" + std::to_string(s));
+       },
+       [](const formats::Dataset& d, int64_t e, int64_t s) {
+         must(d, e, "depth/static", s, s + 1);
+       }},
       {"point map (from depth, PNG)",
-       [&](int64_t e, int64_t s) { return at(e, "image?camera=static&kind=pointmap&step=" + std::to_string(s)); },
+       [&](int64_t e, int64_t s) {
+         return at(e, "image?camera=static&kind=pointmap&step=" + std::to_string(s));
+       },
        [](const formats::Dataset& d, int64_t e, int64_t s) {
          must(d, e, "depth/static", s, s + 1);
          must(d, e, "extrinsics/static", s, s + 1);

@@ -281,8 +281,8 @@ Rollout run_rollout(sim::Env& env, Controller& controller, uint64_t seed,
     if (chunk.model_ms > 0) r.model_ms.push_back(chunk.model_ms);
     std::vector<std::array<double, 3>> plan_tcp;
     if (options.record)
-      plan_tcp = env.commanded_tcp_positions(chunk.predicted.empty() ? chunk.actions
-                                                                     : chunk.predicted);
+      plan_tcp =
+          env.commanded_tcp_positions(chunk.predicted.empty() ? chunk.actions : chunk.predicted);
     for (size_t i = 0; i < chunk.actions.size(); ++i) {  // open loop
       const auto& action = chunk.actions[i];
       if (options.record) {

@@ -113,8 +113,7 @@ cv::Mat bgr_of_plot(const plot::Image& image) {
 // and reports; this file only adds the placeholders and captions.
 Tile depth_tile(const Array& a, const StreamSpec& spec, const std::string& label) {
   const int h = static_cast<int>(a.shape[1]), w = static_cast<int>(a.shape[2]);
-  const std::vector<float> metres =
-      a.to_float32(depth_metres_per_unit(spec));
+  const std::vector<float> metres = a.to_float32(depth_metres_per_unit(spec));
   // Zero, negative and non-finite depths mean "no measurement".
   const std::optional<plot::DepthRange> range = plot::valid_depth_range(metres);
   if (!range) return missing_tile(scaled_size(w, h), label, "no valid depth");

@@ -2,7 +2,6 @@
 // rollout code reproduces sim::run_expert episode by episode, results do not depend on the
 // thread count, random actions do worse, chains and rollout pictures are written.
 #include "pmp/evaluate/rollout.hpp"
-#include "pmp/formats/dataset.hpp"
 
 #include <gtest/gtest.h>
 
@@ -11,6 +10,7 @@
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
+#include "pmp/formats/dataset.hpp"
 #include "test_support.hpp"
 
 namespace pmp::evaluate {

@@ -9,12 +9,12 @@
 
 #include <chrono>
 #include <cstdio>
+#include <cstring>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <regex>
 #include <set>
-#include <cstring>
 #include <thread>
 
 #include "pmp/formats/synthetic.hpp"
@@ -41,8 +41,10 @@ class ViewProcess {
     posix_spawn_file_actions_addopen(&actions, 2, (scratch / "view.err").c_str(),
                                      O_WRONLY | O_CREAT | O_TRUNC, 0644);
     const std::string root_text = root.string();
-    const char* argv[] = {binary.c_str(), "view", root_text.c_str(), "--port", "0", "--json", nullptr};
-    if (posix_spawn(&pid_, binary.c_str(), &actions, nullptr, const_cast<char**>(argv), environ) != 0)
+    const char* argv[] = {binary.c_str(), "view", root_text.c_str(), "--port", "0",
+                          "--json",       nullptr};
+    if (posix_spawn(&pid_, binary.c_str(), &actions, nullptr, const_cast<char**>(argv), environ) !=
+        0)
       pid_ = -1;
     posix_spawn_file_actions_destroy(&actions);
     for (int i = 0; i < 300 && pid_ > 0; ++i) {
@@ -74,9 +76,10 @@ std::string chromium(const std::string& mode, const std::string& url, const fs::
       quote(PMP_CHROMIUM) +
       " --headless --no-sandbox --disable-gpu-sandbox --enable-unsafe-swiftshader "
       "--use-angle=swiftshader --no-first-run --disable-extensions --hide-scrollbars "
-      "--user-data-dir=" + quote((scratch / "profile").string()) +
-      " --window-size=1400,2000 --virtual-time-budget=15000 " + mode + " " + quote(url) +
-      " 2>" + quote((scratch / "chromium.err").string());
+      "--user-data-dir=" +
+      quote((scratch / "profile").string()) +
+      " --window-size=1400,2000 --virtual-time-budget=15000 " + mode + " " + quote(url) + " 2>" +
+      quote((scratch / "chromium.err").string());
   std::string out;
   if (FILE* p = popen(command.c_str(), "r")) {
     char buf[65536];
@@ -105,8 +108,8 @@ TEST(ViewBrowserTest, APersonSeesTheEpisodeCamerasPointsAndPlots) {
   ViewProcess view(dir / "dataset", dir.path());
   ASSERT_FALSE(view.url().empty()) << read_all(dir / "view.err");
   const int episode = 2, step = 3;
-  const std::string url = view.url() + "#source=0&episode=" + std::to_string(episode) +
-                          "&step=" + std::to_string(step);
+  const std::string url =
+      view.url() + "#source=0&episode=" + std::to_string(episode) + "&step=" + std::to_string(step);
 
   const std::string dom = chromium("--dump-dom", url, dir.path());
   std::smatch m;
@@ -158,8 +161,8 @@ TEST(ViewBrowserTest, APersonSeesTheEpisodeCamerasPointsAndPlots) {
   cv::Scalar mean, stddev;
   cv::meanStdDev(shot, mean, stddev);
   EXPECT_GT(stddev[0] + stddev[1] + stddev[2], 10.0);
-  for (const char* panel : {"episode-panel", "timeline-panel", "cameras-panel", "scene-panel",
-                            "plots-panel"}) {
+  for (const char* panel :
+       {"episode-panel", "timeline-panel", "cameras-panel", "scene-panel", "plots-panel"}) {
     const json& r = status["panels"][panel];
     ASSERT_TRUE(r.is_object()) << panel << " missing: " << status["panels"].dump();
     cv::Rect rect(r["x"], r["y"], r["w"], r["h"]);
@@ -192,9 +195,11 @@ TEST(ViewBrowserTest, RunAndEvaluationPagesRender) {
   std::map<std::string, int> ids;
   for (const auto& s : view.info["sources"]) ids[s["path"]] = s["id"];
   auto status_of = [&](int source) {
-    const std::string dom = chromium("--dump-dom", view.url() + "#source=" + std::to_string(source), dir.path());
+    const std::string dom =
+        chromium("--dump-dom", view.url() + "#source=" + std::to_string(source), dir.path());
     std::smatch m;
-    EXPECT_TRUE(std::regex_search(dom, m, std::regex(R"(<pre id="pmp-status"[^>]*>([^<]*)</pre>)")));
+    EXPECT_TRUE(
+        std::regex_search(dom, m, std::regex(R"(<pre id="pmp-status"[^>]*>([^<]*)</pre>)")));
     return json::parse(unescape_html(m[1]), nullptr, false);
   };
   const json run = status_of(ids["run"]);

@@ -1,6 +1,8 @@
 // The viewer's HTTP API, through cpp-httplib's client against a real ViewServer: every
 // endpoint's answer checked against the values pmp's writers stored, every error's status and
 // message, path traversal, the token, the Host check, a corrupt block and concurrent clients.
+#include "pmp/view/server.hpp"
+
 #include <httplib.h>
 
 #include <atomic>
@@ -15,7 +17,6 @@
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/pointmap.hpp"
-#include "pmp/view/server.hpp"
 #include "test_support.hpp"
 #include "view_fixtures.hpp"
 
@@ -119,7 +120,8 @@ TEST_F(ViewServerTest, InfoListsStreamsWithStorageFacts) {
     names.insert(s["name"]);
     EXPECT_GT(s["stored_bytes"].get<uint64_t>(), 0u) << s.dump();
   }
-  EXPECT_TRUE(names.count("rgb/static") && names.count("pointmap/gripper") && names.count("actions"));
+  EXPECT_TRUE(names.count("rgb/static") && names.count("pointmap/gripper") &&
+              names.count("actions"));
   EXPECT_EQ(j["rate_hz"], 0.0);  // synthetic data records no ingest rate
   const auto plots = j["plot_streams"].get<std::vector<std::string>>();
   EXPECT_NE(std::find(plots.begin(), plots.end(), "actions"), plots.end());
@@ -278,8 +280,8 @@ TEST_F(ViewServerTest, DepthReportsItsRangeAndPointMapsAreComputedWhenNotStored)
   for (int i = 0; i < 16; ++i) pose[size_t(i)] = pose_array.as<double>()[size_t(2 * 16 + i)];
   std::vector<float> xyz(size_t(h * w * 3));
   std::vector<uint8_t> valid(size_t(h * w));
-  const int64_t count = preprocess::unproject_depth(&d[size_t(2 * h * w)], expected.cameras.at("static"),
-                                                    pose, {}, xyz.data(), valid.data());
+  const int64_t count = preprocess::unproject_depth(
+      &d[size_t(2 * h * w)], expected.cameras.at("static"), pose, {}, xyz.data(), valid.data());
   float xlo = 1e9f, xhi = -1e9f;
   for (int64_t i = 0; i < h * w; ++i)
     if (valid[size_t(i)]) {
@@ -357,7 +359,8 @@ TEST_F(ViewServerTest, SeriesAndStepMatchTheStoredStreams) {
   ASSERT_EQ(values[0].size(), 8u);
   for (int64_t t = 0; t < 8; ++t)
     for (int64_t c = 0; c < a; ++c)
-      EXPECT_FLOAT_EQ(values[size_t(c)][size_t(t)].get<float>(), actions.as<float>()[size_t(t * a + c)]);
+      EXPECT_FLOAT_EQ(values[size_t(c)][size_t(t)].get<float>(),
+                      actions.as<float>()[size_t(t * a + c)]);
   EXPECT_EQ(j["streams"]["actions"]["names"].size(), size_t(a));
   EXPECT_TRUE(j["streams"].contains("state"));
 
@@ -409,7 +412,8 @@ TEST_F(ViewServerTest, RunAndEvaluationPages) {
   ASSERT_TRUE(png);
   ASSERT_EQ(png->status, 200);
   EXPECT_EQ(png->get_header_value("Content-Type"), "image/png");
-  const cv::Mat m = cv::imdecode(std::vector<uint8_t>(png->body.begin(), png->body.end()), cv::IMREAD_COLOR);
+  const cv::Mat m =
+      cv::imdecode(std::vector<uint8_t>(png->body.begin(), png->body.end()), cv::IMREAD_COLOR);
   ASSERT_EQ(m.cols, 2);
   EXPECT_EQ(m.at<cv::Vec3b>(0, 0), cv::Vec3b(0, 0, 255));
 }
@@ -462,7 +466,8 @@ TEST_F(ViewServerTest, CorruptBlockIsAnErrorAnswerAndTheServerKeepsServing) {
     file = (*opened)->manifest().files.at(b.file);
   }
   {
-    std::fstream f(copy.path() / "raw" / "data" / file, std::ios::in | std::ios::out | std::ios::binary);
+    std::fstream f(copy.path() / "raw" / "data" / file,
+                   std::ios::in | std::ios::out | std::ios::binary);
     f.seekp(std::streamoff(offset));
     const char junk[4] = {'\x55', '\x66', '\x77', '\x11'};
     f.write(junk, 4);
@@ -506,18 +511,21 @@ TEST_F(ViewServerTest, ManyClientsAtOnceAllGetCorrectAnswers) {
       c.set_read_timeout(60);
       for (int i = 0; i < 30; ++i) {
         const int step = (t + i) % 7;
-        const std::string path = ds("dataset") + "/episode/4/" +
-                                 (i % 3 == 0 ? "cloud?step=" + std::to_string(step)
-                                             : "image?camera=gripper&kind=rgb&step=" + std::to_string(step));
+        const std::string path =
+            ds("dataset") + "/episode/4/" +
+            (i % 3 == 0 ? "cloud?step=" + std::to_string(step)
+                        : "image?camera=gripper&kind=rgb&step=" + std::to_string(step));
         auto r = c.Get(path.c_str());
         if (!r || r->status != 200) {
           ++failures;
           continue;
         }
         if (i % 3 != 0) {
-          const cv::Mat bgr = cv::imdecode(std::vector<uint8_t>(r->body.begin(), r->body.end()), cv::IMREAD_COLOR);
+          const cv::Mat bgr =
+              cv::imdecode(std::vector<uint8_t>(r->body.begin(), r->body.end()), cv::IMREAD_COLOR);
           const size_t px = size_t(((step * h + h / 2) * w + w / 2) * 3);
-          if (bgr.rows != h || bgr.at<cv::Vec3b>(int(h / 2), int(w / 2))[2] != rgb.bytes[px]) ++failures;
+          if (bgr.rows != h || bgr.at<cv::Vec3b>(int(h / 2), int(w / 2))[2] != rgb.bytes[px])
+            ++failures;
         }
         ++done;
       }
@@ -529,7 +537,8 @@ TEST_F(ViewServerTest, ManyClientsAtOnceAllGetCorrectAnswers) {
 
 TEST(ViewServerOptionsTest, TokenGuardsTheApiAndIsNeededOffLoopback) {
   TempDir dir;
-  ASSERT_TRUE(formats::write_synthetic_dataset(dir / "d", testing::view_synthetic_options(true)).ok());
+  ASSERT_TRUE(
+      formats::write_synthetic_dataset(dir / "d", testing::view_synthetic_options(true)).ok());
   ViewOptions o;
   o.root = dir / "d";
   o.port = 0;

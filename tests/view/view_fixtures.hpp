@@ -29,7 +29,8 @@ inline formats::SyntheticOptions view_synthetic_options(bool pointmaps) {
 /// rollout picture).
 inline void write_view_fixture(const std::filesystem::path& root) {
   namespace fs = std::filesystem;
-  ASSERT_TRUE(formats::write_synthetic_dataset(root / "dataset", view_synthetic_options(true)).ok());
+  ASSERT_TRUE(
+      formats::write_synthetic_dataset(root / "dataset", view_synthetic_options(true)).ok());
   ASSERT_TRUE(formats::write_synthetic_dataset(root / "raw", view_synthetic_options(false)).ok());
   fs::create_directories(root / "run" / "checkpoints");
   {
@@ -41,7 +42,8 @@ inline void write_view_fixture(const std::filesystem::path& root) {
     }
     m << "{\"step\":31,\"loss\":";  // a run still writing its last line
   }
-  std::ofstream(root / "run" / "config.json") << "{\"policy\": {\"variant\": \"pmp\"}, \"steps\": 30}";
+  std::ofstream(root / "run" / "config.json")
+      << "{\"policy\": {\"variant\": \"pmp\"}, \"steps\": 30}";
   std::ofstream(root / "run" / "checkpoints" / "step_30.pt") << "not a real checkpoint";
   fs::create_directories(root / "run" / "eval" / "rollouts");
   evaluate::EvalResults results;
@@ -61,7 +63,8 @@ inline void write_view_fixture(const std::filesystem::path& root) {
   cv::Mat picture(1, 2, CV_8UC3);
   picture.at<cv::Vec3b>(0, 0) = {0, 0, 255};
   picture.at<cv::Vec3b>(0, 1) = {0, 255, 0};
-  ASSERT_TRUE(cv::imwrite((root / "run" / "eval" / "rollouts" / "open_drawer_100_front.png").string(), picture));
+  ASSERT_TRUE(cv::imwrite(
+      (root / "run" / "eval" / "rollouts" / "open_drawer_100_front.png").string(), picture));
 }
 
 }  // namespace pmp::testing

@@ -21,17 +21,27 @@ void register_bench_view(CLI::App* bench) {
   o->dir = "bench-view-dataset";
   auto json = std::make_shared<bool>(false);
   sub->add_option("--dir", o->dir, "Dataset directory (created, or reused)")->capture_default_str();
-  sub->add_option("--episodes", o->episodes, "Episodes")->capture_default_str()->check(CLI::Range(1, 1000000));
-  sub->add_option("--steps", o->steps, "Steps per episode")->capture_default_str()->check(CLI::Range(1, 100000));
-  sub->add_option("--requests", o->requests, "Requests per case")->capture_default_str()->check(CLI::Range(1, 1000000));
-  sub->add_option("--clients", o->clients, "Concurrent clients")->capture_default_str()->check(CLI::Range(1, 256));
+  sub->add_option("--episodes", o->episodes, "Episodes")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
+  sub->add_option("--steps", o->steps, "Steps per episode")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--requests", o->requests, "Requests per case")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
+  sub->add_option("--clients", o->clients, "Concurrent clients")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 256));
   sub->add_option("--size", o->width, "Image side, pixels (square)")
       ->capture_default_str()
       ->check(CLI::Range(8, 1024));
   sub->add_flag("--json", *json, "Print JSON on stdout instead of the table");
   set_body(sub, [o, json] {
     o->height = o->width;
-    o->progress = [](const std::string& line) { std::fprintf(stderr, "bench: %s\n", line.c_str()); };
+    o->progress = [](const std::string& line) {
+      std::fprintf(stderr, "bench: %s\n", line.c_str());
+    };
     const auto report = check(bench::run_view_bench(*o));
     if (*json)
       std::printf("%s\n", report.to_json().dump(2).c_str());

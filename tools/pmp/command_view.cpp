@@ -54,8 +54,7 @@ void register_view(CLI::App& app) {
   sub->add_option("--port", a->port, "TCP port (0: any free port)")
       ->capture_default_str()
       ->check(CLI::Range(0, 65535));
-  sub->add_option("--host", a->host,
-                  "Address to listen on; anything but loopback needs --token")
+  sub->add_option("--host", a->host, "Address to listen on; anything but loopback needs --token")
       ->capture_default_str();
   sub->add_option("--token", a->token,
                   "Secret every request must carry (printed in the URL); required off loopback");
@@ -95,19 +94,21 @@ void register_view(CLI::App& app) {
     options.cache_bytes = size_t(a->cache_mb) << 20;
     auto server = view::ViewServer::start(options);
     if (!server.ok()) {
-      if (server.status().code == StatusCode::kInvalidArgument) throw UsageError(server.status().message);
+      if (server.status().code == StatusCode::kInvalidArgument)
+        throw UsageError(server.status().message);
       check(server.status());
     }
     const auto& sources = (*server)->sources();
     if (a->json) {
       nlohmann::json list = nlohmann::json::array();
       for (const auto& s : sources)
-        list.push_back({{"id", s.id}, {"kind", view::source_kind_name(s.kind)}, {"path", s.relative}});
-      std::printf("%s\n", nlohmann::json{{"url", (*server)->url()},
-                                         {"port", (*server)->port()},
-                                         {"sources", list}}
-                              .dump()
-                              .c_str());
+        list.push_back(
+            {{"id", s.id}, {"kind", view::source_kind_name(s.kind)}, {"path", s.relative}});
+      std::printf(
+          "%s\n",
+          nlohmann::json{{"url", (*server)->url()}, {"port", (*server)->port()}, {"sources", list}}
+              .dump()
+              .c_str());
     } else {
       std::printf("pmp view: %s\n", (*server)->url().c_str());
       for (const auto& s : sources)

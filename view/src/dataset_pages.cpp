@@ -31,8 +31,8 @@ std::vector<std::string> split_list(const std::string& text) {
   size_t start = 0;
   while (start <= text.size()) {
     const size_t comma = text.find(',', start);
-    const std::string item = text.substr(start, comma == std::string::npos ? std::string::npos
-                                                                          : comma - start);
+    const std::string item =
+        text.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
     if (!item.empty()) out.push_back(item);
     if (comma == std::string::npos) break;
     start = comma + 1;
@@ -70,8 +70,8 @@ bool is_plot_stream(const formats::StreamSpec& spec) {
 std::vector<std::string> channel_names(const formats::StreamSpec& spec, const EpisodeInfo& e) {
   const size_t n = static_cast<size_t>(spec.step_elements());
   std::vector<std::string> names;
-  if (auto it = spec.attrs.find("columns"); it != spec.attrs.end() && it->is_array() &&
-                                            it->size() == n) {
+  if (auto it = spec.attrs.find("columns");
+      it != spec.attrs.end() && it->is_array() && it->size() == n) {
     for (const auto& c : *it) names.push_back(c.is_string() ? c.get<std::string>() : c.dump());
     return names;
   }
@@ -79,7 +79,8 @@ std::vector<std::string> channel_names(const formats::StreamSpec& spec, const Ep
     auto joints = e.metadata.find("joint_names");
     if (joints != e.metadata.end() && joints->is_array() &&
         (joints->size() == n || joints->size() + 1 == n)) {
-      for (const auto& j : *joints) names.push_back(j.is_string() ? j.get<std::string>() : j.dump());
+      for (const auto& j : *joints)
+        names.push_back(j.is_string() ? j.get<std::string>() : j.dump());
       if (names.size() + 1 == n) names.push_back("gripper");
       return names;
     }
@@ -221,8 +222,8 @@ Reply DatasetPages::episodes(const Query& q) const {
   const int64_t min_len = q.integer("min_len", 0, INT64_MAX, 0);
   const int64_t max_len = q.integer("max_len", 0, INT64_MAX, INT64_MAX);
   const int64_t success = q.integer("success", 0, 1, -1);
-  const bool filtered = !task.empty() || !needle.empty() || q.has("min_len") ||
-                        q.has("max_len") || q.has("success");
+  const bool filtered =
+      !task.empty() || !needle.empty() || q.has("min_len") || q.has("max_len") || q.has("success");
   std::vector<int64_t> listed;
   int64_t total = count;
   if (!filtered) {
@@ -371,8 +372,8 @@ Reply DatasetPages::step(int64_t index, const Query& q) const {
   json segments = json::array();
   for (const auto& seg : e.language)
     if (seg.start <= s && s < seg.end)
-      segments.push_back({{"start", seg.start}, {"end", seg.end}, {"text", seg.text},
-                          {"task", seg.task}});
+      segments.push_back(
+          {{"start", seg.start}, {"end", seg.end}, {"text", seg.text}, {"task", seg.task}});
   json ee = nullptr;
   if (const std::string stream = ee_stream(*dataset_, e); !stream.empty()) {
     auto a = dataset_->read_array(e.index, stream, s, s + 1);

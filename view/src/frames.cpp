@@ -28,8 +28,8 @@ Array read_step(const Dataset& ds, const EpisodeInfo& e, const std::string& stre
 
 std::string encode(const cv::Mat& image, bool jpeg) {
   std::vector<uint8_t> bytes;
-  const std::vector<int> params =
-      jpeg ? std::vector<int>{cv::IMWRITE_JPEG_QUALITY, 90} : std::vector<int>{cv::IMWRITE_PNG_COMPRESSION, 1};
+  const std::vector<int> params = jpeg ? std::vector<int>{cv::IMWRITE_JPEG_QUALITY, 90}
+                                       : std::vector<int>{cv::IMWRITE_PNG_COMPRESSION, 1};
   if (!cv::imencode(jpeg ? ".jpg" : ".png", image, bytes, params))
     throw std::runtime_error("image encoding failed");
   return {bytes.begin(), bytes.end()};
@@ -122,8 +122,8 @@ std::optional<PointMap> read_point_map(const Dataset& ds, const EpisodeInfo& e,
   const Pose pose = read_extrinsics(ds, e, camera, step).value_or(identity_pose());
   pm.xyz.resize(metres.size() * 3);
   pm.valid.resize(metres.size());
-  pm.valid_count = preprocess::unproject_depth(metres.data(), k, pose, {}, pm.xyz.data(),
-                                               pm.valid.data());
+  pm.valid_count =
+      preprocess::unproject_depth(metres.data(), k, pose, {}, pm.xyz.data(), pm.valid.data());
   pm.computed = true;
   return pm;
 }
@@ -247,7 +247,8 @@ Reply fused_cloud(const Dataset& ds, const EpisodeInfo& e, const std::vector<std
     Array rgb;
     const std::string rgb_name = "rgb/" + camera;
     if (e.has_stream(rgb_name)) rgb = read_step(ds, e, rgb_name, step);
-    const bool coloured = rgb.shape.size() == 4 && rgb.shape[1] == pm.height && rgb.shape[2] == pm.width;
+    const bool coloured =
+        rgb.shape.size() == 4 && rgb.shape[1] == pm.height && rgb.shape[2] == pm.width;
     const size_t before = cloud.size();
     for (int v = 0; v < pm.height; v += static_cast<int>(stride))
       for (int u = 0; u < pm.width; u += static_cast<int>(stride)) {
@@ -314,7 +315,8 @@ Reply sampled_cloud(const Dataset& ds, const EpisodeInfo& e, const std::string& 
     }
     return cloud.reply();
   }
-  throw HttpError(400, "query parameter 'kind': expected pointcloud or patches, got '" + kind + "'");
+  throw HttpError(400,
+                  "query parameter 'kind': expected pointcloud or patches, got '" + kind + "'");
 }
 
 }  // namespace pmp::view

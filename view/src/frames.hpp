@@ -25,10 +25,10 @@ std::optional<ImageKind> image_kind_from_name(const std::string& name);
 /// One camera's point map at one step: stored (pointmap/<cam>) or, lacking that, unprojected
 /// from depth/<cam> with the episode's intrinsics and extrinsics/<cam> (identity without).
 struct PointMap {
-  int width = 0, height = 0;  ///< pixels
-  std::vector<float> xyz;     ///< [H, W, 3] metres, world frame (invalid: 0)
+  int width = 0, height = 0;   ///< pixels
+  std::vector<float> xyz;      ///< [H, W, 3] metres, world frame (invalid: 0)
   std::vector<uint8_t> valid;  ///< [H, W], 1 where measured
-  bool computed = false;      ///< true when unprojected here, not read from a stream
+  bool computed = false;       ///< true when unprojected here, not read from a stream
   int64_t valid_count = 0;
 };
 /// nullopt when the camera has neither a point map nor depth with intrinsics. Throws
@@ -39,8 +39,8 @@ std::optional<PointMap> read_point_map(const formats::Dataset& dataset,
 
 /// The camera-to-world pose at `step` (extrinsics/<cam>), or nullopt without the stream.
 std::optional<Pose> read_extrinsics(const formats::Dataset& dataset,
-                                    const formats::EpisodeInfo& episode,
-                                    const std::string& camera, int64_t step);
+                                    const formats::EpisodeInfo& episode, const std::string& camera,
+                                    int64_t step);
 
 /// A PNG of one camera image at `step`:
 ///   rgb       the RGB image as stored (JPEG with `jpeg`);

@@ -55,10 +55,8 @@ Reply run_page(const fs::path& run_dir, size_t max_rows) {
       auto it = rows[i].find(key);
       column.push_back(it != rows[i].end() && it->is_number() ? *it : json(nullptr));
     }
-  out["metrics"] = {{"rows", rows.size()},
-                    {"stride", stride},
-                    {"bad_lines", bad_lines},
-                    {"columns", columns}};
+  out["metrics"] = {
+      {"rows", rows.size()}, {"stride", stride}, {"bad_lines", bad_lines}, {"columns", columns}};
   json checkpoints = json::array();
   std::error_code ec;
   static const std::regex step_name(R"(step_(\d+)\.pt)");
@@ -109,9 +107,11 @@ Reply file_under(const fs::path& root, const std::string& relative) {
   if (ec || mismatch.first != base.end())
     throw HttpError(403, "path '" + relative + "' is outside the viewed directory");
   if (!fs::is_regular_file(target, ec)) throw HttpError(404, "no file '" + relative + "'");
-  static const std::map<std::string, std::string> types = {
-      {".png", "image/png"}, {".gif", "image/gif"},   {".jpg", "image/jpeg"},
-      {".jpeg", "image/jpeg"}, {".svg", "image/svg+xml"}};
+  static const std::map<std::string, std::string> types = {{".png", "image/png"},
+                                                           {".gif", "image/gif"},
+                                                           {".jpg", "image/jpeg"},
+                                                           {".jpeg", "image/jpeg"},
+                                                           {".svg", "image/svg+xml"}};
   auto type = types.find(target.extension().string());
   if (type == types.end())
     throw HttpError(415, "file '" + relative + "' is not a picture (png, gif, jpeg, svg)");

@@ -95,9 +95,8 @@ int64_t Query::integer(const std::string& name, int64_t lo, int64_t hi, int64_t 
   if (it == params_.end()) return fallback;
   const int64_t v = parse_integer(it->second, "query parameter '" + name + "'");
   if (v < lo || v > hi)
-    throw HttpError(400, "query parameter '" + name + "': " + std::to_string(v) +
-                             " is outside [" + std::to_string(lo) + ", " + std::to_string(hi) +
-                             "]");
+    throw HttpError(400, "query parameter '" + name + "': " + std::to_string(v) + " is outside [" +
+                             std::to_string(lo) + ", " + std::to_string(hi) + "]");
   return v;
 }
 
@@ -122,7 +121,9 @@ struct ViewServer::Impl {
   std::map<int, std::shared_ptr<DatasetPages>> datasets;
 
   Impl(ViewOptions o, std::vector<Source> s, int slots)
-      : options(std::move(o)), sources(std::move(s)), cache(options.cache_bytes),
+      : options(std::move(o)),
+        sources(std::move(s)),
+        cache(options.cache_bytes),
         decode_slots(slots) {}
 
   const Source& source(const std::string& id_text, SourceKind kind) {
@@ -189,7 +190,7 @@ void write_error(httplib::Response& res, int status, const std::string& message)
   Reply r;
   r.status = status;
   r.body = json{{"error", message}, {"status", status}}.dump(-1, ' ', false,
-                                                            json::error_handler_t::replace);
+                                                             json::error_handler_t::replace);
   write_reply(res, r);
 }
 
@@ -253,8 +254,8 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
       const std::string given = req.has_param("token") ? req.get_param_value("token")
                                                        : req.get_header_value("X-Pmp-Token");
       if (given != s->options.token) {
-        write_error(res, 401, given.empty() ? "this server needs its token (?token=...)"
-                                            : "wrong token");
+        write_error(res, 401,
+                    given.empty() ? "this server needs its token (?token=...)" : "wrong token");
         return httplib::Server::HandlerResponse::Handled;
       }
     }
@@ -299,16 +300,14 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
   http.Get("/api/colormap.png", api([](const Req&) { return depth_colormap_png(); }, false));
   http.Get(R"(/api/ds/([^/]+)/info)",
            api([s](const Req& r) { return s->dataset(r.matches[1])->info(); }));
-  http.Get(R"(/api/ds/([^/]+)/episodes)", api([s](const Req& r) {
-             return s->dataset(r.matches[1])->episodes(query_of(r));
-           }));
+  http.Get(R"(/api/ds/([^/]+)/episodes)",
+           api([s](const Req& r) { return s->dataset(r.matches[1])->episodes(query_of(r)); }));
   http.Get(R"(/api/ds/([^/]+)/verify)",
            api([s](const Req& r) { return s->dataset(r.matches[1])->verify(); }, false));
   http.Get(R"(/api/ds/([^/]+)/episode/([^/]+))", api([s](const Req& r) {
              return s->dataset(r.matches[1])->episode(parse_integer(r.matches[2], "episode"));
            }));
-  http.Get(R"(/api/ds/([^/]+)/episode/([^/]+)/(image|series|step|cloud))",
-           api([s](const Req& r) {
+  http.Get(R"(/api/ds/([^/]+)/episode/([^/]+)/(image|series|step|cloud))", api([s](const Req& r) {
              auto ds = s->dataset(r.matches[1]);
              const int64_t e = parse_integer(r.matches[2], "episode");
              const std::string what = r.matches[3];
@@ -324,16 +323,15 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
   http.Get(R"(/api/eval/([^/]+))", api([s](const Req& r) {
              return eval_page(s->source(r.matches[1], SourceKind::kEval).path);
            }));
-  http.Get(R"(/api/file/([^/]+))", api(
-                                        [s](const Req& r) {
-                                          const int64_t id = parse_integer(r.matches[1], "source id");
-                                          if (id < 0 || id >= int64_t(s->sources.size()))
-                                            throw HttpError(404, "source " + std::string(r.matches[1]) +
-                                                                     " does not exist");
-                                          return file_under(s->sources[size_t(id)].path,
-                                                            r.get_param_value("path"));
-                                        },
-                                        false));
+  http.Get(R"(/api/file/([^/]+))",
+           api(
+               [s](const Req& r) {
+                 const int64_t id = parse_integer(r.matches[1], "source id");
+                 if (id < 0 || id >= int64_t(s->sources.size()))
+                   throw HttpError(404, "source " + std::string(r.matches[1]) + " does not exist");
+                 return file_under(s->sources[size_t(id)].path, r.get_param_value("path"));
+               },
+               false));
   http.Get(R"(/api/.*)", [](const Req& req, httplib::Response& res) {
     write_error(res, 404, "no API endpoint " + req.path + " (see view/README.md)");
   });
@@ -361,8 +359,9 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
   });
 
   const std::string host = s->options.host == "localhost" ? "127.0.0.1" : s->options.host;
-  s->port = s->options.port == 0 ? http.bind_to_any_port(host)
-                                 : (http.bind_to_port(host, s->options.port) ? s->options.port : -1);
+  s->port = s->options.port == 0
+                ? http.bind_to_any_port(host)
+                : (http.bind_to_port(host, s->options.port) ? s->options.port : -1);
   if (s->port <= 0)
     return make_error(StatusCode::kIoError, "cannot listen on " + s->options.host + ":" +
                                                 std::to_string(s->options.port) +

@@ -320,19 +320,33 @@ function drawTimeline() {
   const e = ds.episode;
   const cv = $('timeline');
   const w = cv.clientWidth || 800;
+  // Overlapping segments (CALVIN's annotations overlap) go on separate lanes.
+  const lanes = [];
+  const lane = e.language.map((s) => {
+    let k = lanes.findIndex((end) => end <= s.start);
+    if (k < 0) { k = lanes.length; lanes.push(0); }
+    lanes[k] = s.end;
+    return k;
+  });
   cv.width = w;
+  cv.height = 20 + 14 * Math.max(1, lanes.length);
   const g = cv.getContext('2d');
   g.clearRect(0, 0, w, cv.height);
   g.fillStyle = '#2a2e36';
   g.fillRect(0, 4, w, 10);
   const x = (s) => e.num_steps <= 1 ? 0 : (s / (e.num_steps - 1)) * (w - 2) + 1;
   const tasks = [...new Set(e.language.map((s) => s.task || s.text))];
-  e.language.forEach((s) => {
+  e.language.forEach((s, i) => {
+    const y = 18 + 14 * lane[i];
+    const x0 = x(s.start), width = Math.max(2, x(Math.max(s.start, s.end - 1)) - x0 + 2);
     g.fillStyle = PALETTE[tasks.indexOf(s.task || s.text) % PALETTE.length];
-    g.fillRect(x(s.start), 18, Math.max(2, x(Math.max(s.start, s.end - 1)) - x(s.start) + 2), 12);
+    g.fillRect(x0, y, width, 12);
+    g.save();
+    g.beginPath(); g.rect(x0, y, width, 12); g.clip();
     g.fillStyle = '#101216';
     g.font = '11px sans-serif';
-    g.fillText((s.task || s.text).slice(0, 40), x(s.start) + 3, 28);
+    g.fillText((s.task || s.text).slice(0, 60), x0 + 3, y + 10);
+    g.restore();
   });
   g.fillStyle = '#5aa9ff';
   g.fillRect(0, 4, x(ds.step), 10);

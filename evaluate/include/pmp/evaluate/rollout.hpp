@@ -166,8 +166,8 @@ struct RecordedStep {
   /// Where the plan in force commands the TCP ({H} points, m, world frame: the predicted
   /// chunk of a policy, else the executed actions), from Env::commanded_tcp_positions.
   std::vector<std::array<double, 3>> plan_tcp;
-  bool planned = false;           ///< a new chunk was planned at this step
-  std::array<double, 3> tcp{};    ///< the TCP position before the action, m
+  bool planned = false;         ///< a new chunk was planned at this step
+  std::array<double, 3> tcp{};  ///< the TCP position before the action, m
 };
 
 /// One finished rollout.
@@ -176,7 +176,7 @@ struct Rollout {
   std::vector<double> act_ms, model_ms;  ///< per plan
   std::vector<sim::Observation> strip;   ///< recorded: full observations at evenly spaced steps
   std::vector<std::vector<std::vector<uint8_t>>> rgb;  ///< recorded: [plan][camera] RGB
-  std::vector<RecordedStep> steps;       ///< recorded: every control step
+  std::vector<RecordedStep> steps;                     ///< recorded: every control step
 };
 
 /// Resets `env` with `seed` and runs `controller` until success (stop_on_success), the
@@ -195,8 +195,8 @@ std::vector<std::string> write_rollout_media(const Rollout& rollout,
 /// per camera rgb/<cam> uint8 [H,W,3], depth/<cam> float32 [H,W] m, extrinsics/<cam> float32
 /// [4,4] and its intrinsics; state float32 [8]; actions float32 [A] (executed); tcp float32
 /// [3] (columns x, y, z); plan_tcp float32 [kRecordedPlanPoints,3] (the plan in force, NaN
-/// rows past its end, longer plans cut) and planned uint8 []; the instruction as a language segment; metadata
-/// task, seed, success, steps. `pmp view` draws plan_tcp into its 3D view. Throws
+/// rows past its end, longer plans cut) and planned uint8 []; the instruction as a language
+/// segment; metadata task, seed, success, steps. `pmp view` draws plan_tcp into its 3D view. Throws
 /// std::runtime_error naming the episode on a write failure.
 inline constexpr size_t kRecordedPlanPoints = 64;
 void write_rollout_recording(const Rollout& rollout, formats::DatasetWriter& writer,

@@ -20,14 +20,14 @@ const char* source_kind_name(SourceKind kind);
 
 /// One thing the viewer can show.
 struct Source {
-  int id = 0;                  ///< index in the catalog; the page's handle for it
+  int id = 0;  ///< index in the catalog; the page's handle for it
   SourceKind kind = SourceKind::kDataset;
   std::filesystem::path path;  ///< absolute, canonical
   std::string relative;        ///< below the viewed root ("." for the root itself)
 };
 
 struct CatalogOptions {
-  int max_depth = 4;          ///< directory levels searched below the root
+  int max_depth = 4;            ///< directory levels searched below the root
   int max_directories = 20000;  ///< stop searching after this many (a huge unrelated tree)
 };
 

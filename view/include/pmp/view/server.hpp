@@ -19,13 +19,13 @@
 namespace pmp::view {
 
 struct ViewOptions {
-  std::filesystem::path root;     ///< a dataset, a run, an eval output, or a folder of them
+  std::filesystem::path root;      ///< a dataset, a run, an eval output, or a folder of them
   std::string host = "127.0.0.1";  ///< a non-loopback address needs a token
   int port = 8765;                 ///< 0: any free port (ViewServer::port() says which)
   /// When set, every /api request must carry it (?token=, or the X-Pmp-Token header); the
   /// printed URL includes it.
   std::string token;
-  int threads = 32;                ///< connection threads (a keep-alive connection holds one)
+  int threads = 32;  ///< connection threads (a keep-alive connection holds one)
   /// Requests that decode data at once; others wait, so fast scrubbing from many tabs queues
   /// instead of oversubscribing the CPU. 0: one per core.
   int decode_slots = 0;
