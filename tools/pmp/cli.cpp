@@ -37,6 +37,15 @@ void set_body(CLI::App* sub, CommandBody body) { bodies()[sub] = std::move(body)
 
 bool stdout_is_terminal() { return isatty(STDOUT_FILENO) != 0; }
 
+sigset_t block_stop_signals() {
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  return signals;
+}
+
 ProgressBar::ProgressBar(std::string what, size_t total)
     : what_(std::move(what)), total_(total), terminal_(isatty(STDERR_FILENO) != 0) {}
 

@@ -1,6 +1,8 @@
 // Shared plumbing of the pmp subcommands: registration, exit codes, errors, output.
 #pragma once
 
+#include <signal.h>
+
 #include <CLI/CLI.hpp>
 #include <chrono>
 #include <functional>
@@ -75,6 +77,11 @@ void set_body(CLI::App* sub, CommandBody body);
 
 /// True when stdout is a terminal.
 bool stdout_is_terminal();
+
+/// Blocks SIGINT and SIGTERM in the calling thread (and so in every thread it starts from now
+/// on) and returns them as a set for sigwait(): a server command calls it before any thread
+/// exists, then waits for Ctrl-C with sigwait instead of being killed mid-answer.
+sigset_t block_stop_signals();
 
 /// Progress of a long job on stderr: a bar redrawn at most 10 times a second on a terminal,
 /// else a plain "what: done/total" line every 10 %, both with the time left (ETA) estimated

@@ -107,11 +107,7 @@ void register_serve_command(CLI::App& app) {
   set_body(sub, [a] {
     // Signals are taken by sigwait below; block them before any thread (LibTorch's pool,
     // the server's) exists so that none of those threads is killed by them.
-    sigset_t signals;
-    sigemptyset(&signals);
-    sigaddset(&signals, SIGINT);
-    sigaddset(&signals, SIGTERM);
-    pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+    sigset_t signals = block_stop_signals();
 
     if (a->server.token.empty())
       if (const char* t = std::getenv("PMP_SERVE_TOKEN")) a->server.token = t;

@@ -78,11 +78,7 @@ void register_view(CLI::App& app) {
       "runs and success per task and rollout pictures of evaluations. Stop it with Ctrl-C.");
   set_body(sub, [a] {
     // Signals are taken by sigwait below, so every thread the server starts must block them.
-    sigset_t signals;
-    sigemptyset(&signals);
-    sigaddset(&signals, SIGINT);
-    sigaddset(&signals, SIGTERM);
-    pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+    sigset_t signals = block_stop_signals();
 
     view::ViewOptions options;
     options.root = a->path;
