@@ -146,6 +146,7 @@ struct DatasetPages::SearchRow {
 struct DatasetPages::VerifyJob {
   std::atomic<size_t> done{0}, total{0};
   std::atomic<bool> finished{false};
+  std::atomic<bool> cancel{false};  // the server is stopping: end between chunks
   std::mutex mutex;
   std::vector<std::string> problems;  // the first 100
   int64_t problem_count = 0;
@@ -157,7 +158,12 @@ DatasetPages::DatasetPages(const std::string& path) {
   dataset_ = std::move(ds).value();
 }
 
+namespace {
+struct VerifyCancelled {};
+}  // namespace
+
 DatasetPages::~DatasetPages() {
+  if (verify_) verify_->cancel = true;
   if (verify_thread_.joinable()) verify_thread_.join();
 }
 
@@ -425,17 +431,28 @@ Reply DatasetPages::verify() {
     auto job = verify_;
     auto ds = dataset_;
     verify_thread_ = std::thread([job, ds] {
-      const int64_t problems = ds->verify(
-          [&](const std::string& message) {
-            std::lock_guard l(job->mutex);
-            if (job->problems.size() < 100) job->problems.push_back(message);
-          },
-          [&](size_t done, size_t total) {
-            job->done = done;
-            job->total = total;
-          });
+      int64_t problems = 0;
+      try {
+        problems = ds->verify(
+            [&](const std::string& message) {
+              std::lock_guard l(job->mutex);
+              if (job->problems.size() < 100) job->problems.push_back(message);
+            },
+            [&](size_t done, size_t total) {
+              job->done = done;
+              job->total = total;
+              // A dataset of terabytes verifies for hours: stopping the server must not wait.
+              if (job->cancel) throw VerifyCancelled{};
+            });
+      } catch (const VerifyCancelled&) {
+        return;
+      } catch (const std::exception& e) {
+        std::lock_guard l(job->mutex);
+        job->problems.push_back(std::string("verification stopped: ") + e.what());
+        problems = -1;
+      }
       std::lock_guard l(job->mutex);
-      job->problem_count = problems;
+      job->problem_count = problems < 0 ? int64_t(job->problems.size()) : problems;
       job->finished = true;
     });
   }
