@@ -116,7 +116,9 @@ const ds = { id: null, info: null, offset: 0, total: 0, episode: null, step: 0, 
              playing: null, aborter: null };
 
 async function openDataset(s, hash) {
-  ds.id = s.id; ds.offset = 0; ds.episode = null;
+  ds.id = s.id; ds.offset = 0; ds.episode = null; ds.info = null; ds.series = null;
+  $('f-task').length = 1;  // "every task"; this dataset's tasks come with its info
+  $('plots').dataset.episode = '';
   $('dataset-view').hidden = false;
   $('colormap').src = apiUrl('colormap.png');
   // The list first: it needs no summary, so a dataset of any size shows at once.
@@ -378,9 +380,9 @@ function drawPlots() {
   const s = ds.series;
   if (!s || !ds.episode || s.episode !== ds.episode.index) { return; }
   const names = Object.keys(s.streams);
-  if (root.dataset.episode !== String(s.episode)) {
+  if (root.dataset.episode !== ds.id + ':' + s.episode) {
     root.innerHTML = '';
-    root.dataset.episode = s.episode;
+    root.dataset.episode = ds.id + ':' + s.episode;
     for (const name of names) {
       root.append(el('div', { class: 'plot', 'data-stream': name },
         el('h3', { class: 'mono', text: name }), el('canvas', { height: 190 }),
@@ -663,10 +665,19 @@ async function openEval(s) {
   const media = $('eval-media');
   media.innerHTML = '';
   const rec = sources.find((x) => x.kind === 'dataset' && x.path === (s.path === '.' ? 'recordings' : s.path + '/recordings'));
+  const recorded = {};  // "<task>_<seed>" -> episode index in the recordings
+  const openRecording = (index) => {
+    $('source-select').value = rec.id;
+    openSource(rec.id, new URLSearchParams(index === undefined ? '' : `episode=${index}&step=0`));
+  };
   if (rec) {
     const a = el('a', { href: `#source=${rec.id}`, text: 'Step through the recorded rollouts (cameras, 3D, predicted chunks) →' });
-    a.onclick = (ev) => { ev.preventDefault(); $('source-select').value = rec.id; openSource(rec.id); };
+    a.onclick = (ev) => { ev.preventDefault(); openRecording(); };
     media.append(el('p', {}, a));
+    try {
+      const page = await api('ds/' + rec.id + '/episodes', { limit: 500 });
+      for (const e of page.episodes) recorded[e.key] = e.index;
+    } catch (e) { /* shown in the error bar */ }
   }
   // One row per saved rollout: the animated RGB of each camera, then the picture strips.
   for (const m of r.media) {
@@ -684,17 +695,24 @@ async function openEval(s) {
     const want = $('eval-filter').value;
     const et = $('eval-episodes');
     et.innerHTML = '';
-    et.append(el('tr', {}, ...['task', 'seed', 'success', 'steps', 'seconds'].map((h) => el('th', { text: h }))));
+    et.append(el('tr', {}, ...['task', 'seed', 'success', 'steps', 'seconds', ''].map((h) => el('th', { text: h }))));
     let shown = 0;
     for (const e of r.episodes) {
       if (want !== '' && (+e.success) !== +want) continue;
       shown++;
+      const index = recorded[e.task + '_' + e.seed];
+      const link = el('td', {});
+      if (index !== undefined) {
+        const a = el('a', { href: '#', text: 'recording →' });
+        a.onclick = (ev) => { ev.preventDefault(); openRecording(index); };
+        link.append(a);
+      }
       et.append(el('tr', {}, el('td', { text: e.task }), el('td', { class: 'num', text: e.seed }),
         el('td', { class: e.success ? 'ok' : 'fail', text: e.success ? 'success' : 'failure' }),
-        el('td', { class: 'num', text: e.steps }), el('td', { class: 'num', text: fmt(e.seconds, 2) })));
+        el('td', { class: 'num', text: e.steps }), el('td', { class: 'num', text: fmt(e.seconds, 2) }), link));
     }
     status.eval = { episodes: r.episodes.length, shown, tasks: r.tasks.length, media: r.media.length,
-                    success_rate: a.success_rate };
+                    success_rate: a.success_rate, recorded: Object.keys(recorded).length };
     publish();
   };
   $('eval-filter').onchange = draw;
