@@ -616,6 +616,44 @@ TEST(ViewServerRecordingsTest, StepOfARecordedRolloutCarriesThePlanInForce) {
   EXPECT_EQ(j["ee"]["stream"], "tcp");  // the recorded TCP is the end effector drawn
 }
 
+TEST(ViewServerEndEffectorTest, PositionAndOrientationFromAnXyzRotationStream) {
+  TempDir dir;
+  {
+    auto w = formats::DatasetWriter::open(dir / "d");
+    ASSERT_TRUE(w.ok());
+    formats::StreamSpec spec;
+    spec.name = "ee_pose";
+    spec.shape = {9};
+    spec.attrs = {{"columns", {"x", "y", "z", "r11", "r21", "r31", "r12", "r22", "r32"}}};
+    ASSERT_TRUE((*w)->declare_stream(spec).ok());
+    auto ep = (*w)->begin_episode("e0", {"ee_pose"});
+    ASSERT_TRUE(ep.ok());
+    // A quarter turn about z: the gripper's x axis points along world y.
+    const std::vector<float> rows = {0.1f, 0.2f, 0.3f, 0, 1, 0, -1, 0, 0,
+                                     0.4f, 0.5f, 0.6f, 0, 1, 0, -1, 0, 0};
+    ASSERT_TRUE((*ep)->append<float>("ee_pose", rows).ok());
+    ASSERT_TRUE((*ep)->finish().ok());
+    ASSERT_TRUE((*w)->close().ok());
+  }
+  ViewOptions o;
+  o.root = dir / "d";
+  o.port = 0;
+  auto server = ViewServer::start(o);
+  ASSERT_TRUE(server.ok()) << server.status().message;
+  httplib::Client c("127.0.0.1", (*server)->port());
+  auto r = c.Get("/api/ds/0/episode/0/step?step=1");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json ee = json::parse(r->body)["ee"];
+  EXPECT_EQ(ee["stream"], "ee_pose");
+  EXPECT_FLOAT_EQ(ee["position"][0].get<float>(), 0.4f);
+  EXPECT_FLOAT_EQ(ee["position"][2].get<float>(), 0.6f);
+  // Row-major: columns x = (0, 1, 0), y = (-1, 0, 0), z = x cross y = (0, 0, 1).
+  const std::vector<double> want = {0, -1, 0, 1, 0, 0, 0, 0, 1};
+  ASSERT_EQ(ee["rotation"].size(), 9u);
+  for (size_t i = 0; i < 9; ++i) EXPECT_NEAR(ee["rotation"][i].get<double>(), want[i], 1e-6) << i;
+}
+
 TEST(ViewServerOptionsTest, LoopbackNames) {
   EXPECT_TRUE(is_loopback_host("127.0.0.1"));
   EXPECT_TRUE(is_loopback_host("localhost"));

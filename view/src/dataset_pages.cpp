@@ -385,7 +385,23 @@ Reply DatasetPages::step(int64_t index, const Query& q) const {
     auto a = dataset_->read_array(e.index, stream, s, s + 1);
     if (!a.ok()) throw std::runtime_error(a.status().message);
     const std::vector<float> v = a->to_float32();
-    ee = {{"stream", stream}, {"position", {v[0], v[1], v[2]}}};
+    ee = {{"stream", stream}, {"position", {v[0], v[1], v[2]}}, {"rotation", nullptr}};
+    // The orientation, where the stream carries the rotation's first two columns (the "6-D"
+    // layout of pmp sim's pose commands: r11 r21 r31 r12 r22 r32).
+    const json& columns = dataset_->stream(stream)->attrs.value("columns", json::array());
+    auto column = [&](const char* name) -> int {
+      for (size_t i = 0; i < columns.size() && i < v.size(); ++i)
+        if (columns[i] == name) return static_cast<int>(i);
+      return -1;
+    };
+    const int r11 = column("r11"), r12 = column("r12");
+    if (r11 >= 0 && r12 >= 0 && size_t(r11 + 2) < v.size() && size_t(r12 + 2) < v.size()) {
+      const double a0[3] = {v[size_t(r11)], v[size_t(r11 + 1)], v[size_t(r11 + 2)]};
+      const double b0[3] = {v[size_t(r12)], v[size_t(r12 + 1)], v[size_t(r12 + 2)]};
+      const double c0[3] = {a0[1] * b0[2] - a0[2] * b0[1], a0[2] * b0[0] - a0[0] * b0[2],
+                            a0[0] * b0[1] - a0[1] * b0[0]};
+      ee["rotation"] = {a0[0], b0[0], c0[0], a0[1], b0[1], c0[1], a0[2], b0[2], c0[2]};  // row-major
+    }
   }
   // A recorded rollout (pmp eval): where the plan in force commands the TCP.
   json plan = nullptr;

@@ -576,6 +576,15 @@ function drawEndEffector(info) {
   const p = info.ee.position;
   scene.ee = new THREE.Mesh(new THREE.SphereGeometry(0.012, 16, 12), new THREE.MeshBasicMaterial({ color: 0xffd54f }));
   scene.ee.position.set(p[0], p[1], p[2]);
+  // The end effector's axes (x red, y green, z blue, 5 cm) where its orientation is known.
+  const R = info.ee.rotation;
+  if (R) {
+    [0xff5555, 0x55ff55, 0x5599ff].forEach((color, k) => {
+      const tip = new THREE.Vector3(0.05 * R[k], 0.05 * R[3 + k], 0.05 * R[6 + k]);
+      const g = new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(0, 0, 0), tip]);
+      scene.ee.add(new THREE.Line(g, new THREE.LineBasicMaterial({ color })));
+    });
+  }
   scene.three.add(scene.ee);
   // The whole episode's end-effector path, when the series holds the stream.
   const series = ds.series && ds.series.streams[info.ee.stream];
