@@ -499,6 +499,43 @@ TEST_F(ViewServerTest, CorruptBlockIsAnErrorAnswerAndTheServerKeepsServing) {
   EXPECT_GE(v["problem_count"].get<int>(), 1);
 }
 
+TEST_F(ViewServerTest, ANewerVersionIsShownAndCachedAnswersRevalidate) {
+  TempDir copy;
+  fs::copy(dir_->path() / "raw", copy.path() / "raw", fs::copy_options::recursive);
+  ViewOptions o;
+  o.root = copy.path() / "raw";
+  o.port = 0;
+  auto s = ViewServer::start(o);
+  ASSERT_TRUE(s.ok()) << s.status().message;
+  httplib::Client c("127.0.0.1", (*s)->port());
+  const std::string image = "/api/ds/0/episode/0/image?camera=static&kind=pointmap&step=1";
+  auto before = c.Get(image.c_str());
+  ASSERT_TRUE(before);
+  ASSERT_EQ(before->status, 200);
+  EXPECT_EQ(before->get_header_value("X-Pmp-Computed"), "1");
+  // The browser asks again with the ETag it holds: 304, no body.
+  const std::string etag = before->get_header_value("ETag");
+  ASSERT_FALSE(etag.empty());
+  EXPECT_EQ(before->get_header_value("Cache-Control"), "no-cache");
+  auto again = c.Get(image.c_str(), {{"If-None-Match", etag}});
+  ASSERT_TRUE(again);
+  EXPECT_EQ(again->status, 304);
+  EXPECT_TRUE(again->body.empty());
+
+  // `pmp preprocess pointmaps` while the page is open: the next request shows the new version.
+  auto job = preprocess::compute_pointmaps(copy.path() / "raw", {});
+  ASSERT_TRUE(job.ok()) << job.status().message;
+  std::this_thread::sleep_for(std::chrono::milliseconds(1100));
+  auto episode = c.Get("/api/ds/0/episode/0");
+  ASSERT_TRUE(episode);
+  const json e = json::parse(episode->body);
+  EXPECT_TRUE(e["cameras"][1]["pointmap"].get<bool>()) << e["cameras"].dump();
+  auto after = c.Get(image.c_str(), {{"If-None-Match", etag}});
+  ASSERT_TRUE(after);
+  ASSERT_EQ(after->status, 200);  // a stored point map now (equal values, another answer)
+  EXPECT_EQ(after->get_header_value("X-Pmp-Computed"), "0");
+}
+
 TEST_F(ViewServerTest, ManyClientsAtOnceAllGetCorrectAnswers) {
   const auto expected = episode(true, 4);
   const formats::Array& rgb = expected.streams.at("rgb/gripper");

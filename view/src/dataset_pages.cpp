@@ -162,6 +162,8 @@ namespace {
 struct VerifyCancelled {};
 }  // namespace
 
+int64_t DatasetPages::version() const { return dataset_->version(); }
+
 DatasetPages::~DatasetPages() {
   if (verify_) verify_->cancel = true;
   if (verify_thread_.joinable()) verify_thread_.join();

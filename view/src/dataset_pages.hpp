@@ -22,6 +22,8 @@ class DatasetPages {
   /// Opens the dataset's latest version (throws std::runtime_error with the open's message).
   explicit DatasetPages(const std::string& path);
   ~DatasetPages();
+  /// The committed version these pages show.
+  int64_t version() const;
 
   /// Streams, cameras, statistics, normalisers, versions, rate: what the facts panel shows.
   Reply info() const;

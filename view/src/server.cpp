@@ -13,6 +13,7 @@
 #include <unordered_map>
 
 #include "assets.hpp"
+#include "pmp/formats/dataset.hpp"
 #include "dataset_pages.hpp"
 #include "frames.hpp"
 #include "results_pages.hpp"
@@ -50,6 +51,13 @@ class ReplyCache {
       index_.erase(last.first);
       order_.pop_back();
     }
+  }
+
+  void clear() {
+    std::lock_guard lock(mutex_);
+    order_.clear();
+    index_.clear();
+    bytes_ = 0;
   }
 
  private:
@@ -116,9 +124,15 @@ struct ViewServer::Impl {
   bool ended = false;
   detail::ReplyCache cache;
   std::counting_semaphore<1024> decode_slots;
-  // Datasets open on first use, each once; an open that fails is retried on the next request.
+  // Datasets open on first use; an open that fails is retried on the next request. A newer
+  // committed version (`pmp preprocess` run while viewing) replaces the open one, checked at
+  // most once a second; requests in flight finish on the version they started with.
+  struct OpenDataset {
+    std::shared_ptr<DatasetPages> pages;
+    std::chrono::steady_clock::time_point checked;
+  };
   std::mutex datasets_mutex;
-  std::map<int, std::shared_ptr<DatasetPages>> datasets;
+  std::map<int, OpenDataset> datasets;
 
   Impl(ViewOptions o, std::vector<Source> s, int slots)
       : options(std::move(o)),
@@ -141,9 +155,20 @@ struct ViewServer::Impl {
   std::shared_ptr<DatasetPages> dataset(const std::string& id_text) {
     const Source& s = source(id_text, SourceKind::kDataset);
     std::lock_guard lock(datasets_mutex);
-    auto& pages = datasets[s.id];
-    if (!pages) pages = std::make_shared<DatasetPages>(s.path.string());
-    return pages;
+    OpenDataset& open = datasets[s.id];
+    const auto now = std::chrono::steady_clock::now();
+    if (!open.pages) {
+      open.pages = std::make_shared<DatasetPages>(s.path.string());
+      open.checked = now;
+    } else if (now - open.checked > std::chrono::seconds(1)) {
+      open.checked = now;
+      const auto versions = formats::list_versions(s.path);
+      if (!versions.empty() && versions.back() > open.pages->version()) {
+        open.pages = std::make_shared<DatasetPages>(s.path.string());
+        cache.clear();  // answers of the old version must not be served for the new one
+      }
+    }
+    return open.pages;
   }
 
   json sources_json() const {
@@ -182,8 +207,39 @@ void write_reply(httplib::Response& res, const Reply& r) {
     for (const auto& [k, v] : r.headers) exposed += (exposed.empty() ? "" : ", ") + k;
     res.set_header("Access-Control-Expose-Headers", exposed);
   }
-  res.set_header("Cache-Control", r.cacheable ? "private, max-age=600" : "no-store");
+  res.set_header("Cache-Control", r.cacheable ? "no-cache" : "no-store");
   res.set_content(r.body, r.content_type);
+}
+
+/// A strong validator of the answer, body and X-Pmp headers (FNV-1a, 64 bits): the browser
+/// revalidates cacheable answers (a newer dataset version may change them) and gets 304
+/// without the body when nothing changed.
+std::string etag_of(const Reply& r) {
+  uint64_t h = 1469598103934665603ull;
+  auto mix = [&](const std::string& bytes) {
+    for (unsigned char c : bytes) h = (h ^ c) * 1099511628211ull;
+    h = (h ^ 0xff) * 1099511628211ull;  // a separator, so that parts cannot run together
+  };
+  mix(r.body);
+  for (const auto& [k, v] : r.headers) {
+    mix(k);
+    mix(v);
+  }
+  char buf[24];
+  std::snprintf(buf, sizeof buf, "\"%016llx\"", static_cast<unsigned long long>(h));
+  return buf;
+}
+
+/// The reply, or 304 Not Modified when the browser already holds these bytes.
+void send_reply(const httplib::Request& req, httplib::Response& res, const Reply& r) {
+  for (const auto& [k, v] : r.headers)
+    if (k == "ETag" && req.get_header_value("If-None-Match") == v) {
+      res.status = 304;
+      res.set_header("ETag", v);
+      res.set_header("Cache-Control", "no-cache");
+      return;
+    }
+  write_reply(res, r);
 }
 
 void write_error(httplib::Response& res, int status, const std::string& message) {
@@ -269,7 +325,7 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
       const std::string key = cache_key(req);
       Reply reply;
       if (s->cache.get(key, reply)) {
-        write_reply(res, reply);
+        send_reply(req, res, reply);
         return;
       }
       try {
@@ -290,8 +346,11 @@ Result<std::unique_ptr<ViewServer>> ViewServer::start(ViewOptions options) {
         write_error(res, 500, e.what());
         return;
       }
-      if (reply.cacheable && reply.status == 200) s->cache.put(key, reply);
-      write_reply(res, reply);
+      if (reply.cacheable && reply.status == 200) {
+        reply.headers.emplace_back("ETag", etag_of(reply));
+        s->cache.put(key, reply);
+      }
+      send_reply(req, res, reply);
     };
   };
   using Req = httplib::Request;
