@@ -215,5 +215,36 @@ TEST(ViewBrowserTest, RunAndEvaluationPagesRender) {
   EXPECT_DOUBLE_EQ(ev["eval"]["success_rate"].get<double>(), 0.75);
 }
 
+TEST(ViewCliTest, RefusalsAreOneLineWithTheReasonAndAnExitCode) {
+  ASSERT_FALSE(pmp_binary().empty()) << kNoPmpBinary;
+  TempDir dir;
+  // Nothing to show.
+  fs::create_directories(dir / "empty");
+  Outcome r = run_pmp(pmp_binary(), dir.path(), "view " + quote((dir / "empty").string()) + " --port 0");
+  EXPECT_EQ(r.rc, 1) << r.err;
+  EXPECT_NE(r.err.find("no dataset, training run"), std::string::npos) << r.err;
+  r = run_pmp(pmp_binary(), dir.path(), "view " + quote((dir / "missing").string()));
+  EXPECT_EQ(r.rc, 1) << r.err;
+  EXPECT_NE(r.err.find("no such directory"), std::string::npos) << r.err;
+  // Off loopback without a token: a usage error.
+  write_view_fixture(dir / "fixture");
+  r = run_pmp(pmp_binary(), dir.path(),
+              "view " + quote((dir / "fixture" / "dataset").string()) + " --host 0.0.0.0 --port 0");
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--token"), std::string::npos) << r.err;
+  // A port in use.
+  ViewProcess first(dir / "fixture" / "dataset", dir.path());
+  ASSERT_FALSE(first.url().empty());
+  r = run_pmp(pmp_binary(), dir.path(),
+              "view " + quote((dir / "fixture" / "dataset").string()) + " --port " +
+                  std::to_string(first.info["port"].get<int>()));
+  EXPECT_EQ(r.rc, 1) << r.err;
+  EXPECT_NE(r.err.find("cannot listen"), std::string::npos) << r.err;
+  // --help names the command's job.
+  r = run_pmp(pmp_binary(), dir.path(), "view --help");
+  EXPECT_EQ(r.rc, 0);
+  EXPECT_NE(r.out.find("--token"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace pmp::testing
