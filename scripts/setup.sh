@@ -14,7 +14,7 @@ PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-h5py python3-torch
   pybind11-dev python3-dev python3-pytest
-  libcpp-httplib-dev libjs-three chromium libsqlite3-dev
+  libcpp-httplib-dev libjs-three chromium fonts-liberation libsqlite3-dev
 )
 
 missing=()
