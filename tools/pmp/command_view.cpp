@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <ctime>
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "cli.hpp"
 #include "pmp/view/server.hpp"
@@ -37,8 +38,12 @@ void open_browser(const std::string& url) {
     std::fprintf(stderr, "pmp view: --open: no xdg-open here; open %s yourself\n", url.c_str());
     return;
   }
-  int status = 0;
-  waitpid(pid, &status, 0);
+  // Reaped in the background: a browser that xdg-open runs in the foreground must not hold
+  // up the server.
+  std::thread([pid] {
+    int status = 0;
+    waitpid(pid, &status, 0);
+  }).detach();
 }
 
 }  // namespace
