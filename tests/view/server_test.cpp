@@ -17,6 +17,7 @@
 #include "pmp/formats/dataset.hpp"
 #include "pmp/formats/synthetic.hpp"
 #include "pmp/preprocess/pointmap.hpp"
+#include "pmp/preprocess/sampling.hpp"
 #include "test_support.hpp"
 #include "view_fixtures.hpp"
 
@@ -534,6 +535,66 @@ TEST_F(ViewServerTest, ANewerVersionIsShownAndCachedAnswersRevalidate) {
   ASSERT_TRUE(after);
   ASSERT_EQ(after->status, 200);  // a stored point map now (equal values, another answer)
   EXPECT_EQ(after->get_header_value("X-Pmp-Computed"), "0");
+}
+
+TEST_F(ViewServerTest, SampledCloudsAndPatchesAreServedFromTheirStreams) {
+  TempDir copy;
+  fs::copy(dir_->path() / "dataset", copy.path() / "dataset", fs::copy_options::recursive);
+  preprocess::PointCloudOptions pc;
+  pc.points = 64;
+  pc.source.color = true;
+  ASSERT_TRUE(preprocess::add_pointcloud_stream(copy.path() / "dataset", pc).ok());
+  preprocess::PatchOptions po;
+  po.centers = 8;
+  po.k = 4;
+  ASSERT_TRUE(preprocess::add_patch_streams(copy.path() / "dataset", po).ok());
+  auto opened = formats::Dataset::open(copy.path() / "dataset");
+  ASSERT_TRUE(opened.ok());
+  auto cloud = (*opened)->read_array(1, "pointcloud", 2, 3);
+  auto centers = (*opened)->read_array(1, "patch_centers", 2, 3);
+  auto patches = (*opened)->read_array(1, "patches", 2, 3);
+  ASSERT_TRUE(cloud.ok() && centers.ok() && patches.ok());
+
+  ViewOptions o;
+  o.root = copy.path() / "dataset";
+  o.port = 0;
+  auto s = ViewServer::start(o);
+  ASSERT_TRUE(s.ok()) << s.status().message;
+  httplib::Client c("127.0.0.1", (*s)->port());
+  const json e = json::parse(c.Get("/api/ds/0/episode/1")->body);
+  EXPECT_TRUE(e["clouds"]["pointcloud"].get<bool>());
+  EXPECT_TRUE(e["clouds"]["patches"].get<bool>());
+
+  auto r = c.Get("/api/ds/0/episode/1/cloud?step=2&kind=pointcloud");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200) << r->body;
+  ASSERT_EQ(r->get_header_value("X-Pmp-Points"), "64");
+  ASSERT_EQ(r->body.size(), 64u * 15);
+  const auto v = cloud->as<float>();  // [64, 6]: xyz, rgb/255
+  for (size_t i = 0; i < 64; ++i) {
+    float p[3];
+    std::memcpy(p, r->body.data() + 12 * i, 12);
+    for (int k = 0; k < 3; ++k) ASSERT_EQ(p[k], v[6 * i + size_t(k)]) << i;
+    for (int k = 0; k < 3; ++k)
+      ASSERT_NEAR(uint8_t(r->body[64 * 12 + 3 * i + size_t(k)]), v[6 * i + 3 + size_t(k)] * 255, 0.6)
+          << i;
+  }
+  // Patches: centre + offset, every patch's points.
+  r = c.Get("/api/ds/0/episode/1/cloud?step=2&kind=patches");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200) << r->body;
+  ASSERT_EQ(r->get_header_value("X-Pmp-Points"), "32");
+  float p[3];
+  std::memcpy(p, r->body.data() + 12 * 5, 12);  // patch 1, neighbour 1
+  for (int k = 0; k < 3; ++k)
+    EXPECT_FLOAT_EQ(p[k], centers->as<float>()[3 + size_t(k)] + patches->as<float>()[(4 + 1) * 3 + size_t(k)]);
+  // The depth legend.
+  auto legend = c.Get("/api/colormap.png");
+  ASSERT_TRUE(legend);
+  const cv::Mat m = cv::imdecode(std::vector<uint8_t>(legend->body.begin(), legend->body.end()), cv::IMREAD_COLOR);
+  ASSERT_EQ(m.cols, 256);
+  ASSERT_EQ(m.rows, 1);
+  EXPECT_NE(m.at<cv::Vec3b>(0, 0), m.at<cv::Vec3b>(0, 255));  // near and far differ
 }
 
 TEST_F(ViewServerTest, ManyClientsAtOnceAllGetCorrectAnswers) {
