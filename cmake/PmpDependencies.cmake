@@ -15,9 +15,10 @@ find_package(assimp REQUIRED)
 find_package(mujoco REQUIRED)
 # PCL's config is noisy and slow; only the components pmp uses.
 find_package(PCL 1.12 REQUIRED COMPONENTS common kdtree search filters)
+find_package(yaml-cpp REQUIRED)  # trainer configuration files (train/), rosbag2 metadata and maps
+find_package(SQLite3 REQUIRED)   # rosbag2's SQLite storage (ingest/)
 if(PMP_WITH_TORCH)
   find_package(Torch REQUIRED)
-  find_package(yaml-cpp REQUIRED)  # trainer configuration files (train/)
 endif()
 if(PMP_BUILD_TESTS)
   find_package(GTest REQUIRED)

@@ -1,4 +1,4 @@
-# Converters from source layouts (teleop logs, ALOHA HDF5, CALVIN, robomimic).
+# Converters from source layouts (teleop logs, ROS 2 bags, GELLO, ALOHA HDF5, CALVIN, robomimic).
 pmp_add_library(ingest
   SOURCES
     src/build_info.cpp
@@ -15,6 +15,10 @@ pmp_add_library(ingest
     src/align.cpp
     src/teleop.cpp
     src/teleop_log.cpp
+    src/mcap_reader.cpp
+    src/ros2msg.cpp
+    src/bag.cpp
   PUBLIC_DEPS pmp::formats
-  PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS})
+  PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS} zstd::libzstd_shared
+    PkgConfig::LZ4 yaml-cpp SQLite::SQLite3)
 target_include_directories(pmp_ingest SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -35,6 +35,15 @@ if command -v update-alternatives >/dev/null; then
   done
 fi
 
+# The tests' independent ROS 2 bag writers (tests/fixtures/node: @mcap/core,
+# @foxglove/rosmsg2-serialization), pinned by package-lock.json. Installed here, never at test
+# time; without Node the rosbag2 tests fail and say so.
+if command -v npm >/dev/null; then
+  npm ci --prefix tests/fixtures/node --no-audit --no-fund --loglevel=error
+else
+  echo "setup: npm not found: the rosbag2 ingest tests need Node.js and npm (nodejs package)" >&2
+fi
+
 [ "${1:-}" = "--no-build" ] && exit 0
 BUILD_DIR=${1:-build}
 cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo
