@@ -15,6 +15,7 @@ pmp_add_library(ingest
     src/align.cpp
     src/teleop.cpp
     src/teleop_log.cpp
+    src/aligned_episode.cpp
     src/mcap_reader.cpp
     src/ros2msg.cpp
     src/bag.cpp

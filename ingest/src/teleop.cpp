@@ -14,6 +14,7 @@
 #include <string_view>
 
 #include "align.hpp"
+#include "aligned_episode.hpp"
 #include "teleop_log.hpp"
 
 namespace pmp::ingest {
@@ -119,19 +120,6 @@ Result<std::vector<std::string>> list_extra_logs(const fs::path& dir) {
   return names;
 }
 
-/// A camera's images as written: RGB uint8 [H,W,3] and depth float32 metres [H,W].
-struct CameraImages {
-  cv::Mat map_x, map_y;  ///< undistortion maps (CV_32FC1); empty: no undistortion
-  size_t rgb_frame = align::kNoFrame, depth_frame = align::kNoFrame;  ///< decoded cache
-  cv::Mat rgb;                                                        ///< CV_8UC3 RGB of rgb_frame
-  cv::Mat depth;  ///< CV_32FC1 metres of depth_frame
-};
-
-bool has_distortion(const CameraParams& p) {
-  if (p.distortion_model == "none") return false;
-  return std::any_of(p.distortion.begin(), p.distortion.end(), [](double d) { return d != 0; });
-}
-
 Status image_error(const fs::path& file, const std::string& what) {
   return make_error(StatusCode::kCorrupt, file.string() + ": " + what);
 }
@@ -170,31 +158,26 @@ Status check_size(const fs::path& file, const cv::Mat& m, int width, int height)
 }
 
 /// Decodes a colour image into RGB uint8, undistorted (bilinear) if the camera has maps.
-Status load_rgb(const fs::path& file, const Layout::Camera& cam, CameraImages& images) {
+Status load_rgb(const fs::path& file, const Layout::Camera& cam,
+                const aligned::Undistortion& undistort, cv::Mat& rgb) {
   auto decoded = decode(file);
   if (!decoded.ok()) return decoded.status();
   cv::Mat& m = *decoded;
   PMP_RETURN_IF_ERROR(check_size(file, m, cam.width, cam.height));
-  cv::Mat rgb;
   if (m.type() == CV_8UC3)
     cv::cvtColor(m, rgb, cv::COLOR_BGR2RGB);
   else if (m.type() == CV_8UC4)
     cv::cvtColor(m, rgb, cv::COLOR_BGRA2RGB);
   else
     return image_error(file, "colour image has " + mat_type_name(m) + ", expected 8-bit RGB");
-  if (!images.map_x.empty()) {
-    cv::Mat out;
-    cv::remap(rgb, out, images.map_x, images.map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT);
-    rgb = out;
-  }
-  images.rgb = rgb.isContinuous() ? rgb : rgb.clone();
+  undistort.colour(rgb);
   return OkStatus();
 }
 
 /// Decodes a 16-bit depth PNG into float32 metres (0 stays 0), undistorted with
 /// nearest-neighbour so that no depth value appears that the sensor did not measure.
 Status load_depth(const fs::path& file, const Layout::Camera& cam, double depth_scale,
-                  CameraImages& images) {
+                  const aligned::Undistortion& undistort, cv::Mat& depth) {
   auto decoded = decode(file);
   if (!decoded.ok()) return decoded.status();
   cv::Mat m = *decoded;
@@ -202,16 +185,12 @@ Status load_depth(const fs::path& file, const Layout::Camera& cam, double depth_
   if (m.type() != CV_16UC1)
     return image_error(file,
                        "depth image has " + mat_type_name(m) + ", expected 1 channel of uint16");
-  if (!images.map_x.empty()) {
-    cv::Mat out;
-    cv::remap(m, out, images.map_x, images.map_y, cv::INTER_NEAREST, cv::BORDER_CONSTANT);
-    m = out;
-  }
+  undistort.depth(m);
   // depth = float(value * scale), in double, so the result does not depend on OpenCV's path.
-  images.depth.create(m.rows, m.cols, CV_32FC1);
+  depth.create(m.rows, m.cols, CV_32FC1);
   for (int y = 0; y < m.rows; ++y) {
     const uint16_t* in = m.ptr<uint16_t>(y);
-    float* out = images.depth.ptr<float>(y);
+    float* out = depth.ptr<float>(y);
     for (int x = 0; x < m.cols; ++x) out[x] = static_cast<float>(in[x] * depth_scale);
   }
   return OkStatus();
@@ -219,7 +198,10 @@ Status load_depth(const fs::path& file, const Layout::Camera& cam, double depth_
 
 class TeleopSourceImpl final : public TeleopSource {
  public:
-  explicit TeleopSourceImpl(TeleopOptions options) : options_(std::move(options)) {}
+  explicit TeleopSourceImpl(TeleopOptions options) : options_(std::move(options)) {
+    align_options_ = {options_.rate_hz, options_.reference_camera, options_.latest_frame,
+                      options_.tolerance_ns, options_.keep_violations};
+  }
 
   /// Validates the --cameras file once (load_camera_file) and keeps its raw fields, which are
   /// overlaid on each camera.json before that is parsed.
@@ -346,17 +328,10 @@ class TeleopSourceImpl final : public TeleopSource {
   }
 
   nlohmann::json attrs() const override {
-    nlohmann::json latency = options_.latency_s, clock = options_.clock_offset_s;
-    nlohmann::json j = {{"frame_match", options_.latest_frame ? "latest" : "nearest"},
-                        {"tolerance_ms", static_cast<double>(options_.tolerance_ns) * 1e-6},
-                        {"keep_violations", options_.keep_violations},
-                        {"latency_s", latency},
-                        {"clock_offset_s", clock},
-                        {"rgb_codec", std::string(formats::codec_name(options_.rgb_codec))}};
-    if (options_.reference_camera.empty())
-      j["rate_hz"] = options_.rate_hz;
-    else
-      j["reference_camera"] = options_.reference_camera;
+    nlohmann::json j = aligned::options_json(align_options_);
+    j["latency_s"] = options_.latency_s;
+    j["clock_offset_s"] = options_.clock_offset_s;
+    j["rgb_codec"] = std::string(formats::codec_name(options_.rgb_codec));
     if (!options_.cameras_file.empty()) j["cameras_file"] = options_.cameras_file.string();
     return j;
   }
@@ -375,25 +350,13 @@ class TeleopSourceImpl final : public TeleopSource {
   }
 
   TeleopOptions options_;
+  aligned::Options align_options_;
   nlohmann::json overrides_;  ///< the --cameras file's "cameras" object
   SourceEpisode first_;
   Layout layout_;
   std::set<std::string> known_streams_;
   mutable std::mutex totals_mutex_;
   std::map<std::string, TeleopCameraTotals> totals_;
-};
-
-/// One camera of an episode during conversion.
-struct EpisodeCamera {
-  const Layout::Camera* layout = nullptr;
-  teleop::CameraLog log;
-  std::vector<int64_t> t_ns;  ///< robot-clock capture times of the kept frames
-  std::vector<size_t> frame;  ///< index into log.frames of each kept frame
-  align::FrameTimeline timeline;
-  std::vector<align::FrameChoice> choices;
-  align::ErrorStats stats;
-  CameraImages images;
-  formats::Intrinsics intrinsics;
 };
 
 Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
@@ -463,12 +426,8 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
                             ": the logs differ from the first episode's (" + first_.origin + ")");
     for (const auto& x : layout_.extras) logs.push_back({nullptr, &x.columns, {}});
   }
-  int64_t start = INT64_MIN, end = INT64_MAX;
-  std::string start_by, end_by;
-  auto window = [&](const std::vector<int64_t>& t, const std::string& what) {
-    if (t.front() > start) start = t.front(), start_by = what;
-    if (t.back() < end) end = t.back(), end_by = what;
-  };
+  aligned::Episode episode_in;
+  episode_in.origin = dir.string();
   for (size_t l = 0; l < logs.size(); ++l) {
     Log& log = logs[l];
     const std::string stream =
@@ -479,16 +438,31 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     if (!read.ok()) return read.status();
     log.signal = std::move(read->signal);
     shifted(log.signal.t_ns, stream);
-    window(log.signal.t_ns, file.string());
   }
-  align::PoseTrack ee;
+  // actions = leader joints + leader gripper, state = follower joints + follower gripper.
+  auto add_signal = [&](const std::string& into, size_t l, const std::string& file) {
+    episode_in.signals.push_back({into, file, std::move(logs[l].signal)});
+  };
+  add_signal("actions", 0, (dir / "leader.csv").string());
+  for (size_t l = 2; l < first_extra; ++l)
+    if (logs[l].stream == std::string_view(kLeaderGripper))
+      add_signal("actions", l, (dir / (std::string(kLeaderGripper) + ".csv")).string());
+  add_signal("state", 1, (dir / "follower.csv").string());
+  for (size_t l = 2; l < first_extra; ++l)
+    if (logs[l].stream == std::string_view(kFollowerGripper))
+      add_signal("state", l, (dir / (std::string(kFollowerGripper) + ".csv")).string());
+  for (size_t l = first_extra; l < logs.size(); ++l) {
+    const std::string& name = layout_.extras[l - first_extra].name;
+    add_signal(name, l, (dir / "streams" / (name + ".csv")).string());
+  }
+  auto ee = std::make_shared<align::PoseTrack>();
   if (layout_.needs_ee_pose) {
     const fs::path file = dir / (std::string(kEePose) + ".csv");
     auto read = teleop::read_pose_log(file);
     if (!read.ok()) return read.status();
-    ee = std::move(*read);
-    shifted(ee.t_ns, kEePose);
-    window(ee.t_ns, file.string());
+    *ee = std::move(*read);
+    shifted(ee->t_ns, kEePose);
+    episode_in.bounds.push_back({file.string(), ee->t_ns});
   }
 
   // Cameras: frames, duplicates (same time or same file bytes) and gaps.
@@ -500,177 +474,65 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
     return make_error(StatusCode::kInvalidArgument,
                       (dir / "cameras").string() + ": cameras differ from the first episode's (" +
                           first_.origin + ")");
-  std::vector<EpisodeCamera> cams(layout_.cameras.size());
-  for (size_t c = 0; c < cams.size(); ++c) {
-    EpisodeCamera& cam = cams[c];
-    const Layout::Camera& lc = layout_.cameras[c];
-    cam.layout = &lc;
+  for (const auto& lc : layout_.cameras) {
     auto log = teleop::read_camera(dir / "cameras" / lc.name, lc.name, override_for(lc.name));
     if (!log.ok()) return log.status();
-    cam.log = std::move(*log);
-    const fs::path json = cam.log.dir / "camera.json";
-    if (cam.log.width != lc.width || cam.log.height != lc.height || cam.log.has_depth != lc.depth ||
-        cam.log.params.hand_eye.has_value() != lc.wrist)
+    auto cam_log = std::make_shared<teleop::CameraLog>(std::move(*log));
+    const fs::path json = cam_log->dir / "camera.json";
+    if (cam_log->width != lc.width || cam_log->height != lc.height ||
+        cam_log->has_depth != lc.depth || cam_log->params.hand_eye.has_value() != lc.wrist)
       return make_error(StatusCode::kInvalidArgument,
                         json.string() +
                             ": size, depth or mounting (static/wrist) differ from the "
                             "first episode's camera");
-    std::vector<int64_t> raw(cam.log.frames.size());
-    std::vector<uint64_t> content(cam.log.frames.size());
-    for (size_t i = 0; i < raw.size(); ++i) {
-      raw[i] = cam.log.frames[i].t_ns;
-      auto bytes = teleop::read_file_bytes(cam.log.frames[i].color);
-      if (!bytes.ok()) return bytes.status();
-      content[i] = std::hash<std::string>{}(*bytes) ^ (bytes->size() * 0x9E3779B97F4A7C15ull);
-    }
-    cam.timeline = align::analyse_frames(raw, content);
+    aligned::Camera cam;
+    cam.name = lc.name;
+    cam.width = lc.width;
+    cam.height = lc.height;
+    cam.depth = lc.depth;
+    cam.origin = cam_log->index.string();
     const int64_t correction = correction_ns(lc.name);
-    for (size_t k : cam.timeline.kept) {
-      cam.frame.push_back(k);
-      cam.t_ns.push_back(raw[k] + correction);
+    for (const auto& frame : cam_log->frames) {
+      cam.t_ns.push_back(frame.t_ns + correction);
+      auto bytes = teleop::read_file_bytes(frame.color);
+      if (!bytes.ok()) return bytes.status();
+      cam.content.push_back(std::hash<std::string>{}(*bytes) ^
+                            (bytes->size() * 0x9E3779B97F4A7C15ull));
     }
-    window(cam.t_ns, cam.log.index.string());
-
-    auto k = intrinsics_for(cam.log.params, lc.name, lc.width, lc.height);
+    auto k = intrinsics_for(cam_log->params, lc.name, lc.width, lc.height);
     if (!k.ok()) return k.status();
     cam.intrinsics = **k;
-    if (has_distortion(cam.log.params)) {
-      const auto& [fx, fy, cx, cy] = *cam.log.params.fx_fy_cx_cy;
-      const cv::Matx33d K(fx, 0, cx, 0, fy, cy, 0, 0, 1);
-      cv::initUndistortRectifyMap(K, cam.log.params.distortion, cv::noArray(), K,
-                                  cv::Size(lc.width, lc.height), CV_32FC1, cam.images.map_x,
-                                  cam.images.map_y);
+    auto undistort = std::make_shared<aligned::Undistortion>();
+    if (undistort->init(cam_log->params, lc.width, lc.height)) {
       // The stored images are undistorted with the same K: a pinhole camera.
       cam.intrinsics.distortion_model = "none";
       cam.intrinsics.distortion.clear();
+      cam.undistorted = true;
     }
+    const Layout::Camera* layout = &lc;
+    cam.load = [cam_log, layout, undistort](size_t i, cv::Mat& rgb, cv::Mat& depth) -> Status {
+      const teleop::Frame& frame = cam_log->frames[i];
+      PMP_RETURN_IF_ERROR(load_rgb(frame.color, *layout, *undistort, rgb));
+      if (layout->depth)
+        PMP_RETURN_IF_ERROR(
+            load_depth(frame.depth, *layout, *cam_log->params.depth_scale, *undistort, depth));
+      return OkStatus();
+    };
+    // Wrist: the end-effector pose when the image was captured, so image and pose agree.
+    cam.pose = [cam_log, ee, wrist = lc.wrist](size_t, int64_t t) -> Result<Pose> {
+      if (wrist) return multiply(align::interpolate_pose_at(*ee, t), *cam_log->params.hand_eye);
+      return *cam_log->params.camera_to_world;
+    };
+    episode_in.cameras.push_back(std::move(cam));
   }
-  if (end < start)
-    return make_error(StatusCode::kInvalidArgument,
-                      dir.string() + ": the streams do not overlap in time (" + start_by +
-                          " starts at " + std::to_string(start) + " ns, after " + end_by +
-                          " ends at " + std::to_string(end) + " ns, robot clock)");
 
-  // Control steps.
-  std::vector<int64_t> steps;
-  if (options_.reference_camera.empty()) {
-    steps = align::control_grid(start, end, options_.rate_hz);
-  } else {
-    for (const auto& cam : cams)
-      if (cam.layout->name == options_.reference_camera)
-        for (int64_t t : cam.t_ns)
-          if (t >= start && t <= end) steps.push_back(t);
-  }
-  if (steps.empty())
-    return make_error(StatusCode::kInvalidArgument, dir.string() +
-                                                        ": no control step in the "
-                                                        "common time range");
-
+  auto result = aligned::align_episode(episode_in, align_options_, out);
+  if (!result.ok()) return result.status();
+  const std::vector<int64_t>& steps = result->steps;
+  const nlohmann::json& alignment = result->alignment;
   EpisodeReport report;
   report.frames = static_cast<int64_t>(steps.size());
-  nlohmann::json alignment = nlohmann::json::object();
-  const auto mode =
-      options_.latest_frame ? align::FrameMatch::kLatest : align::FrameMatch::kNearest;
-  for (auto& cam : cams) {
-    cam.choices = align::match_frames(cam.t_ns, steps, mode);
-    cam.stats = align::error_stats(cam.choices, options_.tolerance_ns);
-    const std::string& name = cam.layout->name;
-    if (cam.stats.violations > 0) {
-      const size_t s = cam.stats.first_violation;
-      const auto& choice = cam.choices[s];
-      char what[256];
-      if (choice.frame == align::kNoFrame)
-        std::snprintf(what, sizeof what,
-                      "camera '%s' has no frame at or before step %zu (t = %lld ns)", name.c_str(),
-                      s, static_cast<long long>(steps[s]));
-      else
-        std::snprintf(what, sizeof what,
-                      "camera '%s' at step %zu (t = %lld ns): the %s frame is %.1f ms away "
-                      "(tolerance %.1f ms)",
-                      name.c_str(), s, static_cast<long long>(steps[s]),
-                      options_.latest_frame ? "latest" : "nearest",
-                      static_cast<double>(choice.error_ns) * 1e-6,
-                      static_cast<double>(options_.tolerance_ns) * 1e-6);
-      const std::string message = std::string(what) + "; " + std::to_string(cam.stats.violations) +
-                                  " of " + std::to_string(steps.size()) + " steps violate it";
-      if (!options_.keep_violations)
-        return make_error(StatusCode::kInvalidArgument,
-                          dir.string() + ": " + message + " (--keep-violations keeps the episode)");
-      report.warnings.push_back(message);
-    }
-    if (cam.timeline.dropped > 0 || cam.timeline.duplicated > 0)
-      report.warnings.push_back("camera '" + name + "': " + std::to_string(cam.timeline.dropped) +
-                                " dropped, " + std::to_string(cam.timeline.duplicated) +
-                                " duplicated frames");
-    alignment[name] = {{"mean_ms", cam.stats.mean_ms},
-                       {"max_ms", cam.stats.max_ms},
-                       {"dropped", cam.timeline.dropped},
-                       {"duplicated", cam.timeline.duplicated},
-                       {"violations", cam.stats.violations},
-                       {"frames", cam.log.frames.size()},
-                       {"period_ms", cam.timeline.period_ns * 1e-6},
-                       {"undistorted", !cam.images.map_x.empty()}};
-    out.set_camera(name, cam.intrinsics);
-  }
-
-  // Streams, step by step (bounded memory: the writer flushes chunk by chunk).
-  std::vector<double> buffer;
-  std::vector<float> actions, state, extra;
-  auto sample = [&](const align::Signal& s, int64_t t, std::vector<float>& into) {
-    buffer.resize(s.channels);
-    align::interpolate(s, t, buffer);
-    for (double v : buffer) into.push_back(static_cast<float>(v));
-  };
-  for (size_t s = 0; s < steps.size(); ++s) {
-    const int64_t t = steps[s];
-    for (auto& cam : cams) {
-      const auto& lc = *cam.layout;
-      const auto& choice = cam.choices[s];
-      // A violation kept by --keep-violations still needs an image: the nearest frame.
-      size_t k = choice.frame;
-      if (k == align::kNoFrame)
-        k = align::match_frames(cam.t_ns, std::span(&steps[s], 1), align::FrameMatch::kNearest)[0]
-                .frame;
-      const teleop::Frame& frame = cam.log.frames[cam.frame[k]];
-      if (cam.images.rgb_frame != k) {
-        PMP_RETURN_IF_ERROR(load_rgb(frame.color, lc, cam.images));
-        cam.images.rgb_frame = k;
-      }
-      PMP_RETURN_IF_ERROR(
-          out.append("rgb/" + lc.name, cam.images.rgb.data, cam.images.rgb.total() * 3));
-      if (lc.depth) {
-        if (cam.images.depth_frame != k) {
-          PMP_RETURN_IF_ERROR(load_depth(frame.depth, lc, *cam.log.params.depth_scale, cam.images));
-          cam.images.depth_frame = k;
-        }
-        PMP_RETURN_IF_ERROR(out.append("depth/" + lc.name, cam.images.depth.data,
-                                       cam.images.depth.total() * sizeof(float)));
-      }
-      // Wrist: the end-effector pose when the image was captured, so image and pose agree.
-      const Pose pose =
-          lc.wrist ? multiply(align::interpolate_pose_at(ee, cam.t_ns[k]), *cam.log.params.hand_eye)
-                   : *cam.log.params.camera_to_world;
-      std::array<float, 16> extrinsic{};
-      pose_to_float(pose, extrinsic);
-      PMP_RETURN_IF_ERROR(out.append("extrinsics/" + lc.name, extrinsic.data(), sizeof extrinsic));
-    }
-    actions.clear();
-    state.clear();
-    sample(logs[0].signal, t, actions);
-    sample(logs[1].signal, t, state);
-    for (size_t l = 2; l < first_extra; ++l)
-      sample(logs[l].signal, t,
-             logs[l].stream == std::string_view(kLeaderGripper) ? actions : state);
-    PMP_RETURN_IF_ERROR(out.append("actions", actions.data(), actions.size() * sizeof(float)));
-    PMP_RETURN_IF_ERROR(out.append("state", state.data(), state.size() * sizeof(float)));
-    for (size_t l = first_extra; l < logs.size(); ++l) {
-      extra.clear();
-      sample(logs[l].signal, t, extra);
-      PMP_RETURN_IF_ERROR(out.append(layout_.extras[l - first_extra].name, extra.data(),
-                                     extra.size() * sizeof(float)));
-    }
-    PMP_RETURN_IF_ERROR(out.append("timestamp", &t, sizeof t));
-  }
+  report.warnings = result->warnings;
 
   if (!meta->language.empty())
     out.set_language({{0, static_cast<int64_t>(steps.size()), meta->language, meta->task, {}}});
@@ -687,15 +549,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
   report.details = {{"alignment", alignment}, {"steps", steps.size()}};
 
   std::lock_guard lock(totals_mutex_);
-  for (const auto& cam : cams) {
-    auto& total = totals_[cam.layout->name];
-    total.steps += static_cast<int64_t>(steps.size());
-    total.dropped += cam.timeline.dropped;
-    total.duplicated += cam.timeline.duplicated;
-    total.violations += cam.stats.violations;
-    total.sum_error_ms += cam.stats.mean_ms * static_cast<double>(steps.size());
-    total.max_error_ms = std::max(total.max_error_ms, cam.stats.max_ms);
-  }
+  aligned::add_totals(episode_in, *result, totals_);
   return report;
 }
 
