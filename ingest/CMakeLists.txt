@@ -19,6 +19,9 @@ pmp_add_library(ingest
     src/mcap_reader.cpp
     src/ros2msg.cpp
     src/bag.cpp
+    src/ros_messages.cpp
+    src/rosbag2_map.cpp
+    src/rosbag2.cpp
   PUBLIC_DEPS pmp::formats
   PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS} zstd::libzstd_shared
     PkgConfig::LZ4 yaml-cpp SQLite::SQLite3)

@@ -1,0 +1,1082 @@
+// The rosbag2 source (pmp/ingest/rosbag2.hpp, ingest/ROSBAG2.md): finds the bags and cuts them
+// into episodes, collects each episode's mapped topics in one scan (small messages decoded,
+// images kept as references into the bag), resolves camera poses through the TF tree, and
+// hands the streams to the shared alignment step (aligned_episode.hpp).
+#include "pmp/ingest/rosbag2.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <mutex>
+#include <opencv2/imgproc.hpp>
+#include <set>
+#include <string_view>
+
+#include "aligned_episode.hpp"
+#include "bag.hpp"
+#include "ros_messages.hpp"
+#include "rosbag2_map.hpp"
+
+namespace pmp::ingest {
+
+namespace fs = std::filesystem;
+using formats::DType;
+using formats::StreamSpec;
+using rosbag2::Map;
+
+Rosbag2Source::~Rosbag2Source() = default;
+
+nlohmann::json BagListing::to_json() const {
+  nlohmann::json t = nlohmann::json::array();
+  for (const auto& x : topics)
+    t.push_back({{"topic", x.name},
+                 {"type", x.type},
+                 {"messages", x.messages},
+                 {"first_ns", x.first_ns},
+                 {"last_ns", x.last_ns},
+                 {"rate_hz", x.rate_hz},
+                 {"bytes", x.bytes},
+                 {"decodable", x.decodable},
+                 {"note", x.note}});
+  return {{"bag", path},     {"storage", storage}, {"files", files},        {"bytes", bytes},
+          {"messages", messages}, {"seconds", seconds}, {"read_mb_per_s", seconds > 0 ? double(bytes) / 1e6 / seconds : 0.0},
+          {"topics", t}};
+}
+
+namespace {
+
+std::string strip_slash(std::string frame) {
+  while (!frame.empty() && frame.front() == '/') frame.erase(0, 1);
+  return frame;
+}
+
+/// The bags of an input: itself if it is one, else the bags directly inside it, sorted.
+Result<std::vector<fs::path>> find_bags(const fs::path& input) {
+  std::error_code ec;
+  if (!fs::exists(input, ec))
+    return make_error(StatusCode::kNotFound, input.string() + ": no such bag or folder");
+  if (bag::Bag::is_bag(input)) return std::vector<fs::path>{input};
+  std::vector<fs::path> out;
+  for (const auto& e : fs::directory_iterator(input, ec))
+    if (e.path().filename().string()[0] != '.' && bag::Bag::is_bag(e.path()))
+      out.push_back(e.path());
+  if (ec) return make_error(StatusCode::kIoError, input.string() + ": " + ec.message());
+  std::sort(out.begin(), out.end());
+  if (out.empty())
+    return make_error(StatusCode::kNotFound,
+                      input.string() + ": neither a bag (metadata.yaml, .mcap, .db3) nor a "
+                                       "folder of bags");
+  return out;
+}
+
+std::string bag_name(const fs::path& bag) {
+  fs::path p = bag.filename().empty() ? bag.parent_path() : bag;
+  return fs::is_regular_file(p) ? p.stem().string() : p.filename().string();
+}
+
+uint64_t fingerprint(std::span<const uint8_t> bytes) {
+  return std::hash<std::string_view>{}(
+             std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size())) ^
+         (bytes.size() * 0x9E3779B97F4A7C15ull);
+}
+
+/// One image message kept for later: its time and where its bytes are.
+struct FrameRef {
+  int64_t t_ns = 0;
+  bag::Ref ref;
+  uint64_t hash = 0;
+  uint64_t index = 0;  ///< the message's index on its topic
+};
+
+/// A sampled signal being collected: times and rows, sorted later.
+struct Samples {
+  std::vector<int64_t> t_ns;
+  std::vector<std::vector<double>> rows;
+};
+
+/// A TF edge parent -> child: static (one pose) or a track.
+struct Edge {
+  std::string parent;
+  bool is_static = false;
+  Pose fixed = identity_pose();
+  std::vector<std::pair<int64_t, Pose>> samples;
+  align::PoseTrack track;  ///< samples sorted, equal times dropped
+};
+
+struct CameraData {
+  std::vector<FrameRef> color, depth;
+  std::optional<CameraParams> info;
+  std::string frame_id;  ///< of the first colour message
+  uint64_t first_color_index = 0;
+};
+
+/// Everything an episode's mapped topics hold.
+struct Collected {
+  Samples leader, follower, leader_gripper, follower_gripper;
+  std::vector<std::string> leader_names, follower_names;  ///< of the first message
+  std::vector<std::pair<int64_t, Pose>> ee;
+  std::map<std::string, Edge> tf;  ///< child frame -> edge
+  std::vector<std::pair<int64_t, std::string>> language;
+  std::vector<CameraData> cameras;
+  std::set<std::string> header_fallback;  ///< topics whose stamps were 0: log time used
+  std::vector<std::string> warnings;
+};
+
+/// An episode: a bag, and the log-time window cut from it ([start, end), whole bag by default).
+struct Cut {
+  fs::path bag;
+  int64_t start = INT64_MIN, end = INT64_MAX;
+};
+
+/// Sorts samples by time and drops repeated times (keeping the first); returns how many.
+template <class T>
+size_t sort_unique(std::vector<int64_t>& t, std::vector<T>& v) {
+  std::vector<size_t> order(t.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return t[a] < t[b]; });
+  std::vector<int64_t> t2;
+  std::vector<T> v2;
+  size_t dropped = 0;
+  for (size_t i : order) {
+    if (!t2.empty() && t2.back() == t[i]) {
+      ++dropped;
+      continue;
+    }
+    t2.push_back(t[i]);
+    v2.push_back(std::move(v[i]));
+  }
+  t = std::move(t2);
+  v = std::move(v2);
+  return dropped;
+}
+
+class Rosbag2SourceImpl final : public Rosbag2Source {
+ public:
+  Rosbag2SourceImpl(Rosbag2Options options, Map map)
+      : options_(std::move(options)), map_(std::move(map)) {
+    align_.rate_hz = options_.rate_hz.value_or(map_.rate_hz.value_or(30));
+    align_.reference_camera = options_.reference_camera.value_or(map_.reference.value_or(""));
+    align_.latest_frame =
+        options_.latest_frame.value_or(map_.frame_match.value_or("nearest") == "latest");
+    align_.tolerance_ns = options_.tolerance_ns.value_or(
+        static_cast<int64_t>(std::llround(map_.tolerance_ms.value_or(50) * 1e6)));
+    align_.keep_violations = options_.keep_violations;
+    time_ = options_.time_source.value_or(map_.time);
+  }
+
+  Status init() {
+    if (!(align_.rate_hz > 0) || !std::isfinite(align_.rate_hz))
+      return make_error(StatusCode::kInvalidArgument, "rate: must be a positive number of Hz");
+    if (align_.tolerance_ns < 0)
+      return make_error(StatusCode::kInvalidArgument, "tolerance: must be >= 0");
+    if (time_ != "header" && time_ != "log")
+      return make_error(StatusCode::kInvalidArgument, "--time: must be header or log");
+    if (!align_.reference_camera.empty() &&
+        std::none_of(map_.cameras.begin(), map_.cameras.end(),
+                     [&](const auto& c) { return c.name == align_.reference_camera; }))
+      return make_error(StatusCode::kInvalidArgument,
+                        "reference camera '" + align_.reference_camera + "' is not a camera of " +
+                            map_.file.string());
+    std::set<std::string> streams = {"leader", "follower", "leader_gripper", "follower_gripper",
+                                     "ee_pose"};
+    for (const auto& c : map_.cameras) streams.insert(c.name);
+    for (const auto& [name, s] : options_.latency_s) {
+      if (!streams.count(name))
+        return make_error(StatusCode::kInvalidArgument,
+                          "--latency: '" + name + "' is not a stream of " + map_.file.string());
+      latency_[name] = s;
+    }
+    if (!options_.cameras_file.empty()) {
+      auto file = load_camera_file(options_.cameras_file);
+      if (!file.ok()) return file.status();
+      camera_file_ = std::move(*file);
+      for (const auto& [name, p] : camera_file_)
+        if (std::none_of(map_.cameras.begin(), map_.cameras.end(),
+                         [&](const auto& c) { return c.name == name; }))
+          return make_error(StatusCode::kInvalidArgument,
+                            options_.cameras_file.string() + ": camera '" + name +
+                                "' is not a camera of " + map_.file.string());
+    }
+    return OkStatus();
+  }
+
+  std::string name() const override { return "rosbag2"; }
+
+  Result<std::vector<SourceEpisode>> list_episodes() override {
+    auto bags = find_bags(options_.input);
+    if (!bags.ok()) return bags.status();
+    std::vector<SourceEpisode> out;
+    for (const auto& path : *bags) {
+      const std::string name = bag_name(path);
+      if (map_.marker_topic.empty() && !(map_.gap_s > 0)) {
+        out.push_back({name, path.string(), 0});
+        cuts_[name] = {path};
+        continue;
+      }
+      auto windows = cut_bag(path);
+      if (!windows.ok()) return windows.status();
+      for (size_t k = 0; k < windows->size(); ++k) {
+        char key[32];
+        std::snprintf(key, sizeof key, "_%03zu", k);
+        const std::string episode = windows->size() == 1 ? name : name + key;
+        out.push_back({episode, path.string(), 0});
+        cuts_[episode] = {path, (*windows)[k].first, (*windows)[k].second};
+      }
+    }
+    std::set<std::string> keys;
+    for (const auto& e : out)
+      if (!keys.insert(e.key).second)
+        return make_error(StatusCode::kInvalidArgument,
+                          options_.input.string() + ": two bags give the episode name '" + e.key +
+                              "'");
+    if (out.empty())
+      return make_error(StatusCode::kNotFound,
+                        options_.input.string() + ": no episode (the marker or gap cut left none)");
+    first_ = out.front();
+    return out;
+  }
+
+  Result<std::vector<StreamSpec>> streams() override {
+    // The first episode fixes the layout: joint counts and image sizes.
+    auto bag = bag::Bag::open(cuts_.at(first_.key).bag);
+    if (!bag.ok()) return bag.status();
+    auto data = collect(**bag, cuts_.at(first_.key));
+    if (!data.ok()) return data.status();
+    layout_.leader = map_.leader.joints.empty() ? data->leader_names : map_.leader.joints;
+    layout_.follower = map_.follower.joints.empty() ? data->follower_names : map_.follower.joints;
+    if (layout_.leader.empty() || layout_.follower.empty())
+      return make_error(StatusCode::kInvalidArgument,
+                        first_.origin + ": the leader or follower JointState has no joint names");
+    for (size_t c = 0; c < map_.cameras.size(); ++c) {
+      const auto& cm = map_.cameras[c];
+      const auto& cd = data->cameras[c];
+      if (cd.color.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          first_.origin + ": topic " + cm.color + " (camera '" + cm.name +
+                              "') has no messages in the episode");
+      auto bytes = (*bag)->read(cd.color.front().ref);
+      if (!bytes.ok()) return bytes.status();
+      const std::string origin = message_origin(**bag, cm.color, cd.color.front().index);
+      auto value = decode(**bag, cm.color, *bytes, origin);
+      if (!value.ok()) return value.status();
+      auto size = rosmsg::image_size(*value, origin);
+      if (!size.ok()) return size.status();
+      layout_.sizes.push_back(*size);
+    }
+    std::vector<StreamSpec> specs;
+    for (size_t c = 0; c < map_.cameras.size(); ++c) {
+      const auto& cm = map_.cameras[c];
+      const int w = layout_.sizes[c].width, h = layout_.sizes[c].height;
+      StreamSpec rgb{.name = "rgb/" + cm.name, .dtype = DType::kUInt8, .shape = {h, w, 3}};
+      rgb.codec = options_.rgb_codec;
+      rgb.attrs = {{"topic", cm.color}};
+      specs.push_back(rgb);
+      if (!cm.depth.empty())
+        specs.push_back({.name = "depth/" + cm.name,
+                         .dtype = DType::kFloat32,
+                         .shape = {h, w},
+                         .filter = formats::Filter::kShuffle,
+                         .attrs = {{"unit", "m"}, {"topic", cm.depth}}});
+      specs.push_back({.name = "extrinsics/" + cm.name, .dtype = DType::kFloat32, .shape = {4, 4}});
+    }
+    auto width = [](const std::vector<std::string>& j, const std::optional<rosbag2::JointTopic>& g) {
+      return static_cast<int64_t>(j.size() + (g ? g->joints.size() : 0));
+    };
+    specs.push_back({.name = "actions",
+                     .dtype = DType::kFloat32,
+                     .shape = {width(layout_.leader, map_.leader_gripper)},
+                     .attrs = {{"topic", map_.leader.topic}}});
+    specs.push_back({.name = "state",
+                     .dtype = DType::kFloat32,
+                     .shape = {width(layout_.follower, map_.follower_gripper)},
+                     .attrs = {{"topic", map_.follower.topic}}});
+    specs.push_back({.name = "timestamp",
+                     .dtype = DType::kInt64,
+                     .shape = {},
+                     .filter = formats::Filter::kDelta,
+                     .attrs = {{"unit", "ns"}}});
+    // The first episode's scan is kept for its convert().
+    std::lock_guard lock(probe_mutex_);
+    probe_key_ = first_.key;
+    probe_bag_ = std::move(*bag);
+    probe_ = std::move(*data);
+    return specs;
+  }
+
+  nlohmann::json attrs() const override {
+    nlohmann::json j = aligned::options_json(align_);
+    j["time"] = time_;
+    j["map_file"] = map_.file.string();
+    j["latency_s"] = latency_;
+    j["rgb_codec"] = std::string(formats::codec_name(options_.rgb_codec));
+    j["leader_joints"] = layout_.leader;
+    j["follower_joints"] = layout_.follower;
+    if (!options_.cameras_file.empty()) j["cameras_file"] = options_.cameras_file.string();
+    return j;
+  }
+
+  Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
+
+  std::map<std::string, TeleopCameraTotals> totals() const override {
+    std::lock_guard lock(totals_mutex_);
+    return totals_;
+  }
+
+ private:
+  double latency(const std::string& stream, double from_map) const {
+    auto it = latency_.find(stream);
+    return it != latency_.end() ? it->second : from_map;
+  }
+
+  std::string message_origin(const bag::Bag& bag, const std::string& topic, uint64_t index) const {
+    return bag.path().string() + ": topic " + topic + " message #" + std::to_string(index);
+  }
+
+  /// Decodes a message of `topic` with the topic's schema.
+  Result<ros2::Value> decode(const bag::Bag& bag, const std::string& topic,
+                             std::span<const uint8_t> data, const std::string& origin) const {
+    for (const auto& t : bag.topics())
+      if (t.name == topic) {
+        if (!t.schema)
+          return make_error(StatusCode::kUnsupported,
+                            bag.path().string() + ": topic " + topic + " (" + t.type +
+                                "): cannot decode: " + t.schema_error);
+        if (t.encoding != "cdr" && !t.encoding.empty())
+          return make_error(StatusCode::kUnsupported,
+                            bag.path().string() + ": topic " + topic + ": message encoding '" +
+                                t.encoding + "' (pmp decodes cdr)");
+        return ros2::decode_cdr(*t.schema, data, origin);
+      }
+    return make_error(StatusCode::kNotFound, bag.path().string() + ": no topic " + topic);
+  }
+
+  /// Log-time windows [start, end) of the episodes in a bag, cut at marker messages and gaps.
+  Result<std::vector<std::pair<int64_t, int64_t>>> cut_bag(const fs::path& path);
+
+  /// One scan of the bag: every mapped topic's messages within the cut.
+  Result<Collected> collect(bag::Bag& bag, const Cut& cut) const;
+
+  Rosbag2Options options_;
+  Map map_;
+  aligned::Options align_;
+  std::string time_;
+  std::map<std::string, double> latency_;  ///< --latency overrides
+  CameraFile camera_file_;
+  std::map<std::string, Cut> cuts_;
+  SourceEpisode first_;
+  struct Layout {
+    std::vector<std::string> leader, follower;
+    std::vector<cv::Size> sizes;
+  } layout_;
+  std::mutex probe_mutex_;
+  std::string probe_key_;
+  std::unique_ptr<bag::Bag> probe_bag_;
+  std::optional<Collected> probe_;
+  mutable std::mutex totals_mutex_;
+  std::map<std::string, TeleopCameraTotals> totals_;
+};
+
+Result<std::vector<std::pair<int64_t, int64_t>>> Rosbag2SourceImpl::cut_bag(const fs::path& path) {
+  auto bag = bag::Bag::open(path);
+  if (!bag.ok()) return bag.status();
+  std::set<std::string> mapped = {map_.leader.topic, map_.follower.topic};
+  for (const auto& c : map_.cameras) mapped.insert(c.color);
+  std::vector<int64_t> times;
+  std::vector<std::pair<int64_t, bool>> markers;  // time, starts (else ends)
+  Status st = (*bag)->scan([&](const bag::Message& m) -> Status {
+    const std::string& topic = (*bag)->topics()[m.topic].name;
+    if (topic == map_.marker_topic) {
+      bool starts = true;
+      auto v = decode(**bag, topic, m.data, message_origin(**bag, topic, m.index));
+      if (v.ok())
+        if (const ros2::Value* d = v->get("data"); d && d->kind == ros2::Value::Kind::kString)
+          starts = d->s != "stop" && d->s != "end";
+      markers.push_back({m.log_time_ns, starts});
+    }
+    if (mapped.count(topic)) times.push_back(m.log_time_ns);
+    return OkStatus();
+  });
+  PMP_RETURN_IF_ERROR(st);
+  std::sort(times.begin(), times.end());
+  std::sort(markers.begin(), markers.end());
+  std::vector<std::pair<int64_t, int64_t>> windows;
+  if (times.empty()) return windows;
+  // Marker windows: from a start marker to the next marker; without markers, the whole bag.
+  std::vector<std::pair<int64_t, int64_t>> base;
+  if (!map_.marker_topic.empty()) {
+    for (size_t i = 0; i < markers.size(); ++i)
+      if (markers[i].second)
+        base.push_back({markers[i].first,
+                        i + 1 < markers.size() ? markers[i + 1].first : INT64_MAX});
+    if (markers.empty())
+      return make_error(StatusCode::kInvalidArgument,
+                        path.string() + ": no message on the marker topic " + map_.marker_topic +
+                            " (" + map_.where("episodes.marker") + ")");
+  } else {
+    base.push_back({INT64_MIN, INT64_MAX});
+  }
+  const int64_t gap = static_cast<int64_t>(std::llround(map_.gap_s * 1e9));
+  for (const auto& [a, b] : base) {
+    int64_t start = a, last = INT64_MIN;
+    for (int64_t t : times) {
+      if (t < a || t >= b) continue;
+      if (gap > 0 && last != INT64_MIN && t - last > gap) {
+        windows.push_back({start, last + 1});
+        start = t;
+      }
+      last = t;
+    }
+    if (last != INT64_MIN) windows.push_back({start, std::min(b, last + 1)});
+  }
+  return windows;
+}
+
+Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) const {
+  Collected data;
+  data.cameras.resize(map_.cameras.size());
+  // Topic name -> what it feeds.
+  enum class Role { kLeader, kFollower, kLeaderGripper, kFollowerGripper, kEe, kTf, kTfStatic,
+                    kLanguage, kColor, kDepth, kInfo };
+  std::map<std::string, std::vector<std::pair<Role, size_t>>> roles;
+  std::map<std::string, std::string> role_key;  // topic -> the map key naming it, for errors
+  auto add = [&](const std::string& topic, Role r, size_t i, const std::string& key) {
+    if (topic.empty()) return;
+    roles[topic].push_back({r, i});
+    role_key.emplace(topic, key);
+  };
+  add(map_.leader.topic, Role::kLeader, 0, "leader.topic");
+  add(map_.follower.topic, Role::kFollower, 0, "follower.topic");
+  if (map_.leader_gripper) add(map_.leader_gripper->topic, Role::kLeaderGripper, 0, "leader_gripper.topic");
+  if (map_.follower_gripper)
+    add(map_.follower_gripper->topic, Role::kFollowerGripper, 0, "follower_gripper.topic");
+  add(map_.ee_pose_topic, Role::kEe, 0, "ee_pose.topic");
+  add(map_.language_topic, Role::kLanguage, 0, "language.topic");
+  for (size_t c = 0; c < map_.cameras.size(); ++c) {
+    const auto& cm = map_.cameras[c];
+    add(cm.color, Role::kColor, c, "cameras." + cm.name + ".color");
+    add(cm.depth, Role::kDepth, c, "cameras." + cm.name + ".depth");
+    add(cm.info, Role::kInfo, c, "cameras." + cm.name + ".info");
+  }
+  const bool needs_tf = !map_.world_frame.empty();
+  if (needs_tf) {
+    add(map_.tf_topic, Role::kTf, 0, "tf_topic");
+    add(map_.tf_static_topic, Role::kTfStatic, 0, "tf_static_topic");
+  }
+  std::map<size_t, uint64_t> per_topic;  // topic index -> messages seen
+  auto time_of = [&](const ros2::Value& v, const bag::Message& m, const std::string& topic) {
+    if (time_ == "header") {
+      const int64_t s = rosmsg::stamp_ns(v);
+      if (s > 0) return s;
+      data.header_fallback.insert(topic);
+    }
+    return m.log_time_ns;
+  };
+  auto joints = [&](const ros2::Value& v, const rosbag2::JointTopic& jt,
+                    std::vector<std::string>* first_names, Samples& into, int64_t t,
+                    const std::string& origin) -> Status {
+    if (first_names && first_names->empty()) *first_names = rosmsg::joint_names(v);
+    const auto& names = jt.joints.empty() && first_names ? *first_names : jt.joints;
+    auto values = rosmsg::joint_values(v, names, jt.field, origin);
+    if (!values.ok()) return values.status();
+    into.t_ns.push_back(t);
+    into.rows.push_back(std::move(*values));
+    return OkStatus();
+  };
+  Status st = bag.scan([&](const bag::Message& m) -> Status {
+    const std::string& topic = bag.topics()[m.topic].name;
+    const uint64_t index = per_topic[m.topic]++;
+    auto r = roles.find(topic);
+    if (r == roles.end()) return OkStatus();
+    const bool in_cut = m.log_time_ns >= cut.start && m.log_time_ns < cut.end;
+    // Static transforms, calibration and earlier instructions hold for the whole bag.
+    bool wanted = in_cut;
+    for (const auto& [role, i] : r->second)
+      if (role == Role::kTfStatic || role == Role::kInfo ||
+          (role == Role::kLanguage && m.log_time_ns < cut.start))
+        wanted = true;
+    if (!wanted) return OkStatus();
+    const std::string origin = message_origin(bag, topic, index);
+    auto v = decode(bag, topic, m.data, origin);
+    if (!v.ok()) return v.status();
+    const int64_t t = time_of(*v, m, topic);
+    for (const auto& [role, i] : r->second) {
+      switch (role) {
+        case Role::kLeader:
+          if (in_cut) PMP_RETURN_IF_ERROR(joints(*v, map_.leader, &data.leader_names, data.leader, t, origin));
+          break;
+        case Role::kFollower:
+          if (in_cut)
+            PMP_RETURN_IF_ERROR(joints(*v, map_.follower, &data.follower_names, data.follower, t, origin));
+          break;
+        case Role::kLeaderGripper:
+          if (in_cut)
+            PMP_RETURN_IF_ERROR(joints(*v, *map_.leader_gripper, nullptr, data.leader_gripper, t, origin));
+          break;
+        case Role::kFollowerGripper:
+          if (in_cut)
+            PMP_RETURN_IF_ERROR(
+                joints(*v, *map_.follower_gripper, nullptr, data.follower_gripper, t, origin));
+          break;
+        case Role::kEe: {
+          if (!in_cut) break;
+          const ros2::Value* pose = v->get("pose");
+          if (!pose) pose = v->get("transform");
+          if (!pose)
+            return make_error(StatusCode::kInvalidArgument,
+                              origin + ": no field 'pose' (not a geometry_msgs/PoseStamped?)");
+          auto p = rosmsg::pose_of(*pose, origin);
+          if (!p.ok()) return p.status();
+          data.ee.push_back({t, *p});
+          break;
+        }
+        case Role::kTf:
+        case Role::kTfStatic: {
+          if (role == Role::kTf && !in_cut) break;
+          const ros2::Value* list = v->get("transforms");
+          if (!list)
+            return make_error(StatusCode::kInvalidArgument,
+                              origin + ": no field 'transforms' (not a tf2_msgs/TFMessage?)");
+          for (size_t k = 0; k < list->items.size(); ++k) {
+            const ros2::Value& ts = list->items[k];
+            const std::string where = origin + " transforms[" + std::to_string(k) + "]";
+            const ros2::Value* tr = ts.get("transform");
+            const ros2::Value* child = ts.get("child_frame_id");
+            if (!tr || !child)
+              return make_error(StatusCode::kInvalidArgument,
+                                where + ": not a geometry_msgs/TransformStamped");
+            auto p = rosmsg::pose_of(*tr, where);
+            if (!p.ok()) return p.status();
+            const std::string parent = strip_slash(rosmsg::frame_id(ts));
+            const std::string c = strip_slash(child->s);
+            Edge& e = data.tf[c];
+            if (e.parent.empty()) e.parent = parent;
+            if (e.parent != parent) {
+              data.warnings.push_back("TF frame '" + c + "' has two parents ('" + e.parent +
+                                      "' and '" + parent + "'); the first is used");
+              continue;
+            }
+            if (role == Role::kTfStatic) {
+              e.is_static = true;
+              e.fixed = *p;
+            } else {
+              int64_t ts_t = time_ == "header" ? rosmsg::stamp_ns(ts) : m.log_time_ns;
+              if (ts_t <= 0) ts_t = m.log_time_ns;
+              e.samples.push_back({ts_t, *p});
+            }
+          }
+          break;
+        }
+        case Role::kLanguage: {
+          const ros2::Value* d = v->get("data");
+          if (!d || d->kind != ros2::Value::Kind::kString)
+            return make_error(StatusCode::kInvalidArgument,
+                              origin + ": no string field 'data' (not a std_msgs/String?)");
+          data.language.push_back({in_cut ? t : INT64_MIN, d->s});
+          break;
+        }
+        case Role::kColor:
+        case Role::kDepth: {
+          if (!in_cut) break;
+          CameraData& cd = data.cameras[i];
+          auto& frames = role == Role::kColor ? cd.color : cd.depth;
+          if (role == Role::kColor && cd.color.empty()) {
+            cd.frame_id = strip_slash(rosmsg::frame_id(*v));
+            cd.first_color_index = index;
+          }
+          const ros2::Value* bytes = v->get("data");
+          frames.push_back({t, m.ref, bytes ? fingerprint(bytes->bytes) : 0, index});
+          break;
+        }
+        case Role::kInfo: {
+          CameraData& cd = data.cameras[i];
+          if (cd.info) break;  // the first is the calibration
+          auto p = rosmsg::camera_info(*v, origin);
+          if (!p.ok()) return p.status();
+          cd.info = *p;
+          break;
+        }
+      }
+    }
+    return OkStatus();
+  });
+  PMP_RETURN_IF_ERROR(st);
+  // Every topic the map names must be in the bag.
+  for (const auto& [topic, key] : role_key) {
+    const bool present = std::any_of(bag.topics().begin(), bag.topics().end(),
+                                     [&](const bag::Topic& t) { return t.name == topic; });
+    if (present) continue;
+    if (topic == map_.tf_topic && !data.tf.empty()) continue;  // static TF alone is enough
+    if (topic == map_.tf_static_topic) continue;
+    std::string list;
+    for (const auto& t : bag.topics()) list += (list.empty() ? "" : ", ") + t.name;
+    return make_error(StatusCode::kNotFound, bag.path().string() + ": topic " + topic + " (" +
+                                                 map_.where(key) + ") is not in the bag (it has: " +
+                                                 list + ")");
+  }
+  for (auto& [child, e] : data.tf) {
+    std::vector<int64_t> t;
+    std::vector<Pose> p;
+    for (auto& [time, pose] : e.samples) t.push_back(time), p.push_back(pose);
+    sort_unique(t, p);
+    e.track = {std::move(t), std::move(p)};
+  }
+  for (const auto& topic : data.header_fallback)
+    data.warnings.push_back("topic " + topic + ": messages without header stamps; log time used");
+  return data;
+}
+
+/// The pose of `frame` in `world` through the TF tree at time t (dynamic edges interpolated,
+/// clamped at their ends). Errors name both frames.
+Result<Pose> lookup(const std::map<std::string, Edge>& tf, const std::string& world,
+                    const std::string& frame, int64_t t) {
+  // Each frame's pose in the root of its tree, with the path to it.
+  auto to_root = [&](const std::string& start, std::vector<std::string>& path) {
+    Pose pose = identity_pose();
+    std::string f = start;
+    path = {f};
+    for (int depth = 0; depth < 64; ++depth) {
+      auto e = tf.find(f);
+      if (e == tf.end()) break;
+      const Pose step = e->second.is_static || e->second.track.t_ns.empty()
+                            ? e->second.fixed
+                            : align::interpolate_pose_at(e->second.track, t);
+      pose = multiply(step, pose);
+      f = e->second.parent;
+      path.push_back(f);
+    }
+    return pose;
+  };
+  std::vector<std::string> pw, pf;
+  const Pose root_world = to_root(world, pw);
+  const Pose root_frame = to_root(frame, pf);
+  if (pw.back() != pf.back()) {
+    std::string known;
+    for (const auto& [c, e] : tf) known += (known.empty() ? "" : ", ") + e.parent + "->" + c;
+    return make_error(StatusCode::kInvalidArgument,
+                      "TF has no chain from '" + world + "' to '" + frame + "' (" + world +
+                          " leads to '" + pw.back() + "', " + frame + " to '" + pf.back() +
+                          "'; edges: " + (known.empty() ? "none" : known) + ")");
+  }
+  return multiply(inverse_rigid(root_world), root_frame);
+}
+
+Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
+                                                 formats::EpisodeWriter& out) {
+  const Cut cut = cuts_.at(episode.key);
+  std::shared_ptr<bag::Bag> bag;
+  Collected data;
+  {
+    std::unique_lock lock(probe_mutex_);
+    if (probe_ && probe_key_ == episode.key) {
+      bag = std::move(probe_bag_);
+      data = std::move(*probe_);
+      probe_.reset();
+    }
+  }
+  if (!bag) {
+    auto opened = bag::Bag::open(cut.bag);
+    if (!opened.ok()) return opened.status();
+    bag = std::move(*opened);
+    auto collected = collect(*bag, cut);
+    if (!collected.ok()) return collected.status();
+    data = std::move(*collected);
+  }
+  const std::string origin = episode.key == bag_name(cut.bag)
+                                 ? cut.bag.string()
+                                 : cut.bag.string() + " (episode " + episode.key + ")";
+  EpisodeReport report;
+  report.warnings = data.warnings;
+
+  aligned::Episode ep;
+  ep.origin = origin;
+  auto signal = [&](Samples& s, const std::string& stream, const std::string& topic,
+                    const std::string& latency_name, double map_latency,
+                    size_t columns) -> Status {
+    if (s.t_ns.empty())
+      return make_error(StatusCode::kInvalidArgument,
+                        origin + ": topic " + topic + " has no messages in the episode");
+    const size_t repeated = sort_unique(s.t_ns, s.rows);
+    if (repeated > 0)
+      report.warnings.push_back("topic " + topic + ": " + std::to_string(repeated) +
+                                " messages with a repeated time left out");
+    const int64_t shift = static_cast<int64_t>(std::llround(latency(latency_name, map_latency) * 1e9));
+    aligned::Signal sig{stream, cut.bag.string() + ": topic " + topic, {}};
+    sig.signal.channels = columns;
+    for (size_t k = 0; k < s.t_ns.size(); ++k) {
+      sig.signal.t_ns.push_back(s.t_ns[k] - shift);
+      if (s.rows[k].size() != columns)
+        return make_error(StatusCode::kInternal, origin + ": topic " + topic + " row width");
+      sig.signal.values.insert(sig.signal.values.end(), s.rows[k].begin(), s.rows[k].end());
+    }
+    ep.signals.push_back(std::move(sig));
+    return OkStatus();
+  };
+  if (data.leader_names.size() && map_.leader.joints.empty() && data.leader_names != layout_.leader)
+    return make_error(StatusCode::kInvalidArgument,
+                      origin + ": topic " + map_.leader.topic +
+                          ": joint names differ from the first episode's (list them in " +
+                          map_.where("leader.joints") + ")");
+  if (data.follower_names.size() && map_.follower.joints.empty() &&
+      data.follower_names != layout_.follower)
+    return make_error(StatusCode::kInvalidArgument,
+                      origin + ": topic " + map_.follower.topic +
+                          ": joint names differ from the first episode's (list them in " +
+                          map_.where("follower.joints") + ")");
+  PMP_RETURN_IF_ERROR(signal(data.leader, "actions", map_.leader.topic, "leader",
+                             map_.leader.latency_s, layout_.leader.size()));
+  if (map_.leader_gripper)
+    PMP_RETURN_IF_ERROR(signal(data.leader_gripper, "actions", map_.leader_gripper->topic,
+                               "leader_gripper", map_.leader_gripper->latency_s,
+                               map_.leader_gripper->joints.size()));
+  PMP_RETURN_IF_ERROR(signal(data.follower, "state", map_.follower.topic, "follower",
+                             map_.follower.latency_s, layout_.follower.size()));
+  if (map_.follower_gripper)
+    PMP_RETURN_IF_ERROR(signal(data.follower_gripper, "state", map_.follower_gripper->topic,
+                               "follower_gripper", map_.follower_gripper->latency_s,
+                               map_.follower_gripper->joints.size()));
+
+  auto ee = std::make_shared<align::PoseTrack>();
+  if (!data.ee.empty()) {
+    std::vector<int64_t> t;
+    std::vector<Pose> p;
+    const int64_t shift =
+        static_cast<int64_t>(std::llround(latency("ee_pose", map_.ee_pose_latency_s) * 1e9));
+    for (auto& [time, pose] : data.ee) t.push_back(time - shift), p.push_back(pose);
+    sort_unique(t, p);
+    ee->t_ns = std::move(t);
+    ee->poses = std::move(p);
+  }
+  auto tf = std::make_shared<const std::map<std::string, Edge>>(std::move(data.tf));
+
+  nlohmann::json depth_facts = nlohmann::json::object();
+  for (size_t c = 0; c < map_.cameras.size(); ++c) {
+    const auto& cm = map_.cameras[c];
+    CameraData& cd = data.cameras[c];
+    if (cd.color.empty())
+      return make_error(StatusCode::kInvalidArgument,
+                        origin + ": topic " + cm.color + " (camera '" + cm.name +
+                            "') has no messages in the episode");
+    std::stable_sort(cd.color.begin(), cd.color.end(),
+                     [](const FrameRef& a, const FrameRef& b) { return a.t_ns < b.t_ns; });
+    std::stable_sort(cd.depth.begin(), cd.depth.end(),
+                     [](const FrameRef& a, const FrameRef& b) { return a.t_ns < b.t_ns; });
+    const int w = layout_.sizes[c].width, h = layout_.sizes[c].height;
+    const std::string cam_origin = cut.bag.string() + ": topic " + cm.color;
+
+    // Intrinsics: CameraInfo, then the camera file's fields over it.
+    CameraParams params;
+    if (cd.info) params = *cd.info;
+    if (auto f = camera_file_.find(cm.name); f != camera_file_.end()) {
+      const CameraParams& o = f->second;
+      if (o.fx_fy_cx_cy || o.fovy_deg) {
+        params.fx_fy_cx_cy = o.fx_fy_cx_cy;
+        params.fovy_deg = o.fovy_deg;
+        params.width = o.width;
+        params.height = o.height;
+        params.distortion_model = o.distortion_model;
+        params.distortion = o.distortion;
+      }
+      if (o.camera_to_world) params.camera_to_world = o.camera_to_world, params.hand_eye.reset();
+      if (o.hand_eye) params.hand_eye = o.hand_eye, params.camera_to_world.reset();
+    }
+    if (!params.fx_fy_cx_cy && !params.fovy_deg)
+      return make_error(StatusCode::kInvalidArgument,
+                        origin + ": camera '" + cm.name + "' has no intrinsics: map " +
+                            map_.where("cameras." + cm.name + ".info") +
+                            " to a CameraInfo topic, or give K in --cameras");
+    aligned::Camera cam;
+    cam.name = cm.name;
+    cam.width = w;
+    cam.height = h;
+    cam.depth = !cm.depth.empty();
+    cam.origin = cam_origin;
+    auto k = intrinsics_for(params, cm.name, w, h);
+    if (!k.ok()) return k.status();
+    cam.intrinsics = **k;
+    auto undistort = std::make_shared<aligned::Undistortion>();
+    CameraParams scaled = params;
+    scaled.fx_fy_cx_cy = std::array<double, 4>{cam.intrinsics.fx, cam.intrinsics.fy,
+                                               cam.intrinsics.cx, cam.intrinsics.cy};
+    if (undistort->init(scaled, w, h)) {
+      cam.intrinsics.distortion_model = "none";
+      cam.intrinsics.distortion.clear();
+      cam.undistorted = true;
+    }
+    const int64_t shift = static_cast<int64_t>(std::llround(latency(cm.name, cm.latency_s) * 1e9));
+    for (const auto& f : cd.color) {
+      cam.t_ns.push_back(f.t_ns - shift);
+      cam.content.push_back(f.hash);
+    }
+    // Depth: the depth frame nearest each colour frame (registered depth shares its stamp).
+    std::vector<size_t> depth_of;
+    if (cam.depth) {
+      if (cd.depth.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          origin + ": topic " + cm.depth + " (camera '" + cm.name +
+                              "' depth) has no messages in the episode");
+      std::vector<int64_t> dt, ct;
+      for (const auto& f : cd.depth) dt.push_back(f.t_ns);
+      for (const auto& f : cd.color) ct.push_back(f.t_ns);
+      // match_frames needs strictly increasing frame times: keep the first of equal ones.
+      std::vector<size_t> keep;
+      std::vector<int64_t> dt_unique;
+      for (size_t i = 0; i < dt.size(); ++i)
+        if (dt_unique.empty() || dt[i] != dt_unique.back()) keep.push_back(i), dt_unique.push_back(dt[i]);
+      auto choices = align::match_frames(dt_unique, ct, align::FrameMatch::kNearest);
+      double max_ms = 0, sum_ms = 0;
+      for (size_t i = 0; i < choices.size(); ++i) {
+        const double ms = static_cast<double>(choices[i].error_ns) * 1e-6;
+        max_ms = std::max(max_ms, ms);
+        sum_ms += ms;
+        if (choices[i].error_ns > align_.tolerance_ns && !align_.keep_violations)
+          return make_error(StatusCode::kInvalidArgument,
+                            origin + ": camera '" + cm.name + "': topic " + cm.color +
+                                " message #" + std::to_string(cd.color[i].index) +
+                                ": the nearest depth frame on " + cm.depth + " is " +
+                                std::to_string(ms) + " ms away (tolerance " +
+                                std::to_string(static_cast<double>(align_.tolerance_ns) * 1e-6) +
+                                " ms; --keep-violations keeps the episode)");
+        depth_of.push_back(keep[choices[i].frame]);
+      }
+      depth_facts[cm.name] = {{"depth_mean_ms", sum_ms / static_cast<double>(choices.size())},
+                              {"depth_max_ms", max_ms},
+                              {"depth_frames", cd.depth.size()}};
+    }
+    // Extrinsics: --cameras camera_to_world or hand_eye (with ee_pose), else TF.
+    const std::string frame = cm.frame.empty() ? cd.frame_id : strip_slash(cm.frame);
+    if (params.camera_to_world) {
+      const Pose fixed = *params.camera_to_world;
+      cam.pose = [fixed](size_t, int64_t) -> Result<Pose> { return fixed; };
+    } else if (params.hand_eye) {
+      if (ee->t_ns.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          origin + ": camera '" + cm.name + "' has a hand_eye in --cameras but " +
+                              "no end-effector poses: map " + map_.where("ee_pose.topic"));
+      ep.bounds.push_back({cut.bag.string() + ": topic " + map_.ee_pose_topic, ee->t_ns});
+      const Pose hand_eye = *params.hand_eye;
+      cam.pose = [ee, hand_eye](size_t, int64_t t) -> Result<Pose> {
+        return multiply(align::interpolate_pose_at(*ee, t), hand_eye);
+      };
+    } else {
+      if (map_.world_frame.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          origin + ": camera '" + cm.name + "' has no pose: set " +
+                              map_.where("world_frame") +
+                              " to look it up in TF, or give camera_to_world / hand_eye in "
+                              "--cameras");
+      if (frame.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          origin + ": camera '" + cm.name + "': the images have no frame_id; set " +
+                              map_.where("cameras." + cm.name + ".frame"));
+      auto probe = lookup(*tf, map_.world_frame, frame, cam.t_ns.front());
+      if (!probe.ok())
+        return make_error(StatusCode::kInvalidArgument, origin + ": camera '" + cm.name +
+                                                            "': " + probe.status().message);
+      // Moving edges on the chain bound the window: no pose is extrapolated past its samples.
+      for (std::string f = frame; tf->count(f);) {
+        const Edge& e = tf->at(f);
+        if (!e.is_static && !e.track.t_ns.empty())
+          ep.bounds.push_back({cut.bag.string() + ": TF " + e.parent + "->" + f, e.track.t_ns});
+        f = e.parent;
+        if (f == map_.world_frame) break;
+      }
+      const std::string world = map_.world_frame;
+      cam.pose = [tf, world, frame](size_t, int64_t t) { return lookup(*tf, world, frame, t); };
+    }
+    // Decoding at write time, from the bag (one episode per thread, so the bag is not shared).
+    std::vector<FrameRef> color = cd.color, depth = cd.depth;
+    const std::string color_topic = cm.color, depth_topic = cm.depth;
+    const double scale = cm.depth_scale;
+    cam.load = [this, bag, color, depth, depth_of, color_topic, depth_topic, scale, undistort, w,
+                h](size_t i, cv::Mat& rgb, cv::Mat& d) -> Status {
+      const std::string where = message_origin(*bag, color_topic, color[i].index);
+      auto bytes = bag->read(color[i].ref);
+      if (!bytes.ok()) return bytes.status();
+      auto v = decode(*bag, color_topic, *bytes, where);
+      if (!v.ok()) return v.status();
+      auto image = rosmsg::colour_image(*v, where);
+      if (!image.ok()) return image.status();
+      if (image->cols != w || image->rows != h)
+        return make_error(StatusCode::kInvalidArgument,
+                          where + ": image is " + std::to_string(image->cols) + "x" +
+                              std::to_string(image->rows) + ", the camera's first was " +
+                              std::to_string(w) + "x" + std::to_string(h));
+      rgb = *image;
+      undistort->colour(rgb);
+      if (depth_of.empty()) return OkStatus();
+      const FrameRef& df = depth[depth_of[i]];
+      const std::string dwhere = message_origin(*bag, depth_topic, df.index);
+      auto dbytes = bag->read(df.ref);
+      if (!dbytes.ok()) return dbytes.status();
+      auto dv = decode(*bag, depth_topic, *dbytes, dwhere);
+      if (!dv.ok()) return dv.status();
+      auto dimage = rosmsg::depth_image(*dv, scale, dwhere);
+      if (!dimage.ok()) return dimage.status();
+      if (dimage->cols != w || dimage->rows != h)
+        return make_error(StatusCode::kInvalidArgument,
+                          dwhere + ": depth is " + std::to_string(dimage->cols) + "x" +
+                              std::to_string(dimage->rows) + ", colour " + std::to_string(w) +
+                              "x" + std::to_string(h) +
+                              " (record depth registered to colour, e.g. aligned_depth_to_color)");
+      d = *dimage;
+      undistort->depth(d);
+      return OkStatus();
+    };
+    ep.cameras.push_back(std::move(cam));
+  }
+
+  auto result = aligned::align_episode(ep, align_, out);
+  if (!result.ok()) return result.status();
+  const auto& steps = result->steps;
+  report.frames = static_cast<int64_t>(steps.size());
+  for (const auto& w : result->warnings) report.warnings.push_back(w);
+  nlohmann::json alignment = result->alignment;
+  for (auto& [cam, facts] : depth_facts.items()) alignment[cam].update(facts);
+
+  // Language: a fixed instruction, or each String message from its step to the next one's.
+  std::vector<formats::LanguageSegment> segments;
+  if (!map_.language_text.empty()) {
+    segments.push_back({0, static_cast<int64_t>(steps.size()), map_.language_text, map_.task, {}});
+  } else if (!data.language.empty()) {
+    std::stable_sort(data.language.begin(), data.language.end(),
+                     [](const auto& a, const auto& b) { return a.first < b.first; });
+    for (size_t i = 0; i < data.language.size(); ++i) {
+      const int64_t start = static_cast<int64_t>(
+          std::lower_bound(steps.begin(), steps.end(), data.language[i].first) - steps.begin());
+      if (!segments.empty() && segments.back().start >= start) segments.pop_back();  // superseded
+      if (start >= static_cast<int64_t>(steps.size())) break;
+      if (!segments.empty()) segments.back().end = start;
+      segments.push_back({start, static_cast<int64_t>(steps.size()), data.language[i].second,
+                          map_.task, {}});
+    }
+    std::erase_if(segments, [](const auto& s) { return s.text.empty() || s.end <= s.start; });
+  }
+  if (!segments.empty()) out.set_language(segments);
+
+  std::vector<std::string> files;
+  for (const auto& f : bag->files()) files.push_back(f.string());
+  nlohmann::json metadata = {{"source", "rosbag2"},
+                             {"origin", cut.bag.string()},
+                             {"storage", bag->storage()},
+                             {"files", files},
+                             {"robot", map_.robot},
+                             {"time", time_},
+                             {"leader_joints", layout_.leader},
+                             {"follower_joints", layout_.follower},
+                             {"start_ns", steps.front()},
+                             {"end_ns", steps.back()},
+                             {"alignment", alignment}};
+  if (cut.start != INT64_MIN) metadata["cut_log_time_ns"] = {cut.start, cut.end};
+  out.set_metadata(metadata);
+  report.details = {{"alignment", alignment}, {"steps", steps.size()}, {"time", time_},
+                    {"storage", bag->storage()}};
+  std::lock_guard lock(totals_mutex_);
+  aligned::add_totals(ep, *result, totals_);
+  return report;
+}
+
+}  // namespace
+
+Result<std::unique_ptr<Rosbag2Source>> make_rosbag2_source(const Rosbag2Options& options) {
+  if (options.input.empty())
+    return make_error(StatusCode::kInvalidArgument, "ingest rosbag2: no bag");
+  if (options.map_file.empty())
+    return make_error(StatusCode::kInvalidArgument,
+                      "ingest rosbag2: --map MAP.yaml is required (see ingest/ROSBAG2.md; "
+                      "`pmp ingest rosbag2 BAG --list` shows the topics)");
+  if (options.rgb_codec != formats::Codec::kPng && options.rgb_codec != formats::Codec::kZstd &&
+      options.rgb_codec != formats::Codec::kLz4 && options.rgb_codec != formats::Codec::kJpeg)
+    return make_error(StatusCode::kInvalidArgument, "--rgb-codec: must be png, zstd, lz4 or jpeg");
+  auto map = rosbag2::read_map(options.map_file);
+  if (!map.ok()) return map.status();
+  auto source = std::make_unique<Rosbag2SourceImpl>(options, std::move(*map));
+  PMP_RETURN_IF_ERROR(source->init());
+  return std::unique_ptr<Rosbag2Source>(std::move(source));
+}
+
+Result<std::vector<BagListing>> list_bags(const fs::path& input) {
+  auto bags = find_bags(input);
+  if (!bags.ok()) return bags.status();
+  std::vector<BagListing> out;
+  for (const auto& path : *bags) {
+    const auto start = std::chrono::steady_clock::now();
+    auto bag = bag::Bag::open(path);
+    if (!bag.ok()) return bag.status();
+    BagListing listing;
+    listing.path = path.string();
+    std::vector<BagTopicInfo> topics;
+    std::vector<bool> noted;
+    Status st = (*bag)->scan([&](const bag::Message& m) -> Status {
+      const auto& t = (*bag)->topics()[m.topic];
+      if (topics.size() <= m.topic) topics.resize(m.topic + 1), noted.resize(m.topic + 1);
+      BagTopicInfo& info = topics[m.topic];
+      if (info.messages == 0) {
+        info.name = t.name;
+        info.type = t.type;
+        info.first_ns = m.log_time_ns;
+        info.decodable = t.schema != nullptr;
+        if (!t.schema) info.note = t.schema_error;
+      }
+      info.first_ns = std::min(info.first_ns, m.log_time_ns);
+      info.last_ns = std::max(info.last_ns, m.log_time_ns);
+      ++info.messages;
+      info.bytes += static_cast<int64_t>(m.data.size());
+      ++listing.messages;
+      // The first message of a mapped-kind topic says what a map needs to know.
+      if (!noted[m.topic] && t.schema) {
+        noted[m.topic] = true;
+        auto v = ros2::decode_cdr(*t.schema, m.data, t.name);
+        if (!v.ok()) {
+          info.note = v.status().message;
+        } else if (v->get("encoding") && v->get("width")) {
+          info.note = std::to_string(static_cast<int>(v->get("width")->number())) + "x" +
+                      std::to_string(static_cast<int>(v->get("height")->number())) + " " +
+                      v->get("encoding")->s + ", frame_id '" + rosmsg::frame_id(*v) + "'";
+        } else if (rosmsg::is_compressed(*v)) {
+          info.note = "format '" + v->get("format")->s + "', frame_id '" + rosmsg::frame_id(*v) + "'";
+        } else if (v->get("k") && v->get("distortion_model")) {
+          info.note = "camera info " + std::to_string(static_cast<int>(v->get("width")->number())) +
+                      "x" + std::to_string(static_cast<int>(v->get("height")->number())) + " " +
+                      v->get("distortion_model")->s;
+        } else if (v->get("name") && v->get("position")) {
+          std::string names;
+          for (const auto& n : rosmsg::joint_names(*v)) names += (names.empty() ? "" : ", ") + n;
+          info.note = "joints: " + names;
+        } else if (const ros2::Value* list = v->get("transforms")) {
+          std::string edges;
+          for (const auto& ts : list->items)
+            if (const auto* c = ts.get("child_frame_id"))
+              edges += (edges.empty() ? "" : ", ") + rosmsg::frame_id(ts) + "->" + c->s;
+          info.note = "transforms: " + edges;
+        }
+      }
+      return OkStatus();
+    });
+    PMP_RETURN_IF_ERROR(st);
+    // Topics without messages still exist in the bag.
+    for (size_t i = 0; i < (*bag)->topics().size(); ++i) {
+      if (i >= topics.size()) topics.resize(i + 1);
+      if (topics[i].name.empty()) {
+        topics[i].name = (*bag)->topics()[i].name;
+        topics[i].type = (*bag)->topics()[i].type;
+        topics[i].decodable = (*bag)->topics()[i].schema != nullptr;
+      }
+    }
+    for (auto& t : topics)
+      if (t.messages > 1 && t.last_ns > t.first_ns)
+        t.rate_hz = static_cast<double>(t.messages - 1) * 1e9 / static_cast<double>(t.last_ns - t.first_ns);
+    std::sort(topics.begin(), topics.end(),
+              [](const BagTopicInfo& a, const BagTopicInfo& b) { return a.name < b.name; });
+    listing.topics = std::move(topics);
+    listing.storage = (*bag)->storage();
+    for (const auto& f : (*bag)->files()) listing.files.push_back(f.string());
+    listing.bytes = static_cast<int64_t>((*bag)->size_bytes());
+    listing.seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    out.push_back(std::move(listing));
+  }
+  return out;
+}
+
+}  // namespace pmp::ingest
