@@ -22,6 +22,7 @@ pmp_add_library(ingest
     src/ros_messages.cpp
     src/rosbag2_map.cpp
     src/rosbag2.cpp
+    src/gello.cpp
   PUBLIC_DEPS pmp::formats
   PRIVATE_DEPS HDF5::HDF5 ZLIB::ZLIB Eigen3::Eigen ${OpenCV_LIBS} zstd::libzstd_shared
     PkgConfig::LZ4 yaml-cpp SQLite::SQLite3)

@@ -12,6 +12,8 @@ add_executable(pmp
   pmp/command_ingest_robomimic.cpp
   pmp/command_ingest_aloha.cpp
   pmp/command_ingest_teleop.cpp
+  pmp/command_ingest_rosbag2.cpp
+  pmp/command_ingest_gello.cpp
   pmp/command_preprocess.cpp
   pmp/command_preprocess_fill.cpp
   pmp/command_preprocess_clouds.cpp

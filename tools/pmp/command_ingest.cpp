@@ -87,6 +87,30 @@ void register_merge(CLI::App& app) {
 
 }  // namespace
 
+void add_alignment_options(CLI::App* sub, AlignArgs& a, const std::string& defaults) {
+  sub->add_option("--rate", a.rate,
+                  "Control rate of the output steps, Hz, without --reference (" + defaults + ")")
+      ->check(CLI::PositiveNumber);
+  sub->add_option("--reference", a.reference,
+                  "One step per frame of this camera instead of a fixed --rate");
+  sub->add_option("--frame-match", a.frame_match,
+                  "nearest: the frame closest in time; latest: the last frame at or before the "
+                  "step")
+      ->check(CLI::IsMember({"nearest", "latest"}));
+  sub->add_option("--tolerance-ms", a.tolerance_ms,
+                  "Largest |step - frame capture time|, ms; an episode over it is rejected (" +
+                      defaults + ")")
+      ->check(CLI::NonNegativeNumber);
+  sub->add_flag("--keep-violations", a.keep_violations,
+                "Keep episodes over the tolerance (reported as warnings) instead of rejecting");
+  sub->add_option("--latency", a.latency,
+                  "Capture latency per stream, subtracted from its timestamps: "
+                  "cam_wrist=0.125,cam_left=30ms (seconds, or ms with the suffix)");
+  sub->add_option("--cameras", a.cameras,
+                  "Camera file (ingest/CAMERAS.md): intrinsics and extrinsics overriding the "
+                  "source's");
+}
+
 void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args) {
   sub->add_option("--threads", args.threads, "Episodes converted at once (0: one per core)")
       ->check(CLI::NonNegativeNumber);
@@ -172,13 +196,15 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
 
 void register_ingest(CLI::App& app) {
   auto* ingest = app.add_subcommand(
-      "ingest", "Convert raw demonstrations (teleop logs, ALOHA, CALVIN, robomimic) to a dataset");
+      "ingest", "Convert raw demonstrations (teleop logs, ROS 2 bags, GELLO, ALOHA, CALVIN, robomimic) to a dataset");
   ingest->require_subcommand(0, 1);
   // register_ingest_<source> calls go here, one per source.
   register_ingest_calvin(ingest);
   register_ingest_teleop(ingest);
   register_ingest_robomimic(ingest);
   register_ingest_aloha(ingest);
+  register_ingest_rosbag2(ingest);
+  register_ingest_gello(ingest);
   register_merge(app);
 }
 

@@ -4,10 +4,13 @@
 #pragma once
 
 #include <CLI/CLI.hpp>
+#include <map>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "pmp/ingest/driver.hpp"
+#include "pmp/ingest/teleop.hpp"
 
 namespace pmp::cli {
 
@@ -23,6 +26,22 @@ struct IngestCommonArgs {
   std::string commit_every = "1";  ///< "N" episodes or "Ts" seconds between commits
 };
 
+/// Flags of the sources aligned to control steps (teleop, rosbag2, gello); unset values leave
+/// the source's own default (or its map file's setting).
+struct AlignArgs {
+  std::optional<double> rate;          ///< Hz
+  std::string reference;               ///< camera
+  std::string frame_match;             ///< "", nearest or latest
+  std::optional<double> tolerance_ms;  ///< ms
+  bool keep_violations = false;
+  std::string latency;  ///< "cam=0.125,leader=30ms"
+  std::string cameras;  ///< camera file
+};
+
+/// Adds --rate, --reference, --frame-match, --tolerance-ms, --keep-violations, --latency and
+/// --cameras; `defaults` says where unset values come from, for the help text.
+void add_alignment_options(CLI::App* sub, AlignArgs& args, const std::string& defaults);
+
 /// Adds --threads, --shard, --skip-bad, --max-episodes, --chunk-mib, --rgb-codec,
 /// --commit-every, --report, --json.
 void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args);
@@ -34,10 +53,15 @@ void add_ingest_common_options(CLI::App* sub, IngestCommonArgs& args);
 int run_ingest_command(ingest::Source& source, const std::string& out,
                        const IngestCommonArgs& args);
 
+/// Prints per-camera alignment totals (teleop-style sources) below the summary, text mode.
+void print_alignment(const std::map<std::string, ingest::TeleopCameraTotals>& totals);
+
 // Each source's command file registers its subcommand under `pmp ingest`.
 void register_ingest_calvin(CLI::App* ingest);
 void register_ingest_robomimic(CLI::App* ingest);
 void register_ingest_aloha(CLI::App* ingest);
 void register_ingest_teleop(CLI::App* ingest);
+void register_ingest_rosbag2(CLI::App* ingest);
+void register_ingest_gello(CLI::App* ingest);
 
 }  // namespace pmp::cli
