@@ -70,8 +70,9 @@ void attach_schema(Topic& t, const std::string& encoding, const std::string& tex
   }
   t.schema = ros2::Schema::builtin(t.type);
   if (!t.schema && t.schema_error.empty())
-    t.schema_error = origin + ": the bag has no definition of " + t.type +
-                     " and pmp knows none built in";
+    t.schema_error = t.type.empty() ? origin + ": the channel has no schema, so no definition"
+                                    : origin + ": the bag has no definition of " + t.type +
+                                          " and pmp knows none built in";
 }
 
 class Topics {

@@ -223,7 +223,8 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
           c.str();
           if (c.bad) return bad("Chunk");
           auto inner = chunk_records(at);
-          if (!inner.ok()) return inner.status();
+          if (!inner.ok())
+            return make_error(inner.status().code, inner.status().message + after());
           ++stats.chunks;
           PMP_RETURN_IF_ERROR(records(*inner, 0, at));
           break;

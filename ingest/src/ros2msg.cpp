@@ -118,7 +118,7 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
       body += line;
       body += '\n';
     }
-    if (!current.empty()) sections[current] = body;
+    if (!current.empty() && !text.empty()) sections[current] = body;
   }
   // Types are created on first use, from the text or the built-in definitions.
   std::function<Result<const MsgType*>(const std::string&, int)> resolve;

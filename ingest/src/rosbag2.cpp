@@ -340,7 +340,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
       if (t.name == topic) {
         if (!t.schema)
           return make_error(StatusCode::kUnsupported,
-                            bag.path().string() + ": topic " + topic + " (" + t.type +
+                            origin + " (" + (t.type.empty() ? "no schema" : t.type) +
                                 "): cannot decode: " + t.schema_error);
         if (t.encoding != "cdr" && !t.encoding.empty())
           return make_error(StatusCode::kUnsupported,
@@ -468,7 +468,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     if (time_ == "header") {
       const int64_t s = rosmsg::stamp_ns(v);
       if (s > 0) return s;
-      data.header_fallback.insert(topic);
+      if (s == 0) data.header_fallback.insert(topic);  // a header left unstamped
     }
     return m.log_time_ns;
   };
@@ -622,7 +622,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     e.track = {std::move(t), std::move(p)};
   }
   for (const auto& topic : data.header_fallback)
-    data.warnings.push_back("topic " + topic + ": messages without header stamps; log time used");
+    data.warnings.push_back("topic " + topic + ": header stamps are 0; log time used");
   return data;
 }
 
@@ -942,8 +942,10 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     std::stable_sort(data.language.begin(), data.language.end(),
                      [](const auto& a, const auto& b) { return a.first < b.first; });
     for (size_t i = 0; i < data.language.size(); ++i) {
-      const int64_t start = static_cast<int64_t>(
+      int64_t start = static_cast<int64_t>(
           std::lower_bound(steps.begin(), steps.end(), data.language[i].first) - steps.begin());
+      // The instruction in effect when the episode starts holds from step 0.
+      if (segments.empty()) start = 0;
       if (!segments.empty() && segments.back().start >= start) segments.pop_back();  // superseded
       if (start >= static_cast<int64_t>(steps.size())) break;
       if (!segments.empty()) segments.back().end = start;

@@ -1,0 +1,531 @@
+// `pmp ingest rosbag2`: bags written by independent writers (tests/ingest/ros2_fixture_support.hpp)
+// of a rig with a moving wrist camera and a static scene camera over a table (the plane z = 0),
+// leader and follower arms, TF, camera info and instructions; and the errors a bad bag gives.
+#include "pmp/ingest/rosbag2.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "mcap_reader.hpp"
+#include "pmp/formats/dataset.hpp"
+#include "pmp/ingest/pose.hpp"
+#include "ros2_fixture_support.hpp"
+#include "ros2msg.hpp"
+
+namespace pmp::ingest {
+namespace {
+
+namespace fs = std::filesystem;
+using formats::Dataset;
+using nlohmann::json;
+using testing::ros2::Scenario;
+
+constexpr int64_t kT0 = 1'700'000'000'000'000'000;
+constexpr int64_t kMs = 1'000'000;
+constexpr int64_t kLogDelay = 3 * kMs;  // log time = header stamp + 3 ms
+constexpr int kW = 32, kH = 24;
+constexpr double kFx = 30, kFy = 30, kCx = 15.5, kCy = 11.5;
+
+double leader_value(int j, int i) { return 0.1 * j + 0.01 * i; }
+double follower_value(int j, int i) { return -0.1 * j - 0.02 * i; }
+
+/// End-effector pose in base_link at s seconds after kT0: moving and turning about z.
+Pose ee_pose(double s) {
+  const double a = 0.5 * s;
+  return make_pose(rotation_from_quaternion(std::cos(a / 2), 0, 0, std::sin(a / 2)),
+                   {0.3 + 0.1 * s, -0.05 + 0.1 * s, 0.6 - 0.1 * s});
+}
+/// The wrist camera's optical frame in the end-effector frame: 5 cm below, looking down.
+Pose ee_to_wrist() { return make_pose(rotation_from_quaternion(0, 1, 0, 0), {0, 0, -0.05}); }
+Pose scene_pose() { return make_pose(rotation_from_quaternion(0, 1, 0, 0), {0.5, 0.2, 1.2}); }
+
+json quat_json(const Pose& p) {
+  Rotation r{};
+  for (int i = 0; i < 3; ++i)
+    for (int k = 0; k < 3; ++k) r[3 * i + k] = p[4 * i + k];
+  const auto q = quaternion_from_rotation(r);
+  return {{"w", q[0]}, {"x", q[1]}, {"y", q[2]}, {"z", q[3]}};
+}
+json transform_json(int64_t t, const std::string& parent, const std::string& child, const Pose& p) {
+  return {{"header", testing::ros2::header(t, parent)},
+          {"child_frame_id", child},
+          {"transform",
+           {{"translation", {{"x", p[3]}, {"y", p[7]}, {"z", p[11]}}}, {"rotation", quat_json(p)}}}};
+}
+
+/// Depth (metres along the optical axis) of the plane z = 0 seen by a camera at `pose`.
+double plane_depth(const Pose& pose, int u, int v) {
+  const double d[3] = {(u - kCx) / kFx, (v - kCy) / kFy, 1};
+  double dz = 0;
+  for (int k = 0; k < 3; ++k) dz += pose[8 + k] * d[k];
+  return -pose[11] / dz;
+}
+
+uint8_t colour(int u, int v, int c, int frame) {
+  return static_cast<uint8_t>(c == 0 ? u * 7 + frame : c == 1 ? v * 9 : (u + v) * 3 + 2 * frame);
+}
+
+json image_msg(int64_t t, const std::string& frame, const std::string& encoding, int channels,
+               const std::vector<uint8_t>& data, bool big_endian = false) {
+  return {{"header", testing::ros2::header(t, frame)},
+          {"height", kH},
+          {"width", kW},
+          {"encoding", encoding},
+          {"is_bigendian", big_endian ? 1 : 0},
+          {"step", kW * channels},
+          {"data", testing::ros2::bytes_json(data.data(), data.size())}};
+}
+
+json camera_info(int64_t t, const std::string& frame) {
+  return {{"header", testing::ros2::header(t, frame)},
+          {"height", kH},
+          {"width", kW},
+          {"distortion_model", "plumb_bob"},
+          {"d", {0, 0, 0, 0, 0}},
+          {"k", {kFx, 0, kCx, 0, kFy, kCy, 0, 0, 1}},
+          {"r", {1, 0, 0, 0, 1, 0, 0, 0, 1}},
+          {"p", {kFx, 0, kCx, 0, 0, kFy, kCy, 0, 0, 0, 1, 0}},
+          {"binning_x", 0},
+          {"binning_y", 0},
+          {"roi", {{"x_offset", 0}, {"y_offset", 0}, {"height", 0}, {"width", 0}, {"do_rectify", false}}}};
+}
+
+struct RigOptions {
+  bool custom_follower = true;  ///< follower as pmp_test_msgs/ArmState (decoded from its schema)
+  int64_t start = kT0;
+  int frames = 21;  ///< at 20 fps
+};
+
+/// The rig: 1 s of leader/follower joints (100 Hz), TF (100 Hz) and two RGB-D cameras (20 fps).
+Scenario rig(const RigOptions& o = {}) {
+  Scenario s;
+  s.channel("/leader/joint_states", "sensor_msgs/msg/JointState");
+  s.channel("/leader/gripper", "sensor_msgs/msg/JointState");
+  if (o.custom_follower)
+    s.channel("/follower/arm_state", "pmp_test_msgs/msg/ArmState");
+  else
+    s.channel("/follower/arm_state", "sensor_msgs/msg/JointState");
+  s.channel("/tf", "tf2_msgs/msg/TFMessage");
+  s.channel("/tf_static", "tf2_msgs/msg/TFMessage");
+  for (const char* cam : {"wrist", "scene"}) {
+    s.channel(std::string("/") + cam + "/color", "sensor_msgs/msg/Image");
+    s.channel(std::string("/") + cam + "/depth", "sensor_msgs/msg/Image");
+    s.channel(std::string("/") + cam + "/camera_info", "sensor_msgs/msg/CameraInfo");
+  }
+  s.channel("/instruction", "std_msgs/msg/String");
+  s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
+  const int64_t t0 = o.start;
+  s.message("/tf_static", t0,
+            {{"transforms", {transform_json(t0, "ee_link", "wrist_optical", ee_to_wrist()),
+                             transform_json(t0, "base_link", "scene_optical", scene_pose())}}});
+  s.message("/instruction", t0 + kMs, {{"data", "pick the cup"}});
+  s.message("/instruction", t0 + 500 * kMs + kLogDelay, {{"data", "place the cup"}});
+  s.message("/diagnostics_blob", t0 + 2 * kMs, {{"data", "opaque"}});
+  const int samples = (o.frames - 1) * 5 + 1;
+  for (int i = 0; i < samples; ++i) {
+    const int64_t t = t0 + i * 10 * kMs;
+    std::vector<double> lp, fp;
+    for (int j = 0; j < 3; ++j) lp.push_back(leader_value(j, i)), fp.push_back(follower_value(j, i));
+    s.message("/leader/joint_states", t + kLogDelay,
+              {{"header", testing::ros2::header(t, "")},
+               {"name", {"j1", "j2", "j3"}},
+               {"position", lp},
+               {"velocity", json::array()},
+               {"effort", json::array()}});
+    s.message("/leader/gripper", t + kLogDelay,
+              {{"header", testing::ros2::header(t, "")},
+               {"name", {"trigger"}},
+               {"position", {0.002 * i}},
+               {"velocity", json::array()},
+               {"effort", json::array()}});
+    fp.push_back(0.001 * i);  // the finger joint, mapped as the follower's gripper
+    json follower = {{"header", testing::ros2::header(t, "")},
+                     {"name", {"j1", "j2", "j3", "finger"}},
+                     {"position", fp}};
+    if (o.custom_follower) {
+      follower["mode"] = 1;
+      follower["label"] = "arm";
+      follower["tool_offset"] = {0.0, 0.0, 0.1};
+      follower["flags"] = {1, -2};
+      follower["extra"] = {{"ok", true}, {"counter", 1234567890123LL + i}, {"pair", {0.5, -0.5}}};
+    } else {
+      follower["velocity"] = json::array();
+      follower["effort"] = json::array();
+    }
+    s.message("/follower/arm_state", t + kLogDelay, follower);
+    s.message("/tf", t + kLogDelay,
+              {{"transforms", {transform_json(t, "base_link", "ee_link",
+                                              ee_pose(double(t - t0) * 1e-9))}}});
+  }
+  for (int f = 0; f < o.frames; ++f) {
+    const int64_t t = t0 + f * 50 * kMs;
+    const Pose wrist = multiply(ee_pose(double(t - t0) * 1e-9), ee_to_wrist());
+    std::vector<uint8_t> rgb(kW * kH * 3), bgr(kW * kH * 3), depth16(kW * kH * 2), depth32(kW * kH * 4);
+    for (int v = 0; v < kH; ++v)
+      for (int u = 0; u < kW; ++u) {
+        for (int c = 0; c < 3; ++c) {
+          rgb[(v * kW + u) * 3 + c] = colour(u, v, c, f);
+          bgr[(v * kW + u) * 3 + 2 - c] = colour(u, v, c, f + 1);
+        }
+        const uint16_t mm = static_cast<uint16_t>(std::lround(plane_depth(wrist, u, v) * 1000));
+        std::memcpy(&depth16[(v * kW + u) * 2], &mm, 2);
+        const float m = static_cast<float>(plane_depth(scene_pose(), u, v));
+        std::memcpy(&depth32[(v * kW + u) * 4], &m, 4);
+      }
+    s.message("/wrist/color", t + kLogDelay, image_msg(t, "wrist_optical", "rgb8", 3, rgb));
+    s.message("/wrist/depth", t + kLogDelay, image_msg(t, "wrist_optical", "16UC1", 2, depth16));
+    s.message("/scene/color", t + kLogDelay, image_msg(t, "scene_optical", "bgr8", 3, bgr));
+    s.message("/scene/depth", t + kLogDelay, image_msg(t, "scene_optical", "32FC1", 4, depth32));
+    s.message("/wrist/camera_info", t + kLogDelay, camera_info(t, "wrist_optical"));
+    s.message("/scene/camera_info", t + kLogDelay, camera_info(t, "scene_optical"));
+  }
+  return s;
+}
+
+const char* kRigMap = R"(robot: test_arm
+rate_hz: 20
+world_frame: base_link
+leader: {topic: /leader/joint_states}
+leader_gripper: {topic: /leader/gripper, joints: [trigger]}
+follower: {topic: /follower/arm_state, joints: [j1, j2, j3]}
+follower_gripper: {topic: /follower/arm_state, joints: [finger]}
+language: {topic: /instruction}
+task: cup
+cameras:
+  wrist: {color: /wrist/color, depth: /wrist/depth, info: /wrist/camera_info, depth_scale: 0.001}
+  scene: {color: /scene/color, depth: /scene/depth, info: /scene/camera_info}
+)";
+
+fs::path write_text(const fs::path& file, const std::string& text) {
+  std::ofstream(file) << text;
+  return file;
+}
+
+pmp::Result<IngestSummary> ingest(Rosbag2Options o, const fs::path& out, bool skip_bad = false) {
+  auto source = make_rosbag2_source(o);
+  if (!source.ok()) return source.status();
+  IngestOptions io;
+  io.threads = 2;
+  io.skip_bad = skip_bad;
+  return run_ingest(**source, out, io);
+}
+
+Rosbag2Options options_for(const fs::path& bag, const fs::path& map) {
+  Rosbag2Options o;
+  o.input = bag;
+  o.map_file = map;
+  return o;
+}
+
+template <class T>
+std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string& stream) {
+  auto a = ds.read_array(episode, stream);
+  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
+  if (!a.ok()) return {};
+  auto s = a->as<T>();
+  return {s.begin(), s.end()};
+}
+
+/// Checks the rig's dataset: steps, joints, images, point maps on the table, language.
+void expect_rig_dataset(const fs::path& dir, int64_t first_step_ns = kT0) {
+  auto ds = Dataset::open(dir);
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
+  ASSERT_EQ((*ds)->episodes().size(), 1u);
+  const auto ts = read_stream<int64_t>(**ds, 0, "timestamp");
+  ASSERT_EQ(ts.size(), 21u);
+  for (size_t s = 0; s < ts.size(); ++s) EXPECT_EQ(ts[s], first_step_ns + int64_t(s) * 50 * kMs);
+  const auto actions = read_stream<float>(**ds, 0, "actions");
+  const auto state = read_stream<float>(**ds, 0, "state");
+  ASSERT_EQ(actions.size(), 21u * 4);
+  ASSERT_EQ(state.size(), 21u * 4);
+  for (int s = 0; s < 21; ++s) {
+    const int i = 5 * s;  // steps land on joint samples
+    for (int j = 0; j < 3; ++j) {
+      EXPECT_EQ(actions[4 * s + j], float(leader_value(j, i))) << s;
+      EXPECT_EQ(state[4 * s + j], float(follower_value(j, i))) << s;
+    }
+    EXPECT_EQ(actions[4 * s + 3], float(0.002 * i));
+    EXPECT_EQ(state[4 * s + 3], float(0.001 * i));
+  }
+  const auto wrist_rgb = read_stream<uint8_t>(**ds, 0, "rgb/wrist");
+  const auto scene_rgb = read_stream<uint8_t>(**ds, 0, "rgb/scene");
+  const auto wrist_depth = read_stream<float>(**ds, 0, "depth/wrist");
+  const auto scene_depth = read_stream<float>(**ds, 0, "depth/scene");
+  const auto wrist_ext = read_stream<float>(**ds, 0, "extrinsics/wrist");
+  const auto scene_ext = read_stream<float>(**ds, 0, "extrinsics/scene");
+  const size_t px = kW * kH;
+  ASSERT_EQ(wrist_rgb.size(), 21 * px * 3);
+  ASSERT_EQ(wrist_depth.size(), 21 * px);
+  ASSERT_EQ(wrist_ext.size(), 21u * 16);
+  double worst = 0;
+  for (int s = 0; s < 21; ++s) {
+    for (int v = 0; v < kH; ++v)
+      for (int u = 0; u < kW; ++u)
+        for (int c = 0; c < 3; ++c) {
+          ASSERT_EQ(wrist_rgb[(s * px + v * kW + u) * 3 + c], colour(u, v, c, s));
+          ASSERT_EQ(scene_rgb[(s * px + v * kW + u) * 3 + c], colour(u, v, c, s + 1));  // bgr8
+        }
+    // Extrinsics: the TF chain at the frame's capture time.
+    const Pose expect = multiply(ee_pose(0.05 * s), ee_to_wrist());
+    for (int k = 0; k < 16; ++k) {
+      EXPECT_NEAR(wrist_ext[16 * s + k], expect[k], 1e-5) << "step " << s << " element " << k;
+      EXPECT_NEAR(scene_ext[16 * s + k], scene_pose()[k], 1e-6);
+    }
+    // Point maps from depth, intrinsics and extrinsics land on the table (z = 0).
+    for (const auto* cam : {"wrist", "scene"}) {
+      const bool w = std::string(cam) == "wrist";
+      const float* depth = (w ? wrist_depth : scene_depth).data() + s * px;
+      const float* e = (w ? wrist_ext : scene_ext).data() + 16 * s;
+      for (int v = 0; v < kH; ++v)
+        for (int u = 0; u < kW; ++u) {
+          const double z = depth[v * kW + u];
+          ASSERT_GT(z, 0.1);
+          const double p[3] = {(u - kCx) / kFx * z, (v - kCy) / kFy * z, z};
+          const double wz = e[8] * p[0] + e[9] * p[1] + e[10] * p[2] + e[11];
+          worst = std::max(worst, std::abs(wz));
+        }
+    }
+  }
+  EXPECT_LT(worst, 2e-3) << "a point map is off the plane z = 0 by " << worst << " m";
+  const auto& ep = (*ds)->episodes()[0];
+  ASSERT_EQ(ep.language.size(), 2u);
+  EXPECT_EQ(ep.language[0].text, "pick the cup");
+  EXPECT_EQ(ep.language[0].start, 0);
+  EXPECT_EQ(ep.language[0].end, 11);
+  EXPECT_EQ(ep.language[1].text, "place the cup");
+  EXPECT_EQ(ep.language[1].end, 21);
+  EXPECT_EQ(ep.language[1].task, "cup");
+  const auto& k = ep.cameras.at("wrist");
+  EXPECT_EQ(k.fx, kFx);
+  EXPECT_EQ(k.cy, kCy);
+  EXPECT_EQ(k.width, kW);
+  EXPECT_EQ(ep.metadata.at("storage").is_string(), true);
+}
+
+// --- MCAP -------------------------------------------------------------------------------------
+
+TEST(Rosbag2IngestTest, McapRigLandsPointMapsOnTheTableThroughTheTfChain) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  const auto map = write_text(tmp / "map.yaml", kRigMap);
+  auto summary = ingest(options_for(tmp / "rig.mcap", map), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  EXPECT_EQ(summary->episodes_written, 1);
+  expect_rig_dataset(tmp / "ds");
+  const auto& a = summary->details.at("rig").at("alignment");
+  EXPECT_EQ(a.at("wrist").at("max_ms").get<double>(), 0.0);
+  EXPECT_EQ(a.at("wrist").at("depth_max_ms").get<double>(), 0.0);
+  EXPECT_EQ(summary->details.at("rig").at("time"), "header");
+}
+
+TEST(Rosbag2IngestTest, LogTimeInsteadOfHeaderStampsIsAChoice) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  auto o = options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap));
+  o.time_source = "log";
+  auto summary = ingest(o, tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  EXPECT_EQ(read_stream<int64_t>(**ds, 0, "timestamp").front(), kT0 + kLogDelay);
+  EXPECT_EQ((*ds)->episodes()[0].metadata.at("time"), "log");
+}
+
+class McapLayoutTest : public ::testing::TestWithParam<testing::ros2::McapLayout> {};
+
+TEST_P(McapLayoutTest, EveryChunkingCompressionAndSummaryReadsTheSame) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", GetParam(), tmp.path()));
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)),
+                        tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Layouts, McapLayoutTest,
+    ::testing::Values(testing::ros2::McapLayout{false, "", true, 0},
+                      testing::ros2::McapLayout{true, "", false, 4096},
+                      testing::ros2::McapLayout{true, "lz4", true, 8192},
+                      testing::ros2::McapLayout{true, "zstd", false, 1 << 20}));
+
+// --- SQLite -----------------------------------------------------------------------------------
+
+TEST(Rosbag2IngestTest, SqliteBagWithDefinitionsReadsLikeTheMcapOne) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "rig", tmp.path(), false, true));
+  auto summary = ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+  auto ds = Dataset::open(tmp / "ds");
+  EXPECT_EQ((*ds)->episodes()[0].metadata.at("storage"), "sqlite3");
+}
+
+TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
+  testing::TempDir tmp;
+  RigOptions o;
+  o.custom_follower = false;  // a custom type needs the definition the bag lacks
+  ASSERT_TRUE(testing::ros2::write_sqlite(rig(o), tmp / "rig", tmp.path(), true, false));
+  auto summary = ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+}
+
+// --- Errors: bag, topic and message named; nothing half-written --------------------------------
+
+void expect_nothing_written(const fs::path& out) {
+  auto ds = Dataset::open(out);
+  if (ds.ok()) EXPECT_EQ((*ds)->episodes().size(), 0u);
+}
+
+TEST(Rosbag2ErrorTest, TruncatedBagSaysWhereItEnds) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "zstd", true, 8192}, tmp.path()));
+  fs::resize_file(tmp / "rig.mcap", fs::file_size(tmp / "rig.mcap") * 6 / 10);
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  EXPECT_NE(summary.status().message.find((tmp / "rig.mcap").string()), std::string::npos)
+      << summary.status().message;
+  EXPECT_NE(summary.status().message.find("truncated"), std::string::npos) << summary.status().message;
+  EXPECT_NE(summary.status().message.find("after message #"), std::string::npos);
+  expect_nothing_written(tmp / "ds");
+}
+
+TEST(Rosbag2ErrorTest, ChunkWithABadCrcIsRejected) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "", true, 8192}, tmp.path()));
+  std::string bytes = testing::read_all(tmp / "rig.mcap");
+  const size_t at = bytes.rfind("place the cup");  // inside an uncompressed chunk
+  ASSERT_NE(at, std::string::npos);
+  bytes[at] = 'P';
+  std::ofstream(tmp / "rig.mcap", std::ios::binary) << bytes;
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  EXPECT_NE(summary.status().message.find("CRC mismatch"), std::string::npos) << summary.status().message;
+  EXPECT_NE(summary.status().message.find("rig.mcap: chunk at byte"), std::string::npos);
+  expect_nothing_written(tmp / "ds");
+}
+
+TEST(Rosbag2ErrorTest, MappedTopicOfAnUnknownTypeWithoutDefinitionNamesIt) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  std::string map = kRigMap;
+  map += "ee_pose: {topic: /diagnostics_blob}\n";
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  const std::string& m = summary.status().message;
+  // MCAP: a channel without schema has no type name either.
+  EXPECT_NE(m.find("rig.mcap: topic /diagnostics_blob message #0 (no schema)"), std::string::npos)
+      << m;
+  EXPECT_NE(m.find("no definition"), std::string::npos) << m;
+  expect_nothing_written(tmp / "ds");
+}
+
+TEST(Rosbag2ErrorTest, UnmappedTopicOfAnUnknownTypeIsIgnored) {
+  testing::TempDir tmp;  // the rig carries /diagnostics_blob without a definition
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  EXPECT_TRUE(summary.ok()) << summary.status().message;
+}
+
+TEST(Rosbag2ErrorTest, MissingTopicNamedInTheMapNamesTheMapKey) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  std::string map = kRigMap;
+  map.replace(map.find("/wrist/depth"), 12, "/wrist/aligned_depth");
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  const std::string& m = summary.status().message;
+  EXPECT_NE(m.find("topic /wrist/aligned_depth"), std::string::npos) << m;
+  EXPECT_NE(m.find("map.yaml: cameras.wrist.depth"), std::string::npos) << m;
+  EXPECT_NE(m.find("is not in the bag"), std::string::npos) << m;
+  expect_nothing_written(tmp / "ds");
+}
+
+TEST(Rosbag2ErrorTest, CorruptMessageNamesBagTopicIndexAndField) {
+  testing::TempDir tmp;
+  Scenario s = rig();
+  // Message #7 of the leader: a JointState cut inside its position array.
+  int seen = 0;
+  for (auto& m : s.json["messages"])
+    if (m["topic"] == "/leader/joint_states" && seen++ == 7) {
+      m.erase("msg");
+      m["raw_hex"] = "00010000" "01000000" "02000000" "0100000000" "000000" "03000000" "0300000031";
+    }
+  ASSERT_TRUE(testing::ros2::write_mcap(s, tmp / "rig.mcap", {}, tmp.path()));
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  const std::string& m = summary.status().message;
+  EXPECT_NE(m.find((tmp / "rig.mcap").string() + ": topic /leader/joint_states message #7"),
+            std::string::npos)
+      << m;
+  EXPECT_NE(m.find("field 'name"), std::string::npos) << m;
+  expect_nothing_written(tmp / "ds");
+}
+
+TEST(Rosbag2ErrorTest, BadMapKeysAreNamed) {
+  testing::TempDir tmp;
+  auto o = options_for(tmp / "nothing.mcap",
+                       write_text(tmp / "map.yaml", std::string(kRigMap) + "camreas: {}\n"));
+  auto source = make_rosbag2_source(o);
+  ASSERT_FALSE(source.ok());
+  EXPECT_NE(source.status().message.find("map.yaml: camreas: unknown key"), std::string::npos)
+      << source.status().message;
+}
+
+// --- Schemas and CDR --------------------------------------------------------------------------
+
+TEST(Ros2MsgTest, CustomSchemaWithNestedFixedAndBoundedFieldsDecodes) {
+  const std::string type = "pmp_test_msgs/msg/ArmState";
+  auto schema = ros2::Schema::parse(type, testing::ros2::definitions().at(type), "test");
+  ASSERT_TRUE(schema.ok()) << schema.status().message;
+  // Little-endian CDR by hand: header, mode, label, tool_offset[3], name[], position[], flags, extra.
+  std::string b = std::string("\x00\x01\x00\x00", 4);
+  auto put = [&](const void* p, size_t n, size_t align) {
+    while ((b.size() - 4) % align) b += '\0';
+    b.append(static_cast<const char*>(p), n);
+  };
+  const int32_t sec = 5;
+  const uint32_t nsec = 6, frame_len = 1, label_len = 4, three = 3, one = 1, zero = 0, two = 2;
+  put(&sec, 4, 4), put(&nsec, 4, 4), put(&frame_len, 4, 4), put("", 1, 1);
+  const uint8_t mode = 1;
+  put(&mode, 1, 1);
+  put(&label_len, 4, 4), put("arm", 4, 1);
+  const float off[3] = {0.f, 0.5f, 1.f};
+  put(off, 12, 4);
+  put(&one, 4, 4), put(&two, 4, 4), put("j", 2, 1);
+  put(&one, 4, 4);
+  const double pos = 1.25;
+  put(&pos, 8, 8);
+  put(&two, 4, 4);
+  const int16_t flags[2] = {1, -2};
+  put(flags, 4, 2);
+  const uint8_t ok = 1;
+  put(&ok, 1, 1);
+  const int64_t counter = -9;
+  put(&counter, 8, 8);
+  const double pair[2] = {0.5, -0.5};
+  put(pair, 16, 8);
+  (void)three, (void)zero;
+  auto v = ros2::decode_cdr(**schema, {reinterpret_cast<const uint8_t*>(b.data()), b.size()}, "t");
+  ASSERT_TRUE(v.ok()) << v.status().message;
+  EXPECT_EQ(v->get("label")->s, "arm");
+  EXPECT_EQ(v->get("tool_offset")->items[1].number(), 0.5);
+  EXPECT_EQ(v->get("name")->items[0].s, "j");
+  EXPECT_EQ(v->get("position")->items[0].number(), 1.25);
+  EXPECT_EQ(v->get("flags")->items[1].number(), -2);
+  EXPECT_EQ(v->get("extra")->get("counter")->i, -9);
+  EXPECT_EQ(v->get("extra")->get("pair")->items[1].number(), -0.5);
+  EXPECT_EQ(v->get("header")->get("stamp")->get("sec")->number(), 5);
+  // One byte short: an error naming the field.
+  auto cut = ros2::decode_cdr(**schema, {reinterpret_cast<const uint8_t*>(b.data()), b.size() - 1}, "bag: topic /x message #3");
+  ASSERT_FALSE(cut.ok());
+  EXPECT_NE(cut.status().message.find("bag: topic /x message #3"), std::string::npos);
+  EXPECT_NE(cut.status().message.find("field 'extra.pair'"), std::string::npos) << cut.status().message;
+}
+
+}  // namespace
+}  // namespace pmp::ingest
