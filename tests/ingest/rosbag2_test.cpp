@@ -93,38 +93,12 @@ json camera_info(int64_t t, const std::string& frame) {
           {"roi", {{"x_offset", 0}, {"y_offset", 0}, {"height", 0}, {"width", 0}, {"do_rectify", false}}}};
 }
 
-struct RigOptions {
-  bool custom_follower = true;  ///< follower as pmp_test_msgs/ArmState (decoded from its schema)
-  int64_t start = kT0;
-  int frames = 21;  ///< at 20 fps
-};
-
-/// The rig: 1 s of leader/follower joints (100 Hz), TF (100 Hz) and two RGB-D cameras (20 fps).
-Scenario rig(const RigOptions& o = {}) {
-  Scenario s;
+/// Leader joints j1..j3 and gripper "trigger", follower j1..j3 + "finger", `samples` at 100 Hz.
+void add_arms(Scenario& s, int samples, int64_t t0, bool custom) {
   s.channel("/leader/joint_states", "sensor_msgs/msg/JointState");
   s.channel("/leader/gripper", "sensor_msgs/msg/JointState");
-  if (o.custom_follower)
-    s.channel("/follower/arm_state", "pmp_test_msgs/msg/ArmState");
-  else
-    s.channel("/follower/arm_state", "sensor_msgs/msg/JointState");
-  s.channel("/tf", "tf2_msgs/msg/TFMessage");
-  s.channel("/tf_static", "tf2_msgs/msg/TFMessage");
-  for (const char* cam : {"wrist", "scene"}) {
-    s.channel(std::string("/") + cam + "/color", "sensor_msgs/msg/Image");
-    s.channel(std::string("/") + cam + "/depth", "sensor_msgs/msg/Image");
-    s.channel(std::string("/") + cam + "/camera_info", "sensor_msgs/msg/CameraInfo");
-  }
-  s.channel("/instruction", "std_msgs/msg/String");
-  s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
-  const int64_t t0 = o.start;
-  s.message("/tf_static", t0,
-            {{"transforms", {transform_json(t0, "ee_link", "wrist_optical", ee_to_wrist()),
-                             transform_json(t0, "base_link", "scene_optical", scene_pose())}}});
-  s.message("/instruction", t0 + kMs, {{"data", "pick the cup"}});
-  s.message("/instruction", t0 + 500 * kMs + kLogDelay, {{"data", "place the cup"}});
-  s.message("/diagnostics_blob", t0 + 2 * kMs, {{"data", "opaque"}});
-  const int samples = (o.frames - 1) * 5 + 1;
+  s.channel("/follower/arm_state",
+            custom ? "pmp_test_msgs/msg/ArmState" : "sensor_msgs/msg/JointState");
   for (int i = 0; i < samples; ++i) {
     const int64_t t = t0 + i * 10 * kMs;
     std::vector<double> lp, fp;
@@ -145,7 +119,7 @@ Scenario rig(const RigOptions& o = {}) {
     json follower = {{"header", testing::ros2::header(t, "")},
                      {"name", {"j1", "j2", "j3", "finger"}},
                      {"position", fp}};
-    if (o.custom_follower) {
+    if (custom) {
       follower["mode"] = 1;
       follower["label"] = "arm";
       follower["tool_offset"] = {0.0, 0.0, 0.1};
@@ -156,6 +130,38 @@ Scenario rig(const RigOptions& o = {}) {
       follower["effort"] = json::array();
     }
     s.message("/follower/arm_state", t + kLogDelay, follower);
+  }
+}
+
+struct RigOptions {
+  bool custom_follower = true;  ///< follower as pmp_test_msgs/ArmState (decoded from its schema)
+  int64_t start = kT0;
+  int frames = 21;  ///< at 20 fps
+};
+
+/// The rig: 1 s of leader/follower joints (100 Hz), TF (100 Hz) and two RGB-D cameras (20 fps).
+Scenario rig(const RigOptions& o = {}) {
+  Scenario s;
+  s.channel("/tf", "tf2_msgs/msg/TFMessage");
+  s.channel("/tf_static", "tf2_msgs/msg/TFMessage");
+  for (const char* cam : {"wrist", "scene"}) {
+    s.channel(std::string("/") + cam + "/color", "sensor_msgs/msg/Image");
+    s.channel(std::string("/") + cam + "/depth", "sensor_msgs/msg/Image");
+    s.channel(std::string("/") + cam + "/camera_info", "sensor_msgs/msg/CameraInfo");
+  }
+  s.channel("/instruction", "std_msgs/msg/String");
+  s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
+  const int64_t t0 = o.start;
+  s.message("/tf_static", t0,
+            {{"transforms", {transform_json(t0, "ee_link", "wrist_optical", ee_to_wrist()),
+                             transform_json(t0, "base_link", "scene_optical", scene_pose())}}});
+  s.message("/instruction", t0 + kMs, {{"data", "pick the cup"}});
+  s.message("/instruction", t0 + 500 * kMs + kLogDelay, {{"data", "place the cup"}});
+  s.message("/diagnostics_blob", t0 + 2 * kMs, {{"data", "opaque"}});
+  const int samples = (o.frames - 1) * 5 + 1;
+  add_arms(s, samples, t0, o.custom_follower);
+  for (int i = 0; i < samples; ++i) {
+    const int64_t t = t0 + i * 10 * kMs;
     s.message("/tf", t + kLogDelay,
               {{"transforms", {transform_json(t, "base_link", "ee_link",
                                               ee_pose(double(t - t0) * 1e-9))}}});
@@ -351,6 +357,149 @@ INSTANTIATE_TEST_SUITE_P(
                       testing::ros2::McapLayout{true, "", false, 4096},
                       testing::ros2::McapLayout{true, "lz4", true, 8192},
                       testing::ros2::McapLayout{true, "zstd", false, 1 << 20}));
+
+// --- Image encodings --------------------------------------------------------------------------
+
+json compressed_msg(int64_t t, const std::string& format, const std::vector<uint8_t>& data) {
+  return {{"header", testing::ros2::header(t, "cam")},
+          {"format", format},
+          {"data", testing::ros2::bytes_json(data.data(), data.size())}};
+}
+
+/// Depth in metres of pixel (u, v) of frame f in the encodings scenario: 0.4 to 1.3 m, with a
+/// hole (0) at (0, 0).
+double test_depth(int u, int v, int f) { return (u == 0 && v == 0) ? 0 : 0.4 + 0.02 * u + 0.01 * v + 0.01 * f; }
+
+TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
+  testing::TempDir tmp;
+  Scenario s;
+  add_arms(s, 21, kT0, false);
+  struct Cam {
+    const char* name;
+    const char* colour;  ///< encoding, or "jpeg"/"png" for CompressedImage
+    const char* depth;   ///< 16UC1, 16UC1be, 32FC1, cd16 (compressedDepth), cd32, png16
+  };
+  const std::vector<Cam> cams = {{"c_rgb8", "rgb8", "16UC1"},   {"c_bgr8", "bgr8", "16UC1be"},
+                                 {"c_rgba8", "rgba8", "32FC1"}, {"c_mono8", "mono8", "cd16"},
+                                 {"c_jpeg", "jpeg", "cd32"},    {"c_png", "png", "png16"}};
+  json cameras_file = {{"cameras", json::object()}};
+  std::string map = "rate_hz: 20\nleader: {topic: /leader/joint_states}\nfollower: {topic: "
+                    "/follower/arm_state, joints: [j1, j2, j3]}\ncameras:\n";
+  for (const auto& c : cams) {
+    const std::string n = c.name;
+    const bool compressed = std::string(c.colour) == "jpeg" || std::string(c.colour) == "png";
+    s.channel("/" + n + "/color", compressed ? "sensor_msgs/msg/CompressedImage" : "sensor_msgs/msg/Image");
+    const std::string d = c.depth;
+    s.channel("/" + n + "/depth",
+              d.rfind("cd", 0) == 0 || d == "png16" ? "sensor_msgs/msg/CompressedImage" : "sensor_msgs/msg/Image");
+    map += "  " + n + ": {color: /" + n + "/color, depth: /" + n + "/depth}\n";
+    cameras_file["cameras"][n] = {{"width", kW}, {"height", kH},
+                                  {"K", {{kFx, 0, kCx}, {0, kFy, kCy}, {0, 0, 1}}},
+                                  {"camera_to_world", {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 1}, {0, 0, 0, 1}}}};
+  }
+  for (int f = 0; f < 5; ++f) {
+    const int64_t t = kT0 + f * 50 * kMs;
+    cv::Mat rgb(kH, kW, CV_8UC3);
+    for (int v = 0; v < kH; ++v)
+      for (int u = 0; u < kW; ++u)
+        for (int c = 0; c < 3; ++c) rgb.at<cv::Vec3b>(v, u)[c] = colour(u, v, c, f);
+    for (const auto& c : cams) {
+      const std::string n = c.name, enc = c.colour, d = c.depth;
+      cv::Mat m;
+      std::vector<uint8_t> bytes;
+      if (enc == "rgb8") m = rgb;
+      if (enc == "bgr8") cv::cvtColor(rgb, m, cv::COLOR_RGB2BGR);
+      if (enc == "rgba8") cv::cvtColor(rgb, m, cv::COLOR_RGB2RGBA);
+      if (enc == "mono8") cv::cvtColor(rgb, m, cv::COLOR_RGB2GRAY);
+      if (enc == "jpeg" || enc == "png") {
+        cv::Mat bgr;
+        cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+        cv::imencode(enc == "jpeg" ? ".jpg" : ".png", bgr, bytes, {cv::IMWRITE_JPEG_QUALITY, 98});
+        s.message("/" + n + "/color", t, compressed_msg(t, "rgb8; " + enc + " compressed bgr8", bytes));
+      } else {
+        bytes.assign(m.data, m.data + m.total() * m.elemSize());
+        s.message("/" + n + "/color", t, image_msg(t, "cam", enc, int(m.elemSize()), bytes));
+      }
+      cv::Mat u16(kH, kW, CV_16UC1), f32(kH, kW, CV_32FC1);
+      for (int v = 0; v < kH; ++v)
+        for (int u = 0; u < kW; ++u) {
+          u16.at<uint16_t>(v, u) = uint16_t(std::lround(test_depth(u, v, f) * 1000));
+          f32.at<float>(v, u) = u == 0 && v == 0 ? NAN : float(test_depth(u, v, f));
+        }
+      std::vector<uint8_t> db;
+      if (d == "16UC1" || d == "16UC1be") {
+        db.assign(u16.data, u16.data + u16.total() * 2);
+        if (d == "16UC1be")
+          for (size_t k = 0; k < db.size(); k += 2) std::swap(db[k], db[k + 1]);
+        s.message("/" + n + "/depth", t, image_msg(t, "cam", "16UC1", 2, db, d == "16UC1be"));
+      } else if (d == "32FC1") {
+        db.assign(f32.data, f32.data + f32.total() * 4);
+        s.message("/" + n + "/depth", t, image_msg(t, "cam", "32FC1", 4, db));
+      } else if (d == "png16") {
+        cv::imencode(".png", u16, db);
+        s.message("/" + n + "/depth", t, compressed_msg(t, "16UC1; png compressed", db));
+      } else {
+        // image_transport's compressedDepth: int32 format, float depthQuantA, depthQuantB, PNG.
+        const float qa = 100.f, qb = 10.f;
+        cv::Mat png = u16;
+        if (d == "cd32") {
+          png = cv::Mat(kH, kW, CV_16UC1);
+          for (int v = 0; v < kH; ++v)
+            for (int u = 0; u < kW; ++u) {
+              const double z = test_depth(u, v, f);
+              png.at<uint16_t>(v, u) = z == 0 ? 0 : uint16_t(std::lround(qa / z + qb));
+            }
+        }
+        std::vector<uint8_t> encoded;
+        cv::imencode(".png", png, encoded);
+        db.resize(12);
+        const int32_t format = 0;
+        std::memcpy(db.data(), &format, 4);
+        std::memcpy(db.data() + 4, &qa, 4);
+        std::memcpy(db.data() + 8, &qb, 4);
+        db.insert(db.end(), encoded.begin(), encoded.end());
+        s.message("/" + n + "/depth", t,
+                  compressed_msg(t, std::string(d == "cd32" ? "32FC1" : "16UC1") + "; compressedDepth png", db));
+      }
+    }
+  }
+  ASSERT_TRUE(testing::ros2::write_mcap(s, tmp / "enc.mcap", {}, tmp.path()));
+  std::ofstream(tmp / "cams.json") << cameras_file.dump();
+  auto o = options_for(tmp / "enc.mcap", write_text(tmp / "map.yaml", map));
+  o.cameras_file = tmp / "cams.json";
+  auto summary = ingest(o, tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  const size_t px = kW * kH;
+  for (const auto& c : cams) {
+    const std::string n = c.name, enc = c.colour, d = c.depth;
+    const auto rgb = read_stream<uint8_t>(**ds, 0, "rgb/" + n);
+    const auto depth = read_stream<float>(**ds, 0, "depth/" + n);
+    ASSERT_EQ(rgb.size(), 5 * px * 3) << n;
+    ASSERT_EQ(depth.size(), 5 * px) << n;
+    double colour_err = 0, depth_err = 0;
+    for (int f = 0; f < 5; ++f)
+      for (int v = 0; v < kH; ++v)
+        for (int u = 0; u < kW; ++u) {
+          const size_t p = f * px + v * kW + u;
+          for (int ch = 0; ch < 3; ++ch) {
+            double expect = colour(u, v, ch, f);
+            if (enc == "mono8") {  // grey, the same in every channel
+              cv::Mat one(1, 1, CV_8UC3, cv::Scalar(colour(u, v, 0, f), colour(u, v, 1, f), colour(u, v, 2, f))), g;
+              cv::cvtColor(one, g, cv::COLOR_RGB2GRAY);
+              expect = g.at<uint8_t>(0, 0);
+            }
+            colour_err = std::max(colour_err, std::abs(rgb[p * 3 + ch] - expect));
+          }
+          const double z = test_depth(u, v, f);
+          depth_err = std::max(depth_err, std::abs(depth[p] - z) / std::max(z, 0.1));
+          if (z == 0) ASSERT_EQ(depth[p], 0.f) << n << ": a hole stays 0";
+        }
+    EXPECT_LE(colour_err, enc == "jpeg" ? 12.0 : 0.0) << n;
+    EXPECT_LE(depth_err, d == "32FC1" ? 1e-6 : d == "cd32" ? 0.02 : 2e-3) << n;
+  }
+}
 
 // --- SQLite -----------------------------------------------------------------------------------
 
