@@ -344,8 +344,10 @@ bool Bag::is_bag(const fs::path& path) {
   std::error_code ec;
   if (fs::is_regular_file(path, ec)) return has_ext(path, ".mcap") || has_ext(path, ".db3");
   if (!fs::is_directory(path, ec)) return false;
-  return fs::exists(path / "metadata.yaml", ec) || !files_with(path, ".mcap").empty() ||
-         !files_with(path, ".db3").empty();
+  // Without metadata.yaml (a recorder that died before writing it) a folder is one bag only if
+  // it holds one storage file; several are a folder of single-file bags.
+  return fs::exists(path / "metadata.yaml", ec) ||
+         files_with(path, ".mcap").size() + files_with(path, ".db3").size() == 1;
 }
 
 Result<std::unique_ptr<Bag>> Bag::open(const fs::path& path) {

@@ -46,8 +46,8 @@ class Bag {
   virtual ~Bag() = default;
   /// Opens `path` (bag folder, .mcap or .db3). Errors name the path and what is wrong.
   static pmp::Result<std::unique_ptr<Bag>> open(const std::filesystem::path& path);
-  /// True if `path` looks like a bag: a folder with metadata.yaml or with .mcap/.db3 files
-  /// directly inside, or such a file.
+  /// True if `path` looks like a bag: a folder with metadata.yaml, or with exactly one .mcap
+  /// or .db3 file directly inside, or such a file.
   static bool is_bag(const std::filesystem::path& path);
 
   /// Reads every message in storage order (topics are known before their messages). A failing

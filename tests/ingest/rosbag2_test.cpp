@@ -625,6 +625,120 @@ TEST(Rosbag2ErrorTest, BadMapKeysAreNamed) {
       << source.status().message;
 }
 
+// --- The command: --list, folders of bags, episode cuts, --skip-bad, resume --------------------
+
+testing::Outcome pmp_run(const testing::TempDir& tmp, const std::string& args) {
+  const std::string binary = testing::pmp_binary();
+  EXPECT_FALSE(binary.empty()) << testing::kNoPmpBinary;
+  return testing::run_pmp(binary, tmp.path(), args);
+}
+
+TEST(Rosbag2CliTest, ListShowsTopicsTypesCountsRatesAndWhatTheyHold) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_NE(r.out.find("/wrist/color"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("sensor_msgs/msg/Image"), std::string::npos);
+  EXPECT_NE(r.out.find("32x24 rgb8, frame_id 'wrist_optical'"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("joints: j1, j2, j3, finger"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("base_link->ee_link"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("[no definition]"), std::string::npos) << r.out;
+  auto j = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list --json");
+  ASSERT_EQ(j.rc, 0) << j.err;
+  const auto listing = json::parse(j.out);
+  ASSERT_EQ(listing.size(), 1u);
+  EXPECT_EQ(listing[0]["storage"], "mcap");
+  bool found = false;
+  for (const auto& t : listing[0]["topics"])
+    if (t["topic"] == "/leader/joint_states") {
+      found = true;
+      EXPECT_EQ(t["messages"], 101);
+      EXPECT_NEAR(t["rate_hz"].get<double>(), 100.0, 1e-6);
+    }
+  EXPECT_TRUE(found);
+}
+
+TEST(Rosbag2CliTest, FolderOfBagsSkipsABadOneAndResumes) {
+  testing::TempDir tmp;
+  fs::create_directories(tmp / "bags");
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "a.mcap", {}, tmp.path()));
+  ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "bags" / "b", tmp.path(), false, true));
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "c.mcap", {}, tmp.path()));
+  fs::resize_file(tmp / "bags" / "c.mcap", fs::file_size(tmp / "bags" / "c.mcap") / 2);
+  const auto map = write_text(tmp / "map.yaml", kRigMap);
+  const std::string base = "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " ";
+  const std::string tail = " --map " + testing::quote(map.string()) + " --threads 1 --json";
+  auto fail = pmp_run(tmp, base + testing::quote((tmp / "strict").string()) + tail);
+  EXPECT_EQ(fail.rc, 1);
+  EXPECT_NE(fail.err.find("c.mcap"), std::string::npos) << fail.err;
+  EXPECT_NE(fail.err.find("truncated"), std::string::npos) << fail.err;
+  auto r = pmp_run(tmp, base + testing::quote((tmp / "ds").string()) + tail + " --skip-bad");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  auto summary = json::parse(r.out);
+  EXPECT_EQ(summary["episodes_written"], 2) << r.out;
+  ASSERT_EQ(summary["skipped"].size(), 1u);
+  EXPECT_EQ(summary["skipped"][0]["key"], "c");
+  auto again = pmp_run(tmp, base + testing::quote((tmp / "ds").string()) + tail + " --skip-bad");
+  ASSERT_EQ(again.rc, 0) << again.err;
+  auto second = json::parse(again.out);
+  EXPECT_EQ(second["episodes_written"], 0);
+  EXPECT_EQ(second["episodes_present"], 2);
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  ASSERT_EQ((*ds)->episodes().size(), 2u);
+  EXPECT_EQ((*ds)->episodes()[1].metadata.at("storage"), "sqlite3");
+}
+
+TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
+  testing::TempDir tmp;
+  Scenario s = rig();
+  s.channel("/episode", "std_msgs/msg/String");
+  s.message("/episode", kT0, {{"data", "start"}});
+  s.message("/episode", kT0 + 500 * kMs, {{"data", "start"}});
+  ASSERT_TRUE(testing::ros2::write_mcap(s, tmp / "marked.mcap", {}, tmp.path()));
+  const auto map = write_text(tmp / "map.yaml", std::string(kRigMap) + "episodes: {marker: /episode}\n");
+  auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "marked.mcap").string()) + " " +
+                            testing::quote((tmp / "ds").string()) + " --map " +
+                            testing::quote(map.string()) + " --json");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  ASSERT_EQ((*ds)->episodes().size(), 2u);
+  EXPECT_EQ((*ds)->episodes()[0].key, "marked_000");
+  EXPECT_EQ((*ds)->episodes()[0].num_steps, 10);
+  EXPECT_EQ((*ds)->episodes()[1].num_steps, 11);
+  EXPECT_EQ(read_stream<int64_t>(**ds, 1, "timestamp").front(), kT0 + 500 * kMs);
+
+  // Two recordings 5 s apart in one bag, cut at the silence.
+  Scenario gap = rig();
+  RigOptions later;
+  later.start = kT0 + 5'000 * kMs;
+  const Scenario second = rig(later);
+  for (const auto& m : second.json["messages"]) gap.json["messages"].push_back(m);
+  ASSERT_TRUE(testing::ros2::write_mcap(gap, tmp / "gap.mcap", {}, tmp.path()));
+  const auto gap_map = write_text(tmp / "gap.yaml", std::string(kRigMap) + "episodes: {gap_s: 1.0}\n");
+  auto g = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "gap.mcap").string()) + " " +
+                            testing::quote((tmp / "gap_ds").string()) + " --map " +
+                            testing::quote(gap_map.string()));
+  ASSERT_EQ(g.rc, 0) << g.err;
+  auto gds = Dataset::open(tmp / "gap_ds");
+  ASSERT_TRUE(gds.ok());
+  ASSERT_EQ((*gds)->episodes().size(), 2u);
+  EXPECT_EQ((*gds)->episodes()[1].key, "gap_001");
+  EXPECT_EQ(read_stream<int64_t>(**gds, 1, "timestamp").front(), kT0 + 5'000 * kMs);
+}
+
+TEST(Rosbag2CliTest, MissingMapIsAUsageError) {
+  testing::TempDir tmp;
+  auto r = pmp_run(tmp, "ingest rosbag2 nowhere.mcap out");
+  EXPECT_EQ(r.rc, 2);
+  EXPECT_NE(r.err.find("--map"), std::string::npos) << r.err;
+  auto h = pmp_run(tmp, "ingest rosbag2 --help");
+  EXPECT_EQ(h.rc, 0);
+  EXPECT_NE(h.out.find("--list"), std::string::npos);
+}
+
 // --- Schemas and CDR --------------------------------------------------------------------------
 
 TEST(Ros2MsgTest, CustomSchemaWithNestedFixedAndBoundedFieldsDecodes) {
