@@ -29,3 +29,7 @@ target_include_directories(pmp_ingest_rosbag2_test SYSTEM PRIVATE ${OpenCV_INCLU
 target_include_directories(pmp_ingest_rosbag2_test PRIVATE ${PROJECT_SOURCE_DIR}/ingest/src)
 target_compile_definitions(pmp_ingest_rosbag2_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_dependencies(pmp_ingest_rosbag2_test pmp)
+# GELLO recordings written by Python pickle + NumPy (tests/ingest/fixtures/make_gello.py).
+pmp_add_test(pmp_ingest_gello_test gello_test.cpp LIBS pmp::ingest)
+target_compile_definitions(pmp_ingest_gello_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+add_dependencies(pmp_ingest_gello_test pmp)
