@@ -275,7 +275,7 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   for (auto& c : cache_)
     if (c.offset == at) {
       c.used = ++clock_;
-      return std::span<const uint8_t>(c.bytes);
+      return std::span<const uint8_t>(c.bytes.get(), c.size);
     }
   const std::string where = path_.string() + ": chunk at byte " + std::to_string(at) + ": ";
   if (at + 9 > size_ || data_[at] != static_cast<uint8_t>(Op::kChunk))
@@ -296,25 +296,29 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   if (uncompressed_size > (uint64_t{1} << 36))
     return make_error(StatusCode::kCorrupt, where + "claims " + std::to_string(uncompressed_size) +
                                                 " uncompressed bytes");
-  // Evict the least recently used of 4.
-  if (cache_.size() >= 4)
-    cache_.erase(std::min_element(cache_.begin(), cache_.end(),
-                                  [](const Cached& a, const Cached& b) { return a.used < b.used; }));
-  Cached entry;
-  entry.offset = at;
+  // The least recently used of 4 buffers is reused (its allocation too, if large enough).
+  if (cache_.size() < 4) cache_.emplace_back();
+  Cached& entry = *std::min_element(cache_.begin(), cache_.end(), [](const Cached& a, const Cached& b) {
+    return a.used < b.used;
+  });
+  entry.offset = ~uint64_t{0};  // invalid until filled
   entry.used = ++clock_;
-  std::vector<uint8_t>& out = entry.bytes;
+  if (entry.capacity < uncompressed_size) {
+    entry.bytes.reset(new uint8_t[uncompressed_size]);
+    entry.capacity = uncompressed_size;
+  }
+  entry.size = uncompressed_size;
+  uint8_t* out = entry.bytes.get();
   if (compression.empty()) {
     if (compressed.size() != uncompressed_size)
       return make_error(StatusCode::kCorrupt, where + "uncompressed records of " +
                                                   std::to_string(compressed.size()) +
                                                   " bytes, the chunk says " +
                                                   std::to_string(uncompressed_size));
-    out.assign(compressed.begin(), compressed.end());
+    if (uncompressed_size > 0) std::memcpy(out, compressed.data(), uncompressed_size);
   } else if (compression == "zstd") {
-    out.resize(uncompressed_size);
     const size_t got =
-        ZSTD_decompress(out.data(), out.size(), compressed.data(), compressed.size());
+        ZSTD_decompress(out, uncompressed_size, compressed.data(), compressed.size());
     if (ZSTD_isError(got))
       return make_error(StatusCode::kCorrupt,
                         where + "zstd: " + ZSTD_getErrorName(got));
@@ -323,13 +327,11 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
                                                   " bytes, the chunk says " +
                                                   std::to_string(uncompressed_size));
   } else if (compression == "lz4") {
-    out.resize(uncompressed_size);
     LZ4F_dctx* dctx = nullptr;
     if (LZ4F_isError(LZ4F_createDecompressionContext(&dctx, LZ4F_VERSION)))
       return make_error(StatusCode::kOutOfMemory, where + "lz4: no decompression context");
-    size_t dst_size = out.size(), src_size = compressed.size();
-    size_t ret = LZ4F_decompress(dctx, out.data(), &dst_size, compressed.data(), &src_size,
-                                 nullptr);
+    size_t dst_size = uncompressed_size, src_size = compressed.size();
+    size_t ret = LZ4F_decompress(dctx, out, &dst_size, compressed.data(), &src_size, nullptr);
     LZ4F_freeDecompressionContext(dctx);
     if (LZ4F_isError(ret))
       return make_error(StatusCode::kCorrupt, where + "lz4: " + LZ4F_getErrorName(ret));
@@ -341,16 +343,17 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
     return make_error(StatusCode::kUnsupported,
                       where + "compression '" + compression + "' (pmp reads none, lz4, zstd)");
   }
+  const std::span<const uint8_t> records(out, uncompressed_size);
   if (crc != 0) {
-    const uint32_t actual = crc32_of(out);
+    const uint32_t actual = crc32_of(records);
     if (actual != crc)
       return make_error(StatusCode::kCorrupt, where + "CRC mismatch of the uncompressed records "
                                                       "(chunk says " +
                                                   std::to_string(crc) + ", the bytes give " +
                                                   std::to_string(actual) + ")");
   }
-  cache_.push_back(std::move(entry));
-  return std::span<const uint8_t>(cache_.back().bytes);
+  entry.offset = at;
+  return records;
 }
 
 Result<std::span<const uint8_t>> File::read(const Location& where) {

@@ -105,7 +105,9 @@ class File {
   /// interleaved chunks do not decompress each chunk again and again.
   struct Cached {
     uint64_t offset = 0;
-    std::vector<uint8_t> bytes;
+    /// Not value-initialised: a zero fill of every chunk would cost as much as zstd itself.
+    std::unique_ptr<uint8_t[]> bytes;
+    size_t size = 0, capacity = 0;
     uint64_t used = 0;
   };
   std::vector<Cached> cache_;
