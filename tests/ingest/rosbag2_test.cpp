@@ -137,6 +137,9 @@ struct RigOptions {
   bool custom_follower = true;  ///< follower as pmp_test_msgs/ArmState (decoded from its schema)
   int64_t start = kT0;
   int frames = 21;  ///< at 20 fps
+  int drop_wrist_frame = -1;  ///< a wrist frame the camera never delivered
+  bool distort_scene = false;  ///< scene CameraInfo with k1 = 0.1 (images are still pinhole)
+  bool ee_pose = false;        ///< also /ee_pose (PoseStamped of ee_link) at 100 Hz
 };
 
 /// The rig: 1 s of leader/follower joints (100 Hz), TF (100 Hz) and two RGB-D cameras (20 fps).
@@ -150,6 +153,7 @@ Scenario rig(const RigOptions& o = {}) {
     s.channel(std::string("/") + cam + "/camera_info", "sensor_msgs/msg/CameraInfo");
   }
   s.channel("/instruction", "std_msgs/msg/String");
+  if (o.ee_pose) s.channel("/ee_pose", "geometry_msgs/msg/PoseStamped");
   s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
   const int64_t t0 = o.start;
   s.message("/tf_static", t0,
@@ -162,6 +166,14 @@ Scenario rig(const RigOptions& o = {}) {
   add_arms(s, samples, t0, o.custom_follower);
   for (int i = 0; i < samples; ++i) {
     const int64_t t = t0 + i * 10 * kMs;
+    if (o.ee_pose)
+      s.message("/ee_pose", t + kLogDelay,
+                {{"header", testing::ros2::header(t, "base_link")},
+                 {"pose", [&] {
+                    const Pose p = ee_pose(double(t - t0) * 1e-9);
+                    return json{{"position", {{"x", p[3]}, {"y", p[7]}, {"z", p[11]}}},
+                                {"orientation", quat_json(p)}};
+                  }()}});
     s.message("/tf", t + kLogDelay,
               {{"transforms", {transform_json(t, "base_link", "ee_link",
                                               ee_pose(double(t - t0) * 1e-9))}}});
@@ -181,12 +193,15 @@ Scenario rig(const RigOptions& o = {}) {
         const float m = static_cast<float>(plane_depth(scene_pose(), u, v));
         std::memcpy(&depth32[(v * kW + u) * 4], &m, 4);
       }
-    s.message("/wrist/color", t + kLogDelay, image_msg(t, "wrist_optical", "rgb8", 3, rgb));
+    if (f != o.drop_wrist_frame)
+      s.message("/wrist/color", t + kLogDelay, image_msg(t, "wrist_optical", "rgb8", 3, rgb));
     s.message("/wrist/depth", t + kLogDelay, image_msg(t, "wrist_optical", "16UC1", 2, depth16));
     s.message("/scene/color", t + kLogDelay, image_msg(t, "scene_optical", "bgr8", 3, bgr));
     s.message("/scene/depth", t + kLogDelay, image_msg(t, "scene_optical", "32FC1", 4, depth32));
     s.message("/wrist/camera_info", t + kLogDelay, camera_info(t, "wrist_optical"));
-    s.message("/scene/camera_info", t + kLogDelay, camera_info(t, "scene_optical"));
+    json scene_info = camera_info(t, "scene_optical");
+    if (o.distort_scene) scene_info["d"] = {0.1, 0, 0, 0, 0};
+    s.message("/scene/camera_info", t + kLogDelay, scene_info);
   }
   return s;
 }
@@ -233,6 +248,11 @@ std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string
   if (!a.ok()) return {};
   auto s = a->as<T>();
   return {s.begin(), s.end()};
+}
+
+void expect_nothing_written(const fs::path& out) {
+  auto ds = Dataset::open(out);
+  if (ds.ok()) EXPECT_EQ((*ds)->episodes().size(), 0u);
 }
 
 /// Checks the rig's dataset: steps, joints, images, point maps on the table, language.
@@ -357,6 +377,99 @@ INSTANTIATE_TEST_SUITE_P(
                       testing::ros2::McapLayout{true, "", false, 4096},
                       testing::ros2::McapLayout{true, "lz4", true, 8192},
                       testing::ros2::McapLayout{true, "zstd", false, 1 << 20}));
+
+TEST(Rosbag2IngestTest, ReferenceCameraAndLatencyMoveTheSteps) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  std::string map = kRigMap;
+  map.replace(map.find("rate_hz: 20"), 11, "reference: wrist");
+  map.replace(map.find("depth_scale: 0.001}"), 19, "depth_scale: 0.001, latency_ms: 10}");
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  // Wrist captures at stamp - 10 ms; the first (t0 - 10 ms) is before the joints start.
+  const auto ts = read_stream<int64_t>(**ds, 0, "timestamp");
+  ASSERT_EQ(ts.size(), 20u);
+  EXPECT_EQ(ts.front(), kT0 + 40 * kMs);
+  EXPECT_EQ((*ds)->manifest().attrs.at("ingest").at("reference_camera"), "wrist");
+  const auto& a = summary->details.at("rig").at("alignment");
+  EXPECT_NEAR(a.at("scene").at("max_ms").get<double>(), 10.0, 1e-9);
+  EXPECT_EQ(a.at("wrist").at("max_ms").get<double>(), 0.0);
+}
+
+TEST(Rosbag2IngestTest, DroppedFrameIsReportedAndOverToleranceRejects) {
+  testing::TempDir tmp;
+  RigOptions o;
+  o.drop_wrist_frame = 7;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
+  auto opts = options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap));
+  opts.tolerance_ns = 30 * kMs;
+  auto rejected = ingest(opts, tmp / "ds");
+  ASSERT_FALSE(rejected.ok());
+  EXPECT_NE(rejected.status().message.find("camera 'wrist' at step 7"), std::string::npos)
+      << rejected.status().message;
+  expect_nothing_written(tmp / "ds");
+  opts.keep_violations = true;
+  auto kept = ingest(opts, tmp / "kept");
+  ASSERT_TRUE(kept.ok()) << kept.status().message;
+  const auto& a = kept->details.at("rig").at("alignment").at("wrist");
+  EXPECT_EQ(a.at("dropped"), 1);
+  EXPECT_EQ(a.at("violations"), 1);
+  EXPECT_FALSE(kept->warnings.empty());
+}
+
+TEST(Rosbag2IngestTest, CameraInfoDistortionIsUndone) {
+  testing::TempDir tmp;
+  RigOptions o;
+  o.distort_scene = true;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
+  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  const auto& k = (*ds)->episodes()[0].cameras.at("scene");
+  EXPECT_EQ(k.distortion_model, "none");
+  EXPECT_EQ(summary->details.at("rig").at("alignment").at("scene").at("undistorted"), true);
+  EXPECT_EQ(summary->details.at("rig").at("alignment").at("wrist").at("undistorted"), false);
+}
+
+TEST(Rosbag2IngestTest, HandEyeWithAPoseStampedTopicGivesTheTfChainsPoses) {
+  testing::TempDir tmp;
+  RigOptions o;
+  o.ee_pose = true;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
+  std::ofstream(tmp / "cams.json") << R"({"cameras": {"wrist": {
+      "hand_eye": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, -0.05], [0, 0, 0, 1]]}}})";
+  auto opts = options_for(tmp / "rig.mcap",
+                          write_text(tmp / "map.yaml", std::string(kRigMap) + "ee_pose: {topic: /ee_pose}\n"));
+  opts.cameras_file = tmp / "cams.json";
+  auto summary = ingest(opts, tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+}
+
+TEST(Rosbag2IngestTest, BagFolderOfSeveralFilesReadsInMetadataOrder) {
+  testing::TempDir tmp;
+  const Scenario all = rig();
+  Scenario first = all, second = all;
+  first.json["messages"] = json::array();
+  second.json["messages"] = json::array();
+  for (const auto& m : all.json["messages"])
+    (std::stoll(m["log_time"].get<std::string>()) < kT0 + 500 * kMs ? first : second)
+        .json["messages"].push_back(m);
+  fs::create_directories(tmp / "split");
+  ASSERT_TRUE(testing::ros2::write_mcap(first, tmp / "split" / "split_0.mcap", {}, tmp.path()));
+  ASSERT_TRUE(testing::ros2::write_mcap(second, tmp / "split" / "split_1.mcap", {}, tmp.path()));
+  write_text(tmp / "split" / "metadata.yaml",
+             "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n"
+             "  relative_file_paths:\n    - split_0.mcap\n    - split_1.mcap\n");
+  auto summary = ingest(options_for(tmp / "split", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+  auto ds = Dataset::open(tmp / "ds");
+  EXPECT_EQ((*ds)->episodes()[0].metadata.at("files").size(), 2u);
+}
 
 // --- Image encodings --------------------------------------------------------------------------
 
@@ -524,11 +637,6 @@ TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
 }
 
 // --- Errors: bag, topic and message named; nothing half-written --------------------------------
-
-void expect_nothing_written(const fs::path& out) {
-  auto ds = Dataset::open(out);
-  if (ds.ok()) EXPECT_EQ((*ds)->episodes().size(), 0u);
-}
 
 TEST(Rosbag2ErrorTest, TruncatedBagSaysWhereItEnds) {
   testing::TempDir tmp;
