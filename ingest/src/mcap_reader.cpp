@@ -344,7 +344,8 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
                       where + "compression '" + compression + "' (pmp reads none, lz4, zstd)");
   }
   const std::span<const uint8_t> records(out, uncompressed_size);
-  if (crc != 0) {
+  // A chunk read again after the scan was checked then.
+  if (crc != 0 && !verified_.count(at)) {
     const uint32_t actual = crc32_of(records);
     if (actual != crc)
       return make_error(StatusCode::kCorrupt, where + "CRC mismatch of the uncompressed records "
@@ -352,6 +353,7 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
                                                   std::to_string(crc) + ", the bytes give " +
                                                   std::to_string(actual) + ")");
   }
+  verified_.insert(at);
   entry.offset = at;
   return records;
 }

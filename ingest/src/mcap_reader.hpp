@@ -20,6 +20,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <set>
 #include <span>
 #include <string>
 #include <vector>
@@ -112,6 +113,7 @@ class File {
   };
   std::vector<Cached> cache_;
   uint64_t clock_ = 0;
+  std::set<uint64_t> verified_;  ///< chunks whose CRC matched
 };
 
 /// True if the file starts with the MCAP magic.
