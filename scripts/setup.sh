@@ -38,10 +38,12 @@ fi
 # The tests' independent ROS 2 bag writers (tests/fixtures/node: @mcap/core,
 # @foxglove/rosmsg2-serialization), pinned by package-lock.json. Installed here, never at test
 # time; without Node the rosbag2 tests fail and say so.
+# @mcap/core needs Node >= 20 (nodesource's nodejs package; Debian 12's nodejs is 18).
 if command -v npm >/dev/null; then
-  npm ci --prefix tests/fixtures/node --no-audit --no-fund --loglevel=error
+  npm ci --prefix tests/fixtures/node --no-audit --no-fund --loglevel=error ||
+    echo "setup: npm ci in tests/fixtures/node failed: the rosbag2 ingest tests will fail" >&2
 else
-  echo "setup: npm not found: the rosbag2 ingest tests need Node.js and npm (nodejs package)" >&2
+  echo "setup: npm not found: the rosbag2 ingest tests need Node.js >= 20 with npm" >&2
 fi
 
 [ "${1:-}" = "--no-build" ] && exit 0
