@@ -83,9 +83,9 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
   }
   if (end < start)
     return make_error(StatusCode::kInvalidArgument,
-                      origin + ": the streams do not overlap in time (" + start_by +
-                          " starts at " + std::to_string(start) + " ns, after " + end_by +
-                          " ends at " + std::to_string(end) + " ns, robot clock)");
+                      origin + ": the streams do not overlap in time (" + start_by + " starts at " +
+                          std::to_string(start) + " ns, after " + end_by + " ends at " +
+                          std::to_string(end) + " ns, robot clock)");
 
   // Control steps.
   std::vector<int64_t>& steps = result.steps;
@@ -101,8 +101,7 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
     return make_error(StatusCode::kInvalidArgument,
                       origin + ": no control step in the common time range");
 
-  const auto mode =
-      options.latest_frame ? align::FrameMatch::kLatest : align::FrameMatch::kNearest;
+  const auto mode = options.latest_frame ? align::FrameMatch::kLatest : align::FrameMatch::kNearest;
   for (size_t c = 0; c < episode.cameras.size(); ++c) {
     const Camera& cam = episode.cameras[c];
     CameraFacts& facts = result.cameras[c];
@@ -134,9 +133,9 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
       result.warnings.push_back(message);
     }
     if (facts.timeline.dropped > 0 || facts.timeline.duplicated > 0)
-      result.warnings.push_back("camera '" + name + "': " +
-                                std::to_string(facts.timeline.dropped) + " dropped, " +
-                                std::to_string(facts.timeline.duplicated) + " duplicated frames");
+      result.warnings.push_back("camera '" + name + "': " + std::to_string(facts.timeline.dropped) +
+                                " dropped, " + std::to_string(facts.timeline.duplicated) +
+                                " duplicated frames");
     result.alignment[name] = {{"mean_ms", facts.stats.mean_ms},
                               {"max_ms", facts.stats.max_ms},
                               {"dropped", facts.timeline.dropped},
@@ -186,9 +185,9 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
         if (d.rgb.type() != CV_8UC3 || d.rgb.cols != cam.width || d.rgb.rows != cam.height ||
             (cam.depth && (d.depth.type() != CV_32FC1 || d.depth.cols != cam.width ||
                            d.depth.rows != cam.height)))
-          return make_error(StatusCode::kInternal,
-                            origin + ": camera '" + cam.name + "' frame " + std::to_string(frame) +
-                                " decoded to the wrong size or type");
+          return make_error(StatusCode::kInternal, origin + ": camera '" + cam.name + "' frame " +
+                                                       std::to_string(frame) +
+                                                       " decoded to the wrong size or type");
         if (!d.rgb.isContinuous()) d.rgb = d.rgb.clone();
         if (cam.depth && !d.depth.isContinuous()) d.depth = d.depth.clone();
         d.frame = frame;

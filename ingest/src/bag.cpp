@@ -35,7 +35,8 @@ Result<Metadata> read_metadata(const fs::path& dir) {
                         file.string() + ": no 'rosbag2_bagfile_information' map");
     if (info["storage_identifier"]) m.storage = info["storage_identifier"].as<std::string>();
     if (info["relative_file_paths"])
-      for (const auto& f : info["relative_file_paths"]) m.files.push_back(dir / f.as<std::string>());
+      for (const auto& f : info["relative_file_paths"])
+        m.files.push_back(dir / f.as<std::string>());
     if (info["compression_format"])
       m.compression_format = info["compression_format"].as<std::string>();
     if (info["compression_mode"]) m.compression_mode = info["compression_mode"].as<std::string>();
@@ -141,7 +142,8 @@ class McapBag final : public Bag {
 
   Result<std::span<const uint8_t>> read(const Ref& ref) override {
     if (ref.file >= files_.size())
-      return make_error(StatusCode::kInternal, "bag: reference to file " + std::to_string(ref.file));
+      return make_error(StatusCode::kInternal,
+                        "bag: reference to file " + std::to_string(ref.file));
     return files_[ref.file]->read({ref.a, ref.b, ref.size});
   }
   const std::vector<Topic>& topics() const override { return topics_.list(); }
@@ -260,7 +262,8 @@ class SqliteBag final : public Bag {
 
   Result<std::span<const uint8_t>> read(const Ref& ref) override {
     if (ref.file >= dbs_.size())
-      return make_error(StatusCode::kInternal, "bag: reference to file " + std::to_string(ref.file));
+      return make_error(StatusCode::kInternal,
+                        "bag: reference to file " + std::to_string(ref.file));
     sqlite3* db = dbs_[ref.file].get();
     const std::string where = paths_[ref.file].string();
     if (read_stmts_.size() < dbs_.size()) read_stmts_.resize(dbs_.size());
@@ -302,8 +305,8 @@ class SqliteBag final : public Bag {
   static Result<Stmt> prepare(sqlite3* db, const std::string& where, const char* sql) {
     sqlite3_stmt* raw = nullptr;
     if (sqlite3_prepare_v2(db, sql, -1, &raw, nullptr) != SQLITE_OK)
-      return make_error(StatusCode::kCorrupt, where + ": not a rosbag2 SQLite file (" +
-                                                  sqlite3_errmsg(db) + ")");
+      return make_error(StatusCode::kCorrupt,
+                        where + ": not a rosbag2 SQLite file (" + sqlite3_errmsg(db) + ")");
     return Stmt(raw);
   }
   static std::string text(sqlite3_stmt* s, int col) {
@@ -372,14 +375,14 @@ Result<std::unique_ptr<Bag>> Bag::open(const fs::path& path) {
                           meta.compression_format +
                           "); decompress it first (`ros2 bag decompress`, or zstd -d each file "
                           "and edit metadata.yaml)");
-  const bool zstd_messages = (meta.compression_mode == "MESSAGE" ||
-                              meta.compression_mode == "message") &&
-                             meta.compression_format == "zstd";
+  const bool zstd_messages =
+      (meta.compression_mode == "MESSAGE" || meta.compression_mode == "message") &&
+      meta.compression_format == "zstd";
   if (!meta.compression_mode.empty() && meta.compression_mode != "NONE" &&
       meta.compression_mode != "none" && !zstd_messages)
     return make_error(StatusCode::kUnsupported, (path / "metadata.yaml").string() +
-                                                    ": compression " + meta.compression_mode +
-                                                    "/" + meta.compression_format);
+                                                    ": compression " + meta.compression_mode + "/" +
+                                                    meta.compression_format);
   if (meta.files.empty()) {  // no metadata.yaml (or no list): the files in the folder
     meta.files = files_with(path, ".mcap");
     if (meta.files.empty()) meta.files = files_with(path, ".db3");
@@ -400,9 +403,9 @@ Result<std::unique_ptr<Bag>> Bag::open(const fs::path& path) {
                         path.string() + ": per-message compression of an MCAP bag");
     return McapBag::open(path, meta.files);
   }
-  return make_error(StatusCode::kUnsupported,
-                    (path / "metadata.yaml").string() + ": storage_identifier '" + storage +
-                        "' (pmp reads mcap and sqlite3)");
+  return make_error(StatusCode::kUnsupported, (path / "metadata.yaml").string() +
+                                                  ": storage_identifier '" + storage +
+                                                  "' (pmp reads mcap and sqlite3)");
 }
 
 }  // namespace pmp::ingest::bag

@@ -17,8 +17,8 @@
 namespace pmp::ingest::bag {
 
 struct Topic {
-  std::string name;  ///< "/camera/color/image_raw"
-  std::string type;  ///< "sensor_msgs/msg/Image"
+  std::string name;      ///< "/camera/color/image_raw"
+  std::string type;      ///< "sensor_msgs/msg/Image"
   std::string encoding;  ///< "cdr"
   /// The definition the bag carries, else pmp's built-in one for common types; null if
   /// neither (messages of the topic then cannot be decoded, only counted).
@@ -34,8 +34,8 @@ struct Ref {
 };
 
 struct Message {
-  size_t topic = 0;          ///< index into topics()
-  int64_t log_time_ns = 0;   ///< when the recorder received it
+  size_t topic = 0;               ///< index into topics()
+  int64_t log_time_ns = 0;        ///< when the recorder received it
   std::span<const uint8_t> data;  ///< valid during the callback
   Ref ref;
   uint64_t index = 0;  ///< 0-based ordinal of the message in the bag (all topics)

@@ -23,7 +23,8 @@ using formats::StreamSpec;
 GelloSource::~GelloSource() = default;
 
 std::optional<int64_t> gello_time_from_name(const std::string& stem) {
-  if (!stem.empty() && std::all_of(stem.begin(), stem.end(), [](char c) { return c >= '0' && c <= '9'; })) {
+  if (!stem.empty() &&
+      std::all_of(stem.begin(), stem.end(), [](char c) { return c >= '0' && c <= '9'; })) {
     try {
       return static_cast<int64_t>(std::stoll(stem));
     } catch (const std::exception&) {
@@ -72,12 +73,14 @@ Result<std::vector<StepFile>> list_steps(const fs::path& dir) {
     auto t = gello_time_from_name(e.path().stem().string());
     if (!t)
       return make_error(StatusCode::kInvalidArgument,
-                        e.path().string() + ": the file name is not a capture time "
-                                            "(YYYY-MM-DDTHH:MM:SS.ffffff or nanoseconds)");
+                        e.path().string() +
+                            ": the file name is not a capture time "
+                            "(YYYY-MM-DDTHH:MM:SS.ffffff or nanoseconds)");
     out.push_back({*t, e.path()});
   }
   if (ec) return make_error(StatusCode::kIoError, dir.string() + ": " + ec.message());
-  std::sort(out.begin(), out.end(), [](const StepFile& a, const StepFile& b) { return a.t_ns < b.t_ns; });
+  std::sort(out.begin(), out.end(),
+            [](const StepFile& a, const StepFile& b) { return a.t_ns < b.t_ns; });
   for (size_t i = 1; i < out.size(); ++i)
     if (out[i].t_ns == out[i - 1].t_ns)
       return make_error(StatusCode::kInvalidArgument, out[i].path.string() + " and " +
@@ -101,35 +104,43 @@ Result<std::shared_ptr<Pickle>> read_pickle(const fs::path& path) {
   if (!doc.ok()) return doc.status();
   p->doc = std::move(*doc);
   if (p->doc.root->kind != pickle::Kind::kDict)
-    return make_error(StatusCode::kInvalidArgument,
-                      path.string() + ": expected a dict of observations, found " +
-                          p->doc.root->describe());
+    return make_error(
+        StatusCode::kInvalidArgument,
+        path.string() + ": expected a dict of observations, found " + p->doc.root->describe());
   return p;
 }
 
 Result<formats::NpyView> array_view(const pickle::Object& o, const std::string& where) {
-  return formats::make_npy_view(
-      o.descr, o.shape, o.fortran_order,
-      {reinterpret_cast<const uint8_t*>(o.data.data()), o.data.size()}, where);
+  return formats::make_npy_view(o.descr, o.shape, o.fortran_order,
+                                {reinterpret_cast<const uint8_t*>(o.data.data()), o.data.size()},
+                                where);
 }
 
 /// A number, a list of numbers or a numeric array (any shape) as doubles; nullopt if the value
 /// is not numeric.
-Result<std::optional<std::vector<double>>> numbers(const pickle::Object& o, const std::string& where) {
+Result<std::optional<std::vector<double>>> numbers(const pickle::Object& o,
+                                                   const std::string& where) {
   using K = pickle::Kind;
   using One = std::vector<double>;
   switch (o.kind) {
-    case K::kBool: return std::optional<One>(One{o.boolean ? 1.0 : 0.0});
-    case K::kInt: return std::optional<One>(One{static_cast<double>(o.integer)});
-    case K::kFloat: return std::optional<One>(One{o.real});
+    case K::kBool:
+      return std::optional<One>(One{o.boolean ? 1.0 : 0.0});
+    case K::kInt:
+      return std::optional<One>(One{static_cast<double>(o.integer)});
+    case K::kFloat:
+      return std::optional<One>(One{o.real});
     case K::kList:
     case K::kTuple: {
       std::vector<double> v;
       for (const auto* item : o.items) {
-        if (item->kind == K::kFloat) v.push_back(item->real);
-        else if (item->kind == K::kInt) v.push_back(static_cast<double>(item->integer));
-        else if (item->kind == K::kBool) v.push_back(item->boolean ? 1 : 0);
-        else return std::optional<std::vector<double>>();
+        if (item->kind == K::kFloat)
+          v.push_back(item->real);
+        else if (item->kind == K::kInt)
+          v.push_back(static_cast<double>(item->integer));
+        else if (item->kind == K::kBool)
+          v.push_back(item->boolean ? 1 : 0);
+        else
+          return std::optional<std::vector<double>>();
       }
       return std::optional<std::vector<double>>(std::move(v));
     }
@@ -139,15 +150,18 @@ Result<std::optional<std::vector<double>>> numbers(const pickle::Object& o, cons
       if (!view.ok()) return view.status();
       std::vector<double> v(static_cast<size_t>(view->elements));
       if (view->kind == 'f') {
-        PMP_RETURN_IF_ERROR(formats::npy_convert(*view, DType::kFloat64, v.data(), v.size() * 8, where));
+        PMP_RETURN_IF_ERROR(
+            formats::npy_convert(*view, DType::kFloat64, v.data(), v.size() * 8, where));
       } else {
         std::vector<int64_t> i(v.size());
-        PMP_RETURN_IF_ERROR(formats::npy_convert(*view, DType::kInt64, i.data(), i.size() * 8, where));
+        PMP_RETURN_IF_ERROR(
+            formats::npy_convert(*view, DType::kInt64, i.data(), i.size() * 8, where));
         for (size_t k = 0; k < i.size(); ++k) v[k] = static_cast<double>(i[k]);
       }
       return std::optional<std::vector<double>>(std::move(v));
     }
-    default: return std::optional<std::vector<double>>();
+    default:
+      return std::optional<std::vector<double>>();
   }
 }
 
@@ -199,7 +213,8 @@ class GelloSourceImpl final : public GelloSource {
     std::vector<SourceEpisode> out;
     if (!direct->empty()) {
       const fs::path named = root.filename().empty() ? root.parent_path() : root;
-      out.push_back({named.filename().string(), root.string(), static_cast<int64_t>(direct->size())});
+      out.push_back(
+          {named.filename().string(), root.string(), static_cast<int64_t>(direct->size())});
     } else {
       for (const auto& e : fs::directory_iterator(root, ec))
         if (e.is_directory() && e.path().filename().string()[0] != '.')
@@ -263,10 +278,13 @@ class GelloSourceImpl final : public GelloSource {
                           file.string() + ": no numeric key '" + required +
                               "' (GELLO's leader command and follower joints)");
     // actions and state first, then the other signals by key.
-    std::stable_sort(layout_.signals.begin(), layout_.signals.end(), [](const auto& a, const auto& b) {
-      auto rank = [](const std::string& s) { return s == "actions" ? 0 : s == "state" ? 1 : 2; };
-      return rank(a.stream) < rank(b.stream);
-    });
+    std::stable_sort(layout_.signals.begin(), layout_.signals.end(),
+                     [](const auto& a, const auto& b) {
+                       auto rank = [](const std::string& s) {
+                         return s == "actions" ? 0 : s == "state" ? 1 : 2;
+                       };
+                       return rank(a.stream) < rank(b.stream);
+                     });
     for (auto& [name, c] : cams) {
       if (!c.rgb)
         return make_error(StatusCode::kInvalidArgument,
@@ -293,12 +311,12 @@ class GelloSourceImpl final : public GelloSource {
     if (!align_.reference_camera.empty() &&
         std::none_of(layout_.cameras.begin(), layout_.cameras.end(),
                      [&](const auto& c) { return c.name == align_.reference_camera; }))
-      return make_error(StatusCode::kInvalidArgument,
-                        "--reference " + align_.reference_camera + ": no such camera in " +
-                            file.string());
+      return make_error(StatusCode::kInvalidArgument, "--reference " + align_.reference_camera +
+                                                          ": no such camera in " + file.string());
     std::vector<StreamSpec> specs;
     for (const auto& c : layout_.cameras) {
-      StreamSpec rgb{.name = "rgb/" + c.name, .dtype = DType::kUInt8, .shape = {c.height, c.width, 3}};
+      StreamSpec rgb{
+          .name = "rgb/" + c.name, .dtype = DType::kUInt8, .shape = {c.height, c.width, 3}};
       rgb.codec = options_.rgb_codec;
       specs.push_back(rgb);
       if (c.depth)
@@ -397,9 +415,9 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
       auto n = numbers(*v, where);
       if (!n.ok()) return n.status();
       if (!*n || (*n)->size() != s.channels)
-        return make_error(StatusCode::kInvalidArgument,
-                          where + ": " + v->describe() + ", expected " +
-                              std::to_string(s.channels) + " numbers");
+        return make_error(
+            StatusCode::kInvalidArgument,
+            where + ": " + v->describe() + ", expected " + std::to_string(s.channels) + " numbers");
       align::Signal& sig = ep.signals[i].signal;
       sig.t_ns.push_back(step.t_ns);
       sig.values.insert(sig.values.end(), (*n)->begin(), (*n)->end());
@@ -441,9 +459,9 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
     auto k = intrinsics_for(params, lc.name, lc.width, lc.height);
     if (!k.ok()) return k.status();
     if (!*k)
-      return make_error(StatusCode::kInvalidArgument,
-                        options_.cameras_file.string() + ": camera '" + lc.name +
-                            "': field 'K' or 'fovy_deg' is required");
+      return make_error(StatusCode::kInvalidArgument, options_.cameras_file.string() +
+                                                          ": camera '" + lc.name +
+                                                          "': field 'K' or 'fovy_deg' is required");
     cam.intrinsics = **k;
     auto undistort = std::make_shared<aligned::Undistortion>();
     if (undistort->init(params, lc.width, lc.height)) {
@@ -452,7 +470,8 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
       cam.undistorted = true;
     }
     const double scale = params.depth_scale.value_or(options_.depth_scale);
-    cam.load = [files, cache, lc, undistort, scale](size_t i, cv::Mat& rgb, cv::Mat& depth) -> Status {
+    cam.load = [files, cache, lc, undistort, scale](size_t i, cv::Mat& rgb,
+                                                    cv::Mat& depth) -> Status {
       if (cache->first != i) {
         auto p = read_pickle((*files)[i].path);
         if (!p.ok()) return p.status();
@@ -497,7 +516,8 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
         PMP_RETURN_IF_ERROR(
             formats::npy_convert(*dview, DType::kInt64, units.data(), n * 8, where + "_depth'"));
         float* f = depth.ptr<float>();
-        for (size_t e = 0; e < n; ++e) f[e] = static_cast<float>(static_cast<double>(units[e]) * scale);
+        for (size_t e = 0; e < n; ++e)
+          f[e] = static_cast<float>(static_cast<double>(units[e]) * scale);
       }
       undistort->depth(depth);
       return OkStatus();
@@ -517,7 +537,8 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
     // No camera: steps at the pickles' times through a camera-less reference is not possible,
     // so resample at the pickles' median rate.
     std::vector<int64_t> gaps;
-    for (size_t i = 1; i < files->size(); ++i) gaps.push_back((*files)[i].t_ns - (*files)[i - 1].t_ns);
+    for (size_t i = 1; i < files->size(); ++i)
+      gaps.push_back((*files)[i].t_ns - (*files)[i - 1].t_ns);
     if (!gaps.empty()) {
       std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
       align.rate_hz = 1e9 / static_cast<double>(gaps[gaps.size() / 2]);
@@ -543,7 +564,8 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
 }  // namespace
 
 Result<std::unique_ptr<GelloSource>> make_gello_source(const GelloOptions& options) {
-  if (options.dir.empty()) return make_error(StatusCode::kInvalidArgument, "ingest gello: no folder");
+  if (options.dir.empty())
+    return make_error(StatusCode::kInvalidArgument, "ingest gello: no folder");
   if (options.rate_hz && !(*options.rate_hz > 0 && std::isfinite(*options.rate_hz)))
     return make_error(StatusCode::kInvalidArgument, "--rate: must be a positive number of Hz");
   if (options.tolerance_ns < 0)

@@ -140,18 +140,19 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
       const std::string in_chunk =
           top ? "" : " in the chunk at byte " + std::to_string(chunk) + " (uncompressed)";
       if (bytes.size() - pos < 9)
-        return make_error(StatusCode::kCorrupt, where + "truncated: the file ends inside a record "
-                                                        "header at byte " +
+        return make_error(StatusCode::kCorrupt, where +
+                                                    "truncated: the file ends inside a record "
+                                                    "header at byte " +
                                                     std::to_string(at) + in_chunk + after());
       const uint8_t op = bytes[pos];
       uint64_t length = 0;
       std::memcpy(&length, bytes.data() + pos + 1, 8);
       if (length > bytes.size() - pos - 9)
-        return make_error(StatusCode::kCorrupt,
-                          where + "truncated: record " + hex(op) + " at byte " +
-                              std::to_string(at) + in_chunk + " says " + std::to_string(length) +
-                              " bytes, " + std::to_string(bytes.size() - pos - 9) + " remain" +
-                              after());
+        return make_error(StatusCode::kCorrupt, where + "truncated: record " + hex(op) +
+                                                    " at byte " + std::to_string(at) + in_chunk +
+                                                    " says " + std::to_string(length) + " bytes, " +
+                                                    std::to_string(bytes.size() - pos - 9) +
+                                                    " remain" + after());
       Cursor c{bytes.subspan(pos + 9, length)};
       const uint64_t content_at = pos + 9;
       pos += 9 + length;
@@ -193,17 +194,15 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
           m.publish_time_ns = c.get<uint64_t>();
           if (c.bad) return bad("Message");
           if (!channels_.count(m.channel))
-            return make_error(StatusCode::kCorrupt, where + "message #" +
-                                                        std::to_string(stats.messages) +
-                                                        " at byte " + std::to_string(at) +
-                                                        in_chunk + " uses channel " +
-                                                        std::to_string(m.channel) +
-                                                        ", which no Channel record defines");
+            return make_error(StatusCode::kCorrupt,
+                              where + "message #" + std::to_string(stats.messages) + " at byte " +
+                                  std::to_string(at) + in_chunk + " uses channel " +
+                                  std::to_string(m.channel) + ", which no Channel record defines");
           m.data = c.bytes.subspan(c.pos);
           if (m.data.size() > UINT32_MAX)
-            return make_error(StatusCode::kUnsupported,
-                              where + "message #" + std::to_string(stats.messages) +
-                                  " is larger than 4 GiB");
+            return make_error(
+                StatusCode::kUnsupported,
+                where + "message #" + std::to_string(stats.messages) + " is larger than 4 GiB");
           m.where = {chunk, top ? base + content_at + c.pos : content_at + c.pos,
                      static_cast<uint32_t>(m.data.size())};
           m.index = stats.messages++;
@@ -213,9 +212,9 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
         }
         case Op::kChunk: {
           if (!top)
-            return make_error(StatusCode::kCorrupt,
-                              where + "a Chunk record inside a chunk at byte " +
-                                  std::to_string(at));
+            return make_error(
+                StatusCode::kCorrupt,
+                where + "a Chunk record inside a chunk at byte " + std::to_string(at));
           c.get<uint64_t>();  // message start/end times: the messages carry their own
           c.get<uint64_t>();
           c.get<uint64_t>();  // uncompressed size: chunk_records checks it
@@ -223,8 +222,7 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
           c.str();
           if (c.bad) return bad("Chunk");
           auto inner = chunk_records(at);
-          if (!inner.ok())
-            return make_error(inner.status().code, inner.status().message + after());
+          if (!inner.ok()) return make_error(inner.status().code, inner.status().message + after());
           ++stats.chunks;
           PMP_RETURN_IF_ERROR(records(*inner, 0, at));
           break;
@@ -237,9 +235,8 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
           data_end_at = at;
           return OkStatus();
         case Op::kFooter:
-          return make_error(StatusCode::kCorrupt,
-                            where + "Footer at byte " + std::to_string(at) +
-                                " before any Data End record");
+          return make_error(StatusCode::kCorrupt, where + "Footer at byte " + std::to_string(at) +
+                                                      " before any Data End record");
         default:
           break;  // header, indexes, attachments, metadata, statistics: not needed to read
       }
@@ -261,8 +258,8 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
     stats.data_crc_checked = true;
   }
   // The footer and closing magic: their absence means the file was cut after Data End.
-  if (size_ < data_end_at + 13 + 8 + 29 ||
-      std::memcmp(data_ + size_ - 8, kMagic, 8) != 0 || data_[size_ - 8 - 29] != 0x02)
+  if (size_ < data_end_at + 13 + 8 + 29 || std::memcmp(data_ + size_ - 8, kMagic, 8) != 0 ||
+      data_[size_ - 8 - 29] != 0x02)
     return make_error(StatusCode::kCorrupt,
                       where + "truncated: no Footer and closing magic after the Data End record");
   uint64_t summary_start = 0;
@@ -282,8 +279,7 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
     return make_error(StatusCode::kCorrupt, where + "no Chunk record there");
   uint64_t length = 0;
   std::memcpy(&length, data_ + at + 1, 8);
-  if (length > size_ - at - 9)
-    return make_error(StatusCode::kCorrupt, where + "truncated");
+  if (length > size_ - at - 9) return make_error(StatusCode::kCorrupt, where + "truncated");
   Cursor c{std::span(data_ + at + 9, length)};
   c.get<uint64_t>();
   c.get<uint64_t>();
@@ -298,9 +294,9 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
                                                 " uncompressed bytes");
   // The least recently used of 4 buffers is reused (its allocation too, if large enough).
   if (cache_.size() < 4) cache_.emplace_back();
-  Cached& entry = *std::min_element(cache_.begin(), cache_.end(), [](const Cached& a, const Cached& b) {
-    return a.used < b.used;
-  });
+  Cached& entry =
+      *std::min_element(cache_.begin(), cache_.end(),
+                        [](const Cached& a, const Cached& b) { return a.used < b.used; });
   entry.offset = ~uint64_t{0};  // invalid until filled
   entry.used = ++clock_;
   if (entry.capacity < uncompressed_size) {
@@ -311,17 +307,15 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   uint8_t* out = entry.bytes.get();
   if (compression.empty()) {
     if (compressed.size() != uncompressed_size)
-      return make_error(StatusCode::kCorrupt, where + "uncompressed records of " +
-                                                  std::to_string(compressed.size()) +
-                                                  " bytes, the chunk says " +
-                                                  std::to_string(uncompressed_size));
+      return make_error(StatusCode::kCorrupt,
+                        where + "uncompressed records of " + std::to_string(compressed.size()) +
+                            " bytes, the chunk says " + std::to_string(uncompressed_size));
     if (uncompressed_size > 0) std::memcpy(out, compressed.data(), uncompressed_size);
   } else if (compression == "zstd") {
     const size_t got =
         ZSTD_decompress(out, uncompressed_size, compressed.data(), compressed.size());
     if (ZSTD_isError(got))
-      return make_error(StatusCode::kCorrupt,
-                        where + "zstd: " + ZSTD_getErrorName(got));
+      return make_error(StatusCode::kCorrupt, where + "zstd: " + ZSTD_getErrorName(got));
     if (got != uncompressed_size)
       return make_error(StatusCode::kCorrupt, where + "zstd gave " + std::to_string(got) +
                                                   " bytes, the chunk says " +
@@ -336,9 +330,9 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
     if (LZ4F_isError(ret))
       return make_error(StatusCode::kCorrupt, where + "lz4: " + LZ4F_getErrorName(ret));
     if (dst_size != uncompressed_size || ret != 0)
-      return make_error(StatusCode::kCorrupt,
-                        where + "lz4 frame gave " + std::to_string(dst_size) +
-                            " bytes, the chunk says " + std::to_string(uncompressed_size));
+      return make_error(StatusCode::kCorrupt, where + "lz4 frame gave " + std::to_string(dst_size) +
+                                                  " bytes, the chunk says " +
+                                                  std::to_string(uncompressed_size));
   } else {
     return make_error(StatusCode::kUnsupported,
                       where + "compression '" + compression + "' (pmp reads none, lz4, zstd)");
@@ -348,8 +342,9 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   if (crc != 0 && !verified_.count(at)) {
     const uint32_t actual = crc32_of(records);
     if (actual != crc)
-      return make_error(StatusCode::kCorrupt, where + "CRC mismatch of the uncompressed records "
-                                                      "(chunk says " +
+      return make_error(StatusCode::kCorrupt, where +
+                                                  "CRC mismatch of the uncompressed records "
+                                                  "(chunk says " +
                                                   std::to_string(crc) + ", the bytes give " +
                                                   std::to_string(actual) + ")");
   }

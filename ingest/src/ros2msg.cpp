@@ -34,7 +34,8 @@ const std::map<std::string, std::string>& builtin_fields() {
       {"geometry_msgs/Point", "float64 x\nfloat64 y\nfloat64 z\n"},
       {"geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n"},
       {"geometry_msgs/Quaternion", "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"},
-      {"geometry_msgs/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"},
+      {"geometry_msgs/Pose",
+       "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"},
       {"geometry_msgs/PoseStamped", "std_msgs/Header header\ngeometry_msgs/Pose pose\n"},
       {"geometry_msgs/Transform",
        "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"},
@@ -46,18 +47,20 @@ const std::map<std::string, std::string>& builtin_fields() {
 }
 
 std::string_view trim(std::string_view s) {
-  while (!s.empty() && (s.front() == ' ' || s.front() == '\t' || s.front() == '\r')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t' || s.front() == '\r'))
+    s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r'))
+    s.remove_suffix(1);
   return s;
 }
 
 bool primitive(std::string_view t, Prim& p) {
   static const std::map<std::string_view, Prim> m = {
-      {"bool", Prim::kBool},       {"byte", Prim::kByte},       {"char", Prim::kByte},
-      {"int8", Prim::kInt8},       {"uint8", Prim::kUint8},     {"int16", Prim::kInt16},
-      {"uint16", Prim::kUint16},   {"int32", Prim::kInt32},     {"uint32", Prim::kUint32},
-      {"int64", Prim::kInt64},     {"uint64", Prim::kUint64},   {"float32", Prim::kFloat32},
-      {"float64", Prim::kFloat64}, {"string", Prim::kString},   {"wstring", Prim::kWString},
+      {"bool", Prim::kBool},       {"byte", Prim::kByte},     {"char", Prim::kByte},
+      {"int8", Prim::kInt8},       {"uint8", Prim::kUint8},   {"int16", Prim::kInt16},
+      {"uint16", Prim::kUint16},   {"int32", Prim::kInt32},   {"uint32", Prim::kUint32},
+      {"int64", Prim::kInt64},     {"uint64", Prim::kUint64}, {"float32", Prim::kFloat32},
+      {"float64", Prim::kFloat64}, {"string", Prim::kString}, {"wstring", Prim::kWString},
       {"float", Prim::kFloat32},   {"double", Prim::kFloat64}};
   auto it = m.find(t);
   if (it == m.end()) return false;
@@ -107,9 +110,9 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
           continue;
         }
         if (t.substr(0, 4) == "IDL:")
-          return make_error(StatusCode::kUnsupported,
-                            origin + ": schema of " + type_name +
-                                " is ros2idl; pmp reads ros2msg definitions");
+          return make_error(
+              StatusCode::kUnsupported,
+              origin + ": schema of " + type_name + " is ros2idl; pmp reads ros2msg definitions");
         return make_error(StatusCode::kCorrupt, origin + ": schema of " + type_name +
                                                     ": expected 'MSG: pkg/Type' after a '===' "
                                                     "line, got '" +
@@ -133,9 +136,8 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
     else if (auto b = builtin_fields().find(name); b != builtin_fields().end())
       body = b->second;
     else
-      return make_error(StatusCode::kCorrupt, origin + ": schema of " + type_name +
-                                                  " uses type " + name +
-                                                  ", which it does not define");
+      return make_error(StatusCode::kCorrupt, origin + ": schema of " + type_name + " uses type " +
+                                                  name + ", which it does not define");
     auto type = std::make_unique<MsgType>();
     type->name = name;
     MsgType* raw = type.get();
@@ -160,8 +162,7 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
       std::string_view rest = trim(t.substr(sp));
       const size_t name_end = rest.find_first_of(" \t=");
       std::string_view fname = rest.substr(0, name_end);
-      if (name_end != std::string_view::npos &&
-          trim(rest.substr(name_end)).substr(0, 1) == "=")
+      if (name_end != std::string_view::npos && trim(rest.substr(name_end)).substr(0, 1) == "=")
         continue;  // a constant
       if (fname.empty()) return fail("no field name");
       FieldDef f;
@@ -172,7 +173,7 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
         std::string_view inside = ftype.substr(br + 1, close - br - 1);
         ftype = ftype.substr(0, br);
         f.array = inside.empty() || inside.substr(0, 2) == "<=" ? FieldDef::Array::kSequence
-                                                                 : FieldDef::Array::kFixed;
+                                                                : FieldDef::Array::kFixed;
         if (inside.substr(0, 2) == "<=") inside.remove_prefix(2);
         if (!inside.empty()) {
           try {
@@ -186,8 +187,10 @@ Result<std::shared_ptr<const Schema>> Schema::parse(const std::string& type_name
         ftype = ftype.substr(0, le);  // bounded string: the bound is not on the wire
       if (!primitive(ftype, f.prim)) {
         std::string ref = normalise_type(ftype);
-        if (ref == "Header") ref = "std_msgs/Header";
-        else if (ref.find('/') == std::string::npos) ref = package_of(name) + "/" + ref;
+        if (ref == "Header")
+          ref = "std_msgs/Header";
+        else if (ref.find('/') == std::string::npos)
+          ref = package_of(name) + "/" + ref;
         auto sub = resolve(ref, depth + 1);
         if (!sub.ok()) return sub.status();
         f.prim = Prim::kStruct;
@@ -218,11 +221,16 @@ const Value* Value::get(std::string_view name) const {
 
 double Value::number() const {
   switch (kind) {
-    case Kind::kBool: return b ? 1 : 0;
-    case Kind::kInt: return static_cast<double>(i);
-    case Kind::kUint: return static_cast<double>(u);
-    case Kind::kFloat: return f;
-    default: return 0;
+    case Kind::kBool:
+      return b ? 1 : 0;
+    case Kind::kInt:
+      return static_cast<double>(i);
+    case Kind::kUint:
+      return static_cast<double>(u);
+    case Kind::kFloat:
+      return f;
+    default:
+      return 0;
   }
 }
 
@@ -274,14 +282,22 @@ struct Decoder {
         return true;
       }
       case Prim::kByte:
-      case Prim::kUint8: return uint_of<uint8_t>(v);
-      case Prim::kInt8: return int_of<int8_t>(v);
-      case Prim::kInt16: return int_of<int16_t>(v);
-      case Prim::kUint16: return uint_of<uint16_t>(v);
-      case Prim::kInt32: return int_of<int32_t>(v);
-      case Prim::kUint32: return uint_of<uint32_t>(v);
-      case Prim::kInt64: return int_of<int64_t>(v);
-      case Prim::kUint64: return uint_of<uint64_t>(v);
+      case Prim::kUint8:
+        return uint_of<uint8_t>(v);
+      case Prim::kInt8:
+        return int_of<int8_t>(v);
+      case Prim::kInt16:
+        return int_of<int16_t>(v);
+      case Prim::kUint16:
+        return uint_of<uint16_t>(v);
+      case Prim::kInt32:
+        return int_of<int32_t>(v);
+      case Prim::kUint32:
+        return uint_of<uint32_t>(v);
+      case Prim::kInt64:
+        return int_of<int64_t>(v);
+      case Prim::kUint64:
+        return uint_of<uint64_t>(v);
       case Prim::kFloat32: {
         float x = 0;
         if (!read(x)) return false;
@@ -313,7 +329,8 @@ struct Decoder {
         pos += size_t{n} * 4;
         return true;
       }
-      case Prim::kStruct: return fail("internal: struct as primitive");
+      case Prim::kStruct:
+        return fail("internal: struct as primitive");
     }
     return fail("unknown type");
   }
@@ -400,8 +417,7 @@ Result<Value> decode_cdr(const Schema& schema, std::span<const uint8_t> data,
   d.swap = data[1] == 0;  // 0x00 0x00: CDR_BE
   Value v;
   if (!d.message(schema.root(), v, 0))
-    return make_error(StatusCode::kCorrupt,
-                      origin + ": " + schema.root().name + ": " + d.error);
+    return make_error(StatusCode::kCorrupt, origin + ": " + schema.root().name + ": " + d.error);
   return v;
 }
 

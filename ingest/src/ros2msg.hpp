@@ -96,8 +96,8 @@ struct Value {
   double f = 0;
   std::string s;
   std::span<const uint8_t> bytes;
-  std::vector<Value> items;             ///< array elements, or struct fields in schema order
-  const MsgType* type = nullptr;        ///< for kStruct: field names
+  std::vector<Value> items;       ///< array elements, or struct fields in schema order
+  const MsgType* type = nullptr;  ///< for kStruct: field names
 
   /// The struct field `name`, or nullptr (also for non-structs).
   const Value* get(std::string_view name) const;

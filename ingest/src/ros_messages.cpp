@@ -1,5 +1,6 @@
 #include "ros_messages.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <map>
@@ -31,7 +32,8 @@ std::string text_of(const Value& msg, std::string_view name) {
   return v && v->kind == Value::Kind::kString ? v->s : "";
 }
 
-Result<cv::Mat> imdecode_bytes(std::span<const uint8_t> bytes, int flags, const std::string& origin) {
+Result<cv::Mat> imdecode_bytes(std::span<const uint8_t> bytes, int flags,
+                               const std::string& origin) {
   if (bytes.empty()) return make_error(StatusCode::kCorrupt, origin + ": empty image data");
   if (bytes.size() > static_cast<size_t>(INT32_MAX))
     return make_error(StatusCode::kCorrupt, origin + ": image data larger than 2 GiB");
@@ -76,12 +78,12 @@ Result<Raw> raw_image(const Value& msg, size_t bytes_per_pixel, const std::strin
     return make_error(StatusCode::kCorrupt, origin + ": image size " + std::to_string(r.width) +
                                                 "x" + std::to_string(r.height));
   if (r.step < static_cast<size_t>(r.width) * bytes_per_pixel)
-    return make_error(StatusCode::kCorrupt,
-                      origin + ": step " + std::to_string(r.step) + " is less than width " +
-                          std::to_string(r.width) + " x " + std::to_string(bytes_per_pixel) +
-                          " bytes (encoding " + r.encoding + ")");
-  if (r.data.size() < r.step * static_cast<size_t>(r.height - 1) +
-                          static_cast<size_t>(r.width) * bytes_per_pixel)
+    return make_error(StatusCode::kCorrupt, origin + ": step " + std::to_string(r.step) +
+                                                " is less than width " + std::to_string(r.width) +
+                                                " x " + std::to_string(bytes_per_pixel) +
+                                                " bytes (encoding " + r.encoding + ")");
+  if (r.data.size() <
+      r.step * static_cast<size_t>(r.height - 1) + static_cast<size_t>(r.width) * bytes_per_pixel)
     return make_error(StatusCode::kCorrupt, origin + ": data holds " +
                                                 std::to_string(r.data.size()) + " bytes, " +
                                                 std::to_string(r.height) + " rows of step " +
@@ -162,15 +164,14 @@ Result<cv::Mat> colour_image(const Value& msg, const std::string& origin) {
     else if (m->type() == CV_8UC1)
       cv::cvtColor(*m, rgb, cv::COLOR_GRAY2RGB);
     else
-      return make_error(StatusCode::kUnsupported, origin + ": compressed image '" + format +
-                                                      "' decodes to " +
-                                                      std::to_string(m->channels()) +
-                                                      " channels of a non-8-bit type");
+      return make_error(StatusCode::kUnsupported,
+                        origin + ": compressed image '" + format + "' decodes to " +
+                            std::to_string(m->channels()) + " channels of a non-8-bit type");
     return rgb;
   }
   const std::string enc = text_of(msg, "encoding");
   static const std::map<std::string, std::pair<size_t, int>> kinds = {
-      {"rgb8", {3, CV_8UC3}},  {"bgr8", {3, CV_8UC3}}, {"8UC3", {3, CV_8UC3}},
+      {"rgb8", {3, CV_8UC3}},  {"bgr8", {3, CV_8UC3}},  {"8UC3", {3, CV_8UC3}},
       {"rgba8", {4, CV_8UC4}}, {"bgra8", {4, CV_8UC4}}, {"8UC4", {4, CV_8UC4}},
       {"mono8", {1, CV_8UC1}}, {"8UC1", {1, CV_8UC1}}};
   auto kind = kinds.find(enc);
@@ -206,9 +207,9 @@ Result<cv::Mat> depth_image(const Value& msg, double depth_scale, const std::str
     static const uint8_t kPng[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
     if (compressed_depth) {
       if (format.find("rvl") != std::string::npos)
-        return make_error(StatusCode::kUnsupported,
-                          origin + ": compressedDepth RVL ('" + format + "'); pmp reads the PNG "
-                                                                        "variant");
+        return make_error(StatusCode::kUnsupported, origin + ": compressedDepth RVL ('" + format +
+                                                        "'); pmp reads the PNG "
+                                                        "variant");
       // A 12-byte ConfigHeader (int32 format, float depthQuantA, depthQuantB) precedes the PNG.
       if (bytes.size() >= 20 && std::memcmp(bytes.data() + 12, kPng, 8) == 0) {
         std::memcpy(&quant_a, bytes.data() + 4, 4);
@@ -222,9 +223,8 @@ Result<cv::Mat> depth_image(const Value& msg, double depth_scale, const std::str
     auto m = imdecode_bytes(bytes, cv::IMREAD_UNCHANGED, origin);
     if (!m.ok()) return m.status();
     if (m->type() != CV_16UC1)
-      return make_error(StatusCode::kUnsupported,
-                        origin + ": compressed depth '" + format +
-                            "' does not decode to one 16-bit channel");
+      return make_error(StatusCode::kUnsupported, origin + ": compressed depth '" + format +
+                                                      "' does not decode to one 16-bit channel");
     if (compressed_depth && format.rfind("32FC1", 0) == 0) {
       // Quantised inverse depth: depth = A / (v - B), 0 = no measurement.
       cv::Mat out(m->rows, m->cols, CV_32FC1);
@@ -270,9 +270,9 @@ Result<cv::Mat> depth_image(const Value& msg, double depth_scale, const std::str
     }
     return f;
   }
-  return make_error(StatusCode::kUnsupported,
-                    origin + ": depth encoding '" + enc + "' (pmp reads 16UC1, mono16, 32FC1, "
-                                                          "PNG and compressedDepth)");
+  return make_error(StatusCode::kUnsupported, origin + ": depth encoding '" + enc +
+                                                  "' (pmp reads 16UC1, mono16, 32FC1, "
+                                                  "PNG and compressedDepth)");
 }
 
 Result<CameraParams> camera_info(const Value& msg, const std::string& origin) {
@@ -296,8 +296,8 @@ Result<CameraParams> camera_info(const Value& msg, const std::string& origin) {
   const std::string model = text_of(msg, "distortion_model");
   if (d)
     for (const auto& c : d->items) p.distortion.push_back(c.number());
-  const bool any = std::any_of(p.distortion.begin(), p.distortion.end(),
-                               [](double c) { return c != 0; });
+  const bool any =
+      std::any_of(p.distortion.begin(), p.distortion.end(), [](double c) { return c != 0; });
   if (!any) {
     p.distortion.clear();
     p.distortion_model = "none";
@@ -347,7 +347,8 @@ Result<std::vector<double>> joint_values(const Value& msg, const std::vector<std
                                          const std::string& field, const std::string& origin) {
   const Value* names = msg.get("name");
   const Value* values = msg.get(field);
-  if (!names || !values) return missing(origin, "name/" + field + " (not a sensor_msgs/JointState?)");
+  if (!names || !values)
+    return missing(origin, "name/" + field + " (not a sensor_msgs/JointState?)");
   if (values->items.size() != names->items.size())
     return make_error(StatusCode::kInvalidArgument,
                       origin + ": " + std::to_string(names->items.size()) + " names but " +

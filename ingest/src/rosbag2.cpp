@@ -39,8 +39,13 @@ nlohmann::json BagListing::to_json() const {
                  {"bytes", x.bytes},
                  {"decodable", x.decodable},
                  {"note", x.note}});
-  return {{"bag", path},     {"storage", storage}, {"files", files},        {"bytes", bytes},
-          {"messages", messages}, {"seconds", seconds}, {"read_mb_per_s", seconds > 0 ? double(bytes) / 1e6 / seconds : 0.0},
+  return {{"bag", path},
+          {"storage", storage},
+          {"files", files},
+          {"bytes", bytes},
+          {"messages", messages},
+          {"seconds", seconds},
+          {"read_mb_per_s", seconds > 0 ? double(bytes) / 1e6 / seconds : 0.0},
           {"topics", t}};
 }
 
@@ -65,8 +70,9 @@ Result<std::vector<fs::path>> find_bags(const fs::path& input) {
   std::sort(out.begin(), out.end());
   if (out.empty())
     return make_error(StatusCode::kNotFound,
-                      input.string() + ": neither a bag (metadata.yaml, .mcap, .db3) nor a "
-                                       "folder of bags");
+                      input.string() +
+                          ": neither a bag (metadata.yaml, .mcap, .db3) nor a "
+                          "folder of bags");
   return out;
 }
 
@@ -227,9 +233,9 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     std::set<std::string> keys;
     for (const auto& e : out)
       if (!keys.insert(e.key).second)
-        return make_error(StatusCode::kInvalidArgument,
-                          options_.input.string() + ": two bags give the episode name '" + e.key +
-                              "'");
+        return make_error(
+            StatusCode::kInvalidArgument,
+            options_.input.string() + ": two bags give the episode name '" + e.key + "'");
     if (out.empty())
       return make_error(StatusCode::kNotFound,
                         options_.input.string() + ": no episode (the marker or gap cut left none)");
@@ -252,9 +258,9 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
       const auto& cm = map_.cameras[c];
       const auto& cd = data->cameras[c];
       if (cd.color.empty())
-        return make_error(StatusCode::kInvalidArgument,
-                          first_.origin + ": topic " + cm.color + " (camera '" + cm.name +
-                              "') has no messages in the episode");
+        return make_error(StatusCode::kInvalidArgument, first_.origin + ": topic " + cm.color +
+                                                            " (camera '" + cm.name +
+                                                            "') has no messages in the episode");
       auto bytes = (*bag)->read(cd.color.front().ref);
       if (!bytes.ok()) return bytes.status();
       const std::string origin = message_origin(**bag, cm.color, cd.color.front().index);
@@ -280,7 +286,8 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
                          .attrs = {{"unit", "m"}, {"topic", cm.depth}}});
       specs.push_back({.name = "extrinsics/" + cm.name, .dtype = DType::kFloat32, .shape = {4, 4}});
     }
-    auto width = [](const std::vector<std::string>& j, const std::optional<rosbag2::JointTopic>& g) {
+    auto width = [](const std::vector<std::string>& j,
+                    const std::optional<rosbag2::JointTopic>& g) {
       return static_cast<int64_t>(j.size() + (g ? g->joints.size() : 0));
     };
     specs.push_back({.name = "actions",
@@ -339,13 +346,13 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     for (const auto& t : bag.topics())
       if (t.name == topic) {
         if (!t.schema)
-          return make_error(StatusCode::kUnsupported,
-                            origin + " (" + (t.type.empty() ? "no schema" : t.type) +
-                                "): cannot decode: " + t.schema_error);
+          return make_error(StatusCode::kUnsupported, origin + " (" +
+                                                          (t.type.empty() ? "no schema" : t.type) +
+                                                          "): cannot decode: " + t.schema_error);
         if (t.encoding != "cdr" && !t.encoding.empty())
-          return make_error(StatusCode::kUnsupported,
-                            bag.path().string() + ": topic " + topic + ": message encoding '" +
-                                t.encoding + "' (pmp decodes cdr)");
+          return make_error(StatusCode::kUnsupported, bag.path().string() + ": topic " + topic +
+                                                          ": message encoding '" + t.encoding +
+                                                          "' (pmp decodes cdr)");
         return ros2::decode_cdr(*t.schema, data, origin);
       }
     return make_error(StatusCode::kNotFound, bag.path().string() + ": no topic " + topic);
@@ -407,8 +414,8 @@ Result<std::vector<std::pair<int64_t, int64_t>>> Rosbag2SourceImpl::cut_bag(cons
   if (!map_.marker_topic.empty()) {
     for (size_t i = 0; i < markers.size(); ++i)
       if (markers[i].second)
-        base.push_back({markers[i].first,
-                        i + 1 < markers.size() ? markers[i + 1].first : INT64_MAX});
+        base.push_back(
+            {markers[i].first, i + 1 < markers.size() ? markers[i + 1].first : INT64_MAX});
     if (markers.empty())
       return make_error(StatusCode::kInvalidArgument,
                         path.string() + ": no message on the marker topic " + map_.marker_topic +
@@ -436,8 +443,19 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
   Collected data;
   data.cameras.resize(map_.cameras.size());
   // Topic name -> what it feeds.
-  enum class Role { kLeader, kFollower, kLeaderGripper, kFollowerGripper, kEe, kTf, kTfStatic,
-                    kLanguage, kColor, kDepth, kInfo };
+  enum class Role {
+    kLeader,
+    kFollower,
+    kLeaderGripper,
+    kFollowerGripper,
+    kEe,
+    kTf,
+    kTfStatic,
+    kLanguage,
+    kColor,
+    kDepth,
+    kInfo
+  };
   std::map<std::string, std::vector<std::pair<Role, size_t>>> roles;
   std::map<std::string, std::string> role_key;  // topic -> the map key naming it, for errors
   auto add = [&](const std::string& topic, Role r, size_t i, const std::string& key) {
@@ -447,7 +465,8 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
   };
   add(map_.leader.topic, Role::kLeader, 0, "leader.topic");
   add(map_.follower.topic, Role::kFollower, 0, "follower.topic");
-  if (map_.leader_gripper) add(map_.leader_gripper->topic, Role::kLeaderGripper, 0, "leader_gripper.topic");
+  if (map_.leader_gripper)
+    add(map_.leader_gripper->topic, Role::kLeaderGripper, 0, "leader_gripper.topic");
   if (map_.follower_gripper)
     add(map_.follower_gripper->topic, Role::kFollowerGripper, 0, "follower_gripper.topic");
   add(map_.ee_pose_topic, Role::kEe, 0, "ee_pose.topic");
@@ -503,15 +522,19 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     for (const auto& [role, i] : r->second) {
       switch (role) {
         case Role::kLeader:
-          if (in_cut) PMP_RETURN_IF_ERROR(joints(*v, map_.leader, &data.leader_names, data.leader, t, origin));
+          if (in_cut)
+            PMP_RETURN_IF_ERROR(
+                joints(*v, map_.leader, &data.leader_names, data.leader, t, origin));
           break;
         case Role::kFollower:
           if (in_cut)
-            PMP_RETURN_IF_ERROR(joints(*v, map_.follower, &data.follower_names, data.follower, t, origin));
+            PMP_RETURN_IF_ERROR(
+                joints(*v, map_.follower, &data.follower_names, data.follower, t, origin));
           break;
         case Role::kLeaderGripper:
           if (in_cut)
-            PMP_RETURN_IF_ERROR(joints(*v, *map_.leader_gripper, nullptr, data.leader_gripper, t, origin));
+            PMP_RETURN_IF_ERROR(
+                joints(*v, *map_.leader_gripper, nullptr, data.leader_gripper, t, origin));
           break;
         case Role::kFollowerGripper:
           if (in_cut)
@@ -611,8 +634,8 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     std::string list;
     for (const auto& t : bag.topics()) list += (list.empty() ? "" : ", ") + t.name;
     return make_error(StatusCode::kNotFound, bag.path().string() + ": topic " + topic + " (" +
-                                                 map_.where(key) + ") is not in the bag (it has: " +
-                                                 list + ")");
+                                                 map_.where(key) +
+                                                 ") is not in the bag (it has: " + list + ")");
   }
   for (auto& [child, e] : data.tf) {
     std::vector<int64_t> t;
@@ -691,8 +714,7 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
   aligned::Episode ep;
   ep.origin = origin;
   auto signal = [&](Samples& s, const std::string& stream, const std::string& topic,
-                    const std::string& latency_name, double map_latency,
-                    size_t columns) -> Status {
+                    const std::string& latency_name, double map_latency, size_t columns) -> Status {
     if (s.t_ns.empty())
       return make_error(StatusCode::kInvalidArgument,
                         origin + ": topic " + topic + " has no messages in the episode");
@@ -700,7 +722,8 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     if (repeated > 0)
       report.warnings.push_back("topic " + topic + ": " + std::to_string(repeated) +
                                 " messages with a repeated time left out");
-    const int64_t shift = static_cast<int64_t>(std::llround(latency(latency_name, map_latency) * 1e9));
+    const int64_t shift =
+        static_cast<int64_t>(std::llround(latency(latency_name, map_latency) * 1e9));
     aligned::Signal sig{stream, cut.bag.string() + ": topic " + topic, {}};
     sig.signal.channels = columns;
     for (size_t k = 0; k < s.t_ns.size(); ++k) {
@@ -754,9 +777,9 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     const auto& cm = map_.cameras[c];
     CameraData& cd = data.cameras[c];
     if (cd.color.empty())
-      return make_error(StatusCode::kInvalidArgument,
-                        origin + ": topic " + cm.color + " (camera '" + cm.name +
-                            "') has no messages in the episode");
+      return make_error(StatusCode::kInvalidArgument, origin + ": topic " + cm.color +
+                                                          " (camera '" + cm.name +
+                                                          "') has no messages in the episode");
     std::stable_sort(cd.color.begin(), cd.color.end(),
                      [](const FrameRef& a, const FrameRef& b) { return a.t_ns < b.t_ns; });
     std::stable_sort(cd.depth.begin(), cd.depth.end(),
@@ -822,7 +845,8 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
       std::vector<size_t> keep;
       std::vector<int64_t> dt_unique;
       for (size_t i = 0; i < dt.size(); ++i)
-        if (dt_unique.empty() || dt[i] != dt_unique.back()) keep.push_back(i), dt_unique.push_back(dt[i]);
+        if (dt_unique.empty() || dt[i] != dt_unique.back())
+          keep.push_back(i), dt_unique.push_back(dt[i]);
       auto choices = align::match_frames(dt_unique, ct, align::FrameMatch::kNearest);
       double max_ms = 0, sum_ms = 0;
       for (size_t i = 0; i < choices.size(); ++i) {
@@ -871,8 +895,8 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                               map_.where("cameras." + cm.name + ".frame"));
       auto probe = lookup(*tf, map_.world_frame, frame, cam.t_ns.front());
       if (!probe.ok())
-        return make_error(StatusCode::kInvalidArgument, origin + ": camera '" + cm.name +
-                                                            "': " + probe.status().message);
+        return make_error(StatusCode::kInvalidArgument,
+                          origin + ": camera '" + cm.name + "': " + probe.status().message);
       // Moving edges on the chain bound the window: no pose is extrapolated past its samples.
       for (std::string f = frame; tf->count(f);) {
         const Edge& e = tf->at(f);
@@ -916,8 +940,8 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
       if (dimage->cols != w || dimage->rows != h)
         return make_error(StatusCode::kInvalidArgument,
                           dwhere + ": depth is " + std::to_string(dimage->cols) + "x" +
-                              std::to_string(dimage->rows) + ", colour " + std::to_string(w) +
-                              "x" + std::to_string(h) +
+                              std::to_string(dimage->rows) + ", colour " + std::to_string(w) + "x" +
+                              std::to_string(h) +
                               " (record depth registered to colour, e.g. aligned_depth_to_color)");
       d = *dimage;
       undistort->depth(d);
@@ -949,8 +973,8 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
       if (!segments.empty() && segments.back().start >= start) segments.pop_back();  // superseded
       if (start >= static_cast<int64_t>(steps.size())) break;
       if (!segments.empty()) segments.back().end = start;
-      segments.push_back({start, static_cast<int64_t>(steps.size()), data.language[i].second,
-                          map_.task, {}});
+      segments.push_back(
+          {start, static_cast<int64_t>(steps.size()), data.language[i].second, map_.task, {}});
     }
     std::erase_if(segments, [](const auto& s) { return s.text.empty() || s.end <= s.start; });
   }
@@ -971,7 +995,9 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                              {"alignment", alignment}};
   if (cut.start != INT64_MIN) metadata["cut_log_time_ns"] = {cut.start, cut.end};
   out.set_metadata(metadata);
-  report.details = {{"alignment", alignment}, {"steps", steps.size()}, {"time", time_},
+  report.details = {{"alignment", alignment},
+                    {"steps", steps.size()},
+                    {"time", time_},
                     {"storage", bag->storage()}};
   std::lock_guard lock(totals_mutex_);
   aligned::add_totals(ep, *result, totals_);
@@ -1036,7 +1062,8 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
                       std::to_string(static_cast<int>(v->get("height")->number())) + " " +
                       v->get("encoding")->s + ", frame_id '" + rosmsg::frame_id(*v) + "'";
         } else if (rosmsg::is_compressed(*v)) {
-          info.note = "format '" + v->get("format")->s + "', frame_id '" + rosmsg::frame_id(*v) + "'";
+          info.note =
+              "format '" + v->get("format")->s + "', frame_id '" + rosmsg::frame_id(*v) + "'";
         } else if (v->get("k") && v->get("distortion_model")) {
           info.note = "camera info " + std::to_string(static_cast<int>(v->get("width")->number())) +
                       "x" + std::to_string(static_cast<int>(v->get("height")->number())) + " " +
@@ -1067,7 +1094,8 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
     }
     for (auto& t : topics)
       if (t.messages > 1 && t.last_ns > t.first_ns)
-        t.rate_hz = static_cast<double>(t.messages - 1) * 1e9 / static_cast<double>(t.last_ns - t.first_ns);
+        t.rate_hz =
+            static_cast<double>(t.messages - 1) * 1e9 / static_cast<double>(t.last_ns - t.first_ns);
     std::sort(topics.begin(), topics.end(),
               [](const BagTopicInfo& a, const BagTopicInfo& b) { return a.name < b.name; });
     listing.topics = std::move(topics);

@@ -2,6 +2,8 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <algorithm>
+#include <cctype>
 #include <set>
 
 namespace pmp::ingest::rosbag2 {
@@ -80,17 +82,18 @@ Result<Map> read_map(const std::filesystem::path& file) {
     if (!r.error.ok()) return r.error;
     return map;
   };
-  if (!r.check_keys(root, "",
-                    {"robot", "task", "language", "time", "rate_hz", "reference", "tolerance_ms",
-                     "frame_match", "world_frame", "tf_topic", "tf_static_topic", "leader",
-                     "follower", "leader_gripper", "follower_gripper", "ee_pose", "cameras",
-                     "episodes"}))
+  if (!r.check_keys(
+          root, "",
+          {"robot", "task", "language", "time", "rate_hz", "reference", "tolerance_ms",
+           "frame_match", "world_frame", "tf_topic", "tf_static_topic", "leader", "follower",
+           "leader_gripper", "follower_gripper", "ee_pose", "cameras", "episodes"}))
     return done();
   r.get(root, "robot", "", map.robot);
   r.get(root, "task", "", map.task);
   r.get(root, "time", "", map.time);
   if (root["rate_hz"]) map.rate_hz = 0, r.get(root, "rate_hz", "", *map.rate_hz);
-  if (root["tolerance_ms"]) map.tolerance_ms = 0, r.get(root, "tolerance_ms", "", *map.tolerance_ms);
+  if (root["tolerance_ms"])
+    map.tolerance_ms = 0, r.get(root, "tolerance_ms", "", *map.tolerance_ms);
   if (root["reference"]) map.reference = "", r.get(root, "reference", "", *map.reference);
   if (root["frame_match"]) map.frame_match = "", r.get(root, "frame_match", "", *map.frame_match);
   r.get(root, "world_frame", "", map.world_frame);
@@ -144,11 +147,13 @@ Result<Map> read_map(const std::filesystem::path& file) {
         r.get(n, "frame", at, c.frame);
         r.latency(n, at, c.latency_s);
         r.get(n, "depth_scale", at, c.depth_scale);
-        if (c.color.empty()) r.fail(at + ".color", "is required (an Image or CompressedImage topic)");
+        if (c.color.empty())
+          r.fail(at + ".color", "is required (an Image or CompressedImage topic)");
         if (!(c.depth_scale > 0)) r.fail(at + ".depth_scale", "must be > 0");
-        const bool plain = !c.name.empty() && std::all_of(c.name.begin(), c.name.end(), [](char ch) {
-          return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
-        });
+        const bool plain =
+            !c.name.empty() && std::all_of(c.name.begin(), c.name.end(), [](char ch) {
+              return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+            });
         if (!plain) r.fail(at, "camera names are letters, digits, '_' and '-'");
         map.cameras.push_back(c);
       }

@@ -25,7 +25,7 @@ struct CameraMap {
   std::string color, depth, info;  ///< topics; depth and info optional
   std::string frame;               ///< TF frame of the camera; "": the images' header.frame_id
   double latency_s = 0;
-  double depth_scale = 0.001;      ///< metres per unit of 16-bit depth
+  double depth_scale = 0.001;  ///< metres per unit of 16-bit depth
 };
 
 struct Map {

@@ -143,7 +143,12 @@ TEST(GelloIngestTest, PickleThatWouldRunCodeIsRefusedWithItsFile) {
   make_gello(tmp / "ep", "--steps 3");
   // A pickle calling os.system: protocol 2, GLOBAL 'os system', a string, TUPLE1, REDUCE.
   const fs::path evil = tmp / "ep" / "2024-01-05T10:22:33.175000.pkl";
-  std::ofstream(evil, std::ios::binary) << std::string("\x80\x02" "cos\nsystem\n" "X\x04\x00\x00\x00true" "\x85R.", 26);
+  std::ofstream(evil, std::ios::binary) << std::string(
+      "\x80\x02"
+      "cos\nsystem\n"
+      "X\x04\x00\x00\x00true"
+      "\x85R.",
+      26);
   GelloOptions o;
   o.dir = tmp / "ep";
   o.cameras_file = write_cameras(tmp / "cams.json");

@@ -102,23 +102,20 @@ inline bool write_mcap(Scenario s, const std::filesystem::path& out, const McapL
   s.json["chunk_size"] = layout.chunk_size;
   const auto file = scratch / "scenario.json";
   std::ofstream(file) << s.json.dump();
-  return run_writer("node " + quote((node_dir / "write_mcap.js").string()) + " " +
-                        quote(file.string()),
-                    scratch);
+  return run_writer(
+      "node " + quote((node_dir / "write_mcap.js").string()) + " " + quote(file.string()), scratch);
 }
 
 /// Writes `s` as a rosbag2 SQLite bag folder `bag` (metadata.yaml + <name>_0.db3).
 inline bool write_sqlite(const Scenario& s, const std::filesystem::path& bag,
-                         const std::filesystem::path& scratch, bool big_endian,
-                         bool definitions) {
+                         const std::filesystem::path& scratch, bool big_endian, bool definitions) {
   const auto file = scratch / "scenario.json";
   std::ofstream(file) << s.json.dump();
-  return run_writer("/usr/bin/python3 " +
-                        quote((fixtures_dir() / "ros2" / "write_sqlite_bag.py").string()) + " " +
-                        quote(file.string()) + " " + quote(bag.string()) +
-                        (big_endian ? " --big-endian" : "") +
-                        (definitions ? "" : " --no-definitions"),
-                    scratch);
+  return run_writer(
+      "/usr/bin/python3 " + quote((fixtures_dir() / "ros2" / "write_sqlite_bag.py").string()) +
+          " " + quote(file.string()) + " " + quote(bag.string()) +
+          (big_endian ? " --big-endian" : "") + (definitions ? "" : " --no-definitions"),
+      scratch);
 }
 
 }  // namespace pmp::testing::ros2

@@ -50,10 +50,11 @@ json quat_json(const Pose& p) {
   return {{"w", q[0]}, {"x", q[1]}, {"y", q[2]}, {"z", q[3]}};
 }
 json transform_json(int64_t t, const std::string& parent, const std::string& child, const Pose& p) {
-  return {{"header", testing::ros2::header(t, parent)},
-          {"child_frame_id", child},
-          {"transform",
-           {{"translation", {{"x", p[3]}, {"y", p[7]}, {"z", p[11]}}}, {"rotation", quat_json(p)}}}};
+  return {
+      {"header", testing::ros2::header(t, parent)},
+      {"child_frame_id", child},
+      {"transform",
+       {{"translation", {{"x", p[3]}, {"y", p[7]}, {"z", p[11]}}}, {"rotation", quat_json(p)}}}};
 }
 
 /// Depth (metres along the optical axis) of the plane z = 0 seen by a camera at `pose`.
@@ -90,7 +91,8 @@ json camera_info(int64_t t, const std::string& frame) {
           {"p", {kFx, 0, kCx, 0, 0, kFy, kCy, 0, 0, 0, 1, 0}},
           {"binning_x", 0},
           {"binning_y", 0},
-          {"roi", {{"x_offset", 0}, {"y_offset", 0}, {"height", 0}, {"width", 0}, {"do_rectify", false}}}};
+          {"roi",
+           {{"x_offset", 0}, {"y_offset", 0}, {"height", 0}, {"width", 0}, {"do_rectify", false}}}};
 }
 
 /// Leader joints j1..j3 and gripper "trigger", follower j1..j3 + "finger", `samples` at 100 Hz.
@@ -102,7 +104,8 @@ void add_arms(Scenario& s, int samples, int64_t t0, bool custom) {
   for (int i = 0; i < samples; ++i) {
     const int64_t t = t0 + i * 10 * kMs;
     std::vector<double> lp, fp;
-    for (int j = 0; j < 3; ++j) lp.push_back(leader_value(j, i)), fp.push_back(follower_value(j, i));
+    for (int j = 0; j < 3; ++j)
+      lp.push_back(leader_value(j, i)), fp.push_back(follower_value(j, i));
     s.message("/leader/joint_states", t + kLogDelay,
               {{"header", testing::ros2::header(t, "")},
                {"name", {"j1", "j2", "j3"}},
@@ -136,8 +139,8 @@ void add_arms(Scenario& s, int samples, int64_t t0, bool custom) {
 struct RigOptions {
   bool custom_follower = true;  ///< follower as pmp_test_msgs/ArmState (decoded from its schema)
   int64_t start = kT0;
-  int frames = 21;  ///< at 20 fps
-  int drop_wrist_frame = -1;  ///< a wrist frame the camera never delivered
+  int frames = 21;             ///< at 20 fps
+  int drop_wrist_frame = -1;   ///< a wrist frame the camera never delivered
   bool distort_scene = false;  ///< scene CameraInfo with k1 = 0.1 (images are still pinhole)
   bool ee_pose = false;        ///< also /ee_pose (PoseStamped of ee_link) at 100 Hz
 };
@@ -157,8 +160,9 @@ Scenario rig(const RigOptions& o = {}) {
   s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
   const int64_t t0 = o.start;
   s.message("/tf_static", t0,
-            {{"transforms", {transform_json(t0, "ee_link", "wrist_optical", ee_to_wrist()),
-                             transform_json(t0, "base_link", "scene_optical", scene_pose())}}});
+            {{"transforms",
+              {transform_json(t0, "ee_link", "wrist_optical", ee_to_wrist()),
+               transform_json(t0, "base_link", "scene_optical", scene_pose())}}});
   s.message("/instruction", t0 + kMs, {{"data", "pick the cup"}});
   s.message("/instruction", t0 + 500 * kMs + kLogDelay, {{"data", "place the cup"}});
   s.message("/diagnostics_blob", t0 + 2 * kMs, {{"data", "opaque"}});
@@ -175,13 +179,14 @@ Scenario rig(const RigOptions& o = {}) {
                                 {"orientation", quat_json(p)}};
                   }()}});
     s.message("/tf", t + kLogDelay,
-              {{"transforms", {transform_json(t, "base_link", "ee_link",
-                                              ee_pose(double(t - t0) * 1e-9))}}});
+              {{"transforms",
+                {transform_json(t, "base_link", "ee_link", ee_pose(double(t - t0) * 1e-9))}}});
   }
   for (int f = 0; f < o.frames; ++f) {
     const int64_t t = t0 + f * 50 * kMs;
     const Pose wrist = multiply(ee_pose(double(t - t0) * 1e-9), ee_to_wrist());
-    std::vector<uint8_t> rgb(kW * kH * 3), bgr(kW * kH * 3), depth16(kW * kH * 2), depth32(kW * kH * 4);
+    std::vector<uint8_t> rgb(kW * kH * 3), bgr(kW * kH * 3), depth16(kW * kH * 2),
+        depth32(kW * kH * 4);
     for (int v = 0; v < kH; ++v)
       for (int u = 0; u < kW; ++u) {
         for (int c = 0; c < 3; ++c) {
@@ -365,18 +370,18 @@ class McapLayoutTest : public ::testing::TestWithParam<testing::ros2::McapLayout
 TEST_P(McapLayoutTest, EveryChunkingCompressionAndSummaryReadsTheSame) {
   testing::TempDir tmp;
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", GetParam(), tmp.path()));
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)),
-                        tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   expect_rig_dataset(tmp / "ds");
 }
 
-INSTANTIATE_TEST_SUITE_P(
-    Layouts, McapLayoutTest,
-    ::testing::Values(testing::ros2::McapLayout{false, "", true, 0},
-                      testing::ros2::McapLayout{true, "", false, 4096},
-                      testing::ros2::McapLayout{true, "lz4", true, 8192},
-                      testing::ros2::McapLayout{true, "zstd", false, 1 << 20}));
+INSTANTIATE_TEST_SUITE_P(Layouts, McapLayoutTest,
+                         ::testing::Values(testing::ros2::McapLayout{false, "", true, 0},
+                                           testing::ros2::McapLayout{true, "", false, 4096},
+                                           testing::ros2::McapLayout{true, "lz4", true, 8192},
+                                           testing::ros2::McapLayout{true, "zstd", false,
+                                                                     1 << 20}));
 
 TEST(Rosbag2IngestTest, ReferenceCameraAndLatencyMoveTheSteps) {
   testing::TempDir tmp;
@@ -384,7 +389,8 @@ TEST(Rosbag2IngestTest, ReferenceCameraAndLatencyMoveTheSteps) {
   std::string map = kRigMap;
   map.replace(map.find("rate_hz: 20"), 11, "reference: wrist");
   map.replace(map.find("depth_scale: 0.001}"), 19, "depth_scale: 0.001, latency_ms: 10}");
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   ASSERT_TRUE(ds.ok());
@@ -424,7 +430,8 @@ TEST(Rosbag2IngestTest, CameraInfoDistortionIsUndone) {
   RigOptions o;
   o.distort_scene = true;
   ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   auto ds = Dataset::open(tmp / "ds");
   ASSERT_TRUE(ds.ok());
@@ -441,8 +448,9 @@ TEST(Rosbag2IngestTest, HandEyeWithAPoseStampedTopicGivesTheTfChainsPoses) {
   ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
   std::ofstream(tmp / "cams.json") << R"({"cameras": {"wrist": {
       "hand_eye": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, -0.05], [0, 0, 0, 1]]}}})";
-  auto opts = options_for(tmp / "rig.mcap",
-                          write_text(tmp / "map.yaml", std::string(kRigMap) + "ee_pose: {topic: /ee_pose}\n"));
+  auto opts = options_for(
+      tmp / "rig.mcap",
+      write_text(tmp / "map.yaml", std::string(kRigMap) + "ee_pose: {topic: /ee_pose}\n"));
   opts.cameras_file = tmp / "cams.json";
   auto summary = ingest(opts, tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
@@ -457,14 +465,16 @@ TEST(Rosbag2IngestTest, BagFolderOfSeveralFilesReadsInMetadataOrder) {
   second.json["messages"] = json::array();
   for (const auto& m : all.json["messages"])
     (std::stoll(m["log_time"].get<std::string>()) < kT0 + 500 * kMs ? first : second)
-        .json["messages"].push_back(m);
+        .json["messages"]
+        .push_back(m);
   fs::create_directories(tmp / "split");
   ASSERT_TRUE(testing::ros2::write_mcap(first, tmp / "split" / "split_0.mcap", {}, tmp.path()));
   ASSERT_TRUE(testing::ros2::write_mcap(second, tmp / "split" / "split_1.mcap", {}, tmp.path()));
   write_text(tmp / "split" / "metadata.yaml",
              "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n"
              "  relative_file_paths:\n    - split_0.mcap\n    - split_1.mcap\n");
-  auto summary = ingest(options_for(tmp / "split", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "split", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   expect_rig_dataset(tmp / "ds");
   auto ds = Dataset::open(tmp / "ds");
@@ -481,7 +491,9 @@ json compressed_msg(int64_t t, const std::string& format, const std::vector<uint
 
 /// Depth in metres of pixel (u, v) of frame f in the encodings scenario: 0.4 to 1.3 m, with a
 /// hole (0) at (0, 0).
-double test_depth(int u, int v, int f) { return (u == 0 && v == 0) ? 0 : 0.4 + 0.02 * u + 0.01 * v + 0.01 * f; }
+double test_depth(int u, int v, int f) {
+  return (u == 0 && v == 0) ? 0 : 0.4 + 0.02 * u + 0.01 * v + 0.01 * f;
+}
 
 TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
   testing::TempDir tmp;
@@ -496,19 +508,24 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
                                  {"c_rgba8", "rgba8", "32FC1"}, {"c_mono8", "mono8", "cd16"},
                                  {"c_jpeg", "jpeg", "cd32"},    {"c_png", "png", "png16"}};
   json cameras_file = {{"cameras", json::object()}};
-  std::string map = "rate_hz: 20\nleader: {topic: /leader/joint_states}\nfollower: {topic: "
-                    "/follower/arm_state, joints: [j1, j2, j3]}\ncameras:\n";
+  std::string map =
+      "rate_hz: 20\nleader: {topic: /leader/joint_states}\nfollower: {topic: "
+      "/follower/arm_state, joints: [j1, j2, j3]}\ncameras:\n";
   for (const auto& c : cams) {
     const std::string n = c.name;
     const bool compressed = std::string(c.colour) == "jpeg" || std::string(c.colour) == "png";
-    s.channel("/" + n + "/color", compressed ? "sensor_msgs/msg/CompressedImage" : "sensor_msgs/msg/Image");
+    s.channel("/" + n + "/color",
+              compressed ? "sensor_msgs/msg/CompressedImage" : "sensor_msgs/msg/Image");
     const std::string d = c.depth;
-    s.channel("/" + n + "/depth",
-              d.rfind("cd", 0) == 0 || d == "png16" ? "sensor_msgs/msg/CompressedImage" : "sensor_msgs/msg/Image");
+    s.channel("/" + n + "/depth", d.rfind("cd", 0) == 0 || d == "png16"
+                                      ? "sensor_msgs/msg/CompressedImage"
+                                      : "sensor_msgs/msg/Image");
     map += "  " + n + ": {color: /" + n + "/color, depth: /" + n + "/depth}\n";
-    cameras_file["cameras"][n] = {{"width", kW}, {"height", kH},
-                                  {"K", {{kFx, 0, kCx}, {0, kFy, kCy}, {0, 0, 1}}},
-                                  {"camera_to_world", {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 1}, {0, 0, 0, 1}}}};
+    cameras_file["cameras"][n] = {
+        {"width", kW},
+        {"height", kH},
+        {"K", {{kFx, 0, kCx}, {0, kFy, kCy}, {0, 0, 1}}},
+        {"camera_to_world", {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 1}, {0, 0, 0, 1}}}};
   }
   for (int f = 0; f < 5; ++f) {
     const int64_t t = kT0 + f * 50 * kMs;
@@ -528,7 +545,8 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
         cv::Mat bgr;
         cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
         cv::imencode(enc == "jpeg" ? ".jpg" : ".png", bgr, bytes, {cv::IMWRITE_JPEG_QUALITY, 98});
-        s.message("/" + n + "/color", t, compressed_msg(t, "rgb8; " + enc + " compressed bgr8", bytes));
+        s.message("/" + n + "/color", t,
+                  compressed_msg(t, "rgb8; " + enc + " compressed bgr8", bytes));
       } else {
         bytes.assign(m.data, m.data + m.total() * m.elemSize());
         s.message("/" + n + "/color", t, image_msg(t, "cam", enc, int(m.elemSize()), bytes));
@@ -571,8 +589,10 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
         std::memcpy(db.data() + 4, &qa, 4);
         std::memcpy(db.data() + 8, &qb, 4);
         db.insert(db.end(), encoded.begin(), encoded.end());
-        s.message("/" + n + "/depth", t,
-                  compressed_msg(t, std::string(d == "cd32" ? "32FC1" : "16UC1") + "; compressedDepth png", db));
+        s.message(
+            "/" + n + "/depth", t,
+            compressed_msg(
+                t, std::string(d == "cd32" ? "32FC1" : "16UC1") + "; compressedDepth png", db));
       }
     }
   }
@@ -599,7 +619,9 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
           for (int ch = 0; ch < 3; ++ch) {
             double expect = colour(u, v, ch, f);
             if (enc == "mono8") {  // grey, the same in every channel
-              cv::Mat one(1, 1, CV_8UC3, cv::Scalar(colour(u, v, 0, f), colour(u, v, 1, f), colour(u, v, 2, f))), g;
+              cv::Mat one(1, 1, CV_8UC3,
+                          cv::Scalar(colour(u, v, 0, f), colour(u, v, 1, f), colour(u, v, 2, f))),
+                  g;
               cv::cvtColor(one, g, cv::COLOR_RGB2GRAY);
               expect = g.at<uint8_t>(0, 0);
             }
@@ -619,7 +641,8 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
 TEST(Rosbag2IngestTest, SqliteBagWithDefinitionsReadsLikeTheMcapOne) {
   testing::TempDir tmp;
   ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "rig", tmp.path(), false, true));
-  auto summary = ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   expect_rig_dataset(tmp / "ds");
   auto ds = Dataset::open(tmp / "ds");
@@ -631,7 +654,8 @@ TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
   RigOptions o;
   o.custom_follower = false;  // a custom type needs the definition the bag lacks
   ASSERT_TRUE(testing::ros2::write_sqlite(rig(o), tmp / "rig", tmp.path(), true, false));
-  auto summary = ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   expect_rig_dataset(tmp / "ds");
 }
@@ -640,28 +664,34 @@ TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
 
 TEST(Rosbag2ErrorTest, TruncatedBagSaysWhereItEnds) {
   testing::TempDir tmp;
-  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "zstd", true, 8192}, tmp.path()));
+  ASSERT_TRUE(
+      testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "zstd", true, 8192}, tmp.path()));
   fs::resize_file(tmp / "rig.mcap", fs::file_size(tmp / "rig.mcap") * 6 / 10);
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_FALSE(summary.ok());
   EXPECT_NE(summary.status().message.find((tmp / "rig.mcap").string()), std::string::npos)
       << summary.status().message;
-  EXPECT_NE(summary.status().message.find("truncated"), std::string::npos) << summary.status().message;
+  EXPECT_NE(summary.status().message.find("truncated"), std::string::npos)
+      << summary.status().message;
   EXPECT_NE(summary.status().message.find("after message #"), std::string::npos);
   expect_nothing_written(tmp / "ds");
 }
 
 TEST(Rosbag2ErrorTest, ChunkWithABadCrcIsRejected) {
   testing::TempDir tmp;
-  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "", true, 8192}, tmp.path()));
+  ASSERT_TRUE(
+      testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {true, "", true, 8192}, tmp.path()));
   std::string bytes = testing::read_all(tmp / "rig.mcap");
   const size_t at = bytes.rfind("place the cup");  // inside an uncompressed chunk
   ASSERT_NE(at, std::string::npos);
   bytes[at] = 'P';
   std::ofstream(tmp / "rig.mcap", std::ios::binary) << bytes;
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_FALSE(summary.ok());
-  EXPECT_NE(summary.status().message.find("CRC mismatch"), std::string::npos) << summary.status().message;
+  EXPECT_NE(summary.status().message.find("CRC mismatch"), std::string::npos)
+      << summary.status().message;
   EXPECT_NE(summary.status().message.find("rig.mcap: chunk at byte"), std::string::npos);
   expect_nothing_written(tmp / "ds");
 }
@@ -671,7 +701,8 @@ TEST(Rosbag2ErrorTest, MappedTopicOfAnUnknownTypeWithoutDefinitionNamesIt) {
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
   std::string map = kRigMap;
   map += "ee_pose: {topic: /diagnostics_blob}\n";
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
   ASSERT_FALSE(summary.ok());
   const std::string& m = summary.status().message;
   // MCAP: a channel without schema has no type name either.
@@ -684,7 +715,8 @@ TEST(Rosbag2ErrorTest, MappedTopicOfAnUnknownTypeWithoutDefinitionNamesIt) {
 TEST(Rosbag2ErrorTest, UnmappedTopicOfAnUnknownTypeIsIgnored) {
   testing::TempDir tmp;  // the rig carries /diagnostics_blob without a definition
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   EXPECT_TRUE(summary.ok()) << summary.status().message;
 }
 
@@ -693,7 +725,8 @@ TEST(Rosbag2ErrorTest, MissingTopicNamedInTheMapNamesTheMapKey) {
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
   std::string map = kRigMap;
   map.replace(map.find("/wrist/depth"), 12, "/wrist/aligned_depth");
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
   ASSERT_FALSE(summary.ok());
   const std::string& m = summary.status().message;
   EXPECT_NE(m.find("topic /wrist/aligned_depth"), std::string::npos) << m;
@@ -710,10 +743,18 @@ TEST(Rosbag2ErrorTest, CorruptMessageNamesBagTopicIndexAndField) {
   for (auto& m : s.json["messages"])
     if (m["topic"] == "/leader/joint_states" && seen++ == 7) {
       m.erase("msg");
-      m["raw_hex"] = "00010000" "01000000" "02000000" "0100000000" "000000" "03000000" "0300000031";
+      m["raw_hex"] =
+          "00010000"
+          "01000000"
+          "02000000"
+          "0100000000"
+          "000000"
+          "03000000"
+          "0300000031";
     }
   ASSERT_TRUE(testing::ros2::write_mcap(s, tmp / "rig.mcap", {}, tmp.path()));
-  auto summary = ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
   ASSERT_FALSE(summary.ok());
   const std::string& m = summary.status().message;
   EXPECT_NE(m.find((tmp / "rig.mcap").string() + ": topic /leader/joint_states message #7"),
@@ -744,7 +785,8 @@ testing::Outcome pmp_run(const testing::TempDir& tmp, const std::string& args) {
 TEST(Rosbag2CliTest, ListShowsTopicsTypesCountsRatesAndWhatTheyHold) {
   testing::TempDir tmp;
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
-  auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list");
+  auto r =
+      pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list");
   ASSERT_EQ(r.rc, 0) << r.err;
   EXPECT_NE(r.out.find("/wrist/color"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("sensor_msgs/msg/Image"), std::string::npos);
@@ -752,7 +794,8 @@ TEST(Rosbag2CliTest, ListShowsTopicsTypesCountsRatesAndWhatTheyHold) {
   EXPECT_NE(r.out.find("joints: j1, j2, j3, finger"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("base_link->ee_link"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("[no definition]"), std::string::npos) << r.out;
-  auto j = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list --json");
+  auto j = pmp_run(
+      tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --list --json");
   ASSERT_EQ(j.rc, 0) << j.err;
   const auto listing = json::parse(j.out);
   ASSERT_EQ(listing.size(), 1u);
@@ -805,7 +848,8 @@ TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
   s.message("/episode", kT0, {{"data", "start"}});
   s.message("/episode", kT0 + 500 * kMs, {{"data", "start"}});
   ASSERT_TRUE(testing::ros2::write_mcap(s, tmp / "marked.mcap", {}, tmp.path()));
-  const auto map = write_text(tmp / "map.yaml", std::string(kRigMap) + "episodes: {marker: /episode}\n");
+  const auto map =
+      write_text(tmp / "map.yaml", std::string(kRigMap) + "episodes: {marker: /episode}\n");
   auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "marked.mcap").string()) + " " +
                             testing::quote((tmp / "ds").string()) + " --map " +
                             testing::quote(map.string()) + " --json");
@@ -825,7 +869,8 @@ TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
   const Scenario second = rig(later);
   for (const auto& m : second.json["messages"]) gap.json["messages"].push_back(m);
   ASSERT_TRUE(testing::ros2::write_mcap(gap, tmp / "gap.mcap", {}, tmp.path()));
-  const auto gap_map = write_text(tmp / "gap.yaml", std::string(kRigMap) + "episodes: {gap_s: 1.0}\n");
+  const auto gap_map =
+      write_text(tmp / "gap.yaml", std::string(kRigMap) + "episodes: {gap_s: 1.0}\n");
   auto g = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "gap.mcap").string()) + " " +
                             testing::quote((tmp / "gap_ds").string()) + " --map " +
                             testing::quote(gap_map.string()));
@@ -853,7 +898,8 @@ TEST(Ros2MsgTest, CustomSchemaWithNestedFixedAndBoundedFieldsDecodes) {
   const std::string type = "pmp_test_msgs/msg/ArmState";
   auto schema = ros2::Schema::parse(type, testing::ros2::definitions().at(type), "test");
   ASSERT_TRUE(schema.ok()) << schema.status().message;
-  // Little-endian CDR by hand: header, mode, label, tool_offset[3], name[], position[], flags, extra.
+  // Little-endian CDR by hand: header, mode, label, tool_offset[3], name[], position[], flags,
+  // extra.
   std::string b = std::string("\x00\x01\x00\x00", 4);
   auto put = [&](const void* p, size_t n, size_t align) {
     while ((b.size() - 4) % align) b += '\0';
@@ -892,10 +938,12 @@ TEST(Ros2MsgTest, CustomSchemaWithNestedFixedAndBoundedFieldsDecodes) {
   EXPECT_EQ(v->get("extra")->get("pair")->items[1].number(), -0.5);
   EXPECT_EQ(v->get("header")->get("stamp")->get("sec")->number(), 5);
   // One byte short: an error naming the field.
-  auto cut = ros2::decode_cdr(**schema, {reinterpret_cast<const uint8_t*>(b.data()), b.size() - 1}, "bag: topic /x message #3");
+  auto cut = ros2::decode_cdr(**schema, {reinterpret_cast<const uint8_t*>(b.data()), b.size() - 1},
+                              "bag: topic /x message #3");
   ASSERT_FALSE(cut.ok());
   EXPECT_NE(cut.status().message.find("bag: topic /x message #3"), std::string::npos);
-  EXPECT_NE(cut.status().message.find("field 'extra.pair'"), std::string::npos) << cut.status().message;
+  EXPECT_NE(cut.status().message.find("field 'extra.pair'"), std::string::npos)
+      << cut.status().message;
 }
 
 }  // namespace

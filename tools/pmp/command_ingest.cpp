@@ -195,8 +195,9 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
 }
 
 void register_ingest(CLI::App& app) {
-  auto* ingest = app.add_subcommand(
-      "ingest", "Convert raw demonstrations (teleop logs, ROS 2 bags, GELLO, ALOHA, CALVIN, robomimic) to a dataset");
+  auto* ingest = app.add_subcommand("ingest",
+                                    "Convert raw demonstrations (teleop logs, ROS 2 bags, GELLO, "
+                                    "ALOHA, CALVIN, robomimic) to a dataset");
   ingest->require_subcommand(0, 1);
   // register_ingest_<source> calls go here, one per source.
   register_ingest_calvin(ingest);

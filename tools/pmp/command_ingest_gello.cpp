@@ -54,7 +54,8 @@ void register_ingest_gello(CLI::App* ingest) {
     options.quaternion_order = a->quaternion;
     options.depth_scale = a->depth_scale;
     if (!a->align.latency.empty())
-      throw UsageError("ingest gello: --latency does not apply (every key of a step shares its time)");
+      throw UsageError(
+          "ingest gello: --latency does not apply (every key of a step shares its time)");
     if (!a->common.rgb_codec.empty())
       options.rgb_codec = *formats::codec_from_name(a->common.rgb_codec);
     auto source = check(ingest::make_gello_source(options));

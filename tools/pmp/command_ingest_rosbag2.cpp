@@ -29,8 +29,8 @@ void print_bag_listing(const ingest::BagListing& b) {
   std::printf("  %-40s %-36s %8s %9s %s\n", "topic", "type", "messages", "rate Hz", "");
   for (const auto& t : b.topics)
     std::printf("  %-40s %-36s %8lld %9.2f %s%s\n", t.name.c_str(), t.type.c_str(),
-                static_cast<long long>(t.messages), t.rate_hz, t.decodable ? "" : "[no definition] ",
-                t.note.c_str());
+                static_cast<long long>(t.messages), t.rate_hz,
+                t.decodable ? "" : "[no definition] ", t.note.c_str());
 }
 
 }  // namespace

@@ -51,7 +51,8 @@ void register_ingest_teleop(CLI::App* ingest) {
     options.rate_hz = a->align.rate.value_or(30);
     options.reference_camera = a->align.reference;
     options.latest_frame = a->align.frame_match == "latest";
-    options.tolerance_ns = static_cast<int64_t>(std::llround(a->align.tolerance_ms.value_or(50) * 1e6));
+    options.tolerance_ns =
+        static_cast<int64_t>(std::llround(a->align.tolerance_ms.value_or(50) * 1e6));
     options.keep_violations = a->align.keep_violations;
     options.latency_s = check(ingest::parse_named_seconds(a->align.latency, "--latency"));
     options.clock_offset_s = check(ingest::parse_named_seconds(a->clock_offset, "--clock-offset"));

@@ -29,11 +29,11 @@ struct Rosbag2Options {
   /// camera_to_world / hand_eye override TF.
   std::filesystem::path cameras_file;
   // Overrides of the map's alignment settings (unset: the map's, else the defaults).
-  std::optional<double> rate_hz;                 ///< control rate, Hz
-  std::optional<std::string> reference_camera;   ///< one step per frame of this camera
-  std::optional<bool> latest_frame;              ///< latest-before frame matching
-  std::optional<int64_t> tolerance_ns;           ///< largest |step - frame time|, ns
-  std::optional<std::string> time_source;        ///< "header" or "log"
+  std::optional<double> rate_hz;                ///< control rate, Hz
+  std::optional<std::string> reference_camera;  ///< one step per frame of this camera
+  std::optional<bool> latest_frame;             ///< latest-before frame matching
+  std::optional<int64_t> tolerance_ns;          ///< largest |step - frame time|, ns
+  std::optional<std::string> time_source;       ///< "header" or "log"
   bool keep_violations = false;
   /// Stream (camera, "leader", "follower", "leader_gripper", "follower_gripper", "ee_pose")
   /// -> capture latency in seconds, replacing the map's.
