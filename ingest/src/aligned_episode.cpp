@@ -217,12 +217,12 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
   return result;
 }
 
-void add_totals(const Episode& episode, const Aligned& aligned,
-                std::map<std::string, TeleopCameraTotals>& totals) {
+void Totals::add(const Episode& episode, const Aligned& aligned) {
   const auto steps = static_cast<int64_t>(aligned.steps.size());
+  std::lock_guard lock(mutex_);
   for (size_t c = 0; c < episode.cameras.size(); ++c) {
     const CameraFacts& f = aligned.cameras[c];
-    auto& total = totals[episode.cameras[c].name];
+    auto& total = totals_[episode.cameras[c].name];
     total.steps += steps;
     total.dropped += f.timeline.dropped;
     total.duplicated += f.timeline.duplicated;
@@ -230,6 +230,40 @@ void add_totals(const Episode& episode, const Aligned& aligned,
     total.sum_error_ms += f.stats.mean_ms * static_cast<double>(steps);
     total.max_error_ms = std::max(total.max_error_ms, f.stats.max_ms);
   }
+}
+
+std::map<std::string, TeleopCameraTotals> Totals::get() const {
+  std::lock_guard lock(mutex_);
+  return totals_;
+}
+
+void add_camera_streams(std::vector<formats::StreamSpec>& specs, const std::string& name, int width,
+                        int height, bool depth, formats::Codec codec, const nlohmann::json& attrs,
+                        const nlohmann::json& depth_attrs) {
+  formats::StreamSpec rgb{
+      .name = "rgb/" + name, .dtype = formats::DType::kUInt8, .shape = {height, width, 3}};
+  rgb.codec = codec;
+  rgb.attrs = attrs;
+  specs.push_back(rgb);
+  if (depth) {
+    nlohmann::json d = {{"unit", "m"}};
+    d.update(depth_attrs);
+    specs.push_back({.name = "depth/" + name,
+                     .dtype = formats::DType::kFloat32,
+                     .shape = {height, width},
+                     .filter = formats::Filter::kShuffle,
+                     .attrs = d});
+  }
+  specs.push_back(
+      {.name = "extrinsics/" + name, .dtype = formats::DType::kFloat32, .shape = {4, 4}});
+}
+
+formats::StreamSpec timestamp_stream() {
+  return {.name = "timestamp",
+          .dtype = formats::DType::kInt64,
+          .shape = {},
+          .filter = formats::Filter::kDelta,
+          .attrs = {{"unit", "ns"}}};
 }
 
 }  // namespace pmp::ingest::aligned

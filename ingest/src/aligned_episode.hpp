@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
@@ -87,9 +88,29 @@ struct Aligned {
 pmp::Result<Aligned> align_episode(const Episode& episode, const Options& options,
                                    formats::EpisodeWriter& out);
 
-/// Adds an episode's facts to per-camera totals (for the command's summary).
-void add_totals(const Episode& episode, const Aligned& aligned,
-                std::map<std::string, TeleopCameraTotals>& totals);
+/// Per-camera alignment totals over the episodes of a run, added to by concurrent convert()s.
+class Totals {
+ public:
+  /// Adds an episode's facts.
+  void add(const Episode& episode, const Aligned& aligned);
+  /// Camera name -> totals so far.
+  std::map<std::string, TeleopCameraTotals> get() const;
+
+ private:
+  mutable std::mutex mutex_;
+  std::map<std::string, TeleopCameraTotals> totals_;
+};
+
+/// Appends a camera's stream declarations: rgb/<name> uint8 [height, width, 3] in `codec`,
+/// with depth depth/<name> float32 [height, width] metres, and extrinsics/<name> float32
+/// [4, 4]; `attrs` (e.g. the source topic) go to rgb, `depth_attrs` to depth.
+void add_camera_streams(std::vector<formats::StreamSpec>& specs, const std::string& name, int width,
+                        int height, bool depth, formats::Codec codec,
+                        const nlohmann::json& attrs = nlohmann::json::object(),
+                        const nlohmann::json& depth_attrs = nlohmann::json::object());
+
+/// The `timestamp` stream: int64 nanoseconds per step, delta-filtered.
+formats::StreamSpec timestamp_stream();
 
 /// Attributes of the alignment options, for a source's attrs().
 nlohmann::json options_json(const Options& options);

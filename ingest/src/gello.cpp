@@ -314,29 +314,14 @@ class GelloSourceImpl final : public GelloSource {
       return make_error(StatusCode::kInvalidArgument, "--reference " + align_.reference_camera +
                                                           ": no such camera in " + file.string());
     std::vector<StreamSpec> specs;
-    for (const auto& c : layout_.cameras) {
-      StreamSpec rgb{
-          .name = "rgb/" + c.name, .dtype = DType::kUInt8, .shape = {c.height, c.width, 3}};
-      rgb.codec = options_.rgb_codec;
-      specs.push_back(rgb);
-      if (c.depth)
-        specs.push_back({.name = "depth/" + c.name,
-                         .dtype = DType::kFloat32,
-                         .shape = {c.height, c.width},
-                         .filter = formats::Filter::kShuffle,
-                         .attrs = {{"unit", "m"}}});
-      specs.push_back({.name = "extrinsics/" + c.name, .dtype = DType::kFloat32, .shape = {4, 4}});
-    }
+    for (const auto& c : layout_.cameras)
+      aligned::add_camera_streams(specs, c.name, c.width, c.height, c.depth, options_.rgb_codec);
     for (const auto& s : layout_.signals)
       specs.push_back({.name = s.stream,
                        .dtype = DType::kFloat32,
                        .shape = {static_cast<int64_t>(s.channels)},
                        .attrs = {{"key", s.key}}});
-    specs.push_back({.name = "timestamp",
-                     .dtype = DType::kInt64,
-                     .shape = {},
-                     .filter = formats::Filter::kDelta,
-                     .attrs = {{"unit", "ns"}}});
+    specs.push_back(aligned::timestamp_stream());
     return specs;
   }
 
@@ -356,10 +341,7 @@ class GelloSourceImpl final : public GelloSource {
 
   Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
 
-  std::map<std::string, TeleopCameraTotals> totals() const override {
-    std::lock_guard lock(totals_mutex_);
-    return totals_;
-  }
+  std::map<std::string, TeleopCameraTotals> totals() const override { return totals_.get(); }
 
  private:
   struct Layout {
@@ -380,8 +362,7 @@ class GelloSourceImpl final : public GelloSource {
   CameraFile cameras_;
   SourceEpisode first_;
   std::set<std::string> skipped_keys_;
-  mutable std::mutex totals_mutex_;
-  std::map<std::string, TeleopCameraTotals> totals_;
+  aligned::Totals totals_;
 };
 
 Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
@@ -556,8 +537,7 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
                     {"end_ns", result->steps.back()},
                     {"alignment", result->alignment}});
   report.details = {{"alignment", result->alignment}, {"steps", result->steps.size()}};
-  std::lock_guard lock(totals_mutex_);
-  aligned::add_totals(ep, *result, totals_);
+  totals_.add(ep, *result);
   return report;
 }
 

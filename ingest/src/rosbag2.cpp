@@ -12,6 +12,7 @@
 #include <opencv2/imgproc.hpp>
 #include <set>
 #include <string_view>
+#include <tuple>
 
 #include "aligned_episode.hpp"
 #include "bag.hpp"
@@ -273,18 +274,9 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     std::vector<StreamSpec> specs;
     for (size_t c = 0; c < map_.cameras.size(); ++c) {
       const auto& cm = map_.cameras[c];
-      const int w = layout_.sizes[c].width, h = layout_.sizes[c].height;
-      StreamSpec rgb{.name = "rgb/" + cm.name, .dtype = DType::kUInt8, .shape = {h, w, 3}};
-      rgb.codec = options_.rgb_codec;
-      rgb.attrs = {{"topic", cm.color}};
-      specs.push_back(rgb);
-      if (!cm.depth.empty())
-        specs.push_back({.name = "depth/" + cm.name,
-                         .dtype = DType::kFloat32,
-                         .shape = {h, w},
-                         .filter = formats::Filter::kShuffle,
-                         .attrs = {{"unit", "m"}, {"topic", cm.depth}}});
-      specs.push_back({.name = "extrinsics/" + cm.name, .dtype = DType::kFloat32, .shape = {4, 4}});
+      aligned::add_camera_streams(specs, cm.name, layout_.sizes[c].width, layout_.sizes[c].height,
+                                  !cm.depth.empty(), options_.rgb_codec, {{"topic", cm.color}},
+                                  {{"topic", cm.depth}});
     }
     auto width = [](const std::vector<std::string>& j,
                     const std::optional<rosbag2::JointTopic>& g) {
@@ -298,11 +290,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
                      .dtype = DType::kFloat32,
                      .shape = {width(layout_.follower, map_.follower_gripper)},
                      .attrs = {{"topic", map_.follower.topic}}});
-    specs.push_back({.name = "timestamp",
-                     .dtype = DType::kInt64,
-                     .shape = {},
-                     .filter = formats::Filter::kDelta,
-                     .attrs = {{"unit", "ns"}}});
+    specs.push_back(aligned::timestamp_stream());
     // The first episode's scan is kept for its convert().
     std::lock_guard lock(probe_mutex_);
     probe_key_ = first_.key;
@@ -325,10 +313,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
 
   Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
 
-  std::map<std::string, TeleopCameraTotals> totals() const override {
-    std::lock_guard lock(totals_mutex_);
-    return totals_;
-  }
+  std::map<std::string, TeleopCameraTotals> totals() const override { return totals_.get(); }
 
  private:
   double latency(const std::string& stream, double from_map) const {
@@ -380,8 +365,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   std::string probe_key_;
   std::unique_ptr<bag::Bag> probe_bag_;
   std::optional<Collected> probe_;
-  mutable std::mutex totals_mutex_;
-  std::map<std::string, TeleopCameraTotals> totals_;
+  aligned::Totals totals_;
 };
 
 Result<std::vector<std::pair<int64_t, int64_t>>> Rosbag2SourceImpl::cut_bag(const fs::path& path) {
@@ -735,17 +719,14 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     ep.signals.push_back(std::move(sig));
     return OkStatus();
   };
-  if (data.leader_names.size() && map_.leader.joints.empty() && data.leader_names != layout_.leader)
-    return make_error(StatusCode::kInvalidArgument,
-                      origin + ": topic " + map_.leader.topic +
-                          ": joint names differ from the first episode's (list them in " +
-                          map_.where("leader.joints") + ")");
-  if (data.follower_names.size() && map_.follower.joints.empty() &&
-      data.follower_names != layout_.follower)
-    return make_error(StatusCode::kInvalidArgument,
-                      origin + ": topic " + map_.follower.topic +
-                          ": joint names differ from the first episode's (list them in " +
-                          map_.where("follower.joints") + ")");
+  for (const auto& [names, jt, first, key] :
+       {std::tuple{&data.leader_names, &map_.leader, &layout_.leader, "leader.joints"},
+        std::tuple{&data.follower_names, &map_.follower, &layout_.follower, "follower.joints"}})
+    if (!names->empty() && jt->joints.empty() && *names != *first)
+      return make_error(StatusCode::kInvalidArgument,
+                        origin + ": topic " + jt->topic +
+                            ": joint names differ from the first episode's (list them in " +
+                            map_.where(key) + ")");
   PMP_RETURN_IF_ERROR(signal(data.leader, "actions", map_.leader.topic, "leader",
                              map_.leader.latency_s, layout_.leader.size()));
   if (map_.leader_gripper)
@@ -999,8 +980,7 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                     {"steps", steps.size()},
                     {"time", time_},
                     {"storage", bag->storage()}};
-  std::lock_guard lock(totals_mutex_);
-  aligned::add_totals(ep, *result, totals_);
+  totals_.add(ep, *result);
   return report;
 }
 

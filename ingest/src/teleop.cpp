@@ -292,21 +292,9 @@ class TeleopSourceImpl final : public TeleopSource {
                               "ee_pose, streams/*.csv)");
     known_streams_ = known;
 
-    const nlohmann::json none = nlohmann::json::object();
     std::vector<StreamSpec> specs;
-    for (const auto& c : layout_.cameras) {
-      StreamSpec rgb{
-          .name = "rgb/" + c.name, .dtype = DType::kUInt8, .shape = {c.height, c.width, 3}};
-      rgb.codec = options_.rgb_codec;
-      specs.push_back(rgb);
-      if (c.depth)
-        specs.push_back({.name = "depth/" + c.name,
-                         .dtype = DType::kFloat32,
-                         .shape = {c.height, c.width},
-                         .filter = formats::Filter::kShuffle,
-                         .attrs = {{"unit", "m"}}});
-      specs.push_back({.name = "extrinsics/" + c.name, .dtype = DType::kFloat32, .shape = {4, 4}});
-    }
+    for (const auto& c : layout_.cameras)
+      aligned::add_camera_streams(specs, c.name, c.width, c.height, c.depth, options_.rgb_codec);
     const int64_t actions =
         static_cast<int64_t>(layout_.joint_names.size() + layout_.gripper_columns_leader.size());
     const int64_t state =
@@ -319,11 +307,7 @@ class TeleopSourceImpl final : public TeleopSource {
            .dtype = DType::kFloat32,
            .shape = {static_cast<int64_t>(x.columns.size())},
            .attrs = {{"columns", x.columns}, {"source", "streams/" + x.name + ".csv"}}});
-    specs.push_back({.name = "timestamp",
-                     .dtype = DType::kInt64,
-                     .shape = {},
-                     .filter = formats::Filter::kDelta,
-                     .attrs = {{"unit", "ns"}}});
+    specs.push_back(aligned::timestamp_stream());
     return specs;
   }
 
@@ -338,10 +322,7 @@ class TeleopSourceImpl final : public TeleopSource {
 
   Result<EpisodeReport> convert(const SourceEpisode& episode, formats::EpisodeWriter& out) override;
 
-  std::map<std::string, TeleopCameraTotals> totals() const override {
-    std::lock_guard lock(totals_mutex_);
-    return totals_;
-  }
+  std::map<std::string, TeleopCameraTotals> totals() const override { return totals_.get(); }
 
  private:
   nlohmann::json override_for(const std::string& camera) const {
@@ -355,8 +336,7 @@ class TeleopSourceImpl final : public TeleopSource {
   SourceEpisode first_;
   Layout layout_;
   std::set<std::string> known_streams_;
-  mutable std::mutex totals_mutex_;
-  std::map<std::string, TeleopCameraTotals> totals_;
+  aligned::Totals totals_;
 };
 
 Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
@@ -548,8 +528,7 @@ Result<EpisodeReport> TeleopSourceImpl::convert(const SourceEpisode& episode,
   out.set_metadata(metadata);
   report.details = {{"alignment", alignment}, {"steps", steps.size()}};
 
-  std::lock_guard lock(totals_mutex_);
-  aligned::add_totals(episode_in, *result, totals_);
+  totals_.add(episode_in, *result);
   return report;
 }
 

@@ -9,6 +9,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "ingest_test_support.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
@@ -39,21 +40,10 @@ fs::path write_cameras(const fs::path& file) {
 }
 
 pmp::Result<IngestSummary> ingest(const GelloOptions& o, const fs::path& out) {
-  auto source = make_gello_source(o);
-  if (!source.ok()) return source.status();
-  IngestOptions io;
-  io.threads = 1;
-  return run_ingest(**source, out, io);
+  return testing::run_source(make_gello_source(o), out, 1);
 }
 
-template <class T>
-std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string& stream) {
-  auto a = ds.read_array(episode, stream);
-  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
-  if (!a.ok()) return {};
-  auto s = a->as<T>();
-  return {s.begin(), s.end()};
-}
+using testing::read_stream;
 
 TEST(GelloTimeTest, FileNamesAreIsoTimesOrNanoseconds) {
   EXPECT_EQ(gello_time_from_name("1970-01-01T00:00:01.5"), 1'500'000'000);
@@ -158,7 +148,9 @@ TEST(GelloIngestTest, PickleThatWouldRunCodeIsRefusedWithItsFile) {
       << summary.status().message;
   EXPECT_NE(summary.status().message.find("os"), std::string::npos);
   auto ds = Dataset::open(tmp / "ds");
-  if (ds.ok()) EXPECT_EQ((*ds)->episodes().size(), 0u);
+  if (ds.ok()) {
+    EXPECT_EQ((*ds)->episodes().size(), 0u);
+  }
 }
 
 TEST(GelloCliTest, CommandWritesTheDatasetAndAJsonSummary) {

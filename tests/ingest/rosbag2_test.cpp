@@ -9,6 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "ingest_test_support.hpp"
 #include "mcap_reader.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "pmp/ingest/pose.hpp"
@@ -230,13 +231,8 @@ fs::path write_text(const fs::path& file, const std::string& text) {
   return file;
 }
 
-pmp::Result<IngestSummary> ingest(Rosbag2Options o, const fs::path& out, bool skip_bad = false) {
-  auto source = make_rosbag2_source(o);
-  if (!source.ok()) return source.status();
-  IngestOptions io;
-  io.threads = 2;
-  io.skip_bad = skip_bad;
-  return run_ingest(**source, out, io);
+pmp::Result<IngestSummary> ingest(const Rosbag2Options& o, const fs::path& out) {
+  return testing::run_source(make_rosbag2_source(o), out, 2);
 }
 
 Rosbag2Options options_for(const fs::path& bag, const fs::path& map) {
@@ -246,18 +242,13 @@ Rosbag2Options options_for(const fs::path& bag, const fs::path& map) {
   return o;
 }
 
-template <class T>
-std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string& stream) {
-  auto a = ds.read_array(episode, stream);
-  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
-  if (!a.ok()) return {};
-  auto s = a->as<T>();
-  return {s.begin(), s.end()};
-}
+using testing::read_stream;
 
 void expect_nothing_written(const fs::path& out) {
   auto ds = Dataset::open(out);
-  if (ds.ok()) EXPECT_EQ((*ds)->episodes().size(), 0u);
+  if (ds.ok()) {
+    EXPECT_EQ((*ds)->episodes().size(), 0u);
+  }
 }
 
 /// Checks the rig's dataset: steps, joints, images, point maps on the table, language.
@@ -629,7 +620,9 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
           }
           const double z = test_depth(u, v, f);
           depth_err = std::max(depth_err, std::abs(depth[p] - z) / std::max(z, 0.1));
-          if (z == 0) ASSERT_EQ(depth[p], 0.f) << n << ": a hole stays 0";
+          if (z == 0) {
+            ASSERT_EQ(depth[p], 0.f) << n << ": a hole stays 0";
+          }
         }
     EXPECT_LE(colour_err, enc == "jpeg" ? 12.0 : 0.0) << n;
     EXPECT_LE(depth_err, d == "32FC1" ? 1e-6 : d == "cd32" ? 0.02 : 2e-3) << n;

@@ -18,6 +18,7 @@
 #include <set>
 
 #include "align.hpp"
+#include "ingest_test_support.hpp"
 #include "pmp/formats/dataset.hpp"
 #include "test_support.hpp"
 #include "tools/pmp_runner.hpp"
@@ -288,22 +289,10 @@ TeleopOptions options_for(const fs::path& log, double rate = 20) {
 
 pmp::Result<IngestSummary> ingest(const TeleopOptions& options, const fs::path& out,
                                   bool skip_bad = false) {
-  auto source = make_teleop_source(options);
-  if (!source.ok()) return source.status();
-  IngestOptions io;
-  io.threads = 2;
-  io.skip_bad = skip_bad;
-  return run_ingest(**source, out, io);
+  return testing::run_source(make_teleop_source(options), out, 2, skip_bad);
 }
 
-template <class T>
-std::vector<T> read_stream(const Dataset& ds, int64_t episode, const std::string& stream) {
-  auto a = ds.read_array(episode, stream);
-  EXPECT_TRUE(a.ok()) << stream << ": " << a.status().message;
-  if (!a.ok()) return {};
-  auto s = a->as<T>();
-  return {s.begin(), s.end()};
-}
+using testing::read_stream;
 
 // --- Conversion -------------------------------------------------------------------------------
 

@@ -59,9 +59,7 @@ void register_ingest_gello(CLI::App* ingest) {
     if (!a->common.rgb_codec.empty())
       options.rgb_codec = *formats::codec_from_name(a->common.rgb_codec);
     auto source = check(ingest::make_gello_source(options));
-    const int rc = run_ingest_command(*source, a->out, a->common);
-    if (!a->common.json) print_alignment(source->totals());
-    return rc;
+    return run_aligned_ingest_command(*source, a->out, a->common);
   });
 }
 

@@ -56,6 +56,16 @@ int run_ingest_command(ingest::Source& source, const std::string& out,
 /// Prints per-camera alignment totals (teleop-style sources) below the summary, text mode.
 void print_alignment(const std::map<std::string, ingest::TeleopCameraTotals>& totals);
 
+/// run_ingest_command for a source aligned to control steps (teleop, rosbag2, gello): then
+/// its per-camera alignment totals, in text mode.
+template <class AlignedSource>
+int run_aligned_ingest_command(AlignedSource& source, const std::string& out,
+                               const IngestCommonArgs& args) {
+  const int rc = run_ingest_command(source, out, args);
+  if (!args.json) print_alignment(source.totals());
+  return rc;
+}
+
 // Each source's command file registers its subcommand under `pmp ingest`.
 void register_ingest_calvin(CLI::App* ingest);
 void register_ingest_robomimic(CLI::App* ingest);
