@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <cstring>
 #include <fstream>
+#include <new>
 
 namespace pmp::ingest::mcap {
 
@@ -289,7 +290,8 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   const uint64_t n = c.get<uint64_t>();
   auto compressed = c.blob(n);
   if (c.bad) return make_error(StatusCode::kCorrupt, where + "shorter than its fields");
-  if (uncompressed_size > (uint64_t{1} << 36))
+  // rosbag2 writes chunks of a few MiB; a size beyond 4 GiB is a corrupt field, not a chunk.
+  if (uncompressed_size > (uint64_t{1} << 32))
     return make_error(StatusCode::kCorrupt, where + "claims " + std::to_string(uncompressed_size) +
                                                 " uncompressed bytes");
   // The least recently used of 4 buffers is reused (its allocation too, if large enough).
@@ -300,7 +302,12 @@ Result<std::span<const uint8_t>> File::chunk_records(uint64_t at) {
   entry.offset = ~uint64_t{0};  // invalid until filled
   entry.used = ++clock_;
   if (entry.capacity < uncompressed_size) {
-    entry.bytes.reset(new uint8_t[uncompressed_size]);
+    entry.bytes.reset();
+    entry.capacity = 0;
+    entry.bytes.reset(new (std::nothrow) uint8_t[uncompressed_size]);
+    if (!entry.bytes)
+      return make_error(StatusCode::kOutOfMemory,
+                        where + "cannot allocate " + std::to_string(uncompressed_size) + " bytes");
     entry.capacity = uncompressed_size;
   }
   entry.size = uncompressed_size;

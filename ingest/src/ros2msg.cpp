@@ -373,8 +373,10 @@ struct Decoder {
       uint32_t n = f.count;
       const bool one_byte =
           f.prim == Prim::kByte || f.prim == Prim::kUint8 || f.prim == Prim::kInt8;
+      // Every element takes at least a byte (an empty message has a placeholder uint8), so a
+      // count beyond the bytes left is corrupt, not a reason to allocate.
       if (f.array == FieldDef::Array::kSequence) {
-        if (!count(n, one_byte ? 1 : (f.prim == Prim::kStruct ? 0 : 1))) return false;
+        if (!count(n, 1)) return false;
         if (f.count > 0 && n > f.count)
           return fail("sequence of " + std::to_string(n) + " exceeds its bound " +
                       std::to_string(f.count));
@@ -387,7 +389,7 @@ struct Decoder {
         continue;
       }
       v.kind = Value::Kind::kArray;
-      if (f.prim != Prim::kStruct && n > data.size() - pos)
+      if (n > data.size() - pos)
         return fail("array of " + std::to_string(n) + " exceeds the message");
       v.items.resize(n);
       for (uint32_t e = 0; e < n; ++e)

@@ -47,7 +47,8 @@ nlohmann::json BagListing::to_json() const {
           {"messages", messages},
           {"seconds", seconds},
           {"read_mb_per_s", seconds > 0 ? double(bytes) / 1e6 / seconds : 0.0},
-          {"topics", t}};
+          {"topics", t},
+          {"error", error}};
 }
 
 namespace {
@@ -1009,10 +1010,14 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
   std::vector<BagListing> out;
   for (const auto& path : *bags) {
     const auto start = std::chrono::steady_clock::now();
-    auto bag = bag::Bag::open(path);
-    if (!bag.ok()) return bag.status();
     BagListing listing;
     listing.path = path.string();
+    auto bag = bag::Bag::open(path);
+    if (!bag.ok()) {
+      listing.error = bag.status().message;
+      out.push_back(std::move(listing));
+      continue;
+    }
     std::vector<BagTopicInfo> topics;
     std::vector<bool> noted;
     Status st = (*bag)->scan([&](const bag::Message& m) -> Status {
@@ -1062,7 +1067,7 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
       }
       return OkStatus();
     });
-    PMP_RETURN_IF_ERROR(st);
+    if (!st.ok()) listing.error = st.message;
     // Topics without messages still exist in the bag.
     for (size_t i = 0; i < (*bag)->topics().size(); ++i) {
       if (i >= topics.size()) topics.resize(i + 1);

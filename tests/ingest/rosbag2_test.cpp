@@ -8,6 +8,7 @@
 #include <cmath>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <random>
 
 #include "ingest_test_support.hpp"
 #include "mcap_reader.hpp"
@@ -767,6 +768,53 @@ TEST(Rosbag2ErrorTest, BadMapKeysAreNamed) {
       << source.status().message;
 }
 
+TEST(Rosbag2ErrorTest, CorruptedBytesAnywhereGiveAnErrorNotACrash) {
+  testing::TempDir tmp;
+  RigOptions small;
+  small.frames = 4;
+  ASSERT_TRUE(
+      testing::ros2::write_mcap(rig(small), tmp / "rig.mcap", {true, "", true, 2048}, tmp.path()));
+  const std::string good = testing::read_all(tmp / "rig.mcap");
+  const auto map = write_text(tmp / "map.yaml", kRigMap);
+  std::mt19937 rng(7);
+  int failed = 0;
+  for (int k = 0; k < 40; ++k) {
+    std::string bytes = good;
+    if (k % 4 == 0) {
+      bytes.resize(rng() % bytes.size());  // cut anywhere
+    } else {
+      for (int n = 0; n < 1 + k % 3; ++n) bytes[rng() % bytes.size()] ^= char(1 + rng() % 255);
+    }
+    const fs::path bag = tmp / ("m" + std::to_string(k) + ".mcap");
+    std::ofstream(bag, std::ios::binary) << bytes;
+    auto summary = ingest(options_for(bag, map), tmp / ("ds" + std::to_string(k)));
+    if (!summary.ok()) {
+      ++failed;
+      EXPECT_FALSE(summary.status().message.empty());
+    }
+    auto listing = list_bags(bag);
+    (void)listing;
+  }
+  EXPECT_GT(failed, 10);  // most corruptions are caught (by a CRC, a length, a field)
+}
+
+TEST(Ros2MsgTest, RandomBytesNeverCrashTheDecoder) {
+  const std::string type = "pmp_test_msgs/msg/ArmState";
+  auto schema = ros2::Schema::parse(type, testing::ros2::definitions().at(type), "test");
+  ASSERT_TRUE(schema.ok());
+  std::mt19937 rng(11);
+  for (int k = 0; k < 3000; ++k) {
+    std::vector<uint8_t> b(4 + rng() % 200);
+    for (auto& x : b) x = uint8_t(rng() % 4 == 0 ? rng() : 0);
+    b[0] = 0;
+    b[1] = uint8_t(rng() % 2);
+    auto v = ros2::decode_cdr(**schema, b, "fuzz");
+    if (!v.ok()) {
+      EXPECT_EQ(v.status().message.rfind("fuzz: ", 0), 0u);
+    }
+  }
+}
+
 // --- The command: --list, folders of bags, episode cuts, --skip-bad, resume --------------------
 
 testing::Outcome pmp_run(const testing::TempDir& tmp, const std::string& args) {
@@ -811,6 +859,12 @@ TEST(Rosbag2CliTest, FolderOfBagsSkipsABadOneAndResumes) {
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "c.mcap", {}, tmp.path()));
   fs::resize_file(tmp / "bags" / "c.mcap", fs::file_size(tmp / "bags" / "c.mcap") / 2);
   const auto map = write_text(tmp / "map.yaml", kRigMap);
+  // --list goes on past a bad bag, names it, and exits 1.
+  auto list = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " --list");
+  EXPECT_EQ(list.rc, 1);
+  EXPECT_NE(list.out.find("a.mcap: mcap"), std::string::npos) << list.out;
+  EXPECT_NE(list.out.find("sqlite3"), std::string::npos) << list.out;
+  EXPECT_NE(list.err.find("c.mcap: truncated"), std::string::npos) << list.err;
   const std::string base = "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " ";
   const std::string tail = " --map " + testing::quote(map.string()) + " --threads 1 --json";
   auto fail = pmp_run(tmp, base + testing::quote((tmp / "strict").string()) + tail);

@@ -22,6 +22,8 @@ struct Rosbag2Args {
 };
 
 void print_bag_listing(const ingest::BagListing& b) {
+  if (!b.error.empty()) std::fprintf(stderr, "pmp: error: %s\n", b.error.c_str());
+  if (b.storage.empty()) return;  // not even opened
   std::printf("%s: %s, %zu file(s), %.1f MB, %lld messages (read in %.2f s, %.0f MB/s)\n",
               b.path.c_str(), b.storage.c_str(), b.files.size(), double(b.bytes) / 1e6,
               static_cast<long long>(b.messages), b.seconds,
@@ -66,6 +68,8 @@ void register_ingest_rosbag2(CLI::App* ingest) {
       } else {
         for (const auto& b : listings) print_bag_listing(b);
       }
+      for (const auto& b : listings)
+        if (!b.error.empty()) return kExitBadInput;
       return kExitOk;
     }
     if (a->out.empty()) throw UsageError("ingest rosbag2: OUT is required (or --list)");

@@ -73,10 +73,13 @@ struct BagListing {
   int64_t messages = 0;
   double seconds = 0;  ///< wall time of the scan
   std::vector<BagTopicInfo> topics;
+  /// Why the bag could not be read to its end ("" if it could); topics hold what was read.
+  std::string error;
   nlohmann::json to_json() const;
 };
 
-/// Scans every bag of `input` (as Rosbag2Options::input) and lists its topics.
+/// Scans every bag of `input` (as Rosbag2Options::input) and lists its topics; a bag that
+/// fails to read is listed with its error (the others still are). Errors: no bag found.
 pmp::Result<std::vector<BagListing>> list_bags(const std::filesystem::path& input);
 
 }  // namespace pmp::ingest
