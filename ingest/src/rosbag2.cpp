@@ -241,37 +241,23 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     if (out.empty())
       return make_error(StatusCode::kNotFound,
                         options_.input.string() + ": no episode (the marker or gap cut left none)");
-    first_ = out.front();
+    episodes_ = out;
     return out;
   }
 
   Result<std::vector<StreamSpec>> streams() override {
-    // The first episode fixes the layout: joint counts and image sizes.
-    auto bag = bag::Bag::open(cuts_.at(first_.key).bag);
-    if (!bag.ok()) return bag.status();
-    auto data = collect(**bag, cuts_.at(first_.key));
-    if (!data.ok()) return data.status();
-    layout_.leader = map_.leader.joints.empty() ? data->leader_names : map_.leader.joints;
-    layout_.follower = map_.follower.joints.empty() ? data->follower_names : map_.follower.joints;
-    if (layout_.leader.empty() || layout_.follower.empty())
-      return make_error(StatusCode::kInvalidArgument,
-                        first_.origin + ": the leader or follower JointState has no joint names");
-    for (size_t c = 0; c < map_.cameras.size(); ++c) {
-      const auto& cm = map_.cameras[c];
-      const auto& cd = data->cameras[c];
-      if (cd.color.empty())
-        return make_error(StatusCode::kInvalidArgument, first_.origin + ": topic " + cm.color +
-                                                            " (camera '" + cm.name +
-                                                            "') has no messages in the episode");
-      auto bytes = (*bag)->read(cd.color.front().ref);
-      if (!bytes.ok()) return bytes.status();
-      const std::string origin = message_origin(**bag, cm.color, cd.color.front().index);
-      auto value = decode(**bag, cm.color, *bytes, origin);
-      if (!value.ok()) return value.status();
-      auto size = rosmsg::image_size(*value, origin);
-      if (!size.ok()) return size.status();
-      layout_.sizes.push_back(*size);
+    // The first episode that reads fixes the layout (joint counts, image sizes); one that does
+    // not is left to convert(), which fails it (or --skip-bad skips it). A map that fits no bag
+    // fails here with the first episode's error, after a few tries.
+    std::unique_ptr<bag::Bag> bag;
+    std::optional<Collected> data;
+    Status first_error = OkStatus();
+    for (size_t e = 0; e < episodes_.size() && e < 8 && !data; ++e) {
+      Status st = probe(episodes_[e], bag, data);
+      if (!st.ok() && first_error.ok()) first_error = st;
+      if (st.ok()) first_ = episodes_[e];
     }
+    if (!data) return first_error;
     std::vector<StreamSpec> specs;
     for (size_t c = 0; c < map_.cameras.size(); ++c) {
       const auto& cm = map_.cameras[c];
@@ -295,8 +281,8 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     // The first episode's scan is kept for its convert().
     std::lock_guard lock(probe_mutex_);
     probe_key_ = first_.key;
-    probe_bag_ = std::move(*bag);
-    probe_ = std::move(*data);
+    probe_bag_ = std::move(bag);
+    probe_ = std::move(data);
     return specs;
   }
 
@@ -344,6 +330,42 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     return make_error(StatusCode::kNotFound, bag.path().string() + ": no topic " + topic);
   }
 
+  /// Reads episode `e` to fix the layout: joint names and each camera's image size.
+  Status probe(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
+               std::optional<Collected>& data) {
+    auto opened = bag::Bag::open(cuts_.at(e.key).bag);
+    if (!opened.ok()) return opened.status();
+    auto collected = collect(**opened, cuts_.at(e.key));
+    if (!collected.ok()) return collected.status();
+    Layout layout;
+    layout.leader = map_.leader.joints.empty() ? collected->leader_names : map_.leader.joints;
+    layout.follower =
+        map_.follower.joints.empty() ? collected->follower_names : map_.follower.joints;
+    if (layout.leader.empty() || layout.follower.empty())
+      return make_error(StatusCode::kInvalidArgument,
+                        e.origin + ": the leader or follower JointState has no joint names");
+    for (size_t c = 0; c < map_.cameras.size(); ++c) {
+      const auto& cm = map_.cameras[c];
+      const auto& cd = collected->cameras[c];
+      if (cd.color.empty())
+        return make_error(StatusCode::kInvalidArgument, e.origin + ": topic " + cm.color +
+                                                            " (camera '" + cm.name +
+                                                            "') has no messages in the episode");
+      auto bytes = (*opened)->read(cd.color.front().ref);
+      if (!bytes.ok()) return bytes.status();
+      const std::string origin = message_origin(**opened, cm.color, cd.color.front().index);
+      auto value = decode(**opened, cm.color, *bytes, origin);
+      if (!value.ok()) return value.status();
+      auto size = rosmsg::image_size(*value, origin);
+      if (!size.ok()) return size.status();
+      layout.sizes.push_back(*size);
+    }
+    layout_ = std::move(layout);
+    bag = std::move(*opened);
+    data = std::move(*collected);
+    return OkStatus();
+  }
+
   /// Log-time windows [start, end) of the episodes in a bag, cut at marker messages and gaps.
   Result<std::vector<std::pair<int64_t, int64_t>>> cut_bag(const fs::path& path);
 
@@ -357,7 +379,8 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   std::map<std::string, double> latency_;  ///< --latency overrides
   CameraFile camera_file_;
   std::map<std::string, Cut> cuts_;
-  SourceEpisode first_;
+  std::vector<SourceEpisode> episodes_;
+  SourceEpisode first_;  ///< the episode that fixed the layout
   struct Layout {
     std::vector<std::string> leader, follower;
     std::vector<cv::Size> sizes;

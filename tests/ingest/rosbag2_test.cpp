@@ -758,6 +758,27 @@ TEST(Rosbag2ErrorTest, CorruptMessageNamesBagTopicIndexAndField) {
   expect_nothing_written(tmp / "ds");
 }
 
+TEST(Rosbag2ErrorTest, DamagedSqliteFileAndUnknownStorageAreNamed) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "rig", tmp.path(), false, true));
+  const fs::path db = tmp / "rig" / "rig_0.db3";
+  std::string bytes = testing::read_all(db);
+  bytes.replace(0, 16, "not a database!!");
+  std::ofstream(db, std::ios::binary) << bytes;
+  const auto map = write_text(tmp / "map.yaml", kRigMap);
+  auto damaged = ingest(options_for(tmp / "rig", map), tmp / "ds");
+  ASSERT_FALSE(damaged.ok());
+  EXPECT_NE(damaged.status().message.find(db.string()), std::string::npos)
+      << damaged.status().message;
+  write_text(tmp / "rig" / "metadata.yaml",
+             "rosbag2_bagfile_information:\n  storage_identifier: rosbag_v2\n"
+             "  relative_file_paths: [rig_0.db3]\n");
+  auto unknown = ingest(options_for(tmp / "rig", map), tmp / "ds2");
+  ASSERT_FALSE(unknown.ok());
+  EXPECT_NE(unknown.status().message.find("storage_identifier 'rosbag_v2'"), std::string::npos)
+      << unknown.status().message;
+}
+
 TEST(Rosbag2ErrorTest, BadMapKeysAreNamed) {
   testing::TempDir tmp;
   auto o = options_for(tmp / "nothing.mcap",
@@ -857,26 +878,29 @@ TEST(Rosbag2CliTest, FolderOfBagsSkipsABadOneAndResumes) {
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "a.mcap", {}, tmp.path()));
   ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "bags" / "b", tmp.path(), false, true));
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "c.mcap", {}, tmp.path()));
-  fs::resize_file(tmp / "bags" / "c.mcap", fs::file_size(tmp / "bags" / "c.mcap") / 2);
+  // The bad bag sorts first: the layout comes from the first bag that reads.
+  fs::rename(tmp / "bags" / "a.mcap", tmp / "bags" / "d.mcap");
+  fs::rename(tmp / "bags" / "c.mcap", tmp / "bags" / "a.mcap");
+  fs::resize_file(tmp / "bags" / "a.mcap", fs::file_size(tmp / "bags" / "a.mcap") / 2);
   const auto map = write_text(tmp / "map.yaml", kRigMap);
   // --list goes on past a bad bag, names it, and exits 1.
   auto list = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " --list");
   EXPECT_EQ(list.rc, 1);
-  EXPECT_NE(list.out.find("a.mcap: mcap"), std::string::npos) << list.out;
+  EXPECT_NE(list.out.find("d.mcap: mcap"), std::string::npos) << list.out;
   EXPECT_NE(list.out.find("sqlite3"), std::string::npos) << list.out;
-  EXPECT_NE(list.err.find("c.mcap: truncated"), std::string::npos) << list.err;
+  EXPECT_NE(list.err.find("a.mcap: truncated"), std::string::npos) << list.err;
   const std::string base = "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " ";
   const std::string tail = " --map " + testing::quote(map.string()) + " --threads 1 --json";
   auto fail = pmp_run(tmp, base + testing::quote((tmp / "strict").string()) + tail);
   EXPECT_EQ(fail.rc, 1);
-  EXPECT_NE(fail.err.find("c.mcap"), std::string::npos) << fail.err;
+  EXPECT_NE(fail.err.find("a.mcap"), std::string::npos) << fail.err;
   EXPECT_NE(fail.err.find("truncated"), std::string::npos) << fail.err;
   auto r = pmp_run(tmp, base + testing::quote((tmp / "ds").string()) + tail + " --skip-bad");
   ASSERT_EQ(r.rc, 0) << r.err;
   auto summary = json::parse(r.out);
   EXPECT_EQ(summary["episodes_written"], 2) << r.out;
   ASSERT_EQ(summary["skipped"].size(), 1u);
-  EXPECT_EQ(summary["skipped"][0]["key"], "c");
+  EXPECT_EQ(summary["skipped"][0]["key"], "a");
   auto again = pmp_run(tmp, base + testing::quote((tmp / "ds").string()) + tail + " --skip-bad");
   ASSERT_EQ(again.rc, 0) << again.err;
   auto second = json::parse(again.out);
@@ -885,7 +909,8 @@ TEST(Rosbag2CliTest, FolderOfBagsSkipsABadOneAndResumes) {
   auto ds = Dataset::open(tmp / "ds");
   ASSERT_TRUE(ds.ok());
   ASSERT_EQ((*ds)->episodes().size(), 2u);
-  EXPECT_EQ((*ds)->episodes()[1].metadata.at("storage"), "sqlite3");
+  EXPECT_EQ((*ds)->episodes()[0].metadata.at("storage"), "sqlite3");
+  EXPECT_EQ((*ds)->episodes()[1].key, "d");
 }
 
 TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
