@@ -5,6 +5,7 @@
 #include "pmp/ingest/rosbag2.hpp"
 
 #include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <functional>
@@ -1027,6 +1028,137 @@ Result<std::unique_ptr<Rosbag2Source>> make_rosbag2_source(const Rosbag2Options&
   return std::unique_ptr<Rosbag2Source>(std::move(source));
 }
 
+namespace {
+
+/// What a topic's first message tells a user writing a map (BagTopicInfo::note, kind, ...).
+void describe_first_message(const ros2::Value& v, BagTopicInfo& info) {
+  info.frame_id = strip_slash(rosmsg::frame_id(v));
+  auto size = [&] {
+    return std::to_string(static_cast<int>(v.get("width")->number())) + "x" +
+           std::to_string(static_cast<int>(v.get("height")->number()));
+  };
+  if (v.get("encoding") && v.get("width") && v.get("height")) {
+    const std::string enc = v.get("encoding")->s;
+    info.kind = enc == "16UC1" || enc == "32FC1" || enc == "mono16" ? "depth" : "color";
+    info.note = size() + " " + enc + ", frame_id '" + info.frame_id + "'";
+  } else if (rosmsg::is_compressed(v)) {
+    const std::string format = v.get("format")->s;
+    info.kind = format.find("compressedDepth") != std::string::npos ||
+                        format.rfind("16UC1", 0) == 0 || format.rfind("32FC1", 0) == 0
+                    ? "depth"
+                    : "color";
+    info.note = "format '" + format + "', frame_id '" + info.frame_id + "'";
+  } else if (v.get("k") && v.get("distortion_model") && v.get("width") && v.get("height")) {
+    info.kind = "camera_info";
+    info.note = "camera info " + size() + " " + v.get("distortion_model")->s;
+  } else if (v.get("name") && v.get("position")) {
+    info.kind = "joints";
+    info.joints = rosmsg::joint_names(v);
+    std::string names;
+    for (const auto& n : info.joints) names += (names.empty() ? "" : ", ") + n;
+    info.note = "joints: " + names;
+  } else if (const ros2::Value* list = v.get("transforms")) {
+    info.kind = "tf";
+    std::string edges;
+    for (const auto& ts : list->items)
+      if (const auto* c = ts.get("child_frame_id")) {
+        info.edges.push_back({strip_slash(rosmsg::frame_id(ts)), strip_slash(c->s)});
+        edges += (edges.empty() ? "" : ", ") + rosmsg::frame_id(ts) + "->" + c->s;
+      }
+    info.note = "transforms: " + edges;
+  } else if (v.get("pose") || (v.get("transform") && v.get("child_frame_id"))) {
+    info.kind = "pose";
+  } else if (v.get("data") && v.get("data")->kind == ros2::Value::Kind::kString &&
+             v.items.size() == 1) {
+    info.kind = "text";
+  }
+}
+
+/// The first component of a topic's name: /wrist/color/image_raw -> wrist.
+std::string topic_namespace(const std::string& topic) {
+  const size_t a = topic.find_first_not_of('/');
+  if (a == std::string::npos) return "";
+  const size_t b = topic.find('/', a);
+  return b == std::string::npos ? "" : topic.substr(a, b - a);
+}
+
+bool contains(const std::string& s, const char* part) { return s.find(part) != std::string::npos; }
+
+}  // namespace
+
+std::string draft_map(const BagListing& listing) {
+  std::string out = "# Draft map of " + listing.path +
+                    " (pmp ingest rosbag2 --draft-map): check every topic, then\n"
+                    "#   pmp ingest rosbag2 BAG OUT --map THIS.yaml\n"
+                    "time: header\nrate_hz: 30\n";
+  // TF: the root of the tree (a parent that is never a child) is the robot base.
+  std::set<std::string> parents, children;
+  for (const auto& t : listing.topics)
+    for (const auto& [p, c] : t.edges) parents.insert(p), children.insert(c);
+  for (const auto& p : parents)
+    if (!children.count(p)) {
+      out += "world_frame: " + p + "    # the root of the TF tree\n";
+      break;
+    }
+  // Joints: leader/follower by name; with one JointState topic only, it is the follower.
+  std::vector<const BagTopicInfo*> joints;
+  for (const auto& t : listing.topics)
+    if (t.kind == "joints") joints.push_back(&t);
+  // The arm's topic: named after the role, and a joint_states topic over a gripper's.
+  auto pick = [&](const char* a, const char* b) -> const BagTopicInfo* {
+    const BagTopicInfo* best = nullptr;
+    int best_score = 0;
+    for (const auto* t : joints) {
+      const int score = (contains(t->name, a) || contains(t->name, b) ? 4 : 0) +
+                        (contains(t->name, "joint") ? 2 : 0) - (contains(t->name, "grip") ? 1 : 0);
+      if (score >= 4 && score > best_score) best = t, best_score = score;
+    }
+    return best;
+  };
+  const BagTopicInfo* leader = pick("leader", "master");
+  const BagTopicInfo* follower = pick("follower", "puppet");
+  if (!follower && joints.size() == 1) follower = joints[0];
+  if (!follower)
+    for (const auto* t : joints)
+      if (t != leader) follower = t;
+  auto joint_block = [&](const char* key, const BagTopicInfo* t) {
+    if (!t) {
+      out += std::string(key) + ": {topic: TODO}    # a sensor_msgs/JointState topic\n";
+      return;
+    }
+    out += std::string(key) + ":\n  topic: " + t->name + "\n  joints: [";
+    for (size_t i = 0; i < t->joints.size(); ++i) out += (i ? ", " : "") + t->joints[i];
+    out += "]\n";
+  };
+  joint_block("leader", leader);
+  joint_block("follower", follower);
+  for (const auto& t : listing.topics)
+    if (t.kind == "text") {
+      out += "language: {topic: " + t.name + "}\n";
+      break;
+    }
+  // Cameras: colour, depth and camera-info topics grouped by their first namespace.
+  std::map<std::string, std::map<std::string, std::string>> cams;
+  for (const auto& t : listing.topics) {
+    if (t.kind != "color" && t.kind != "depth" && t.kind != "camera_info") continue;
+    std::string key = t.kind == "camera_info" ? "info" : t.kind;
+    auto& cam = cams[topic_namespace(t.name).empty() ? "camera" : topic_namespace(t.name)];
+    // Prefer the colour camera's info, and raw over compressed when both are there.
+    if (cam.count(key) && (key != "info" || !contains(t.name, "color"))) continue;
+    cam[key] = t.name;
+  }
+  if (!cams.empty()) out += "cameras:\n";
+  for (const auto& [name, topics] : cams) {
+    std::string clean;
+    for (char c : name) clean += std::isalnum(static_cast<unsigned char>(c)) || c == '-' ? c : '_';
+    out += "  " + clean + ":\n";
+    for (const char* k : {"color", "depth", "info"})
+      if (topics.count(k)) out += std::string("    ") + k + ": " + topics.at(k) + "\n";
+    if (!topics.count("color")) out += "    color: TODO\n";
+  }
+  return out;
+}
+
 Result<std::vector<BagListing>> list_bags(const fs::path& input) {
   auto bags = find_bags(input);
   if (!bags.ok()) return bags.status();
@@ -1065,28 +1197,8 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
         auto v = ros2::decode_cdr(*t.schema, m.data, t.name);
         if (!v.ok()) {
           info.note = v.status().message;
-        } else if (v->get("encoding") && v->get("width")) {
-          info.note = std::to_string(static_cast<int>(v->get("width")->number())) + "x" +
-                      std::to_string(static_cast<int>(v->get("height")->number())) + " " +
-                      v->get("encoding")->s + ", frame_id '" + rosmsg::frame_id(*v) + "'";
-        } else if (rosmsg::is_compressed(*v)) {
-          info.note =
-              "format '" + v->get("format")->s + "', frame_id '" + rosmsg::frame_id(*v) + "'";
-        } else if (v->get("k") && v->get("distortion_model")) {
-          info.note = "camera info " + std::to_string(static_cast<int>(v->get("width")->number())) +
-                      "x" + std::to_string(static_cast<int>(v->get("height")->number())) + " " +
-                      v->get("distortion_model")->s;
-        } else if (v->get("name") && v->get("position")) {
-          std::string names;
-          for (const auto& n : rosmsg::joint_names(*v)) names += (names.empty() ? "" : ", ") + n;
-          info.note = "joints: " + names;
-        } else if (const ros2::Value* list = v->get("transforms")) {
-          std::string edges;
-          for (const auto& ts : list->items)
-            if (const auto* c = ts.get("child_frame_id"))
-              edges += (edges.empty() ? "" : ", ") + rosmsg::frame_id(ts) + "->" + c->s;
-          info.note = "transforms: " + edges;
         }
+        if (v.ok()) describe_first_message(*v, info);
       }
       return OkStatus();
     });

@@ -954,6 +954,25 @@ TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
   EXPECT_EQ(read_stream<int64_t>(**gds, 1, "timestamp").front(), kT0 + 5'000 * kMs);
 }
 
+TEST(Rosbag2CliTest, DraftMapFromABagIngestsIt) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  auto draft = pmp_run(
+      tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " --draft-map");
+  ASSERT_EQ(draft.rc, 0) << draft.err;
+  EXPECT_NE(draft.out.find("world_frame: base_link"), std::string::npos) << draft.out;
+  EXPECT_NE(draft.out.find("topic: /leader/joint_states"), std::string::npos) << draft.out;
+  EXPECT_NE(draft.out.find("topic: /follower/arm_state"), std::string::npos) << draft.out;
+  EXPECT_NE(draft.out.find("depth: /wrist/depth"), std::string::npos) << draft.out;
+  EXPECT_NE(draft.out.find("language: {topic: /instruction}"), std::string::npos) << draft.out;
+  const auto map = write_text(tmp / "draft.yaml", draft.out);
+  auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "rig.mcap").string()) + " " +
+                            testing::quote((tmp / "ds").string()) + " --map " +
+                            testing::quote(map.string()) + " --json");
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out)["frames_written"], 31);  // 1 s at 30 Hz
+}
+
 TEST(Rosbag2CliTest, MissingMapIsAUsageError) {
   testing::TempDir tmp;
   auto r = pmp_run(tmp, "ingest rosbag2 nowhere.mcap out");

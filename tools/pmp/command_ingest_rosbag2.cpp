@@ -16,7 +16,7 @@ namespace {
 
 struct Rosbag2Args {
   std::string bag, out, map, time;
-  bool list = false;
+  bool list = false, draft_map = false;
   AlignArgs align;
   IngestCommonArgs common;
 };
@@ -52,6 +52,9 @@ void register_ingest_rosbag2(CLI::App* ingest) {
   sub->add_flag("--list", a->list,
                 "Print each bag's topics, types, message counts, rates and what their first "
                 "message holds (sizes, encodings, joint names, TF frames), then exit");
+  sub->add_flag("--draft-map", a->draft_map,
+                "Print a draft map file for the (first) bag, guessed from its topics' names "
+                "and first messages, to check and edit");
   sub->add_option("--time", a->time,
                   "header: the messages' header stamps (capture time, the default); log: when "
                   "the recorder received them")
@@ -59,8 +62,12 @@ void register_ingest_rosbag2(CLI::App* ingest) {
   add_alignment_options(sub, a->align, "default: the map's, else 30 Hz, 50 ms");
   add_ingest_common_options(sub, a->common);
   set_body(sub, [a] {
-    if (a->list) {
+    if (a->list || a->draft_map) {
       const auto listings = check(ingest::list_bags(a->bag));
+      if (a->draft_map) {
+        std::fputs(ingest::draft_map(listings.front()).c_str(), stdout);
+        return listings.front().error.empty() ? kExitOk : kExitBadInput;
+      }
       if (a->common.json) {
         nlohmann::json j = nlohmann::json::array();
         for (const auto& b : listings) j.push_back(b.to_json());

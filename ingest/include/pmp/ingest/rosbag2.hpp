@@ -62,6 +62,12 @@ struct BagTopicInfo {
   int64_t bytes = 0;                  ///< serialised payload
   bool decodable = false;             ///< a definition is known (from the bag or built in)
   std::string note;                   ///< why not decodable, or image sizes/encodings seen
+  /// What the first message is, for a draft map: "joints", "color", "depth", "camera_info",
+  /// "tf", "pose", "text", or "" (anything else).
+  std::string kind;
+  std::string frame_id;                                    ///< of the first message's header
+  std::vector<std::string> joints;                         ///< of a JointState
+  std::vector<std::pair<std::string, std::string>> edges;  ///< parent, child of TF messages
 };
 
 /// A bag's contents and the time a full read took (every chunk decompressed and CRC-checked:
@@ -77,6 +83,12 @@ struct BagListing {
   std::string error;
   nlohmann::json to_json() const;
 };
+
+/// A starting point for a map file of this bag (YAML text, ingest/ROSBAG2.md): JointState
+/// topics named like leader/follower, cameras grouped by topic namespace (colour, depth and
+/// camera-info topics), the TF root as world_frame, a String topic as language. Every guess is
+/// marked for the user to check.
+std::string draft_map(const BagListing& listing);
 
 /// Scans every bag of `input` (as Rosbag2Options::input) and lists its topics; a bag that
 /// fails to read is listed with its error (the others still are). Errors: no bag found.
