@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <functional>
+#include <future>
 #include <mutex>
 #include <opencv2/imgproc.hpp>
 #include <set>
@@ -93,6 +94,7 @@ uint64_t fingerprint(std::span<const uint8_t> bytes) {
 /// One image message kept for later: its time and where its bytes are.
 struct FrameRef {
   int64_t t_ns = 0;
+  int64_t log_ns = 0;  ///< when the recorder got it (episode cuts are in log time)
   bag::Ref ref;
   uint64_t hash = 0;
   uint64_t index = 0;  ///< the message's index on its topic
@@ -102,6 +104,7 @@ struct FrameRef {
 struct Samples {
   std::vector<int64_t> t_ns;
   std::vector<std::vector<double>> rows;
+  std::vector<int64_t> log_ns;
 };
 
 /// A TF edge parent -> child: static (one pose) or a track.
@@ -110,6 +113,7 @@ struct Edge {
   bool is_static = false;
   Pose fixed = identity_pose();
   std::vector<std::pair<int64_t, Pose>> samples;
+  std::vector<int64_t> sample_log_ns;
   align::PoseTrack track;  ///< samples sorted, equal times dropped
 };
 
@@ -120,22 +124,28 @@ struct CameraData {
   uint64_t first_color_index = 0;
 };
 
-/// Everything an episode's mapped topics hold.
+/// Everything a bag's (or an episode's) mapped topics hold: small messages decoded, images as
+/// references.
 struct Collected {
   Samples leader, follower, leader_gripper, follower_gripper;
   std::vector<std::string> leader_names, follower_names;  ///< of the first message
   std::vector<std::pair<int64_t, Pose>> ee;
-  std::map<std::string, Edge> tf;  ///< child frame -> edge
-  std::vector<std::pair<int64_t, std::string>> language;
+  std::vector<int64_t> ee_log_ns;
+  std::map<std::string, Edge> tf;                         ///< child frame -> edge
+  std::vector<std::pair<int64_t, std::string>> language;  ///< INT64_MIN: before the episode
+  std::vector<int64_t> language_log_ns;
   std::vector<CameraData> cameras;
   std::set<std::string> header_fallback;  ///< topics whose stamps were 0: log time used
   std::vector<std::string> warnings;
+  std::vector<bag::Topic> topics;  ///< the bag's, with their definitions
 };
 
 /// An episode: a bag, and the log-time window cut from it ([start, end), whole bag by default).
 struct Cut {
   fs::path bag;
   int64_t start = INT64_MIN, end = INT64_MAX;
+  bool whole() const { return start == INT64_MIN && end == INT64_MAX; }
+  bool holds(int64_t log_ns) const { return log_ns >= start && log_ns < end; }
 };
 
 /// Sorts samples by time and drops repeated times (keeping the first); returns how many.
@@ -158,6 +168,75 @@ size_t sort_unique(std::vector<int64_t>& t, std::vector<T>& v) {
   t = std::move(t2);
   v = std::move(v2);
   return dropped;
+}
+
+void build_tracks(std::map<std::string, Edge>& tf) {
+  for (auto& [child, e] : tf) {
+    std::vector<int64_t> t;
+    std::vector<Pose> p;
+    for (const auto& [time, pose] : e.samples) t.push_back(time), p.push_back(pose);
+    sort_unique(t, p);
+    e.track = {std::move(t), std::move(p)};
+  }
+}
+
+/// The part of a whole bag's collection an episode's cut holds: samples and frames received
+/// within it; static transforms and calibration whatever their time; the instruction in
+/// effect at its start.
+Collected slice(const Collected& all, const Cut& cut) {
+  Collected out;
+  out.leader_names = all.leader_names;
+  out.follower_names = all.follower_names;
+  out.header_fallback = all.header_fallback;
+  out.warnings = all.warnings;
+  out.topics = all.topics;
+  for (const auto& [from, to] :
+       {std::pair{&all.leader, &out.leader}, std::pair{&all.follower, &out.follower},
+        std::pair{&all.leader_gripper, &out.leader_gripper},
+        std::pair{&all.follower_gripper, &out.follower_gripper}})
+    for (size_t i = 0; i < from->t_ns.size(); ++i)
+      if (cut.holds(from->log_ns[i])) {
+        to->t_ns.push_back(from->t_ns[i]);
+        to->rows.push_back(from->rows[i]);
+        to->log_ns.push_back(from->log_ns[i]);
+      }
+  for (size_t i = 0; i < all.ee.size(); ++i)
+    if (cut.holds(all.ee_log_ns[i])) {
+      out.ee.push_back(all.ee[i]);
+      out.ee_log_ns.push_back(all.ee_log_ns[i]);
+    }
+  for (const auto& [child, e] : all.tf) {
+    Edge& o = out.tf[child];
+    o.parent = e.parent;
+    o.is_static = e.is_static;
+    o.fixed = e.fixed;
+    for (size_t i = 0; i < e.samples.size(); ++i)
+      if (cut.holds(e.sample_log_ns[i])) {
+        o.samples.push_back(e.samples[i]);
+        o.sample_log_ns.push_back(e.sample_log_ns[i]);
+      }
+  }
+  build_tracks(out.tf);
+  for (size_t i = 0; i < all.language.size(); ++i) {
+    const int64_t log = all.language_log_ns[i];
+    if (log >= cut.end) continue;
+    out.language.push_back(
+        {log < cut.start ? INT64_MIN : all.language[i].first, all.language[i].second});
+    out.language_log_ns.push_back(log);
+  }
+  out.cameras.resize(all.cameras.size());
+  for (size_t c = 0; c < all.cameras.size(); ++c) {
+    const CameraData& a = all.cameras[c];
+    CameraData& o = out.cameras[c];
+    o.info = a.info;
+    o.frame_id = a.frame_id;
+    for (const auto& f : a.color)
+      if (cut.holds(f.log_ns)) o.color.push_back(f);
+    for (const auto& f : a.depth)
+      if (cut.holds(f.log_ns)) o.depth.push_back(f);
+    if (!o.color.empty()) o.first_color_index = o.color.front().index;
+  }
+  return out;
 }
 
 class Rosbag2SourceImpl final : public Rosbag2Source {
@@ -231,6 +310,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
         const std::string episode = windows->size() == 1 ? name : name + key;
         out.push_back({episode, path.string(), 0});
         cuts_[episode] = {path, (*windows)[k].first, (*windows)[k].second};
+        ++remaining_[path.string()];
       }
     }
     std::set<std::string> keys;
@@ -316,28 +396,35 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   /// Decodes a message of `topic` with the topic's schema.
   Result<ros2::Value> decode(const bag::Bag& bag, const std::string& topic,
                              std::span<const uint8_t> data, const std::string& origin) const {
-    for (const auto& t : bag.topics())
+    return decode(bag.topics(), bag.path(), topic, data, origin);
+  }
+  /// The same with the topics a scan found (a bag opened only to read messages by reference
+  /// has not met them itself).
+  Result<ros2::Value> decode(const std::vector<bag::Topic>& topics, const fs::path& bag_path,
+                             const std::string& topic, std::span<const uint8_t> data,
+                             const std::string& origin) const {
+    for (const auto& t : topics)
       if (t.name == topic) {
         if (!t.schema)
           return make_error(StatusCode::kUnsupported, origin + " (" +
                                                           (t.type.empty() ? "no schema" : t.type) +
                                                           "): cannot decode: " + t.schema_error);
         if (t.encoding != "cdr" && !t.encoding.empty())
-          return make_error(StatusCode::kUnsupported, bag.path().string() + ": topic " + topic +
+          return make_error(StatusCode::kUnsupported, bag_path.string() + ": topic " + topic +
                                                           ": message encoding '" + t.encoding +
                                                           "' (pmp decodes cdr)");
         return ros2::decode_cdr(*t.schema, data, origin);
       }
-    return make_error(StatusCode::kNotFound, bag.path().string() + ": no topic " + topic);
+    return make_error(StatusCode::kNotFound, bag_path.string() + ": no topic " + topic);
   }
 
   /// Reads episode `e` to fix the layout: joint names and each camera's image size.
   Status probe(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
                std::optional<Collected>& data) {
-    auto opened = bag::Bag::open(cuts_.at(e.key).bag);
-    if (!opened.ok()) return opened.status();
-    auto collected = collect(**opened, cuts_.at(e.key));
-    if (!collected.ok()) return collected.status();
+    std::unique_ptr<bag::Bag> opened_bag;
+    auto collected = std::make_optional<Collected>();
+    PMP_RETURN_IF_ERROR(episode_data(e, opened_bag, *collected));
+    auto* opened = &opened_bag;
     Layout layout;
     layout.leader = map_.leader.joints.empty() ? collected->leader_names : map_.leader.joints;
     layout.follower =
@@ -355,7 +442,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
       auto bytes = (*opened)->read(cd.color.front().ref);
       if (!bytes.ok()) return bytes.status();
       const std::string origin = message_origin(**opened, cm.color, cd.color.front().index);
-      auto value = decode(**opened, cm.color, *bytes, origin);
+      auto value = decode(collected->topics, (*opened)->path(), cm.color, *bytes, origin);
       if (!value.ok()) return value.status();
       auto size = rosmsg::image_size(*value, origin);
       if (!size.ok()) return size.status();
@@ -370,8 +457,17 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   /// Log-time windows [start, end) of the episodes in a bag, cut at marker messages and gaps.
   Result<std::vector<std::pair<int64_t, int64_t>>> cut_bag(const fs::path& path);
 
-  /// One scan of the bag: every mapped topic's messages within the cut.
-  Result<Collected> collect(bag::Bag& bag, const Cut& cut) const;
+  /// One scan of the bag: every mapped topic's messages.
+  Result<Collected> collect(bag::Bag& bag) const;
+
+  /// The whole-bag collection of a bag cut into episodes, scanned once for all of them.
+  Result<std::shared_ptr<const Collected>> collected_for(const fs::path& bag);
+
+  /// The episode's collection, and its bag opened for reading images.
+  Status episode_data(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag, Collected& data);
+
+  /// An episode of a cut bag is done: the bag's collection is dropped after its last one.
+  void release(const fs::path& bag);
 
   Rosbag2Options options_;
   Map map_;
@@ -390,6 +486,9 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   std::string probe_key_;
   std::unique_ptr<bag::Bag> probe_bag_;
   std::optional<Collected> probe_;
+  std::mutex cache_mutex_;
+  std::map<std::string, std::shared_future<Result<std::shared_ptr<const Collected>>>> cache_;
+  std::map<std::string, int> remaining_;  ///< bag -> its episodes not converted yet
   aligned::Totals totals_;
 };
 
@@ -448,7 +547,7 @@ Result<std::vector<std::pair<int64_t, int64_t>>> Rosbag2SourceImpl::cut_bag(cons
   return windows;
 }
 
-Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) const {
+Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag) const {
   Collected data;
   data.cameras.resize(map_.cameras.size());
   // Topic name -> what it feeds.
@@ -501,7 +600,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     return m.log_time_ns;
   };
   auto joints = [&](const ros2::Value& v, const rosbag2::JointTopic& jt,
-                    std::vector<std::string>* first_names, Samples& into, int64_t t,
+                    std::vector<std::string>* first_names, Samples& into, int64_t t, int64_t log,
                     const std::string& origin) -> Status {
     if (first_names && first_names->empty()) *first_names = rosmsg::joint_names(v);
     const auto& names = jt.joints.empty() && first_names ? *first_names : jt.joints;
@@ -509,6 +608,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     if (!values.ok()) return values.status();
     into.t_ns.push_back(t);
     into.rows.push_back(std::move(*values));
+    into.log_ns.push_back(log);
     return OkStatus();
   };
   Status st = bag.scan([&](const bag::Message& m) -> Status {
@@ -516,14 +616,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     const uint64_t index = per_topic[m.topic]++;
     auto r = roles.find(topic);
     if (r == roles.end()) return OkStatus();
-    const bool in_cut = m.log_time_ns >= cut.start && m.log_time_ns < cut.end;
-    // Static transforms, calibration and earlier instructions hold for the whole bag.
-    bool wanted = in_cut;
-    for (const auto& [role, i] : r->second)
-      if (role == Role::kTfStatic || role == Role::kInfo ||
-          (role == Role::kLanguage && m.log_time_ns < cut.start))
-        wanted = true;
-    if (!wanted) return OkStatus();
+    const int64_t log = m.log_time_ns;
     const std::string origin = message_origin(bag, topic, index);
     auto v = decode(bag, topic, m.data, origin);
     if (!v.ok()) return v.status();
@@ -531,27 +624,22 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
     for (const auto& [role, i] : r->second) {
       switch (role) {
         case Role::kLeader:
-          if (in_cut)
-            PMP_RETURN_IF_ERROR(
-                joints(*v, map_.leader, &data.leader_names, data.leader, t, origin));
+          PMP_RETURN_IF_ERROR(
+              joints(*v, map_.leader, &data.leader_names, data.leader, t, log, origin));
           break;
         case Role::kFollower:
-          if (in_cut)
-            PMP_RETURN_IF_ERROR(
-                joints(*v, map_.follower, &data.follower_names, data.follower, t, origin));
+          PMP_RETURN_IF_ERROR(
+              joints(*v, map_.follower, &data.follower_names, data.follower, t, log, origin));
           break;
         case Role::kLeaderGripper:
-          if (in_cut)
-            PMP_RETURN_IF_ERROR(
-                joints(*v, *map_.leader_gripper, nullptr, data.leader_gripper, t, origin));
+          PMP_RETURN_IF_ERROR(
+              joints(*v, *map_.leader_gripper, nullptr, data.leader_gripper, t, log, origin));
           break;
         case Role::kFollowerGripper:
-          if (in_cut)
-            PMP_RETURN_IF_ERROR(
-                joints(*v, *map_.follower_gripper, nullptr, data.follower_gripper, t, origin));
+          PMP_RETURN_IF_ERROR(
+              joints(*v, *map_.follower_gripper, nullptr, data.follower_gripper, t, log, origin));
           break;
         case Role::kEe: {
-          if (!in_cut) break;
           const ros2::Value* pose = v->get("pose");
           if (!pose) pose = v->get("transform");
           if (!pose)
@@ -560,11 +648,11 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
           auto p = rosmsg::pose_of(*pose, origin);
           if (!p.ok()) return p.status();
           data.ee.push_back({t, *p});
+          data.ee_log_ns.push_back(log);
           break;
         }
         case Role::kTf:
         case Role::kTfStatic: {
-          if (role == Role::kTf && !in_cut) break;
           const ros2::Value* list = v->get("transforms");
           if (!list)
             return make_error(StatusCode::kInvalidArgument,
@@ -595,6 +683,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
               int64_t ts_t = time_ == "header" ? rosmsg::stamp_ns(ts) : m.log_time_ns;
               if (ts_t <= 0) ts_t = m.log_time_ns;
               e.samples.push_back({ts_t, *p});
+              e.sample_log_ns.push_back(log);
             }
           }
           break;
@@ -604,12 +693,12 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
           if (!d || d->kind != ros2::Value::Kind::kString)
             return make_error(StatusCode::kInvalidArgument,
                               origin + ": no string field 'data' (not a std_msgs/String?)");
-          data.language.push_back({in_cut ? t : INT64_MIN, d->s});
+          data.language.push_back({t, d->s});
+          data.language_log_ns.push_back(log);
           break;
         }
         case Role::kColor:
         case Role::kDepth: {
-          if (!in_cut) break;
           CameraData& cd = data.cameras[i];
           auto& frames = role == Role::kColor ? cd.color : cd.depth;
           if (role == Role::kColor && cd.color.empty()) {
@@ -617,7 +706,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
             cd.first_color_index = index;
           }
           const ros2::Value* bytes = v->get("data");
-          frames.push_back({t, m.ref, bytes ? fingerprint(bytes->bytes) : 0, index});
+          frames.push_back({t, log, m.ref, bytes ? fingerprint(bytes->bytes) : 0, index});
           break;
         }
         case Role::kInfo: {
@@ -646,13 +735,8 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag, const Cut& cut) cons
                                                  map_.where(key) +
                                                  ") is not in the bag (it has: " + list + ")");
   }
-  for (auto& [child, e] : data.tf) {
-    std::vector<int64_t> t;
-    std::vector<Pose> p;
-    for (auto& [time, pose] : e.samples) t.push_back(time), p.push_back(pose);
-    sort_unique(t, p);
-    e.track = {std::move(t), std::move(p)};
-  }
+  build_tracks(data.tf);
+  data.topics = bag.topics();
   for (const auto& topic : data.header_fallback)
     data.warnings.push_back("topic " + topic + ": header stamps are 0; log time used");
   return data;
@@ -693,6 +777,62 @@ Result<Pose> lookup(const std::map<std::string, Edge>& tf, const std::string& wo
   return multiply(inverse_rigid(root_world), root_frame);
 }
 
+Result<std::shared_ptr<const Collected>> Rosbag2SourceImpl::collected_for(const fs::path& path) {
+  using Entry = std::shared_future<Result<std::shared_ptr<const Collected>>>;
+  std::promise<Result<std::shared_ptr<const Collected>>> promise;
+  Entry entry;
+  bool mine = false;
+  {
+    std::lock_guard lock(cache_mutex_);
+    auto it = cache_.find(path.string());
+    if (it == cache_.end()) {
+      entry = promise.get_future().share();
+      cache_.emplace(path.string(), entry);
+      mine = true;
+    } else {
+      entry = it->second;
+    }
+  }
+  if (mine) {  // this thread scans; others wanting the same bag wait for it
+    auto bag = bag::Bag::open(path);
+    if (!bag.ok()) {
+      promise.set_value(bag.status());
+    } else {
+      auto all = collect(**bag);
+      if (!all.ok())
+        promise.set_value(all.status());
+      else
+        promise.set_value(
+            std::shared_ptr<const Collected>(std::make_shared<Collected>(std::move(*all))));
+    }
+  }
+  return entry.get();
+}
+
+void Rosbag2SourceImpl::release(const fs::path& path) {
+  std::lock_guard lock(cache_mutex_);
+  if (--remaining_[path.string()] <= 0) cache_.erase(path.string());
+}
+
+Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
+                                       Collected& data) {
+  const Cut& cut = cuts_.at(e.key);
+  auto opened = bag::Bag::open(cut.bag);
+  if (!opened.ok()) return opened.status();
+  if (cut.whole()) {
+    auto collected = collect(**opened);
+    if (!collected.ok()) return collected.status();
+    data = std::move(*collected);
+  } else {
+    // A bag cut into episodes is scanned once; each episode takes its slice.
+    auto all = collected_for(cut.bag);
+    if (!all.ok()) return all.status();
+    data = slice(**all, cut);
+  }
+  bag = std::move(*opened);
+  return OkStatus();
+}
+
 Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                                                  formats::EpisodeWriter& out) {
   const Cut cut = cuts_.at(episode.key);
@@ -707,12 +847,13 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     }
   }
   if (!bag) {
-    auto opened = bag::Bag::open(cut.bag);
-    if (!opened.ok()) return opened.status();
-    bag = std::move(*opened);
-    auto collected = collect(*bag, cut);
-    if (!collected.ok()) return collected.status();
-    data = std::move(*collected);
+    std::unique_ptr<bag::Bag> opened;
+    Status st = episode_data(episode, opened, data);
+    if (!cut.whole()) release(cut.bag);
+    PMP_RETURN_IF_ERROR(st);
+    bag = std::move(opened);
+  } else if (!cut.whole()) {
+    release(cut.bag);
   }
   const std::string origin = episode.key == bag_name(cut.bag)
                                  ? cut.bag.string()
@@ -777,6 +918,7 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     ee->poses = std::move(p);
   }
   auto tf = std::make_shared<const std::map<std::string, Edge>>(std::move(data.tf));
+  auto topics = std::make_shared<const std::vector<bag::Topic>>(std::move(data.topics));
 
   nlohmann::json depth_facts = nlohmann::json::object();
   for (size_t c = 0; c < map_.cameras.size(); ++c) {
@@ -918,12 +1060,12 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     std::vector<FrameRef> color = cd.color, depth = cd.depth;
     const std::string color_topic = cm.color, depth_topic = cm.depth;
     const double scale = cm.depth_scale;
-    cam.load = [this, bag, color, depth, depth_of, color_topic, depth_topic, scale, undistort, w,
-                h](size_t i, cv::Mat& rgb, cv::Mat& d) -> Status {
+    cam.load = [this, bag, topics, color, depth, depth_of, color_topic, depth_topic, scale,
+                undistort, w, h](size_t i, cv::Mat& rgb, cv::Mat& d) -> Status {
       const std::string where = message_origin(*bag, color_topic, color[i].index);
       auto bytes = bag->read(color[i].ref);
       if (!bytes.ok()) return bytes.status();
-      auto v = decode(*bag, color_topic, *bytes, where);
+      auto v = decode(*topics, bag->path(), color_topic, *bytes, where);
       if (!v.ok()) return v.status();
       auto image = rosmsg::colour_image(*v, where);
       if (!image.ok()) return image.status();
@@ -939,7 +1081,7 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
       const std::string dwhere = message_origin(*bag, depth_topic, df.index);
       auto dbytes = bag->read(df.ref);
       if (!dbytes.ok()) return dbytes.status();
-      auto dv = decode(*bag, depth_topic, *dbytes, dwhere);
+      auto dv = decode(*topics, bag->path(), depth_topic, *dbytes, dwhere);
       if (!dv.ok()) return dv.status();
       auto dimage = rosmsg::depth_image(*dv, scale, dwhere);
       if (!dimage.ok()) return dimage.status();
