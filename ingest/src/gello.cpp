@@ -382,6 +382,8 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
   std::vector<std::vector<uint64_t>> hashes(layout_.cameras.size());
   auto ee = std::make_shared<align::PoseTrack>();
   const bool wxyz = options_.quaternion_order == "wxyz";
+  const bool needs_ee = std::any_of(layout_.cameras.begin(), layout_.cameras.end(),
+                                    [](const auto& c) { return c.wrist; });
   for (const auto& step : *files) {
     auto p = read_pickle(step.path);
     if (!p.ok()) return p.status();
@@ -402,8 +404,14 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
       align::Signal& sig = ep.signals[i].signal;
       sig.t_ns.push_back(step.t_ns);
       sig.values.insert(sig.values.end(), (*n)->begin(), (*n)->end());
-      if (s.key == "ee_pos_quat" && s.channels == 7) {
+      if (s.key == "ee_pos_quat" && s.channels == 7 && needs_ee) {
         const auto& q = **n;
+        const double norm = std::sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6]);
+        if (!(norm > 1e-6) || !std::isfinite(norm))
+          return make_error(StatusCode::kInvalidArgument,
+                            where + ": the quaternion is zero or not finite (GELLO's UR driver "
+                                    "leaves ee_pos_quat zero), so a hand_eye camera has no pose; "
+                                    "give it camera_to_world in --cameras");
         ee->t_ns.push_back(step.t_ns);
         ee->poses.push_back(make_pose(wxyz ? rotation_from_quaternion(q[3], q[4], q[5], q[6])
                                            : rotation_from_quaternion(q[6], q[3], q[4], q[5]),

@@ -128,6 +128,19 @@ TEST(GelloIngestTest, CamerasWithoutCalibrationAreNamed) {
   EXPECT_NE(summary.status().message.find("--cameras"), std::string::npos);
 }
 
+TEST(GelloIngestTest, ZeroQuaternionForAHandEyeCameraIsNamed) {
+  testing::TempDir tmp;
+  make_gello(tmp / "ep", "--steps 3 --zero-quat");
+  GelloOptions o;
+  o.dir = tmp / "ep";
+  o.cameras_file = write_cameras(tmp / "cams.json");
+  auto summary = ingest(o, tmp / "ds");
+  ASSERT_FALSE(summary.ok());
+  EXPECT_NE(summary.status().message.find("key 'ee_pos_quat': the quaternion is zero"),
+            std::string::npos)
+      << summary.status().message;
+}
+
 TEST(GelloIngestTest, PickleThatWouldRunCodeIsRefusedWithItsFile) {
   testing::TempDir tmp;
   make_gello(tmp / "ep", "--steps 3");
