@@ -409,9 +409,10 @@ Result<EpisodeReport> GelloSourceImpl::convert(const SourceEpisode& episode,
         const double norm = std::sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6]);
         if (!(norm > 1e-6) || !std::isfinite(norm))
           return make_error(StatusCode::kInvalidArgument,
-                            where + ": the quaternion is zero or not finite (GELLO's UR driver "
-                                    "leaves ee_pos_quat zero), so a hand_eye camera has no pose; "
-                                    "give it camera_to_world in --cameras");
+                            where +
+                                ": the quaternion is zero or not finite (GELLO's UR driver "
+                                "leaves ee_pos_quat zero), so a hand_eye camera has no pose; "
+                                "give it camera_to_world in --cameras");
         ee->t_ns.push_back(step.t_ns);
         ee->poses.push_back(make_pose(wxyz ? rotation_from_quaternion(q[3], q[4], q[5], q[6])
                                            : rotation_from_quaternion(q[6], q[3], q[4], q[5]),

@@ -303,7 +303,14 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
         continue;
       }
       auto windows = cut_bag(path);
-      if (!windows.ok()) return windows.status();
+      if (!windows.ok()) {
+        // One episode that fails with the error when converted (or --skip-bad skips it),
+        // instead of the listing failing for every bag.
+        out.push_back({name, path.string(), 0});
+        cuts_[name] = {path};
+        list_errors_[name] = windows.status();
+        continue;
+      }
       for (size_t k = 0; k < windows->size(); ++k) {
         char key[32];
         std::snprintf(key, sizeof key, "_%03zu", k);
@@ -421,6 +428,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   /// Reads episode `e` to fix the layout: joint names and each camera's image size.
   Status probe(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
                std::optional<Collected>& data) {
+    if (auto err = list_errors_.find(e.key); err != list_errors_.end()) return err->second;
     std::unique_ptr<bag::Bag> opened_bag;
     auto collected = std::make_optional<Collected>();
     PMP_RETURN_IF_ERROR(episode_data(e, opened_bag, *collected));
@@ -476,6 +484,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   std::map<std::string, double> latency_;  ///< --latency overrides
   CameraFile camera_file_;
   std::map<std::string, Cut> cuts_;
+  std::map<std::string, Status> list_errors_;  ///< episodes whose bag could not be cut
   std::vector<SourceEpisode> episodes_;
   SourceEpisode first_;  ///< the episode that fixed the layout
   struct Layout {
@@ -836,6 +845,7 @@ Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<b
 Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                                                  formats::EpisodeWriter& out) {
   const Cut cut = cuts_.at(episode.key);
+  if (auto e = list_errors_.find(episode.key); e != list_errors_.end()) return e->second;
   std::shared_ptr<bag::Bag> bag;
   Collected data;
   {

@@ -934,6 +934,21 @@ TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
   EXPECT_EQ((*ds)->episodes()[1].num_steps, 11);
   EXPECT_EQ(read_stream<int64_t>(**ds, 1, "timestamp").front(), kT0 + 500 * kMs);
 
+  // In a folder, a bag without markers fails alone: --skip-bad lists it, the others go in.
+  fs::create_directories(tmp / "bags");
+  fs::copy_file(tmp / "marked.mcap", tmp / "bags" / "marked.mcap");
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "plain.mcap", {}, tmp.path()));
+  auto folder = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " " +
+                                 testing::quote((tmp / "folder_ds").string()) + " --map " +
+                                 testing::quote(map.string()) + " --json --skip-bad");
+  ASSERT_EQ(folder.rc, 0) << folder.err;
+  const auto fj = json::parse(folder.out);
+  EXPECT_EQ(fj["episodes_written"], 2);
+  ASSERT_EQ(fj["skipped"].size(), 1u);
+  EXPECT_EQ(fj["skipped"][0]["key"], "plain");
+  EXPECT_NE(fj["skipped"][0]["reason"].get<std::string>().find("no message on the marker topic"),
+            std::string::npos);
+
   // Two recordings 5 s apart in one bag, cut at the silence.
   Scenario gap = rig();
   RigOptions later;
