@@ -264,8 +264,27 @@ Result<ScanStats> File::scan(const std::function<Status(const Message&)>& on_mes
     return make_error(StatusCode::kCorrupt,
                       where + "truncated: no Footer and closing magic after the Data End record");
   uint64_t summary_start = 0;
+  uint32_t summary_crc = 0;
   std::memcpy(&summary_start, data_ + size_ - 8 - 20, 8);
+  std::memcpy(&summary_crc, data_ + size_ - 8 - 4, 4);
   stats.has_summary = summary_start != 0;
+  if (stats.has_summary) {
+    if (summary_start < data_end_at || summary_start > size_ - 8 - 29)
+      return make_error(StatusCode::kCorrupt, where + "the Footer's summary start " +
+                                                  std::to_string(summary_start) +
+                                                  " lies outside the file's summary section");
+    // From the summary's start through the footer's field before the CRC.
+    if (summary_crc != 0) {
+      const uint32_t actual =
+          crc32_of(std::span(data_ + summary_start, size_ - 8 - 4 - summary_start));
+      if (actual != summary_crc)
+        return make_error(StatusCode::kCorrupt, where + "summary CRC mismatch (Footer says " +
+                                                    std::to_string(summary_crc) +
+                                                    ", the bytes give " + std::to_string(actual) +
+                                                    ")");
+      stats.summary_crc_checked = true;
+    }
+  }
   return stats;
 }
 

@@ -11,7 +11,8 @@
 //      Footer and the magic again.
 //
 // The data section is scanned in order, so a file without summary or indexes reads like one
-// with them. CRCs that are not zero are checked. A file that ends before its Data End record
+// with them. CRCs that are not zero are checked: each chunk's, the data section's and the
+// summary's. A file that ends before its Data End record
 // (a recorder that crashed, a copy cut short) is an error that says where it ends.
 #pragma once
 
@@ -66,9 +67,10 @@ struct Message {
 /// What a full scan found, for `--list` and the benchmark.
 struct ScanStats {
   uint64_t messages = 0, chunks = 0;
-  uint64_t bytes_uncompressed = 0;  ///< message payload bytes
-  bool has_summary = false;         ///< a summary section follows Data End
-  bool data_crc_checked = false;    ///< Data End held a CRC and it matched
+  uint64_t bytes_uncompressed = 0;   ///< message payload bytes
+  bool has_summary = false;          ///< a summary section follows Data End
+  bool data_crc_checked = false;     ///< Data End held a CRC and it matched
+  bool summary_crc_checked = false;  ///< the Footer held a summary CRC and it matched
 };
 
 /// An open MCAP file (memory-mapped). Not thread-safe: one per thread.

@@ -836,6 +836,45 @@ TEST(Ros2MsgTest, RandomBytesNeverCrashTheDecoder) {
   }
 }
 
+TEST(McapReaderTest, EveryCrcIsCheckedAndReadsFindTheScannedBytes) {
+  testing::TempDir tmp;
+  RigOptions small;
+  small.frames = 3;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(small), tmp / "rig.mcap", {true, "lz4", true, 4096},
+                                        tmp.path()));
+  auto file = mcap::File::open(tmp / "rig.mcap");
+  ASSERT_TRUE(file.ok()) << file.status().message;
+  std::vector<std::pair<mcap::Location, std::vector<uint8_t>>> seen;
+  auto stats = (*file)->scan([&](const mcap::Message& m) {
+    seen.push_back({m.where, {m.data.begin(), m.data.end()}});
+    return OkStatus();
+  });
+  ASSERT_TRUE(stats.ok()) << stats.status().message;
+  EXPECT_GT(stats->chunks, 1u);
+  EXPECT_TRUE(stats->has_summary);
+  EXPECT_TRUE(stats->data_crc_checked);
+  EXPECT_TRUE(stats->summary_crc_checked);
+  EXPECT_EQ(stats->messages, seen.size());
+  // Out of order, across chunks: read() gives the same bytes the scan saw.
+  for (size_t i = seen.size(); i-- > 0;) {
+    auto bytes = (*file)->read(seen[i].first);
+    ASSERT_TRUE(bytes.ok()) << bytes.status().message;
+    ASSERT_TRUE(
+        std::equal(bytes->begin(), bytes->end(), seen[i].second.begin(), seen[i].second.end()))
+        << "message " << i;
+  }
+  // A flipped byte in the summary (just before the footer) fails its CRC.
+  std::string raw = testing::read_all(tmp / "rig.mcap");
+  raw[raw.size() - 8 - 29 - 3] ^= 0x5a;
+  std::ofstream(tmp / "bad.mcap", std::ios::binary) << raw;
+  auto bad = mcap::File::open(tmp / "bad.mcap");
+  ASSERT_TRUE(bad.ok());
+  auto bad_stats = (*bad)->scan([](const mcap::Message&) { return OkStatus(); });
+  ASSERT_FALSE(bad_stats.ok());
+  EXPECT_NE(bad_stats.status().message.find("summary CRC mismatch"), std::string::npos)
+      << bad_stats.status().message;
+}
+
 // --- The command: --list, folders of bags, episode cuts, --skip-bad, resume --------------------
 
 testing::Outcome pmp_run(const testing::TempDir& tmp, const std::string& args) {
