@@ -24,7 +24,8 @@ target_compile_definitions(pmp_ingest_calvin_test PRIVATE
 # ROS 2 bags written by independent writers: @mcap/core + @foxglove/rosmsg2-serialization under
 # Node (tests/fixtures/node, installed by scripts/setup.sh) and Python's sqlite3 with a
 # hand-checked CDR encoder (tests/fixtures/ros2/write_sqlite_bag.py).
-pmp_add_test(pmp_ingest_rosbag2_test rosbag2_test.cpp LIBS pmp::ingest ${OpenCV_LIBS} COST 20)
+pmp_add_test(pmp_ingest_rosbag2_test rosbag2_test.cpp
+  LIBS pmp::ingest ${OpenCV_LIBS} SQLite::SQLite3 zstd::libzstd_shared COST 20)
 target_include_directories(pmp_ingest_rosbag2_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_include_directories(pmp_ingest_rosbag2_test PRIVATE ${PROJECT_SOURCE_DIR}/ingest/src)
 target_compile_definitions(pmp_ingest_rosbag2_test PRIVATE PMP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -4,6 +4,8 @@
 #include "pmp/ingest/rosbag2.hpp"
 
 #include <gtest/gtest.h>
+#include <sqlite3.h>
+#include <zstd.h>
 
 #include <cmath>
 #include <opencv2/imgcodecs.hpp>
@@ -641,6 +643,44 @@ TEST(Rosbag2IngestTest, SqliteBagWithDefinitionsReadsLikeTheMcapOne) {
   expect_rig_dataset(tmp / "ds");
   auto ds = Dataset::open(tmp / "ds");
   EXPECT_EQ((*ds)->episodes()[0].metadata.at("storage"), "sqlite3");
+}
+
+TEST(Rosbag2IngestTest, SqliteBagCompressedPerMessageWithZstdReads) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "rig", tmp.path(), false, true));
+  // rosbag2's compression_mode MESSAGE: every data blob is a zstd frame.
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((tmp / "rig" / "rig_0.db3").c_str(), &db), SQLITE_OK);
+  std::vector<std::pair<int64_t, std::vector<uint8_t>>> rows;
+  sqlite3_stmt* q = nullptr;
+  sqlite3_prepare_v2(db, "SELECT id, data FROM messages", -1, &q, nullptr);
+  while (sqlite3_step(q) == SQLITE_ROW) {
+    const auto* b = static_cast<const uint8_t*>(sqlite3_column_blob(q, 1));
+    std::vector<uint8_t> in(b, b + sqlite3_column_bytes(q, 1));
+    std::vector<uint8_t> z(ZSTD_compressBound(in.size()));
+    z.resize(ZSTD_compress(z.data(), z.size(), in.data(), in.size(), 3));
+    rows.push_back({sqlite3_column_int64(q, 0), std::move(z)});
+  }
+  sqlite3_finalize(q);
+  sqlite3_prepare_v2(db, "UPDATE messages SET data = ? WHERE id = ?", -1, &q, nullptr);
+  for (const auto& [id, z] : rows) {
+    sqlite3_bind_blob(q, 1, z.data(), int(z.size()), SQLITE_STATIC);
+    sqlite3_bind_int64(q, 2, id);
+    ASSERT_EQ(sqlite3_step(q), SQLITE_DONE);
+    sqlite3_reset(q);
+  }
+  sqlite3_finalize(q);
+  sqlite3_close(db);
+  std::string meta = testing::read_all(tmp / "rig" / "metadata.yaml");
+  for (const auto& [from, to] :
+       {std::pair<std::string, std::string>{"compression_format: \"\"", "compression_format: zstd"},
+        {"compression_mode: \"\"", "compression_mode: MESSAGE"}})
+    meta.replace(meta.find(from), from.size(), to);
+  write_text(tmp / "rig" / "metadata.yaml", meta);
+  auto summary =
+      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
 }
 
 TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
