@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <functional>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -334,6 +335,71 @@ Result<Pose> pose_of(const Value& v, const std::string& origin) {
                       origin + ": the quaternion has zero or non-finite length");
   return make_pose(rotation_from_quaternion(qw, qx, qy, qz),
                    {num(*t, "x"), num(*t, "y"), num(*t, "z")});
+}
+
+Result<std::vector<double>> numbers_at(const Value& msg, const std::string& field_path,
+                                       const std::string& origin) {
+  const Value* v = &msg;
+  size_t pos = 0;
+  auto bad = [&](const std::string& what) {
+    return make_error(StatusCode::kInvalidArgument,
+                      origin + ": field '" + field_path + "': " + what);
+  };
+  while (pos <= field_path.size()) {
+    size_t dot = field_path.find('.', pos);
+    if (dot == std::string::npos) dot = field_path.size();
+    std::string part = field_path.substr(pos, dot - pos);
+    pos = dot + 1;
+    long index = -1;
+    if (const size_t br = part.find('['); br != std::string::npos) {
+      if (part.back() != ']') return bad("expected name[index]");
+      try {
+        index = std::stol(part.substr(br + 1, part.size() - br - 2));
+      } catch (const std::exception&) {
+        return bad("bad index");
+      }
+      part.resize(br);
+    }
+    v = v->get(part);
+    if (!v) return bad("no '" + part + "' there");
+    if (index >= 0) {
+      if (v->kind == Value::Kind::kBytes) {
+        if (static_cast<size_t>(index) >= v->bytes.size()) return bad("index out of range");
+        return std::vector<double>{static_cast<double>(v->bytes[static_cast<size_t>(index)])};
+      }
+      if (v->kind != Value::Kind::kArray) return bad("'" + part + "' is not an array");
+      if (static_cast<size_t>(index) >= v->items.size()) return bad("index out of range");
+      v = &v->items[static_cast<size_t>(index)];
+    }
+  }
+  // Numbers as they are, arrays element by element, structs field by field (strings, such as
+  // a header's frame_id, left out): "wrench.force" gives x, y, z.
+  std::vector<double> out;
+  std::function<void(const Value&, int)> flatten = [&](const Value& x, int depth) {
+    switch (x.kind) {
+      case Value::Kind::kBool:
+      case Value::Kind::kInt:
+      case Value::Kind::kUint:
+      case Value::Kind::kFloat:
+        out.push_back(x.number());
+        break;
+      case Value::Kind::kBytes:
+        for (uint8_t b : x.bytes) out.push_back(b);
+        break;
+      case Value::Kind::kArray:
+      case Value::Kind::kStruct:
+        if (depth < 64)
+          for (const auto& item : x.items) flatten(item, depth + 1);
+        break;
+      default:
+        break;
+    }
+  };
+  flatten(*v, 0);
+  if (out.empty()) return bad("holds no numbers");
+  for (double d : out)
+    if (!std::isfinite(d)) return bad("not finite");
+  return out;
 }
 
 std::vector<std::string> joint_names(const Value& msg) {

@@ -51,6 +51,12 @@ pmp::Result<Pose> pose_of(const ros2::Value& pose_or_transform, const std::strin
 pmp::Result<std::vector<double>> joint_values(const ros2::Value& msg,
                                               const std::vector<std::string>& joints,
                                               const std::string& field, const std::string& origin);
+/// The numbers at a dotted field path of any message: "wrench.force.x" (one), "position" (every
+/// element of a numeric array), "position[2]" (one element), "wrench.force" (a struct's numbers
+/// in field order, strings left out). Errors name the path.
+pmp::Result<std::vector<double>> numbers_at(const ros2::Value& msg, const std::string& path,
+                                            const std::string& origin);
+
 /// The names of a JointState.
 std::vector<std::string> joint_names(const ros2::Value& msg);
 

@@ -128,6 +128,7 @@ struct CameraData {
 /// references.
 struct Collected {
   Samples leader, follower, leader_gripper, follower_gripper;
+  std::vector<Samples> streams;                           ///< one per Map::streams
   std::vector<std::string> leader_names, follower_names;  ///< of the first message
   std::vector<std::pair<int64_t, Pose>> ee;
   std::vector<int64_t> ee_log_ns;
@@ -200,6 +201,16 @@ Collected slice(const Collected& all, const Cut& cut) {
         to->rows.push_back(from->rows[i]);
         to->log_ns.push_back(from->log_ns[i]);
       }
+  out.streams.resize(all.streams.size());
+  for (size_t k = 0; k < all.streams.size(); ++k) {
+    const Samples& from = all.streams[k];
+    for (size_t i = 0; i < from.t_ns.size(); ++i)
+      if (cut.holds(from.log_ns[i])) {
+        out.streams[k].t_ns.push_back(from.t_ns[i]);
+        out.streams[k].rows.push_back(from.rows[i]);
+        out.streams[k].log_ns.push_back(from.log_ns[i]);
+      }
+  }
   for (size_t i = 0; i < all.ee.size(); ++i)
     if (cut.holds(all.ee_log_ns[i])) {
       out.ee.push_back(all.ee[i]);
@@ -269,6 +280,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
     std::set<std::string> streams = {"leader", "follower", "leader_gripper", "follower_gripper",
                                      "ee_pose"};
     for (const auto& c : map_.cameras) streams.insert(c.name);
+    for (const auto& x : map_.streams) streams.insert(x.name);
     for (const auto& [name, s] : options_.latency_s) {
       if (!streams.count(name))
         return make_error(StatusCode::kInvalidArgument,
@@ -365,6 +377,12 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
                      .dtype = DType::kFloat32,
                      .shape = {width(layout_.follower, map_.follower_gripper)},
                      .attrs = {{"topic", map_.follower.topic}}});
+    for (size_t k = 0; k < map_.streams.size(); ++k)
+      specs.push_back(
+          {.name = map_.streams[k].name,
+           .dtype = DType::kFloat32,
+           .shape = {static_cast<int64_t>(layout_.stream_widths[k])},
+           .attrs = {{"topic", map_.streams[k].topic}, {"fields", map_.streams[k].fields}}});
     specs.push_back(aligned::timestamp_stream());
     // The first episode's scan is kept for its convert().
     std::lock_guard lock(probe_mutex_);
@@ -456,6 +474,13 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
       if (!size.ok()) return size.status();
       layout.sizes.push_back(*size);
     }
+    for (size_t k = 0; k < map_.streams.size(); ++k) {
+      if (collected->streams[k].rows.empty())
+        return make_error(StatusCode::kInvalidArgument,
+                          e.origin + ": topic " + map_.streams[k].topic + " (stream '" +
+                              map_.streams[k].name + "') has no messages in the episode");
+      layout.stream_widths.push_back(collected->streams[k].rows.front().size());
+    }
     layout_ = std::move(layout);
     bag = std::move(*opened);
     data = std::move(*collected);
@@ -490,6 +515,7 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   struct Layout {
     std::vector<std::string> leader, follower;
     std::vector<cv::Size> sizes;
+    std::vector<size_t> stream_widths;  ///< numbers per step of each Map::streams
   } layout_;
   std::mutex probe_mutex_;
   std::string probe_key_;
@@ -563,6 +589,7 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag) const {
   enum class Role {
     kLeader,
     kFollower,
+    kStream,
     kLeaderGripper,
     kFollowerGripper,
     kEe,
@@ -587,6 +614,9 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag) const {
   if (map_.follower_gripper)
     add(map_.follower_gripper->topic, Role::kFollowerGripper, 0, "follower_gripper.topic");
   add(map_.ee_pose_topic, Role::kEe, 0, "ee_pose.topic");
+  data.streams.resize(map_.streams.size());
+  for (size_t k = 0; k < map_.streams.size(); ++k)
+    add(map_.streams[k].topic, Role::kStream, k, "streams." + map_.streams[k].name + ".topic");
   add(map_.language_topic, Role::kLanguage, 0, "language.topic");
   for (size_t c = 0; c < map_.cameras.size(); ++c) {
     const auto& cm = map_.cameras[c];
@@ -648,6 +678,25 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag) const {
           PMP_RETURN_IF_ERROR(
               joints(*v, *map_.follower_gripper, nullptr, data.follower_gripper, t, log, origin));
           break;
+        case Role::kStream: {
+          std::vector<double> row;
+          for (const auto& field : map_.streams[i].fields) {
+            auto n = rosmsg::numbers_at(*v, field, origin);
+            if (!n.ok()) return n.status();
+            row.insert(row.end(), n->begin(), n->end());
+          }
+          Samples& into = data.streams[i];
+          if (!into.rows.empty() && into.rows.front().size() != row.size())
+            return make_error(StatusCode::kInvalidArgument,
+                              origin + ": the fields of stream '" + map_.streams[i].name +
+                                  "' give " + std::to_string(row.size()) +
+                                  " numbers, the topic's first message gave " +
+                                  std::to_string(into.rows.front().size()));
+          into.t_ns.push_back(t);
+          into.rows.push_back(std::move(row));
+          into.log_ns.push_back(log);
+          break;
+        }
         case Role::kEe: {
           const ros2::Value* pose = v->get("pose");
           if (!pose) pose = v->get("transform");
@@ -889,7 +938,11 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     for (size_t k = 0; k < s.t_ns.size(); ++k) {
       sig.signal.t_ns.push_back(s.t_ns[k] - shift);
       if (s.rows[k].size() != columns)
-        return make_error(StatusCode::kInternal, origin + ": topic " + topic + " row width");
+        return make_error(StatusCode::kInvalidArgument, origin + ": topic " + topic + " gives " +
+                                                            std::to_string(s.rows[k].size()) +
+                                                            " numbers per message, the "
+                                                            "first episode's " +
+                                                            std::to_string(columns));
       sig.signal.values.insert(sig.signal.values.end(), s.rows[k].begin(), s.rows[k].end());
     }
     ep.signals.push_back(std::move(sig));
@@ -915,6 +968,11 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
     PMP_RETURN_IF_ERROR(signal(data.follower_gripper, "state", map_.follower_gripper->topic,
                                "follower_gripper", map_.follower_gripper->latency_s,
                                map_.follower_gripper->joints.size()));
+  for (size_t k = 0; k < map_.streams.size(); ++k) {
+    const auto& x = map_.streams[k];
+    PMP_RETURN_IF_ERROR(
+        signal(data.streams[k], x.name, x.topic, x.name, x.latency_s, layout_.stream_widths[k]));
+  }
 
   auto ee = std::make_shared<align::PoseTrack>();
   if (!data.ee.empty()) {

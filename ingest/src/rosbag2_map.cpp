@@ -86,7 +86,7 @@ Result<Map> read_map(const std::filesystem::path& file) {
           root, "",
           {"robot", "task", "language", "time", "rate_hz", "reference", "tolerance_ms",
            "frame_match", "world_frame", "tf_topic", "tf_static_topic", "leader", "follower",
-           "leader_gripper", "follower_gripper", "ee_pose", "cameras", "episodes"}))
+           "leader_gripper", "follower_gripper", "ee_pose", "cameras", "streams", "episodes"}))
     return done();
   r.get(root, "robot", "", map.robot);
   r.get(root, "task", "", map.task);
@@ -156,6 +156,31 @@ Result<Map> read_map(const std::filesystem::path& file) {
             });
         if (!plain) r.fail(at, "camera names are letters, digits, '_' and '-'");
         map.cameras.push_back(c);
+      }
+    }
+  }
+  if (const YAML::Node streams = root["streams"]) {
+    if (!streams.IsMap()) {
+      r.fail("streams", "must be a map of stream name -> {topic, fields}");
+    } else {
+      for (const auto& kv : streams) {
+        StreamMap m;
+        m.name = kv.first.as<std::string>();
+        const std::string at = "streams." + m.name;
+        if (!r.check_keys(kv.second, at, {"topic", "fields", "latency_ms"})) break;
+        r.get(kv.second, "topic", at, m.topic);
+        r.get(kv.second, "fields", at, m.fields);
+        r.latency(kv.second, at, m.latency_s);
+        if (m.topic.empty()) r.fail(at + ".topic", "is required");
+        if (m.fields.empty()) r.fail(at + ".fields", "is required (paths such as wrench.force.x)");
+        const bool plain = !m.name.empty() && std::all_of(m.name.begin(), m.name.end(), [](char c) {
+          return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_';
+        });
+        if (!plain || m.name == "actions" || m.name == "state" || m.name == "timestamp")
+          r.fail(at,
+                 "stream names are lower-case letters, digits and '_', not actions, state or "
+                 "timestamp");
+        map.streams.push_back(m);
       }
     }
   }

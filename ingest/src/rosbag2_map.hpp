@@ -28,6 +28,16 @@ struct CameraMap {
   double depth_scale = 0.001;  ///< metres per unit of 16-bit depth
 };
 
+/// A further per-step signal: numeric fields of any message type, by dotted path.
+struct StreamMap {
+  std::string name;  ///< the dataset stream (lower-case letters, digits, '_')
+  std::string topic;
+  /// Paths into the message: "wrench.force.x", "position" (every element of an array),
+  /// "position[2]" (one element). Values are concatenated in this order.
+  std::vector<std::string> fields;
+  double latency_s = 0;
+};
+
 struct Map {
   std::filesystem::path file;
   std::string robot, task;
@@ -42,6 +52,7 @@ struct Map {
   std::string ee_pose_topic;  ///< geometry_msgs/PoseStamped, for --cameras hand_eye
   double ee_pose_latency_s = 0;
   std::vector<CameraMap> cameras;
+  std::vector<StreamMap> streams;  ///< float32 streams interpolated per step
   // Cutting a bag into several episodes.
   std::string marker_topic;  ///< each message starts an episode (a String "stop"/"end" ends one)
   double gap_s = 0;          ///< a silence longer than this on the mapped topics cuts (0: never)

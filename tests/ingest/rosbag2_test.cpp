@@ -475,6 +475,46 @@ TEST(Rosbag2IngestTest, BagFolderOfSeveralFilesReadsInMetadataOrder) {
   EXPECT_EQ((*ds)->episodes()[0].metadata.at("files").size(), 2u);
 }
 
+TEST(Rosbag2IngestTest, FieldsOfAnyMessageBecomeStreams) {
+  testing::TempDir tmp;
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", {}, tmp.path()));
+  std::string map = kRigMap;
+  map +=
+      "streams:\n  arm_extra:\n    topic: /follower/arm_state\n"
+      "    fields: [extra.pair, \"tool_offset[2]\", flags, extra.counter]\n"
+      "  extra_all: {topic: /follower/arm_state, fields: [extra]}\n";
+  auto summary =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", map)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  auto ds = Dataset::open(tmp / "ds");
+  ASSERT_TRUE(ds.ok());
+  const auto extra = read_stream<float>(**ds, 0, "arm_extra");
+  ASSERT_EQ(extra.size(), 21u * 6);
+  for (int s = 0; s < 21; ++s) {
+    EXPECT_EQ(extra[6 * s + 0], 0.5f);
+    EXPECT_EQ(extra[6 * s + 1], -0.5f);
+    EXPECT_EQ(extra[6 * s + 2], 0.1f);
+    EXPECT_EQ(extra[6 * s + 3], 1.f);
+    EXPECT_EQ(extra[6 * s + 4], -2.f);
+    EXPECT_EQ(extra[6 * s + 5], float(1234567890123.0 + 5 * s));  // interpolated at samples
+  }
+  // A struct's numbers in field order: ok, counter, pair[0], pair[1].
+  const auto all = read_stream<float>(**ds, 0, "extra_all");
+  ASSERT_EQ(all.size(), 21u * 4);
+  EXPECT_EQ(all[0], 1.f);
+  EXPECT_EQ(all[3], -0.5f);
+  // A path that is not in the message names the field, topic and message.
+  std::string bad = kRigMap;
+  bad += "streams:\n  wrench: {topic: /follower/arm_state, fields: [wrench.force.x]}\n";
+  auto failed =
+      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "bad.yaml", bad)), tmp / "ds2");
+  ASSERT_FALSE(failed.ok());
+  EXPECT_NE(failed.status().message.find("topic /follower/arm_state message #0: field "
+                                         "'wrench.force.x': no 'wrench' there"),
+            std::string::npos)
+      << failed.status().message;
+}
+
 // --- Image encodings --------------------------------------------------------------------------
 
 json compressed_msg(int64_t t, const std::string& format, const std::vector<uint8_t>& data) {
