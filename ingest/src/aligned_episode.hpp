@@ -79,6 +79,9 @@ struct Aligned {
   std::vector<CameraFacts> cameras;
   nlohmann::json alignment = nlohmann::json::object();  ///< camera -> facts (TELEOP_LOG.md)
   std::vector<std::string> warnings;
+  /// Wall seconds in this thread decoding frames (Camera::load) and handing steps to the
+  /// writer (EpisodeWriter::append: encoding, or waiting for its encoder threads).
+  double decode_s = 0, write_s = 0;
 };
 
 /// Aligns and writes one episode (every camera's rgb/<name>, depth/<name>, extrinsics/<name>,

@@ -139,6 +139,7 @@ struct Collected {
   std::set<std::string> header_fallback;  ///< topics whose stamps were 0: log time used
   std::vector<std::string> warnings;
   std::vector<bag::Topic> topics;  ///< the bag's, with their definitions
+  double scan_s = 0;               ///< wall seconds opening and scanning the bag for it
 };
 
 /// An episode: a bag, and the log-time window cut from it ([start, end), whole bag by default).
@@ -763,7 +764,8 @@ Result<Collected> Rosbag2SourceImpl::collect(bag::Bag& bag) const {
             cd.frame_id = strip_slash(rosmsg::frame_id(*v));
             cd.first_color_index = index;
           }
-          const ros2::Value* bytes = v->get("data");
+          // Colour content finds repeated frames; depth is matched to colour, not hashed.
+          const ros2::Value* bytes = role == Role::kColor ? v->get("data") : nullptr;
           frames.push_back({t, log, m.ref, bytes ? fingerprint(bytes->bytes) : 0, index});
           break;
         }
@@ -875,6 +877,7 @@ void Rosbag2SourceImpl::release(const fs::path& path) {
 Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
                                        Collected& data) {
   const Cut& cut = cuts_.at(e.key);
+  const auto start = std::chrono::steady_clock::now();
   auto opened = bag::Bag::open(cut.bag);
   if (!opened.ok()) return opened.status();
   if (cut.whole()) {
@@ -887,6 +890,7 @@ Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<b
     if (!all.ok()) return all.status();
     data = slice(**all, cut);
   }
+  data.scan_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   bag = std::move(*opened);
   return OkStatus();
 }
@@ -1211,10 +1215,13 @@ Result<EpisodeReport> Rosbag2SourceImpl::convert(const SourceEpisode& episode,
                              {"alignment", alignment}};
   if (cut.start != INT64_MIN) metadata["cut_log_time_ns"] = {cut.start, cut.end};
   out.set_metadata(metadata);
-  report.details = {{"alignment", alignment},
-                    {"steps", steps.size()},
-                    {"time", time_},
-                    {"storage", bag->storage()}};
+  report.details = {
+      {"alignment", alignment},
+      {"steps", steps.size()},
+      {"time", time_},
+      {"storage", bag->storage()},
+      {"seconds",
+       {{"scan", data.scan_s}, {"decode", result->decode_s}, {"write", result->write_s}}}};
   totals_.add(ep, *result);
   return report;
 }
