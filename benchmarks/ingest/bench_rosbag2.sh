@@ -61,5 +61,14 @@ print("raw MCAP read: %d colour frames in %.3f s = %.1f frames/s (file %.1f MB =
 for c in $codecs; do
   ingest_rate "rosbag2 ingest, --rgb-codec $c (steps)" 1 "$work/rosbag2_ds_$c" \
     "$pmp" ingest rosbag2 "$bag" "$work/rosbag2_ds_$c" --map "$work/bench_map.yaml" \
-    --cameras "$work/bench_cams.json" --threads 1 --rgb-codec "$c"
+    --cameras "$work/bench_cams.json" --threads 1 --rgb-codec "$c" \
+    --report "$work/rosbag2_report_$c.json"
+  # Where the episode's time went (summary details: scan of the bag, decoding frames, handing
+  # them to the dataset writer); the rest is the writer finishing and committing.
+  /usr/bin/python3 -c '
+import json, sys
+s = json.load(open(sys.argv[1]))
+t = next(iter(s["details"].values()))["seconds"]
+print("  scan %.2f s, decode %.2f s, write %.2f s, of %.2f s" %
+      (t["scan"], t["decode"], t["write"], s["seconds"]))' "$work/rosbag2_report_$c.json"
 done
