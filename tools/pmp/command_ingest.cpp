@@ -87,9 +87,11 @@ void register_merge(CLI::App& app) {
 
 }  // namespace
 
-void add_alignment_options(CLI::App* sub, AlignArgs& a, const std::string& defaults) {
+void add_alignment_options(CLI::App* sub, AlignArgs& a, const std::string& rate_default,
+                           const std::string& tolerance_default) {
   sub->add_option("--rate", a.rate,
-                  "Control rate of the output steps, Hz, without --reference (" + defaults + ")")
+                  "Control rate of the output steps, Hz, without --reference (default: " +
+                      rate_default + ")")
       ->check(CLI::PositiveNumber);
   sub->add_option("--reference", a.reference,
                   "One step per frame of this camera instead of a fixed --rate");
@@ -98,8 +100,9 @@ void add_alignment_options(CLI::App* sub, AlignArgs& a, const std::string& defau
                   "step")
       ->check(CLI::IsMember({"nearest", "latest"}));
   sub->add_option("--tolerance-ms", a.tolerance_ms,
-                  "Largest |step - frame capture time|, ms; an episode over it is rejected (" +
-                      defaults + ")")
+                  "Largest |step - frame capture time|, ms; an episode over it is rejected "
+                  "(default: " +
+                      tolerance_default + ")")
       ->check(CLI::NonNegativeNumber);
   sub->add_flag("--keep-violations", a.keep_violations,
                 "Keep episodes over the tolerance (reported as warnings) instead of rejecting");

@@ -31,7 +31,7 @@ void register_ingest_gello(CLI::App* ingest) {
   sub->add_option("dir", a->dir, "Folder of episode folders (or one episode folder of .pkl files)")
       ->required();
   sub->add_option("out", a->out, "Dataset directory (created; resumed if it exists)")->required();
-  add_alignment_options(sub, a->align, "default: one step per pickle, 50 ms");
+  add_alignment_options(sub, a->align, "one step per pickle", "50 ms");
   sub->add_option("--quaternion", a->quaternion,
                   "Order of the quaternion in ee_pos_quat[3:7] (for hand_eye cameras)")
       ->check(CLI::IsMember({"xyzw", "wxyz"}))

@@ -59,7 +59,7 @@ void register_ingest_rosbag2(CLI::App* ingest) {
                   "header: the messages' header stamps (capture time, the default); log: when "
                   "the recorder received them")
       ->check(CLI::IsMember({"header", "log"}));
-  add_alignment_options(sub, a->align, "default: the map's, else 30 Hz, 50 ms");
+  add_alignment_options(sub, a->align, "the map's, else 30 Hz", "the map's, else 50 ms");
   add_ingest_common_options(sub, a->common);
   set_body(sub, [a] {
     if (a->list || a->draft_map) {

@@ -40,7 +40,7 @@ void register_ingest_teleop(CLI::App* ingest) {
   sub->add_option("log_dir", a->log_dir, "Folder of episode folders (or one episode folder)")
       ->required();
   sub->add_option("out", a->out, "Dataset directory (created; resumed if it exists)")->required();
-  add_alignment_options(sub, a->align, "default: 30 Hz, 50 ms");
+  add_alignment_options(sub, a->align, "30 Hz", "50 ms");
   sub->add_option("--clock-offset", a->clock_offset,
                   "Clock offset per machine (meta.json \"machines\") or stream, added to its "
                   "timestamps; overrides meta.json: camera_pc=-3.5ms");

@@ -39,8 +39,9 @@ struct AlignArgs {
 };
 
 /// Adds --rate, --reference, --frame-match, --tolerance-ms, --keep-violations, --latency and
-/// --cameras; `defaults` says where unset values come from, for the help text.
-void add_alignment_options(CLI::App* sub, AlignArgs& args, const std::string& defaults);
+/// --cameras; `rate_default` and `tolerance_default` say what unset values mean, for the help.
+void add_alignment_options(CLI::App* sub, AlignArgs& args, const std::string& rate_default,
+                           const std::string& tolerance_default);
 
 /// Adds --threads, --shard, --skip-bad, --max-episodes, --chunk-mib, --rgb-codec,
 /// --commit-every, --report, --json.
