@@ -1,19 +1,13 @@
 #include "aligned_episode.hpp"
 
 #include <algorithm>
-#include <chrono>
 #include <cstdio>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
-namespace pmp::ingest::aligned {
+#include "pmp/core/time.hpp"
 
-namespace {
-using Clock = std::chrono::steady_clock;
-double seconds_since(Clock::time_point t) {
-  return std::chrono::duration<double>(Clock::now() - t).count();
-}
-}  // namespace
+namespace pmp::ingest::aligned {
 
 bool Undistortion::init(const CameraParams& params, int width, int height) {
   map_x.release();
@@ -189,9 +183,9 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
       const size_t frame = track.frame[k];
       Decoded& d = decoded[c];
       if (d.frame != frame) {
-        const auto t0 = Clock::now();
+        const Stopwatch decoding;
         PMP_RETURN_IF_ERROR(cam.load(frame, d.rgb, d.depth));
-        result.decode_s += seconds_since(t0);
+        result.decode_s += decoding.seconds();
         if (d.rgb.type() != CV_8UC3 || d.rgb.cols != cam.width || d.rgb.rows != cam.height ||
             (cam.depth && (d.depth.type() != CV_32FC1 || d.depth.cols != cam.width ||
                            d.depth.rows != cam.height)))
@@ -202,12 +196,12 @@ Result<Aligned> align_episode(const Episode& episode, const Options& options,
         if (cam.depth && !d.depth.isContinuous()) d.depth = d.depth.clone();
         d.frame = frame;
       }
-      const auto t1 = Clock::now();
+      const Stopwatch writing;
       PMP_RETURN_IF_ERROR(out.append("rgb/" + cam.name, d.rgb.data, d.rgb.total() * 3));
       if (cam.depth)
         PMP_RETURN_IF_ERROR(
             out.append("depth/" + cam.name, d.depth.data, d.depth.total() * sizeof(float)));
-      result.write_s += seconds_since(t1);
+      result.write_s += writing.seconds();
       // The pose at the chosen frame's capture time, so image and pose belong together.
       auto pose = cam.pose(frame, track.t_ns[k]);
       if (!pose.ok()) return pose.status();

@@ -12,7 +12,7 @@
 #include "aligned_episode.hpp"
 #include "pickle_reader.hpp"
 #include "pmp/formats/npy.hpp"
-#include "teleop_log.hpp"
+#include "pmp/core/file.hpp"
 
 namespace pmp::ingest {
 
@@ -96,7 +96,7 @@ struct Pickle {
 
 Result<std::shared_ptr<Pickle>> read_pickle(const fs::path& path) {
   auto p = std::make_shared<Pickle>();
-  auto bytes = teleop::read_file_bytes(path);
+  auto bytes = read_file(path);
   if (!bytes.ok()) return bytes.status();
   p->bytes = std::move(*bytes);
   auto doc = pickle::parse({reinterpret_cast<const uint8_t*>(p->bytes.data()), p->bytes.size()},

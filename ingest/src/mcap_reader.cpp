@@ -13,6 +13,8 @@
 #include <fstream>
 #include <new>
 
+#include "pmp/core/file.hpp"
+
 namespace pmp::ingest::mcap {
 
 namespace {
@@ -94,27 +96,19 @@ bool has_magic(const std::filesystem::path& path) {
 }
 
 Result<std::unique_ptr<File>> File::open(const std::filesystem::path& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0)
-    return make_error(StatusCode::kNotFound, path.string() + ": cannot open: " + strerror(errno));
+  Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
+  if (!fd) return errno_error("cannot open", path);
   struct stat st {};
-  if (fstat(fd, &st) != 0) {
-    ::close(fd);
-    return make_error(StatusCode::kIoError, path.string() + ": " + strerror(errno));
-  }
+  if (fstat(fd.get(), &st) != 0) return errno_error("cannot stat", path);
   std::unique_ptr<File> file(new File());
   file->path_ = path;
   file->size_ = static_cast<uint64_t>(st.st_size);
   if (file->size_ > 0) {
-    void* p = mmap(nullptr, file->size_, PROT_READ, MAP_PRIVATE, fd, 0);
-    if (p == MAP_FAILED) {
-      ::close(fd);
-      return make_error(StatusCode::kIoError, path.string() + ": mmap: " + strerror(errno));
-    }
+    void* p = mmap(nullptr, file->size_, PROT_READ, MAP_PRIVATE, fd.get(), 0);
+    if (p == MAP_FAILED) return errno_error("cannot map", path);
     madvise(p, file->size_, MADV_SEQUENTIAL);
     file->data_ = static_cast<const uint8_t*>(p);
   }
-  ::close(fd);
   if (file->size_ < 8 || std::memcmp(file->data_, kMagic, 8) != 0)
     return make_error(StatusCode::kCorrupt,
                       path.string() + ": not an MCAP file (no \\x89MCAP0 magic at the start)");

@@ -17,6 +17,7 @@
 #include <tuple>
 
 #include "aligned_episode.hpp"
+#include "pmp/core/time.hpp"
 #include "bag.hpp"
 #include "ros_messages.hpp"
 #include "rosbag2_map.hpp"
@@ -877,7 +878,7 @@ void Rosbag2SourceImpl::release(const fs::path& path) {
 Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<bag::Bag>& bag,
                                        Collected& data) {
   const Cut& cut = cuts_.at(e.key);
-  const auto start = std::chrono::steady_clock::now();
+  const Stopwatch scanning;
   auto opened = bag::Bag::open(cut.bag);
   if (!opened.ok()) return opened.status();
   if (cut.whole()) {
@@ -890,7 +891,7 @@ Status Rosbag2SourceImpl::episode_data(const SourceEpisode& e, std::unique_ptr<b
     if (!all.ok()) return all.status();
     data = slice(**all, cut);
   }
-  data.scan_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  data.scan_s = scanning.seconds();
   bag = std::move(*opened);
   return OkStatus();
 }
@@ -1381,7 +1382,7 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
   if (!bags.ok()) return bags.status();
   std::vector<BagListing> out;
   for (const auto& path : *bags) {
-    const auto start = std::chrono::steady_clock::now();
+    const Stopwatch scanning;
     BagListing listing;
     listing.path = path.string();
     auto bag = bag::Bag::open(path);
@@ -1439,8 +1440,7 @@ Result<std::vector<BagListing>> list_bags(const fs::path& input) {
     listing.storage = (*bag)->storage();
     for (const auto& f : (*bag)->files()) listing.files.push_back(f.string());
     listing.bytes = static_cast<int64_t>((*bag)->size_bytes());
-    listing.seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    listing.seconds = scanning.seconds();
     out.push_back(std::move(listing));
   }
   return out;
