@@ -11,8 +11,8 @@
 
 #include "aligned_episode.hpp"
 #include "pickle_reader.hpp"
-#include "pmp/formats/npy.hpp"
 #include "pmp/core/file.hpp"
+#include "pmp/formats/npy.hpp"
 
 namespace pmp::ingest {
 

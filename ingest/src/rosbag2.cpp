@@ -17,8 +17,8 @@
 #include <tuple>
 
 #include "aligned_episode.hpp"
-#include "pmp/core/time.hpp"
 #include "bag.hpp"
+#include "pmp/core/time.hpp"
 #include "ros_messages.hpp"
 #include "rosbag2_map.hpp"
 
@@ -193,26 +193,20 @@ Collected slice(const Collected& all, const Cut& cut) {
   out.header_fallback = all.header_fallback;
   out.warnings = all.warnings;
   out.topics = all.topics;
-  for (const auto& [from, to] :
-       {std::pair{&all.leader, &out.leader}, std::pair{&all.follower, &out.follower},
-        std::pair{&all.leader_gripper, &out.leader_gripper},
-        std::pair{&all.follower_gripper, &out.follower_gripper}})
-    for (size_t i = 0; i < from->t_ns.size(); ++i)
-      if (cut.holds(from->log_ns[i])) {
-        to->t_ns.push_back(from->t_ns[i]);
-        to->rows.push_back(from->rows[i]);
-        to->log_ns.push_back(from->log_ns[i]);
-      }
-  out.streams.resize(all.streams.size());
-  for (size_t k = 0; k < all.streams.size(); ++k) {
-    const Samples& from = all.streams[k];
+  auto keep = [&](const Samples& from, Samples& to) {
     for (size_t i = 0; i < from.t_ns.size(); ++i)
       if (cut.holds(from.log_ns[i])) {
-        out.streams[k].t_ns.push_back(from.t_ns[i]);
-        out.streams[k].rows.push_back(from.rows[i]);
-        out.streams[k].log_ns.push_back(from.log_ns[i]);
+        to.t_ns.push_back(from.t_ns[i]);
+        to.rows.push_back(from.rows[i]);
+        to.log_ns.push_back(from.log_ns[i]);
       }
-  }
+  };
+  keep(all.leader, out.leader);
+  keep(all.follower, out.follower);
+  keep(all.leader_gripper, out.leader_gripper);
+  keep(all.follower_gripper, out.follower_gripper);
+  out.streams.resize(all.streams.size());
+  for (size_t k = 0; k < all.streams.size(); ++k) keep(all.streams[k], out.streams[k]);
   for (size_t i = 0; i < all.ee.size(); ++i)
     if (cut.holds(all.ee_log_ns[i])) {
       out.ee.push_back(all.ee[i]);

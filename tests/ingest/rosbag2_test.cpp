@@ -330,6 +330,13 @@ void expect_rig_dataset(const fs::path& dir, int64_t first_step_ns = kT0) {
   EXPECT_EQ(ep.metadata.at("storage").is_string(), true);
 }
 
+/// Ingests the rig bag `bag` with the rig's map into tmp/ds and checks the dataset.
+void ingest_rig_and_check(const testing::TempDir& tmp, const fs::path& bag) {
+  auto summary = ingest(options_for(bag, write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
+  ASSERT_TRUE(summary.ok()) << summary.status().message;
+  expect_rig_dataset(tmp / "ds");
+}
+
 // --- MCAP -------------------------------------------------------------------------------------
 
 TEST(Rosbag2IngestTest, McapRigLandsPointMapsOnTheTableThroughTheTfChain) {
@@ -364,10 +371,7 @@ class McapLayoutTest : public ::testing::TestWithParam<testing::ros2::McapLayout
 TEST_P(McapLayoutTest, EveryChunkingCompressionAndSummaryReadsTheSame) {
   testing::TempDir tmp;
   ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "rig.mcap", GetParam(), tmp.path()));
-  auto summary =
-      ingest(options_for(tmp / "rig.mcap", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
-  ASSERT_TRUE(summary.ok()) << summary.status().message;
-  expect_rig_dataset(tmp / "ds");
+  ingest_rig_and_check(tmp, tmp / "rig.mcap");
 }
 
 INSTANTIATE_TEST_SUITE_P(Layouts, McapLayoutTest,
@@ -467,10 +471,7 @@ TEST(Rosbag2IngestTest, BagFolderOfSeveralFilesReadsInMetadataOrder) {
   write_text(tmp / "split" / "metadata.yaml",
              "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n"
              "  relative_file_paths:\n    - split_0.mcap\n    - split_1.mcap\n");
-  auto summary =
-      ingest(options_for(tmp / "split", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
-  ASSERT_TRUE(summary.ok()) << summary.status().message;
-  expect_rig_dataset(tmp / "ds");
+  ingest_rig_and_check(tmp, tmp / "split");
   auto ds = Dataset::open(tmp / "ds");
   EXPECT_EQ((*ds)->episodes()[0].metadata.at("files").size(), 2u);
 }
@@ -677,10 +678,7 @@ TEST(Rosbag2IngestTest, EveryImageEncodingAndCompressedDepthDecodes) {
 TEST(Rosbag2IngestTest, SqliteBagWithDefinitionsReadsLikeTheMcapOne) {
   testing::TempDir tmp;
   ASSERT_TRUE(testing::ros2::write_sqlite(rig(), tmp / "rig", tmp.path(), false, true));
-  auto summary =
-      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
-  ASSERT_TRUE(summary.ok()) << summary.status().message;
-  expect_rig_dataset(tmp / "ds");
+  ingest_rig_and_check(tmp, tmp / "rig");
   auto ds = Dataset::open(tmp / "ds");
   EXPECT_EQ((*ds)->episodes()[0].metadata.at("storage"), "sqlite3");
 }
@@ -717,10 +715,7 @@ TEST(Rosbag2IngestTest, SqliteBagCompressedPerMessageWithZstdReads) {
         {"compression_mode: \"\"", "compression_mode: MESSAGE"}})
     meta.replace(meta.find(from), from.size(), to);
   write_text(tmp / "rig" / "metadata.yaml", meta);
-  auto summary =
-      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
-  ASSERT_TRUE(summary.ok()) << summary.status().message;
-  expect_rig_dataset(tmp / "ds");
+  ingest_rig_and_check(tmp, tmp / "rig");
 }
 
 TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
@@ -728,10 +723,7 @@ TEST(Rosbag2IngestTest, BigEndianSqliteBagWithoutDefinitionsUsesBuiltInTypes) {
   RigOptions o;
   o.custom_follower = false;  // a custom type needs the definition the bag lacks
   ASSERT_TRUE(testing::ros2::write_sqlite(rig(o), tmp / "rig", tmp.path(), true, false));
-  auto summary =
-      ingest(options_for(tmp / "rig", write_text(tmp / "map.yaml", kRigMap)), tmp / "ds");
-  ASSERT_TRUE(summary.ok()) << summary.status().message;
-  expect_rig_dataset(tmp / "ds");
+  ingest_rig_and_check(tmp, tmp / "rig");
 }
 
 // --- Errors: bag, topic and message named; nothing half-written --------------------------------
