@@ -391,7 +391,8 @@ class Rosbag2SourceImpl final : public Rosbag2Source {
   nlohmann::json attrs() const override {
     nlohmann::json j = aligned::options_json(align_);
     j["time"] = time_;
-    j["map_file"] = map_.file.string();
+    std::error_code ec;  // the same map however its path is spelt, so a rerun resumes
+    j["map_file"] = fs::weakly_canonical(map_.file, ec).string();
     j["latency_s"] = latency_;
     j["rgb_codec"] = std::string(formats::codec_name(options_.rgb_codec));
     j["leader_joints"] = layout_.leader;
