@@ -1024,6 +1024,31 @@ TEST(Rosbag2CliTest, FolderOfBagsSkipsABadOneAndResumes) {
   EXPECT_EQ((*ds)->episodes()[1].key, "d");
 }
 
+TEST(Rosbag2CliTest, ShardsOfAFolderOfBagsMergeIntoOneDataset) {
+  testing::TempDir tmp;
+  fs::create_directories(tmp / "bags");
+  ASSERT_TRUE(testing::ros2::write_mcap(rig(), tmp / "bags" / "a.mcap", {}, tmp.path()));
+  fs::copy_file(tmp / "bags" / "a.mcap", tmp / "bags" / "b.mcap");
+  const auto map = write_text(tmp / "map.yaml", kRigMap);
+  for (int i = 0; i < 2; ++i) {
+    auto r = pmp_run(tmp, "ingest rosbag2 " + testing::quote((tmp / "bags").string()) + " " +
+                              testing::quote((tmp / ("shard" + std::to_string(i))).string()) +
+                              " --map " + testing::quote(map.string()) + " --shard " +
+                              std::to_string(i) + "/2 --json");
+    ASSERT_EQ(r.rc, 0) << r.err;
+    EXPECT_EQ(json::parse(r.out)["episodes_written"], 1);
+  }
+  auto merged = pmp_run(tmp, "merge " + testing::quote((tmp / "all").string()) + " " +
+                                 testing::quote((tmp / "shard0").string()) + " " +
+                                 testing::quote((tmp / "shard1").string()));
+  ASSERT_EQ(merged.rc, 0) << merged.err;
+  auto ds = Dataset::open(tmp / "all");
+  ASSERT_TRUE(ds.ok()) << ds.status().message;
+  ASSERT_EQ((*ds)->episodes().size(), 2u);
+  EXPECT_EQ((*ds)->episodes()[0].key, "a");
+  EXPECT_EQ((*ds)->episodes()[1].key, "b");
+}
+
 TEST(Rosbag2CliTest, MarkerTopicAndTimeGapsCutABagIntoEpisodes) {
   testing::TempDir tmp;
   Scenario s = rig();
