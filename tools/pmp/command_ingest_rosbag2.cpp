@@ -1,5 +1,7 @@
 // `pmp ingest rosbag2 BAG OUT --map MAP.yaml` and `pmp ingest rosbag2 BAG --list`: ROS 2 bags
 // (ingest/ROSBAG2.md).
+#include <algorithm>
+#include <climits>
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -24,11 +26,16 @@ struct Rosbag2Args {
 void print_bag_listing(const ingest::BagListing& b) {
   if (!b.error.empty()) std::fprintf(stderr, "pmp: error: %s\n", b.error.c_str());
   if (b.storage.empty()) return;  // not even opened
-  std::printf("%s: %s, %zu file(s), %.1f MB, %lld messages (read in %.2f s, %.0f MB/s)\n",
-              b.path.c_str(), b.storage.c_str(), b.files.size(), double(b.bytes) / 1e6,
-              static_cast<long long>(b.messages), b.seconds,
-              b.seconds > 0 ? double(b.bytes) / 1e6 / b.seconds : 0.0);
-  std::printf("  %-40s %-36s %8s %9s %s\n", "topic", "type", "messages", "rate Hz", "");
+  int64_t first = INT64_MAX, last = INT64_MIN;
+  for (const auto& t : b.topics)
+    if (t.messages > 0) first = std::min(first, t.first_ns), last = std::max(last, t.last_ns);
+  std::printf(
+      "%s: %s, %zu file(s), %.1f MB, %lld messages over %.1f s (read in %.2f s, %.0f MB/s)\n",
+      b.path.c_str(), b.storage.c_str(), b.files.size(), double(b.bytes) / 1e6,
+      static_cast<long long>(b.messages), last > first ? double(last - first) * 1e-9 : 0.0,
+      b.seconds, b.seconds > 0 ? double(b.bytes) / 1e6 / b.seconds : 0.0);
+  std::printf("  %-40s %-36s %8s %9s %s\n", "topic", "type", "messages", "rate Hz",
+              "first message");
   for (const auto& t : b.topics)
     std::printf("  %-40s %-36s %8lld %9.2f %s%s\n", t.name.c_str(), t.type.c_str(),
                 static_cast<long long>(t.messages), t.rate_hz,
