@@ -147,6 +147,7 @@ struct RigOptions {
   int drop_wrist_frame = -1;   ///< a wrist frame the camera never delivered
   bool distort_scene = false;  ///< scene CameraInfo with k1 = 0.1 (images are still pinhole)
   bool ee_pose = false;        ///< also /ee_pose (PoseStamped of ee_link) at 100 Hz
+  bool ee_transform = false;   ///< ... as a TransformStamped instead
 };
 
 /// The rig: 1 s of leader/follower joints (100 Hz), TF (100 Hz) and two RGB-D cameras (20 fps).
@@ -160,7 +161,9 @@ Scenario rig(const RigOptions& o = {}) {
     s.channel(std::string("/") + cam + "/camera_info", "sensor_msgs/msg/CameraInfo");
   }
   s.channel("/instruction", "std_msgs/msg/String");
-  if (o.ee_pose) s.channel("/ee_pose", "geometry_msgs/msg/PoseStamped");
+  if (o.ee_pose)
+    s.channel("/ee_pose", o.ee_transform ? "geometry_msgs/msg/TransformStamped"
+                                         : "geometry_msgs/msg/PoseStamped");
   s.channel("/diagnostics_blob", "acme_msgs/msg/Unknown", false, "std_msgs/msg/String");
   const int64_t t0 = o.start;
   s.message("/tf_static", t0,
@@ -174,7 +177,10 @@ Scenario rig(const RigOptions& o = {}) {
   add_arms(s, samples, t0, o.custom_follower);
   for (int i = 0; i < samples; ++i) {
     const int64_t t = t0 + i * 10 * kMs;
-    if (o.ee_pose)
+    if (o.ee_pose && o.ee_transform)
+      s.message("/ee_pose", t + kLogDelay,
+                transform_json(t, "base_link", "ee_link", ee_pose(double(t - t0) * 1e-9)));
+    else if (o.ee_pose)
       s.message("/ee_pose", t + kLogDelay,
                 {{"header", testing::ros2::header(t, "base_link")},
                  {"pose", [&] {
@@ -439,10 +445,13 @@ TEST(Rosbag2IngestTest, CameraInfoDistortionIsUndone) {
   EXPECT_EQ(summary->details.at("rig").at("alignment").at("wrist").at("undistorted"), false);
 }
 
-TEST(Rosbag2IngestTest, HandEyeWithAPoseStampedTopicGivesTheTfChainsPoses) {
+class HandEyeTest : public ::testing::TestWithParam<bool> {};
+
+TEST_P(HandEyeTest, HandEyeWithAPoseTopicGivesTheTfChainsPoses) {
   testing::TempDir tmp;
   RigOptions o;
   o.ee_pose = true;
+  o.ee_transform = GetParam();  // PoseStamped or TransformStamped
   ASSERT_TRUE(testing::ros2::write_mcap(rig(o), tmp / "rig.mcap", {}, tmp.path()));
   std::ofstream(tmp / "cams.json") << R"({"cameras": {"wrist": {
       "hand_eye": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, -0.05], [0, 0, 0, 1]]}}})";
@@ -454,6 +463,8 @@ TEST(Rosbag2IngestTest, HandEyeWithAPoseStampedTopicGivesTheTfChainsPoses) {
   ASSERT_TRUE(summary.ok()) << summary.status().message;
   expect_rig_dataset(tmp / "ds");
 }
+
+INSTANTIATE_TEST_SUITE_P(PoseTypes, HandEyeTest, ::testing::Bool());
 
 TEST(Rosbag2IngestTest, BagFolderOfSeveralFilesReadsInMetadataOrder) {
   testing::TempDir tmp;
