@@ -35,6 +35,17 @@ if command -v update-alternatives >/dev/null; then
   done
 fi
 
+# The tests' independent ROS 2 bag writers (tests/fixtures/node: @mcap/core,
+# @foxglove/rosmsg2-serialization), pinned by package-lock.json. Installed here, never at test
+# time; without Node the rosbag2 tests fail and say so.
+# @mcap/core needs Node >= 20 (nodesource's nodejs package; Debian 12's nodejs is 18).
+if command -v npm >/dev/null; then
+  npm ci --prefix tests/fixtures/node --no-audit --no-fund --loglevel=error ||
+    echo "setup: npm ci in tests/fixtures/node failed: the rosbag2 ingest tests will fail" >&2
+else
+  echo "setup: npm not found: the rosbag2 ingest tests need Node.js >= 20 with npm" >&2
+fi
+
 [ "${1:-}" = "--no-build" ] && exit 0
 BUILD_DIR=${1:-build}
 cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo
