@@ -220,7 +220,8 @@ TEST(ViewCliTest, RefusalsAreOneLineWithTheReasonAndAnExitCode) {
   TempDir dir;
   // Nothing to show.
   fs::create_directories(dir / "empty");
-  Outcome r = run_pmp(pmp_binary(), dir.path(), "view " + quote((dir / "empty").string()) + " --port 0");
+  Outcome r =
+      run_pmp(pmp_binary(), dir.path(), "view " + quote((dir / "empty").string()) + " --port 0");
   EXPECT_EQ(r.rc, 1) << r.err;
   EXPECT_NE(r.err.find("no dataset, training run"), std::string::npos) << r.err;
   r = run_pmp(pmp_binary(), dir.path(), "view " + quote((dir / "missing").string()));

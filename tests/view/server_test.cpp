@@ -576,7 +576,8 @@ TEST_F(ViewServerTest, SampledCloudsAndPatchesAreServedFromTheirStreams) {
     std::memcpy(p, r->body.data() + 12 * i, 12);
     for (int k = 0; k < 3; ++k) ASSERT_EQ(p[k], v[6 * i + size_t(k)]) << i;
     for (int k = 0; k < 3; ++k)
-      ASSERT_NEAR(uint8_t(r->body[64 * 12 + 3 * i + size_t(k)]), v[6 * i + 3 + size_t(k)] * 255, 0.6)
+      ASSERT_NEAR(uint8_t(r->body[64 * 12 + 3 * i + size_t(k)]), v[6 * i + 3 + size_t(k)] * 255,
+                  0.6)
           << i;
   }
   // Patches: centre + offset, every patch's points.
@@ -587,11 +588,13 @@ TEST_F(ViewServerTest, SampledCloudsAndPatchesAreServedFromTheirStreams) {
   float p[3];
   std::memcpy(p, r->body.data() + 12 * 5, 12);  // patch 1, neighbour 1
   for (int k = 0; k < 3; ++k)
-    EXPECT_FLOAT_EQ(p[k], centers->as<float>()[3 + size_t(k)] + patches->as<float>()[(4 + 1) * 3 + size_t(k)]);
+    EXPECT_FLOAT_EQ(
+        p[k], centers->as<float>()[3 + size_t(k)] + patches->as<float>()[(4 + 1) * 3 + size_t(k)]);
   // The depth legend.
   auto legend = c.Get("/api/colormap.png");
   ASSERT_TRUE(legend);
-  const cv::Mat m = cv::imdecode(std::vector<uint8_t>(legend->body.begin(), legend->body.end()), cv::IMREAD_COLOR);
+  const cv::Mat m = cv::imdecode(std::vector<uint8_t>(legend->body.begin(), legend->body.end()),
+                                 cv::IMREAD_COLOR);
   ASSERT_EQ(m.cols, 256);
   ASSERT_EQ(m.rows, 1);
   EXPECT_NE(m.at<cv::Vec3b>(0, 0), m.at<cv::Vec3b>(0, 255));  // near and far differ

@@ -402,7 +402,8 @@ Reply DatasetPages::step(int64_t index, const Query& q) const {
       const double b0[3] = {v[size_t(r12)], v[size_t(r12 + 1)], v[size_t(r12 + 2)]};
       const double c0[3] = {a0[1] * b0[2] - a0[2] * b0[1], a0[2] * b0[0] - a0[0] * b0[2],
                             a0[0] * b0[1] - a0[1] * b0[0]};
-      ee["rotation"] = {a0[0], b0[0], c0[0], a0[1], b0[1], c0[1], a0[2], b0[2], c0[2]};  // row-major
+      ee["rotation"] = {a0[0], b0[0], c0[0], a0[1], b0[1],
+                        c0[1], a0[2], b0[2], c0[2]};  // row-major
     }
   }
   // A recorded rollout (pmp eval): where the plan in force commands the TCP.

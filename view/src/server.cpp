@@ -13,9 +13,9 @@
 #include <unordered_map>
 
 #include "assets.hpp"
-#include "pmp/formats/dataset.hpp"
 #include "dataset_pages.hpp"
 #include "frames.hpp"
+#include "pmp/formats/dataset.hpp"
 #include "results_pages.hpp"
 
 namespace pmp::view {
