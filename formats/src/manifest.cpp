@@ -20,6 +20,18 @@ using nlohmann::json;
 
 const EpisodeInfo* Manifest::find_episode(std::string_view key) const { return episodes.find(key); }
 
+json intrinsics_to_json(const Intrinsics& c) {
+  return {{"fx", c.fx},
+          {"fy", c.fy},
+          {"cx", c.cx},
+          {"cy", c.cy},
+          {"width", c.width},
+          {"height", c.height},
+          {"distortion_model", c.distortion_model},
+          {"distortion", c.distortion},
+          {"convention", c.convention}};
+}
+
 namespace detail {
 
 std::string frame(std::string_view magic, int format_version, std::string body) {
@@ -92,18 +104,6 @@ StreamSpec stream_from_json(const std::string& name, const json& j, const std::s
   s.attrs = get_object(j, "attrs", path);
   if (auto why = validate_stream_spec(s); !why.empty()) throw FieldError(path + ": " + why);
   return s;
-}
-
-json intrinsics_to_json(const Intrinsics& c) {
-  return {{"fx", c.fx},
-          {"fy", c.fy},
-          {"cx", c.cx},
-          {"cy", c.cy},
-          {"width", c.width},
-          {"height", c.height},
-          {"distortion_model", c.distortion_model},
-          {"distortion", c.distortion},
-          {"convention", c.convention}};
 }
 
 Intrinsics intrinsics_from_json(const json& j, const std::string& path) {

@@ -24,7 +24,7 @@ nlohmann::json stream_to_json(const StreamSpec& s);
 StreamSpec stream_from_json(const std::string& name, const nlohmann::json& j,
                             const std::string& path);
 
-nlohmann::json intrinsics_to_json(const Intrinsics& c);
+// intrinsics_to_json is public (pmp/formats/types.hpp).
 Intrinsics intrinsics_from_json(const nlohmann::json& j, const std::string& path);
 
 /// {"metadata", "cameras", "language"}: what an episode holds besides key, steps and blocks.

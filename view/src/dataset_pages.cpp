@@ -89,18 +89,6 @@ std::vector<std::string> channel_names(const formats::StreamSpec& spec, const Ep
   return names;
 }
 
-json intrinsics_json(const formats::Intrinsics& k) {
-  return {{"fx", k.fx},
-          {"fy", k.fy},
-          {"cx", k.cx},
-          {"cy", k.cy},
-          {"width", k.width},
-          {"height", k.height},
-          {"distortion_model", k.distortion_model},
-          {"distortion", k.distortion},
-          {"convention", k.convention}};
-}
-
 /// Cameras of an episode: those with intrinsics and those named by "<kind>/<camera>" streams.
 std::vector<std::string> episode_cameras(const EpisodeInfo& e) {
   std::set<std::string> names;
@@ -276,7 +264,7 @@ Reply DatasetPages::episode(int64_t index) const {
   for (const auto& name : episode_cameras(e)) {
     json c = {{"name", name}};
     auto k = e.cameras.find(name);
-    c["intrinsics"] = k == e.cameras.end() ? json(nullptr) : intrinsics_json(k->second);
+    c["intrinsics"] = k == e.cameras.end() ? json(nullptr) : formats::intrinsics_to_json(k->second);
     const bool depth = e.has_stream("depth/" + name);
     c["rgb"] = e.has_stream("rgb/" + name);
     c["depth"] = depth;
@@ -374,7 +362,7 @@ Reply DatasetPages::step(int64_t index, const Query& q) const {
     const auto pose = read_extrinsics(*dataset_, e, name, s);
     c["extrinsics"] = pose ? json(std::vector<double>(pose->begin(), pose->end())) : json(nullptr);
     auto k = e.cameras.find(name);
-    c["intrinsics"] = k == e.cameras.end() ? json(nullptr) : intrinsics_json(k->second);
+    c["intrinsics"] = k == e.cameras.end() ? json(nullptr) : formats::intrinsics_to_json(k->second);
     cams[name] = std::move(c);
   }
   json segments = json::array();

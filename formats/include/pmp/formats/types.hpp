@@ -90,6 +90,10 @@ struct Intrinsics {
   bool operator==(const Intrinsics&) const = default;
 };
 
+/// The intrinsics as manifests store them: {fx, fy, cx, cy, width, height, distortion_model,
+/// distortion, convention}.
+nlohmann::json intrinsics_to_json(const Intrinsics& intrinsics);
+
 /// A language annotation over the steps [start, end) of an episode.
 struct LanguageSegment {
   int64_t start = 0;             ///< first step, inclusive
